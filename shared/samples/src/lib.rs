@@ -1,0 +1,445 @@
+//! Fixed-layout payload types: every stream the ldvnav pipeline carries.
+//!
+//! Each type is `#[repr(C)]`, `Copy`, [`ZeroCopySend`] and carries an explicit, versioned
+//! iceoryx2 type name. iceoryx2 identifies a payload by type name + size + alignment, so a
+//! layout change without a version bump makes `open` fail with `IncompatibleTypes` instead of
+//! silently misreading memory. The tests at the bottom pin every size and alignment: changing a
+//! layout means changing the test *and* the `vN` in the type name, deliberately.
+//!
+//! Conventions shared by all types (see ARCHITECTURE.md, "Frames and units"):
+//! - `t_ns`: sensor time in nanoseconds since the run epoch (the start of the recording or of
+//!   the simulator's scenario), **not** wall time. IMU increments are stamped at the *end* of
+//!   their interval.
+//! - `seq`: per-producer sequence number, +1 per sample; a gap means samples were lost.
+//! - `status`: bit flags defined next to each type; bit meaning never changes within a version.
+//! - Units are in the field names (`_rad`, `_m_per_s`, `_hz`, `_ns`, ...).
+//! - Navigation frame: local-level ENU. Body frame: right-forward-up (x right, y forward, z up).
+//!   Angles in radians, positions geodetic (WGS-84) in radians and metres.
+
+#![deny(unsafe_code)]
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bits of [`ImuIncrement::status`].
+pub mod imu_status {
+    /// The gyro triad reported a valid measurement over the interval.
+    pub const GYRO_VALID: u32 = 1 << 0;
+    /// The accelerometer triad reported a valid measurement over the interval.
+    pub const ACCEL_VALID: u32 = 1 << 1;
+    /// The producer injected a deliberate fault into this sample (fault producers set it so a
+    /// recording shows where faults were; the filter must never rely on it).
+    pub const FAULT_INJECTED: u32 = 1 << 31;
+}
+
+/// Inertial increments over one IMU interval, in the IMU body frame (right-forward-up).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.ImuIncrement.v1")]
+#[repr(C)]
+pub struct ImuIncrement {
+    /// Sensor time at the end of the interval [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Length of the interval the increments integrate over [ns].
+    pub interval_ns: u64,
+    /// Angular increment ∫ω_ib^b dt over the interval [rad].
+    pub dtheta_rad: [f64; 3],
+    /// Velocity increment ∫f^b dt over the interval [m/s].
+    pub dv_m_per_s: [f64; 3],
+    /// [`imu_status`] bits.
+    pub status: u32,
+    /// Explicit padding (always 0) so the layout has no implicit holes.
+    pub reserved: u32,
+}
+
+/// Bits of [`LdvDoppler::status`].
+pub mod ldv_status {
+    /// Forward-down beam (beam 1 of the paper) has a valid Doppler measurement.
+    pub const FWD_VALID: u32 = 1 << 0;
+    /// Backward-down beam (beam 2 of the paper) has a valid Doppler measurement.
+    pub const BWD_VALID: u32 = 1 << 1;
+    /// Both beams valid.
+    pub const BOTH_VALID: u32 = FWD_VALID | BWD_VALID;
+    /// See [`super::imu_status::FAULT_INJECTED`].
+    pub const FAULT_INJECTED: u32 = 1 << 31;
+}
+
+/// Raw Doppler frequency of each LDV beam, as the sensor outputs it.
+///
+/// Sign convention: positive when the vehicle moves forward. With the LDV frame right-forward-up
+/// and beam inclination α, the forward beam sees f_fwd = 2(v_y cos α − v_z sin α)/λ and the
+/// backward beam f_bwd = 2(v_y cos α + v_z sin α)/λ, which is the paper's eq (2)–(3) with its
+/// v_z positive downward.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.LdvDoppler.v1")]
+#[repr(C)]
+pub struct LdvDoppler {
+    /// Sensor time of the measurement [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Doppler frequency of the forward-down beam [Hz].
+    pub doppler_fwd_hz: f64,
+    /// Doppler frequency of the backward-down beam [Hz].
+    pub doppler_bwd_hz: f64,
+    /// [`ldv_status`] bits.
+    pub status: u32,
+    /// Explicit padding (always 0).
+    pub reserved: u32,
+}
+
+/// Bits of [`GpsFix::status`].
+pub mod gps_status {
+    /// Position fields are valid.
+    pub const POSITION_VALID: u32 = 1 << 0;
+    /// Velocity fields are valid.
+    pub const VELOCITY_VALID: u32 = 1 << 1;
+    /// See [`super::imu_status::FAULT_INJECTED`].
+    pub const FAULT_INJECTED: u32 = 1 << 31;
+}
+
+/// A GNSS fix (reference and calibration only in the paper's system).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.GpsFix.v1")]
+#[repr(C)]
+pub struct GpsFix {
+    /// Sensor time of the fix [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Geodetic latitude [rad].
+    pub lat_rad: f64,
+    /// Geodetic longitude [rad].
+    pub lon_rad: f64,
+    /// Height above the WGS-84 ellipsoid [m].
+    pub height_m: f64,
+    /// Velocity in ENU [m/s].
+    pub vel_enu_m_per_s: [f64; 3],
+    /// 1σ position accuracy the receiver claims, E/N/U [m].
+    pub pos_std_enu_m: [f64; 3],
+    /// [`gps_status`] bits.
+    pub status: u32,
+    /// Number of satellites used (0 if unknown).
+    pub num_sats: u32,
+}
+
+/// Phase of the in-motion alignment, [`AlignmentSolution::phase`].
+pub mod align_phase {
+    /// Collecting data; attitude not yet available.
+    pub const COLLECTING: u32 = 0;
+    /// Coarse attitude available (eq 24 solved), window still running.
+    pub const COARSE: u32 = 1;
+    /// Alignment window complete: the navigation filter may start from this solution.
+    pub const COMPLETE: u32 = 2;
+    /// Alignment failed (degenerate geometry, invalid input); see the status bits.
+    pub const FAILED: u32 = 3;
+}
+
+/// Result of the LDV-aided inertial-frame alignment (eq 8–24).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.AlignmentSolution.v1")]
+#[repr(C)]
+pub struct AlignmentSolution {
+    /// Sensor time the attitude refers to [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Sensor time the alignment window started [ns].
+    pub window_start_ns: u64,
+    /// Attitude quaternion body→nav (C_b^n), scalar first: w, x, y, z.
+    pub q_nb: [f64; 4],
+    /// Pitch (about body x, right) [rad].
+    pub pitch_rad: f64,
+    /// Roll (about body y, forward) [rad].
+    pub roll_rad: f64,
+    /// Heading, clockwise from north, in [0, 2π) [rad].
+    pub heading_rad: f64,
+    /// Position at `t_ns`, dead-reckoned over the window: latitude [rad].
+    pub lat_rad: f64,
+    /// Longitude [rad].
+    pub lon_rad: f64,
+    /// Height above the ellipsoid [m].
+    pub height_m: f64,
+    /// Velocity in ENU [m/s].
+    pub vel_enu_m_per_s: [f64; 3],
+    /// 1σ attitude uncertainty E/N/U tilt [rad].
+    pub att_std_rad: [f64; 3],
+    /// [`align_phase`] value.
+    pub phase: u32,
+    /// Reserved status bits (0).
+    pub status: u32,
+}
+
+/// Bits of [`NavSolution::mode`].
+pub mod nav_mode {
+    /// Not yet aligned.
+    pub const UNALIGNED: u32 = 0;
+    /// Aligning (the alignment service has not reported COMPLETE).
+    pub const ALIGNING: u32 = 1;
+    /// Pure inertial (no aiding).
+    pub const PURE_SINS: u32 = 2;
+    /// SINS aided by the forward beam only (eq 6).
+    pub const LDV_1D: u32 = 3;
+    /// SINS aided by the 2-D LDV velocity (eq 4–5).
+    pub const LDV_2D: u32 = 4;
+    /// SINS aided by per-beam measurements (beam-level filter).
+    pub const LDV_BEAM: u32 = 5;
+}
+
+/// Bits of [`NavSolution::health`].
+pub mod nav_health {
+    /// LDV aiding used within the last second.
+    pub const LDV_AIDING: u32 = 1 << 0;
+    /// Coasting on the SINS: aiding lost for more than one second.
+    pub const COASTING: u32 = 1 << 1;
+    /// Forward beam excluded by fault detection.
+    pub const FWD_BEAM_EXCLUDED: u32 = 1 << 2;
+    /// Backward beam excluded by fault detection.
+    pub const BWD_BEAM_EXCLUDED: u32 = 1 << 3;
+    /// Covariance had to be repaired (symmetrised / floored) this epoch.
+    pub const COVARIANCE_REPAIRED: u32 = 1 << 4;
+    /// Input samples were rejected recently (NaN, time going backwards, ...).
+    pub const INPUT_REJECTED: u32 = 1 << 5;
+    /// Filter resumed from a checkpoint after a restart.
+    pub const RESUMED: u32 = 1 << 6;
+}
+
+/// The navigation solution, published at the IMU rate.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.NavSolution.v1")]
+#[repr(C)]
+pub struct NavSolution {
+    /// Sensor time [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Filter latitude [rad].
+    pub lat_rad: f64,
+    /// Filter longitude [rad].
+    pub lon_rad: f64,
+    /// Filter height above the ellipsoid [m].
+    pub height_m: f64,
+    /// Velocity in ENU [m/s].
+    pub vel_enu_m_per_s: [f64; 3],
+    /// Attitude quaternion body→nav (C_b^n), scalar first.
+    pub q_nb: [f64; 4],
+    /// Pitch (about body x) [rad].
+    pub pitch_rad: f64,
+    /// Roll (about body y) [rad].
+    pub roll_rad: f64,
+    /// Heading clockwise from north in [0, 2π) [rad].
+    pub heading_rad: f64,
+    /// Dead-reckoned (SINS attitude + LDV velocity) latitude [rad].
+    pub dr_lat_rad: f64,
+    /// Dead-reckoned longitude [rad].
+    pub dr_lon_rad: f64,
+    /// Dead-reckoned height [m].
+    pub dr_height_m: f64,
+    /// 1σ position E/N/U [m].
+    pub pos_std_enu_m: [f64; 3],
+    /// 1σ velocity E/N/U [m/s].
+    pub vel_std_enu_m_per_s: [f64; 3],
+    /// 1σ attitude error E/N/U [rad].
+    pub att_std_rad: [f64; 3],
+    /// Estimated gyro bias, body axes [rad/s].
+    pub gyro_bias_rad_per_s: [f64; 3],
+    /// Estimated accelerometer bias, body axes [m/s²].
+    pub accel_bias_m_per_s2: [f64; 3],
+    /// [`nav_mode`] value.
+    pub mode: u32,
+    /// [`nav_health`] bits.
+    pub health: u32,
+}
+
+/// Bits of [`FilterStatus::decisions`]: one pair per measurement component i (bit i accepted,
+/// bit 8+i rejected by the χ² gate); components not present have neither bit.
+pub mod filter_decision {
+    /// Component `i` was used in the update.
+    pub const fn accepted(i: u32) -> u32 {
+        1 << i
+    }
+    /// Component `i` was rejected by the innovation gate.
+    pub const fn rejected(i: u32) -> u32 {
+        1 << (8 + i)
+    }
+}
+
+/// Kalman filter diagnostics, published at the LDV (measurement) rate.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.FilterStatus.v1")]
+#[repr(C)]
+pub struct FilterStatus {
+    /// Sensor time of the measurement [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Innovation of each measurement component (unit of that component: m/s) ; unused = 0.
+    pub innovation: [f64; 4],
+    /// Predicted innovation standard deviation √S_ii per component; unused = 0.
+    pub innovation_std: [f64; 4],
+    /// Normalised innovation squared of the accepted components.
+    pub nis: f64,
+    /// The χ² gate threshold applied.
+    pub gate_threshold: f64,
+    /// Number of measurement components offered.
+    pub num_components: u32,
+    /// [`filter_decision`] bits.
+    pub decisions: u32,
+    /// Updates applied since start.
+    pub updates_total: u64,
+    /// Components rejected since start.
+    pub rejections_total: u64,
+}
+
+/// Simulator ground truth at one IMU epoch (simulation and evaluation only; never fused).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.TruthState.v1")]
+#[repr(C)]
+pub struct TruthState {
+    /// Sensor time [ns].
+    pub t_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// IMU latitude [rad].
+    pub lat_rad: f64,
+    /// IMU longitude [rad].
+    pub lon_rad: f64,
+    /// IMU height above the ellipsoid [m].
+    pub height_m: f64,
+    /// IMU velocity in ENU [m/s].
+    pub vel_enu_m_per_s: [f64; 3],
+    /// True attitude body→nav (C_b^n), scalar first.
+    pub q_nb: [f64; 4],
+    /// True angular rate ω_ib^b [rad/s].
+    pub omega_ib_b_rad_per_s: [f64; 3],
+    /// True specific force f^b [m/s²].
+    pub f_b_m_per_s2: [f64; 3],
+    /// Distance driven since the start [m].
+    pub distance_m: f64,
+    /// Index of the scenario segment being driven.
+    pub segment: u32,
+    /// Reserved (0).
+    pub reserved: u32,
+}
+
+/// Service state reported in a [`Heartbeat`].
+pub mod service_state {
+    /// Starting up, not ready.
+    pub const STARTING: u32 = 0;
+    /// Ready: inputs and outputs open, processing.
+    pub const READY: u32 = 1;
+    /// Running but degraded (inputs missing, errors counted).
+    pub const DEGRADED: u32 = 2;
+    /// Shutting down.
+    pub const STOPPING: u32 = 3;
+}
+
+/// Liveness and readiness of one service, published about once a second.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.Heartbeat.v1")]
+#[repr(C)]
+pub struct Heartbeat {
+    /// Monotonic wall time of the publishing process [ns] (heartbeats are about processes, not
+    /// sensor time).
+    pub wall_ns: u64,
+    /// Per-producer sequence number.
+    pub seq: u64,
+    /// Service id, NUL-padded UTF-8.
+    pub service_id: [u8; 32],
+    /// OS process id.
+    pub pid: u32,
+    /// [`service_state`] value.
+    pub state: u32,
+    /// Samples published since start.
+    pub samples_out: u64,
+    /// Input samples rejected since start (bad values, time going backwards, ...).
+    pub rejected_in: u64,
+    /// Samples lost to overflow or sequence gaps since start.
+    pub lost: u64,
+}
+
+impl Heartbeat {
+    /// Stores `id` (truncated to 32 bytes) in [`Heartbeat::service_id`].
+    pub fn set_service_id(&mut self, id: &str) {
+        self.service_id = [0; 32];
+        let n = id.len().min(32);
+        self.service_id[..n].copy_from_slice(&id.as_bytes()[..n]);
+    }
+
+    /// The service id as a string (lossy on invalid UTF-8).
+    pub fn service_id(&self) -> String {
+        let end = self.service_id.iter().position(|&b| b == 0).unwrap_or(32);
+        String::from_utf8_lossy(&self.service_id[..end]).into_owned()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, size_of};
+
+    /// A failure here means a layout changed: bump the type's `vN` and update the numbers.
+    #[test]
+    fn layouts_are_pinned() {
+        assert_eq!(
+            (size_of::<ImuIncrement>(), align_of::<ImuIncrement>()),
+            (80, 8)
+        );
+        assert_eq!((size_of::<LdvDoppler>(), align_of::<LdvDoppler>()), (40, 8));
+        assert_eq!((size_of::<GpsFix>(), align_of::<GpsFix>()), (96, 8));
+        assert_eq!(
+            (
+                size_of::<AlignmentSolution>(),
+                align_of::<AlignmentSolution>()
+            ),
+            (160, 8)
+        );
+        assert_eq!(
+            (size_of::<NavSolution>(), align_of::<NavSolution>()),
+            (272, 8)
+        );
+        assert_eq!(
+            (size_of::<FilterStatus>(), align_of::<FilterStatus>()),
+            (120, 8)
+        );
+        assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (80, 8));
+        assert_eq!(
+            (size_of::<TruthState>(), align_of::<TruthState>()),
+            (160, 8)
+        );
+    }
+
+    #[allow(unsafe_code)]
+    fn name_of<T: ZeroCopySend>() -> &'static str {
+        // SAFETY: `type_name` only returns the string set by `#[type_name]`; it is `unsafe` in
+        // iceoryx2 because implementing it wrongly breaks type identity, not because calling it
+        // can misbehave.
+        unsafe { <T as ZeroCopySend>::type_name() }
+    }
+
+    #[test]
+    fn type_names_are_versioned() {
+        for name in [
+            name_of::<ImuIncrement>(),
+            name_of::<LdvDoppler>(),
+            name_of::<GpsFix>(),
+            name_of::<AlignmentSolution>(),
+            name_of::<NavSolution>(),
+            name_of::<FilterStatus>(),
+            name_of::<Heartbeat>(),
+            name_of::<TruthState>(),
+        ] {
+            assert!(name.starts_with("ldvnav."), "{name}");
+            assert!(name.rsplit('.').next().unwrap().starts_with('v'), "{name}");
+        }
+    }
+
+    #[test]
+    fn heartbeat_id_round_trip() {
+        let mut h = Heartbeat::default();
+        h.set_service_id("navfilter");
+        assert_eq!(h.service_id(), "navfilter");
+        h.set_service_id(&"x".repeat(40));
+        assert_eq!(h.service_id().len(), 32);
+    }
+}
