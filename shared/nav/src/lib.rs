@@ -19,8 +19,14 @@
 //! - Position: geodetic latitude, longitude [rad] and ellipsoidal height [m] (WGS-84).
 //! - SI units everywhere inside (rad, m, s, m/s, rad/s); configuration converts once at load.
 
+pub mod align;
 pub mod attitude;
+pub mod calib;
+pub mod dr;
 pub mod earth;
+pub mod kf;
 pub mod ldv;
+pub mod mech;
+pub mod state;
 
 pub use nalgebra::{Matrix3, UnitQuaternion, Vector3};
