@@ -1,1 +1,1187 @@
-//! (being written)
+//! Initial alignment: the paper's LDV-aided in-motion inertial-frame alignment (§1.2.1,
+//! eq 8–24) and a stationary analytic coarse alignment for runs that start parked.
+//!
+//! # Inertial-frame alignment
+//! The attitude is split as eq (8), C_b^n(t) = C_e^n(t) C_i^e(t) C_ib0^i C_b^ib0(t):
+//! - C_e^n(t): eq (9), the ENU frame at the current position. The paper replaces it with its
+//!   value at the start, eq (11); [`AlignModel::Paper`] does the same.
+//! - C_i^e(t): eq (10), Earth rotation since t₀. Here the i frame coincides with the
+//!   Greenwich-based ECEF frame at t₀ (the paper measures Δλ from λ₀ instead: a constant
+//!   rotation about the polar axis that cancels in eq 8).
+//! - C_b^ib0(t): the body attitude relative to itself at t₀, integrated from the gyro
+//!   increments alone (eq 12); ib0 is inertial, so no Earth-rate or transport-rate term enters.
+//! - C_ib0^i: constant and unknown; eq (24) solves it from two epochs.
+//!
+//! The specific-force equation written in the inertial frame (the exact form behind eq 17) is
+//!
+//!   C_ib0^i [v̇^ib0 − f^ib0] + ω_ie^i × (C_ib0^i v^ib0) = C_n^i g^n,   v^ib0 = C_b^ib0 v^b,
+//!
+//! with v^b the LDV ground velocity in the body frame. Integrating from the first LDV epoch
+//! t_s ≥ t₀ (eq 20–21), and using ∫C_b^ib0 (ω_ib^b × v^b + v̇^b) dt = C_b^ib0 v^b |_{t_s}^{t}
+//! exactly,
+//!
+//!   V(t) = C_b^ib0(t) v^b(t) − C_b^ib0(t_s) v^b(t_s) − ∫ C_b^ib0 f^b dt,
+//!   U(t) = ∫ C_n^i g^n dt            (closed form with eq 11, see [`gravity_integral_origin`]),
+//!   C_ib0^i V(t) = U(t)              (eq 22, the paper dropping the ω_ie term, eq 17 → 18).
+//!
+//! # The neglected ω_ie term and eq (11)
+//! Dropping ω_ie^i × C_ib0^i ∫v^ib0 dt leaves, in the integrated equation, an error vector of
+//! size ω_ie·D (D the distance driven so far, ≈ 0.2 m/s after 3 km) against |U| ≈ g·t
+//! (≈ 2900 m/s after 300 s): it acts like an accelerometer bias of ω_ie × v (≈ 8·10⁻⁵ g at
+//! 40 km/h), i.e. a tilt error of order ω_ie·v/g ≈ 0.005° and a much smaller heading error.
+//! Eq (11) (n frame frozen at the start) costs more while moving: the local vertical turns by
+//! D/R (≈ 0.027° after 3 km), which enters both U and the eq (8) output. [`AlignModel::Refined`]
+//! removes both: it dead-reckons the position over the window with the current solution,
+//! integrates U with the true C_n^i(t) and local gravity, adds the ω_ie term (it is constant in
+//! ib0: ω_ie^ib0 = C_i^ib0 ω_ie^i, so it is known once C_ib0^i is) and iterates.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use thiserror::Error;
+
+use crate::attitude::rotvec_to_quat;
+use crate::earth::{self, Geodetic, OMEGA_IE_RAD_PER_S};
+use crate::state::{Increment, InputError};
+
+/// Which equations the alignment solves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AlignModel {
+    /// Exactly the paper: eq (11) for C_e^n, closed-form U (eq 19), ω_ie × v neglected (eq 18).
+    #[default]
+    Paper,
+    /// Paper solution refined by iteration: dead-reckoned position in C_e^n(t) and U(t), local
+    /// gravity, and the ω_ie^ib0 × v^ib0 term of eq (17) restored.
+    Refined,
+}
+
+/// Alignment configuration (SI units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignConfig {
+    /// Alignment window length [s], measured from t₀.
+    pub window_s: f64,
+    /// t_k1 as a fraction of the window, in (0, 1).
+    pub k1_fraction: f64,
+    /// t_k2 as a fraction of the window, in (k1_fraction, 1].
+    pub k2_fraction: f64,
+    /// Smallest accepted angle between U(t_k1) and U(t_k2) [rad]. The heading comes from the
+    /// Earth-rate rotation of the gravity integral between the two epochs, so a small angle
+    /// magnifies every velocity error into heading error (≈ 0.28° for 300 s at 28° N).
+    pub min_u_angle_rad: f64,
+    /// Which model.
+    pub model: AlignModel,
+    /// Fixed-point iterations of [`AlignModel::Refined`] (2 already converge to < 1e-9 rad).
+    pub refine_iterations: usize,
+}
+
+impl Default for AlignConfig {
+    /// The replica's 300 s window, t_k1 at its midpoint and t_k2 at its end.
+    fn default() -> Self {
+        Self {
+            window_s: 300.0,
+            k1_fraction: 0.5,
+            k2_fraction: 1.0,
+            min_u_angle_rad: 5e-4,
+            model: AlignModel::Paper,
+            refine_iterations: 3,
+        }
+    }
+}
+
+impl AlignConfig {
+    /// Checks ranges; every message names the offending field.
+    pub fn validate(&self) -> Result<(), AlignError> {
+        if !(self.window_s.is_finite() && self.window_s > 0.0 && self.window_s <= 86_400.0) {
+            return Err(AlignError::Config(format!(
+                "window_s = {} must be in (0, 86400]",
+                self.window_s
+            )));
+        }
+        if !(self.k1_fraction > 0.0 && self.k1_fraction < 1.0) {
+            return Err(AlignError::Config(format!(
+                "k1_fraction = {} must be in (0, 1)",
+                self.k1_fraction
+            )));
+        }
+        if !(self.k2_fraction > self.k1_fraction && self.k2_fraction <= 1.0) {
+            return Err(AlignError::Config(format!(
+                "k2_fraction = {} must be in (k1_fraction = {}, 1]",
+                self.k2_fraction, self.k1_fraction
+            )));
+        }
+        if !(self.min_u_angle_rad.is_finite() && self.min_u_angle_rad > 0.0) {
+            return Err(AlignError::Config(format!(
+                "min_u_angle_rad = {} must be > 0",
+                self.min_u_angle_rad
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Errors of the alignment.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum AlignError {
+    /// The configuration is out of range.
+    #[error("invalid alignment configuration: {0}")]
+    Config(String),
+    /// A refused input sample.
+    #[error(transparent)]
+    Input(#[from] InputError),
+    /// An LDV sample arrived after the IMU stream had moved past the interval that contains it
+    /// (the attitude at its time is no longer available for interpolation).
+    #[error(
+        "LDV sample at {t_ns} ns is older than the last IMU interval, which starts at {start_ns} ns"
+    )]
+    LdvTooLate {
+        /// The sample's time [ns].
+        t_ns: u64,
+        /// Start of the oldest IMU interval still held [ns].
+        start_ns: u64,
+    },
+    /// Too many LDV samples are waiting for IMU data (the IMU stream stalled).
+    #[error("{pending} LDV samples are waiting for IMU data; the IMU stream has stalled")]
+    Backlog {
+        /// Number of samples buffered.
+        pending: usize,
+    },
+    /// `solve` was called before both epochs were reached.
+    #[error("alignment window incomplete: {have_s:.2} s of {need_s:.2} s with LDV data")]
+    Incomplete {
+        /// Time covered so far [s].
+        have_s: f64,
+        /// Time needed [s].
+        need_s: f64,
+    },
+    /// The two gravity integrals are too close to parallel for eq (24).
+    #[error(
+        "degenerate alignment geometry: U(t_k1) and U(t_k2) are {angle_rad:.3e} rad apart \
+         (minimum {min_rad:.3e} rad); lengthen the window or move t_k1 earlier"
+    )]
+    Degenerate {
+        /// Angle between U(t_k1) and U(t_k2) [rad].
+        angle_rad: f64,
+        /// The configured minimum [rad].
+        min_rad: f64,
+    },
+    /// A matrix of eq (24) could not be inverted or the data are unusable.
+    #[error("alignment solve failed: {0}")]
+    Singular(String),
+    /// Stationary coarse alignment: the averaged sensor data do not look like a parked vehicle.
+    #[error("stationary alignment impossible: {0}")]
+    NotStationary(String),
+}
+
+/// One LDV epoch of the window, kept for the solve and for the attitude history.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Epoch {
+    t_ns: u64,
+    /// C_b^ib0 at the epoch.
+    q_ib0_b: UnitQuaternion<f64>,
+    /// LDV ground velocity in b [m/s].
+    v_b: Vector3<f64>,
+    /// ∫_{t0}^{t} C_b^ib0 f^b dt [m/s].
+    s_f: Vector3<f64>,
+    /// ∫_{t_s}^{t} v^ib0 dt [m] (for the ω_ie term of the refined model).
+    w: Vector3<f64>,
+}
+
+/// Attitude and velocity at one LDV epoch of the window, from the solved C_ib0^i via eq (8).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignedEpoch {
+    /// Sensor time [ns].
+    pub t_ns: u64,
+    /// C_b^n (eq 8).
+    pub c_nb: Matrix3<f64>,
+    /// LDV ground velocity in b as fed [m/s].
+    pub v_b: Vector3<f64>,
+    /// Ground velocity in ENU, C_b^n v^b [m/s].
+    pub vel_enu: Vector3<f64>,
+    /// Position used for C_e^n in eq (8): the origin (paper, eq 11) or the dead-reckoned
+    /// position (refined).
+    pub pos: Geodetic,
+}
+
+/// Outcome of the inertial-frame alignment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AlignmentResult {
+    /// Which model produced it.
+    pub model: AlignModel,
+    /// Start of the window [ns].
+    pub t0_ns: u64,
+    /// The two solve epochs actually used (LDV epochs) [ns].
+    pub t_k1_ns: u64,
+    /// See [`Self::t_k1_ns`].
+    pub t_k2_ns: u64,
+    /// Last IMU epoch processed (≥ t_k2): where the mechanization should take over [ns].
+    pub t_end_ns: u64,
+    /// C_b^n at `t_end_ns` (eq 8), with C_e^n at `pos_end`.
+    pub c_nb: Matrix3<f64>,
+    /// Position used for C_e^n at the end: the origin (paper) or dead-reckoned (refined).
+    pub pos_end: Geodetic,
+    /// Ground velocity in ENU at t_k2 [m/s].
+    pub vel_enu: Vector3<f64>,
+    /// The solved C_ib0^i (orthonormalised).
+    pub c_i_ib0: Matrix3<f64>,
+    /// Angle between U(t_k1) and U(t_k2) [rad] (the geometry's strength).
+    pub u_angle_rad: f64,
+    /// ‖CᵀC − I‖_F of eq (24)'s raw matrix before orthonormalisation (data inconsistency).
+    pub orthonormality_defect: f64,
+    /// C_b^n at every LDV epoch of the window (eq 8), for dead reckoning across it.
+    pub epochs: Vec<AlignedEpoch>,
+    raw: Vec<(u64, UnitQuaternion<f64>)>,
+    q_end: UnitQuaternion<f64>,
+}
+
+impl AlignmentResult {
+    /// C_b^n at any time in [t_s, t_end] via eq (8) with the exact eq (9) at the caller's
+    /// position `pos` (e.g. its own dead-reckoned one). C_b^ib0 is interpolated between the
+    /// recorded epochs. `None` outside the window.
+    pub fn c_nb_at(&self, t_ns: u64, pos: &Geodetic) -> Option<Matrix3<f64>> {
+        let q = if t_ns == self.t_end_ns {
+            self.q_end
+        } else {
+            let first = self.raw.first()?;
+            let last = self.raw.last()?;
+            if t_ns < first.0 {
+                return None;
+            }
+            if t_ns > last.0 {
+                // Between the last LDV epoch and the last IMU epoch (≤ one IMU interval).
+                if t_ns > self.t_end_ns {
+                    return None;
+                }
+                let f = frac(t_ns, last.0, self.t_end_ns);
+                last.1.slerp(&self.q_end, f)
+            } else {
+                let j = self.raw.partition_point(|e| e.0 <= t_ns);
+                let (ta, qa) = self.raw[j - 1];
+                match self.raw.get(j) {
+                    Some(&(tb, qb)) => qa.slerp(&qb, frac(t_ns, ta, tb)),
+                    None => qa,
+                }
+            }
+        };
+        Some(eq8(pos, self.t0_ns, t_ns, &self.c_i_ib0, &q))
+    }
+}
+
+/// Streaming LDV-aided inertial-frame alignment (eq 8–24).
+///
+/// Feed IMU increments and LDV body velocities in time order (the two streams may interleave
+/// freely: an LDV sample newer than the last IMU epoch waits for the increment that covers it).
+/// Samples before t₀ and after the window is complete are ignored. For an exact start, t₀
+/// should be an IMU epoch; an increment straddling t₀ is cut proportionally.
+#[derive(Debug, Clone)]
+pub struct InertialFrameAlignment {
+    cfg: AlignConfig,
+    origin: Geodetic,
+    t0_ns: u64,
+    t_k1_target_ns: u64,
+    t_k2_target_ns: u64,
+    // IMU integration state at the last epoch and the one before (for LDV interpolation).
+    t_imu_ns: u64,
+    t_prev_ns: u64,
+    q: UnitQuaternion<f64>,
+    q_prev: UnitQuaternion<f64>,
+    s_f: Vector3<f64>,
+    s_f_prev: Vector3<f64>,
+    last_phi: Vector3<f64>,
+    last_dv_ib0: Vector3<f64>,
+    prev_dtheta: Vector3<f64>,
+    prev_dv: Vector3<f64>,
+    // LDV
+    pending: VecDeque<(u64, Vector3<f64>)>,
+    last_ldv_ns: Option<u64>,
+    epochs: Vec<Epoch>,
+    k1: Option<usize>,
+    k2: Option<usize>,
+}
+
+/// Largest LDV backlog waiting for IMU data (≈ 100 s at 100 Hz).
+const MAX_PENDING: usize = 10_000;
+
+impl InertialFrameAlignment {
+    /// New alignment starting at `t0_ns` at `origin`.
+    pub fn new(cfg: AlignConfig, origin: Geodetic, t0_ns: u64) -> Result<Self, AlignError> {
+        cfg.validate()?;
+        if !(origin.lat_rad.is_finite()
+            && origin.lon_rad.is_finite()
+            && origin.height_m.is_finite())
+        {
+            return Err(AlignError::Config("origin is not finite".into()));
+        }
+        let ns = |f: f64| t0_ns.saturating_add((f * cfg.window_s * 1e9).round() as u64);
+        Ok(Self {
+            cfg,
+            origin,
+            t0_ns,
+            t_k1_target_ns: ns(cfg.k1_fraction),
+            t_k2_target_ns: ns(cfg.k2_fraction),
+            t_imu_ns: t0_ns,
+            t_prev_ns: t0_ns,
+            q: UnitQuaternion::identity(), // C_b^ib0(t0) = I (eq 12)
+            q_prev: UnitQuaternion::identity(),
+            s_f: Vector3::zeros(),
+            s_f_prev: Vector3::zeros(),
+            last_phi: Vector3::zeros(),
+            last_dv_ib0: Vector3::zeros(),
+            prev_dtheta: Vector3::zeros(),
+            prev_dv: Vector3::zeros(),
+            pending: VecDeque::new(),
+            last_ldv_ns: None,
+            epochs: Vec::new(),
+            k1: None,
+            k2: None,
+        })
+    }
+
+    /// Both solve epochs have been reached.
+    pub fn is_complete(&self) -> bool {
+        self.k2.is_some()
+    }
+
+    /// Seconds of the window covered by LDV epochs so far.
+    pub fn covered_s(&self) -> f64 {
+        match (self.epochs.first(), self.epochs.last()) {
+            (Some(_), Some(l)) => secs(l.t_ns, self.t0_ns),
+            _ => 0.0,
+        }
+    }
+
+    /// One IMU increment. C_b^ib0 advances by a coning-corrected rotation vector (eq 12 in
+    /// discrete form); ∫C_b^ib0 f^b dt by the rotation- and sculling-compensated increment.
+    pub fn feed_imu(&mut self, inc: &Increment) -> Result<(), InputError> {
+        inc.validate()?;
+        if self.is_complete() {
+            return Ok(());
+        }
+        if inc.t_ns <= self.t_imu_ns {
+            if self.t_imu_ns == self.t0_ns && self.epochs.is_empty() && inc.t_ns <= self.t0_ns {
+                return Ok(()); // before the window
+            }
+            return Err(InputError::TimeNotIncreasing {
+                t_ns: inc.t_ns,
+                last_ns: self.t_imu_ns,
+            });
+        }
+        let span_s = secs(inc.t_ns, self.t_imu_ns);
+        let (mut dth, mut dv) = (inc.dtheta, inc.dv);
+        if self.t_imu_ns == self.t0_ns && inc.dt_s > span_s {
+            // Straddles t0: keep the part after t0 (linear share; exact for constant rates).
+            let r = span_s / inc.dt_s;
+            dth *= r;
+            dv *= r;
+        }
+        // Two-sample (current + previous) coning correction of the rotation vector.
+        let phi = dth + self.prev_dtheta.cross(&dth) / 12.0;
+        // Rotation compensation ½Δθ×Δv and previous-sample sculling.
+        let dv_b = dv
+            + 0.5 * dth.cross(&dv)
+            + (self.prev_dtheta.cross(&dv) + self.prev_dv.cross(&dth)) / 12.0;
+        let dv_ib0 = self.q * dv_b;
+        self.q_prev = self.q;
+        self.s_f_prev = self.s_f;
+        self.q = UnitQuaternion::new_normalize((self.q * rotvec_to_quat(&phi)).into_inner());
+        self.s_f += dv_ib0;
+        self.last_phi = phi;
+        self.last_dv_ib0 = dv_ib0;
+        self.prev_dtheta = dth;
+        self.prev_dv = dv;
+        self.t_prev_ns = self.t_imu_ns;
+        self.t_imu_ns = inc.t_ns;
+        while let Some(&(t, v)) = self.pending.front() {
+            if t > self.t_imu_ns || self.is_complete() {
+                break;
+            }
+            self.pending.pop_front();
+            self.record(t, v);
+        }
+        if self.is_complete() {
+            self.pending.clear();
+        }
+        Ok(())
+    }
+
+    /// One LDV ground velocity in the body frame (mounting and lever arm already compensated).
+    pub fn feed_velocity(&mut self, t_ns: u64, v_b: Vector3<f64>) -> Result<(), AlignError> {
+        if !v_b.iter().all(|x| x.is_finite()) {
+            return Err(InputError::NonFinite {
+                what: "LDV body velocity",
+            }
+            .into());
+        }
+        if t_ns < self.t0_ns || self.is_complete() {
+            return Ok(());
+        }
+        let last = self.pending.back().map(|p| p.0).or(self.last_ldv_ns);
+        if let Some(last_ns) = last
+            && t_ns <= last_ns
+        {
+            return Err(InputError::TimeNotIncreasing { t_ns, last_ns }.into());
+        }
+        if t_ns <= self.t_imu_ns {
+            if t_ns < self.t_prev_ns {
+                return Err(AlignError::LdvTooLate {
+                    t_ns,
+                    start_ns: self.t_prev_ns,
+                });
+            }
+            self.record(t_ns, v_b);
+        } else {
+            if self.pending.len() >= MAX_PENDING {
+                return Err(AlignError::Backlog {
+                    pending: self.pending.len(),
+                });
+            }
+            self.pending.push_back((t_ns, v_b));
+        }
+        Ok(())
+    }
+
+    /// Stores one LDV epoch inside the last IMU interval [t_prev, t_imu].
+    fn record(&mut self, t_ns: u64, v_b: Vector3<f64>) {
+        let f = frac(t_ns, self.t_prev_ns, self.t_imu_ns);
+        // Inside one IMU interval: rotation vector and velocity increment scaled linearly
+        // (errors are second order in the interval, ~1e-9 rad and ~1e-6 m/s at 200 Hz).
+        let q = UnitQuaternion::new_normalize(
+            (self.q_prev * rotvec_to_quat(&(self.last_phi * f))).into_inner(),
+        );
+        let s_f = self.s_f_prev + self.last_dv_ib0 * f;
+        let w = match self.epochs.last() {
+            Some(p) => {
+                let dt = secs(t_ns, p.t_ns);
+                p.w + 0.5 * dt * (p.q_ib0_b * p.v_b + q * v_b)
+            }
+            None => Vector3::zeros(),
+        };
+        self.epochs.push(Epoch {
+            t_ns,
+            q_ib0_b: q,
+            v_b,
+            s_f,
+            w,
+        });
+        self.last_ldv_ns = Some(t_ns);
+        let idx = self.epochs.len() - 1;
+        if self.k1.is_none() && t_ns >= self.t_k1_target_ns {
+            self.k1 = Some(idx);
+        }
+        if self.k1.is_some_and(|k| k < idx) && self.k2.is_none() && t_ns >= self.t_k2_target_ns {
+            self.k2 = Some(idx);
+        }
+    }
+
+    /// Solves eq (24) (and, for [`AlignModel::Refined`], iterates it) and returns C_b^n at the
+    /// end of the window plus the attitude at every LDV epoch.
+    pub fn solve(&self) -> Result<AlignmentResult, AlignError> {
+        let refined = self.cfg.model == AlignModel::Refined;
+        self.solve_with(refined, refined)
+    }
+
+    /// The solve with the two refinements switched separately: `moving_frame` (dead-reckoned
+    /// position in C_e^n and U, local gravity) and `earth_rate_term` (ω_ie × v of eq 17).
+    fn solve_with(
+        &self,
+        moving_frame: bool,
+        earth_rate_term: bool,
+    ) -> Result<AlignmentResult, AlignError> {
+        let (Some(k1), Some(k2)) = (self.k1, self.k2) else {
+            return Err(AlignError::Incomplete {
+                have_s: self.covered_s(),
+                need_s: self.cfg.k2_fraction * self.cfg.window_s,
+            });
+        };
+        let ep = &self.epochs;
+        let e0 = ep[0];
+        // eq (20) in the exact integrated form: V(t) = C v^b|_{t_s}^{t} − ∫C f dt.
+        let big_v = |e: &Epoch| e.q_ib0_b * e.v_b - e0.q_ib0_b * e0.v_b - (e.s_f - e0.s_f);
+        let (v1, v2) = (big_v(&ep[k1]), big_v(&ep[k2]));
+        let g0 = earth::normal_gravity(self.origin.lat_rad, self.origin.height_m);
+        let ts = secs(e0.t_ns, self.t0_ns);
+        let u = |e: &Epoch| {
+            gravity_integral_origin(
+                self.origin.lat_rad,
+                self.origin.lon_rad,
+                g0,
+                ts,
+                secs(e.t_ns, self.t0_ns),
+            )
+        };
+        let (mut u1, mut u2) = (u(&ep[k1]), u(&ep[k2]));
+        let (mut c, mut angle, mut defect) =
+            solve_eq24(&u1, &u2, &v1, &v2, self.cfg.min_u_angle_rad)?;
+
+        let mut positions: Vec<Geodetic> = vec![self.origin; ep.len()];
+        if moving_frame || earth_rate_term {
+            let w_ie_i = Vector3::new(0.0, 0.0, OMEGA_IE_RAD_PER_S);
+            for _ in 0..self.cfg.refine_iterations.max(1) {
+                if moving_frame {
+                    positions = self.dead_reckon(&c);
+                    // U(t) = ∫ C_e^i(t) C_n^e(pos_t) g^n(pos_t) dt by the trapezoid rule (the
+                    // integrand turns at ω_ie: the rule's error is ~1e-10 m/s over 300 s).
+                    let mut acc = Vector3::zeros();
+                    let mut prev = self.gravity_i(&positions[0], e0.t_ns);
+                    for j in 1..=k2 {
+                        let cur = self.gravity_i(&positions[j], ep[j].t_ns);
+                        acc += 0.5 * secs(ep[j].t_ns, ep[j - 1].t_ns) * (prev + cur);
+                        prev = cur;
+                        if j == k1 {
+                            u1 = acc;
+                        }
+                    }
+                    u2 = acc;
+                }
+                let (mut u1c, mut u2c) = (u1, u2);
+                if earth_rate_term {
+                    // Restore the ω_ie term of eq (17): C V = U − ω_ie^i × C W, W = ∫v^ib0 dt.
+                    u1c -= w_ie_i.cross(&(c * ep[k1].w));
+                    u2c -= w_ie_i.cross(&(c * ep[k2].w));
+                }
+                (c, angle, defect) = solve_eq24(&u1c, &u2c, &v1, &v2, self.cfg.min_u_angle_rad)?;
+            }
+            if moving_frame {
+                positions = self.dead_reckon(&c);
+            }
+        }
+
+        let epochs: Vec<AlignedEpoch> = ep[..=k2]
+            .iter()
+            .zip(positions.iter())
+            .map(|(e, p)| {
+                let c_nb = eq8(p, self.t0_ns, e.t_ns, &c, &e.q_ib0_b);
+                AlignedEpoch {
+                    t_ns: e.t_ns,
+                    c_nb,
+                    v_b: e.v_b,
+                    vel_enu: c_nb * e.v_b,
+                    pos: *p,
+                }
+            })
+            .collect();
+        let pos_end = positions[k2];
+        Ok(AlignmentResult {
+            model: self.cfg.model,
+            t0_ns: self.t0_ns,
+            t_k1_ns: ep[k1].t_ns,
+            t_k2_ns: ep[k2].t_ns,
+            t_end_ns: self.t_imu_ns,
+            c_nb: eq8(&pos_end, self.t0_ns, self.t_imu_ns, &c, &self.q),
+            pos_end,
+            vel_enu: epochs[k2].vel_enu,
+            c_i_ib0: c,
+            u_angle_rad: angle,
+            orthonormality_defect: defect,
+            epochs,
+            raw: ep[..=k2].iter().map(|e| (e.t_ns, e.q_ib0_b)).collect(),
+            q_end: self.q,
+        })
+    }
+
+    /// C_n^i(t) g^n at `pos` (ENU gravity [0, 0, −γ]).
+    fn gravity_i(&self, pos: &Geodetic, t_ns: u64) -> Vector3<f64> {
+        let c_ie = c_ie(secs(t_ns, self.t0_ns)).transpose(); // C_e^i
+        c_ie * (earth::c_en(pos).transpose() * earth::gravity_enu(pos.lat_rad, pos.height_m))
+    }
+
+    /// Positions at every stored epoch (up to k2) from the LDV velocity and the attitude of
+    /// eq (8) with the given C_ib0^i (trapezoidal in velocity).
+    fn dead_reckon(&self, c: &Matrix3<f64>) -> Vec<Geodetic> {
+        let n = self
+            .k2
+            .map_or(self.epochs.len(), |k| k + 1)
+            .min(self.epochs.len());
+        let mut out = Vec::with_capacity(n);
+        let mut pos = self.origin;
+        let mut v_prev: Option<(u64, Vector3<f64>)> = None;
+        for e in &self.epochs[..n] {
+            let v_n = eq8(&pos, self.t0_ns, e.t_ns, c, &e.q_ib0_b) * e.v_b;
+            if let Some((tp, vp)) = v_prev {
+                let r = earth::geodetic_rate(&pos, &(0.5 * (vp + v_n))) * secs(e.t_ns, tp);
+                pos.lat_rad += r.x;
+                pos.lon_rad += r.y;
+                pos.height_m += r.z;
+            }
+            v_prev = Some((e.t_ns, v_n));
+            out.push(pos);
+        }
+        out
+    }
+}
+
+/// eq (10): C_i^e after `dt_s` seconds of Earth rotation.
+fn c_ie(dt_s: f64) -> Matrix3<f64> {
+    let (s, c) = (OMEGA_IE_RAD_PER_S * dt_s).sin_cos();
+    Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
+/// eq (8): C_b^n = C_e^n(pos) C_i^e(t) C_ib0^i C_b^ib0(t).
+fn eq8(
+    pos: &Geodetic,
+    t0_ns: u64,
+    t_ns: u64,
+    c_i_ib0: &Matrix3<f64>,
+    q_ib0_b: &UnitQuaternion<f64>,
+) -> Matrix3<f64> {
+    earth::c_en(pos) * c_ie(secs(t_ns, t0_ns)) * c_i_ib0 * q_ib0_b.to_rotation_matrix().into_inner()
+}
+
+/// eq (19) integrated analytically (eq 21) from `t_a_s` to `t_b_s` (seconds after t₀), with
+/// the n frame frozen at the origin (eq 11) and gravity magnitude `g`:
+/// C_n^i g^n = −g [cos L cos(λ + ω t), cos L sin(λ + ω t), sin L], so
+/// U = −g [cos L (sin b − sin a)/ω, −cos L (cos b − cos a)/ω, sin L (t_b − t_a)].
+/// The differences use product formulas so that they stay exact for ω Δt ≪ 1.
+pub fn gravity_integral_origin(
+    lat_rad: f64,
+    lon_rad: f64,
+    g: f64,
+    t_a_s: f64,
+    t_b_s: f64,
+) -> Vector3<f64> {
+    let w = OMEGA_IE_RAD_PER_S;
+    let a = lon_rad + w * t_a_s;
+    let b = lon_rad + w * t_b_s;
+    let (mid, half) = (0.5 * (a + b), 0.5 * (b - a));
+    let sh = half.sin();
+    let dsin = 2.0 * mid.cos() * sh; // sin b − sin a
+    let dcos = -2.0 * mid.sin() * sh; // cos b − cos a
+    let (sl, cl) = lat_rad.sin_cos();
+    -g * Vector3::new(cl * dsin / w, -cl * dcos / w, sl * (t_b_s - t_a_s))
+}
+
+/// eq (24): C_ib0^i = [U1ᵀ; U2ᵀ; (U1×U2)ᵀ]⁻¹ [V1ᵀ; V2ᵀ; (V1×V2)ᵀ], then orthonormalised.
+/// Returns (C, angle between U1 and U2, ‖C_rawᵀ C_raw − I‖_F).
+///
+/// Orthonormalisation: with noisy data the raw matrix is not a rotation. It is replaced by the
+/// nearest rotation in the Frobenius norm, the orthogonal polar factor U Vᵀ of its SVD (with
+/// the sign of the smallest singular direction flipped if det < 0). This spreads the
+/// correction over all three axes instead of favouring one row, as Gram–Schmidt would.
+fn solve_eq24(
+    u1: &Vector3<f64>,
+    u2: &Vector3<f64>,
+    v1: &Vector3<f64>,
+    v2: &Vector3<f64>,
+    min_angle: f64,
+) -> Result<(Matrix3<f64>, f64, f64), AlignError> {
+    let (n1, n2) = (u1.norm(), u2.norm());
+    if !(n1 > 0.0 && n2 > 0.0 && n1.is_finite() && n2.is_finite()) {
+        return Err(AlignError::Singular(
+            "gravity integral U is zero or not finite".into(),
+        ));
+    }
+    let u3 = u1.cross(u2);
+    let angle = u3.norm().atan2(u1.dot(u2));
+    if angle.is_nan() || angle < min_angle {
+        return Err(AlignError::Degenerate {
+            angle_rad: angle,
+            min_rad: min_angle,
+        });
+    }
+    let v3 = v1.cross(v2);
+    let (m1, m2) = (v1.norm(), v2.norm());
+    // The V vectors must show the same geometry as the U vectors; a factor-of-ten mismatch
+    // means the data are not a vehicle under gravity (wrong units, missing samples...).
+    if !(m1.is_finite()
+        && m2.is_finite()
+        && m1 > 0.1 * n1
+        && m1 < 10.0 * n1
+        && m2 > 0.1 * n2
+        && m2 < 10.0 * n2)
+    {
+        return Err(AlignError::Singular(format!(
+            "velocity integrals |V1| = {m1:.3e}, |V2| = {m2:.3e} inconsistent with gravity \
+             integrals |U1| = {n1:.3e}, |U2| = {n2:.3e} m/s"
+        )));
+    }
+    let mu = Matrix3::from_rows(&[u1.transpose(), u2.transpose(), u3.transpose()]);
+    let mv = Matrix3::from_rows(&[v1.transpose(), v2.transpose(), v3.transpose()]);
+    let mu_inv = mu
+        .try_inverse()
+        .ok_or_else(|| AlignError::Singular("matrix of U vectors is singular".into()))?;
+    let raw = mu_inv * mv;
+    let defect = (raw.transpose() * raw - Matrix3::identity()).norm();
+    let c = nearest_rotation(&raw)
+        .ok_or_else(|| AlignError::Singular("eq (24) matrix cannot be orthonormalised".into()))?;
+    Ok((c, angle, defect))
+}
+
+/// Nearest rotation (Frobenius) to `m`: the polar factor from the SVD.
+fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !m.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let mut d = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0; // singular values are sorted: flip the weakest direction
+    }
+    Some(u * d * vt)
+}
+
+/// Stationary analytic coarse alignment (double-vector / TRIAD with gravity as the primary
+/// vector) from the window means of specific force `mean_f_b` [m/s²] and angular rate
+/// `mean_w_b` [rad/s].
+///
+/// Parked, f^n = [0, 0, g] (up) and ω^n = [0, Ω cos L, Ω sin L], so in the body frame
+/// up = f/|f|, east ∝ ω × up, north = up × east, and C_b^n has rows eastᵀ, northᵀ, upᵀ.
+/// Levelling uses gravity alone; the heading comes from the horizontal Earth rate, so a gyro
+/// bias ε_E on the east axis tilts the east vector by ε_E/(Ω cos L): the classic heading limit.
+/// `lat_rad` checks that the rates look like a stationary vehicle at that latitude.
+pub fn coarse_align_stationary(
+    mean_f_b: &Vector3<f64>,
+    mean_w_b: &Vector3<f64>,
+    lat_rad: f64,
+) -> Result<Matrix3<f64>, AlignError> {
+    if !(mean_f_b.iter().all(|x| x.is_finite())
+        && mean_w_b.iter().all(|x| x.is_finite())
+        && lat_rad.is_finite())
+    {
+        return Err(AlignError::Input(InputError::NonFinite {
+            what: "stationary alignment input",
+        }));
+    }
+    let g = earth::normal_gravity(lat_rad, 0.0);
+    let fmag = mean_f_b.norm();
+    if (fmag - g).abs() > 0.05 * g {
+        return Err(AlignError::NotStationary(format!(
+            "mean specific force {fmag:.4} m/s^2 is not gravity ({g:.4} m/s^2)"
+        )));
+    }
+    let expected_h = OMEGA_IE_RAD_PER_S * lat_rad.cos();
+    if expected_h < OMEGA_IE_RAD_PER_S * 0.05 {
+        return Err(AlignError::NotStationary(format!(
+            "latitude {:.2} deg is too close to a pole for gyrocompassing",
+            lat_rad.to_degrees()
+        )));
+    }
+    let up = mean_f_b / fmag;
+    let east_raw = mean_w_b.cross(&up); // |ω_h| along east
+    let horiz = east_raw.norm();
+    if !(horiz > 0.25 * expected_h && horiz < 4.0 * expected_h) {
+        return Err(AlignError::NotStationary(format!(
+            "horizontal angular rate {horiz:.3e} rad/s is not Earth rate ({expected_h:.3e} rad/s): \
+             the vehicle is moving or the gyro bias is too large"
+        )));
+    }
+    let east = east_raw / horiz;
+    let north = up.cross(&east);
+    Ok(Matrix3::from_rows(&[
+        east.transpose(),
+        north.transpose(),
+        up.transpose(),
+    ]))
+}
+
+/// Mean specific force and angular rate [m/s², rad/s] over a slice of increments (for
+/// [`coarse_align_stationary`]).
+pub fn mean_rates(incs: &[Increment]) -> Result<(Vector3<f64>, Vector3<f64>), AlignError> {
+    let mut dv = Vector3::zeros();
+    let mut dth = Vector3::zeros();
+    let mut t = 0.0;
+    for inc in incs {
+        inc.validate()?;
+        dv += inc.dv;
+        dth += inc.dtheta;
+        t += inc.dt_s;
+    }
+    if t <= 0.0 {
+        return Err(AlignError::NotStationary("no IMU data to average".into()));
+    }
+    Ok((dv / t, dth / t))
+}
+
+/// Seconds from `from_ns` to `to_ns` (`to ≥ from` in every use).
+fn secs(to_ns: u64, from_ns: u64) -> f64 {
+    (to_ns as i128 - from_ns as i128) as f64 * 1e-9
+}
+
+/// Position of `t` in [a, b] as a fraction (0 for an empty interval).
+fn frac(t: u64, a: u64, b: u64) -> f64 {
+    if b > a {
+        ((t.saturating_sub(a)) as f64 / (b - a) as f64).clamp(0.0, 1.0)
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::attitude::{Euler, attitude_error, euler_to_dcm};
+
+    const T0_NS: u64 = 1_000_000_000;
+    const IMU_DT_NS: u64 = 5_000_000; // 200 Hz
+    const LDV_DT_NS: u64 = 10_000_000; // 100 Hz
+    const LDV_OFFSET_NS: u64 = 3_000_000; // LDV epochs fall inside IMU intervals
+
+    fn origin() -> Geodetic {
+        Geodetic::from_deg(28.2, 112.9, 50.0)
+    }
+
+    fn deg3(v: &Vector3<f64>) -> [f64; 3] {
+        [v.x.to_degrees(), v.y.to_degrees(), v.z.to_degrees()]
+    }
+
+    /// Feeds interleaved IMU and LDV samples produced by `imu(t_start_ns, t_end_ns)` and
+    /// `ldv(t_ns)` until the alignment completes.
+    fn run(
+        cfg: AlignConfig,
+        imu: &mut dyn FnMut(u64, u64) -> (Vector3<f64>, Vector3<f64>),
+        ldv: &mut dyn FnMut(u64) -> Vector3<f64>,
+    ) -> Result<AlignmentResult, AlignError> {
+        feed_all(cfg, imu, ldv)?.solve()
+    }
+
+    fn feed_all(
+        cfg: AlignConfig,
+        imu: &mut dyn FnMut(u64, u64) -> (Vector3<f64>, Vector3<f64>),
+        ldv: &mut dyn FnMut(u64) -> Vector3<f64>,
+    ) -> Result<InertialFrameAlignment, AlignError> {
+        let mut al = InertialFrameAlignment::new(cfg, origin(), T0_NS)?;
+        let mut t_ldv = T0_NS + LDV_OFFSET_NS;
+        let mut t = T0_NS;
+        while !al.is_complete() {
+            let t1 = t + IMU_DT_NS;
+            let (dth, dv) = imu(t, t1);
+            al.feed_imu(&Increment {
+                t_ns: t1,
+                dt_s: IMU_DT_NS as f64 * 1e-9,
+                dtheta: dth,
+                dv,
+            })?;
+            while t_ldv <= t1 + IMU_DT_NS && !al.is_complete() {
+                // Up to one IMU interval ahead: exercises the pending queue.
+                al.feed_velocity(t_ldv, ldv(t_ldv))?;
+                t_ldv += LDV_DT_NS;
+            }
+            t = t1;
+            if t > T0_NS + 4_000_000_000_000 {
+                break;
+            }
+        }
+        Ok(al)
+    }
+
+    fn stationary(cfg: AlignConfig, c_nb: Matrix3<f64>) -> Result<AlignmentResult, AlignError> {
+        let o = origin();
+        // Parked: the body turns with the Earth at a constant rate, f^b is constant, so the
+        // increments ω dt and f dt are exact (constant axis: no coning, no sculling).
+        let w_b = c_nb.transpose() * earth::omega_ie_enu(o.lat_rad);
+        let f_b = -(c_nb.transpose() * earth::gravity_enu(o.lat_rad, o.height_m));
+        run(
+            cfg,
+            &mut |a, b| {
+                let dt = secs(b, a);
+                (w_b * dt, f_b * dt)
+            },
+            &mut |_| Vector3::zeros(),
+        )
+    }
+
+    #[test]
+    fn stationary_inertial_frame_alignment_recovers_attitude() {
+        let truth = euler_to_dcm(&Euler {
+            pitch_rad: 3f64.to_radians(),
+            roll_rad: -2f64.to_radians(),
+            yaw_rad: 130f64.to_radians(),
+        });
+        for model in [AlignModel::Paper, AlignModel::Refined] {
+            let cfg = AlignConfig {
+                model,
+                ..AlignConfig::default()
+            };
+            let r = stationary(cfg, truth).expect("alignment");
+            let err = attitude_error(&r.c_nb, &truth);
+            println!(
+                "stationary {model:?}: attitude error [E, N, U] = {:?} deg, U angle {:.4} deg, \
+                 defect {:.2e}",
+                deg3(&err),
+                r.u_angle_rad.to_degrees(),
+                r.orthonormality_defect
+            );
+            assert!(err.amax() < 0.001f64.to_radians(), "{err:?}");
+            // History and c_nb_at agree with the truth mid-window too.
+            let mid = r.epochs[r.epochs.len() / 2];
+            assert!(attitude_error(&mid.c_nb, &truth).amax() < 0.001f64.to_radians());
+            let c = r
+                .c_nb_at(mid.t_ns + 1_000_000, &origin())
+                .expect("inside window");
+            assert!(attitude_error(&c, &truth).amax() < 0.001f64.to_radians());
+            assert!(r.c_nb_at(T0_NS + 400_000_000_000, &origin()).is_none());
+        }
+    }
+
+    #[test]
+    fn short_window_is_degenerate_not_a_panic() {
+        let cfg = AlignConfig {
+            window_s: 2.0,
+            ..AlignConfig::default()
+        };
+        let r = stationary(cfg, Matrix3::identity());
+        assert!(matches!(r, Err(AlignError::Degenerate { .. })), "{r:?}");
+    }
+
+    #[test]
+    fn bad_config_and_inputs_are_refused() {
+        let bad = AlignConfig {
+            k1_fraction: 0.7,
+            k2_fraction: 0.6,
+            ..AlignConfig::default()
+        };
+        assert!(matches!(
+            InertialFrameAlignment::new(bad, origin(), T0_NS),
+            Err(AlignError::Config(_))
+        ));
+        let mut al = InertialFrameAlignment::new(AlignConfig::default(), origin(), T0_NS).unwrap();
+        assert!(matches!(al.solve(), Err(AlignError::Incomplete { .. })));
+        assert!(
+            al.feed_velocity(T0_NS + 10, Vector3::new(f64::NAN, 0.0, 0.0))
+                .is_err()
+        );
+        let inc = Increment {
+            t_ns: T0_NS + IMU_DT_NS,
+            dt_s: 0.005,
+            dtheta: Vector3::new(0.0, f64::INFINITY, 0.0),
+            dv: Vector3::zeros(),
+        };
+        assert!(al.feed_imu(&inc).is_err());
+        let ok = Increment {
+            dtheta: Vector3::zeros(),
+            ..inc
+        };
+        al.feed_imu(&ok).unwrap();
+        assert!(matches!(
+            al.feed_imu(&ok),
+            Err(InputError::TimeNotIncreasing { .. })
+        ));
+        al.feed_velocity(T0_NS + 4_000_000, Vector3::zeros())
+            .unwrap();
+        assert!(
+            al.feed_velocity(T0_NS + 4_000_000, Vector3::zeros())
+                .is_err()
+        );
+    }
+
+    /// A moving vehicle over the real (rotating, ellipsoidal) Earth. The truth is written in
+    /// ECEF: position r(t) = r₀ + C_n0^e p(t) with p(t) analytic in the start's ENU frame, the
+    /// body attitude C_b^e = C_n0^e C(Euler(t)) analytic. Then ω_ib^b, f^b and v^b follow in
+    /// closed form at any instant; the increments are their integrals by 4-point
+    /// Gauss–Legendre quadrature per 5 ms interval (error ≪ 1e-12 for these smooth motions).
+    /// Not closed-form increments, but exact to double precision for the alignment's purpose.
+    struct Moving {
+        r0: Vector3<f64>,
+        c_e_n0: Matrix3<f64>,
+    }
+
+    impl Moving {
+        fn new() -> Self {
+            let o = origin();
+            Self {
+                r0: earth::geodetic_to_ecef(&o),
+                c_e_n0: earth::c_en(&o).transpose(),
+            }
+        }
+
+        /// (p, ṗ, p̈) in the start's ENU frame: ~10 m/s north-east with weaving and a hump.
+        fn path(t: f64) -> [Vector3<f64>; 3] {
+            use core::f64::consts::TAU;
+            let (w1, a1) = (TAU / 100.0, 40.0);
+            let (w2, a2) = (TAU / 150.0, 30.0);
+            let (w3, a3) = (TAU / 50.0, 1.0);
+            let p = Vector3::new(
+                6.0 * t + a1 * (w1 * t).sin(),
+                8.0 * t + a2 * (1.0 - (w2 * t).cos()),
+                a3 * (w3 * t).sin(),
+            );
+            let v = Vector3::new(
+                6.0 + a1 * w1 * (w1 * t).cos(),
+                8.0 + a2 * w2 * (w2 * t).sin(),
+                a3 * w3 * (w3 * t).cos(),
+            );
+            let a = Vector3::new(
+                -a1 * w1 * w1 * (w1 * t).sin(),
+                a2 * w2 * w2 * (w2 * t).cos(),
+                -a3 * w3 * w3 * (w3 * t).sin(),
+            );
+            [p, v, a]
+        }
+
+        /// Euler angles and their rates relative to the start's ENU frame: slow yaw swings
+        /// and body pitch/roll oscillation at the suspension frequencies.
+        fn attitude(t: f64) -> (Euler, Vector3<f64>) {
+            use core::f64::consts::TAU;
+            let (wy, wp, wr) = (TAU / 120.0, TAU * 1.4, TAU * 1.2);
+            let e = Euler {
+                pitch_rad: 0.02 * (wp * t).sin(),
+                roll_rad: 0.01 * (wr * t + 0.3).sin(),
+                yaw_rad: -0.6 + 0.5 * (wy * t).sin(),
+            };
+            let rates = Vector3::new(
+                0.02 * wp * (wp * t).cos(),
+                0.01 * wr * (wr * t + 0.3).cos(),
+                0.5 * wy * (wy * t).cos(),
+            );
+            (e, rates)
+        }
+
+        /// (ω_ib^b, f^b, v^b, true C_b^n, position) at t seconds after t₀.
+        fn at(
+            &self,
+            t: f64,
+        ) -> (
+            Vector3<f64>,
+            Vector3<f64>,
+            Vector3<f64>,
+            Matrix3<f64>,
+            Geodetic,
+        ) {
+            let [p, pd, pdd] = Self::path(t);
+            let r = self.r0 + self.c_e_n0 * p;
+            let rd = self.c_e_n0 * pd;
+            let rdd = self.c_e_n0 * pdd;
+            let pos = earth::ecef_to_geodetic(&r);
+            let w_ie = Vector3::new(0.0, 0.0, OMEGA_IE_RAD_PER_S);
+            let g_e = earth::c_en(&pos).transpose() * earth::gravity_enu(pos.lat_rad, pos.height_m);
+            // f = r̈ + 2ω×ṙ − g in ECEF (normal gravity contains the centrifugal term).
+            let f_e = rdd + 2.0 * w_ie.cross(&rd) - g_e;
+            let (e, er) = Self::attitude(t);
+            let c_n0b = euler_to_dcm(&e);
+            let c_eb = self.c_e_n0 * c_n0b;
+            // C = Rz(ψ)Rx(θ)Ry(γ) ⇒ ω_{n0 b}^b = Ryᵀ Rxᵀ ψ̇ e_z + Ryᵀ θ̇ e_x + γ̇ e_y.
+            let ry = euler_to_dcm(&Euler {
+                roll_rad: e.roll_rad,
+                ..Euler::default()
+            });
+            let rx = euler_to_dcm(&Euler {
+                pitch_rad: e.pitch_rad,
+                ..Euler::default()
+            });
+            let w_nb = ry.transpose() * rx.transpose() * Vector3::new(0.0, 0.0, er.z)
+                + ry.transpose() * Vector3::new(er.x, 0.0, 0.0)
+                + Vector3::new(0.0, er.y, 0.0);
+            let w_ib = c_eb.transpose() * w_ie + w_nb;
+            (
+                w_ib,
+                c_eb.transpose() * f_e,
+                c_eb.transpose() * rd,
+                earth::c_en(&pos) * c_eb,
+                pos,
+            )
+        }
+
+        fn increments(&self, a_ns: u64, b_ns: u64) -> (Vector3<f64>, Vector3<f64>) {
+            const X: [f64; 4] = [
+                -0.861_136_311_594_052_6,
+                -0.339_981_043_584_856_3,
+                0.339_981_043_584_856_3,
+                0.861_136_311_594_052_6,
+            ];
+            const W: [f64; 4] = [
+                0.347_854_845_137_453_8,
+                0.652_145_154_862_546_1,
+                0.652_145_154_862_546_1,
+                0.347_854_845_137_453_8,
+            ];
+            let (ta, tb) = (secs(a_ns, T0_NS), secs(b_ns, T0_NS));
+            let (m, h) = (0.5 * (ta + tb), 0.5 * (tb - ta));
+            let mut dth = Vector3::zeros();
+            let mut dv = Vector3::zeros();
+            for (x, w) in X.iter().zip(W.iter()) {
+                let (wb, fb, ..) = self.at(m + h * x);
+                dth += h * w * wb;
+                dv += h * w * fb;
+            }
+            (dth, dv)
+        }
+    }
+
+    #[test]
+    fn moving_alignment_paper_versus_refined() {
+        let truth = Moving::new();
+        let al = feed_all(
+            AlignConfig::default(),
+            &mut |a, b| truth.increments(a, b),
+            &mut |t| truth.at(secs(t, T0_NS)).2,
+        )
+        .expect("feeding");
+        let mut err = Vec::new();
+        for (name, moving_frame, earth_rate) in [
+            ("paper (eq 11, eq 18)", false, false),
+            ("paper + ω_ie×v term", false, true),
+            ("paper + moving n frame", true, false),
+            ("refined (both)", true, true),
+        ] {
+            let r = al.solve_with(moving_frame, earth_rate).expect("alignment");
+            let (.., c_true, pos_true) = truth.at(secs(r.t_end_ns, T0_NS));
+            let e = attitude_error(&r.c_nb, &c_true);
+            // eq (8) evaluated with the true position (exact eq 9) isolates the solve's error.
+            let c_at_true = r.c_nb_at(r.t_end_ns, &pos_true).expect("end epoch");
+            let e_solve = attitude_error(&c_at_true, &c_true);
+            println!(
+                "moving, {name}: error [E, N, U] = {:?} deg; with the true position in eq (9): \
+                 {:?} deg; defect {:.2e}",
+                deg3(&e),
+                deg3(&e_solve),
+                r.orthonormality_defect
+            );
+            err.push(e_solve);
+        }
+        // Freezing the n frame (eq 11) makes the transport rate −v_N/R about east look like an
+        // east gyro bias to the inertial-frame fit: heading error ≈ v_N / (R Ω cos L).
+        let (rm, _) = earth::radii(origin().lat_rad);
+        let predicted = 8.0 / (rm * OMEGA_IE_RAD_PER_S * origin().lat_rad.cos());
+        println!(
+            "predicted eq (11) heading error {:.3} deg",
+            predicted.to_degrees()
+        );
+        assert!(
+            (err[0].z.abs() / predicted - 1.0).abs() < 0.1,
+            "{:?}",
+            err[0]
+        );
+        // The ω_ie × v term alone is small: compare with and without it in the moving frame.
+        let d_wie = (err[2] - err[3]).amax();
+        println!("ω_ie×v term effect {:.2e} deg", d_wie.to_degrees());
+        assert!(d_wie < 0.01f64.to_radians());
+        assert!(err[3].amax() < 0.001f64.to_radians(), "{:?}", err[3]);
+        let r = al.solve().expect("default model");
+        assert_eq!(r.model, AlignModel::Paper);
+    }
+
+    #[test]
+    fn coarse_stationary_heading_error_matches_gyro_bias_limit() {
+        let o = origin();
+        let truth = euler_to_dcm(&Euler {
+            pitch_rad: 1.5f64.to_radians(),
+            roll_rad: -0.8f64.to_radians(),
+            yaw_rad: -40f64.to_radians(),
+        });
+        let f_b = -(truth.transpose() * earth::gravity_enu(o.lat_rad, 0.0));
+        let w_n = earth::omega_ie_enu(o.lat_rad);
+        // Unbiased: exact.
+        let c = coarse_align_stationary(&f_b, &(truth.transpose() * w_n), o.lat_rad).unwrap();
+        assert!(attitude_error(&c, &truth).amax() < 1e-12);
+        // East gyro bias of 0.01 °/h: heading error ε_E / (Ω cos L) ≈ 0.0432°.
+        let eps_e = (0.01f64 / 3600.0).to_radians();
+        let w_b = truth.transpose() * (w_n + Vector3::new(eps_e, 0.0, 0.0));
+        let c = coarse_align_stationary(&f_b, &w_b, o.lat_rad).unwrap();
+        let err = attitude_error(&c, &truth);
+        let limit = eps_e / (OMEGA_IE_RAD_PER_S * o.lat_rad.cos());
+        println!(
+            "coarse: error [E, N, U] = {:?} deg, limit {:.5} deg",
+            deg3(&err),
+            limit.to_degrees()
+        );
+        assert!(
+            (err.z.abs() - limit).abs() < 1e-3 * limit,
+            "{err:?} vs {limit}"
+        );
+        assert!(err.x.abs().max(err.y.abs()) < 1e-12);
+        // Moving or nonsense data are refused.
+        assert!(coarse_align_stationary(&(f_b * 1.3), &w_b, o.lat_rad).is_err());
+        assert!(coarse_align_stationary(&f_b, &(w_b * 50.0), o.lat_rad).is_err());
+        assert!(coarse_align_stationary(&f_b, &w_b, 89.9f64.to_radians()).is_err());
+        assert!(coarse_align_stationary(&Vector3::new(f64::NAN, 0.0, 9.8), &w_b, 0.5).is_err());
+    }
+}

@@ -82,16 +82,25 @@ impl Increment {
     /// state: one bad sample would otherwise poison the solution for the rest of the run.
     pub fn validate(&self) -> Result<(), InputError> {
         if !self.dt_s.is_finite() {
-            return Err(InputError::NonFinite { what: "IMU interval" });
+            return Err(InputError::NonFinite {
+                what: "IMU interval",
+            });
         }
         if !(self.dt_s > 0.0 && self.dt_s <= MAX_IMU_INTERVAL_S) {
-            return Err(InputError::BadInterval { dt_s: self.dt_s, max_s: MAX_IMU_INTERVAL_S });
+            return Err(InputError::BadInterval {
+                dt_s: self.dt_s,
+                max_s: MAX_IMU_INTERVAL_S,
+            });
         }
         if !self.dtheta.iter().all(|x| x.is_finite()) {
-            return Err(InputError::NonFinite { what: "IMU angular increment" });
+            return Err(InputError::NonFinite {
+                what: "IMU angular increment",
+            });
         }
         if !self.dv.iter().all(|x| x.is_finite()) {
-            return Err(InputError::NonFinite { what: "IMU velocity increment" });
+            return Err(InputError::NonFinite {
+                what: "IMU velocity increment",
+            });
         }
         let w = self.dtheta.norm() / self.dt_s;
         if w > MAX_RATE_RAD_PER_S {

@@ -1,1 +1,39 @@
-//! placeholder
+//! The MCAP layout of every ldvnav recording, for all its writers and readers (simulator,
+//! recorder, offline runner, evaluation, replay).
+//!
+//! # Layout
+//! - One channel per payload stream ([`topics`]), schema encoding `ros2msg`, message encoding
+//!   `cdr` (little-endian, 4-byte encapsulation header, fixed arrays as fixed arrays), schema
+//!   name `ldvnav_msgs/msg/<Type>`. The schema text is generated from the same field list as
+//!   the codec ([`RecordSample`]); the channel metadata carries the versioned type name
+//!   (`type_name = ldvnav.ImuIncrement.v1`), which the reader checks before decoding.
+//! - `/nav/location_fix`: `foxglove.LocationFix` (jsonschema + json) derived from
+//!   `NavSolution`, decimated, for Foxglove's Map panel.
+//! - `/health/sequence_gap`: [`GapEvent`] (jsonschema + json).
+//! - Log time = the sample's sensor time `t_ns` (run epoch); publish time = log time unless the
+//!   writer is given one. Heartbeats (wall-clock stamped) are logged at the latest log time.
+//! - Metadata records under the names in [`metadata`].
+//!
+//! # Crash safety
+//! [`Writer`] never seeks and flushes at least every second of log time; [`Reader`] reads a file
+//! without footer up to its last whole record and says so ([`FileEnd::Unfinished`]).
+
+#![deny(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod cdr;
+mod json;
+mod reader;
+mod sample;
+mod writer;
+
+pub use json::{
+    FoxgloveTime, GAP_SCHEMA, GapEvent, JSON_MESSAGE_ENCODING, JSON_SCHEMA_ENCODING,
+    LOCATION_FIX_FRAME, LOCATION_FIX_SCHEMA, LocationFix, gap_spec, location_fix_spec,
+};
+pub use reader::{FileEnd, Location, ReadError, ReadStats, Reader, Recording, read_all, read_from};
+pub use sample::{
+    ChannelSpec, DecodeError, MESSAGE_ENCODING, Record, RecordSample, SCHEMA_ENCODING, Stream,
+    TYPE_NAME_KEY, catalogue, topics,
+};
+pub use writer::{WriteError, WriteStats, Writer, WriterOptions, metadata};

@@ -1,1 +1,62 @@
-fn main() {}
+//! `ldvnav`: the command line of the ldvnav navigation system (see ../shared/docs/CLI.md and
+//! README.md). Each subcommand is a thin wrapper over the library crates.
+
+mod calibrate;
+mod common;
+mod evaluate;
+mod replica;
+mod run;
+mod sim;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "ldvnav",
+    version,
+    about = "SINS / 2-D laser Doppler velocimeter integrated navigation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate truth, IMU, LDV and GPS for a scenario into an MCAP file.
+    Sim(sim::SimArgs),
+    /// LDV scale factor (eq 28) and IMU mounting heading (eq 29) from a calibration run.
+    Calibrate(calibrate::CalibrateArgs),
+    /// Align and navigate a recording in one process (the same code the services run).
+    Run(run::RunArgs),
+    /// Horizontal and attitude errors of a navigation output against truth and GPS.
+    Eval(evaluate::EvalArgs),
+    /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
+    Replica(replica::ReplicaArgs),
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Sim(a) => sim::main(a),
+        Command::Calibrate(a) => calibrate::main(a),
+        Command::Run(a) => run::main(a),
+        Command::Eval(a) => evaluate::main(a),
+        Command::Replica(a) => replica::main(a),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ldvnav: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

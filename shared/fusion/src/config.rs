@@ -1,0 +1,480 @@
+//! Navigation configuration: the sensor spec sheet the filter is tuned from, the alignment
+//! window, and the calibration file. TOML with units in every key, converted to SI once here.
+
+use std::path::Path;
+
+use ldvnav_nav::attitude::Euler;
+use ldvnav_nav::earth::Geodetic;
+use ldvnav_nav::ldv::LdvGeometry;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Configuration errors name the file and the key.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, unknown key, wrong type or missing key (toml names the key and line).
+    #[error("{path}: {msg}")]
+    Parse {
+        /// File.
+        path: String,
+        /// toml's message, which names the key.
+        msg: String,
+    },
+    /// A value is out of its physical range.
+    #[error("{path}: {key} = {value}: {why}")]
+    Invalid {
+        /// File.
+        path: String,
+        /// Offending key.
+        key: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is wrong.
+        why: &'static str,
+    },
+}
+
+/// Which aiding the filter uses (the paper's table rows).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// No aiding after alignment.
+    PureSins,
+    /// Forward beam only, eq (6): lateral and vertical velocity assumed zero.
+    Ldv1d,
+    /// Both beams, eq (4)–(5).
+    Ldv2d,
+}
+
+impl Mode {
+    /// All modes, in the order of the paper's table.
+    pub const ALL: [Mode; 3] = [Mode::PureSins, Mode::Ldv1d, Mode::Ldv2d];
+
+    /// The kebab-case name used on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::PureSins => "pure-sins",
+            Mode::Ldv1d => "ldv1d",
+            Mode::Ldv2d => "ldv2d",
+        }
+    }
+}
+
+/// Which measurement matrix the velocity update uses (see `ldvnav_nav::kf`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VelocityModelName {
+    /// H = [0 I 0] exactly as the paper's eq (27).
+    Paper,
+    /// With the attitude-error coupling −[v^n×] (default).
+    AttitudeCoupled,
+}
+
+/// `[imu]` of the sensor file: the spec sheet, not the simulated truth.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuSpecToml {
+    /// Nominal output rate [Hz].
+    pub rate_hz: f64,
+    /// Gyro constant bias, 1σ [°/h].
+    pub gyro_bias_deg_per_h: f64,
+    /// Gyro angle random walk [°/√h].
+    pub gyro_arw_deg_per_sqrt_h: f64,
+    /// Accelerometer constant bias, 1σ [µg].
+    pub accel_bias_ug: f64,
+    /// Accelerometer velocity random walk [µg/√Hz].
+    pub accel_vrw_ug_per_sqrt_hz: f64,
+    /// Gyro bias instability (random-walk growth per hour) [°/h].
+    pub gyro_bias_instability_deg_per_h: f64,
+    /// Accelerometer bias instability (growth per hour) [µg].
+    pub accel_bias_instability_ug: f64,
+}
+
+/// `[ldv]` of the sensor file.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LdvSpecToml {
+    /// Wavelength [nm].
+    pub wavelength_nm: f64,
+    /// Beam inclination from the forward axis [°].
+    pub inclination_deg: f64,
+    /// Output rate [Hz].
+    pub rate_hz: f64,
+    /// Forward beam noise, 1σ relative to the beam speed [%].
+    pub noise_fwd_pct: f64,
+    /// Backward beam noise [%].
+    pub noise_bwd_pct: f64,
+    /// Lowest valid speed [km/h].
+    pub min_speed_km_h: f64,
+    /// Highest valid speed [km/h].
+    pub max_speed_km_h: f64,
+    /// Lever arm IMU → beam crossing point, body right/forward/up [m].
+    pub lever_arm_m: [f64; 3],
+}
+
+/// `[align]` of the sensor file.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct AlignToml {
+    /// Length of the in-motion alignment window [s] (the replica uses 300).
+    pub window_s: f64,
+    /// First solve epoch t_k1 as a fraction of the window (eq 24); t_k2 is the window end.
+    pub epoch1_fraction: f64,
+    /// Speed that starts the window [m/s].
+    pub motion_threshold_m_per_s: f64,
+    /// Alignment model: "paper" (eq 11's fixed local frame, as printed) or "refined"
+    /// (moving local frame and the Earth-rate term restored; see `ldvnav_nav::align`).
+    pub model: AlignModelName,
+    /// Prior 1σ level (tilt) error after alignment, for the filter's P₀ [°].
+    pub tilt_sigma_deg: f64,
+    /// Prior 1σ heading error after alignment [°].
+    pub heading_sigma_deg: f64,
+    /// Prior 1σ position error after dead reckoning across the window [m].
+    pub position_sigma_m: f64,
+}
+
+/// Alignment model name in TOML.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlignModelName {
+    /// As printed in the paper.
+    Paper,
+    /// With the moving local frame and the Earth-rate term.
+    Refined,
+}
+
+/// `[filter]` of the sensor file.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterToml {
+    /// Velocity measurement model.
+    pub velocity_model: VelocityModelName,
+    /// χ² gate on the velocity innovation (3 dof); 0 disables gating.
+    pub gate_chi2: f64,
+    /// Extra velocity measurement noise for unmodelled effects (road texture, vibration), 1σ
+    /// per axis [m/s].
+    pub extra_velocity_noise_m_per_s: f64,
+}
+
+/// The whole sensor file (`config/sensors/*.toml`).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorFile {
+    /// IMU spec.
+    pub imu: ImuSpecToml,
+    /// LDV spec.
+    pub ldv: LdvSpecToml,
+    /// Alignment settings.
+    pub align: AlignToml,
+    /// Filter settings.
+    pub filter: FilterToml,
+}
+
+/// `[ldv]` of a calibration file (eq 28–29 results).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationLdv {
+    /// LDV scale factor k (eq 28), multiplies the LDV velocity.
+    pub scale_factor: f64,
+    /// IMU mounting heading angle θ (eq 29) [°].
+    pub mounting_heading_deg: f64,
+}
+
+/// A calibration file (`ldvnav calibrate` writes it, `ldvnav run --calibration` reads it).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationFile {
+    /// LDV calibration.
+    pub ldv: CalibrationLdv,
+}
+
+impl Default for CalibrationFile {
+    fn default() -> Self {
+        Self {
+            ldv: CalibrationLdv {
+                scale_factor: 1.0,
+                mounting_heading_deg: 0.0,
+            },
+        }
+    }
+}
+
+fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+fn parse<T: for<'de> Deserialize<'de>>(path: &Path, text: &str) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        path: path.display().to_string(),
+        msg: e.to_string(),
+    })
+}
+
+impl CalibrationFile {
+    /// Loads and checks a calibration file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let c: Self = parse(path, &read(path)?)?;
+        let p = || path.display().to_string();
+        if !(c.ldv.scale_factor.is_finite() && (0.9..1.1).contains(&c.ldv.scale_factor)) {
+            return Err(ConfigError::Invalid {
+                path: p(),
+                key: "ldv.scale_factor",
+                value: c.ldv.scale_factor,
+                why: "must be within 10 % of 1",
+            });
+        }
+        if !(c.ldv.mounting_heading_deg.is_finite() && c.ldv.mounting_heading_deg.abs() < 10.0) {
+            return Err(ConfigError::Invalid {
+                path: p(),
+                key: "ldv.mounting_heading_deg",
+                value: c.ldv.mounting_heading_deg,
+                why: "must be within ±10°",
+            });
+        }
+        Ok(c)
+    }
+
+    /// TOML text of this calibration.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
+/// IMU noise spec in SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuSpec {
+    /// Nominal rate [Hz].
+    pub rate_hz: f64,
+    /// Gyro bias 1σ [rad/s].
+    pub gyro_bias_rad_per_s: f64,
+    /// Gyro ARW [rad/√s].
+    pub gyro_arw_rad_per_sqrt_s: f64,
+    /// Accel bias 1σ [m/s²].
+    pub accel_bias_m_per_s2: f64,
+    /// Accel VRW [m/s/√s].
+    pub accel_vrw_m_per_s_per_sqrt_s: f64,
+    /// Gyro bias instability per hour [rad/s].
+    pub gyro_bias_instability_rad_per_s: f64,
+    /// Accel bias instability per hour [m/s²].
+    pub accel_bias_instability_m_per_s2: f64,
+}
+
+/// LDV spec and installation in SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LdvSpec {
+    /// Optical geometry.
+    pub geometry: LdvGeometry,
+    /// Output rate [Hz].
+    pub rate_hz: f64,
+    /// Relative 1σ noise of the forward and backward beams.
+    pub noise_rel: [f64; 2],
+    /// Valid speed range [m/s].
+    pub speed_range_m_per_s: (f64, f64),
+    /// Lever arm in the body frame [m].
+    pub lever_arm_b: Vector3<f64>,
+    /// Calibrated scale factor k (eq 28).
+    pub scale_factor: f64,
+    /// Mounting angles C_l^b (the calibration supplies the heading; pitch and roll nominal 0).
+    pub mounting: Euler,
+}
+
+/// Alignment settings in SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignSpec {
+    /// Window [s].
+    pub window_s: f64,
+    /// t_k1 fraction of the window.
+    pub epoch1_fraction: f64,
+    /// Speed that starts the window [m/s].
+    pub motion_threshold_m_per_s: f64,
+    /// Model.
+    pub model: AlignModelName,
+    /// Prior tilt σ [rad].
+    pub tilt_sigma_rad: f64,
+    /// Prior heading σ [rad].
+    pub heading_sigma_rad: f64,
+    /// Prior position σ [m].
+    pub position_sigma_m: f64,
+}
+
+/// Everything the pipeline needs, in SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusionConfig {
+    /// Aiding mode.
+    pub mode: Mode,
+    /// Known start position (a surveyed point: the vehicle is parked there until it drives).
+    pub start: Geodetic,
+    /// IMU spec.
+    pub imu: ImuSpec,
+    /// LDV spec and calibration.
+    pub ldv: LdvSpec,
+    /// Alignment.
+    pub align: AlignSpec,
+    /// Velocity model.
+    pub velocity_model: VelocityModelName,
+    /// χ² gate (0 = off).
+    pub gate_chi2: f64,
+    /// Extra velocity noise [m/s].
+    pub extra_velocity_noise_m_per_s: f64,
+}
+
+const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
+const UG: f64 = 9.806_65e-6;
+
+impl SensorFile {
+    /// Loads a sensor file; unknown keys are an error naming the key.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let s: Self = parse(path, &read(path)?)?;
+        s.check(path)?;
+        Ok(s)
+    }
+
+    /// Parses sensor-file text (for embedded defaults and tests).
+    pub fn parse_str(name: &str, text: &str) -> Result<Self, ConfigError> {
+        let p = Path::new(name);
+        let s: Self = parse(p, text)?;
+        s.check(p)?;
+        Ok(s)
+    }
+
+    fn check(&self, path: &Path) -> Result<(), ConfigError> {
+        let bad = |key: &'static str, value: f64, why: &'static str| ConfigError::Invalid {
+            path: path.display().to_string(),
+            key,
+            value,
+            why,
+        };
+        let pos = [
+            ("imu.rate_hz", self.imu.rate_hz),
+            ("ldv.wavelength_nm", self.ldv.wavelength_nm),
+            ("ldv.rate_hz", self.ldv.rate_hz),
+            ("ldv.noise_fwd_pct", self.ldv.noise_fwd_pct),
+            ("ldv.noise_bwd_pct", self.ldv.noise_bwd_pct),
+            ("ldv.max_speed_km_h", self.ldv.max_speed_km_h),
+            ("align.window_s", self.align.window_s),
+        ];
+        for (k, v) in pos {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(k, v, "must be a positive number"));
+            }
+        }
+        if !(self.ldv.inclination_deg > 0.0 && self.ldv.inclination_deg < 90.0) {
+            return Err(bad(
+                "ldv.inclination_deg",
+                self.ldv.inclination_deg,
+                "must be in (0, 90)",
+            ));
+        }
+        if !(self.align.epoch1_fraction > 0.05 && self.align.epoch1_fraction < 0.95) {
+            return Err(bad(
+                "align.epoch1_fraction",
+                self.align.epoch1_fraction,
+                "must be in (0.05, 0.95)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// SI configuration for one mode, start position and calibration.
+    pub fn to_config(&self, mode: Mode, start: Geodetic, cal: &CalibrationFile) -> FusionConfig {
+        FusionConfig {
+            mode,
+            start,
+            imu: ImuSpec {
+                rate_hz: self.imu.rate_hz,
+                gyro_bias_rad_per_s: self.imu.gyro_bias_deg_per_h * DEG_PER_H,
+                gyro_arw_rad_per_sqrt_s: self.imu.gyro_arw_deg_per_sqrt_h.to_radians() / 60.0,
+                accel_bias_m_per_s2: self.imu.accel_bias_ug * UG,
+                accel_vrw_m_per_s_per_sqrt_s: self.imu.accel_vrw_ug_per_sqrt_hz * UG,
+                gyro_bias_instability_rad_per_s: self.imu.gyro_bias_instability_deg_per_h
+                    * DEG_PER_H,
+                accel_bias_instability_m_per_s2: self.imu.accel_bias_instability_ug * UG,
+            },
+            ldv: LdvSpec {
+                geometry: LdvGeometry {
+                    wavelength_m: self.ldv.wavelength_nm * 1e-9,
+                    inclination_rad: self.ldv.inclination_deg.to_radians(),
+                },
+                rate_hz: self.ldv.rate_hz,
+                noise_rel: [
+                    self.ldv.noise_fwd_pct / 100.0,
+                    self.ldv.noise_bwd_pct / 100.0,
+                ],
+                speed_range_m_per_s: (self.ldv.min_speed_km_h / 3.6, self.ldv.max_speed_km_h / 3.6),
+                lever_arm_b: Vector3::from(self.ldv.lever_arm_m),
+                scale_factor: cal.ldv.scale_factor,
+                // θ > 0: the IMU's heading exceeds the vehicle's, so the LDV (vehicle) forward
+                // axis appears rotated counter-clockwise by θ in the body frame: C_l^b = R_z(θ).
+                mounting: Euler {
+                    pitch_rad: 0.0,
+                    roll_rad: 0.0,
+                    yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
+                },
+            },
+            align: AlignSpec {
+                window_s: self.align.window_s,
+                epoch1_fraction: self.align.epoch1_fraction,
+                motion_threshold_m_per_s: self.align.motion_threshold_m_per_s,
+                model: self.align.model,
+                tilt_sigma_rad: self.align.tilt_sigma_deg.to_radians(),
+                heading_sigma_rad: self.align.heading_sigma_deg.to_radians(),
+                position_sigma_m: self.align.position_sigma_m,
+            },
+            velocity_model: self.filter.velocity_model,
+            gate_chi2: self.filter.gate_chi2,
+            extra_velocity_noise_m_per_s: self.filter.extra_velocity_noise_m_per_s,
+        }
+    }
+}
+
+/// The replica's sensor file, embedded so the CLI works without a config directory.
+pub const PAPER_2018_SENSORS: &str = include_str!("../../../config/sensors/paper-2018.toml");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_sensor_file_parses_and_converts() {
+        let s = SensorFile::parse_str("paper-2018.toml", PAPER_2018_SENSORS).unwrap();
+        let c = s.to_config(
+            Mode::Ldv2d,
+            Geodetic::from_deg(28.2, 112.9, 50.0),
+            &CalibrationFile::default(),
+        );
+        // 0.005 °/h = 2.424e-8 rad/s; 20 µg = 1.961e-4 m/s².
+        assert!((c.imu.gyro_bias_rad_per_s - 2.424e-8).abs() < 1e-11);
+        assert!((c.imu.accel_bias_m_per_s2 - 1.961e-4).abs() < 1e-7);
+        assert!((c.ldv.speed_range_m_per_s.1 - 33.333).abs() < 1e-3);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let text = PAPER_2018_SENSORS.replace("[imu]\n", "[imu]\ngyro_bias_rad = 1\n");
+        let e = SensorFile::parse_str("x.toml", &text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gyro_bias_rad"), "{e}");
+    }
+
+    #[test]
+    fn bad_value_is_named() {
+        let text = PAPER_2018_SENSORS.replace("inclination_deg = 30.0", "inclination_deg = 95.0");
+        let e = SensorFile::parse_str("x.toml", &text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ldv.inclination_deg"), "{e}");
+    }
+}

@@ -1,0 +1,799 @@
+//! The ldvnav navigation pipeline: payload samples in, navigation payloads out.
+//!
+//! ```text
+//!  Parked ──(LDV speed > threshold)──▶ Aligning (eq 8–24) ──(window complete)──▶ Navigating
+//!  known start          C_b^ib0, ∫C f dt, V, U; eq 24 solve;     SINS + 15-state filter (eq 25–27)
+//!  position             dead reckoning across the window          + parallel dead reckoner
+//! ```
+//!
+//! The offline runner (`ldvnav run`) and the services call exactly this code, sample by sample,
+//! in sensor-time order (IMU before LDV at equal stamps; [`merge_key`] gives the order). It
+//! holds no clock and does no I/O, so the same input gives the same output bytes.
+
+pub mod config;
+
+use ldvnav_nav::align::{AlignConfig, AlignModel, AlignmentResult, InertialFrameAlignment};
+use ldvnav_nav::attitude::{quat_to_array, quat_to_euler};
+use ldvnav_nav::dr::DeadReckoner;
+use ldvnav_nav::earth::{self, Geodetic};
+use ldvnav_nav::kf::{self, Gate, InitialSigmas, Kf, KfConfig, VelocityModel};
+use ldvnav_nav::ldv::{Beam, mounting_dcm};
+use ldvnav_nav::mech::{Mechanization, VerticalChannel};
+use ldvnav_nav::state::{Increment, InputError, NavState};
+use ldvnav_samples::{
+    AlignmentSolution, FilterStatus, ImuIncrement, LdvDoppler, NavSolution, align_phase,
+    filter_decision, imu_status, ldv_status, nav_health, nav_mode,
+};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use thiserror::Error;
+
+use config::{AlignModelName, VelocityModelName};
+pub use config::{FusionConfig, Mode};
+
+/// Why one input sample was refused. The pipeline keeps running; the caller counts and logs.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SampleError {
+    /// An IMU sample was invalid.
+    #[error("IMU sample seq {seq} at {t_ns} ns rejected: {source}")]
+    Imu {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+        /// Why.
+        source: InputError,
+    },
+    /// The IMU flagged its own sample invalid.
+    #[error("IMU sample seq {seq} at {t_ns} ns flagged invalid by the sensor (status {status:#x})")]
+    ImuFlagged {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+        /// Status bits.
+        status: u32,
+    },
+    /// An LDV sample was invalid.
+    #[error("LDV sample seq {seq} at {t_ns} ns rejected: {why}")]
+    Ldv {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+        /// Why.
+        why: String,
+    },
+}
+
+/// Fatal configuration problems found when the pipeline is built.
+#[derive(Debug, Error)]
+pub enum FusionError {
+    /// The alignment configuration was refused.
+    #[error("alignment configuration: {0}")]
+    Align(String),
+    /// The filter configuration was refused.
+    #[error("filter configuration: {0}")]
+    Filter(String),
+}
+
+/// What one call produced. The caller drains the vectors (they are cleared by the next call).
+#[derive(Debug, Default, Clone)]
+pub struct Outputs {
+    /// Navigation solutions (IMU rate while navigating; the alignment window is back-filled at
+    /// the LDV rate when it completes).
+    pub nav: Vec<NavSolution>,
+    /// Filter diagnostics, one per LDV update.
+    pub status: Vec<FilterStatus>,
+    /// Alignment results (one when the window completes, or one FAILED per failed window).
+    pub align: Vec<AlignmentSolution>,
+}
+
+impl Outputs {
+    /// Empties every vector, keeping capacity.
+    pub fn clear(&mut self) {
+        self.nav.clear();
+        self.status.clear();
+        self.align.clear();
+    }
+}
+
+/// Counters for health reporting.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Counters {
+    /// IMU samples accepted.
+    pub imu_ok: u64,
+    /// IMU samples rejected.
+    pub imu_rejected: u64,
+    /// LDV samples accepted (at least one beam used).
+    pub ldv_ok: u64,
+    /// LDV samples rejected (bad values, time going backwards).
+    pub ldv_rejected: u64,
+    /// LDV velocity updates rejected by the χ² gate.
+    pub ldv_gated: u64,
+    /// Alignment windows that failed and restarted.
+    pub align_failures: u64,
+    /// Filter covariance repairs.
+    pub covariance_repairs: u64,
+}
+
+/// Sort key that puts samples of several streams in the pipeline's processing order: sensor
+/// time, then IMU before LDV before anything else at equal time (the LDV update at t must see
+/// the state propagated to t).
+pub fn merge_key(t_ns: u64, stream_rank: u8) -> (u64, u8) {
+    (t_ns, stream_rank)
+}
+
+struct Aligning {
+    align: InertialFrameAlignment,
+    t0_ns: u64,
+}
+
+struct Navigating {
+    mech: Mechanization,
+    kf: Kf,
+    dr: DeadReckoner,
+    gate: Option<Gate>,
+    last_ldv_ns: u64,
+    last_gyro_rate_b: Vector3<f64>,
+}
+
+#[allow(clippy::large_enum_variant)]
+enum Phase {
+    Parked,
+    Aligning(Box<Aligning>),
+    Navigating(Box<Navigating>),
+}
+
+/// The navigation pipeline.
+pub struct Fusion {
+    cfg: FusionConfig,
+    phase: Phase,
+    c_bl: Matrix3<f64>,
+    last_imu_ns: Option<u64>,
+    last_ldv_ns: Option<u64>,
+    nav_seq: u64,
+    status_seq: u64,
+    align_seq: u64,
+    counters: Counters,
+    rejected_recently: u32,
+}
+
+const NS: f64 = 1e-9;
+
+impl Fusion {
+    /// A pipeline parked at `cfg.start`, waiting for the vehicle to move.
+    pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
+        let a = align_config(&cfg);
+        a.validate()
+            .map_err(|e| FusionError::Align(e.to_string()))?;
+        Kf::new(kf_config(&cfg), &cfg.start).map_err(|e| FusionError::Filter(e.to_string()))?;
+        Ok(Self {
+            c_bl: mounting_dcm(&cfg.ldv.mounting),
+            cfg,
+            phase: Phase::Parked,
+            last_imu_ns: None,
+            last_ldv_ns: None,
+            nav_seq: 0,
+            status_seq: 0,
+            align_seq: 0,
+            counters: Counters::default(),
+            rejected_recently: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FusionConfig {
+        &self.cfg
+    }
+
+    /// Health counters.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// True once the filter navigates.
+    pub fn is_navigating(&self) -> bool {
+        matches!(self.phase, Phase::Navigating(_))
+    }
+
+    /// One IMU sample.
+    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        let inc = match self.check_imu(s) {
+            Ok(i) => i,
+            Err(e) => {
+                self.counters.imu_rejected += 1;
+                self.rejected_recently = 200;
+                return Err(e);
+            }
+        };
+        self.last_imu_ns = Some(s.t_ns);
+        self.counters.imu_ok += 1;
+        self.rejected_recently = self.rejected_recently.saturating_sub(1);
+        let err = |source| SampleError::Imu {
+            seq: s.seq,
+            t_ns: s.t_ns,
+            source,
+        };
+        match &mut self.phase {
+            Phase::Parked => Ok(()),
+            Phase::Aligning(a) => {
+                a.align.feed_imu(&inc).map_err(err)?;
+                if a.align.is_complete() {
+                    self.finish_alignment(out);
+                }
+                Ok(())
+            }
+            Phase::Navigating(n) => {
+                let corrected = Increment {
+                    dtheta: inc.dtheta - n.kf.gyro_bias() * inc.dt_s,
+                    dv: inc.dv - n.kf.accel_bias() * inc.dt_s,
+                    ..inc
+                };
+                n.mech.update(&corrected).map_err(err)?;
+                n.last_gyro_rate_b = corrected.dtheta / corrected.dt_s;
+                let st = *n.mech.state();
+                let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+                let f_n = n.mech.specific_force_n();
+                // Propagating the covariance once per LDV interval instead of per IMU step
+                // loses nothing measurable at 200 Hz and halves the filter's cost.
+                if let Err(e) = n.kf.accumulate(&st, &c_nb, &f_n, inc.dt_s) {
+                    return Err(SampleError::Imu {
+                        seq: s.seq,
+                        t_ns: s.t_ns,
+                        source: InputError::NonFinite {
+                            what: leak_filter_error(&e),
+                        },
+                    });
+                }
+                let health = self.health_bits();
+                let mode = self.mode_code();
+                let Phase::Navigating(n) = &mut self.phase else {
+                    unreachable!()
+                };
+                let sol = nav_solution(n, &st, mode, health, self.nav_seq);
+                self.nav_seq += 1;
+                out.nav.push(sol);
+                Ok(())
+            }
+        }
+    }
+
+    /// One LDV sample.
+    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        let v_l = match self.check_ldv(s) {
+            Ok(v) => v,
+            Err(e) => {
+                self.counters.ldv_rejected += 1;
+                self.rejected_recently = 200;
+                return Err(e);
+            }
+        };
+        self.last_ldv_ns = Some(s.t_ns);
+        let Some(v_l) = v_l else { return Ok(()) };
+        self.counters.ldv_ok += 1;
+        let v_l = v_l * self.cfg.ldv.scale_factor;
+        let mode = self.cfg.mode;
+        match &mut self.phase {
+            Phase::Parked => {
+                if v_l.norm() > self.cfg.align.motion_threshold_m_per_s {
+                    // The window starts at the IMU epoch at or before this sample, so the first
+                    // increment fed starts exactly at t₀.
+                    let t0 = self.last_imu_ns.unwrap_or(s.t_ns).min(s.t_ns);
+                    let align =
+                        InertialFrameAlignment::new(align_config(&self.cfg), self.cfg.start, t0)
+                            .map_err(|e| SampleError::Ldv {
+                                seq: s.seq,
+                                t_ns: s.t_ns,
+                                why: e.to_string(),
+                            })?;
+                    let mut a = Box::new(Aligning { align, t0_ns: t0 });
+                    // Near standstill the lever-arm term is negligible; ω is not known yet.
+                    let v_b = self.c_bl * v_l;
+                    let _ = a.t0_ns;
+                    a.align
+                        .feed_velocity(s.t_ns, v_b)
+                        .map_err(|e| SampleError::Ldv {
+                            seq: s.seq,
+                            t_ns: s.t_ns,
+                            why: e.to_string(),
+                        })?;
+                    self.phase = Phase::Aligning(a);
+                }
+                Ok(())
+            }
+            Phase::Aligning(a) => {
+                let v_b = self.c_bl * v_l;
+                a.align
+                    .feed_velocity(s.t_ns, v_b)
+                    .map_err(|e| SampleError::Ldv {
+                        seq: s.seq,
+                        t_ns: s.t_ns,
+                        why: e.to_string(),
+                    })?;
+                if a.align.is_complete() {
+                    self.finish_alignment(out);
+                }
+                Ok(())
+            }
+            Phase::Navigating(n) => {
+                if s.t_ns <= n.last_ldv_ns {
+                    return Ok(());
+                }
+                n.last_ldv_ns = s.t_ns;
+                let st = *n.mech.state();
+                let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+                let w_nb = kf::omega_nb_body(&n.last_gyro_rate_b, &c_nb, &st.pos, &st.vel_enu);
+                let v_b = kf::ldv_body_velocity(&v_l, &self.c_bl, &w_nb, &self.cfg.ldv.lever_arm_b);
+                // Dead reckoning runs in every mode, from the SINS attitude of this run.
+                let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
+                if mode == Mode::PureSins {
+                    return Ok(());
+                }
+                let r_b = ldv_covariance(&self.cfg, s, &v_l);
+                let model = n.kf.config().velocity_model;
+                let _ = model;
+                let report =
+                    n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, n.gate.as_ref());
+                let mut status = FilterStatus {
+                    t_ns: s.t_ns,
+                    seq: self.status_seq,
+                    num_components: 3,
+                    gate_threshold: n.gate.and_then(|g| g.vector_max_nis).unwrap_or(0.0),
+                    ..Default::default()
+                };
+                self.status_seq += 1;
+                match report {
+                    Ok(r) => {
+                        for i in 0..3 {
+                            status.innovation[i] = r.innovation[i];
+                            status.innovation_std[i] = r.s_diag[i].max(0.0).sqrt();
+                            status.decisions |= if r.accepted[i] && r.applied {
+                                filter_decision::accepted(i as u32)
+                            } else {
+                                filter_decision::rejected(i as u32)
+                            };
+                        }
+                        status.nis = r.nis;
+                        if r.applied {
+                            let mut st2 = st;
+                            n.kf.feedback(&mut st2);
+                            *n.mech.state_mut() = st2;
+                        } else {
+                            self.counters.ldv_gated += 1;
+                        }
+                        if r.covariance_repaired {
+                            self.counters.covariance_repairs += 1;
+                        }
+                    }
+                    Err(e) => {
+                        self.counters.ldv_rejected += 1;
+                        self.status_seq -= 1;
+                        return Err(SampleError::Ldv {
+                            seq: s.seq,
+                            t_ns: s.t_ns,
+                            why: e.to_string(),
+                        });
+                    }
+                }
+                status.updates_total = self.counters.ldv_ok;
+                status.rejections_total = self.counters.ldv_gated;
+                out.status.push(status);
+                Ok(())
+            }
+        }
+    }
+
+    fn check_imu(&self, s: &ImuIncrement) -> Result<Increment, SampleError> {
+        let need = imu_status::GYRO_VALID | imu_status::ACCEL_VALID;
+        if s.status & need != need {
+            return Err(SampleError::ImuFlagged {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                status: s.status,
+            });
+        }
+        if let Some(last) = self.last_imu_ns
+            && s.t_ns <= last
+        {
+            return Err(SampleError::Imu {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                source: InputError::TimeNotIncreasing {
+                    t_ns: s.t_ns,
+                    last_ns: last,
+                },
+            });
+        }
+        let inc = Increment {
+            t_ns: s.t_ns,
+            dt_s: s.interval_ns as f64 * NS,
+            dtheta: Vector3::from(s.dtheta_rad),
+            dv: Vector3::from(s.dv_m_per_s),
+        };
+        inc.validate().map_err(|source| SampleError::Imu {
+            seq: s.seq,
+            t_ns: s.t_ns,
+            source,
+        })?;
+        Ok(inc)
+    }
+
+    /// LDV-frame velocity of the configured mode, or `None` when the beams it needs are
+    /// flagged invalid (a normal condition at standstill or in a dropout).
+    fn check_ldv(&self, s: &LdvDoppler) -> Result<Option<Vector3<f64>>, SampleError> {
+        let bad = |why: String| SampleError::Ldv {
+            seq: s.seq,
+            t_ns: s.t_ns,
+            why,
+        };
+        if let Some(last) = self.last_ldv_ns
+            && s.t_ns <= last
+        {
+            return Err(bad(format!(
+                "time went backwards or repeated: {} ns after {} ns",
+                s.t_ns, last
+            )));
+        }
+        let g = &self.cfg.ldv.geometry;
+        let vmax = self.cfg.ldv.speed_range_m_per_s.1;
+        let fwd_ok = s.status & ldv_status::FWD_VALID != 0;
+        let bwd_ok = s.status & ldv_status::BWD_VALID != 0;
+        if fwd_ok {
+            g.check_frequency(Beam::Forward, s.doppler_fwd_hz, vmax)
+                .map_err(|e| bad(e.to_string()))?;
+        }
+        if bwd_ok {
+            g.check_frequency(Beam::Backward, s.doppler_bwd_hz, vmax)
+                .map_err(|e| bad(e.to_string()))?;
+        }
+        Ok(match self.cfg.mode {
+            Mode::Ldv1d if fwd_ok => Some(g.velocity_1d(s.doppler_fwd_hz)),
+            // Pure SINS still dead-reckons with the 2-D velocity (the table's DR row).
+            Mode::Ldv2d | Mode::PureSins if fwd_ok && bwd_ok => {
+                Some(g.velocity_2d(s.doppler_fwd_hz, s.doppler_bwd_hz))
+            }
+            _ => None,
+        })
+    }
+
+    fn finish_alignment(&mut self, out: &mut Outputs) {
+        let Phase::Aligning(a) = &self.phase else {
+            return;
+        };
+        match a.align.solve() {
+            Ok(res) => {
+                let start = self.cfg.start;
+                let t0 = a.t0_ns;
+                self.start_navigation(&res, start, t0, out);
+            }
+            Err(e) => {
+                self.counters.align_failures += 1;
+                out.align.push(AlignmentSolution {
+                    t_ns: self.last_imu_ns.unwrap_or(0),
+                    seq: self.align_seq,
+                    window_start_ns: a.t0_ns,
+                    phase: align_phase::FAILED,
+                    ..Default::default()
+                });
+                self.align_seq += 1;
+                let _ = e;
+                // Start over: parked logic restarts the window at the next moving LDV sample.
+                self.phase = Phase::Parked;
+            }
+        }
+    }
+
+    fn start_navigation(
+        &mut self,
+        res: &AlignmentResult,
+        start: Geodetic,
+        t0_ns: u64,
+        out: &mut Outputs,
+    ) {
+        // Dead-reckon the window with the aligned attitude history (REPLICA: the solution
+        // covers the whole drive), and back-fill it as navigation solutions.
+        let mut dr = DeadReckoner::new(start, t0_ns);
+        let mode = nav_mode::ALIGNING;
+        for e in &res.epochs {
+            if dr.update(e.t_ns, &e.c_nb, &e.v_b).is_err() {
+                continue;
+            }
+            let q = UnitQuaternion::from_matrix(&e.c_nb);
+            let eul = quat_to_euler(&q);
+            let p = dr.position();
+            out.nav.push(NavSolution {
+                t_ns: e.t_ns,
+                seq: self.nav_seq,
+                lat_rad: p.lat_rad,
+                lon_rad: p.lon_rad,
+                height_m: p.height_m,
+                vel_enu_m_per_s: e.vel_enu.into(),
+                q_nb: quat_to_array(&q),
+                pitch_rad: eul.pitch_rad,
+                roll_rad: eul.roll_rad,
+                heading_rad: eul.heading_rad(),
+                dr_lat_rad: p.lat_rad,
+                dr_lon_rad: p.lon_rad,
+                dr_height_m: p.height_m,
+                pos_std_enu_m: [self.cfg.align.position_sigma_m; 3],
+                mode,
+                ..Default::default()
+            });
+            self.nav_seq += 1;
+        }
+        // The final epoch may lie a little before t_end: hold the last velocity up to it.
+        let q_end = UnitQuaternion::from_matrix(&res.c_nb);
+        let c_end = res.c_nb;
+        let v_b_end = c_end.transpose() * res.vel_enu;
+        if res.t_end_ns > dr.t_ns() {
+            let _ = dr.update(res.t_end_ns, &c_end, &v_b_end);
+        }
+        let pos_end = dr.position();
+        let state = NavState {
+            t_ns: res.t_end_ns,
+            pos: pos_end,
+            vel_enu: res.vel_enu,
+            q_nb: q_end,
+        };
+        let mut mech = Mechanization::new(state);
+        if self.cfg.mode == Mode::PureSins {
+            // Pure inertial: the vertical channel diverges within minutes (τ ≈ 570 s); hold it to
+            // the height at alignment end, as a land INS without a barometer does.
+            let _ = mech.set_vertical_channel(VerticalChannel::Damped {
+                height_ref_m: pos_end.height_m,
+                time_constant_s: 100.0,
+            });
+        }
+        let mut kfc = kf_config(&self.cfg);
+        kfc.initial.att_rad = Vector3::new(
+            self.cfg.align.tilt_sigma_rad,
+            self.cfg.align.tilt_sigma_rad,
+            self.cfg.align.heading_sigma_rad,
+        );
+        kfc.initial.pos_m = Vector3::repeat(self.cfg.align.position_sigma_m);
+        let Ok(kf) = Kf::new(kfc, &pos_end) else {
+            // Validated in `new`; a failure here would be a bug in the configuration path.
+            self.phase = Phase::Parked;
+            return;
+        };
+        let eul = quat_to_euler(&q_end);
+        out.align.push(AlignmentSolution {
+            t_ns: res.t_end_ns,
+            seq: self.align_seq,
+            window_start_ns: t0_ns,
+            q_nb: quat_to_array(&q_end),
+            pitch_rad: eul.pitch_rad,
+            roll_rad: eul.roll_rad,
+            heading_rad: eul.heading_rad(),
+            lat_rad: pos_end.lat_rad,
+            lon_rad: pos_end.lon_rad,
+            height_m: pos_end.height_m,
+            vel_enu_m_per_s: res.vel_enu.into(),
+            att_std_rad: kfc.initial.att_rad.into(),
+            phase: align_phase::COMPLETE,
+            status: 0,
+        });
+        self.align_seq += 1;
+        let gate = if self.cfg.gate_chi2 > 0.0 {
+            Some(Gate {
+                vector_max_nis: Some(self.cfg.gate_chi2),
+                component_max_nis: None,
+            })
+        } else {
+            None
+        };
+        let dr_nav = DeadReckoner::new(pos_end, res.t_end_ns);
+        self.phase = Phase::Navigating(Box::new(Navigating {
+            mech,
+            kf,
+            dr: dr_nav,
+            gate,
+            last_ldv_ns: res.t_end_ns,
+            last_gyro_rate_b: Vector3::zeros(),
+        }));
+    }
+
+    fn mode_code(&self) -> u32 {
+        match self.cfg.mode {
+            Mode::PureSins => nav_mode::PURE_SINS,
+            Mode::Ldv1d => nav_mode::LDV_1D,
+            Mode::Ldv2d => nav_mode::LDV_2D,
+        }
+    }
+
+    fn health_bits(&self) -> u32 {
+        let mut h = 0;
+        if let Phase::Navigating(n) = &self.phase {
+            if self.cfg.mode != Mode::PureSins {
+                if n.kf.pending_s() < 1.0
+                    && self
+                        .last_ldv_ns
+                        .is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns)
+                {
+                    h |= nav_health::LDV_AIDING;
+                } else {
+                    h |= nav_health::COASTING;
+                }
+            }
+            if n.kf.health().last_step_repaired {
+                h |= nav_health::COVARIANCE_REPAIRED;
+            }
+        }
+        if self.rejected_recently > 0 {
+            h |= nav_health::INPUT_REJECTED;
+        }
+        h
+    }
+}
+
+fn leak_filter_error(_e: &kf::FilterError) -> &'static str {
+    "filter prediction input"
+}
+
+fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
+    let eul = quat_to_euler(&st.q_nb);
+    let sig = n.kf.sigmas(&st.pos);
+    let dr = n.dr.position();
+    NavSolution {
+        t_ns: st.t_ns,
+        seq,
+        lat_rad: st.pos.lat_rad,
+        lon_rad: st.pos.lon_rad,
+        height_m: st.pos.height_m,
+        vel_enu_m_per_s: st.vel_enu.into(),
+        q_nb: quat_to_array(&st.q_nb),
+        pitch_rad: eul.pitch_rad,
+        roll_rad: eul.roll_rad,
+        heading_rad: eul.heading_rad(),
+        dr_lat_rad: dr.lat_rad,
+        dr_lon_rad: dr.lon_rad,
+        dr_height_m: dr.height_m,
+        pos_std_enu_m: sig.pos_m.into(),
+        vel_std_enu_m_per_s: sig.vel_m_per_s.into(),
+        att_std_rad: sig.att_rad.into(),
+        gyro_bias_rad_per_s: n.kf.gyro_bias().into(),
+        accel_bias_m_per_s2: n.kf.accel_bias().into(),
+        mode,
+        health,
+    }
+}
+
+/// Body-frame covariance of the LDV velocity of one sample, from the spec sheet's per-beam
+/// relative noise propagated through eq (4)–(5) (or eq 6), plus the configured floor for
+/// unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
+/// vertical jolt the forward beam mistakes for speed — as in the paper).
+fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler, v_l: &Vector3<f64>) -> Matrix3<f64> {
+    let g = &cfg.ldv.geometry;
+    let (sa, ca) = g.inclination_rad.sin_cos();
+    let lam = g.wavelength_m;
+    let s1 = cfg.ldv.noise_rel[0] * s.doppler_fwd_hz.abs();
+    let s2 = cfg.ldv.noise_rel[1] * s.doppler_bwd_hz.abs();
+    let floor = cfg.extra_velocity_noise_m_per_s.powi(2);
+    let mut r_l = Matrix3::from_diagonal_element(floor);
+    match cfg.mode {
+        Mode::Ldv1d => {
+            let a = lam / (2.0 * ca);
+            r_l[(1, 1)] += (a * s1).powi(2);
+        }
+        _ => {
+            // v_f = a (f1 + f2), v_u = −b (f1 − f2): var, var and covariance −ab(σ1² − σ2²).
+            let a = lam / (4.0 * ca);
+            let b = lam / (4.0 * sa);
+            r_l[(1, 1)] += a * a * (s1 * s1 + s2 * s2);
+            r_l[(2, 2)] += b * b * (s1 * s1 + s2 * s2);
+            let c = -a * b * (s1 * s1 - s2 * s2);
+            r_l[(1, 2)] += c;
+            r_l[(2, 1)] += c;
+        }
+    }
+    let _ = v_l;
+    let c = mounting_dcm(&cfg.ldv.mounting);
+    c * r_l * c.transpose()
+}
+
+fn align_config(cfg: &FusionConfig) -> AlignConfig {
+    AlignConfig {
+        window_s: cfg.align.window_s,
+        k1_fraction: cfg.align.epoch1_fraction,
+        model: match cfg.align.model {
+            AlignModelName::Paper => AlignModel::Paper,
+            AlignModelName::Refined => AlignModel::Refined,
+        },
+        ..AlignConfig::default()
+    }
+}
+
+fn kf_config(cfg: &FusionConfig) -> KfConfig {
+    let spec = kf::ImuSpec {
+        gyro_bias_deg_per_h: cfg.imu.gyro_bias_rad_per_s.to_degrees() * 3600.0,
+        arw_deg_per_sqrt_h: cfg.imu.gyro_arw_rad_per_sqrt_s.to_degrees() * 60.0,
+        accel_bias_ug: cfg.imu.accel_bias_m_per_s2 / 9.806_65e-6,
+        vrw_ug_per_sqrt_hz: cfg.imu.accel_vrw_m_per_s_per_sqrt_s / 9.806_65e-6,
+        gyro_bias_instability_deg_per_h: cfg.imu.gyro_bias_instability_rad_per_s.to_degrees()
+            * 3600.0,
+        accel_bias_instability_ug: cfg.imu.accel_bias_instability_m_per_s2 / 9.806_65e-6,
+        bias_instability_time_s: 3600.0,
+    };
+    let mut k = KfConfig::from_imu_spec(
+        &spec,
+        InitialSigmas {
+            att_rad: Vector3::new(
+                cfg.align.tilt_sigma_rad,
+                cfg.align.tilt_sigma_rad,
+                cfg.align.heading_sigma_rad,
+            ),
+            vel_m_per_s: Vector3::repeat(0.05),
+            pos_m: Vector3::repeat(cfg.align.position_sigma_m),
+            gyro_bias_rad_per_s: Vector3::zeros(),
+            accel_bias_m_per_s2: Vector3::zeros(),
+        },
+    );
+    k.velocity_model = match cfg.velocity_model {
+        VelocityModelName::Paper => VelocityModel::Paper,
+        VelocityModelName::AttitudeCoupled => VelocityModel::AttitudeCoupled,
+    };
+    k
+}
+
+/// The known start as a geodetic helper for callers.
+pub fn start_of(cfg: &FusionConfig) -> Geodetic {
+    cfg.start
+}
+
+#[allow(dead_code)]
+fn unused(_: &earth::Geodetic) {}
+
+/// Streams whose order [`run_streams`] fixes at equal timestamps.
+const RANK_IMU: u8 = 0;
+const RANK_LDV: u8 = 1;
+
+/// Drives `fusion` over recorded IMU and LDV samples in processing order (sensor time, IMU
+/// before LDV at equal stamps), handing every call's outputs to `sink`. This is the offline
+/// runner's whole loop; the services feed the same `push_*` calls in the same order from their
+/// time-ordered merge. Returns the rejected samples' errors (the run continues past them).
+pub fn run_streams(
+    fusion: &mut Fusion,
+    imu: &[ImuIncrement],
+    ldv: &[LdvDoppler],
+    mut sink: impl FnMut(&Outputs),
+) -> Vec<SampleError> {
+    run_streams_until(fusion, imu, ldv, |o| {
+        sink(o);
+        true
+    })
+}
+
+/// [`run_streams`] that stops as soon as `sink` returns `false` (e.g. once the alignment is
+/// complete, for alignment-only studies).
+pub fn run_streams_until(
+    fusion: &mut Fusion,
+    imu: &[ImuIncrement],
+    ldv: &[LdvDoppler],
+    mut sink: impl FnMut(&Outputs) -> bool,
+) -> Vec<SampleError> {
+    let mut out = Outputs::default();
+    let mut errors = Vec::new();
+    let (mut i, mut j) = (0, 0);
+    while i < imu.len() || j < ldv.len() {
+        let take_imu = match (imu.get(i), ldv.get(j)) {
+            (Some(a), Some(b)) => merge_key(a.t_ns, RANK_IMU) <= merge_key(b.t_ns, RANK_LDV),
+            (Some(_), None) => true,
+            _ => false,
+        };
+        out.clear();
+        let r = if take_imu {
+            i += 1;
+            fusion.push_imu(&imu[i - 1], &mut out)
+        } else {
+            j += 1;
+            fusion.push_ldv(&ldv[j - 1], &mut out)
+        };
+        if let Err(e) = r {
+            errors.push(e);
+        }
+        if !sink(&out) {
+            break;
+        }
+    }
+    errors
+}

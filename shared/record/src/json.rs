@@ -1,0 +1,188 @@
+//! The two JSON channels: `foxglove.LocationFix` for Foxglove's Map panel and the sequence-gap
+//! events a recorder writes.
+
+use ldvnav_samples::NavSolution;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use crate::sample::{ChannelSpec, topics};
+
+/// Schema encoding of the JSON channels.
+pub const JSON_SCHEMA_ENCODING: &str = "jsonschema";
+/// Message encoding of the JSON channels.
+pub const JSON_MESSAGE_ENCODING: &str = "json";
+/// Foxglove's schema name; the Map panel only picks up channels with exactly this name.
+pub const LOCATION_FIX_SCHEMA: &str = "foxglove.LocationFix";
+/// Schema name of [`GapEvent`].
+pub const GAP_SCHEMA: &str = "ldvnav.SequenceGap";
+/// `frame_id` written into every location fix.
+pub const LOCATION_FIX_FRAME: &str = "ldvnav_nav";
+/// Foxglove `PositionCovarianceType::DIAGONAL_KNOWN`.
+const COVARIANCE_DIAGONAL_KNOWN: u8 = 2;
+
+/// Foxglove `time`: seconds and nanoseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FoxgloveTime {
+    /// Whole seconds.
+    pub sec: u64,
+    /// Nanoseconds within the second.
+    pub nsec: u32,
+}
+
+impl FoxgloveTime {
+    /// Splits a nanosecond time stamp.
+    pub fn from_ns(t_ns: u64) -> Self {
+        FoxgloveTime {
+            sec: t_ns / 1_000_000_000,
+            nsec: (t_ns % 1_000_000_000) as u32,
+        }
+    }
+}
+
+/// `foxglove.LocationFix`, field names exactly as Foxglove's schema spells them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LocationFix {
+    /// Time of the fix (run-epoch sensor time, like every log time in the file).
+    pub timestamp: FoxgloveTime,
+    /// Reference frame.
+    pub frame_id: String,
+    /// Latitude [deg].
+    pub latitude: f64,
+    /// Longitude [deg].
+    pub longitude: f64,
+    /// Altitude [m].
+    pub altitude: f64,
+    /// ENU position covariance, row-major 3×3 [m²].
+    pub position_covariance: [f64; 9],
+    /// 0 unknown, 1 approximated, 2 diagonal known, 3 known.
+    pub position_covariance_type: u8,
+}
+
+impl LocationFix {
+    /// The filter position of a navigation solution, with its diagonal covariance; `None`
+    /// when the position is not finite (JSON has no NaN, and serde_json would write `null`,
+    /// which the Map panel cannot place).
+    pub fn from_nav(nav: &NavSolution) -> Option<Self> {
+        let finite = [nav.lat_rad, nav.lon_rad, nav.height_m]
+            .iter()
+            .chain(nav.pos_std_enu_m.iter())
+            .all(|v| v.is_finite());
+        if !finite {
+            return None;
+        }
+        let [se, sn, su] = nav.pos_std_enu_m;
+        let mut cov = [0.0; 9];
+        cov[0] = se * se;
+        cov[4] = sn * sn;
+        cov[8] = su * su;
+        Some(LocationFix {
+            timestamp: FoxgloveTime::from_ns(nav.t_ns),
+            frame_id: LOCATION_FIX_FRAME.into(),
+            latitude: nav.lat_rad.to_degrees(),
+            longitude: nav.lon_rad.to_degrees(),
+            altitude: nav.height_m,
+            position_covariance: cov,
+            position_covariance_type: COVARIANCE_DIAGONAL_KNOWN,
+        })
+    }
+}
+
+/// Samples lost on one stream, as a recorder detected them from the sequence numbers.
+///
+/// `from_seq..=to_seq` is the inclusive range of **missing** sequence numbers of `publisher` on
+/// `topic`, so `to_seq - from_seq + 1` samples were lost. Sequence numbers restart per
+/// publisher (PLATFORM.md), hence the publisher id.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GapEvent {
+    /// Topic of the stream with the gap.
+    pub topic: String,
+    /// Publisher id (as the recorder prints it).
+    pub publisher: String,
+    /// First missing sequence number.
+    pub from_seq: u64,
+    /// Last missing sequence number.
+    pub to_seq: u64,
+    /// Sensor time at which the gap was detected [ns] (also the log time).
+    pub t_ns: u64,
+}
+
+impl GapEvent {
+    /// Number of samples lost.
+    pub fn lost(&self) -> u64 {
+        self.to_seq.saturating_sub(self.from_seq).saturating_add(1)
+    }
+}
+
+fn time_schema() -> serde_json::Value {
+    json!({
+        "type": "object",
+        "title": "time",
+        "properties": {
+            "sec": { "type": "integer", "minimum": 0 },
+            "nsec": { "type": "integer", "minimum": 0, "maximum": 999_999_999 }
+        }
+    })
+}
+
+/// The `foxglove.LocationFix` channel.
+pub fn location_fix_spec() -> ChannelSpec {
+    let number = json!({ "type": "number" });
+    let schema = json!({
+        "title": LOCATION_FIX_SCHEMA,
+        "description": "A navigation satellite fix for any Global Navigation Satellite System",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": { "type": "string" },
+            "latitude": number,
+            "longitude": number,
+            "altitude": number,
+            "position_covariance": {
+                "type": "array", "items": number, "minItems": 9, "maxItems": 9
+            },
+            "position_covariance_type": {
+                "type": "integer",
+                "oneOf": [
+                    { "title": "UNKNOWN", "const": 0 },
+                    { "title": "APPROXIMATED", "const": 1 },
+                    { "title": "DIAGONAL_KNOWN", "const": 2 },
+                    { "title": "KNOWN", "const": 3 }
+                ]
+            }
+        }
+    });
+    ChannelSpec {
+        topic: topics::LOCATION_FIX,
+        schema_name: LOCATION_FIX_SCHEMA,
+        schema_encoding: JSON_SCHEMA_ENCODING,
+        schema_text: schema.to_string(),
+        message_encoding: JSON_MESSAGE_ENCODING,
+        type_name: "foxglove.LocationFix",
+    }
+}
+
+/// The sequence-gap channel.
+pub fn gap_spec() -> ChannelSpec {
+    let uint = json!({ "type": "integer", "minimum": 0 });
+    let schema = json!({
+        "title": GAP_SCHEMA,
+        "description": "Inclusive range [from_seq, to_seq] of sequence numbers missing from one publisher on one topic",
+        "type": "object",
+        "properties": {
+            "topic": { "type": "string" },
+            "publisher": { "type": "string" },
+            "from_seq": uint,
+            "to_seq": uint,
+            "t_ns": uint
+        },
+        "required": ["topic", "publisher", "from_seq", "to_seq", "t_ns"]
+    });
+    ChannelSpec {
+        topic: topics::SEQUENCE_GAP,
+        schema_name: GAP_SCHEMA,
+        schema_encoding: JSON_SCHEMA_ENCODING,
+        schema_text: schema.to_string(),
+        message_encoding: JSON_MESSAGE_ENCODING,
+        type_name: "ldvnav.SequenceGap.v1",
+    }
+}

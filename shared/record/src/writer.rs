@@ -1,0 +1,442 @@
+//! The crash-safe MCAP writer of the project layout.
+//!
+//! Crash safety follows the measurements in PLATFORM.md: the mcap writer runs with
+//! `disable_seeking(true)` on a [`NoSeek`] stream, so nothing is ever rewritten in place and a
+//! killed process leaves a file that is valid up to the last completed write; the open chunk and
+//! the `BufWriter` are pushed out by a `flush()` at least every `flush_interval_ns` of log time,
+//! which bounds the loss on `kill -9` to that interval. zstd runs on the calling thread
+//! (`compression_threads(0)`), which was faster than the threaded default on two cores.
+
+use std::any::Any;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::Path;
+
+use ldvnav_samples::NavSolution;
+use mcap::records::{MessageHeader, Metadata};
+use mcap::write::NoSeek;
+use mcap::{Compression, McapError, WriteOptions};
+
+use crate::json::{GapEvent, LocationFix};
+use crate::sample::{ChannelSpec, RecordSample, Stream, TYPE_NAME_KEY, catalogue};
+
+/// Well-known metadata record names.
+pub mod metadata {
+    /// The scenario file the run was generated from (text).
+    pub const SCENARIO: &str = "ldvnav.scenario";
+    /// The service / filter configuration (text).
+    pub const CONFIG: &str = "ldvnav.config";
+    /// Sensor calibration in use (text or key/value).
+    pub const CALIBRATION: &str = "ldvnav.calibration";
+    /// Software version of the writing process (`version`, `git` keys, ...).
+    pub const SOFTWARE: &str = "ldvnav.software";
+    /// The simulator's random vehicle draw: seed and sampled error parameters.
+    pub const VEHICLE_DRAW: &str = "ldvnav.vehicle_draw";
+    /// Key under which [`Writer::write_text_metadata`](crate::Writer::write_text_metadata) stores
+    /// the text.
+    pub const TEXT_KEY: &str = "text";
+    /// Key under which it stores the text's format (`toml`, `json`, ...).
+    pub const FORMAT_KEY: &str = "format";
+}
+
+/// Writer settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WriterOptions {
+    /// zstd-compress chunks (ignored when unchunked: MCAP compresses chunks only).
+    pub compression: bool,
+    /// Target uncompressed chunk size [bytes]; `None` writes messages unchunked (no chunk CRCs
+    /// and no compression, but nothing is held in memory between flushes beyond the BufWriter).
+    pub chunk_size: Option<u64>,
+    /// Flush (close the chunk, flush the stream) whenever log time advanced this much [ns].
+    pub flush_interval_ns: u64,
+    /// Write a `foxglove.LocationFix` from every NavSolution at most this often [ns] (the Map
+    /// panel does not need 200 Hz, and JSON is ~10× the CDR size); `None` disables it.
+    pub location_fix_interval_ns: Option<u64>,
+    /// zstd level (0 = library default).
+    pub compression_level: u32,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        WriterOptions {
+            compression: true,
+            // Small chunks: at the real-time rates a one-second flush closes a ~60 KB chunk
+            // anyway; the cap keeps memory and per-crash loss small in faster-than-real-time runs.
+            chunk_size: Some(64 * 1024),
+            flush_interval_ns: 1_000_000_000,
+            location_fix_interval_ns: Some(100_000_000),
+            compression_level: 1,
+        }
+    }
+}
+
+/// Why a write failed. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// The file could not be created.
+    #[error("cannot create recording {path}")]
+    Create {
+        /// File.
+        path: String,
+        /// Cause.
+        #[source]
+        source: io::Error,
+    },
+    /// The mcap writer failed.
+    #[error("{path}: writing {what} failed")]
+    Mcap {
+        /// File.
+        path: String,
+        /// What was being written (topic, metadata name, ...).
+        what: String,
+        /// Cause.
+        #[source]
+        source: McapError,
+    },
+    /// Flushing the underlying stream failed.
+    #[error("{path}: flushing the stream failed")]
+    Flush {
+        /// File.
+        path: String,
+        /// Cause.
+        #[source]
+        source: io::Error,
+    },
+    /// A JSON message could not be encoded.
+    #[error("{path}: encoding {what} as JSON failed")]
+    Json {
+        /// File.
+        path: String,
+        /// What was being encoded.
+        what: String,
+        /// Cause.
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+/// Counts of what a writer wrote.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WriteStats {
+    /// Messages written, all channels.
+    pub messages: u64,
+    /// Of which `foxglove.LocationFix`.
+    pub location_fixes: u64,
+    /// Of which gap events.
+    pub gaps: u64,
+    /// Flushes done (explicit and periodic).
+    pub flushes: u64,
+}
+
+/// Channel slots: the payload streams by [`Stream::index`], then the two JSON channels.
+const FIX_SLOT: usize = Stream::ALL.len();
+const GAP_SLOT: usize = Stream::ALL.len() + 1;
+const SLOTS: usize = Stream::ALL.len() + 2;
+
+/// Writes one recording in the project layout.
+///
+/// Dropping it without [`Writer::finish`] still finishes the file (the mcap writer's `Drop`
+/// writes the summary) but swallows errors; only a killed process leaves an unfinished file.
+pub struct Writer<W: Write> {
+    inner: mcap::Writer<NoSeek<W>>,
+    path: String,
+    opts: WriterOptions,
+    channel_ids: [u16; SLOTS],
+    sequence: [u32; SLOTS],
+    buf: Vec<u8>,
+    last_log_ns: u64,
+    next_flush_ns: Option<u64>,
+    next_fix_ns: u64,
+    stats: WriteStats,
+}
+
+impl Writer<BufWriter<File>> {
+    /// Creates (truncates) `path`.
+    pub fn create(path: impl AsRef<Path>, opts: WriterOptions) -> Result<Self, WriteError> {
+        let path = path.as_ref();
+        let name = path.display().to_string();
+        let file = File::create(path).map_err(|source| WriteError::Create {
+            path: name.clone(),
+            source,
+        })?;
+        Self::from_writer(BufWriter::with_capacity(64 * 1024, file), name, opts)
+    }
+}
+
+impl<W: Write> Writer<W> {
+    /// Writes to any stream; `name` is used in error messages.
+    pub fn from_writer(
+        w: W,
+        name: impl Into<String>,
+        opts: WriterOptions,
+    ) -> Result<Self, WriteError> {
+        let path = name.into();
+        let compression = if opts.compression {
+            Some(Compression::Zstd)
+        } else {
+            None
+        };
+        let mcap_err = |what: &str, source| WriteError::Mcap {
+            path: path.clone(),
+            what: what.into(),
+            source,
+        };
+        let mut inner = WriteOptions::new()
+            .library(format!("ldvnav-record {}", env!("CARGO_PKG_VERSION")))
+            .compression(compression)
+            .compression_level(opts.compression_level)
+            .compression_threads(0)
+            .use_chunks(opts.chunk_size.is_some())
+            .chunk_size(opts.chunk_size)
+            .disable_seeking(true)
+            .create(NoSeek::new(w))
+            .map_err(|e| mcap_err("the header", e))?;
+
+        // Register the whole catalogue up front, so every file self-describes even for streams
+        // that stay empty, and flush at once so the definitions sit in their own small chunk at
+        // the start of the file, apart from any later damage.
+        let mut channel_ids = [0u16; SLOTS];
+        for (slot, spec) in catalogue().iter().enumerate() {
+            channel_ids[slot] =
+                add_channel(&mut inner, spec).map_err(|e| mcap_err(spec.topic, e))?;
+        }
+        inner
+            .flush()
+            .map_err(|e| mcap_err("the channel definitions", e))?;
+
+        Ok(Writer {
+            inner,
+            path,
+            opts,
+            channel_ids,
+            sequence: [0; SLOTS],
+            buf: Vec::with_capacity(512),
+            last_log_ns: 0,
+            next_flush_ns: None,
+            next_fix_ns: 0,
+            stats: WriteStats::default(),
+        })
+    }
+
+    /// Writes a sample at its own log time ([`RecordSample::log_time_ns`]), publish time = log
+    /// time.
+    pub fn write<T: RecordSample>(&mut self, sample: &T) -> Result<(), WriteError> {
+        let log = sample.log_time_ns().unwrap_or(self.last_log_ns);
+        self.write_at(sample, log, log)
+    }
+
+    /// Writes a sample at its own log time with an explicit publish time (e.g. the receive
+    /// wall time of a live recorder).
+    pub fn write_with_publish_time<T: RecordSample>(
+        &mut self,
+        sample: &T,
+        publish_time_ns: u64,
+    ) -> Result<(), WriteError> {
+        let log = sample.log_time_ns().unwrap_or(self.last_log_ns);
+        self.write_at(sample, log, publish_time_ns)
+    }
+
+    /// Writes a sample with explicit log and publish times.
+    pub fn write_at<T: RecordSample>(
+        &mut self,
+        sample: &T,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<(), WriteError> {
+        self.buf.clear();
+        sample.encode(&mut self.buf);
+        self.put(T::STREAM.index(), log_time_ns, publish_time_ns)?;
+        if let Some(nav) = (sample as &dyn Any).downcast_ref::<NavSolution>() {
+            self.maybe_location_fix(nav, log_time_ns, publish_time_ns)?;
+        }
+        self.maybe_flush()
+    }
+
+    /// Records a sequence gap: `from_seq..=to_seq` of `publisher` on `topic` are missing.
+    pub fn write_gap(
+        &mut self,
+        topic: &str,
+        publisher: &str,
+        from_seq: u64,
+        to_seq: u64,
+        t_ns: u64,
+    ) -> Result<(), WriteError> {
+        let gap = GapEvent {
+            topic: topic.into(),
+            publisher: publisher.into(),
+            from_seq,
+            to_seq,
+            t_ns,
+        };
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, &gap).map_err(|source| WriteError::Json {
+            path: self.path.clone(),
+            what: "a gap event".into(),
+            source,
+        })?;
+        self.put(GAP_SLOT, t_ns, t_ns)?;
+        self.stats.gaps += 1;
+        self.maybe_flush()
+    }
+
+    /// Writes a metadata record. Metadata is written outside chunks (the mcap writer closes
+    /// the open chunk first); write it at the start so a crash cannot lose it.
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        entries: &BTreeMap<String, String>,
+    ) -> Result<(), WriteError> {
+        let record = Metadata {
+            name: name.into(),
+            metadata: entries.clone(),
+        };
+        self.inner
+            .write_metadata(&record)
+            .map_err(|source| WriteError::Mcap {
+                path: self.path.clone(),
+                what: format!("metadata {name}"),
+                source,
+            })
+    }
+
+    /// Writes a text document (scenario, config, ...) as metadata `name` with keys
+    /// [`metadata::FORMAT_KEY`] and [`metadata::TEXT_KEY`].
+    pub fn write_text_metadata(
+        &mut self,
+        name: &str,
+        format: &str,
+        text: &str,
+    ) -> Result<(), WriteError> {
+        let entries = BTreeMap::from([
+            (metadata::FORMAT_KEY.to_string(), format.to_string()),
+            (metadata::TEXT_KEY.to_string(), text.to_string()),
+        ]);
+        self.write_metadata(name, &entries)
+    }
+
+    /// Closes the open chunk and flushes the stream: everything written so far survives a kill.
+    /// A live recorder should also call this from an idle timer, since the automatic flush is
+    /// driven by log time and log time stops when the inputs stop.
+    pub fn flush(&mut self) -> Result<(), WriteError> {
+        self.stats.flushes += 1;
+        self.inner.flush().map_err(|source| WriteError::Mcap {
+            path: self.path.clone(),
+            what: "a flush".into(),
+            source,
+        })
+    }
+
+    /// What was written so far.
+    pub fn stats(&self) -> WriteStats {
+        self.stats
+    }
+
+    /// Writes the summary, footer and end magic, flushes, and returns the stream.
+    pub fn finish_into_inner(mut self) -> Result<(W, WriteStats), WriteError> {
+        self.inner.finish().map_err(|source| WriteError::Mcap {
+            path: self.path.clone(),
+            what: "the summary".into(),
+            source,
+        })?;
+        let stats = self.stats;
+        let path = self.path.clone();
+        let mut w = self.inner.into_inner().into_inner();
+        w.flush()
+            .map_err(|source| WriteError::Flush { path, source })?;
+        Ok((w, stats))
+    }
+
+    /// Finishes the file (see [`Writer::finish_into_inner`]).
+    pub fn finish(self) -> Result<WriteStats, WriteError> {
+        self.finish_into_inner().map(|(_, s)| s)
+    }
+
+    fn put(&mut self, slot: usize, log_time: u64, publish_time: u64) -> Result<(), WriteError> {
+        let header = MessageHeader {
+            channel_id: self.channel_ids[slot],
+            // Per-channel write counter: a hole in it means the writer lost messages, which the
+            // payload `seq` (producer side) cannot tell.
+            sequence: self.sequence[slot],
+            log_time,
+            publish_time,
+        };
+        self.sequence[slot] = self.sequence[slot].wrapping_add(1);
+        self.inner
+            .write_to_known_channel(&header, &self.buf)
+            .map_err(|source| WriteError::Mcap {
+                path: self.path.clone(),
+                what: format!("a message on {}", catalogue_topic(slot)),
+                source,
+            })?;
+        self.stats.messages += 1;
+        self.last_log_ns = self.last_log_ns.max(log_time);
+        Ok(())
+    }
+
+    fn maybe_location_fix(
+        &mut self,
+        nav: &NavSolution,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<(), WriteError> {
+        let Some(interval) = self.opts.location_fix_interval_ns else {
+            return Ok(());
+        };
+        if nav.t_ns < self.next_fix_ns {
+            return Ok(());
+        }
+        let Some(fix) = LocationFix::from_nav(nav) else {
+            return Ok(());
+        };
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, &fix).map_err(|source| WriteError::Json {
+            path: self.path.clone(),
+            what: "a location fix".into(),
+            source,
+        })?;
+        self.put(FIX_SLOT, log_time, publish_time)?;
+        self.stats.location_fixes += 1;
+        self.next_fix_ns = nav.t_ns.saturating_add(interval);
+        Ok(())
+    }
+
+    /// Flushes once log time passed the next flush mark. The mark follows the largest log time
+    /// seen, so out-of-order streams cannot cause a flush per message.
+    fn maybe_flush(&mut self) -> Result<(), WriteError> {
+        match self.next_flush_ns {
+            None => {
+                self.next_flush_ns =
+                    Some(self.last_log_ns.saturating_add(self.opts.flush_interval_ns));
+                Ok(())
+            }
+            Some(mark) if self.last_log_ns >= mark => {
+                self.next_flush_ns =
+                    Some(self.last_log_ns.saturating_add(self.opts.flush_interval_ns));
+                self.flush()
+            }
+            Some(_) => Ok(()),
+        }
+    }
+}
+
+fn catalogue_topic(slot: usize) -> &'static str {
+    match Stream::ALL.get(slot) {
+        Some(s) => s.spec().topic,
+        None if slot == FIX_SLOT => crate::topics::LOCATION_FIX,
+        None => crate::topics::SEQUENCE_GAP,
+    }
+}
+
+fn add_channel<W: Write>(
+    w: &mut mcap::Writer<NoSeek<W>>,
+    spec: &ChannelSpec,
+) -> Result<u16, McapError> {
+    let schema_id = w.add_schema(
+        spec.schema_name,
+        spec.schema_encoding,
+        spec.schema_text.as_bytes(),
+    )?;
+    let meta = BTreeMap::from([(TYPE_NAME_KEY.to_string(), spec.type_name.to_string())]);
+    w.add_channel(schema_id, spec.topic, spec.message_encoding, &meta)
+}

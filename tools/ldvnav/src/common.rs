@@ -1,0 +1,229 @@
+//! Shared plumbing of the subcommands: simulation into memory, loading recordings, progress.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use ldvnav_fusion::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
+use ldvnav_fusion::{Fusion, FusionConfig, Mode, SampleError, run_streams};
+use ldvnav_nav::earth::Geodetic;
+use ldvnav_record::{Recording, Writer, WriterOptions};
+use ldvnav_samples::{
+    AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, TruthState,
+};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator, VehicleParams};
+
+/// A progress bar on stderr that draws only on a terminal (indicatif hides it otherwise).
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>12} [{bar:40}] {percent:>3}% {elapsed}/{eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Sensor streams of one run, in memory.
+#[derive(Default)]
+pub struct SensorData {
+    /// IMU increments.
+    pub imu: Vec<ImuIncrement>,
+    /// LDV Doppler samples.
+    pub ldv: Vec<LdvDoppler>,
+    /// GPS fixes.
+    pub gps: Vec<GpsFix>,
+    /// Truth states.
+    pub truth: Vec<TruthState>,
+}
+
+/// Metadata names the simulator writes and the other commands read.
+pub mod meta {
+    /// Scenario TOML text.
+    pub const SCENARIO: &str = "scenario";
+    /// Seeds and switches.
+    pub const SIM: &str = "sim";
+    /// Drawn vehicle (JSON).
+    pub const VEHICLE: &str = "vehicle";
+    /// Start position (lat_deg, lon_deg, height_m).
+    pub const START: &str = "start";
+    /// Navigation run settings.
+    pub const RUN: &str = "run";
+}
+
+/// Runs the simulator to the end, collecting every stream.
+pub fn simulate(
+    scn: &Scenario,
+    opts: SimOptions,
+    label: &str,
+) -> Result<(SensorData, VehicleParams)> {
+    let mut sim = Simulator::new(scn, opts).context("building the simulator")?;
+    let vehicle = *sim.vehicle();
+    let mut d = SensorData::default();
+    let pb = progress(1000, label);
+    let mut n = 0u64;
+    for s in sim.by_ref() {
+        match s {
+            SimSample::Truth(t) => d.truth.push(t),
+            SimSample::Imu(i) => d.imu.push(i),
+            SimSample::Ldv(l) => d.ldv.push(l),
+            SimSample::Gps(g) => d.gps.push(g),
+        }
+        n += 1;
+        if n % 100_000 == 0 {
+            pb.set_position(
+                (1000.0 * d.imu.len() as f64 / (scn.duration_s() * scn.imu.rate_hz).max(1.0))
+                    as u64,
+            );
+        }
+    }
+    pb.finish_and_clear();
+    Ok((d, vehicle))
+}
+
+/// Start metadata entries for a scenario.
+pub fn start_entries(p: &Geodetic) -> std::collections::BTreeMap<String, String> {
+    [
+        (
+            "lat_deg".to_string(),
+            format!("{:.12}", p.lat_rad.to_degrees()),
+        ),
+        (
+            "lon_deg".to_string(),
+            format!("{:.12}", p.lon_rad.to_degrees()),
+        ),
+        ("height_m".to_string(), format!("{:.6}", p.height_m)),
+    ]
+    .into_iter()
+    .collect()
+}
+
+/// The known start position of a recording (the simulator's `start` metadata).
+pub fn start_of(rec: &Recording) -> Result<Geodetic> {
+    let m = rec.metadata.get(meta::START).with_context(|| {
+        format!(
+            "{}: no `start` metadata (the known start position)",
+            rec.path
+        )
+    })?;
+    let get = |k: &str| -> Result<f64> {
+        m.get(k)
+            .with_context(|| format!("{}: start metadata lacks {k}", rec.path))?
+            .parse::<f64>()
+            .with_context(|| format!("{}: start metadata {k} is not a number", rec.path))
+    };
+    Ok(Geodetic::from_deg(
+        get("lat_deg")?,
+        get("lon_deg")?,
+        get("height_m")?,
+    ))
+}
+
+/// Loads a sensor file, or the embedded replica sheet.
+pub fn load_sensors(path: Option<&Path>) -> Result<SensorFile> {
+    Ok(match path {
+        Some(p) => SensorFile::load(p)?,
+        None => SensorFile::parse_str(
+            "config/sensors/paper-2018.toml (embedded)",
+            PAPER_2018_SENSORS,
+        )?,
+    })
+}
+
+/// Loads a calibration file or the identity calibration.
+pub fn load_calibration(path: Option<&Path>) -> Result<CalibrationFile> {
+    Ok(match path {
+        Some(p) => CalibrationFile::load(p)?,
+        None => CalibrationFile::default(),
+    })
+}
+
+/// Output of one navigation run.
+#[derive(Default)]
+pub struct RunOutput {
+    /// Navigation solutions.
+    pub nav: Vec<NavSolution>,
+    /// Filter status.
+    pub status: Vec<FilterStatus>,
+    /// Alignment results.
+    pub align: Vec<AlignmentSolution>,
+    /// Rejected input samples.
+    pub errors: Vec<SampleError>,
+}
+
+/// Runs the pipeline over recorded sensor streams.
+pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> Result<RunOutput> {
+    let mut fusion = Fusion::new(cfg)?;
+    let mut out = RunOutput {
+        nav: Vec::with_capacity(imu.len()),
+        ..Default::default()
+    };
+    out.errors = run_streams(&mut fusion, imu, ldv, |o| {
+        out.nav.extend_from_slice(&o.nav);
+        out.status.extend_from_slice(&o.status);
+        out.align.extend_from_slice(&o.align);
+    });
+    if out.align.is_empty() {
+        bail!(
+            "the vehicle never moved (or the LDV never reported valid): no alignment, no navigation"
+        );
+    }
+    Ok(out)
+}
+
+/// Fusion config for a mode from the sensor and calibration files.
+pub fn fusion_config(
+    sensors: &SensorFile,
+    mode: Mode,
+    start: Geodetic,
+    cal: &CalibrationFile,
+) -> FusionConfig {
+    sensors.to_config(mode, start, cal)
+}
+
+/// Writes a navigation output file.
+pub fn write_nav(
+    path: &Path,
+    run: &RunOutput,
+    run_meta: &std::collections::BTreeMap<String, String>,
+) -> Result<()> {
+    let mut w = Writer::create(path, WriterOptions::default())?;
+    w.write_metadata(meta::RUN, run_meta)?;
+    // Interleave by time so the file reads back in log-time order.
+    let (mut i, mut j, mut k) = (0, 0, 0);
+    loop {
+        let ta = run.align.get(k).map(|s| s.t_ns).unwrap_or(u64::MAX);
+        let tn = run.nav.get(i).map(|s| s.t_ns).unwrap_or(u64::MAX);
+        let ts = run.status.get(j).map(|s| s.t_ns).unwrap_or(u64::MAX);
+        if ta == u64::MAX && tn == u64::MAX && ts == u64::MAX {
+            break;
+        }
+        if ta <= tn && ta <= ts {
+            w.write(&run.align[k])?;
+            k += 1;
+        } else if tn <= ts {
+            w.write(&run.nav[i])?;
+            i += 1;
+        } else {
+            w.write(&run.status[j])?;
+            j += 1;
+        }
+    }
+    w.finish()?;
+    Ok(())
+}
+
+/// Fails when a recording could not be read cleanly, naming what was lost.
+pub fn report_read_problems(rec: &Recording) {
+    for e in &rec.errors {
+        eprintln!("ldvnav: warning: {e}");
+    }
+    let skipped = rec.stats.skipped();
+    if skipped > 0 {
+        eprintln!(
+            "ldvnav: warning: {}: {skipped} messages skipped (unknown channel or bad payload)",
+            rec.path
+        );
+    }
+}

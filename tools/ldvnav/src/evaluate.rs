@@ -1,0 +1,308 @@
+//! `ldvnav eval`: errors of a navigation output against truth and GPS, and the figures.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use ldvnav_eval::plot::{Line, line_chart};
+use ldvnav_eval::{ErrorSeries, NavPoint, RefPoint, Summary, error_series, summarize};
+use ldvnav_nav::attitude::quat_from_array;
+use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
+use ldvnav_samples::{GpsFix, NavSolution, TruthState, gps_status};
+use serde::Serialize;
+
+use crate::common::report_read_problems;
+
+/// Arguments of `ldvnav eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Simulator file with the truth (and GPS).
+    #[arg(long)]
+    truth: PathBuf,
+    /// Navigation output of `ldvnav run`.
+    #[arg(long)]
+    nav: PathBuf,
+    /// Evaluate the dead-reckoned position instead of the filter's.
+    #[arg(long)]
+    dead_reckoning: bool,
+    /// Directory for PNG plots.
+    #[arg(long)]
+    plots: Option<PathBuf>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Which position of the navigation solution to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PosSource {
+    /// The filter (SINS) position.
+    Filter,
+    /// The dead-reckoned position.
+    DeadReckoning,
+}
+
+/// Errors of one navigation run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Against the truth, with the JSON field names of CLI.md at top level.
+    #[serde(flatten)]
+    pub truth: Summary,
+    /// Against GPS (what the paper could measure).
+    pub vs_gps: Summary,
+    /// Per-second series against the truth (not serialised).
+    #[serde(skip)]
+    pub series: ErrorSeries,
+}
+
+/// Reference points from truth states.
+pub fn truth_points(truth: &[TruthState]) -> Vec<RefPoint> {
+    truth
+        .iter()
+        .map(|t| RefPoint {
+            t_s: t.t_ns as f64 * 1e-9,
+            pos: Geodetic {
+                lat_rad: t.lat_rad,
+                lon_rad: t.lon_rad,
+                height_m: t.height_m,
+            },
+            q_nb: Some(quat_from_array(&t.q_nb)),
+            distance_m: t.distance_m,
+        })
+        .collect()
+}
+
+/// Reference points from valid GPS fixes.
+pub fn gps_points(gps: &[GpsFix]) -> Vec<RefPoint> {
+    gps.iter()
+        .filter(|g| g.status & gps_status::POSITION_VALID != 0)
+        .map(|g| RefPoint {
+            t_s: g.t_ns as f64 * 1e-9,
+            pos: Geodetic {
+                lat_rad: g.lat_rad,
+                lon_rad: g.lon_rad,
+                height_m: g.height_m,
+            },
+            q_nb: None,
+            distance_m: f64::NAN,
+        })
+        .collect()
+}
+
+/// Navigation points from solutions.
+pub fn nav_points(nav: &[NavSolution], src: PosSource) -> Vec<NavPoint> {
+    nav.iter()
+        .map(|n| NavPoint {
+            t_s: n.t_ns as f64 * 1e-9,
+            pos: match src {
+                PosSource::Filter => Geodetic {
+                    lat_rad: n.lat_rad,
+                    lon_rad: n.lon_rad,
+                    height_m: n.height_m,
+                },
+                PosSource::DeadReckoning => Geodetic {
+                    lat_rad: n.dr_lat_rad,
+                    lon_rad: n.dr_lon_rad,
+                    height_m: n.dr_height_m,
+                },
+            },
+            q_nb: quat_from_array(&n.q_nb),
+        })
+        .collect()
+}
+
+/// Distance driven between two times, from the truth.
+fn distance_between(truth: &[RefPoint], t0: f64, t1: f64) -> f64 {
+    let at = |t: f64| {
+        let i = truth
+            .partition_point(|r| r.t_s < t)
+            .min(truth.len().saturating_sub(1));
+        truth.get(i).map(|r| r.distance_m).unwrap_or(0.0)
+    };
+    at(t1) - at(t0)
+}
+
+/// Evaluates one run. `truth_ref` from [`truth_points`] (built once per drive).
+pub fn evaluate(
+    truth_ref: &[RefPoint],
+    gps_ref: &[RefPoint],
+    nav: &[NavSolution],
+    src: PosSource,
+) -> Result<Report> {
+    let pts = nav_points(nav, src);
+    let from = pts
+        .first()
+        .map(|p| p.t_s)
+        .context("navigation output is empty")?;
+    let series = error_series(truth_ref, &pts, from);
+    let (t0, t1) = (
+        series.t_s.first().copied().unwrap_or(from),
+        series.t_s.last().copied().unwrap_or(from),
+    );
+    let dist = distance_between(truth_ref, t0, t1);
+    let truth = summarize(&series, dist)?;
+    let g = error_series(gps_ref, &pts, from);
+    let vs_gps = summarize(&g, dist).unwrap_or_default();
+    Ok(Report {
+        truth,
+        vs_gps,
+        series,
+    })
+}
+
+/// `ldvnav eval`.
+pub fn main(a: EvalArgs) -> Result<()> {
+    let truth = ldvnav_record::read_all(&a.truth)
+        .with_context(|| format!("reading {}", a.truth.display()))?;
+    report_read_problems(&truth);
+    let nav =
+        ldvnav_record::read_all(&a.nav).with_context(|| format!("reading {}", a.nav.display()))?;
+    report_read_problems(&nav);
+    anyhow::ensure!(
+        !truth.truth.is_empty(),
+        "{}: no truth channel",
+        a.truth.display()
+    );
+    let tr = truth_points(&truth.truth);
+    let gp = gps_points(&truth.gps);
+    let src = if a.dead_reckoning {
+        PosSource::DeadReckoning
+    } else {
+        PosSource::Filter
+    };
+    let rep = evaluate(&tr, &gp, &nav.nav, src)?;
+    if let Some(dir) = &a.plots {
+        std::fs::create_dir_all(dir)?;
+        error_plot(
+            &dir.join("position_error.png"),
+            &[("navigation", &rep.series)],
+        )?;
+        route_plot(
+            &dir.join("route.png"),
+            &truth.truth,
+            &truth.gps,
+            &[("navigation", &nav.nav)],
+        )?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&rep)?);
+    } else {
+        let s = &rep.truth;
+        println!(
+            "vs truth: max {:.2} m, final {:.2} m, distance {:.0} m, {:.4} % DT, max heading error {:.4}°",
+            s.max_horizontal_error_m,
+            s.final_horizontal_error_m,
+            s.distance_m,
+            s.max_error_pct_dt,
+            s.max_heading_error_deg
+        );
+        let g = &rep.vs_gps;
+        println!(
+            "vs GPS:   max {:.2} m, final {:.2} m",
+            g.max_horizontal_error_m, g.final_horizontal_error_m
+        );
+    }
+    Ok(())
+}
+
+/// Fig 10: horizontal error over time, one line per run.
+pub fn error_plot(path: &Path, runs: &[(&str, &ErrorSeries)]) -> Result<()> {
+    let pts: Vec<Vec<(f64, f64)>> = runs
+        .iter()
+        .map(|(_, s)| {
+            s.t_s
+                .iter()
+                .zip(&s.horizontal_m)
+                .map(|(t, e)| (*t, *e))
+                .collect()
+        })
+        .collect();
+    let lines: Vec<Line<'_>> = runs
+        .iter()
+        .zip(&pts)
+        .map(|((l, _), p)| Line {
+            label: l,
+            points: p,
+        })
+        .collect();
+    line_chart(
+        &path.to_string_lossy(),
+        "Horizontal position error",
+        "time [s]",
+        "error [m]",
+        &lines,
+        false,
+    )?;
+    Ok(())
+}
+
+/// Fig 7: the route in the local plane (east, north from the start), truth, GPS and runs.
+pub fn route_plot(
+    path: &Path,
+    truth: &[TruthState],
+    gps: &[GpsFix],
+    runs: &[(&str, &[NavSolution])],
+) -> Result<()> {
+    let Some(t0) = truth.first() else {
+        return Ok(());
+    };
+    let o = Geodetic {
+        lat_rad: t0.lat_rad,
+        lon_rad: t0.lon_rad,
+        height_m: t0.height_m,
+    };
+    let en = |lat, lon, h| {
+        let d = geodetic_to_enu(
+            &Geodetic {
+                lat_rad: lat,
+                lon_rad: lon,
+                height_m: h,
+            },
+            &o,
+        );
+        (d.x, d.y)
+    };
+    let tr: Vec<(f64, f64)> = truth
+        .iter()
+        .step_by(200)
+        .map(|t| en(t.lat_rad, t.lon_rad, t.height_m))
+        .collect();
+    let gp: Vec<(f64, f64)> = gps
+        .iter()
+        .map(|g| en(g.lat_rad, g.lon_rad, g.height_m))
+        .collect();
+    let rp: Vec<Vec<(f64, f64)>> = runs
+        .iter()
+        .map(|(_, n)| {
+            n.iter()
+                .step_by(200)
+                .map(|s| en(s.lat_rad, s.lon_rad, s.height_m))
+                .collect()
+        })
+        .collect();
+    let mut lines = vec![
+        Line {
+            label: "truth",
+            points: &tr,
+        },
+        Line {
+            label: "GPS",
+            points: &gp,
+        },
+    ];
+    for ((l, _), p) in runs.iter().zip(&rp) {
+        lines.push(Line {
+            label: l,
+            points: p,
+        });
+    }
+    line_chart(
+        &path.to_string_lossy(),
+        "Route (Fig 7)",
+        "east [m]",
+        "north [m]",
+        &lines,
+        true,
+    )?;
+    Ok(())
+}

@@ -1,0 +1,470 @@
+//! `ldvnav replica`: the paper's experiment end to end in simulation.
+//!
+//! Calibration run → `calibrate` → for every noise seed: drive → every mode → errors against
+//! truth and GPS → the table (median and worst over seeds) and Fig 7–10. One vehicle draw
+//! (`--vehicle-seed`) is shared by the calibration run and the drives, as on a real car.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use ldvnav_eval::median_and_worst;
+use ldvnav_eval::plot::{Line, line_chart};
+use ldvnav_fusion::config::SensorFile;
+use ldvnav_fusion::{Fusion, Mode, run_streams_until};
+use ldvnav_nav::attitude::{attitude_error, quat_from_array};
+use ldvnav_nav::ldv::Beam;
+use ldvnav_sim::{Scenario, SimOptions, VehicleParams};
+use serde::Serialize;
+
+use crate::calibrate::{self, CalibReport};
+use crate::common::{SensorData, load_sensors, navigate, simulate};
+use crate::evaluate::{self, PosSource, Report, gps_points, truth_points};
+
+/// Arguments of `ldvnav replica`.
+#[derive(Args)]
+pub struct ReplicaArgs {
+    /// Number of noise seeds (drives).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Vehicle seed shared by the calibration run and the drives.
+    #[arg(long, default_value_t = 1)]
+    vehicle_seed: u64,
+    /// Drive scenario.
+    #[arg(long, default_value = "config/scenarios/paper-2018.toml")]
+    scenario: PathBuf,
+    /// Calibration-run scenario.
+    #[arg(long, default_value = "config/scenarios/paper-2018-calibration.toml")]
+    calibration_scenario: PathBuf,
+    /// Sensor spec file (default: the embedded replica sheet).
+    #[arg(long)]
+    sensors: Option<PathBuf>,
+    /// Output directory (table, JSON, calibration file, figures).
+    #[arg(long, default_value = "out/replica")]
+    out: PathBuf,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Table rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+enum Row {
+    PureSins,
+    Ldv1d,
+    Ldv2d,
+    Ldv2dDr,
+}
+
+impl Row {
+    const ALL: [Row; 4] = [Row::PureSins, Row::Ldv1d, Row::Ldv2d, Row::Ldv2dDr];
+    fn key(self) -> &'static str {
+        match self {
+            Row::PureSins => "pure-sins",
+            Row::Ldv1d => "ldv1d",
+            Row::Ldv2d => "ldv2d",
+            Row::Ldv2dDr => "ldv2d-dead-reckoning",
+        }
+    }
+    fn title(self) -> &'static str {
+        match self {
+            Row::PureSins => "pure SINS",
+            Row::Ldv1d => "1-D LDV/SINS",
+            Row::Ldv2d => "2-D LDV/SINS",
+            Row::Ldv2dDr => "2-D LDV dead reckoning",
+        }
+    }
+    fn paper_m(self) -> &'static str {
+        match self {
+            Row::PureSins => "936",
+            Row::Ldv1d => "17.2",
+            Row::Ldv2d => "7.1",
+            Row::Ldv2dDr => "—",
+        }
+    }
+}
+
+/// Alignment errors at the end of a window.
+#[derive(Debug, Clone, Copy, Serialize, Default)]
+struct AlignErr {
+    window_s: f64,
+    pitch_deg: f64,
+    roll_deg: f64,
+    heading_deg: f64,
+}
+
+#[derive(Serialize)]
+struct SeedResult {
+    seed: u64,
+    rows: BTreeMap<&'static str, Report>,
+    alignment: Vec<AlignErr>,
+}
+
+/// Alignment-only run: attitude error against the truth at the end of a `window_s` window.
+fn alignment_error(
+    sensors: &SensorFile,
+    scn: &Scenario,
+    d: &SensorData,
+    window_s: f64,
+) -> Result<AlignErr> {
+    let mut s2 = sensors.clone();
+    s2.align.window_s = window_s;
+    let cfg = s2.to_config(Mode::Ldv2d, scn.start.pos, &Default::default());
+    let mut f = Fusion::new(cfg)?;
+    let mut sol = None;
+    run_streams_until(&mut f, &d.imu, &d.ldv, |o| {
+        if let Some(a) = o.align.first() {
+            sol = Some(*a);
+            return false;
+        }
+        true
+    });
+    let a = sol.context("alignment did not complete")?;
+    let i = d
+        .truth
+        .partition_point(|t| t.t_ns < a.t_ns)
+        .min(d.truth.len() - 1);
+    let t = &d.truth[i];
+    let qe = quat_from_array(&a.q_nb);
+    let qt = quat_from_array(&t.q_nb);
+    let et = ldvnav_nav::attitude::quat_to_euler(&qt);
+    let ee = ldvnav_nav::attitude::quat_to_euler(&qe);
+    let _ = attitude_error;
+    Ok(AlignErr {
+        window_s,
+        pitch_deg: (ee.pitch_rad - et.pitch_rad).to_degrees(),
+        roll_deg: (ee.roll_rad - et.roll_rad).to_degrees(),
+        heading_deg: -ldvnav_nav::attitude::wrap_pi(ee.yaw_rad - et.yaw_rad).to_degrees(),
+    })
+}
+
+/// What the calibration should have found, from the simulated vehicle.
+fn true_calibration(v: &VehicleParams) -> (f64, f64) {
+    // The 2-D forward velocity scales by 1 + (k_fwd + k_bwd)/2 (eq 4), so k = 1/that.
+    let k = 1.0 / (1.0 + 0.5 * (v.ldv_scale_error[0] + v.ldv_scale_error[1]));
+    (k, v.ldv_mount_yaw_rad.to_degrees())
+}
+
+/// `ldvnav replica`.
+pub fn main(a: ReplicaArgs) -> Result<()> {
+    let t_start = std::time::Instant::now();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let sensors = load_sensors(a.sensors.as_deref())?;
+    let drive = Scenario::load(&a.scenario)
+        .with_context(|| format!("scenario {}", a.scenario.display()))?;
+    let calib_scn = Scenario::load(&a.calibration_scenario)
+        .with_context(|| format!("scenario {}", a.calibration_scenario.display()))?;
+
+    // 1. Calibration run (its own noise seed, the drive's vehicle).
+    let copts = SimOptions {
+        noise_seed: 1_000_000 + a.vehicle_seed,
+        vehicle_seed: a.vehicle_seed,
+        perfect: false,
+    };
+    let (cd, vehicle) = simulate(&calib_scn, copts, "calibration")?;
+    let (report, _) = calibrate::calibrate(&sensors, &cd.imu, &cd.ldv, &cd.gps)?;
+    drop(cd);
+    let cal = calibrate::to_file(&report);
+    std::fs::write(a.out.join("calibration.toml"), cal.to_toml())?;
+    let (k_true, theta_true) = true_calibration(&vehicle);
+
+    // 2. Drives.
+    let mut results = Vec::new();
+    for seed in 1..=a.seeds {
+        let opts = SimOptions {
+            noise_seed: seed,
+            vehicle_seed: a.vehicle_seed,
+            perfect: false,
+        };
+        let (d, _) = simulate(&drive, opts, &format!("drive {seed}"))?;
+        let tr = truth_points(&d.truth);
+        let gp = gps_points(&d.gps);
+        let mut rows = BTreeMap::new();
+        let mut series = Vec::new();
+        let mut nav_2d = Vec::new();
+        for mode in Mode::ALL {
+            let cfg = sensors.to_config(mode, drive.start.pos, &cal);
+            let out = navigate(cfg, &d.imu, &d.ldv)?;
+            let rep = evaluate::evaluate(&tr, &gp, &out.nav, PosSource::Filter)?;
+            let row = match mode {
+                Mode::PureSins => Row::PureSins,
+                Mode::Ldv1d => Row::Ldv1d,
+                Mode::Ldv2d => Row::Ldv2d,
+            };
+            if mode == Mode::PureSins {
+                // Dead reckoning: the unaided SINS attitude with the 2-D LDV velocity.
+                let dr = evaluate::evaluate(&tr, &gp, &out.nav, PosSource::DeadReckoning)?;
+                if seed == 1 {
+                    series.push((Row::Ldv2dDr, dr.series.clone()));
+                }
+                rows.insert(Row::Ldv2dDr.key(), dr);
+            }
+            if seed == 1 {
+                series.push((row, rep.series.clone()));
+                if mode == Mode::Ldv2d {
+                    nav_2d = out.nav;
+                }
+            }
+            rows.insert(row.key(), rep);
+        }
+        let mut alignment = Vec::new();
+        for w in [60.0, 120.0, 300.0] {
+            alignment.push(alignment_error(&sensors, &drive, &d, w)?);
+        }
+        if seed == 1 {
+            figures(&a.out, &d, &sensors, &nav_2d, &series)?;
+        }
+        eprintln!(
+            "seed {seed}: 2-D max {:.2} m, 1-D max {:.2} m, pure SINS max {:.0} m ({:.0} s elapsed)",
+            rows["ldv2d"].truth.max_horizontal_error_m,
+            rows["ldv1d"].truth.max_horizontal_error_m,
+            rows["pure-sins"].truth.max_horizontal_error_m,
+            t_start.elapsed().as_secs_f64()
+        );
+        results.push(SeedResult {
+            seed,
+            rows,
+            alignment,
+        });
+    }
+
+    // 3. Table.
+    let table = table(
+        &results,
+        &report,
+        k_true,
+        theta_true,
+        a.seeds,
+        a.vehicle_seed,
+    );
+    std::fs::write(a.out.join("table.md"), &table)?;
+    let json = json_summary(&results, &report, k_true, theta_true);
+    std::fs::write(
+        a.out.join("replica.json"),
+        serde_json::to_string_pretty(&json)?,
+    )?;
+    if a.json {
+        println!("{}", serde_json::to_string(&json)?);
+    } else {
+        println!("{table}");
+    }
+    eprintln!(
+        "replica done in {:.0} s; outputs in {}",
+        t_start.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn stat<F: Fn(&Report) -> f64>(results: &[SeedResult], row: Row, f: F) -> (f64, f64) {
+    let v: Vec<f64> = results.iter().map(|r| f(&r.rows[row.key()])).collect();
+    median_and_worst(&v)
+}
+
+fn table(
+    results: &[SeedResult],
+    cal: &CalibReport,
+    k_true: f64,
+    theta_true: f64,
+    seeds: u64,
+    vseed: u64,
+) -> String {
+    let mut s = String::new();
+    let dist = results
+        .first()
+        .map(|r| r.rows["ldv2d"].truth.distance_m)
+        .unwrap_or(0.0);
+    let _ = writeln!(
+        s,
+        "Replica: {seeds} noise seeds, vehicle seed {vseed}, evaluated distance {:.2} km\n",
+        dist / 1000.0
+    );
+    let _ = writeln!(
+        s,
+        "| row | paper [m] | max error median [m] | max error worst [m] | % DT median | final median [m] | vs GPS max median [m] |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for row in Row::ALL {
+        let (mm, mw) = stat(results, row, |r| r.truth.max_horizontal_error_m);
+        let (pm, _) = stat(results, row, |r| r.truth.max_error_pct_dt);
+        let (fm, _) = stat(results, row, |r| r.truth.final_horizontal_error_m);
+        let (gm, _) = stat(results, row, |r| r.vs_gps.max_horizontal_error_m);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {mm:.2} | {mw:.2} | {pm:.4} | {fm:.2} | {gm:.2} |",
+            row.title(),
+            row.paper_m()
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nAlignment (2-D LDV, refined inertial-frame alignment), attitude error at the window end, median / worst |error| over seeds [°]:\n"
+    );
+    let _ = writeln!(s, "| window [s] | pitch | roll | heading |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for (i, w) in [60.0, 120.0, 300.0].iter().enumerate() {
+        let col = |f: fn(&AlignErr) -> f64| {
+            let v: Vec<f64> = results
+                .iter()
+                .filter_map(|r| r.alignment.get(i))
+                .map(|a| f(a).abs())
+                .collect();
+            median_and_worst(&v)
+        };
+        let (pm, pw) = col(|a| a.pitch_deg);
+        let (rm, rw) = col(|a| a.roll_deg);
+        let (hm, hw) = col(|a| a.heading_deg);
+        let _ = writeln!(
+            s,
+            "| {w:.0} | {pm:.4} / {pw:.4} | {rm:.4} / {rw:.4} | {hm:.4} / {hw:.4} |"
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nCalibration (eq 28–29): k = {:.6} (simulated {:.6}, error {:.0} ppm), θ = {:.4}° (simulated {:.4}°, error {:.4}°)",
+        cal.scale_factor,
+        k_true,
+        (cal.scale_factor / k_true - 1.0) * 1e6,
+        cal.mounting_heading_deg,
+        theta_true,
+        cal.mounting_heading_deg - theta_true
+    );
+    s
+}
+
+fn json_summary(
+    results: &[SeedResult],
+    cal: &CalibReport,
+    k_true: f64,
+    theta_true: f64,
+) -> serde_json::Value {
+    let mut modes = serde_json::Map::new();
+    for row in Row::ALL {
+        let mut median = serde_json::Map::new();
+        let mut worst = serde_json::Map::new();
+        type Getter = fn(&Report) -> f64;
+        let fields: [(&str, Getter); 4] = [
+            ("max_horizontal_error_m", |r| r.truth.max_horizontal_error_m),
+            ("final_horizontal_error_m", |r| {
+                r.truth.final_horizontal_error_m
+            }),
+            ("distance_m", |r| r.truth.distance_m),
+            ("max_error_pct_dt", |r| r.truth.max_error_pct_dt),
+        ];
+        for (name, f) in fields {
+            let (m, w) = stat(results, row, f);
+            median.insert(name.into(), m.into());
+            worst.insert(name.into(), w.into());
+        }
+        let (gm, gw) = stat(results, row, |r| r.vs_gps.max_horizontal_error_m);
+        median.insert("vs_gps_max_horizontal_error_m".into(), gm.into());
+        worst.insert("vs_gps_max_horizontal_error_m".into(), gw.into());
+        modes.insert(
+            row.key().into(),
+            serde_json::json!({"median": median, "worst": worst}),
+        );
+    }
+    serde_json::json!({
+        "modes": modes,
+        "calibration": {"estimated": cal, "true_scale_factor": k_true, "true_mounting_heading_deg": theta_true},
+        "seeds": results,
+    })
+}
+
+/// Fig 7–10 from the first seed.
+fn figures(
+    dir: &Path,
+    d: &SensorData,
+    sensors: &SensorFile,
+    nav_2d: &[ldvnav_samples::NavSolution],
+    series: &[(Row, ldvnav_eval::ErrorSeries)],
+) -> Result<()> {
+    evaluate::route_plot(
+        &dir.join("fig7_route.png"),
+        &d.truth,
+        &d.gps,
+        &[("2-D LDV/SINS", nav_2d)],
+    )?;
+    let g = sensors
+        .to_config(
+            Mode::Ldv2d,
+            ldvnav_nav::earth::Geodetic::from_deg(0.0, 0.0, 0.0),
+            &Default::default(),
+        )
+        .ldv
+        .geometry;
+    let fwd: Vec<(f64, f64)> = d
+        .ldv
+        .iter()
+        .step_by(100)
+        .map(|s| {
+            (
+                s.t_ns as f64 * 1e-9,
+                g.solve_2d(s.doppler_fwd_hz, s.doppler_bwd_hz).0 * 3.6,
+            )
+        })
+        .collect();
+    line_chart(
+        &dir.join("fig8_ldv_velocity.png").to_string_lossy(),
+        "2-D LDV forward velocity (Fig 8)",
+        "time [s]",
+        "speed [km/h]",
+        &[Line {
+            label: "2-D LDV",
+            points: &fwd,
+        }],
+        false,
+    )?;
+    // Fig 9: each beam's own 1-D velocity (eq 6 form) over 10 s of cruising.
+    let t_mid = d.ldv.get(d.ldv.len() / 2).map(|s| s.t_ns).unwrap_or(0);
+    let win: Vec<_> = d
+        .ldv
+        .iter()
+        .filter(|s| s.t_ns >= t_mid && s.t_ns < t_mid + 10_000_000_000)
+        .collect();
+    let beam = |b: Beam| -> Vec<(f64, f64)> {
+        win.iter()
+            .map(|s| {
+                let f = if b == Beam::Forward {
+                    s.doppler_fwd_hz
+                } else {
+                    s.doppler_bwd_hz
+                };
+                (s.t_ns as f64 * 1e-9, g.solve_1d(f))
+            })
+            .collect()
+    };
+    let (b1, b2) = (beam(Beam::Forward), beam(Beam::Backward));
+    line_chart(
+        &dir.join("fig9_beams.png").to_string_lossy(),
+        "Forward and backward beam velocities (Fig 9)",
+        "time [s]",
+        "velocity [m/s]",
+        &[
+            Line {
+                label: "forward beam",
+                points: &b1,
+            },
+            Line {
+                label: "backward beam",
+                points: &b2,
+            },
+        ],
+        false,
+    )?;
+    for (row, s) in series {
+        evaluate::error_plot(
+            &dir.join(format!("fig10_error_{}.png", row.key())),
+            &[(row.title(), s)],
+        )?;
+    }
+    let lines: Vec<(&str, &ldvnav_eval::ErrorSeries)> = series
+        .iter()
+        .filter(|(r, _)| *r != Row::PureSins)
+        .map(|(r, s)| (r.title(), s))
+        .collect();
+    evaluate::error_plot(&dir.join("fig10_error_aided.png"), &lines)?;
+    Ok(())
+}

@@ -1,0 +1,117 @@
+//! `ldvnav run`: alignment + navigation of a recording in one process.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use ldvnav_fusion::Mode;
+
+use crate::common::{
+    self, load_calibration, load_sensors, navigate, report_read_problems, start_of,
+};
+
+/// Mode on the command line.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ModeArg {
+    /// No aiding after alignment.
+    PureSins,
+    /// Forward beam only (eq 6).
+    Ldv1d,
+    /// Both beams (eq 4–5).
+    Ldv2d,
+}
+
+impl From<ModeArg> for Mode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::PureSins => Mode::PureSins,
+            ModeArg::Ldv1d => Mode::Ldv1d,
+            ModeArg::Ldv2d => Mode::Ldv2d,
+        }
+    }
+}
+
+/// Arguments of `ldvnav run`.
+#[derive(Args)]
+pub struct RunArgs {
+    /// Input MCAP (simulator output or a recording).
+    #[arg(long)]
+    input: PathBuf,
+    /// Aiding mode.
+    #[arg(long, value_enum)]
+    mode: ModeArg,
+    /// Calibration file from `ldvnav calibrate` (default: scale 1, mounting 0).
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Sensor spec file (default: the embedded config/sensors/paper-2018.toml).
+    #[arg(long)]
+    sensors: Option<PathBuf>,
+    /// Output MCAP with the navigation solution, filter status and alignment.
+    #[arg(long)]
+    out: PathBuf,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `ldvnav run`.
+pub fn main(a: RunArgs) -> Result<()> {
+    let rec = ldvnav_record::read_all(&a.input)
+        .with_context(|| format!("reading {}", a.input.display()))?;
+    report_read_problems(&rec);
+    let sensors = load_sensors(a.sensors.as_deref())?;
+    let cal = load_calibration(a.calibration.as_deref())?;
+    let mode: Mode = a.mode.into();
+    let start = start_of(&rec)?;
+    let cfg = common::fusion_config(&sensors, mode, start, &cal);
+    let t = std::time::Instant::now();
+    let out = navigate(cfg, &rec.imu, &rec.ldv)?;
+    let secs = t.elapsed().as_secs_f64();
+    for e in out.errors.iter().take(10) {
+        eprintln!("ldvnav: rejected: {e}");
+    }
+    let meta: BTreeMap<String, String> = [
+        ("mode", mode.name().to_string()),
+        ("input", a.input.display().to_string()),
+        (
+            "calibration",
+            a.calibration
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "none".into()),
+        ),
+        ("scale_factor", cal.ldv.scale_factor.to_string()),
+        (
+            "mounting_heading_deg",
+            cal.ldv.mounting_heading_deg.to_string(),
+        ),
+        ("software", format!("ldvnav {}", env!("CARGO_PKG_VERSION"))),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    common::write_nav(&a.out, &out, &meta)?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "out": a.out.display().to_string(),
+                "mode": mode.name(),
+                "nav_solutions": out.nav.len(),
+                "filter_updates": out.status.len(),
+                "rejected_samples": out.errors.len(),
+                "seconds": secs,
+            })
+        );
+    } else {
+        eprintln!(
+            "{}: {} solutions, {} LDV updates, {} rejected samples, {secs:.1} s",
+            a.out.display(),
+            out.nav.len(),
+            out.status.len(),
+            out.errors.len()
+        );
+    }
+    Ok(())
+}

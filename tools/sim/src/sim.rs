@@ -1,0 +1,308 @@
+//! The streaming simulator: one iterator of time-ordered samples.
+
+use std::collections::VecDeque;
+
+use ldvnav_samples::{
+    GpsFix, ImuIncrement, LdvDoppler, TruthState, gps_status, imu_status, ldv_status,
+};
+use thiserror::Error;
+
+use crate::profile::{Route, RouteSummary};
+use crate::road::RoadProfile;
+use crate::scenario::{Scenario, ScenarioError};
+use crate::sensors::{GpsModel, ImuModel, LdvModel, VehicleParams, noise_rng, stream};
+use crate::truth::{Node, TruthEngine};
+
+/// Simpson panels per IMU interval (nodes every T_imu/4). One panel leaves a systematic
+/// 0.27 m horizontal drift in the perfect-sensor replica mechanization; two bring it to the
+/// mechanization's own level (7 mm), four change nothing further.
+pub const DEFAULT_PANELS: usize = 2;
+
+/// Seeds and switches of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SimOptions {
+    /// Per-run randomness: sensor noise, GPS errors, dropouts, road surface.
+    pub noise_seed: u64,
+    /// Per-vehicle randomness: biases, scale factors, non-orthogonality, mounting, beam scale.
+    pub vehicle_seed: u64,
+    /// Every sensor error off (the truth, road and body motion are unchanged).
+    pub perfect: bool,
+}
+
+/// Why a simulator could not be built.
+#[derive(Debug, Error)]
+pub enum SimError {
+    /// The scenario is invalid.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+}
+
+/// One simulator output, in time order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SimSample {
+    /// Ground truth at an IMU epoch (and at t = 0).
+    Truth(TruthState),
+    /// IMU increments over the interval ending at `t_ns`.
+    Imu(ImuIncrement),
+    /// LDV beam frequencies.
+    Ldv(LdvDoppler),
+    /// GPS fix.
+    Gps(GpsFix),
+}
+
+impl SimSample {
+    /// Sensor time [ns].
+    pub fn t_ns(&self) -> u64 {
+        match self {
+            SimSample::Truth(s) => s.t_ns,
+            SimSample::Imu(s) => s.t_ns,
+            SimSample::Ldv(s) => s.t_ns,
+            SimSample::Gps(s) => s.t_ns,
+        }
+    }
+}
+
+/// Per-stream sample counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StreamCounts {
+    /// Truth states.
+    pub truth: u64,
+    /// IMU increments.
+    pub imu: u64,
+    /// LDV samples.
+    pub ldv: u64,
+    /// GPS fixes.
+    pub gps: u64,
+}
+
+/// The simulator. Iterate it to get every sample of the scenario in time order; within one
+/// timestamp the order is Truth, Imu, Ldv, Gps.
+pub struct Simulator {
+    engine: TruthEngine,
+    imu: ImuModel,
+    ldv: LdvModel,
+    gps: GpsModel,
+    vehicle: VehicleParams,
+    imu_period_ns: u64,
+    ldv_period_ns: u64,
+    gps_period_ns: u64,
+    end_epoch: u64,
+    epoch: u64,
+    counts: StreamCounts,
+    segment_hint: usize,
+    queue: VecDeque<SimSample>,
+    duration_s: f64,
+}
+
+impl Simulator {
+    /// Builds the route, draws the vehicle and the road, and positions the simulator at t = 0.
+    pub fn new(scenario: &Scenario, options: SimOptions) -> Result<Self, SimError> {
+        Self::with_panels(scenario, options, DEFAULT_PANELS)
+    }
+
+    /// As [`Simulator::new`] with `panels` Simpson panels per IMU interval (1 = nodes at the
+    /// interval ends and middle only). Other values only serve to check quadrature convergence.
+    #[doc(hidden)]
+    pub fn with_panels(
+        scenario: &Scenario,
+        options: SimOptions,
+        panels: usize,
+    ) -> Result<Self, SimError> {
+        let route = Route::build(scenario)?;
+        let half_wb = 0.5 * scenario.body.wheelbase_m;
+        let mut road_rng = noise_rng(options.noise_seed, stream::ROAD);
+        let road = RoadProfile::generate(
+            -half_wb - 2.0,
+            route.distance_m + half_wb + 2.0,
+            |s| route.class_at(s),
+            &mut road_rng,
+        );
+        let vehicle = if options.perfect {
+            VehicleParams::default()
+        } else {
+            VehicleParams::draw(options.vehicle_seed, &scenario.imu, &scenario.ldv)
+        };
+        let imu_period_ns = (1e9 / scenario.imu.rate_hz).round() as u64;
+        let ldv_period_ns = (1e9 / scenario.ldv.rate_hz).round() as u64;
+        let gps_period_ns = (1e9 / scenario.gps.rate_hz).round() as u64;
+        let duration_s = route.duration_s;
+        let end_epoch = ((duration_s * 1e9).round() as u64).div_ceil(imu_period_ns);
+        let dt = imu_period_ns as f64 * 1e-9;
+        let engine = TruthEngine::new(scenario, route, road, panels);
+        let mut sim = Self {
+            imu: ImuModel::new(
+                &vehicle,
+                &scenario.imu,
+                dt,
+                options.perfect,
+                options.noise_seed,
+            ),
+            ldv: LdvModel::new(&vehicle, &scenario.ldv, options.perfect, options.noise_seed),
+            gps: GpsModel::new(&scenario.gps, options.perfect, options.noise_seed),
+            engine,
+            vehicle,
+            imu_period_ns,
+            ldv_period_ns,
+            gps_period_ns,
+            end_epoch,
+            epoch: 0,
+            counts: StreamCounts::default(),
+            segment_hint: 0,
+            queue: VecDeque::with_capacity(16),
+            duration_s,
+        };
+        let n0 = *sim.engine.current();
+        sim.push_truth(0, &n0);
+        sim.push_aiding(0, &n0);
+        Ok(sim)
+    }
+
+    /// The drawn vehicle (all zero with `perfect`).
+    pub fn vehicle(&self) -> &VehicleParams {
+        &self.vehicle
+    }
+
+    /// Scenario length [s] (the last IMU epoch is at or just after it).
+    pub fn duration_s(&self) -> f64 {
+        self.duration_s
+    }
+
+    /// Sensor time reached so far [s].
+    pub fn time_s(&self) -> f64 {
+        self.engine.current().t_s
+    }
+
+    /// Fraction of the scenario generated, 0–1.
+    pub fn progress(&self) -> f64 {
+        if self.end_epoch == 0 {
+            1.0
+        } else {
+            self.epoch as f64 / self.end_epoch as f64
+        }
+    }
+
+    /// Samples emitted so far, per stream.
+    pub fn counts(&self) -> StreamCounts {
+        self.counts
+    }
+
+    /// Expected total number of samples per stream.
+    pub fn expected_counts(&self) -> StreamCounts {
+        let end_ns = self.end_epoch * self.imu_period_ns;
+        StreamCounts {
+            truth: self.end_epoch + 1,
+            imu: self.end_epoch,
+            ldv: end_ns / self.ldv_period_ns + 1,
+            gps: end_ns / self.gps_period_ns + 1,
+        }
+    }
+
+    /// Route statistics of the scenario.
+    pub fn route_summary(&self) -> &RouteSummary {
+        &self.engine.route().summary
+    }
+
+    fn push_truth(&mut self, t_ns: u64, n: &Node) {
+        self.segment_hint = self.engine.route().segment_at(n.t_s, self.segment_hint);
+        let q = n.quaternion();
+        let s = TruthState {
+            t_ns,
+            seq: self.counts.truth,
+            lat_rad: n.pos.lat_rad,
+            lon_rad: n.pos.lon_rad,
+            height_m: n.pos.height_m,
+            vel_enu_m_per_s: n.v_n.into(),
+            q_nb: [q.w, q.i, q.j, q.k],
+            omega_ib_b_rad_per_s: n.omega_ib_b.into(),
+            f_b_m_per_s2: n.f_b.into(),
+            distance_m: n.distance_m,
+            segment: self.segment_hint as u32,
+            reserved: 0,
+        };
+        self.counts.truth += 1;
+        self.queue.push_back(SimSample::Truth(s));
+    }
+
+    /// LDV and GPS samples due at node time `t_ns`.
+    fn push_aiding(&mut self, t_ns: u64, n: &Node) {
+        if t_ns.is_multiple_of(self.ldv_period_ns) {
+            let v_l = self.ldv.velocity_l(&n.c_bn, &n.v_n, &n.omega_nb_b);
+            let r = self.ldv.measure(n.t_s, &v_l);
+            let mut status = 0;
+            if r.valid[0] {
+                status |= ldv_status::FWD_VALID;
+            }
+            if r.valid[1] {
+                status |= ldv_status::BWD_VALID;
+            }
+            self.queue.push_back(SimSample::Ldv(LdvDoppler {
+                t_ns,
+                seq: self.counts.ldv,
+                doppler_fwd_hz: r.f_hz[0],
+                doppler_bwd_hz: r.f_hz[1],
+                status,
+                reserved: 0,
+            }));
+            self.counts.ldv += 1;
+        }
+        if t_ns.is_multiple_of(self.gps_period_ns) {
+            let r = self.gps.measure(&n.pos, &n.v_n);
+            self.queue.push_back(SimSample::Gps(GpsFix {
+                t_ns,
+                seq: self.counts.gps,
+                lat_rad: r.pos.lat_rad,
+                lon_rad: r.pos.lon_rad,
+                height_m: r.pos.height_m,
+                vel_enu_m_per_s: r.vel_enu.into(),
+                pos_std_enu_m: r.std_enu,
+                status: gps_status::POSITION_VALID | gps_status::VELOCITY_VALID,
+                num_sats: 0,
+            }));
+            self.counts.gps += 1;
+        }
+    }
+
+    /// Generates the next IMU interval into the queue.
+    fn step(&mut self) {
+        let t0_ns = self.epoch * self.imu_period_ns;
+        self.epoch += 1;
+        let t1_ns = self.epoch * self.imu_period_ns;
+        let out = self.engine.advance(t1_ns as f64 * 1e-9);
+        let count = out.nodes.len() as u64;
+        let last = out.nodes.len() - 1;
+        for (i, n) in out.nodes.iter().enumerate() {
+            let t_ns = t0_ns + (t1_ns - t0_ns) * (i as u64 + 1) / count;
+            if i == last {
+                self.push_truth(t_ns, n);
+                let (g, a) = self.imu.measure(&out.dtheta, &out.dv);
+                self.queue.push_back(SimSample::Imu(ImuIncrement {
+                    t_ns,
+                    seq: self.counts.imu,
+                    interval_ns: self.imu_period_ns,
+                    dtheta_rad: g.into(),
+                    dv_m_per_s: a.into(),
+                    status: imu_status::GYRO_VALID | imu_status::ACCEL_VALID,
+                    reserved: 0,
+                }));
+                self.counts.imu += 1;
+            }
+            self.push_aiding(t_ns, n);
+        }
+    }
+}
+
+impl Iterator for Simulator {
+    type Item = SimSample;
+
+    fn next(&mut self) -> Option<SimSample> {
+        loop {
+            if let Some(s) = self.queue.pop_front() {
+                return Some(s);
+            }
+            if self.epoch >= self.end_epoch {
+                return None;
+            }
+            self.step();
+        }
+    }
+}

@@ -1,0 +1,294 @@
+//! The truth trajectory and the exact inertial increments.
+//!
+//! The vehicle's attitude and velocity are closed-form functions of the smooth profile plus the
+//! body-motion ODE state:
+//! - Euler angles (lib.rs convention C_b^n = R_z(ψ) R_x(θ) R_y(γ)): yaw ψ = ψ₀ + ∫ψ̇ (closed
+//!   form), pitch θ = road grade angle + body pitch, roll γ = k_r · u ψ̇ (leaning out of turns).
+//! - ENU velocity v^n = R_z(ψ) R_x(θ_g) [0, u, ż]: speed along the road plus body heave along
+//!   the road normal (the IMU sits at the pitch centre).
+//!
+//! The body rate follows from the Euler rates, ω_nb^b = R_yᵀR_xᵀ e_z ψ̇ + R_yᵀ e_x θ̇ + e_y γ̇, and
+//! v̇^n analytically from u̇, ψ̇, θ̇_g and the ODE's z̈. The strapdown equations then *define* the
+//! sensed quantities:
+//!   ω_ib^b = ω_nb^b + C_n^b (ω_ie^n + ω_en^n)
+//!   f^b    = C_n^b (v̇^n + (2ω_ie^n + ω_en^n) × v^n − g^n)
+//! so a perfect mechanization fed with their integrals reproduces the truth.
+//!
+//! Time stepping: nodes every h = T_imu/(2P) (P = 2 Simpson panels per IMU interval by default). The body ODE advances node to node with RK4,
+//! geodetic position with RK4 over node pairs (the pair's midpoint node supplies RK4's midpoint
+//! velocity), the midpoint position by cubic Hermite interpolation, and Δθ = ∫ω_ib^b dt,
+//! Δv = ∫f^b dt by composite Simpson over the nodes of each IMU interval (error O(h⁴)).
+
+use ldvnav_nav::attitude::{Euler, euler_to_dcm};
+use ldvnav_nav::earth::{Geodetic, geodetic_rate, gravity_enu, omega_en_enu, omega_ie_enu};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+
+use crate::body::{BodyState, axpy, body_at_rest, body_rhs};
+use crate::profile::Route;
+use crate::road::RoadProfile;
+use crate::scenario::{BodySpec, Scenario};
+
+/// Truth at one node.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Node {
+    pub t_s: f64,
+    pub pos: Geodetic,
+    /// (L̇, λ̇, ḣ) at this node (reused as the next RK4 step's first stage).
+    pub pos_rate: Vector3<f64>,
+    pub v_n: Vector3<f64>,
+    pub c_bn: Matrix3<f64>,
+    pub euler: Euler,
+    pub omega_nb_b: Vector3<f64>,
+    pub omega_ib_b: Vector3<f64>,
+    pub f_b: Vector3<f64>,
+    pub distance_m: f64,
+    body: BodyState,
+    body_rate: BodyState,
+}
+
+impl Node {
+    /// q_b^n = q_z(ψ) ⊗ q_x(θ) ⊗ q_y(γ), exactly matching C_b^n.
+    pub(crate) fn quaternion(&self) -> UnitQuaternion<f64> {
+        let e = &self.euler;
+        let (sz, cz) = (0.5 * e.yaw_rad).sin_cos();
+        let (sx, cx) = (0.5 * e.pitch_rad).sin_cos();
+        let (sy, cy) = (0.5 * e.roll_rad).sin_cos();
+        let qz = Quaternion::new(cz, 0.0, 0.0, sz);
+        let qx = Quaternion::new(cx, sx, 0.0, 0.0);
+        let qy = Quaternion::new(cy, 0.0, sy, 0.0);
+        UnitQuaternion::new_normalize(qz * qx * qy)
+    }
+}
+
+/// Output of one IMU interval.
+pub(crate) struct Interval {
+    /// Nodes after the interval start, in time order; the last one is the IMU epoch.
+    pub nodes: Vec<Node>,
+    pub dtheta: Vector3<f64>,
+    pub dv: Vector3<f64>,
+}
+
+/// The truth integrator.
+pub(crate) struct TruthEngine {
+    route: Route,
+    road: RoadProfile,
+    body: BodySpec,
+    half_wb: f64,
+    panels: usize,
+    node: Node,
+}
+
+#[inline]
+fn geo_add(p: &Geodetic, d: &Vector3<f64>, a: f64) -> Geodetic {
+    Geodetic {
+        lat_rad: p.lat_rad + a * d.x,
+        lon_rad: p.lon_rad + a * d.y,
+        height_m: p.height_m + a * d.z,
+    }
+}
+
+impl TruthEngine {
+    pub(crate) fn new(sc: &Scenario, route: Route, road: RoadProfile, panels: usize) -> Self {
+        let body = sc.body;
+        let half_wb = 0.5 * body.wheelbase_m;
+        let a0 = route.speed.eval(0.0).1;
+        let b0 = body_at_rest(&body, road.height(half_wb), road.height(-half_wb), a0);
+        let mut e = Self {
+            route,
+            road,
+            body,
+            half_wb,
+            panels: panels.max(1),
+            node: placeholder_node(sc.start.pos),
+        };
+        let pos = sc.start.pos;
+        let mut n = e.kinematics(0.0, b0);
+        n.pos = pos;
+        n.pos_rate = geodetic_rate(&pos, &n.v_n);
+        e.finish(&mut n);
+        e.node = n;
+        e
+    }
+
+    pub(crate) fn current(&self) -> &Node {
+        &self.node
+    }
+
+    pub(crate) fn route(&self) -> &Route {
+        &self.route
+    }
+
+    /// Body-state derivative at time `t`.
+    #[inline]
+    fn body_deriv(&self, t: f64, x: &BodyState) -> BodyState {
+        let s = self.route.speed.integral(t);
+        let a = self.route.speed.eval(t).1;
+        body_rhs(
+            &self.body,
+            x,
+            self.road.height(s + self.half_wb),
+            self.road.height(s - self.half_wb),
+            a,
+        )
+    }
+
+    /// Attitude, rates, velocity and acceleration at `t` for the body state `x` (position and
+    /// the Earth terms are filled in by [`Self::finish`]).
+    fn kinematics(&self, t: f64, x: BodyState) -> Node {
+        let r = &self.route;
+        let (u, ud, _) = r.speed.eval(t);
+        let s = r.speed.integral(t);
+        let (w, wd, _) = r.yaw_rate.eval(t);
+        let yaw = r.yaw0_rad + r.yaw_rate.integral(t);
+        let (tg, tg_ds, _) = r.grade.eval(s);
+        let tg_d = tg_ds * u;
+        let xd = body_rhs(
+            &self.body,
+            &x,
+            self.road.height(s + self.half_wb),
+            self.road.height(s - self.half_wb),
+            ud,
+        );
+        let (z_d, z_dd, thb, thb_d) = (x[1], xd[1], x[2], x[3]);
+        let k_r = self.body.roll_rad_per_m_per_s2;
+        let roll = k_r * u * w;
+        let roll_d = k_r * (ud * w + u * wd);
+        let euler = Euler {
+            pitch_rad: tg + thb,
+            roll_rad: roll,
+            yaw_rad: yaw,
+        };
+        let pitch_d = tg_d + thb_d;
+        let c_bn = euler_to_dcm(&euler);
+        let (sp, cp) = euler.pitch_rad.sin_cos();
+        let (sr, cr) = roll.sin_cos();
+        // ω_nb^b = R_yᵀ R_xᵀ e_z ψ̇ + R_yᵀ e_x θ̇ + e_y γ̇ (R_xᵀ e_z = [0, sθ, cθ]).
+        let omega_nb_b = Vector3::new(
+            cr * pitch_d - sr * cp * w,
+            sp * w + roll_d,
+            sr * pitch_d + cr * cp * w,
+        );
+        // v^n = P w with P = R_z(ψ) R_x(θ_g), w = [0, u, ż]; v̇^n = P (Ω × w + ẇ) with the path
+        // frame's rate Ω = [θ̇_g, sθ_g ψ̇, cθ_g ψ̇].
+        let (sy, cy) = yaw.sin_cos();
+        let (sg, cg) = tg.sin_cos();
+        let p = Matrix3::new(cy, -sy * cg, sy * sg, sy, cy * cg, -cy * sg, 0.0, sg, cg);
+        let wv = Vector3::new(0.0, u, z_d);
+        let om = Vector3::new(tg_d, sg * w, cg * w);
+        let v_n = p * wv;
+        let vdot_n = p * (om.cross(&wv) + Vector3::new(0.0, ud, z_dd));
+        Node {
+            t_s: t,
+            pos: self.node.pos,
+            pos_rate: Vector3::zeros(),
+            v_n,
+            c_bn,
+            euler,
+            omega_nb_b,
+            omega_ib_b: Vector3::zeros(),
+            // f^b is completed in `finish`; keep v̇^n here meanwhile.
+            f_b: vdot_n,
+            distance_m: s,
+            body: x,
+            body_rate: xd,
+        }
+    }
+
+    /// Adds the Earth terms once the node's position is known.
+    #[inline]
+    fn finish(&self, n: &mut Node) {
+        let w_ie = omega_ie_enu(n.pos.lat_rad);
+        let w_en = omega_en_enu(&n.pos, &n.v_n);
+        let c_nb = n.c_bn.transpose();
+        n.omega_ib_b = n.omega_nb_b + c_nb * (w_ie + w_en);
+        let vdot = n.f_b;
+        n.f_b = c_nb
+            * (vdot + (2.0 * w_ie + w_en).cross(&n.v_n)
+                - gravity_enu(n.pos.lat_rad, n.pos.height_m));
+    }
+
+    /// Body state one node step `h` after node `n` (RK4; k1 is the node's stored derivative).
+    fn body_step(&self, n: &Node, h: f64) -> BodyState {
+        let t = n.t_s;
+        let x = &n.body;
+        let k1 = n.body_rate;
+        let k2 = self.body_deriv(t + 0.5 * h, &axpy(x, 0.5 * h, &k1));
+        let k3 = self.body_deriv(t + 0.5 * h, &axpy(x, 0.5 * h, &k2));
+        let k4 = self.body_deriv(t + h, &axpy(x, h, &k3));
+        let mut o = *x;
+        for i in 0..8 {
+            o[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        o
+    }
+
+    /// Advances one IMU interval ending at `t_end_s`.
+    pub(crate) fn advance(&mut self, t_end_s: f64) -> Interval {
+        let t_start = self.node.t_s;
+        let panels = self.panels;
+        let span = t_end_s - t_start;
+        let h = span / (2 * panels) as f64;
+        let mut nodes = Vec::with_capacity(2 * panels);
+        let (mut dtheta, mut dv) = (Vector3::zeros(), Vector3::zeros());
+        let mut n0 = self.node;
+        for p in 0..panels {
+            let tm = t_start + (2 * p + 1) as f64 * h;
+            let t1 = if p + 1 == panels {
+                t_end_s
+            } else {
+                t_start + (2 * p + 2) as f64 * h
+            };
+            let xm = self.body_step(&n0, tm - n0.t_s);
+            let mut nm = self.kinematics(tm, xm);
+            let x1 = self.body_step(&nm, t1 - tm);
+            let mut n1 = self.kinematics(t1, x1);
+            // Position: RK4 over [t0, t1] with the midpoint node's velocity.
+            let hh = t1 - n0.t_s;
+            let k1 = n0.pos_rate;
+            let k2 = geodetic_rate(&geo_add(&n0.pos, &k1, 0.5 * hh), &nm.v_n);
+            let k3 = geodetic_rate(&geo_add(&n0.pos, &k2, 0.5 * hh), &nm.v_n);
+            let k4 = geodetic_rate(&geo_add(&n0.pos, &k3, hh), &n1.v_n);
+            let incr = (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0;
+            n1.pos = geo_add(&n0.pos, &incr, hh);
+            n1.pos_rate = geodetic_rate(&n1.pos, &n1.v_n);
+            // Cubic Hermite midpoint: (p0 + p1)/2 + hh/8 (ṗ0 − ṗ1).
+            let mid = 0.5
+                * (Vector3::new(n0.pos.lat_rad, n0.pos.lon_rad, n0.pos.height_m)
+                    + Vector3::new(n1.pos.lat_rad, n1.pos.lon_rad, n1.pos.height_m))
+                + hh / 8.0 * (n0.pos_rate - n1.pos_rate);
+            nm.pos = Geodetic {
+                lat_rad: mid.x,
+                lon_rad: mid.y,
+                height_m: mid.z,
+            };
+            nm.pos_rate = geodetic_rate(&nm.pos, &nm.v_n);
+            self.finish(&mut nm);
+            self.finish(&mut n1);
+            // Simpson over the panel.
+            dtheta += hh / 6.0 * (n0.omega_ib_b + 4.0 * nm.omega_ib_b + n1.omega_ib_b);
+            dv += hh / 6.0 * (n0.f_b + 4.0 * nm.f_b + n1.f_b);
+            nodes.push(nm);
+            nodes.push(n1);
+            n0 = n1;
+        }
+        self.node = n0;
+        Interval { nodes, dtheta, dv }
+    }
+}
+
+fn placeholder_node(pos: Geodetic) -> Node {
+    Node {
+        t_s: 0.0,
+        pos,
+        pos_rate: Vector3::zeros(),
+        v_n: Vector3::zeros(),
+        c_bn: Matrix3::identity(),
+        euler: Euler::default(),
+        omega_nb_b: Vector3::zeros(),
+        omega_ib_b: Vector3::zeros(),
+        f_b: Vector3::zeros(),
+        distance_m: 0.0,
+        body: [0.0; 8],
+        body_rate: [0.0; 8],
+    }
+}

@@ -1,0 +1,134 @@
+//! Perfect sensors + the true initial state: the strapdown mechanization of
+//! `ldvnav_nav::mech` must reproduce the truth, which checks that the simulated increments are
+//! the integrals of the truth's ω_ib^b and f^b (and that the truth itself is self-consistent).
+
+mod common;
+
+use ldvnav_nav::earth::horizontal_distance_m;
+use ldvnav_nav::mech::{Mechanization, VerticalChannel};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+
+const PERFECT: SimOptions = SimOptions {
+    noise_seed: 11,
+    vehicle_seed: 3,
+    perfect: true,
+};
+
+struct Errors {
+    max_horizontal_m: f64,
+    final_horizontal_m: f64,
+    max_vertical_m: f64,
+}
+
+/// Runs the mechanization against the truth. The vertical channel is damped towards the true
+/// height (free-inertial height diverges with τ ≈ 570 s whatever the inputs' accuracy); the
+/// horizontal channels are free.
+fn run(sc: &Scenario, panels: usize) -> Errors {
+    let mut sim = Simulator::with_panels(sc, PERFECT, panels).expect("simulator");
+    let first = match sim.next() {
+        Some(SimSample::Truth(t)) => t,
+        other => panic!("first sample must be the t = 0 truth, got {other:?}"),
+    };
+    let mut mech = Mechanization::new(common::nav_state(&first));
+    let mut e = Errors {
+        max_horizontal_m: 0.0,
+        final_horizontal_m: 0.0,
+        max_vertical_m: 0.0,
+    };
+    let mut truth = first;
+    for s in sim {
+        match s {
+            SimSample::Truth(t) => truth = t,
+            SimSample::Imu(i) => {
+                mech.set_vertical_channel(VerticalChannel::Damped {
+                    height_ref_m: truth.height_m,
+                    time_constant_s: 30.0,
+                })
+                .expect("valid loop");
+                mech.update(&common::increment(&i))
+                    .expect("valid increment");
+                assert_eq!(i.t_ns, truth.t_ns, "truth precedes its IMU sample");
+                let p = mech.state().pos;
+                let d = horizontal_distance_m(&common::truth_geodetic(&truth), &p);
+                e.max_horizontal_m = e.max_horizontal_m.max(d);
+                e.final_horizontal_m = d;
+                e.max_vertical_m = e.max_vertical_m.max((p.height_m - truth.height_m).abs());
+            }
+            _ => {}
+        }
+    }
+    e
+}
+
+#[test]
+fn stationary_hour_stays_within_a_centimetre() {
+    let sc = Scenario::from_toml_str(&common::with_segments(
+        "[[segment]]\nkind = \"stationary\"\nduration_s = 3600.0\nroad_class = \"B\"\n",
+    ))
+    .expect("scenario");
+    let e = run(&sc, ldvnav_sim::DEFAULT_PANELS);
+    println!(
+        "stationary 1 h: max horizontal {:.3e} m, final {:.3e} m, max vertical {:.3e} m",
+        e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
+    );
+    assert!(e.max_horizontal_m < 0.01, "{}", e.max_horizontal_m);
+}
+
+#[test]
+fn smoke_drive_is_consistent() {
+    let e = run(&common::load("smoke.toml"), ldvnav_sim::DEFAULT_PANELS);
+    println!(
+        "smoke: max horizontal {:.3e} m, final {:.3e} m, max vertical {:.3e} m",
+        e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
+    );
+    assert!(e.max_horizontal_m < 0.05, "{}", e.max_horizontal_m);
+}
+
+#[test]
+fn replica_drive_stays_within_a_metre() {
+    let sc = common::load("paper-2018.toml");
+    let e = run(&sc, ldvnav_sim::DEFAULT_PANELS);
+    println!(
+        "paper-2018 (2.2 h, perfect sensors): max horizontal {:.3} m, final {:.3} m, max vertical {:.3} m",
+        e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
+    );
+    // The same with 4× finer quadrature nodes: if the error barely changes, what remains is
+    // the mechanization's own (two-sample, 200 Hz) algorithm error, not the simulator's.
+    let f = run(&sc, 4);
+    println!(
+        "paper-2018 with 4 Simpson panels per IMU interval: max horizontal {:.3} m, final {:.3} m",
+        f.max_horizontal_m, f.final_horizontal_m
+    );
+    assert!(e.max_horizontal_m < 1.0, "{}", e.max_horizontal_m);
+}
+
+/// Default quadrature against twice as many panels: the increments agree to the quadrature's
+/// O(h⁴) error (the truth also moves a little because the body ODE's step changes).
+#[test]
+fn increments_converge_with_finer_quadrature() {
+    let sc = common::load("smoke.toml");
+    let coarse = Simulator::with_panels(&sc, PERFECT, ldvnav_sim::DEFAULT_PANELS).expect("sim");
+    let fine = Simulator::with_panels(&sc, PERFECT, 2 * ldvnav_sim::DEFAULT_PANELS).expect("sim");
+    let (mut dth, mut dv, mut pos) = (0.0_f64, 0.0_f64, 0.0_f64);
+    for (a, b) in coarse.zip(fine) {
+        match (a, b) {
+            (SimSample::Imu(a), SimSample::Imu(b)) => {
+                for k in 0..3 {
+                    dth = dth.max((a.dtheta_rad[k] - b.dtheta_rad[k]).abs());
+                    dv = dv.max((a.dv_m_per_s[k] - b.dv_m_per_s[k]).abs());
+                }
+            }
+            (SimSample::Truth(a), SimSample::Truth(b)) => {
+                pos = pos.max(horizontal_distance_m(
+                    &common::truth_geodetic(&a),
+                    &common::truth_geodetic(&b),
+                ));
+            }
+            (a, b) => assert_eq!(a.t_ns(), b.t_ns()),
+        }
+    }
+    println!(
+        "2 vs 4 panels: max |ΔΔθ| {dth:.3e} rad, max |ΔΔv| {dv:.3e} m/s, max truth position {pos:.3e} m"
+    );
+    assert!(dth < 1e-8 && dv < 1e-6, "{dth} {dv}");
+}
