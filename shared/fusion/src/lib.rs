@@ -156,7 +156,16 @@ pub struct Fusion {
     align_seq: u64,
     counters: Counters,
     rejected_recently: u32,
+    /// ω_ib^b of the last accepted IMU interval, for the lever-arm term before navigation
+    /// starts (Earth rate is 1e-4 of a turn rate there, so ω_nb ≈ ω_ib is exact enough).
+    last_rate_b: Vector3<f64>,
+    /// Consecutive LDV updates the χ² gate refused.
+    gated_in_a_row: u32,
 }
+
+/// After this many consecutive gate rejections (1 s at 100 Hz) the filter, not the sensor, is
+/// taken to be wrong: the update is applied so the filter can recover instead of coasting away.
+const MAX_GATED_IN_A_ROW: u32 = 100;
 
 const NS: f64 = 1e-9;
 
@@ -178,6 +187,8 @@ impl Fusion {
             align_seq: 0,
             counters: Counters::default(),
             rejected_recently: 0,
+            last_rate_b: Vector3::zeros(),
+            gated_in_a_row: 0,
         })
     }
 
@@ -207,6 +218,7 @@ impl Fusion {
             }
         };
         self.last_imu_ns = Some(s.t_ns);
+        self.last_rate_b = inc.dtheta / inc.dt_s;
         self.counters.imu_ok += 1;
         self.rejected_recently = self.rejected_recently.saturating_sub(1);
         let err = |source| SampleError::Imu {
@@ -287,9 +299,12 @@ impl Fusion {
                                 why: e.to_string(),
                             })?;
                     let mut a = Box::new(Aligning { align, t0_ns: t0 });
-                    // Near standstill the lever-arm term is negligible; ω is not known yet.
-                    let v_b = self.c_bl * v_l;
-                    let _ = a.t0_ns;
+                    let v_b = kf::ldv_body_velocity(
+                        &v_l,
+                        &self.c_bl,
+                        &self.last_rate_b,
+                        &self.cfg.ldv.lever_arm_b,
+                    );
                     a.align
                         .feed_velocity(s.t_ns, v_b)
                         .map_err(|e| SampleError::Ldv {
@@ -302,7 +317,12 @@ impl Fusion {
                 Ok(())
             }
             Phase::Aligning(a) => {
-                let v_b = self.c_bl * v_l;
+                let v_b = kf::ldv_body_velocity(
+                    &v_l,
+                    &self.c_bl,
+                    &self.last_rate_b,
+                    &self.cfg.ldv.lever_arm_b,
+                );
                 a.align
                     .feed_velocity(s.t_ns, v_b)
                     .map_err(|e| SampleError::Ldv {
@@ -329,11 +349,13 @@ impl Fusion {
                 if mode == Mode::PureSins {
                     return Ok(());
                 }
-                let r_b = ldv_covariance(&self.cfg, s, &v_l);
-                let model = n.kf.config().velocity_model;
-                let _ = model;
-                let report =
-                    n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, n.gate.as_ref());
+                let r_b = ldv_covariance(&self.cfg, s);
+                let gate = if self.gated_in_a_row >= MAX_GATED_IN_A_ROW {
+                    None
+                } else {
+                    n.gate
+                };
+                let report = n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, gate.as_ref());
                 let mut status = FilterStatus {
                     t_ns: s.t_ns,
                     seq: self.status_seq,
@@ -355,11 +377,13 @@ impl Fusion {
                         }
                         status.nis = r.nis;
                         if r.applied {
+                            self.gated_in_a_row = 0;
                             let mut st2 = st;
                             n.kf.feedback(&mut st2);
                             *n.mech.state_mut() = st2;
                         } else {
                             self.counters.ldv_gated += 1;
+                            self.gated_in_a_row += 1;
                         }
                         if r.covariance_repaired {
                             self.counters.covariance_repairs += 1;
@@ -662,7 +686,7 @@ fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64)
 /// relative noise propagated through eq (4)–(5) (or eq 6), plus the configured floor for
 /// unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
 /// vertical jolt the forward beam mistakes for speed — as in the paper).
-fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler, v_l: &Vector3<f64>) -> Matrix3<f64> {
+fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler) -> Matrix3<f64> {
     let g = &cfg.ldv.geometry;
     let (sa, ca) = g.inclination_rad.sin_cos();
     let lam = g.wavelength_m;
@@ -686,7 +710,6 @@ fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler, v_l: &Vector3<f64>) -> Mat
             r_l[(2, 1)] += c;
         }
     }
-    let _ = v_l;
     let c = mounting_dcm(&cfg.ldv.mounting);
     c * r_l * c.transpose()
 }

@@ -57,11 +57,12 @@ pub struct RunArgs {
 
 /// `ldvnav run`.
 pub fn main(a: RunArgs) -> Result<()> {
+    // Configuration first: a bad key should not wait for a large recording to load.
+    let sensors = load_sensors(a.sensors.as_deref())?;
+    let cal = load_calibration(a.calibration.as_deref())?;
     let rec = ldvnav_record::read_all(&a.input)
         .with_context(|| format!("reading {}", a.input.display()))?;
     report_read_problems(&rec);
-    let sensors = load_sensors(a.sensors.as_deref())?;
-    let cal = load_calibration(a.calibration.as_deref())?;
     let mode: Mode = a.mode.into();
     let start = start_of(&rec)?;
     let cfg = common::fusion_config(&sensors, mode, start, &cal);

@@ -10,7 +10,9 @@
 //! 2. [`road`]: an ISO 8608 road profile per class along the route; [`body`]: a half-car
 //!    heave/pitch model driven by the front and rear wheels (rear delayed by wheelbase/speed)
 //!    plus quasi-static pitch under acceleration and roll in turns.
-//! 3. `truth`: attitude, ENU velocity and WGS-84 geodetic position of the IMU, with the sensed
+//! 3. `truth`: the vehicle (= LDV frame) moves along the road without side slip; the IMU's
+//!    attitude is the vehicle's turned by the drawn mounting (C_b^n = C_v^n (C_l^b)ᵀ). The
+//!    truth is the IMU's attitude, ENU velocity and WGS-84 geodetic position, with the sensed
 //!    ω_ib^b and f^b derived from them through the strapdown equations and integrated into
 //!    Δθ, Δv by Simpson quadrature, so a perfect mechanization reproduces the truth.
 //! 4. [`sensors`]: per-vehicle errors ([`VehicleParams`]) and per-run noise for the IMU, the

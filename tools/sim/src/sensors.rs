@@ -58,7 +58,10 @@ pub struct VehicleParams {
     pub gyro_nonorthogonality_rad: [f64; 6],
     /// Accelerometer non-orthogonality (xy, xz, yx, yz, zx, zy) [rad].
     pub accel_nonorthogonality_rad: [f64; 6],
-    /// LDV mounting yaw ψ_m [rad] (mounting heading = −ψ_m); C_l^b = mounting_dcm(Euler).
+    /// LDV mounting yaw ψ_m [rad]; C_l^b = mounting_dcm(Euler). The LDV frame is the vehicle
+    /// frame (the car drives along it), so ψ_m > 0 turns the direction of travel
+    /// counter-clockwise in the IMU frame and the IMU heading (clockwise from north) exceeds the
+    /// vehicle's by ψ_m: eq (29)'s θ.
     pub ldv_mount_yaw_rad: f64,
     /// LDV mounting pitch [rad].
     pub ldv_mount_pitch_rad: f64,
@@ -277,7 +280,9 @@ impl LdvModel {
         }
     }
 
-    /// True LDV-frame velocity: v^l = C_b^l (C_n^b v^n + ω_nb^b × l^b).
+    /// True LDV-frame velocity: v^l = C_b^l (C_n^b v^n + ω_nb^b × l^b), with the IMU's
+    /// attitude and rate (the lever arm l^b is given in the IMU frame). Since the truth moves
+    /// along the LDV (vehicle) frame, its lateral component holds only lever-arm terms.
     #[inline]
     pub(crate) fn velocity_l(
         &self,

@@ -108,8 +108,37 @@ impl Simulator {
         options: SimOptions,
         panels: usize,
     ) -> Result<Self, SimError> {
+        let vehicle = if options.perfect {
+            VehicleParams::default()
+        } else {
+            VehicleParams::draw(options.vehicle_seed, &scenario.imu, &scenario.ldv)
+        };
+        Self::build(scenario, options, panels, vehicle)
+    }
+
+    /// As [`Simulator::new`] with an explicit vehicle instead of the draw from
+    /// `options.vehicle_seed` (which is then unused). `options.perfect` still switches the
+    /// per-run noise off (IMU and LDV white noise, dropouts, GPS errors), so
+    /// `perfect: true` plus a vehicle holding only a mounting gives perfect sensors on a
+    /// mis-mounted IMU: the case that checks the mounting geometry end to end, which
+    /// [`SimOptions::perfect`] alone cannot (it zeroes the mounting with every other error).
+    pub fn with_vehicle(
+        scenario: &Scenario,
+        options: SimOptions,
+        vehicle: VehicleParams,
+    ) -> Result<Self, SimError> {
+        Self::build(scenario, options, DEFAULT_PANELS, vehicle)
+    }
+
+    fn build(
+        scenario: &Scenario,
+        options: SimOptions,
+        panels: usize,
+        vehicle: VehicleParams,
+    ) -> Result<Self, SimError> {
         let route = Route::build(scenario)?;
         let half_wb = 0.5 * scenario.body.wheelbase_m;
+        // The road depends on the noise seed only: one road for every vehicle draw.
         let mut road_rng = noise_rng(options.noise_seed, stream::ROAD);
         let road = RoadProfile::generate(
             -half_wb - 2.0,
@@ -117,18 +146,13 @@ impl Simulator {
             |s| route.class_at(s),
             &mut road_rng,
         );
-        let vehicle = if options.perfect {
-            VehicleParams::default()
-        } else {
-            VehicleParams::draw(options.vehicle_seed, &scenario.imu, &scenario.ldv)
-        };
         let imu_period_ns = (1e9 / scenario.imu.rate_hz).round() as u64;
         let ldv_period_ns = (1e9 / scenario.ldv.rate_hz).round() as u64;
         let gps_period_ns = (1e9 / scenario.gps.rate_hz).round() as u64;
         let duration_s = route.duration_s;
         let end_epoch = ((duration_s * 1e9).round() as u64).div_ceil(imu_period_ns);
         let dt = imu_period_ns as f64 * 1e-9;
-        let engine = TruthEngine::new(scenario, route, road, panels);
+        let engine = TruthEngine::new(scenario, route, road, panels, &vehicle);
         let mut sim = Self {
             imu: ImuModel::new(
                 &vehicle,
@@ -157,7 +181,7 @@ impl Simulator {
         Ok(sim)
     }
 
-    /// The drawn vehicle (all zero with `perfect`).
+    /// The drawn vehicle (all zero with `perfect`, the given one with [`Simulator::with_vehicle`]).
     pub fn vehicle(&self) -> &VehicleParams {
         &self.vehicle
     }
@@ -204,7 +228,7 @@ impl Simulator {
 
     fn push_truth(&mut self, t_ns: u64, n: &Node) {
         self.segment_hint = self.engine.route().segment_at(n.t_s, self.segment_hint);
-        let q = n.quaternion();
+        let q = self.engine.imu_quaternion(n);
         let s = TruthState {
             t_ns,
             seq: self.counts.truth,

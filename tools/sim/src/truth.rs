@@ -1,18 +1,29 @@
 //! The truth trajectory and the exact inertial increments.
 //!
+//! Two frames ride on the car. The *vehicle* frame v (= the LDV frame l: the LDV is bolted to
+//! the body and defines the car's axes) is what moves along the road: its forward axis is the
+//! direction of travel, without side slip. The IMU body frame b is the vehicle frame turned by
+//! the fixed mounting, C_b^n = C_v^n C_b^v with C_b^v = (C_l^b)ᵀ, C_l^b =
+//! `VehicleParams::ldv_c_lb()`. That is the paper's §1.2.3 premise ("the IMU heading is not the
+//! vehicle heading"): with a mounting yaw ψ_m the car drives along the IMU's forward axis turned
+//! counter-clockwise by ψ_m, the IMU sees a lateral velocity −v sin ψ_m, and its heading
+//! (clockwise from north) exceeds the vehicle's by ψ_m, which eq (29) calibrates.
+//!
 //! The vehicle's attitude and velocity are closed-form functions of the smooth profile plus the
 //! body-motion ODE state:
-//! - Euler angles (lib.rs convention C_b^n = R_z(ψ) R_x(θ) R_y(γ)): yaw ψ = ψ₀ + ∫ψ̇ (closed
+//! - Euler angles of C_v^n (lib.rs convention R_z(ψ) R_x(θ) R_y(γ)): yaw ψ = ψ₀ + ∫ψ̇ (closed
 //!   form), pitch θ = road grade angle + body pitch, roll γ = k_r · u ψ̇ (leaning out of turns).
 //! - ENU velocity v^n = R_z(ψ) R_x(θ_g) [0, u, ż]: speed along the road plus body heave along
-//!   the road normal (the IMU sits at the pitch centre).
+//!   the road normal (the IMU sits at the pitch centre, so the mounting rotates its axes but
+//!   does not move the point the truth describes).
 //!
-//! The body rate follows from the Euler rates, ω_nb^b = R_yᵀR_xᵀ e_z ψ̇ + R_yᵀ e_x θ̇ + e_y γ̇, and
-//! v̇^n analytically from u̇, ψ̇, θ̇_g and the ODE's z̈. The strapdown equations then *define* the
-//! sensed quantities:
+//! The vehicle rate follows from the Euler rates, ω_nv^v = R_yᵀR_xᵀ e_z ψ̇ + R_yᵀ e_x θ̇ + e_y γ̇;
+//! the mounting is rigid, so ω_nb^b = C_v^b ω_nv^v. v̇^n comes analytically from u̇, ψ̇, θ̇_g and
+//! the ODE's z̈. The strapdown equations then *define* the sensed quantities in the IMU frame:
 //!   ω_ib^b = ω_nb^b + C_n^b (ω_ie^n + ω_en^n)
 //!   f^b    = C_n^b (v̇^n + (2ω_ie^n + ω_en^n) × v^n − g^n)
-//! so a perfect mechanization fed with their integrals reproduces the truth.
+//! so a perfect mechanization fed with their integrals reproduces the truth (the IMU's
+//! position, velocity and attitude C_b^n), whatever the mounting.
 //!
 //! Time stepping: nodes every h = T_imu/(2P) (P = 2 Simpson panels per IMU interval by default). The body ODE advances node to node with RK4,
 //! geodetic position with RK4 over node pairs (the pair's midpoint node supplies RK4's midpoint
@@ -27,6 +38,7 @@ use crate::body::{BodyState, axpy, body_at_rest, body_rhs};
 use crate::profile::Route;
 use crate::road::RoadProfile;
 use crate::scenario::{BodySpec, Scenario};
+use crate::sensors::VehicleParams;
 
 /// Truth at one node.
 #[derive(Debug, Clone, Copy)]
@@ -36,8 +48,11 @@ pub(crate) struct Node {
     /// (L̇, λ̇, ḣ) at this node (reused as the next RK4 step's first stage).
     pub pos_rate: Vector3<f64>,
     pub v_n: Vector3<f64>,
+    /// IMU attitude C_b^n = C_v^n C_b^v.
     pub c_bn: Matrix3<f64>,
-    pub euler: Euler,
+    /// Vehicle (= LDV frame) attitude C_v^n as Euler angles; the IMU's follows with the mounting.
+    pub vehicle_euler: Euler,
+    /// IMU body rate relative to the navigation frame, in the IMU frame.
     pub omega_nb_b: Vector3<f64>,
     pub omega_ib_b: Vector3<f64>,
     pub f_b: Vector3<f64>,
@@ -46,18 +61,16 @@ pub(crate) struct Node {
     body_rate: BodyState,
 }
 
-impl Node {
-    /// q_b^n = q_z(ψ) ⊗ q_x(θ) ⊗ q_y(γ), exactly matching C_b^n.
-    pub(crate) fn quaternion(&self) -> UnitQuaternion<f64> {
-        let e = &self.euler;
-        let (sz, cz) = (0.5 * e.yaw_rad).sin_cos();
-        let (sx, cx) = (0.5 * e.pitch_rad).sin_cos();
-        let (sy, cy) = (0.5 * e.roll_rad).sin_cos();
-        let qz = Quaternion::new(cz, 0.0, 0.0, sz);
-        let qx = Quaternion::new(cx, sx, 0.0, 0.0);
-        let qy = Quaternion::new(cy, 0.0, sy, 0.0);
-        UnitQuaternion::new_normalize(qz * qx * qy)
-    }
+/// q = q_z(ψ) ⊗ q_x(θ) ⊗ q_y(γ), exactly matching `euler_to_dcm` (the half-angle product,
+/// not a conversion from the matrix, so the truth quaternion carries no extra rounding).
+fn euler_quaternion(e: &Euler) -> UnitQuaternion<f64> {
+    let (sz, cz) = (0.5 * e.yaw_rad).sin_cos();
+    let (sx, cx) = (0.5 * e.pitch_rad).sin_cos();
+    let (sy, cy) = (0.5 * e.roll_rad).sin_cos();
+    let qz = Quaternion::new(cz, 0.0, 0.0, sz);
+    let qx = Quaternion::new(cx, sx, 0.0, 0.0);
+    let qy = Quaternion::new(cy, 0.0, sy, 0.0);
+    UnitQuaternion::new_normalize(qz * qx * qy)
 }
 
 /// Output of one IMU interval.
@@ -75,6 +88,12 @@ pub(crate) struct TruthEngine {
     body: BodySpec,
     half_wb: f64,
     panels: usize,
+    /// C_v^b = C_l^b: vehicle (LDV) axes to IMU axes.
+    c_vb: Matrix3<f64>,
+    /// C_b^v = (C_l^b)ᵀ, applied to the vehicle attitude to give the IMU's.
+    c_bv: Matrix3<f64>,
+    /// q_b^v, the quaternion of C_b^v.
+    q_bv: UnitQuaternion<f64>,
     node: Node,
 }
 
@@ -88,8 +107,18 @@ fn geo_add(p: &Geodetic, d: &Vector3<f64>, a: f64) -> Geodetic {
 }
 
 impl TruthEngine {
-    pub(crate) fn new(sc: &Scenario, route: Route, road: RoadProfile, panels: usize) -> Self {
+    /// The truth of `sc` along `route` over `road`, for the IMU of `vehicle` (only its mounting
+    /// matters here: the road and the vehicle's path do not depend on the vehicle draw).
+    pub(crate) fn new(
+        sc: &Scenario,
+        route: Route,
+        road: RoadProfile,
+        panels: usize,
+        vehicle: &VehicleParams,
+    ) -> Self {
         let body = sc.body;
+        let c_vb = vehicle.ldv_c_lb();
+        let q_bv = euler_quaternion(&vehicle.ldv_mounting()).inverse();
         let half_wb = 0.5 * body.wheelbase_m;
         let a0 = route.speed.eval(0.0).1;
         let b0 = body_at_rest(&body, road.height(half_wb), road.height(-half_wb), a0);
@@ -99,6 +128,9 @@ impl TruthEngine {
             body,
             half_wb,
             panels: panels.max(1),
+            c_vb,
+            c_bv: c_vb.transpose(),
+            q_bv,
             node: placeholder_node(sc.start.pos),
         };
         let pos = sc.start.pos;
@@ -116,6 +148,11 @@ impl TruthEngine {
 
     pub(crate) fn route(&self) -> &Route {
         &self.route
+    }
+
+    /// The IMU attitude q_b^n = q_v^n ⊗ q_b^v of a node (what the truth reports).
+    pub(crate) fn imu_quaternion(&self, n: &Node) -> UnitQuaternion<f64> {
+        euler_quaternion(&n.vehicle_euler) * self.q_bv
     }
 
     /// Body-state derivative at time `t`.
@@ -159,15 +196,18 @@ impl TruthEngine {
             yaw_rad: yaw,
         };
         let pitch_d = tg_d + thb_d;
-        let c_bn = euler_to_dcm(&euler);
+        let c_vn = euler_to_dcm(&euler);
         let (sp, cp) = euler.pitch_rad.sin_cos();
         let (sr, cr) = roll.sin_cos();
-        // ω_nb^b = R_yᵀ R_xᵀ e_z ψ̇ + R_yᵀ e_x θ̇ + e_y γ̇ (R_xᵀ e_z = [0, sθ, cθ]).
-        let omega_nb_b = Vector3::new(
+        // ω_nv^v = R_yᵀ R_xᵀ e_z ψ̇ + R_yᵀ e_x θ̇ + e_y γ̇ (R_xᵀ e_z = [0, sθ, cθ]).
+        let omega_nv_v = Vector3::new(
             cr * pitch_d - sr * cp * w,
             sp * w + roll_d,
             sr * pitch_d + cr * cp * w,
         );
+        // The IMU is rigidly mounted: same rotation, seen in its own axes.
+        let c_bn = c_vn * self.c_bv;
+        let omega_nb_b = self.c_vb * omega_nv_v;
         // v^n = P w with P = R_z(ψ) R_x(θ_g), w = [0, u, ż]; v̇^n = P (Ω × w + ẇ) with the path
         // frame's rate Ω = [θ̇_g, sθ_g ψ̇, cθ_g ψ̇].
         let (sy, cy) = yaw.sin_cos();
@@ -183,7 +223,7 @@ impl TruthEngine {
             pos_rate: Vector3::zeros(),
             v_n,
             c_bn,
-            euler,
+            vehicle_euler: euler,
             omega_nb_b,
             omega_ib_b: Vector3::zeros(),
             // f^b is completed in `finish`; keep v̇^n here meanwhile.
@@ -283,7 +323,7 @@ fn placeholder_node(pos: Geodetic) -> Node {
         pos_rate: Vector3::zeros(),
         v_n: Vector3::zeros(),
         c_bn: Matrix3::identity(),
-        euler: Euler::default(),
+        vehicle_euler: Euler::default(),
         omega_nb_b: Vector3::zeros(),
         omega_ib_b: Vector3::zeros(),
         f_b: Vector3::zeros(),

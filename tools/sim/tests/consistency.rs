@@ -1,12 +1,15 @@
 //! Perfect sensors + the true initial state: the strapdown mechanization of
 //! `ldvnav_nav::mech` must reproduce the truth, which checks that the simulated increments are
 //! the integrals of the truth's ω_ib^b and f^b (and that the truth itself is self-consistent).
+//! `perfect` zeroes the IMU mounting with every other error, so the mounting geometry (IMU
+//! attitude = vehicle attitude turned by the mounting) is checked separately with perfect sensors
+//! on an explicitly mis-mounted vehicle ([`Simulator::with_vehicle`]).
 
 mod common;
 
 use ldvnav_nav::earth::horizontal_distance_m;
 use ldvnav_nav::mech::{Mechanization, VerticalChannel};
-use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator, VehicleParams};
 
 const PERFECT: SimOptions = SimOptions {
     noise_seed: 11,
@@ -24,7 +27,21 @@ struct Errors {
 /// height (free-inertial height diverges with τ ≈ 570 s whatever the inputs' accuracy); the
 /// horizontal channels are free.
 fn run(sc: &Scenario, panels: usize) -> Errors {
-    let mut sim = Simulator::with_panels(sc, PERFECT, panels).expect("simulator");
+    run_sim(Simulator::with_panels(sc, PERFECT, panels).expect("simulator"))
+}
+
+/// Perfect sensors on an IMU mounted at (yaw, pitch, roll) [°] to the vehicle (LDV) frame.
+fn mounted(sc: &Scenario, yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> Simulator {
+    let v = VehicleParams {
+        ldv_mount_yaw_rad: yaw_deg.to_radians(),
+        ldv_mount_pitch_rad: pitch_deg.to_radians(),
+        ldv_mount_roll_rad: roll_deg.to_radians(),
+        ..VehicleParams::default()
+    };
+    Simulator::with_vehicle(sc, PERFECT, v).expect("simulator")
+}
+
+fn run_sim(mut sim: Simulator) -> Errors {
     let first = match sim.next() {
         Some(SimSample::Truth(t)) => t,
         other => panic!("first sample must be the t = 0 truth, got {other:?}"),
@@ -98,6 +115,29 @@ fn replica_drive_stays_within_a_metre() {
     println!(
         "paper-2018 with 4 Simpson panels per IMU interval: max horizontal {:.3} m, final {:.3} m",
         f.max_horizontal_m, f.final_horizontal_m
+    );
+    assert!(e.max_horizontal_m < 1.0, "{}", e.max_horizontal_m);
+}
+
+#[test]
+fn smoke_drive_with_a_large_mounting_is_consistent() {
+    // Well beyond the 1σ mounting, so that a mounting applied to one IMU output and not another
+    // would show.
+    let e = run_sim(mounted(&common::load("smoke.toml"), 3.0, -2.0, 1.5));
+    println!(
+        "smoke, mounting (3°, −2°, 1.5°): max horizontal {:.3e} m, final {:.3e} m, max vertical {:.3e} m",
+        e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
+    );
+    assert!(e.max_horizontal_m < 0.05, "{}", e.max_horizontal_m);
+}
+
+#[test]
+fn replica_drive_with_mounting_stays_within_a_metre() {
+    // The REPLICA.md 1σ mounting (heading 0.5°, pitch 0.3°, roll 0.2°).
+    let e = run_sim(mounted(&common::load("paper-2018.toml"), 0.5, 0.3, 0.2));
+    println!(
+        "paper-2018 (2.2 h, perfect sensors, mounting (0.5°, 0.3°, 0.2°)): max horizontal {:.3} m, final {:.3} m, max vertical {:.3} m",
+        e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
     );
     assert!(e.max_horizontal_m < 1.0, "{}", e.max_horizontal_m);
 }

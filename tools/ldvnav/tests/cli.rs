@@ -1,0 +1,134 @@
+//! End-to-end through the real binary, as a user runs it: sim → run (each mode) → eval.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_ldvnav")
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ldvnav-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn ok(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("spawn ldvnav");
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}",
+        cmd,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn max_error(json: &str) -> f64 {
+    let v: serde_json::Value = serde_json::from_str(json).unwrap();
+    v["max_horizontal_error_m"].as_f64().unwrap()
+}
+
+/// The smoke replica: the paper's ordering of modes (pure SINS ≫ 1-D > 2-D) on a few minutes of
+/// jolting drive with the replica's sensors.
+#[test]
+fn smoke_replica_orders_the_modes() {
+    let d = tmp("smoke");
+    let sim = d.join("smoke.mcap");
+    let r = root();
+    ok(Command::new(bin())
+        .current_dir(&r)
+        .args([
+            "sim",
+            "--scenario",
+            "config/scenarios/smoke.toml",
+            "--seed",
+            "3",
+            "--out",
+        ])
+        .arg(&sim));
+    let mut err = Vec::new();
+    for mode in ["pure-sins", "ldv1d", "ldv2d"] {
+        let nav = d.join(format!("nav-{mode}.mcap"));
+        ok(Command::new(bin())
+            .current_dir(&r)
+            .args([
+                "run",
+                "--sensors",
+                "config/sensors/smoke.toml",
+                "--mode",
+                mode,
+                "--input",
+            ])
+            .arg(&sim)
+            .arg("--out")
+            .arg(&nav));
+        let json = ok(Command::new(bin())
+            .args(["eval", "--json", "--truth"])
+            .arg(&sim)
+            .arg("--nav")
+            .arg(&nav));
+        err.push(max_error(&json));
+    }
+    eprintln!(
+        "smoke max horizontal error: pure SINS {:.2} m, 1-D {:.2} m, 2-D {:.2} m",
+        err[0], err[1], err[2]
+    );
+    assert!(
+        err[0] > 2.0 * err[1],
+        "pure SINS {} vs 1-D {}",
+        err[0],
+        err[1]
+    );
+    assert!(err[1] > err[2], "1-D {} vs 2-D {}", err[1], err[2]);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Bad input is named: an unknown sensor key, a missing file, a file that is not MCAP.
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let d = tmp("bad");
+    let sensors = d.join("s.toml");
+    let text = std::fs::read_to_string(root().join("config/sensors/paper-2018.toml")).unwrap();
+    std::fs::write(
+        &sensors,
+        text.replace("[imu]\n", "[imu]\ngyro_bias = 1.0\n"),
+    )
+    .unwrap();
+    let junk = d.join("junk.mcap");
+    std::fs::write(&junk, b"this is not an mcap file at all").unwrap();
+    let out = Command::new(bin())
+        .args(["run", "--mode", "ldv2d", "--input"])
+        .arg(&junk)
+        .arg("--out")
+        .arg(d.join("o.mcap"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("junk.mcap"), "{e}");
+    let out = Command::new(bin())
+        .args(["run", "--mode", "ldv2d", "--sensors"])
+        .arg(&sensors)
+        .arg("--input")
+        .arg(&junk)
+        .arg("--out")
+        .arg(d.join("o.mcap"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("gyro_bias") && e.contains("s.toml"), "{e}");
+    let out = Command::new(bin())
+        .args(["sim", "--scenario", "/nonexistent.toml", "--out"])
+        .arg(d.join("x.mcap"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.toml"));
+    let _ = std::fs::remove_dir_all(&d);
+}
