@@ -1,57 +1,96 @@
-//! Exploratory harness (to be trimmed).
+//! In-motion inertial-frame alignment (eq 8–24) on noise-free simulator data.
+//!
+//! With perfect sensors the only errors left are the model's, so the attitude must come out
+//! (nearly) exact whatever the window. Two paths are checked separately:
+//! - `InertialFrameAlignment` fed directly with the truth's IMU velocity in b: the maths alone;
+//! - the `Fusion` pipeline fed with the raw simulated LDV Doppler samples: the maths plus the
+//!   pipeline's LDV → body-velocity conversion (lever arm, rate at the LDV epoch).
+//!
+//! The window's geometry is weak for short windows: a velocity error δV at t_k1 (north)
+//! changes the heading by 0.20°/(mm/s) with a 60 s window, 0.05 with 120 s, 0.008 with 300 s
+//! (`geometry_sensitivity_is_below_a_degree_per_mm_per_s`). A single bad epoch therefore shows
+//! up as degrees: the 6.3° (60 s) / 2.8° (120 s) smoke-drive heading errors came from a false
+//! lateral IMU velocity of yaw rate × 1.2 m (67 mm/s on the 250 m curve at 50 km/h) when the
+//! pipeline removed the whole lever-arm term, including the lateral part the beams never see.
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 
-use ldvnav_nav::align::{AlignConfig, AlignModel, InertialFrameAlignment};
-use ldvnav_nav::attitude::{attitude_error, quat_from_array};
-use ldvnav_nav::earth::Geodetic;
+use ldvnav_fusion::config::{CalibrationFile, SensorFile};
+use ldvnav_fusion::{Fusion, Mode, Outputs};
+use ldvnav_nav::align::{AlignConfig, AlignModel, InertialFrameAlignment, gravity_integral_origin};
+use ldvnav_nav::attitude::{attitude_error, dcm_to_euler, quat_from_array, wrap_pi};
+use ldvnav_nav::earth::{self, Geodetic};
 use ldvnav_nav::state::Increment;
 use ldvnav_samples::TruthState;
 use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
 use nalgebra::{Matrix3, Vector3};
 
+const PERFECT: SimOptions = SimOptions {
+    noise_seed: 1,
+    vehicle_seed: 1,
+    perfect: true,
+};
+
+fn config_path(dir: &str, name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../config")
+        .join(dir)
+        .join(name)
+}
+
 fn scenario(name: &str) -> Scenario {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../config/scenarios")
-        .join(name);
-    Scenario::load(p).expect("scenario")
+    Scenario::load(config_path("scenarios", name)).expect("scenario loads")
 }
 
 fn c_nb(t: &TruthState) -> Matrix3<f64> {
     quat_from_array(&t.q_nb).to_rotation_matrix().into_inner()
 }
 
-fn deg(v: Vector3<f64>) -> [f64; 3] {
-    [v.x.to_degrees(), v.y.to_degrees(), v.z.to_degrees()]
+/// Attitude error as [heading, pitch, roll] differences [deg] and as the small-angle tilt
+/// vector φ (E, N, U) [deg].
+struct AttError {
+    hpr_deg: [f64; 3],
+    phi_deg: Vector3<f64>,
 }
 
-fn run_truth(name: &str, window_s: f64, model: AlignModel, dv_err: f64) {
-    let sc = scenario(name);
-    let sim = Simulator::new(
-        &sc,
-        SimOptions {
-            noise_seed: 1,
-            vehicle_seed: 1,
-            perfect: true,
-        },
-    )
-    .unwrap();
+impl AttError {
+    fn new(est: &Matrix3<f64>, truth: &Matrix3<f64>) -> Self {
+        let (e, t) = (dcm_to_euler(est), dcm_to_euler(truth));
+        Self {
+            hpr_deg: [
+                // heading is −yaw
+                -wrap_pi(e.yaw_rad - t.yaw_rad).to_degrees(),
+                (e.pitch_rad - t.pitch_rad).to_degrees(),
+                wrap_pi(e.roll_rad - t.roll_rad).to_degrees(),
+            ],
+            phi_deg: attitude_error(est, truth).map(f64::to_degrees),
+        }
+    }
+
+    fn max_abs_deg(&self) -> f64 {
+        self.hpr_deg
+            .iter()
+            .fold(self.phi_deg.amax(), |m, x| m.max(x.abs()))
+    }
+}
+
+/// `InertialFrameAlignment` driven straight from the simulator: the window starts at the IMU
+/// epoch of the first LDV epoch above 0.05 m/s (as the pipeline does), and every LDV epoch
+/// gets the truth's IMU velocity C_n^b v^n. Returns the error at the window end.
+fn align_from_truth(scenario_name: &str, window_s: f64) -> AttError {
+    let sc = scenario(scenario_name);
     let cfg = AlignConfig {
         window_s,
-        k1_fraction: 0.5,
-        k2_fraction: 1.0,
-        model,
+        model: AlignModel::Refined,
         ..AlignConfig::default()
     };
     let mut truth: Option<TruthState> = None;
-    let mut t0_truth: Option<TruthState> = None;
-    let mut last_imu: Option<u64> = None;
     let mut al: Option<InertialFrameAlignment> = None;
-    for s in sim {
+    for s in Simulator::new(&sc, PERFECT).expect("simulator") {
         match s {
             SimSample::Truth(t) => truth = Some(t),
             SimSample::Imu(i) => {
-                last_imu = Some(i.t_ns);
                 if let Some(a) = al.as_mut() {
                     a.feed_imu(&Increment {
                         t_ns: i.t_ns,
@@ -59,220 +98,150 @@ fn run_truth(name: &str, window_s: f64, model: AlignModel, dv_err: f64) {
                         dtheta: i.dtheta_rad.into(),
                         dv: i.dv_m_per_s.into(),
                     })
-                    .unwrap();
+                    .expect("valid increment");
                 }
             }
             SimSample::Ldv(l) => {
-                let t = truth.unwrap();
+                // The simulator emits the truth and the IMU sample before the LDV sample of
+                // the same epoch, so `truth` is at the LDV time and t0 is an IMU epoch.
+                let t = truth.expect("truth first");
                 assert_eq!(t.t_ns, l.t_ns);
-                let v_n: Vector3<f64> = t.vel_enu_m_per_s.into();
-                let v_b = c_nb(&t).transpose() * v_n;
+                let v_n = Vector3::from(t.vel_enu_m_per_s);
                 if al.is_none() && v_n.norm() > 0.05 {
-                    let t0 = last_imu.unwrap();
-                    assert_eq!(t0, t.t_ns);
-                    t0_truth = Some(t);
-                    al = Some(
-                        InertialFrameAlignment::new(
-                            cfg,
-                            Geodetic {
-                                lat_rad: t.lat_rad,
-                                lon_rad: t.lon_rad,
-                                height_m: t.height_m,
-                            },
-                            t0,
-                        )
-                        .unwrap(),
-                    );
+                    let origin = Geodetic {
+                        lat_rad: t.lat_rad,
+                        lon_rad: t.lon_rad,
+                        height_m: t.height_m,
+                    };
+                    al = Some(InertialFrameAlignment::new(cfg, origin, t.t_ns).expect("config"));
                 }
                 if let Some(a) = al.as_mut() {
-                    a.feed_velocity(l.t_ns, v_b + Vector3::new(0.0, dv_err, 0.0))
-                        .unwrap();
+                    a.feed_velocity(l.t_ns, c_nb(&t).transpose() * v_n)
+                        .expect("valid velocity");
                 }
             }
-            _ => {}
+            SimSample::Gps(_) => {}
         }
-        if al.as_ref().is_some_and(|a| a.is_complete()) {
-            break;
+        if let Some(a) = al.as_ref().filter(|a| a.is_complete()) {
+            let r = a.solve().expect("alignment solves");
+            let t = truth.expect("truth");
+            assert_eq!(
+                t.t_ns, r.t_end_ns,
+                "the window ends at the latest IMU epoch"
+            );
+            return AttError::new(&r.c_nb, &c_nb(&t));
         }
     }
-    let a = al.unwrap();
-    let r = a.solve().unwrap();
-    let t = truth.unwrap();
-    assert_eq!(t.t_ns, r.t_end_ns);
-    let e_end = attitude_error(&r.c_nb, &c_nb(&t));
-    let e0 = attitude_error(&r.epochs[0].c_nb, &c_nb(&t0_truth.unwrap()));
-    println!(
-        "{name} w={window_s} {model:?} dv={dv_err}: t0={:.3} k1={:.3} k2={:.3} angle={:.3e} defect={:.2e} end err {:?} t0 err {:?}",
-        r.t0_ns as f64 * 1e-9,
-        r.t_k1_ns as f64 * 1e-9,
-        r.t_k2_ns as f64 * 1e-9,
-        r.u_angle_rad,
-        r.orthonormality_defect,
-        deg(e_end),
-        deg(e0)
-    );
+    panic!("{scenario_name}: alignment never completed");
 }
 
-#[test]
-fn explore() {
-    for w in [60.0, 120.0, 180.0] {
-        for m in [AlignModel::Paper, AlignModel::Refined] {
-            run_truth("smoke.toml", w, m, 0.0);
-        }
-        run_truth("smoke.toml", w, AlignModel::Refined, 0.001);
+/// The pipeline on raw simulated samples (2-D LDV mode), stopped at its alignment result.
+/// Returns the error of the reported attitude at the window end.
+fn align_through_pipeline(scenario_name: &str, sensors: &str, window_s: Option<f64>) -> AttError {
+    let sc = scenario(scenario_name);
+    let mut sf = SensorFile::load(&config_path("sensors", sensors)).expect("sensor file");
+    if let Some(w) = window_s {
+        sf.align.window_s = w;
     }
-}
-
-fn run_pipeline(scen: &str, sensors: &str, window_s: f64) {
-    use ldvnav_fusion::config::{CalibrationFile, SensorFile};
-    use ldvnav_fusion::{Fusion, Mode, Outputs};
-    let sc = scenario(scen);
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../config/sensors")
-        .join(sensors);
-    let mut sf = SensorFile::load(&p).unwrap();
-    sf.align.window_s = window_s;
     let cfg = sf.to_config(Mode::Ldv2d, sc.start.pos, &CalibrationFile::default());
-    let mut fu = Fusion::new(cfg).unwrap();
+    let mut fusion = Fusion::new(cfg).expect("pipeline");
     let mut out = Outputs::default();
-    let sim = Simulator::new(
-        &sc,
-        SimOptions {
-            noise_seed: 1,
-            vehicle_seed: 1,
-            perfect: true,
-        },
-    )
-    .unwrap();
-    let mut truths = std::collections::HashMap::new();
-    let mut last_rate = Vector3::zeros();
-    let mut maxerr: f64 = 0.0;
-    let mut worst = 0u64;
-    for s in sim {
+    // Truth by time: the alignment reports at an IMU epoch already passed.
+    let mut truth: HashMap<u64, TruthState> = HashMap::new();
+    for s in Simulator::new(&sc, PERFECT).expect("simulator") {
         match s {
             SimSample::Truth(t) => {
-                truths.insert(t.t_ns, t);
+                truth.insert(t.t_ns, t);
             }
-            SimSample::Imu(i) => {
-                last_rate = Vector3::from(i.dtheta_rad) / (i.interval_ns as f64 * 1e-9);
-                let _ = fu.push_imu(&i, &mut out);
-            }
-            SimSample::Ldv(l) => {
-                if l.status == 3 {
-                    let v_l = cfg.ldv.geometry.velocity_2d(l.doppler_fwd_hz, l.doppler_bwd_hz);
-                    let v_b = ldvnav_nav::kf::ldv_body_velocity(
-                        &v_l,
-                        &Matrix3::identity(),
-                        &last_rate,
-                        &cfg.ldv.lever_arm_b,
-                    );
-                    let t = truths[&l.t_ns];
-                    let vt = c_nb(&t).transpose() * Vector3::from(t.vel_enu_m_per_s);
-                    let e = (v_b - vt).norm();
-                    if e > maxerr {
-                        maxerr = e;
-                        worst = l.t_ns;
-                    }
-                }
-                let _ = fu.push_ldv(&l, &mut out);
-            }
-            _ => {}
+            SimSample::Imu(i) => fusion.push_imu(&i, &mut out).expect("IMU accepted"),
+            SimSample::Ldv(l) => fusion.push_ldv(&l, &mut out).expect("LDV accepted"),
+            SimSample::Gps(_) => {}
         }
         if let Some(a) = out.align.first() {
-            let t = truths[&a.t_ns];
-            let e = attitude_error(
-                &quat_from_array(&a.q_nb).to_rotation_matrix().into_inner(),
-                &c_nb(&t),
-            );
-            let n0 = out.nav.first().unwrap();
-            let e0 = attitude_error(
-                &quat_from_array(&n0.q_nb).to_rotation_matrix().into_inner(),
-                &c_nb(&truths[&n0.t_ns]),
-            );
-            println!(
-                "pipeline {scen} w={window_s}: t0={:.3} end={:.3} err end {:?} err t0 {:?}; mimic v_b max err {maxerr:.3e} at {:.3}",
-                a.window_start_ns as f64 * 1e-9,
-                a.t_ns as f64 * 1e-9,
-                deg(e),
-                deg(e0),
-                worst as f64 * 1e-9
-            );
-            return;
+            let est = quat_from_array(&a.q_nb).to_rotation_matrix().into_inner();
+            return AttError::new(&est, &c_nb(&truth[&a.t_ns]));
         }
         out.clear();
     }
+    panic!("{scenario_name}: the pipeline never aligned");
 }
 
+fn report(what: &str, e: &AttError) {
+    println!(
+        "{what}: heading/pitch/roll error {:+.5}/{:+.5}/{:+.5} deg, φ (E, N, U) [{:+.5}, {:+.5}, \
+         {:+.5}] deg",
+        e.hpr_deg[0], e.hpr_deg[1], e.hpr_deg[2], e.phi_deg.x, e.phi_deg.y, e.phi_deg.z
+    );
+}
+
+/// The maths alone: with the true IMU velocity the refined model recovers the attitude to
+/// 3e-4° (60 s) … 3e-5° (180 s) on the smoke drive, whatever lies at t_k1 and t_k2 (a curve,
+/// a stop, cruise).
 #[test]
-fn explore_pipeline() {
+fn alignment_from_truth_velocity_is_exact_for_every_window() {
     for w in [60.0, 120.0, 180.0] {
-        run_pipeline("smoke.toml", "smoke.toml", w);
+        let e = align_from_truth("smoke.toml", w);
+        report(&format!("smoke, truth v_b, {w} s window"), &e);
+        assert!(e.max_abs_deg() < 0.002, "{w} s: {:?}", e.hpr_deg);
     }
 }
 
+/// Regression: the pipeline's alignment on the perfect smoke drive no longer depends wildly on
+/// the window (it was 6.3° / 2.8° / 0.0004° of heading for 60 / 120 / 180 s). What is left,
+/// ≤ 0.035°, is the IMU's own lateral velocity that no 2-D LDV sees (body roll tilting the heave
+/// velocity sideways, ≈ 1 mm/s on the curve at t_k2) times the 60 s window's geometry.
 #[test]
-fn explore_timeline() {
-    let sc = scenario("smoke.toml");
-    let sim = Simulator::new(&sc, SimOptions { noise_seed: 1, vehicle_seed: 1, perfect: true }).unwrap();
-    let mut last_ldv = 0u64;
-    for s in sim {
-        match s {
-            SimSample::Truth(t) if t.t_ns % 1_000_000_000 == 830_000_000 || (t.t_ns > 150_000_000_000 && t.t_ns < 153_000_000_000 && t.t_ns % 100_000_000 == 0) => {
-                let w = Vector3::from(t.omega_ib_b_rad_per_s);
-                println!("t={:.2} v={:.3} seg={} w={:.4?}", t.t_ns as f64 * 1e-9, Vector3::from(t.vel_enu_m_per_s).norm(), t.segment, deg(w));
-            }
-            SimSample::Ldv(l) => {
-                if l.status != 3 && l.t_ns > 31_000_000_000 && l.t_ns - last_ldv > 20_000_000 {
-                    println!("ldv invalid at {:.2} status {}", l.t_ns as f64 * 1e-9, l.status);
-                }
-                if l.status != 3 { last_ldv = l.t_ns; }
-            }
-            _ => {}
-        }
-        if s.t_ns() > 220_000_000_000 { break; }
+fn smoke_pipeline_alignment_does_not_depend_on_the_window() {
+    for w in [60.0, 120.0, 180.0] {
+        let e = align_through_pipeline("smoke.toml", "smoke.toml", Some(w));
+        report(&format!("smoke, pipeline, {w} s window"), &e);
+        assert!(e.max_abs_deg() < 0.1, "{w} s: {:?}", e.hpr_deg);
     }
 }
 
+/// Issue acceptance: "Alignment on noise-free data recovers the true attitude to < 0.01° in
+/// all axes" — the replica scenario, its sensor sheet (300 s window, refined model), the
+/// pipeline end to end.
 #[test]
-fn explore_vb() {
-    let sc = scenario("smoke.toml");
-    let geo = ldvnav_nav::ldv::LdvGeometry::new(532e-9, 30f64.to_radians()).unwrap();
-    let lever = Vector3::new(0.0, -1.2, -0.4);
-    let sim = Simulator::new(&sc, SimOptions { noise_seed: 1, vehicle_seed: 1, perfect: true }).unwrap();
-    let mut truth: Option<TruthState> = None;
-    let (mut w1, mut w0) = (Vector3::zeros(), Vector3::zeros());
-    let mut mx = [Vector3::<f64>::zeros(); 4];
-    for s in sim {
-        match s {
-            SimSample::Truth(t) => truth = Some(t),
-            SimSample::Imu(i) => {
-                w0 = w1;
-                w1 = Vector3::from(i.dtheta_rad) / (i.interval_ns as f64 * 1e-9);
-            }
-            SimSample::Ldv(l) if l.status == 3 => {
-                let t = truth.unwrap();
-                let vt = c_nb(&t).transpose() * Vector3::from(t.vel_enu_m_per_s);
-                let v_l = geo.velocity_2d(l.doppler_fwd_hz, l.doppler_bwd_hz);
-                let wt = Vector3::from(t.omega_ib_b_rad_per_s);
-                let mask = |v: Vector3<f64>| Vector3::new(0.0, v.y, v.z);
-                let cands = [
-                    v_l - w1.cross(&lever),
-                    v_l - mask(w1.cross(&lever)),
-                    v_l - mask((1.5 * w1 - 0.5 * w0).cross(&lever)),
-                    v_l - mask(wt.cross(&lever)),
-                ];
-                for (m, c) in mx.iter_mut().zip(cands) {
-                    let e = c - vt;
-                    for k in 0..3 {
-                        m[k] = m[k].max(e[k].abs());
-                    }
-                }
-            }
-            _ => {}
-        }
-        if s.t_ns() > 1_100_000_000_000 { break; }
+fn paper_2018_alignment_recovers_the_true_attitude_to_a_hundredth_of_a_degree() {
+    let e = align_through_pipeline("paper-2018.toml", "paper-2018.toml", None);
+    report("paper-2018, pipeline, 300 s window", &e);
+    for (axis, x) in ["heading", "pitch", "roll"].iter().zip(e.hpr_deg) {
+        assert!(x.abs() < 0.01, "{axis} error {x} deg");
     }
-    for (n, m) in ["full lever, last ω", "masked, last ω", "masked, extrapolated ω", "masked, true ω"].iter().zip(mx) {
-        println!("{n}: max |v_b err| per axis [mm/s] {:.4?}", m * 1e3);
+    assert!(e.phi_deg.amax() < 0.01, "{:?}", e.phi_deg);
+}
+
+/// The window's geometry: how much a 1 mm/s error in V(t_k1) along north turns the heading
+/// (eq 24 solved exactly, then orthonormalised as `align` does). About 0.2°/(mm/s) for 60 s,
+/// falling as 1/T²; an error in V(t_k2) costs half as much. So the geometry is weak but does
+/// not by itself explain degrees: that takes tens of mm/s at one epoch.
+#[test]
+fn geometry_sensitivity_is_below_a_degree_per_mm_per_s() {
+    let o = Geodetic::from_deg(28.2, 112.9, 50.0);
+    let g = earth::normal_gravity(o.lat_rad, o.height_m);
+    let c_ne = earth::c_en(&o); // C_e^n at t0 = C_i^n
+    let rows = |a: &Vector3<f64>, b: &Vector3<f64>| {
+        Matrix3::from_rows(&[a.transpose(), b.transpose(), a.cross(b).transpose()])
+    };
+    let mut prev: Option<(f64, f64)> = None;
+    for w in [60.0, 120.0, 180.0, 300.0] {
+        let u1 = gravity_integral_origin(o.lat_rad, o.lon_rad, g, 0.0, 0.5 * w);
+        let u2 = gravity_integral_origin(o.lat_rad, o.lon_rad, g, 0.0, w);
+        let mu_inv = rows(&u1, &u2).try_inverse().expect("invertible");
+        // True C_ib0^i = I, so V = U; perturb V1 by 1 mm/s north.
+        let v1 = u1 + c_ne.transpose() * Vector3::new(0.0, 1e-3, 0.0);
+        let svd = (mu_inv * rows(&v1, &u2)).svd(true, true);
+        let c = svd.u.expect("u") * svd.v_t.expect("v");
+        // C_est V = U: the estimate of C_ib0^i is cᵀ.
+        let phi_n = c_ne * attitude_error(&c.transpose(), &Matrix3::identity());
+        let s = phi_n.z.abs().to_degrees();
+        println!("{w} s window: heading {s:.4} deg per mm/s of north error in V(t_k1)");
+        assert!(s < 1.0);
+        if let Some((pw, ps)) = prev {
+            let ratio = ps / s / (w / pw).powi(2);
+            assert!((ratio - 1.0).abs() < 0.05, "1/T² scaling: {ratio}");
+        }
+        prev = Some((w, s));
     }
 }

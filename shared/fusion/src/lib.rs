@@ -15,9 +15,9 @@ pub mod config;
 use ldvnav_nav::align::{AlignConfig, AlignModel, AlignmentResult, InertialFrameAlignment};
 use ldvnav_nav::attitude::{quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
-use ldvnav_nav::earth::{self, Geodetic};
+use ldvnav_nav::earth::Geodetic;
 use ldvnav_nav::kf::{self, Gate, InitialSigmas, Kf, KfConfig, VelocityModel};
-use ldvnav_nav::ldv::{Beam, mounting_dcm};
+use ldvnav_nav::ldv::{self, Beam, mounting_dcm};
 use ldvnav_nav::mech::{Mechanization, VerticalChannel};
 use ldvnav_nav::state::{Increment, InputError, NavState};
 use ldvnav_samples::{
@@ -52,6 +52,22 @@ pub enum SampleError {
         t_ns: u64,
         /// Status bits.
         status: u32,
+    },
+    /// The filter refused a step (its state was left unchanged).
+    #[error("filter step at {t_ns} ns refused: {why}")]
+    Filter {
+        /// Sample time.
+        t_ns: u64,
+        /// Why.
+        why: String,
+    },
+    /// An alignment window failed and restarts at the next moving LDV sample.
+    #[error("alignment window ending at {t_ns} ns failed: {why}")]
+    AlignmentFailed {
+        /// Time of the failure.
+        t_ns: u64,
+        /// Why.
+        why: String,
     },
     /// An LDV sample was invalid.
     #[error("LDV sample seq {seq} at {t_ns} ns rejected: {why}")]
@@ -134,7 +150,6 @@ struct Navigating {
     dr: DeadReckoner,
     gate: Option<Gate>,
     last_ldv_ns: u64,
-    last_gyro_rate_b: Vector3<f64>,
 }
 
 #[allow(clippy::large_enum_variant)]
@@ -159,6 +174,9 @@ pub struct Fusion {
     /// ω_ib^b of the last accepted IMU interval, for the lever-arm term before navigation
     /// starts (Earth rate is 1e-4 of a turn rate there, so ω_nb ≈ ω_ib is exact enough).
     last_rate_b: Vector3<f64>,
+    /// ω_ib^b of the interval before it, and the last interval's length [s]: see `rate_at`.
+    prev_rate_b: Vector3<f64>,
+    last_imu_dt_s: f64,
     /// Consecutive LDV updates the χ² gate refused.
     gated_in_a_row: u32,
 }
@@ -188,6 +206,8 @@ impl Fusion {
             counters: Counters::default(),
             rejected_recently: 0,
             last_rate_b: Vector3::zeros(),
+            prev_rate_b: Vector3::zeros(),
+            last_imu_dt_s: 0.0,
             gated_in_a_row: 0,
         })
     }
@@ -217,8 +237,15 @@ impl Fusion {
                 return Err(e);
             }
         };
+        let rate = inc.dtheta / inc.dt_s;
+        self.prev_rate_b = if self.last_imu_ns.is_some() {
+            self.last_rate_b
+        } else {
+            rate
+        };
         self.last_imu_ns = Some(s.t_ns);
-        self.last_rate_b = inc.dtheta / inc.dt_s;
+        self.last_rate_b = rate;
+        self.last_imu_dt_s = inc.dt_s;
         self.counters.imu_ok += 1;
         self.rejected_recently = self.rejected_recently.saturating_sub(1);
         let err = |source| SampleError::Imu {
@@ -242,19 +269,15 @@ impl Fusion {
                     ..inc
                 };
                 n.mech.update(&corrected).map_err(err)?;
-                n.last_gyro_rate_b = corrected.dtheta / corrected.dt_s;
                 let st = *n.mech.state();
                 let c_nb = st.q_nb.to_rotation_matrix().into_inner();
                 let f_n = n.mech.specific_force_n();
                 // Propagating the covariance once per LDV interval instead of per IMU step
                 // loses nothing measurable at 200 Hz and halves the filter's cost.
                 if let Err(e) = n.kf.accumulate(&st, &c_nb, &f_n, inc.dt_s) {
-                    return Err(SampleError::Imu {
-                        seq: s.seq,
+                    return Err(SampleError::Filter {
                         t_ns: s.t_ns,
-                        source: InputError::NonFinite {
-                            what: leak_filter_error(&e),
-                        },
+                        why: e.to_string(),
                     });
                 }
                 let health = self.health_bits();
@@ -285,6 +308,13 @@ impl Fusion {
         self.counters.ldv_ok += 1;
         let v_l = v_l * self.cfg.ldv.scale_factor;
         let mode = self.cfg.mode;
+        let rate_b = self.rate_at(s.t_ns);
+        let measured = if mode == Mode::Ldv1d {
+            ldv::MEASURED_AXES_1D
+        } else {
+            ldv::MEASURED_AXES_2D
+        };
+        let v_b_align = self.alignment_body_velocity(s.t_ns, &v_l);
         match &mut self.phase {
             Phase::Parked => {
                 if v_l.norm() > self.cfg.align.motion_threshold_m_per_s {
@@ -299,12 +329,7 @@ impl Fusion {
                                 why: e.to_string(),
                             })?;
                     let mut a = Box::new(Aligning { align, t0_ns: t0 });
-                    let v_b = kf::ldv_body_velocity(
-                        &v_l,
-                        &self.c_bl,
-                        &self.last_rate_b,
-                        &self.cfg.ldv.lever_arm_b,
-                    );
+                    let v_b = v_b_align;
                     a.align
                         .feed_velocity(s.t_ns, v_b)
                         .map_err(|e| SampleError::Ldv {
@@ -317,12 +342,7 @@ impl Fusion {
                 Ok(())
             }
             Phase::Aligning(a) => {
-                let v_b = kf::ldv_body_velocity(
-                    &v_l,
-                    &self.c_bl,
-                    &self.last_rate_b,
-                    &self.cfg.ldv.lever_arm_b,
-                );
+                let v_b = v_b_align;
                 a.align
                     .feed_velocity(s.t_ns, v_b)
                     .map_err(|e| SampleError::Ldv {
@@ -342,8 +362,16 @@ impl Fusion {
                 n.last_ldv_ns = s.t_ns;
                 let st = *n.mech.state();
                 let c_nb = st.q_nb.to_rotation_matrix().into_inner();
-                let w_nb = kf::omega_nb_body(&n.last_gyro_rate_b, &c_nb, &st.pos, &st.vel_enu);
-                let v_b = kf::ldv_body_velocity(&v_l, &self.c_bl, &w_nb, &self.cfg.ldv.lever_arm_b);
+                let w_ib = rate_b - n.kf.gyro_bias();
+                let w_nb = kf::omega_nb_body(&w_ib, &c_nb, &st.pos, &st.vel_enu);
+                // Lever arm removed along the measured axes only (see ldv::imu_body_velocity).
+                let v_b = ldv::imu_body_velocity(
+                    &v_l,
+                    &self.c_bl,
+                    &w_nb,
+                    &self.cfg.ldv.lever_arm_b,
+                    measured,
+                );
                 // Dead reckoning runs in every mode, from the SINS attitude of this run.
                 let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
                 if mode == Mode::PureSins {
@@ -405,6 +433,46 @@ impl Fusion {
                 Ok(())
             }
         }
+    }
+
+    /// The LDV velocity as the alignment needs it: the IMU's velocity in b (eq 20 holds for the
+    /// IMU point). The lever-arm term is removed only along the axes the mode's beams measure;
+    /// the rest is the no-side-slip (1-D: no vertical motion) assumption about the IMU itself
+    /// (`ldv::imu_body_velocity`). Removing all of ω × l invented a lateral velocity of yaw
+    /// rate × 1.2 m; the alignment reads V at two single epochs, so one of them on a curve
+    /// (67 mm/s) cost 6° of heading with a 60 s window on the smoke drive.
+    fn alignment_body_velocity(&self, t_ns: u64, v_l: &Vector3<f64>) -> Vector3<f64> {
+        let measured = if self.cfg.mode == Mode::Ldv1d {
+            ldv::MEASURED_AXES_1D
+        } else {
+            ldv::MEASURED_AXES_2D
+        };
+        ldv::imu_body_velocity(
+            v_l,
+            &self.c_bl,
+            &self.rate_at(t_ns),
+            &self.cfg.ldv.lever_arm_b,
+            measured,
+        )
+    }
+
+    /// ω_ib^b at `t_ns` (at or just after the last IMU epoch). An interval's mean rate belongs
+    /// to its midpoint, half an interval before the LDV sample stamped at its end; on a rough
+    /// road (pitch accelerations of rad/s²) that lag leaves up to 5 mm/s of vertical lever-arm
+    /// velocity, and one alignment epoch turns that into 0.45° of tilt with the 60 s smoke
+    /// window. Linear extrapolation through the last two interval means leaves 0.8 mm/s.
+    fn rate_at(&self, t_ns: u64) -> Vector3<f64> {
+        let Some(t_imu) = self.last_imu_ns else {
+            return self.last_rate_b;
+        };
+        if self.last_imu_dt_s <= 0.0 {
+            return self.last_rate_b;
+        }
+        let ahead_s = (t_ns as f64 - t_imu as f64) * NS;
+        // x = distance from the last interval's midpoint in intervals; beyond one interval past
+        // its end (an IMU gap) the linear model is not trusted further.
+        let x = (ahead_s / self.last_imu_dt_s + 0.5).clamp(0.0, 1.5);
+        self.last_rate_b + (self.last_rate_b - self.prev_rate_b) * x
     }
 
     fn check_imu(&self, s: &ImuIncrement) -> Result<Increment, SampleError> {
@@ -613,7 +681,6 @@ impl Fusion {
             dr: dr_nav,
             gate,
             last_ldv_ns: res.t_end_ns,
-            last_gyro_rate_b: Vector3::zeros(),
         }));
     }
 
@@ -648,10 +715,6 @@ impl Fusion {
         }
         h
     }
-}
-
-fn leak_filter_error(_e: &kf::FilterError) -> &'static str {
-    "filter prediction input"
 }
 
 fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
@@ -757,14 +820,6 @@ fn kf_config(cfg: &FusionConfig) -> KfConfig {
     };
     k
 }
-
-/// The known start as a geodetic helper for callers.
-pub fn start_of(cfg: &FusionConfig) -> Geodetic {
-    cfg.start
-}
-
-#[allow(dead_code)]
-fn unused(_: &earth::Geodetic) {}
 
 /// Streams whose order [`run_streams`] fixes at equal timestamps.
 const RANK_IMU: u8 = 0;

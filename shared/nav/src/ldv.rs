@@ -195,6 +195,43 @@ pub fn lever_arm_velocity(omega_nb_b: &Vector3<f64>, lever_b: &Vector3<f64>) -> 
     omega_nb_b.cross(lever_b)
 }
 
+/// LDV-frame axes the 2-D mode measures (forward and vertical; eq 4–5).
+pub const MEASURED_AXES_2D: [bool; 3] = [false, true, true];
+/// LDV-frame axes the 1-D mode measures (forward only; eq 6).
+pub const MEASURED_AXES_1D: [bool; 3] = [false, true, false];
+
+/// IMU ground velocity in the body frame from an LDV-frame velocity of which only the
+/// `measured` axes (l frame) come from the beams [m/s].
+///
+/// The beams see the velocity of their crossing point, v_IMU + ω_nb × l, but only along the
+/// measured axes; the other components of `v_l` (zero from [`LdvGeometry::velocity_2d`] /
+/// [`LdvGeometry::velocity_1d`]) are the mode's assumption about the *vehicle*: no side slip
+/// (and in 1-D no vertical motion) of the point the navigation describes, the IMU, which the
+/// simulator models as moving along the vehicle's (= LDV's) forward axis. So the lever-arm term
+/// is removed along the measured axes only. Subtracting all of ω_nb × l instead turns the
+/// assumed zero lateral velocity into a false one of yaw rate × longitudinal lever arm
+/// (0.42 m/s in a 12 m turn at 15 km/h with the replica's 1.2 m, 67 mm/s on a 250 m curve at
+/// 50 km/h), and the in-motion alignment, which reads the velocity at two single epochs, turns
+/// that into degrees of heading error.
+///
+/// `c_bl` is C_l^b ([`mounting_dcm`]); any scale factor is applied to `v_l` by the caller.
+pub fn imu_body_velocity(
+    v_l: &Vector3<f64>,
+    c_bl: &Matrix3<f64>,
+    omega_nb_b: &Vector3<f64>,
+    lever_b: &Vector3<f64>,
+    measured: [bool; 3],
+) -> Vector3<f64> {
+    let lever_l = c_bl.transpose() * lever_arm_velocity(omega_nb_b, lever_b);
+    let mut v = *v_l;
+    for (k, m) in measured.iter().enumerate() {
+        if *m {
+            v[k] -= lever_l[k];
+        }
+    }
+    c_bl * v
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -258,6 +295,43 @@ mod tests {
         assert!(g.check_frequency(Beam::Forward, 3.0e7, max).is_ok());
         assert!(LdvGeometry::new(532e-9, 0.0).is_err());
         assert!(LdvGeometry::new(-1.0, 0.5).is_err());
+    }
+
+    #[test]
+    fn imu_body_velocity_compensates_measured_axes_only() {
+        // The IMU moves along the LDV's forward axis (no side slip) with some heave; the LDV is
+        // turned by a small mounting and sits 1.2 m behind, so in a turn its point also slides
+        // sideways, which the beams cannot see.
+        let c_bl = mounting_dcm(&Euler {
+            pitch_rad: 0.005,
+            roll_rad: -0.003,
+            yaw_rad: 0.009,
+        });
+        let lever = Vector3::new(0.1, -1.2, -0.4);
+        let w = Vector3::new(0.05, -0.02, 0.3);
+        let v_imu_l = Vector3::new(0.0, 10.0, 0.05);
+        let v_point_l = v_imu_l + c_bl.transpose() * lever_arm_velocity(&w, &lever);
+        assert!(
+            v_point_l.x.abs() > 0.3,
+            "the LDV point slides: {v_point_l:?}"
+        );
+        let g = LdvGeometry::paper();
+        let f = |b| g.doppler_hz(b, &v_point_l);
+        let v_l = g.velocity_2d(f(Beam::Forward), f(Beam::Backward));
+        let v_b = imu_body_velocity(&v_l, &c_bl, &w, &lever, MEASURED_AXES_2D);
+        assert!((v_b - c_bl * v_imu_l).norm() < 1e-9, "{v_b:?}");
+        // Removing the whole lever-arm term invents the lateral slide for the IMU.
+        let full = c_bl * v_l - lever_arm_velocity(&w, &lever);
+        assert!(((c_bl.transpose() * full).x + v_point_l.x).abs() < 1e-9);
+        // 1-D: only the forward component is corrected; the vertical stays the assumed zero.
+        let v_1 = imu_body_velocity(
+            &Vector3::new(0.0, v_point_l.y, 0.0),
+            &c_bl,
+            &w,
+            &lever,
+            MEASURED_AXES_1D,
+        );
+        assert!((v_1 - c_bl * Vector3::new(0.0, v_imu_l.y, 0.0)).norm() < 1e-9);
     }
 
     #[test]

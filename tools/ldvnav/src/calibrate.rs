@@ -220,11 +220,12 @@ pub fn calibrate(
                 Vector3::zeros()
             };
             let w_nb = kf::omega_nb_body(&omega, &c, &st.pos, &st.vel_enu);
-            let v_b = kf::ldv_body_velocity(
+            let v_b = ldvnav_nav::ldv::imu_body_velocity(
                 &v_l,
                 &nalgebra::Matrix3::identity(),
                 &w_nb,
                 &cfg.ldv.lever_arm_b,
+                ldvnav_nav::ldv::MEASURED_AXES_2D,
             );
             if dr.update(l.t_ns, &c, &v_b).is_ok() {
                 let t = l.t_ns as f64 * NS;

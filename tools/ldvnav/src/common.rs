@@ -71,7 +71,7 @@ pub fn simulate(
             SimSample::Gps(g) => d.gps.push(g),
         }
         n += 1;
-        if n % 100_000 == 0 {
+        if n.is_multiple_of(100_000) {
             pb.set_position(
                 (1000.0 * d.imu.len() as f64 / (scn.duration_s() * scn.imu.rate_hz).max(1.0))
                     as u64,

@@ -74,7 +74,7 @@ pub fn simulate_to_file(
             SimSample::Gps(x) => w.write(x)?,
         }
         n += 1;
-        if n % 50_000 == 0 {
+        if n.is_multiple_of(50_000) {
             pb.set_position((1000.0 * s.t_ns() as f64 * 1e-9 / scn.duration_s().max(1e-9)) as u64);
         }
     }

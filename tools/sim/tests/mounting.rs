@@ -23,6 +23,8 @@ struct Epoch {
     lever_l: Vector3<f64>,
     speed_m_per_s: f64,
     heading_offset_rad: f64,
+    /// Roll of the vehicle frame, C_v^n = C_b^n C_l^b [rad].
+    vehicle_roll_rad: f64,
 }
 
 fn epoch(t: &TruthState, c_lb: &Matrix3<f64>, lever: &Vector3<f64>) -> Epoch {
@@ -45,6 +47,7 @@ fn epoch(t: &TruthState, c_lb: &Matrix3<f64>, lever: &Vector3<f64>) -> Epoch {
         lever_l,
         speed_m_per_s: v_n.xy().norm(),
         heading_offset_rad: wrap_pi(imu_heading - track_heading),
+        vehicle_roll_rad: dcm_to_euler(&(c_bn * c_lb)).roll_rad,
     }
 }
 
@@ -69,6 +72,7 @@ struct Worst {
     n: u64,
     lat_l: f64,
     lat_l_minus_lever: f64,
+    no_slip: f64,
     rel_lat_b: f64,
     heading: f64,
 }
@@ -87,7 +91,11 @@ fn worst(sc: &Scenario) -> Worst {
         }
         w.n += 1;
         w.lat_l = w.lat_l.max(e.v_l.x.abs());
-        w.lat_l_minus_lever = w.lat_l_minus_lever.max((e.v_l.x - e.lever_l.x).abs());
+        let (lat, up) = (e.v_l.x - e.lever_l.x, e.v_l.z - e.lever_l.z);
+        w.lat_l_minus_lever = w.lat_l_minus_lever.max(lat.abs());
+        // No slip: the velocity lies in the vehicle's forward–up plane before the body rolls
+        // about its forward axis, so in the rolled frame lateral = −tan γ · vertical.
+        w.no_slip = w.no_slip.max((lat + e.vehicle_roll_rad.tan() * up).abs());
         let expect = -e.speed_m_per_s * psi.sin();
         w.rel_lat_b = w.rel_lat_b.max((e.v_b.x / expect - 1.0).abs());
         w.heading = w.heading.max((e.heading_offset_rad / psi - 1.0).abs());
@@ -110,16 +118,20 @@ fn straight_calibration_road_ldv_lateral_is_zero_imu_lateral_is_minus_v_sin_psi(
 }
 
 #[test]
-fn winding_drive_ldv_lateral_is_only_the_lever_arm() {
-    // In turns the lever arm (1.2 m behind the IMU) sweeps sideways at 1.2 m · ψ̇, so only the
-    // rest must vanish; the body roll tilts the heave velocity a little into the lateral axis.
+fn winding_drive_ldv_lateral_is_only_lever_arm_and_roll() {
+    // In turns the lever arm (1.2 m behind the IMU) sweeps sideways at 1.2 m · ψ̇, and the body
+    // roll γ (leaning out of the turn) tilts the vertical velocity (heave, pitch against the
+    // road) into the lateral axis by −tan γ; nothing else may remain.
     let w = worst(&common::load("smoke.toml"));
     println!(
-        "smoke drive, mounting yaw {YAW_DEG}° pitch {PITCH_DEG}°, {} epochs ≥ 2 m/s: max |v^l lateral| {:.3e} m/s \
-         ({:.3e} without the lever-arm term), max relative deviation of v^b lateral from −v sin ψ_m {:.3e}",
-        w.n, w.lat_l, w.lat_l_minus_lever, w.rel_lat_b
+        "smoke drive, mounting yaw {YAW_DEG}° pitch {PITCH_DEG}°, {} epochs ≥ 2 m/s: max |v^l lateral| {:.3e} m/s, \
+         {:.3e} without the lever-arm term, {:.3e} without lever arm and roll tilt; \
+         max relative deviation of v^b lateral from −v sin ψ_m {:.3e}",
+        w.n, w.lat_l, w.lat_l_minus_lever, w.no_slip, w.rel_lat_b
     );
     assert!(w.n > 1000);
-    assert!(w.lat_l_minus_lever < 1e-3, "{}", w.lat_l_minus_lever);
-    assert!(w.rel_lat_b < 0.01, "{}", w.rel_lat_b);
+    assert!(w.no_slip < 1e-9, "{}", w.no_slip);
+    // Roll and pitch against the road are small: the IMU still sees −v sin ψ_m to a few per
+    // cent (4.6 % worst, at low speed in a turn).
+    assert!(w.rel_lat_b < 0.1, "{}", w.rel_lat_b);
 }
