@@ -179,7 +179,14 @@ pub struct Fusion {
     last_imu_dt_s: f64,
     /// Consecutive LDV updates the χ² gate refused.
     gated_in_a_row: u32,
+    /// |forward speed| of the last valid LDV sample [m/s].
+    last_valid_speed: f64,
 }
+
+/// Last valid LDV forward speed below which a following all-invalid sample means standstill
+/// [m/s]: decelerating through the 0.03 m/s floor, the last valid sample is well below this,
+/// while a dropout at driving speed is not mistaken for a stop.
+const STANDSTILL_ENTRY_SPEED_M_PER_S: f64 = 0.3;
 
 /// After this many consecutive gate rejections (1 s at 100 Hz) the filter, not the sensor, is
 /// taken to be wrong: the update is applied so the filter can recover instead of coasting away.
@@ -209,6 +216,7 @@ impl Fusion {
             prev_rate_b: Vector3::zeros(),
             last_imu_dt_s: 0.0,
             gated_in_a_row: 0,
+            last_valid_speed: 0.0,
         })
     }
 
@@ -304,9 +312,20 @@ impl Fusion {
             }
         };
         self.last_ldv_ns = Some(s.t_ns);
-        let Some(v_l) = v_l else { return Ok(()) };
-        self.counters.ldv_ok += 1;
-        let v_l = v_l * self.cfg.ldv.scale_factor;
+        // The LDV reports its beams invalid below its minimum speed (0.1 km/h): invalid right
+        // after a valid slow sample means the car has stopped, which is itself a measurement —
+        // zero velocity, good to the minimum speed. Without it, dead reckoning integrates the
+        // last crawl speed across every stop and the filter coasts unaided through them.
+        let standstill = v_l.is_none() && self.last_valid_speed < STANDSTILL_ENTRY_SPEED_M_PER_S;
+        let v_l = match v_l {
+            Some(v) => {
+                self.last_valid_speed = v.y.abs();
+                self.counters.ldv_ok += 1;
+                v * self.cfg.ldv.scale_factor
+            }
+            None if standstill => Vector3::zeros(),
+            None => return Ok(()),
+        };
         let mode = self.cfg.mode;
         let rate_b = self.rate_at(s.t_ns);
         let measured = if mode == Mode::Ldv1d {
@@ -314,7 +333,11 @@ impl Fusion {
         } else {
             ldv::MEASURED_AXES_2D
         };
-        let v_b_align = self.alignment_body_velocity(s.t_ns, &v_l);
+        let v_b_align = if standstill {
+            Vector3::zeros()
+        } else {
+            self.alignment_body_velocity(s.t_ns, &v_l)
+        };
         match &mut self.phase {
             Phase::Parked => {
                 if v_l.norm() > self.cfg.align.motion_threshold_m_per_s {
@@ -342,6 +365,10 @@ impl Fusion {
                 Ok(())
             }
             Phase::Aligning(a) => {
+                if standstill {
+                    // The window solve reads velocities at two epochs only; stops add nothing.
+                    return Ok(());
+                }
                 let v_b = v_b_align;
                 a.align
                     .feed_velocity(s.t_ns, v_b)
@@ -365,19 +392,28 @@ impl Fusion {
                 let w_ib = rate_b - n.kf.gyro_bias();
                 let w_nb = kf::omega_nb_body(&w_ib, &c_nb, &st.pos, &st.vel_enu);
                 // Lever arm removed along the measured axes only (see ldv::imu_body_velocity).
-                let v_b = ldv::imu_body_velocity(
-                    &v_l,
-                    &self.c_bl,
-                    &w_nb,
-                    &self.cfg.ldv.lever_arm_b,
-                    measured,
-                );
+                let v_b = if standstill {
+                    Vector3::zeros()
+                } else {
+                    ldv::imu_body_velocity(
+                        &v_l,
+                        &self.c_bl,
+                        &w_nb,
+                        &self.cfg.ldv.lever_arm_b,
+                        measured,
+                    )
+                };
                 // Dead reckoning runs in every mode, from the SINS attitude of this run.
                 let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
-                if mode == Mode::PureSins {
+                // Stops feed dead reckoning and the alignment only. As a zero-velocity update in
+                // the filter they made the 2-D replica worse (11.5 m against 8.0 m median max):
+                // with the offline scale factor ~0.09 % off, stops pull the filter's error
+                // budget (accelerometer bias, tilt) away from what the moving updates need.
+                // The beam-level filter with an estimated scale factor is where ZUPTs belong.
+                if mode == Mode::PureSins || standstill {
                     return Ok(());
                 }
-                let r_b = ldv_covariance(&self.cfg, s);
+                let r_b = ldv_covariance(&self.cfg, s, standstill);
                 let gate = if self.gated_in_a_row >= MAX_GATED_IN_A_ROW {
                     None
                 } else {
@@ -749,7 +785,11 @@ fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64)
 /// relative noise propagated through eq (4)–(5) (or eq 6), plus the configured floor for
 /// unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
 /// vertical jolt the forward beam mistakes for speed — as in the paper).
-fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler) -> Matrix3<f64> {
+fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler, standstill: bool) -> Matrix3<f64> {
+    if standstill {
+        // Stopped: every axis is zero to within the LDV's minimum valid speed.
+        return Matrix3::from_diagonal_element(cfg.ldv.speed_range_m_per_s.0.powi(2));
+    }
     let g = &cfg.ldv.geometry;
     let (sa, ca) = g.inclination_rad.sin_cos();
     let lam = g.wavelength_m;

@@ -418,7 +418,14 @@ fn figures(
         false,
     )?;
     // Fig 9: each beam's own 1-D velocity (eq 6 form) over 10 s of cruising.
-    let t_mid = d.ldv.get(d.ldv.len() / 2).map(|s| s.t_ns).unwrap_or(0);
+    // The first stretch of steady driving (> 5 m/s for 10 s) after mid-drive.
+    let moving =
+        |x: &ldvnav_samples::LdvDoppler| g.solve_2d(x.doppler_fwd_hz, x.doppler_bwd_hz).0 > 5.0;
+    let t_mid = d.ldv[d.ldv.len() / 2..]
+        .windows(1000)
+        .find(|w| w.iter().all(moving))
+        .map(|w| w[0].t_ns)
+        .unwrap_or(0);
     let win: Vec<_> = d
         .ldv
         .iter()
