@@ -387,6 +387,14 @@ impl SensorFile {
         Ok(())
     }
 
+    /// The LDV optical geometry of the sheet (SI).
+    pub fn ldv_geometry(&self) -> LdvGeometry {
+        LdvGeometry {
+            wavelength_m: self.ldv.wavelength_nm * 1e-9,
+            inclination_rad: self.ldv.inclination_deg.to_radians(),
+        }
+    }
+
     /// SI configuration for one mode, start position and calibration.
     pub fn to_config(&self, mode: Mode, start: Geodetic, cal: &CalibrationFile) -> FusionConfig {
         FusionConfig {
@@ -403,10 +411,7 @@ impl SensorFile {
                 accel_bias_instability_m_per_s2: self.imu.accel_bias_instability_ug * UG,
             },
             ldv: LdvSpec {
-                geometry: LdvGeometry {
-                    wavelength_m: self.ldv.wavelength_nm * 1e-9,
-                    inclination_rad: self.ldv.inclination_deg.to_radians(),
-                },
+                geometry: self.ldv_geometry(),
                 rate_hz: self.ldv.rate_hz,
                 noise_rel: [
                     self.ldv.noise_fwd_pct / 100.0,

@@ -288,11 +288,9 @@ impl Fusion {
                         why: e.to_string(),
                     });
                 }
-                let health = self.health_bits();
-                let mode = self.mode_code();
-                let Phase::Navigating(n) = &mut self.phase else {
-                    unreachable!()
-                };
+                let health =
+                    health_bits(n, self.cfg.mode, self.last_ldv_ns, self.rejected_recently);
+                let mode = mode_code(self.cfg.mode);
                 let sol = nav_solution(n, &st, mode, health, self.nav_seq);
                 self.nav_seq += 1;
                 out.nav.push(sol);
@@ -326,158 +324,128 @@ impl Fusion {
             None if standstill => Vector3::zeros(),
             None => return Ok(()),
         };
-        let mode = self.cfg.mode;
-        let rate_b = self.rate_at(s.t_ns);
-        let measured = if mode == Mode::Ldv1d {
-            ldv::MEASURED_AXES_1D
-        } else {
-            ldv::MEASURED_AXES_2D
-        };
-        let v_b_align = if standstill {
-            Vector3::zeros()
-        } else {
-            self.alignment_body_velocity(s.t_ns, &v_l)
-        };
-        match &mut self.phase {
-            Phase::Parked => {
-                if v_l.norm() > self.cfg.align.motion_threshold_m_per_s {
-                    // The window starts at the IMU epoch at or before this sample, so the first
-                    // increment fed starts exactly at t₀.
-                    let t0 = self.last_imu_ns.unwrap_or(s.t_ns).min(s.t_ns);
-                    let align =
-                        InertialFrameAlignment::new(align_config(&self.cfg), self.cfg.start, t0)
-                            .map_err(|e| SampleError::Ldv {
-                                seq: s.seq,
-                                t_ns: s.t_ns,
-                                why: e.to_string(),
-                            })?;
-                    let mut a = Box::new(Aligning { align, t0_ns: t0 });
-                    let v_b = v_b_align;
-                    a.align
-                        .feed_velocity(s.t_ns, v_b)
-                        .map_err(|e| SampleError::Ldv {
-                            seq: s.seq,
-                            t_ns: s.t_ns,
-                            why: e.to_string(),
-                        })?;
-                    self.phase = Phase::Aligning(a);
-                }
-                Ok(())
+        if matches!(self.phase, Phase::Parked) {
+            if v_l.norm() <= self.cfg.align.motion_threshold_m_per_s {
+                return Ok(());
             }
-            Phase::Aligning(a) => {
-                if standstill {
-                    // The window solve reads velocities at two epochs only; stops add nothing.
-                    return Ok(());
-                }
-                let v_b = v_b_align;
-                a.align
-                    .feed_velocity(s.t_ns, v_b)
-                    .map_err(|e| SampleError::Ldv {
-                        seq: s.seq,
-                        t_ns: s.t_ns,
-                        why: e.to_string(),
-                    })?;
-                if a.align.is_complete() {
-                    self.finish_alignment(out);
-                }
-                Ok(())
-            }
-            Phase::Navigating(n) => {
-                if s.t_ns <= n.last_ldv_ns {
-                    return Ok(());
-                }
-                n.last_ldv_ns = s.t_ns;
-                let st = *n.mech.state();
-                let c_nb = st.q_nb.to_rotation_matrix().into_inner();
-                let w_ib = rate_b - n.kf.gyro_bias();
-                let w_nb = kf::omega_nb_body(&w_ib, &c_nb, &st.pos, &st.vel_enu);
-                // Lever arm removed along the measured axes only (see ldv::imu_body_velocity).
-                let v_b = if standstill {
-                    Vector3::zeros()
-                } else {
-                    ldv::imu_body_velocity(
-                        &v_l,
-                        &self.c_bl,
-                        &w_nb,
-                        &self.cfg.ldv.lever_arm_b,
-                        measured,
-                    )
-                };
-                // Dead reckoning runs in every mode, from the SINS attitude of this run.
-                let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
-                // Stops feed dead reckoning and the alignment only. As a zero-velocity update in
-                // the filter they made the 2-D replica worse (11.5 m against 8.0 m median max):
-                // with the offline scale factor ~0.09 % off, stops pull the filter's error
-                // budget (accelerometer bias, tilt) away from what the moving updates need.
-                // The beam-level filter with an estimated scale factor is where ZUPTs belong.
-                if mode == Mode::PureSins || standstill {
-                    return Ok(());
-                }
-                let r_b = ldv_covariance(&self.cfg, s, standstill);
-                let gate = if self.gated_in_a_row >= MAX_GATED_IN_A_ROW {
-                    None
-                } else {
-                    n.gate
-                };
-                let report = n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, gate.as_ref());
-                let mut status = FilterStatus {
-                    t_ns: s.t_ns,
-                    seq: self.status_seq,
-                    num_components: 3,
-                    gate_threshold: n.gate.and_then(|g| g.vector_max_nis).unwrap_or(0.0),
-                    ..Default::default()
-                };
-                self.status_seq += 1;
-                match report {
-                    Ok(r) => {
-                        for i in 0..3 {
-                            status.innovation[i] = r.innovation[i];
-                            status.innovation_std[i] = r.s_diag[i].max(0.0).sqrt();
-                            status.decisions |= if r.accepted[i] && r.applied {
-                                filter_decision::accepted(i as u32)
-                            } else {
-                                filter_decision::rejected(i as u32)
-                            };
-                        }
-                        status.nis = r.nis;
-                        if r.applied {
-                            self.gated_in_a_row = 0;
-                            let mut st2 = st;
-                            n.kf.feedback(&mut st2);
-                            *n.mech.state_mut() = st2;
-                        } else {
-                            self.counters.ldv_gated += 1;
-                            self.gated_in_a_row += 1;
-                        }
-                        if r.covariance_repaired {
-                            self.counters.covariance_repairs += 1;
-                        }
-                    }
-                    Err(e) => {
-                        self.counters.ldv_rejected += 1;
-                        self.status_seq -= 1;
-                        return Err(SampleError::Ldv {
-                            seq: s.seq,
-                            t_ns: s.t_ns,
-                            why: e.to_string(),
-                        });
-                    }
-                }
-                status.updates_total = self.counters.ldv_ok;
-                status.rejections_total = self.counters.ldv_gated;
-                out.status.push(status);
-                Ok(())
-            }
+            // The window starts at the IMU epoch at or before this sample, so the first
+            // increment fed starts exactly at t₀.
+            let t0 = self.last_imu_ns.unwrap_or(s.t_ns).min(s.t_ns);
+            let align = InertialFrameAlignment::new(align_config(&self.cfg), self.cfg.start, t0)
+                .map_err(|e| ldv_error(s, e))?;
+            self.phase = Phase::Aligning(Box::new(Aligning { align, t0_ns: t0 }));
         }
+        if matches!(self.phase, Phase::Aligning(_)) {
+            // The window solve reads velocities at two epochs only; stops add nothing.
+            if standstill {
+                return Ok(());
+            }
+            let v_b = self.imu_velocity_b(&v_l, &self.rate_at(s.t_ns));
+            let Phase::Aligning(a) = &mut self.phase else {
+                return Ok(());
+            };
+            a.align
+                .feed_velocity(s.t_ns, v_b)
+                .map_err(|e| ldv_error(s, e))?;
+            if a.align.is_complete() {
+                self.finish_alignment(out);
+            }
+            return Ok(());
+        }
+        self.update_navigation(s, &v_l, standstill, out)
     }
 
-    /// The LDV velocity as the alignment needs it: the IMU's velocity in b (eq 20 holds for the
-    /// IMU point). The lever-arm term is removed only along the axes the mode's beams measure;
+    /// One LDV sample while navigating: dead reckoning in every mode, the filter update in the
+    /// aided modes.
+    fn update_navigation(
+        &mut self,
+        s: &LdvDoppler,
+        v_l: &Vector3<f64>,
+        standstill: bool,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let rate_b = self.rate_at(s.t_ns);
+        let Phase::Navigating(n) = &self.phase else {
+            return Ok(());
+        };
+        if s.t_ns <= n.last_ldv_ns {
+            return Ok(());
+        }
+        let st = *n.mech.state();
+        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+        let v_b = if standstill {
+            Vector3::zeros()
+        } else {
+            let w_nb = kf::omega_nb_body(&(rate_b - n.kf.gyro_bias()), &c_nb, &st.pos, &st.vel_enu);
+            self.imu_velocity_b(v_l, &w_nb)
+        };
+        let r_b = ldv_covariance(&self.cfg, &self.c_bl, s);
+        let aided = self.cfg.mode != Mode::PureSins;
+        let gate_off = self.gated_in_a_row >= MAX_GATED_IN_A_ROW;
+        let Phase::Navigating(n) = &mut self.phase else {
+            return Ok(());
+        };
+        n.last_ldv_ns = s.t_ns;
+        // Dead reckoning runs in every mode, from the SINS attitude of this run.
+        let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
+        // Stops feed dead reckoning only. As a zero-velocity update in the filter they made
+        // the 2-D replica worse (11.5 m against 8.0 m median max): with the offline scale
+        // factor ~0.09 % off, stops pull the filter's error budget (accelerometer bias, tilt)
+        // away from what the moving updates need. The beam-level filter with an estimated
+        // scale factor is where ZUPTs belong.
+        if !aided || standstill {
+            return Ok(());
+        }
+        let gate = if gate_off { None } else { n.gate };
+        let r =
+            n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, gate.as_ref())
+                .map_err(|e| {
+                    self.counters.ldv_rejected += 1;
+                    ldv_error(s, e)
+                })?;
+        let mut status = FilterStatus {
+            t_ns: s.t_ns,
+            seq: self.status_seq,
+            num_components: 3,
+            gate_threshold: n.gate.and_then(|g| g.vector_max_nis).unwrap_or(0.0),
+            nis: r.nis,
+            ..Default::default()
+        };
+        self.status_seq += 1;
+        for i in 0..3 {
+            status.innovation[i] = r.innovation[i];
+            status.innovation_std[i] = r.s_diag[i].max(0.0).sqrt();
+            status.decisions |= if r.accepted[i] && r.applied {
+                filter_decision::accepted(i as u32)
+            } else {
+                filter_decision::rejected(i as u32)
+            };
+        }
+        if r.applied {
+            self.gated_in_a_row = 0;
+            let mut corrected = st;
+            n.kf.feedback(&mut corrected);
+            *n.mech.state_mut() = corrected;
+        } else {
+            self.counters.ldv_gated += 1;
+            self.gated_in_a_row += 1;
+        }
+        if r.covariance_repaired {
+            self.counters.covariance_repairs += 1;
+        }
+        status.updates_total = self.counters.ldv_ok;
+        status.rejections_total = self.counters.ldv_gated;
+        out.status.push(status);
+        Ok(())
+    }
+
+    /// The IMU's velocity in b from the LDV-frame velocity (eq 20 and eq 27 hold for the IMU
+    /// point; before navigation ω_nb ≈ ω_ib, Earth rate being 1e-4 of a turn rate). The lever-arm term is removed only along the axes the mode's beams measure;
     /// the rest is the no-side-slip (1-D: no vertical motion) assumption about the IMU itself
     /// (`ldv::imu_body_velocity`). Removing all of ω × l invented a lateral velocity of yaw
     /// rate × 1.2 m; the alignment reads V at two single epochs, so one of them on a curve
     /// (67 mm/s) cost 6° of heading with a 60 s window on the smoke drive.
-    fn alignment_body_velocity(&self, t_ns: u64, v_l: &Vector3<f64>) -> Vector3<f64> {
+    fn imu_velocity_b(&self, v_l: &Vector3<f64>, omega_nb_b: &Vector3<f64>) -> Vector3<f64> {
         let measured = if self.cfg.mode == Mode::Ldv1d {
             ldv::MEASURED_AXES_1D
         } else {
@@ -486,7 +454,7 @@ impl Fusion {
         ldv::imu_body_velocity(
             v_l,
             &self.c_bl,
-            &self.rate_at(t_ns),
+            omega_nb_b,
             &self.cfg.ldv.lever_arm_b,
             measured,
         )
@@ -532,12 +500,7 @@ impl Fusion {
                 },
             });
         }
-        let inc = Increment {
-            t_ns: s.t_ns,
-            dt_s: s.interval_ns as f64 * NS,
-            dtheta: Vector3::from(s.dtheta_rad),
-            dv: Vector3::from(s.dv_m_per_s),
-        };
+        let inc = increment_of(s);
         inc.validate().map_err(|source| SampleError::Imu {
             seq: s.seq,
             t_ns: s.t_ns,
@@ -719,38 +682,40 @@ impl Fusion {
             last_ldv_ns: res.t_end_ns,
         }));
     }
+}
 
-    fn mode_code(&self) -> u32 {
-        match self.cfg.mode {
-            Mode::PureSins => nav_mode::PURE_SINS,
-            Mode::Ldv1d => nav_mode::LDV_1D,
-            Mode::Ldv2d => nav_mode::LDV_2D,
-        }
+/// The payload's mode code of a pipeline mode.
+fn mode_code(mode: Mode) -> u32 {
+    match mode {
+        Mode::PureSins => nav_mode::PURE_SINS,
+        Mode::Ldv1d => nav_mode::LDV_1D,
+        Mode::Ldv2d => nav_mode::LDV_2D,
     }
+}
 
-    fn health_bits(&self) -> u32 {
-        let mut h = 0;
-        if let Phase::Navigating(n) = &self.phase {
-            if self.cfg.mode != Mode::PureSins {
-                if n.kf.pending_s() < 1.0
-                    && self
-                        .last_ldv_ns
-                        .is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns)
-                {
-                    h |= nav_health::LDV_AIDING;
-                } else {
-                    h |= nav_health::COASTING;
-                }
-            }
-            if n.kf.health().last_step_repaired {
-                h |= nav_health::COVARIANCE_REPAIRED;
-            }
-        }
-        if self.rejected_recently > 0 {
-            h |= nav_health::INPUT_REJECTED;
-        }
-        h
+/// Health bits of a navigating pipeline.
+fn health_bits(
+    n: &Navigating,
+    mode: Mode,
+    last_ldv_ns: Option<u64>,
+    rejected_recently: u32,
+) -> u32 {
+    let mut h = 0;
+    if mode != Mode::PureSins {
+        let recent = last_ldv_ns.is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns);
+        h |= if n.kf.pending_s() < 1.0 && recent {
+            nav_health::LDV_AIDING
+        } else {
+            nav_health::COASTING
+        };
     }
+    if n.kf.health().last_step_repaired {
+        h |= nav_health::COVARIANCE_REPAIRED;
+    }
+    if rejected_recently > 0 {
+        h |= nav_health::INPUT_REJECTED;
+    }
+    h
 }
 
 fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
@@ -785,11 +750,7 @@ fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64)
 /// relative noise propagated through eq (4)–(5) (or eq 6), plus the configured floor for
 /// unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
 /// vertical jolt the forward beam mistakes for speed — as in the paper).
-fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler, standstill: bool) -> Matrix3<f64> {
-    if standstill {
-        // Stopped: every axis is zero to within the LDV's minimum valid speed.
-        return Matrix3::from_diagonal_element(cfg.ldv.speed_range_m_per_s.0.powi(2));
-    }
+fn ldv_covariance(cfg: &FusionConfig, c_bl: &Matrix3<f64>, s: &LdvDoppler) -> Matrix3<f64> {
     let g = &cfg.ldv.geometry;
     let (sa, ca) = g.inclination_rad.sin_cos();
     let lam = g.wavelength_m;
@@ -813,8 +774,7 @@ fn ldv_covariance(cfg: &FusionConfig, s: &LdvDoppler, standstill: bool) -> Matri
             r_l[(2, 1)] += c;
         }
     }
-    let c = mounting_dcm(&cfg.ldv.mounting);
-    c * r_l * c.transpose()
+    c_bl * r_l * c_bl.transpose()
 }
 
 fn align_config(cfg: &FusionConfig) -> AlignConfig {
@@ -859,6 +819,25 @@ fn kf_config(cfg: &FusionConfig) -> KfConfig {
         VelocityModelName::AttitudeCoupled => VelocityModel::AttitudeCoupled,
     };
     k
+}
+
+/// The navigation core's view of an IMU payload (not validated: see [`Increment::validate`]).
+pub fn increment_of(s: &ImuIncrement) -> Increment {
+    Increment {
+        t_ns: s.t_ns,
+        dt_s: s.interval_ns as f64 * NS,
+        dtheta: Vector3::from(s.dtheta_rad),
+        dv: Vector3::from(s.dv_m_per_s),
+    }
+}
+
+/// An LDV-sample error naming the sample.
+fn ldv_error(s: &LdvDoppler, e: impl std::fmt::Display) -> SampleError {
+    SampleError::Ldv {
+        seq: s.seq,
+        t_ns: s.t_ns,
+        why: e.to_string(),
+    }
 }
 
 /// Streams whose order [`run_streams`] fixes at equal timestamps.

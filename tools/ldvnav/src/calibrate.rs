@@ -12,10 +12,11 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use ldvnav_fusion::config::{CalibrationFile, CalibrationLdv, SensorFile};
+use ldvnav_fusion::increment_of;
 use ldvnav_nav::align::{coarse_align_stationary, mean_rates};
 use ldvnav_nav::calib::{
-    CalibConfig, Calibration, DistanceKind, TrackPoint, fit_line, ldv_distance_m, mean_point,
-    mounting_heading, scale_factor,
+    CalibConfig, DistanceKind, TrackPoint, ldv_distance_m, mean_point, mounting_heading,
+    scale_factor,
 };
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
@@ -66,14 +67,7 @@ const NS: f64 = 1e-9;
 
 /// Spans [start, end] (s) where the vehicle stands (no LDV sample reports motion) for ≥ 10 s.
 fn stops(ldv: &[LdvDoppler], sensors: &SensorFile, end_s: f64) -> Vec<(f64, f64)> {
-    let g = sensors
-        .to_config(
-            ldv_fusion_mode(),
-            Geodetic::from_deg(0.0, 0.0, 0.0),
-            &CalibrationFile::default(),
-        )
-        .ldv
-        .geometry;
+    let g = sensors.ldv_geometry();
     let mut out = Vec::new();
     let mut still_since: Option<f64> = Some(0.0);
     for s in ldv {
@@ -99,17 +93,13 @@ fn stops(ldv: &[LdvDoppler], sensors: &SensorFile, end_s: f64) -> Vec<(f64, f64)
     out
 }
 
-fn ldv_fusion_mode() -> ldvnav_fusion::Mode {
-    ldvnav_fusion::Mode::Ldv2d
-}
-
 /// The whole procedure on in-memory streams.
 pub fn calibrate(
     sensors: &SensorFile,
     imu: &[ImuIncrement],
     ldv: &[LdvDoppler],
     gps: &[GpsFix],
-) -> Result<(CalibReport, Calibration)> {
+) -> Result<CalibReport> {
     let end_s = imu
         .last()
         .map(|s| s.t_ns as f64 * NS)
@@ -161,12 +151,7 @@ pub fn calibrate(
     let incs: Vec<Increment> = imu
         .iter()
         .filter(|s| s.t_ns <= align_to_ns)
-        .map(|s| Increment {
-            t_ns: s.t_ns,
-            dt_s: s.interval_ns as f64 * NS,
-            dtheta: Vector3::from(s.dtheta_rad),
-            dv: Vector3::from(s.dv_m_per_s),
-        })
+        .map(increment_of)
         .collect();
     let start_pt = mean_point(&gps_pts, first_stop.0, first_stop.1)?;
     let start = ldvnav_nav::earth::enu_to_geodetic(&start_pt.enu, &origin);
@@ -177,7 +162,11 @@ pub fn calibrate(
         .map(|i| i.t_ns)
         .context("no IMU data in the first stop")?;
 
-    let cfg = sensors.to_config(ldv_fusion_mode(), start, &CalibrationFile::default());
+    let cfg = sensors.to_config(
+        ldvnav_fusion::Mode::Ldv2d,
+        start,
+        &CalibrationFile::default(),
+    );
     let mut mech = Mechanization::new(NavState {
         t_ns: t_start,
         pos: start,
@@ -192,18 +181,12 @@ pub fn calibrate(
     let mut track_b = Vec::new();
     let mut ldv_vel = Vec::new();
     let mut j = ldv.partition_point(|s| s.t_ns <= t_start);
-    let mut omega = Vector3::zeros();
     for s in imu.iter().filter(|s| s.t_ns > t_start) {
-        let inc = Increment {
-            t_ns: s.t_ns,
-            dt_s: s.interval_ns as f64 * NS,
-            dtheta: Vector3::from(s.dtheta_rad),
-            dv: Vector3::from(s.dv_m_per_s),
-        };
+        let inc = increment_of(s);
         if mech.update(&inc).is_err() {
             continue;
         }
-        omega = inc.dtheta / inc.dt_s;
+        let omega = inc.dtheta / inc.dt_s;
         while let Some(l) = ldv.get(j) {
             if l.t_ns > s.t_ns {
                 break;
@@ -237,7 +220,6 @@ pub fn calibrate(
             }
         }
     }
-    let _ = omega;
     let ccfg = CalibConfig::default();
     let p = mean_point(&gps_pts, p_stop.0, p_stop.1)?;
     let q = mean_point(&gps_pts, q_stop.0, q_stop.1)?;
@@ -259,15 +241,7 @@ pub fn calibrate(
         .collect();
     let track_b: Vec<TrackPoint> = track_b.into_iter().filter(|p| in_drive(p.t_s)).collect();
     let (theta, fit_a, fit_b) = mounting_heading(&track_a, &track_b, &ccfg)?;
-    let _ = fit_line;
-    let cal = Calibration {
-        k_ldv: k,
-        s_gps_m: s_gps,
-        s_ldv_m: s_ldv,
-        theta_rad: theta,
-        fit_a,
-        fit_b,
-    };
+
     let report = CalibReport {
         scale_factor: k,
         mounting_heading_deg: theta.to_degrees(),
@@ -276,7 +250,7 @@ pub fn calibrate(
         gps_fit_rms_m: fit_a.rms_residual_m,
         dr_fit_rms_m: fit_b.rms_residual_m,
     };
-    Ok((report, cal))
+    Ok(report)
 }
 
 /// The calibration file of a report.
@@ -295,7 +269,7 @@ pub fn main(a: CalibrateArgs) -> Result<()> {
         .with_context(|| format!("reading {}", a.input.display()))?;
     report_read_problems(&rec);
     let sensors = load_sensors(a.sensors.as_deref())?;
-    let (report, _) = calibrate(&sensors, &rec.imu, &rec.ldv, &rec.gps)?;
+    let report = calibrate(&sensors, &rec.imu, &rec.ldv, &rec.gps)?;
     let file = to_file(&report);
     let text = format!(
         "# ldvnav calibration from {} (eq 28: k = s_gps / s_ldv; eq 29: IMU mounting heading)\n# s_gps = {:.3} m, s_ldv = {:.3} m, GPS fit rms {:.2} m\n{}",

@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use ldvnav_fusion::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
-use ldvnav_fusion::{Fusion, FusionConfig, Mode, SampleError, run_streams};
+use ldvnav_fusion::{Fusion, FusionConfig, SampleError, run_streams};
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_record::{Recording, Writer, WriterOptions};
 use ldvnav_samples::{
@@ -38,18 +38,16 @@ pub struct SensorData {
     pub truth: Vec<TruthState>,
 }
 
-/// Metadata names the simulator writes and the other commands read.
+/// Metadata names the simulator writes and the other commands read: the record crate's
+/// catalogue, plus the three only the CLI writes.
 pub mod meta {
-    /// Scenario TOML text.
-    pub const SCENARIO: &str = "scenario";
+    pub use ldvnav_record::metadata::{SCENARIO, VEHICLE_DRAW as VEHICLE};
     /// Seeds and switches.
-    pub const SIM: &str = "sim";
-    /// Drawn vehicle (JSON).
-    pub const VEHICLE: &str = "vehicle";
+    pub const SIM: &str = "ldvnav.sim";
     /// Start position (lat_deg, lon_deg, height_m).
-    pub const START: &str = "start";
+    pub const START: &str = "ldvnav.start";
     /// Navigation run settings.
-    pub const RUN: &str = "run";
+    pub const RUN: &str = "ldvnav.run";
 }
 
 /// Runs the simulator to the end, collecting every stream.
@@ -170,16 +168,6 @@ pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> 
         );
     }
     Ok(out)
-}
-
-/// Fusion config for a mode from the sensor and calibration files.
-pub fn fusion_config(
-    sensors: &SensorFile,
-    mode: Mode,
-    start: Geodetic,
-    cal: &CalibrationFile,
-) -> FusionConfig {
-    sensors.to_config(mode, start, cal)
 }
 
 /// Writes a navigation output file.

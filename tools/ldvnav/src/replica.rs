@@ -14,7 +14,7 @@ use ldvnav_eval::median_and_worst;
 use ldvnav_eval::plot::{Line, line_chart};
 use ldvnav_fusion::config::SensorFile;
 use ldvnav_fusion::{Fusion, Mode, run_streams_until};
-use ldvnav_nav::attitude::{attitude_error, quat_from_array};
+use ldvnav_nav::attitude::quat_from_array;
 use ldvnav_nav::ldv::Beam;
 use ldvnav_sim::{Scenario, SimOptions, VehicleParams};
 use serde::Serialize;
@@ -131,7 +131,6 @@ fn alignment_error(
     let qt = quat_from_array(&t.q_nb);
     let et = ldvnav_nav::attitude::quat_to_euler(&qt);
     let ee = ldvnav_nav::attitude::quat_to_euler(&qe);
-    let _ = attitude_error;
     Ok(AlignErr {
         window_s,
         pitch_deg: (ee.pitch_rad - et.pitch_rad).to_degrees(),
@@ -164,7 +163,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         perfect: false,
     };
     let (cd, vehicle) = simulate(&calib_scn, copts, "calibration")?;
-    let (report, _) = calibrate::calibrate(&sensors, &cd.imu, &cd.ldv, &cd.gps)?;
+    let report = calibrate::calibrate(&sensors, &cd.imu, &cd.ldv, &cd.gps)?;
     drop(cd);
     let cal = calibrate::to_file(&report);
     std::fs::write(a.out.join("calibration.toml"), cal.to_toml())?;
@@ -387,14 +386,7 @@ fn figures(
         &d.gps,
         &[("2-D LDV/SINS", nav_2d)],
     )?;
-    let g = sensors
-        .to_config(
-            Mode::Ldv2d,
-            ldvnav_nav::earth::Geodetic::from_deg(0.0, 0.0, 0.0),
-            &Default::default(),
-        )
-        .ldv
-        .geometry;
+    let g = sensors.ldv_geometry();
     let fwd: Vec<(f64, f64)> = d
         .ldv
         .iter()

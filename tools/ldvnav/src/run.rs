@@ -65,7 +65,7 @@ pub fn main(a: RunArgs) -> Result<()> {
     report_read_problems(&rec);
     let mode: Mode = a.mode.into();
     let start = start_of(&rec)?;
-    let cfg = common::fusion_config(&sensors, mode, start, &cal);
+    let cfg = sensors.to_config(mode, start, &cal);
     let t = std::time::Instant::now();
     let out = navigate(cfg, &rec.imu, &rec.ldv)?;
     let secs = t.elapsed().as_secs_f64();
