@@ -266,7 +266,7 @@ impl Fusion {
             Phase::Aligning(a) => {
                 a.align.feed_imu(&inc).map_err(err)?;
                 if a.align.is_complete() {
-                    self.finish_alignment(out);
+                    self.finish_alignment(out)?;
                 }
                 Ok(())
             }
@@ -348,7 +348,7 @@ impl Fusion {
                 .feed_velocity(s.t_ns, v_b)
                 .map_err(|e| ldv_error(s, e))?;
             if a.align.is_complete() {
-                self.finish_alignment(out);
+                self.finish_alignment(out)?;
             }
             return Ok(());
         }
@@ -547,15 +547,18 @@ impl Fusion {
         })
     }
 
-    fn finish_alignment(&mut self, out: &mut Outputs) {
+    /// Solves the completed window and starts navigating; a failed solve is reported (and
+    /// counted, and published as a FAILED alignment) and the window starts over.
+    fn finish_alignment(&mut self, out: &mut Outputs) -> Result<(), SampleError> {
         let Phase::Aligning(a) = &self.phase else {
-            return;
+            return Ok(());
         };
         match a.align.solve() {
             Ok(res) => {
                 let start = self.cfg.start;
                 let t0 = a.t0_ns;
                 self.start_navigation(&res, start, t0, out);
+                Ok(())
             }
             Err(e) => {
                 self.counters.align_failures += 1;
@@ -567,9 +570,13 @@ impl Fusion {
                     ..Default::default()
                 });
                 self.align_seq += 1;
-                let _ = e;
+                let t_ns = self.last_imu_ns.unwrap_or(0);
                 // Start over: parked logic restarts the window at the next moving LDV sample.
                 self.phase = Phase::Parked;
+                Err(SampleError::AlignmentFailed {
+                    t_ns,
+                    why: e.to_string(),
+                })
             }
         }
     }
@@ -893,4 +900,66 @@ pub fn run_streams_until(
         }
     }
     errors
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
+    use ldvnav_nav::earth::{gravity_enu, omega_ie_enu};
+
+    /// A window too short for eq (24) (U(t_k1) and U(t_k2) nearly parallel) is reported as an
+    /// error, published as a FAILED alignment and counted; the pipeline keeps running.
+    #[test]
+    fn failed_alignment_is_reported_not_swallowed() {
+        let mut sheet = SensorFile::parse_str("paper-2018.toml", PAPER_2018_SENSORS).unwrap();
+        sheet.align.window_s = 2.0;
+        let start = Geodetic::from_deg(28.2, 112.9, 50.0);
+        let mut f =
+            Fusion::new(sheet.to_config(Mode::Ldv2d, start, &CalibrationFile::default())).unwrap();
+        let g = sheet.ldv_geometry();
+        // Level, facing north, crawling forward at 1 m/s: increments of a parked IMU are
+        // enough to reach the solve.
+        let w = omega_ie_enu(start.lat_rad);
+        let fz = -gravity_enu(start.lat_rad, start.height_m);
+        let v = Vector3::new(0.0, 1.0, 0.0);
+        let mut out = Outputs::default();
+        let mut errors = Vec::new();
+        for k in 1..=1000u64 {
+            let t_ns = k * 5_000_000;
+            let imu = ImuIncrement {
+                t_ns,
+                seq: k,
+                interval_ns: 5_000_000,
+                dtheta_rad: (w * 0.005).into(),
+                dv_m_per_s: (fz * 0.005).into(),
+                status: imu_status::GYRO_VALID | imu_status::ACCEL_VALID,
+                reserved: 0,
+            };
+            if let Err(e) = f.push_imu(&imu, &mut out) {
+                errors.push(e);
+            }
+            if k % 2 == 0 {
+                let ldv = LdvDoppler {
+                    t_ns,
+                    seq: k / 2,
+                    doppler_fwd_hz: g.doppler_hz(Beam::Forward, &v),
+                    doppler_bwd_hz: g.doppler_hz(Beam::Backward, &v),
+                    status: ldv_status::BOTH_VALID,
+                    reserved: 0,
+                };
+                if let Err(e) = f.push_ldv(&ldv, &mut out) {
+                    errors.push(e);
+                }
+            }
+        }
+        assert!(
+            errors
+                .iter()
+                .any(|e| matches!(e, SampleError::AlignmentFailed { .. })),
+            "{errors:?}"
+        );
+        assert!(f.counters().align_failures >= 1);
+        assert!(!f.is_navigating());
+    }
 }
