@@ -22,7 +22,7 @@ use ldvnav_nav::align::{AlignConfig, AlignModel, InertialFrameAlignment, gravity
 use ldvnav_nav::attitude::{attitude_error, dcm_to_euler, quat_from_array, wrap_pi};
 use ldvnav_nav::earth::{self, Geodetic};
 use ldvnav_nav::state::Increment;
-use ldvnav_samples::TruthState;
+use ldvnav_samples::{TruthState, align_phase};
 use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
 use nalgebra::{Matrix3, Vector3};
 
@@ -157,7 +157,7 @@ fn align_through_pipeline(scenario_name: &str, sensors: &str, window_s: Option<f
             SimSample::Ldv(l) => fusion.push_ldv(&l, &mut out).expect("LDV accepted"),
             SimSample::Gps(_) => {}
         }
-        if let Some(a) = out.align.first() {
+        if let Some(a) = out.align.iter().find(|a| a.phase == align_phase::COMPLETE) {
             let est = quat_from_array(&a.q_nb).to_rotation_matrix().into_inner();
             return AttError::new(&est, &c_nb(&truth[&a.t_ns]));
         }

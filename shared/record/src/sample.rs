@@ -205,11 +205,12 @@ fields {
 
 record_sample!(AlignmentSolution, Align, topic: topics::ALIGN,
 schema: "ldvnav_msgs/msg/AlignmentSolution",
-type_name: "ldvnav.AlignmentSolution.v1", log_time: |s| Some(s.t_ns),
+type_name: "ldvnav.AlignmentSolution.v2", log_time: |s| Some(s.t_ns),
 fields {
     t_ns: u64, seq: u64, window_start_ns: u64, q_nb: [f64; 4], pitch_rad: f64,
     roll_rad: f64, heading_rad: f64, lat_rad: f64, lon_rad: f64, height_m: f64,
     vel_enu_m_per_s: [f64; 3], att_std_rad: [f64; 3], phase: u32, status: u32,
+    trigger_t_ns: u64, trigger_stream: u32, reserved: u32,
 });
 
 record_sample!(NavSolution, Nav, topic: topics::NAV, schema: "ldvnav_msgs/msg/NavSolution",

@@ -63,7 +63,7 @@ fn encoded_lengths_are_pinned() {
     assert_eq!(LdvDoppler::ENCODED_LEN, 44);
     assert_eq!(GpsFix::ENCODED_LEN, 100);
     assert_eq!(TruthState::ENCODED_LEN, 164);
-    assert_eq!(AlignmentSolution::ENCODED_LEN, 164);
+    assert_eq!(AlignmentSolution::ENCODED_LEN, 180);
     assert_eq!(NavSolution::ENCODED_LEN, 276);
     assert_eq!(FilterStatus::ENCODED_LEN, 124);
     assert_eq!(Heartbeat::ENCODED_LEN, 84);

@@ -133,11 +133,25 @@ pub mod align_phase {
     pub const COMPLETE: u32 = 2;
     /// Alignment failed (degenerate geometry, invalid input); see the status bits.
     pub const FAILED: u32 = 3;
+    /// One epoch of a completed window, published after the solve: the attitude of eq (8) at
+    /// that epoch and the position dead-reckoned with it. These back-fill the navigation
+    /// solution over the window (the drive is covered from its first metre); consumers that
+    /// only need the hand-over wait for [`COMPLETE`], which follows the last of them.
+    pub const TRACK: u32 = 4;
+}
+
+/// Which input stream a sample came from, in the pipeline's processing order at equal time
+/// stamps ([`AlignmentSolution::trigger_stream`]).
+pub mod stream_rank {
+    /// IMU increments (processed first at equal time: an LDV update at t needs the state at t).
+    pub const IMU: u32 = 0;
+    /// LDV Doppler samples.
+    pub const LDV: u32 = 1;
 }
 
 /// Result of the LDV-aided inertial-frame alignment (eq 8–24).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("ldvnav.AlignmentSolution.v1")]
+#[type_name("ldvnav.AlignmentSolution.v2")]
 #[repr(C)]
 pub struct AlignmentSolution {
     /// Sensor time the attitude refers to [ns].
@@ -168,6 +182,15 @@ pub struct AlignmentSolution {
     pub phase: u32,
     /// Reserved status bits (0).
     pub status: u32,
+    /// Time stamp of the input sample whose processing completed (or failed) the window [ns].
+    /// With [`Self::trigger_stream`] it fixes the exact hand-over point in the time-ordered
+    /// input: the navigation filter processes every sample after it, so a filter in another
+    /// process starts exactly where the in-process one does (v2: added for the service set).
+    pub trigger_t_ns: u64,
+    /// [`stream_rank`] of that sample.
+    pub trigger_stream: u32,
+    /// Reserved (0).
+    pub reserved: u32,
 }
 
 /// Bits of [`NavSolution::mode`].
@@ -392,7 +415,7 @@ mod tests {
                 size_of::<AlignmentSolution>(),
                 align_of::<AlignmentSolution>()
             ),
-            (160, 8)
+            (176, 8)
         );
         assert_eq!(
             (size_of::<NavSolution>(), align_of::<NavSolution>()),

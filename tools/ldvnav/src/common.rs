@@ -140,14 +140,21 @@ pub fn load_calibration(path: Option<&Path>) -> Result<CalibrationFile> {
 /// Output of one navigation run.
 #[derive(Default)]
 pub struct RunOutput {
-    /// Navigation solutions.
+    /// Navigation solutions (from the hand-over on).
     pub nav: Vec<NavSolution>,
     /// Filter status.
     pub status: Vec<FilterStatus>,
-    /// Alignment results.
+    /// Alignment results (window track, hand-over, failures).
     pub align: Vec<AlignmentSolution>,
     /// Rejected input samples.
     pub errors: Vec<SampleError>,
+}
+
+impl RunOutput {
+    /// The solution over the whole drive: the alignment window's track, then navigation.
+    pub fn whole_drive(&self) -> Vec<NavSolution> {
+        ldvnav_fusion::whole_drive(&self.align, &self.nav)
+    }
 }
 
 /// Runs the pipeline over recorded sensor streams.
@@ -162,7 +169,11 @@ pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> 
         out.status.extend_from_slice(&o.status);
         out.align.extend_from_slice(&o.align);
     });
-    if out.align.is_empty() {
+    if !out
+        .align
+        .iter()
+        .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
+    {
         bail!(
             "the vehicle never moved (or the LDV never reported valid): no alignment, no navigation"
         );

@@ -170,7 +170,9 @@ pub fn main(a: EvalArgs) -> Result<()> {
     } else {
         PosSource::Filter
     };
-    let rep = evaluate(&tr, &gp, &nav.nav, src)?;
+    // The alignment window's track first: the evaluation covers the whole drive.
+    let whole = ldvnav_fusion::whole_drive(&nav.align, &nav.nav);
+    let rep = evaluate(&tr, &gp, &whole, src)?;
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir)?;
         error_plot(
@@ -181,7 +183,7 @@ pub fn main(a: EvalArgs) -> Result<()> {
             &dir.join("route.png"),
             &truth.truth,
             &truth.gps,
-            &[("navigation", &nav.nav)],
+            &[("navigation", &whole)],
         )?;
     }
     if a.json {

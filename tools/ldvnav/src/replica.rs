@@ -186,7 +186,8 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         for mode in Mode::ALL {
             let cfg = sensors.to_config(mode, drive.start.pos, &cal);
             let out = navigate(cfg, &d.imu, &d.ldv)?;
-            let rep = evaluate::evaluate(&tr, &gp, &out.nav, PosSource::Filter)?;
+            let whole = out.whole_drive();
+            let rep = evaluate::evaluate(&tr, &gp, &whole, PosSource::Filter)?;
             let row = match mode {
                 Mode::PureSins => Row::PureSins,
                 Mode::Ldv1d => Row::Ldv1d,
@@ -194,7 +195,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             };
             if mode == Mode::PureSins {
                 // Dead reckoning: the unaided SINS attitude with the 2-D LDV velocity.
-                let dr = evaluate::evaluate(&tr, &gp, &out.nav, PosSource::DeadReckoning)?;
+                let dr = evaluate::evaluate(&tr, &gp, &whole, PosSource::DeadReckoning)?;
                 if seed == 1 {
                     series.push((Row::Ldv2dDr, dr.series.clone()));
                 }
@@ -203,7 +204,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             if seed == 1 {
                 series.push((row, rep.series.clone()));
                 if mode == Mode::Ldv2d {
-                    nav_2d = out.nav;
+                    nav_2d = whole;
                 }
             }
             rows.insert(row.key(), rep);

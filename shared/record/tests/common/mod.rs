@@ -81,6 +81,9 @@ pub fn align(i: u64) -> AlignmentSolution {
         att_std_rad: [f(i, 14), f(i, 15), f(i, 16)],
         phase: align_phase::COARSE,
         status: 7,
+        trigger_t_ns: i * 100 * MS + 4,
+        trigger_stream: 1,
+        reserved: 0,
     }
 }
 

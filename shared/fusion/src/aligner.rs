@@ -1,0 +1,245 @@
+//! The first half of the pipeline: parked → in-motion alignment (eq 8–24) → hand-over.
+//!
+//! It publishes, when a window completes, the window's epochs dead-reckoned with the aligned
+//! attitude history ([`align_phase::TRACK`]) and then the hand-over solution
+//! ([`align_phase::COMPLETE`]) that the [`Navigator`](crate::Navigator) starts from; a window
+//! whose solve fails is published as [`align_phase::FAILED`] and starts over.
+
+use ldvnav_nav::align::{AlignmentResult, InertialFrameAlignment};
+use ldvnav_nav::attitude::{quat_to_array, quat_to_euler};
+use ldvnav_nav::dr::DeadReckoner;
+use ldvnav_nav::earth::Geodetic;
+use ldvnav_samples::{AlignmentSolution, ImuIncrement, LdvDoppler, align_phase, stream_rank};
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::frontend::{Frontend, LdvReading};
+use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, align_config, ldv_error};
+
+/// Spacing of the published window track [ns]. The track is for evaluation and display, so
+/// 10 Hz is plenty, and it keeps the burst at completion to 3000 samples for a 300 s window
+/// (one subscriber buffer on the bus) instead of 30 000 at the LDV rate.
+const TRACK_INTERVAL_NS: u64 = 100_000_000;
+
+enum Phase {
+    Parked,
+    Aligning {
+        align: Box<InertialFrameAlignment>,
+        t0_ns: u64,
+    },
+    Done,
+}
+
+/// See the module documentation.
+pub struct Aligner {
+    cfg: FusionConfig,
+    fe: Frontend,
+    phase: Phase,
+    seq: u64,
+    failures: u64,
+}
+
+impl Aligner {
+    /// An aligner parked at `cfg.start`, waiting for the vehicle to move.
+    pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
+        align_config(&cfg)
+            .validate()
+            .map_err(|e| FusionError::Align(e.to_string()))?;
+        Ok(Self {
+            fe: Frontend::new(&cfg),
+            cfg,
+            phase: Phase::Parked,
+            seq: 0,
+            failures: 0,
+        })
+    }
+
+    /// True once a window has completed (the aligner then ignores its input).
+    pub fn is_complete(&self) -> bool {
+        matches!(self.phase, Phase::Done)
+    }
+
+    /// Sensor time of the current window's start, while one is running [ns].
+    pub fn window_start_ns(&self) -> Option<u64> {
+        match &self.phase {
+            Phase::Aligning { t0_ns, .. } => Some(*t0_ns),
+            _ => None,
+        }
+    }
+
+    /// Input counters up to completion, and the failed windows.
+    pub fn counters(&self) -> Counters {
+        Counters {
+            align_failures: self.failures,
+            ..self.fe.counters
+        }
+    }
+
+    /// One IMU sample.
+    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        let inc = self.fe.imu(s)?;
+        if let Phase::Aligning { align, .. } = &mut self.phase {
+            align.feed_imu(&inc).map_err(|source| SampleError::Imu {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                source,
+            })?;
+            if align.is_complete() {
+                self.finish(s.t_ns, stream_rank::IMU, out)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// One LDV sample.
+    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        let reading = self.fe.ldv(&self.cfg, s)?;
+        let v_l = match reading {
+            LdvReading::Velocity(v) => v,
+            // The window solve reads velocities at two epochs only; stops and dropouts add
+            // nothing (and a stop does not start a window).
+            LdvReading::Standstill | LdvReading::Nothing => return Ok(()),
+        };
+        if matches!(self.phase, Phase::Parked) {
+            if v_l.norm() <= self.cfg.align.motion_threshold_m_per_s {
+                return Ok(());
+            }
+            // The window starts at the IMU epoch at or before this sample, so the first
+            // increment fed starts exactly at t₀.
+            let t0 = self.fe.last_imu_ns.unwrap_or(s.t_ns).min(s.t_ns);
+            let align = InertialFrameAlignment::new(align_config(&self.cfg), self.cfg.start, t0)
+                .map_err(|e| ldv_error(s, e))?;
+            self.phase = Phase::Aligning {
+                align: Box::new(align),
+                t0_ns: t0,
+            };
+        }
+        let v_b = self
+            .fe
+            .imu_velocity_b(&self.cfg, &v_l, &self.fe.rate_at(s.t_ns));
+        let Phase::Aligning { align, .. } = &mut self.phase else {
+            return Ok(());
+        };
+        align
+            .feed_velocity(s.t_ns, v_b)
+            .map_err(|e| ldv_error(s, e))?;
+        if align.is_complete() {
+            self.finish(s.t_ns, stream_rank::LDV, out)?;
+        }
+        Ok(())
+    }
+
+    /// Solves the completed window and publishes the track and the hand-over; a failed solve
+    /// is reported (counted, published as FAILED) and the window starts over.
+    fn finish(
+        &mut self,
+        trigger_t_ns: u64,
+        trigger_stream: u32,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let Phase::Aligning { align, t0_ns } = &self.phase else {
+            return Ok(());
+        };
+        let t0_ns = *t0_ns;
+        let base = AlignmentSolution {
+            window_start_ns: t0_ns,
+            trigger_t_ns,
+            trigger_stream,
+            att_std_rad: [
+                self.cfg.align.tilt_sigma_rad,
+                self.cfg.align.tilt_sigma_rad,
+                self.cfg.align.heading_sigma_rad,
+            ],
+            ..Default::default()
+        };
+        match align.solve() {
+            Ok(res) => {
+                self.publish(&res, base, out);
+                self.phase = Phase::Done;
+                Ok(())
+            }
+            Err(e) => {
+                self.failures += 1;
+                let t_ns = self.fe.last_imu_ns.unwrap_or(trigger_t_ns);
+                out.align.push(AlignmentSolution {
+                    t_ns,
+                    seq: self.next_seq(),
+                    phase: align_phase::FAILED,
+                    att_std_rad: [0.0; 3],
+                    ..base
+                });
+                // Start over: the parked logic restarts the window at the next moving sample.
+                self.phase = Phase::Parked;
+                Err(SampleError::AlignmentFailed {
+                    t_ns,
+                    why: e.to_string(),
+                })
+            }
+        }
+    }
+
+    fn next_seq(&mut self) -> u64 {
+        self.seq += 1;
+        self.seq - 1
+    }
+
+    /// Dead-reckons the window with the aligned attitude history (REPLICA: the solution covers
+    /// the whole drive) and publishes it, then the hand-over at the window's end.
+    fn publish(&mut self, res: &AlignmentResult, base: AlignmentSolution, out: &mut Outputs) {
+        let mut dr = DeadReckoner::new(self.cfg.start, base.window_start_ns);
+        let mut next_track_ns = base.window_start_ns;
+        for e in &res.epochs {
+            if dr.update(e.t_ns, &e.c_nb, &e.v_b).is_err() || e.t_ns < next_track_ns {
+                continue;
+            }
+            next_track_ns = e.t_ns + TRACK_INTERVAL_NS;
+            let q = UnitQuaternion::from_matrix(&e.c_nb);
+            let sol = self.solution(base, e.t_ns, &q, &dr.position(), &e.vel_enu);
+            out.align.push(AlignmentSolution {
+                phase: align_phase::TRACK,
+                ..sol
+            });
+        }
+        // The final epoch may lie a little before t_end: hold the last velocity up to it.
+        let c_end = res.c_nb;
+        if res.t_end_ns > dr.t_ns() {
+            let v_b_end = c_end.transpose() * res.vel_enu;
+            let _ = dr.update(res.t_end_ns, &c_end, &v_b_end);
+        }
+        let q_end = UnitQuaternion::from_matrix(&c_end);
+        let sol = self.solution(base, res.t_end_ns, &q_end, &dr.position(), &res.vel_enu);
+        out.align.push(AlignmentSolution {
+            phase: align_phase::COMPLETE,
+            ..sol
+        });
+    }
+
+    fn solution(
+        &mut self,
+        base: AlignmentSolution,
+        t_ns: u64,
+        q: &UnitQuaternion<f64>,
+        p: &Geodetic,
+        vel_enu: &Vector3<f64>,
+    ) -> AlignmentSolution {
+        let eul = quat_to_euler(q);
+        AlignmentSolution {
+            t_ns,
+            seq: self.next_seq(),
+            q_nb: quat_to_array(q),
+            pitch_rad: eul.pitch_rad,
+            roll_rad: eul.roll_rad,
+            heading_rad: eul.heading_rad(),
+            lat_rad: p.lat_rad,
+            lon_rad: p.lon_rad,
+            height_m: p.height_m,
+            vel_enu_m_per_s: (*vel_enu).into(),
+            ..base
+        }
+    }
+}

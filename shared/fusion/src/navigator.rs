@@ -1,0 +1,439 @@
+//! The second half of the pipeline: SINS mechanization, the 15-state filter with the LDV
+//! velocity update (eq 25–27) and a parallel dead reckoner, started from a hand-over
+//! [`AlignmentSolution`].
+//!
+//! Before the hand-over it only keeps the input bookkeeping (last time stamps, the IMU rate
+//! history for the lever arm, standstill), so a navigator in another process that is handed the
+//! same samples up to and including the alignment's trigger sample starts in exactly the state
+//! the in-process one does. Its counters count from the hand-over.
+
+use ldvnav_nav::attitude::{quat_from_array, quat_to_array, quat_to_euler};
+use ldvnav_nav::dr::DeadReckoner;
+use ldvnav_nav::earth::Geodetic;
+use ldvnav_nav::kf::{self, Gate, Kf};
+use ldvnav_nav::mech::{Mechanization, VerticalChannel};
+use ldvnav_nav::state::{Increment, NavState};
+use ldvnav_samples::{
+    AlignmentSolution, FilterStatus, ImuIncrement, LdvDoppler, NavSolution, align_phase,
+    filter_decision, nav_health, nav_mode,
+};
+use nalgebra::{Matrix3, Vector3};
+use thiserror::Error;
+
+use crate::frontend::{Frontend, LdvReading};
+use crate::{
+    Counters, FusionConfig, FusionError, Mode, Outputs, SampleError, kf_config, ldv_error,
+};
+
+/// After this many consecutive gate rejections (1 s at 100 Hz) the filter, not the sensor, is
+/// taken to be wrong: the update is applied so the filter can recover instead of coasting away.
+const MAX_GATED_IN_A_ROW: u32 = 100;
+
+/// Time constant of the damped vertical channel in pure-SINS mode [s].
+const PURE_SINS_VERTICAL_TAU_S: f64 = 100.0;
+
+/// Why a hand-over was refused.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum StartError {
+    /// Only a COMPLETE alignment can start navigation.
+    #[error("alignment solution seq {seq} has phase {phase}, not COMPLETE")]
+    NotComplete {
+        /// Its sequence number.
+        seq: u64,
+        /// Its phase.
+        phase: u32,
+    },
+    /// The solution's numbers are unusable.
+    #[error("alignment solution seq {seq} rejected: {why}")]
+    Invalid {
+        /// Its sequence number.
+        seq: u64,
+        /// What is wrong.
+        why: String,
+    },
+    /// The navigator already navigates.
+    #[error("already navigating")]
+    AlreadyNavigating,
+}
+
+struct Navigating {
+    mech: Mechanization,
+    kf: Kf,
+    dr: DeadReckoner,
+    gate: Option<Gate>,
+    last_ldv_ns: u64,
+}
+
+/// See the module documentation.
+pub struct Navigator {
+    cfg: FusionConfig,
+    fe: Frontend,
+    nav: Option<Box<Navigating>>,
+    nav_seq: u64,
+    status_seq: u64,
+    /// Consecutive LDV updates the χ² gate refused.
+    gated_in_a_row: u32,
+    ldv_gated: u64,
+    covariance_repairs: u64,
+}
+
+impl Navigator {
+    /// A navigator waiting for its hand-over.
+    pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
+        Kf::new(kf_config(&cfg), &cfg.start).map_err(|e| FusionError::Filter(e.to_string()))?;
+        Ok(Self {
+            fe: Frontend::new(&cfg),
+            cfg,
+            nav: None,
+            nav_seq: 0,
+            status_seq: 0,
+            gated_in_a_row: 0,
+            ldv_gated: 0,
+            covariance_repairs: 0,
+        })
+    }
+
+    /// True once started.
+    pub fn is_navigating(&self) -> bool {
+        self.nav.is_some()
+    }
+
+    /// Counters since the hand-over.
+    pub fn counters(&self) -> Counters {
+        Counters {
+            ldv_gated: self.ldv_gated,
+            covariance_repairs: self.covariance_repairs,
+            ..self.fe.counters
+        }
+    }
+
+    /// Starts navigating from a COMPLETE alignment at its `t_ns`; every sample pushed after
+    /// this call must come after the alignment's trigger sample in processing order.
+    pub fn start(&mut self, a: &AlignmentSolution) -> Result<(), StartError> {
+        if self.nav.is_some() {
+            return Err(StartError::AlreadyNavigating);
+        }
+        if a.phase != align_phase::COMPLETE {
+            return Err(StartError::NotComplete {
+                seq: a.seq,
+                phase: a.phase,
+            });
+        }
+        let invalid = |why: &str| StartError::Invalid {
+            seq: a.seq,
+            why: why.to_string(),
+        };
+        let finite = a.q_nb.iter().all(|x| x.is_finite())
+            && [a.lat_rad, a.lon_rad, a.height_m]
+                .iter()
+                .all(|x| x.is_finite())
+            && a.vel_enu_m_per_s.iter().all(|x| x.is_finite())
+            && a.att_std_rad.iter().all(|x| x.is_finite() && *x > 0.0);
+        if !finite {
+            return Err(invalid("non-finite value or non-positive σ"));
+        }
+        let qn: f64 = a.q_nb.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if (qn - 1.0).abs() > 1e-6 {
+            return Err(invalid("attitude quaternion is not unit length"));
+        }
+        let pos = Geodetic {
+            lat_rad: a.lat_rad,
+            lon_rad: a.lon_rad,
+            height_m: a.height_m,
+        };
+        let state = NavState {
+            t_ns: a.t_ns,
+            pos,
+            vel_enu: Vector3::from(a.vel_enu_m_per_s),
+            q_nb: quat_from_array(&a.q_nb),
+        };
+        let mut mech = Mechanization::new(state);
+        if self.cfg.mode == Mode::PureSins {
+            // Pure inertial: the vertical channel diverges within minutes (τ ≈ 570 s); hold it
+            // to the height at alignment end, as a land INS without a barometer does.
+            let _ = mech.set_vertical_channel(VerticalChannel::Damped {
+                height_ref_m: pos.height_m,
+                time_constant_s: PURE_SINS_VERTICAL_TAU_S,
+            });
+        }
+        let mut kfc = kf_config(&self.cfg);
+        kfc.initial.att_rad = Vector3::from(a.att_std_rad);
+        kfc.initial.pos_m = Vector3::repeat(self.cfg.align.position_sigma_m);
+        let kf = Kf::new(kfc, &pos).map_err(|e| invalid(&e.to_string()))?;
+        let gate = (self.cfg.gate_chi2 > 0.0).then_some(Gate {
+            vector_max_nis: Some(self.cfg.gate_chi2),
+            component_max_nis: None,
+        });
+        self.nav = Some(Box::new(Navigating {
+            mech,
+            kf,
+            dr: DeadReckoner::new(pos, a.t_ns),
+            gate,
+            last_ldv_ns: a.t_ns,
+        }));
+        // Counters count from the hand-over: a process that started late has no earlier ones.
+        self.fe.counters = Counters::default();
+        Ok(())
+    }
+
+    /// One IMU sample: bookkeeping before the hand-over, a SINS step and a navigation
+    /// solution after it.
+    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        let inc = self.fe.imu(s)?;
+        let Some(n) = self.nav.as_deref_mut() else {
+            return Ok(());
+        };
+        let corrected = Increment {
+            dtheta: inc.dtheta - n.kf.gyro_bias() * inc.dt_s,
+            dv: inc.dv - n.kf.accel_bias() * inc.dt_s,
+            ..inc
+        };
+        n.mech
+            .update(&corrected)
+            .map_err(|source| SampleError::Imu {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                source,
+            })?;
+        let st = *n.mech.state();
+        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+        let f_n = n.mech.specific_force_n();
+        // Propagating the covariance once per LDV interval instead of per IMU step loses
+        // nothing measurable at 200 Hz and halves the filter's cost.
+        n.kf.accumulate(&st, &c_nb, &f_n, inc.dt_s)
+            .map_err(|e| SampleError::Filter {
+                t_ns: s.t_ns,
+                why: e.to_string(),
+            })?;
+        let health = health_bits(
+            n,
+            self.cfg.mode,
+            self.fe.last_ldv_ns,
+            self.fe.rejected_recently,
+        );
+        out.nav.push(nav_solution(
+            n,
+            &st,
+            mode_code(self.cfg.mode),
+            health,
+            self.nav_seq,
+        ));
+        self.nav_seq += 1;
+        Ok(())
+    }
+
+    /// One LDV sample: bookkeeping before the hand-over; after it, dead reckoning in every mode
+    /// and the filter update in the aided modes.
+    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        let reading = self.fe.ldv(&self.cfg, s)?;
+        let Some(v_l) = reading.velocity() else {
+            return Ok(());
+        };
+        let standstill = reading == LdvReading::Standstill;
+        let rate_b = self.fe.rate_at(s.t_ns);
+        let Some(n) = self.nav.as_deref() else {
+            return Ok(());
+        };
+        if s.t_ns <= n.last_ldv_ns {
+            return Ok(());
+        }
+        let st = *n.mech.state();
+        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+        let v_b = if standstill {
+            Vector3::zeros()
+        } else {
+            let w_nb = kf::omega_nb_body(&(rate_b - n.kf.gyro_bias()), &c_nb, &st.pos, &st.vel_enu);
+            self.fe.imu_velocity_b(&self.cfg, &v_l, &w_nb)
+        };
+        let r_b = ldv_covariance(&self.cfg, &self.fe.c_bl, s);
+        let aided = self.cfg.mode != Mode::PureSins;
+        let gate_off = self.gated_in_a_row >= MAX_GATED_IN_A_ROW;
+        let Some(n) = self.nav.as_deref_mut() else {
+            return Ok(());
+        };
+        n.last_ldv_ns = s.t_ns;
+        // Dead reckoning runs in every mode, from the SINS attitude of this run.
+        let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
+        // Stops feed dead reckoning only. As a zero-velocity update in the filter they made
+        // the 2-D replica worse (11.5 m against 8.0 m median max): with the offline scale
+        // factor ~0.09 % off, stops pull the filter's error budget (accelerometer bias, tilt)
+        // away from what the moving updates need. The beam-level filter with an estimated
+        // scale factor is where ZUPTs belong.
+        if !aided || standstill {
+            return Ok(());
+        }
+        let gate = if gate_off { None } else { n.gate };
+        let r =
+            n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, gate.as_ref())
+                .map_err(|e| {
+                    self.fe.counters.ldv_rejected += 1;
+                    ldv_error(s, e)
+                })?;
+        let mut status = FilterStatus {
+            t_ns: s.t_ns,
+            seq: self.status_seq,
+            num_components: 3,
+            gate_threshold: n.gate.and_then(|g| g.vector_max_nis).unwrap_or(0.0),
+            nis: r.nis,
+            ..Default::default()
+        };
+        self.status_seq += 1;
+        for i in 0..3 {
+            status.innovation[i] = r.innovation[i];
+            status.innovation_std[i] = r.s_diag[i].max(0.0).sqrt();
+            status.decisions |= if r.accepted[i] && r.applied {
+                filter_decision::accepted(i as u32)
+            } else {
+                filter_decision::rejected(i as u32)
+            };
+        }
+        if r.applied {
+            self.gated_in_a_row = 0;
+            let mut corrected = st;
+            n.kf.feedback(&mut corrected);
+            *n.mech.state_mut() = corrected;
+        } else {
+            self.ldv_gated += 1;
+            self.gated_in_a_row += 1;
+        }
+        if r.covariance_repaired {
+            self.covariance_repairs += 1;
+        }
+        status.updates_total = self.fe.counters.ldv_ok;
+        status.rejections_total = self.ldv_gated;
+        out.status.push(status);
+        Ok(())
+    }
+}
+
+/// The payload's mode code of a pipeline mode.
+fn mode_code(mode: Mode) -> u32 {
+    match mode {
+        Mode::PureSins => nav_mode::PURE_SINS,
+        Mode::Ldv1d => nav_mode::LDV_1D,
+        Mode::Ldv2d => nav_mode::LDV_2D,
+    }
+}
+
+/// Health bits of a navigating pipeline.
+fn health_bits(
+    n: &Navigating,
+    mode: Mode,
+    last_ldv_ns: Option<u64>,
+    rejected_recently: u32,
+) -> u32 {
+    let mut h = 0;
+    if mode != Mode::PureSins {
+        let recent = last_ldv_ns.is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns);
+        h |= if n.kf.pending_s() < 1.0 && recent {
+            nav_health::LDV_AIDING
+        } else {
+            nav_health::COASTING
+        };
+    }
+    if n.kf.health().last_step_repaired {
+        h |= nav_health::COVARIANCE_REPAIRED;
+    }
+    if rejected_recently > 0 {
+        h |= nav_health::INPUT_REJECTED;
+    }
+    h
+}
+
+fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
+    let eul = quat_to_euler(&st.q_nb);
+    let sig = n.kf.sigmas(&st.pos);
+    let dr = n.dr.position();
+    NavSolution {
+        t_ns: st.t_ns,
+        seq,
+        lat_rad: st.pos.lat_rad,
+        lon_rad: st.pos.lon_rad,
+        height_m: st.pos.height_m,
+        vel_enu_m_per_s: st.vel_enu.into(),
+        q_nb: quat_to_array(&st.q_nb),
+        pitch_rad: eul.pitch_rad,
+        roll_rad: eul.roll_rad,
+        heading_rad: eul.heading_rad(),
+        dr_lat_rad: dr.lat_rad,
+        dr_lon_rad: dr.lon_rad,
+        dr_height_m: dr.height_m,
+        pos_std_enu_m: sig.pos_m.into(),
+        vel_std_enu_m_per_s: sig.vel_m_per_s.into(),
+        att_std_rad: sig.att_rad.into(),
+        gyro_bias_rad_per_s: n.kf.gyro_bias().into(),
+        accel_bias_m_per_s2: n.kf.accel_bias().into(),
+        mode,
+        health,
+    }
+}
+
+/// A window-track epoch of the alignment as a navigation solution (mode ALIGNING), so that
+/// evaluation covers the whole drive: the dead-reckoned position is both the solution and the
+/// dead-reckoning one there (no position σ is estimated over the window: zeros).
+pub fn track_as_nav(a: &AlignmentSolution) -> NavSolution {
+    NavSolution {
+        t_ns: a.t_ns,
+        seq: a.seq,
+        lat_rad: a.lat_rad,
+        lon_rad: a.lon_rad,
+        height_m: a.height_m,
+        vel_enu_m_per_s: a.vel_enu_m_per_s,
+        q_nb: a.q_nb,
+        pitch_rad: a.pitch_rad,
+        roll_rad: a.roll_rad,
+        heading_rad: a.heading_rad,
+        dr_lat_rad: a.lat_rad,
+        dr_lon_rad: a.lon_rad,
+        dr_height_m: a.height_m,
+        att_std_rad: a.att_std_rad,
+        mode: nav_mode::ALIGNING,
+        ..Default::default()
+    }
+}
+
+/// The navigation over the whole drive: the last completed window's track (and its hand-over
+/// point), then the navigation solutions after it.
+pub fn whole_drive(align: &[AlignmentSolution], nav: &[NavSolution]) -> Vec<NavSolution> {
+    let t_nav = nav.first().map_or(u64::MAX, |s| s.t_ns);
+    let mut v: Vec<NavSolution> = align
+        .iter()
+        .filter(|a| {
+            (a.phase == align_phase::TRACK || a.phase == align_phase::COMPLETE) && a.t_ns < t_nav
+        })
+        .map(track_as_nav)
+        .collect();
+    v.extend_from_slice(nav);
+    v
+}
+
+/// Body-frame covariance of the LDV velocity of one sample, from the spec sheet's per-beam
+/// relative noise propagated through eq (4)–(5) (or eq 6), plus the configured floor for
+/// unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
+/// vertical jolt the forward beam mistakes for speed — as in the paper).
+fn ldv_covariance(cfg: &FusionConfig, c_bl: &Matrix3<f64>, s: &LdvDoppler) -> Matrix3<f64> {
+    let g = &cfg.ldv.geometry;
+    let (sa, ca) = g.inclination_rad.sin_cos();
+    let lam = g.wavelength_m;
+    let s1 = cfg.ldv.noise_rel[0] * s.doppler_fwd_hz.abs();
+    let s2 = cfg.ldv.noise_rel[1] * s.doppler_bwd_hz.abs();
+    let floor = cfg.extra_velocity_noise_m_per_s.powi(2);
+    let mut r_l = Matrix3::from_diagonal_element(floor);
+    match cfg.mode {
+        Mode::Ldv1d => {
+            let a = lam / (2.0 * ca);
+            r_l[(1, 1)] += (a * s1).powi(2);
+        }
+        _ => {
+            // v_f = a (f1 + f2), v_u = −b (f1 − f2): var, var and covariance −ab(σ1² − σ2²).
+            let a = lam / (4.0 * ca);
+            let b = lam / (4.0 * sa);
+            r_l[(1, 1)] += a * a * (s1 * s1 + s2 * s2);
+            r_l[(2, 2)] += b * b * (s1 * s1 + s2 * s2);
+            let c = -a * b * (s1 * s1 - s2 * s2);
+            r_l[(1, 2)] += c;
+            r_l[(2, 1)] += c;
+        }
+    }
+    c_bl * r_l * c_bl.transpose()
+}
