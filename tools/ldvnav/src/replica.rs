@@ -16,6 +16,7 @@ use ldvnav_fusion::config::SensorFile;
 use ldvnav_fusion::{Fusion, Mode, run_streams_until};
 use ldvnav_nav::attitude::quat_from_array;
 use ldvnav_nav::ldv::Beam;
+use ldvnav_samples::align_phase;
 use ldvnav_sim::{Scenario, SimOptions, VehicleParams};
 use serde::Serialize;
 
@@ -115,7 +116,7 @@ fn alignment_error(
     let mut f = Fusion::new(cfg)?;
     let mut sol = None;
     run_streams_until(&mut f, &d.imu, &d.ldv, |o| {
-        if let Some(a) = o.align.first() {
+        if let Some(a) = o.align.iter().find(|a| a.phase == align_phase::COMPLETE) {
             sol = Some(*a);
             return false;
         }

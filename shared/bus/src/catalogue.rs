@@ -1,0 +1,110 @@
+//! Every service of the ldvnav set, with its payload type and QoS. Processes open services only
+//! through [`Topic`] implementations here, so every `open_or_create` asks for the same QoS.
+//!
+//! Names mirror the MCAP topics of `ldvnav-record` (`ldvnav/imu/increments` ↔
+//! `/imu/increments`), so a recorder maps one to the other without a table of its own.
+
+use ldvnav_samples::{
+    AlignmentSolution, FilterStatus, GpsFix, Heartbeat, ImuIncrement, LdvDoppler, NavSolution,
+    TruthState,
+};
+
+/// QoS of one publish/subscribe service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples the publisher keeps for late subscribers (0: none).
+    pub history: usize,
+    /// Each subscriber's buffer [samples].
+    pub buffer: usize,
+    /// Publishers at once: the producer, its replacement during a `swap` (both briefly alive),
+    /// a fault producer, and slots for dead ones until cleanup.
+    pub max_publishers: usize,
+    /// Subscribers at once (consumers, recorders, monitors).
+    pub max_subscribers: usize,
+}
+
+/// A service: name, payload type, QoS.
+pub trait Topic {
+    /// The payload.
+    type Payload: std::fmt::Debug + Copy + Default + iceoryx2::prelude::ZeroCopySend + 'static;
+    /// iceoryx2 service name (also the event service's name).
+    const NAME: &'static str;
+    /// QoS.
+    const QOS: Qos;
+}
+
+/// Sensor streams: 256 samples = 1.3 s of IMU at 200 Hz or 0.26 s at 1 kHz, enough to ride out
+/// a consumer's scheduling hiccup without loss; no history (a late consumer starts at "now").
+const SENSOR: Qos = Qos {
+    history: 0,
+    buffer: 256,
+    max_publishers: 4,
+    max_subscribers: 8,
+};
+
+macro_rules! topic {
+    ($(#[$m:meta])* $name:ident, $payload:ty, $svc:literal, $qos:expr) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy)]
+        pub struct $name;
+        impl Topic for $name {
+            type Payload = $payload;
+            const NAME: &'static str = $svc;
+            const QOS: Qos = $qos;
+        }
+    };
+}
+
+topic!(
+    /// Raw IMU increments.
+    Imu, ImuIncrement, "ldvnav/imu/increments", SENSOR);
+topic!(
+    /// Raw LDV Doppler frequencies.
+    Ldv, LdvDoppler, "ldvnav/ldv/doppler", SENSOR);
+topic!(
+    /// GPS fixes (reference for evaluation and calibration drives).
+    Gps, GpsFix, "ldvnav/gps/fix", Qos { buffer: 64, ..SENSOR });
+topic!(
+    /// Simulator truth (only the simulator publishes it).
+    Truth, TruthState, "ldvnav/truth/state", Qos { buffer: 64, ..SENSOR });
+topic!(
+    /// Alignment solutions: when a window completes, its track (10 Hz: 3000 samples for a
+    /// 300 s window) then the hand-over; the buffer holds the whole burst, and the one-sample
+    /// history lets a navigation filter that starts late still get the hand-over.
+    Align, AlignmentSolution, "ldvnav/align/solution",
+    Qos { history: 1, buffer: 4096, max_publishers: 2, max_subscribers: 8 });
+topic!(
+    /// Navigation solution at the IMU rate; history 1 so a restarted filter or a late
+    /// monitor sees the last solution at once.
+    Nav, NavSolution, "ldvnav/nav/solution",
+    Qos { history: 1, buffer: 1024, max_publishers: 2, max_subscribers: 8 });
+topic!(
+    /// Filter diagnostics at the LDV rate.
+    FilterStatusTopic, FilterStatus, "ldvnav/nav/filter_status",
+    Qos { history: 0, buffer: 512, max_publishers: 2, max_subscribers: 8 });
+topic!(
+    /// Heartbeats of every service (readiness and liveness).
+    HeartbeatTopic, Heartbeat, "ldvnav/health/heartbeat",
+    Qos { history: 0, buffer: 256, max_publishers: 24, max_subscribers: 8 });
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// History must fit in the buffer, or a late subscriber's history request fails to open.
+    #[test]
+    fn qos_is_consistent() {
+        fn check<T: Topic>() {
+            assert!(T::QOS.history <= T::QOS.buffer, "{}", T::NAME);
+            assert!(T::QOS.max_publishers >= 2, "{}: swap needs two", T::NAME);
+        }
+        check::<Imu>();
+        check::<Ldv>();
+        check::<Gps>();
+        check::<Truth>();
+        check::<Align>();
+        check::<Nav>();
+        check::<FilterStatusTopic>();
+        check::<HeartbeatTopic>();
+    }
+}

@@ -1,0 +1,336 @@
+//! Typed publisher and subscriber over one pub/sub service and its companion event service.
+
+use std::marker::PhantomData;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::catalogue::Topic;
+use crate::{Bus, BusError, Delivery};
+
+/// Event id of "new data" (the notifier's default).
+const EVENT_DATA: usize = 0;
+/// Event ids the event service emits itself when a producer's notifier is created, dropped, or
+/// found dead (its process died): how a consumer learns that a producer appeared or left.
+const EVENT_PRODUCER_JOINED: usize = 1;
+const EVENT_PRODUCER_LEFT: usize = 2;
+const EVENT_PRODUCER_DIED: usize = 3;
+
+type PsFactory<T> = PubSubFactory<ipc::Service, <T as Topic>::Payload, ()>;
+
+fn service_name<T: Topic>() -> Result<ServiceName, BusError> {
+    ServiceName::new(T::NAME).map_err(|e| BusError::Name {
+        what: "service",
+        name: T::NAME.to_string(),
+        why: format!("{e:?}"),
+    })
+}
+
+fn port_err<T: Topic>(what: &'static str) -> impl Fn(String) -> BusError {
+    move |why| BusError::Port {
+        service: T::NAME.to_string(),
+        what,
+        why,
+    }
+}
+
+/// Opens (or creates) the pub/sub service and its event service with the catalogue's QoS.
+fn open<T: Topic>(
+    bus: &Bus,
+) -> Result<
+    (
+        PsFactory<T>,
+        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    ),
+    BusError,
+> {
+    let name = service_name::<T>()?;
+    let q = T::QOS;
+    let svc_err = |why: String| BusError::Service {
+        service: T::NAME.to_string(),
+        why,
+    };
+    let ps = bus
+        .node()
+        .service_builder(&name)
+        .publish_subscribe::<T::Payload>()
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        // Overflow is decided per publisher ([`Delivery`]): never block live, never lose in
+        // replay. With safe overflow on, iceoryx2 would silently drop the oldest instead.
+        .enable_safe_overflow(false)
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .open_or_create()
+        .map_err(|e| svc_err(format!("{e:?}")))?;
+    let ev = bus
+        .node()
+        .service_builder(&name)
+        .event()
+        .max_notifiers(q.max_publishers)
+        .max_listeners(q.max_subscribers)
+        .notifier_created_event(EventId::new(EVENT_PRODUCER_JOINED))
+        .notifier_dropped_event(EventId::new(EVENT_PRODUCER_LEFT))
+        .notifier_dead_event(EventId::new(EVENT_PRODUCER_DIED))
+        .open_or_create()
+        .map_err(|e| svc_err(format!("event service: {e:?}")))?;
+    Ok((ps, ev))
+}
+
+/// A typed publisher that wakes its subscribers after each sample.
+pub struct Pub<T: Topic> {
+    publisher: Publisher<ipc::Service, T::Payload, ()>,
+    notifier: Notifier<ipc::Service>,
+    factory: PsFactory<T>,
+    delivery: Delivery,
+    /// Samples that reached fewer subscribers than were connected (live: a full buffer).
+    dropped: u64,
+    sent: u64,
+}
+
+impl<T: Topic> Pub<T> {
+    /// A publisher with the bus's delivery policy.
+    pub fn new(bus: &Bus) -> Result<Self, BusError> {
+        Self::with_delivery(bus, bus.delivery())
+    }
+
+    /// A publisher with an explicit policy (alignment hand-overs are never dropped).
+    pub fn with_delivery(bus: &Bus, delivery: Delivery) -> Result<Self, BusError> {
+        let (factory, ev) = open::<T>(bus)?;
+        let strategy = match delivery {
+            Delivery::Live => BackpressureStrategy::DiscardData,
+            Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
+        };
+        let publisher = factory
+            .publisher_builder()
+            .backpressure_strategy(strategy)
+            .create()
+            .map_err(|e| port_err::<T>("publisher")(format!("{e:?}")))?;
+        let notifier = ev
+            .notifier_builder()
+            .default_event_id(EventId::new(EVENT_DATA))
+            .create()
+            .map_err(|e| port_err::<T>("notifier")(format!("{e:?}")))?;
+        Ok(Self {
+            publisher,
+            notifier,
+            factory,
+            delivery,
+            dropped: 0,
+            sent: 0,
+        })
+    }
+
+    /// Publishes one sample and wakes the subscribers. Returns how many received it.
+    pub fn send(&mut self, value: &T::Payload) -> Result<usize, BusError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| port_err::<T>("loan")(format!("{e:?}")))?;
+        let n = sample
+            .write_payload(*value)
+            .send()
+            .map_err(|e| port_err::<T>("send")(format!("{e:?}")))?;
+        self.sent += 1;
+        if self.delivery == Delivery::Live && n < self.subscribers() {
+            self.dropped += 1;
+        }
+        self.notifier
+            .notify()
+            .map_err(|e| port_err::<T>("notify")(format!("{e:?}")))?;
+        Ok(n)
+    }
+
+    /// Subscribers connected now.
+    pub fn subscribers(&self) -> usize {
+        use iceoryx2::prelude::PortFactory as _;
+        self.factory.dynamic_config().number_of_subscribers()
+    }
+
+    /// Blocks until at least `n` subscribers are connected or `stop()` says to give up; used
+    /// by lossless replay so that no sample is published before its consumers listen.
+    pub fn wait_for_subscribers(&self, bus: &Bus, n: usize, timeout: Duration) -> bool {
+        let t0 = std::time::Instant::now();
+        while self.subscribers() < n {
+            if t0.elapsed() > timeout || !bus.wait(Duration::from_millis(2)) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Samples published.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+
+    /// Live samples that missed at least one subscriber (full buffer).
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// This publisher's id (subscribers key sequence numbers on it).
+    pub fn id(&self) -> u128 {
+        self.publisher.id().value()
+    }
+}
+
+/// One received sample: the payload (copied out of shared memory: at most a few hundred bytes)
+/// and the id of the publisher that sent it.
+#[derive(Debug, Clone, Copy)]
+pub struct Received<P> {
+    /// Publisher id: sequence numbers restart per publisher, so gaps are keyed on it.
+    pub origin: u128,
+    /// The payload.
+    pub value: P,
+}
+
+/// What a subscriber's event service reported since the last look.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Events {
+    /// Data notifications.
+    pub data: u64,
+    /// Producers that appeared.
+    pub joined: u64,
+    /// Producers that left cleanly.
+    pub left: u64,
+    /// Producers that died (found by dead-node cleanup).
+    pub died: u64,
+}
+
+/// A typed subscriber with a listener for blocking wake-up.
+pub struct Sub<T: Topic> {
+    subscriber: Subscriber<ipc::Service, T::Payload, ()>,
+    listener: Listener<ipc::Service>,
+    factory: PsFactory<T>,
+    _t: PhantomData<T>,
+}
+
+impl<T: Topic> Sub<T> {
+    /// A subscriber with the catalogue's buffer (and its whole history, where it has one).
+    pub fn new(bus: &Bus) -> Result<Self, BusError> {
+        let (factory, ev) = open::<T>(bus)?;
+        let subscriber = factory
+            .subscriber_builder()
+            .buffer_size(T::QOS.buffer)
+            .history_request(T::QOS.history)
+            .create()
+            .map_err(|e| port_err::<T>("subscriber")(format!("{e:?}")))?;
+        let listener = ev
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err::<T>("listener")(format!("{e:?}")))?;
+        Ok(Self {
+            subscriber,
+            listener,
+            factory,
+            _t: PhantomData,
+        })
+    }
+
+    /// The next sample, if any (never blocks).
+    pub fn try_recv(&self) -> Result<Option<Received<T::Payload>>, BusError> {
+        match self.subscriber.receive() {
+            Ok(Some(s)) => Ok(Some(Received {
+                origin: s.header().publisher_id().value(),
+                value: *s.payload(),
+            })),
+            Ok(None) => Ok(None),
+            Err(e) => Err(port_err::<T>("receive")(format!("{e:?}"))),
+        }
+    }
+
+    /// True when a sample is waiting (cheap: for polling wake-up schemes).
+    pub fn has_samples(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(false)
+    }
+
+    /// Consumes the pending event notifications (so the listener's descriptor stops being
+    /// readable) and reports producers joining, leaving or dying.
+    pub fn take_events(&self) -> Events {
+        let mut ev = Events::default();
+        let _ = self.listener.try_wait(|a| match a.id.as_value() {
+            EVENT_PRODUCER_JOINED => ev.joined += a.count,
+            EVENT_PRODUCER_LEFT => ev.left += a.count,
+            EVENT_PRODUCER_DIED => ev.died += a.count,
+            _ => ev.data += a.count,
+        });
+        ev
+    }
+
+    /// Publishers connected now.
+    pub fn publishers(&self) -> usize {
+        use iceoryx2::prelude::PortFactory as _;
+        self.factory.dynamic_config().number_of_publishers()
+    }
+
+    /// The listener's file descriptor, for [`Waiter`].
+    fn fd(&self) -> i32 {
+        // SAFETY: the descriptor is only polled, never closed or read here; it lives as long
+        // as `self.listener`.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+}
+
+/// Why [`Waiter::wait`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitOutcome {
+    /// At least one subscriber's listener fired.
+    Woken,
+    /// The timeout passed.
+    Timeout,
+    /// SIGINT/SIGTERM (or another signal) interrupted the wait.
+    Interrupted,
+}
+
+/// Blocks until any of several subscribers is woken, with a timeout. A `poll(2)` over the
+/// listeners' descriptors: unlike a WaitSet it holds no borrows, so a service keeps its
+/// subscribers in plain structs.
+#[derive(Debug, Default)]
+pub struct Waiter {
+    fds: Vec<libc::pollfd>,
+}
+
+impl Waiter {
+    /// An empty waiter.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a subscriber to wait on.
+    pub fn add<T: Topic>(&mut self, sub: &Sub<T>) {
+        self.fds.push(libc::pollfd {
+            fd: sub.fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        });
+    }
+
+    /// Waits until a listener is readable or `timeout` passes (µs resolution: `ppoll`).
+    pub fn wait(&mut self, timeout: Duration) -> WaitOutcome {
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: `fds` is a valid array of pollfd of the given length, `ts` a valid timespec,
+        // and a null signal mask keeps the current one.
+        let r = unsafe {
+            libc::ppoll(
+                self.fds.as_mut_ptr(),
+                self.fds.len() as libc::nfds_t,
+                &ts,
+                std::ptr::null(),
+            )
+        };
+        match r {
+            0 => WaitOutcome::Timeout,
+            r if r > 0 => WaitOutcome::Woken,
+            _ => WaitOutcome::Interrupted,
+        }
+    }
+}
