@@ -87,6 +87,27 @@ topic!(
     HeartbeatTopic, Heartbeat, "ldvnav/health/heartbeat",
     Qos { history: 0, buffer: 256, max_publishers: 24, max_subscribers: 8 });
 
+/// The supervisor's control service (request-response; `ldvnav ctl` is its client). Not a
+/// [`Topic`]: iceoryx2 request-response has its own QoS, listed here so server and clients
+/// open it alike.
+pub mod control {
+    /// iceoryx2 service name.
+    pub const NAME: &str = "ldvnav/supervisor/control";
+    /// Request payload.
+    pub type Request = ldvnav_samples::CtlRequest;
+    /// Response payload.
+    pub type Response = ldvnav_samples::CtlResponse;
+    /// One supervisor per domain: a second one fails to create its server instead of
+    /// answering half the requests.
+    pub const MAX_SERVERS: usize = 1;
+    /// `ldvnav ctl` invocations at once.
+    pub const MAX_CLIENTS: usize = 8;
+    /// Responses buffered per request: one STATUS row per service, so also the largest set.
+    pub const MAX_RESPONSES: usize = 32;
+    /// Requests a client may have in flight.
+    pub const MAX_ACTIVE_REQUESTS: usize = 4;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use iceoryx2;
-pub use port::{Pub, Received, Sub, WaitOutcome, Waiter};
+pub use port::{Held, Pub, Received, Sub, WaitOutcome, Waiter};
 
 /// Errors of bus setup and transport; every message names the service or node concerned.
 #[derive(Debug, Error)]

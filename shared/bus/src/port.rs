@@ -82,6 +82,22 @@ fn open<T: Topic>(
     Ok((ps, ev))
 }
 
+/// A service (and its event service) kept open without any port: a long-lived process that
+/// holds every service of the set keeps them in existence while producers come and go, so a
+/// consumer attaching between two producers never finds the service missing.
+pub struct Held<T: Topic> {
+    _ps: PsFactory<T>,
+    _ev: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+}
+
+impl<T: Topic> Held<T> {
+    /// Opens (or creates) the service with the catalogue's QoS and keeps it open.
+    pub fn new(bus: &Bus) -> Result<Self, BusError> {
+        let (_ps, _ev) = open::<T>(bus)?;
+        Ok(Self { _ps, _ev })
+    }
+}
+
 /// A typed publisher that wakes its subscribers after each sample.
 pub struct Pub<T: Topic> {
     publisher: Publisher<ipc::Service, T::Payload, ()>,

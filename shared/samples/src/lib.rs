@@ -384,15 +384,229 @@ pub struct Heartbeat {
 impl Heartbeat {
     /// Stores `id` (truncated to 32 bytes) in [`Heartbeat::service_id`].
     pub fn set_service_id(&mut self, id: &str) {
-        self.service_id = [0; 32];
-        let n = id.len().min(32);
-        self.service_id[..n].copy_from_slice(&id.as_bytes()[..n]);
+        put_str(&mut self.service_id, id);
     }
 
     /// The service id as a string (lossy on invalid UTF-8).
     pub fn service_id(&self) -> String {
-        let end = self.service_id.iter().position(|&b| b == 0).unwrap_or(32);
-        String::from_utf8_lossy(&self.service_id[..end]).into_owned()
+        get_str(&self.service_id)
+    }
+}
+
+/// Writes `s` NUL-padded into `dst`, truncated to its length.
+fn put_str(dst: &mut [u8], s: &str) {
+    dst.fill(0);
+    let n = s.len().min(dst.len());
+    dst[..n].copy_from_slice(&s.as_bytes()[..n]);
+}
+
+/// Reads a NUL-padded string (lossy on invalid UTF-8).
+fn get_str(src: &[u8]) -> String {
+    let end = src.iter().position(|&b| b == 0).unwrap_or(src.len());
+    String::from_utf8_lossy(&src[..end]).into_owned()
+}
+
+/// Commands of a [`CtlRequest`] to the supervisor.
+pub mod ctl_command {
+    /// The service table.
+    pub const STATUS: u32 = 1;
+    /// Restart one service (stop, then start with its current command).
+    pub const RESTART: u32 = 2;
+    /// Stop the whole set in reverse dependency order; the supervisor then exits.
+    pub const STOP: u32 = 3;
+    /// Replace one service's process with the command in `argv` (empty: the configured one).
+    pub const SWAP: u32 = 4;
+}
+
+/// Room for a swap command line in [`CtlRequest::argv`] [bytes].
+pub const CTL_ARGV_BYTES: usize = 1024;
+
+/// A request to the supervisor's control service.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("ldvnav.CtlRequest.v1")]
+#[repr(C)]
+pub struct CtlRequest {
+    /// [`ctl_command`] value.
+    pub command: u32,
+    /// Number of NUL-terminated arguments in `argv`.
+    pub argc: u32,
+    /// Target service id (RESTART, SWAP), NUL-padded UTF-8.
+    pub service_id: [u8; 32],
+    /// Command line of SWAP: program then arguments, each NUL-terminated.
+    pub argv: [u8; CTL_ARGV_BYTES],
+}
+
+impl Default for CtlRequest {
+    fn default() -> Self {
+        Self {
+            command: 0,
+            argc: 0,
+            service_id: [0; 32],
+            argv: [0; CTL_ARGV_BYTES],
+        }
+    }
+}
+
+impl CtlRequest {
+    /// A request for `command` on `service` (may be empty) with the command line `argv`;
+    /// `None` when the arguments do not fit in [`CTL_ARGV_BYTES`] or contain a NUL.
+    pub fn new(command: u32, service: &str, argv: &[String]) -> Option<Self> {
+        let mut r = Self {
+            command,
+            argc: argv.len() as u32,
+            ..Self::default()
+        };
+        put_str(&mut r.service_id, service);
+        let mut at = 0;
+        for a in argv {
+            let b = a.as_bytes();
+            if b.contains(&0) || at + b.len() + 1 > CTL_ARGV_BYTES {
+                return None;
+            }
+            r.argv[at..at + b.len()].copy_from_slice(b);
+            at += b.len() + 1;
+        }
+        Some(r)
+    }
+
+    /// The target service id.
+    pub fn service_id(&self) -> String {
+        get_str(&self.service_id)
+    }
+
+    /// The command line (at most `argc` arguments; a truncated buffer yields fewer).
+    pub fn argv(&self) -> Vec<String> {
+        self.argv
+            .split(|&b| b == 0)
+            .take(self.argc as usize)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect()
+    }
+}
+
+/// [`CtlResponse::result`] values.
+pub mod ctl_result {
+    /// Done; for STATUS, one row of the table.
+    pub const OK: u32 = 0;
+    /// Refused or failed; `message` says why.
+    pub const ERROR: u32 = 1;
+}
+
+/// State of a supervised service in a [`CtlResponse`] row.
+pub mod supervised_state {
+    /// Not started yet (waits for its dependencies).
+    pub const PENDING: u32 = 0;
+    /// Process started, not ready yet.
+    pub const STARTING: u32 = 1;
+    /// Ready (heartbeats say READY).
+    pub const READY: u32 = 2;
+    /// Running, heartbeats say DEGRADED.
+    pub const DEGRADED: u32 = 3;
+    /// Died or hung; waiting out the restart backoff.
+    pub const BACKOFF: u32 = 4;
+    /// Being stopped.
+    pub const STOPPING: u32 = 5;
+    /// Exited and not restarted (policy, or the set stops).
+    pub const STOPPED: u32 = 6;
+    /// Gave up: restarts exhausted or startup failed.
+    pub const FAILED: u32 = 7;
+
+    /// Lower-case name of a state.
+    pub fn name(state: u32) -> &'static str {
+        match state {
+            PENDING => "pending",
+            STARTING => "starting",
+            READY => "ready",
+            DEGRADED => "degraded",
+            BACKOFF => "backoff",
+            STOPPING => "stopping",
+            STOPPED => "stopped",
+            FAILED => "failed",
+            _ => "unknown",
+        }
+    }
+}
+
+/// One answer of the supervisor: a STATUS request gets one response per service (`index` of
+/// `count`), every other request a single one.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("ldvnav.CtlResponse.v1")]
+#[repr(C)]
+pub struct CtlResponse {
+    /// Row index within this answer.
+    pub index: u32,
+    /// Rows in this answer.
+    pub count: u32,
+    /// [`ctl_result`] value.
+    pub result: u32,
+    /// [`supervised_state`] value.
+    pub state: u32,
+    /// OS process id (0: no process).
+    pub pid: u32,
+    /// Restarts since the set started (crashes, hangs, `restart`, `swap`).
+    pub restarts: u32,
+    /// Time since the current process became ready [ms] (0: not ready).
+    pub uptime_ms: u64,
+    /// Samples the service published per second, from its heartbeats [Hz].
+    pub rate_hz: f64,
+    /// Samples published by the current process.
+    pub samples_out: u64,
+    /// Samples the current process counted as lost.
+    pub lost: u64,
+    /// Service id, NUL-padded UTF-8.
+    pub service_id: [u8; 32],
+    /// Error message or the service's command line, NUL-padded UTF-8.
+    pub message: [u8; 192],
+}
+
+impl Default for CtlResponse {
+    fn default() -> Self {
+        Self {
+            index: 0,
+            count: 1,
+            result: ctl_result::OK,
+            state: 0,
+            pid: 0,
+            restarts: 0,
+            uptime_ms: 0,
+            rate_hz: 0.0,
+            samples_out: 0,
+            lost: 0,
+            service_id: [0; 32],
+            message: [0; 192],
+        }
+    }
+}
+
+impl CtlResponse {
+    /// A single answer: `result` with `message`.
+    pub fn reply(result: u32, message: &str) -> Self {
+        let mut r = Self {
+            result,
+            ..Self::default()
+        };
+        r.set_message(message);
+        r
+    }
+
+    /// Stores the service id (truncated to 32 bytes).
+    pub fn set_service_id(&mut self, id: &str) {
+        put_str(&mut self.service_id, id);
+    }
+
+    /// The service id.
+    pub fn service_id(&self) -> String {
+        get_str(&self.service_id)
+    }
+
+    /// Stores the message (truncated to 192 bytes).
+    pub fn set_message(&mut self, m: &str) {
+        put_str(&mut self.message, m);
+    }
+
+    /// The message.
+    pub fn message(&self) -> String {
+        get_str(&self.message)
     }
 }
 
@@ -427,6 +641,14 @@ mod tests {
         );
         assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (80, 8));
         assert_eq!(
+            (size_of::<CtlRequest>(), align_of::<CtlRequest>()),
+            (1064, 4)
+        );
+        assert_eq!(
+            (size_of::<CtlResponse>(), align_of::<CtlResponse>()),
+            (280, 8)
+        );
+        assert_eq!(
             (size_of::<TruthState>(), align_of::<TruthState>()),
             (160, 8)
         );
@@ -451,6 +673,8 @@ mod tests {
             name_of::<FilterStatus>(),
             name_of::<Heartbeat>(),
             name_of::<TruthState>(),
+            name_of::<CtlRequest>(),
+            name_of::<CtlResponse>(),
         ] {
             assert!(name.starts_with("ldvnav."), "{name}");
             assert!(name.rsplit('.').next().unwrap().starts_with('v'), "{name}");
@@ -464,5 +688,18 @@ mod tests {
         assert_eq!(h.service_id(), "navfilter");
         h.set_service_id(&"x".repeat(40));
         assert_eq!(h.service_id().len(), 32);
+    }
+
+    #[test]
+    fn ctl_request_round_trip() {
+        let argv: Vec<String> = ["ldvnav-fault", "--stream", "ldv", ""]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let r = CtlRequest::new(ctl_command::SWAP, "ldv-acq", &argv).unwrap();
+        assert_eq!(r.service_id(), "ldv-acq");
+        assert_eq!(r.argv(), argv);
+        assert!(CtlRequest::new(ctl_command::SWAP, "x", &["a\0b".to_string()]).is_none());
+        assert!(CtlRequest::new(ctl_command::SWAP, "x", &["y".repeat(CTL_ARGV_BYTES)]).is_none());
     }
 }
