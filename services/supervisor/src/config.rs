@@ -1,0 +1,624 @@
+//! The service-set file: what runs, in which order, how readiness is seen and what happens
+//! when a service dies or hangs. Loading checks everything it can before anything starts and
+//! reports every problem at once (unknown key, bad value, duplicate id, unknown dependency,
+//! cycle, missing binary), so `ldvnav up --check` gives the whole list in one go.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use ldvnav_bus::{Delivery, Domain};
+use serde::Deserialize;
+use thiserror::Error;
+
+/// Placeholders substituted in `args` and `env` values when a service is started.
+pub const PLACEHOLDERS: [&str; 3] = ["${domain}", "${id}", "${config_dir}"];
+
+/// More services than this do not fit in one STATUS answer (catalogue::control).
+pub const MAX_SERVICES: usize = ldvnav_bus::catalogue::control::MAX_RESPONSES;
+
+/// Why a service-set file was refused: every problem found, each naming where it is.
+#[derive(Debug, Error)]
+#[error("{path}: {} problem(s):\n  - {}", .problems.len(), .problems.join("\n  - "))]
+pub struct ConfigError {
+    /// The file.
+    pub path: String,
+    /// One line per problem.
+    pub problems: Vec<String>,
+}
+
+/// When a service counts as ready.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Readiness {
+    /// A heartbeat with state READY from the started process (the ldvnav services' signal).
+    #[default]
+    Heartbeat,
+    /// As soon as the process runs (for programs that publish no heartbeat).
+    Spawned,
+}
+
+/// What to do when a service's process ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never restart.
+    Never,
+    /// Restart after a non-zero exit, a signal, or a hang; a clean exit (0) stays stopped.
+    #[default]
+    OnFailure,
+    /// Restart whatever the exit.
+    Always,
+}
+
+/// One service as written in the file (durations in ms, as the keys say).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawService {
+    id: String,
+    binary: String,
+    #[serde(default)]
+    args: Vec<String>,
+    #[serde(default)]
+    env: BTreeMap<String, String>,
+    #[serde(default)]
+    depends_on: Vec<String>,
+    #[serde(default)]
+    readiness: Readiness,
+    #[serde(default)]
+    restart: RestartPolicy,
+    #[serde(default = "default_max_restarts")]
+    max_restarts: u32,
+    #[serde(default = "default_backoff_ms")]
+    backoff_ms: u64,
+    #[serde(default = "default_backoff_max_ms")]
+    backoff_max_ms: u64,
+    #[serde(default = "default_heartbeat_timeout_ms")]
+    heartbeat_timeout_ms: u64,
+    #[serde(default = "default_startup_deadline_ms")]
+    startup_deadline_ms: u64,
+    #[serde(default = "default_stop_grace_ms")]
+    stop_grace_ms: u64,
+}
+
+const SERVICE_KEYS: [&str; 13] = [
+    "id",
+    "binary",
+    "args",
+    "env",
+    "depends_on",
+    "readiness",
+    "restart",
+    "max_restarts",
+    "backoff_ms",
+    "backoff_max_ms",
+    "heartbeat_timeout_ms",
+    "startup_deadline_ms",
+    "stop_grace_ms",
+];
+const TOP_KEYS: [&str; 4] = ["domain", "delivery", "log_dir", "service"];
+
+fn default_max_restarts() -> u32 {
+    10
+}
+// A kill -9'ed producer should be back within ~0.2 s (issue 7), so the first retry is quick;
+// doubling up to 2 s keeps a service that crashes at once from spinning.
+fn default_backoff_ms() -> u64 {
+    50
+}
+fn default_backoff_max_ms() -> u64 {
+    2000
+}
+// Heartbeats come every 100 ms: five missed in a row is a hang, not scheduling jitter.
+fn default_heartbeat_timeout_ms() -> u64 {
+    500
+}
+fn default_startup_deadline_ms() -> u64 {
+    10_000
+}
+fn default_stop_grace_ms() -> u64 {
+    2000
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSet {
+    domain: Option<String>,
+    #[serde(default)]
+    delivery: Delivery,
+    log_dir: Option<String>,
+}
+
+/// One service of the set, checked, with durations converted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServiceSpec {
+    /// Unique id (also the heartbeat `service_id`).
+    pub id: String,
+    /// The binary as written.
+    pub binary: String,
+    /// Resolved path of the binary.
+    pub program: PathBuf,
+    /// Arguments (placeholders not yet substituted).
+    pub args: Vec<String>,
+    /// Extra environment.
+    pub env: BTreeMap<String, String>,
+    /// Ids this service needs ready before it starts.
+    pub depends_on: Vec<String>,
+    /// Readiness signal.
+    pub readiness: Readiness,
+    /// Restart policy.
+    pub restart: RestartPolicy,
+    /// Restarts allowed after failures before the service is given up.
+    pub max_restarts: u32,
+    /// First restart delay; doubles per consecutive failure.
+    pub backoff: Duration,
+    /// Longest restart delay.
+    pub backoff_max: Duration,
+    /// Silence after which a ready service counts as hung (0: not watched).
+    pub heartbeat_timeout: Duration,
+    /// Time from start to ready before the start counts as failed.
+    pub startup_deadline: Duration,
+    /// Time between SIGTERM and SIGKILL on stop.
+    pub stop_grace: Duration,
+}
+
+/// A checked service set.
+#[derive(Debug, Clone)]
+pub struct ServiceSet {
+    /// Isolation domain.
+    pub domain: Domain,
+    /// Delivery policy of the set.
+    pub delivery: Delivery,
+    /// Directory for one `<id>.log` per service (None: children inherit stdout/stderr).
+    pub log_dir: Option<PathBuf>,
+    /// Directory of the file (`${config_dir}`).
+    pub config_dir: PathBuf,
+    /// Services in file order.
+    pub services: Vec<ServiceSpec>,
+    /// Indices into `services` in start order (dependencies first).
+    pub start_order: Vec<usize>,
+}
+
+impl ServiceSet {
+    /// Loads and checks a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            path: path.display().to_string(),
+            problems: vec![format!("cannot read: {e}")],
+        })?;
+        let dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+        Self::parse(&text, &dir).map_err(|problems| ConfigError {
+            path: path.display().to_string(),
+            problems,
+        })
+    }
+
+    /// Parses and checks `text`; relative paths are relative to `config_dir`.
+    pub fn parse(text: &str, config_dir: &Path) -> Result<Self, Vec<String>> {
+        let mut problems = Vec::new();
+        let table: toml::Table = toml::from_str(text).map_err(|e| vec![format!("{e}")])?;
+        for k in table.keys() {
+            if !TOP_KEYS.contains(&&**k) {
+                problems.push(format!(
+                    "unknown key `{k}` at top level (known: {})",
+                    TOP_KEYS.join(", ")
+                ));
+            }
+        }
+        let mut top = table.clone();
+        let raw_services = top.remove("service");
+        top.retain(|k, _| TOP_KEYS.contains(&k));
+        let set: Option<RawSet> = match toml::Value::Table(top).try_into() {
+            Ok(s) => Some(s),
+            Err(e) => {
+                problems.push(format!("top level: {}", one_line(&e)));
+                None
+            }
+        };
+        let domain = match set.as_ref().and_then(|s| s.domain.as_deref()) {
+            Some(d) => Domain::new(d)
+                .map_err(|e| problems.push(format!("domain: {e}")))
+                .ok(),
+            None => Some(Domain {
+                name: "vehicle".into(),
+            }),
+        };
+
+        let mut raws: Vec<RawService> = Vec::new();
+        match raw_services {
+            None => problems.push("no [[service]] entries".into()),
+            Some(toml::Value::Array(items)) => {
+                for (i, item) in items.into_iter().enumerate() {
+                    let where_ = service_label(i, &item);
+                    let toml::Value::Table(mut t) = item else {
+                        problems.push(format!("{where_}: not a table"));
+                        continue;
+                    };
+                    for k in t.keys() {
+                        if !SERVICE_KEYS.contains(&&**k) {
+                            problems.push(format!(
+                                "{where_}: unknown key `{k}` (known: {})",
+                                SERVICE_KEYS.join(", ")
+                            ));
+                        }
+                    }
+                    t.retain(|k, _| SERVICE_KEYS.contains(&k));
+                    match toml::Value::Table(t).try_into::<RawService>() {
+                        Ok(r) => raws.push(r),
+                        Err(e) => problems.push(format!("{where_}: {}", one_line(&e))),
+                    }
+                }
+            }
+            Some(_) => problems.push("`service` must be an array of tables ([[service]])".into()),
+        }
+        if raws.len() > MAX_SERVICES {
+            problems.push(format!(
+                "{} services: at most {MAX_SERVICES} fit in one status answer",
+                raws.len()
+            ));
+        }
+
+        let mut seen = HashMap::new();
+        for (i, r) in raws.iter().enumerate() {
+            if let Some(j) = seen.insert(r.id.as_str(), i) {
+                problems.push(format!(
+                    "service `{}`: duplicate id (entries {} and {})",
+                    r.id,
+                    j + 1,
+                    i + 1
+                ));
+            }
+        }
+        let mut services = Vec::new();
+        for r in &raws {
+            check_service(r, &seen, config_dir, &mut problems);
+            services.push(ServiceSpec {
+                id: r.id.clone(),
+                binary: r.binary.clone(),
+                program: resolve_binary(&r.binary, config_dir).unwrap_or_default(),
+                args: r.args.clone(),
+                env: r.env.clone(),
+                depends_on: r.depends_on.clone(),
+                readiness: r.readiness,
+                restart: r.restart,
+                max_restarts: r.max_restarts,
+                backoff: Duration::from_millis(r.backoff_ms),
+                backoff_max: Duration::from_millis(r.backoff_max_ms),
+                heartbeat_timeout: Duration::from_millis(r.heartbeat_timeout_ms),
+                startup_deadline: Duration::from_millis(r.startup_deadline_ms),
+                stop_grace: Duration::from_millis(r.stop_grace_ms),
+            });
+        }
+        let start_order = match start_order(&services) {
+            Ok(o) => o,
+            Err(cycle) => {
+                problems.push(format!("dependency cycle: {}", cycle.join(" -> ")));
+                Vec::new()
+            }
+        };
+        if !problems.is_empty() {
+            return Err(problems);
+        }
+        let set = set.expect("no problems means the top level parsed");
+        Ok(Self {
+            domain: domain.expect("no problems means the domain is valid"),
+            delivery: set.delivery,
+            log_dir: set.log_dir.map(|d| config_dir.join(d)),
+            config_dir: config_dir.to_path_buf(),
+            services,
+            start_order,
+        })
+    }
+
+    /// The index of service `id`.
+    pub fn index(&self, id: &str) -> Option<usize> {
+        self.services.iter().position(|s| s.id == id)
+    }
+}
+
+/// `service[3] (id "x")` or `service[3]`: where a problem is, before its id is known good.
+fn service_label(i: usize, item: &toml::Value) -> String {
+    match item.get("id").and_then(|v| v.as_str()) {
+        Some(id) => format!("service `{id}`"),
+        None => format!("service entry {}", i + 1),
+    }
+}
+
+/// toml's messages span lines with a source excerpt; one line reads better in a list.
+fn one_line(e: &toml::de::Error) -> String {
+    e.message().trim().replace('\n', " ")
+}
+
+fn check_service(
+    r: &RawService,
+    ids: &HashMap<&str, usize>,
+    config_dir: &Path,
+    problems: &mut Vec<String>,
+) {
+    let w = format!("service `{}`", r.id);
+    let id_ok = !r.id.is_empty()
+        && r.id.len() <= 32
+        && r.id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if !id_ok {
+        problems.push(format!(
+            "{w}: id must be 1–32 characters of [A-Za-z0-9_-] (it is the heartbeat's service_id)"
+        ));
+    }
+    for d in &r.depends_on {
+        if d == &r.id {
+            problems.push(format!("{w}: depends on itself"));
+        } else if !ids.contains_key(d.as_str()) {
+            problems.push(format!("{w}: unknown dependency `{d}`"));
+        }
+    }
+    if resolve_binary(&r.binary, config_dir).is_none() {
+        problems.push(format!(
+            "{w}: binary `{}` not found or not executable (looked {})",
+            r.binary,
+            if r.binary.contains('/') {
+                format!("at {}", config_dir.join(&r.binary).display())
+            } else {
+                "next to this program and on PATH".to_string()
+            }
+        ));
+    }
+    for s in r.args.iter().chain(r.env.values()) {
+        if let Some(p) = unknown_placeholder(s) {
+            problems.push(format!(
+                "{w}: unknown placeholder `{p}` in `{s}` (known: {})",
+                PLACEHOLDERS.join(", ")
+            ));
+        }
+    }
+    if r.backoff_max_ms < r.backoff_ms {
+        problems.push(format!(
+            "{w}: backoff_max_ms ({}) is below backoff_ms ({})",
+            r.backoff_max_ms, r.backoff_ms
+        ));
+    }
+    if r.startup_deadline_ms == 0 {
+        problems.push(format!("{w}: startup_deadline_ms must be > 0"));
+    }
+    if r.readiness == Readiness::Heartbeat && r.heartbeat_timeout_ms == 0 {
+        problems.push(format!(
+            "{w}: readiness = \"heartbeat\" needs heartbeat_timeout_ms > 0"
+        ));
+    }
+}
+
+fn unknown_placeholder(s: &str) -> Option<String> {
+    let mut rest = s;
+    while let Some(i) = rest.find("${") {
+        let tail = &rest[i..];
+        let end = tail.find('}').map(|e| e + 1).unwrap_or(tail.len());
+        let p = &tail[..end];
+        if !PLACEHOLDERS.contains(&p) {
+            return Some(p.to_string());
+        }
+        rest = &tail[end..];
+    }
+    None
+}
+
+/// Substitutes the placeholders in `s`.
+pub fn substitute(s: &str, domain: &str, id: &str, config_dir: &Path) -> String {
+    s.replace("${domain}", domain)
+        .replace("${id}", id)
+        .replace("${config_dir}", &config_dir.display().to_string())
+}
+
+/// Finds a binary: with a `/`, relative to the config directory (or absolute); a bare name
+/// next to the running program first (so `ldvnav up` from target/release starts the
+/// services built with it), then on PATH.
+pub fn resolve_binary(binary: &str, config_dir: &Path) -> Option<PathBuf> {
+    use std::os::unix::fs::PermissionsExt;
+    let executable = |p: &Path| {
+        std::fs::metadata(p)
+            .map(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+            .unwrap_or(false)
+    };
+    if binary.is_empty() {
+        return None;
+    }
+    if binary.contains('/') {
+        let p = config_dir.join(binary);
+        return executable(&p).then_some(p);
+    }
+    let here = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join(binary)));
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    here.into_iter()
+        .chain(std::env::split_paths(&path).map(|d| d.join(binary)))
+        .find(|p| executable(p))
+}
+
+/// Start order (Kahn's algorithm, ties in file order); on a cycle, the ids along it.
+fn start_order(services: &[ServiceSpec]) -> Result<Vec<usize>, Vec<String>> {
+    let idx: HashMap<&str, usize> = services
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.id.as_str(), i))
+        .collect();
+    let deps: Vec<Vec<usize>> = services
+        .iter()
+        .map(|s| {
+            s.depends_on
+                .iter()
+                .filter_map(|d| idx.get(d.as_str()).copied())
+                .filter(|&j| services[j].id != s.id)
+                .collect()
+        })
+        .collect();
+    let mut placed = vec![false; services.len()];
+    let mut order = Vec::new();
+    while order.len() < services.len() {
+        let next = (0..services.len()).find(|&i| !placed[i] && deps[i].iter().all(|&d| placed[d]));
+        match next {
+            Some(i) => {
+                placed[i] = true;
+                order.push(i);
+            }
+            None => return Err(find_cycle(&deps, &placed, services)),
+        }
+    }
+    Ok(order)
+}
+
+/// Walks unplaced dependencies from an unplaced service until one repeats: that loop is a
+/// cycle (every unplaced service has an unplaced dependency, so the walk never stops early).
+fn find_cycle(deps: &[Vec<usize>], placed: &[bool], services: &[ServiceSpec]) -> Vec<String> {
+    let Some(mut at) = (0..deps.len()).find(|&i| !placed[i]) else {
+        return Vec::new();
+    };
+    let mut path = Vec::new();
+    loop {
+        if let Some(p) = path.iter().position(|&x| x == at) {
+            let mut cycle: Vec<String> = path[p..]
+                .iter()
+                .map(|&i: &usize| services[i].id.clone())
+                .collect();
+            cycle.push(services[at].id.clone());
+            return cycle;
+        }
+        path.push(at);
+        match deps[at].iter().find(|&&d| !placed[d]) {
+            Some(&d) => at = d,
+            None => return path.iter().map(|&i| services[i].id.clone()).collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<ServiceSet, Vec<String>> {
+        ServiceSet::parse(text, Path::new("/"))
+    }
+
+    #[test]
+    fn orders_dependencies_first() {
+        let s = parse(
+            r#"
+            [[service]]
+            id = "nav"
+            binary = "/bin/true"
+            depends_on = ["align", "imu"]
+            [[service]]
+            id = "align"
+            binary = "/bin/true"
+            depends_on = ["imu"]
+            [[service]]
+            id = "imu"
+            binary = "/bin/true"
+            "#,
+        )
+        .unwrap();
+        let ids: Vec<&str> = s
+            .start_order
+            .iter()
+            .map(|&i| s.services[i].id.as_str())
+            .collect();
+        assert_eq!(ids, ["imu", "align", "nav"]);
+        assert_eq!(s.services[0].backoff, Duration::from_millis(50));
+        assert_eq!(s.domain.name, "vehicle");
+    }
+
+    #[test]
+    fn names_every_problem() {
+        let e = parse(
+            r#"
+            domian = "x"
+            [[service]]
+            id = "a"
+            binary = "/no/such/binary"
+            depends_on = ["b", "ghost"]
+            restart = "sometimes"
+            [[service]]
+            id = "b"
+            binary = "/bin/true"
+            depends_on = ["a"]
+            heartbeat_timout_ms = 5
+            args = ["${nope}"]
+            "#,
+        )
+        .unwrap_err();
+        let all = e.join("\n");
+        for needle in [
+            "unknown key `domian`",
+            "unknown key `heartbeat_timout_ms`",
+            "unknown dependency `ghost`",
+            "`/no/such/binary` not found",
+            "sometimes",
+            "unknown placeholder `${nope}`",
+        ] {
+            assert!(all.contains(needle), "missing {needle:?} in:\n{all}");
+        }
+        // `a` failed to deserialise (bad restart), so the cycle a↔b cannot be seen here; a
+        // file with only the cycle shows it.
+        let e = parse(
+            r#"
+            [[service]]
+            id = "a"
+            binary = "/bin/true"
+            depends_on = ["c"]
+            [[service]]
+            id = "b"
+            binary = "/bin/true"
+            depends_on = ["a"]
+            [[service]]
+            id = "c"
+            binary = "/bin/true"
+            depends_on = ["b"]
+            "#,
+        )
+        .unwrap_err();
+        assert_eq!(e, ["dependency cycle: a -> c -> b -> a"]);
+    }
+
+    #[test]
+    fn rejects_duplicates_and_bad_ids() {
+        let e = parse(
+            r#"
+            [[service]]
+            id = "a"
+            binary = "/bin/true"
+            [[service]]
+            id = "a"
+            binary = "/bin/true"
+            [[service]]
+            id = "with space"
+            binary = "/bin/true"
+            "#,
+        )
+        .unwrap_err();
+        let all = e.join("\n");
+        assert!(all.contains("`a`: duplicate id"), "{all}");
+        assert!(all.contains("`with space`: id must be"), "{all}");
+    }
+
+    #[test]
+    fn substitutes_placeholders() {
+        assert_eq!(
+            substitute(
+                "${config_dir}/s.toml:${domain}:${id}",
+                "d",
+                "x",
+                Path::new("/c")
+            ),
+            "/c/s.toml:d:x"
+        );
+        assert_eq!(
+            unknown_placeholder("a ${domain} ${x} b"),
+            Some("${x}".into())
+        );
+        assert_eq!(unknown_placeholder("${id}"), None);
+    }
+}

@@ -1,0 +1,24 @@
+//! `supervisor`: the stand-alone binary of `ldvnav up`.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use ldvnav_supervisor::UpArgs;
+
+/// Runs an ldvnav service set until Ctrl-C / SIGTERM.
+#[derive(Parser)]
+#[command(name = "supervisor", version)]
+struct Args {
+    #[command(flatten)]
+    up: UpArgs,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    ExitCode::from(ldvnav_supervisor::up(&Args::parse().up))
+}

@@ -1,0 +1,96 @@
+//! Child processes: spawn in their own process group, signal the group, describe exits.
+
+use std::fs::OpenOptions;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+
+/// What to start.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Launch {
+    /// Resolved program.
+    pub program: PathBuf,
+    /// Arguments, placeholders substituted.
+    pub args: Vec<String>,
+    /// Environment added to the supervisor's.
+    pub env: Vec<(String, String)>,
+}
+
+impl Launch {
+    /// The command line, for messages and `ctl status`.
+    pub fn command_line(&self) -> String {
+        let mut s = self.program.display().to_string();
+        for a in &self.args {
+            s.push(' ');
+            s.push_str(a);
+        }
+        s
+    }
+}
+
+/// Starts `launch`; output goes to `log` (appended) or is inherited.
+pub fn spawn(launch: &Launch, log: Option<&Path>) -> std::io::Result<Child> {
+    let mut cmd = Command::new(&launch.program);
+    cmd.args(&launch.args)
+        .envs(launch.env.iter().map(|(k, v)| (k, v)))
+        .stdin(Stdio::null())
+        // Own process group: Ctrl-C on the terminal reaches only the supervisor, which then
+        // stops the set in reverse order instead of every process dying at once; and a stop
+        // signal to the group also reaches anything the service started itself.
+        .process_group(0);
+    if let Some(path) = log {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
+        let f = OpenOptions::new().create(true).append(true).open(path)?;
+        cmd.stdout(f.try_clone()?).stderr(f);
+    }
+    // SAFETY: the closure runs in the child between fork and exec and only calls prctl and
+    // getppid, which are async-signal-safe.
+    unsafe {
+        cmd.pre_exec(|| {
+            // If the supervisor dies (even by SIGKILL), its services get SIGTERM rather than
+            // running on unsupervised and holding the streams.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            if libc::getppid() == 1 {
+                return Err(std::io::Error::other("supervisor exited during spawn"));
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn()
+}
+
+/// Sends `sig` to the process group led by `pid`.
+pub fn signal_group(pid: u32, sig: i32) {
+    if pid > 1 {
+        // SAFETY: kill has no memory effects; a group that is already gone yields ESRCH.
+        unsafe {
+            libc::kill(-(pid as i32), sig);
+        }
+    }
+}
+
+/// "exit code 1", "killed by signal 9 (SIGKILL)".
+pub fn describe(status: ExitStatus) -> String {
+    if let Some(c) = status.code() {
+        return format!("exit code {c}");
+    }
+    match status.signal() {
+        Some(s) => format!("killed by signal {s} ({})", signal_name(s)),
+        None => "ended".into(),
+    }
+}
+
+fn signal_name(s: i32) -> &'static str {
+    match s {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGPIPE => "SIGPIPE",
+        _ => "signal",
+    }
+}

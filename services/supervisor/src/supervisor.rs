@@ -1,0 +1,958 @@
+//! The supervisor's loop: start in dependency order behind the readiness barrier, watch exits
+//! and heartbeats, restart with backoff, answer control requests, stop in reverse order.
+//!
+//! One thread, one loop, woken by heartbeats (every service beats every 100 ms) or a 5 ms
+//! tick, whichever is first: child exits are seen within a tick, which keeps a kill -9 to
+//! respawn well inside the 200 ms restart budget without a SIGCHLD handler.
+
+use std::collections::HashMap;
+use std::io::{IsTerminal, Write};
+use std::process::Child;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Gps, HeartbeatTopic, Imu, Ldv, Nav, Truth};
+use ldvnav_bus::{Bus, BusError, Delivery, Domain, Held, Sub, Waiter, monotonic_ns};
+use ldvnav_samples::{
+    CtlResponse, NavSolution, ctl_command, ctl_result, nav_health, nav_mode, service_state,
+    supervised_state,
+};
+use thiserror::Error;
+
+use crate::config::{Readiness, RestartPolicy, ServiceSet, resolve_binary, substitute};
+use crate::ctl::{CtlError, CtlServer, Pending, respond};
+use crate::process::{Launch, describe, signal_group, spawn};
+
+/// Loop period when no heartbeat wakes it.
+const TICK: Duration = Duration::from_millis(5);
+/// A service ready this long before it fails was not crash-looping: its failure count (and
+/// backoff) start over, so an isolated crash is restarted after the base backoff.
+const STABLE: Duration = Duration::from_secs(1);
+
+/// Why the supervisor stopped with an error.
+#[derive(Debug, Error)]
+pub enum SupervisorError {
+    /// Bus or control service setup.
+    #[error("bus setup: {0}")]
+    Bus(#[from] BusError),
+    /// Control service setup.
+    #[error("control service: {0}")]
+    Ctl(#[from] CtlError),
+    /// A service failed before it was ready during startup; the set was stopped.
+    #[error("startup failed: service `{id}` {why}")]
+    Startup {
+        /// The service.
+        id: String,
+        /// What happened.
+        why: String,
+        /// What happened up to then.
+        report: Box<Report>,
+    },
+}
+
+/// Knobs of one run.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Overrides the file's domain.
+    pub domain: Option<Domain>,
+    /// Print a live status line (position, speed, mode, health) on stderr.
+    pub status_line: bool,
+    /// Set from outside to stop the set (SIGINT/SIGTERM and `ctl stop` also stop it).
+    pub stop: Arc<AtomicBool>,
+}
+
+/// What happened to a service, with the CLOCK_MONOTONIC time it was seen.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EventKind {
+    /// A process was started.
+    Spawned {
+        /// Its pid.
+        pid: u32,
+    },
+    /// It became ready.
+    Ready {
+        /// Its pid.
+        pid: u32,
+    },
+    /// Its process ended.
+    Exited {
+        /// Its pid.
+        pid: u32,
+        /// "exit code 1", "killed by signal 9 (SIGKILL)", ...
+        how: String,
+        /// Counted as a failure (restart policy on-failure).
+        failure: bool,
+    },
+    /// No heartbeat within the timeout: killed.
+    Hung {
+        /// Its pid.
+        pid: u32,
+    },
+    /// SIGTERM was ignored for the grace period: SIGKILL sent.
+    Killed {
+        /// Its pid.
+        pid: u32,
+    },
+    /// Restarts exhausted (or policy never): left stopped.
+    GaveUp {
+        /// Why.
+        why: String,
+    },
+    /// Its command was replaced.
+    Swapped {
+        /// The new command line.
+        command: String,
+    },
+}
+
+/// One journal entry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    /// CLOCK_MONOTONIC [ns].
+    pub t_ns: u64,
+    /// Service id.
+    pub id: String,
+    /// What happened.
+    pub kind: EventKind,
+}
+
+/// The journal of a run.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    /// Everything that happened, in order.
+    pub events: Vec<Event>,
+    /// From the first start to the whole set ready (None: never got there).
+    pub startup: Option<Duration>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum After {
+    Stop,
+    Respawn,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Pending,
+    Starting,
+    Running,
+    Backoff {
+        until: Instant,
+    },
+    Stopping {
+        since: Instant,
+        killed: bool,
+        then: After,
+    },
+    Stopped,
+    Failed,
+}
+
+struct Proc {
+    child: Child,
+    pid: u32,
+    started: Instant,
+    ready_at: Option<Instant>,
+    last_beat: Option<Instant>,
+    beat_state: u32,
+    samples_out: u64,
+    lost: u64,
+    rate_ref: Option<(Instant, u64)>,
+    rate_hz: f64,
+    /// Killed for missing heartbeats (its exit is then a hang, whatever the status says).
+    hung: bool,
+    /// Heartbeats with this service's id but another pid (a wrapper that did not exec).
+    foreign_pid: Option<u32>,
+}
+
+struct Unit {
+    spec: usize,
+    /// A `swap`ped command line (program, args) replacing the configured one.
+    command: Option<Vec<String>>,
+    /// The command to go back to if a swap's process never gets ready.
+    fallback: Option<Option<Vec<String>>>,
+    phase: Phase,
+    proc: Option<Proc>,
+    restarts: u32,
+    failures: u32,
+    reply: Option<Pending>,
+}
+
+/// Runs `set` until stopped. Returns the journal, or why startup failed.
+pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> {
+    let mut s = Supervisor::new(set, opts)?;
+    let r = s.main_loop();
+    s.stop_all();
+    match r {
+        Ok(()) => Ok(std::mem::take(&mut s.report)),
+        Err((id, why)) => Err(SupervisorError::Startup {
+            id,
+            why,
+            report: Box::new(std::mem::take(&mut s.report)),
+        }),
+    }
+}
+
+/// Every service of the catalogue, held open for the set's lifetime.
+type HeldServices = (
+    Held<Imu>,
+    Held<Ldv>,
+    Held<Gps>,
+    Held<Truth>,
+    Held<Align>,
+    Held<Nav>,
+    Held<FilterStatusTopic>,
+);
+
+struct Supervisor<'a> {
+    set: &'a ServiceSet,
+    opts: &'a Options,
+    domain: Domain,
+    bus: Bus,
+    beats: Sub<HeartbeatTopic>,
+    nav: Option<Sub<Nav>>,
+    last_nav: Option<NavSolution>,
+    ctl: CtlServer,
+    _held: HeldServices,
+    units: Vec<Unit>,
+    by_id: HashMap<String, usize>,
+    epoch_ns: String,
+    started: Instant,
+    starting_up: bool,
+    report: Report,
+    last_status: Instant,
+}
+
+impl<'a> Supervisor<'a> {
+    fn new(set: &'a ServiceSet, opts: &'a Options) -> Result<Self, SupervisorError> {
+        let domain = opts.domain.clone().unwrap_or_else(|| set.domain.clone());
+        let bus = Bus::open("ldvnav-supervisor", &domain, set.delivery)?;
+        let ctl = CtlServer::new(&bus)?;
+        let held = (
+            Held::new(&bus)?,
+            Held::new(&bus)?,
+            Held::new(&bus)?,
+            Held::new(&bus)?,
+            Held::new(&bus)?,
+            Held::new(&bus)?,
+            Held::new(&bus)?,
+        );
+        let beats = Sub::new(&bus)?;
+        // Only a live set is watched: a lossless (replay) producer would wait for this
+        // subscriber, and a status line is for people watching a vehicle anyway.
+        let nav = if opts.status_line && set.delivery == Delivery::Live {
+            Some(Sub::new(&bus)?)
+        } else {
+            None
+        };
+        let units = set
+            .services
+            .iter()
+            .enumerate()
+            .map(|(i, _)| Unit {
+                spec: i,
+                command: None,
+                fallback: None,
+                phase: Phase::Pending,
+                proc: None,
+                restarts: 0,
+                failures: 0,
+                reply: None,
+            })
+            .collect();
+        let by_id = set
+            .services
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.id.clone(), i))
+            .collect();
+        // One epoch for the whole set, inherited if the supervisor itself was given one, so
+        // every real-time source maps sensor time 0 to the same instant, across restarts too.
+        let epoch_ns =
+            std::env::var("LDVNAV_EPOCH_NS").unwrap_or_else(|_| monotonic_ns().to_string());
+        Ok(Self {
+            set,
+            opts,
+            domain,
+            bus,
+            beats,
+            nav,
+            last_nav: None,
+            ctl,
+            _held: held,
+            units,
+            by_id,
+            epoch_ns,
+            started: Instant::now(),
+            starting_up: true,
+            report: Report::default(),
+            last_status: Instant::now(),
+        })
+    }
+
+    fn log(&mut self, u: usize, kind: EventKind) {
+        let id = self.set.services[self.units[u].spec].id.clone();
+        match &kind {
+            EventKind::Exited { failure: true, .. }
+            | EventKind::Hung { .. }
+            | EventKind::Killed { .. }
+            | EventKind::GaveUp { .. } => tracing::warn!(service = %id, event = ?kind),
+            _ => tracing::info!(service = %id, event = ?kind),
+        }
+        self.report.events.push(Event {
+            t_ns: monotonic_ns(),
+            id,
+            kind,
+        });
+    }
+
+    fn stop_wanted(&self) -> bool {
+        self.opts.stop.load(Ordering::Relaxed) || self.bus.stop_requested()
+    }
+
+    /// Ok when stopped on request; Err((id, why)) when startup failed.
+    fn main_loop(&mut self) -> Result<(), (String, String)> {
+        let mut waiter = Waiter::new();
+        waiter.add(&self.beats);
+        loop {
+            let now = Instant::now();
+            self.drain_beats(now);
+            self.reap(now)?;
+            self.check_timeouts(now)?;
+            self.start_due(now);
+            if self.starting_up && self.units.iter().all(|u| matches!(u.phase, Phase::Running)) {
+                self.starting_up = false;
+                self.report.startup = Some(self.started.elapsed());
+                tracing::info!(
+                    startup_ms = self.started.elapsed().as_millis() as u64,
+                    "set ready"
+                );
+            }
+            self.serve_ctl(now);
+            if self.opts.status_line {
+                self.status_line(now);
+            }
+            if self.stop_wanted() {
+                return Ok(());
+            }
+            waiter.wait(TICK);
+            self.beats.take_events();
+        }
+    }
+
+    fn drain_beats(&mut self, now: Instant) {
+        while let Ok(Some(b)) = self.beats.try_recv() {
+            let b = b.value;
+            let Some(&u) = self.by_id.get(&b.service_id()) else {
+                continue;
+            };
+            let Some(p) = self.units[u].proc.as_mut() else {
+                continue;
+            };
+            if p.pid != b.pid {
+                // Beats of the previous process still in the buffer after a restart, or a
+                // wrapper that did not exec the service: never readiness of this process.
+                p.foreign_pid = Some(b.pid);
+                continue;
+            }
+            p.last_beat = Some(now);
+            p.beat_state = b.state;
+            p.samples_out = b.samples_out;
+            p.lost = b.lost;
+            match p.rate_ref {
+                Some((t, n)) if now - t >= Duration::from_secs(1) => {
+                    p.rate_hz = b.samples_out.saturating_sub(n) as f64 / (now - t).as_secs_f64();
+                    p.rate_ref = Some((now, b.samples_out));
+                }
+                None => p.rate_ref = Some((now, b.samples_out)),
+                _ => {}
+            }
+            let ready = matches!(b.state, service_state::READY | service_state::DEGRADED);
+            if ready && self.units[u].phase == Phase::Starting {
+                self.became_ready(u, now);
+            }
+        }
+    }
+
+    fn became_ready(&mut self, u: usize, now: Instant) {
+        let unit = &mut self.units[u];
+        unit.phase = Phase::Running;
+        let Some(p) = unit.proc.as_mut() else { return };
+        p.ready_at = Some(now);
+        let pid = p.pid;
+        let line = self.launch(u).command_line();
+        if let Some(req) = self.units[u].reply.take() {
+            let mut r = CtlResponse::reply(ctl_result::OK, &format!("pid {pid}: {line}"));
+            r.pid = pid;
+            respond(&req, r);
+        }
+        self.units[u].fallback = None;
+        self.log(u, EventKind::Ready { pid });
+    }
+
+    fn launch(&self, u: usize) -> Launch {
+        let unit = &self.units[u];
+        let spec = &self.set.services[unit.spec];
+        let dir = &self.set.config_dir;
+        let sub = |s: &str| substitute(s, &self.domain.name, &spec.id, dir);
+        let (program, args) = match &unit.command {
+            Some(argv) => (
+                resolve_binary(&argv[0], dir).unwrap_or_else(|| argv[0].clone().into()),
+                argv[1..].iter().map(|a| sub(a)).collect(),
+            ),
+            None => (
+                spec.program.clone(),
+                spec.args.iter().map(|a| sub(a)).collect(),
+            ),
+        };
+        let mut env: Vec<(String, String)> =
+            spec.env.iter().map(|(k, v)| (k.clone(), sub(v))).collect();
+        env.push(("LDVNAV_EPOCH_NS".into(), self.epoch_ns.clone()));
+        env.push(("LDVNAV_DOMAIN".into(), self.domain.name.clone()));
+        env.push(("LDVNAV_SERVICE_ID".into(), spec.id.clone()));
+        Launch { program, args, env }
+    }
+
+    fn spawn_unit(&mut self, u: usize, now: Instant) {
+        let launch = self.launch(u);
+        let spec = &self.set.services[self.units[u].spec];
+        let log = self
+            .set
+            .log_dir
+            .as_ref()
+            .map(|d| d.join(format!("{}.log", spec.id)));
+        match spawn(&launch, log.as_deref()) {
+            Ok(child) => {
+                let pid = child.id();
+                self.units[u].proc = Some(Proc {
+                    child,
+                    pid,
+                    started: now,
+                    ready_at: None,
+                    last_beat: None,
+                    beat_state: service_state::STARTING,
+                    samples_out: 0,
+                    lost: 0,
+                    rate_ref: None,
+                    rate_hz: 0.0,
+                    hung: false,
+                    foreign_pid: None,
+                });
+                self.units[u].phase = Phase::Starting;
+                self.log(u, EventKind::Spawned { pid });
+                if spec.readiness == Readiness::Spawned {
+                    self.became_ready(u, now);
+                }
+            }
+            Err(e) => {
+                let why = format!("cannot start {}: {e}", launch.program.display());
+                self.log(
+                    u,
+                    EventKind::Exited {
+                        pid: 0,
+                        how: why.clone(),
+                        failure: true,
+                    },
+                );
+                self.after_failure(u, now, why);
+            }
+        }
+    }
+
+    /// Starts what is due: during startup, every pending service whose dependencies are
+    /// ready (the barrier); afterwards, services whose backoff has passed.
+    fn start_due(&mut self, now: Instant) {
+        if self.stop_wanted() {
+            return;
+        }
+        for &i in &self.set.start_order {
+            let due = match self.units[i].phase {
+                Phase::Pending => self.set.services[i].depends_on.iter().all(|d| {
+                    self.by_id
+                        .get(d)
+                        .is_some_and(|&j| self.units[j].phase == Phase::Running)
+                }),
+                Phase::Backoff { until } => now >= until,
+                _ => false,
+            };
+            if due {
+                self.spawn_unit(i, now);
+            }
+        }
+    }
+
+    fn reap(&mut self, now: Instant) -> Result<(), (String, String)> {
+        for u in 0..self.units.len() {
+            let Some(p) = self.units[u].proc.as_mut() else {
+                continue;
+            };
+            let status = match p.child.try_wait() {
+                Ok(Some(s)) => s,
+                Ok(None) => continue,
+                Err(e) => {
+                    tracing::error!(error = %e, "waitpid");
+                    continue;
+                }
+            };
+            let p = self.units[u].proc.take().expect("checked above");
+            let pid = p.pid;
+            let mut how = describe(status);
+            if p.hung {
+                let t = self.set.services[self.units[u].spec].heartbeat_timeout;
+                how = format!("hung (no heartbeat for {} ms), {how}", t.as_millis());
+            }
+            let failure = p.hung || !status.success();
+            self.log(
+                u,
+                EventKind::Exited {
+                    pid,
+                    how: how.clone(),
+                    failure,
+                },
+            );
+            // A process that died leaves its node's resources (publisher slots, the
+            // heartbeat port); clean them now so the replacement finds free slots.
+            if !status.success() {
+                self.bus.cleanup_dead_nodes();
+            }
+            let was_ready = p.ready_at.is_some();
+            if let Some(r) = p.ready_at
+                && now - r >= STABLE
+            {
+                self.units[u].failures = 0;
+            }
+            match self.units[u].phase {
+                Phase::Stopping {
+                    then: After::Respawn,
+                    ..
+                } => {
+                    self.units[u].restarts += 1;
+                    self.spawn_unit(u, now);
+                }
+                Phase::Stopping {
+                    then: After::Stop, ..
+                } => self.units[u].phase = Phase::Stopped,
+                _ if self.starting_up && !was_ready => {
+                    self.units[u].phase = Phase::Failed;
+                    let mut why = format!("exited before it was ready: {how}");
+                    if let Some(f) = p.foreign_pid {
+                        why.push_str(&format!(" (heartbeats came from pid {f}, not {pid})"));
+                    }
+                    return Err((self.set.services[self.units[u].spec].id.clone(), why));
+                }
+                _ => {
+                    let why = if was_ready {
+                        how
+                    } else {
+                        format!("exited before it was ready: {how}")
+                    };
+                    let policy = self.set.services[self.units[u].spec].restart;
+                    let restart = match policy {
+                        RestartPolicy::Never => false,
+                        RestartPolicy::OnFailure => failure,
+                        RestartPolicy::Always => true,
+                    };
+                    if restart {
+                        self.after_failure(u, now, why);
+                    } else {
+                        self.units[u].phase = Phase::Stopped;
+                        self.answer_error(u, &why);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn answer_error(&mut self, u: usize, why: &str) {
+        if let Some(req) = self.units[u].reply.take() {
+            let id = &self.set.services[self.units[u].spec].id;
+            respond(
+                &req,
+                CtlResponse::reply(ctl_result::ERROR, &format!("{id}: {why}")),
+            );
+        }
+    }
+
+    /// A failed process: back to the swap's fallback, or a restart after backoff, or give up.
+    fn after_failure(&mut self, u: usize, now: Instant, why: String) {
+        self.answer_error(u, &why);
+        if let Some(prev) = self.units[u].fallback.take() {
+            // A swapped-in command that never got ready: the set keeps its old producer.
+            self.units[u].command = prev;
+            self.units[u].restarts += 1;
+            self.spawn_unit(u, now);
+            return;
+        }
+        let spec = &self.set.services[self.units[u].spec];
+        let unit = &mut self.units[u];
+        if unit.failures >= spec.max_restarts {
+            unit.phase = Phase::Failed;
+            let why = format!("{} restarts used up; last: {why}", spec.max_restarts);
+            self.log(u, EventKind::GaveUp { why });
+            return;
+        }
+        // Exponential backoff: base × 2^(failures in a row), capped.
+        let factor = 1u32 << unit.failures.min(16);
+        let delay = spec.backoff.saturating_mul(factor).min(spec.backoff_max);
+        unit.failures += 1;
+        unit.restarts += 1;
+        unit.phase = Phase::Backoff { until: now + delay };
+    }
+
+    fn check_timeouts(&mut self, now: Instant) -> Result<(), (String, String)> {
+        for u in 0..self.units.len() {
+            let spec = &self.set.services[self.units[u].spec];
+            let phase = self.units[u].phase;
+            let Some(p) = self.units[u].proc.as_mut() else {
+                continue;
+            };
+            match phase {
+                Phase::Starting if now - p.started > spec.startup_deadline => {
+                    let pid = p.pid;
+                    let mut why = format!(
+                        "not ready within startup_deadline_ms = {}",
+                        spec.startup_deadline.as_millis()
+                    );
+                    match (p.last_beat, p.foreign_pid) {
+                        (_, Some(f)) => why.push_str(&format!(
+                            " (heartbeats came from pid {f}, not the started pid {pid})"
+                        )),
+                        (None, None) => why.push_str(" (no heartbeat seen)"),
+                        (Some(_), None) => {
+                            why.push_str(&format!(" (last heartbeat state {})", p.beat_state))
+                        }
+                    }
+                    signal_group(pid, libc::SIGKILL);
+                    let _ = p.child.wait();
+                    self.units[u].proc = None;
+                    self.log(
+                        u,
+                        EventKind::Exited {
+                            pid,
+                            how: why.clone(),
+                            failure: true,
+                        },
+                    );
+                    if self.starting_up {
+                        self.units[u].phase = Phase::Failed;
+                        return Err((spec.id.clone(), why));
+                    }
+                    self.after_failure(u, now, why);
+                }
+                Phase::Running
+                    if !spec.heartbeat_timeout.is_zero()
+                        && !p.hung
+                        && p.last_beat
+                            .is_some_and(|t| now - t > spec.heartbeat_timeout) =>
+                {
+                    // A hung process cannot be trusted to act on SIGTERM: waiting out the
+                    // grace period would only lengthen the outage.
+                    p.hung = true;
+                    let pid = p.pid;
+                    signal_group(pid, libc::SIGKILL);
+                    self.log(u, EventKind::Hung { pid });
+                }
+                Phase::Stopping {
+                    since,
+                    killed: false,
+                    then,
+                } if now - since > spec.stop_grace => {
+                    let pid = p.pid;
+                    signal_group(pid, libc::SIGKILL);
+                    self.units[u].phase = Phase::Stopping {
+                        since,
+                        killed: true,
+                        then,
+                    };
+                    self.log(u, EventKind::Killed { pid });
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    fn serve_ctl(&mut self, now: Instant) {
+        loop {
+            let req = match self.ctl.receive() {
+                Ok(Some(r)) => r,
+                Ok(None) => return,
+                Err(e) => {
+                    tracing::warn!(error = %e, "control request");
+                    return;
+                }
+            };
+            let cmd = *req.payload();
+            match cmd.command {
+                ctl_command::STATUS => self.send_status(&req, now),
+                ctl_command::STOP => {
+                    respond(&req, CtlResponse::reply(ctl_result::OK, "stopping"));
+                    self.opts.stop.store(true, Ordering::Relaxed);
+                }
+                ctl_command::RESTART | ctl_command::SWAP => {
+                    if let Err(why) = self.restart_request(req, &cmd, now) {
+                        tracing::warn!(%why, "control request refused");
+                    }
+                }
+                other => respond(
+                    &req,
+                    CtlResponse::reply(ctl_result::ERROR, &format!("unknown command {other}")),
+                ),
+            }
+        }
+    }
+
+    /// Starts a restart or swap; the answer follows when the new process is ready.
+    fn restart_request(
+        &mut self,
+        req: Pending,
+        cmd: &ldvnav_samples::CtlRequest,
+        now: Instant,
+    ) -> Result<(), String> {
+        let refuse = |req: &Pending, why: String| {
+            respond(req, CtlResponse::reply(ctl_result::ERROR, &why));
+            Err(why)
+        };
+        let id = cmd.service_id();
+        let Some(&u) = self.by_id.get(&id) else {
+            let known: Vec<&str> = self.set.services.iter().map(|s| s.id.as_str()).collect();
+            return refuse(
+                &req,
+                format!("unknown service `{id}` (known: {})", known.join(", ")),
+            );
+        };
+        if self.starting_up {
+            return refuse(&req, "the set is still starting".into());
+        }
+        if self.units[u].reply.is_some() {
+            return refuse(
+                &req,
+                format!("{id}: a restart or swap is already under way"),
+            );
+        }
+        if cmd.command == ctl_command::SWAP {
+            let argv = cmd.argv();
+            let new = if argv.is_empty() { None } else { Some(argv) };
+            if let Some(argv) = &new
+                && resolve_binary(&argv[0], &self.set.config_dir).is_none()
+            {
+                return refuse(
+                    &req,
+                    format!("{id}: swap: `{}` not found or not executable", argv[0]),
+                );
+            }
+            let prev = std::mem::replace(&mut self.units[u].command, new);
+            self.units[u].fallback = Some(prev);
+            let command = self.launch(u).command_line();
+            self.log(u, EventKind::Swapped { command });
+        }
+        self.units[u].reply = Some(req);
+        self.units[u].failures = 0;
+        match self.units[u].proc.as_ref() {
+            Some(p) => {
+                // Break before make: two producers on one stream at once would interleave
+                // two sequences of the same sensor times.
+                signal_group(p.pid, libc::SIGTERM);
+                self.units[u].phase = Phase::Stopping {
+                    since: now,
+                    killed: false,
+                    then: After::Respawn,
+                };
+            }
+            None => {
+                self.units[u].restarts += 1;
+                self.spawn_unit(u, now);
+            }
+        }
+        Ok(())
+    }
+
+    fn send_status(&self, req: &Pending, now: Instant) {
+        let n = self.set.start_order.len() as u32;
+        for (k, &u) in self.set.start_order.iter().enumerate() {
+            let unit = &self.units[u];
+            let mut r = CtlResponse {
+                index: k as u32,
+                count: n,
+                state: state_of(unit),
+                restarts: unit.restarts,
+                ..CtlResponse::default()
+            };
+            r.set_service_id(&self.set.services[unit.spec].id);
+            r.set_message(&self.launch(u).command_line());
+            if let Some(p) = &unit.proc {
+                r.pid = p.pid;
+                r.uptime_ms = p.ready_at.map_or(0, |t| (now - t).as_millis() as u64);
+                r.rate_hz = p.rate_hz;
+                r.samples_out = p.samples_out;
+                r.lost = p.lost;
+            }
+            respond(req, r);
+        }
+    }
+
+    fn status_line(&mut self, now: Instant) {
+        if let Some(nav) = &self.nav {
+            while let Ok(Some(s)) = nav.try_recv() {
+                self.last_nav = Some(s.value);
+            }
+            nav.take_events();
+        }
+        let tty = std::io::stderr().is_terminal();
+        let every = if tty {
+            Duration::from_millis(250)
+        } else {
+            Duration::from_secs(5)
+        };
+        if now - self.last_status < every {
+            return;
+        }
+        self.last_status = now;
+        let ready = self
+            .units
+            .iter()
+            .filter(|u| matches!(state_of(u), supervised_state::READY))
+            .count();
+        let mut bad: Vec<String> = Vec::new();
+        for u in &self.units {
+            let st = state_of(u);
+            if st != supervised_state::READY {
+                bad.push(format!(
+                    "{} {}",
+                    self.set.services[u.spec].id,
+                    supervised_state::name(st)
+                ));
+            }
+        }
+        let services = if bad.is_empty() {
+            format!("services {ready}/{} ready", self.units.len())
+        } else {
+            format!(
+                "services {ready}/{} ready ({})",
+                self.units.len(),
+                bad.join(", ")
+            )
+        };
+        let line = format!("{} | {services}", nav_summary(self.last_nav.as_ref()));
+        let mut err = std::io::stderr().lock();
+        if tty {
+            let _ = write!(err, "\r\x1b[K{line}");
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+        let _ = err.flush();
+    }
+
+    /// Stops every running service, dependents first: SIGTERM, then SIGKILL after its grace.
+    fn stop_all(&mut self) {
+        let order: Vec<usize> = self.set.start_order.iter().rev().copied().collect();
+        for u in order {
+            self.answer_error(u, "the set is stopping");
+            let Some(mut p) = self.units[u].proc.take() else {
+                if !matches!(self.units[u].phase, Phase::Failed) {
+                    self.units[u].phase = Phase::Stopped;
+                }
+                continue;
+            };
+            let grace = self.set.services[self.units[u].spec].stop_grace;
+            self.units[u].phase = Phase::Stopping {
+                since: Instant::now(),
+                killed: false,
+                then: After::Stop,
+            };
+            signal_group(p.pid, libc::SIGTERM);
+            let t0 = Instant::now();
+            let status = loop {
+                match p.child.try_wait() {
+                    Ok(Some(s)) => break Some(s),
+                    Ok(None) if t0.elapsed() > grace => {
+                        signal_group(p.pid, libc::SIGKILL);
+                        self.units[u].proc = None;
+                        self.log(u, EventKind::Killed { pid: p.pid });
+                        break p.child.wait().ok();
+                    }
+                    Ok(None) => std::thread::sleep(Duration::from_millis(2)),
+                    Err(_) => break None,
+                }
+            };
+            let how = status.map_or("gone".into(), describe);
+            let failure = !status.is_some_and(|s| s.success());
+            self.units[u].phase = Phase::Stopped;
+            self.log(
+                u,
+                EventKind::Exited {
+                    pid: p.pid,
+                    how,
+                    failure,
+                },
+            );
+        }
+        if self.opts.status_line && std::io::stderr().is_terminal() {
+            eprintln!();
+        }
+    }
+}
+
+fn state_of(u: &Unit) -> u32 {
+    match u.phase {
+        Phase::Pending => supervised_state::PENDING,
+        Phase::Starting => supervised_state::STARTING,
+        Phase::Running => match u.proc.as_ref().map(|p| p.beat_state) {
+            Some(service_state::DEGRADED) => supervised_state::DEGRADED,
+            _ => supervised_state::READY,
+        },
+        Phase::Backoff { .. } => supervised_state::BACKOFF,
+        Phase::Stopping { .. } => supervised_state::STOPPING,
+        Phase::Stopped => supervised_state::STOPPED,
+        Phase::Failed => supervised_state::FAILED,
+    }
+}
+
+/// "t 123.4 s  28.200011°N 112.900032°E  36.2 km/h  ldv-2d  aiding".
+pub fn nav_summary(n: Option<&NavSolution>) -> String {
+    let Some(n) = n else {
+        return "no navigation solution yet".into();
+    };
+    let [ve, vn, vu] = n.vel_enu_m_per_s;
+    let speed = (ve * ve + vn * vn + vu * vu).sqrt() * 3.6;
+    let lat = n.lat_rad.to_degrees();
+    let lon = n.lon_rad.to_degrees();
+    let mode = match n.mode {
+        nav_mode::UNALIGNED => "unaligned",
+        nav_mode::ALIGNING => "aligning",
+        nav_mode::PURE_SINS => "pure-sins",
+        nav_mode::LDV_1D => "ldv-1d",
+        nav_mode::LDV_2D => "ldv-2d",
+        nav_mode::LDV_BEAM => "ldv-beam",
+        _ => "mode?",
+    };
+    let flags = [
+        (nav_health::LDV_AIDING, "aiding"),
+        (nav_health::COASTING, "COASTING"),
+        (nav_health::FWD_BEAM_EXCLUDED, "FWD-EXCLUDED"),
+        (nav_health::BWD_BEAM_EXCLUDED, "BWD-EXCLUDED"),
+        (nav_health::COVARIANCE_REPAIRED, "cov-repaired"),
+        (nav_health::INPUT_REJECTED, "input-rejected"),
+        (nav_health::RESUMED, "resumed"),
+    ];
+    let health: Vec<&str> = flags
+        .iter()
+        .filter(|(b, _)| n.health & b != 0)
+        .map(|(_, s)| *s)
+        .collect();
+    format!(
+        "t {:.1} s  {:.6}°{} {:.6}°{}  {speed:.1} km/h  {mode}  {}",
+        n.t_ns as f64 * 1e-9,
+        lat.abs(),
+        if lat >= 0.0 { 'N' } else { 'S' },
+        lon.abs(),
+        if lon >= 0.0 { 'E' } else { 'W' },
+        if health.is_empty() {
+            "-".to_string()
+        } else {
+            health.join(",")
+        }
+    )
+}
