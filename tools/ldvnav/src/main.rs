@@ -3,10 +3,12 @@
 
 mod calibrate;
 mod common;
+mod ctl;
 mod evaluate;
 mod replica;
 mod run;
 mod sim;
+mod up;
 
 use std::process::ExitCode;
 
@@ -35,6 +37,10 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
     Replica(replica::ReplicaArgs),
+    /// Run the vehicle service set under the supervisor until Ctrl-C (the main job).
+    Up(up::UpArgs),
+    /// Talk to a running supervisor: status, restart, stop, swap.
+    Ctl(ctl::CtlArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +57,8 @@ fn main() -> ExitCode {
         Command::Run(a) => run::main(a),
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
+        Command::Up(a) => up::main(a),
+        Command::Ctl(a) => ctl::main(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
