@@ -308,7 +308,12 @@ impl<'a> Supervisor<'a> {
     }
 
     fn stop_wanted(&self) -> bool {
-        self.opts.stop.load(Ordering::Relaxed) || self.bus.stop_requested()
+        // iceoryx2 hands a received SIGINT/SIGTERM to the first check only (it swaps the
+        // flag), so latch it: every later check must see it too.
+        if self.bus.stop_requested() {
+            self.opts.stop.store(true, Ordering::Relaxed);
+        }
+        self.opts.stop.load(Ordering::Relaxed)
     }
 
     /// Ok when stopped on request; Err((id, why)) when startup failed.
@@ -334,6 +339,17 @@ impl<'a> Supervisor<'a> {
                 self.status_line(now);
             }
             if self.stop_wanted() {
+                return Ok(());
+            }
+            // Everything ended for good (end of input, policy `never`, restarts used up):
+            // nothing is left to supervise.
+            if !self.starting_up
+                && self
+                    .units
+                    .iter()
+                    .all(|u| matches!(u.phase, Phase::Stopped | Phase::Failed))
+            {
+                tracing::info!("every service has ended");
                 return Ok(());
             }
             waiter.wait(TICK);

@@ -114,12 +114,15 @@ pub struct FaultArgs {
     /// Scenario file of the simulator.
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Per-run noise seed.
-    #[arg(long, default_value_t = 0)]
+    /// Per-run noise seed (the acquisition services' default, so a swap keeps the drive).
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Per-vehicle seed.
-    #[arg(long, default_value_t = 0)]
+    /// Per-vehicle seed (as the acquisition services).
+    #[arg(long, default_value_t = 1)]
     pub vehicle_seed: u64,
+    /// Every sensor error off.
+    #[arg(long)]
+    pub perfect: bool,
     /// Sensor seconds per wall second, or `max`.
     #[arg(long, default_value = "1", value_parser = parse_speed)]
     pub speed: Speed,
@@ -493,7 +496,7 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
         SimOptions {
             noise_seed: a.seed,
             vehicle_seed: a.vehicle_seed,
-            perfect: false,
+            perfect: a.perfect,
         },
     )
     .context("simulator")

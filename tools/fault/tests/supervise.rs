@@ -255,6 +255,16 @@ fn a_hung_service_is_killed_and_restarted() {
         *failure && how.contains("hung") && how.contains("SIGKILL"),
         "{how}"
     );
+    // The hung process's only heartbeat was its READY one: READY → hung is the detection delay.
+    let ready = position(
+        &r.events,
+        "ldv",
+        |k| matches!(k, EventKind::Ready { pid: p } if *p == pid),
+    );
+    eprintln!(
+        "hang detected {:.0} ms after the last heartbeat (heartbeat_timeout_ms = 300)",
+        (r.events[hung].t_ns - r.events[ready].t_ns) as f64 * 1e-6
+    );
     assert!(
         r.events[exit + 1..]
             .iter()
@@ -405,12 +415,14 @@ fn kill_9_of_each_service_is_restarted_and_only_its_downtime_is_lost() {
             })
             .collect()
     };
+    let mut to_exit = since_kill(|k| matches!(k, EventKind::Exited { .. }));
     let to_ready = since_kill(|k| matches!(k, EventKind::Ready { .. }));
     let mut to_spawn = since_kill(|k| matches!(k, EventKind::Spawned { .. }));
     // Generous bound only: the target (200 ms) is reported, not asserted.
     assert!(to_ready.iter().all(|&ms| ms < 2000.0), "{to_ready:?}");
     eprintln!(
-        "kill -9 → respawn median {:.1} ms, → READY median {:.1} ms (max {:.1}) over {} kills",
+        "kill -9 → exit seen median {:.1} ms, → respawn {:.1} ms, → READY {:.1} ms (max {:.1}) over {} kills",
+        median(&mut to_exit),
         median(&mut to_spawn),
         median(&mut to_ready.clone()),
         to_ready.iter().cloned().fold(0.0, f64::max),

@@ -1,0 +1,243 @@
+//! `ldvnav up` and `ldvnav ctl` through the real binary: checking service-set files, running a
+//! set of plain programs (readiness "spawned"), and stopping it by `ctl stop` or SIGTERM.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use ldvnav_bus::Domain;
+
+/// The test's domain, with its leftovers removed however the test ends.
+struct Scratch(Domain);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        self.0.remove_leftovers();
+    }
+}
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_ldvnav")
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn write_set(name: &str, text: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ldvnav-up-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let f = d.join("set.toml");
+    std::fs::write(&f, text).unwrap();
+    f
+}
+
+fn ctl(domain: &Domain, args: &[&str]) -> Output {
+    Command::new(bin())
+        .args(["ctl", "--domain", &domain.name])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Two long sleepers, `b` after `a`.
+const SLEEPERS: &str = r#"
+[[service]]
+id = "a"
+binary = "sleep"
+args = ["60"]
+readiness = "spawned"
+stop_grace_ms = 500
+[[service]]
+id = "b"
+binary = "sleep"
+args = ["60"]
+depends_on = ["a"]
+readiness = "spawned"
+stop_grace_ms = 500
+"#;
+
+fn up(config: &Path, domain: &Domain) -> Child {
+    Command::new(bin())
+        .args(["up", "--quiet", "--domain", &domain.name, "--config"])
+        .arg(config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Polls `ctl status` until every row says ready; returns the table.
+fn wait_ready(domain: &Domain, rows: usize) -> String {
+    let t0 = Instant::now();
+    loop {
+        let out = ctl(domain, &["status"]);
+        let table = String::from_utf8_lossy(&out.stdout).to_string();
+        if out.status.success() && table.matches(" ready ").count() == rows {
+            return table;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(15),
+            "set not ready: {table}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if t0.elapsed() > Duration::from_secs(15) {
+            let _ = child.kill();
+            panic!("ldvnav up did not stop");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn pid_alive(pid: &str) -> bool {
+    Path::new("/proc").join(pid).exists()
+}
+
+fn pids(table: &str) -> Vec<String> {
+    table
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split_whitespace().nth(1).map(String::from))
+        .collect()
+}
+
+#[test]
+fn check_accepts_the_vehicle_set_in_dependency_order() {
+    let out = Command::new(bin())
+        .args(["up", "--check", "--config"])
+        .arg(root().join("config/vehicle.toml"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let at = |id: &str| {
+        text.find(&format!("  {id} "))
+            .unwrap_or_else(|| panic!("{id}: {text}"))
+    };
+    assert!(at("imu-acq") < at("align") && at("ldv-acq") < at("align"));
+    assert!(at("align") < at("navfilter"));
+}
+
+#[test]
+fn check_names_every_problem_and_exits_2() {
+    let f = write_set(
+        "bad",
+        r#"
+        domain = "has space"
+        [[service]]
+        id = "a"
+        binary = "no-such-binary-anywhere"
+        depends_on = ["ghost"]
+        restrat = "always"
+        [[service]]
+        id = "b"
+        binary = "sleep"
+        backoff_ms = "fast"
+        "#,
+    );
+    let out = Command::new(bin())
+        .args(["up", "--check", "--config"])
+        .arg(&f)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    for needle in [
+        "domain",
+        "unknown key `restrat`",
+        "unknown dependency `ghost`",
+        "`no-such-binary-anywhere` not found",
+        "service `b`",
+        "5 problem(s)",
+    ] {
+        assert!(err.contains(needle), "missing {needle:?} in:\n{err}");
+    }
+}
+
+#[test]
+fn up_runs_until_ctl_stop_and_restart_replaces_the_process() {
+    let scratch = Scratch(Domain::unique("upctl"));
+    let d = &scratch.0;
+    let f = write_set("ctl", SLEEPERS);
+    let mut child = up(&f, d);
+    let table = wait_ready(d, 2);
+    let before = pids(&table);
+    let out = ctl(d, &["restart", "b"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let after = pids(&wait_ready(d, 2));
+    assert_eq!(before[0], after[0], "a untouched");
+    assert_ne!(before[1], after[1], "b has a new process");
+    assert!(!pid_alive(&before[1]));
+    let out = ctl(d, &["restart", "nope"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("unknown service `nope`"),
+        "{err}"
+    );
+
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut child).success());
+    for p in &after {
+        assert!(!pid_alive(p), "service {p} outlived the set");
+    }
+    let out = ctl(d, &["status"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("no supervisor"),
+        "{err}"
+    );
+}
+
+#[test]
+fn up_stops_the_set_on_sigterm() {
+    let scratch = Scratch(Domain::unique("upterm"));
+    let d = &scratch.0;
+    let f = write_set("term", SLEEPERS);
+    let mut child = up(&f, d);
+    let services = pids(&wait_ready(d, 2));
+    let kill = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    assert!(wait_exit(&mut child).success());
+    for p in &services {
+        assert!(!pid_alive(p), "service {p} outlived the set");
+    }
+}
+
+#[test]
+fn up_ends_when_every_service_has_ended() {
+    let scratch = Scratch(Domain::unique("upend"));
+    let d = &scratch.0;
+    let f = write_set(
+        "end",
+        r#"
+        [[service]]
+        id = "once"
+        binary = "true"
+        readiness = "spawned"
+        restart = "never"
+        "#,
+    );
+    let mut child = up(&f, d);
+    assert!(wait_exit(&mut child).success());
+}
