@@ -2,6 +2,14 @@
 //! when a service dies or hangs. Loading checks everything it can before anything starts and
 //! reports every problem at once (unknown key, bad value, duplicate id, unknown dependency,
 //! cycle, missing binary), so `ldvnav up --check` gives the whole list in one go.
+//!
+//! Top level: `domain` (default `vehicle`), `delivery` (`live` | `lossless`), `log_dir`
+//! (one `<id>.log` per service; relative to the file). Each `[[service]]`: `id`, `binary`
+//! (a bare name is looked up next to the running program, then on PATH; with a `/`, relative
+//! to the file), `args`, `env`, `depends_on`, `readiness` (`heartbeat` | `spawned`), `restart`
+//! (`never` | `on-failure` | `always`), `max_restarts`, `backoff_ms`, `backoff_max_ms`,
+//! `heartbeat_timeout_ms` (0: not watched), `startup_deadline_ms`, `stop_grace_ms`. Every
+//! service also gets `LDVNAV_EPOCH_NS`, `LDVNAV_DOMAIN` and `LDVNAV_SERVICE_ID`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};

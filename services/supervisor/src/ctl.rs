@@ -11,6 +11,7 @@ use ldvnav_bus::iceoryx2::port::server::Server;
 use ldvnav_bus::iceoryx2::prelude::PortFactory as _;
 use ldvnav_bus::iceoryx2::prelude::*;
 use ldvnav_bus::iceoryx2::service::port_factory::request_response::PortFactory;
+use ldvnav_bus::iceoryx2::service::port_factory::server::ServerCreateError;
 use ldvnav_bus::{Bus, BusError};
 use ldvnav_samples::{CtlRequest, CtlResponse, ctl_result};
 use thiserror::Error;
@@ -84,12 +85,11 @@ impl CtlServer {
     /// Creates the server; fails if another supervisor serves the domain.
     pub fn new(bus: &Bus) -> Result<Self, CtlError> {
         let factory = builder(bus)?.open_or_create().map_err(transport)?;
-        let server = factory.server_builder().create().map_err(|e| {
-            if format!("{e:?}").contains("ExceedsMaxSupportedServers") {
+        let server = factory.server_builder().create().map_err(|e| match e {
+            ServerCreateError::ExceedsMaxSupportedServers => {
                 CtlError::AlreadyRunning(bus.domain().name.clone())
-            } else {
-                transport(e)
             }
+            e => transport(e),
         })?;
         Ok(Self {
             server,

@@ -241,3 +241,46 @@ fn up_ends_when_every_service_has_ended() {
     let mut child = up(&f, d);
     assert!(wait_exit(&mut child).success());
 }
+
+#[test]
+fn a_second_supervisor_in_the_domain_is_refused() {
+    let scratch = Scratch(Domain::unique("uptwo"));
+    let d = &scratch.0;
+    let f = write_set("two", SLEEPERS);
+    let mut first = up(&f, d);
+    wait_ready(d, 2);
+    let second = Command::new(bin())
+        .args(["up", "--quiet", "--domain", &d.name, "--config"])
+        .arg(&f)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(3), "{err}");
+    assert!(err.contains("another supervisor already runs"), "{err}");
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut first).success());
+}
+
+#[test]
+fn services_do_not_outlive_a_killed_supervisor_and_a_new_one_takes_over() {
+    let scratch = Scratch(Domain::unique("upkill"));
+    let d = &scratch.0;
+    let f = write_set("kill", SLEEPERS);
+    let mut first = up(&f, d);
+    let orphans = pids(&wait_ready(d, 2));
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let t0 = Instant::now();
+    while orphans.iter().any(|p| pid_alive(p)) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "services outlived the supervisor"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The dead supervisor's control server is cleaned up by the next one.
+    let mut second = up(&f, d);
+    wait_ready(d, 2);
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut second).success());
+}
