@@ -564,3 +564,94 @@ fn ctl_without_a_supervisor_says_so() {
     assert!(e.contains("no supervisor is running"), "{e}");
     d.remove_leftovers();
 }
+
+#[test]
+fn every_ldv_fault_mode_runs_as_a_swapped_in_producer() {
+    let set = imu_then_ldv("ldv-acq", "", "");
+    let mut run = Running::start("modes", &set);
+    let c = run.client();
+    run.wait_status(&c, "all ready", all_ready);
+    let bus = Bus::open("test-watch", &run.domain, Delivery::Live).unwrap();
+    let ldv = Sub::<Ldv>::new(&bus).unwrap();
+    let sc = scenario();
+    for mode in [
+        "bias-step",
+        "scale-step",
+        "stuck",
+        "dropout",
+        "noise-burst",
+        "nan",
+        "time-jump",
+        "time-backwards",
+        "rate-drop",
+    ] {
+        // A jump back of 0.1 s stays above t = 0 this early in the run.
+        let argv: Vec<String> = [
+            FAULT,
+            "--stream",
+            "ldv",
+            "--scenario",
+            &sc,
+            "--fault",
+            mode,
+            "--jump-s",
+            "0.1",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let answer = c
+            .call(
+                CtlRequest::new(ctl_command::SWAP, "ldv-acq", &argv).unwrap(),
+                Duration::from_secs(10),
+            )
+            .unwrap_or_else(|e| panic!("swap to {mode}: {e}"));
+        assert!(answer[0].message().contains(mode));
+        // Everything before the swap, and the clean samples of the old producer, go first.
+        while ldv.try_recv().unwrap().is_some() {}
+        let mut got = Vec::new();
+        let t0 = Instant::now();
+        while got.len() < 3 {
+            if let Some(s) = ldv.try_recv().unwrap() {
+                if s.value.status & ldv_status::FAULT_INJECTED != 0 {
+                    got.push(s.value);
+                }
+            } else {
+                assert!(
+                    t0.elapsed() < Duration::from_secs(5),
+                    "{mode}: no faulty samples"
+                );
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+        match mode {
+            "nan" => assert!(got.iter().all(|s| s.doppler_fwd_hz.is_nan())),
+            "stuck" => assert!(
+                got.windows(2)
+                    .all(|w| w[0].doppler_bwd_hz == w[1].doppler_bwd_hz)
+            ),
+            "dropout" => assert!(got.iter().all(|s| s.status & ldv_status::BOTH_VALID == 0)),
+            // Rate drop keeps one sample in 10 of a 100 Hz stream: 0.1 s apart in sensor time.
+            "rate-drop" => assert!(got.windows(2).all(|w| w[1].t_ns - w[0].t_ns == 100_000_000)),
+            // Stamps lie by 0.1 s against the sequence number, which still counts samples.
+            "time-jump" => assert!(
+                got.iter()
+                    .all(|s| s.t_ns == s.seq * 10_000_000 + 100_000_000)
+            ),
+            "time-backwards" => {
+                assert!(
+                    got.iter()
+                        .all(|s| s.t_ns + 100_000_000 == s.seq * 10_000_000)
+                )
+            }
+            _ => {}
+        }
+    }
+    let rows = run.status(&c);
+    assert_eq!(
+        row(&rows, "imu-acq").restarts,
+        0,
+        "the IMU producer was never touched"
+    );
+    run.finish().unwrap();
+}
