@@ -60,33 +60,79 @@ pub enum RestartPolicy {
 }
 
 /// One service as written in the file (durations in ms, as the keys say).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone)]
 struct RawService {
     id: String,
     binary: String,
-    #[serde(default)]
     args: Vec<String>,
-    #[serde(default)]
     env: BTreeMap<String, String>,
-    #[serde(default)]
     depends_on: Vec<String>,
-    #[serde(default)]
     readiness: Readiness,
-    #[serde(default)]
     restart: RestartPolicy,
-    #[serde(default = "default_max_restarts")]
     max_restarts: u32,
-    #[serde(default = "default_backoff_ms")]
     backoff_ms: u64,
-    #[serde(default = "default_backoff_max_ms")]
     backoff_max_ms: u64,
-    #[serde(default = "default_heartbeat_timeout_ms")]
     heartbeat_timeout_ms: u64,
-    #[serde(default = "default_startup_deadline_ms")]
     startup_deadline_ms: u64,
-    #[serde(default = "default_stop_grace_ms")]
     stop_grace_ms: u64,
+}
+
+/// Reads `key` of `t` as a `T`: one problem per bad value, naming the key, so one typo does
+/// not hide the other problems of the same entry.
+fn get<T: serde::de::DeserializeOwned>(
+    t: &toml::Table,
+    key: &str,
+    default: T,
+    where_: &str,
+    problems: &mut Vec<String>,
+) -> T {
+    match t.get(key) {
+        None => default,
+        Some(v) => v.clone().try_into().unwrap_or_else(|e: toml::de::Error| {
+            problems.push(format!("{where_}: `{key}`: {}", one_line(&e)));
+            default
+        }),
+    }
+}
+
+fn raw_service(t: &toml::Table, where_: &str, problems: &mut Vec<String>) -> Option<RawService> {
+    let mut required = |key: &str| match t.get(key) {
+        Some(_) => Some(get(t, key, String::new(), where_, problems)),
+        None => {
+            problems.push(format!("{where_}: missing key `{key}`"));
+            None
+        }
+    };
+    let (id, binary) = (required("id"), required("binary"));
+    let p = problems;
+    let r = RawService {
+        id: id?,
+        binary: binary.unwrap_or_default(),
+        args: get(t, "args", Vec::new(), where_, p),
+        env: get(t, "env", BTreeMap::new(), where_, p),
+        depends_on: get(t, "depends_on", Vec::new(), where_, p),
+        readiness: get(t, "readiness", Readiness::default(), where_, p),
+        restart: get(t, "restart", RestartPolicy::default(), where_, p),
+        max_restarts: get(t, "max_restarts", default_max_restarts(), where_, p),
+        backoff_ms: get(t, "backoff_ms", default_backoff_ms(), where_, p),
+        backoff_max_ms: get(t, "backoff_max_ms", default_backoff_max_ms(), where_, p),
+        heartbeat_timeout_ms: get(
+            t,
+            "heartbeat_timeout_ms",
+            default_heartbeat_timeout_ms(),
+            where_,
+            p,
+        ),
+        startup_deadline_ms: get(
+            t,
+            "startup_deadline_ms",
+            default_startup_deadline_ms(),
+            where_,
+            p,
+        ),
+        stop_grace_ms: get(t, "stop_grace_ms", default_stop_grace_ms(), where_, p),
+    };
+    Some(r)
 }
 
 const SERVICE_KEYS: [&str; 13] = [
@@ -126,15 +172,6 @@ fn default_startup_deadline_ms() -> u64 {
 }
 fn default_stop_grace_ms() -> u64 {
     2000
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSet {
-    domain: Option<String>,
-    #[serde(default)]
-    delivery: Delivery,
-    log_dir: Option<String>,
 }
 
 /// One service of the set, checked, with durations converted.
@@ -217,24 +254,18 @@ impl ServiceSet {
                 ));
             }
         }
-        let mut top = table.clone();
-        let raw_services = top.remove("service");
-        top.retain(|k, _| TOP_KEYS.contains(&k));
-        let set: Option<RawSet> = match toml::Value::Table(top).try_into() {
-            Ok(s) => Some(s),
-            Err(e) => {
-                problems.push(format!("top level: {}", one_line(&e)));
-                None
-            }
-        };
-        let domain = match set.as_ref().and_then(|s| s.domain.as_deref()) {
-            Some(d) => Domain::new(d)
+        let top = "top level";
+        let domain = match get::<Option<String>>(&table, "domain", None, top, &mut problems) {
+            Some(d) => Domain::new(&d)
                 .map_err(|e| problems.push(format!("domain: {e}")))
                 .ok(),
             None => Some(Domain {
                 name: "vehicle".into(),
             }),
         };
+        let delivery = get(&table, "delivery", Delivery::default(), top, &mut problems);
+        let log_dir: Option<String> = get(&table, "log_dir", None, top, &mut problems);
+        let raw_services = table.get("service").cloned();
 
         let mut raws: Vec<RawService> = Vec::new();
         match raw_services {
@@ -242,7 +273,7 @@ impl ServiceSet {
             Some(toml::Value::Array(items)) => {
                 for (i, item) in items.into_iter().enumerate() {
                     let where_ = service_label(i, &item);
-                    let toml::Value::Table(mut t) = item else {
+                    let toml::Value::Table(t) = item else {
                         problems.push(format!("{where_}: not a table"));
                         continue;
                     };
@@ -254,11 +285,7 @@ impl ServiceSet {
                             ));
                         }
                     }
-                    t.retain(|k, _| SERVICE_KEYS.contains(&k));
-                    match toml::Value::Table(t).try_into::<RawService>() {
-                        Ok(r) => raws.push(r),
-                        Err(e) => problems.push(format!("{where_}: {}", one_line(&e))),
-                    }
+                    raws.extend(raw_service(&t, &where_, &mut problems));
                 }
             }
             Some(_) => problems.push("`service` must be an array of tables ([[service]])".into()),
@@ -311,11 +338,13 @@ impl ServiceSet {
         if !problems.is_empty() {
             return Err(problems);
         }
-        let set = set.expect("no problems means the top level parsed");
+        let Some(domain) = domain else {
+            return Err(vec!["domain: invalid".into()]);
+        };
         Ok(Self {
-            domain: domain.expect("no problems means the domain is valid"),
-            delivery: set.delivery,
-            log_dir: set.log_dir.map(|d| config_dir.join(d)),
+            domain,
+            delivery,
+            log_dir: log_dir.map(|d| config_dir.join(d)),
             config_dir: config_dir.to_path_buf(),
             services,
             start_order,
@@ -566,11 +595,15 @@ mod tests {
             "`/no/such/binary` not found",
             "sometimes",
             "unknown placeholder `${nope}`",
+            "dependency cycle: a -> b -> a",
         ] {
             assert!(all.contains(needle), "missing {needle:?} in:\n{all}");
         }
-        // `a` failed to deserialise (bad restart), so the cycle a↔b cannot be seen here; a
-        // file with only the cycle shows it.
+        assert!(
+            all.contains("`restart`: unknown variant `sometimes`"),
+            "{all}"
+        );
+        assert!(!all.contains("unknown dependency `a`"), "{all}");
         let e = parse(
             r#"
             [[service]]
