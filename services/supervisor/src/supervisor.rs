@@ -24,6 +24,9 @@ use crate::config::{Readiness, RestartPolicy, ServiceSet, resolve_binary, substi
 use crate::ctl::{CtlError, CtlServer, Pending, respond};
 use crate::process::{Launch, describe, signal_group, spawn};
 
+/// The services' exit code of a usage or configuration error.
+const EXIT_CONFIG: i32 = crate::EXIT_CONFIG as i32;
+
 /// Loop period when no heartbeat wakes it.
 const TICK: Duration = Duration::from_millis(5);
 /// A service ready this long before it fails was not crash-looping: its failure count (and
@@ -269,8 +272,15 @@ impl<'a> Supervisor<'a> {
             .collect();
         // One epoch for the whole set, inherited if the supervisor itself was given one, so
         // every real-time source maps sensor time 0 to the same instant, across restarts too.
-        let epoch_ns =
-            std::env::var("LDVNAV_EPOCH_NS").unwrap_or_else(|_| monotonic_ns().to_string());
+        let epoch_ns = match std::env::var("LDVNAV_EPOCH_NS").map(|v| v.parse::<u64>()) {
+            Ok(Ok(t)) => t,
+            Ok(Err(e)) => {
+                tracing::warn!(error = %e, "LDVNAV_EPOCH_NS is not a ns count; using now");
+                monotonic_ns()
+            }
+            Err(_) => monotonic_ns(),
+        }
+        .to_string();
         Ok(Self {
             set,
             opts,
@@ -569,7 +579,14 @@ impl<'a> Supervisor<'a> {
                         RestartPolicy::OnFailure => failure,
                         RestartPolicy::Always => true,
                     };
-                    if restart {
+                    // Exit 2 is the services' "usage or configuration error": the same
+                    // command would fail the same way, so restarting only hides it.
+                    if status.code() == Some(EXIT_CONFIG) && !p.hung {
+                        self.units[u].phase = Phase::Failed;
+                        let why = format!("{why}: a configuration error, not restarted");
+                        self.answer_error(u, &why);
+                        self.log(u, EventKind::GaveUp { why });
+                    } else if restart {
                         self.after_failure(u, now, why);
                     } else {
                         self.units[u].phase = Phase::Stopped;

@@ -284,3 +284,26 @@ fn services_do_not_outlive_a_killed_supervisor_and_a_new_one_takes_over() {
     assert!(ctl(d, &["stop"]).status.success());
     assert!(wait_exit(&mut second).success());
 }
+
+#[test]
+fn a_configuration_error_exit_is_not_restarted() {
+    let scratch = Scratch(Domain::unique("upexit2"));
+    let d = &scratch.0;
+    let f = write_set(
+        "exit2",
+        r#"
+        [[service]]
+        id = "misconfigured"
+        binary = "sh"
+        args = ["-c", "sleep 0.2; exit 2"]
+        readiness = "spawned"
+        restart = "always"
+        "#,
+    );
+    let mut child = up(&f, d);
+    assert!(wait_exit(&mut child).success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(err.matches("not restarted").count(), 1, "{err}");
+    assert!(!err.contains("Spawned"), "{err}");
+}
