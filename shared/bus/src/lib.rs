@@ -192,6 +192,7 @@ impl Bus {
                 why: format!("{e:?}"),
             })?;
         let _ = node.try_cleanup_dead_nodes();
+        install_stop_handler();
         Ok(Self {
             node,
             domain: domain.clone(),
@@ -215,20 +216,58 @@ impl Bus {
     }
 
     /// Sleeps up to `d`; `false` once SIGINT or SIGTERM was received (the service then stops
-    /// gracefully: iceoryx2 installs its handler on the node's first check).
+    /// gracefully). A signal cuts the sleep short.
     pub fn wait(&self, d: Duration) -> bool {
-        self.node.wait(d).is_ok()
+        if !stop_requested() {
+            let ts = libc::timespec {
+                tv_sec: d.as_secs().min(i32::MAX as u64) as libc::time_t,
+                tv_nsec: d.subsec_nanos() as libc::c_long,
+            };
+            // SAFETY: valid timespec; a null remainder pointer is allowed.
+            unsafe {
+                libc::nanosleep(&ts, std::ptr::null_mut());
+            }
+        }
+        !stop_requested()
     }
 
-    /// True once SIGINT or SIGTERM was received.
+    /// True once SIGINT or SIGTERM was received (an atomic load: cheap enough per sample).
     pub fn stop_requested(&self) -> bool {
-        self.node.wait(Duration::ZERO).is_err()
+        stop_requested()
     }
 
     /// Removes resources of nodes whose processes died.
     pub fn cleanup_dead_nodes(&self) {
         let _ = self.node.try_cleanup_dead_nodes();
     }
+}
+
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    STOP.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// SIGTERM and SIGINT set a flag instead of killing the process, so a service finishes its
+/// loop, publishes STOPPING and exits 0. (iceoryx2's own handler is installed only by
+/// `Node::wait`, which ldvnav does not call: its per-call `nanosleep` cost a system call per
+/// sample.)
+fn install_stop_handler() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let handler: extern "C" fn(libc::c_int) = on_stop_signal;
+        // SAFETY: the handler only performs an atomic store.
+        unsafe {
+            libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+            libc::signal(libc::SIGINT, handler as libc::sighandler_t);
+        }
+    });
+}
+
+/// True once this process received SIGTERM or SIGINT (after [`Bus::open`]).
+pub fn stop_requested() -> bool {
+    STOP.load(std::sync::atomic::Ordering::SeqCst)
 }
 
 /// CLOCK_MONOTONIC [ns]: one clock shared by every process of the machine, so a stamp taken

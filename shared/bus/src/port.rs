@@ -91,7 +91,15 @@ pub struct Pub<T: Topic> {
     /// Samples that reached fewer subscribers than were connected (live: a full buffer).
     dropped: u64,
     sent: u64,
+    /// Samples sent since the last notification.
+    unnotified: u32,
 }
+
+/// In lossless delivery, subscribers are woken once per this many samples instead of per
+/// sample: a notification is a system call, and at replay speed it dominated the cost. The
+/// rest of a batch is announced by [`Pub::notify_pending`] (services call it when they go
+/// idle), by the producer leaving, or found by the consumer's wait timeout.
+const LOSSLESS_NOTIFY_EVERY: u32 = 32;
 
 impl<T: Topic> Pub<T> {
     /// A publisher with the bus's delivery policy.
@@ -123,6 +131,7 @@ impl<T: Topic> Pub<T> {
             delivery,
             dropped: 0,
             sent: 0,
+            unnotified: 0,
         })
     }
 
@@ -137,13 +146,31 @@ impl<T: Topic> Pub<T> {
             .send()
             .map_err(|e| port_err::<T>("send")(format!("{e:?}")))?;
         self.sent += 1;
-        if self.delivery == Delivery::Live && n < self.subscribers() {
-            self.dropped += 1;
+        self.unnotified += 1;
+        match self.delivery {
+            Delivery::Live => {
+                if n < self.subscribers() {
+                    self.dropped += 1;
+                }
+                self.notify_pending()?;
+            }
+            Delivery::Lossless if self.unnotified >= LOSSLESS_NOTIFY_EVERY => {
+                self.notify_pending()?;
+            }
+            Delivery::Lossless => {}
         }
-        self.notifier
-            .notify()
-            .map_err(|e| port_err::<T>("notify")(format!("{e:?}")))?;
         Ok(n)
+    }
+
+    /// Wakes the subscribers if samples were sent since the last notification.
+    pub fn notify_pending(&mut self) -> Result<(), BusError> {
+        if self.unnotified > 0 {
+            self.unnotified = 0;
+            self.notifier
+                .notify()
+                .map_err(|e| port_err::<T>("notify")(format!("{e:?}")))?;
+        }
+        Ok(())
     }
 
     /// Subscribers connected now.

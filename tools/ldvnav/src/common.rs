@@ -99,6 +99,13 @@ pub fn start_entries(p: &Geodetic) -> std::collections::BTreeMap<String, String>
 
 /// The known start position of a recording (the simulator's `start` metadata).
 pub fn start_of(rec: &Recording) -> Result<Geodetic> {
+    let [lat, lon, h] = start_deg_of(rec)?;
+    Ok(Geodetic::from_deg(lat, lon, h))
+}
+
+/// The known start as recorded: latitude [deg], longitude [deg], height [m]. Services are given
+/// these same numbers, so their start is bit-identical with the offline runner's.
+pub fn start_deg_of(rec: &Recording) -> Result<[f64; 3]> {
     let m = rec.metadata.get(meta::START).with_context(|| {
         format!(
             "{}: no `start` metadata (the known start position)",
@@ -111,11 +118,7 @@ pub fn start_of(rec: &Recording) -> Result<Geodetic> {
             .parse::<f64>()
             .with_context(|| format!("{}: start metadata {k} is not a number", rec.path))
     };
-    Ok(Geodetic::from_deg(
-        get("lat_deg")?,
-        get("lon_deg")?,
-        get("height_m")?,
-    ))
+    Ok([get("lat_deg")?, get("lon_deg")?, get("height_m")?])
 }
 
 /// Loads a sensor file, or the embedded replica sheet.

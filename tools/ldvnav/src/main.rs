@@ -6,6 +6,7 @@ mod common;
 mod evaluate;
 mod replica;
 mod run;
+mod services;
 mod sim;
 
 use std::process::ExitCode;
@@ -35,6 +36,9 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
     Replica(replica::ReplicaArgs),
+    /// Run one service process of the set (the same code as the stand-alone service binaries).
+    #[command(subcommand)]
+    Service(services::ServiceCommand),
 }
 
 fn main() -> ExitCode {
@@ -45,12 +49,17 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    if let Command::Service(s) = cli.command {
+        // Services have their own documented exit codes.
+        return services::main(s);
+    }
     let r = match cli.command {
         Command::Sim(a) => sim::main(a),
         Command::Calibrate(a) => calibrate::main(a),
         Command::Run(a) => run::main(a),
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
+        Command::Service(_) => unreachable!("handled above"),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -53,6 +53,11 @@ pub struct RunArgs {
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
+    /// Replay through the real service processes (imu-acq, ldv-acq, align, navfilter over
+    /// iceoryx2, lossless, as fast as possible) instead of in this process. The output is the
+    /// same, byte for byte.
+    #[arg(long)]
+    services: bool,
 }
 
 /// `ldvnav run`.
@@ -67,7 +72,17 @@ pub fn main(a: RunArgs) -> Result<()> {
     let start = start_of(&rec)?;
     let cfg = sensors.to_config(mode, start, &cal);
     let t = std::time::Instant::now();
-    let out = navigate(cfg, &rec.imu, &rec.ldv)?;
+    let out = if a.services {
+        crate::services::run_replay_set(&crate::services::ReplaySet {
+            input: &a.input,
+            mode,
+            sensors: a.sensors.as_deref(),
+            calibration: a.calibration.as_deref(),
+            start_deg: common::start_deg_of(&rec)?,
+        })?
+    } else {
+        navigate(cfg, &rec.imu, &rec.ldv)?
+    };
     let secs = t.elapsed().as_secs_f64();
     for e in out.errors.iter().take(10) {
         eprintln!("ldvnav: rejected: {e}");
@@ -88,6 +103,10 @@ pub fn main(a: RunArgs) -> Result<()> {
             cal.ldv.mounting_heading_deg.to_string(),
         ),
         ("software", format!("ldvnav {}", env!("CARGO_PKG_VERSION"))),
+        (
+            "runner",
+            if a.services { "services" } else { "offline" }.to_string(),
+        ),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))

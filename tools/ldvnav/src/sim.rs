@@ -26,6 +26,9 @@ pub struct SimArgs {
     /// Turn every sensor error off.
     #[arg(long)]
     perfect: bool,
+    /// Stop after this much sensor time [s] (an excerpt of the scenario's drive).
+    #[arg(long)]
+    duration_s: Option<f64>,
     /// Output MCAP file.
     #[arg(long)]
     out: PathBuf,
@@ -39,7 +42,15 @@ pub fn simulate_to_file(
     scenario: &std::path::Path,
     opts: SimOptions,
     out: &std::path::Path,
+    duration_s: Option<f64>,
 ) -> Result<u64> {
+    if let Some(d) = duration_s {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration-s {d}: must be a positive number of seconds"
+        );
+    }
+    let end_ns = duration_s.map_or(u64::MAX, |d| (d * 1e9) as u64);
     let text = std::fs::read_to_string(scenario)
         .with_context(|| format!("reading {}", scenario.display()))?;
     let scn = Scenario::from_toml_str(&text)
@@ -67,6 +78,9 @@ pub fn simulate_to_file(
     let pb = progress(1000, "simulating");
     let mut n = 0u64;
     for s in sim.by_ref() {
+        if s.t_ns() > end_ns {
+            break;
+        }
         match &s {
             SimSample::Truth(x) => w.write(x)?,
             SimSample::Imu(x) => w.write(x)?,
@@ -91,7 +105,7 @@ pub fn main(a: SimArgs) -> Result<()> {
         perfect: a.perfect,
     };
     let t = std::time::Instant::now();
-    let n = simulate_to_file(&a.scenario, opts, &a.out)?;
+    let n = simulate_to_file(&a.scenario, opts, &a.out, a.duration_s)?;
     let secs = t.elapsed().as_secs_f64();
     if a.json {
         println!(

@@ -1,0 +1,172 @@
+//! `imu-acq` and `ldv-acq`: publish one sensor's raw samples from a source, paced in real time,
+//! N× real time, or as fast as possible.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+use ldvnav_bus::catalogue::{Imu, Ldv, Topic};
+use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
+use ldvnav_bus::{Bus, Pub, monotonic_ns};
+use ldvnav_samples::service_state;
+
+use crate::source::{Acquired, Source, SourceArgs};
+use crate::{BusArgs, Failure, SpeedArg};
+
+/// Arguments of the acquisition services.
+#[derive(Args, Debug, Clone)]
+pub struct AcqArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub bus: BusArgs,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub source: SourceArgs,
+    /// Pacing: a factor of real time (1 = real time) or `max`.
+    #[arg(long, default_value = "1")]
+    pub speed: SpeedArg,
+    /// Publish nothing until this many consumers subscribe (lossless replays: a sample sent
+    /// before its consumers listen is lost).
+    #[arg(long, default_value_t = 0)]
+    pub wait_subscribers: usize,
+    /// Write `t_ns,publish_monotonic_ns` of every sample to this CSV at exit (latency
+    /// benchmarks).
+    #[arg(long)]
+    pub stamps: Option<PathBuf>,
+}
+
+/// `imu-acq`.
+pub fn run_imu_acq(a: AcqArgs) -> Result<(), Failure> {
+    run::<Imu>("imu-acq", a, |s| match s {
+        Acquired::Imu(i) => Some(i),
+        Acquired::Ldv(_) => None,
+    })
+}
+
+/// `ldv-acq`.
+pub fn run_ldv_acq(a: AcqArgs) -> Result<(), Failure> {
+    run::<Ldv>("ldv-acq", a, |s| match s {
+        Acquired::Ldv(l) => Some(l),
+        Acquired::Imu(_) => None,
+    })
+}
+
+/// Sensor time of a payload.
+trait Stamped {
+    fn t_ns(&self) -> u64;
+}
+impl Stamped for ldvnav_samples::ImuIncrement {
+    fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
+}
+impl Stamped for ldvnav_samples::LdvDoppler {
+    fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
+}
+
+fn run<T: Topic>(
+    name: &str,
+    a: AcqArgs,
+    pick: impl Fn(Acquired) -> Option<T::Payload>,
+) -> Result<(), Failure>
+where
+    T::Payload: Stamped,
+{
+    let source = Source::open(&a.source)?;
+    let (bus, id) = a.bus.open(name)?;
+    let mut out = Pub::<T>::new(&bus).map_err(Failure::bus)?;
+    let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
+    hb.set_state(service_state::READY).map_err(Failure::bus)?;
+    if a.wait_subscribers > 0 && !out.wait_for_subscribers(&bus, a.wait_subscribers, Duration::MAX)
+    {
+        hb.stopping();
+        return Ok(());
+    }
+    let mut stamps: Vec<(u64, u64)> = Vec::new();
+    let mut pacer = Pacer::new(a.speed);
+    for s in source {
+        let Some(p) = pick(s) else { continue };
+        if !pacer.wait_until(&bus, p.t_ns()) {
+            break;
+        }
+        out.send(&p).map_err(Failure::runtime)?;
+        if a.speed != SpeedArg::Max {
+            // Paced: every sample is announced at once, whatever the delivery policy.
+            out.notify_pending().map_err(Failure::runtime)?;
+        }
+        if a.stamps.is_some() {
+            stamps.push((p.t_ns(), monotonic_ns()));
+        }
+        hb.set_counters(out.sent(), 0, out.dropped());
+        hb.tick().map_err(Failure::runtime)?;
+    }
+    out.notify_pending().map_err(Failure::runtime)?;
+    hb.stopping();
+    if let Some(path) = &a.stamps {
+        write_stamps(path, &stamps).map_err(Failure::runtime)?;
+    }
+    Ok(())
+}
+
+/// Writes `t_ns,monotonic_ns` lines.
+pub(crate) fn write_stamps(path: &std::path::Path, v: &[(u64, u64)]) -> anyhow::Result<()> {
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(w, "t_ns,monotonic_ns")?;
+    for (t, m) in v {
+        writeln!(w, "{t},{m}")?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Maps sensor time to wall time. Sensor time t₀ of the first sample maps to the epoch
+/// (`LDVNAV_EPOCH_NS`, CLOCK_MONOTONIC, shared by all producers of a set so they run in step;
+/// default: now), and `t` is published at epoch + (t − t₀)/speed.
+struct Pacer {
+    speed: SpeedArg,
+    epoch_ns: u64,
+    t0_ns: Option<u64>,
+}
+
+impl Pacer {
+    fn new(speed: SpeedArg) -> Self {
+        let epoch_ns = std::env::var("LDVNAV_EPOCH_NS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(monotonic_ns);
+        Self {
+            speed,
+            epoch_ns,
+            t0_ns: None,
+        }
+    }
+
+    /// Sleeps until sample time `t_ns` is due; `false` on SIGTERM/SIGINT.
+    fn wait_until(&mut self, bus: &Bus, t_ns: u64) -> bool {
+        let SpeedArg::Factor(f) = self.speed else {
+            return !bus.stop_requested();
+        };
+        // With a shared epoch, every producer maps sensor time 0 to it, so the IMU and LDV
+        // sample stamped t go out at the same instant.
+        let t0 = *self
+            .t0_ns
+            .get_or_insert(if std::env::var("LDVNAV_EPOCH_NS").is_ok() {
+                0
+            } else {
+                t_ns
+            });
+        let due = self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64;
+        loop {
+            let now = monotonic_ns();
+            if now >= due {
+                return !bus.stop_requested();
+            }
+            if !bus.wait(Duration::from_nanos(due - now)) {
+                return false;
+            }
+        }
+    }
+}

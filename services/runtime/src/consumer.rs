@@ -1,0 +1,298 @@
+//! `align` and `navfilter`: the two halves of `ldvnav_fusion::Fusion` as processes.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Nav};
+use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
+use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput};
+use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
+use ldvnav_fusion::{Aligner, Navigator, Outputs, SampleError, merge_key};
+use ldvnav_samples::{AlignmentSolution, align_phase, service_state};
+
+use crate::acq::write_stamps;
+use crate::{BusArgs, Failure, NavArgs};
+
+/// Arguments of `align` and `navfilter`.
+#[derive(Args, Debug, Clone)]
+pub struct ConsumerArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub bus: BusArgs,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub nav: NavArgs,
+    /// Write `t_ns,publish_monotonic_ns` of every navigation solution to this CSV at exit
+    /// (navfilter; latency benchmarks).
+    #[arg(long)]
+    pub stamps: Option<PathBuf>,
+}
+
+/// Heart-beat and status cadence of the consumer loops.
+const TICK: Duration = Duration::from_millis(50);
+
+/// Rejected-sample messages printed in full before the log is thinned to one per 1000.
+const LOG_FIRST_REJECTIONS: u64 = 10;
+
+struct Rejections {
+    service: &'static str,
+    n: u64,
+}
+
+impl Rejections {
+    fn note(&mut self, e: &SampleError) {
+        self.n += 1;
+        if self.n <= LOG_FIRST_REJECTIONS || self.n.is_multiple_of(1000) {
+            eprintln!("{}: rejected ({} so far): {e}", self.service, self.n);
+        }
+    }
+}
+
+/// `align`: in-motion alignment; publishes the window track and the hand-over, then idles
+/// (its publisher keeps the hand-over for a late or restarted filter).
+pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
+    let cfg = a.nav.config()?;
+    let (bus, id) = a.bus.open("align")?;
+    let mut input =
+        Some(SensorInput::new(&bus, cfg.imu.rate_hz, cfg.ldv.rate_hz).map_err(Failure::bus)?);
+    // A hand-over is never dropped, live or not.
+    let mut out_align =
+        Pub::<Align>::with_delivery(&bus, Delivery::Lossless).map_err(Failure::bus)?;
+    let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
+    let mut aligner = Aligner::new(cfg).map_err(Failure::config)?;
+    hb.set_state(service_state::READY).map_err(Failure::bus)?;
+    let mut out = Outputs::default();
+    let mut rej = Rejections {
+        service: "align",
+        n: 0,
+    };
+    let mut last_stats = InputStats::default();
+    loop {
+        let Some(inp) = input.as_mut() else {
+            // Done: nothing to consume; stay for the hand-over's history until stopped.
+            if !bus.wait(TICK) {
+                break;
+            }
+            hb.tick().map_err(Failure::runtime)?;
+            continue;
+        };
+        match inp.next(&bus, TICK).map_err(Failure::runtime)? {
+            Next::Sample(s) => {
+                out.clear();
+                let r = match &s {
+                    Sample::Imu(i) => aligner.push_imu(i, &mut out),
+                    Sample::Ldv(l) => aligner.push_ldv(l, &mut out),
+                };
+                if let Err(e) = r {
+                    rej.note(&e);
+                }
+                for x in &out.align {
+                    out_align.send(x).map_err(Failure::runtime)?;
+                }
+                out_align.notify_pending().map_err(Failure::runtime)?;
+                if aligner.is_complete() {
+                    // Unsubscribe: a lossless producer must not wait for a consumer that
+                    // no longer reads.
+                    input = None;
+                }
+            }
+            Next::Idle => {}
+            Next::EndOfInput | Next::Stop => break,
+        }
+        if let Some(i) = input.as_ref() {
+            last_stats = i.stats();
+        }
+        hb.set_counters(
+            out_align.sent(),
+            rej.n,
+            last_stats.lost[0] + last_stats.lost[1],
+        );
+        hb.tick().map_err(Failure::runtime)?;
+    }
+    hb.stopping();
+    eprintln!("align: stopped; input {last_stats:?}, rejected {}", rej.n);
+    Ok(())
+}
+
+/// Input held by the navigation filter until its hand-over: 120 s of IMU and LDV, far more
+/// than the alignment service can lag behind it (both read the same producers, which run at
+/// most one subscriber buffer ahead of the slower).
+const HOLD_MAX_SAMPLES: usize = 36_000;
+
+/// `navfilter`: waits for the hand-over, then runs the filter and dead reckoning; publishes
+/// the navigation solution at the IMU rate and the filter status at the LDV rate.
+pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
+    let cfg = a.nav.config()?;
+    let (bus, id) = a.bus.open("navfilter")?;
+    let mut input =
+        SensorInput::new(&bus, cfg.imu.rate_hz, cfg.ldv.rate_hz).map_err(Failure::bus)?;
+    let align_in = Sub::<Align>::new(&bus).map_err(Failure::bus)?;
+    let mut nav_out = Pub::<Nav>::new(&bus).map_err(Failure::bus)?;
+    let mut status_out = Pub::<FilterStatusTopic>::new(&bus).map_err(Failure::bus)?;
+    let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
+    let navigator = Navigator::new(cfg).map_err(Failure::config)?;
+    hb.set_state(service_state::READY).map_err(Failure::bus)?;
+    let mut f = Filter {
+        navigator,
+        held: VecDeque::new(),
+        pending: None,
+        out: Outputs::default(),
+        rej: Rejections {
+            service: "navfilter",
+            n: 0,
+        },
+        stamps: a.stamps.as_ref().map(|_| Vec::new()),
+    };
+    let mut ended = false;
+    loop {
+        while let Some(r) = align_in.try_recv().map_err(Failure::runtime)? {
+            if r.value.phase == align_phase::COMPLETE && !f.navigator.is_navigating() {
+                f.pending = Some(r.value);
+                f.release_held(&mut nav_out, &mut status_out)?;
+            }
+        }
+        align_in.take_events();
+        if ended {
+            // Input is over; the hand-over may still be on its way from a slower aligner.
+            if f.navigator.is_navigating() || f.pending.is_some() || !bus.wait(TICK) {
+                break;
+            }
+            hb.tick().map_err(Failure::runtime)?;
+            continue;
+        }
+        match input.next(&bus, TICK).map_err(Failure::runtime)? {
+            Next::Sample(s) => f.feed(s, &mut nav_out, &mut status_out)?,
+            Next::Idle => {
+                nav_out.notify_pending().map_err(Failure::runtime)?;
+                status_out.notify_pending().map_err(Failure::runtime)?;
+            }
+            Next::EndOfInput => ended = true,
+            Next::Stop => break,
+        }
+        let st = input.stats();
+        hb.set_counters(
+            nav_out.sent(),
+            f.rej.n,
+            st.lost[0] + st.lost[1] + nav_out.dropped(),
+        );
+        let degraded = st.silences.iter().sum::<u64>() > 0 && f.navigator.is_navigating();
+        let want = if degraded {
+            service_state::DEGRADED
+        } else {
+            service_state::READY
+        };
+        if hb.state() != want {
+            hb.set_state(want).map_err(Failure::runtime)?;
+        }
+        hb.tick().map_err(Failure::runtime)?;
+    }
+    nav_out.notify_pending().map_err(Failure::runtime)?;
+    status_out.notify_pending().map_err(Failure::runtime)?;
+    hb.stopping();
+    eprintln!(
+        "navfilter: stopped; input {:?}, rejected {}",
+        input.stats(),
+        f.rej.n
+    );
+    if let (Some(path), Some(v)) = (&a.stamps, &f.stamps) {
+        write_stamps(path, v).map_err(Failure::runtime)?;
+    }
+    Ok(())
+}
+
+struct Filter {
+    navigator: Navigator,
+    /// Samples received before the hand-over is known.
+    held: VecDeque<Sample>,
+    /// A hand-over whose trigger sample has not been reached yet.
+    pending: Option<AlignmentSolution>,
+    out: Outputs,
+    rej: Rejections,
+    stamps: Option<Vec<(u64, u64)>>,
+}
+
+impl Filter {
+    /// One sample in processing order. Before the hand-over it is held (or, beyond the hold
+    /// limit, taken into the navigator's bookkeeping); with a hand-over pending, samples up to
+    /// its trigger are bookkeeping and the first one after it starts navigation — exactly the
+    /// cut `Fusion` makes in one process.
+    fn feed(
+        &mut self,
+        s: Sample,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        if !self.navigator.is_navigating() {
+            match self.pending {
+                None => {
+                    self.held.push_back(s);
+                    if self.held.len() > HOLD_MAX_SAMPLES
+                        && let Some(old) = self.held.pop_front()
+                    {
+                        self.push(old, nav, st)?;
+                    }
+                    return Ok(());
+                }
+                Some(a) => {
+                    if merge_key(s.t_ns(), s.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream) {
+                        if let Err(e) = self.navigator.start(&a) {
+                            eprintln!("navfilter: hand-over refused: {e}");
+                        }
+                        self.pending = None;
+                    }
+                }
+            }
+        }
+        self.push(s, nav, st)
+    }
+
+    fn release_held(
+        &mut self,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        if let (Some(a), Some(first)) = (self.pending, self.held.front())
+            && merge_key(first.t_ns(), first.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream)
+        {
+            // Started late (or restarted): the samples up to the trigger are gone; start at
+            // the first one held. Not byte-identical with an offline run, and said so.
+            eprintln!(
+                "navfilter: hand-over at {} ns precedes the oldest held sample ({} ns): starting late",
+                a.trigger_t_ns,
+                first.t_ns()
+            );
+        }
+        while let Some(s) = self.held.pop_front() {
+            self.feed(s, nav, st)?;
+        }
+        Ok(())
+    }
+
+    fn push(
+        &mut self,
+        s: Sample,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        self.out.clear();
+        let r = match &s {
+            Sample::Imu(i) => self.navigator.push_imu(i, &mut self.out),
+            Sample::Ldv(l) => self.navigator.push_ldv(l, &mut self.out),
+        };
+        if let Err(e) = r {
+            self.rej.note(&e);
+        }
+        for x in &self.out.nav {
+            nav.send(x).map_err(Failure::runtime)?;
+            if let Some(v) = self.stamps.as_mut() {
+                v.push((x.t_ns, monotonic_ns()));
+            }
+        }
+        for x in &self.out.status {
+            st.send(x).map_err(Failure::runtime)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,78 @@
+//! The ldvnav service processes' shared part. Each service binary (`services/<name>`) and
+//! `ldvnav service <name>` call one of the `run_*` functions here; the maths they run is
+//! `ldvnav-fusion`, the same code the offline runner uses.
+//!
+//! Exit codes of every service:
+//!
+//! | code | meaning |
+//! |---|---|
+//! | 0 | stopped by SIGTERM/SIGINT, or the input ended (replay) |
+//! | 1 | runtime error (bus failure while running) |
+//! | 2 | usage or configuration error (bad argument, unreadable file, unknown key) |
+//! | 3 | bus setup failed (node or service could not be opened) |
+
+mod acq;
+mod args;
+mod consumer;
+mod source;
+
+use std::process::ExitCode;
+
+pub use acq::{AcqArgs, run_imu_acq, run_ldv_acq};
+pub use args::{BusArgs, NavArgs, SpeedArg};
+pub use consumer::{ConsumerArgs, run_align, run_navfilter};
+pub use source::{Source, SourceArgs, SourceKind};
+
+/// Exit codes (see the crate documentation).
+pub mod exit {
+    /// Stopped or input ended.
+    pub const OK: u8 = 0;
+    /// Runtime error.
+    pub const RUNTIME: u8 = 1;
+    /// Usage or configuration error.
+    pub const CONFIG: u8 = 2;
+    /// Bus setup error.
+    pub const BUS: u8 = 3;
+}
+
+/// A service failure with its exit code.
+#[derive(Debug)]
+pub struct Failure {
+    /// One of [`exit`].
+    pub code: u8,
+    /// What went wrong.
+    pub error: anyhow::Error,
+}
+
+impl Failure {
+    pub(crate) fn config(e: impl Into<anyhow::Error>) -> Self {
+        Self {
+            code: exit::CONFIG,
+            error: e.into(),
+        }
+    }
+    pub(crate) fn bus(e: impl Into<anyhow::Error>) -> Self {
+        Self {
+            code: exit::BUS,
+            error: e.into(),
+        }
+    }
+    pub(crate) fn runtime(e: impl Into<anyhow::Error>) -> Self {
+        Self {
+            code: exit::RUNTIME,
+            error: e.into(),
+        }
+    }
+}
+
+/// Runs a service body, printing a failure as `<service>: error: …` and mapping it to its
+/// exit code.
+pub fn main_of(service: &str, body: impl FnOnce() -> Result<(), Failure>) -> ExitCode {
+    match body() {
+        Ok(()) => ExitCode::from(exit::OK),
+        Err(f) => {
+            eprintln!("{service}: error: {:#}", f.error);
+            ExitCode::from(f.code)
+        }
+    }
+}

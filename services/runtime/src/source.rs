@@ -1,0 +1,114 @@
+//! Where an acquisition service's samples come from: the simulator's streaming API (the
+//! embedded default), or an MCAP file (simulator output or a recording — finished, rotated or
+//! crashed: the reader takes everything up to the last whole record).
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use ldvnav_record::{Reader, Record};
+use ldvnav_samples::{ImuIncrement, LdvDoppler};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+
+use crate::Failure;
+
+/// `--source`.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum SourceKind {
+    /// The simulator (needs `--scenario`).
+    Sim,
+    /// An MCAP file (needs `--input`).
+    Replay,
+}
+
+/// Source arguments of the acquisition services.
+#[derive(Args, Debug, Clone)]
+pub struct SourceArgs {
+    /// Where samples come from.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub source: SourceKind,
+    /// Scenario TOML (sim source).
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Noise seed (sim source).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Vehicle seed (sim source).
+    #[arg(long, default_value_t = 1)]
+    pub vehicle_seed: u64,
+    /// Every sensor error off (sim source).
+    #[arg(long)]
+    pub perfect: bool,
+    /// MCAP file (replay source).
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+}
+
+/// One acquired sample.
+#[derive(Debug, Clone, Copy)]
+pub enum Acquired {
+    /// IMU.
+    Imu(ImuIncrement),
+    /// LDV.
+    Ldv(LdvDoppler),
+}
+
+/// A stream of samples of every sensor (the caller keeps its own).
+pub struct Source {
+    inner: Box<dyn Iterator<Item = Acquired> + Send>,
+    /// Problems met reading a replay file (damaged records), for the log.
+    pub problems: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Source {
+    /// Opens the source the arguments name.
+    pub fn open(a: &SourceArgs) -> Result<Self, Failure> {
+        let problems = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let inner: Box<dyn Iterator<Item = Acquired> + Send> = match a.source {
+            SourceKind::Sim => {
+                let path = a.scenario.as_ref().ok_or_else(|| {
+                    Failure::config(anyhow::anyhow!("--source sim needs --scenario PATH"))
+                })?;
+                let sc = Scenario::load(path).map_err(Failure::config)?;
+                let sim = Simulator::new(
+                    &sc,
+                    SimOptions {
+                        noise_seed: a.seed,
+                        vehicle_seed: a.vehicle_seed,
+                        perfect: a.perfect,
+                    },
+                )
+                .map_err(Failure::config)?;
+                Box::new(sim.filter_map(|s| match s {
+                    SimSample::Imu(i) => Some(Acquired::Imu(i)),
+                    SimSample::Ldv(l) => Some(Acquired::Ldv(l)),
+                    _ => None,
+                }))
+            }
+            SourceKind::Replay => {
+                let path = a.input.as_ref().ok_or_else(|| {
+                    Failure::config(anyhow::anyhow!("--source replay needs --input F.mcap"))
+                })?;
+                let reader = Reader::open(path).map_err(Failure::config)?;
+                let p = problems.clone();
+                Box::new(reader.filter_map(move |r| match r {
+                    Ok(Record::Imu(i)) => Some(Acquired::Imu(i)),
+                    Ok(Record::Ldv(l)) => Some(Acquired::Ldv(l)),
+                    Ok(_) => None,
+                    Err(e) => {
+                        eprintln!("replay: {e}");
+                        p.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        None
+                    }
+                }))
+            }
+        };
+        Ok(Self { inner, problems })
+    }
+}
+
+impl Iterator for Source {
+    type Item = Acquired;
+    fn next(&mut self) -> Option<Acquired> {
+        self.inner.next()
+    }
+}
