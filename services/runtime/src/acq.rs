@@ -87,8 +87,17 @@ where
     }
     let mut stamps: Vec<(u64, u64)> = Vec::new();
     let mut pacer = Pacer::new(a.speed);
+    let mut skipped = 0u64;
     for s in source {
         let Some(p) = pick(s) else { continue };
+        if pacer.is_stale(p.t_ns()) {
+            skipped += 1;
+            continue;
+        }
+        if skipped > 0 {
+            eprintln!("{name}: joined a running set: skipped {skipped} samples already past");
+            skipped = 0;
+        }
         if !pacer.wait_until(&bus, p.t_ns()) {
             break;
         }
@@ -128,19 +137,36 @@ pub(crate) fn write_stamps(path: &std::path::Path, v: &[(u64, u64)]) -> anyhow::
 struct Pacer {
     speed: SpeedArg,
     epoch_ns: u64,
+    shared_epoch: bool,
     t0_ns: Option<u64>,
 }
 
+/// A paced sample this late is skipped rather than published (see [`Pacer::is_stale`]) [ns].
+const STALE_AFTER_NS: u64 = 50_000_000;
+
 impl Pacer {
     fn new(speed: SpeedArg) -> Self {
-        let epoch_ns = std::env::var("LDVNAV_EPOCH_NS")
+        let shared: Option<u64> = std::env::var("LDVNAV_EPOCH_NS")
             .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(monotonic_ns);
+            .and_then(|v| v.parse().ok());
         Self {
             speed,
-            epoch_ns,
-            t0_ns: None,
+            epoch_ns: shared.unwrap_or_else(monotonic_ns),
+            shared_epoch: shared.is_some(),
+            t0_ns: shared.map(|_| 0),
+        }
+    }
+
+    /// True when sample time `t_ns` is already past by more than the catch-up tolerance: a
+    /// producer started (or restarted) into a running set with a shared epoch publishes "now",
+    /// as a real sensor would, not the past.
+    fn is_stale(&self, t_ns: u64) -> bool {
+        match (self.speed, self.t0_ns) {
+            (SpeedArg::Factor(f), Some(t0)) if self.shared_epoch => {
+                let due = self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64;
+                monotonic_ns() > due + STALE_AFTER_NS
+            }
+            _ => false,
         }
     }
 

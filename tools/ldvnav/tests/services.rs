@@ -3,8 +3,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
+use std::time::Duration;
 
 mod common;
+use common::set::{Collector, TestSet};
 use common::{bin, ok, root, tmp};
 
 /// Raw message bytes per topic, in file order.
@@ -59,4 +61,305 @@ fn services_replay_is_byte_identical_to_offline() {
         }
     }
     std::fs::remove_dir_all(&d).ok();
+}
+
+fn smoke_paths() -> (String, String) {
+    (
+        root()
+            .join("config/scenarios/smoke.toml")
+            .display()
+            .to_string(),
+        root()
+            .join("config/sensors/smoke.toml")
+            .display()
+            .to_string(),
+    )
+}
+
+/// Truth and the offline (in-process) solution of the smoke drive.
+fn smoke_offline() -> (
+    Vec<ldvnav_samples::TruthState>,
+    Vec<ldvnav_samples::NavSolution>,
+) {
+    let (scn, sensors) = smoke_paths();
+    let sc = ldvnav_sim::Scenario::load(&scn).unwrap();
+    let sheet = ldvnav_fusion::config::SensorFile::load(Path::new(&sensors)).unwrap();
+    let (mut truth, mut imu, mut ldv) = (Vec::new(), Vec::new(), Vec::new());
+    for s in ldvnav_sim::Simulator::new(
+        &sc,
+        ldvnav_sim::SimOptions {
+            noise_seed: 1,
+            vehicle_seed: 1,
+            perfect: false,
+        },
+    )
+    .unwrap()
+    {
+        match s {
+            ldvnav_sim::SimSample::Truth(t) => truth.push(t),
+            ldvnav_sim::SimSample::Imu(i) => imu.push(i),
+            ldvnav_sim::SimSample::Ldv(l) => ldv.push(l),
+            ldvnav_sim::SimSample::Gps(_) => {}
+        }
+    }
+    let cfg = sheet.to_config(
+        ldvnav_fusion::Mode::Ldv2d,
+        sc.start.pos,
+        &Default::default(),
+    );
+    let mut f = ldvnav_fusion::Fusion::new(cfg).unwrap();
+    let mut navs = Vec::new();
+    ldvnav_fusion::run_streams(&mut f, &imu, &ldv, |o| navs.extend_from_slice(&o.nav));
+    (truth, navs)
+}
+
+/// Largest horizontal distance of the solutions from the truth at their time stamps [m].
+fn max_error_m(truth: &[ldvnav_samples::TruthState], navs: &[ldvnav_samples::NavSolution]) -> f64 {
+    const R: f64 = 6_371_000.0;
+    navs.iter()
+        .filter_map(|n| {
+            let i = truth.partition_point(|t| t.t_ns < n.t_ns);
+            let t = truth.get(i)?;
+            let de = (n.lon_rad - t.lon_rad) * R * t.lat_rad.cos();
+            let dn = (n.lat_rad - t.lat_rad) * R;
+            Some(de.hypot(dn))
+        })
+        .fold(0.0, f64::max)
+}
+
+fn start_consumers(set: &mut TestSet, col: &mut Collector) {
+    let (scn, sensors) = smoke_paths();
+    for s in ["navfilter", "align"] {
+        set.spawn(s, s, &["--sensors", &sensors, "--scenario", &scn]);
+    }
+    assert!(
+        col.collect_until(Duration::from_secs(20), |c| c
+            .ready(&["navfilter", "align"])),
+        "consumers not ready: {:?}",
+        col.last_beat.keys().collect::<Vec<_>>()
+    );
+}
+
+fn start_producer(set: &mut TestSet, service: &str, speed: &str) {
+    let (scn, _) = smoke_paths();
+    set.spawn(
+        service,
+        service,
+        &["--source", "sim", "--scenario", &scn, "--speed", speed],
+    );
+}
+
+fn stop(set: &mut TestSet, ids: &[&str]) {
+    for id in ids {
+        set.signal(id, libc::SIGTERM);
+    }
+    for id in ids {
+        assert_eq!(
+            set.wait(id, Duration::from_secs(10)),
+            Some(0),
+            "{id}: exit code after SIGTERM"
+        );
+    }
+}
+
+/// The set live on the simulator (20x real time): every stage a separate process, producers
+/// never blocked. The navigation solution tracks the offline run's: its maximum horizontal
+/// error against the truth stays within the offline one's (+2 %: a live run may lose a
+/// sample to scheduling, and must say so in its counters).
+#[test]
+fn live_run_stays_within_the_offline_error() {
+    let (truth, offline) = smoke_offline();
+    let mut set = TestSet::new("live", "live");
+    let mut col = Collector::new(&set);
+    start_consumers(&mut set, &mut col);
+    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
+    start_producer(&mut set, "imu-acq", "20");
+    start_producer(&mut set, "ldv-acq", "20");
+    let done = col.collect_until(Duration::from_secs(60), |c| {
+        c.navs
+            .last()
+            .is_some_and(|n| n.t_ns >= offline.last().unwrap().t_ns)
+    });
+    assert!(
+        done,
+        "live run did not reach the end: {} solutions",
+        col.navs.len()
+    );
+    stop(&mut set, &["navfilter", "align"]);
+    let (e_off, e_live) = (
+        max_error_m(&truth, &offline),
+        max_error_m(&truth, &col.navs),
+    );
+    println!(
+        "max horizontal error: offline {e_off:.3} m, live {e_live:.3} m, {} / {} solutions",
+        col.navs.len(),
+        offline.len()
+    );
+    assert!(col.navs.len() as f64 > 0.99 * offline.len() as f64);
+    assert!(
+        e_live <= 1.02 * e_off + 0.05,
+        "live {e_live} m vs offline {e_off} m"
+    );
+}
+
+/// kill -9 of the LDV producer mid-drive, restarted by hand 0.4 s later (8 s of sensor time at
+/// 20x): the consumers keep running, navigation coasts on the SINS through the gap, the new
+/// producer (a new publisher, its sequence restarting) is picked up with no action on their
+/// side, and LDV updates resume.
+#[test]
+fn producer_killed_and_restarted_while_consumers_run() {
+    let (truth, offline) = smoke_offline();
+    let mut set = TestSet::new("restart", "live");
+    let mut col = Collector::new(&set);
+    start_consumers(&mut set, &mut col);
+    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
+    start_producer(&mut set, "imu-acq", "20");
+    start_producer(&mut set, "ldv-acq", "20");
+    // Navigating for 10 s of sensor time.
+    assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 1000));
+    set.signal("ldv-acq", libc::SIGKILL);
+    // Killed by a signal: no exit code.
+    assert_eq!(set.wait("ldv-acq", Duration::from_secs(5)), None);
+    let t_kill = col.statuses.last().unwrap().t_ns;
+    col.collect_for(Duration::from_millis(400));
+    assert!(set.is_running("navfilter") && set.is_running("align"));
+    let n_before = col.statuses.len();
+    start_producer(&mut set, "ldv-acq", "20");
+    let end = offline.last().unwrap().t_ns;
+    assert!(col.collect_until(Duration::from_secs(60), |c| {
+        c.navs.last().is_some_and(|n| n.t_ns >= end)
+    }));
+    stop(&mut set, &["navfilter", "align"]);
+    let after: Vec<_> = col.statuses[n_before..].iter().collect();
+    assert!(!after.is_empty(), "no LDV update after the restart");
+    let gap_s = (after[0].t_ns - t_kill) as f64 * 1e-9;
+    let e = max_error_m(&truth, &col.navs);
+    println!(
+        "LDV outage {gap_s:.1} s of sensor time; {} updates after it; max error {e:.2} m (offline {:.2} m)",
+        after.len(),
+        max_error_m(&truth, &offline)
+    );
+    assert!(gap_s > 2.0 && gap_s < 30.0, "outage {gap_s} s");
+    // Navigation continued through the outage: solutions at the IMU rate without a hole.
+    let worst_hole = col
+        .navs
+        .windows(2)
+        .map(|w| w[1].t_ns - w[0].t_ns)
+        .max()
+        .unwrap();
+    assert!(
+        worst_hole < 50_000_000,
+        "hole of {worst_hole} ns in the navigation solution"
+    );
+    assert!(e < 5.0 * max_error_m(&truth, &offline) + 5.0, "error {e} m");
+}
+
+/// Two replay sets in different domains at the same time: neither sees the other's samples,
+/// and both produce exactly the offline result.
+#[test]
+fn two_domains_side_by_side() {
+    let d = tmp("domains");
+    let rec = d.join("smoke.mcap");
+    let (scn, sensors) = smoke_paths();
+    ok(Command::new(bin())
+        .args(["sim", "--scenario", &scn])
+        .arg("--out")
+        .arg(&rec));
+    let run = |out: &Path, services: bool| {
+        let mut c = Command::new(bin());
+        c.args(["run", "--mode", "ldv2d", "--sensors", &sensors, "--input"])
+            .arg(&rec)
+            .arg("--out")
+            .arg(out);
+        if services {
+            c.arg("--services");
+        }
+        c
+    };
+    ok(&mut run(&d.join("offline.mcap"), false));
+    let mut a = run(&d.join("a.mcap"), true).spawn().unwrap();
+    let mut b = run(&d.join("b.mcap"), true).spawn().unwrap();
+    assert!(a.wait().unwrap().success() && b.wait().unwrap().success());
+    let reference = messages(&d.join("offline.mcap"));
+    for f in ["a.mcap", "b.mcap"] {
+        let m = messages(&d.join(f));
+        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
+            assert!(
+                m[topic] == reference[topic],
+                "{f}: {topic} differs from the offline run"
+            );
+        }
+    }
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// Bad input on the bus — NaN, time going backwards, a sequence gap, a second (unknown)
+/// producer — is counted and reported in the heartbeats, never a panic; the services stop
+/// cleanly afterwards.
+#[test]
+fn bad_input_on_the_bus_is_counted_not_fatal() {
+    use ldvnav_bus::catalogue::{Imu, Ldv};
+    use ldvnav_samples::{ImuIncrement, LdvDoppler, imu_status, ldv_status};
+    let mut set = TestSet::new("badin", "live");
+    let mut col = Collector::new(&set);
+    start_consumers(&mut set, &mut col);
+    let mut imu = ldvnav_bus::Pub::<Imu>::new(&col.bus).unwrap();
+    let mut ldv = ldvnav_bus::Pub::<Ldv>::new(&col.bus).unwrap();
+    let good = |k: u64| ImuIncrement {
+        t_ns: k * 5_000_000,
+        seq: k,
+        interval_ns: 5_000_000,
+        dtheta_rad: [0.0, 0.0, 3.6e-7],
+        dv_m_per_s: [0.0, 0.0, 0.049],
+        status: imu_status::GYRO_VALID | imu_status::ACCEL_VALID,
+        reserved: 0,
+    };
+    let mut sent_bad = 0;
+    for k in 1..=400u64 {
+        let mut s = good(k);
+        if k == 100 {
+            s.dtheta_rad[0] = f64::NAN;
+            sent_bad += 1;
+        }
+        if k == 200 {
+            s.t_ns = 10_000_000; // backwards
+            sent_bad += 1;
+        }
+        if (250..260).contains(&k) {
+            continue; // a gap of 10 in the sequence
+        }
+        imu.send(&s).unwrap();
+        if k % 2 == 0 {
+            let l = LdvDoppler {
+                t_ns: k * 5_000_000,
+                seq: k / 2,
+                doppler_fwd_hz: if k == 300 { f64::INFINITY } else { 0.0 },
+                doppler_bwd_hz: 0.0,
+                status: if k == 300 { ldv_status::BOTH_VALID } else { 0 },
+                reserved: 0,
+            };
+            sent_bad += usize::from(k == 300);
+            ldv.send(&l).unwrap();
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    // An unknown second producer replaying old IMU times.
+    let mut rogue = ldvnav_bus::Pub::<Imu>::new(&col.bus).unwrap();
+    for k in 1..=5u64 {
+        rogue.send(&good(k)).unwrap();
+    }
+    let counted = col.collect_until(Duration::from_secs(5), |c| {
+        c.last_beat
+            .get("align")
+            .is_some_and(|b| b.rejected_in >= sent_bad as u64 + 5 && b.lost >= 10)
+    });
+    let b = col.last_beat["align"];
+    assert!(
+        counted,
+        "align heartbeat: rejected {} lost {} (sent {sent_bad} bad + 5 rogue)",
+        b.rejected_in, b.lost
+    );
+    assert!(set.is_running("navfilter") && set.is_running("align"));
+    drop((imu, ldv, rogue));
+    stop(&mut set, &["navfilter", "align"]);
 }

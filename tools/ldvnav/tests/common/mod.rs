@@ -1,6 +1,8 @@
 //! Helpers of the end-to-end tests that drive the `ldvnav` binary.
 #![allow(dead_code)]
 
+pub mod set;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
