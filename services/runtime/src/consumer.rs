@@ -28,6 +28,19 @@ pub struct ConsumerArgs {
     /// (navfilter; latency benchmarks).
     #[arg(long)]
     pub stamps: Option<PathBuf>,
+    /// Wake-up on the IMU stream in live runs: `predictive` sleeps until just before the next
+    /// expected sample and polls (lower latency), `event` waits for every notification.
+    #[arg(long, value_enum, default_value = "predictive")]
+    pub wake: WakeArg,
+}
+
+/// `--wake`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum WakeArg {
+    /// Predictive (periodic streams).
+    Predictive,
+    /// Event per notification.
+    Event,
 }
 
 /// Heart-beat and status cadence of the consumer loops.

@@ -5,8 +5,8 @@
 //! `/imu/increments`), so a recorder maps one to the other without a table of its own.
 
 use ldvnav_samples::{
-    AlignmentSolution, FilterStatus, GpsFix, Heartbeat, ImuIncrement, LdvDoppler, NavSolution,
-    TruthState,
+    AlignmentSolution, BenchPayload, FilterStatus, GpsFix, Heartbeat, ImuIncrement, LdvDoppler,
+    NavSolution, TruthState,
 };
 
 /// QoS of one publish/subscribe service.
@@ -86,6 +86,10 @@ topic!(
     /// Heartbeats of every service (readiness and liveness).
     HeartbeatTopic, Heartbeat, "ldvnav/health/heartbeat",
     Qos { history: 0, buffer: 256, max_publishers: 24, max_subscribers: 8 });
+
+topic!(
+    /// The transport benchmark's one hop (`ldvnav bench`), never used by the set.
+    BenchHop, BenchPayload, "ldvnav/bench/hop", SENSOR);
 
 #[cfg(test)]
 mod tests {

@@ -8,6 +8,7 @@ use ldvnav_samples::{ImuIncrement, LdvDoppler, stream_rank};
 use crate::catalogue::{Imu, Ldv};
 use crate::merge::{StreamSpec, TimeMerge};
 use crate::port::{Sub, WaitOutcome, Waiter};
+use crate::wake::Predictor;
 use crate::{Bus, BusError, Delivery, monotonic_ns};
 
 /// One merged input sample.
@@ -84,6 +85,10 @@ pub struct SensorInput {
     track: [Track; 2],
     stats: InputStats,
     stop: bool,
+    /// Predictive wake-up on the IMU stream ([`crate::wake`]), live only.
+    predictive: Option<Predictor>,
+    /// Samples were taken by polling: their notifications still wait in the listener.
+    events_pending: bool,
 }
 
 /// A live stream is declared silent after this many nominal periods without a sample (and at
@@ -128,7 +133,19 @@ impl SensorInput {
             }; 2],
             stats: InputStats::default(),
             stop: false,
+            predictive: None,
+            events_pending: false,
         })
+    }
+
+    /// Wakes up predictively for the IMU stream (sleep until just before the next expected
+    /// sample, then poll) instead of on every notification. Live delivery only; it sets this
+    /// process's timer slack to 1 ns.
+    pub fn set_predictive(&mut self, on: bool) {
+        self.predictive = (on && self.delivery == Delivery::Live).then(|| {
+            crate::wake::set_timer_slack_1ns();
+            Predictor::default()
+        });
     }
 
     /// Counters.
@@ -147,6 +164,13 @@ impl SensorInput {
     /// The next sample in processing order, waiting up to `max_wait` for one.
     pub fn next(&mut self, bus: &Bus, max_wait: Duration) -> Result<Next, BusError> {
         let t_start = monotonic_ns();
+        if self.events_pending {
+            // Notifications of samples taken by polling: drained between samples, off the
+            // latency path, so the listener's socket never fills up.
+            self.imu.take_events();
+            self.ldv.take_events();
+            self.events_pending = false;
+        }
         loop {
             if self.stop || bus.stop_requested() {
                 self.stop = true;
@@ -178,6 +202,17 @@ impl SensorInput {
                 let due = self.track[j].last_arrival_ns + self.silence_ns[j];
                 wait = wait.min(Duration::from_nanos(due.saturating_sub(now)).max(MIN_POLL));
             }
+            if let Some(p) = self.predictive
+                && let Some(due) = p.next_due_ns()
+                && due + crate::wake::SPIN_NS > now
+                && due < now + wait.as_nanos() as u64
+                && crate::wake::predictive_wait(due, || {
+                    self.imu.has_samples() || self.ldv.has_samples()
+                })
+            {
+                self.events_pending = true;
+                continue;
+            }
             if self.waiter.wait(wait) == WaitOutcome::Interrupted {
                 // A signal: the next turn checks for SIGTERM/SIGINT.
                 continue;
@@ -194,6 +229,9 @@ impl SensorInput {
             && let Some(r) = self.imu.try_recv()?
         {
             self.account(0, r.origin, r.value.seq, now);
+            if let Some(p) = self.predictive.as_mut() {
+                p.arrived(now);
+            }
             let _ = self.merge.offer(0, r.value.t_ns, Sample::Imu(r.value));
         }
         if self.merge.wants(1)

@@ -21,6 +21,7 @@ pub mod health;
 pub mod input;
 pub mod merge;
 mod port;
+pub mod wake;
 
 use std::time::Duration;
 

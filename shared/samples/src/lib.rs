@@ -396,6 +396,21 @@ impl Heartbeat {
     }
 }
 
+/// The 128-byte payload of the transport benchmark (`ldvnav bench`): the send time stamp
+/// and padding to the size of a typical sensor sample with its header.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.BenchPayload.v1")]
+#[repr(C)]
+pub struct BenchPayload {
+    /// CLOCK_MONOTONIC at the send call [ns].
+    pub sent_ns: u64,
+    /// Sequence number.
+    pub seq: u64,
+    /// Padding to 128 bytes.
+    pub pad: [u64; 14],
+}
+
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -426,6 +441,7 @@ mod tests {
             (120, 8)
         );
         assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (80, 8));
+        assert_eq!(size_of::<BenchPayload>(), 128);
         assert_eq!(
             (size_of::<TruthState>(), align_of::<TruthState>()),
             (160, 8)

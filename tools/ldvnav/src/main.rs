@@ -1,6 +1,8 @@
 //! `ldvnav`: the command line of the ldvnav navigation system (see ../shared/docs/CLI.md and
 //! README.md). Each subcommand is a thin wrapper over the library crates.
 
+mod bench;
+mod bench_e2e;
 mod calibrate;
 mod common;
 mod evaluate;
@@ -36,6 +38,11 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
     Replica(replica::ReplicaArgs),
+    /// Transport and pipeline benchmarks (tables for BENCHMARKS.md).
+    Bench(bench::BenchArgs),
+    /// A peer process of `ldvnav bench` (internal).
+    #[command(hide = true)]
+    BenchPeer(bench::PeerArgs),
     /// Run one service process of the set (the same code as the stand-alone service binaries).
     #[command(subcommand)]
     Service(services::ServiceCommand),
@@ -59,6 +66,8 @@ fn main() -> ExitCode {
         Command::Run(a) => run::main(a),
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
+        Command::Bench(a) => bench::main(a),
+        Command::BenchPeer(a) => bench::peer_main(a),
         Command::Service(_) => unreachable!("handled above"),
     };
     match r {

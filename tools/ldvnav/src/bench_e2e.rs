@@ -1,0 +1,318 @@
+//! `ldvnav bench` tables 2 and 3: end-to-end latency of the live service set, and replay
+//! throughput of the set and of the offline runner.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use ldvnav_bus::catalogue::HeartbeatTopic;
+use ldvnav_bus::{Bus, Delivery, Domain, Sub, monotonic_ns};
+use ldvnav_samples::service_state;
+
+use crate::bench::percentile;
+
+/// Where the smoke drive is moving (its first segment is parked) [s]: producers join a set
+/// whose sensor clock started this long ago, so alignment starts at once.
+const SKIP_TO_S: f64 = 31.0;
+/// Alignment window of the benchmark's sensor file [s] (latency, not accuracy, is measured).
+const BENCH_WINDOW_S: f64 = 10.0;
+
+struct Proc {
+    id: String,
+    child: Child,
+}
+
+fn spawn(id: &str, args: &[String], epoch_ns: Option<u64>) -> Result<Proc> {
+    let mut c = Command::new(std::env::current_exe()?);
+    c.arg("service")
+        .args(args)
+        .stdin(Stdio::null())
+        .stderr(Stdio::null());
+    if let Some(e) = epoch_ns {
+        c.env("LDVNAV_EPOCH_NS", e.to_string());
+    }
+    Ok(Proc {
+        id: id.to_string(),
+        child: c.spawn().with_context(|| format!("starting {id}"))?,
+    })
+}
+
+/// CPU time of a process from /proc (user + system) [ns].
+fn proc_cpu_ns(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
+    Some(ticks * 1_000_000_000 / hz)
+}
+
+fn read_stamps(p: &Path) -> Result<HashMap<u64, u64>> {
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    Ok(text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let (a, b) = l.split_once(',')?;
+            Some((a.parse().ok()?, b.parse().ok()?))
+        })
+        .collect())
+}
+
+struct E2e {
+    p50_us: f64,
+    p99_us: f64,
+    p999_us: f64,
+    n: usize,
+    cpu_pct: Vec<(String, f64)>,
+}
+
+fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<E2e> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let scn_text = std::fs::read_to_string(root.join("config/scenarios/smoke.toml"))?;
+    let sen_text = std::fs::read_to_string(root.join("config/sensors/smoke.toml"))?;
+    let scn_text = set_key(&scn_text, "imu", "rate_hz", &format!("{imu_rate_hz:.1}"))?;
+    let sen_text = set_key(&sen_text, "imu", "rate_hz", &format!("{imu_rate_hz:.1}"))?;
+    let sen_text = set_key(
+        &sen_text,
+        "align",
+        "window_s",
+        &format!("{BENCH_WINDOW_S:.1}"),
+    )?;
+    let scn = dir.join(format!("scenario-{imu_rate_hz}.toml"));
+    let sen = dir.join(format!("sensors-{imu_rate_hz}.toml"));
+    std::fs::write(&scn, scn_text)?;
+    std::fs::write(&sen, sen_text)?;
+    let imu_stamps = dir.join("imu-stamps.csv");
+    let nav_stamps = dir.join("nav-stamps.csv");
+    let domain = Domain::unique("e2e");
+    let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
+    let beats = Sub::<HeartbeatTopic>::new(&bus)?;
+    let common = [
+        "--domain".to_string(),
+        domain.name.clone(),
+        "--delivery".into(),
+        "live".into(),
+    ];
+    let s = |x: &Path| x.display().to_string();
+    let mut procs = Vec::new();
+    for id in ["navfilter", "align"] {
+        let mut a = vec![id.to_string()];
+        a.extend(common.iter().cloned());
+        a.extend(["--sensors".into(), s(&sen), "--scenario".into(), s(&scn)]);
+        if id == "navfilter" {
+            a.extend([
+                "--stamps".into(),
+                s(&nav_stamps),
+                "--wake".into(),
+                wake.into(),
+            ]);
+        }
+        procs.push(spawn(id, &a, None)?);
+    }
+    let t0 = Instant::now();
+    let mut ready = 0;
+    while ready < 2 {
+        while let Some(b) = beats.try_recv()? {
+            ready += usize::from(b.value.state == service_state::READY);
+        }
+        if t0.elapsed() > Duration::from_secs(20) {
+            bail!("consumers not ready");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let epoch = monotonic_ns() - (SKIP_TO_S * 1e9) as u64;
+    for id in ["imu-acq", "ldv-acq"] {
+        let mut a = vec![id.to_string()];
+        a.extend(common.iter().cloned());
+        a.extend([
+            "--source".into(),
+            "sim".into(),
+            "--scenario".into(),
+            s(&scn),
+            "--speed".into(),
+            "1".into(),
+        ]);
+        if id == "imu-acq" {
+            a.extend(["--stamps".into(), s(&imu_stamps)]);
+        }
+        procs.push(spawn(id, &a, Some(epoch))?);
+    }
+    // Alignment first (not measured), then the measurement interval.
+    std::thread::sleep(Duration::from_secs_f64(BENCH_WINDOW_S + 2.0));
+    let cpu0: Vec<Option<u64>> = procs.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
+    let w0 = monotonic_ns();
+    std::thread::sleep(Duration::from_secs_f64(duration_s));
+    let cpu1: Vec<Option<u64>> = procs.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
+    let wall = (monotonic_ns() - w0) as f64;
+    let cpu_pct = procs
+        .iter()
+        .zip(cpu0.iter().zip(&cpu1))
+        .map(|(p, (a, b))| {
+            let pct = match (a, b) {
+                (Some(a), Some(b)) => 100.0 * (b - a) as f64 / wall,
+                _ => f64::NAN,
+            };
+            (p.id.clone(), pct)
+        })
+        .collect();
+    // Producers first, so the consumers see the end of their input.
+    for p in procs.iter().rev() {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(p.child.id() as i32, libc::SIGTERM);
+        }
+    }
+    for p in &mut procs {
+        let _ = p.child.wait();
+    }
+    drop(beats);
+    drop(bus);
+    domain.remove_leftovers();
+    let imu = read_stamps(&imu_stamps)?;
+    let nav = read_stamps(&nav_stamps)?;
+    let mut lat: Vec<u64> = nav
+        .iter()
+        .filter(|(_, t_pub)| **t_pub >= w0)
+        .filter_map(|(t, &t_nav)| Some(t_nav.saturating_sub(*imu.get(t)?)))
+        .collect();
+    lat.sort_unstable();
+    Ok(E2e {
+        p50_us: percentile(&lat, 50.0) / 1e3,
+        p99_us: percentile(&lat, 99.0) / 1e3,
+        p999_us: percentile(&lat, 99.9) / 1e3,
+        n: lat.len(),
+        cpu_pct,
+    })
+}
+
+/// Replaces `key = …` in section `[section]` of a TOML text.
+fn set_key(text: &str, section: &str, key: &str, value: &str) -> Result<String> {
+    let mut out = String::new();
+    let mut in_sec = false;
+    let mut done = false;
+    for line in text.lines() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            in_sec = t == format!("[{section}]");
+        }
+        if in_sec && !done && t.split('=').next().map(str::trim) == Some(key) {
+            out.push_str(&format!("{key} = {value}\n"));
+            done = true;
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    if !done {
+        bail!("no {key} in [{section}]");
+    }
+    Ok(out)
+}
+
+/// Table 2.
+pub fn table(duration_s: f64) -> Result<String> {
+    let dir = std::env::temp_dir().join(format!("ldvnav-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut s = String::from(
+        "### 2. End to end, real time: IMU sample published → navigation solution published\n\n\
+         | IMU / LDV rate | navfilter wake-up | p50 [µs] | p99 [µs] | p99.9 [µs] | samples | CPU [% of a core]: navfilter, align, imu-acq, ldv-acq |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    for rate in [200.0, 1000.0] {
+        for wake in ["event", "predictive"] {
+            let r = run_e2e(rate, wake, duration_s, &dir)?;
+            let cpu: Vec<String> = r.cpu_pct.iter().map(|(_, c)| format!("{c:.2}")).collect();
+            eprintln!(
+                "e2e {rate} Hz {wake}: p50 {:.1} µs, cpu {:?}",
+                r.p50_us, r.cpu_pct
+            );
+            s.push_str(&format!(
+                "| {rate:.0} / 100 Hz | {wake} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+                r.p50_us,
+                r.p99_us,
+                r.p999_us,
+                r.n,
+                cpu.join(", ")
+            ));
+        }
+    }
+    s.push_str(&format!(
+        "\nThe smoke drive on the simulator in real time, {duration_s:.0} s measured after a \
+         {BENCH_WINDOW_S:.0} s alignment; latency = navfilter's publish stamp of the solution \
+         at sensor time t minus imu-acq's publish stamp of the increment at t (one \
+         CLOCK_MONOTONIC). The LDV stamps coincide with every other IMU stamp at 200 Hz, so \
+         half the solutions also wait for the LDV sample of the same instant (the merge \
+         releases the IMU sample before an LDV one only when no LDV sample can come first).\n\n"
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(s)
+}
+
+/// Table 3.
+pub fn throughput_table() -> Result<String> {
+    let dir = std::env::temp_dir().join(format!("ldvnav-bench-tp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let rec = dir.join("replica.mcap");
+    let exe = std::env::current_exe()?;
+    let st = Command::new(&exe)
+        .args(["sim", "--scenario"])
+        .arg(root.join("config/scenarios/paper-2018.toml"))
+        .arg("--out")
+        .arg(&rec)
+        .stderr(Stdio::null())
+        .status()?;
+    anyhow::ensure!(st.success(), "simulating the replica drive");
+    let rec_data = ldvnav_record::read_all(&rec)?;
+    let sensor_s = rec_data.imu.last().map_or(0.0, |s| s.t_ns as f64 * 1e-9);
+    // In-process navigation alone (what `ldvnav run` spends between reading and writing).
+    let start = crate::common::start_of(&rec_data)?;
+    let sheet = crate::common::load_sensors(None)?;
+    let cfg = sheet.to_config(ldvnav_fusion::Mode::Ldv2d, start, &Default::default());
+    let (_, t_off) =
+        crate::bench::timed(|| crate::common::navigate(cfg, &rec_data.imu, &rec_data.ldv))?;
+    drop(rec_data);
+    let mut s = String::from(
+        "### 3. Throughput: the 2.2 h replica drive, 2-D mode\n\n\
+         | runner | wall [s] | × real time |\n|---|---|---|\n",
+    );
+    s.push_str(&format!(
+        "| offline (`Fusion` in one process, recording in memory) | {t_off:.2} | {:.0} |\n",
+        sensor_s / t_off
+    ));
+    for (label, services) in [
+        ("`ldvnav run` (read, navigate, write MCAP)", false),
+        (
+            "`ldvnav run --services` (4 processes over iceoryx2, lossless; read and write included)",
+            true,
+        ),
+    ] {
+        let mut c = Command::new(&exe);
+        c.args(["run", "--mode", "ldv2d", "--input"])
+            .arg(&rec)
+            .arg("--out")
+            .arg(dir.join("nav.mcap"))
+            .stderr(Stdio::null());
+        if services {
+            c.arg("--services");
+        }
+        let t = Instant::now();
+        anyhow::ensure!(c.status()?.success(), "{label} failed");
+        let secs = t.elapsed().as_secs_f64();
+        s.push_str(&format!(
+            "| {label} | {secs:.2} | {:.0} |\n",
+            sensor_s / secs
+        ));
+    }
+    s.push_str(&format!(
+        "\nSensor time of the drive: {sensor_s:.0} s. Targets: offline ≥ 10000×, \
+         multiprocess ≥ 2000×.\n\n"
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(s)
+}
