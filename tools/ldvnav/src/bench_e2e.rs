@@ -7,7 +7,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use ldvnav_bus::catalogue::HeartbeatTopic;
+use ldvnav_bus::catalogue::{HeartbeatTopic, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, monotonic_ns};
 use ldvnav_samples::service_state;
 
@@ -16,8 +16,9 @@ use crate::bench::percentile;
 /// Where the smoke drive is moving (its first segment is parked) [s]: producers join a set
 /// whose sensor clock started this long ago, so alignment starts at once.
 const SKIP_TO_S: f64 = 31.0;
-/// Alignment window of the benchmark's sensor file [s] (latency, not accuracy, is measured).
-const BENCH_WINDOW_S: f64 = 10.0;
+/// Alignment window of the benchmark's sensor file [s] (latency, not accuracy, is measured;
+/// shorter windows on the smoke drive's first straight can fail the eq-24 geometry).
+const BENCH_WINDOW_S: f64 = 30.0;
 
 struct Proc {
     id: String,
@@ -92,6 +93,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
     let domain = Domain::unique("e2e");
     let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
     let beats = Sub::<HeartbeatTopic>::new(&bus)?;
+    let nav = Sub::<Nav>::new(&bus)?;
     let common = [
         "--domain".to_string(),
         domain.name.clone(),
@@ -143,7 +145,14 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         procs.push(spawn(id, &a, Some(epoch))?);
     }
     // Alignment first (not measured), then the measurement interval.
-    std::thread::sleep(Duration::from_secs_f64(BENCH_WINDOW_S + 2.0));
+    let t_align = Instant::now();
+    while nav.try_recv()?.is_none() {
+        if t_align.elapsed() > Duration::from_secs_f64(3.0 * BENCH_WINDOW_S + 30.0) {
+            bail!("the set did not start navigating");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(nav);
     let cpu0: Vec<Option<u64>> = procs.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
     let w0 = monotonic_ns();
     std::thread::sleep(Duration::from_secs_f64(duration_s));
