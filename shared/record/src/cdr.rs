@@ -138,6 +138,12 @@ impl<'a> CdrReader<'a> {
         self.pos = start + N;
         Some(bytes)
     }
+
+    fn take_slice(&mut self, n: usize) -> Option<&'a [u8]> {
+        let bytes = self.body.get(self.pos..self.pos + n)?;
+        self.pos += n;
+        Some(bytes)
+    }
 }
 
 /// A Rust type with a CDR encoding.
@@ -204,5 +210,40 @@ impl<const N: usize> CdrField for [u8; N] {
     }
     fn get(r: &mut CdrReader<'_>) -> Option<Self> {
         r.take::<N>(1)
+    }
+}
+
+/// Decodes a CDR payload (header included) field by field into a JSON object keyed by field
+/// name, driven only by the field list: a generic view for tools and for comparing with other
+/// decoders (the Python clients). `None` if the payload is shorter than the fields.
+pub fn to_json(fields: &[Field], payload: &[u8]) -> Option<serde_json::Value> {
+    let mut r = CdrReader::new(payload.get(CDR_LE_HEADER.len()..)?);
+    let mut out = serde_json::Map::new();
+    for f in fields {
+        let v = match f.ty {
+            FieldType::U32 => u32::get(&mut r)?.into(),
+            FieldType::U64 => u64::get(&mut r)?.into(),
+            FieldType::F64 => json_f64(f64::get(&mut r)?),
+            FieldType::F64Array(n) => (0..n)
+                .map(|_| f64::get(&mut r).map(json_f64))
+                .collect::<Option<Vec<_>>>()?
+                .into(),
+            FieldType::U8Array(n) => r.take_slice(n)?.to_vec().into(),
+        };
+        out.insert(f.name.to_string(), v);
+    }
+    Some(out.into())
+}
+
+/// JSON has no NaN or infinity: they become strings, as Python's `repr` spells them.
+fn json_f64(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        v.into()
+    } else if v.is_nan() {
+        "nan".into()
+    } else if v > 0.0 {
+        "inf".into()
+    } else {
+        "-inf".into()
     }
 }

@@ -1,5 +1,5 @@
-//! The two JSON channels: `foxglove.LocationFix` for Foxglove's Map panel and the sequence-gap
-//! events a recorder writes.
+//! The JSON channels: `foxglove.LocationFix` (Map panel) and `foxglove.PoseInFrame` (3D panel)
+//! derived from the navigation solution, and the sequence-gap events a recorder writes.
 
 use ldvnav_samples::NavSolution;
 use serde::{Deserialize, Serialize};
@@ -17,6 +17,10 @@ pub const LOCATION_FIX_SCHEMA: &str = "foxglove.LocationFix";
 pub const GAP_SCHEMA: &str = "ldvnav.SequenceGap";
 /// `frame_id` written into every location fix.
 pub const LOCATION_FIX_FRAME: &str = "ldvnav_nav";
+/// Foxglove's schema name of a timestamped pose; the 3D panel draws it as an arrow.
+pub const POSE_SCHEMA: &str = "foxglove.PoseInFrame";
+/// `frame_id` of every pose: a local east-north-up plane at the file's first navigation fix.
+pub const POSE_FRAME: &str = "ldvnav_enu";
 /// Foxglove `PositionCovarianceType::DIAGONAL_KNOWN`.
 const COVARIANCE_DIAGONAL_KNOWN: u8 = 2;
 
@@ -85,6 +89,106 @@ impl LocationFix {
             position_covariance_type: COVARIANCE_DIAGONAL_KNOWN,
         })
     }
+}
+
+/// `foxglove.Vector3`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    /// x [m].
+    pub x: f64,
+    /// y [m].
+    pub y: f64,
+    /// z [m].
+    pub z: f64,
+}
+
+/// `foxglove.Quaternion` (scalar last, as Foxglove spells it).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    /// x.
+    pub x: f64,
+    /// y.
+    pub y: f64,
+    /// z.
+    pub z: f64,
+    /// w (scalar part).
+    pub w: f64,
+}
+
+/// `foxglove.Pose`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position in the pose's frame [m].
+    pub position: Vector3,
+    /// Orientation in the pose's frame.
+    pub orientation: Quaternion,
+}
+
+/// `foxglove.PoseInFrame`, field names exactly as Foxglove's schema spells them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseInFrame {
+    /// Time of the pose (run-epoch sensor time).
+    pub timestamp: FoxgloveTime,
+    /// [`POSE_FRAME`].
+    pub frame_id: String,
+    /// The vehicle pose.
+    pub pose: Pose,
+}
+
+/// WGS-84 semi-major axis [m] and first eccentricity squared.
+const WGS84_A_M: f64 = 6_378_137.0;
+const WGS84_E2: f64 = 6.694_379_990_14e-3;
+
+impl PoseInFrame {
+    /// The filter pose of `nav` in the east-north-up plane tangent at `origin` (lat, lon
+    /// [rad], height [m]). The position uses the origin's meridian and prime-vertical radii:
+    /// a display approximation (centimetres over a few km, ~0.1 % of the distance beyond), not
+    /// a navigation output. The orientation is that of the vehicle's forward-left-up frame, the
+    /// ROS/Foxglove body convention, so the 3D panel's arrow (its x axis) points forward rather
+    /// than along our body x (right). `None` when a value is not finite (JSON has no NaN).
+    pub fn from_nav(nav: &NavSolution, origin: [f64; 3]) -> Option<Self> {
+        let all_finite = [nav.lat_rad, nav.lon_rad, nav.height_m]
+            .iter()
+            .chain(&nav.q_nb)
+            .chain(&origin)
+            .all(|v| v.is_finite());
+        if !all_finite {
+            return None;
+        }
+        let [lat0, lon0, h0] = origin;
+        let s2 = lat0.sin().powi(2);
+        let w = (1.0 - WGS84_E2 * s2).sqrt();
+        let r_meridian = WGS84_A_M * (1.0 - WGS84_E2) / (w * w * w) + h0;
+        let r_prime = WGS84_A_M / w + h0;
+        let position = Vector3 {
+            x: (nav.lon_rad - lon0) * r_prime * lat0.cos(),
+            y: (nav.lat_rad - lat0) * r_meridian,
+            z: nav.height_m - h0,
+        };
+        // C_flu^rfu is +90° about up: forward (FLU x) is our body y, left (FLU y) is -x.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let [w, x, y, z] = quat_mul(nav.q_nb, [h, 0.0, 0.0, h]);
+        Some(PoseInFrame {
+            timestamp: FoxgloveTime::from_ns(nav.t_ns),
+            frame_id: POSE_FRAME.into(),
+            pose: Pose {
+                position,
+                orientation: Quaternion { x, y, z, w },
+            },
+        })
+    }
+}
+
+/// Hamilton product of scalar-first quaternions.
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [aw, ax, ay, az] = a;
+    let [bw, bx, by, bz] = b;
+    [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
 }
 
 /// Samples lost on one stream, as a recorder detected them from the sequence numbers.
@@ -158,6 +262,43 @@ pub fn location_fix_spec() -> ChannelSpec {
         schema_text: schema.to_string(),
         message_encoding: JSON_MESSAGE_ENCODING,
         type_name: "foxglove.LocationFix",
+    }
+}
+
+/// The `foxglove.PoseInFrame` channel.
+pub fn pose_spec() -> ChannelSpec {
+    let number = json!({ "type": "number" });
+    let xyz = |title: &str, extra: &[&str]| {
+        let mut props = serde_json::Map::new();
+        for k in ["x", "y", "z"].iter().chain(extra) {
+            props.insert((*k).to_string(), number.clone());
+        }
+        json!({ "title": title, "type": "object", "properties": props })
+    };
+    let schema = json!({
+        "title": POSE_SCHEMA,
+        "description": "Vehicle pose from the ldvnav navigation filter, in a local east-north-up frame",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": { "type": "string" },
+            "pose": {
+                "title": "foxglove.Pose",
+                "type": "object",
+                "properties": {
+                    "position": xyz("foxglove.Vector3", &[]),
+                    "orientation": xyz("foxglove.Quaternion", &["w"])
+                }
+            }
+        }
+    });
+    ChannelSpec {
+        topic: topics::POSE,
+        schema_name: POSE_SCHEMA,
+        schema_encoding: JSON_SCHEMA_ENCODING,
+        schema_text: schema.to_string(),
+        message_encoding: JSON_MESSAGE_ENCODING,
+        type_name: POSE_SCHEMA,
     }
 }
 

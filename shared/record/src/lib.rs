@@ -9,7 +9,10 @@
 //!   (`type_name = ldvnav.ImuIncrement.v1`), which the reader checks before decoding.
 //! - `/nav/location_fix`: `foxglove.LocationFix` (jsonschema + json) derived from
 //!   `NavSolution`, decimated, for Foxglove's Map panel.
-//! - `/health/sequence_gap`: [`GapEvent`] (jsonschema + json).
+//! - `/nav/pose`: `foxglove.PoseInFrame` (jsonschema + json) in a local east-north-up frame,
+//!   decimated with the location fix, for Foxglove's 3D panel.
+//! - `/health/sequence_gap`: [`GapEvent`] (jsonschema + json), written by [`Recorder`] when a
+//!   producer's sequence numbers jump.
 //! - Log time = the sample's sensor time `t_ns` (run epoch); publish time = log time unless the
 //!   writer is given one. Heartbeats (wall-clock stamped) are logged at the latest log time.
 //! - Metadata records under the names in [`metadata`].
@@ -24,14 +27,20 @@
 pub mod cdr;
 mod json;
 mod reader;
+mod recorder;
 mod sample;
 mod writer;
 
 pub use json::{
     FoxgloveTime, GAP_SCHEMA, GapEvent, JSON_MESSAGE_ENCODING, JSON_SCHEMA_ENCODING,
-    LOCATION_FIX_FRAME, LOCATION_FIX_SCHEMA, LocationFix, gap_spec, location_fix_spec,
+    LOCATION_FIX_FRAME, LOCATION_FIX_SCHEMA, LocationFix, POSE_FRAME, POSE_SCHEMA, Pose,
+    PoseInFrame, Quaternion, Vector3, gap_spec, location_fix_spec, pose_spec,
 };
-pub use reader::{FileEnd, Location, ReadError, ReadStats, Reader, Recording, read_all, read_from};
+pub use reader::{
+    FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all,
+    read_from,
+};
+pub use recorder::{PublisherId, Recorder, RecorderOptions, RecorderStats, RecorderSummary};
 pub use sample::{
     ChannelSpec, DecodeError, MESSAGE_ENCODING, Record, RecordSample, SCHEMA_ENCODING, Stream,
     TYPE_NAME_KEY, catalogue, topics,

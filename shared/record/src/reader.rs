@@ -205,6 +205,11 @@ pub struct ReadStats {
     pub decoded: u64,
     /// `foxglove.LocationFix` messages (yielded as [`Record::Other`]).
     pub location_fixes: u64,
+    /// `foxglove.PoseInFrame` messages (yielded as [`Record::Other`]).
+    pub poses: u64,
+    /// Every channel definition the layout does not decode, with why (its messages are counted
+    /// in `skipped_by_topic`).
+    pub unknown_channels: Vec<UnknownChannel>,
     /// Messages skipped because their channel is not in the layout (unknown topic, schema or
     /// type version), by topic.
     pub skipped_by_topic: BTreeMap<String, u64>,
@@ -222,6 +227,46 @@ pub struct ReadStats {
     pub out_of_order: u64,
 }
 
+/// A channel the reader skips: a topic outside the layout, or a layout topic whose schema,
+/// encoding or type version differs from what this build decodes (a file from another writer or
+/// another version).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownChannel {
+    /// Channel id in the file.
+    pub id: u16,
+    /// Topic.
+    pub topic: String,
+    /// Schema name (empty when the channel has no schema or it was never defined).
+    pub schema_name: String,
+    /// Schema encoding.
+    pub schema_encoding: String,
+    /// Message encoding.
+    pub message_encoding: String,
+    /// The channel's [`TYPE_NAME_KEY`] metadata, if any.
+    pub type_name: Option<String>,
+    /// Where the channel record is.
+    pub location: Location,
+    /// What this build expected instead, or why the topic is unknown.
+    pub expected: String,
+}
+
+impl std::fmt::Display for UnknownChannel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "channel {} `{}` at {}: schema `{}` ({}), messages {}, type {}; {}",
+            self.id,
+            self.topic,
+            self.location,
+            self.schema_name,
+            self.schema_encoding,
+            self.message_encoding,
+            self.type_name.as_deref().unwrap_or("unnamed"),
+            self.expected
+        )
+    }
+}
+
 impl ReadStats {
     /// All skipped messages: unknown channels, orphans, bad payloads.
     pub fn skipped(&self) -> u64 {
@@ -233,6 +278,7 @@ impl ReadStats {
 enum ChannelKind {
     Sample(Stream),
     LocationFix,
+    Pose,
     Gap,
     Unknown,
 }
@@ -564,7 +610,7 @@ impl State {
             Ok(records::Record::Schema { header, .. }) => {
                 self.schemas.insert(header.id, header);
             }
-            Ok(records::Record::Channel(ch)) => self.channel(ch),
+            Ok(records::Record::Channel(ch)) => self.channel(ch, location),
             Ok(records::Record::Metadata(m)) => {
                 self.metadata.insert(m.name, m.metadata);
             }
@@ -579,7 +625,7 @@ impl State {
         }
     }
 
-    fn channel(&mut self, ch: records::Channel) {
+    fn channel(&mut self, ch: records::Channel, location: Location) {
         // The summary section repeats every channel; keep the first definition.
         if self.channels.contains_key(&ch.id) {
             return;
@@ -588,26 +634,59 @@ impl State {
         let schema_is = |name: &str, encoding: &str| {
             schema.is_some_and(|s| s.name == name && s.encoding == encoding)
         };
-        let type_ok = |want: &str| ch.metadata.get(TYPE_NAME_KEY).is_none_or(|t| t == want);
-        let kind = if let Some(stream) = Stream::ALL.iter().find(|s| s.spec().topic == ch.topic) {
-            let spec = stream.spec();
-            if schema_is(spec.schema_name, SCHEMA_ENCODING)
-                && ch.message_encoding == MESSAGE_ENCODING
-                && type_ok(spec.type_name)
-            {
-                ChannelKind::Sample(*stream)
+        let type_name = ch.metadata.get(TYPE_NAME_KEY);
+        let type_ok = |want: &str| type_name.is_none_or(|t| t == want);
+        let json_ok = |name: &str| {
+            schema_is(name, crate::json::JSON_SCHEMA_ENCODING)
+                && ch.message_encoding == crate::json::JSON_MESSAGE_ENCODING
+        };
+        let (kind, expected) =
+            if let Some(stream) = Stream::ALL.iter().find(|s| s.spec().topic == ch.topic) {
+                let spec = stream.spec();
+                let ok = schema_is(spec.schema_name, SCHEMA_ENCODING)
+                    && ch.message_encoding == MESSAGE_ENCODING
+                    && type_ok(spec.type_name);
+                let expected = format!(
+                    "expected schema `{}` ({SCHEMA_ENCODING}), messages {MESSAGE_ENCODING}, type {}",
+                    spec.schema_name, spec.type_name
+                );
+                (ChannelKind::Sample(*stream), (!ok).then_some(expected))
             } else {
+                let derived = [
+                    (topics::LOCATION_FIX, crate::json::LOCATION_FIX_SCHEMA, ChannelKind::LocationFix),
+                    (topics::POSE, crate::json::POSE_SCHEMA, ChannelKind::Pose),
+                    (topics::SEQUENCE_GAP, crate::json::GAP_SCHEMA, ChannelKind::Gap),
+                ];
+                match derived.into_iter().find(|(t, _, _)| *t == ch.topic) {
+                    Some((_, name, kind)) => {
+                        let expected = format!(
+                            "expected schema `{name}` ({}), messages {}",
+                            crate::json::JSON_SCHEMA_ENCODING,
+                            crate::json::JSON_MESSAGE_ENCODING
+                        );
+                        (kind, (!json_ok(name)).then_some(expected))
+                    }
+                    None => (
+                        ChannelKind::Unknown,
+                        Some("topic not in the ldvnav layout".to_string()),
+                    ),
+                }
+            };
+        let kind = match expected {
+            None => kind,
+            Some(expected) => {
+                self.stats.unknown_channels.push(UnknownChannel {
+                    id: ch.id,
+                    topic: ch.topic.clone(),
+                    schema_name: schema.map(|s| s.name.clone()).unwrap_or_default(),
+                    schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
+                    message_encoding: ch.message_encoding.clone(),
+                    type_name: type_name.cloned(),
+                    location,
+                    expected,
+                });
                 ChannelKind::Unknown
             }
-        } else if ch.topic == topics::LOCATION_FIX {
-            ChannelKind::LocationFix
-        } else if ch.topic == topics::SEQUENCE_GAP
-            && schema_is(crate::json::GAP_SCHEMA, crate::json::JSON_SCHEMA_ENCODING)
-            && ch.message_encoding == crate::json::JSON_MESSAGE_ENCODING
-        {
-            ChannelKind::Gap
-        } else {
-            ChannelKind::Unknown
         };
         self.channels.insert(
             ch.id,
@@ -674,8 +753,12 @@ impl State {
                     return;
                 }
             },
-            ChannelKind::LocationFix => {
-                self.stats.location_fixes += 1;
+            ChannelKind::LocationFix | ChannelKind::Pose => {
+                if matches!(info.kind, ChannelKind::Pose) {
+                    self.stats.poses += 1;
+                } else {
+                    self.stats.location_fixes += 1;
+                }
                 Record::Other {
                     topic: info.topic.clone(),
                 }

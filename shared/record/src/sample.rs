@@ -43,6 +43,9 @@ pub mod topics {
     pub const HEARTBEAT: &str = "/health/heartbeat";
     /// `foxglove.LocationFix` (JSON) derived from the filter position, for the Map panel.
     pub const LOCATION_FIX: &str = "/nav/location_fix";
+    /// `foxglove.PoseInFrame` (JSON) derived from the filter position and attitude, for the 3D
+    /// panel.
+    pub const POSE: &str = "/nav/pose";
     /// [`GapEvent`](crate::GapEvent) (JSON): a sequence gap seen by a recorder.
     pub const SEQUENCE_GAP: &str = "/health/sequence_gap";
 }
@@ -100,6 +103,17 @@ pub trait RecordSample: Copy + Sized + 'static {
 
     /// Decodes a CDR payload of exactly [`Self::ENCODED_LEN`] bytes.
     fn decode(bytes: &[u8]) -> Result<Self, DecodeError>;
+
+    /// The producer's sequence number (`seq`), which a recorder checks for gaps.
+    fn seq(&self) -> u64;
+
+    /// The fields as a JSON object keyed by field name, decoded from the CDR encoding by the
+    /// field list alone (see [`cdr::to_json`]): what any schema-driven CDR decoder must see.
+    fn to_json(&self) -> serde_json::Value {
+        let mut buf = Vec::with_capacity(Self::ENCODED_LEN);
+        self.encode(&mut buf);
+        cdr::to_json(Self::FIELDS, &buf).unwrap_or_default()
+    }
 
     /// Wraps the sample in the reader's [`Record`].
     fn into_record(self) -> Record;
@@ -166,6 +180,10 @@ macro_rules! record_sample {
                 Ok($ty {
                     $($field: <$fty as CdrField>::get(&mut r).ok_or_else(internal)?,)*
                 })
+            }
+
+            fn seq(&self) -> u64 {
+                self.seq
             }
 
             fn into_record(self) -> Record {
@@ -337,10 +355,12 @@ impl Stream {
     }
 }
 
-/// The full channel catalogue: the payload streams, then the two JSON channels.
+/// The full channel catalogue: the payload streams, then the JSON channels (location fix, pose,
+/// sequence gap).
 pub fn catalogue() -> Vec<ChannelSpec> {
     let mut v: Vec<ChannelSpec> = Stream::ALL.iter().map(|s| s.spec()).collect();
     v.push(crate::json::location_fix_spec());
+    v.push(crate::json::pose_spec());
     v.push(crate::json::gap_spec());
     v
 }
@@ -366,8 +386,9 @@ pub enum Record {
     Heartbeat(Heartbeat),
     /// From [`topics::SEQUENCE_GAP`].
     Gap(GapEvent),
-    /// A message this layout does not decode: the derived [`topics::LOCATION_FIX`] channel, an
-    /// unknown topic, or a known topic with an unexpected schema / type version.
+    /// A message this layout does not decode: the derived [`topics::LOCATION_FIX`] and
+    /// [`topics::POSE`] channels, an unknown topic, or a known topic with an unexpected schema /
+    /// type version.
     Other {
         /// Its topic.
         topic: String,

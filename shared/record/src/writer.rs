@@ -12,13 +12,15 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use ldvnav_samples::NavSolution;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::write::NoSeek;
 use mcap::{Compression, McapError, WriteOptions};
 
-use crate::json::{GapEvent, LocationFix};
+use crate::json::{GapEvent, LocationFix, PoseInFrame};
 use crate::sample::{ChannelSpec, RecordSample, Stream, TYPE_NAME_KEY, catalogue};
 
 /// Well-known metadata record names.
@@ -33,6 +35,12 @@ pub mod metadata {
     pub const SOFTWARE: &str = "ldvnav.software";
     /// The simulator's random vehicle draw: seed and sampled error parameters.
     pub const VEHICLE_DRAW: &str = "ldvnav.vehicle_draw";
+    /// A live recording: start wall time, segment number, previous segment (see
+    /// [`Recorder`](crate::Recorder)).
+    pub const RECORDING: &str = "ldvnav.recording";
+    /// Origin (`lat_rad`, `lon_rad`, `height_m`) of the `foxglove.PoseInFrame` east-north-up
+    /// frame: the first finite navigation fix of the file.
+    pub const POSE_ORIGIN: &str = "ldvnav.pose_origin";
     /// Key under which [`Writer::write_text_metadata`](crate::Writer::write_text_metadata) stores
     /// the text.
     pub const TEXT_KEY: &str = "text";
@@ -50,9 +58,10 @@ pub struct WriterOptions {
     pub chunk_size: Option<u64>,
     /// Flush (close the chunk, flush the stream) whenever log time advanced this much [ns].
     pub flush_interval_ns: u64,
-    /// Write a `foxglove.LocationFix` from every NavSolution at most this often [ns] (the Map
-    /// panel does not need 200 Hz, and JSON is ~10× the CDR size); `None` disables it.
-    pub location_fix_interval_ns: Option<u64>,
+    /// Write a `foxglove.LocationFix` and a `foxglove.PoseInFrame` from a NavSolution at most
+    /// this often [ns] (Foxglove's Map and 3D panels do not need 200 Hz, and JSON is ~10× the
+    /// CDR size); `None` disables both.
+    pub foxglove_interval_ns: Option<u64>,
     /// zstd level (0 = library default).
     pub compression_level: u32,
 }
@@ -65,7 +74,7 @@ impl Default for WriterOptions {
             // anyway; the cap keeps memory and per-crash loss small in faster-than-real-time runs.
             chunk_size: Some(64 * 1024),
             flush_interval_ns: 1_000_000_000,
-            location_fix_interval_ns: Some(100_000_000),
+            foxglove_interval_ns: Some(100_000_000),
             compression_level: 1,
         }
     }
@@ -123,23 +132,46 @@ pub struct WriteStats {
     pub messages: u64,
     /// Of which `foxglove.LocationFix`.
     pub location_fixes: u64,
+    /// Of which `foxglove.PoseInFrame`.
+    pub poses: u64,
     /// Of which gap events.
     pub gaps: u64,
     /// Flushes done (explicit and periodic).
     pub flushes: u64,
 }
 
-/// Channel slots: the payload streams by [`Stream::index`], then the two JSON channels.
+/// Channel slots, in [`catalogue`] order: the payload streams by [`Stream::index`], then the
+/// JSON channels.
 const FIX_SLOT: usize = Stream::ALL.len();
-const GAP_SLOT: usize = Stream::ALL.len() + 1;
-const SLOTS: usize = Stream::ALL.len() + 2;
+const POSE_SLOT: usize = Stream::ALL.len() + 1;
+const GAP_SLOT: usize = Stream::ALL.len() + 2;
+const SLOTS: usize = Stream::ALL.len() + 3;
+
+/// Counts the bytes handed to the stream, for size-based rotation. The count is shared because
+/// the mcap writer owns the stream and offers no way to reach it until `into_inner`.
+struct Counted<W> {
+    inner: W,
+    bytes: Arc<AtomicU64>,
+}
+
+impl<W: Write> Write for Counted<W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.bytes.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
 
 /// Writes one recording in the project layout.
 ///
 /// Dropping it without [`Writer::finish`] still finishes the file (the mcap writer's `Drop`
 /// writes the summary) but swallows errors; only a killed process leaves an unfinished file.
 pub struct Writer<W: Write> {
-    inner: mcap::Writer<NoSeek<W>>,
+    inner: mcap::Writer<NoSeek<Counted<W>>>,
+    bytes: Arc<AtomicU64>,
     path: String,
     opts: WriterOptions,
     channel_ids: [u16; SLOTS],
@@ -148,6 +180,7 @@ pub struct Writer<W: Write> {
     last_log_ns: u64,
     next_flush_ns: Option<u64>,
     next_fix_ns: u64,
+    pose_origin: Option<[f64; 3]>,
     stats: WriteStats,
 }
 
@@ -182,6 +215,11 @@ impl<W: Write> Writer<W> {
             what: what.into(),
             source,
         };
+        let bytes = Arc::new(AtomicU64::new(0));
+        let counted = Counted {
+            inner: w,
+            bytes: Arc::clone(&bytes),
+        };
         let mut inner = WriteOptions::new()
             .library(format!("ldvnav-record {}", env!("CARGO_PKG_VERSION")))
             .compression(compression)
@@ -190,7 +228,7 @@ impl<W: Write> Writer<W> {
             .use_chunks(opts.chunk_size.is_some())
             .chunk_size(opts.chunk_size)
             .disable_seeking(true)
-            .create(NoSeek::new(w))
+            .create(NoSeek::new(counted))
             .map_err(|e| mcap_err("the header", e))?;
 
         // Register the whole catalogue up front, so every file self-describes even for streams
@@ -207,6 +245,7 @@ impl<W: Write> Writer<W> {
 
         Ok(Writer {
             inner,
+            bytes,
             path,
             opts,
             channel_ids,
@@ -215,6 +254,7 @@ impl<W: Write> Writer<W> {
             last_log_ns: 0,
             next_flush_ns: None,
             next_fix_ns: 0,
+            pose_origin: None,
             stats: WriteStats::default(),
         })
     }
@@ -248,7 +288,7 @@ impl<W: Write> Writer<W> {
         sample.encode(&mut self.buf);
         self.put(T::STREAM.index(), log_time_ns, publish_time_ns)?;
         if let Some(nav) = (sample as &dyn Any).downcast_ref::<NavSolution>() {
-            self.maybe_location_fix(nav, log_time_ns, publish_time_ns)?;
+            self.maybe_foxglove(nav, log_time_ns, publish_time_ns)?;
         }
         self.maybe_flush()
     }
@@ -269,13 +309,7 @@ impl<W: Write> Writer<W> {
             to_seq,
             t_ns,
         };
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, &gap).map_err(|source| WriteError::Json {
-            path: self.path.clone(),
-            what: "a gap event".into(),
-            source,
-        })?;
-        self.put(GAP_SLOT, t_ns, t_ns)?;
+        self.put_json(&gap, "a gap event", GAP_SLOT, t_ns, t_ns)?;
         self.stats.gaps += 1;
         self.maybe_flush()
     }
@@ -332,6 +366,22 @@ impl<W: Write> Writer<W> {
         self.stats
     }
 
+    /// Bytes handed to the stream so far. The open chunk is not counted until it closes (at
+    /// most `chunk_size` plus a flush interval behind).
+    pub fn bytes_written(&self) -> u64 {
+        self.bytes.load(Ordering::Relaxed)
+    }
+
+    /// The file name used in errors.
+    pub fn path(&self) -> &str {
+        &self.path
+    }
+
+    /// Largest log time written so far [ns].
+    pub fn last_log_time_ns(&self) -> u64 {
+        self.last_log_ns
+    }
+
     /// Writes the summary, footer and end magic, flushes, and returns the stream.
     pub fn finish_into_inner(mut self) -> Result<(W, WriteStats), WriteError> {
         self.inner.finish().map_err(|source| WriteError::Mcap {
@@ -341,7 +391,7 @@ impl<W: Write> Writer<W> {
         })?;
         let stats = self.stats;
         let path = self.path.clone();
-        let mut w = self.inner.into_inner().into_inner();
+        let mut w = self.inner.into_inner().into_inner().inner;
         w.flush()
             .map_err(|source| WriteError::Flush { path, source })?;
         Ok((w, stats))
@@ -374,13 +424,15 @@ impl<W: Write> Writer<W> {
         Ok(())
     }
 
-    fn maybe_location_fix(
+    /// The Foxglove views of a navigation solution, decimated together so the Map and 3D
+    /// panels show the same instants.
+    fn maybe_foxglove(
         &mut self,
         nav: &NavSolution,
         log_time: u64,
         publish_time: u64,
     ) -> Result<(), WriteError> {
-        let Some(interval) = self.opts.location_fix_interval_ns else {
+        let Some(interval) = self.opts.foxglove_interval_ns else {
             return Ok(());
         };
         if nav.t_ns < self.next_fix_ns {
@@ -389,16 +441,45 @@ impl<W: Write> Writer<W> {
         let Some(fix) = LocationFix::from_nav(nav) else {
             return Ok(());
         };
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, &fix).map_err(|source| WriteError::Json {
-            path: self.path.clone(),
-            what: "a location fix".into(),
-            source,
-        })?;
-        self.put(FIX_SLOT, log_time, publish_time)?;
+        self.put_json(&fix, "a location fix", FIX_SLOT, log_time, publish_time)?;
         self.stats.location_fixes += 1;
+        let origin = match self.pose_origin {
+            Some(o) => o,
+            None => {
+                let o = [nav.lat_rad, nav.lon_rad, nav.height_m];
+                let entries = [("lat_rad", o[0]), ("lon_rad", o[1]), ("height_m", o[2])]
+                    .into_iter()
+                    // `{:e}` of an f64 prints the shortest digits that parse back exactly.
+                    .map(|(k, v)| (k.to_string(), format!("{v:e}")))
+                    .collect();
+                self.write_metadata(metadata::POSE_ORIGIN, &entries)?;
+                self.pose_origin = Some(o);
+                o
+            }
+        };
+        if let Some(pose) = PoseInFrame::from_nav(nav, origin) {
+            self.put_json(&pose, "a pose", POSE_SLOT, log_time, publish_time)?;
+            self.stats.poses += 1;
+        }
         self.next_fix_ns = nav.t_ns.saturating_add(interval);
         Ok(())
+    }
+
+    fn put_json<T: serde::Serialize>(
+        &mut self,
+        value: &T,
+        what: &str,
+        slot: usize,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<(), WriteError> {
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, value).map_err(|source| WriteError::Json {
+            path: self.path.clone(),
+            what: what.into(),
+            source,
+        })?;
+        self.put(slot, log_time, publish_time)
     }
 
     /// Flushes once log time passed the next flush mark. The mark follows the largest log time
@@ -424,12 +505,13 @@ fn catalogue_topic(slot: usize) -> &'static str {
     match Stream::ALL.get(slot) {
         Some(s) => s.spec().topic,
         None if slot == FIX_SLOT => crate::topics::LOCATION_FIX,
+        None if slot == POSE_SLOT => crate::topics::POSE,
         None => crate::topics::SEQUENCE_GAP,
     }
 }
 
 fn add_channel<W: Write>(
-    w: &mut mcap::Writer<NoSeek<W>>,
+    w: &mut mcap::Writer<NoSeek<Counted<W>>>,
     spec: &ChannelSpec,
 ) -> Result<u16, McapError> {
     let schema_id = w.add_schema(

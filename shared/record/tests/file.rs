@@ -137,7 +137,7 @@ fn write_file(path: &Path, opts: WriterOptions, ticks: u64) -> Written {
     let stats = w.finish().unwrap();
     assert_eq!(
         stats.messages as usize,
-        count(&out.rec) + stats.location_fixes as usize
+        count(&out.rec) + (stats.location_fixes + stats.poses) as usize
     );
     out
 }
@@ -169,6 +169,8 @@ fn file_round_trip_every_layout() {
         assert_eq!(got.metadata[metadata::SOFTWARE]["git"], "abc123");
         // 10 s of nav at 10 Hz decimation.
         assert_eq!(got.stats.location_fixes, 100, "{name}");
+        assert_eq!(got.stats.poses, 100, "{name}");
+        assert!(got.stats.unknown_channels.is_empty(), "{name}");
         assert_eq!(got.stats.skipped(), 0);
         assert_eq!(got.stats.out_of_order, 0, "{name}");
         // mcap's own reader agrees on a finished file, and its summary/index is usable.

@@ -1,0 +1,305 @@
+//! The recorder core: every stream into rotating, crash-safe files, with per-producer sequence
+//! gap detection. No IPC and no clocks: the service that subscribes to the bus passes each
+//! sample with its publisher id and receive time, and calls [`Recorder::tick`] from its idle
+//! wake-ups, so tests drive it with any time line.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use crate::sample::{RecordSample, Stream};
+use crate::writer::{WriteError, Writer, WriterOptions, metadata};
+
+/// Identity of one producer (an iceoryx2 publisher: its unique id as a number). Sequence
+/// numbers restart when a producer is replaced, so gaps are tracked per (stream, publisher).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct PublisherId(pub u128);
+
+impl std::fmt::Display for PublisherId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:032x}", self.0)
+    }
+}
+
+/// Recorder settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecorderOptions {
+    /// File layout, compression, log-time flush interval.
+    pub writer: WriterOptions,
+    /// Start a new file once this many bytes were written to the current one; `None`: never.
+    pub rotate_bytes: Option<u64>,
+    /// Start a new file once the log time advanced this much in the current one [ns];
+    /// `None`: never.
+    pub rotate_duration_ns: Option<u64>,
+    /// Flush at least this often in wall time [ns], so a kill loses at most this much even
+    /// when log time stalls (inputs paused) or runs slower than the wall clock.
+    pub flush_wall_interval_ns: u64,
+}
+
+impl Default for RecorderOptions {
+    fn default() -> Self {
+        RecorderOptions {
+            writer: WriterOptions::default(),
+            rotate_bytes: None,
+            rotate_duration_ns: None,
+            flush_wall_interval_ns: 1_000_000_000,
+        }
+    }
+}
+
+impl RecorderOptions {
+    fn rotates(&self) -> bool {
+        self.rotate_bytes.is_some() || self.rotate_duration_ns.is_some()
+    }
+}
+
+/// Counters of a recorder, over all its files.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecorderStats {
+    /// Samples recorded (payload messages, without derived or gap messages).
+    pub samples: u64,
+    /// Gap events written to `/health/sequence_gap`.
+    pub gaps: u64,
+    /// Samples missing according to the sequence numbers (sum over the gap events).
+    pub lost: u64,
+    /// Samples whose sequence number was not above the last one of their producer (duplicate
+    /// or reordered delivery); recorded anyway.
+    pub out_of_sequence: u64,
+    /// (stream, producer) pairs seen.
+    pub producers: u64,
+    /// Files started (1 without rotation).
+    pub files: u64,
+    /// Flushes triggered by wall time ([`RecorderOptions::flush_wall_interval_ns`]).
+    pub wall_flushes: u64,
+}
+
+/// What [`Recorder::finish`] returns.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecorderSummary {
+    /// Counters.
+    pub stats: RecorderStats,
+    /// Every file written, in order.
+    pub files: Vec<PathBuf>,
+}
+
+/// Records samples of every stream into one file, or a numbered series when rotating.
+///
+/// Without rotation the output is exactly the path given. With rotation, `run.mcap` becomes
+/// `run-0000.mcap`, `run-0001.mcap`, …; each file is complete on its own: the whole channel
+/// catalogue, every metadata record given so far and an [`metadata::RECORDING`] record naming
+/// its segment number and predecessor.
+pub struct Recorder {
+    base: PathBuf,
+    opts: RecorderOptions,
+    writer: Writer<BufWriter<File>>,
+    files: Vec<PathBuf>,
+    /// Replayed into every new file.
+    metadata: Vec<(String, BTreeMap<String, String>)>,
+    start_wall_ns: u64,
+    segment_start_log_ns: Option<u64>,
+    last_seq: HashMap<(Stream, PublisherId), u64>,
+    next_wall_flush_ns: u64,
+    stats: RecorderStats,
+}
+
+impl Recorder {
+    /// Creates the first file. `start_wall_ns` is the wall time the recording starts [ns since
+    /// the Unix epoch]; it is written into every file and starts the wall-time flush clock.
+    pub fn create(
+        out: impl AsRef<Path>,
+        opts: RecorderOptions,
+        start_wall_ns: u64,
+    ) -> Result<Self, WriteError> {
+        let base = out.as_ref().to_path_buf();
+        let first = segment_path(&base, &opts, 0);
+        let mut writer = Writer::create(&first, opts.writer.clone())?;
+        writer.write_metadata(
+            metadata::RECORDING,
+            &recording_entries(start_wall_ns, 0, None),
+        )?;
+        Ok(Recorder {
+            base,
+            next_wall_flush_ns: start_wall_ns.saturating_add(opts.flush_wall_interval_ns),
+            opts,
+            writer,
+            files: vec![first],
+            metadata: Vec::new(),
+            start_wall_ns,
+            segment_start_log_ns: None,
+            last_seq: HashMap::new(),
+            stats: RecorderStats {
+                files: 1,
+                ..RecorderStats::default()
+            },
+        })
+    }
+
+    /// Adds a metadata record (scenario, configuration, calibration, software version) to the
+    /// current file and to every later one.
+    pub fn add_metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), WriteError> {
+        self.writer.write_metadata(name, &entries)?;
+        self.metadata.push((name.to_string(), entries));
+        Ok(())
+    }
+
+    /// [`Recorder::add_metadata`] of a text document, stored as
+    /// [`Writer::write_text_metadata`] does.
+    pub fn add_text_metadata(
+        &mut self,
+        name: &str,
+        format: &str,
+        text: &str,
+    ) -> Result<(), WriteError> {
+        let entries = BTreeMap::from([
+            (metadata::FORMAT_KEY.to_string(), format.to_string()),
+            (metadata::TEXT_KEY.to_string(), text.to_string()),
+        ]);
+        self.add_metadata(name, entries)
+    }
+
+    /// Records one sample from `publisher`, received at `receive_wall_ns` (the publish time of
+    /// the message; the log time is the sample's sensor time). A jump in the producer's
+    /// sequence numbers is written as a gap event before the sample.
+    pub fn record<T: RecordSample>(
+        &mut self,
+        publisher: PublisherId,
+        sample: &T,
+        receive_wall_ns: u64,
+    ) -> Result<(), WriteError> {
+        let log_ns = sample
+            .log_time_ns()
+            .unwrap_or(self.writer.last_log_time_ns());
+        self.rotate_if_due(log_ns)?;
+        let seq = sample.seq();
+        match self.last_seq.insert((T::STREAM, publisher), seq) {
+            None => self.stats.producers += 1,
+            Some(last) if seq == last.wrapping_add(1) => {}
+            Some(last) if seq > last => {
+                let (from, to) = (last + 1, seq - 1);
+                self.writer
+                    .write_gap(T::TOPIC, &publisher.to_string(), from, to, log_ns)?;
+                self.stats.gaps += 1;
+                self.stats.lost += to - from + 1;
+            }
+            Some(last) => {
+                self.stats.out_of_sequence += 1;
+                // Keep the highest seen, so one late duplicate does not fake a gap after it.
+                self.last_seq.insert((T::STREAM, publisher), last);
+            }
+        }
+        self.writer.write_at(sample, log_ns, receive_wall_ns)?;
+        self.stats.samples += 1;
+        self.tick(receive_wall_ns)
+    }
+
+    /// Flushes if the wall-time flush interval has passed. Call it from the service's idle
+    /// wake-ups too, so a stalled input still gets its data to disk within the interval.
+    pub fn tick(&mut self, wall_ns: u64) -> Result<(), WriteError> {
+        if wall_ns < self.next_wall_flush_ns {
+            return Ok(());
+        }
+        self.next_wall_flush_ns = wall_ns.saturating_add(self.opts.flush_wall_interval_ns);
+        self.stats.wall_flushes += 1;
+        self.writer.flush()
+    }
+
+    /// Flushes now (e.g. before a planned pause).
+    pub fn flush(&mut self) -> Result<(), WriteError> {
+        self.writer.flush()
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> RecorderStats {
+        self.stats
+    }
+
+    /// Files started so far; the last one is being written.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
+    /// Finishes the current file (summary, indexes, footer): the path for SIGTERM / SIGINT.
+    pub fn finish(self) -> Result<RecorderSummary, WriteError> {
+        self.writer.finish()?;
+        Ok(RecorderSummary {
+            stats: self.stats,
+            files: self.files,
+        })
+    }
+
+    fn rotate_if_due(&mut self, log_ns: u64) -> Result<(), WriteError> {
+        let start = *self.segment_start_log_ns.get_or_insert(log_ns);
+        let by_size = self
+            .opts
+            .rotate_bytes
+            .is_some_and(|max| self.writer.bytes_written() >= max);
+        let by_time = self
+            .opts
+            .rotate_duration_ns
+            .is_some_and(|d| log_ns >= start.saturating_add(d));
+        if !(by_size || by_time) {
+            return Ok(());
+        }
+        let segment = self.files.len();
+        let path = segment_path(&self.base, &self.opts, segment);
+        // The next file is complete before the current one is closed: if it cannot be created,
+        // recording goes on in the current file and the error is returned.
+        let mut next = Writer::create(&path, self.opts.writer.clone())?;
+        let previous = self.files.last().map(|p| file_name(p));
+        next.write_metadata(
+            metadata::RECORDING,
+            &recording_entries(self.start_wall_ns, segment, previous.as_deref()),
+        )?;
+        for (name, entries) in &self.metadata {
+            next.write_metadata(name, entries)?;
+        }
+        std::mem::replace(&mut self.writer, next).finish()?;
+        self.files.push(path);
+        self.stats.files += 1;
+        self.segment_start_log_ns = Some(log_ns);
+        Ok(())
+    }
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// `out` itself without rotation, else `<stem>-<NNNN>.<ext>` next to it.
+fn segment_path(base: &Path, opts: &RecorderOptions, segment: usize) -> PathBuf {
+    if !opts.rotates() {
+        return base.to_path_buf();
+    }
+    let stem = base
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "recording".into());
+    let name = match base.extension() {
+        Some(ext) => format!("{stem}-{segment:04}.{}", ext.to_string_lossy()),
+        None => format!("{stem}-{segment:04}"),
+    };
+    base.with_file_name(name)
+}
+
+fn recording_entries(
+    start_wall_ns: u64,
+    segment: usize,
+    previous: Option<&str>,
+) -> BTreeMap<String, String> {
+    BTreeMap::from([
+        ("start_wall_ns".to_string(), start_wall_ns.to_string()),
+        ("segment".to_string(), segment.to_string()),
+        ("previous_file".to_string(), previous.unwrap_or("").to_string()),
+        (
+            "recorder".to_string(),
+            format!("ldvnav-record {}", env!("CARGO_PKG_VERSION")),
+        ),
+    ])
+}
