@@ -228,3 +228,73 @@ fn location_fix_uses_foxglove_names_and_degrees() {
     bad.lat_rad = f64::NAN;
     assert!(LocationFix::from_nav(&bad).is_none());
 }
+
+/// A vehicle 100 m north and 50 m east of the origin, level, heading north (q_nb identity: our
+/// body y forward is north): Foxglove's forward-left-up arrow must point north.
+#[test]
+fn pose_is_local_enu_with_a_forward_pointing_arrow() {
+    let origin = [0.5, 2.0, 10.0];
+    let mut n = nav(7);
+    // WGS-84 radii at 0.5 rad latitude (meridian, prime vertical), computed offline, plus h.
+    let (rm, rn) = (6_350_089.970 + 10.0, 6_383_049.675 + 10.0);
+    n.lat_rad = 0.5 + 100.0 / rm;
+    n.lon_rad = 2.0 + 50.0 / (rn * 0.5f64.cos());
+    n.height_m = 13.0;
+    n.q_nb = [1.0, 0.0, 0.0, 0.0];
+    let p = PoseInFrame::from_nav(&n, origin).unwrap();
+    assert_eq!(p.frame_id, POSE_FRAME);
+    assert!((p.pose.position.x - 50.0).abs() < 1e-3, "{:?}", p.pose);
+    assert!((p.pose.position.y - 100.0).abs() < 1e-3, "{:?}", p.pose);
+    assert!((p.pose.position.z - 3.0).abs() < 1e-9);
+    // Rotate the arrow's x axis by the pose quaternion: it must come out as north (0, 1, 0).
+    let q = p.pose.orientation;
+    let x_axis = [
+        1.0 - 2.0 * (q.y * q.y + q.z * q.z),
+        2.0 * (q.x * q.y + q.w * q.z),
+        2.0 * (q.x * q.z - q.w * q.y),
+    ];
+    for (got, want) in x_axis.iter().zip([0.0, 1.0, 0.0]) {
+        assert!((got - want).abs() < 1e-12, "{x_axis:?}");
+    }
+    // Heading east: yaw ψ = −90° about up, so q_nb = [cos(−45°), 0, 0, sin(−45°)].
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    n.q_nb = [h, 0.0, 0.0, -h];
+    let q = PoseInFrame::from_nav(&n, origin).unwrap().pose.orientation;
+    assert!((q.w - 1.0).abs() < 1e-12 && q.z.abs() < 1e-12, "{q:?}");
+
+    let v = serde_json::to_value(&p).unwrap();
+    assert_eq!(v["timestamp"]["nsec"], 35_000_000);
+    for key in ["x", "y", "z", "w"] {
+        assert!(v["pose"]["orientation"][key].is_number(), "{key}");
+    }
+    let spec = pose_spec();
+    assert_eq!(spec.schema_name, "foxglove.PoseInFrame");
+    let schema: serde_json::Value = serde_json::from_str(&spec.schema_text).unwrap();
+    let props = &schema["properties"]["pose"]["properties"];
+    assert_eq!(
+        props["orientation"]["properties"]
+            .as_object()
+            .unwrap()
+            .len(),
+        4
+    );
+    n.q_nb[0] = f64::INFINITY;
+    assert!(PoseInFrame::from_nav(&n, origin).is_none());
+}
+
+#[test]
+fn json_view_names_every_field_with_its_value() {
+    let s = gps(3);
+    let v = s.to_json();
+    assert_eq!(v["seq"], 3);
+    assert_eq!(v["t_ns"], s.t_ns);
+    assert_eq!(v["lat_rad"].as_f64(), Some(s.lat_rad));
+    assert_eq!(v["pos_std_enu_m"][2].as_f64(), Some(s.pos_std_enu_m[2]));
+    assert_eq!(v["num_sats"], s.num_sats);
+    assert_eq!(v.as_object().unwrap().len(), GpsFix::FIELDS.len());
+    let h = heartbeat(1).to_json();
+    assert_eq!(h["service_id"][0], u64::from(b'n'));
+    let mut bad = imu(1);
+    bad.dtheta_rad[1] = f64::NAN;
+    assert_eq!(bad.to_json()["dtheta_rad"][1], "nan");
+}

@@ -474,6 +474,28 @@ fn wrong_payloads_and_unknown_channels_are_skipped_and_counted() {
     assert_eq!(got.stats.skipped(), 4);
     assert!(got.gps.is_empty() && got.ldv.is_empty());
     assert_eq!(got.end, Some(FileEnd::Complete));
+    // Each skipped channel is reported once, with where it is defined and what was expected.
+    let unknown = &got.stats.unknown_channels;
+    let topics_seen: Vec<&str> = unknown.iter().map(|c| c.topic.as_str()).collect();
+    assert_eq!(topics_seen, ["/foo", topics::LDV, topics::GPS]);
+    let foo = unknown[0].to_string();
+    assert!(foo.contains("/foo") && foo.contains("x/msg/Foo"), "{foo}");
+    assert!(foo.contains("not in the ldvnav layout"), "{foo}");
+    // mcap's default writer puts channel definitions in the first chunk.
+    assert!(
+        matches!(unknown[0].location, Location::InChunk { chunk_offset, .. } if chunk_offset > 8)
+    );
+    assert!(foo.contains("of the chunk at byte"), "{foo}");
+    let ldv = unknown[1].to_string();
+    assert!(
+        ldv.contains("x/msg/Foo") && ldv.contains("ldvnav_msgs/msg/LdvDoppler"),
+        "{ldv}"
+    );
+    let gps = unknown[2].to_string();
+    assert!(
+        gps.contains("ldvnav.GpsFix.v2") && gps.contains("ldvnav.GpsFix.v1"),
+        "{gps}"
+    );
 }
 
 /// The IMU schema as the writer emits it (name and text), for the foreign-file test.

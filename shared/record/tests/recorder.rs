@@ -1,0 +1,225 @@
+//! The recorder core: gap detection per producer, rotation, wall-time flushing.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::fs;
+
+use common::*;
+use ldvnav_record::*;
+
+const A: PublisherId = PublisherId(0xA);
+const B: PublisherId = PublisherId(0xB);
+const WALL0: u64 = 1_700_000_000 * S;
+
+/// IMU from publisher A with seq 10–12 and 50 missing, then A dies and its replacement B
+/// restarts at 0 (not a gap), B delivers one duplicate, and LDV from A has its own counter.
+#[test]
+fn gaps_are_detected_per_producer_and_written() {
+    let path = scratch("gaps.mcap");
+    let mut r = Recorder::create(&path, RecorderOptions::default(), WALL0).unwrap();
+    let mut want_imu = Vec::new();
+    for i in (0..80).filter(|i| !(10..=12).contains(i) && *i != 50) {
+        r.record(A, &imu(i), WALL0 + i * 5 * MS).unwrap();
+        want_imu.push(imu(i));
+    }
+    for k in 0..20u64 {
+        let mut s = imu(100 + k);
+        s.seq = k;
+        r.record(B, &s, WALL0 + (100 + k) * 5 * MS).unwrap();
+        want_imu.push(s);
+    }
+    let mut dup = imu(119);
+    dup.seq = 19;
+    r.record(B, &dup, WALL0 + S).unwrap();
+    want_imu.push(dup);
+    for i in 0..10 {
+        r.record(A, &ldv(i), WALL0 + i * 10 * MS).unwrap();
+    }
+    let st = r.stats();
+    assert_eq!(
+        (st.gaps, st.lost, st.out_of_sequence, st.producers),
+        (2, 4, 1, 3)
+    );
+    let summary = r.finish().unwrap();
+    assert_eq!(summary.files, vec![path.clone()]);
+
+    let got = read_all(&path).unwrap();
+    assert!(got.is_intact(), "{:?}", got.errors);
+    assert_eq!(got.imu, want_imu);
+    assert_eq!(got.ldv.len(), 10);
+    let gap = |from_seq, to_seq, t_ns| GapEvent {
+        topic: topics::IMU.into(),
+        publisher: "0000000000000000000000000000000a".into(),
+        from_seq,
+        to_seq,
+        t_ns,
+    };
+    assert_eq!(
+        got.gaps,
+        vec![gap(10, 12, imu(13).t_ns), gap(50, 50, imu(51).t_ns)]
+    );
+    assert_eq!(got.gaps.iter().map(GapEvent::lost).sum::<u64>(), 4);
+    // Receive wall time is the publish time.
+    let mut rd = Reader::open(&path).unwrap();
+    let first = rd.find(|m| matches!(m, Ok(Record::Imu(_)))).unwrap();
+    assert!(first.is_ok());
+    assert_eq!(rd.last_publish_time_ns(), WALL0);
+    let rec = &got.metadata[metadata::RECORDING];
+    assert_eq!(rec["start_wall_ns"], WALL0.to_string());
+    assert_eq!(rec["segment"], "0");
+    fs::remove_file(&path).ok();
+}
+
+/// 35 s of IMU + LDV + nav, a new file every 10 s of log time: four complete files, each with
+/// the metadata, together holding every sample once, in order.
+#[test]
+fn rotation_by_duration_makes_complete_numbered_files() {
+    let base = scratch("rot-time.mcap");
+    let opts = RecorderOptions {
+        rotate_duration_ns: Some(10 * S),
+        ..RecorderOptions::default()
+    };
+    let mut r = Recorder::create(&base, opts, WALL0).unwrap();
+    r.add_text_metadata(metadata::CONFIG, "toml", "rate_hz = 200\n")
+        .unwrap();
+    let ticks = 35 * 200;
+    for i in 0..ticks {
+        let wall = WALL0 + i * 5 * MS;
+        r.record(A, &imu(i), wall).unwrap();
+        r.record(A, &nav(i), wall).unwrap();
+        if i % 2 == 0 {
+            r.record(B, &ldv(i / 2), wall).unwrap();
+        }
+    }
+    let summary = r.finish().unwrap();
+    assert_eq!(summary.stats.files, 4);
+    assert_eq!(summary.stats.gaps, 0);
+    let names: Vec<String> = summary
+        .files
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "rot-time-0000.mcap",
+            "rot-time-0001.mcap",
+            "rot-time-0002.mcap",
+            "rot-time-0003.mcap"
+        ]
+    );
+    assert!(!base.exists(), "the unnumbered name is not written when rotating");
+    let mut all_imu = Vec::new();
+    let mut all_ldv = 0;
+    for (k, p) in summary.files.iter().enumerate() {
+        let got = read_all(p).unwrap();
+        assert!(got.is_intact(), "{}: {:?}", p.display(), got.errors);
+        assert_eq!(got.text_metadata(metadata::CONFIG), Some("rate_hz = 200\n"));
+        let rec = &got.metadata[metadata::RECORDING];
+        assert_eq!(rec["segment"], k.to_string());
+        let prev = if k == 0 { "" } else { names[k - 1].as_str() };
+        assert_eq!(rec["previous_file"], prev);
+        // Each file spans at most the rotation duration of log time.
+        let (t0, t1) = (got.imu[0].t_ns, got.imu.last().unwrap().t_ns);
+        assert!(t1 - t0 < 10 * S, "{}: {t0}..{t1}", p.display());
+        assert!(got.stats.location_fixes > 0 && got.stats.poses > 0);
+        assert!(got.metadata.contains_key(metadata::POSE_ORIGIN));
+        all_imu.extend(got.imu);
+        all_ldv += got.ldv.len();
+        fs::remove_file(p).ok();
+    }
+    assert_eq!(all_imu, (0..ticks).map(imu).collect::<Vec<_>>());
+    assert_eq!(all_ldv as u64, ticks / 2);
+}
+
+#[test]
+fn rotation_by_size_bounds_every_file() {
+    let base = scratch("rot-size.mcap");
+    let max = 300_000;
+    let opts = RecorderOptions {
+        rotate_bytes: Some(max),
+        ..RecorderOptions::default()
+    };
+    let mut r = Recorder::create(&base, opts, WALL0).unwrap();
+    let ticks = 60 * 200;
+    for i in 0..ticks {
+        r.record(A, &truth(i), WALL0 + i * 5 * MS).unwrap();
+    }
+    let summary = r.finish().unwrap();
+    let n = summary.files.len();
+    assert!(n >= 3, "{n} files");
+    let mut total = 0;
+    for (k, p) in summary.files.iter().enumerate() {
+        let size = fs::metadata(p).unwrap().len();
+        // Rotation happens at the first sample after the limit is seen, which lags by the open
+        // chunk (64 KiB uncompressed) and the summary is added on finish.
+        assert!(size < max + 128 * 1024, "{}: {size} B", p.display());
+        if k + 1 < n {
+            assert!(size >= max, "{}: rotated early at {size} B", p.display());
+        }
+        let got = read_all(p).unwrap();
+        assert!(got.is_intact());
+        total += got.truth.len();
+        fs::remove_file(p).ok();
+    }
+    assert_eq!(total as u64, ticks);
+}
+
+/// Log time stops (the same sensor instant over and over) while wall time runs: the wall-time
+/// flush alone must get the data to disk, readable without `finish`.
+#[test]
+fn wall_time_flush_reaches_the_disk_while_log_time_stalls() {
+    let path = scratch("wall-flush.mcap");
+    let mut r = Recorder::create(&path, RecorderOptions::default(), WALL0).unwrap();
+    let stalled = |seq| {
+        let mut s = imu(0);
+        s.seq = seq;
+        s
+    };
+    for seq in 0..50 {
+        r.record(A, &stalled(seq), WALL0 + seq * MS).unwrap();
+    }
+    let before = read_all(&path).unwrap();
+    assert_eq!(before.imu.len(), 0, "nothing should be flushed yet");
+    r.tick(WALL0 + 999 * MS).unwrap();
+    assert_eq!(read_all(&path).unwrap().imu.len(), 0);
+    r.tick(WALL0 + S).unwrap();
+    let after = read_all(&path).unwrap();
+    assert_eq!(after.imu.len(), 50);
+    assert!(matches!(after.end, Some(FileEnd::Unfinished { .. })));
+    assert_eq!(r.stats().wall_flushes, 1);
+    // The next flush is one interval after the last one, not after the start.
+    r.record(A, &stalled(50), WALL0 + 1_500 * MS).unwrap();
+    assert_eq!(read_all(&path).unwrap().imu.len(), 50);
+    r.tick(WALL0 + 2 * S).unwrap();
+    assert_eq!(read_all(&path).unwrap().imu.len(), 51);
+    r.finish().unwrap();
+    assert!(read_all(&path).unwrap().is_intact());
+    fs::remove_file(&path).ok();
+}
+
+#[test]
+fn metadata_is_kept_for_every_file() {
+    let base = scratch("rot-meta.mcap");
+    let opts = RecorderOptions {
+        rotate_duration_ns: Some(S),
+        ..RecorderOptions::default()
+    };
+    let mut r = Recorder::create(&base, opts, WALL0).unwrap();
+    let sw = BTreeMap::from([("version".to_string(), "9.9.9".to_string())]);
+    r.add_metadata(metadata::SOFTWARE, sw).unwrap();
+    r.add_text_metadata(metadata::CALIBRATION, "toml", "scale = 1.0\n")
+        .unwrap();
+    for i in 0..700 {
+        r.record(A, &imu(i), WALL0 + i * 5 * MS).unwrap();
+    }
+    let files = r.finish().unwrap().files;
+    assert_eq!(files.len(), 4);
+    for p in &files {
+        let got = read_all(p).unwrap();
+        assert_eq!(got.metadata[metadata::SOFTWARE]["version"], "9.9.9");
+        assert_eq!(got.text_metadata(metadata::CALIBRATION), Some("scale = 1.0\n"));
+        fs::remove_file(p).ok();
+    }
+}
