@@ -37,13 +37,22 @@ pub struct RecorderOptions {
     pub flush_wall_interval_ns: u64,
 }
 
+/// Half a second between flushes, in log and in wall time: a kill then loses at most ~0.5 s
+/// plus the scheduling delay of the last flush, safely inside the one-second budget (a 1 s
+/// interval would put the worst case right at the limit). At live rates a flush closes a
+/// ~30 KB chunk, which costs little compression.
+const LIVE_FLUSH_NS: u64 = 500_000_000;
+
 impl Default for RecorderOptions {
     fn default() -> Self {
         RecorderOptions {
-            writer: WriterOptions::default(),
+            writer: WriterOptions {
+                flush_interval_ns: LIVE_FLUSH_NS,
+                ..WriterOptions::default()
+            },
             rotate_bytes: None,
             rotate_duration_ns: None,
-            flush_wall_interval_ns: 1_000_000_000,
+            flush_wall_interval_ns: LIVE_FLUSH_NS,
         }
     }
 }

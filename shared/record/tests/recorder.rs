@@ -171,7 +171,10 @@ fn rotation_by_size_bounds_every_file() {
 #[test]
 fn wall_time_flush_reaches_the_disk_while_log_time_stalls() {
     let path = scratch("wall-flush.mcap");
-    let mut r = Recorder::create(&path, RecorderOptions::default(), WALL0).unwrap();
+    let opts = RecorderOptions::default();
+    let every = opts.flush_wall_interval_ns;
+    assert!(every <= S / 2, "the crash budget needs flushes well inside 1 s");
+    let mut r = Recorder::create(&path, opts, WALL0).unwrap();
     let stalled = |seq| {
         let mut s = imu(0);
         s.seq = seq;
@@ -182,17 +185,18 @@ fn wall_time_flush_reaches_the_disk_while_log_time_stalls() {
     }
     let before = read_all(&path).unwrap();
     assert_eq!(before.imu.len(), 0, "nothing should be flushed yet");
-    r.tick(WALL0 + 999 * MS).unwrap();
+    r.tick(WALL0 + every - 1).unwrap();
     assert_eq!(read_all(&path).unwrap().imu.len(), 0);
-    r.tick(WALL0 + S).unwrap();
+    r.tick(WALL0 + every).unwrap();
     let after = read_all(&path).unwrap();
     assert_eq!(after.imu.len(), 50);
     assert!(matches!(after.end, Some(FileEnd::Unfinished { .. })));
     assert_eq!(r.stats().wall_flushes, 1);
     // The next flush is one interval after the last one, not after the start.
-    r.record(A, &stalled(50), WALL0 + 1_500 * MS).unwrap();
+    r.record(A, &stalled(50), WALL0 + every + every / 2)
+        .unwrap();
     assert_eq!(read_all(&path).unwrap().imu.len(), 50);
-    r.tick(WALL0 + 2 * S).unwrap();
+    r.tick(WALL0 + 2 * every).unwrap();
     assert_eq!(read_all(&path).unwrap().imu.len(), 51);
     r.finish().unwrap();
     assert!(read_all(&path).unwrap().is_intact());

@@ -1,0 +1,222 @@
+//! A recorder process killed with SIGKILL mid-recording: the file keeps everything up to at most
+//! one second before the kill, reads back with the project reader and with Python's
+//! `NonSeekingReader`, and `pymcap-cli recover` turns it into a file `doctor` accepts, still
+//! within one second of the kill.
+//!
+//! The recording process is this test binary itself, re-run with [`CHILD_ENV`] set so that only
+//! [`child_records_until_killed`] does anything: a real process, writing in real time with the
+//! library's default settings, with nothing of the parent in it.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use ldvnav_record::*;
+use ldvnav_samples::{GpsFix, Heartbeat, ImuIncrement, LdvDoppler, NavSolution};
+use ldvnav_tests::{messages, pymcap, python_decode};
+
+const CHILD_ENV: &str = "LDVNAV_CRASH_CHILD_OUT";
+const MS: u64 = 1_000_000;
+/// How long the child records before the kill: just before its 3.5 s flush (the recorder
+/// flushes every 0.5 s), close to the worst case.
+const RUN: Duration = Duration::from_millis(3_480);
+/// LDV samples the child never sends, so the file must hold gap events for them.
+const LDV_DROPPED: [u64; 3] = [40, 41, 150];
+
+fn wall_now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .expect("clock after 1970")
+        .as_nanos() as u64
+}
+
+fn imu(i: u64) -> ImuIncrement {
+    let x = i as f64 * 1e-4;
+    ImuIncrement {
+        t_ns: i * 5 * MS,
+        seq: i,
+        interval_ns: 5 * MS,
+        dtheta_rad: [x, -x, 0.5 * x],
+        dv_m_per_s: [0.01 + x, 0.02, 0.049],
+        status: 3,
+        reserved: 0,
+    }
+}
+
+fn nav(i: u64) -> NavSolution {
+    NavSolution {
+        t_ns: i * 5 * MS,
+        seq: i,
+        lat_rad: 0.5 + i as f64 * 1e-9,
+        lon_rad: 2.0,
+        height_m: 10.0,
+        q_nb: [1.0, 0.0, 0.0, 0.0],
+        ..NavSolution::default()
+    }
+}
+
+fn ldv(k: u64) -> LdvDoppler {
+    LdvDoppler {
+        t_ns: k * 10 * MS,
+        seq: k,
+        doppler_fwd_hz: 1e6 + k as f64,
+        doppler_bwd_hz: 1e6 - k as f64,
+        status: 3,
+        reserved: 0,
+    }
+}
+
+/// The recording process: 200 Hz IMU + nav, 100 Hz LDV, 1 Hz GPS and heartbeat, paced by the
+/// wall clock, until it is killed. Does nothing in a normal test run.
+#[test]
+fn child_records_until_killed() {
+    let Some(out) = std::env::var_os(CHILD_ENV) else {
+        return;
+    };
+    let start = Instant::now();
+    let wall0 = wall_now_ns();
+    let mut r = Recorder::create(&out, RecorderOptions::default(), wall0).unwrap();
+    r.add_text_metadata(metadata::CONFIG, "toml", "crash = true\n")
+        .unwrap();
+    println!("started {wall0}");
+    let (imu_pub, ldv_pub, gps_pub) = (PublisherId(1), PublisherId(2), PublisherId(3));
+    for i in 0u64.. {
+        let due = start + Duration::from_nanos(i * 5 * MS);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        let wall = wall0 + start.elapsed().as_nanos() as u64;
+        r.record(imu_pub, &imu(i), wall).unwrap();
+        r.record(imu_pub, &nav(i), wall).unwrap();
+        if i % 2 == 0 && !LDV_DROPPED.contains(&(i / 2)) {
+            r.record(ldv_pub, &ldv(i / 2), wall).unwrap();
+        }
+        if i % 200 == 0 {
+            let fix = GpsFix {
+                t_ns: i * 5 * MS,
+                seq: i / 200,
+                lat_rad: 0.5,
+                ..GpsFix::default()
+            };
+            r.record(gps_pub, &fix, wall).unwrap();
+            let mut hb = Heartbeat {
+                wall_ns: wall,
+                seq: i / 200,
+                ..Heartbeat::default()
+            };
+            hb.set_service_id("recorder-crash-child");
+            r.record(PublisherId(4), &hb, wall).unwrap();
+        }
+    }
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ldvnav-crash-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+/// Seconds of sensor time missing at the end: the child had reached `elapsed_ns` of its time
+/// line when it was killed, the file ends with IMU time `last_t_ns`.
+fn loss_s(elapsed_ns: u64, last_t_ns: u64) -> f64 {
+    elapsed_ns.saturating_sub(last_t_ns) as f64 * 1e-9
+}
+
+fn python_last_imu_t(decoded: &serde_json::Value) -> (usize, u64) {
+    let m = messages(decoded, topics::IMU);
+    let last = m.last().expect("python read IMU messages");
+    (m.len(), last["data"]["t_ns"].as_u64().unwrap())
+}
+
+#[test]
+fn sigkill_loses_at_most_one_second() {
+    let out = scratch("killed.mcap");
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_records_until_killed", "--nocapture"])
+        .env(CHILD_ENV, &out)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn the recording child");
+    // Kept open until the child is dead, so its prints never hit a closed pipe.
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut said = Vec::new();
+    // libtest prints its own lines too; the child's is "started <wall ns>".
+    let started = loop {
+        let mut l = String::new();
+        let n = stdout.read_line(&mut l).unwrap();
+        assert!(n > 0, "the child exited before starting: {said:?}");
+        if let Some(ns) = l.trim().strip_prefix("started ") {
+            break ns.parse::<u64>().unwrap();
+        }
+        said.push(l);
+    };
+    std::thread::sleep(RUN);
+    child.kill().unwrap(); // SIGKILL
+    let killed_at = wall_now_ns();
+    child.wait().unwrap();
+    drop(stdout);
+    let elapsed = killed_at - started;
+
+    // The project reader: an unfinished file, every sample equal to what was sent, ≤ 1 s lost.
+    let rec = read_all(&out).unwrap();
+    assert!(
+        matches!(rec.end, Some(FileEnd::Unfinished { .. } | FileEnd::Damaged { .. })),
+        "{:?}",
+        rec.end
+    );
+    for e in &rec.errors {
+        assert!(matches!(e, ReadError::Truncated { .. }), "{e}");
+    }
+    let last = rec.imu.last().expect("IMU samples survived").t_ns;
+    let loss = loss_s(elapsed, last);
+    eprintln!(
+        "kill -9 after {:.2} s: project reader has {} IMU samples to t = {:.3} s, loss {loss:.3} s",
+        elapsed as f64 * 1e-9,
+        rec.imu.len(),
+        last as f64 * 1e-9
+    );
+    assert!(loss <= 1.0, "lost {loss:.3} s");
+    assert_eq!(rec.imu, (0..rec.imu.len() as u64).map(imu).collect::<Vec<_>>());
+    assert!(rec.nav.iter().enumerate().all(|(i, n)| *n == nav(i as u64)));
+    assert_eq!(rec.text_metadata(metadata::CONFIG), Some("crash = true\n"));
+    let gaps: Vec<(u64, u64)> = rec.gaps.iter().map(|g| (g.from_seq, g.to_seq)).collect();
+    assert_eq!(gaps, [(40, 41), (150, 150)]);
+    assert!(rec.gaps.iter().all(|g| g.topic == topics::LDV));
+    assert!(!rec.heartbeat.is_empty());
+
+    // Python's NonSeekingReader reads the same messages up to the cut.
+    let py = python_decode(&out);
+    assert_eq!(py["unfinished"], true, "{}", py["error"]);
+    let (n_py, last_py) = python_last_imu_t(&py);
+    assert_eq!(n_py, rec.imu.len());
+    assert_eq!(last_py, last);
+    assert_eq!(messages(&py, topics::SEQUENCE_GAP).len(), 2);
+
+    // doctor rejects the killed file; recover repairs it and loses nothing more.
+    let out_s = out.to_str().unwrap();
+    let (code, text) = pymcap(&["doctor", out_s]);
+    assert_ne!(code, 0, "doctor accepted a file without footer:\n{text}");
+    let fixed = scratch("recovered.mcap");
+    let (code, text) = pymcap(&["recover", out_s, "-o", fixed.to_str().unwrap(), "--force"]);
+    assert!(code == 0 || code == 3, "recover exit {code}:\n{text}");
+    check_recovered(&fixed, elapsed, rec.imu.len());
+    for f in [&out, &fixed] {
+        std::fs::remove_file(f).ok();
+    }
+}
+
+fn check_recovered(fixed: &Path, elapsed: u64, imu_count: usize) {
+    let (code, text) = pymcap(&["doctor", fixed.to_str().unwrap()]);
+    assert_eq!(code, 0, "doctor on the recovered file:\n{text}");
+    let py = python_decode(fixed);
+    assert_eq!(py["unfinished"], false);
+    let (n, last) = python_last_imu_t(&py);
+    assert_eq!(n, imu_count, "recover kept every IMU sample");
+    let loss = loss_s(elapsed, last);
+    eprintln!("after pymcap-cli recover: {n} IMU samples, loss {loss:.3} s");
+    assert!(loss <= 1.0, "lost {loss:.3} s after recover");
+    let ours = read_all(fixed).unwrap();
+    assert!(ours.is_intact(), "{:?}", ours.errors);
+    assert_eq!(ours.imu.len(), imu_count);
+}
