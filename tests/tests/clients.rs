@@ -111,7 +111,8 @@ fn python_decodes_every_channel_of_a_recording() {
         }
         if i % 200 == 0 {
             r.record(p, &gps[i / 200], wall(t)).unwrap();
-            r.record(PublisherId(9), &heartbeat[i / 200], wall(t)).unwrap();
+            r.record(PublisherId(9), &heartbeat[i / 200], wall(t))
+                .unwrap();
         }
     }
     // A lost sample: LDV seq 500 and 501 never arrive.
@@ -138,7 +139,10 @@ fn python_decodes_every_channel_of_a_recording() {
         assert_eq!(py["error"], Value::Null);
         let (a, b) = (ours[k].imu.len(), ours[k].nav.len());
         let off = if k == 0 { 0 } else { n_imu0 };
-        assert!(same(&imu[off..off + a], &ours[k].imu), "file {k}: IMU differs");
+        assert!(
+            same(&imu[off..off + a], &ours[k].imu),
+            "file {k}: IMU differs"
+        );
         assert_channel(&py, &ours[k].imu, |i| Some(wall(ours[k].imu[i].t_ns)));
         assert_channel(&py, &ours[k].truth, |i| Some(wall(ours[k].truth[i].t_ns)));
         assert_channel(&py, &ours[k].nav, |_| None);
@@ -160,7 +164,10 @@ fn python_decodes_every_channel_of_a_recording() {
         assert_eq!(fixes[0]["data"], serde_json::to_value(&fix).unwrap());
         let pose = PoseInFrame::from_nav(n0, [n0.lat_rad, n0.lon_rad, n0.height_m]).unwrap();
         assert_eq!(poses[0]["data"], serde_json::to_value(&pose).unwrap());
-        assert_eq!(py["channels"][topics::POSE]["schema"], "foxglove.PoseInFrame");
+        assert_eq!(
+            py["channels"][topics::POSE]["schema"],
+            "foxglove.PoseInFrame"
+        );
         assert_eq!(
             py["channels"][topics::LOCATION_FIX]["schema"],
             "foxglove.LocationFix"

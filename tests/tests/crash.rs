@@ -161,7 +161,10 @@ fn sigkill_loses_at_most_one_second() {
     // The project reader: an unfinished file, every sample equal to what was sent, ≤ 1 s lost.
     let rec = read_all(&out).unwrap();
     assert!(
-        matches!(rec.end, Some(FileEnd::Unfinished { .. } | FileEnd::Damaged { .. })),
+        matches!(
+            rec.end,
+            Some(FileEnd::Unfinished { .. } | FileEnd::Damaged { .. })
+        ),
         "{:?}",
         rec.end
     );
@@ -177,7 +180,10 @@ fn sigkill_loses_at_most_one_second() {
         last as f64 * 1e-9
     );
     assert!(loss <= 1.0, "lost {loss:.3} s");
-    assert_eq!(rec.imu, (0..rec.imu.len() as u64).map(imu).collect::<Vec<_>>());
+    assert_eq!(
+        rec.imu,
+        (0..rec.imu.len() as u64).map(imu).collect::<Vec<_>>()
+    );
     assert!(rec.nav.iter().enumerate().all(|(i, n)| *n == nav(i as u64)));
     assert_eq!(rec.text_metadata(metadata::CONFIG), Some("crash = true\n"));
     let gaps: Vec<(u64, u64)> = rec.gaps.iter().map(|g| (g.from_seq, g.to_seq)).collect();

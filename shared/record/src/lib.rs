@@ -37,8 +37,7 @@ pub use json::{
     PoseInFrame, Quaternion, Vector3, gap_spec, location_fix_spec, pose_spec,
 };
 pub use reader::{
-    FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all,
-    read_from,
+    FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all, read_from,
 };
 pub use recorder::{PublisherId, Recorder, RecorderOptions, RecorderStats, RecorderSummary};
 pub use sample::{

@@ -640,38 +640,47 @@ impl State {
             schema_is(name, crate::json::JSON_SCHEMA_ENCODING)
                 && ch.message_encoding == crate::json::JSON_MESSAGE_ENCODING
         };
-        let (kind, expected) =
-            if let Some(stream) = Stream::ALL.iter().find(|s| s.spec().topic == ch.topic) {
-                let spec = stream.spec();
-                let ok = schema_is(spec.schema_name, SCHEMA_ENCODING)
-                    && ch.message_encoding == MESSAGE_ENCODING
-                    && type_ok(spec.type_name);
-                let expected = format!(
-                    "expected schema `{}` ({SCHEMA_ENCODING}), messages {MESSAGE_ENCODING}, type {}",
-                    spec.schema_name, spec.type_name
-                );
-                (ChannelKind::Sample(*stream), (!ok).then_some(expected))
-            } else {
-                let derived = [
-                    (topics::LOCATION_FIX, crate::json::LOCATION_FIX_SCHEMA, ChannelKind::LocationFix),
-                    (topics::POSE, crate::json::POSE_SCHEMA, ChannelKind::Pose),
-                    (topics::SEQUENCE_GAP, crate::json::GAP_SCHEMA, ChannelKind::Gap),
-                ];
-                match derived.into_iter().find(|(t, _, _)| *t == ch.topic) {
-                    Some((_, name, kind)) => {
-                        let expected = format!(
-                            "expected schema `{name}` ({}), messages {}",
-                            crate::json::JSON_SCHEMA_ENCODING,
-                            crate::json::JSON_MESSAGE_ENCODING
-                        );
-                        (kind, (!json_ok(name)).then_some(expected))
-                    }
-                    None => (
-                        ChannelKind::Unknown,
-                        Some("topic not in the ldvnav layout".to_string()),
-                    ),
+        let (kind, expected) = if let Some(stream) =
+            Stream::ALL.iter().find(|s| s.spec().topic == ch.topic)
+        {
+            let spec = stream.spec();
+            let ok = schema_is(spec.schema_name, SCHEMA_ENCODING)
+                && ch.message_encoding == MESSAGE_ENCODING
+                && type_ok(spec.type_name);
+            let expected = format!(
+                "expected schema `{}` ({SCHEMA_ENCODING}), messages {MESSAGE_ENCODING}, type {}",
+                spec.schema_name, spec.type_name
+            );
+            (ChannelKind::Sample(*stream), (!ok).then_some(expected))
+        } else {
+            let derived = [
+                (
+                    topics::LOCATION_FIX,
+                    crate::json::LOCATION_FIX_SCHEMA,
+                    ChannelKind::LocationFix,
+                ),
+                (topics::POSE, crate::json::POSE_SCHEMA, ChannelKind::Pose),
+                (
+                    topics::SEQUENCE_GAP,
+                    crate::json::GAP_SCHEMA,
+                    ChannelKind::Gap,
+                ),
+            ];
+            match derived.into_iter().find(|(t, _, _)| *t == ch.topic) {
+                Some((_, name, kind)) => {
+                    let expected = format!(
+                        "expected schema `{name}` ({}), messages {}",
+                        crate::json::JSON_SCHEMA_ENCODING,
+                        crate::json::JSON_MESSAGE_ENCODING
+                    );
+                    (kind, (!json_ok(name)).then_some(expected))
                 }
-            };
+                None => (
+                    ChannelKind::Unknown,
+                    Some("topic not in the ldvnav layout".to_string()),
+                ),
+            }
+        };
         let kind = match expected {
             None => kind,
             Some(expected) => {

@@ -305,7 +305,10 @@ fn recording_entries(
     BTreeMap::from([
         ("start_wall_ns".to_string(), start_wall_ns.to_string()),
         ("segment".to_string(), segment.to_string()),
-        ("previous_file".to_string(), previous.unwrap_or("").to_string()),
+        (
+            "previous_file".to_string(),
+            previous.unwrap_or("").to_string(),
+        ),
         (
             "recorder".to_string(),
             format!("ldvnav-record {}", env!("CARGO_PKG_VERSION")),

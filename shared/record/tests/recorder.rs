@@ -109,7 +109,10 @@ fn rotation_by_duration_makes_complete_numbered_files() {
             "rot-time-0003.mcap"
         ]
     );
-    assert!(!base.exists(), "the unnumbered name is not written when rotating");
+    assert!(
+        !base.exists(),
+        "the unnumbered name is not written when rotating"
+    );
     let mut all_imu = Vec::new();
     let mut all_ldv = 0;
     for (k, p) in summary.files.iter().enumerate() {
@@ -173,7 +176,10 @@ fn wall_time_flush_reaches_the_disk_while_log_time_stalls() {
     let path = scratch("wall-flush.mcap");
     let opts = RecorderOptions::default();
     let every = opts.flush_wall_interval_ns;
-    assert!(every <= S / 2, "the crash budget needs flushes well inside 1 s");
+    assert!(
+        every <= S / 2,
+        "the crash budget needs flushes well inside 1 s"
+    );
     let mut r = Recorder::create(&path, opts, WALL0).unwrap();
     let stalled = |seq| {
         let mut s = imu(0);
@@ -223,7 +229,10 @@ fn metadata_is_kept_for_every_file() {
     for p in &files {
         let got = read_all(p).unwrap();
         assert_eq!(got.metadata[metadata::SOFTWARE]["version"], "9.9.9");
-        assert_eq!(got.text_metadata(metadata::CALIBRATION), Some("scale = 1.0\n"));
+        assert_eq!(
+            got.text_metadata(metadata::CALIBRATION),
+            Some("scale = 1.0\n")
+        );
         fs::remove_file(p).ok();
     }
 }

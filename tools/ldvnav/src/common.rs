@@ -207,6 +207,9 @@ pub fn report_read_problems(rec: &Recording) {
     for e in &rec.errors {
         eprintln!("ldvnav: warning: {e}");
     }
+    for c in &rec.stats.unknown_channels {
+        eprintln!("ldvnav: warning: {}: skipped {c}", rec.path);
+    }
     let skipped = rec.stats.skipped();
     if skipped > 0 {
         eprintln!(

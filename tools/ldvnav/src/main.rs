@@ -4,6 +4,7 @@
 mod calibrate;
 mod common;
 mod evaluate;
+mod import;
 mod replica;
 mod run;
 mod sim;
@@ -35,6 +36,8 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
     Replica(replica::ReplicaArgs),
+    /// Import an outside data set (KF-GINS IMU text, or the ldvnav CSV) into an MCAP file.
+    Import(import::ImportArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         Command::Run(a) => run::main(a),
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
+        Command::Import(a) => import::main(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
