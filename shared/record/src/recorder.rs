@@ -164,11 +164,7 @@ impl Recorder {
         format: &str,
         text: &str,
     ) -> Result<(), WriteError> {
-        let entries = BTreeMap::from([
-            (metadata::FORMAT_KEY.to_string(), format.to_string()),
-            (metadata::TEXT_KEY.to_string(), text.to_string()),
-        ]);
-        self.add_metadata(name, entries)
+        self.add_metadata(name, metadata::text_entries(format, text))
     }
 
     /// Records one sample from `publisher`, received at `receive_wall_ns` (the publish time of

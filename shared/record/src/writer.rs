@@ -46,6 +46,14 @@ pub mod metadata {
     pub const TEXT_KEY: &str = "text";
     /// Key under which it stores the text's format (`toml`, `json`, ...).
     pub const FORMAT_KEY: &str = "format";
+
+    /// The entries of a text document record: [`FORMAT_KEY`] and [`TEXT_KEY`].
+    pub fn text_entries(format: &str, text: &str) -> std::collections::BTreeMap<String, String> {
+        std::collections::BTreeMap::from([
+            (FORMAT_KEY.to_string(), format.to_string()),
+            (TEXT_KEY.to_string(), text.to_string()),
+        ])
+    }
 }
 
 /// Writer settings.
@@ -342,11 +350,7 @@ impl<W: Write> Writer<W> {
         format: &str,
         text: &str,
     ) -> Result<(), WriteError> {
-        let entries = BTreeMap::from([
-            (metadata::FORMAT_KEY.to_string(), format.to_string()),
-            (metadata::TEXT_KEY.to_string(), text.to_string()),
-        ]);
-        self.write_metadata(name, &entries)
+        self.write_metadata(name, &metadata::text_entries(format, text))
     }
 
     /// Closes the open chunk and flushes the stream: everything written so far survives a kill.

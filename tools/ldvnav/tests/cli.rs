@@ -1,32 +1,10 @@
 //! End-to-end through the real binary, as a user runs it: sim → run (each mode) → eval.
 
-use std::path::{Path, PathBuf};
+mod common;
+
 use std::process::Command;
 
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_ldvnav")
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ldvnav-cli-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn ok(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("spawn ldvnav");
-    assert!(
-        out.status.success(),
-        "{:?} failed: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
+use common::{bin, ok, root, simulate_smoke, tmp};
 
 fn max_error(json: &str) -> f64 {
     let v: serde_json::Value = serde_json::from_str(json).unwrap();
@@ -40,17 +18,7 @@ fn smoke_replica_orders_the_modes() {
     let d = tmp("smoke");
     let sim = d.join("smoke.mcap");
     let r = root();
-    ok(Command::new(bin())
-        .current_dir(&r)
-        .args([
-            "sim",
-            "--scenario",
-            "config/scenarios/smoke.toml",
-            "--seed",
-            "3",
-            "--out",
-        ])
-        .arg(&sim));
+    simulate_smoke(&sim);
     let mut err = Vec::new();
     for mode in ["pure-sins", "ldv1d", "ldv2d"] {
         let nav = d.join(format!("nav-{mode}.mcap"));

@@ -1,34 +1,22 @@
 //! `ldvnav import`: both formats through the real binary, back through the project reader.
 
-use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::Path;
+use std::process::Command;
+
+use common::{bin, root, run, simulate_smoke, tmp};
 use ldvnav_nav::attitude::{quat_from_array, quat_to_euler};
 use ldvnav_record::read_all;
 
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_ldvnav")
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ldvnav-import-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().expect("spawn ldvnav");
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+/// One CSV row: the tag, then each value with Rust's shortest round-trip formatting.
+fn row(csv: &mut String, tag: &str, values: &[f64]) {
+    csv.push_str(tag);
+    for v in values {
+        csv.push(',');
+        csv.push_str(&v.to_string());
+    }
+    csv.push('\n');
 }
 
 fn import(format: &str, input: &Path, out: &Path, extra: &[&str]) -> (serde_json::Value, String) {
@@ -78,86 +66,42 @@ fn navigate(input: &Path, out: &Path) {
 fn csv_round_trip_navigates_like_the_original() {
     let d = tmp("csv");
     let sim = d.join("sim.mcap");
-    run(Command::new(bin())
-        .current_dir(root())
-        .args([
-            "sim",
-            "--scenario",
-            "config/scenarios/smoke.toml",
-            "--seed",
-            "3",
-            "--out",
-        ])
-        .arg(&sim));
+    simulate_smoke(&sim);
     let orig = read_all(&sim).unwrap();
     let mut csv = String::from("# ldvnav CSV v1, exported by the import test\n");
     csv.push_str("stream,t_s,...\n");
     let t = |ns: u64| ns as f64 * 1e-9;
     for s in &orig.truth {
         let e = quat_to_euler(&quat_from_array(&s.q_nb));
-        let v = s.vel_enu_m_per_s;
-        writeln!(
-            csv,
-            "truth,{},{},{},{},{},{},{},{},{},{},{}",
-            t(s.t_ns),
-            s.lat_rad.to_degrees(),
-            s.lon_rad.to_degrees(),
-            s.height_m,
-            v[0],
-            v[1],
-            v[2],
-            e.roll_rad.to_degrees(),
-            e.pitch_rad.to_degrees(),
-            e.heading_rad().to_degrees(),
-            s.distance_m
-        )
-        .unwrap();
+        let [ve, vn, vu] = s.vel_enu_m_per_s;
+        let (lat, lon) = (s.lat_rad.to_degrees(), s.lon_rad.to_degrees());
+        let att = [e.roll_rad, e.pitch_rad, e.heading_rad()].map(f64::to_degrees);
+        let values = [t(s.t_ns), lat, lon, s.height_m, ve, vn, vu];
+        row(
+            &mut csv,
+            "truth",
+            &[&values[..], &att, &[s.distance_m]].concat(),
+        );
     }
     for s in &orig.imu {
         let (a, b) = (s.dtheta_rad, s.dv_m_per_s);
-        let row = format!(
-            "imu,{},{},{},{},{},{},{}",
-            t(s.t_ns),
-            a[0],
-            a[1],
-            a[2],
-            b[0],
-            b[1],
-            b[2]
+        row(
+            &mut csv,
+            "imu",
+            &[t(s.t_ns), a[0], a[1], a[2], b[0], b[1], b[2]],
         );
-        csv.push_str(&row);
-        csv.push('\n');
     }
     for s in &orig.ldv {
-        writeln!(
-            csv,
-            "ldv,{},{},{},{},{}",
-            t(s.t_ns),
-            s.doppler_fwd_hz,
-            s.doppler_bwd_hz,
-            s.status & 1,
-            (s.status >> 1) & 1
-        )
-        .unwrap();
+        let valid = [s.status & 1, (s.status >> 1) & 1].map(f64::from);
+        let values = [t(s.t_ns), s.doppler_fwd_hz, s.doppler_bwd_hz];
+        row(&mut csv, "ldv", &[&values[..], &valid].concat());
     }
     for s in &orig.gps {
-        let (v, p) = (s.vel_enu_m_per_s, s.pos_std_enu_m);
-        writeln!(
-            csv,
-            "gps,{},{},{},{},{},{},{},{},{},{},{}",
-            t(s.t_ns),
-            s.lat_rad.to_degrees(),
-            s.lon_rad.to_degrees(),
-            s.height_m,
-            v[0],
-            v[1],
-            v[2],
-            p[0],
-            p[1],
-            p[2],
-            s.num_sats
-        )
-        .unwrap();
+        let (lat, lon) = (s.lat_rad.to_degrees(), s.lon_rad.to_degrees());
+        let head = [t(s.t_ns), lat, lon, s.height_m];
+        let tail = [f64::from(s.num_sats)];
+        let all = [&head[..], &s.vel_enu_m_per_s, &s.pos_std_enu_m, &tail].concat();
+        row(&mut csv, "gps", &all);
     }
     let csv_path = d.join("drive.csv");
     std::fs::write(&csv_path, csv).unwrap();
@@ -210,18 +154,17 @@ fn kf_gins_is_converted_to_our_body_frame_and_time_base() {
     let mut imu = String::new();
     for i in 0..400 {
         let k = i as f64 * 1e-9;
-        writeln!(
-            imu,
-            "{:.3} {:e} {:e} {:e} {:e} {:e} {:e}",
-            t0 + (i + 1) as f64 * dt,
+        let t = format!("{:.3}", t0 + (i + 1) as f64 * dt);
+        let values = [
             3.5e-7 + k,
             1e-9 + k,
             3.1e-7 + k,
             2e-5 + k,
             -3e-5 + k,
-            -9.8 * dt
-        )
-        .unwrap();
+            -9.8 * dt,
+        ];
+        let cols: Vec<String> = values.iter().map(|v| format!("{v:e}")).collect();
+        imu.push_str(&format!("{t} {}\n", cols.join(" ")));
     }
     imu.push_str("456302.010 1 2 3 4 5\n"); // six fields
     imu.push_str("456302.015 1 2 nan 4 5 6\n"); // not a number
