@@ -89,6 +89,9 @@ fn child_records_until_killed() {
         let wall = wall0 + start.elapsed().as_nanos() as u64;
         r.record(imu_pub, &imu(i), wall).unwrap();
         r.record(imu_pub, &nav(i), wall).unwrap();
+        // What has been handed to the recorder, for the parent's loss measurement (stdout is
+        // line-buffered: each line reaches the pipe at once).
+        println!("recorded {}", imu(i).t_ns);
         if i % 2 == 0 && !LDV_DROPPED.contains(&(i / 2)) {
             r.record(ldv_pub, &ldv(i / 2), wall).unwrap();
         }
@@ -117,10 +120,12 @@ fn scratch(name: &str) -> PathBuf {
     d.join(name)
 }
 
-/// Seconds of sensor time missing at the end: the child had reached `elapsed_ns` of its time
-/// line when it was killed, the file ends with IMU time `last_t_ns`.
-fn loss_s(elapsed_ns: u64, last_t_ns: u64) -> f64 {
-    elapsed_ns.saturating_sub(last_t_ns) as f64 * 1e-9
+/// Seconds of sensor time missing at the end: the child had recorded samples up to
+/// `produced_ns` when it was killed, the file ends with IMU time `last_t_ns`. (Measured on the
+/// samples, not on the kill time, so a child running late on a loaded machine is not counted
+/// as loss.)
+fn loss_s(produced_ns: u64, last_t_ns: u64) -> f64 {
+    produced_ns.saturating_sub(last_t_ns) as f64 * 1e-9
 }
 
 fn python_last_imu_t(decoded: &serde_json::Value) -> (usize, u64) {
@@ -138,25 +143,43 @@ fn sigkill_loses_at_most_one_second() {
         .stdout(Stdio::piped())
         .spawn()
         .expect("spawn the recording child");
-    // Kept open until the child is dead, so its prints never hit a closed pipe.
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
-    let mut said = Vec::new();
-    // libtest prints its own lines too; the child's is "started <wall ns>".
+    // The child's lines, read on a thread so its pipe never fills: "started <wall ns>", then
+    // "recorded <t_ns>" after each IMU sample it handed to the recorder.
+    let stdout = BufReader::new(child.stdout.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let lines = std::thread::spawn(move || {
+        for l in stdout.lines().map_while(Result::ok) {
+            if tx.send(l).is_err() {
+                break;
+            }
+        }
+    });
     let started = loop {
-        let mut l = String::new();
-        let n = stdout.read_line(&mut l).unwrap();
-        assert!(n > 0, "the child exited before starting: {said:?}");
+        let l = rx
+            .recv_timeout(Duration::from_secs(30))
+            .expect("the child did not start");
         if let Some(ns) = l.trim().strip_prefix("started ") {
             break ns.parse::<u64>().unwrap();
         }
-        said.push(l);
     };
     std::thread::sleep(RUN);
     child.kill().unwrap(); // SIGKILL
     let killed_at = wall_now_ns();
     child.wait().unwrap();
-    drop(stdout);
+    lines.join().unwrap();
+    let handed_over = rx
+        .try_iter()
+        .filter_map(|l| l.trim().strip_prefix("recorded ")?.parse::<u64>().ok())
+        .last()
+        .expect("the child recorded samples");
+    // One more IMU period: a sample can be recorded and the process killed before its line.
+    let produced = handed_over + 5 * MS;
     let elapsed = killed_at - started;
+    eprintln!(
+        "child killed {:.3} s after its start, {:.3} s of samples handed to the recorder",
+        elapsed as f64 * 1e-9,
+        produced as f64 * 1e-9
+    );
 
     // The project reader: an unfinished file, every sample equal to what was sent, ≤ 1 s lost.
     let rec = read_all(&out).unwrap();
@@ -172,10 +195,9 @@ fn sigkill_loses_at_most_one_second() {
         assert!(matches!(e, ReadError::Truncated { .. }), "{e}");
     }
     let last = rec.imu.last().expect("IMU samples survived").t_ns;
-    let loss = loss_s(elapsed, last);
+    let loss = loss_s(produced, last);
     eprintln!(
-        "kill -9 after {:.2} s: project reader has {} IMU samples to t = {:.3} s, loss {loss:.3} s",
-        elapsed as f64 * 1e-9,
+        "project reader: {} IMU samples to t = {:.3} s, loss {loss:.3} s",
         rec.imu.len(),
         last as f64 * 1e-9
     );
@@ -206,20 +228,20 @@ fn sigkill_loses_at_most_one_second() {
     let fixed = scratch("recovered.mcap");
     let (code, text) = pymcap(&["recover", out_s, "-o", fixed.to_str().unwrap(), "--force"]);
     assert!(code == 0 || code == 3, "recover exit {code}:\n{text}");
-    check_recovered(&fixed, elapsed, rec.imu.len());
+    check_recovered(&fixed, produced, rec.imu.len());
     for f in [&out, &fixed] {
         std::fs::remove_file(f).ok();
     }
 }
 
-fn check_recovered(fixed: &Path, elapsed: u64, imu_count: usize) {
+fn check_recovered(fixed: &Path, produced: u64, imu_count: usize) {
     let (code, text) = pymcap(&["doctor", fixed.to_str().unwrap()]);
     assert_eq!(code, 0, "doctor on the recovered file:\n{text}");
     let py = python_decode(fixed);
     assert_eq!(py["unfinished"], false);
     let (n, last) = python_last_imu_t(&py);
     assert_eq!(n, imu_count, "recover kept every IMU sample");
-    let loss = loss_s(elapsed, last);
+    let loss = loss_s(produced, last);
     eprintln!("after pymcap-cli recover: {n} IMU samples, loss {loss:.3} s");
     assert!(loss <= 1.0, "lost {loss:.3} s after recover");
     let ours = read_all(fixed).unwrap();
