@@ -39,7 +39,9 @@ pub use json::{
 pub use reader::{
     FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all, read_from,
 };
-pub use recorder::{PublisherId, Recorder, RecorderOptions, RecorderStats, RecorderSummary};
+pub use recorder::{
+    PublisherId, Recorder, RecorderOptions, RecorderStats, RecorderSummary, recording_files,
+};
 pub use sample::{
     ChannelSpec, DecodeError, MESSAGE_ENCODING, Record, RecordSample, SCHEMA_ENCODING, Stream,
     TYPE_NAME_KEY, catalogue, topics,

@@ -5,7 +5,9 @@
 //! so it sees every top-level record whole and can count byte offsets for error messages
 //! (the linear reader does not report them). Each chunk is then opened with a second
 //! `LinearReader` that validates the chunk CRC *before* yielding any record, so a damaged chunk
-//! is skipped as a whole, reported, and reading continues with the next chunk.
+//! is skipped as a whole, reported, and reading continues with the next chunk. Messages whose
+//! channel definition was lost that way are kept (up to 256 MiB) and decoded when the summary
+//! section of a finished file defines the channel again ([`ReadStats::orphans_recovered`]).
 //!
 //! Messages come out in **file order**. The project's offline writers write in time order; a
 //! live recorder interleaves streams in arrival order, which can be a few ms off across streams.
@@ -40,6 +42,9 @@ const READ_SIZE: usize = 1 << 20;
 /// Largest uncompressed chunk accepted: a bound on what a damaged chunk header can make us
 /// allocate. Our writer's chunks are ~64 KiB; other writers' default is 1 MiB.
 const CHUNK_LIMIT: usize = 256 << 20;
+/// Orphaned message bytes kept for a later channel definition; beyond this they are only
+/// counted, so a file whose definitions are all lost cannot exhaust memory.
+const ORPHAN_LIMIT: usize = 256 << 20;
 /// Largest top-level record accepted when the source length is unknown.
 const RECORD_LIMIT_UNKNOWN_LEN: usize = 1 << 30;
 
@@ -215,6 +220,10 @@ pub struct ReadStats {
     pub skipped_by_topic: BTreeMap<String, u64>,
     /// Messages on a channel id never defined (e.g. its definition was in a damaged chunk).
     pub orphan_messages: u64,
+    /// Orphans decoded after all, once a later definition of their channel was read (the
+    /// summary section of a finished file repeats every channel). They are yielded where that
+    /// definition is, i.e. after the data section, in their own file order.
+    pub orphans_recovered: u64,
     /// Messages whose payload did not decode.
     pub bad_payloads: u64,
     /// Chunks read.
@@ -307,6 +316,16 @@ struct State {
     header_seen: bool,
     footer_seen: bool,
     max_log_time: u64,
+    /// Messages on channels not (yet) defined, kept in case a definition follows.
+    orphans: Vec<Orphan>,
+    orphan_bytes: usize,
+}
+
+/// A message record whose channel was unknown when it was read.
+struct Orphan {
+    channel_id: u16,
+    data: Vec<u8>,
+    location: Location,
 }
 
 /// Streams the records of one recording. See the module documentation for ordering.
@@ -369,6 +388,8 @@ impl<R: Read> Reader<R> {
                 header_seen: false,
                 footer_seen: false,
                 max_log_time: 0,
+                orphans: Vec::new(),
+                orphan_bytes: 0,
             },
             end: None,
             fed: 0,
@@ -529,6 +550,23 @@ impl<R: Read> Iterator for Reader<R> {
             Err(e) => Some(Err(e)),
         }
     }
+}
+
+/// Channel id, log time, publish time and payload of a message record; parsed by hand, as
+/// the fixed 22-byte header is all the reader needs and this is the hot path.
+fn split_message(data: &[u8]) -> Option<(u16, u64, u64, &[u8])> {
+    let (head, payload) = data.split_first_chunk::<MESSAGE_HEADER_LEN>()?;
+    let u64_at = |i: usize| {
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&head[i..i + 8]);
+        u64::from_le_bytes(t)
+    };
+    Some((
+        u16::from_le_bytes([head[0], head[1]]),
+        u64_at(6),
+        u64_at(14),
+        payload,
+    ))
 }
 
 /// `read` that retries on EINTR; 0 means end of file.
@@ -704,12 +742,12 @@ impl State {
                 kind,
             },
         );
+        self.adopt_orphans(ch.id);
     }
 
     fn message(&mut self, data: &[u8], location: Location) {
         self.stats.messages += 1;
-        // Parsed by hand: the fixed 22-byte header is all we need and this is the hot path.
-        let Some((head, payload)) = data.split_first_chunk::<MESSAGE_HEADER_LEN>() else {
+        let Some((channel_id, log_time, _, _)) = split_message(data) else {
             self.queue.push_back(Err(ReadError::BadRecord {
                 path: self.path.clone(),
                 location,
@@ -717,20 +755,48 @@ impl State {
             }));
             return;
         };
-        let channel_id = u16::from_le_bytes([head[0], head[1]]);
-        let mut t = [0u8; 8];
-        t.copy_from_slice(&head[6..14]);
-        let log_time = u64::from_le_bytes(t);
-        t.copy_from_slice(&head[14..22]);
-        let publish_time = u64::from_le_bytes(t);
-
         if log_time < self.max_log_time {
             self.stats.out_of_order += 1;
         }
         self.max_log_time = self.max_log_time.max(log_time);
-
-        let Some(info) = self.channels.get(&channel_id) else {
+        if !self.channels.contains_key(&channel_id) {
             self.stats.orphan_messages += 1;
+            if self.orphan_bytes + data.len() <= ORPHAN_LIMIT {
+                self.orphan_bytes += data.len();
+                self.orphans.push(Orphan {
+                    channel_id,
+                    data: data.to_vec(),
+                    location,
+                });
+            }
+            return;
+        }
+        self.deliver(data, location);
+    }
+
+    /// Decodes the orphans of a channel just defined.
+    fn adopt_orphans(&mut self, channel_id: u16) {
+        if !self.orphans.iter().any(|o| o.channel_id == channel_id) {
+            return;
+        }
+        let (mine, rest): (Vec<Orphan>, Vec<Orphan>) = std::mem::take(&mut self.orphans)
+            .into_iter()
+            .partition(|o| o.channel_id == channel_id);
+        self.orphans = rest;
+        for o in mine {
+            self.orphan_bytes -= o.data.len();
+            self.stats.orphan_messages -= 1;
+            self.stats.orphans_recovered += 1;
+            self.deliver(&o.data, o.location);
+        }
+    }
+
+    /// Decodes a message record of a known channel and queues the result.
+    fn deliver(&mut self, data: &[u8], location: Location) {
+        let Some((channel_id, log_time, publish_time, payload)) = split_message(data) else {
+            return;
+        };
+        let Some(info) = self.channels.get(&channel_id) else {
             return;
         };
         let record = match info.kind {

@@ -279,9 +279,28 @@ fn file_name(p: &Path) -> String {
 
 /// `out` itself without rotation, else `<stem>-<NNNN>.<ext>` next to it.
 fn segment_path(base: &Path, opts: &RecorderOptions, segment: usize) -> PathBuf {
-    if !opts.rotates() {
-        return base.to_path_buf();
+    if opts.rotates() {
+        numbered(base, segment)
+    } else {
+        base.to_path_buf()
     }
+}
+
+/// The files of the recording a [`Recorder`] wrote for `out`, in order: `out` itself if it
+/// exists, else its numbered segments from `-0000` up to the first number missing. This is
+/// what a replay of `ldvnav record --out F.mcap` plays, rotated or not.
+pub fn recording_files(out: impl AsRef<Path>) -> Vec<PathBuf> {
+    let out = out.as_ref();
+    if out.is_file() {
+        return vec![out.to_path_buf()];
+    }
+    (0..)
+        .map(|k| numbered(out, k))
+        .take_while(|p| p.is_file())
+        .collect()
+}
+
+fn numbered(base: &Path, segment: usize) -> PathBuf {
     let stem = base
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())

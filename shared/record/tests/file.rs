@@ -506,3 +506,53 @@ impl ImuIncrementSchema {
         <ldvnav_samples::ImuIncrement as RecordSample>::schema_text()
     }
 }
+
+/// One bit flipped in each chunk in turn (compressed and plain): the chunk CRC catches it, the
+/// error names the file and the chunk's offset, and every other chunk still reads. The first
+/// chunk holds only the channel definitions: the messages after it are orphans until the
+/// summary section repeats the definitions, and are then decoded, so nothing is lost.
+#[test]
+fn one_flipped_bit_in_any_chunk_costs_that_chunk_only() {
+    for (name, opts) in layouts().into_iter().take(2) {
+        let path = scratch(&format!("bitflip-{name}.mcap"));
+        let written = write_file(&path, opts, 600);
+        let whole = count(&written.rec);
+        let clean = fs::read(&path).unwrap();
+        let chunks: Vec<_> = top_level_records(&clean)
+            .into_iter()
+            .filter(|r| r.1 == 0x06)
+            .collect();
+        assert!(chunks.len() > 3, "{name}: {} chunks", chunks.len());
+        for (k, &(off, _, len)) in chunks.iter().enumerate() {
+            let mut bytes = clean.clone();
+            // Past the chunk header (times, sizes, CRC, compression name): inside the records.
+            bytes[off + 9 + len - len / 3] ^= 0x10;
+            let label = format!("flip-{name}-{k}.mcap");
+            let got = read_from(Reader::new(
+                bytes.as_slice(),
+                &label,
+                Some(bytes.len() as u64),
+            ))
+            .unwrap();
+            assert_eq!(got.stats.bad_chunks, 1, "{label}: {:?}", got.errors);
+            assert_eq!(got.errors.len(), 1, "{label}");
+            let msg = got.errors[0].to_string();
+            assert!(
+                msg.contains(&label) && msg.contains(&format!("byte {off}")),
+                "{msg}"
+            );
+            assert_eq!(got.end, Some(FileEnd::Complete), "{label}");
+            assert_eq!(got.stats.orphan_messages, 0, "{label}");
+            if k == 0 {
+                assert!(got.stats.orphans_recovered > 0, "{label}");
+                assert_eq!(count(&got), whole, "{label}: definitions chunk");
+                assert_prefix_all(&got, &written.rec);
+            } else {
+                assert_eq!(got.stats.orphans_recovered, 0, "{label}");
+                let n = count(&got);
+                assert!(n < whole && n + 700 > whole, "{label}: read {n} of {whole}");
+            }
+        }
+        fs::remove_file(&path).ok();
+    }
+}

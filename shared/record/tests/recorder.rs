@@ -43,6 +43,7 @@ fn gaps_are_detected_per_producer_and_written() {
     );
     let summary = r.finish().unwrap();
     assert_eq!(summary.files, vec![path.clone()]);
+    assert_eq!(recording_files(&path), summary.files);
 
     let got = read_all(&path).unwrap();
     assert!(got.is_intact(), "{:?}", got.errors);
