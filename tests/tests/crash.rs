@@ -17,6 +17,8 @@ use ldvnav_samples::{GpsFix, Heartbeat, ImuIncrement, LdvDoppler, NavSolution};
 use ldvnav_tests::{messages, pymcap, python_decode};
 
 const CHILD_ENV: &str = "LDVNAV_CRASH_CHILD_OUT";
+/// Set (to seconds) to make the child rotate its files that often.
+const ROTATE_ENV: &str = "LDVNAV_CRASH_CHILD_ROTATE_S";
 const MS: u64 = 1_000_000;
 /// How long the child records before the kill: just before its 3.5 s flush (the recorder
 /// flushes every 0.5 s), close to the worst case.
@@ -76,7 +78,12 @@ fn child_records_until_killed() {
     };
     let start = Instant::now();
     let wall0 = wall_now_ns();
-    let mut r = Recorder::create(&out, RecorderOptions::default(), wall0).unwrap();
+    let rotate_s: Option<u64> = std::env::var(ROTATE_ENV).ok().map(|v| v.parse().unwrap());
+    let opts = RecorderOptions {
+        rotate_duration_ns: rotate_s.map(|s| s * 1_000_000_000),
+        ..RecorderOptions::default()
+    };
+    let mut r = Recorder::create(&out, opts, wall0).unwrap();
     r.add_text_metadata(metadata::CONFIG, "toml", "crash = true\n")
         .unwrap();
     println!("started {wall0}");
@@ -134,55 +141,87 @@ fn python_last_imu_t(decoded: &serde_json::Value) -> (usize, u64) {
     (m.len(), last["data"]["t_ns"].as_u64().unwrap())
 }
 
-#[test]
-fn sigkill_loses_at_most_one_second() {
-    let out = scratch("killed.mcap");
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_records_until_killed", "--nocapture"])
-        .env(CHILD_ENV, &out)
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("spawn the recording child");
+/// A running recording child and the reader of its lines.
+struct Child {
+    process: std::process::Child,
+    lines: std::sync::mpsc::Receiver<String>,
+    reader: std::thread::JoinHandle<()>,
+    started_wall_ns: u64,
+}
+
+fn spawn_child(out: &Path, rotate_s: Option<u64>) -> Child {
+    let mut cmd = Command::new(std::env::current_exe().unwrap());
+    cmd.args(["--exact", "child_records_until_killed", "--nocapture"])
+        .env(CHILD_ENV, out)
+        .stdout(Stdio::piped());
+    if let Some(s) = rotate_s {
+        cmd.env(ROTATE_ENV, s.to_string());
+    }
+    let mut process = cmd.spawn().expect("spawn the recording child");
     // The child's lines, read on a thread so its pipe never fills: "started <wall ns>", then
     // "recorded <t_ns>" after each IMU sample it handed to the recorder.
-    let stdout = BufReader::new(child.stdout.take().unwrap());
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let lines = std::thread::spawn(move || {
+    let stdout = BufReader::new(process.stdout.take().unwrap());
+    let (tx, lines) = std::sync::mpsc::channel::<String>();
+    let reader = std::thread::spawn(move || {
         for l in stdout.lines().map_while(Result::ok) {
             if tx.send(l).is_err() {
                 break;
             }
         }
     });
-    let started = loop {
-        let l = rx
+    let started_wall_ns = loop {
+        let l = lines
             .recv_timeout(Duration::from_secs(30))
             .expect("the child did not start");
         if let Some(ns) = l.trim().strip_prefix("started ") {
             break ns.parse::<u64>().unwrap();
         }
     };
-    std::thread::sleep(RUN);
-    child.kill().unwrap(); // SIGKILL
+    Child {
+        process,
+        lines,
+        reader,
+        started_wall_ns,
+    }
+}
+
+/// SIGKILLs the child; returns the sensor time it had produced up to.
+fn kill(mut c: Child) -> u64 {
+    c.process.kill().unwrap(); // SIGKILL
     let killed_at = wall_now_ns();
-    child.wait().unwrap();
-    lines.join().unwrap();
-    let handed_over = rx
+    c.process.wait().unwrap();
+    c.reader.join().unwrap();
+    let handed_over = c
+        .lines
         .try_iter()
         .filter_map(|l| l.trim().strip_prefix("recorded ")?.parse::<u64>().ok())
         .last()
         .expect("the child recorded samples");
     // One more IMU period: a sample can be recorded and the process killed before its line.
     let produced = handed_over + 5 * MS;
-    let elapsed = killed_at - started;
     eprintln!(
         "child killed {:.3} s after its start, {:.3} s of samples handed to the recorder",
-        elapsed as f64 * 1e-9,
+        (killed_at - c.started_wall_ns) as f64 * 1e-9,
         produced as f64 * 1e-9
     );
+    produced
+}
 
+/// One plain and one rotating (every second) recording process, killed at the same moment.
+#[test]
+fn sigkill_loses_at_most_one_second() {
+    let out = scratch("killed.mcap");
+    let rotated = scratch("rotated.mcap");
+    let children = [spawn_child(&out, None), spawn_child(&rotated, Some(1))];
+    std::thread::sleep(RUN);
+    let [plain, rot] = children.map(kill);
+    check_plain(&out, plain);
+    check_rotated(&rotated, rot);
+}
+
+fn check_plain(out: &Path, produced: u64) {
     // The project reader: an unfinished file, every sample equal to what was sent, ≤ 1 s lost.
-    let rec = read_all(&out).unwrap();
+    let rec = read_all(out).unwrap();
     assert!(
         matches!(
             rec.end,
@@ -214,7 +253,7 @@ fn sigkill_loses_at_most_one_second() {
     assert!(!rec.heartbeat.is_empty());
 
     // Python's NonSeekingReader reads the same messages up to the cut.
-    let py = python_decode(&out);
+    let py = python_decode(out);
     assert_eq!(py["unfinished"], true, "{}", py["error"]);
     let (n_py, last_py) = python_last_imu_t(&py);
     assert_eq!(n_py, rec.imu.len());
@@ -229,7 +268,45 @@ fn sigkill_loses_at_most_one_second() {
     let (code, text) = pymcap(&["recover", out_s, "-o", fixed.to_str().unwrap(), "--force"]);
     assert!(code == 0 || code == 3, "recover exit {code}:\n{text}");
     check_recovered(&fixed, produced, rec.imu.len());
-    for f in [&out, &fixed] {
+    for f in [out, &fixed] {
+        std::fs::remove_file(f).ok();
+    }
+}
+
+/// The rotating child: every file before the last is finished (doctor passes), the last is
+/// unfinished; together they hold every sample up to ≤ 1 s before the kill, gaps included.
+fn check_rotated(base: &Path, produced: u64) {
+    let files = recording_files(base);
+    assert!(files.len() >= 3, "{files:?}");
+    let mut imu_all = Vec::new();
+    let mut gaps = Vec::new();
+    for (k, f) in files.iter().enumerate() {
+        let rec = read_all(f).unwrap();
+        let last = k + 1 == files.len();
+        assert_eq!(rec.is_intact(), !last, "{}: {:?}", f.display(), rec.end);
+        assert_eq!(rec.text_metadata(metadata::CONFIG), Some("crash = true\n"));
+        if !last {
+            let (code, text) = pymcap(&["doctor", f.to_str().unwrap()]);
+            assert_eq!(code, 0, "doctor {}:\n{text}", f.display());
+        }
+        imu_all.extend(rec.imu);
+        gaps.extend(rec.gaps.iter().map(|g| (g.from_seq, g.to_seq)));
+    }
+    let loss = loss_s(produced, imu_all.last().unwrap().t_ns);
+    eprintln!(
+        "rotating recorder: {} files, {} IMU samples, loss {loss:.3} s",
+        files.len(),
+        imu_all.len()
+    );
+    assert!(loss <= 1.0, "lost {loss:.3} s");
+    assert_eq!(
+        imu_all,
+        (0..imu_all.len() as u64).map(imu).collect::<Vec<_>>()
+    );
+    assert_eq!(gaps, [(40, 41), (150, 150)]);
+    let py = python_decode(files.last().unwrap());
+    assert_eq!(py["unfinished"], true);
+    for f in &files {
         std::fs::remove_file(f).ok();
     }
 }
