@@ -115,6 +115,13 @@ fn python_decodes_every_channel_of_a_recording() {
                 .unwrap();
         }
     }
+    r.event(
+        LogLevel::Error,
+        "navfilter",
+        "filter diverged",
+        wall(5_000 * MS),
+    )
+    .unwrap();
     // A lost sample: LDV seq 500 and 501 never arrive.
     let late: LdvDoppler = distinct(502, 10 * MS);
     r.record(PublisherId(8), &late, wall(late.t_ns)).unwrap();
@@ -185,6 +192,37 @@ fn python_decodes_every_channel_of_a_recording() {
         }
     }
     assert_eq!(gaps_seen, 1);
+    let logs_seen: usize = summary
+        .files
+        .iter()
+        .zip(&ours)
+        .map(|(file, rec)| {
+            let py = python_decode(file);
+            let lines = messages(&py, topics::LOG);
+            assert_eq!(lines.len(), rec.logs.len());
+            for (m, l) in lines.iter().zip(&rec.logs) {
+                assert_eq!(m["data"], serde_json::to_value(l).unwrap());
+            }
+            if !lines.is_empty() {
+                assert_eq!(py["channels"][topics::LOG]["schema"], "foxglove.Log");
+            }
+            lines.len()
+        })
+        .sum();
+    // Eight (stream, producer) pairs attached, one gap, one service event.
+    assert_eq!(summary.stats.producers, 8);
+    assert_eq!(logs_seen, 10);
+    let last = ours
+        .last()
+        .unwrap()
+        .logs
+        .iter()
+        .find(|l| l.level == 4)
+        .unwrap();
+    assert_eq!(
+        (last.name.as_str(), last.message.as_str()),
+        ("navfilter", "filter diverged")
+    );
     // Everything written is in the two files.
     let total_imu: usize = ours.iter().map(|r| r.imu.len()).sum();
     assert_eq!(total_imu, imu.len());

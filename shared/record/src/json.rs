@@ -19,6 +19,8 @@ pub const GAP_SCHEMA: &str = "ldvnav.SequenceGap";
 pub const LOCATION_FIX_FRAME: &str = "ldvnav_nav";
 /// Foxglove's schema name of a timestamped pose; the 3D panel draws it as an arrow.
 pub const POSE_SCHEMA: &str = "foxglove.PoseInFrame";
+/// Foxglove's schema name of a log line; the Log panel shows these.
+pub const LOG_SCHEMA: &str = "foxglove.Log";
 /// `frame_id` of every pose: a local east-north-up plane at the file's first navigation fix.
 pub const POSE_FRAME: &str = "ldvnav_enu";
 /// Foxglove `PositionCovarianceType::DIAGONAL_KNOWN`.
@@ -191,6 +193,53 @@ fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     ]
 }
 
+/// Severity of a [`LogEvent`], numbered as Foxglove's `LogLevel`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum LogLevel {
+    /// Detail for debugging.
+    Debug = 1,
+    /// Normal operation worth a line (a producer attached, a file started).
+    Info = 2,
+    /// Something was lost or degraded but recording goes on.
+    Warning = 3,
+    /// A service failed.
+    Error = 4,
+    /// A service cannot continue.
+    Fatal = 5,
+}
+
+/// A service health event as a `foxglove.Log` line (field names as Foxglove spells them).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LogEvent {
+    /// When (run-epoch sensor time, the file's log time base).
+    pub timestamp: FoxgloveTime,
+    /// [`LogLevel`] as its number (0 would be "unknown").
+    pub level: u8,
+    /// What happened.
+    pub message: String,
+    /// Who reports it (service or component name).
+    pub name: String,
+    /// Source file, empty when not applicable.
+    pub file: String,
+    /// Source line, 0 when not applicable.
+    pub line: u32,
+}
+
+impl LogEvent {
+    /// An event at sensor time `t_ns`.
+    pub fn new(t_ns: u64, level: LogLevel, name: &str, message: impl Into<String>) -> Self {
+        LogEvent {
+            timestamp: FoxgloveTime::from_ns(t_ns),
+            level: level as u8,
+            message: message.into(),
+            name: name.into(),
+            file: String::new(),
+            line: 0,
+        }
+    }
+}
+
 /// Samples lost on one stream, as a recorder detected them from the sequence numbers.
 ///
 /// `from_seq..=to_seq` is the inclusive range of **missing** sequence numbers of `publisher` on
@@ -299,6 +348,41 @@ pub fn pose_spec() -> ChannelSpec {
         schema_text: schema.to_string(),
         message_encoding: JSON_MESSAGE_ENCODING,
         type_name: POSE_SCHEMA,
+    }
+}
+
+/// The `foxglove.Log` channel of service health events.
+pub fn log_spec() -> ChannelSpec {
+    let schema = json!({
+        "title": LOG_SCHEMA,
+        "description": "Service health events of an ldvnav recording",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "level": {
+                "type": "integer",
+                "oneOf": [
+                    { "title": "UNKNOWN", "const": 0 },
+                    { "title": "DEBUG", "const": 1 },
+                    { "title": "INFO", "const": 2 },
+                    { "title": "WARNING", "const": 3 },
+                    { "title": "ERROR", "const": 4 },
+                    { "title": "FATAL", "const": 5 }
+                ]
+            },
+            "message": { "type": "string" },
+            "name": { "type": "string" },
+            "file": { "type": "string" },
+            "line": { "type": "integer", "minimum": 0 }
+        }
+    });
+    ChannelSpec {
+        topic: topics::LOG,
+        schema_name: LOG_SCHEMA,
+        schema_encoding: JSON_SCHEMA_ENCODING,
+        schema_text: schema.to_string(),
+        message_encoding: JSON_MESSAGE_ENCODING,
+        type_name: LOG_SCHEMA,
     }
 }
 

@@ -13,6 +13,8 @@
 //!   decimated with the location fix, for Foxglove's 3D panel.
 //! - `/health/sequence_gap`: [`GapEvent`] (jsonschema + json), written by [`Recorder`] when a
 //!   producer's sequence numbers jump.
+//! - `/health/log`: `foxglove.Log` (jsonschema + json) service health events ([`LogEvent`]):
+//!   producers attaching, services starting or failing; Foxglove's Log panel shows them.
 //! - Log time = the sample's sensor time `t_ns` (run epoch); publish time = log time unless the
 //!   writer is given one. Heartbeats (wall-clock stamped) are logged at the latest log time.
 //! - Metadata records under the names in [`metadata`].
@@ -33,8 +35,9 @@ mod writer;
 
 pub use json::{
     FoxgloveTime, GAP_SCHEMA, GapEvent, JSON_MESSAGE_ENCODING, JSON_SCHEMA_ENCODING,
-    LOCATION_FIX_FRAME, LOCATION_FIX_SCHEMA, LocationFix, POSE_FRAME, POSE_SCHEMA, Pose,
-    PoseInFrame, Quaternion, Vector3, gap_spec, location_fix_spec, pose_spec,
+    LOCATION_FIX_FRAME, LOCATION_FIX_SCHEMA, LOG_SCHEMA, LocationFix, LogEvent, LogLevel,
+    POSE_FRAME, POSE_SCHEMA, Pose, PoseInFrame, Quaternion, Vector3, gap_spec, location_fix_spec,
+    log_spec, pose_spec,
 };
 pub use reader::{
     FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all, read_from,

@@ -289,6 +289,7 @@ enum ChannelKind {
     LocationFix,
     Pose,
     Gap,
+    Log,
     Unknown,
 }
 
@@ -552,6 +553,14 @@ impl<R: Read> Iterator for Reader<R> {
     }
 }
 
+/// Decodes a message of one of the JSON event channels.
+fn json_record(kind: &ChannelKind, payload: &[u8]) -> Result<Record, serde_json::Error> {
+    Ok(match kind {
+        ChannelKind::Log => Record::Log(serde_json::from_slice(payload)?),
+        _ => Record::Gap(serde_json::from_slice::<GapEvent>(payload)?),
+    })
+}
+
 /// Channel id, log time, publish time and payload of a message record; parsed by hand, as
 /// the fixed 22-byte header is all the reader needs and this is the hot path.
 fn split_message(data: &[u8]) -> Option<(u16, u64, u64, &[u8])> {
@@ -703,6 +712,7 @@ impl State {
                     crate::json::GAP_SCHEMA,
                     ChannelKind::Gap,
                 ),
+                (topics::LOG, crate::json::LOG_SCHEMA, ChannelKind::Log),
             ];
             match derived.into_iter().find(|(t, _, _)| *t == ch.topic) {
                 Some((_, name, kind)) => {
@@ -814,8 +824,8 @@ impl State {
                     return;
                 }
             },
-            ChannelKind::Gap => match serde_json::from_slice::<GapEvent>(payload) {
-                Ok(g) => Record::Gap(g),
+            ChannelKind::Gap | ChannelKind::Log => match json_record(&info.kind, payload) {
+                Ok(r) => r,
                 Err(source) => {
                     self.stats.bad_payloads += 1;
                     let topic = info.topic.clone();
@@ -884,6 +894,8 @@ pub struct Recording {
     pub heartbeat: Vec<Heartbeat>,
     /// [`topics::SEQUENCE_GAP`].
     pub gaps: Vec<GapEvent>,
+    /// [`topics::LOG`].
+    pub logs: Vec<crate::json::LogEvent>,
     /// Metadata records by name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// Counters.
@@ -938,6 +950,8 @@ impl Recording {
         self.filter_status.sort_by_key(|s| s.t_ns);
         self.heartbeat.sort_by_key(|s| s.wall_ns);
         self.gaps.sort_by_key(|g| g.t_ns);
+        self.logs
+            .sort_by_key(|l| (l.timestamp.sec, l.timestamp.nsec));
     }
 }
 
@@ -965,6 +979,7 @@ pub fn read_from<R: Read>(mut reader: Reader<R>) -> Result<Recording, ReadError>
             Ok(Record::FilterStatus(s)) => rec.filter_status.push(s),
             Ok(Record::Heartbeat(s)) => rec.heartbeat.push(s),
             Ok(Record::Gap(g)) => rec.gaps.push(g),
+            Ok(Record::Log(l)) => rec.logs.push(l),
             Ok(Record::Other { .. }) => {}
             Err(e @ ReadError::NotMcap { .. }) => return Err(e),
             Err(e) => rec.errors.push(e),

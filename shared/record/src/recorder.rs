@@ -8,6 +8,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use crate::json::{LogEvent, LogLevel};
 use crate::sample::{RecordSample, Stream};
 use crate::writer::{WriteError, Writer, WriterOptions, metadata};
 
@@ -81,6 +82,8 @@ pub struct RecorderStats {
     pub files: u64,
     /// Flushes triggered by wall time ([`RecorderOptions::flush_wall_interval_ns`]).
     pub wall_flushes: u64,
+    /// Health events written to `/health/log` (the recorder's own and [`Recorder::event`]s).
+    pub events: u64,
 }
 
 /// What [`Recorder::finish`] returns.
@@ -169,10 +172,22 @@ impl Recorder {
 
     /// Records one sample from `publisher`, received at `receive_wall_ns` (the publish time of
     /// the message; the log time is the sample's sensor time). A jump in the producer's
-    /// sequence numbers is written as a gap event before the sample.
+    /// sequence numbers (the payload's `seq`) is written as a gap event before the sample.
     pub fn record<T: RecordSample>(
         &mut self,
         publisher: PublisherId,
+        sample: &T,
+        receive_wall_ns: u64,
+    ) -> Result<(), WriteError> {
+        self.record_tagged(publisher, sample.seq(), sample, receive_wall_ns)
+    }
+
+    /// [`Recorder::record`] with the sequence number given by the transport instead of the
+    /// payload's own.
+    pub fn record_tagged<T: RecordSample>(
+        &mut self,
+        publisher: PublisherId,
+        seq: u64,
         sample: &T,
         receive_wall_ns: u64,
     ) -> Result<(), WriteError> {
@@ -180,9 +195,12 @@ impl Recorder {
             .log_time_ns()
             .unwrap_or(self.writer.last_log_time_ns());
         self.rotate_if_due(log_ns)?;
-        let seq = sample.seq();
         match self.last_seq.insert((T::STREAM, publisher), seq) {
-            None => self.stats.producers += 1,
+            None => {
+                self.stats.producers += 1;
+                let msg = format!("producer {publisher} on {} from seq {seq}", T::TOPIC);
+                self.log_at(log_ns, LogLevel::Info, msg, receive_wall_ns)?;
+            }
             Some(last) if seq == last.wrapping_add(1) => {}
             Some(last) if seq > last => {
                 let (from, to) = (last + 1, seq - 1);
@@ -190,6 +208,12 @@ impl Recorder {
                     .write_gap(T::TOPIC, &publisher.to_string(), from, to, log_ns)?;
                 self.stats.gaps += 1;
                 self.stats.lost += to - from + 1;
+                let msg = format!(
+                    "lost {} samples of {} from producer {publisher}: seq {from}..={to}",
+                    to - from + 1,
+                    T::TOPIC
+                );
+                self.log_at(log_ns, LogLevel::Warning, msg, receive_wall_ns)?;
             }
             Some(last) => {
                 self.stats.out_of_sequence += 1;
@@ -200,6 +224,36 @@ impl Recorder {
         self.writer.write_at(sample, log_ns, receive_wall_ns)?;
         self.stats.samples += 1;
         self.tick(receive_wall_ns)
+    }
+
+    /// Writes a service health event (a service started, restarted, died, ...) to
+    /// `/health/log`, at the latest log time recorded so far.
+    pub fn event(
+        &mut self,
+        level: LogLevel,
+        name: &str,
+        message: &str,
+        wall_ns: u64,
+    ) -> Result<(), WriteError> {
+        let e = LogEvent::new(self.writer.last_log_time_ns(), level, name, message);
+        self.put_event(&e, wall_ns)
+    }
+
+    /// The recorder's own events (producers attaching, losses), at the sample's log time.
+    fn log_at(
+        &mut self,
+        log_ns: u64,
+        level: LogLevel,
+        message: String,
+        wall_ns: u64,
+    ) -> Result<(), WriteError> {
+        self.put_event(&LogEvent::new(log_ns, level, "recorder", message), wall_ns)
+    }
+
+    fn put_event(&mut self, e: &LogEvent, wall_ns: u64) -> Result<(), WriteError> {
+        self.writer.write_log(e, wall_ns)?;
+        self.stats.events += 1;
+        Ok(())
     }
 
     /// Flushes if the wall-time flush interval has passed. Call it from the service's idle

@@ -46,6 +46,8 @@ pub mod topics {
     /// `foxglove.PoseInFrame` (JSON) derived from the filter position and attitude, for the 3D
     /// panel.
     pub const POSE: &str = "/nav/pose";
+    /// `foxglove.Log` (JSON): service health events ([`LogEvent`](crate::LogEvent)).
+    pub const LOG: &str = "/health/log";
     /// [`GapEvent`](crate::GapEvent) (JSON): a sequence gap seen by a recorder.
     pub const SEQUENCE_GAP: &str = "/health/sequence_gap";
 }
@@ -356,12 +358,13 @@ impl Stream {
 }
 
 /// The full channel catalogue: the payload streams, then the JSON channels (location fix, pose,
-/// sequence gap).
+/// sequence gap, health log).
 pub fn catalogue() -> Vec<ChannelSpec> {
     let mut v: Vec<ChannelSpec> = Stream::ALL.iter().map(|s| s.spec()).collect();
     v.push(crate::json::location_fix_spec());
     v.push(crate::json::pose_spec());
     v.push(crate::json::gap_spec());
+    v.push(crate::json::log_spec());
     v
 }
 
@@ -386,6 +389,8 @@ pub enum Record {
     Heartbeat(Heartbeat),
     /// From [`topics::SEQUENCE_GAP`].
     Gap(GapEvent),
+    /// From [`topics::LOG`].
+    Log(crate::json::LogEvent),
     /// A message this layout does not decode: the derived [`topics::LOCATION_FIX`] and
     /// [`topics::POSE`] channels, an unknown topic, or a known topic with an unexpected schema /
     /// type version.

@@ -20,7 +20,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::write::NoSeek;
 use mcap::{Compression, McapError, WriteOptions};
 
-use crate::json::{GapEvent, LocationFix, PoseInFrame};
+use crate::json::{GapEvent, LocationFix, LogEvent, PoseInFrame};
 use crate::sample::{ChannelSpec, RecordSample, Stream, TYPE_NAME_KEY, catalogue};
 
 /// Well-known metadata record names.
@@ -144,6 +144,8 @@ pub struct WriteStats {
     pub poses: u64,
     /// Of which gap events.
     pub gaps: u64,
+    /// Of which health log events.
+    pub logs: u64,
     /// Flushes done (explicit and periodic).
     pub flushes: u64,
 }
@@ -153,7 +155,8 @@ pub struct WriteStats {
 const FIX_SLOT: usize = Stream::ALL.len();
 const POSE_SLOT: usize = Stream::ALL.len() + 1;
 const GAP_SLOT: usize = Stream::ALL.len() + 2;
-const SLOTS: usize = Stream::ALL.len() + 3;
+const LOG_SLOT: usize = Stream::ALL.len() + 3;
+const SLOTS: usize = Stream::ALL.len() + 4;
 
 /// Counts the bytes handed to the stream, for size-based rotation. The count is shared because
 /// the mcap writer owns the stream and offers no way to reach it until `into_inner`.
@@ -319,6 +322,16 @@ impl<W: Write> Writer<W> {
         };
         self.put_json(&gap, "a gap event", GAP_SLOT, t_ns, t_ns)?;
         self.stats.gaps += 1;
+        self.maybe_flush()
+    }
+
+    /// Writes a health event to [`topics::LOG`](crate::topics::LOG), logged at the event's
+    /// timestamp, published at `publish_time_ns`.
+    pub fn write_log(&mut self, event: &LogEvent, publish_time_ns: u64) -> Result<(), WriteError> {
+        let t = event.timestamp;
+        let log_ns = t.sec.saturating_mul(1_000_000_000) + u64::from(t.nsec);
+        self.put_json(event, "a log event", LOG_SLOT, log_ns, publish_time_ns)?;
+        self.stats.logs += 1;
         self.maybe_flush()
     }
 
@@ -510,6 +523,7 @@ fn catalogue_topic(slot: usize) -> &'static str {
         Some(s) => s.spec().topic,
         None if slot == FIX_SLOT => crate::topics::LOCATION_FIX,
         None if slot == POSE_SLOT => crate::topics::POSE,
+        None if slot == LOG_SLOT => crate::topics::LOG,
         None => crate::topics::SEQUENCE_GAP,
     }
 }

@@ -61,6 +61,43 @@ fn gaps_are_detected_per_producer_and_written() {
         vec![gap(10, 12, imu(13).t_ns), gap(50, 50, imu(51).t_ns)]
     );
     assert_eq!(got.gaps.iter().map(GapEvent::lost).sum::<u64>(), 4);
+    // The Log panel's view: one line per producer attaching, one warning per gap, in order.
+    let lines: Vec<(u8, &str)> = got
+        .logs
+        .iter()
+        .map(|l| (l.level, l.message.as_str()))
+        .collect();
+    let a_id = "0000000000000000000000000000000a";
+    let b_id = "0000000000000000000000000000000b";
+    assert_eq!(
+        lines,
+        [
+            (
+                2,
+                format!("producer {a_id} on /imu/increments from seq 0").as_str()
+            ),
+            (
+                3,
+                format!("lost 3 samples of /imu/increments from producer {a_id}: seq 10..=12")
+                    .as_str()
+            ),
+            (
+                3,
+                format!("lost 1 samples of /imu/increments from producer {a_id}: seq 50..=50")
+                    .as_str()
+            ),
+            (
+                2,
+                format!("producer {b_id} on /imu/increments from seq 0").as_str()
+            ),
+            (
+                2,
+                format!("producer {a_id} on /ldv/doppler from seq 0").as_str()
+            ),
+        ]
+    );
+    assert_eq!(got.logs[1].timestamp, FoxgloveTime::from_ns(imu(13).t_ns));
+    assert!(got.logs.iter().all(|l| l.name == "recorder"));
     // Receive wall time is the publish time.
     let mut rd = Reader::open(&path).unwrap();
     let first = rd.find(|m| matches!(m, Ok(Record::Imu(_)))).unwrap();
