@@ -277,6 +277,16 @@ fn time_schema() -> serde_json::Value {
     })
 }
 
+/// A Foxglove enum field: an integer whose values 0, 1, … carry these names.
+fn int_enum(names: &[&str]) -> serde_json::Value {
+    let cases: Vec<_> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| json!({ "title": n, "const": i }))
+        .collect();
+    json!({ "type": "integer", "oneOf": cases })
+}
+
 /// The `foxglove.LocationFix` channel.
 pub fn location_fix_spec() -> ChannelSpec {
     let number = json!({ "type": "number" });
@@ -293,15 +303,8 @@ pub fn location_fix_spec() -> ChannelSpec {
             "position_covariance": {
                 "type": "array", "items": number, "minItems": 9, "maxItems": 9
             },
-            "position_covariance_type": {
-                "type": "integer",
-                "oneOf": [
-                    { "title": "UNKNOWN", "const": 0 },
-                    { "title": "APPROXIMATED", "const": 1 },
-                    { "title": "DIAGONAL_KNOWN", "const": 2 },
-                    { "title": "KNOWN", "const": 3 }
-                ]
-            }
+            "position_covariance_type":
+                int_enum(&["UNKNOWN", "APPROXIMATED", "DIAGONAL_KNOWN", "KNOWN"])
         }
     });
     ChannelSpec {
@@ -359,17 +362,7 @@ pub fn log_spec() -> ChannelSpec {
         "type": "object",
         "properties": {
             "timestamp": time_schema(),
-            "level": {
-                "type": "integer",
-                "oneOf": [
-                    { "title": "UNKNOWN", "const": 0 },
-                    { "title": "DEBUG", "const": 1 },
-                    { "title": "INFO", "const": 2 },
-                    { "title": "WARNING", "const": 3 },
-                    { "title": "ERROR", "const": 4 },
-                    { "title": "FATAL", "const": 5 }
-                ]
-            },
+            "level": int_enum(&["UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"]),
             "message": { "type": "string" },
             "name": { "type": "string" },
             "file": { "type": "string" },
