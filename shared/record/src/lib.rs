@@ -20,8 +20,20 @@
 //! - Metadata records under the names in [`metadata`].
 //!
 //! # Crash safety
-//! [`Writer`] never seeks and flushes at least every second of log time; [`Reader`] reads a file
-//! without footer up to its last whole record and says so ([`FileEnd::Unfinished`]).
+//! [`Writer`] never seeks and flushes at least every `flush_interval_ns` of log time (1 s by
+//! default); [`Recorder`] flushes every 0.5 s of log *and* wall time, so a killed recorder loses
+//! at most ~0.5 s (0.47 s measured at the worst point, tests/tests/crash.rs). [`Reader`] reads a
+//! file without footer up to its last whole record and says so ([`FileEnd::Unfinished`]).
+//! Flushing hands the data to the OS, which keeps it across a killed process; it does not
+//! `fsync`, so a power cut can lose what the kernel had not yet written.
+//!
+//! # Recording live
+//! [`Recorder`] is the core of the recorder service: the service subscribes to every stream and
+//! passes each sample with its publisher id and receive time to [`Recorder::record`], calls
+//! [`Recorder::tick`] when idle and [`Recorder::finish`] on SIGTERM / SIGINT. It detects
+//! sequence gaps per (stream, publisher), logs them to `/health/sequence_gap` and
+//! `/health/log`, and rotates files by size or duration ([`RecorderOptions`]);
+//! [`recording_files`] lists the files of a rotated recording for replay.
 
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
