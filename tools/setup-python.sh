@@ -20,7 +20,11 @@ if ! "$py" -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; th
 fi
 # A venv copied from elsewhere or made by another interpreter can have a dangling python.
 [ -x "$venv/bin/python" ] || rm -rf "$venv"
-[ -d "$venv" ] || "$py" -m venv "$venv"
+if [ ! -d "$venv" ] && ! "$py" -m venv "$venv"; then
+  rm -rf "$venv"
+  echo "setup-python.sh: '$py -m venv' failed; on Debian/Ubuntu install python3-venv" >&2
+  exit 1
+fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req"
 echo "$want" >"$stamp"
 echo "python clients installed in $venv"
