@@ -5,7 +5,9 @@
 //! so it sees every top-level record whole and can count byte offsets for error messages
 //! (the linear reader does not report them). Each chunk is then opened with a second
 //! `LinearReader` that validates the chunk CRC *before* yielding any record, so a damaged chunk
-//! is skipped as a whole, reported, and reading continues with the next chunk.
+//! is skipped as a whole, reported, and reading continues with the next chunk. Messages whose
+//! channel definition was lost that way are kept (up to 256 MiB) and decoded when the summary
+//! section of a finished file defines the channel again ([`ReadStats::orphans_recovered`]).
 //!
 //! Messages come out in **file order**. The project's offline writers write in time order; a
 //! live recorder interleaves streams in arrival order, which can be a few ms off across streams.
@@ -40,6 +42,9 @@ const READ_SIZE: usize = 1 << 20;
 /// Largest uncompressed chunk accepted: a bound on what a damaged chunk header can make us
 /// allocate. Our writer's chunks are ~64 KiB; other writers' default is 1 MiB.
 const CHUNK_LIMIT: usize = 256 << 20;
+/// Orphaned message bytes kept for a later channel definition; beyond this they are only
+/// counted, so a file whose definitions are all lost cannot exhaust memory.
+const ORPHAN_LIMIT: usize = 256 << 20;
 /// Largest top-level record accepted when the source length is unknown.
 const RECORD_LIMIT_UNKNOWN_LEN: usize = 1 << 30;
 
@@ -205,11 +210,20 @@ pub struct ReadStats {
     pub decoded: u64,
     /// `foxglove.LocationFix` messages (yielded as [`Record::Other`]).
     pub location_fixes: u64,
+    /// `foxglove.PoseInFrame` messages (yielded as [`Record::Other`]).
+    pub poses: u64,
+    /// Every channel definition the layout does not decode, with why (its messages are counted
+    /// in `skipped_by_topic`).
+    pub unknown_channels: Vec<UnknownChannel>,
     /// Messages skipped because their channel is not in the layout (unknown topic, schema or
     /// type version), by topic.
     pub skipped_by_topic: BTreeMap<String, u64>,
     /// Messages on a channel id never defined (e.g. its definition was in a damaged chunk).
     pub orphan_messages: u64,
+    /// Orphans decoded after all, once a later definition of their channel was read (the
+    /// summary section of a finished file repeats every channel). They are yielded where that
+    /// definition is, i.e. after the data section, in their own file order.
+    pub orphans_recovered: u64,
     /// Messages whose payload did not decode.
     pub bad_payloads: u64,
     /// Chunks read.
@@ -220,6 +234,46 @@ pub struct ReadStats {
     pub unknown_records: u64,
     /// Messages whose log time is below the largest log time before them.
     pub out_of_order: u64,
+}
+
+/// A channel the reader skips: a topic outside the layout, or a layout topic whose schema,
+/// encoding or type version differs from what this build decodes (a file from another writer or
+/// another version).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownChannel {
+    /// Channel id in the file.
+    pub id: u16,
+    /// Topic.
+    pub topic: String,
+    /// Schema name (empty when the channel has no schema or it was never defined).
+    pub schema_name: String,
+    /// Schema encoding.
+    pub schema_encoding: String,
+    /// Message encoding.
+    pub message_encoding: String,
+    /// The channel's [`TYPE_NAME_KEY`] metadata, if any.
+    pub type_name: Option<String>,
+    /// Where the channel record is.
+    pub location: Location,
+    /// What this build expected instead, or why the topic is unknown.
+    pub expected: String,
+}
+
+impl std::fmt::Display for UnknownChannel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "channel {} `{}` at {}: schema `{}` ({}), messages {}, type {}; {}",
+            self.id,
+            self.topic,
+            self.location,
+            self.schema_name,
+            self.schema_encoding,
+            self.message_encoding,
+            self.type_name.as_deref().unwrap_or("unnamed"),
+            self.expected
+        )
+    }
 }
 
 impl ReadStats {
@@ -233,7 +287,9 @@ impl ReadStats {
 enum ChannelKind {
     Sample(Stream),
     LocationFix,
+    Pose,
     Gap,
+    Log,
     Unknown,
 }
 
@@ -261,6 +317,16 @@ struct State {
     header_seen: bool,
     footer_seen: bool,
     max_log_time: u64,
+    /// Messages on channels not (yet) defined, kept in case a definition follows.
+    orphans: Vec<Orphan>,
+    orphan_bytes: usize,
+}
+
+/// A message record whose channel was unknown when it was read.
+struct Orphan {
+    channel_id: u16,
+    data: Vec<u8>,
+    location: Location,
 }
 
 /// Streams the records of one recording. See the module documentation for ordering.
@@ -323,6 +389,8 @@ impl<R: Read> Reader<R> {
                 header_seen: false,
                 footer_seen: false,
                 max_log_time: 0,
+                orphans: Vec::new(),
+                orphan_bytes: 0,
             },
             end: None,
             fed: 0,
@@ -485,6 +553,31 @@ impl<R: Read> Iterator for Reader<R> {
     }
 }
 
+/// Decodes a message of one of the JSON event channels.
+fn json_record(kind: &ChannelKind, payload: &[u8]) -> Result<Record, serde_json::Error> {
+    Ok(match kind {
+        ChannelKind::Log => Record::Log(serde_json::from_slice(payload)?),
+        _ => Record::Gap(serde_json::from_slice::<GapEvent>(payload)?),
+    })
+}
+
+/// Channel id, log time, publish time and payload of a message record; parsed by hand, as
+/// the fixed 22-byte header is all the reader needs and this is the hot path.
+fn split_message(data: &[u8]) -> Option<(u16, u64, u64, &[u8])> {
+    let (head, payload) = data.split_first_chunk::<MESSAGE_HEADER_LEN>()?;
+    let u64_at = |i: usize| {
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&head[i..i + 8]);
+        u64::from_le_bytes(t)
+    };
+    Some((
+        u16::from_le_bytes([head[0], head[1]]),
+        u64_at(6),
+        u64_at(14),
+        payload,
+    ))
+}
+
 /// `read` that retries on EINTR; 0 means end of file.
 fn read_some(src: &mut impl Read, buf: &mut [u8]) -> io::Result<usize> {
     loop {
@@ -564,7 +657,7 @@ impl State {
             Ok(records::Record::Schema { header, .. }) => {
                 self.schemas.insert(header.id, header);
             }
-            Ok(records::Record::Channel(ch)) => self.channel(ch),
+            Ok(records::Record::Channel(ch)) => self.channel(ch, location),
             Ok(records::Record::Metadata(m)) => {
                 self.metadata.insert(m.name, m.metadata);
             }
@@ -579,7 +672,7 @@ impl State {
         }
     }
 
-    fn channel(&mut self, ch: records::Channel) {
+    fn channel(&mut self, ch: records::Channel, location: Location) {
         // The summary section repeats every channel; keep the first definition.
         if self.channels.contains_key(&ch.id) {
             return;
@@ -588,26 +681,69 @@ impl State {
         let schema_is = |name: &str, encoding: &str| {
             schema.is_some_and(|s| s.name == name && s.encoding == encoding)
         };
-        let type_ok = |want: &str| ch.metadata.get(TYPE_NAME_KEY).is_none_or(|t| t == want);
-        let kind = if let Some(stream) = Stream::ALL.iter().find(|s| s.spec().topic == ch.topic) {
+        let type_name = ch.metadata.get(TYPE_NAME_KEY);
+        let type_ok = |want: &str| type_name.is_none_or(|t| t == want);
+        let json_ok = |name: &str| {
+            schema_is(name, crate::json::JSON_SCHEMA_ENCODING)
+                && ch.message_encoding == crate::json::JSON_MESSAGE_ENCODING
+        };
+        let (kind, expected) = if let Some(stream) =
+            Stream::ALL.iter().find(|s| s.spec().topic == ch.topic)
+        {
             let spec = stream.spec();
-            if schema_is(spec.schema_name, SCHEMA_ENCODING)
+            let ok = schema_is(spec.schema_name, SCHEMA_ENCODING)
                 && ch.message_encoding == MESSAGE_ENCODING
-                && type_ok(spec.type_name)
-            {
-                ChannelKind::Sample(*stream)
-            } else {
+                && type_ok(spec.type_name);
+            let expected = format!(
+                "expected schema `{}` ({SCHEMA_ENCODING}), messages {MESSAGE_ENCODING}, type {}",
+                spec.schema_name, spec.type_name
+            );
+            (ChannelKind::Sample(*stream), (!ok).then_some(expected))
+        } else {
+            let derived = [
+                (
+                    topics::LOCATION_FIX,
+                    crate::json::LOCATION_FIX_SCHEMA,
+                    ChannelKind::LocationFix,
+                ),
+                (topics::POSE, crate::json::POSE_SCHEMA, ChannelKind::Pose),
+                (
+                    topics::SEQUENCE_GAP,
+                    crate::json::GAP_SCHEMA,
+                    ChannelKind::Gap,
+                ),
+                (topics::LOG, crate::json::LOG_SCHEMA, ChannelKind::Log),
+            ];
+            match derived.into_iter().find(|(t, _, _)| *t == ch.topic) {
+                Some((_, name, kind)) => {
+                    let expected = format!(
+                        "expected schema `{name}` ({}), messages {}",
+                        crate::json::JSON_SCHEMA_ENCODING,
+                        crate::json::JSON_MESSAGE_ENCODING
+                    );
+                    (kind, (!json_ok(name)).then_some(expected))
+                }
+                None => (
+                    ChannelKind::Unknown,
+                    Some("topic not in the ldvnav layout".to_string()),
+                ),
+            }
+        };
+        let kind = match expected {
+            None => kind,
+            Some(expected) => {
+                self.stats.unknown_channels.push(UnknownChannel {
+                    id: ch.id,
+                    topic: ch.topic.clone(),
+                    schema_name: schema.map(|s| s.name.clone()).unwrap_or_default(),
+                    schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
+                    message_encoding: ch.message_encoding.clone(),
+                    type_name: type_name.cloned(),
+                    location,
+                    expected,
+                });
                 ChannelKind::Unknown
             }
-        } else if ch.topic == topics::LOCATION_FIX {
-            ChannelKind::LocationFix
-        } else if ch.topic == topics::SEQUENCE_GAP
-            && schema_is(crate::json::GAP_SCHEMA, crate::json::JSON_SCHEMA_ENCODING)
-            && ch.message_encoding == crate::json::JSON_MESSAGE_ENCODING
-        {
-            ChannelKind::Gap
-        } else {
-            ChannelKind::Unknown
         };
         self.channels.insert(
             ch.id,
@@ -616,12 +752,12 @@ impl State {
                 kind,
             },
         );
+        self.adopt_orphans(ch.id);
     }
 
     fn message(&mut self, data: &[u8], location: Location) {
         self.stats.messages += 1;
-        // Parsed by hand: the fixed 22-byte header is all we need and this is the hot path.
-        let Some((head, payload)) = data.split_first_chunk::<MESSAGE_HEADER_LEN>() else {
+        let Some((channel_id, log_time, _, _)) = split_message(data) else {
             self.queue.push_back(Err(ReadError::BadRecord {
                 path: self.path.clone(),
                 location,
@@ -629,20 +765,48 @@ impl State {
             }));
             return;
         };
-        let channel_id = u16::from_le_bytes([head[0], head[1]]);
-        let mut t = [0u8; 8];
-        t.copy_from_slice(&head[6..14]);
-        let log_time = u64::from_le_bytes(t);
-        t.copy_from_slice(&head[14..22]);
-        let publish_time = u64::from_le_bytes(t);
-
         if log_time < self.max_log_time {
             self.stats.out_of_order += 1;
         }
         self.max_log_time = self.max_log_time.max(log_time);
-
-        let Some(info) = self.channels.get(&channel_id) else {
+        if !self.channels.contains_key(&channel_id) {
             self.stats.orphan_messages += 1;
+            if self.orphan_bytes + data.len() <= ORPHAN_LIMIT {
+                self.orphan_bytes += data.len();
+                self.orphans.push(Orphan {
+                    channel_id,
+                    data: data.to_vec(),
+                    location,
+                });
+            }
+            return;
+        }
+        self.deliver(data, location);
+    }
+
+    /// Decodes the orphans of a channel just defined.
+    fn adopt_orphans(&mut self, channel_id: u16) {
+        if !self.orphans.iter().any(|o| o.channel_id == channel_id) {
+            return;
+        }
+        let (mine, rest): (Vec<Orphan>, Vec<Orphan>) = std::mem::take(&mut self.orphans)
+            .into_iter()
+            .partition(|o| o.channel_id == channel_id);
+        self.orphans = rest;
+        for o in mine {
+            self.orphan_bytes -= o.data.len();
+            self.stats.orphan_messages -= 1;
+            self.stats.orphans_recovered += 1;
+            self.deliver(&o.data, o.location);
+        }
+    }
+
+    /// Decodes a message record of a known channel and queues the result.
+    fn deliver(&mut self, data: &[u8], location: Location) {
+        let Some((channel_id, log_time, publish_time, payload)) = split_message(data) else {
+            return;
+        };
+        let Some(info) = self.channels.get(&channel_id) else {
             return;
         };
         let record = match info.kind {
@@ -660,8 +824,8 @@ impl State {
                     return;
                 }
             },
-            ChannelKind::Gap => match serde_json::from_slice::<GapEvent>(payload) {
-                Ok(g) => Record::Gap(g),
+            ChannelKind::Gap | ChannelKind::Log => match json_record(&info.kind, payload) {
+                Ok(r) => r,
                 Err(source) => {
                     self.stats.bad_payloads += 1;
                     let topic = info.topic.clone();
@@ -674,8 +838,12 @@ impl State {
                     return;
                 }
             },
-            ChannelKind::LocationFix => {
-                self.stats.location_fixes += 1;
+            ChannelKind::LocationFix | ChannelKind::Pose => {
+                if matches!(info.kind, ChannelKind::Pose) {
+                    self.stats.poses += 1;
+                } else {
+                    self.stats.location_fixes += 1;
+                }
                 Record::Other {
                     topic: info.topic.clone(),
                 }
@@ -726,6 +894,8 @@ pub struct Recording {
     pub heartbeat: Vec<Heartbeat>,
     /// [`topics::SEQUENCE_GAP`].
     pub gaps: Vec<GapEvent>,
+    /// [`topics::LOG`].
+    pub logs: Vec<crate::json::LogEvent>,
     /// Metadata records by name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// Counters.
@@ -780,6 +950,8 @@ impl Recording {
         self.filter_status.sort_by_key(|s| s.t_ns);
         self.heartbeat.sort_by_key(|s| s.wall_ns);
         self.gaps.sort_by_key(|g| g.t_ns);
+        self.logs
+            .sort_by_key(|l| (l.timestamp.sec, l.timestamp.nsec));
     }
 }
 
@@ -807,6 +979,7 @@ pub fn read_from<R: Read>(mut reader: Reader<R>) -> Result<Recording, ReadError>
             Ok(Record::FilterStatus(s)) => rec.filter_status.push(s),
             Ok(Record::Heartbeat(s)) => rec.heartbeat.push(s),
             Ok(Record::Gap(g)) => rec.gaps.push(g),
+            Ok(Record::Log(l)) => rec.logs.push(l),
             Ok(Record::Other { .. }) => {}
             Err(e @ ReadError::NotMcap { .. }) => return Err(e),
             Err(e) => rec.errors.push(e),

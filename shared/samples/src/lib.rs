@@ -410,7 +410,6 @@ pub struct BenchPayload {
     pub pad: [u64; 14],
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

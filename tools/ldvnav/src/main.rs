@@ -6,6 +6,7 @@ mod bench_e2e;
 mod calibrate;
 mod common;
 mod evaluate;
+mod import;
 mod replica;
 mod run;
 mod services;
@@ -46,6 +47,8 @@ enum Command {
     /// Run one service process of the set (the same code as the stand-alone service binaries).
     #[command(subcommand)]
     Service(services::ServiceCommand),
+    /// Import an outside data set (KF-GINS IMU text, or the ldvnav CSV) into an MCAP file.
+    Import(import::ImportArgs),
 }
 
 fn main() -> ExitCode {
@@ -69,6 +72,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench::main(a),
         Command::BenchPeer(a) => bench::peer_main(a),
         Command::Service(_) => unreachable!("handled above"),
+        Command::Import(a) => import::main(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,9 +1,10 @@
 //! End-to-end through the real binary, as a user runs it: sim → run (each mode) → eval.
 
+mod common;
+
 use std::process::Command;
 
-mod common;
-use common::{bin, ok, root, tmp};
+use common::{bin, ok, root, simulate_smoke, tmp};
 
 fn max_error(json: &str) -> f64 {
     let v: serde_json::Value = serde_json::from_str(json).unwrap();
@@ -17,17 +18,7 @@ fn smoke_replica_orders_the_modes() {
     let d = tmp("smoke");
     let sim = d.join("smoke.mcap");
     let r = root();
-    ok(Command::new(bin())
-        .current_dir(&r)
-        .args([
-            "sim",
-            "--scenario",
-            "config/scenarios/smoke.toml",
-            "--seed",
-            "3",
-            "--out",
-        ])
-        .arg(&sim));
+    simulate_smoke(&sim);
     let mut err = Vec::new();
     for mode in ["pure-sins", "ldv1d", "ldv2d"] {
         let nav = d.join(format!("nav-{mode}.mcap"));
