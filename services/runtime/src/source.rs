@@ -88,9 +88,20 @@ impl Source {
                 let path = a.input.as_ref().ok_or_else(|| {
                     Failure::config(anyhow::anyhow!("--source replay needs --input F.mcap"))
                 })?;
-                let reader = Reader::open(path).map_err(Failure::config)?;
+                // A rotated recording (F-0000.mcap, F-0001.mcap, …) plays as one.
+                let files = ldvnav_record::recording_files(path);
+                if files.is_empty() {
+                    return Err(Failure::config(anyhow::anyhow!(
+                        "{}: no such recording (nor rotated segments of it)",
+                        path.display()
+                    )));
+                }
+                let mut readers = Vec::new();
+                for f in &files {
+                    readers.push(Reader::open(f).map_err(Failure::config)?);
+                }
                 let p = problems.clone();
-                Box::new(reader.filter_map(move |r| match r {
+                Box::new(readers.into_iter().flatten().filter_map(move |r| match r {
                     Ok(Record::Imu(i)) => Some(Acquired::Imu(i)),
                     Ok(Record::Ldv(l)) => Some(Acquired::Ldv(l)),
                     Ok(_) => None,

@@ -33,11 +33,13 @@ pub trait Topic {
     const QOS: Qos;
 }
 
-/// Sensor streams: 256 samples = 1.3 s of IMU at 200 Hz or 0.26 s at 1 kHz, enough to ride out
-/// a consumer's scheduling hiccup without loss; no history (a late consumer starts at "now").
+/// Sensor streams: 2048 samples = 10 s of IMU at 200 Hz or 2 s at 1 kHz. A live consumer that
+/// falls behind (a scheduling hiccup, a recorder's disk flush) catches up instead of losing
+/// samples — a lost IMU increment is lost Δv and Δθ, a real navigation error — and the
+/// producer is still never blocked. No history: a late consumer starts at "now".
 const SENSOR: Qos = Qos {
     history: 0,
-    buffer: 256,
+    buffer: 2048,
     max_publishers: 4,
     max_subscribers: 8,
 };
@@ -66,7 +68,7 @@ topic!(
     Gps, GpsFix, "ldvnav/gps/fix", Qos { buffer: 64, ..SENSOR });
 topic!(
     /// Simulator truth (only the simulator publishes it).
-    Truth, TruthState, "ldvnav/truth/state", Qos { buffer: 64, ..SENSOR });
+    Truth, TruthState, "ldvnav/truth/state", SENSOR);
 topic!(
     /// Alignment solutions: when a window completes, its track (10 Hz: 3000 samples for a
     /// 300 s window) then the hand-over; the buffer holds the whole burst, and the one-sample
@@ -77,11 +79,11 @@ topic!(
     /// Navigation solution at the IMU rate; history 1 so a restarted filter or a late
     /// monitor sees the last solution at once.
     Nav, NavSolution, "ldvnav/nav/solution",
-    Qos { history: 1, buffer: 1024, max_publishers: 2, max_subscribers: 8 });
+    Qos { history: 1, buffer: 4096, max_publishers: 2, max_subscribers: 8 });
 topic!(
     /// Filter diagnostics at the LDV rate.
     FilterStatusTopic, FilterStatus, "ldvnav/nav/filter_status",
-    Qos { history: 0, buffer: 512, max_publishers: 2, max_subscribers: 8 });
+    Qos { history: 0, buffer: 2048, max_publishers: 2, max_subscribers: 8 });
 topic!(
     /// Heartbeats of every service (readiness and liveness).
     HeartbeatTopic, Heartbeat, "ldvnav/health/heartbeat",

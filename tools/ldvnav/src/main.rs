@@ -44,6 +44,8 @@ enum Command {
     /// A peer process of `ldvnav bench` (internal).
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
+    /// Attach a recorder to a running set (every stream into MCAP; SIGINT/SIGTERM finishes the file).
+    Record(ldvnav_service::RecorderArgs),
     /// Run one service process of the set (the same code as the stand-alone service binaries).
     #[command(subcommand)]
     Service(services::ServiceCommand),
@@ -59,9 +61,11 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    if let Command::Service(s) = cli.command {
-        // Services have their own documented exit codes.
-        return services::main(s);
+    // Services have their own documented exit codes.
+    match cli.command {
+        Command::Service(s) => return services::main(s),
+        Command::Record(a) => return services::main(services::ServiceCommand::Recorder(a)),
+        _ => {}
     }
     let r = match cli.command {
         Command::Sim(a) => sim::main(a),
@@ -71,7 +75,7 @@ fn main() -> ExitCode {
         Command::Replica(a) => replica::main(a),
         Command::Bench(a) => bench::main(a),
         Command::BenchPeer(a) => bench::peer_main(a),
-        Command::Service(_) => unreachable!("handled above"),
+        Command::Service(_) | Command::Record(_) => unreachable!("handled above"),
         Command::Import(a) => import::main(a),
     };
     match r {

@@ -4,7 +4,7 @@
 use std::process::ExitCode;
 
 use clap::Subcommand;
-use ldvnav_service::{AcqArgs, ConsumerArgs, main_of};
+use ldvnav_service::{AcqArgs, ConsumerArgs, RecorderArgs, main_of};
 
 /// The services.
 #[derive(Subcommand)]
@@ -17,6 +17,8 @@ pub enum ServiceCommand {
     Align(ConsumerArgs),
     /// Navigation filter and dead reckoning.
     Navfilter(ConsumerArgs),
+    /// Records every stream of a running set into MCAP.
+    Recorder(RecorderArgs),
 }
 
 /// Runs a service in this process.
@@ -26,6 +28,7 @@ pub fn main(c: ServiceCommand) -> ExitCode {
         ServiceCommand::LdvAcq(a) => main_of("ldv-acq", || ldvnav_service::run_ldv_acq(a)),
         ServiceCommand::Align(a) => main_of("align", || ldvnav_service::run_align(a)),
         ServiceCommand::Navfilter(a) => main_of("navfilter", || ldvnav_service::run_navfilter(a)),
+        ServiceCommand::Recorder(a) => main_of("recorder", || ldvnav_service::run_recorder(a)),
     }
 }
 

@@ -363,3 +363,39 @@ fn bad_input_on_the_bus_is_counted_not_fatal() {
     drop((imu, ldv, rogue));
     stop(&mut set, &["navfilter", "align"]);
 }
+
+/// A recorder attached to a running set records every stream from that moment on, without a
+/// gap, and finishes its file on SIGTERM (summary and indexes: the file reads back intact).
+#[test]
+fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
+    let d = tmp("recorder");
+    let out = d.join("attached.mcap");
+    let mut set = TestSet::new("rec", "live");
+    let mut col = Collector::new(&set);
+    start_consumers(&mut set, &mut col);
+    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
+    start_producer(&mut set, "imu-acq", "20");
+    start_producer(&mut set, "ldv-acq", "20");
+    assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 200));
+    set.spawn("recorder", "recorder", &["--out", out.to_str().unwrap()]);
+    assert!(col.collect_until(Duration::from_secs(10), |c| c.ready(&["recorder"])));
+    col.collect_for(Duration::from_millis(1500));
+    stop(&mut set, &["recorder"]);
+    let rec = ldvnav_record::read_all(&out).unwrap();
+    assert!(rec.is_intact(), "{:?} {:?}", rec.end, rec.errors);
+    for (what, n) in [
+        ("imu", rec.imu.len()),
+        ("ldv", rec.ldv.len()),
+        ("nav", rec.nav.len()),
+        ("filter status", rec.filter_status.len()),
+        ("heartbeat", rec.heartbeat.len()),
+    ] {
+        assert!(n > 0, "no {what} recorded");
+    }
+    assert!(rec.gaps.is_empty(), "gaps: {:?}", rec.gaps);
+    // 1.5 s at 20x is 30 s of sensor time: at 200 Hz, some 6000 increments, consecutive.
+    assert!(rec.imu.len() > 3000, "{} IMU samples", rec.imu.len());
+    assert!(rec.imu.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+    stop(&mut set, &["navfilter", "align"]);
+    std::fs::remove_dir_all(&d).ok();
+}
