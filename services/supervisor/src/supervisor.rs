@@ -318,12 +318,7 @@ impl<'a> Supervisor<'a> {
     }
 
     fn stop_wanted(&self) -> bool {
-        // iceoryx2 hands a received SIGINT/SIGTERM to the first check only (it swaps the
-        // flag), so latch it: every later check must see it too.
-        if self.bus.stop_requested() {
-            self.opts.stop.store(true, Ordering::Relaxed);
-        }
-        self.opts.stop.load(Ordering::Relaxed)
+        self.opts.stop.load(Ordering::Relaxed) || self.bus.stop_requested()
     }
 
     /// Ok when stopped on request; Err((id, why)) when startup failed.

@@ -1,5 +1,5 @@
-//! The two JSON channels: `foxglove.LocationFix` for Foxglove's Map panel and the sequence-gap
-//! events a recorder writes.
+//! The JSON channels: `foxglove.LocationFix` (Map panel) and `foxglove.PoseInFrame` (3D panel)
+//! derived from the navigation solution, and the sequence-gap events a recorder writes.
 
 use ldvnav_samples::NavSolution;
 use serde::{Deserialize, Serialize};
@@ -17,6 +17,12 @@ pub const LOCATION_FIX_SCHEMA: &str = "foxglove.LocationFix";
 pub const GAP_SCHEMA: &str = "ldvnav.SequenceGap";
 /// `frame_id` written into every location fix.
 pub const LOCATION_FIX_FRAME: &str = "ldvnav_nav";
+/// Foxglove's schema name of a timestamped pose; the 3D panel draws it as an arrow.
+pub const POSE_SCHEMA: &str = "foxglove.PoseInFrame";
+/// Foxglove's schema name of a log line; the Log panel shows these.
+pub const LOG_SCHEMA: &str = "foxglove.Log";
+/// `frame_id` of every pose: a local east-north-up plane at the file's first navigation fix.
+pub const POSE_FRAME: &str = "ldvnav_enu";
 /// Foxglove `PositionCovarianceType::DIAGONAL_KNOWN`.
 const COVARIANCE_DIAGONAL_KNOWN: u8 = 2;
 
@@ -87,6 +93,153 @@ impl LocationFix {
     }
 }
 
+/// `foxglove.Vector3`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    /// x [m].
+    pub x: f64,
+    /// y [m].
+    pub y: f64,
+    /// z [m].
+    pub z: f64,
+}
+
+/// `foxglove.Quaternion` (scalar last, as Foxglove spells it).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    /// x.
+    pub x: f64,
+    /// y.
+    pub y: f64,
+    /// z.
+    pub z: f64,
+    /// w (scalar part).
+    pub w: f64,
+}
+
+/// `foxglove.Pose`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position in the pose's frame [m].
+    pub position: Vector3,
+    /// Orientation in the pose's frame.
+    pub orientation: Quaternion,
+}
+
+/// `foxglove.PoseInFrame`, field names exactly as Foxglove's schema spells them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseInFrame {
+    /// Time of the pose (run-epoch sensor time).
+    pub timestamp: FoxgloveTime,
+    /// [`POSE_FRAME`].
+    pub frame_id: String,
+    /// The vehicle pose.
+    pub pose: Pose,
+}
+
+/// WGS-84 semi-major axis [m] and first eccentricity squared.
+const WGS84_A_M: f64 = 6_378_137.0;
+const WGS84_E2: f64 = 6.694_379_990_14e-3;
+
+impl PoseInFrame {
+    /// The filter pose of `nav` in the east-north-up plane tangent at `origin` (lat, lon
+    /// [rad], height [m]). The position uses the origin's meridian and prime-vertical radii:
+    /// a display approximation (centimetres over a few km, ~0.1 % of the distance beyond), not
+    /// a navigation output. The orientation is that of the vehicle's forward-left-up frame, the
+    /// ROS/Foxglove body convention, so the 3D panel's arrow (its x axis) points forward rather
+    /// than along our body x (right). `None` when a value is not finite (JSON has no NaN).
+    pub fn from_nav(nav: &NavSolution, origin: [f64; 3]) -> Option<Self> {
+        let all_finite = [nav.lat_rad, nav.lon_rad, nav.height_m]
+            .iter()
+            .chain(&nav.q_nb)
+            .chain(&origin)
+            .all(|v| v.is_finite());
+        if !all_finite {
+            return None;
+        }
+        let [lat0, lon0, h0] = origin;
+        let s2 = lat0.sin().powi(2);
+        let w = (1.0 - WGS84_E2 * s2).sqrt();
+        let r_meridian = WGS84_A_M * (1.0 - WGS84_E2) / (w * w * w) + h0;
+        let r_prime = WGS84_A_M / w + h0;
+        let position = Vector3 {
+            x: (nav.lon_rad - lon0) * r_prime * lat0.cos(),
+            y: (nav.lat_rad - lat0) * r_meridian,
+            z: nav.height_m - h0,
+        };
+        // C_flu^rfu is +90° about up: forward (FLU x) is our body y, left (FLU y) is -x.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let [w, x, y, z] = quat_mul(nav.q_nb, [h, 0.0, 0.0, h]);
+        Some(PoseInFrame {
+            timestamp: FoxgloveTime::from_ns(nav.t_ns),
+            frame_id: POSE_FRAME.into(),
+            pose: Pose {
+                position,
+                orientation: Quaternion { x, y, z, w },
+            },
+        })
+    }
+}
+
+/// Hamilton product of scalar-first quaternions.
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [aw, ax, ay, az] = a;
+    let [bw, bx, by, bz] = b;
+    [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
+}
+
+/// Severity of a [`LogEvent`], numbered as Foxglove's `LogLevel`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum LogLevel {
+    /// Detail for debugging.
+    Debug = 1,
+    /// Normal operation worth a line (a producer attached, a file started).
+    Info = 2,
+    /// Something was lost or degraded but recording goes on.
+    Warning = 3,
+    /// A service failed.
+    Error = 4,
+    /// A service cannot continue.
+    Fatal = 5,
+}
+
+/// A service health event as a `foxglove.Log` line (field names as Foxglove spells them).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LogEvent {
+    /// When (run-epoch sensor time, the file's log time base).
+    pub timestamp: FoxgloveTime,
+    /// [`LogLevel`] as its number (0 would be "unknown").
+    pub level: u8,
+    /// What happened.
+    pub message: String,
+    /// Who reports it (service or component name).
+    pub name: String,
+    /// Source file, empty when not applicable.
+    pub file: String,
+    /// Source line, 0 when not applicable.
+    pub line: u32,
+}
+
+impl LogEvent {
+    /// An event at sensor time `t_ns`.
+    pub fn new(t_ns: u64, level: LogLevel, name: &str, message: impl Into<String>) -> Self {
+        LogEvent {
+            timestamp: FoxgloveTime::from_ns(t_ns),
+            level: level as u8,
+            message: message.into(),
+            name: name.into(),
+            file: String::new(),
+            line: 0,
+        }
+    }
+}
+
 /// Samples lost on one stream, as a recorder detected them from the sequence numbers.
 ///
 /// `from_seq..=to_seq` is the inclusive range of **missing** sequence numbers of `publisher` on
@@ -124,6 +277,16 @@ fn time_schema() -> serde_json::Value {
     })
 }
 
+/// A Foxglove enum field: an integer whose values 0, 1, … carry these names.
+fn int_enum(names: &[&str]) -> serde_json::Value {
+    let cases: Vec<_> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| json!({ "title": n, "const": i }))
+        .collect();
+    json!({ "type": "integer", "oneOf": cases })
+}
+
 /// The `foxglove.LocationFix` channel.
 pub fn location_fix_spec() -> ChannelSpec {
     let number = json!({ "type": "number" });
@@ -140,15 +303,8 @@ pub fn location_fix_spec() -> ChannelSpec {
             "position_covariance": {
                 "type": "array", "items": number, "minItems": 9, "maxItems": 9
             },
-            "position_covariance_type": {
-                "type": "integer",
-                "oneOf": [
-                    { "title": "UNKNOWN", "const": 0 },
-                    { "title": "APPROXIMATED", "const": 1 },
-                    { "title": "DIAGONAL_KNOWN", "const": 2 },
-                    { "title": "KNOWN", "const": 3 }
-                ]
-            }
+            "position_covariance_type":
+                int_enum(&["UNKNOWN", "APPROXIMATED", "DIAGONAL_KNOWN", "KNOWN"])
         }
     });
     ChannelSpec {
@@ -158,6 +314,68 @@ pub fn location_fix_spec() -> ChannelSpec {
         schema_text: schema.to_string(),
         message_encoding: JSON_MESSAGE_ENCODING,
         type_name: "foxglove.LocationFix",
+    }
+}
+
+/// The `foxglove.PoseInFrame` channel.
+pub fn pose_spec() -> ChannelSpec {
+    let number = json!({ "type": "number" });
+    let xyz = |title: &str, extra: &[&str]| {
+        let mut props = serde_json::Map::new();
+        for k in ["x", "y", "z"].iter().chain(extra) {
+            props.insert((*k).to_string(), number.clone());
+        }
+        json!({ "title": title, "type": "object", "properties": props })
+    };
+    let schema = json!({
+        "title": POSE_SCHEMA,
+        "description": "Vehicle pose from the ldvnav navigation filter, in a local east-north-up frame",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": { "type": "string" },
+            "pose": {
+                "title": "foxglove.Pose",
+                "type": "object",
+                "properties": {
+                    "position": xyz("foxglove.Vector3", &[]),
+                    "orientation": xyz("foxglove.Quaternion", &["w"])
+                }
+            }
+        }
+    });
+    ChannelSpec {
+        topic: topics::POSE,
+        schema_name: POSE_SCHEMA,
+        schema_encoding: JSON_SCHEMA_ENCODING,
+        schema_text: schema.to_string(),
+        message_encoding: JSON_MESSAGE_ENCODING,
+        type_name: POSE_SCHEMA,
+    }
+}
+
+/// The `foxglove.Log` channel of service health events.
+pub fn log_spec() -> ChannelSpec {
+    let schema = json!({
+        "title": LOG_SCHEMA,
+        "description": "Service health events of an ldvnav recording",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "level": int_enum(&["UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"]),
+            "message": { "type": "string" },
+            "name": { "type": "string" },
+            "file": { "type": "string" },
+            "line": { "type": "integer", "minimum": 0 }
+        }
+    });
+    ChannelSpec {
+        topic: topics::LOG,
+        schema_name: LOG_SCHEMA,
+        schema_encoding: JSON_SCHEMA_ENCODING,
+        schema_text: schema.to_string(),
+        message_encoding: JSON_MESSAGE_ENCODING,
+        type_name: LOG_SCHEMA,
     }
 }
 

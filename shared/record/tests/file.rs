@@ -137,7 +137,7 @@ fn write_file(path: &Path, opts: WriterOptions, ticks: u64) -> Written {
     let stats = w.finish().unwrap();
     assert_eq!(
         stats.messages as usize,
-        count(&out.rec) + stats.location_fixes as usize
+        count(&out.rec) + (stats.location_fixes + stats.poses) as usize
     );
     out
 }
@@ -169,6 +169,8 @@ fn file_round_trip_every_layout() {
         assert_eq!(got.metadata[metadata::SOFTWARE]["git"], "abc123");
         // 10 s of nav at 10 Hz decimation.
         assert_eq!(got.stats.location_fixes, 100, "{name}");
+        assert_eq!(got.stats.poses, 100, "{name}");
+        assert!(got.stats.unknown_channels.is_empty(), "{name}");
         assert_eq!(got.stats.skipped(), 0);
         assert_eq!(got.stats.out_of_order, 0, "{name}");
         // mcap's own reader agrees on a finished file, and its summary/index is usable.
@@ -472,6 +474,28 @@ fn wrong_payloads_and_unknown_channels_are_skipped_and_counted() {
     assert_eq!(got.stats.skipped(), 4);
     assert!(got.gps.is_empty() && got.ldv.is_empty());
     assert_eq!(got.end, Some(FileEnd::Complete));
+    // Each skipped channel is reported once, with where it is defined and what was expected.
+    let unknown = &got.stats.unknown_channels;
+    let topics_seen: Vec<&str> = unknown.iter().map(|c| c.topic.as_str()).collect();
+    assert_eq!(topics_seen, ["/foo", topics::LDV, topics::GPS]);
+    let foo = unknown[0].to_string();
+    assert!(foo.contains("/foo") && foo.contains("x/msg/Foo"), "{foo}");
+    assert!(foo.contains("not in the ldvnav layout"), "{foo}");
+    // mcap's default writer puts channel definitions in the first chunk.
+    assert!(
+        matches!(unknown[0].location, Location::InChunk { chunk_offset, .. } if chunk_offset > 8)
+    );
+    assert!(foo.contains("of the chunk at byte"), "{foo}");
+    let ldv = unknown[1].to_string();
+    assert!(
+        ldv.contains("x/msg/Foo") && ldv.contains("ldvnav_msgs/msg/LdvDoppler"),
+        "{ldv}"
+    );
+    let gps = unknown[2].to_string();
+    assert!(
+        gps.contains("ldvnav.GpsFix.v2") && gps.contains("ldvnav.GpsFix.v1"),
+        "{gps}"
+    );
 }
 
 /// The IMU schema as the writer emits it (name and text), for the foreign-file test.
@@ -480,5 +504,55 @@ impl ImuIncrementSchema {
     const NAME: &'static str = <ldvnav_samples::ImuIncrement as RecordSample>::SCHEMA_NAME;
     fn text() -> String {
         <ldvnav_samples::ImuIncrement as RecordSample>::schema_text()
+    }
+}
+
+/// One bit flipped in each chunk in turn (compressed and plain): the chunk CRC catches it, the
+/// error names the file and the chunk's offset, and every other chunk still reads. The first
+/// chunk holds only the channel definitions: the messages after it are orphans until the
+/// summary section repeats the definitions, and are then decoded, so nothing is lost.
+#[test]
+fn one_flipped_bit_in_any_chunk_costs_that_chunk_only() {
+    for (name, opts) in layouts().into_iter().take(2) {
+        let path = scratch(&format!("bitflip-{name}.mcap"));
+        let written = write_file(&path, opts, 600);
+        let whole = count(&written.rec);
+        let clean = fs::read(&path).unwrap();
+        let chunks: Vec<_> = top_level_records(&clean)
+            .into_iter()
+            .filter(|r| r.1 == 0x06)
+            .collect();
+        assert!(chunks.len() > 3, "{name}: {} chunks", chunks.len());
+        for (k, &(off, _, len)) in chunks.iter().enumerate() {
+            let mut bytes = clean.clone();
+            // Past the chunk header (times, sizes, CRC, compression name): inside the records.
+            bytes[off + 9 + len - len / 3] ^= 0x10;
+            let label = format!("flip-{name}-{k}.mcap");
+            let got = read_from(Reader::new(
+                bytes.as_slice(),
+                &label,
+                Some(bytes.len() as u64),
+            ))
+            .unwrap();
+            assert_eq!(got.stats.bad_chunks, 1, "{label}: {:?}", got.errors);
+            assert_eq!(got.errors.len(), 1, "{label}");
+            let msg = got.errors[0].to_string();
+            assert!(
+                msg.contains(&label) && msg.contains(&format!("byte {off}")),
+                "{msg}"
+            );
+            assert_eq!(got.end, Some(FileEnd::Complete), "{label}");
+            assert_eq!(got.stats.orphan_messages, 0, "{label}");
+            if k == 0 {
+                assert!(got.stats.orphans_recovered > 0, "{label}");
+                assert_eq!(count(&got), whole, "{label}: definitions chunk");
+                assert_prefix_all(&got, &written.rec);
+            } else {
+                assert_eq!(got.stats.orphans_recovered, 0, "{label}");
+                let n = count(&got);
+                assert!(n < whole && n + 700 > whole, "{label}: read {n} of {whole}");
+            }
+        }
+        fs::remove_file(&path).ok();
     }
 }

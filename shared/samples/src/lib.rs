@@ -610,6 +610,20 @@ impl CtlResponse {
     }
 }
 
+/// The 128-byte payload of the transport benchmark (`ldvnav bench`): the send time stamp
+/// and padding to the size of a typical sensor sample with its header.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("ldvnav.BenchPayload.v1")]
+#[repr(C)]
+pub struct BenchPayload {
+    /// CLOCK_MONOTONIC at the send call [ns].
+    pub sent_ns: u64,
+    /// Sequence number.
+    pub seq: u64,
+    /// Padding to 128 bytes.
+    pub pad: [u64; 14],
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -640,6 +654,7 @@ mod tests {
             (120, 8)
         );
         assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (80, 8));
+        assert_eq!(size_of::<BenchPayload>(), 128);
         assert_eq!(
             (size_of::<CtlRequest>(), align_of::<CtlRequest>()),
             (1064, 4)

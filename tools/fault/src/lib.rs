@@ -502,13 +502,6 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
     .context("simulator")
     .map_err(Exit::Config)?;
 
-    if a.ignore_sigterm {
-        // SAFETY: installing SIG_IGN has no preconditions. The bus's own handler is only
-        // installed when the node first checks for signals, which this mode never does.
-        unsafe {
-            libc::signal(libc::SIGTERM, libc::SIG_IGN);
-        }
-    }
     let delivery = match a.delivery {
         DeliveryArg::Live => Delivery::Live,
         DeliveryArg::Lossless => Delivery::Lossless,
@@ -516,6 +509,14 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
     let bus_err = |e: ldvnav_bus::BusError| Exit::Bus(e.into());
     let bus =
         Bus::open(&format!("{id}-{}", std::process::id()), &domain, delivery).map_err(bus_err)?;
+    if a.ignore_sigterm {
+        // After `Bus::open`, which installs the bus's graceful-stop handler: SIG_IGN replaces
+        // it, so SIGTERM does nothing at all.
+        // SAFETY: installing SIG_IGN has no preconditions.
+        unsafe {
+            libc::signal(libc::SIGTERM, libc::SIG_IGN);
+        }
+    }
     let mut beat = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(bus_err)?;
     let mut port = match a.stream {
         Stream::Imu => Port::Imu(Pub::new(&bus).map_err(bus_err)?),
@@ -555,7 +556,7 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
             std::thread::sleep(Duration::from_secs(3600));
         }
     }
-    if a.wait_subscribers > 0 && !a.ignore_sigterm {
+    if a.wait_subscribers > 0 {
         beat.publish_now().map_err(bus_err)?;
         if !port.wait_for_subscribers(&bus, a.wait_subscribers) {
             return Ok(());
@@ -585,16 +586,11 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
         if let Some(x) = speed {
             let due = epoch_ns.saturating_add((t as f64 / x) as u64);
             let now = monotonic_ns();
-            if due > now {
-                let d = Duration::from_nanos(due - now);
-                if a.ignore_sigterm {
-                    std::thread::sleep(d);
-                } else if !bus.wait(d) {
-                    beat.stopping();
-                    return Ok(());
-                }
+            if due > now && !bus.wait(Duration::from_nanos(due - now)) {
+                beat.stopping();
+                return Ok(());
             }
-        } else if !a.ignore_sigterm && bus.stop_requested() {
+        } else if bus.stop_requested() {
             beat.stopping();
             return Ok(());
         }

@@ -1,12 +1,16 @@
 //! `ldvnav`: the command line of the ldvnav navigation system (see ../shared/docs/CLI.md and
 //! README.md). Each subcommand is a thin wrapper over the library crates.
 
+mod bench;
+mod bench_e2e;
 mod calibrate;
 mod common;
 mod ctl;
 mod evaluate;
+mod import;
 mod replica;
 mod run;
+mod services;
 mod sim;
 mod up;
 
@@ -37,6 +41,18 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
     Replica(replica::ReplicaArgs),
+    /// Transport and pipeline benchmarks (tables for BENCHMARKS.md).
+    Bench(bench::BenchArgs),
+    /// A peer process of `ldvnav bench` (internal).
+    #[command(hide = true)]
+    BenchPeer(bench::PeerArgs),
+    /// Attach a recorder to a running set (every stream into MCAP; SIGINT/SIGTERM finishes the file).
+    Record(ldvnav_service::RecorderArgs),
+    /// Run one service process of the set (the same code as the stand-alone service binaries).
+    #[command(subcommand)]
+    Service(services::ServiceCommand),
+    /// Import an outside data set (KF-GINS IMU text, or the ldvnav CSV) into an MCAP file.
+    Import(import::ImportArgs),
     /// Run the vehicle service set under the supervisor until Ctrl-C (the main job).
     Up(up::UpArgs),
     /// Talk to a running supervisor: status, restart, stop, swap.
@@ -51,13 +67,25 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    // Services have their own documented exit codes.
+    match cli.command {
+        Command::Service(s) => return services::main(s),
+        Command::Record(a) => return services::main(services::ServiceCommand::Recorder(a)),
+        Command::Up(a) => return up::main(a),
+        _ => {}
+    }
     let r = match cli.command {
         Command::Sim(a) => sim::main(a),
         Command::Calibrate(a) => calibrate::main(a),
         Command::Run(a) => run::main(a),
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
-        Command::Up(a) => up::main(a),
+        Command::Bench(a) => bench::main(a),
+        Command::BenchPeer(a) => bench::peer_main(a),
+        Command::Service(_) | Command::Record(_) | Command::Up(_) => {
+            unreachable!("handled above")
+        }
+        Command::Import(a) => import::main(a),
         Command::Ctl(a) => ctl::main(a),
     };
     match r {
