@@ -128,6 +128,7 @@ fn check_accepts_the_vehicle_set_in_dependency_order() {
         text.find(&format!("  {id} "))
             .unwrap_or_else(|| panic!("{id}: {text}"))
     };
+    assert!(at("recorder") < at("imu-acq") && at("recorder") < at("ldv-acq"));
     assert!(at("imu-acq") < at("align") && at("ldv-acq") < at("align"));
     assert!(at("align") < at("navfilter"));
 }
@@ -306,4 +307,74 @@ fn a_configuration_error_exit_is_not_restarted() {
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     assert_eq!(err.matches("not restarted").count(), 1, "{err}");
     assert!(!err.contains("Spawned"), "{err}");
+}
+
+/// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`.
+fn vehicle_set(dir: &Path) -> String {
+    let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
+    let cfg = root().join("config").canonicalize().unwrap();
+    text.replace("${config_dir}/../out/vehicle", &dir.display().to_string())
+        .replace("${config_dir}", &cfg.display().to_string())
+        .replace("binary = \"ldvnav\"", &format!("binary = {:?}", bin()))
+}
+
+#[test]
+fn the_vehicle_set_survives_kill_9_of_each_service() {
+    let scratch = Scratch(Domain::unique("vehkill"));
+    let d = &scratch.0;
+    let dir = std::env::temp_dir().join(format!("ldvnav-up-{}-veh", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = write_set("veh", &vehicle_set(&dir));
+    let mut child = up(&f, d);
+    // The recorder first: its replacement then records through every other kill.
+    let ids = ["recorder", "imu-acq", "ldv-acq", "align", "navfilter"];
+    let table = wait_ready(d, ids.len());
+    let mut restart_ms = Vec::new();
+    for (k, id) in ids.iter().enumerate() {
+        let row = |t: &str| -> Vec<String> {
+            t.lines()
+                .find(|l| l.starts_with(id))
+                .unwrap()
+                .split_whitespace()
+                .map(String::from)
+                .collect()
+        };
+        let old = row(&if k == 0 {
+            table.clone()
+        } else {
+            wait_ready(d, ids.len())
+        })[1]
+            .clone();
+        let t0 = Instant::now();
+        assert!(
+            Command::new("kill")
+                .args(["-9", &old])
+                .status()
+                .unwrap()
+                .success()
+        );
+        loop {
+            let out = ctl(d, &["status"]);
+            let r = row(&String::from_utf8_lossy(&out.stdout));
+            if r[1] != old && r[2] == "ready" {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10), "{id} not back");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        restart_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut child).success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    // The second recorder's summary at its clean stop: every producer restart seen, nothing
+    // lost within any producer's life.
+    assert!(err.contains("0 gaps (0 samples lost)"), "{err}");
+    restart_ms.sort_by(|a, b| a.total_cmp(b));
+    eprintln!(
+        "kill -9 → replacement READY (seen through ldvnav ctl): {restart_ms:.0?} ms, median {:.0} ms",
+        restart_ms[restart_ms.len() / 2]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
