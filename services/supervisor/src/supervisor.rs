@@ -189,12 +189,30 @@ pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> 
     s.stop_all();
     match r {
         Ok(()) => Ok(std::mem::take(&mut s.report)),
-        Err((id, why)) => Err(SupervisorError::Startup {
-            id,
-            why,
-            report: Box::new(std::mem::take(&mut s.report)),
-        }),
+        Err((id, mut why)) => {
+            if let Some(tail) = log_tail(set, &id) {
+                why.push_str(&format!("; its last output:\n{tail}"));
+            }
+            Err(SupervisorError::Startup {
+                id,
+                why,
+                report: Box::new(std::mem::take(&mut s.report)),
+            })
+        }
     }
+}
+
+/// The last lines a service wrote to its log file (when the set has a `log_dir`): a startup
+/// failure then shows the service's own reason, not only its exit code.
+fn log_tail(set: &ServiceSet, id: &str) -> Option<String> {
+    let text = std::fs::read_to_string(set.log_dir.as_ref()?.join(format!("{id}.log"))).ok()?;
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    let tail = lines[lines.len().saturating_sub(3)..]
+        .iter()
+        .map(|l| format!("    {}", l.chars().take(300).collect::<String>()))
+        .collect::<Vec<_>>()
+        .join("\n");
+    (!tail.is_empty()).then_some(tail)
 }
 
 /// Every service of the catalogue, held open for the set's lifetime.

@@ -314,6 +314,10 @@ fn vehicle_set(dir: &Path) -> String {
     let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
     let cfg = root().join("config").canonicalize().unwrap();
     text.replace("${config_dir}/../out/vehicle", &dir.display().to_string())
+        .replace(
+            "\"../out/vehicle\"",
+            &format!("{:?}", dir.display().to_string()),
+        )
         .replace("${config_dir}", &cfg.display().to_string())
         .replace("binary = \"ldvnav\"", &format!("binary = {:?}", bin()))
 }
@@ -366,8 +370,7 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
     }
     assert!(ctl(d, &["stop"]).status.success());
     assert!(wait_exit(&mut child).success());
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let err = std::fs::read_to_string(dir.join("recorder.log")).unwrap();
     // The second recorder's summary at its clean stop: every producer restart seen, nothing
     // lost within any producer's life.
     assert!(err.contains("0 gaps (0 samples lost)"), "{err}");
