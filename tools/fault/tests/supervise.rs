@@ -566,7 +566,7 @@ fn ctl_without_a_supervisor_says_so() {
 }
 
 #[test]
-fn every_ldv_fault_mode_runs_as_a_swapped_in_producer() {
+fn every_ldv_fault_mode_and_a_stuck_imu_run_as_swapped_in_producers() {
     let set = imu_then_ldv("ldv-acq", "", "");
     let mut run = Running::start("modes", &set);
     let c = run.client();
@@ -653,5 +653,46 @@ fn every_ldv_fault_mode_runs_as_a_swapped_in_producer() {
         0,
         "the IMU producer was never touched"
     );
+
+    // The IMU side goes through the same machinery: a stuck gyro/accelerometer triad.
+    let imu = Sub::<Imu>::new(&bus).unwrap();
+    let argv: Vec<String> = [
+        FAULT,
+        "--stream",
+        "imu",
+        "--scenario",
+        &sc,
+        "--fault",
+        "stuck",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    c.call(
+        CtlRequest::new(ctl_command::SWAP, "imu-acq", &argv).unwrap(),
+        Duration::from_secs(10),
+    )
+    .unwrap();
+    while imu.try_recv().unwrap().is_some() {}
+    let mut got = Vec::new();
+    let t0 = Instant::now();
+    while got.len() < 3 {
+        match imu.try_recv().unwrap() {
+            Some(s) if s.value.status & imu_status::FAULT_INJECTED != 0 => got.push(s.value),
+            Some(_) => {}
+            None => {
+                assert!(
+                    t0.elapsed() < Duration::from_secs(5),
+                    "no faulty IMU samples"
+                );
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+    }
+    assert!(
+        got.windows(2)
+            .all(|w| w[0].dv_m_per_s == w[1].dv_m_per_s && w[0].t_ns < w[1].t_ns)
+    );
+    assert_eq!(row(&run.status(&c), "ldv-acq").restarts, 9);
     run.finish().unwrap();
 }
