@@ -24,7 +24,7 @@ pub use acq::{AcqArgs, run_imu_acq, run_ldv_acq};
 pub use args::{BusArgs, NavArgs, SpeedArg};
 pub use consumer::{ConsumerArgs, WakeArg, run_align, run_navfilter};
 pub use recorder::{RecorderArgs, run_recorder};
-pub use source::{Source, SourceArgs, SourceKind};
+pub use source::{Acquired, Source, SourceArgs, SourceKind};
 
 /// Exit codes (see the crate documentation).
 pub mod exit {

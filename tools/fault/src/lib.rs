@@ -1,6 +1,6 @@
 //! Fault producers: a drop-in replacement for `imu-acq` / `ldv-acq` that publishes the same
-//! payloads on the same bus services, from the embedded simulator paced in real time, and
-//! corrupts them on command-line choice. `ldvnav ctl swap` puts one in place of the real
+//! payloads on the same bus services, from the acquisition services' own source (the embedded
+//! simulator or an MCAP replay) paced in real time, and corrupts them on command-line choice. `ldvnav ctl swap` puts one in place of the real
 //! acquisition service to see what the filter and the supervisor make of it.
 //!
 //! Data faults act inside a window of sensor time that opens `--fault-after-s` after the
@@ -9,16 +9,15 @@
 //! faults reproduce what a supervisor must survive: a crash after N samples, a hang right
 //! after initialisation, a process that ignores SIGTERM.
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, ValueEnum};
 use ldvnav_bus::catalogue::{Imu, Ldv};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
-use ldvnav_bus::{Bus, Delivery, Domain, Pub, monotonic_ns};
+use ldvnav_bus::{Bus, Pub, monotonic_ns};
 use ldvnav_samples::{ImuIncrement, LdvDoppler, imu_status, ldv_status, service_state};
-use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+use ldvnav_service::{AcqArgs, Acquired, Source, SpeedArg};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -69,25 +68,6 @@ pub enum Beam {
     Both,
 }
 
-/// Sensor-time pacing: a multiple of real time, or as fast as subscribers take it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Speed {
-    /// Sensor seconds per wall second.
-    Factor(f64),
-    /// No pacing (use with `--delivery lossless`).
-    Max,
-}
-
-fn parse_speed(s: &str) -> Result<Speed, String> {
-    if s == "max" {
-        return Ok(Speed::Max);
-    }
-    match s.parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(Speed::Factor(x)),
-        _ => Err(format!("`{s}`: a positive number or `max`")),
-    }
-}
-
 /// Command line of `ldvnav-fault` (the acquisition services' common arguments plus faults).
 #[derive(Debug, Clone, Parser)]
 #[command(
@@ -99,36 +79,11 @@ pub struct FaultArgs {
     /// Stream to produce.
     #[arg(long, value_enum)]
     pub stream: Stream,
-    /// Isolation domain [default: $LDVNAV_DOMAIN, else `vehicle`].
-    #[arg(long)]
-    pub domain: Option<String>,
-    /// Hand-over policy.
-    #[arg(long, value_enum, default_value = "live")]
-    pub delivery: DeliveryArg,
-    /// Service id in heartbeats [default: $LDVNAV_SERVICE_ID, else imu-acq / ldv-acq].
-    #[arg(long)]
-    pub id: Option<String>,
-    /// Sample source (only the embedded simulator).
-    #[arg(long, default_value = "sim", value_parser = ["sim"])]
-    pub source: String,
-    /// Scenario file of the simulator.
-    #[arg(long)]
-    pub scenario: PathBuf,
-    /// Per-run noise seed (the acquisition services' default, so a swap keeps the drive).
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Per-vehicle seed (as the acquisition services).
-    #[arg(long, default_value_t = 1)]
-    pub vehicle_seed: u64,
-    /// Every sensor error off.
-    #[arg(long)]
-    pub perfect: bool,
-    /// Sensor seconds per wall second, or `max`.
-    #[arg(long, default_value = "1", value_parser = parse_speed)]
-    pub speed: Speed,
-    /// Wait for this many subscribers before publishing.
-    #[arg(long, default_value_t = 0)]
-    pub wait_subscribers: usize,
+    /// The acquisition services' arguments (bus, source, pacing). Under a supervisor,
+    /// `$LDVNAV_DOMAIN` and `$LDVNAV_SERVICE_ID` stand in for a `--domain` left at its default
+    /// and a missing `--id`, so `ldvnav ctl swap S -- ldvnav-fault …` needs neither.
+    #[command(flatten)]
+    pub acq: AcqArgs,
 
     /// Data fault to inject.
     #[arg(long, value_enum)]
@@ -182,15 +137,6 @@ pub struct FaultArgs {
     /// Ignore SIGTERM (the supervisor must SIGKILL after its grace period).
     #[arg(long)]
     pub ignore_sigterm: bool,
-}
-
-/// `--delivery`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum DeliveryArg {
-    /// Never block; drop on a full subscriber buffer.
-    Live,
-    /// Wait for the slowest subscriber.
-    Lossless,
 }
 
 /// How a run ended (the services' exit-code contract).
@@ -448,6 +394,12 @@ impl Port {
             Port::Ldv(p) => p.wait_for_subscribers(bus, n, Duration::MAX),
         }
     }
+    fn notify_pending(&mut self) -> Result<(), ldvnav_bus::BusError> {
+        match self {
+            Port::Imu(p) => p.notify_pending(),
+            Port::Ldv(p) => p.notify_pending(),
+        }
+    }
     fn dropped(&self) -> u64 {
         match self {
             Port::Imu(p) => p.dropped(),
@@ -464,23 +416,38 @@ pub fn run(a: &FaultArgs) -> Exit {
     }
 }
 
+/// The acquisition services' default `--domain`.
+const DEFAULT_DOMAIN: &str = "vehicle";
+
+/// A runtime failure as this tool's exit.
+fn failure(f: ldvnav_service::Failure) -> Exit {
+    match f.code {
+        ldvnav_service::exit::CONFIG => Exit::Config(f.error),
+        ldvnav_service::exit::BUS => Exit::Bus(f.error),
+        _ => Exit::Runtime(f.error),
+    }
+}
+
 fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
     let inj = Injector::new(a).map_err(Exit::Config)?;
-    let domain_name = a
-        .domain
-        .clone()
-        .or_else(|| std::env::var("LDVNAV_DOMAIN").ok())
-        .unwrap_or_else(|| "vehicle".into());
-    let domain = Domain::new(&domain_name)
-        .context("--domain")
-        .map_err(Exit::Config)?;
-    let id =
-        a.id.clone()
-            .or_else(|| std::env::var("LDVNAV_SERVICE_ID").ok())
-            .unwrap_or_else(|| match a.stream {
-                Stream::Imu => "imu-acq".into(),
-                Stream::Ldv => "ldv-acq".into(),
-            });
+    if a.acq.stamps.is_some() {
+        return Err(Exit::Config(anyhow::anyhow!(
+            "--stamps is for latency benchmarks of the real acquisition services"
+        )));
+    }
+    let mut bus_args = a.acq.bus.clone();
+    if let Ok(d) = std::env::var("LDVNAV_DOMAIN")
+        && bus_args.domain == DEFAULT_DOMAIN
+    {
+        bus_args.domain = d;
+    }
+    bus_args.id = bus_args
+        .id
+        .or_else(|| std::env::var("LDVNAV_SERVICE_ID").ok());
+    let name = match a.stream {
+        Stream::Imu => "imu-acq",
+        Stream::Ldv => "ldv-acq",
+    };
     let epoch_ns = match std::env::var("LDVNAV_EPOCH_NS") {
         Ok(v) => v
             .parse::<u64>()
@@ -488,27 +455,14 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
             .map_err(Exit::Config)?,
         Err(_) => monotonic_ns(),
     };
-    let scenario = Scenario::load(&a.scenario)
-        .with_context(|| format!("--scenario {}", a.scenario.display()))
-        .map_err(Exit::Config)?;
-    let mut sim = Simulator::new(
-        &scenario,
-        SimOptions {
-            noise_seed: a.seed,
-            vehicle_seed: a.vehicle_seed,
-            perfect: a.perfect,
-        },
-    )
-    .context("simulator")
-    .map_err(Exit::Config)?;
+    // The acquisition services' own source (simulator or MCAP replay): the same samples the
+    // real producer would publish, before the injector touches them.
+    let source = Source::open(&a.acq.source).map_err(failure)?;
+    let stream = a.stream;
+    let mut samples = source.filter(move |s| is_stream(s, stream));
 
-    let delivery = match a.delivery {
-        DeliveryArg::Live => Delivery::Live,
-        DeliveryArg::Lossless => Delivery::Lossless,
-    };
+    let (bus, id) = bus_args.open(name).map_err(failure)?;
     let bus_err = |e: ldvnav_bus::BusError| Exit::Bus(e.into());
-    let bus =
-        Bus::open(&format!("{id}-{}", std::process::id()), &domain, delivery).map_err(bus_err)?;
     if a.ignore_sigterm {
         // After `Bus::open`, which installs the bus's graceful-stop handler: SIG_IGN replaces
         // it, so SIGTERM does nothing at all.
@@ -535,19 +489,13 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
 
     // A restarted or swapped-in producer joins a running set: skip what lies in the past of
     // the set's epoch so its samples continue at "now" instead of replaying the drive.
-    let speed = match a.speed {
-        Speed::Factor(x) => Some(x),
-        Speed::Max => None,
+    let speed = match a.acq.speed {
+        SpeedArg::Factor(x) => Some(x),
+        SpeedArg::Max => None,
     };
     let now_sensor_ns = |x: f64| (monotonic_ns().saturating_sub(epoch_ns) as f64 * x) as u64;
     let skip_before = speed.map_or(0, now_sensor_ns);
-    let mut pending: Option<SimSample> = None;
-    for s in sim.by_ref() {
-        if s.t_ns() >= skip_before && is_stream(&s, a.stream) {
-            pending = Some(s);
-            break;
-        }
-    }
+    let pending = samples.by_ref().find(|s| t_ns(s) >= skip_before);
 
     if a.hang_after_init {
         beat.set_state(service_state::READY).map_err(bus_err)?;
@@ -556,9 +504,9 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
             std::thread::sleep(Duration::from_secs(3600));
         }
     }
-    if a.wait_subscribers > 0 {
+    if a.acq.wait_subscribers > 0 {
         beat.publish_now().map_err(bus_err)?;
-        if !port.wait_for_subscribers(&bus, a.wait_subscribers) {
+        if !port.wait_for_subscribers(&bus, a.acq.wait_subscribers) {
             return Ok(());
         }
     }
@@ -566,23 +514,21 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
 
     let mut st = FaultState {
         // Its own stream, so fault noise is not the simulator's noise drawn again.
-        rng: ChaCha8Rng::seed_from_u64(a.seed ^ FAULT_NOISE_STREAM),
+        rng: ChaCha8Rng::seed_from_u64(a.acq.source.seed ^ FAULT_NOISE_STREAM),
         stuck_imu: None,
         stuck_ldv: None,
         in_window: 0,
     };
     let mut first_ns: Option<u64> = None;
     let mut sent = 0u64;
-    let mut samples = pending.into_iter().chain(sim);
+    let mut samples = pending.into_iter().chain(samples);
     loop {
         let Some(s) = samples.next() else {
+            port.notify_pending().map_err(|e| Exit::Runtime(e.into()))?;
             beat.stopping();
             return Ok(());
         };
-        if !is_stream(&s, a.stream) {
-            continue;
-        }
-        let t = s.t_ns();
+        let t = t_ns(&s);
         if let Some(x) = speed {
             let due = epoch_ns.saturating_add((t as f64 / x) as u64);
             let now = monotonic_ns();
@@ -597,11 +543,11 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
         let first = *first_ns.get_or_insert(t);
         let on = inj.active(first, t);
         let published = match (&mut port, s) {
-            (Port::Imu(p), SimSample::Imu(x)) => match corrupt_imu(&inj, &mut st, x, on) {
+            (Port::Imu(p), Acquired::Imu(x)) => match corrupt_imu(&inj, &mut st, x, on) {
                 Some(y) => p.send(&y).map(|_| true),
                 None => Ok(false),
             },
-            (Port::Ldv(p), SimSample::Ldv(x)) => match corrupt_ldv(&inj, &mut st, x, on) {
+            (Port::Ldv(p), Acquired::Ldv(x)) => match corrupt_ldv(&inj, &mut st, x, on) {
                 Some(y) => p.send(&y).map(|_| true),
                 None => Ok(false),
             },
@@ -610,6 +556,10 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
         .map_err(|e| Exit::Runtime(e.into()))?;
         if published {
             sent += 1;
+            if speed.is_some() {
+                // Paced: announce every sample at once, whatever the delivery policy.
+                port.notify_pending().map_err(|e| Exit::Runtime(e.into()))?;
+            }
         }
         if a.crash_after.is_some_and(|n| sent >= n) {
             // A crash, not an exit: no heartbeat STOPPING, no cleanup of bus resources.
@@ -620,11 +570,18 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
     }
 }
 
-fn is_stream(s: &SimSample, stream: Stream) -> bool {
+fn is_stream(s: &Acquired, stream: Stream) -> bool {
     matches!(
         (s, stream),
-        (SimSample::Imu(_), Stream::Imu) | (SimSample::Ldv(_), Stream::Ldv)
+        (Acquired::Imu(_), Stream::Imu) | (Acquired::Ldv(_), Stream::Ldv)
     )
+}
+
+fn t_ns(s: &Acquired) -> u64 {
+    match s {
+        Acquired::Imu(x) => x.t_ns,
+        Acquired::Ldv(x) => x.t_ns,
+    }
 }
 
 #[cfg(test)]
@@ -731,6 +688,6 @@ mod tests {
         assert!(Injector::new(&args(&["--rate-divisor", "0"])).is_err());
         assert!(Injector::new(&args(&["--fault-after-s=-1"])).is_err());
         assert!(FaultArgs::try_parse_from(["ldvnav-fault", "--stream", "gps"]).is_err());
-        assert!(parse_speed("0").is_err() && parse_speed("max").is_ok());
+        assert!(FaultArgs::try_parse_from(["f", "--stream", "imu", "--speed", "0"]).is_err());
     }
 }

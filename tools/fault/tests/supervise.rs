@@ -79,6 +79,19 @@ impl Running {
         }
     }
 
+    /// Starts the set and waits until every service is ready.
+    fn start_ready(stem: &str, services: &str) -> (Self, CtlClient) {
+        let run = Self::start(stem, services);
+        let c = run.client();
+        run.wait_status(&c, "all ready", all_ready);
+        (run, c)
+    }
+
+    /// A node of the test's own, to read the streams.
+    fn watcher(&self) -> Bus {
+        Bus::open("test-watch", &self.domain, Delivery::Live).unwrap()
+    }
+
     fn client(&self) -> CtlClient {
         let t0 = Instant::now();
         loop {
@@ -172,9 +185,7 @@ fn starts_in_dependency_order_behind_readiness_and_stops_in_reverse() {
         svc("imu", "imu", &[], "--init-delay-ms 300", ""),
     ]
     .concat();
-    let mut run = Running::start("order", &set);
-    let c = run.client();
-    run.wait_status(&c, "all ready", all_ready);
+    let (mut run, c) = Running::start_ready("order", &set);
     let rows = run.status(&c);
     let order: Vec<String> = rows.iter().map(|r| r.service_id()).collect();
     assert_eq!(order, ["imu", "ldv", "nav"], "status lists start order");
@@ -281,9 +292,7 @@ fn a_hung_service_is_killed_and_restarted() {
 #[test]
 fn a_service_ignoring_sigterm_is_killed_after_its_grace() {
     let set = imu_then_ldv("stubborn", "--ignore-sigterm", "stop_grace_ms = 300");
-    let mut run = Running::start("sigterm", &set);
-    let c = run.client();
-    run.wait_status(&c, "all ready", all_ready);
+    let (mut run, _c) = Running::start_ready("sigterm", &set);
     let t0 = Instant::now();
     let r = run.finish().unwrap();
     let stop_s = t0.elapsed().as_secs_f64();
@@ -347,10 +356,8 @@ impl<T: ldvnav_bus::catalogue::Topic> Watch<T> {
 #[test]
 fn kill_9_of_each_service_is_restarted_and_only_its_downtime_is_lost() {
     let set = imu_then_ldv("ldv-acq", "", "backoff_ms = 50");
-    let mut run = Running::start("kill9", &set);
-    let c = run.client();
-    run.wait_status(&c, "all ready", all_ready);
-    let bus = Bus::open("test-watch", &run.domain, Delivery::Live).unwrap();
+    let (mut run, c) = Running::start_ready("kill9", &set);
+    let bus = run.watcher();
     let mut imu = Watch::<Imu>::new(&bus);
     let mut ldv = Watch::<Ldv>::new(&bus);
     let drain = |imu: &mut Watch<Imu>, ldv: &mut Watch<Ldv>| {
@@ -448,11 +455,9 @@ fn kill_9_of_each_service_is_restarted_and_only_its_downtime_is_lost() {
 #[test]
 fn swap_replaces_one_producer_and_a_bad_swap_falls_back() {
     let set = imu_then_ldv("ldv-acq", "", "");
-    let mut run = Running::start("swap", &set);
-    let c = run.client();
-    run.wait_status(&c, "all ready", all_ready);
+    let (mut run, c) = Running::start_ready("swap", &set);
     let imu_pid = row(&run.status(&c), "imu-acq").pid;
-    let bus = Bus::open("test-watch", &run.domain, Delivery::Live).unwrap();
+    let bus = run.watcher();
     let ldv = Sub::<Ldv>::new(&bus).unwrap();
     let imu = Sub::<Imu>::new(&bus).unwrap();
 
@@ -568,10 +573,8 @@ fn ctl_without_a_supervisor_says_so() {
 #[test]
 fn every_ldv_fault_mode_and_a_stuck_imu_run_as_swapped_in_producers() {
     let set = imu_then_ldv("ldv-acq", "", "");
-    let mut run = Running::start("modes", &set);
-    let c = run.client();
-    run.wait_status(&c, "all ready", all_ready);
-    let bus = Bus::open("test-watch", &run.domain, Delivery::Live).unwrap();
+    let (mut run, c) = Running::start_ready("modes", &set);
+    let bus = run.watcher();
     let ldv = Sub::<Ldv>::new(&bus).unwrap();
     let sc = scenario();
     for mode in [
