@@ -80,7 +80,13 @@ impl Aligner {
             return Ok(());
         }
         let inc = self.fe.imu(s)?;
-        if let Phase::Aligning { align, .. } = &mut self.phase {
+        if let Phase::Aligning { align, t0_ns } = &mut self.phase {
+            if s.t_ns <= *t0_ns {
+                // An increment ending at or before the window start (it arrived after the
+                // LDV sample that opened the window: live merge across a producer's start)
+                // belongs before the window.
+                return Ok(());
+            }
             align.feed_imu(&inc).map_err(|source| SampleError::Imu {
                 seq: s.seq,
                 t_ns: s.t_ns,

@@ -16,9 +16,9 @@ use crate::bench::percentile;
 /// Where the smoke drive is moving (its first segment is parked) [s]: producers join a set
 /// whose sensor clock started this long ago, so alignment starts at once.
 const SKIP_TO_S: f64 = 31.0;
-/// Alignment window of the benchmark's sensor file [s] (latency, not accuracy, is measured;
-/// shorter windows on the smoke drive's first straight can fail the eq-24 geometry).
-const BENCH_WINDOW_S: f64 = 30.0;
+/// Alignment window of the benchmark's sensor file [s]: the smoke sheet's own (shorter ones
+/// fail the eq-24 geometry on the drive's first straight).
+const BENCH_WINDOW_S: f64 = 60.0;
 
 struct Proc {
     id: String,
