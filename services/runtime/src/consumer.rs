@@ -28,6 +28,14 @@ pub struct ConsumerArgs {
     /// (navfilter; latency benchmarks).
     #[arg(long)]
     pub stamps: Option<PathBuf>,
+    /// Navfilter: write the filter state (with its covariance) here every second of sensor
+    /// time, and resume from it when (re)started within `--resume-max-age-s` instead of
+    /// waiting for a new alignment.
+    #[arg(long)]
+    pub resume_file: Option<PathBuf>,
+    /// Oldest resume file accepted [s of wall time].
+    #[arg(long, default_value_t = 30.0)]
+    pub resume_max_age_s: f64,
     /// Wake-up on the IMU stream in live runs: `predictive` sleeps until just before the next
     /// expected sample and polls (lower latency), `event` waits for every notification.
     #[arg(long, value_enum, default_value = "predictive")]
@@ -145,7 +153,19 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let mut nav_out = Pub::<Nav>::new(&bus).map_err(Failure::bus)?;
     let mut status_out = Pub::<FilterStatusTopic>::new(&bus).map_err(Failure::bus)?;
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
-    let navigator = Navigator::new(cfg).map_err(Failure::config)?;
+    let mut navigator = Navigator::new(cfg).map_err(Failure::config)?;
+    if let Some(path) = &a.resume_file
+        && let Some(snap) = load_snapshot(path, a.resume_max_age_s)
+    {
+        match navigator.resume(&snap) {
+            Ok(()) => eprintln!(
+                "navfilter: resumed from {} (state at {} ns)",
+                path.display(),
+                snap.t_ns
+            ),
+            Err(e) => eprintln!("navfilter: not resuming from {}: {e}", path.display()),
+        }
+    }
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
     let mut f = Filter {
         navigator,
@@ -157,6 +177,8 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             n: 0,
         },
         stamps: a.stamps.as_ref().map(|_| Vec::new()),
+        resume_file: a.resume_file.clone(),
+        last_snapshot_ns: 0,
     };
     let mut ended = false;
     loop {
@@ -224,6 +246,43 @@ struct Filter {
     out: Outputs,
     rej: Rejections,
     stamps: Option<Vec<(u64, u64)>>,
+    resume_file: Option<PathBuf>,
+    last_snapshot_ns: u64,
+}
+
+/// Sensor time between two resume snapshots [ns].
+const SNAPSHOT_INTERVAL_NS: u64 = 1_000_000_000;
+
+/// A resume snapshot if the file exists, parses and is recent enough.
+fn load_snapshot(path: &std::path::Path, max_age_s: f64) -> Option<ldvnav_fusion::Snapshot> {
+    let meta = std::fs::metadata(path).ok()?;
+    let age = meta.modified().ok()?.elapsed().unwrap_or_default();
+    if age.as_secs_f64() > max_age_s {
+        eprintln!(
+            "navfilter: {} is {:.0} s old: aligning afresh",
+            path.display(),
+            age.as_secs_f64()
+        );
+        return None;
+    }
+    let text = std::fs::read_to_string(path).ok()?;
+    match serde_json::from_str(&text) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!(
+                "navfilter: {}: not a snapshot ({e}): aligning afresh",
+                path.display()
+            );
+            None
+        }
+    }
+}
+
+/// Writes a snapshot atomically (a reader never sees half a file).
+fn save_snapshot(path: &std::path::Path, s: &ldvnav_fusion::Snapshot) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, serde_json::to_vec(s).map_err(std::io::Error::other)?)?;
+    std::fs::rename(tmp, path)
 }
 
 impl Filter {
@@ -305,6 +364,15 @@ impl Filter {
         }
         for x in &self.out.status {
             st.send(x).map_err(Failure::runtime)?;
+        }
+        if let Some(path) = &self.resume_file
+            && s.t_ns() >= self.last_snapshot_ns + SNAPSHOT_INTERVAL_NS
+            && let Some(snap) = self.navigator.snapshot()
+        {
+            self.last_snapshot_ns = s.t_ns();
+            if let Err(e) = save_snapshot(path, &snap) {
+                eprintln!("navfilter: writing {}: {e}", path.display());
+            }
         }
         Ok(())
     }

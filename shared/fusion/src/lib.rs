@@ -30,7 +30,7 @@ use thiserror::Error;
 
 pub use aligner::Aligner;
 use config::{AlignModelName, VelocityModelName};
-pub use navigator::{Navigator, StartError, track_as_nav, whole_drive};
+pub use navigator::{Navigator, Snapshot, StartError, track_as_nav, whole_drive};
 
 const NS: f64 = 1e-9;
 pub use config::{FusionConfig, Mode};

@@ -62,7 +62,41 @@ struct Navigating {
     dr: DeadReckoner,
     gate: Option<Gate>,
     last_ldv_ns: u64,
+    /// Resumed from a snapshot: the first increment bridges the outage (see `bridge`).
+    bridge_pending: bool,
 }
+
+/// What a navigation filter needs to resume where a previous process left off: the state, the
+/// filter's full covariance and bias estimates, and the dead-reckoned position. Plain numbers
+/// (serde), written by the navfilter service every second and read when it restarts.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Snapshot {
+    /// State time [ns].
+    pub t_ns: u64,
+    /// Latitude, longitude [rad], height [m].
+    pub pos: [f64; 3],
+    /// Velocity ENU [m/s].
+    pub vel_enu_m_per_s: [f64; 3],
+    /// C_b^n quaternion (w, x, y, z).
+    pub q_nb: [f64; 4],
+    /// Error-state covariance, 15 × 15 column-major (eq 25 order).
+    pub p: Vec<f64>,
+    /// Gyro bias estimate [rad/s].
+    pub gyro_bias_rad_per_s: [f64; 3],
+    /// Accelerometer bias estimate [m/s²].
+    pub accel_bias_m_per_s2: [f64; 3],
+    /// Dead-reckoned latitude, longitude [rad], height [m].
+    pub dr_pos: [f64; 3],
+    /// Next sequence numbers of the navigation solution and filter status.
+    pub nav_seq: u64,
+    /// See `nav_seq`.
+    pub status_seq: u64,
+}
+
+/// Unknown vehicle acceleration while no navigator ran (1σ) [m/s²]: a car's typical
+/// longitudinal and lateral accelerations, so the bridged state's covariance says honestly how
+/// little is known after the outage.
+const OUTAGE_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 
 /// See the module documentation.
 pub struct Navigator {
@@ -170,8 +204,91 @@ impl Navigator {
             dr: DeadReckoner::new(pos, a.t_ns),
             gate,
             last_ldv_ns: a.t_ns,
+            bridge_pending: false,
         }));
         // Counters count from the hand-over: a process that started late has no earlier ones.
+        self.fe.counters = Counters::default();
+        Ok(())
+    }
+
+    /// The state to resume from, while navigating.
+    pub fn snapshot(&self) -> Option<Snapshot> {
+        let n = self.nav.as_deref()?;
+        let st = n.mech.state();
+        let cp = n.kf.checkpoint();
+        let dr = n.dr.position();
+        Some(Snapshot {
+            t_ns: st.t_ns,
+            pos: [st.pos.lat_rad, st.pos.lon_rad, st.pos.height_m],
+            vel_enu_m_per_s: st.vel_enu.into(),
+            q_nb: quat_to_array(&st.q_nb),
+            p: cp.p.as_slice().to_vec(),
+            gyro_bias_rad_per_s: cp.gyro_bias_rad_per_s.into(),
+            accel_bias_m_per_s2: cp.accel_bias_m_per_s2.into(),
+            dr_pos: [dr.lat_rad, dr.lon_rad, dr.height_m],
+            nav_seq: self.nav_seq,
+            status_seq: self.status_seq,
+        })
+    }
+
+    /// Resumes navigation from a snapshot instead of waiting for an alignment (a restarted
+    /// filter process). The first IMU sample after it bridges the outage: the position moves
+    /// on at the last velocity and the covariance grows by an unknown acceleration over the
+    /// gap, so the LDV updates that follow pull the state back with the right weight.
+    pub fn resume(&mut self, s: &Snapshot) -> Result<(), StartError> {
+        if self.nav.is_some() {
+            return Err(StartError::AlreadyNavigating);
+        }
+        let invalid = |why: &str| StartError::Invalid {
+            seq: s.nav_seq,
+            why: why.to_string(),
+        };
+        if s.p.len() != kf::N * kf::N {
+            return Err(invalid("covariance is not 15 × 15"));
+        }
+        let pos = Geodetic {
+            lat_rad: s.pos[0],
+            lon_rad: s.pos[1],
+            height_m: s.pos[2],
+        };
+        let state = NavState {
+            t_ns: s.t_ns,
+            pos,
+            vel_enu: Vector3::from(s.vel_enu_m_per_s),
+            q_nb: quat_from_array(&s.q_nb),
+        };
+        let mut kf = Kf::new(kf_config(&self.cfg), &pos).map_err(|e| invalid(&e.to_string()))?;
+        kf.restore(&kf::Checkpoint {
+            p: kf::StateMatrix::from_column_slice(&s.p),
+            gyro_bias_rad_per_s: Vector3::from(s.gyro_bias_rad_per_s),
+            accel_bias_m_per_s2: Vector3::from(s.accel_bias_m_per_s2),
+        })
+        .map_err(|e| invalid(&e.to_string()))?;
+        let dr_pos = Geodetic {
+            lat_rad: s.dr_pos[0],
+            lon_rad: s.dr_pos[1],
+            height_m: s.dr_pos[2],
+        };
+        let mut mech = Mechanization::new(state);
+        if self.cfg.mode == Mode::PureSins {
+            let _ = mech.set_vertical_channel(VerticalChannel::Damped {
+                height_ref_m: pos.height_m,
+                time_constant_s: PURE_SINS_VERTICAL_TAU_S,
+            });
+        }
+        self.nav = Some(Box::new(Navigating {
+            mech,
+            kf,
+            dr: DeadReckoner::new(dr_pos, s.t_ns),
+            gate: (self.cfg.gate_chi2 > 0.0).then_some(Gate {
+                vector_max_nis: Some(self.cfg.gate_chi2),
+                component_max_nis: None,
+            }),
+            last_ldv_ns: s.t_ns,
+            bridge_pending: true,
+        }));
+        self.nav_seq = s.nav_seq;
+        self.status_seq = s.status_seq;
         self.fe.counters = Counters::default();
         Ok(())
     }
@@ -183,6 +300,10 @@ impl Navigator {
         let Some(n) = self.nav.as_deref_mut() else {
             return Ok(());
         };
+        if n.bridge_pending {
+            n.bridge_pending = false;
+            bridge(n, s.t_ns.saturating_sub(s.interval_ns));
+        }
         let corrected = Increment {
             dtheta: inc.dtheta - n.kf.gyro_bias() * inc.dt_s,
             dv: inc.dv - n.kf.accel_bias() * inc.dt_s,
@@ -304,6 +425,35 @@ impl Navigator {
         out.status.push(status);
         Ok(())
     }
+}
+
+/// Carries a resumed state across the outage up to `t_ns` (the start of the first increment
+/// after it): position at the last velocity, covariance grown by an unknown acceleration.
+fn bridge(n: &mut Navigating, t_ns: u64) {
+    let st = *n.mech.state();
+    if t_ns <= st.t_ns {
+        return;
+    }
+    let gap_s = (t_ns - st.t_ns) as f64 * 1e-9;
+    let (r_m, r_n) = ldvnav_nav::earth::radii(st.pos.lat_rad);
+    let h = st.pos.height_m;
+    let d = st.vel_enu * gap_s;
+    let mut moved = st;
+    moved.t_ns = t_ns;
+    moved.pos.lat_rad += d.y / (r_m + h);
+    moved.pos.lon_rad += d.x / ((r_n + h) * st.pos.lat_rad.cos());
+    moved.pos.height_m += d.z;
+    *n.mech.state_mut() = moved;
+    let mut cp = n.kf.checkpoint();
+    let sv = OUTAGE_ACCEL_SIGMA_M_PER_S2 * gap_s;
+    let sp = 0.5 * OUTAGE_ACCEL_SIGMA_M_PER_S2 * gap_s * gap_s;
+    for i in 0..3 {
+        cp.p[(kf::idx::VEL + i, kf::idx::VEL + i)] += sv * sv;
+    }
+    cp.p[(kf::idx::LAT, kf::idx::LAT)] += (sp / (r_m + h)).powi(2);
+    cp.p[(kf::idx::LON, kf::idx::LON)] += (sp / ((r_n + h) * st.pos.lat_rad.cos())).powi(2);
+    cp.p[(kf::idx::HGT, kf::idx::HGT)] += sp * sp;
+    let _ = n.kf.restore(&cp);
 }
 
 /// The payload's mode code of a pipeline mode.

@@ -128,9 +128,17 @@ fn max_error_m(truth: &[ldvnav_samples::TruthState], navs: &[ldvnav_samples::Nav
 }
 
 fn start_consumers(set: &mut TestSet, col: &mut Collector) {
+    start_consumers_with(set, col, &[]);
+}
+
+fn start_consumers_with(set: &mut TestSet, col: &mut Collector, navfilter_args: &[&str]) {
     let (scn, sensors) = smoke_paths();
     for s in ["navfilter", "align"] {
-        set.spawn(s, s, &["--sensors", &sensors, "--scenario", &scn]);
+        let mut a = vec!["--sensors", &sensors, "--scenario", &scn];
+        if s == "navfilter" {
+            a.extend_from_slice(navfilter_args);
+        }
+        set.spawn(s, s, &a);
     }
     assert!(
         col.collect_until(Duration::from_secs(20), |c| c
@@ -397,5 +405,63 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
     assert!(rec.imu.len() > 3000, "{} IMU samples", rec.imu.len());
     assert!(rec.imu.windows(2).all(|w| w[1].seq == w[0].seq + 1));
     stop(&mut set, &["navfilter", "align"]);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// A navigation filter killed with -9 and restarted resumes from its last snapshot (state and
+/// full covariance, written every second of sensor time) instead of realigning: the solution
+/// carries on from where it was, and the error over the whole drive stays near the offline
+/// one. (Restarting from the alignment hand-over instead would put the vehicle back where
+/// the alignment ended: errors of kilometres.)
+#[test]
+fn navfilter_restart_resumes_from_its_snapshot() {
+    let (truth, offline) = smoke_offline();
+    let d = tmp("resume");
+    let snap = d.join("navfilter.snapshot.json");
+    let snap_s = snap.to_str().unwrap().to_string();
+    let mut set = TestSet::new("resume", "live");
+    let mut col = Collector::new(&set);
+    start_consumers_with(&mut set, &mut col, &["--resume-file", &snap_s]);
+    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
+    start_producer(&mut set, "imu-acq", "20");
+    start_producer(&mut set, "ldv-acq", "20");
+    assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 2000));
+    set.signal("navfilter", libc::SIGKILL);
+    assert_eq!(set.wait("navfilter", Duration::from_secs(5)), None);
+    let t_kill = col.navs.last().unwrap().t_ns;
+    let n_before = col.navs.len();
+    let (scn, sensors) = smoke_paths();
+    set.spawn(
+        "navfilter",
+        "navfilter",
+        &[
+            "--sensors",
+            &sensors,
+            "--scenario",
+            &scn,
+            "--resume-file",
+            &snap_s,
+        ],
+    );
+    let end = offline.last().unwrap().t_ns;
+    assert!(col.collect_until(Duration::from_secs(60), |c| {
+        c.navs.last().is_some_and(|n| n.t_ns >= end)
+    }));
+    stop(&mut set, &["navfilter", "align"]);
+    let first_after = &col.navs[n_before];
+    let outage_s = (first_after.t_ns - t_kill) as f64 * 1e-9;
+    let (e_off, e) = (
+        max_error_m(&truth, &offline),
+        max_error_m(&truth, &col.navs),
+    );
+    let e_after = max_error_m(&truth, &col.navs[n_before..]);
+    println!(
+        "navfilter outage {outage_s:.2} s of sensor time; max error {e:.2} m (after the restart {e_after:.2} m), offline {e_off:.2} m"
+    );
+    assert!(outage_s < 5.0, "outage {outage_s} s");
+    assert!(
+        e < 2.0 * e_off + 5.0,
+        "max error {e} m vs offline {e_off} m"
+    );
     std::fs::remove_dir_all(&d).ok();
 }
