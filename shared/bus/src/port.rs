@@ -74,6 +74,10 @@ fn open<T: Topic>(
         .event()
         .max_notifiers(q.max_publishers)
         .max_listeners(q.max_subscribers)
+        // Four event ids are all we use; a listener's `try_wait` scans the whole id range
+        // (the default is thousands), which made draining notifications a quarter of the
+        // replay's CPU.
+        .event_id_max_value(EVENT_PRODUCER_DIED)
         .notifier_created_event(EventId::new(EVENT_PRODUCER_JOINED))
         .notifier_dropped_event(EventId::new(EVENT_PRODUCER_LEFT))
         .notifier_dead_event(EventId::new(EVENT_PRODUCER_DIED))
