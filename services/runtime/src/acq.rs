@@ -139,10 +139,14 @@ struct Pacer {
     epoch_ns: u64,
     shared_epoch: bool,
     t0_ns: Option<u64>,
+    /// A sample has been published.
+    started: bool,
 }
 
-/// A paced sample this late is skipped rather than published (see [`Pacer::is_stale`]) [ns].
-const STALE_AFTER_NS: u64 = 50_000_000;
+/// A paced sample this late at start-up is skipped rather than published (see
+/// [`Pacer::is_stale`]) [ns]: one IMU period, so a restarted producer's first sample does not
+/// precede the last one its predecessor published.
+const STALE_AFTER_NS: u64 = 5_000_000;
 
 impl Pacer {
     fn new(speed: SpeedArg) -> Self {
@@ -154,13 +158,18 @@ impl Pacer {
             epoch_ns: shared.unwrap_or_else(monotonic_ns),
             shared_epoch: shared.is_some(),
             t0_ns: shared.map(|_| 0),
+            started: false,
         }
     }
 
-    /// True when sample time `t_ns` is already past by more than the catch-up tolerance: a
-    /// producer started (or restarted) into a running set with a shared epoch publishes "now",
-    /// as a real sensor would, not the past.
+    /// True, until the first sample goes out, when sample time `t_ns` is already past by more
+    /// than the tolerance: a producer started (or restarted) into a running set with a shared
+    /// epoch publishes "now", as a real sensor would, not the past. Once publishing, a late
+    /// sample is published late (catching up): skipping it would lose an increment.
     fn is_stale(&self, t_ns: u64) -> bool {
+        if self.started {
+            return false;
+        }
         match (self.speed, self.t0_ns) {
             (SpeedArg::Factor(f), Some(t0)) if self.shared_epoch => {
                 let due = self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64;
@@ -185,6 +194,7 @@ impl Pacer {
                 t_ns
             });
         let due = self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64;
+        self.started = true;
         loop {
             let now = monotonic_ns();
             if now >= due {

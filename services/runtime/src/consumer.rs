@@ -253,7 +253,20 @@ struct Filter {
 /// Sensor time between two resume snapshots [ns].
 const SNAPSHOT_INTERVAL_NS: u64 = 1_000_000_000;
 
-/// A resume snapshot if the file exists, parses and is recent enough.
+/// The resume file: the snapshot and the set it belongs to.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ResumeFile {
+    /// `LDVNAV_EPOCH_NS` of the set that wrote it: a new run of the set (a new epoch, its sensor
+    /// clock restarted) must not resume a previous run's state.
+    epoch_ns: Option<u64>,
+    snapshot: ldvnav_fusion::Snapshot,
+}
+
+fn set_epoch() -> Option<u64> {
+    std::env::var("LDVNAV_EPOCH_NS").ok()?.parse().ok()
+}
+
+/// A resume snapshot if the file exists, parses, is recent enough and is this set's.
 fn load_snapshot(path: &std::path::Path, max_age_s: f64) -> Option<ldvnav_fusion::Snapshot> {
     let meta = std::fs::metadata(path).ok()?;
     let age = meta.modified().ok()?.elapsed().unwrap_or_default();
@@ -266,8 +279,15 @@ fn load_snapshot(path: &std::path::Path, max_age_s: f64) -> Option<ldvnav_fusion
         return None;
     }
     let text = std::fs::read_to_string(path).ok()?;
-    match serde_json::from_str(&text) {
-        Ok(s) => Some(s),
+    match serde_json::from_str::<ResumeFile>(&text) {
+        Ok(f) if f.epoch_ns == set_epoch() => Some(f.snapshot),
+        Ok(_) => {
+            eprintln!(
+                "navfilter: {} is from another run of the set: aligning afresh",
+                path.display()
+            );
+            None
+        }
         Err(e) => {
             eprintln!(
                 "navfilter: {}: not a snapshot ({e}): aligning afresh",
@@ -281,7 +301,17 @@ fn load_snapshot(path: &std::path::Path, max_age_s: f64) -> Option<ldvnav_fusion
 /// Writes a snapshot atomically (a reader never sees half a file).
 fn save_snapshot(path: &std::path::Path, s: &ldvnav_fusion::Snapshot) -> std::io::Result<()> {
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, serde_json::to_vec(s).map_err(std::io::Error::other)?)?;
+    let file = ResumeFile {
+        epoch_ns: set_epoch(),
+        snapshot: s.clone(),
+    };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(
+        &tmp,
+        serde_json::to_vec(&file).map_err(std::io::Error::other)?,
+    )?;
     std::fs::rename(tmp, path)
 }
 

@@ -75,6 +75,38 @@ where
     }
 }
 
+/// The output path, never an existing recording: a restarted recorder (after a crash) must not
+/// overwrite what its predecessor wrote, so it records to `F.1.mcap`, `F.2.mcap`, … instead
+/// (rotated series likewise). Creates the directory.
+fn fresh_output(out: &std::path::Path) -> anyhow::Result<PathBuf> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
+    }
+    let taken = |p: &std::path::Path| !ldvnav_record::recording_files(p).is_empty();
+    if !taken(out) {
+        return Ok(out.to_path_buf());
+    }
+    let stem = out
+        .file_stem()
+        .map_or("recording".into(), |s| s.to_string_lossy().into_owned());
+    let ext = out
+        .extension()
+        .map_or("mcap".into(), |s| s.to_string_lossy().into_owned());
+    for k in 1.. {
+        let p = out.with_file_name(format!("{stem}.{k}.{ext}"));
+        if !taken(&p) {
+            eprintln!(
+                "recorder: {} exists: recording to {}",
+                out.display(),
+                p.display()
+            );
+            return Ok(p);
+        }
+    }
+    unreachable!("an unused name exists")
+}
+
 fn wall_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -84,12 +116,13 @@ fn wall_ns() -> u64 {
 /// `recorder`.
 pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
     let (bus, id) = a.bus.open("recorder")?;
+    let out = fresh_output(&a.out).map_err(Failure::config)?;
     let opts = RecorderOptions {
         rotate_bytes: a.rotate_mib.map(|m| m * 1024 * 1024),
         rotate_duration_ns: a.rotate_s.map(|s| (s * 1e9) as u64),
         ..RecorderOptions::default()
     };
-    let mut rec = Recorder::create(&a.out, opts, wall_ns()).map_err(Failure::config)?;
+    let mut rec = Recorder::create(&out, opts, wall_ns()).map_err(Failure::config)?;
     rec.add_metadata(
         metadata::SOFTWARE,
         [

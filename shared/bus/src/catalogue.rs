@@ -36,9 +36,14 @@ pub trait Topic {
 /// Sensor streams: 2048 samples = 10 s of IMU at 200 Hz or 2 s at 1 kHz. A live consumer that
 /// falls behind (a scheduling hiccup, a recorder's disk flush) catches up instead of losing
 /// samples — a lost IMU increment is lost Δv and Δθ, a real navigation error — and the
-/// producer is still never blocked. No history: a late consumer starts at "now".
+/// producer is still never blocked. Half that as history: a consumer that (re)starts while its
+/// producer runs gets the last 1024 samples (5 s at 200 Hz), so a restarted navigation filter
+/// resumes from its snapshot with no hole in its input and a restarted recorder fills its
+/// downtime — and the other half of its buffer takes the live samples that arrive while it
+/// is still opening its other inputs (a history as deep as the buffer left no room: they
+/// were dropped).
 const SENSOR: Qos = Qos {
-    history: 0,
+    history: 1024,
     buffer: 2048,
     max_publishers: 4,
     max_subscribers: 8,
@@ -65,7 +70,7 @@ topic!(
     Ldv, LdvDoppler, "ldvnav/ldv/doppler", SENSOR);
 topic!(
     /// GPS fixes (reference for evaluation and calibration drives).
-    Gps, GpsFix, "ldvnav/gps/fix", Qos { buffer: 64, ..SENSOR });
+    Gps, GpsFix, "ldvnav/gps/fix", Qos { history: 64, buffer: 64, ..SENSOR });
 topic!(
     /// Simulator truth (only the simulator publishes it).
     Truth, TruthState, "ldvnav/truth/state", SENSOR);

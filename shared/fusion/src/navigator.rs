@@ -300,6 +300,10 @@ impl Navigator {
         let Some(n) = self.nav.as_deref_mut() else {
             return Ok(());
         };
+        if s.t_ns <= n.mech.state().t_ns {
+            // Already in the state (a resumed filter gets its producer's recent history).
+            return Ok(());
+        }
         if n.bridge_pending {
             n.bridge_pending = false;
             bridge(n, s.t_ns.saturating_sub(s.interval_ns));

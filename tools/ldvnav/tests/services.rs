@@ -180,7 +180,6 @@ fn live_run_stays_within_the_offline_error() {
     let mut set = TestSet::new("live", "live");
     let mut col = Collector::new(&set);
     start_consumers(&mut set, &mut col);
-    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
     start_producer(&mut set, "imu-acq", "20");
     start_producer(&mut set, "ldv-acq", "20");
     let done = col.collect_until(Duration::from_secs(60), |c| {
@@ -220,7 +219,6 @@ fn producer_killed_and_restarted_while_consumers_run() {
     let mut set = TestSet::new("restart", "live");
     let mut col = Collector::new(&set);
     start_consumers(&mut set, &mut col);
-    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
     start_producer(&mut set, "imu-acq", "20");
     start_producer(&mut set, "ldv-acq", "20");
     // Navigating for 10 s of sensor time.
@@ -381,7 +379,6 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
     let mut set = TestSet::new("rec", "live");
     let mut col = Collector::new(&set);
     start_consumers(&mut set, &mut col);
-    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
     start_producer(&mut set, "imu-acq", "20");
     start_producer(&mut set, "ldv-acq", "20");
     assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 200));
@@ -422,7 +419,6 @@ fn navfilter_restart_resumes_from_its_snapshot() {
     let mut set = TestSet::new("resume", "live");
     let mut col = Collector::new(&set);
     start_consumers_with(&mut set, &mut col, &["--resume-file", &snap_s]);
-    set.epoch_ns = ldvnav_bus::monotonic_ns() + 200_000_000;
     start_producer(&mut set, "imu-acq", "20");
     start_producer(&mut set, "ldv-acq", "20");
     assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 2000));

@@ -128,9 +128,10 @@ fn check_accepts_the_vehicle_set_in_dependency_order() {
         text.find(&format!("  {id} "))
             .unwrap_or_else(|| panic!("{id}: {text}"))
     };
-    assert!(at("recorder") < at("imu-acq") && at("recorder") < at("ldv-acq"));
-    assert!(at("imu-acq") < at("align") && at("ldv-acq") < at("align"));
-    assert!(at("align") < at("navfilter"));
+    // Recorder first, then the consumers, the producers last: every consumer listens before
+    // the first sample is published.
+    assert!(at("recorder") < at("align") && at("align") < at("navfilter"));
+    assert!(at("navfilter") < at("imu-acq") && at("navfilter") < at("ldv-acq"));
 }
 
 #[test]

@@ -23,8 +23,10 @@ impl TestSet {
             domain: Domain::unique(stem),
             delivery,
             children: Vec::new(),
-            // Producers started later map sensor time 0 to this instant, like a supervisor's set.
-            epoch_ns: ldvnav_bus::monotonic_ns() + 300_000_000,
+            // One epoch for every process of the set, as a supervisor gives: producers map
+            // sensor time 0 to this instant (the consumers are ready well before it; a producer
+            // started after it skips what is already past — the parked start of the drive).
+            epoch_ns: ldvnav_bus::monotonic_ns() + 1_000_000_000,
         }
     }
 
