@@ -15,8 +15,8 @@ use std::time::{Duration, Instant};
 use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Gps, HeartbeatTopic, Imu, Ldv, Nav, Truth};
 use ldvnav_bus::{Bus, BusError, Delivery, Domain, Held, Sub, Waiter, monotonic_ns};
 use ldvnav_samples::{
-    CtlResponse, NavSolution, ctl_command, ctl_result, nav_health, nav_mode, service_state,
-    supervised_state,
+    AlignmentSolution, CtlResponse, NavSolution, align_phase, ctl_command, ctl_result, nav_health,
+    nav_mode, service_state, supervised_state,
 };
 use thiserror::Error;
 
@@ -234,6 +234,9 @@ struct Supervisor<'a> {
     beats: Sub<HeartbeatTopic>,
     nav: Option<Sub<Nav>>,
     last_nav: Option<NavSolution>,
+    /// Alignment progress for the status line before navigation starts.
+    align: Option<Sub<Align>>,
+    last_align: Option<AlignmentSolution>,
     ctl: CtlServer,
     _held: HeldServices,
     units: Vec<Unit>,
@@ -262,11 +265,9 @@ impl<'a> Supervisor<'a> {
         let beats = Sub::new(&bus)?;
         // Only a live set is watched: a lossless (replay) producer would wait for this
         // subscriber, and a status line is for people watching a vehicle anyway.
-        let nav = if opts.status_line && set.delivery == Delivery::Live {
-            Some(Sub::new(&bus)?)
-        } else {
-            None
-        };
+        let watch = opts.status_line && set.delivery == Delivery::Live;
+        let nav = if watch { Some(Sub::new(&bus)?) } else { None };
+        let align = if watch { Some(Sub::new(&bus)?) } else { None };
         let units = set
             .services
             .iter()
@@ -307,6 +308,8 @@ impl<'a> Supervisor<'a> {
             beats,
             nav,
             last_nav: None,
+            align,
+            last_align: None,
             ctl,
             _held: held,
             units,
@@ -846,6 +849,12 @@ impl<'a> Supervisor<'a> {
             }
             nav.take_events();
         }
+        if let Some(align) = &self.align {
+            while let Ok(Some(s)) = align.try_recv() {
+                self.last_align = Some(s.value);
+            }
+            align.take_events();
+        }
         let tty = std::io::stderr().is_terminal();
         let every = if tty {
             Duration::from_millis(250)
@@ -881,7 +890,12 @@ impl<'a> Supervisor<'a> {
                 bad.join(", ")
             )
         };
-        let line = format!("{} | {services}", nav_summary(self.last_nav.as_ref()));
+        let nav = match (&self.last_nav, &self.last_align) {
+            (None, Some(a)) => align_summary(a),
+            (None, None) => "parked: waiting for the vehicle to move to align".to_string(),
+            (n, _) => nav_summary(n.as_ref()),
+        };
+        let line = format!("{nav} | {services}");
         let mut err = std::io::stderr().lock();
         if tty {
             let _ = write!(err, "\r\x1b[K{line}");
@@ -953,6 +967,19 @@ fn state_of(u: &Unit) -> u32 {
         Phase::Stopping { .. } => supervised_state::STOPPING,
         Phase::Stopped => supervised_state::STOPPED,
         Phase::Failed => supervised_state::FAILED,
+    }
+}
+
+/// The alignment's progress before navigation starts.
+pub fn align_summary(a: &AlignmentSolution) -> String {
+    let t = a.t_ns as f64 * 1e-9;
+    match a.phase {
+        align_phase::COLLECTING | align_phase::COARSE => format!(
+            "t {t:.1} s  aligning in motion: {:.0} s of driving collected",
+            (a.t_ns.saturating_sub(a.window_start_ns)) as f64 * 1e-9
+        ),
+        align_phase::FAILED => format!("t {t:.1} s  alignment window failed: starting over"),
+        _ => format!("t {t:.1} s  aligned: handing over to the navigation filter"),
     }
 }
 

@@ -3,7 +3,8 @@
 //! It publishes, when a window completes, the window's epochs dead-reckoned with the aligned
 //! attitude history ([`align_phase::TRACK`]) and then the hand-over solution
 //! ([`align_phase::COMPLETE`]) that the [`Navigator`](crate::Navigator) starts from; a window
-//! whose solve fails is published as [`align_phase::FAILED`] and starts over.
+//! whose solve fails is published as [`align_phase::FAILED`] and starts over. While a window
+//! runs it reports its progress once a second of sensor time ([`align_phase::COLLECTING`]).
 
 use ldvnav_nav::align::{AlignmentResult, InertialFrameAlignment};
 use ldvnav_nav::attitude::{quat_to_array, quat_to_euler};
@@ -20,11 +21,17 @@ use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, align_con
 /// (one subscriber buffer on the bus) instead of 30 000 at the LDV rate.
 const TRACK_INTERVAL_NS: u64 = 100_000_000;
 
+/// Spacing of the COLLECTING progress solutions while a window runs [ns]: a status line (and
+/// a supervisor) can say how far the alignment is.
+const PROGRESS_INTERVAL_NS: u64 = 1_000_000_000;
+
 enum Phase {
     Parked,
     Aligning {
         align: Box<InertialFrameAlignment>,
         t0_ns: u64,
+        /// Next progress report due [ns].
+        next_progress_ns: u64,
     },
     Done,
 }
@@ -80,7 +87,24 @@ impl Aligner {
             return Ok(());
         }
         let inc = self.fe.imu(s)?;
-        if let Phase::Aligning { align, t0_ns } = &mut self.phase {
+        if let Phase::Aligning {
+            align,
+            t0_ns,
+            next_progress_ns,
+        } = &mut self.phase
+        {
+            if s.t_ns >= *next_progress_ns {
+                *next_progress_ns += PROGRESS_INTERVAL_NS;
+                let progress = AlignmentSolution {
+                    t_ns: s.t_ns,
+                    seq: self.seq,
+                    window_start_ns: *t0_ns,
+                    phase: align_phase::COLLECTING,
+                    ..Default::default()
+                };
+                self.seq += 1;
+                out.align.push(progress);
+            }
             if s.t_ns <= *t0_ns {
                 // An increment ending at or before the window start (it arrived after the
                 // LDV sample that opened the window: live merge across a producer's start)
@@ -123,6 +147,7 @@ impl Aligner {
             self.phase = Phase::Aligning {
                 align: Box::new(align),
                 t0_ns: t0,
+                next_progress_ns: t0 + PROGRESS_INTERVAL_NS,
             };
         }
         let v_b = self
@@ -148,7 +173,7 @@ impl Aligner {
         trigger_stream: u32,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
-        let Phase::Aligning { align, t0_ns } = &self.phase else {
+        let Phase::Aligning { align, t0_ns, .. } = &self.phase else {
             return Ok(());
         };
         let t0_ns = *t0_ns;
