@@ -146,80 +146,29 @@ pub fn calibrate(
         })
         .collect();
 
-    // Stationary analytic alignment on the first stop (leave 1 s margin before motion).
-    let align_to_ns = ((first_stop.1 - 1.0).max(first_stop.0 + 1.0) / NS) as u64;
-    let incs: Vec<Increment> = imu
-        .iter()
-        .filter(|s| s.t_ns <= align_to_ns)
-        .map(increment_of)
-        .collect();
     let start_pt = mean_point(&gps_pts, first_stop.0, first_stop.1)?;
     let start = ldvnav_nav::earth::enu_to_geodetic(&start_pt.enu, &origin);
-    let (mean_f, mean_w) = mean_rates(&incs)?;
-    let c_nb = coarse_align_stationary(&mean_f, &mean_w, start.lat_rad)?;
-    let t_start = incs
-        .last()
-        .map(|i| i.t_ns)
-        .context("no IMU data in the first stop")?;
-
     let cfg = sensors.to_config(
         ldvnav_fusion::Mode::Ldv2d,
         start,
         &CalibrationFile::default(),
     );
-    let mut mech = Mechanization::new(NavState {
-        t_ns: t_start,
-        pos: start,
-        vel_enu: Vector3::zeros(),
-        q_nb: UnitQuaternion::from_matrix(&c_nb),
-    });
-    mech.set_vertical_channel(VerticalChannel::Damped {
-        height_ref_m: start.height_m,
-        time_constant_s: 100.0,
-    })?;
-    let mut dr = DeadReckoner::new(start, t_start);
-    let mut track_b = Vec::new();
-    let mut ldv_vel = Vec::new();
-    let mut j = ldv.partition_point(|s| s.t_ns <= t_start);
-    for s in imu.iter().filter(|s| s.t_ns > t_start) {
-        let inc = increment_of(s);
-        if mech.update(&inc).is_err() {
-            continue;
-        }
-        let omega = inc.dtheta / inc.dt_s;
-        while let Some(l) = ldv.get(j) {
-            if l.t_ns > s.t_ns {
-                break;
-            }
-            j += 1;
-            let st = *mech.state();
-            let c = st.q_nb.to_rotation_matrix().into_inner();
-            let v_l = if l.status & ldv_status::BOTH_VALID == ldv_status::BOTH_VALID {
-                cfg.ldv
-                    .geometry
-                    .velocity_2d(l.doppler_fwd_hz, l.doppler_bwd_hz)
-            } else {
-                // Invalid below 0.1 km/h: the car stands (the run has no dropouts).
-                Vector3::zeros()
-            };
-            let w_nb = kf::omega_nb_body(&omega, &c, &st.pos, &st.vel_enu);
-            let v_b = ldvnav_nav::ldv::imu_body_velocity(
-                &v_l,
-                &nalgebra::Matrix3::identity(),
-                &w_nb,
-                &cfg.ldv.lever_arm_b,
-                ldvnav_nav::ldv::MEASURED_AXES_2D,
-            );
-            if dr.update(l.t_ns, &c, &v_b).is_ok() {
-                let t = l.t_ns as f64 * NS;
-                track_b.push(TrackPoint {
-                    t_s: t,
-                    enu: geodetic_to_enu(&dr.position(), &origin),
-                });
-                ldv_vel.push((t, c * v_b));
-            }
-        }
+    // Stationary analytic alignment on the first stop. It must end before the car moves, but
+    // on a jerk-limited start the car creeps (and the body pitches) for about a second below
+    // the LDV's minimum speed before the beams see it: ending 1 s before the LDV reports
+    // motion left 0.1 s of that in the window and 0.004° of heading error (noise-free test
+    // below). So a first pass aligns on the first half of the stop, surely at rest, and finds
+    // the onset from the IMU (`DeadReckoned::first_onset_s`); the second aligns up to it.
+    let half_s = 0.5 * (first_stop.0 + first_stop.1);
+    let mut run = dead_reckon(imu, ldv, &cfg, &origin, half_s)?;
+    if let Some(onset) = run.first_onset_s
+        && onset > half_s
+    {
+        run = dead_reckon(imu, ldv, &cfg, &origin, onset)?;
     }
+    let DeadReckoned {
+        track_b, ldv_vel, ..
+    } = run;
     let ccfg = CalibConfig::default();
     let p = mean_point(&gps_pts, p_stop.0, p_stop.1)?;
     let q = mean_point(&gps_pts, q_stop.0, q_stop.1)?;
@@ -251,6 +200,185 @@ pub fn calibrate(
         dr_fit_rms_m: fit_b.rms_residual_m,
     };
     Ok(report)
+}
+
+/// Track B and the ENU LDV velocity of a calibration run, dead-reckoned from a stationary
+/// alignment on the stop that ends at `align_end_s`.
+struct DeadReckoned {
+    track_b: Vec<TrackPoint>,
+    /// LDV velocity in ENU per LDV epoch, crawl below the LDV's minimum speed filled in.
+    ldv_vel: Vec<(f64, Vector3<f64>)>,
+    /// When the car started to move after the alignment stop (from the crawl fill) [s].
+    first_onset_s: Option<f64>,
+}
+
+fn dead_reckon(
+    imu: &[ImuIncrement],
+    ldv: &[LdvDoppler],
+    cfg: &ldvnav_fusion::FusionConfig,
+    origin: &Geodetic,
+    align_end_s: f64,
+) -> Result<DeadReckoned> {
+    let start = cfg.start;
+    let align_to_ns = (align_end_s / NS) as u64;
+    let incs: Vec<Increment> = imu
+        .iter()
+        .filter(|s| s.t_ns <= align_to_ns)
+        .map(increment_of)
+        .collect();
+    let (mean_f, mean_w) = mean_rates(&incs)?;
+    let c_nb = coarse_align_stationary(&mean_f, &mean_w, start.lat_rad)?;
+    let t_start = incs
+        .last()
+        .map(|i| i.t_ns)
+        .context("no IMU data in the first stop")?;
+    let mut mech = Mechanization::new(NavState {
+        t_ns: t_start,
+        pos: start,
+        vel_enu: Vector3::zeros(),
+        q_nb: UnitQuaternion::from_matrix(&c_nb),
+    });
+    mech.set_vertical_channel(VerticalChannel::Damped {
+        height_ref_m: start.height_m,
+        time_constant_s: 100.0,
+    })?;
+    let mut dr = DeadReckoner::new(start, t_start);
+    let mut track_b = Vec::new();
+    let mut epochs = Vec::new();
+    let mut j = ldv.partition_point(|s| s.t_ns <= t_start);
+    for s in imu.iter().filter(|s| s.t_ns > t_start) {
+        let inc = increment_of(s);
+        if mech.update(&inc).is_err() {
+            continue;
+        }
+        let omega = inc.dtheta / inc.dt_s;
+        while let Some(l) = ldv.get(j) {
+            if l.t_ns > s.t_ns {
+                break;
+            }
+            j += 1;
+            let st = *mech.state();
+            let c = st.q_nb.to_rotation_matrix().into_inner();
+            let valid = l.status & ldv_status::BOTH_VALID == ldv_status::BOTH_VALID;
+            // Invalid below 0.1 km/h: the car stands or creeps (the run has no dropouts).
+            let v_b = if valid {
+                let v_l = cfg
+                    .ldv
+                    .geometry
+                    .velocity_2d(l.doppler_fwd_hz, l.doppler_bwd_hz);
+                let w_nb = kf::omega_nb_body(&omega, &c, &st.pos, &st.vel_enu);
+                ldvnav_nav::ldv::imu_body_velocity(
+                    &v_l,
+                    &nalgebra::Matrix3::identity(),
+                    &w_nb,
+                    &cfg.ldv.lever_arm_b,
+                    ldvnav_nav::ldv::MEASURED_AXES_2D,
+                )
+            } else {
+                Vector3::zeros()
+            };
+            if dr.update(l.t_ns, &c, &v_b).is_ok() {
+                let t = l.t_ns as f64 * NS;
+                track_b.push(TrackPoint {
+                    t_s: t,
+                    enu: geodetic_to_enu(&dr.position(), origin),
+                });
+                epochs.push(CrawlEpoch {
+                    t_s: t,
+                    valid,
+                    v_ldv_n: c * v_b,
+                    v_ins_n: st.vel_enu,
+                });
+            }
+        }
+    }
+    let first_onset_s = fill_crawl(&mut epochs);
+    Ok(DeadReckoned {
+        track_b,
+        ldv_vel: epochs.iter().map(|e| (e.t_s, e.v_ldv_n)).collect(),
+        first_onset_s,
+    })
+}
+
+/// Unit vector of the horizontal part of `v`: the direction of travel, which at creeping
+/// speed the vertical body motion (pitch rate × lever arm, heave) would otherwise swamp.
+fn horizontal_direction(v: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(v.x, v.y, 0.0).normalize()
+}
+
+/// One LDV epoch of the calibration dead reckoning.
+struct CrawlEpoch {
+    t_s: f64,
+    valid: bool,
+    v_ldv_n: Vector3<f64>,
+    v_ins_n: Vector3<f64>,
+}
+
+/// Fills the LDV velocity of invalid epochs next to valid ones with the velocity the IMU
+/// carries across the gap: anchored at the neighbouring valid LDV velocity, changed by the
+/// SINS velocity change since (or until) then, and zero once that has run down to standstill:
+/// where it reaches zero or stops falling (towards the stop). The second condition matters:
+/// the free-inertial velocity drifts by ~0.3 mm/s over the run, and a fill that waited for
+/// exactly zero ran on through a whole stop at that drift.
+///
+/// Why: the beams report invalid below 0.1 km/h, and a jerk-limited start or stop spends about
+/// a second there. Counting it as standing still loses ~5 mm per start and per stop, 11 ppm on
+/// the noise-free 0.9 km calibration test, more than the 10 ppm eq (28) should reach. Velocity
+/// *changes* over that second come from the accelerometers to ~0.2 mm/s (20 µg), even though
+/// the free-inertial velocity itself has drifted by then. Returns the time the car first
+/// starts moving (where the backward fill of the first valid run reaches standstill).
+fn fill_crawl(epochs: &mut [CrawlEpoch]) -> Option<f64> {
+    let n = epochs.len();
+    // Forward from the last valid epoch of each run (decelerating into a stop).
+    let mut i = 0;
+    while i < n {
+        if epochs[i].valid && i + 1 < n && !epochs[i + 1].valid {
+            let (v0, w0) = (epochs[i].v_ldv_n, epochs[i].v_ins_n);
+            let dir = horizontal_direction(&v0);
+            let mut k = i + 1;
+            let mut last = v0.dot(&dir);
+            while k < n && !epochs[k].valid {
+                let v = v0 + (epochs[k].v_ins_n - w0);
+                let speed = v.dot(&dir);
+                if !(speed > 0.0 && speed < last) {
+                    break;
+                }
+                epochs[k].v_ldv_n = v;
+                last = speed;
+                k += 1;
+            }
+            i = k;
+        } else {
+            i += 1;
+        }
+    }
+    // Backward from the first valid epoch of each run (accelerating out of a stop). A filled
+    // epoch is never overwritten: in a stop the two fills meet at standstill.
+    let mut first_onset = None;
+    for i in (1..n).rev() {
+        if !epochs[i].valid || epochs[i - 1].valid {
+            continue;
+        }
+        let (v0, w0) = (epochs[i].v_ldv_n, epochs[i].v_ins_n);
+        let dir = horizontal_direction(&v0);
+        let mut k = i;
+        let mut onset = epochs[i].t_s;
+        let mut last = v0.dot(&dir);
+        while k > 0 && !epochs[k - 1].valid && epochs[k - 1].v_ldv_n == Vector3::zeros() {
+            let v = v0 - (w0 - epochs[k - 1].v_ins_n);
+            let speed = v.dot(&dir);
+            if !(speed > 0.0 && speed < last) {
+                break;
+            }
+            epochs[k - 1].v_ldv_n = v;
+            last = speed;
+            onset = epochs[k - 1].t_s;
+            k -= 1;
+        }
+        // The onset is between the last epoch at rest and the first one moving.
+        first_onset = Some(if k > 0 { epochs[k - 1].t_s } else { onset });
+    }
+    first_onset
 }
 
 /// The calibration file of a report.
@@ -291,4 +419,64 @@ pub fn main(a: CalibrateArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator, VehicleParams};
+
+    /// The replica's calibration scenario, shortened so that it simulates in seconds: 20 s of
+    /// warm-up, 20 s stops at P and Q, 800 m of road instead of 3.9 km.
+    fn short_calibration_scenario() -> Scenario {
+        let text = include_str!("../../../config/scenarios/paper-2018-calibration.toml")
+            .replace("duration_s = 120.0", "duration_s = 20.0")
+            .replace("duration_s = 60.0", "duration_s = 20.0")
+            .replace("distance_m = 3864.97", "distance_m = 800.0");
+        Scenario::from_toml_str(&text).expect("scenario")
+    }
+
+    /// Issue 4: with every noise source off (perfect IMU, noise-free LDV, exact GPS) eq (28)–(29)
+    /// must recover the simulated LDV scale and mounting heading; what is left is the method's
+    /// own error, not the sensors'. The issue asks for 10 ppm and 0.005°. Before the crawl fill
+    /// and the onset-bounded alignment this gave +11.3 ppm and −0.0039° (see `fill_crawl` and
+    /// `calibrate`); now −0.26 ppm and −0.00001°, so the bounds below are 2 ppm and 0.001°.
+    #[test]
+    fn noise_free_calibration_recovers_scale_and_heading() {
+        let scn = short_calibration_scenario();
+        let vehicle = VehicleParams {
+            ldv_scale_error: [0.0021, 0.0013],
+            ldv_mount_yaw_rad: 0.45f64.to_radians(),
+            ..VehicleParams::default()
+        };
+        let opts = SimOptions {
+            perfect: true,
+            ..SimOptions::default()
+        };
+        let sim = Simulator::with_vehicle(&scn, opts, vehicle).expect("simulator");
+        let (mut imu, mut ldv, mut gps) = (Vec::new(), Vec::new(), Vec::new());
+        for s in sim {
+            match s {
+                SimSample::Imu(x) => imu.push(x),
+                SimSample::Ldv(x) => ldv.push(x),
+                SimSample::Gps(x) => gps.push(x),
+                SimSample::Truth(_) => {}
+            }
+        }
+        let sensors = load_sensors(None).expect("sensor sheet");
+        let r = calibrate(&sensors, &imu, &ldv, &gps).expect("calibration");
+        // eq (4): the 2-D forward velocity scales by 1 + (k_fwd + k_bwd)/2.
+        let k_true = 1.0 / (1.0 + 0.5 * (vehicle.ldv_scale_error[0] + vehicle.ldv_scale_error[1]));
+        let k_err_ppm = (r.scale_factor / k_true - 1.0) * 1e6;
+        let theta_err_deg = r.mounting_heading_deg - vehicle.ldv_mount_yaw_rad.to_degrees();
+        println!(
+            "noise-free eq 28/29: k {:.7} (true {k_true:.7}, {k_err_ppm:+.2} ppm), θ {:.5}° ({theta_err_deg:+.5}°), s_gps {:.3} m",
+            r.scale_factor, r.mounting_heading_deg, r.s_gps_m
+        );
+        assert!(k_err_ppm.abs() < 2.0, "scale error {k_err_ppm} ppm");
+        assert!(
+            theta_err_deg.abs() < 0.001,
+            "heading error {theta_err_deg}°"
+        );
+    }
 }
