@@ -75,3 +75,8 @@ pub fn messages<'a>(decoded: &'a serde_json::Value, topic: &str) -> &'a [serde_j
         .map(Vec::as_slice)
         .unwrap_or(&[])
 }
+
+/// A file under the repository's config/ directory, e.g. `config_path("scenarios", "smoke.toml")`.
+pub fn config_path(dir: &str, name: &str) -> PathBuf {
+    repo_root().join("config").join(dir).join(name)
+}

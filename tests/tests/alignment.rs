@@ -14,7 +14,6 @@
 //! pipeline removed the whole lever-arm term, including the lateral part the beams never see.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use ldvnav_fusion::config::{CalibrationFile, SensorFile};
 use ldvnav_fusion::{Fusion, Mode, Outputs};
@@ -32,12 +31,7 @@ const PERFECT: SimOptions = SimOptions {
     perfect: true,
 };
 
-fn config_path(dir: &str, name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../config")
-        .join(dir)
-        .join(name)
-}
+use ldvnav_tests::config_path;
 
 fn scenario(name: &str) -> Scenario {
     Scenario::load(config_path("scenarios", name)).expect("scenario loads")

@@ -53,6 +53,9 @@ pub enum Mode {
     Ldv1d,
     /// Both beams, eq (4)–(5).
     Ldv2d,
+    /// Beyond the paper: each beam's own measurement plus zero lateral velocity, with the LDV
+    /// scale and mounting estimated online (`ldvnav_nav::kf_beam`).
+    LdvBeam,
 }
 
 impl Mode {
@@ -65,6 +68,7 @@ impl Mode {
             Mode::PureSins => "pure-sins",
             Mode::Ldv1d => "ldv1d",
             Mode::Ldv2d => "ldv2d",
+            Mode::LdvBeam => "ldv-beam",
         }
     }
 }
@@ -165,6 +169,80 @@ pub struct FilterToml {
     pub extra_velocity_noise_m_per_s: f64,
 }
 
+/// `[beam]` of the sensor file: the beam-level filter (mode `ldv-beam`). Every key has the
+/// default of [`BeamToml::default`], so sheets without the section keep working.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BeamToml {
+    /// Unmodelled noise per beam (road texture, vibration), 1σ [m/s].
+    pub beam_noise_floor_m_per_s: f64,
+    /// σ of the zero-lateral-velocity pseudo-measurement [m/s] (0: off).
+    pub lateral_velocity_sigma_m_per_s: f64,
+    /// σ of the zero-velocity update at stops [m/s] (0: off).
+    pub zupt_sigma_m_per_s: f64,
+    /// Prior 1σ of the LDV scale factor before online calibration [%].
+    pub scale_sigma_pct: f64,
+    /// Prior 1σ of the LDV mounting pitch [°].
+    pub mount_pitch_sigma_deg: f64,
+    /// Prior 1σ of the LDV mounting heading [°].
+    pub mount_heading_sigma_deg: f64,
+    /// Random walk of the scale factor [ppm/√h].
+    pub scale_walk_ppm_per_sqrt_h: f64,
+    /// Random walk of the mounting angles [°/√h].
+    pub mount_walk_deg_per_sqrt_h: f64,
+    /// Per-beam χ²(1) gate on y²/S.
+    pub gate_chi2: f64,
+    /// Consecutive gate rejections that exclude a beam.
+    pub fde_reject_run_samples: u32,
+    /// Sliding window of the bias test [s].
+    pub fde_window_s: f64,
+    /// χ²(1) threshold of the bias test.
+    pub fde_window_chi2: f64,
+    /// Identical consecutive frequencies that mean a stuck beam.
+    pub fde_stuck_samples: u32,
+    /// Clean time before an excluded beam is readmitted [s].
+    pub fde_readmit_s: f64,
+    /// Fuse GNSS position and velocity (calibration drives, outage studies).
+    pub gnss_aiding: bool,
+    /// Lever arm IMU → GNSS antenna, body right/forward/up [m].
+    pub gnss_lever_arm_m: [f64; 3],
+    /// 1σ of a GNSS velocity [m/s] (the fix carries its own position σ).
+    pub gnss_velocity_sigma_m_per_s: f64,
+    /// 1σ of the known start position where the filter starts (the window's first epoch) [m].
+    pub start_position_sigma_m: f64,
+    /// Interval of the smoother's marks (`ldvnav run --smooth`) [s].
+    pub smoother_mark_interval_s: f64,
+}
+
+impl Default for BeamToml {
+    /// Sigmas from the replica's installation spec (REPLICA.md: 0.2 % per beam, mounting 0.3°
+    /// pitch and 0.5° heading), widened a little: the estimated pitch is the effective one
+    /// (`kf_beam` docs), which adds (k_fwd − k_bwd)/(2 tan α) ≈ 0.14° (1σ) to the pitch.
+    fn default() -> Self {
+        Self {
+            beam_noise_floor_m_per_s: 0.002,
+            lateral_velocity_sigma_m_per_s: 0.01,
+            zupt_sigma_m_per_s: 0.02,
+            scale_sigma_pct: 0.2,
+            mount_pitch_sigma_deg: 0.4,
+            mount_heading_sigma_deg: 0.6,
+            scale_walk_ppm_per_sqrt_h: 1.0,
+            mount_walk_deg_per_sqrt_h: 0.0005,
+            gate_chi2: 15.14,
+            fde_reject_run_samples: 5,
+            fde_window_s: 0.5,
+            fde_window_chi2: 15.14,
+            fde_stuck_samples: 3,
+            fde_readmit_s: 1.0,
+            gnss_aiding: false,
+            gnss_lever_arm_m: [0.0, 0.0, 1.5],
+            gnss_velocity_sigma_m_per_s: 0.1,
+            start_position_sigma_m: 0.1,
+            smoother_mark_interval_s: 1.0,
+        }
+    }
+}
+
 /// The whole sensor file (`config/sensors/*.toml`).
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -177,6 +255,9 @@ pub struct SensorFile {
     pub align: AlignToml,
     /// Filter settings.
     pub filter: FilterToml,
+    /// Beam-level filter settings (optional section).
+    #[serde(default)]
+    pub beam: BeamToml,
 }
 
 /// `[ldv]` of a calibration file (eq 28–29 results).
@@ -309,6 +390,37 @@ pub struct AlignSpec {
     pub position_sigma_m: f64,
 }
 
+/// Beam-level filter settings in SI (see [`BeamToml`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BeamSpec {
+    /// Per-beam noise floor [m/s].
+    pub beam_noise_floor_m_per_s: f64,
+    /// Lateral pseudo-measurement σ [m/s].
+    pub lateral_sigma_m_per_s: f64,
+    /// ZUPT σ [m/s].
+    pub zupt_sigma_m_per_s: f64,
+    /// Scale prior σ (fraction).
+    pub scale_sigma: f64,
+    /// Mounting pitch and heading prior σ [rad].
+    pub mount_sigma_rad: [f64; 2],
+    /// Scale random walk [1/√s].
+    pub scale_rw_per_sqrt_s: f64,
+    /// Mounting random walk [rad/√s].
+    pub mount_rw_rad_per_sqrt_s: f64,
+    /// Fault detection and exclusion, in samples at the LDV rate.
+    pub fde: ldvnav_nav::kf_beam::FdeConfig,
+    /// GNSS aiding on.
+    pub gnss_aiding: bool,
+    /// GNSS antenna lever arm [m].
+    pub gnss_lever_arm_b: Vector3<f64>,
+    /// GNSS velocity σ [m/s].
+    pub gnss_velocity_sigma_m_per_s: f64,
+    /// Start position σ [m].
+    pub start_position_sigma_m: f64,
+    /// Smoother mark interval [ns].
+    pub smoother_mark_ns: u64,
+}
+
 /// Everything the pipeline needs, in SI.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionConfig {
@@ -328,6 +440,8 @@ pub struct FusionConfig {
     pub gate_chi2: f64,
     /// Extra velocity noise [m/s].
     pub extra_velocity_noise_m_per_s: f64,
+    /// Beam-level filter.
+    pub beam: BeamSpec,
 }
 
 const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
@@ -376,6 +490,52 @@ impl SensorFile {
                 self.ldv.inclination_deg,
                 "must be in (0, 90)",
             ));
+        }
+        let b = &self.beam;
+        let nonneg = [
+            ("beam.beam_noise_floor_m_per_s", b.beam_noise_floor_m_per_s),
+            (
+                "beam.lateral_velocity_sigma_m_per_s",
+                b.lateral_velocity_sigma_m_per_s,
+            ),
+            ("beam.zupt_sigma_m_per_s", b.zupt_sigma_m_per_s),
+            ("beam.scale_sigma_pct", b.scale_sigma_pct),
+            ("beam.mount_pitch_sigma_deg", b.mount_pitch_sigma_deg),
+            ("beam.mount_heading_sigma_deg", b.mount_heading_sigma_deg),
+            (
+                "beam.scale_walk_ppm_per_sqrt_h",
+                b.scale_walk_ppm_per_sqrt_h,
+            ),
+            (
+                "beam.mount_walk_deg_per_sqrt_h",
+                b.mount_walk_deg_per_sqrt_h,
+            ),
+        ];
+        let positive_sigmas = [
+            (
+                "beam.gnss_velocity_sigma_m_per_s",
+                b.gnss_velocity_sigma_m_per_s,
+            ),
+            ("beam.start_position_sigma_m", b.start_position_sigma_m),
+        ];
+        for (k, v) in nonneg {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(k, v, "must be a number >= 0"));
+            }
+        }
+        let positive = [
+            positive_sigmas[0],
+            positive_sigmas[1],
+            ("beam.gate_chi2", b.gate_chi2),
+            ("beam.fde_window_s", b.fde_window_s),
+            ("beam.fde_window_chi2", b.fde_window_chi2),
+            ("beam.fde_readmit_s", b.fde_readmit_s),
+            ("beam.smoother_mark_interval_s", b.smoother_mark_interval_s),
+        ];
+        for (k, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(k, v, "must be a positive number"));
+            }
         }
         if !(self.align.epoch1_fraction > 0.05 && self.align.epoch1_fraction < 0.95) {
             return Err(bad(
@@ -440,6 +600,38 @@ impl SensorFile {
             velocity_model: self.filter.velocity_model,
             gate_chi2: self.filter.gate_chi2,
             extra_velocity_noise_m_per_s: self.filter.extra_velocity_noise_m_per_s,
+            beam: self.beam_spec(),
+        }
+    }
+
+    fn beam_spec(&self) -> BeamSpec {
+        let b = &self.beam;
+        let samples = |s: f64| (s * self.ldv.rate_hz).round().max(1.0);
+        BeamSpec {
+            beam_noise_floor_m_per_s: b.beam_noise_floor_m_per_s,
+            lateral_sigma_m_per_s: b.lateral_velocity_sigma_m_per_s,
+            zupt_sigma_m_per_s: b.zupt_sigma_m_per_s,
+            scale_sigma: b.scale_sigma_pct / 100.0,
+            mount_sigma_rad: [
+                b.mount_pitch_sigma_deg.to_radians(),
+                b.mount_heading_sigma_deg.to_radians(),
+            ],
+            // ppm/√h → 1/√s: × 1e-6 / 60; °/√h → rad/√s: × π/180 / 60.
+            scale_rw_per_sqrt_s: b.scale_walk_ppm_per_sqrt_h * 1e-6 / 60.0,
+            mount_rw_rad_per_sqrt_s: b.mount_walk_deg_per_sqrt_h.to_radians() / 60.0,
+            fde: ldvnav_nav::kf_beam::FdeConfig {
+                gate_nis: b.gate_chi2,
+                reject_run_samples: b.fde_reject_run_samples.max(1),
+                window_samples: samples(b.fde_window_s) as usize,
+                window_nis: b.fde_window_chi2,
+                stuck_samples: b.fde_stuck_samples.max(2),
+                readmit_samples: samples(b.fde_readmit_s) as u32,
+            },
+            gnss_aiding: b.gnss_aiding,
+            gnss_lever_arm_b: Vector3::from(b.gnss_lever_arm_m),
+            gnss_velocity_sigma_m_per_s: b.gnss_velocity_sigma_m_per_s,
+            start_position_sigma_m: b.start_position_sigma_m,
+            smoother_mark_ns: (b.smoother_mark_interval_s * 1e9).round() as u64,
         }
     }
 }

@@ -14,6 +14,7 @@
 //! gives the same output bytes in one process or in two.
 
 mod aligner;
+pub mod beam;
 pub mod config;
 mod frontend;
 mod navigator;
@@ -22,8 +23,7 @@ use ldvnav_nav::align::{AlignConfig, AlignModel};
 use ldvnav_nav::kf::{self, InitialSigmas, KfConfig, VelocityModel};
 use ldvnav_nav::state::{Increment, InputError};
 use ldvnav_samples::{
-    AlignmentSolution, FilterStatus, ImuIncrement, LdvDoppler, NavSolution, align_phase,
-    stream_rank,
+    AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, stream_rank,
 };
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -164,16 +164,32 @@ pub fn merge_key(t_ns: u64, stream_rank: u32) -> (u64, u32) {
 /// navigator at once — exactly what the two services do across processes.
 pub struct Fusion {
     aligner: Aligner,
-    navigator: Navigator,
+    navigator: beam::NavHalf,
 }
 
 impl Fusion {
     /// A pipeline parked at `cfg.start`, waiting for the vehicle to move.
     pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
+        Self::with_smoothing(cfg, false)
+    }
+
+    /// As [`Fusion::new`]; with `smoothing` the beam-level navigator (mode `ldv-beam`) records
+    /// its forward pass for [`Fusion::smoothing`].
+    pub fn with_smoothing(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
         Ok(Self {
             aligner: Aligner::new(cfg)?,
-            navigator: Navigator::new(cfg)?,
+            navigator: beam::NavHalf::new(cfg, smoothing)?,
         })
+    }
+
+    /// The beam-level navigator, in mode `ldv-beam`.
+    pub fn beam(&mut self) -> Option<&mut beam::BeamNavigator> {
+        self.navigator.beam()
+    }
+
+    /// One GNSS fix (used only by the beam-level navigator with `beam.gnss_aiding`).
+    pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
+        self.navigator.push_gps(s)
     }
 
     /// Health counters of the whole run.
@@ -202,14 +218,9 @@ impl Fusion {
         nav.and(align)
     }
 
-    fn hand_over(&mut self, out: &Outputs) {
-        if self.navigator.is_navigating() {
-            return;
-        }
-        if let Some(a) = out.align.iter().rfind(|a| a.phase == align_phase::COMPLETE) {
-            // The aligner's own output: refusing it would be a bug, and the pipeline would
-            // then simply keep waiting (visible as no navigation output).
-            let _ = self.navigator.start(a);
+    fn hand_over(&mut self, out: &mut Outputs) {
+        if !self.navigator.is_navigating() {
+            self.navigator.start(out);
         }
     }
 }
@@ -299,26 +310,51 @@ pub fn run_streams_until(
     fusion: &mut Fusion,
     imu: &[ImuIncrement],
     ldv: &[LdvDoppler],
+    sink: impl FnMut(&Outputs) -> bool,
+) -> Vec<SampleError> {
+    run_streams_gps_until(fusion, imu, ldv, &[], sink)
+}
+
+/// [`run_streams_until`] with GNSS fixes merged in (rank after IMU and LDV at equal stamps);
+/// they matter only to the beam-level navigator with `beam.gnss_aiding` on.
+pub fn run_streams_gps_until(
+    fusion: &mut Fusion,
+    imu: &[ImuIncrement],
+    ldv: &[LdvDoppler],
+    gps: &[GpsFix],
     mut sink: impl FnMut(&Outputs) -> bool,
 ) -> Vec<SampleError> {
     let mut out = Outputs::default();
     let mut errors = Vec::new();
-    let (mut i, mut j) = (0, 0);
-    while i < imu.len() || j < ldv.len() {
-        let take_imu = match (imu.get(i), ldv.get(j)) {
-            (Some(a), Some(b)) => {
-                merge_key(a.t_ns, stream_rank::IMU) <= merge_key(b.t_ns, stream_rank::LDV)
-            }
-            (Some(_), None) => true,
-            _ => false,
+    let (mut i, mut j, mut k) = (0, 0, 0);
+    loop {
+        let keys = [
+            imu.get(i).map(|s| merge_key(s.t_ns, stream_rank::IMU)),
+            ldv.get(j).map(|s| merge_key(s.t_ns, stream_rank::LDV)),
+            gps.get(k).map(|s| merge_key(s.t_ns, stream_rank::GPS)),
+        ];
+        let Some((which, _)) = keys
+            .iter()
+            .enumerate()
+            .filter_map(|(n, key)| key.map(|key| (n, key)))
+            .min_by_key(|(_, key)| *key)
+        else {
+            break;
         };
         out.clear();
-        let r = if take_imu {
-            i += 1;
-            fusion.push_imu(&imu[i - 1], &mut out)
-        } else {
-            j += 1;
-            fusion.push_ldv(&ldv[j - 1], &mut out)
+        let r = match which {
+            0 => {
+                i += 1;
+                fusion.push_imu(&imu[i - 1], &mut out)
+            }
+            1 => {
+                j += 1;
+                fusion.push_ldv(&ldv[j - 1], &mut out)
+            }
+            _ => {
+                k += 1;
+                fusion.push_gps(&gps[k - 1])
+            }
         };
         if let Err(e) = r {
             errors.push(e);

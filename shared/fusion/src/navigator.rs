@@ -462,6 +462,7 @@ fn mode_code(mode: Mode) -> u32 {
         Mode::PureSins => nav_mode::PURE_SINS,
         Mode::Ldv1d => nav_mode::LDV_1D,
         Mode::Ldv2d => nav_mode::LDV_2D,
+        Mode::LdvBeam => nav_mode::LDV_BEAM,
     }
 }
 
@@ -491,9 +492,32 @@ fn health_bits(
 }
 
 fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
+    let est = FilterEstimates {
+        sigmas: n.kf.sigmas(&st.pos),
+        gyro_bias: n.kf.gyro_bias(),
+        accel_bias: n.kf.accel_bias(),
+    };
+    solution_of(st, &n.dr.position(), &est, mode, health, seq)
+}
+
+/// What a filter contributes to a navigation solution besides the state.
+pub(crate) struct FilterEstimates {
+    pub(crate) sigmas: kf::Sigmas,
+    pub(crate) gyro_bias: Vector3<f64>,
+    pub(crate) accel_bias: Vector3<f64>,
+}
+
+/// The payload of a navigation state, its dead-reckoned twin and the filter's estimates.
+pub(crate) fn solution_of(
+    st: &NavState,
+    dr: &Geodetic,
+    est: &FilterEstimates,
+    mode: u32,
+    health: u32,
+    seq: u64,
+) -> NavSolution {
     let eul = quat_to_euler(&st.q_nb);
-    let sig = n.kf.sigmas(&st.pos);
-    let dr = n.dr.position();
+    let sig = &est.sigmas;
     NavSolution {
         t_ns: st.t_ns,
         seq,
@@ -511,8 +535,8 @@ fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64)
         pos_std_enu_m: sig.pos_m.into(),
         vel_std_enu_m_per_s: sig.vel_m_per_s.into(),
         att_std_rad: sig.att_rad.into(),
-        gyro_bias_rad_per_s: n.kf.gyro_bias().into(),
-        accel_bias_m_per_s2: n.kf.accel_bias().into(),
+        gyro_bias_rad_per_s: est.gyro_bias.into(),
+        accel_bias_m_per_s2: est.accel_bias.into(),
         mode,
         health,
     }

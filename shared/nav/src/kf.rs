@@ -348,10 +348,11 @@ pub struct Sigmas {
 
 /// Saved filter: covariance and bias estimates, no navigation state (the error state is zero
 /// after feedback, so P and the biases are everything the filter carries between runs).
+/// Augmented filters keep the estimates of their extra states themselves.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Checkpoint {
+pub struct Checkpoint<const S: usize = N> {
     /// Error-state covariance.
-    pub p: StateMatrix,
+    pub p: SMatrix<f64, S, S>,
     /// Accumulated gyro bias estimate, body [rad/s].
     pub gyro_bias_rad_per_s: Vector3<f64>,
     /// Accumulated accelerometer bias estimate, body [m/s²].
@@ -387,24 +388,65 @@ impl Pending {
 type Mat9 = SMatrix<f64, 9, 9>;
 type Mat9x6 = SMatrix<f64, 9, 6>;
 
-/// The 15-state SINS/LDV error-state Kalman filter.
+/// The SINS/LDV error-state Kalman filter with `S` states: the 15 of eq (25) first, then
+/// `S − 15` augmented states (sensor parameters such as the LDV scale factor and mounting
+/// angles, `kf_beam`) that are random walks: zero rows in F, identity in Φ, and a driving-noise
+/// density each. The augmented states' estimates live with whoever defines them: after
+/// [`ErrorStateKf::feedback`] they read the returned correction.
 #[derive(Debug, Clone)]
-pub struct Kf {
+pub struct ErrorStateKf<const S: usize> {
     cfg: KfConfig,
-    x: StateVector,
-    p: StateMatrix,
-    p0: StateMatrix,
+    x: SVector<f64, S>,
+    p: SMatrix<f64, S, S>,
+    p0: SMatrix<f64, S, S>,
+    /// Random-walk PSD of each state beyond the 15 of eq (25) (zero for those) [unit²/s].
+    aug_psd: SVector<f64, S>,
     gyro_bias: Vector3<f64>,
     accel_bias: Vector3<f64>,
     pending: Pending,
     health: CovarianceHealth,
+    tap: Option<Box<crate::smoother::Tap<S>>>,
 }
+
+/// The 15-state filter of eq (25)–(27).
+pub type Kf = ErrorStateKf<N>;
 
 impl Kf {
     /// A filter with P = P₀ from `cfg.initial` (position sigmas converted to radians at `pos`),
     /// x = 0 and zero bias estimates.
     pub fn new(cfg: KfConfig, pos: &Geodetic) -> Result<Self, FilterError> {
+        Self::augmented(cfg, pos, &[], &[])
+    }
+}
+
+impl<const S: usize> ErrorStateKf<S> {
+    /// A filter with the 15 states of eq (25) initialised as [`Kf::new`] does, plus `S − 15`
+    /// augmented states with initial 1σ `aug_sigma0` and random-walk densities `aug_rw`
+    /// [unit/√s] (both of length `S − 15`).
+    pub fn augmented(
+        cfg: KfConfig,
+        pos: &Geodetic,
+        aug_sigma0: &[f64],
+        aug_rw: &[f64],
+    ) -> Result<Self, FilterError> {
         cfg.validate()?;
+        if S < N || aug_sigma0.len() != S - N || aug_rw.len() != S - N {
+            return Err(FilterError::Config(format!(
+                "{S} states need {} augmented sigmas and walks, got {} and {}",
+                S.saturating_sub(N),
+                aug_sigma0.len(),
+                aug_rw.len()
+            )));
+        }
+        if let Some(bad) = aug_sigma0
+            .iter()
+            .chain(aug_rw)
+            .find(|x| !(x.is_finite() && **x >= 0.0))
+        {
+            return Err(FilterError::Config(format!(
+                "augmented-state sigma or walk must be finite and >= 0, got {bad}"
+            )));
+        }
         check_finite(
             "initial position",
             &[pos.lat_rad, pos.lon_rad, pos.height_m],
@@ -413,7 +455,12 @@ impl Kf {
         let rmh = rm + pos.height_m;
         let rnh_cos = (rn + pos.height_m) * pos.lat_rad.cos();
         let i = &cfg.initial;
-        let mut d = StateVector::zeros();
+        let mut d = SVector::<f64, S>::zeros();
+        let mut aug_psd = SVector::<f64, S>::zeros();
+        for k in 0..S - N {
+            d[N + k] = aug_sigma0[k];
+            aug_psd[N + k] = aug_rw[k] * aug_rw[k];
+        }
         for k in 0..3 {
             d[idx::ATT + k] = i.att_rad[k];
             d[idx::VEL + k] = i.vel_m_per_s[k];
@@ -423,16 +470,18 @@ impl Kf {
         d[idx::LAT] = i.pos_m.y / rmh;
         d[idx::LON] = i.pos_m.x / rnh_cos.abs().max(1e-9);
         d[idx::HGT] = i.pos_m.z;
-        let p0 = StateMatrix::from_diagonal(&d.component_mul(&d));
+        let p0 = SMatrix::<f64, S, S>::from_diagonal(&d.component_mul(&d));
         Ok(Self {
             cfg,
-            x: StateVector::zeros(),
+            x: SVector::zeros(),
             p: p0,
             p0,
+            aug_psd,
             gyro_bias: Vector3::zeros(),
             accel_bias: Vector3::zeros(),
             pending: Pending::empty(),
             health: CovarianceHealth::default(),
+            tap: None,
         })
     }
 
@@ -536,6 +585,9 @@ impl Kf {
         self.add_qc(&qc, 0.5 * dt);
         self.p = propagate_cov(&self.p, &phi11, &phi12);
         self.add_qc(&qc, 0.5 * dt);
+        if let Some(t) = self.tap.as_deref_mut() {
+            t.predict(&phi11, &phi12);
+        }
 
         let top = phi11 * self.x.fixed_rows::<9>(0) + phi12 * self.x.fixed_rows::<6>(9);
         self.x.fixed_rows_mut::<9>(0).copy_from(&top);
@@ -563,6 +615,9 @@ impl Kf {
             let mut v = self.p.fixed_view_mut::<3, 3>(start, start);
             v += blk * scale;
         }
+        for k in N..S {
+            self.p[(k, k)] += self.aug_psd[k] * scale;
+        }
     }
 
     /// Generic measurement update z = H x + v, v ~ N(0, R), in Joseph form
@@ -572,7 +627,7 @@ impl Kf {
     pub fn update<const M: usize>(
         &mut self,
         z: &SVector<f64, M>,
-        h: &SMatrix<f64, M, N>,
+        h: &SMatrix<f64, M, S>,
         r: &SMatrix<f64, M, M>,
         gate: Option<&Gate>,
     ) -> Result<UpdateReport<M>, FilterError> {
@@ -582,7 +637,7 @@ impl Kf {
         self.flush()?;
 
         let y = z - h * self.x;
-        let ph_t: SMatrix<f64, N, M> = self.p * h.transpose();
+        let ph_t: SMatrix<f64, S, M> = self.p * h.transpose();
         let s = sym(&(h * ph_t + r));
         let chol = Cholesky::new(s).ok_or(FilterError::SingularInnovation)?;
         let nis = y.dot(&chol.solve(&y));
@@ -633,7 +688,7 @@ impl Kf {
                     rm[(i, i)] = if rii > 0.0 { rii } else { 1.0 };
                 }
             }
-            let ph_t: SMatrix<f64, N, M> = self.p * hm.transpose();
+            let ph_t: SMatrix<f64, S, M> = self.p * hm.transpose();
             let s = sym(&(hm * ph_t + rm));
             let chol = Cholesky::new(s).ok_or(FilterError::SingularInnovation)?;
             self.joseph(&ym, &hm, &rm, &ph_t, &chol);
@@ -646,53 +701,32 @@ impl Kf {
     fn joseph<const M: usize>(
         &mut self,
         y: &SVector<f64, M>,
-        h: &SMatrix<f64, M, N>,
+        h: &SMatrix<f64, M, S>,
         r: &SMatrix<f64, M, M>,
-        ph_t: &SMatrix<f64, N, M>,
+        ph_t: &SMatrix<f64, S, M>,
         chol: &Cholesky<f64, nalgebra::Const<M>>,
     ) {
+        if let Some(t) = self.tap.as_deref_mut() {
+            t.update(y, h, ph_t, chol);
+        }
         // K = P Hᵀ S⁻¹, solved rather than inverted: Kᵀ = S⁻¹ (H P).
-        let k: SMatrix<f64, N, M> = chol.solve(&ph_t.transpose()).transpose();
+        let k: SMatrix<f64, S, M> = chol.solve(&ph_t.transpose()).transpose();
         // Joseph form with A = I − K H formed explicitly. Expanding A P = P − K (H P) would be
         // cheaper but loses the point of the form: for a near-exact measurement the rows of A
         // are O(ε) and A P must be a product of that small A with P (error ε² ‖P‖), not a
         // difference of two nearly equal matrices (error ε ‖P‖). The Joseph test in
         // tests/filter.rs breaks both the conventional and the expanded form.
-        let a = StateMatrix::identity() - k * h;
+        let a = SMatrix::<f64, S, S>::identity() - k * h;
         self.p = a * self.p * a.transpose() + k * r * k.transpose();
         self.x += k * y;
         self.enforce_health();
-    }
-
-    /// LDV velocity update, eq (27): z = v_INS^n − Ĉ_b^n v_LDV^b with H from the configured
-    /// [`VelocityModel`]. `v_ldv_b` is the LDV velocity already transformed to the IMU body
-    /// frame and lever-arm compensated ([`ldv_body_velocity`]); `r_b` its covariance in the
-    /// body frame [(m/s)²], rotated here to R^n = Ĉ R_b Ĉᵀ.
-    pub fn update_velocity(
-        &mut self,
-        state: &NavState,
-        c_nb: &Matrix3<f64>,
-        v_ldv_b: &Vector3<f64>,
-        r_b: &Matrix3<f64>,
-        gate: Option<&Gate>,
-    ) -> Result<UpdateReport<3>, FilterError> {
-        check_finite("INS velocity v_n (E, N, U)", state.vel_enu.as_slice())?;
-        check_finite("attitude C_b^n", c_nb.as_slice())?;
-        check_finite(
-            "LDV body velocity v_b (right, forward, up)",
-            v_ldv_b.as_slice(),
-        )?;
-        check_finite("LDV velocity covariance R_b", r_b.as_slice())?;
-        let (z, h) = velocity_measurement(self.cfg.velocity_model, &state.vel_enu, c_nb, v_ldv_b);
-        let r_n = sym(&(c_nb * r_b * c_nb.transpose()));
-        self.update(&z, &h, &r_n, gate)
     }
 
     /// Closed-loop correction: subtracts the estimated errors from `state` (position, velocity,
     /// attitude), adds the bias estimates to [`Kf::gyro_bias`] / [`Kf::accel_bias`], zeroes x
     /// and returns the correction that was applied. P is unchanged (the reset is a shift of the
     /// error origin). Pending predictions are flushed first so that x refers to `state`'s time.
-    pub fn feedback(&mut self, state: &mut NavState) -> StateVector {
+    pub fn feedback(&mut self, state: &mut NavState) -> SVector<f64, S> {
         // Flushing cannot fail: the pending inputs were validated when accumulated.
         let _ = self.flush();
         let x = self.x;
@@ -706,22 +740,22 @@ impl Kf {
         // ε, ∇ are what is left after the current estimate is subtracted, so they add to it.
         self.gyro_bias += x.fixed_rows::<3>(idx::GYRO_BIAS);
         self.accel_bias += x.fixed_rows::<3>(idx::ACCEL_BIAS);
-        self.x = StateVector::zeros();
+        self.x = SVector::zeros();
         x
     }
 
     /// Error-state estimate (zero right after [`Kf::feedback`]).
-    pub fn x(&self) -> &StateVector {
+    pub fn x(&self) -> &SVector<f64, S> {
         &self.x
     }
 
     /// Error-state covariance.
-    pub fn p(&self) -> &StateMatrix {
+    pub fn p(&self) -> &SMatrix<f64, S, S> {
         &self.p
     }
 
     /// Initial covariance P₀ (also the reset target of the health check).
-    pub fn p0(&self) -> &StateMatrix {
+    pub fn p0(&self) -> &SMatrix<f64, S, S> {
         &self.p0
     }
 
@@ -758,8 +792,33 @@ impl Kf {
         }
     }
 
+    /// Starts recording the forward pass for the fixed-interval smoother ([`crate::smoother`]),
+    /// with the first mark now (`t_ns`). Call right after a feedback (x = 0).
+    pub fn enable_smoothing(&mut self, t_ns: u64) {
+        let _ = self.flush();
+        self.tap = Some(Box::new(crate::smoother::Tap::new(t_ns, &self.p)));
+    }
+
+    /// Closes a smoother interval at `t_ns` (after the feedback of that epoch). No-op unless
+    /// smoothing is enabled.
+    pub fn smoother_mark(&mut self, t_ns: u64) {
+        let _ = self.flush();
+        let p = self.p;
+        if let Some(t) = self.tap.as_deref_mut() {
+            t.mark(t_ns, &p);
+        }
+    }
+
+    /// The smoother intervals recorded since smoothing was enabled (or last taken).
+    pub fn take_smoother_intervals(&mut self) -> Vec<crate::smoother::Interval<S>> {
+        self.tap
+            .as_deref_mut()
+            .map(|t| t.take_intervals())
+            .unwrap_or_default()
+    }
+
     /// Saves P and the bias estimates.
-    pub fn checkpoint(&self) -> Checkpoint {
+    pub fn checkpoint(&self) -> Checkpoint<S> {
         Checkpoint {
             p: self.p,
             gyro_bias_rad_per_s: self.gyro_bias,
@@ -769,7 +828,7 @@ impl Kf {
 
     /// Restores a checkpoint: x = 0, pending predictions dropped. A non-finite checkpoint is
     /// refused; an asymmetric or non-positive one is repaired like any other P.
-    pub fn restore(&mut self, cp: &Checkpoint) -> Result<(), FilterError> {
+    pub fn restore(&mut self, cp: &Checkpoint<S>) -> Result<(), FilterError> {
         check_finite("checkpoint P", cp.p.as_slice())?;
         check_finite("checkpoint gyro bias", cp.gyro_bias_rad_per_s.as_slice())?;
         check_finite(
@@ -779,14 +838,14 @@ impl Kf {
         self.p = cp.p;
         self.gyro_bias = cp.gyro_bias_rad_per_s;
         self.accel_bias = cp.accel_bias_m_per_s2;
-        self.x = StateVector::zeros();
+        self.x = SVector::zeros();
         self.pending = Pending::empty();
         self.enforce_health();
         Ok(())
     }
 
     /// Replaces P (for tests and for callers that tune it). Goes through the health check.
-    pub fn set_p(&mut self, p: &StateMatrix) {
+    pub fn set_p(&mut self, p: &SMatrix<f64, S, S>) {
         self.p = *p;
         self.enforce_health();
     }
@@ -797,14 +856,14 @@ impl Kf {
         if !finite {
             // Nothing in a poisoned P can be trusted, and x was computed from it.
             self.p = self.p0;
-            self.x = StateVector::zeros();
+            self.x = SVector::zeros();
             self.health.resets += 1;
             self.health.last_step_repaired = true;
             return true;
         }
         self.p = sym(&self.p);
         let mut repaired = false;
-        for i in 0..N {
+        for i in 0..S {
             if self.p[(i, i)] <= 0.0 {
                 // A variance at or below zero means the filter believes it knows that state
                 // exactly; decouple it and give it a tiny but positive variance.
@@ -815,8 +874,8 @@ impl Kf {
                 repaired = true;
             }
         }
-        for j in 0..N {
-            for i in (j + 1)..N {
+        for j in 0..S {
+            for i in (j + 1)..S {
                 let lim2 = self.p[(i, i)] * self.p[(j, j)];
                 let v = self.p[(i, j)];
                 if v * v > lim2 {
@@ -833,6 +892,32 @@ impl Kf {
         }
         self.health.last_step_repaired = repaired;
         repaired
+    }
+}
+
+impl Kf {
+    /// LDV velocity update, eq (27): z = v_INS^n − Ĉ_b^n v_LDV^b with H from the configured
+    /// [`VelocityModel`]. `v_ldv_b` is the LDV velocity already transformed to the IMU body
+    /// frame and lever-arm compensated ([`ldv_body_velocity`]); `r_b` its covariance in the
+    /// body frame [(m/s)²], rotated here to R^n = Ĉ R_b Ĉᵀ.
+    pub fn update_velocity(
+        &mut self,
+        state: &NavState,
+        c_nb: &Matrix3<f64>,
+        v_ldv_b: &Vector3<f64>,
+        r_b: &Matrix3<f64>,
+        gate: Option<&Gate>,
+    ) -> Result<UpdateReport<3>, FilterError> {
+        check_finite("INS velocity v_n (E, N, U)", state.vel_enu.as_slice())?;
+        check_finite("attitude C_b^n", c_nb.as_slice())?;
+        check_finite(
+            "LDV body velocity v_b (right, forward, up)",
+            v_ldv_b.as_slice(),
+        )?;
+        check_finite("LDV velocity covariance R_b", r_b.as_slice())?;
+        let (z, h) = velocity_measurement(self.cfg.velocity_model, &state.vel_enu, c_nb, v_ldv_b);
+        let r_n = sym(&(c_nb * r_b * c_nb.transpose()));
+        self.update(&z, &h, &r_n, gate)
     }
 }
 
@@ -869,20 +954,28 @@ fn sym<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     (a + a.transpose()) * 0.5
 }
 
-/// Φ P Φᵀ for Φ = [Φ11 Φ12; 0 I] (9 + 6 states): only the top 9 rows of Φ differ from the
-/// identity, so the bias–bias block is unchanged and the product costs about half a dense one.
-fn propagate_cov(p: &StateMatrix, phi11: &Mat9, phi12: &Mat9x6) -> StateMatrix {
-    let p_top = p.fixed_view::<9, 15>(0, 0);
-    let p_bot = p.fixed_view::<6, 15>(9, 0);
-    // R P with R = [Φ11 Φ12] (9×15).
-    let rp: SMatrix<f64, 9, 15> = phi11 * p_top + phi12 * p_bot;
+/// Φ P Φᵀ for Φ = [Φ11 Φ12 0; 0 I 0; 0 0 I] (9 navigation + 6 bias + S − 15 augmented
+/// states): only the top 9 rows of Φ differ from the identity, so everything below them is
+/// unchanged and the product costs a fraction of a dense one.
+fn propagate_cov<const S: usize>(
+    p: &SMatrix<f64, S, S>,
+    phi11: &Mat9,
+    phi12: &Mat9x6,
+) -> SMatrix<f64, S, S> {
+    let p_top = p.fixed_view::<9, S>(0, 0);
+    let p_bot = p.fixed_view::<6, S>(9, 0);
+    // R P with R = [Φ11 Φ12 0] (9×S).
+    let rp: SMatrix<f64, 9, S> = phi11 * p_top + phi12 * p_bot;
     let tl: Mat9 = rp.fixed_view::<9, 9>(0, 0) * phi11.transpose()
         + rp.fixed_view::<9, 6>(0, 9) * phi12.transpose();
-    let tr = rp.fixed_view::<9, 6>(0, 9).into_owned();
     let mut out = *p;
+    out.fixed_view_mut::<9, S>(0, 0).copy_from(&rp);
     out.fixed_view_mut::<9, 9>(0, 0).copy_from(&tl);
-    out.fixed_view_mut::<9, 6>(0, 9).copy_from(&tr);
-    out.fixed_view_mut::<6, 9>(9, 0).copy_from(&tr.transpose());
+    for i in 0..9 {
+        for j in 9..S {
+            out[(j, i)] = out[(i, j)];
+        }
+    }
     out
 }
 

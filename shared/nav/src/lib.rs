@@ -25,8 +25,10 @@ pub mod calib;
 pub mod dr;
 pub mod earth;
 pub mod kf;
+pub mod kf_beam;
 pub mod ldv;
 pub mod mech;
+pub mod smoother;
 pub mod state;
 
 pub use nalgebra::{Matrix3, UnitQuaternion, Vector3};

@@ -245,11 +245,11 @@ fields {
 
 record_sample!(FilterStatus, FilterStatus, topic: topics::FILTER_STATUS,
 schema: "ldvnav_msgs/msg/FilterStatus",
-type_name: "ldvnav.FilterStatus.v1", log_time: |s| Some(s.t_ns),
+type_name: "ldvnav.FilterStatus.v2", log_time: |s| Some(s.t_ns),
 fields {
     t_ns: u64, seq: u64, innovation: [f64; 4], innovation_std: [f64; 4], nis: f64,
     gate_threshold: f64, num_components: u32, decisions: u32, updates_total: u64,
-    rejections_total: u64,
+    rejections_total: u64, ldv_calibration: [f64; 3], ldv_calibration_std: [f64; 3],
 });
 
 record_sample!(Heartbeat, Heartbeat, topic: topics::HEARTBEAT, schema: "ldvnav_msgs/msg/Heartbeat",

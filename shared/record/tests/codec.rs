@@ -65,7 +65,7 @@ fn encoded_lengths_are_pinned() {
     assert_eq!(TruthState::ENCODED_LEN, 164);
     assert_eq!(AlignmentSolution::ENCODED_LEN, 180);
     assert_eq!(NavSolution::ENCODED_LEN, 276);
-    assert_eq!(FilterStatus::ENCODED_LEN, 124);
+    assert_eq!(FilterStatus::ENCODED_LEN, 172);
     assert_eq!(Heartbeat::ENCODED_LEN, 84);
     // The structs have no holes and CDR adds no padding: payload = header + struct bytes.
     fn no_padding<T: RecordSample>() {

@@ -147,6 +147,9 @@ pub mod stream_rank {
     pub const IMU: u32 = 0;
     /// LDV Doppler samples.
     pub const LDV: u32 = 1;
+    /// GNSS fixes (after the LDV update of the same epoch; only the beam-level filter's
+    /// optional aiding reads them).
+    pub const GPS: u32 = 2;
 }
 
 /// Result of the LDV-aided inertial-frame alignment (eq 8–24).
@@ -285,11 +288,15 @@ pub mod filter_decision {
     pub const fn rejected(i: u32) -> u32 {
         1 << (8 + i)
     }
+    /// Component `i` (a beam) is excluded by fault detection (beam-level filter).
+    pub const fn excluded(i: u32) -> u32 {
+        1 << (16 + i)
+    }
 }
 
 /// Kalman filter diagnostics, published at the LDV (measurement) rate.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("ldvnav.FilterStatus.v1")]
+#[type_name("ldvnav.FilterStatus.v2")]
 #[repr(C)]
 pub struct FilterStatus {
     /// Sensor time of the measurement [ns].
@@ -312,6 +319,11 @@ pub struct FilterStatus {
     pub updates_total: u64,
     /// Components rejected since start.
     pub rejections_total: u64,
+    /// Online LDV calibration of the beam-level filter: scale k (a beam reports (1 + k) × the
+    /// true frequency), mounting pitch and heading [rad]; zeros in the other modes.
+    pub ldv_calibration: [f64; 3],
+    /// 1σ of `ldv_calibration`.
+    pub ldv_calibration_std: [f64; 3],
 }
 
 /// Simulator ground truth at one IMU epoch (simulation and evaluation only; never fused).
@@ -651,7 +663,7 @@ mod tests {
         );
         assert_eq!(
             (size_of::<FilterStatus>(), align_of::<FilterStatus>()),
-            (120, 8)
+            (168, 8)
         );
         assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (80, 8));
         assert_eq!(size_of::<BenchPayload>(), 128);

@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use ldvnav_fusion::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
-use ldvnav_fusion::{Fusion, FusionConfig, SampleError, run_streams};
+use ldvnav_fusion::{Fusion, FusionConfig, SampleError, run_streams_gps_until};
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_record::{Recording, Writer, WriterOptions};
 use ldvnav_samples::{
@@ -143,7 +143,7 @@ pub fn load_calibration(path: Option<&Path>) -> Result<CalibrationFile> {
 /// Output of one navigation run.
 #[derive(Default)]
 pub struct RunOutput {
-    /// Navigation solutions (from the hand-over on).
+    /// Navigation solutions from the hand-over on (forward filter).
     pub nav: Vec<NavSolution>,
     /// Filter status.
     pub status: Vec<FilterStatus>,
@@ -151,6 +151,10 @@ pub struct RunOutput {
     pub align: Vec<AlignmentSolution>,
     /// Rejected input samples.
     pub errors: Vec<SampleError>,
+    /// With [`NavOptions::smooth`] in mode `ldv-beam`: the smoothed solutions.
+    pub smoothed: Option<Vec<NavSolution>>,
+    /// With smoothing: the smoothed LDV calibration [k, θ_m, ψ_m] and its 1σ per mark.
+    pub smoothed_calibration: Vec<(u64, [f64; 3], [f64; 3])>,
 }
 
 impl RunOutput {
@@ -158,19 +162,46 @@ impl RunOutput {
     pub fn whole_drive(&self) -> Vec<NavSolution> {
         ldvnav_fusion::whole_drive(&self.align, &self.nav)
     }
+
+    /// The smoothed solution over the whole drive (mode `ldv-beam` with smoothing).
+    pub fn whole_drive_smoothed(&self) -> Option<Vec<NavSolution>> {
+        self.smoothed
+            .as_ref()
+            .map(|s| ldvnav_fusion::whole_drive(&self.align, s))
+    }
+}
+
+/// Options of [`navigate_with`].
+#[derive(Default, Clone, Copy)]
+pub struct NavOptions<'a> {
+    /// GNSS fixes (fused only with `beam.gnss_aiding` in mode `ldv-beam`).
+    pub gps: &'a [GpsFix],
+    /// Run the fixed-interval smoother after the forward pass (mode `ldv-beam`).
+    pub smooth: bool,
 }
 
 /// Runs the pipeline over recorded sensor streams.
 pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> Result<RunOutput> {
-    let mut fusion = Fusion::new(cfg)?;
+    navigate_with(cfg, imu, ldv, NavOptions::default())
+}
+
+/// [`navigate`] with GNSS fixes and the smoother.
+pub fn navigate_with(
+    cfg: FusionConfig,
+    imu: &[ImuIncrement],
+    ldv: &[LdvDoppler],
+    opts: NavOptions<'_>,
+) -> Result<RunOutput> {
+    let mut fusion = Fusion::with_smoothing(cfg, opts.smooth)?;
     let mut out = RunOutput {
         nav: Vec::with_capacity(imu.len()),
         ..Default::default()
     };
-    out.errors = run_streams(&mut fusion, imu, ldv, |o| {
+    out.errors = run_streams_gps_until(&mut fusion, imu, ldv, opts.gps, |o| {
         out.nav.extend_from_slice(&o.nav);
         out.status.extend_from_slice(&o.status);
         out.align.extend_from_slice(&o.align);
+        true
     });
     if !out
         .align
@@ -180,6 +211,26 @@ pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> 
         bail!(
             "the vehicle never moved (or the LDV never reported valid): no alignment, no navigation"
         );
+    }
+    if opts.smooth
+        && let Some(b) = fusion.beam()
+    {
+        let sm = b.smoothing();
+        let mut nav = out.nav.clone();
+        sm.apply(&mut nav);
+        out.smoothed = Some(nav);
+        // Smoothed calibration = the forward estimate at the mark minus the smoothed error.
+        let mut k = 0;
+        for (t, e, sd) in sm.calibration_corrections() {
+            while k + 1 < out.status.len() && out.status[k].t_ns < t {
+                k += 1;
+            }
+            if let Some(st) = out.status.get(k).filter(|st| st.t_ns == t) {
+                let c = st.ldv_calibration;
+                out.smoothed_calibration
+                    .push((t, [c[0] - e[0], c[1] - e[1], c[2] - e[2]], sd));
+            }
+        }
     }
     Ok(out)
 }

@@ -9,6 +9,7 @@ mod ctl;
 mod evaluate;
 mod import;
 mod replica;
+mod replica_beam;
 mod run;
 mod services;
 mod sim;

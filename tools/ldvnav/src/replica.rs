@@ -23,6 +23,7 @@ use serde::Serialize;
 use crate::calibrate::{self, CalibReport};
 use crate::common::{SensorData, load_sensors, navigate, simulate};
 use crate::evaluate::{self, PosSource, Report, gps_points, truth_points};
+use crate::replica_beam;
 
 /// Arguments of `ldvnav replica`.
 #[derive(Args)]
@@ -39,6 +40,9 @@ pub struct ReplicaArgs {
     /// Calibration-run scenario.
     #[arg(long, default_value = "config/scenarios/paper-2018-calibration.toml")]
     calibration_scenario: PathBuf,
+    /// Robustness scenario: the drive with beam dropouts (same seeds as the drives).
+    #[arg(long, default_value = "config/scenarios/robustness-dropouts.toml")]
+    robustness_scenario: PathBuf,
     /// Sensor spec file (default: the embedded replica sheet).
     #[arg(long)]
     sensors: Option<PathBuf>,
@@ -57,16 +61,33 @@ enum Row {
     Ldv1d,
     Ldv2d,
     Ldv2dDr,
+    Beam,
+    BeamSmoothed,
+    Ldv2dDropouts,
+    BeamDropouts,
 }
 
 impl Row {
-    const ALL: [Row; 4] = [Row::PureSins, Row::Ldv1d, Row::Ldv2d, Row::Ldv2dDr];
+    const ALL: [Row; 8] = [
+        Row::PureSins,
+        Row::Ldv1d,
+        Row::Ldv2d,
+        Row::Ldv2dDr,
+        Row::Beam,
+        Row::BeamSmoothed,
+        Row::Ldv2dDropouts,
+        Row::BeamDropouts,
+    ];
     fn key(self) -> &'static str {
         match self {
             Row::PureSins => "pure-sins",
             Row::Ldv1d => "ldv1d",
             Row::Ldv2d => "ldv2d",
             Row::Ldv2dDr => "ldv2d-dead-reckoning",
+            Row::Beam => "ldv-beam",
+            Row::BeamSmoothed => "ldv-beam-smoothed",
+            Row::Ldv2dDropouts => "ldv2d-dropouts",
+            Row::BeamDropouts => "ldv-beam-dropouts",
         }
     }
     fn title(self) -> &'static str {
@@ -75,6 +96,10 @@ impl Row {
             Row::Ldv1d => "1-D LDV/SINS",
             Row::Ldv2d => "2-D LDV/SINS",
             Row::Ldv2dDr => "2-D LDV dead reckoning",
+            Row::Beam => "beam-level, online calibration, no calibration file (beyond the paper)",
+            Row::BeamSmoothed => "beam-level, online calibration, smoothed",
+            Row::Ldv2dDropouts => "2-D LDV/SINS, forward-beam dropouts",
+            Row::BeamDropouts => "beam-level, forward-beam dropouts",
         }
     }
     fn paper_m(self) -> &'static str {
@@ -82,7 +107,7 @@ impl Row {
             Row::PureSins => "936",
             Row::Ldv1d => "17.2",
             Row::Ldv2d => "7.1",
-            Row::Ldv2dDr => "—",
+            _ => "—",
         }
     }
 }
@@ -101,6 +126,7 @@ struct SeedResult {
     seed: u64,
     rows: BTreeMap<&'static str, Report>,
     alignment: Vec<AlignErr>,
+    beam: replica_beam::BeamSeed,
 }
 
 /// Alignment-only run: attitude error against the truth at the end of a `window_s` window.
@@ -156,6 +182,8 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         .with_context(|| format!("scenario {}", a.scenario.display()))?;
     let calib_scn = Scenario::load(&a.calibration_scenario)
         .with_context(|| format!("scenario {}", a.calibration_scenario.display()))?;
+    let robust_scn = Scenario::load(&a.robustness_scenario)
+        .with_context(|| format!("scenario {}", a.robustness_scenario.display()))?;
 
     // 1. Calibration run (its own noise seed, the drive's vehicle).
     let copts = SimOptions {
@@ -192,7 +220,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             let row = match mode {
                 Mode::PureSins => Row::PureSins,
                 Mode::Ldv1d => Row::Ldv1d,
-                Mode::Ldv2d => Row::Ldv2d,
+                Mode::Ldv2d | Mode::LdvBeam => Row::Ldv2d,
             };
             if mode == Mode::PureSins {
                 // Dead reckoning: the unaided SINS attitude with the 2-D LDV velocity.
@@ -217,6 +245,21 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         if seed == 1 {
             figures(&a.out, &d, &sensors, &nav_2d, &series)?;
         }
+        // Beyond the paper: the beam-level filter, and the dropout drive with the same seeds.
+        let (dd, _) = simulate(&robust_scn, opts, &format!("dropouts {seed}"))?;
+        let (tr_d, gp_d) = (truth_points(&dd.truth), gps_points(&dd.gps));
+        let inputs = replica_beam::SeedInputs {
+            sensors: &sensors,
+            drive: &drive,
+            cal: &cal,
+            data: &d,
+            dropouts: &dd,
+            refs: [(&tr, &gp), (&tr_d, &gp_d)],
+            vehicle: &vehicle,
+        };
+        let (beam_rows, beam) =
+            replica_beam::study(&inputs, (seed == 1).then_some(a.out.as_path()))?;
+        rows.extend(beam_rows);
         eprintln!(
             "seed {seed}: 2-D max {:.2} m, 1-D max {:.2} m, pure SINS max {:.0} m ({:.0} s elapsed)",
             rows["ldv2d"].truth.max_horizontal_error_m,
@@ -224,10 +267,17 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             rows["pure-sins"].truth.max_horizontal_error_m,
             t_start.elapsed().as_secs_f64()
         );
+        eprintln!(
+            "seed {seed}: beam-level max {:.2} m forward, {:.2} m smoothed ({:.0} s elapsed)",
+            rows["ldv-beam"].truth.max_horizontal_error_m,
+            rows["ldv-beam-smoothed"].truth.max_horizontal_error_m,
+            t_start.elapsed().as_secs_f64()
+        );
         results.push(SeedResult {
             seed,
             rows,
             alignment,
+            beam,
         });
     }
 
@@ -322,6 +372,14 @@ fn table(
             "| {w:.0} | {pm:.4} / {pw:.4} | {rm:.4} / {rw:.4} | {hm:.4} / {hw:.4} |"
         );
     }
+    let beams: Vec<&replica_beam::BeamSeed> = results.iter().map(|r| &r.beam).collect();
+    let row_max = |key: &str| -> Vec<f64> {
+        results
+            .iter()
+            .map(|r| r.rows[key].truth.max_horizontal_error_m)
+            .collect()
+    };
+    s.push_str(&replica_beam::table(&beams, &row_max));
     let _ = writeln!(
         s,
         "\nCalibration (eq 28–29): k = {:.6} (simulated {:.6}, error {:.0} ppm), θ = {:.4}° (simulated {:.4}°, error {:.4}°)",

@@ -8,7 +8,7 @@ use clap::{Args, ValueEnum};
 use ldvnav_fusion::Mode;
 
 use crate::common::{
-    self, load_calibration, load_sensors, navigate, report_read_problems, start_of,
+    self, NavOptions, load_calibration, load_sensors, navigate_with, report_read_problems, start_of,
 };
 
 /// Mode on the command line.
@@ -20,6 +20,8 @@ pub enum ModeArg {
     Ldv1d,
     /// Both beams (eq 4–5).
     Ldv2d,
+    /// Beam-level filter with online LDV calibration (beyond the paper).
+    LdvBeam,
 }
 
 impl From<ModeArg> for Mode {
@@ -28,6 +30,7 @@ impl From<ModeArg> for Mode {
             ModeArg::PureSins => Mode::PureSins,
             ModeArg::Ldv1d => Mode::Ldv1d,
             ModeArg::Ldv2d => Mode::Ldv2d,
+            ModeArg::LdvBeam => Mode::LdvBeam,
         }
     }
 }
@@ -50,6 +53,10 @@ pub struct RunArgs {
     /// Output MCAP with the navigation solution, filter status and alignment.
     #[arg(long)]
     out: PathBuf,
+    /// Forward–backward (Rauch–Tung–Striebel) smoothing for post-processing (mode ldv-beam):
+    /// the output holds the smoothed solution.
+    #[arg(long)]
+    smooth: bool,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
@@ -72,6 +79,9 @@ pub fn main(a: RunArgs) -> Result<()> {
     let start = start_of(&rec)?;
     let cfg = sensors.to_config(mode, start, &cal);
     let t = std::time::Instant::now();
+    if a.smooth && (mode != Mode::LdvBeam || a.services) {
+        anyhow::bail!("--smooth needs --mode ldv-beam, offline (not with --services)");
+    }
     let out = if a.services {
         crate::services::run_replay_set(&crate::services::ReplaySet {
             input: &a.input,
@@ -81,7 +91,15 @@ pub fn main(a: RunArgs) -> Result<()> {
             start_deg: common::start_deg_of(&rec)?,
         })?
     } else {
-        navigate(cfg, &rec.imu, &rec.ldv)?
+        let opts = NavOptions {
+            gps: &rec.gps,
+            smooth: a.smooth,
+        };
+        let mut out = navigate_with(cfg, &rec.imu, &rec.ldv, opts)?;
+        if let Some(s) = out.smoothed.take() {
+            out.nav = s;
+        }
+        out
     };
     let secs = t.elapsed().as_secs_f64();
     for e in out.errors.iter().take(10) {
@@ -89,6 +107,7 @@ pub fn main(a: RunArgs) -> Result<()> {
     }
     let meta: BTreeMap<String, String> = [
         ("mode", mode.name().to_string()),
+        ("smoothed", a.smooth.to_string()),
         ("input", a.input.display().to_string()),
         (
             "calibration",

@@ -21,6 +21,7 @@
 //! Frames and units are those of `ldvnav_nav` (ENU navigation frame, right-forward-up body).
 
 pub mod body;
+pub mod faults;
 pub mod profile;
 pub mod road;
 pub mod scenario;

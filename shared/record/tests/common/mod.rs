@@ -124,6 +124,8 @@ pub fn filter_status(i: u64) -> FilterStatus {
         decisions: filter_decision::accepted(0) | filter_decision::rejected(1),
         updates_total: i * 2,
         rejections_total: i / 3,
+        ldv_calibration: [f(i, 10), f(i, 11), f(i, 12)],
+        ldv_calibration_std: [f(i, 13), f(i, 14), f(i, 15)],
     }
 }
 

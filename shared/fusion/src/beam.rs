@@ -1,0 +1,726 @@
+//! Mode `ldv-beam`: the navigation half with the beam-level filter (`ldvnav_nav::kf_beam`):
+//! each beam's own Doppler measurement, zero lateral velocity, ZUPTs at stops, the LDV scale
+//! and mounting estimated online, per-beam fault detection and exclusion, optional GNSS aiding
+//! and a recording for the fixed-interval smoother (`ldvnav run --smooth`).
+//!
+//! # The alignment window is re-navigated
+//! The in-motion alignment (eq 8–24) needs the LDV velocity in the IMU frame, so it runs with
+//! whatever calibration is configured (none, in the online-calibration case), and its window
+//! track is dead reckoning with that calibration: 0.13 % scale error over the replica's 2.3 km
+//! window is 3 m. This navigator therefore buffers the samples it sees before the hand-over and,
+//! when the COMPLETE solution arrives, starts the filter at the window's *first* track epoch
+//! (attitude from the aligned attitude history, the known start position) and runs it over the
+//! buffered window before going live. The window is then filtered like the rest of the drive,
+//! and its outputs are published at the hand-over, exactly when the aligner publishes its
+//! track: nothing uses data from the future.
+//!
+//! The aligner's heading does not inherit the unknown mounting heading: it rests on the Earth
+//! rate in the gravity integral, and the LDV velocity only removes the vehicle's own
+//! acceleration (replica seed 1: 0.006° heading error with the 0.56° mounting not calibrated).
+//! So P₀ keeps the attitude and the mounting uncorrelated; telling the filter that the
+//! alignment had absorbed the mounting (φ_U = δψ_m) made it move a correct heading by 0.2°.
+
+use std::collections::VecDeque;
+
+use ldvnav_nav::attitude::{Euler, quat_from_array, quat_to_array, quat_to_euler, rotvec_to_quat};
+use ldvnav_nav::dr::DeadReckoner;
+use ldvnav_nav::earth::Geodetic;
+use ldvnav_nav::kf::idx;
+use ldvnav_nav::kf_beam::{
+    self, BeamConfig, BeamFilter, BeamReport, Decision, GnssFix, NB, aug, component,
+};
+use ldvnav_nav::ldv::{self, mounting_dcm};
+use ldvnav_nav::mech::Mechanization;
+use ldvnav_nav::smoother::{self, Smoothed};
+use ldvnav_nav::state::{Increment, NavState};
+use ldvnav_samples::{
+    AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, align_phase,
+    filter_decision, gps_status, ldv_status, nav_health, nav_mode,
+};
+use nalgebra::{SVector, Vector3};
+
+use crate::frontend::{Frontend, LdvReading};
+use crate::navigator::{FilterEstimates, StartError, solution_of};
+use crate::{Counters, FusionConfig, FusionError, Navigator, Outputs, SampleError, kf_config};
+
+/// Samples kept before the hand-over, in alignment windows: a window spans its driving time
+/// plus the stops inside it (324 s for the replica's 300 s), so several windows' worth [-].
+const BUFFER_WINDOWS: f64 = 4.0;
+
+#[derive(Debug, Clone, Copy)]
+enum Buffered {
+    Imu(ImuIncrement),
+    Ldv(LdvDoppler),
+    Gps(GpsFix),
+}
+
+impl Buffered {
+    fn t_ns(&self) -> u64 {
+        match self {
+            Buffered::Imu(s) => s.t_ns,
+            Buffered::Ldv(s) => s.t_ns,
+            Buffered::Gps(s) => s.t_ns,
+        }
+    }
+}
+
+/// A smoother mark: the forward filter's correction at that LDV epoch (the navigation
+/// solution stamped at the epoch was published before it).
+#[derive(Debug, Clone, Copy)]
+struct Mark {
+    t_ns: u64,
+    correction: SVector<f64, NB>,
+}
+
+struct Running {
+    fe: Frontend,
+    mech: Mechanization,
+    filter: BeamFilter,
+    dr: DeadReckoner,
+    last_ldv_ns: u64,
+    next_mark_ns: u64,
+    marks: Vec<Mark>,
+}
+
+/// The beam-level navigation half (see the module documentation).
+pub struct BeamNavigator {
+    cfg: FusionConfig,
+    fe: Frontend,
+    smoothing: bool,
+    buffer: VecDeque<Buffered>,
+    run: Option<Box<Running>>,
+    nav_seq: u64,
+    status_seq: u64,
+    ldv_gated: u64,
+    covariance_repairs: u64,
+}
+
+/// The smoother's result: one entry per mark, in time order.
+#[derive(Debug, Clone, Default)]
+pub struct Smoothing {
+    /// Mark time, the smoothed error of the forward state just after that epoch's feedback,
+    /// and the forward correction applied at that epoch.
+    marks: Vec<(u64, Smoothed<NB>, SVector<f64, NB>)>,
+}
+
+impl Smoothing {
+    /// Number of marks.
+    pub fn len(&self) -> usize {
+        self.marks.len()
+    }
+
+    /// True without marks.
+    pub fn is_empty(&self) -> bool {
+        self.marks.is_empty()
+    }
+
+    /// Smoothed LDV calibration at each mark: (t_ns, [k, θ_m, ψ_m] corrections to subtract
+    /// from the forward estimates, their smoothed 1σ).
+    pub fn calibration_corrections(&self) -> Vec<(u64, [f64; 3], [f64; 3])> {
+        let ix = [aug::SCALE, aug::MOUNT_PITCH, aug::MOUNT_HEADING];
+        self.marks
+            .iter()
+            .map(|(t, s, _)| {
+                (
+                    *t,
+                    ix.map(|i| s.error[i]),
+                    ix.map(|i| s.p[(i, i)].max(0.0).sqrt()),
+                )
+            })
+            .collect()
+    }
+
+    /// Applies the smoothed corrections to forward navigation solutions (any order; those
+    /// outside the marked span are left alone). A solution at time t between marks j and j+1
+    /// gets the correction interpolated between ê_j (state after the feedback at j) and
+    /// ê_j+1 + c_j+1 (the forward correction c at j+1: the solution stamped at an LDV epoch is
+    /// the state before that epoch's feedback). The forward filter's own, much smaller,
+    /// corrections at the epochs in between are not undone.
+    pub fn apply(&self, nav: &mut [NavSolution]) {
+        if self.marks.len() < 2 {
+            return;
+        }
+        let t0 = self.marks[0].0;
+        let t1 = self.marks[self.marks.len() - 1].0;
+        for s in nav.iter_mut() {
+            if s.t_ns <= t0 || s.t_ns > t1 || s.mode != nav_mode::LDV_BEAM {
+                continue;
+            }
+            let j = self.marks.partition_point(|m| m.0 < s.t_ns) - 1;
+            let (ta, a, _) = &self.marks[j];
+            let (tb, b, cb) = &self.marks[j + 1];
+            let w = (s.t_ns - ta) as f64 / (tb - ta) as f64;
+            let e = a.error * (1.0 - w) + (b.error + cb) * w;
+            let pos_var = a.p.diagonal() * (1.0 - w) + b.p.diagonal() * w;
+            correct_solution(s, &e, &pos_var);
+        }
+    }
+}
+
+fn correct_solution(s: &mut NavSolution, e: &SVector<f64, NB>, var: &SVector<f64, NB>) {
+    s.lat_rad -= e[idx::LAT];
+    s.lon_rad -= e[idx::LON];
+    s.height_m -= e[idx::HGT];
+    for k in 0..3 {
+        s.vel_enu_m_per_s[k] -= e[idx::VEL + k];
+    }
+    let phi = Vector3::new(e[idx::ATT], e[idx::ATT + 1], e[idx::ATT + 2]);
+    let q = rotvec_to_quat(&phi) * quat_from_array(&s.q_nb);
+    let eul = quat_to_euler(&q);
+    s.q_nb = quat_to_array(&q);
+    s.pitch_rad = eul.pitch_rad;
+    s.roll_rad = eul.roll_rad;
+    s.heading_rad = eul.heading_rad();
+    let (rm, rn) = ldvnav_nav::earth::radii(s.lat_rad);
+    let sd = |i: usize| var[i].max(0.0).sqrt();
+    s.pos_std_enu_m = [
+        sd(idx::LON) * (rn + s.height_m) * s.lat_rad.cos().abs(),
+        sd(idx::LAT) * (rm + s.height_m),
+        sd(idx::HGT),
+    ];
+    for k in 0..3 {
+        s.vel_std_enu_m_per_s[k] = sd(idx::VEL + k);
+        s.att_std_rad[k] = sd(idx::ATT + k);
+    }
+}
+
+impl BeamNavigator {
+    /// A navigator waiting for its hand-over; `smoothing` records the forward pass for
+    /// [`BeamNavigator::smoothing`].
+    pub fn new(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
+        BeamFilter::new(beam_config(&cfg, &Euler::default()), &cfg.start)
+            .map_err(|e| FusionError::Filter(e.to_string()))?;
+        Ok(Self {
+            fe: Frontend::new(&cfg),
+            cfg,
+            smoothing,
+            buffer: VecDeque::new(),
+            run: None,
+            nav_seq: 0,
+            status_seq: 0,
+            ldv_gated: 0,
+            covariance_repairs: 0,
+        })
+    }
+
+    /// True once started.
+    pub fn is_navigating(&self) -> bool {
+        self.run.is_some()
+    }
+
+    /// Counters since the hand-over.
+    pub fn counters(&self) -> Counters {
+        let fe = self
+            .run
+            .as_ref()
+            .map_or(self.fe.counters, |r| r.fe.counters);
+        Counters {
+            ldv_gated: self.ldv_gated,
+            covariance_repairs: self.covariance_repairs,
+            ..fe
+        }
+    }
+
+    /// The navigation state after the last sample (after the hand-over).
+    pub fn state(&self) -> Option<NavState> {
+        self.run.as_ref().map(|r| *r.mech.state())
+    }
+
+    /// The filter (after the hand-over), for its calibration estimates and faults.
+    pub fn filter(&self) -> Option<&BeamFilter> {
+        self.run.as_ref().map(|r| &r.filter)
+    }
+
+    fn buffer(&mut self, b: Buffered) {
+        let keep_ns = (self.cfg.align.window_s * BUFFER_WINDOWS * 1e9) as u64;
+        let t = b.t_ns();
+        self.buffer.push_back(b);
+        while self.buffer.front().is_some_and(|f| f.t_ns() + keep_ns < t) {
+            self.buffer.pop_front();
+        }
+    }
+
+    /// One IMU sample.
+    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        match self.run.as_deref_mut() {
+            None => {
+                self.fe.imu(s)?;
+                self.buffer(Buffered::Imu(*s));
+                Ok(())
+            }
+            Some(r) => {
+                let sol = r.imu(s, self.nav_seq)?;
+                self.nav_seq += 1;
+                out.nav.push(sol);
+                Ok(())
+            }
+        }
+    }
+
+    /// One LDV sample.
+    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        let Some(r) = self.run.as_deref_mut() else {
+            self.fe.ldv(&self.cfg, s)?;
+            self.buffer(Buffered::Ldv(*s));
+            return Ok(());
+        };
+        let smoothing = self.smoothing;
+        if let Some((rep, status)) = r.ldv(&self.cfg, s, smoothing)? {
+            self.account(&rep, status, out);
+        }
+        Ok(())
+    }
+
+    /// One GNSS fix: fused when `beam.gnss_aiding` is on, otherwise ignored.
+    pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
+        match self.run.as_deref_mut() {
+            None => {
+                self.buffer(Buffered::Gps(*s));
+                Ok(())
+            }
+            Some(r) => r.gps(&self.cfg, s),
+        }
+    }
+
+    fn account(&mut self, rep: &BeamReport, mut status: FilterStatus, out: &mut Outputs) {
+        status.seq = self.status_seq;
+        self.status_seq += 1;
+        let rejected = rep
+            .components
+            .iter()
+            .filter(|c| matches!(c.decision, Decision::Rejected | Decision::Excluded))
+            .count() as u64;
+        self.ldv_gated += rejected;
+        if rep.covariance_repaired {
+            self.covariance_repairs += 1;
+        }
+        status.rejections_total = self.ldv_gated;
+        out.status.push(status);
+    }
+
+    /// Starts from the COMPLETE solution among `align` (with the window's TRACK epochs before
+    /// it) and re-navigates the buffered window. Outputs of the window go to `out`.
+    pub fn start(
+        &mut self,
+        align: &[AlignmentSolution],
+        out: &mut Outputs,
+    ) -> Result<(), StartError> {
+        if self.run.is_some() {
+            return Err(StartError::AlreadyNavigating);
+        }
+        let Some(a) = align.iter().rfind(|a| a.phase == align_phase::COMPLETE) else {
+            return Err(StartError::NotComplete {
+                seq: align.last().map_or(0, |a| a.seq),
+                phase: align.last().map_or(0, |a| a.phase),
+            });
+        };
+        // Validates the hand-over exactly as the velocity navigator does.
+        Navigator::new(self.cfg)
+            .map_err(|e| StartError::Invalid {
+                seq: a.seq,
+                why: e.to_string(),
+            })?
+            .start(a)?;
+        // The first track epoch the buffer still covers (all of them unless the window was
+        // longer than the buffer).
+        let covered_ns = self
+            .buffer
+            .front()
+            .map_or(a.t_ns, |b| b.t_ns())
+            .max(a.window_start_ns);
+        let first = align
+            .iter()
+            .find(|t| t.phase == align_phase::TRACK && t.t_ns >= covered_ns)
+            .unwrap_or(a);
+        let state = NavState {
+            t_ns: first.t_ns,
+            pos: Geodetic {
+                lat_rad: first.lat_rad,
+                lon_rad: first.lon_rad,
+                height_m: first.height_m,
+            },
+            vel_enu: Vector3::from(first.vel_enu_m_per_s),
+            q_nb: quat_from_array(&first.q_nb),
+        };
+        let mut bc = beam_config(&self.cfg, &self.cfg.ldv.mounting);
+        bc.kf.initial.att_rad = Vector3::from(a.att_std_rad);
+        // At the window's first epoch the position is the known start, not a dead-reckoned
+        // one: the window's position σ does not apply.
+        bc.kf.initial.pos_m = Vector3::repeat(self.cfg.beam.start_position_sigma_m);
+        let mut filter = BeamFilter::new(bc, &state.pos).map_err(|e| StartError::Invalid {
+            seq: a.seq,
+            why: e.to_string(),
+        })?;
+        if self.smoothing {
+            filter.kf_mut().enable_smoothing(state.t_ns);
+        }
+        let mut run = Box::new(Running {
+            fe: Frontend::new(&self.cfg),
+            mech: Mechanization::new(state),
+            filter,
+            dr: DeadReckoner::new(state.pos, state.t_ns),
+            last_ldv_ns: state.t_ns,
+            next_mark_ns: state.t_ns + self.cfg.beam.smoother_mark_ns,
+            marks: vec![Mark {
+                t_ns: state.t_ns,
+                correction: SVector::zeros(),
+            }],
+        });
+        let buffered: Vec<Buffered> = self.buffer.drain(..).collect();
+        // Seed the run's front end with the samples up to the start epoch (rate history,
+        // standstill, time order), then navigate the rest.
+        for b in &buffered {
+            let after = b.t_ns() > state.t_ns;
+            match b {
+                Buffered::Imu(s) if !after => {
+                    let _ = run.fe.imu(s);
+                }
+                Buffered::Ldv(s) if !after => {
+                    let _ = run.fe.ldv(&self.cfg, s);
+                }
+                _ => {}
+            }
+        }
+        self.run = Some(run);
+        for b in buffered.iter().filter(|b| b.t_ns() > state.t_ns) {
+            // The buffered samples passed the front end's checks once already.
+            let _ = match b {
+                Buffered::Imu(s) => self.push_imu(s, out),
+                Buffered::Ldv(s) => self.push_ldv(s, out),
+                Buffered::Gps(s) => self.push_gps(s),
+            };
+        }
+        Ok(())
+    }
+
+    /// Runs the smoother's backward pass over everything recorded (needs `smoothing`).
+    pub fn smoothing(&mut self) -> Smoothing {
+        let Some(r) = self.run.as_deref_mut() else {
+            return Smoothing::default();
+        };
+        let intervals = r.filter.kf_mut().take_smoother_intervals();
+        let sm = smoother::smooth(&intervals);
+        Smoothing {
+            marks: sm
+                .into_iter()
+                .zip(&r.marks)
+                .map(|(s, m)| (m.t_ns, s, m.correction))
+                .collect(),
+        }
+    }
+}
+
+impl Running {
+    fn imu(&mut self, s: &ImuIncrement, seq: u64) -> Result<NavSolution, SampleError> {
+        let inc = self.fe.imu(s)?;
+        let kf = self.filter.kf_mut();
+        let corrected = Increment {
+            dtheta: inc.dtheta - kf.gyro_bias() * inc.dt_s,
+            dv: inc.dv - kf.accel_bias() * inc.dt_s,
+            ..inc
+        };
+        self.mech
+            .update(&corrected)
+            .map_err(|source| SampleError::Imu {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                source,
+            })?;
+        let st = *self.mech.state();
+        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+        kf.accumulate(&st, &c_nb, &self.mech.specific_force_n(), inc.dt_s)
+            .map_err(|e| SampleError::Filter {
+                t_ns: s.t_ns,
+                why: e.to_string(),
+            })?;
+        Ok(self.solution(&st, seq))
+    }
+
+    fn solution(&self, st: &NavState, seq: u64) -> NavSolution {
+        let kf = self.filter.kf();
+        let recent = self
+            .fe
+            .last_ldv_ns
+            .is_some_and(|t| t + 1_000_000_000 >= st.t_ns);
+        let mut health = if recent && kf.pending_s() < 1.0 {
+            nav_health::LDV_AIDING
+        } else {
+            nav_health::COASTING
+        };
+        if kf.health().last_step_repaired {
+            health |= nav_health::COVARIANCE_REPAIRED;
+        }
+        if self.fe.rejected_recently > 0 {
+            health |= nav_health::INPUT_REJECTED;
+        }
+        let est = FilterEstimates {
+            sigmas: kf.sigmas(&st.pos),
+            gyro_bias: kf.gyro_bias(),
+            accel_bias: kf.accel_bias(),
+        };
+        solution_of(
+            st,
+            &self.dr.position(),
+            &est,
+            nav_mode::LDV_BEAM,
+            health,
+            seq,
+        )
+    }
+
+    fn ldv(
+        &mut self,
+        cfg: &FusionConfig,
+        s: &LdvDoppler,
+        smoothing: bool,
+    ) -> Result<Option<(BeamReport, FilterStatus)>, SampleError> {
+        let reading = self.fe.ldv(cfg, s)?;
+        if s.t_ns <= self.last_ldv_ns {
+            return Ok(None);
+        }
+        self.last_ldv_ns = s.t_ns;
+        let fwd = s.status & ldv_status::FWD_VALID != 0;
+        let bwd = s.status & ldv_status::BWD_VALID != 0;
+        // A stop: the front end's standstill, and really no beam at all (one beam valid at low
+        // speed is a dropout of the other, not a stop).
+        let standstill = reading == LdvReading::Standstill && !fwd && !bwd;
+        let rate = self.fe.rate_at(s.t_ns);
+        let mut st = *self.mech.state();
+        let f_hz = [
+            fwd.then_some(s.doppler_fwd_hz),
+            bwd.then_some(s.doppler_bwd_hz),
+        ];
+        let rep = self
+            .filter
+            .update_ldv(&mut st, &rate, f_hz, standstill)
+            .map_err(|e| crate::ldv_error(s, e))?;
+        *self.mech.state_mut() = st;
+        self.dead_reckon(cfg, s, &st, &rate, standstill);
+        if smoothing && s.t_ns >= self.next_mark_ns {
+            self.filter.kf_mut().smoother_mark(s.t_ns);
+            self.marks.push(Mark {
+                t_ns: s.t_ns,
+                correction: SVector::from_column_slice(&rep.correction),
+            });
+            self.next_mark_ns += cfg.beam.smoother_mark_ns;
+        }
+        let status = self.status(s.t_ns, &rep);
+        Ok(Some((rep, status)))
+    }
+
+    /// The parallel dead reckoner: SINS attitude with the 2-D LDV velocity, calibrated with
+    /// the filter's current scale and mounting estimates.
+    fn dead_reckon(
+        &mut self,
+        cfg: &FusionConfig,
+        s: &LdvDoppler,
+        st: &NavState,
+        rate: &Vector3<f64>,
+        standstill: bool,
+    ) {
+        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+        let both = s.status & ldv_status::BOTH_VALID == ldv_status::BOTH_VALID;
+        let v_b = if standstill {
+            Vector3::zeros()
+        } else if both {
+            let v_l = cfg
+                .ldv
+                .geometry
+                .velocity_2d(s.doppler_fwd_hz, s.doppler_bwd_hz)
+                / (1.0 + self.filter.scale());
+            let w_nb = ldvnav_nav::kf::omega_nb_body(
+                &(rate - self.filter.kf().gyro_bias()),
+                &c_nb,
+                &st.pos,
+                &st.vel_enu,
+            );
+            ldv::imu_body_velocity(
+                &v_l,
+                &mounting_dcm(&self.filter.mounting()),
+                &w_nb,
+                &cfg.ldv.lever_arm_b,
+                ldv::MEASURED_AXES_2D,
+            )
+        } else {
+            return;
+        };
+        let _ = self.dr.update(s.t_ns, &c_nb, &v_b);
+    }
+
+    fn status(&self, t_ns: u64, rep: &BeamReport) -> FilterStatus {
+        let f = &self.filter;
+        let sig = f.calibration_sigmas();
+        let m = f.mounting();
+        let mut status = FilterStatus {
+            t_ns,
+            num_components: 4,
+            gate_threshold: f.config().fde.gate_nis,
+            nis: rep.nis,
+            updates_total: self.fe.counters.ldv_ok,
+            ldv_calibration: [f.scale(), m.pitch_rad, m.yaw_rad],
+            ldv_calibration_std: sig,
+            ..Default::default()
+        };
+        for (i, c) in rep.components.iter().enumerate() {
+            status.innovation[i] = c.innovation;
+            status.innovation_std[i] = c.std;
+            let i = i as u32;
+            status.decisions |= match c.decision {
+                Decision::Absent => 0,
+                Decision::Accepted => filter_decision::accepted(i),
+                Decision::Rejected => filter_decision::rejected(i),
+                Decision::Excluded => filter_decision::excluded(i),
+            };
+        }
+        for (i, fault) in rep.excluded.iter().enumerate() {
+            if fault.is_some() {
+                status.decisions |= filter_decision::excluded(i as u32);
+            }
+        }
+        debug_assert_eq!(component::FWD, 0);
+        status
+    }
+
+    fn gps(&mut self, cfg: &FusionConfig, s: &GpsFix) -> Result<(), SampleError> {
+        if !cfg.beam.gnss_aiding || s.status & gps_status::POSITION_VALID == 0 {
+            return Ok(());
+        }
+        let fix = GnssFix {
+            pos: Geodetic {
+                lat_rad: s.lat_rad,
+                lon_rad: s.lon_rad,
+                height_m: s.height_m,
+            },
+            vel_enu: (s.status & gps_status::VELOCITY_VALID != 0)
+                .then(|| Vector3::from(s.vel_enu_m_per_s)),
+            pos_std_m: Vector3::from(s.pos_std_enu_m),
+            vel_std_m_per_s: cfg.beam.gnss_velocity_sigma_m_per_s,
+        };
+        let rate = self.fe.rate_at(s.t_ns);
+        let mut st = *self.mech.state();
+        self.filter
+            .update_gnss(&mut st, &fix, &cfg.beam.gnss_lever_arm_b, &rate, true)
+            .map_err(|e| SampleError::Filter {
+                t_ns: s.t_ns,
+                why: e.to_string(),
+            })?;
+        *self.mech.state_mut() = st;
+        Ok(())
+    }
+}
+
+/// The beam filter's configuration from the pipeline's: IMU part as the 15-state filter, LDV
+/// from the spec sheet, starting from the configured calibration (scale k̂ = 1/k_cal − 1: the
+/// calibration file's k multiplies velocities) and `mounting`.
+fn beam_config(cfg: &FusionConfig, mounting: &Euler) -> BeamConfig {
+    let b = &cfg.beam;
+    BeamConfig {
+        kf: kf_config(cfg),
+        geometry: cfg.ldv.geometry,
+        lever_arm_b_m: cfg.ldv.lever_arm_b,
+        noise_rel: cfg.ldv.noise_rel,
+        beam_noise_floor_m_per_s: b.beam_noise_floor_m_per_s,
+        lateral_sigma_m_per_s: b.lateral_sigma_m_per_s,
+        zupt_sigma_m_per_s: b.zupt_sigma_m_per_s,
+        scale0: 1.0 / cfg.ldv.scale_factor - 1.0,
+        scale_sigma0: b.scale_sigma,
+        mounting0: *mounting,
+        mount_sigma0_rad: b.mount_sigma_rad,
+        scale_rw_per_sqrt_s: b.scale_rw_per_sqrt_s,
+        mount_rw_rad_per_sqrt_s: b.mount_rw_rad_per_sqrt_s,
+        fde: b.fde,
+    }
+}
+
+/// Re-exported for callers that inspect faults.
+pub use kf_beam::Fault;
+
+/// The navigation half [`crate::Fusion`] runs: the velocity [`Navigator`] (paper modes) or
+/// the [`BeamNavigator`] (mode `ldv-beam`).
+pub(crate) enum NavHalf {
+    Velocity(Box<Navigator>),
+    Beam(Box<BeamNavigator>),
+}
+
+impl NavHalf {
+    pub(crate) fn new(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
+        Ok(match cfg.mode {
+            crate::Mode::LdvBeam => NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?)),
+            _ => NavHalf::Velocity(Box::new(Navigator::new(cfg)?)),
+        })
+    }
+
+    pub(crate) fn counters(&self) -> Counters {
+        match self {
+            NavHalf::Velocity(n) => n.counters(),
+            NavHalf::Beam(n) => n.counters(),
+        }
+    }
+
+    pub(crate) fn is_navigating(&self) -> bool {
+        match self {
+            NavHalf::Velocity(n) => n.is_navigating(),
+            NavHalf::Beam(n) => n.is_navigating(),
+        }
+    }
+
+    pub(crate) fn push_imu(
+        &mut self,
+        s: &ImuIncrement,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        match self {
+            NavHalf::Velocity(n) => n.push_imu(s, out),
+            NavHalf::Beam(n) => n.push_imu(s, out),
+        }
+    }
+
+    pub(crate) fn push_ldv(
+        &mut self,
+        s: &LdvDoppler,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        match self {
+            NavHalf::Velocity(n) => n.push_ldv(s, out),
+            NavHalf::Beam(n) => n.push_ldv(s, out),
+        }
+    }
+
+    pub(crate) fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
+        match self {
+            NavHalf::Velocity(_) => Ok(()),
+            NavHalf::Beam(n) => n.push_gps(s),
+        }
+    }
+
+    /// Starts from the aligner's output of this call (its COMPLETE solution, after the TRACK
+    /// epochs); the beam navigator's window outputs are appended to `out`.
+    pub(crate) fn start(&mut self, out: &mut Outputs) {
+        let Some(a) = out
+            .align
+            .iter()
+            .rfind(|a| a.phase == align_phase::COMPLETE)
+            .copied()
+        else {
+            return;
+        };
+        // The aligner's own output: refusing it would be a bug, and the pipeline would then
+        // simply keep waiting (visible as no navigation output).
+        match self {
+            NavHalf::Velocity(n) => {
+                let _ = n.start(&a);
+            }
+            NavHalf::Beam(n) => {
+                let align = out.align.clone();
+                let _ = n.start(&align, out);
+            }
+        }
+    }
+
+    pub(crate) fn beam(&mut self) -> Option<&mut BeamNavigator> {
+        match self {
+            NavHalf::Velocity(_) => None,
+            NavHalf::Beam(n) => Some(n),
+        }
+    }
+}
