@@ -25,7 +25,7 @@ use std::collections::VecDeque;
 use ldvnav_nav::attitude::{Euler, quat_from_array, quat_to_array, quat_to_euler, rotvec_to_quat};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_nav::kf::idx;
+use ldvnav_nav::kf::{Checkpoint, FilterError, idx};
 use ldvnav_nav::kf_beam::{
     self, BeamConfig, BeamFilter, BeamReport, Decision, GnssFix, NB, aug, component,
 };
@@ -347,16 +347,92 @@ impl BeamNavigator {
         // At the window's first epoch the position is the known start, not a dead-reckoned
         // one: the window's position σ does not apply.
         bc.kf.initial.pos_m = Vector3::repeat(self.cfg.beam.start_position_sigma_m);
-        let mut filter = BeamFilter::new(bc, &state.pos).map_err(|e| StartError::Invalid {
+        let buffered: Vec<Buffered> = self.buffer.drain(..).collect();
+        let invalid = |e: FilterError| StartError::Invalid {
             seq: a.seq,
             why: e.to_string(),
-        })?;
-        if self.smoothing {
+        };
+        let mut state = state;
+        let mut restore = None;
+        if buffered.iter().any(|b| b.t_ns() > state.t_ns) {
+            // Two passes over the window. The first is filtered and smoothed back to the
+            // window's start, and its navigation discarded; the second starts from that
+            // smoothed initial state — attitude, velocity, biases and LDV calibration — and
+            // navigates the window. Why: the aligner reports one σ whatever its window held
+            // (0.05° of heading), but with beam dropouts its heading came out 0.34° off on the
+            // replica's dropout drive, and the first ~100 s ran on the installation priors of
+            // the calibration (0.4° of beam-plane pitch is 0.4 % of a lone beam's speed). The
+            // second pass sees the same data again, so the smoothed σ is doubled (capped at the
+            // prior) to keep from counting them twice at full weight.
+            self.begin(bc, &state, true, None, &buffered, &mut Outputs::default())
+                .map_err(invalid)?;
+            let sm = self.smoothing();
+            if let Some((t0, s0, _)) = sm.marks.first()
+                && *t0 == state.t_ns
+            {
+                let e = &s0.error;
+                ldvnav_nav::kf::correct_state(&mut state, e);
+                bc.scale0 -= e[aug::SCALE];
+                bc.mounting0.pitch_rad -= e[aug::MOUNT_PITCH];
+                bc.mounting0.yaw_rad -= e[aug::MOUNT_HEADING];
+                // Heading and the calibration take the smoothed σ, doubled; the other states
+                // keep their prior: the smoothed tilt σ would hand the filter's overconfidence
+                // about unmodelled IMU errors (misalignment in turns: see the NEES test) to the
+                // second pass — all of P smoothed gave 1.5 m instead of 0.7 m on seed 1.
+                let prior = *BeamFilter::new(bc, &state.pos).map_err(invalid)?.kf().p0();
+                let mut p = prior;
+                let refined = [
+                    idx::ATT + 2,
+                    aug::SCALE,
+                    aug::MOUNT_PITCH,
+                    aug::MOUNT_HEADING,
+                ];
+                for &i in &refined {
+                    for &j in &refined {
+                        p[(i, j)] = 4.0 * s0.p[(i, j)];
+                    }
+                }
+                for &i in &refined {
+                    let f = (prior[(i, i)] / p[(i, i)]).min(1.0).sqrt();
+                    p.row_mut(i).scale_mut(f);
+                    p.column_mut(i).scale_mut(f);
+                }
+                restore = Some(Checkpoint {
+                    p,
+                    gyro_bias_rad_per_s: Vector3::new(e[9], e[10], e[11]),
+                    accel_bias_m_per_s2: Vector3::new(e[12], e[13], e[14]),
+                });
+            }
+            self.run = None;
+            self.nav_seq = 0;
+            self.status_seq = 0;
+            self.ldv_gated = 0;
+            self.covariance_repairs = 0;
+        }
+        self.begin(bc, &state, self.smoothing, restore.as_ref(), &buffered, out)
+            .map_err(invalid)
+    }
+
+    /// Starts the filter at `state` and navigates the buffered samples after it.
+    fn begin(
+        &mut self,
+        bc: BeamConfig,
+        state: &NavState,
+        smoothing: bool,
+        restore: Option<&Checkpoint<NB>>,
+        buffered: &[Buffered],
+        out: &mut Outputs,
+    ) -> Result<(), FilterError> {
+        let mut filter = BeamFilter::new(bc, &state.pos)?;
+        if let Some(cp) = restore {
+            filter.kf_mut().restore(cp)?;
+        }
+        if smoothing {
             filter.kf_mut().enable_smoothing(state.t_ns);
         }
         let mut run = Box::new(Running {
             fe: Frontend::new(&self.cfg),
-            mech: Mechanization::new(state),
+            mech: Mechanization::new(*state),
             filter,
             dr: DeadReckoner::new(state.pos, state.t_ns),
             last_ldv_ns: state.t_ns,
@@ -366,22 +442,22 @@ impl BeamNavigator {
                 correction: SVector::zeros(),
             }],
         });
-        let buffered: Vec<Buffered> = self.buffer.drain(..).collect();
         // Seed the run's front end with the samples up to the start epoch (rate history,
         // standstill, time order), then navigate the rest.
-        for b in &buffered {
-            let after = b.t_ns() > state.t_ns;
+        for b in buffered.iter().filter(|b| b.t_ns() <= state.t_ns) {
             match b {
-                Buffered::Imu(s) if !after => {
+                Buffered::Imu(s) => {
                     let _ = run.fe.imu(s);
                 }
-                Buffered::Ldv(s) if !after => {
+                Buffered::Ldv(s) => {
                     let _ = run.fe.ldv(&self.cfg, s);
                 }
-                _ => {}
+                Buffered::Gps(_) => {}
             }
         }
         self.run = Some(run);
+        let smoothing_before = self.smoothing;
+        self.smoothing = smoothing;
         for b in buffered.iter().filter(|b| b.t_ns() > state.t_ns) {
             // The buffered samples passed the front end's checks once already.
             let _ = match b {
@@ -390,6 +466,7 @@ impl BeamNavigator {
                 Buffered::Gps(s) => self.push_gps(s),
             };
         }
+        self.smoothing = smoothing_before;
         Ok(())
     }
 

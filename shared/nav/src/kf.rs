@@ -730,13 +730,7 @@ impl<const S: usize> ErrorStateKf<S> {
         // Flushing cannot fail: the pending inputs were validated when accumulated.
         let _ = self.flush();
         let x = self.x;
-        state.pos.lat_rad -= x[idx::LAT];
-        state.pos.lon_rad -= x[idx::LON];
-        state.pos.height_m -= x[idx::HGT];
-        state.vel_enu -= x.fixed_rows::<3>(idx::VEL);
-        // Ĉ = (I − [φ×]) C ⇒ C = (I − [φ×])⁻¹ Ĉ ≈ exp([φ×]) Ĉ: rotate by +φ in the n frame.
-        let phi: Vector3<f64> = x.fixed_rows::<3>(idx::ATT).into_owned();
-        state.q_nb = rotvec_to_quat(&phi) * state.q_nb;
+        correct_state(state, &x);
         // ε, ∇ are what is left after the current estimate is subtracted, so they add to it.
         self.gyro_bias += x.fixed_rows::<3>(idx::GYRO_BIAS);
         self.accel_bias += x.fixed_rows::<3>(idx::ACCEL_BIAS);
@@ -919,6 +913,18 @@ impl Kf {
         let r_n = sym(&(c_nb * r_b * c_nb.transpose()));
         self.update(&z, &h, &r_n, gate)
     }
+}
+
+/// Removes the navigation part of an error estimate `x` (eq 25's first nine states) from
+/// `state`: what [`ErrorStateKf::feedback`] does to the navigation state.
+pub fn correct_state<const S: usize>(state: &mut NavState, x: &SVector<f64, S>) {
+    state.pos.lat_rad -= x[idx::LAT];
+    state.pos.lon_rad -= x[idx::LON];
+    state.pos.height_m -= x[idx::HGT];
+    state.vel_enu -= x.fixed_rows::<3>(idx::VEL);
+    // Ĉ = (I − [φ×]) C ⇒ C = (I − [φ×])⁻¹ Ĉ ≈ exp([φ×]) Ĉ: rotate by +φ in the n frame.
+    let phi: Vector3<f64> = x.fixed_rows::<3>(idx::ATT).into_owned();
+    state.q_nb = rotvec_to_quat(&phi) * state.q_nb;
 }
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), FilterError> {

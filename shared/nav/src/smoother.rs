@@ -174,3 +174,72 @@ pub fn smooth<const S: usize>(intervals: &[Interval<S>]) -> Vec<Smoothed<S>> {
     out.reverse();
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::earth::Geodetic;
+    use crate::kf::{Kf, KfConfig, idx};
+    use crate::state::NavState;
+    use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+    /// A car-like run of the 15-state filter: predictions with a varying specific force and a
+    /// velocity update every step, feedback after each. Returns the smoothed marks when a mark
+    /// is closed every `every` steps.
+    fn smoothed_run(every: usize) -> Vec<Smoothed<15>> {
+        let mut st = NavState {
+            t_ns: 0,
+            pos: Geodetic::from_deg(28.2, 112.9, 50.0),
+            vel_enu: Vector3::new(3.0, 9.0, 0.0),
+            q_nb: UnitQuaternion::from_euler_angles(0.01, -0.02, 0.4),
+        };
+        let mut kf = Kf::new(KfConfig::replica(), &st.pos).expect("config");
+        kf.enable_smoothing(0);
+        let c = st.q_nb.to_rotation_matrix().into_inner();
+        for k in 1..=200u64 {
+            let s = k as f64 * 0.1;
+            let f_n = Vector3::new(0.3 * s.sin(), 1.0 * (0.7 * s).cos(), 9.79);
+            kf.predict(&st, &c, &f_n, 0.05).expect("predict");
+            // Deterministic pseudo-noise: the smoother's algebra, not statistics, is tested.
+            let v_b = c.transpose() * st.vel_enu
+                + Vector3::new((1.3 * s).sin(), (2.1 * s).cos(), (0.9 * s).sin()) * 0.01;
+            kf.update_velocity(&st, &c, &v_b, &Matrix3::from_diagonal_element(1e-4), None)
+                .expect("update");
+            kf.feedback(&mut st);
+            st.t_ns = k * 50_000_000;
+            if (k as usize).is_multiple_of(every) {
+                kf.smoother_mark(st.t_ns);
+            }
+        }
+        smooth(&kf.take_smoother_intervals())
+    }
+
+    /// With a mark at every epoch the recursion is the textbook RTS pass; with a mark every
+    /// tenth epoch the fixed-lag accumulation must give the same smoothed errors at the marks
+    /// both have (to round-off), and they must differ from the forward estimate (zero).
+    #[test]
+    fn sparse_marks_equal_the_dense_rts_pass() {
+        let dense = smoothed_run(1);
+        let sparse = smoothed_run(10);
+        assert_eq!(dense.len(), 201);
+        assert_eq!(sparse.len(), 21);
+        let mut worst: f64 = 0.0;
+        let mut largest: f64 = 0.0;
+        for s in &sparse {
+            let d = dense
+                .iter()
+                .find(|d| d.t_ns == s.t_ns)
+                .expect("common mark");
+            for i in [idx::ATT, idx::ATT + 2, idx::VEL, idx::LAT, idx::ACCEL_BIAS] {
+                let scale = d.p[(i, i)].sqrt();
+                worst = worst.max((s.error[i] - d.error[i]).abs() / scale);
+                largest = largest.max(d.error[i].abs() / scale);
+                let rel = (s.p[(i, i)] - d.p[(i, i)]).abs() / d.p[(i, i)];
+                assert!(rel < 1e-6, "P[{i}] differs by {rel}");
+            }
+        }
+        println!("sparse vs dense: worst |Δê|/σ {worst:.2e}; largest |ê|/σ {largest:.2}");
+        assert!(worst < 1e-6, "{worst}");
+        assert!(largest > 0.1, "the smoother did nothing: {largest}");
+    }
+}

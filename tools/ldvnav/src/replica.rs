@@ -65,10 +65,11 @@ enum Row {
     BeamSmoothed,
     Ldv2dDropouts,
     BeamDropouts,
+    BeamDropoutsSmoothed,
 }
 
 impl Row {
-    const ALL: [Row; 8] = [
+    const ALL: [Row; 9] = [
         Row::PureSins,
         Row::Ldv1d,
         Row::Ldv2d,
@@ -77,6 +78,7 @@ impl Row {
         Row::BeamSmoothed,
         Row::Ldv2dDropouts,
         Row::BeamDropouts,
+        Row::BeamDropoutsSmoothed,
     ];
     fn key(self) -> &'static str {
         match self {
@@ -88,6 +90,7 @@ impl Row {
             Row::BeamSmoothed => "ldv-beam-smoothed",
             Row::Ldv2dDropouts => "ldv2d-dropouts",
             Row::BeamDropouts => "ldv-beam-dropouts",
+            Row::BeamDropoutsSmoothed => "ldv-beam-dropouts-smoothed",
         }
     }
     fn title(self) -> &'static str {
@@ -100,6 +103,7 @@ impl Row {
             Row::BeamSmoothed => "beam-level, online calibration, smoothed",
             Row::Ldv2dDropouts => "2-D LDV/SINS, forward-beam dropouts",
             Row::BeamDropouts => "beam-level, forward-beam dropouts",
+            Row::BeamDropoutsSmoothed => "beam-level, forward-beam dropouts, smoothed",
         }
     }
     fn paper_m(self) -> &'static str {

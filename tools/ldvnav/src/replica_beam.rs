@@ -113,8 +113,15 @@ pub fn study(
     let cfg_2d = x.sensors.to_config(Mode::Ldv2d, x.drive.start.pos, x.cal);
     let d2 = navigate(cfg_2d, &x.dropouts.imu, &x.dropouts.ldv)?;
     let drop_2d = evaluate::evaluate(tr_d, gp_d, &d2.whole_drive(), PosSource::Filter)?;
-    let db = navigate(beam_cfg, &x.dropouts.imu, &x.dropouts.ldv)?;
+    let db = navigate_with(beam_cfg, &x.dropouts.imu, &x.dropouts.ldv, opts)?;
     let drop_beam = evaluate::evaluate(tr_d, gp_d, &db.whole_drive(), PosSource::Filter)?;
+    let drop_beam_sm = evaluate::evaluate(
+        tr_d,
+        gp_d,
+        &db.whole_drive_smoothed()
+            .context("the smoother produced nothing")?,
+        PosSource::Filter,
+    )?;
 
     let faults = [LdvFault::ForwardBias(BIAS_STEP_HZ), LdvFault::BackwardStuck];
     for (k, fault) in faults.into_iter().enumerate() {
@@ -138,6 +145,7 @@ pub fn study(
             ("ldv-beam-smoothed", sm),
             ("ldv2d-dropouts", drop_2d),
             ("ldv-beam-dropouts", drop_beam),
+            ("ldv-beam-dropouts-smoothed", drop_beam_sm),
         ],
         seed,
     ))
@@ -184,6 +192,8 @@ fn convergence_plots(dir: &Path, out: &RunOutput, truth: &[f64; 3]) -> Result<()
         ),
     ];
     let unit = |i: usize, v: f64| if i == 0 { v * 1e6 } else { v.to_degrees() };
+    // Two views: the first 10 minutes, where the priors converge, and the rest of the drive.
+    const SPLIT_S: f64 = 600.0;
     for (i, (file, title, ylab)) in names.iter().enumerate() {
         let mut est = Vec::new();
         let mut up = Vec::new();
@@ -196,9 +206,8 @@ fn convergence_plots(dir: &Path, out: &RunOutput, truth: &[f64; 3]) -> Result<()
             }
             last_s = sec;
             let t = s.t_ns as f64 * 1e-9;
-            let e = unit(i, s.ldv_calibration[i] - truth[i]);
             let sd = unit(i, s.ldv_calibration_std[i]);
-            est.push((t, e));
+            est.push((t, unit(i, s.ldv_calibration[i] - truth[i])));
             up.push((t, sd));
             lo.push((t, -sd));
         }
@@ -207,33 +216,48 @@ fn convergence_plots(dir: &Path, out: &RunOutput, truth: &[f64; 3]) -> Result<()
             .iter()
             .map(|(t, v, _)| (*t as f64 * 1e-9, unit(i, v[i] - truth[i])))
             .collect();
-        // The first minutes dominate the scale; show the converged part too.
-        let lines = [
-            Line {
-                label: "forward estimate − simulated",
-                points: &est,
-            },
-            Line {
-                label: "+1σ",
-                points: &up,
-            },
-            Line {
-                label: "−1σ",
-                points: &lo,
-            },
-            Line {
-                label: "smoothed − simulated",
-                points: &smooth,
-            },
-        ];
-        line_chart(
-            &dir.join(file).to_string_lossy(),
-            title,
-            "time [s]",
-            ylab,
-            &lines,
-            false,
-        )?;
+        let t_split = t0 as f64 * 1e-9 + SPLIT_S;
+        for (part, early) in [("", true), ("_rest", false)] {
+            let keep = |v: &[(f64, f64)]| -> Vec<(f64, f64)> {
+                v.iter()
+                    .copied()
+                    .filter(|p| (p.0 < t_split) == early)
+                    .collect()
+            };
+            let (e, u, l, sm) = (keep(&est), keep(&up), keep(&lo), keep(&smooth));
+            let lines = [
+                Line {
+                    label: "forward estimate − simulated",
+                    points: &e,
+                },
+                Line {
+                    label: "+1σ",
+                    points: &u,
+                },
+                Line {
+                    label: "−1σ",
+                    points: &l,
+                },
+                Line {
+                    label: "smoothed − simulated",
+                    points: &sm,
+                },
+            ];
+            let name = file.replace(".png", &format!("{part}.png"));
+            let span = if early {
+                "first 10 min"
+            } else {
+                "rest of the drive"
+            };
+            line_chart(
+                &dir.join(name).to_string_lossy(),
+                &format!("{title}, {span}"),
+                "time [s]",
+                ylab,
+                &lines,
+                false,
+            )?;
+        }
     }
     Ok(())
 }
@@ -248,10 +272,11 @@ pub fn table(seeds: &[&BeamSeed], rows: &dyn Fn(&str) -> Vec<f64>) -> String {
         mw(&r)
     };
     let (rb_m, rb_w) = ratio("ldv-beam-dropouts", "ldv-beam");
+    let (rs_m, rs_w) = ratio("ldv-beam-dropouts-smoothed", "ldv-beam-smoothed");
     let (r2_m, r2_w) = ratio("ldv2d-dropouts", "ldv2d");
     let _ = writeln!(
         s,
-        "\nRobustness (forward beam out ~30 % of the time in 1–20 s bursts), max error with dropouts / without, median / worst over seeds: beam-level {rb_m:.2} / {rb_w:.2}, paper 2-D {r2_m:.2} / {r2_w:.2}"
+        "\nRobustness (forward beam out ~30 % of the time in 1–20 s bursts), max error with dropouts / without, median / worst over seeds: beam-level {rb_m:.2} / {rb_w:.2} forward, {rs_m:.2} / {rs_w:.2} smoothed; paper 2-D {r2_m:.2} / {r2_w:.2}"
     );
     let delays = |f: fn(&BeamSeed) -> Option<f64>| -> (f64, f64, usize) {
         let v: Vec<f64> = seeds.iter().filter_map(|b| f(b)).collect();

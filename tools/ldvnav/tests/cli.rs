@@ -2,6 +2,7 @@
 
 mod common;
 
+use std::path::Path;
 use std::process::Command;
 
 use common::{bin, ok, root, simulate_smoke, tmp};
@@ -9,6 +10,16 @@ use common::{bin, ok, root, simulate_smoke, tmp};
 fn max_error(json: &str) -> f64 {
     let v: serde_json::Value = serde_json::from_str(json).unwrap();
     v["max_horizontal_error_m"].as_f64().unwrap()
+}
+
+/// `ldvnav eval`'s maximum horizontal error of `nav` against the truth in `sim`.
+fn eval_max(sim: &Path, nav: &Path) -> f64 {
+    let json = ok(Command::new(bin())
+        .args(["eval", "--json", "--truth"])
+        .arg(sim)
+        .arg("--nav")
+        .arg(nav));
+    max_error(&json)
 }
 
 /// The smoke replica: the paper's ordering of modes (pure SINS ≫ 1-D > 2-D) on a few minutes of
@@ -35,12 +46,7 @@ fn smoke_replica_orders_the_modes() {
             .arg(&sim)
             .arg("--out")
             .arg(&nav));
-        let json = ok(Command::new(bin())
-            .args(["eval", "--json", "--truth"])
-            .arg(&sim)
-            .arg("--nav")
-            .arg(&nav));
-        err.push(max_error(&json));
+        err.push(eval_max(&sim, &nav));
     }
     eprintln!(
         "smoke max horizontal error: pure SINS {:.2} m, 1-D {:.2} m, 2-D {:.2} m",
@@ -53,6 +59,45 @@ fn smoke_replica_orders_the_modes() {
         err[1]
     );
     assert!(err[1] > err[2], "1-D {} vs 2-D {}", err[1], err[2]);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `run --mode ldv-beam [--smooth]` end to end: the smoothed output is not worse than the
+/// forward one, and `--smooth` is refused for the paper's modes.
+#[test]
+fn beam_mode_runs_forward_and_smoothed() {
+    let d = tmp("beam");
+    let sim = d.join("smoke.mcap");
+    let r = root();
+    simulate_smoke(&sim);
+    let mut err = Vec::new();
+    for smooth in [false, true] {
+        let nav = d.join(format!("nav-{smooth}.mcap"));
+        let mut cmd = Command::new(bin());
+        cmd.current_dir(&r)
+            .args(["run", "--sensors", "config/sensors/smoke.toml", "--mode", "ldv-beam"])
+            .arg("--input")
+            .arg(&sim)
+            .arg("--out")
+            .arg(&nav);
+        if smooth {
+            cmd.arg("--smooth");
+        }
+        ok(&mut cmd);
+        err.push(eval_max(&sim, &nav));
+    }
+    eprintln!("smoke beam-level max error: forward {:.2} m, smoothed {:.2} m", err[0], err[1]);
+    assert!(err[1] <= err[0], "smoothed {} vs forward {}", err[1], err[0]);
+    let out = Command::new(bin())
+        .current_dir(&r)
+        .args(["run", "--mode", "ldv2d", "--smooth", "--input"])
+        .arg(&sim)
+        .arg("--out")
+        .arg(d.join("x.mcap"))
+        .output()
+        .expect("spawn");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("ldv-beam"));
     let _ = std::fs::remove_dir_all(&d);
 }
 
