@@ -1,7 +1,7 @@
 //! Mode `ldv-beam`: the navigation half with the beam-level filter (`ldvnav_nav::kf_beam`):
-//! each beam's own Doppler measurement, zero lateral velocity, ZUPTs at stops, the LDV scale
-//! and mounting estimated online, per-beam fault detection and exclusion, optional GNSS aiding
-//! and a recording for the fixed-interval smoother (`ldvnav run --smooth`).
+//! each beam's own Doppler measurement, zero lateral velocity, ZUPTs at stops, the
+//! LDV scale and mounting estimated online, per-beam fault detection and exclusion, optional
+//! GNSS aiding and a recording for the fixed-interval smoother (`ldvnav run --smooth`).
 //!
 //! # The alignment window is re-navigated
 //! The in-motion alignment (eq 8–24) needs the LDV velocity in the IMU frame, so it runs with
@@ -26,9 +26,7 @@ use ldvnav_nav::attitude::{Euler, quat_from_array, quat_to_array, quat_to_euler,
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_nav::kf::{Checkpoint, FilterError, idx};
-use ldvnav_nav::kf_beam::{
-    self, BeamConfig, BeamFilter, BeamReport, Decision, GnssFix, NB, aug, component,
-};
+use ldvnav_nav::kf_beam::{BeamConfig, BeamFilter, BeamReport, Decision, GnssFix, NB, aug};
 use ldvnav_nav::ldv::{self, mounting_dcm};
 use ldvnav_nav::mech::Mechanization;
 use ldvnav_nav::smoother::{self, Smoothed};
@@ -362,9 +360,18 @@ impl BeamNavigator {
             // (0.05° of heading), but with beam dropouts its heading came out 0.34° off on the
             // replica's dropout drive, and the first ~100 s ran on the installation priors of
             // the calibration (0.4° of beam-plane pitch is 0.4 % of a lone beam's speed). The
-            // second pass sees the same data again, so the smoothed σ is doubled (capped at the
+            // second pass sees the same data again, so the refined σ are doubled (capped at the
             // prior) to keep from counting them twice at full weight.
-            self.begin(bc, &state, true, None, &buffered, &mut Outputs::default())
+            // The first pass does not trust the aligner's heading σ, a configured number that
+            // says nothing about the window it aligned on: it widens it by the mounting-heading
+            // prior, the error of an alignment that took the direction of travel for the IMU's
+            // heading. A wide prior only slows the first pass, and the smoother then fixes the
+            // window-start heading from the whole window. With the aligner's 0.05° the first
+            // pass could not move a 0.34° error far (dropout seeds 1 and 5: 1.52 and 1.69 m
+            // max error; widened: 0.62 and 0.51 m; no dropouts: 0.70 → 0.69 m).
+            let mut bc1 = bc;
+            bc1.kf.initial.att_rad.z = bc1.kf.initial.att_rad.z.hypot(bc.mount_sigma0_rad[1]);
+            self.begin(bc1, &state, true, None, &buffered, &mut Outputs::default())
                 .map_err(invalid)?;
             let sm = self.smoothing();
             if let Some((t0, s0, _)) = sm.marks.first()
@@ -654,7 +661,6 @@ impl Running {
                 status.decisions |= filter_decision::excluded(i as u32);
             }
         }
-        debug_assert_eq!(component::FWD, 0);
         status
     }
 
@@ -708,9 +714,6 @@ fn beam_config(cfg: &FusionConfig, mounting: &Euler) -> BeamConfig {
         fde: b.fde,
     }
 }
-
-/// Re-exported for callers that inspect faults.
-pub use kf_beam::Fault;
 
 /// The navigation half [`crate::Fusion`] runs: the velocity [`Navigator`] (paper modes) or
 /// the [`BeamNavigator`] (mode `ldv-beam`).

@@ -222,6 +222,11 @@ impl Default for BeamToml {
         Self {
             beam_noise_floor_m_per_s: 0.002,
             lateral_velocity_sigma_m_per_s: 0.01,
+            // σ covers the creep below the LDV's 0.1 km/h floor in the last second before a
+            // stop. With both beams it costs a little (replica seeds 1–3: 0.69 / 0.96 / 1.01 m
+            // against 0.48 / 0.91 / 1.00 m without); with one beam it is what bounds the
+            // along-track drift (forward beam excluded from 3000 s on: 0.73 m median max error
+            // with it, 5.85 m without), so it is on.
             zupt_sigma_m_per_s: 0.02,
             scale_sigma_pct: 0.2,
             mount_pitch_sigma_deg: 0.4,

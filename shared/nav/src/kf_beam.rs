@@ -33,7 +33,7 @@
 //! - Zero lateral velocity: the car does not slide sideways at the IMU (the simulator's
 //!   no-side-slip point), so (Ĉ_b^l Ĉ_n^b v̂^n)_x = 0 with the configured σ. It is what makes
 //!   the heading mounting observable (the beams see nothing lateral).
-//! - Zero velocity at stops (the beams go invalid after a slow valid sample): v̂^n = 0.
+//! - Zero velocity at stops (the beams go invalid after a slow valid sample): v̂^n = 0 (σ > 0).
 //! - GNSS position and velocity of an antenna at its own lever arm (optional, off by default).
 //!
 //! # Fault detection and exclusion, per beam
@@ -621,7 +621,7 @@ impl BeamFilter {
             std: s.sqrt(),
             decision: Decision::Rejected,
         };
-        if let Some(_fault) = hl.excluded {
+        if hl.excluded.is_some() {
             // Readmission: a run of samples that would pass the gate, not stuck, and a window
             // whose mean passes the bias test (a small bias passes the gate sample by sample).
             let window_stat = hl.push_window(r, fde.window_samples);
