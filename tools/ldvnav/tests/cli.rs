@@ -75,7 +75,13 @@ fn beam_mode_runs_forward_and_smoothed() {
         let nav = d.join(format!("nav-{smooth}.mcap"));
         let mut cmd = Command::new(bin());
         cmd.current_dir(&r)
-            .args(["run", "--sensors", "config/sensors/smoke.toml", "--mode", "ldv-beam"])
+            .args([
+                "run",
+                "--sensors",
+                "config/sensors/smoke.toml",
+                "--mode",
+                "ldv-beam",
+            ])
             .arg("--input")
             .arg(&sim)
             .arg("--out")
@@ -86,8 +92,16 @@ fn beam_mode_runs_forward_and_smoothed() {
         ok(&mut cmd);
         err.push(eval_max(&sim, &nav));
     }
-    eprintln!("smoke beam-level max error: forward {:.2} m, smoothed {:.2} m", err[0], err[1]);
-    assert!(err[1] <= err[0], "smoothed {} vs forward {}", err[1], err[0]);
+    eprintln!(
+        "smoke beam-level max error: forward {:.2} m, smoothed {:.2} m",
+        err[0], err[1]
+    );
+    assert!(
+        err[1] <= err[0],
+        "smoothed {} vs forward {}",
+        err[1],
+        err[0]
+    );
     let out = Command::new(bin())
         .current_dir(&r)
         .args(["run", "--mode", "ldv2d", "--smooth", "--input"])
