@@ -79,8 +79,12 @@ pub fn main(a: RunArgs) -> Result<()> {
     let start = start_of(&rec)?;
     let cfg = sensors.to_config(mode, start, &cal);
     let t = std::time::Instant::now();
-    if a.smooth && (mode != Mode::LdvBeam || a.services) {
-        anyhow::bail!("--smooth needs --mode ldv-beam, offline (not with --services)");
+    if a.smooth && mode != Mode::LdvBeam {
+        anyhow::bail!("--smooth needs --mode ldv-beam");
+    }
+    if a.services && mode == Mode::LdvBeam {
+        // The navfilter service runs the velocity navigator; the beam-level one is in-process.
+        anyhow::bail!("--mode ldv-beam runs offline only (not yet with --services)");
     }
     let out = if a.services {
         crate::services::run_replay_set(&crate::services::ReplaySet {
