@@ -100,10 +100,13 @@ pub struct NavArgs {
 }
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
-    Mode::ALL
+    Mode::EVERY
         .into_iter()
         .find(|m| m.name() == s)
-        .ok_or_else(|| format!("unknown mode {s:?} (pure-sins, ldv1d, ldv2d)"))
+        .ok_or_else(|| {
+            let names: Vec<&str> = Mode::EVERY.iter().map(|m| m.name()).collect();
+            format!("unknown mode {s:?} ({})", names.join(", "))
+        })
 }
 
 impl NavArgs {

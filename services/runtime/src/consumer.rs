@@ -9,7 +9,7 @@ use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Nav};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput};
 use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
-use ldvnav_fusion::{Aligner, Navigator, Outputs, SampleError, merge_key};
+use ldvnav_fusion::{Aligner, NavHalf, Outputs, SampleError, merge_key};
 use ldvnav_samples::{AlignmentSolution, align_phase, service_state};
 
 use crate::acq::write_stamps;
@@ -153,7 +153,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let mut nav_out = Pub::<Nav>::new(&bus).map_err(Failure::bus)?;
     let mut status_out = Pub::<FilterStatusTopic>::new(&bus).map_err(Failure::bus)?;
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
-    let mut navigator = Navigator::new(cfg).map_err(Failure::config)?;
+    let mut navigator = NavHalf::new(cfg, false).map_err(Failure::config)?;
     if let Some(path) = &a.resume_file
         && let Some(snap) = load_snapshot(path, a.resume_max_age_s)
     {
@@ -171,6 +171,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         navigator,
         held: VecDeque::new(),
         pending: None,
+        window: Vec::new(),
         out: Outputs::default(),
         rej: Rejections {
             service: "navfilter",
@@ -183,9 +184,19 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let mut ended = false;
     loop {
         while let Some(r) = align_in.try_recv().map_err(Failure::runtime)? {
-            if r.value.phase == align_phase::COMPLETE && !f.navigator.is_navigating() {
-                f.pending = Some(r.value);
-                f.release_held(&mut nav_out, &mut status_out)?;
+            if f.navigator.is_navigating() || f.pending.is_some() {
+                continue;
+            }
+            match r.value.phase {
+                // The window's messages, for the beam navigator's re-navigation.
+                align_phase::TRACK => f.window.push(r.value),
+                align_phase::FAILED => f.window.clear(),
+                align_phase::COMPLETE => {
+                    f.window.push(r.value);
+                    f.pending = Some(r.value);
+                    f.release_held(&mut nav_out, &mut status_out)?;
+                }
+                _ => {}
             }
         }
         align_in.take_events();
@@ -238,11 +249,13 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
 }
 
 struct Filter {
-    navigator: Navigator,
+    navigator: NavHalf,
     /// Samples received before the hand-over is known.
     held: VecDeque<Sample>,
     /// A hand-over whose trigger sample has not been reached yet.
     pending: Option<AlignmentSolution>,
+    /// The completed window's TRACK epochs and its COMPLETE solution.
+    window: Vec<AlignmentSolution>,
     out: Outputs,
     rej: Rejections,
     stamps: Option<Vec<(u64, u64)>>,
@@ -339,9 +352,12 @@ impl Filter {
                 }
                 Some(a) => {
                     if merge_key(s.t_ns(), s.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream) {
-                        if let Err(e) = self.navigator.start(&a) {
+                        self.out.clear();
+                        if let Err(e) = self.navigator.start_with(&self.window, &mut self.out) {
                             eprintln!("navfilter: hand-over refused: {e}");
                         }
+                        // The beam navigator's re-navigated window goes out at the hand-over.
+                        self.publish(nav, st)?;
                         self.pending = None;
                     }
                 }
@@ -386,15 +402,7 @@ impl Filter {
         if let Err(e) = r {
             self.rej.note(&e);
         }
-        for x in &self.out.nav {
-            nav.send(x).map_err(Failure::runtime)?;
-            if let Some(v) = self.stamps.as_mut() {
-                v.push((x.t_ns, monotonic_ns()));
-            }
-        }
-        for x in &self.out.status {
-            st.send(x).map_err(Failure::runtime)?;
-        }
+        self.publish(nav, st)?;
         if let Some(path) = &self.resume_file
             && s.t_ns() >= self.last_snapshot_ns + SNAPSHOT_INTERVAL_NS
             && let Some(snap) = self.navigator.snapshot()
@@ -403,6 +411,24 @@ impl Filter {
             if let Err(e) = save_snapshot(path, &snap) {
                 eprintln!("navfilter: writing {}: {e}", path.display());
             }
+        }
+        Ok(())
+    }
+
+    /// Publishes what the last call produced.
+    fn publish(
+        &mut self,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        for x in &self.out.nav {
+            nav.send(x).map_err(Failure::runtime)?;
+            if let Some(v) = self.stamps.as_mut() {
+                v.push((x.t_ns, monotonic_ns()));
+            }
+        }
+        for x in &self.out.status {
+            st.send(x).map_err(Failure::runtime)?;
         }
         Ok(())
     }

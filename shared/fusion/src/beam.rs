@@ -715,61 +715,102 @@ fn beam_config(cfg: &FusionConfig, mounting: &Euler) -> BeamConfig {
     }
 }
 
-/// The navigation half [`crate::Fusion`] runs: the velocity [`Navigator`] (paper modes) or
-/// the [`BeamNavigator`] (mode `ldv-beam`).
-pub(crate) enum NavHalf {
+/// The navigation half of the configured mode: the velocity [`Navigator`] (paper modes) or
+/// the [`BeamNavigator`] (mode `ldv-beam`). [`crate::Fusion`] runs it in one process, the
+/// navfilter service in its own.
+pub enum NavHalf {
+    /// Paper modes.
     Velocity(Box<Navigator>),
+    /// Mode `ldv-beam`.
     Beam(Box<BeamNavigator>),
 }
 
 impl NavHalf {
-    pub(crate) fn new(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
+    /// The half for `cfg.mode`; `smoothing` records the beam filter's pass for the smoother.
+    pub fn new(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
         Ok(match cfg.mode {
             crate::Mode::LdvBeam => NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?)),
             _ => NavHalf::Velocity(Box::new(Navigator::new(cfg)?)),
         })
     }
 
-    pub(crate) fn counters(&self) -> Counters {
+    #[allow(missing_docs)]
+    pub fn counters(&self) -> Counters {
         match self {
             NavHalf::Velocity(n) => n.counters(),
             NavHalf::Beam(n) => n.counters(),
         }
     }
 
-    pub(crate) fn is_navigating(&self) -> bool {
+    #[allow(missing_docs)]
+    pub fn is_navigating(&self) -> bool {
         match self {
             NavHalf::Velocity(n) => n.is_navigating(),
             NavHalf::Beam(n) => n.is_navigating(),
         }
     }
 
-    pub(crate) fn push_imu(
-        &mut self,
-        s: &ImuIncrement,
-        out: &mut Outputs,
-    ) -> Result<(), SampleError> {
+    #[allow(missing_docs)]
+    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
         match self {
             NavHalf::Velocity(n) => n.push_imu(s, out),
             NavHalf::Beam(n) => n.push_imu(s, out),
         }
     }
 
-    pub(crate) fn push_ldv(
-        &mut self,
-        s: &LdvDoppler,
-        out: &mut Outputs,
-    ) -> Result<(), SampleError> {
+    #[allow(missing_docs)]
+    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
         match self {
             NavHalf::Velocity(n) => n.push_ldv(s, out),
             NavHalf::Beam(n) => n.push_ldv(s, out),
         }
     }
 
-    pub(crate) fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
+    #[allow(missing_docs)]
+    pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
         match self {
             NavHalf::Velocity(_) => Ok(()),
             NavHalf::Beam(n) => n.push_gps(s),
+        }
+    }
+
+    /// Starts from the alignment messages of the completed window (its TRACK epochs, then the
+    /// COMPLETE hand-over, as the aligner publishes them); the beam navigator's re-navigated
+    /// window is appended to `out`.
+    pub fn start_with(
+        &mut self,
+        align: &[AlignmentSolution],
+        out: &mut Outputs,
+    ) -> Result<(), StartError> {
+        let Some(a) = align.iter().rfind(|a| a.phase == align_phase::COMPLETE) else {
+            return Err(StartError::NotComplete {
+                seq: align.last().map_or(0, |a| a.seq),
+                phase: align.last().map_or(0, |a| a.phase),
+            });
+        };
+        match self {
+            NavHalf::Velocity(n) => n.start(a),
+            NavHalf::Beam(n) => n.start(align, out),
+        }
+    }
+
+    /// The state to resume from (velocity navigator only: the beam filter re-navigates its
+    /// alignment window and is not resumed).
+    pub fn snapshot(&self) -> Option<crate::Snapshot> {
+        match self {
+            NavHalf::Velocity(n) => n.snapshot(),
+            NavHalf::Beam(_) => None,
+        }
+    }
+
+    /// Resumes from a snapshot (velocity navigator only).
+    pub fn resume(&mut self, s: &crate::Snapshot) -> Result<(), StartError> {
+        match self {
+            NavHalf::Velocity(n) => n.resume(s),
+            NavHalf::Beam(_) => Err(StartError::Invalid {
+                seq: s.nav_seq,
+                why: "mode ldv-beam does not resume from snapshots".into(),
+            }),
         }
     }
 
@@ -797,7 +838,8 @@ impl NavHalf {
         }
     }
 
-    pub(crate) fn beam(&mut self) -> Option<&mut BeamNavigator> {
+    #[allow(missing_docs)]
+    pub fn beam(&mut self) -> Option<&mut BeamNavigator> {
         match self {
             NavHalf::Velocity(_) => None,
             NavHalf::Beam(n) => Some(n),

@@ -59,8 +59,10 @@ pub enum Mode {
 }
 
 impl Mode {
-    /// All modes, in the order of the paper's table.
+    /// The paper's modes, in the order of its table.
     pub const ALL: [Mode; 3] = [Mode::PureSins, Mode::Ldv1d, Mode::Ldv2d];
+    /// Every mode (the paper's and the beam-level filter).
+    pub const EVERY: [Mode; 4] = [Mode::PureSins, Mode::Ldv1d, Mode::Ldv2d, Mode::LdvBeam];
 
     /// The kebab-case name used on the command line and in reports.
     pub fn name(self) -> &'static str {

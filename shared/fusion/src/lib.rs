@@ -29,6 +29,7 @@ use nalgebra::Vector3;
 use thiserror::Error;
 
 pub use aligner::Aligner;
+pub use beam::NavHalf;
 use config::{AlignModelName, VelocityModelName};
 pub use navigator::{Navigator, Snapshot, StartError, track_as_nav, whole_drive};
 

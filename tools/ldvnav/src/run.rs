@@ -82,9 +82,9 @@ pub fn main(a: RunArgs) -> Result<()> {
     if a.smooth && mode != Mode::LdvBeam {
         anyhow::bail!("--smooth needs --mode ldv-beam");
     }
-    if a.services && mode == Mode::LdvBeam {
-        // The navfilter service runs the velocity navigator; the beam-level one is in-process.
-        anyhow::bail!("--mode ldv-beam runs offline only (not yet with --services)");
+    if a.services && a.smooth {
+        // Smoothing is post-processing of the recorded forward pass, in this process.
+        anyhow::bail!("--smooth runs offline only (not with --services)");
     }
     let out = if a.services {
         crate::services::run_replay_set(&crate::services::ReplaySet {

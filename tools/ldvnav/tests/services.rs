@@ -36,28 +36,32 @@ fn services_replay_is_byte_identical_to_offline() {
         .arg(root().join("config/scenarios/paper-2018.toml"))
         .arg("--out")
         .arg(&rec));
-    let off = d.join("offline.mcap");
-    let svc = d.join("services.mcap");
-    for (out, services) in [(&off, false), (&svc, true)] {
-        let mut c = Command::new(bin());
-        c.args(["run", "--mode", "ldv2d", "--input"])
-            .arg(&rec)
-            .arg("--out")
-            .arg(out);
-        if services {
-            c.arg("--services");
+    // Both filters: the paper's 2-D velocity filter and the beam-level one (which
+    // re-navigates the alignment window at the hand-over).
+    for mode in ["ldv2d", "ldv-beam"] {
+        let off = d.join(format!("offline-{mode}.mcap"));
+        let svc = d.join(format!("services-{mode}.mcap"));
+        for (out, services) in [(&off, false), (&svc, true)] {
+            let mut c = Command::new(bin());
+            c.args(["run", "--mode", mode, "--input"])
+                .arg(&rec)
+                .arg("--out")
+                .arg(out);
+            if services {
+                c.arg("--services");
+            }
+            ok(&mut c);
         }
-        ok(&mut c);
-    }
-    let (a, b) = (messages(&off), messages(&svc));
-    let nav = &a["/nav/solution"];
-    // 21 minutes at 200 Hz after the hand-over.
-    assert!(nav.len() > 21 * 60 * 200, "{} solutions", nav.len());
-    for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
-        let (x, y) = (&a[topic], &b[topic]);
-        assert_eq!(x.len(), y.len(), "{topic}: message count");
-        if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
-            panic!("{topic}: message {i} differs");
+        let (a, b) = (messages(&off), messages(&svc));
+        let nav = &a["/nav/solution"];
+        // 21 minutes at 200 Hz after the hand-over.
+        assert!(nav.len() > 21 * 60 * 200, "{mode}: {} solutions", nav.len());
+        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
+            let (x, y) = (&a[topic], &b[topic]);
+            assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
+            if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
+                panic!("{mode} {topic}: message {i} differs");
+            }
         }
     }
     std::fs::remove_dir_all(&d).ok();
