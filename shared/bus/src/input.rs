@@ -118,10 +118,16 @@ impl SensorInput {
         Ok(Self {
             imu,
             ldv,
-            merge: TimeMerge::new(&[
-                StreamSpec::at_rate(stream_rank::IMU, imu_rate_hz),
-                StreamSpec::at_rate(stream_rank::LDV, ldv_rate_hz),
-            ]),
+            merge: TimeMerge::new(&match bus.delivery() {
+                Delivery::Live => [
+                    StreamSpec::at_rate(stream_rank::IMU, imu_rate_hz),
+                    StreamSpec::at_rate(stream_rank::LDV, ldv_rate_hz),
+                ],
+                Delivery::Lossless => [
+                    StreamSpec::unbounded(stream_rank::IMU),
+                    StreamSpec::unbounded(stream_rank::LDV),
+                ],
+            }),
             waiter,
             delivery: bus.delivery(),
             silence_ns: [silence(imu_rate_hz), silence(ldv_rate_hz)],

@@ -19,17 +19,30 @@
 pub struct StreamSpec {
     /// Rank at equal time stamps (lower first): `ldvnav_samples::stream_rank`.
     pub rank: u32,
-    /// Smallest spacing of consecutive time stamps the sensor guarantees [ns] (half the nominal
-    /// period leaves room for stamp jitter).
+    /// Smallest spacing of consecutive time stamps the sensor guarantees [ns].
     pub min_interval_ns: u64,
 }
 
 impl StreamSpec {
-    /// A stream at `rate_hz`, guaranteeing half its nominal period between stamps.
+    /// A stream at `rate_hz` whose stamps are never closer than 98 % of the nominal period: a
+    /// sensor's own clock stamps its samples to far better than 2 % of a period, and a tighter
+    /// watermark lets the IMU samples between two LDV samples go at once (at 1 kHz IMU and
+    /// 100 Hz LDV, half the period as the bound held every other IMU sample back by up to
+    /// 5 ms).
     pub fn at_rate(rank: u32, rate_hz: f64) -> Self {
         Self {
             rank,
-            min_interval_ns: (0.5e9 / rate_hz.max(1e-3)) as u64,
+            min_interval_ns: (0.98e9 / rate_hz.max(1e-3)) as u64,
+        }
+    }
+
+    /// A stream whose next stamp is not bounded (the merge always waits for it): for lossless
+    /// replays, where waiting costs nothing and the order must not depend on the data keeping
+    /// its nominal spacing.
+    pub fn unbounded(rank: u32) -> Self {
+        Self {
+            rank,
+            min_interval_ns: 0,
         }
     }
 }
@@ -167,6 +180,7 @@ impl<T> TimeMerge<T> {
             match s.last_t_ns {
                 // Never seen: anything may come.
                 None => true,
+                // With no guaranteed spacing the stream's next sample may carry the same stamp.
                 Some(last) => key >= (last + s.spec.min_interval_ns, s.spec.rank),
             }
         })
@@ -253,11 +267,29 @@ mod tests {
         assert_eq!(
             m.pop(),
             Some((0, "imu15")),
-            "15 ms is before LDV's next (≥ 15 ms, rank 1)"
+            "15 ms is before LDV's next (≥ 19.8 ms)"
         );
         m.offer(0, 20 * MS, "imu20").unwrap();
         assert_eq!(m.pop(), None, "an LDV sample at 20 ms may still come");
         assert_eq!(m.blocked_on(), Some(1));
+    }
+
+    /// Unbounded streams (lossless replay) are always waited for: the order never depends on
+    /// the data keeping its spacing.
+    #[test]
+    fn unbounded_streams_are_always_waited_for() {
+        let mut m = TimeMerge::new(&[StreamSpec::unbounded(0), StreamSpec::unbounded(1)]);
+        m.offer(1, 10 * MS, "ldv10").unwrap();
+        m.offer(0, 10 * MS, "imu10").unwrap();
+        assert_eq!(m.pop(), Some((0, "imu10")));
+        assert_eq!(
+            m.pop(),
+            None,
+            "the next IMU sample may also be stamped 10 ms"
+        );
+        m.offer(0, 11 * MS, "imu11").unwrap();
+        assert_eq!(m.pop(), Some((1, "ldv10")));
+        assert_eq!(m.pop(), None, "an LDV sample at 10 ms may still come");
     }
 
     /// A silent stream does not stall the others; a sample revives it.

@@ -537,6 +537,15 @@ impl Running {
         if self.fe.rejected_recently > 0 {
             health |= nav_health::INPUT_REJECTED;
         }
+        // Fault exclusion in the solution itself, so a consumer of the navigation stream alone
+        // sees it (the filter status carries the per-epoch decisions).
+        let [fwd, bwd] = self.filter.excluded();
+        if fwd.is_some() {
+            health |= nav_health::FWD_BEAM_EXCLUDED;
+        }
+        if bwd.is_some() {
+            health |= nav_health::BWD_BEAM_EXCLUDED;
+        }
         let est = FilterEstimates {
             sigmas: kf.sigmas(&st.pos),
             gyro_bias: kf.gyro_bias(),

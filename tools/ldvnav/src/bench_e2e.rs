@@ -25,6 +25,18 @@ struct Proc {
     child: Child,
 }
 
+/// The measured set's processes; killed if the measurement fails half-way.
+struct Procs(Vec<Proc>);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for p in &mut self.0 {
+            let _ = p.child.kill();
+            let _ = p.child.wait();
+        }
+    }
+}
+
 fn spawn(id: &str, args: &[String], epoch_ns: Option<u64>) -> Result<Proc> {
     let mut c = Command::new(std::env::current_exe()?);
     c.arg("service")
@@ -101,7 +113,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         "live".into(),
     ];
     let s = |x: &Path| x.display().to_string();
-    let mut procs = Vec::new();
+    let mut procs = Procs(Vec::new());
     for id in ["navfilter", "align"] {
         let mut a = vec![id.to_string()];
         a.extend(common.iter().cloned());
@@ -114,7 +126,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
                 wake.into(),
             ]);
         }
-        procs.push(spawn(id, &a, None)?);
+        procs.0.push(spawn(id, &a, None)?);
     }
     let t0 = Instant::now();
     let mut ready = 0;
@@ -142,7 +154,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         if id == "imu-acq" {
             a.extend(["--stamps".into(), s(&imu_stamps)]);
         }
-        procs.push(spawn(id, &a, Some(epoch))?);
+        procs.0.push(spawn(id, &a, Some(epoch))?);
     }
     // Alignment first (not measured), then the measurement interval.
     let t_align = Instant::now();
@@ -153,12 +165,13 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         std::thread::sleep(Duration::from_millis(20));
     }
     drop(nav);
-    let cpu0: Vec<Option<u64>> = procs.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
+    let cpu0: Vec<Option<u64>> = procs.0.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
     let w0 = monotonic_ns();
     std::thread::sleep(Duration::from_secs_f64(duration_s));
-    let cpu1: Vec<Option<u64>> = procs.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
+    let cpu1: Vec<Option<u64>> = procs.0.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
     let wall = (monotonic_ns() - w0) as f64;
     let cpu_pct = procs
+        .0
         .iter()
         .zip(cpu0.iter().zip(&cpu1))
         .map(|(p, (a, b))| {
@@ -170,13 +183,13 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         })
         .collect();
     // Producers first, so the consumers see the end of their input.
-    for p in procs.iter().rev() {
+    for p in procs.0.iter().rev() {
         // SAFETY: kill(2) on our own child.
         unsafe {
             libc::kill(p.child.id() as i32, libc::SIGTERM);
         }
     }
-    for p in &mut procs {
+    for p in &mut procs.0 {
         let _ = p.child.wait();
     }
     drop(beats);

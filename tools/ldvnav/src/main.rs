@@ -47,6 +47,9 @@ enum Command {
     /// A peer process of `ldvnav bench` (internal).
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
+    /// A fault-injecting IMU or LDV producer (what `ldvnav ctl swap` puts in place of an
+    /// acquisition service; same as the `ldvnav-fault` binary).
+    Fault(ldvnav_fault::FaultArgs),
     /// Attach a recorder to a running set (every stream into MCAP; SIGINT/SIGTERM finishes the file).
     Record(ldvnav_service::RecorderArgs),
     /// Run one service process of the set (the same code as the stand-alone service binaries).
@@ -72,6 +75,16 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Service(s) => return services::main(s),
         Command::Record(a) => return services::main(services::ServiceCommand::Recorder(a)),
+        Command::Fault(a) => {
+            let r = ldvnav_fault::run(&a);
+            if let ldvnav_fault::Exit::Config(e)
+            | ldvnav_fault::Exit::Bus(e)
+            | ldvnav_fault::Exit::Runtime(e) = &r
+            {
+                eprintln!("ldvnav fault: {e:#}");
+            }
+            return ExitCode::from(r.code());
+        }
         Command::Up(a) => return up::main(a),
         _ => {}
     }
@@ -83,7 +96,7 @@ fn main() -> ExitCode {
         Command::Replica(a) => replica::main(a),
         Command::Bench(a) => bench::main(a),
         Command::BenchPeer(a) => bench::peer_main(a),
-        Command::Service(_) | Command::Record(_) | Command::Up(_) => {
+        Command::Service(_) | Command::Record(_) | Command::Up(_) | Command::Fault(_) => {
             unreachable!("handled above")
         }
         Command::Import(a) => import::main(a),

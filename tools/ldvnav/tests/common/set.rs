@@ -3,7 +3,7 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ldvnav_bus::catalogue::{FilterStatusTopic, HeartbeatTopic, Nav};
+use ldvnav_bus::catalogue::{FilterStatusTopic, HeartbeatTopic, Ldv, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, Waiter};
 use ldvnav_samples::{FilterStatus, Heartbeat, NavSolution};
 
@@ -109,6 +109,9 @@ pub struct Collector {
     pub navs: Vec<NavSolution>,
     pub statuses: Vec<FilterStatus>,
     pub last_beat: std::collections::BTreeMap<String, Heartbeat>,
+    /// With [`Collector::watch_ldv`]: the first LDV sample flagged FAULT_INJECTED [ns].
+    ldv: Option<Sub<Ldv>>,
+    pub first_fault_ldv_ns: Option<u64>,
 }
 
 impl Collector {
@@ -135,7 +138,14 @@ impl Collector {
             navs: Vec::new(),
             statuses: Vec::new(),
             last_beat: Default::default(),
+            ldv: None,
+            first_fault_ldv_ns: None,
         }
+    }
+
+    /// Also watches the LDV stream for the first sample a fault producer flagged.
+    pub fn watch_ldv(&mut self) {
+        self.ldv = Some(Sub::<Ldv>::new(&self.bus).unwrap());
     }
 
     /// Collects for `d`.
@@ -175,6 +185,16 @@ impl Collector {
         while let Some(b) = self.beats.try_recv().unwrap() {
             self.last_beat.insert(b.value.service_id(), b.value);
             got = true;
+        }
+        if let Some(l) = &self.ldv {
+            while let Some(s) = l.try_recv().unwrap() {
+                if self.first_fault_ldv_ns.is_none()
+                    && s.value.status & ldvnav_samples::ldv_status::FAULT_INJECTED != 0
+                {
+                    self.first_fault_ldv_ns = Some(s.value.t_ns);
+                }
+            }
+            l.take_events();
         }
         self.nav.take_events();
         self.status.take_events();
