@@ -162,11 +162,6 @@ impl SensorInput {
         }
     }
 
-    /// Publishers connected to (IMU, LDV).
-    pub fn publishers(&self) -> (usize, usize) {
-        (self.imu.publishers(), self.ldv.publishers())
-    }
-
     /// The next sample in processing order, waiting up to `max_wait` for one.
     pub fn next(&mut self, bus: &Bus, max_wait: Duration) -> Result<Next, BusError> {
         let t_start = monotonic_ns();

@@ -220,11 +220,6 @@ impl<T: Topic> Pub<T> {
     pub fn dropped(&self) -> u64 {
         self.dropped
     }
-
-    /// This publisher's id (subscribers key sequence numbers on it).
-    pub fn id(&self) -> u128 {
-        self.publisher.id().value()
-    }
 }
 
 /// One received sample: the payload (copied out of shared memory: at most a few hundred bytes)

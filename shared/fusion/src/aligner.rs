@@ -65,14 +65,6 @@ impl Aligner {
         matches!(self.phase, Phase::Done)
     }
 
-    /// Sensor time of the current window's start, while one is running [ns].
-    pub fn window_start_ns(&self) -> Option<u64> {
-        match &self.phase {
-            Phase::Aligning { t0_ns, .. } => Some(*t0_ns),
-            _ => None,
-        }
-    }
-
     /// Input counters up to completion, and the failed windows.
     pub fn counters(&self) -> Counters {
         Counters {

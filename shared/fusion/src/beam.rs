@@ -30,7 +30,7 @@ use ldvnav_nav::kf_beam::{BeamConfig, BeamFilter, BeamReport, Decision, GnssFix,
 use ldvnav_nav::ldv::{self, mounting_dcm};
 use ldvnav_nav::mech::Mechanization;
 use ldvnav_nav::smoother::{self, Smoothed};
-use ldvnav_nav::state::{Increment, NavState};
+use ldvnav_nav::state::NavState;
 use ldvnav_samples::{
     AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, align_phase,
     filter_decision, gps_status, ldv_status, nav_health, nav_mode,
@@ -497,26 +497,7 @@ impl BeamNavigator {
 impl Running {
     fn imu(&mut self, s: &ImuIncrement, seq: u64) -> Result<NavSolution, SampleError> {
         let inc = self.fe.imu(s)?;
-        let kf = self.filter.kf_mut();
-        let corrected = Increment {
-            dtheta: inc.dtheta - kf.gyro_bias() * inc.dt_s,
-            dv: inc.dv - kf.accel_bias() * inc.dt_s,
-            ..inc
-        };
-        self.mech
-            .update(&corrected)
-            .map_err(|source| SampleError::Imu {
-                seq: s.seq,
-                t_ns: s.t_ns,
-                source,
-            })?;
-        let st = *self.mech.state();
-        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
-        kf.accumulate(&st, &c_nb, &self.mech.specific_force_n(), inc.dt_s)
-            .map_err(|e| SampleError::Filter {
-                t_ns: s.t_ns,
-                why: e.to_string(),
-            })?;
+        let st = crate::navigator::sins_step(&mut self.mech, self.filter.kf_mut(), s, &inc)?;
         Ok(self.solution(&st, seq))
     }
 

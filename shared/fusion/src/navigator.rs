@@ -10,7 +10,7 @@
 use ldvnav_nav::attitude::{quat_from_array, quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_nav::kf::{self, Gate, Kf};
+use ldvnav_nav::kf::{self, ErrorStateKf, Gate, Kf};
 use ldvnav_nav::mech::{Mechanization, VerticalChannel};
 use ldvnav_nav::state::{Increment, NavState};
 use ldvnav_samples::{
@@ -308,28 +308,7 @@ impl Navigator {
             n.bridge_pending = false;
             bridge(n, s.t_ns.saturating_sub(s.interval_ns));
         }
-        let corrected = Increment {
-            dtheta: inc.dtheta - n.kf.gyro_bias() * inc.dt_s,
-            dv: inc.dv - n.kf.accel_bias() * inc.dt_s,
-            ..inc
-        };
-        n.mech
-            .update(&corrected)
-            .map_err(|source| SampleError::Imu {
-                seq: s.seq,
-                t_ns: s.t_ns,
-                source,
-            })?;
-        let st = *n.mech.state();
-        let c_nb = st.q_nb.to_rotation_matrix().into_inner();
-        let f_n = n.mech.specific_force_n();
-        // Propagating the covariance once per LDV interval instead of per IMU step loses
-        // nothing measurable at 200 Hz and halves the filter's cost.
-        n.kf.accumulate(&st, &c_nb, &f_n, inc.dt_s)
-            .map_err(|e| SampleError::Filter {
-                t_ns: s.t_ns,
-                why: e.to_string(),
-            })?;
+        let st = sins_step(&mut n.mech, &mut n.kf, s, &inc)?;
         let health = health_bits(
             n,
             self.cfg.mode,
@@ -429,6 +408,36 @@ impl Navigator {
         out.status.push(status);
         Ok(())
     }
+}
+
+/// One SINS step of both navigators: the filter's bias estimates removed from the increment,
+/// the mechanization advanced, and the covariance propagation accumulated (it is applied once
+/// per LDV interval instead of per IMU step, which loses nothing measurable at 200 Hz and
+/// halves the filter's cost).
+pub(crate) fn sins_step<const S: usize>(
+    mech: &mut Mechanization,
+    kf: &mut ErrorStateKf<S>,
+    s: &ImuIncrement,
+    inc: &Increment,
+) -> Result<NavState, SampleError> {
+    let corrected = Increment {
+        dtheta: inc.dtheta - kf.gyro_bias() * inc.dt_s,
+        dv: inc.dv - kf.accel_bias() * inc.dt_s,
+        ..*inc
+    };
+    mech.update(&corrected).map_err(|source| SampleError::Imu {
+        seq: s.seq,
+        t_ns: s.t_ns,
+        source,
+    })?;
+    let st = *mech.state();
+    let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+    kf.accumulate(&st, &c_nb, &mech.specific_force_n(), inc.dt_s)
+        .map_err(|e| SampleError::Filter {
+            t_ns: s.t_ns,
+            why: e.to_string(),
+        })?;
+    Ok(st)
 }
 
 /// Carries a resumed state across the outage up to `t_ns` (the start of the first increment

@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -12,6 +12,7 @@ use ldvnav_bus::{Bus, Delivery, Domain, Sub, monotonic_ns};
 use ldvnav_samples::service_state;
 
 use crate::bench::percentile;
+use crate::services::Set;
 
 /// Where the smoke drive is moving (its first segment is parked) [s]: producers join a set
 /// whose sensor clock started this long ago, so alignment starts at once.
@@ -19,38 +20,6 @@ const SKIP_TO_S: f64 = 31.0;
 /// Alignment window of the benchmark's sensor file [s]: the smoke sheet's own (shorter ones
 /// fail the eq-24 geometry on the drive's first straight).
 const BENCH_WINDOW_S: f64 = 60.0;
-
-struct Proc {
-    id: String,
-    child: Child,
-}
-
-/// The measured set's processes; killed if the measurement fails half-way.
-struct Procs(Vec<Proc>);
-
-impl Drop for Procs {
-    fn drop(&mut self) {
-        for p in &mut self.0 {
-            let _ = p.child.kill();
-            let _ = p.child.wait();
-        }
-    }
-}
-
-fn spawn(id: &str, args: &[String], epoch_ns: Option<u64>) -> Result<Proc> {
-    let mut c = Command::new(std::env::current_exe()?);
-    c.arg("service")
-        .args(args)
-        .stdin(Stdio::null())
-        .stderr(Stdio::null());
-    if let Some(e) = epoch_ns {
-        c.env("LDVNAV_EPOCH_NS", e.to_string());
-    }
-    Ok(Proc {
-        id: id.to_string(),
-        child: c.spawn().with_context(|| format!("starting {id}"))?,
-    })
-}
 
 /// CPU time of a process from /proc (user + system) [ns].
 fn proc_cpu_ns(pid: u32) -> Option<u64> {
@@ -113,7 +82,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         "live".into(),
     ];
     let s = |x: &Path| x.display().to_string();
-    let mut procs = Procs(Vec::new());
+    let mut procs = Set::default();
     for id in ["navfilter", "align"] {
         let mut a = vec![id.to_string()];
         a.extend(common.iter().cloned());
@@ -126,7 +95,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
                 wake.into(),
             ]);
         }
-        procs.0.push(spawn(id, &a, None)?);
+        procs.spawn_with(id, &a, None, true)?;
     }
     let t0 = Instant::now();
     let mut ready = 0;
@@ -154,7 +123,7 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         if id == "imu-acq" {
             a.extend(["--stamps".into(), s(&imu_stamps)]);
         }
-        procs.0.push(spawn(id, &a, Some(epoch))?);
+        procs.spawn_with(id, &a, Some(epoch), true)?;
     }
     // Alignment first (not measured), then the measurement interval.
     let t_align = Instant::now();
@@ -165,33 +134,28 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         std::thread::sleep(Duration::from_millis(20));
     }
     drop(nav);
-    let cpu0: Vec<Option<u64>> = procs.0.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
+    let pids = procs.pids();
+    let cpu0: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let w0 = monotonic_ns();
     std::thread::sleep(Duration::from_secs_f64(duration_s));
-    let cpu1: Vec<Option<u64>> = procs.0.iter().map(|p| proc_cpu_ns(p.child.id())).collect();
+    let cpu1: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let wall = (monotonic_ns() - w0) as f64;
-    let cpu_pct = procs
-        .0
+    let cpu_pct = pids
         .iter()
         .zip(cpu0.iter().zip(&cpu1))
-        .map(|(p, (a, b))| {
+        .map(|((id, _), (a, b))| {
             let pct = match (a, b) {
                 (Some(a), Some(b)) => 100.0 * (b - a) as f64 / wall,
                 _ => f64::NAN,
             };
-            (p.id.clone(), pct)
+            (id.clone(), pct)
         })
         .collect();
     // Producers first, so the consumers see the end of their input.
-    for p in procs.0.iter().rev() {
-        // SAFETY: kill(2) on our own child.
-        unsafe {
-            libc::kill(p.child.id() as i32, libc::SIGTERM);
-        }
+    for (id, _) in pids.iter().rev() {
+        procs.terminate(id);
     }
-    for p in &mut procs.0 {
-        let _ = p.child.wait();
-    }
+    procs.wait_all(Duration::from_secs(10));
     drop(beats);
     drop(bus);
     domain.remove_leftovers();

@@ -44,22 +44,46 @@ use ldvnav_samples::service_state;
 
 use crate::common::RunOutput;
 
-/// Children of a set, killed if the orchestration fails half-way.
-struct Set {
+/// Service processes (`ldvnav service …` children of this process), killed if the
+/// orchestration fails half-way.
+#[derive(Default)]
+pub(crate) struct Set {
     children: Vec<(String, Child)>,
 }
 
 impl Set {
     fn spawn(&mut self, id: &str, args: &[String]) -> Result<()> {
+        self.spawn_with(id, args, None, false)
+    }
+
+    /// [`Set::spawn`] with a shared epoch (`LDVNAV_EPOCH_NS`) and, `quiet`, stderr discarded.
+    pub(crate) fn spawn_with(
+        &mut self,
+        id: &str,
+        args: &[String],
+        epoch_ns: Option<u64>,
+        quiet: bool,
+    ) -> Result<()> {
         let exe = std::env::current_exe().context("locating the ldvnav executable")?;
-        let child = Command::new(exe)
-            .arg("service")
-            .args(args)
-            .stdin(Stdio::null())
-            .spawn()
-            .with_context(|| format!("starting {id}"))?;
+        let mut c = Command::new(exe);
+        c.arg("service").args(args).stdin(Stdio::null());
+        if quiet {
+            c.stderr(Stdio::null());
+        }
+        if let Some(e) = epoch_ns {
+            c.env("LDVNAV_EPOCH_NS", e.to_string());
+        }
+        let child = c.spawn().with_context(|| format!("starting {id}"))?;
         self.children.push((id.to_string(), child));
         Ok(())
+    }
+
+    /// (id, pid) of every child, in start order.
+    pub(crate) fn pids(&self) -> Vec<(String, u32)> {
+        self.children
+            .iter()
+            .map(|(id, c)| (id.clone(), c.id()))
+            .collect()
     }
 
     /// A child that exited, with its status (taken out of the set).
@@ -73,7 +97,7 @@ impl Set {
         Some((id, st))
     }
 
-    fn terminate(&mut self, id: &str) {
+    pub(crate) fn terminate(&mut self, id: &str) {
         if let Some((_, c)) = self.children.iter_mut().find(|(i, _)| i == id) {
             // SAFETY: kill(2) on a child's pid we own; at worst the pid already exited.
             unsafe {
@@ -82,7 +106,7 @@ impl Set {
         }
     }
 
-    fn wait_all(&mut self, grace: Duration) -> Vec<(String, Option<i32>)> {
+    pub(crate) fn wait_all(&mut self, grace: Duration) -> Vec<(String, Option<i32>)> {
         let t0 = Instant::now();
         let mut out = Vec::new();
         for (id, c) in &mut self.children {
@@ -170,9 +194,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     };
     nav_args.extend(path_arg("--sensors", r.sensors));
     nav_args.extend(path_arg("--calibration", r.calibration));
-    let mut set = Set {
-        children: Vec::new(),
-    };
+    let mut set = Set::default();
     for id in ["navfilter", "align"] {
         let mut a = vec![id.to_string()];
         a.extend(nav_args.iter().cloned());
