@@ -678,3 +678,48 @@ fn gnss_aiding_with_lever_arm_bounds_the_position() {
     assert!(aided < 0.3, "{aided}");
     assert!(wrong_arm > aided + 0.2, "{wrong_arm} vs {aided}");
 }
+
+/// The whole pipeline (aligner, then the beam navigator's two passes over the window) on the
+/// smoke drive with every sensor error on, IMU scale and non-orthogonality included, for
+/// several seeds: the fault-free drive excludes no beam, and the beam filter's maximum error
+/// stays within 1.5× the paper 2-D filter's on the same data. The smoke drive aligns over
+/// 60 s, which leaves ≈ 1° of heading error that neither filter can observe (a heading error
+/// rotates the SINS velocity and the LDV velocity alike), so the two should be close; before
+/// the first pass took a tilt σ floor, seed 1 excluded both beams 4 s into the window and
+/// ended at 105 m against 13 m.
+#[test]
+fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
+    use ldvnav_fusion::{Fusion, run_streams};
+    for seed in 1..=3 {
+        let (sc, d, _) = noisy_smoke(seed);
+        let run_mode = |mode: Mode| {
+            let cfg = sensors().to_config(mode, sc.start.pos, &CalibrationFile::default());
+            let mut fusion = Fusion::new(cfg).expect("pipeline");
+            let (mut nav, mut status) = (Vec::new(), Vec::new());
+            let errors = run_streams(&mut fusion, &d.imu, &d.ldv, |o| {
+                nav.extend_from_slice(&o.nav);
+                status.extend_from_slice(&o.status);
+            });
+            assert!(errors.is_empty(), "seed {seed} {mode:?}: {errors:?}");
+            assert!(!nav.is_empty(), "seed {seed} {mode:?}: never navigated");
+            (nav, status)
+        };
+        let (beam_nav, beam_status) = run_mode(Mode::LdvBeam);
+        let (paper_nav, _) = run_mode(Mode::Ldv2d);
+        let excluded = beam_status
+            .iter()
+            .filter(|s| {
+                s.decisions & (filter_decision::excluded(0) | filter_decision::excluded(1)) != 0
+            })
+            .count();
+        let (mb, mp) = (max_error(&d, &beam_nav), max_error(&d, &paper_nav));
+        println!(
+            "seed {seed}: beam-level max error {mb:.2} m, paper 2-D {mp:.2} m, {excluded} LDV epochs with a beam excluded"
+        );
+        assert_eq!(excluded, 0, "seed {seed}: false exclusion");
+        assert!(
+            mb <= 1.5 * mp,
+            "seed {seed}: beam {mb:.2} m vs paper {mp:.2} m"
+        );
+    }
+}

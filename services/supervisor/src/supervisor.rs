@@ -1009,6 +1009,7 @@ pub fn nav_summary(n: Option<&NavSolution>) -> String {
         (nav_health::COVARIANCE_REPAIRED, "cov-repaired"),
         (nav_health::INPUT_REJECTED, "input-rejected"),
         (nav_health::RESUMED, "resumed"),
+        (nav_health::LDV_RATE_LOW, "LDV-RATE-LOW"),
     ];
     let health: Vec<&str> = flags
         .iter()

@@ -369,8 +369,18 @@ impl BeamNavigator {
             // window-start heading from the whole window. With the aligner's 0.05° the first
             // pass could not move a 0.34° error far (dropout seeds 1 and 5: 1.52 and 1.69 m
             // max error; widened: 0.62 and 0.51 m; no dropouts: 0.70 → 0.69 m).
+            // Nor does it trust the configured tilt σ (0.01°): after a short window the tilt
+            // is off by far more (smoke drive, 60 s: ≈ 0.5° at the window's start). With the
+            // tilt held at 0.01° the lateral and beam innovations grew by g·0.5° per second
+            // from the first epoch, at walking speed, where only the calibration states were
+            // free to absorb them: the scale ran to −2.8 %, the mounting heading to −10°, and
+            // the bias test then excluded one beam after the other (105 m of error, against
+            // 14.6 m with the floor, which is the 60 s window's heading error and no filter's).
             let mut bc1 = bc;
             bc1.kf.initial.att_rad.z = bc1.kf.initial.att_rad.z.hypot(bc.mount_sigma0_rad[1]);
+            let tilt = self.cfg.beam.first_pass_tilt_sigma_rad;
+            bc1.kf.initial.att_rad.x = bc1.kf.initial.att_rad.x.max(tilt);
+            bc1.kf.initial.att_rad.y = bc1.kf.initial.att_rad.y.max(tilt);
             self.begin(bc1, &state, true, None, &buffered, &mut Outputs::default())
                 .map_err(invalid)?;
             let sm = self.smoothing();
@@ -515,9 +525,7 @@ impl Running {
         if kf.health().last_step_repaired {
             health |= nav_health::COVARIANCE_REPAIRED;
         }
-        if self.fe.rejected_recently > 0 {
-            health |= nav_health::INPUT_REJECTED;
-        }
+        health |= self.fe.input_health();
         // Fault exclusion in the solution itself, so a consumer of the navigation stream alone
         // sees it (the filter status carries the per-epoch decisions).
         let [fwd, bwd] = self.filter.excluded();

@@ -212,6 +212,9 @@ pub struct BeamToml {
     pub gnss_velocity_sigma_m_per_s: f64,
     /// 1σ of the known start position where the filter starts (the window's first epoch) [m].
     pub start_position_sigma_m: f64,
+    /// Tilt (pitch and roll) 1σ floor of the first pass over the alignment window [°]: the
+    /// first pass does not take the aligner's configured tilt σ at face value (`beam.rs`).
+    pub first_pass_tilt_sigma_deg: f64,
     /// Interval of the smoother's marks (`ldvnav run --smooth`) [s].
     pub smoother_mark_interval_s: f64,
 }
@@ -245,6 +248,10 @@ impl Default for BeamToml {
             gnss_lever_arm_m: [0.0, 0.0, 1.5],
             gnss_velocity_sigma_m_per_s: 0.1,
             start_position_sigma_m: 0.1,
+            // The replica's alignment table: roll error 0.51° worst after a 60 s window (0.004°
+            // after 300 s). Tilt is observed within seconds through gravity (δv̇ = f × φ), so a
+            // wide floor costs the first pass little and the smoother removes it.
+            first_pass_tilt_sigma_deg: 1.0,
             smoother_mark_interval_s: 1.0,
         }
     }
@@ -424,6 +431,8 @@ pub struct BeamSpec {
     pub gnss_velocity_sigma_m_per_s: f64,
     /// Start position σ [m].
     pub start_position_sigma_m: f64,
+    /// First-pass tilt σ floor [rad].
+    pub first_pass_tilt_sigma_rad: f64,
     /// Smoother mark interval [ns].
     pub smoother_mark_ns: u64,
 }
@@ -509,6 +518,10 @@ impl SensorFile {
             ("beam.scale_sigma_pct", b.scale_sigma_pct),
             ("beam.mount_pitch_sigma_deg", b.mount_pitch_sigma_deg),
             ("beam.mount_heading_sigma_deg", b.mount_heading_sigma_deg),
+            (
+                "beam.first_pass_tilt_sigma_deg",
+                b.first_pass_tilt_sigma_deg,
+            ),
             (
                 "beam.scale_walk_ppm_per_sqrt_h",
                 b.scale_walk_ppm_per_sqrt_h,
@@ -638,6 +651,7 @@ impl SensorFile {
             gnss_lever_arm_b: Vector3::from(b.gnss_lever_arm_m),
             gnss_velocity_sigma_m_per_s: b.gnss_velocity_sigma_m_per_s,
             start_position_sigma_m: b.start_position_sigma_m,
+            first_pass_tilt_sigma_rad: b.first_pass_tilt_sigma_deg.to_radians(),
             smoother_mark_ns: (b.smoother_mark_interval_s * 1e9).round() as u64,
         }
     }

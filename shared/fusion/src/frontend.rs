@@ -24,6 +24,19 @@ const REJECTED_MEMORY_SAMPLES: u32 = 200;
 
 const NS: f64 = 1e-9;
 
+/// A step of more than this many nominal LDV periods between samples with consecutive
+/// sequence numbers is a jump of the producer's clock, not lost samples (those leave a gap in
+/// the sequence) [-].
+const TIME_JUMP_PERIODS: f64 = 10.0;
+
+/// Weight of the newest interval in the running mean of LDV sample intervals [-]: a rate
+/// drop to a tenth is flagged from the first long interval, while one lost sample (2 periods)
+/// moves the mean to 1.2 periods.
+const INTERVAL_MEAN_WEIGHT: f64 = 0.2;
+
+/// Running mean interval above this many nominal periods raises `LDV_RATE_LOW` [-].
+const RATE_LOW_PERIODS: f64 = 2.5;
+
 /// What one accepted LDV sample says.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum LdvReading {
@@ -62,6 +75,13 @@ pub(crate) struct Frontend {
     last_valid_speed: f64,
     /// Samples to go before `INPUT_REJECTED` clears.
     pub(crate) rejected_recently: u32,
+    /// Time stamp and sequence number of the last LDV sample seen, accepted or not (the time
+    /// jump check compares with it, so that a jump rejects one sample, not every one after).
+    last_seen_ldv: Option<(u64, u64)>,
+    /// Running mean of the intervals between accepted LDV samples [s].
+    ldv_interval_mean_s: f64,
+    /// Nominal LDV sample period [s].
+    ldv_period_s: f64,
     pub(crate) counters: Counters,
 }
 
@@ -76,6 +96,9 @@ impl Frontend {
             last_imu_dt_s: 0.0,
             last_valid_speed: 0.0,
             rejected_recently: 0,
+            last_seen_ldv: None,
+            ldv_interval_mean_s: 1.0 / cfg.ldv.rate_hz,
+            ldv_period_s: 1.0 / cfg.ldv.rate_hz,
             counters: Counters::default(),
         }
     }
@@ -110,7 +133,10 @@ impl Frontend {
         cfg: &FusionConfig,
         s: &LdvDoppler,
     ) -> Result<LdvReading, SampleError> {
-        let v_l = match check_ldv(cfg, s, self.last_ldv_ns) {
+        let seen = self.last_seen_ldv.replace((s.t_ns, s.seq));
+        let checked = check_time_jump(s, seen, self.ldv_period_s)
+            .and_then(|()| check_ldv(cfg, s, self.last_ldv_ns));
+        let v_l = match checked {
             Ok(v) => v,
             Err(e) => {
                 self.counters.ldv_rejected += 1;
@@ -118,6 +144,10 @@ impl Frontend {
                 return Err(e);
             }
         };
+        if let Some(last) = self.last_ldv_ns {
+            let dt = (s.t_ns - last) as f64 * NS;
+            self.ldv_interval_mean_s += INTERVAL_MEAN_WEIGHT * (dt - self.ldv_interval_mean_s);
+        }
         self.last_ldv_ns = Some(s.t_ns);
         // The LDV reports its beams invalid below its minimum speed (0.1 km/h): invalid right
         // after a valid slow sample means the car has stopped, which is itself a measurement —
@@ -134,6 +164,20 @@ impl Frontend {
             }
             None => LdvReading::Nothing,
         })
+    }
+
+    /// Health bits of the inputs themselves: `INPUT_REJECTED` for a second after a rejected
+    /// sample, `LDV_RATE_LOW` while LDV samples arrive at well under the nominal rate (a
+    /// failing tracker or link: the filter still uses what comes).
+    pub(crate) fn input_health(&self) -> u32 {
+        let mut h = 0;
+        if self.rejected_recently > 0 {
+            h |= ldvnav_samples::nav_health::INPUT_REJECTED;
+        }
+        if self.ldv_interval_mean_s > RATE_LOW_PERIODS * self.ldv_period_s {
+            h |= ldvnav_samples::nav_health::LDV_RATE_LOW;
+        }
+        h
     }
 
     /// The IMU's velocity in b from the LDV-frame velocity (eq 20 and eq 27 hold for the IMU
@@ -204,6 +248,32 @@ fn check_imu(s: &ImuIncrement, last_ns: Option<u64>) -> Result<Increment, Sample
     Ok(inc)
 }
 
+/// A clock jump of the LDV producer: its stamp steps far ahead of the previous sample's while
+/// the sequence number says no sample was lost in between. The sample is rejected (its time
+/// base is in doubt) and flagged; the next one is judged against it, so the stream goes on.
+fn check_time_jump(
+    s: &LdvDoppler,
+    last_seen: Option<(u64, u64)>,
+    period_s: f64,
+) -> Result<(), SampleError> {
+    let Some((t_last, seq_last)) = last_seen else {
+        return Ok(());
+    };
+    let step_s = (s.t_ns as f64 - t_last as f64) * NS;
+    if s.seq == seq_last.wrapping_add(1) && step_s > TIME_JUMP_PERIODS * period_s {
+        return Err(SampleError::Ldv {
+            seq: s.seq,
+            t_ns: s.t_ns,
+            why: format!(
+                "time jumped ahead by {step_s:.3} s between consecutive samples (seq {seq_last} \
+                 → {})",
+                s.seq
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// LDV-frame velocity of the configured mode, or `None` when the beams it needs are flagged
 /// invalid (a normal condition at standstill or in a dropout).
 fn check_ldv(
@@ -244,4 +314,89 @@ fn check_ldv(
         }
         _ => None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
+    use ldvnav_nav::earth::Geodetic;
+    use ldvnav_samples::nav_health;
+
+    fn frontend() -> (FusionConfig, Frontend) {
+        let sheet = SensorFile::parse_str("paper-2018.toml", PAPER_2018_SENSORS).unwrap();
+        let start = Geodetic::from_deg(28.2, 112.9, 50.0);
+        let cfg = sheet.to_config(Mode::LdvBeam, start, &CalibrationFile::default());
+        let fe = Frontend::new(&cfg);
+        (cfg, fe)
+    }
+
+    /// 10 m/s straight ahead, both beams valid.
+    fn sample(cfg: &FusionConfig, t_ns: u64, seq: u64) -> LdvDoppler {
+        let v = Vector3::new(0.0, 10.0, 0.0);
+        let g = &cfg.ldv.geometry;
+        LdvDoppler {
+            t_ns,
+            seq,
+            doppler_fwd_hz: g.doppler_hz(Beam::Forward, &v),
+            doppler_bwd_hz: g.doppler_hz(Beam::Backward, &v),
+            status: ldv_status::BOTH_VALID,
+            reserved: 0,
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    /// A clock jump (+1 s between consecutive sequence numbers) rejects that one sample, named
+    /// and counted, and the stream goes on from the new time base; the same step across a
+    /// sequence gap (samples lost) is accepted.
+    #[test]
+    fn a_clock_jump_is_rejected_once_and_lost_samples_are_not_a_jump() {
+        let (cfg, mut fe) = frontend();
+        for k in 1..=10 {
+            fe.ldv(&cfg, &sample(&cfg, k * 10 * MS, k)).unwrap();
+        }
+        let e = fe.ldv(&cfg, &sample(&cfg, 1_110 * MS, 11)).unwrap_err();
+        assert!(
+            e.to_string().contains("time jumped ahead by 1.010 s"),
+            "{e}"
+        );
+        assert_eq!(fe.counters.ldv_rejected, 1);
+        assert_ne!(fe.input_health() & nav_health::INPUT_REJECTED, 0);
+        fe.ldv(&cfg, &sample(&cfg, 1_120 * MS, 12)).unwrap();
+        // 1 s later with 100 samples missing from the sequence: a gap, not a jump.
+        fe.ldv(&cfg, &sample(&cfg, 2_120 * MS, 112)).unwrap();
+        assert_eq!(fe.counters.ldv_rejected, 1);
+    }
+
+    /// A rate drop to a tenth raises `LDV_RATE_LOW` from the first long interval and clears
+    /// when the rate is back; one lost sample does not raise it.
+    #[test]
+    fn rate_low_follows_the_sample_intervals() {
+        let (cfg, mut fe) = frontend();
+        let low = |fe: &Frontend| fe.input_health() & nav_health::LDV_RATE_LOW != 0;
+        let mut t = 0;
+        let mut seq = 0;
+        let mut step = |fe: &mut Frontend, dt_ms: u64| {
+            t += dt_ms * MS;
+            seq += dt_ms / 10;
+            fe.ldv(&cfg, &sample(&cfg, t, seq)).unwrap();
+        };
+        for _ in 0..50 {
+            step(&mut fe, 10);
+        }
+        step(&mut fe, 20);
+        assert!(!low(&fe), "one lost sample");
+        step(&mut fe, 10);
+        step(&mut fe, 100);
+        assert!(low(&fe), "first interval of a tenth of the rate");
+        for _ in 0..10 {
+            step(&mut fe, 100);
+            assert!(low(&fe));
+        }
+        for _ in 0..50 {
+            step(&mut fe, 10);
+        }
+        assert!(!low(&fe), "rate back");
+    }
 }

@@ -313,7 +313,7 @@ impl Navigator {
             n,
             self.cfg.mode,
             self.fe.last_ldv_ns,
-            self.fe.rejected_recently,
+            self.fe.input_health(),
         );
         out.nav.push(nav_solution(
             n,
@@ -480,13 +480,8 @@ fn mode_code(mode: Mode) -> u32 {
 }
 
 /// Health bits of a navigating pipeline.
-fn health_bits(
-    n: &Navigating,
-    mode: Mode,
-    last_ldv_ns: Option<u64>,
-    rejected_recently: u32,
-) -> u32 {
-    let mut h = 0;
+fn health_bits(n: &Navigating, mode: Mode, last_ldv_ns: Option<u64>, input_health: u32) -> u32 {
+    let mut h = input_health;
     if mode != Mode::PureSins {
         let recent = last_ldv_ns.is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns);
         h |= if n.kf.pending_s() < 1.0 && recent {
@@ -497,9 +492,6 @@ fn health_bits(
     }
     if n.kf.health().last_step_repaired {
         h |= nav_health::COVARIANCE_REPAIRED;
-    }
-    if rejected_recently > 0 {
-        h |= nav_health::INPUT_REJECTED;
     }
     h
 }
