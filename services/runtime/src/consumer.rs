@@ -10,7 +10,7 @@ use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput};
 use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
 use ldvnav_fusion::{Aligner, NavHalf, Outputs, SampleError, merge_key};
-use ldvnav_samples::{AlignmentSolution, align_phase, service_state};
+use ldvnav_samples::{AlignmentSolution, FilterStatus, NavSolution, align_phase, service_state};
 
 use crate::acq::write_stamps;
 use crate::{BusArgs, Failure, NavArgs};
@@ -180,6 +180,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         stamps: a.stamps.as_ref().map(|_| Vec::new()),
         resume_file: a.resume_file.clone(),
         last_snapshot_ns: 0,
+        queue: OutQueue::new(bus.delivery()),
     };
     let mut ended = false;
     loop {
@@ -211,6 +212,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         match input.next(&bus, TICK).map_err(Failure::runtime)? {
             Next::Sample(s) => f.feed(s, &mut nav_out, &mut status_out)?,
             Next::Idle => {
+                f.drain(&mut nav_out, &mut status_out)?;
                 nav_out.notify_pending().map_err(Failure::runtime)?;
                 status_out.notify_pending().map_err(Failure::runtime)?;
             }
@@ -234,6 +236,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         }
         hb.tick().map_err(Failure::runtime)?;
     }
+    f.flush(&mut nav_out, &mut status_out)?;
     nav_out.notify_pending().map_err(Failure::runtime)?;
     status_out.notify_pending().map_err(Failure::runtime)?;
     hb.stopping();
@@ -261,6 +264,56 @@ struct Filter {
     stamps: Option<Vec<(u64, u64)>>,
     resume_file: Option<PathBuf>,
     last_snapshot_ns: u64,
+    queue: OutQueue,
+}
+
+/// Outputs on their way to the bus, in the order they were made.
+///
+/// Live, they leave at a bounded rate. Why: at the hand-over the beam navigator re-navigates
+/// the alignment window and emits it at once — 12 000 solutions and 6 000 statuses for the
+/// smoke drive's 60 s — and a live publisher drops what a subscriber's buffer (4096, 2048)
+/// cannot take: the recorder lost a third of the back-filled window. Paced at
+/// [`LIVE_OUTPUT_RATE_HZ`] the burst drains in a quarter of a second while the live solutions
+/// queue behind it (their order, and so every subscriber's sequence accounting, is kept).
+/// Lossless sets block on the slowest subscriber anyway and send at once.
+struct OutQueue {
+    nav: VecDeque<NavSolution>,
+    status: VecDeque<FilterStatus>,
+    paced: bool,
+    /// Samples the bucket may send now, and when it was last filled [ns].
+    tokens: f64,
+    filled_ns: u64,
+}
+
+/// Live output rate while a backlog drains, per stream [samples/s]: well above any live rate
+/// (200 Hz × a 20× replay), well below what a subscriber drains (the recorder: 2 M/s).
+const LIVE_OUTPUT_RATE_HZ: f64 = 50_000.0;
+
+/// Largest burst the bucket allows, per stream: a quarter of the smallest subscriber buffer.
+const LIVE_OUTPUT_BURST: f64 = 512.0;
+
+impl OutQueue {
+    fn new(delivery: Delivery) -> Self {
+        Self {
+            nav: VecDeque::new(),
+            status: VecDeque::new(),
+            paced: delivery == Delivery::Live,
+            tokens: LIVE_OUTPUT_BURST,
+            filled_ns: monotonic_ns(),
+        }
+    }
+
+    /// How many of each stream may go out now.
+    fn budget(&mut self) -> usize {
+        if !self.paced {
+            return usize::MAX;
+        }
+        let now = monotonic_ns();
+        let dt = now.saturating_sub(self.filled_ns) as f64 * 1e-9;
+        self.filled_ns = now;
+        self.tokens = (self.tokens + dt * LIVE_OUTPUT_RATE_HZ).min(LIVE_OUTPUT_BURST);
+        self.tokens as usize
+    }
 }
 
 /// Sensor time between two resume snapshots [ns].
@@ -415,20 +468,55 @@ impl Filter {
         Ok(())
     }
 
-    /// Publishes what the last call produced.
+    /// Queues what the last call produced and sends what the pace allows.
     fn publish(
         &mut self,
         nav: &mut Pub<Nav>,
         st: &mut Pub<FilterStatusTopic>,
     ) -> Result<(), Failure> {
-        for x in &self.out.nav {
-            nav.send(x).map_err(Failure::runtime)?;
+        self.queue.nav.extend(self.out.nav.iter().copied());
+        self.queue.status.extend(self.out.status.iter().copied());
+        self.drain(nav, st)
+    }
+
+    /// Sends queued outputs, as many as the pace allows.
+    fn drain(
+        &mut self,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        if self.queue.nav.is_empty() && self.queue.status.is_empty() {
+            return Ok(());
+        }
+        let budget = self.queue.budget();
+        let (n_nav, n_st) = (
+            budget.min(self.queue.nav.len()),
+            budget.min(self.queue.status.len()),
+        );
+        for x in self.queue.nav.drain(..n_nav) {
+            nav.send(&x).map_err(Failure::runtime)?;
             if let Some(v) = self.stamps.as_mut() {
                 v.push((x.t_ns, monotonic_ns()));
             }
         }
-        for x in &self.out.status {
-            st.send(x).map_err(Failure::runtime)?;
+        for x in self.queue.status.drain(..n_st) {
+            st.send(&x).map_err(Failure::runtime)?;
+        }
+        if self.queue.paced {
+            self.queue.tokens -= n_nav.max(n_st) as f64;
+        }
+        Ok(())
+    }
+
+    /// Sends everything still queued (at the end of the run), paced.
+    fn flush(
+        &mut self,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        while !(self.queue.nav.is_empty() && self.queue.status.is_empty()) {
+            self.drain(nav, st)?;
+            std::thread::sleep(Duration::from_millis(1));
         }
         Ok(())
     }

@@ -117,6 +117,13 @@ impl Aligner {
 
     /// One LDV sample.
     pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
+        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
+        let used = self.push_ldv_screened(&s, out);
+        self.fe.beam_masked(used, masked)
+    }
+
+    fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
         if self.is_complete() {
             return Ok(());
         }

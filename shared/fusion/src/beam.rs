@@ -26,7 +26,9 @@ use ldvnav_nav::attitude::{Euler, quat_from_array, quat_to_array, quat_to_euler,
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_nav::kf::{Checkpoint, FilterError, idx};
-use ldvnav_nav::kf_beam::{BeamConfig, BeamFilter, BeamReport, Decision, GnssFix, NB, aug};
+use ldvnav_nav::kf_beam::{
+    BeamConfig, BeamFilter, BeamReport, Decision, GnssFix, NB, aug, component,
+};
 use ldvnav_nav::ldv::{self, mounting_dcm};
 use ldvnav_nav::mech::Mechanization;
 use ldvnav_nav::smoother::{self, Smoothed};
@@ -35,7 +37,7 @@ use ldvnav_samples::{
     AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, align_phase,
     filter_decision, gps_status, ldv_status, nav_health, nav_mode,
 };
-use nalgebra::{SVector, Vector3};
+use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::frontend::{Frontend, LdvReading};
 use crate::navigator::{FilterEstimates, StartError, solution_of};
@@ -76,6 +78,13 @@ struct Running {
     filter: BeamFilter,
     dr: DeadReckoner,
     last_ldv_ns: u64,
+    /// Last LDV epoch at which a beam or the stop's zero velocity was used [ns]: the lateral
+    /// constraint alone does not make the solution aided (the along-track error is then free).
+    last_aided_ns: u64,
+    /// Resumed from a snapshot: the first IMU sample bridges the outage.
+    bridge_pending: bool,
+    /// Solutions before this time carry `RESUMED` [ns].
+    resumed_until_ns: u64,
     next_mark_ns: u64,
     marks: Vec<Mark>,
 }
@@ -247,9 +256,10 @@ impl BeamNavigator {
                 Ok(())
             }
             Some(r) => {
-                let sol = r.imu(s, self.nav_seq)?;
-                self.nav_seq += 1;
-                out.nav.push(sol);
+                if let Some(sol) = r.imu(s, self.nav_seq)? {
+                    self.nav_seq += 1;
+                    out.nav.push(sol);
+                }
                 Ok(())
             }
         }
@@ -257,6 +267,17 @@ impl BeamNavigator {
 
     /// One LDV sample.
     pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
+        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
+        let used = self.push_ldv_screened(&s, out);
+        let fe = match self.run.as_deref_mut() {
+            Some(r) => &mut r.fe,
+            None => &mut self.fe,
+        };
+        fe.beam_masked(used, masked)
+    }
+
+    fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
         let Some(r) = self.run.as_deref_mut() else {
             self.fe.ldv(&self.cfg, s)?;
             self.buffer(Buffered::Ldv(*s));
@@ -453,6 +474,9 @@ impl BeamNavigator {
             filter,
             dr: DeadReckoner::new(state.pos, state.t_ns),
             last_ldv_ns: state.t_ns,
+            last_aided_ns: state.t_ns,
+            bridge_pending: false,
+            resumed_until_ns: 0,
             next_mark_ns: state.t_ns + self.cfg.beam.smoother_mark_ns,
             marks: vec![Mark {
                 t_ns: state.t_ns,
@@ -505,18 +529,28 @@ impl BeamNavigator {
 }
 
 impl Running {
-    fn imu(&mut self, s: &ImuIncrement, seq: u64) -> Result<NavSolution, SampleError> {
+    fn imu(&mut self, s: &ImuIncrement, seq: u64) -> Result<Option<NavSolution>, SampleError> {
         let inc = self.fe.imu(s)?;
+        if s.t_ns <= self.mech.state().t_ns {
+            // Already in the state (a resumed filter gets its producer's recent history).
+            return Ok(None);
+        }
+        if self.bridge_pending {
+            self.bridge_pending = false;
+            self.resumed_until_ns = s.t_ns + crate::navigator::RESUMED_FLAG_NS;
+            crate::navigator::bridge(
+                &mut self.mech,
+                self.filter.kf_mut(),
+                s.t_ns.saturating_sub(s.interval_ns),
+            );
+        }
         let st = crate::navigator::sins_step(&mut self.mech, self.filter.kf_mut(), s, &inc)?;
-        Ok(self.solution(&st, seq))
+        Ok(Some(self.solution(&st, seq)))
     }
 
     fn solution(&self, st: &NavState, seq: u64) -> NavSolution {
         let kf = self.filter.kf();
-        let recent = self
-            .fe
-            .last_ldv_ns
-            .is_some_and(|t| t + 1_000_000_000 >= st.t_ns);
+        let recent = self.last_aided_ns + 1_000_000_000 >= st.t_ns;
         let mut health = if recent && kf.pending_s() < 1.0 {
             nav_health::LDV_AIDING
         } else {
@@ -525,7 +559,10 @@ impl Running {
         if kf.health().last_step_repaired {
             health |= nav_health::COVARIANCE_REPAIRED;
         }
-        health |= self.fe.input_health();
+        health |= self.fe.input_health(st.t_ns);
+        if st.t_ns < self.resumed_until_ns {
+            health |= nav_health::RESUMED;
+        }
         // Fault exclusion in the solution itself, so a consumer of the navigation stream alone
         // sees it (the filter status carries the per-epoch decisions).
         let [fwd, bwd] = self.filter.excluded();
@@ -577,6 +614,12 @@ impl Running {
             .update_ldv(&mut st, &rate, f_hz, standstill)
             .map_err(|e| crate::ldv_error(s, e))?;
         *self.mech.state_mut() = st;
+        let used = [component::FWD, component::BWD, component::ZUPT]
+            .iter()
+            .any(|&i| rep.components[i].decision == Decision::Accepted);
+        if used {
+            self.last_aided_ns = s.t_ns;
+        }
         self.dead_reckon(cfg, s, &st, &rate, standstill);
         if smoothing && s.t_ns >= self.next_mark_ns {
             self.filter.kf_mut().smoother_mark(s.t_ns);
@@ -693,6 +736,100 @@ impl Running {
 /// The beam filter's configuration from the pipeline's: IMU part as the 15-state filter, LDV
 /// from the spec sheet, starting from the configured calibration (scale k̂ = 1/k_cal − 1: the
 /// calibration file's k multiplies velocities) and `mounting`.
+impl BeamNavigator {
+    /// The state to resume from after a restart: navigation state, the 18-state covariance,
+    /// biases, the LDV calibration and the dead-reckoned position. Fault-exclusion state is
+    /// not kept: a resumed filter judges both beams afresh.
+    pub fn snapshot(&self) -> Option<crate::Snapshot> {
+        let r = self.run.as_deref()?;
+        let st = r.mech.state();
+        let cp = r.filter.kf().checkpoint();
+        let dr = r.dr.position();
+        let m = r.filter.mounting();
+        Some(crate::Snapshot {
+            t_ns: st.t_ns,
+            pos: [st.pos.lat_rad, st.pos.lon_rad, st.pos.height_m],
+            vel_enu_m_per_s: st.vel_enu.into(),
+            q_nb: quat_to_array(&st.q_nb),
+            p: cp.p.as_slice().to_vec(),
+            gyro_bias_rad_per_s: cp.gyro_bias_rad_per_s.into(),
+            accel_bias_m_per_s2: cp.accel_bias_m_per_s2.into(),
+            dr_pos: [dr.lat_rad, dr.lon_rad, dr.height_m],
+            nav_seq: self.nav_seq,
+            status_seq: self.status_seq,
+            ldv_calibration: Some([r.filter.scale(), m.pitch_rad, m.yaw_rad]),
+        })
+    }
+
+    /// Resumes from a snapshot instead of re-navigating an alignment window (a restarted
+    /// filter process); the first IMU sample bridges the outage as the velocity navigator's
+    /// does.
+    pub fn resume(&mut self, s: &crate::Snapshot) -> Result<(), StartError> {
+        if self.run.is_some() {
+            return Err(StartError::AlreadyNavigating);
+        }
+        let invalid = |why: String| StartError::Invalid {
+            seq: s.nav_seq,
+            why,
+        };
+        let Some([k, pitch, yaw]) = s.ldv_calibration else {
+            return Err(invalid(
+                "not a beam-level snapshot (no LDV calibration)".into(),
+            ));
+        };
+        if s.p.len() != NB * NB {
+            return Err(invalid(format!("covariance is not {NB} × {NB}")));
+        }
+        let state = NavState {
+            t_ns: s.t_ns,
+            pos: Geodetic {
+                lat_rad: s.pos[0],
+                lon_rad: s.pos[1],
+                height_m: s.pos[2],
+            },
+            vel_enu: Vector3::from(s.vel_enu_m_per_s),
+            q_nb: quat_from_array(&s.q_nb),
+        };
+        let mut bc = beam_config(&self.cfg, &self.cfg.ldv.mounting);
+        bc.scale0 = k;
+        bc.mounting0 = Euler {
+            pitch_rad: pitch,
+            yaw_rad: yaw,
+            ..bc.mounting0
+        };
+        let mut filter = BeamFilter::new(bc, &state.pos).map_err(|e| invalid(e.to_string()))?;
+        filter
+            .kf_mut()
+            .restore(&Checkpoint {
+                p: SMatrix::<f64, NB, NB>::from_column_slice(&s.p),
+                gyro_bias_rad_per_s: Vector3::from(s.gyro_bias_rad_per_s),
+                accel_bias_m_per_s2: Vector3::from(s.accel_bias_m_per_s2),
+            })
+            .map_err(|e| invalid(e.to_string()))?;
+        let dr_pos = Geodetic {
+            lat_rad: s.dr_pos[0],
+            lon_rad: s.dr_pos[1],
+            height_m: s.dr_pos[2],
+        };
+        self.run = Some(Box::new(Running {
+            fe: Frontend::new(&self.cfg),
+            mech: Mechanization::new(state),
+            filter,
+            dr: DeadReckoner::new(dr_pos, s.t_ns),
+            last_ldv_ns: s.t_ns,
+            last_aided_ns: s.t_ns,
+            bridge_pending: true,
+            resumed_until_ns: 0,
+            next_mark_ns: u64::MAX,
+            marks: Vec::new(),
+        }));
+        self.buffer.clear();
+        self.nav_seq = s.nav_seq;
+        self.status_seq = s.status_seq;
+        Ok(())
+    }
+}
+
 fn beam_config(cfg: &FusionConfig, mounting: &Euler) -> BeamConfig {
     let b = &cfg.beam;
     BeamConfig {
@@ -792,23 +929,19 @@ impl NavHalf {
         }
     }
 
-    /// The state to resume from (velocity navigator only: the beam filter re-navigates its
-    /// alignment window and is not resumed).
+    /// The state to resume from after a restart.
     pub fn snapshot(&self) -> Option<crate::Snapshot> {
         match self {
             NavHalf::Velocity(n) => n.snapshot(),
-            NavHalf::Beam(_) => None,
+            NavHalf::Beam(n) => n.snapshot(),
         }
     }
 
-    /// Resumes from a snapshot (velocity navigator only).
+    /// Resumes from a snapshot of the same kind of navigator.
     pub fn resume(&mut self, s: &crate::Snapshot) -> Result<(), StartError> {
         match self {
             NavHalf::Velocity(n) => n.resume(s),
-            NavHalf::Beam(_) => Err(StartError::Invalid {
-                seq: s.nav_seq,
-                why: "mode ldv-beam does not resume from snapshots".into(),
-            }),
+            NavHalf::Beam(n) => n.resume(s),
         }
     }
 

@@ -24,10 +24,10 @@ const REJECTED_MEMORY_SAMPLES: u32 = 200;
 
 const NS: f64 = 1e-9;
 
-/// A step of more than this many nominal LDV periods between samples with consecutive
-/// sequence numbers is a jump of the producer's clock, not lost samples (those leave a gap in
-/// the sequence) [-].
-const TIME_JUMP_PERIODS: f64 = 10.0;
+/// A step that differs from the nominal LDV period by more than this many periods between
+/// samples with consecutive sequence numbers is a step of the producer's clock, not lost
+/// samples (those leave a gap in the sequence) [-].
+const CLOCK_STEP_PERIODS: f64 = 10.0;
 
 /// Weight of the newest interval in the running mean of LDV sample intervals [-]: a rate
 /// drop to a tenth is flagged from the first long interval, while one lost sample (2 periods)
@@ -75,9 +75,11 @@ pub(crate) struct Frontend {
     last_valid_speed: f64,
     /// Samples to go before `INPUT_REJECTED` clears.
     pub(crate) rejected_recently: u32,
-    /// Time stamp and sequence number of the last LDV sample seen, accepted or not (the time
-    /// jump check compares with it, so that a jump rejects one sample, not every one after).
+    /// Time stamp and sequence number of the last LDV sample seen, accepted or not.
     last_seen_ldv: Option<(u64, u64)>,
+    /// Sum of the LDV clock steps seen since the stream was last trusted [ns]; non-zero means
+    /// the stream's stamps are off the IMU's clock and its samples are refused.
+    ldv_clock_step_ns: i64,
     /// Running mean of the intervals between accepted LDV samples [s].
     ldv_interval_mean_s: f64,
     /// Nominal LDV sample period [s].
@@ -97,6 +99,7 @@ impl Frontend {
             last_valid_speed: 0.0,
             rejected_recently: 0,
             last_seen_ldv: None,
+            ldv_clock_step_ns: 0,
             ldv_interval_mean_s: 1.0 / cfg.ldv.rate_hz,
             ldv_period_s: 1.0 / cfg.ldv.rate_hz,
             counters: Counters::default(),
@@ -134,7 +137,8 @@ impl Frontend {
         s: &LdvDoppler,
     ) -> Result<LdvReading, SampleError> {
         let seen = self.last_seen_ldv.replace((s.t_ns, s.seq));
-        let checked = check_time_jump(s, seen, self.ldv_period_s)
+        let checked = self
+            .track_clock(s, seen)
             .and_then(|()| check_ldv(cfg, s, self.last_ldv_ns));
         let v_l = match checked {
             Ok(v) => v,
@@ -166,15 +170,75 @@ impl Frontend {
         })
     }
 
-    /// Health bits of the inputs themselves: `INPUT_REJECTED` for a second after a rejected
-    /// sample, `LDV_RATE_LOW` while LDV samples arrive at well under the nominal rate (a
-    /// failing tracker or link: the filter still uses what comes).
-    pub(crate) fn input_health(&self) -> u32 {
+    /// Follows the LDV producer's clock against its sequence numbers. A stamp step far from
+    /// the nominal period between consecutive sequence numbers is a step of the clock (a
+    /// re-synchronisation, a fault), not lost samples: from then on the stamps no longer
+    /// match the IMU's clock — a Doppler sample stamped a second late describes the car a
+    /// second earlier, and on a rough road that is 0.1 m/s of jolt in the wrong place — so the
+    /// stream is refused until its clock steps back by the same amount. A gap in the sequence
+    /// (lost samples, another producer after a swap or a restart) starts the account afresh:
+    /// its stamps are then taken as they are.
+    fn track_clock(&mut self, s: &LdvDoppler, seen: Option<(u64, u64)>) -> Result<(), SampleError> {
+        let period_ns = self.ldv_period_s * 1e9;
+        match seen {
+            Some((t_last, seq_last)) if s.seq == seq_last.wrapping_add(1) => {
+                let excess = (s.t_ns as f64 - t_last as f64) - period_ns;
+                if excess.abs() > CLOCK_STEP_PERIODS * period_ns {
+                    self.ldv_clock_step_ns += excess.round() as i64;
+                    if (self.ldv_clock_step_ns.abs() as f64) < CLOCK_STEP_PERIODS * period_ns {
+                        // Stepped back: trusted again. The time check still refuses a stamp
+                        // at or before the last accepted one.
+                        self.ldv_clock_step_ns = 0;
+                    }
+                }
+            }
+            _ => self.ldv_clock_step_ns = 0,
+        }
+        if self.ldv_clock_step_ns != 0 {
+            return Err(SampleError::Ldv {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                why: format!(
+                    "the LDV clock stepped by {:+.3} s between consecutive samples: refused \
+                     until it steps back or the producer restarts",
+                    self.ldv_clock_step_ns as f64 * NS
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Counts a beam [`screen_ldv`] masked (after the sample was used) and passes its error on;
+    /// a sample rejected for another reason keeps that error.
+    pub(crate) fn beam_masked(
+        &mut self,
+        used: Result<(), SampleError>,
+        masked: Option<SampleError>,
+    ) -> Result<(), SampleError> {
+        match (used, masked) {
+            (Ok(()), Some(e)) => {
+                self.counters.ldv_beams_rejected += 1;
+                self.rejected_recently = REJECTED_MEMORY_SAMPLES;
+                Err(e)
+            }
+            (r, _) => r,
+        }
+    }
+
+    /// Health bits of the inputs themselves at navigation time `t_ns`: `INPUT_REJECTED` for a
+    /// second after a rejected sample; `LDV_RATE_LOW` while LDV samples arrive at well under
+    /// the nominal rate (a failing tracker or link: the filter still uses what comes) or none
+    /// has been taken for as long (a stalled or silent producer, a clock that jumped ahead).
+    pub(crate) fn input_health(&self, t_ns: u64) -> u32 {
         let mut h = 0;
         if self.rejected_recently > 0 {
             h |= ldvnav_samples::nav_health::INPUT_REJECTED;
         }
-        if self.ldv_interval_mean_s > RATE_LOW_PERIODS * self.ldv_period_s {
+        let limit_s = RATE_LOW_PERIODS * self.ldv_period_s;
+        let silent = self
+            .last_ldv_ns
+            .is_some_and(|l| t_ns.saturating_sub(l) as f64 * NS > limit_s);
+        if self.ldv_interval_mean_s > limit_s || silent {
             h |= ldvnav_samples::nav_health::LDV_RATE_LOW;
         }
         h
@@ -248,30 +312,40 @@ fn check_imu(s: &ImuIncrement, last_ns: Option<u64>) -> Result<Increment, Sample
     Ok(inc)
 }
 
-/// A clock jump of the LDV producer: its stamp steps far ahead of the previous sample's while
-/// the sequence number says no sample was lost in between. The sample is rejected (its time
-/// base is in doubt) and flagged; the next one is judged against it, so the stream goes on.
-fn check_time_jump(
-    s: &LdvDoppler,
-    last_seen: Option<(u64, u64)>,
-    period_s: f64,
-) -> Result<(), SampleError> {
-    let Some((t_last, seq_last)) = last_seen else {
-        return Ok(());
-    };
-    let step_s = (s.t_ns as f64 - t_last as f64) * NS;
-    if s.seq == seq_last.wrapping_add(1) && step_s > TIME_JUMP_PERIODS * period_s {
-        return Err(SampleError::Ldv {
-            seq: s.seq,
-            t_ns: s.t_ns,
-            why: format!(
-                "time jumped ahead by {step_s:.3} s between consecutive samples (seq {seq_last} \
-                 → {})",
-                s.seq
-            ),
-        });
+/// Per-beam screen before the sample checks: with both beams flagged valid and exactly one of
+/// their frequencies unusable (NaN, infinite, beyond the speed range), that beam is masked
+/// invalid and the rest of the sample goes on, with the error to report once it has been used
+/// (a bad forward frequency must not cost the backward beam's measurement). Anything else —
+/// both bad, or the only flagged beam bad — is left to [`check_ldv`], which rejects the sample.
+pub(crate) fn screen_ldv(cfg: &FusionConfig, s: &LdvDoppler) -> (LdvDoppler, Option<SampleError>) {
+    if s.status & ldv_status::BOTH_VALID != ldv_status::BOTH_VALID {
+        return (*s, None);
     }
-    Ok(())
+    let g = &cfg.ldv.geometry;
+    let vmax = cfg.ldv.speed_range_m_per_s.1;
+    let fwd = g.check_frequency(Beam::Forward, s.doppler_fwd_hz, vmax);
+    let bwd = g.check_frequency(Beam::Backward, s.doppler_bwd_hz, vmax);
+    let mut out = *s;
+    let (beam, why) = match (fwd, bwd) {
+        (Err(e), Ok(_)) => {
+            out.status &= !ldv_status::FWD_VALID;
+            out.doppler_fwd_hz = 0.0;
+            ("forward", e.to_string())
+        }
+        (Ok(_), Err(e)) => {
+            out.status &= !ldv_status::BWD_VALID;
+            out.doppler_bwd_hz = 0.0;
+            ("backward", e.to_string())
+        }
+        _ => return (*s, None),
+    };
+    let err = SampleError::LdvBeam {
+        seq: s.seq,
+        t_ns: s.t_ns,
+        beam,
+        why,
+    };
+    (out, Some(err))
 }
 
 /// LDV-frame velocity of the configured mode, or `None` when the beams it needs are flagged
@@ -347,25 +421,52 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
-    /// A clock jump (+1 s between consecutive sequence numbers) rejects that one sample, named
-    /// and counted, and the stream goes on from the new time base; the same step across a
-    /// sequence gap (samples lost) is accepted.
+    /// A clock step (+1 s between consecutive sequence numbers) refuses the stream, named and
+    /// counted, until the clock steps back; the same step across a sequence gap (samples lost,
+    /// or another producer) is taken as it is; a step backwards is refused the same way.
     #[test]
-    fn a_clock_jump_is_rejected_once_and_lost_samples_are_not_a_jump() {
+    fn a_clock_step_refuses_the_stream_until_it_steps_back() {
         let (cfg, mut fe) = frontend();
         for k in 1..=10 {
             fe.ldv(&cfg, &sample(&cfg, k * 10 * MS, k)).unwrap();
         }
         let e = fe.ldv(&cfg, &sample(&cfg, 1_110 * MS, 11)).unwrap_err();
+        assert!(e.to_string().contains("clock stepped by +1.000 s"), "{e}");
+        assert!(fe.ldv(&cfg, &sample(&cfg, 1_120 * MS, 12)).is_err());
+        assert_eq!(fe.counters.ldv_rejected, 2);
+        assert_ne!(fe.input_health(0) & nav_health::INPUT_REJECTED, 0);
+        // Back on the IMU's clock.
+        fe.ldv(&cfg, &sample(&cfg, 130 * MS, 13)).unwrap();
+        // 1 s later with 100 samples missing from the sequence: a gap, not a step.
+        fe.ldv(&cfg, &sample(&cfg, 1_130 * MS, 113)).unwrap();
+        assert_eq!(fe.counters.ldv_rejected, 2);
+        // Backwards by 1 s between consecutive samples.
+        assert!(fe.ldv(&cfg, &sample(&cfg, 140 * MS, 114)).is_err());
         assert!(
-            e.to_string().contains("time jumped ahead by 1.010 s"),
-            "{e}"
+            fe.ldv(&cfg, &sample(&cfg, 150 * MS, 115)).is_err(),
+            "still a second behind"
         );
-        assert_eq!(fe.counters.ldv_rejected, 1);
-        assert_ne!(fe.input_health() & nav_health::INPUT_REJECTED, 0);
-        fe.ldv(&cfg, &sample(&cfg, 1_120 * MS, 12)).unwrap();
-        // 1 s later with 100 samples missing from the sequence: a gap, not a jump.
-        fe.ldv(&cfg, &sample(&cfg, 2_120 * MS, 112)).unwrap();
+    }
+
+    /// A NaN on one beam masks that beam and keeps the other; NaN on both rejects the sample.
+    #[test]
+    fn one_bad_beam_is_masked_and_two_reject_the_sample() {
+        let (cfg, mut fe) = frontend();
+        let mut s = sample(&cfg, 10 * MS, 1);
+        let bwd_hz = s.doppler_bwd_hz;
+        s.doppler_fwd_hz = f64::NAN;
+        let (m, e) = screen_ldv(&cfg, &s);
+        assert_eq!(m.status, ldv_status::BWD_VALID);
+        assert_eq!(m.doppler_bwd_hz, bwd_hz);
+        let e = e.expect("named");
+        assert!(e.to_string().contains("forward beam rejected"), "{e}");
+        assert!(fe.beam_masked(Ok(()), Some(e)).is_err());
+        assert_eq!(fe.counters.ldv_beams_rejected, 1);
+        assert_ne!(fe.input_health(0) & nav_health::INPUT_REJECTED, 0);
+        s.doppler_bwd_hz = f64::INFINITY;
+        let (m, e) = screen_ldv(&cfg, &s);
+        assert!(e.is_none());
+        assert!(fe.ldv(&cfg, &m).is_err());
         assert_eq!(fe.counters.ldv_rejected, 1);
     }
 
@@ -374,7 +475,7 @@ mod tests {
     #[test]
     fn rate_low_follows_the_sample_intervals() {
         let (cfg, mut fe) = frontend();
-        let low = |fe: &Frontend| fe.input_health() & nav_health::LDV_RATE_LOW != 0;
+        let low = |fe: &Frontend| fe.input_health(0) & nav_health::LDV_RATE_LOW != 0;
         let mut t = 0;
         let mut seq = 0;
         let mut step = |fe: &mut Frontend, dt_ms: u64| {

@@ -85,6 +85,20 @@ pub enum SampleError {
         /// Why.
         why: String,
     },
+    /// One beam of an LDV sample was invalid (NaN, infinite, beyond the speed range) while the
+    /// sensor flagged it valid: the sample was used without that beam. Reported after the
+    /// sample has been processed, so the other beam's measurement is not lost with it.
+    #[error("LDV sample seq {seq} at {t_ns} ns: {beam} beam rejected ({why}); used without it")]
+    LdvBeam {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+        /// `forward` or `backward`.
+        beam: &'static str,
+        /// Why.
+        why: String,
+    },
 }
 
 /// Fatal configuration problems found when the pipeline is built.
@@ -130,6 +144,8 @@ pub struct Counters {
     pub ldv_ok: u64,
     /// LDV samples rejected (bad values, time going backwards).
     pub ldv_rejected: u64,
+    /// LDV samples used without one beam whose frequency was bad (NaN, out of range).
+    pub ldv_beams_rejected: u64,
     /// LDV velocity updates rejected by the χ² gate.
     pub ldv_gated: u64,
     /// Alignment windows that failed and restarted.
@@ -146,6 +162,7 @@ impl std::ops::Add for Counters {
             imu_rejected: self.imu_rejected + o.imu_rejected,
             ldv_ok: self.ldv_ok + o.ldv_ok,
             ldv_rejected: self.ldv_rejected + o.ldv_rejected,
+            ldv_beams_rejected: self.ldv_beams_rejected + o.ldv_beams_rejected,
             ldv_gated: self.ldv_gated + o.ldv_gated,
             align_failures: self.align_failures + o.align_failures,
             covariance_repairs: self.covariance_repairs + o.covariance_repairs,

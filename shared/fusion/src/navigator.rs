@@ -64,7 +64,13 @@ struct Navigating {
     last_ldv_ns: u64,
     /// Resumed from a snapshot: the first increment bridges the outage (see `bridge`).
     bridge_pending: bool,
+    /// Solutions before this time carry `RESUMED` [ns].
+    resumed_until_ns: u64,
 }
+
+/// How long solutions after a resume carry `RESUMED` [ns]: long enough for a 1 Hz status
+/// display to show it.
+pub(crate) const RESUMED_FLAG_NS: u64 = 10_000_000_000;
 
 /// What a navigation filter needs to resume where a previous process left off: the state, the
 /// filter's full covariance and bias estimates, and the dead-reckoned position. Plain numbers
@@ -91,6 +97,10 @@ pub struct Snapshot {
     pub nav_seq: u64,
     /// See `nav_seq`.
     pub status_seq: u64,
+    /// Beam-level filter only: its LDV calibration — scale k, mounting pitch and heading
+    /// [rad] — whose covariance is the last three rows of `p` (18 × 18).
+    #[serde(default)]
+    pub ldv_calibration: Option<[f64; 3]>,
 }
 
 /// Unknown vehicle acceleration while no navigator ran (1σ) [m/s²]: a car's typical
@@ -205,6 +215,7 @@ impl Navigator {
             gate,
             last_ldv_ns: a.t_ns,
             bridge_pending: false,
+            resumed_until_ns: 0,
         }));
         // Counters count from the hand-over: a process that started late has no earlier ones.
         self.fe.counters = Counters::default();
@@ -228,6 +239,7 @@ impl Navigator {
             dr_pos: [dr.lat_rad, dr.lon_rad, dr.height_m],
             nav_seq: self.nav_seq,
             status_seq: self.status_seq,
+            ldv_calibration: None,
         })
     }
 
@@ -243,8 +255,8 @@ impl Navigator {
             seq: s.nav_seq,
             why: why.to_string(),
         };
-        if s.p.len() != kf::N * kf::N {
-            return Err(invalid("covariance is not 15 × 15"));
+        if s.p.len() != kf::N * kf::N || s.ldv_calibration.is_some() {
+            return Err(invalid("not a 15-state snapshot (a beam-level filter's?)"));
         }
         let pos = Geodetic {
             lat_rad: s.pos[0],
@@ -286,6 +298,7 @@ impl Navigator {
             }),
             last_ldv_ns: s.t_ns,
             bridge_pending: true,
+            resumed_until_ns: 0,
         }));
         self.nav_seq = s.nav_seq;
         self.status_seq = s.status_seq;
@@ -306,14 +319,15 @@ impl Navigator {
         }
         if n.bridge_pending {
             n.bridge_pending = false;
-            bridge(n, s.t_ns.saturating_sub(s.interval_ns));
+            n.resumed_until_ns = s.t_ns + RESUMED_FLAG_NS;
+            bridge(&mut n.mech, &mut n.kf, s.t_ns.saturating_sub(s.interval_ns));
         }
         let st = sins_step(&mut n.mech, &mut n.kf, s, &inc)?;
         let health = health_bits(
             n,
             self.cfg.mode,
             self.fe.last_ldv_ns,
-            self.fe.input_health(),
+            self.fe.input_health(s.t_ns),
         );
         out.nav.push(nav_solution(
             n,
@@ -329,6 +343,13 @@ impl Navigator {
     /// One LDV sample: bookkeeping before the hand-over; after it, dead reckoning in every mode
     /// and the filter update in the aided modes.
     pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
+        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
+        let used = self.push_ldv_screened(&s, out);
+        self.fe.beam_masked(used, masked)
+    }
+
+    fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
         let reading = self.fe.ldv(&self.cfg, s)?;
         let Some(v_l) = reading.velocity() else {
             return Ok(());
@@ -442,8 +463,15 @@ pub(crate) fn sins_step<const S: usize>(
 
 /// Carries a resumed state across the outage up to `t_ns` (the start of the first increment
 /// after it): position at the last velocity, covariance grown by an unknown acceleration.
-fn bridge(n: &mut Navigating, t_ns: u64) {
-    let st = *n.mech.state();
+/// Bridges the outage of a resumed filter up to `t_ns`: the position moves on at the last
+/// velocity and the covariance grows by an unknown acceleration over the gap (the 15 states of
+/// eq 25 lead every filter's state vector).
+pub(crate) fn bridge<const S: usize>(
+    mech: &mut Mechanization,
+    kf: &mut ErrorStateKf<S>,
+    t_ns: u64,
+) {
+    let st = *mech.state();
     if t_ns <= st.t_ns {
         return;
     }
@@ -456,8 +484,8 @@ fn bridge(n: &mut Navigating, t_ns: u64) {
     moved.pos.lat_rad += d.y / (r_m + h);
     moved.pos.lon_rad += d.x / ((r_n + h) * st.pos.lat_rad.cos());
     moved.pos.height_m += d.z;
-    *n.mech.state_mut() = moved;
-    let mut cp = n.kf.checkpoint();
+    *mech.state_mut() = moved;
+    let mut cp = kf.checkpoint();
     let sv = OUTAGE_ACCEL_SIGMA_M_PER_S2 * gap_s;
     let sp = 0.5 * OUTAGE_ACCEL_SIGMA_M_PER_S2 * gap_s * gap_s;
     for i in 0..3 {
@@ -466,7 +494,7 @@ fn bridge(n: &mut Navigating, t_ns: u64) {
     cp.p[(kf::idx::LAT, kf::idx::LAT)] += (sp / (r_m + h)).powi(2);
     cp.p[(kf::idx::LON, kf::idx::LON)] += (sp / ((r_n + h) * st.pos.lat_rad.cos())).powi(2);
     cp.p[(kf::idx::HGT, kf::idx::HGT)] += sp * sp;
-    let _ = n.kf.restore(&cp);
+    let _ = kf.restore(&cp);
 }
 
 /// The payload's mode code of a pipeline mode.
@@ -482,6 +510,9 @@ fn mode_code(mode: Mode) -> u32 {
 /// Health bits of a navigating pipeline.
 fn health_bits(n: &Navigating, mode: Mode, last_ldv_ns: Option<u64>, input_health: u32) -> u32 {
     let mut h = input_health;
+    if n.mech.state().t_ns < n.resumed_until_ns {
+        h |= nav_health::RESUMED;
+    }
     if mode != Mode::PureSins {
         let recent = last_ldv_ns.is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns);
         h |= if n.kf.pending_s() < 1.0 && recent {

@@ -228,8 +228,9 @@ pub mod nav_health {
     pub const INPUT_REJECTED: u32 = 1 << 5;
     /// Filter resumed from a checkpoint after a restart.
     pub const RESUMED: u32 = 1 << 6;
-    /// LDV samples arrive at well under the nominal rate (running mean interval above 2.5
-    /// periods): the filter uses what comes, with less support.
+    /// LDV samples arrive at well under the nominal rate, or none for as long (running mean
+    /// interval, or the time since the last one, above 2.5 periods): the filter uses what
+    /// comes, with less support.
     pub const LDV_RATE_LOW: u32 = 1 << 7;
 }
 

@@ -106,12 +106,24 @@ pub fn start_of(rec: &Recording) -> Result<Geodetic> {
 /// The known start as recorded: latitude [deg], longitude [deg], height [m]. Services are given
 /// these same numbers, so their start is bit-identical with the offline runner's.
 pub fn start_deg_of(rec: &Recording) -> Result<[f64; 3]> {
-    let m = rec.metadata.get(meta::START).with_context(|| {
-        format!(
-            "{}: no `start` metadata (the known start position)",
-            rec.path
-        )
-    })?;
+    let Some(m) = rec.metadata.get(meta::START) else {
+        // A service-set recording carries the scenario file its producers ran
+        // (`--meta-file scenario=…`), and so the start.
+        let text = rec
+            .metadata
+            .get(meta::SCENARIO)
+            .and_then(|m| m.get("text"))
+            .with_context(|| {
+                format!(
+                    "{}: neither `start` nor `scenario` metadata (the known start position)",
+                    rec.path
+                )
+            })?;
+        let scn = Scenario::from_toml_str(text)
+            .with_context(|| format!("{}: its scenario metadata", rec.path))?;
+        let p = scn.start.pos;
+        return Ok([p.lat_rad.to_degrees(), p.lon_rad.to_degrees(), p.height_m]);
+    };
     let get = |k: &str| -> Result<f64> {
         m.get(k)
             .with_context(|| format!("{}: start metadata lacks {k}", rec.path))?

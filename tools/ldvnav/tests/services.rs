@@ -85,6 +85,16 @@ fn smoke_offline() -> (
     Vec<ldvnav_samples::TruthState>,
     Vec<ldvnav_samples::NavSolution>,
 ) {
+    smoke_offline_in(ldvnav_fusion::Mode::Ldv2d)
+}
+
+/// [`smoke_offline`] in `mode`.
+fn smoke_offline_in(
+    mode: ldvnav_fusion::Mode,
+) -> (
+    Vec<ldvnav_samples::TruthState>,
+    Vec<ldvnav_samples::NavSolution>,
+) {
     let (scn, sensors) = smoke_paths();
     let sc = ldvnav_sim::Scenario::load(&scn).unwrap();
     let sheet = ldvnav_fusion::config::SensorFile::load(Path::new(&sensors)).unwrap();
@@ -106,11 +116,7 @@ fn smoke_offline() -> (
             ldvnav_sim::SimSample::Gps(_) => {}
         }
     }
-    let cfg = sheet.to_config(
-        ldvnav_fusion::Mode::Ldv2d,
-        sc.start.pos,
-        &Default::default(),
-    );
+    let cfg = sheet.to_config(mode, sc.start.pos, &Default::default());
     let mut f = ldvnav_fusion::Fusion::new(cfg).unwrap();
     let mut navs = Vec::new();
     ldvnav_fusion::run_streams(&mut f, &imu, &ldv, |o| navs.extend_from_slice(&o.nav));
@@ -132,13 +138,18 @@ fn max_error_m(truth: &[ldvnav_samples::TruthState], navs: &[ldvnav_samples::Nav
 }
 
 fn start_consumers(set: &mut TestSet, col: &mut Collector) {
-    start_consumers_with(set, col, &[]);
+    start_consumers_with(set, col, "ldv2d", &[]);
 }
 
-fn start_consumers_with(set: &mut TestSet, col: &mut Collector, navfilter_args: &[&str]) {
+fn start_consumers_with(
+    set: &mut TestSet,
+    col: &mut Collector,
+    mode: &str,
+    navfilter_args: &[&str],
+) {
     let (scn, sensors) = smoke_paths();
     for s in ["navfilter", "align"] {
-        let mut a = vec!["--sensors", &sensors, "--scenario", &scn];
+        let mut a = vec!["--sensors", &sensors, "--scenario", &scn, "--mode", mode];
         if s == "navfilter" {
             a.extend_from_slice(navfilter_args);
         }
@@ -416,16 +427,30 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
 /// the alignment ended: errors of kilometres.)
 #[test]
 fn navfilter_restart_resumes_from_its_snapshot() {
-    let (truth, offline) = smoke_offline();
-    let d = tmp("resume");
+    for mode in ["ldv2d", "ldv-beam"] {
+        resume_after_kill_9(mode);
+    }
+}
+
+fn resume_after_kill_9(mode: &str) {
+    let m = if mode == "ldv2d" {
+        ldvnav_fusion::Mode::Ldv2d
+    } else {
+        ldvnav_fusion::Mode::LdvBeam
+    };
+    let (truth, offline) = smoke_offline_in(m);
+    let d = tmp(&format!("resume-{mode}"));
     let snap = d.join("navfilter.snapshot.json");
     let snap_s = snap.to_str().unwrap().to_string();
     let mut set = TestSet::new("resume", "live");
     let mut col = Collector::new(&set);
-    start_consumers_with(&mut set, &mut col, &["--resume-file", &snap_s]);
+    start_consumers_with(&mut set, &mut col, mode, &["--resume-file", &snap_s]);
     start_producer(&mut set, "imu-acq", "20");
     start_producer(&mut set, "ldv-acq", "20");
-    assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 2000));
+    // Killed while navigating, past its first snapshots (the hand-over is at 91 s).
+    assert!(col.collect_until(Duration::from_secs(30), |c| {
+        c.navs.last().is_some_and(|n| n.t_ns >= 110_000_000_000)
+    }));
     set.signal("navfilter", libc::SIGKILL);
     assert_eq!(set.wait("navfilter", Duration::from_secs(5)), None);
     let t_kill = col.navs.last().unwrap().t_ns;
@@ -439,6 +464,8 @@ fn navfilter_restart_resumes_from_its_snapshot() {
             &sensors,
             "--scenario",
             &scn,
+            "--mode",
+            mode,
             "--resume-file",
             &snap_s,
         ],
@@ -449,16 +476,22 @@ fn navfilter_restart_resumes_from_its_snapshot() {
     }));
     stop(&mut set, &["navfilter", "align"]);
     let first_after = &col.navs[n_before];
-    let outage_s = (first_after.t_ns - t_kill) as f64 * 1e-9;
+    // The restarted filter resumes from its last snapshot (up to 1 s before the kill) and
+    // re-navigates the IMU history it finds, so its first solutions may overlap the old ones.
+    let outage_s = first_after.t_ns.saturating_sub(t_kill) as f64 * 1e-9;
     let (e_off, e) = (
         max_error_m(&truth, &offline),
         max_error_m(&truth, &col.navs),
     );
     let e_after = max_error_m(&truth, &col.navs[n_before..]);
+    let resumed = col.navs[n_before..]
+        .iter()
+        .any(|n| n.health & ldvnav_samples::nav_health::RESUMED != 0);
     println!(
-        "navfilter outage {outage_s:.2} s of sensor time; max error {e:.2} m (after the restart {e_after:.2} m), offline {e_off:.2} m"
+        "{mode}: navfilter outage {outage_s:.2} s of sensor time; max error {e:.2} m (after the restart {e_after:.2} m), offline {e_off:.2} m"
     );
-    assert!(outage_s < 5.0, "outage {outage_s} s");
+    assert!(outage_s < 5.0, "{mode}: outage {outage_s} s");
+    assert!(resumed, "{mode}: no solution flagged RESUMED");
     assert!(
         e < 2.0 * e_off + 5.0,
         "max error {e} m vs offline {e_off} m"

@@ -1,44 +1,15 @@
 //! `ldvnav up` and `ldvnav ctl` through the real binary: checking service-set files, running a
 //! set of plain programs (readiness "spawned"), and stopping it by `ctl stop` or SIGTERM.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ldvnav_bus::Domain;
 
-/// The test's domain, with its leftovers removed however the test ends.
-struct Scratch(Domain);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        self.0.remove_leftovers();
-    }
-}
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_ldvnav")
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn write_set(name: &str, text: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ldvnav-up-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    let f = d.join("set.toml");
-    std::fs::write(&f, text).unwrap();
-    f
-}
-
-fn ctl(domain: &Domain, args: &[&str]) -> Output {
-    Command::new(bin())
-        .args(["ctl", "--domain", &domain.name])
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::supervised::{Scratch, ctl, up, vehicle_set, wait_exit, wait_ready, write_set};
+use common::{bin, root};
 
 /// Two long sleepers, `b` after `a`.
 const SLEEPERS: &str = r#"
@@ -56,48 +27,6 @@ depends_on = ["a"]
 readiness = "spawned"
 stop_grace_ms = 500
 "#;
-
-fn up(config: &Path, domain: &Domain) -> Child {
-    Command::new(bin())
-        .args(["up", "--quiet", "--domain", &domain.name, "--config"])
-        .arg(config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
-}
-
-/// Polls `ctl status` until every row says ready; returns the table.
-fn wait_ready(domain: &Domain, rows: usize) -> String {
-    let t0 = Instant::now();
-    loop {
-        let out = ctl(domain, &["status"]);
-        let table = String::from_utf8_lossy(&out.stdout).to_string();
-        if out.status.success() && table.matches(" ready ").count() == rows {
-            return table;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(15),
-            "set not ready: {table}{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
-    let t0 = Instant::now();
-    loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            return s;
-        }
-        if t0.elapsed() > Duration::from_secs(15) {
-            let _ = child.kill();
-            panic!("ldvnav up did not stop");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
 
 fn pid_alive(pid: &str) -> bool {
     Path::new("/proc").join(pid).exists()
@@ -308,19 +237,6 @@ fn a_configuration_error_exit_is_not_restarted() {
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     assert_eq!(err.matches("not restarted").count(), 1, "{err}");
     assert!(!err.contains("Spawned"), "{err}");
-}
-
-/// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`.
-fn vehicle_set(dir: &Path) -> String {
-    let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
-    let cfg = root().join("config").canonicalize().unwrap();
-    text.replace("${config_dir}/../out/vehicle", &dir.display().to_string())
-        .replace(
-            "\"../out/vehicle\"",
-            &format!("{:?}", dir.display().to_string()),
-        )
-        .replace("${config_dir}", &cfg.display().to_string())
-        .replace("binary = \"ldvnav\"", &format!("binary = {:?}", bin()))
 }
 
 #[test]

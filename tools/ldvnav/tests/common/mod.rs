@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 pub mod set;
+pub mod supervised;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

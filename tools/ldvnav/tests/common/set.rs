@@ -112,6 +112,9 @@ pub struct Collector {
     /// With [`Collector::watch_ldv`]: the first LDV sample flagged FAULT_INJECTED [ns].
     ldv: Option<Sub<Ldv>>,
     pub first_fault_ldv_ns: Option<u64>,
+    /// The last LDV sample before the first flagged one [ns]: the fault's onset on the
+    /// set's clock (a faulty stamp itself may be shifted).
+    pub last_clean_ldv_ns: Option<u64>,
 }
 
 impl Collector {
@@ -121,7 +124,12 @@ impl Collector {
         } else {
             Delivery::Live
         };
-        let bus = Bus::open("test-collector", &set.domain, delivery).unwrap();
+        Self::on(&set.domain, delivery)
+    }
+
+    /// A collector on any domain (a supervised set's).
+    pub fn on(domain: &Domain, delivery: Delivery) -> Self {
+        let bus = Bus::open("test-collector", domain, delivery).unwrap();
         let nav = Sub::<Nav>::new(&bus).unwrap();
         let status = Sub::<FilterStatusTopic>::new(&bus).unwrap();
         let beats = Sub::<HeartbeatTopic>::new(&bus).unwrap();
@@ -140,6 +148,7 @@ impl Collector {
             last_beat: Default::default(),
             ldv: None,
             first_fault_ldv_ns: None,
+            last_clean_ldv_ns: None,
         }
     }
 
@@ -188,10 +197,13 @@ impl Collector {
         }
         if let Some(l) = &self.ldv {
             while let Some(s) = l.try_recv().unwrap() {
-                if self.first_fault_ldv_ns.is_none()
-                    && s.value.status & ldvnav_samples::ldv_status::FAULT_INJECTED != 0
-                {
+                if self.first_fault_ldv_ns.is_some() {
+                    continue;
+                }
+                if s.value.status & ldvnav_samples::ldv_status::FAULT_INJECTED != 0 {
                     self.first_fault_ldv_ns = Some(s.value.t_ns);
+                } else {
+                    self.last_clean_ldv_ns = Some(s.value.t_ns);
                 }
             }
             l.take_events();
