@@ -183,6 +183,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         queue: OutQueue::new(bus.delivery()),
     };
     let mut ended = false;
+    let (mut seen_silences, mut last_silence) = (0u64, None::<std::time::Instant>);
     loop {
         while let Some(r) = align_in.try_recv().map_err(Failure::runtime)? {
             if f.navigator.is_navigating() || f.pending.is_some() {
@@ -225,7 +226,15 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             f.rej.n,
             st.lost[0] + st.lost[1] + nav_out.dropped(),
         );
-        let degraded = st.silences.iter().sum::<u64>() > 0 && f.navigator.is_navigating();
+        // Degraded while an input has fallen silent recently (a producer restarting, a
+        // sensor dropping out), not for the rest of the run after one silence.
+        let silences = st.silences.iter().sum::<u64>();
+        if silences != seen_silences {
+            seen_silences = silences;
+            last_silence = Some(std::time::Instant::now());
+        }
+        let degraded = f.navigator.is_navigating()
+            && last_silence.is_some_and(|t| t.elapsed() < DEGRADED_AFTER_SILENCE);
         let want = if degraded {
             service_state::DEGRADED
         } else {
@@ -315,6 +324,9 @@ impl OutQueue {
         self.tokens as usize
     }
 }
+
+/// How long the navigation filter reports DEGRADED after an input fell silent (wall time).
+const DEGRADED_AFTER_SILENCE: Duration = Duration::from_secs(5);
 
 /// Sensor time between two resume snapshots [ns].
 const SNAPSHOT_INTERVAL_NS: u64 = 1_000_000_000;

@@ -5,10 +5,13 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use ldvnav_bus::Domain;
+use ldvnav_bus::{Delivery, Domain};
 
 mod common;
-use common::supervised::{Scratch, ctl, up, vehicle_set, wait_exit, wait_ready, write_set};
+use common::set::Collector;
+use common::supervised::{
+    Scratch, ctl, up, vehicle_set, wait_exit, wait_ready, wait_running, write_set,
+};
 use common::{bin, root};
 
 /// Two long sleepers, `b` after `a`.
@@ -239,19 +242,37 @@ fn a_configuration_error_exit_is_not_restarted() {
     assert!(!err.contains("Spawned"), "{err}");
 }
 
+/// The vehicle set at 20× real time, navigating, survives kill -9 of each service in turn:
+/// the supervisor restarts it, navigation goes on (the navigation filter resumes from its
+/// snapshot), and the recorder — killed first, so that its replacement records the rest —
+/// finds no sample lost within any producer's life (a killed producer's downtime is not a
+/// gap: its replacement is another publisher).
 #[test]
 fn the_vehicle_set_survives_kill_9_of_each_service() {
     let scratch = Scratch(Domain::unique("vehkill"));
     let d = &scratch.0;
     let dir = std::env::temp_dir().join(format!("ldvnav-up-{}-veh", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let f = write_set("veh", &vehicle_set(&dir));
+    let text = vehicle_set(&dir).replace("\"--speed\", \"1\"", "\"--speed\", \"20\"");
+    let f = write_set("veh", &text);
+    let mut col = Collector::on(d, Delivery::Live);
     let mut child = up(&f, d);
-    // The recorder first: its replacement then records through every other kill.
     let ids = ["recorder", "imu-acq", "ldv-acq", "align", "navfilter"];
-    let table = wait_ready(d, ids.len());
+    let last_nav = |c: &Collector| c.navs.last().map_or(0, |n| n.t_ns);
+    // Navigating (the smoke drive's hand-over is at 91 s of sensor time).
+    let t_up = Instant::now();
+    assert!(
+        col.collect_until(Duration::from_secs(60), |c| last_nav(c) >= 100_000_000_000),
+        "never navigated"
+    );
+    eprintln!(
+        "navigating after {:.1} s: {} solutions",
+        t_up.elapsed().as_secs_f64(),
+        col.navs.len()
+    );
     let mut restart_ms = Vec::new();
-    for (k, id) in ids.iter().enumerate() {
+    let mut nav_gaps = Vec::new();
+    for id in ids {
         let row = |t: &str| -> Vec<String> {
             t.lines()
                 .find(|l| l.starts_with(id))
@@ -260,12 +281,9 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
                 .map(String::from)
                 .collect()
         };
-        let old = row(&if k == 0 {
-            table.clone()
-        } else {
-            wait_ready(d, ids.len())
-        })[1]
-            .clone();
+        let old = row(&wait_running(d, ids.len()))[1].clone();
+        col.collect_for(Duration::from_millis(1));
+        let (t_kill, n_before) = (last_nav(&col), col.navs.len());
         let t0 = Instant::now();
         assert!(
             Command::new("kill")
@@ -277,13 +295,26 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
         loop {
             let out = ctl(d, &["status"]);
             let r = row(&String::from_utf8_lossy(&out.stdout));
-            if r[1] != old && r[2] == "ready" {
+            if r[1] != old && (r[2] == "ready" || r[2] == "degraded") {
                 break;
             }
             assert!(t0.elapsed() < Duration::from_secs(10), "{id} not back");
             std::thread::sleep(Duration::from_millis(5));
         }
         restart_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        // Navigation goes on: 2 s of sensor time past the kill.
+        assert!(
+            col.collect_until(Duration::from_secs(10), |c| last_nav(c)
+                >= t_kill + 2_000_000_000),
+            "{id}: navigation did not resume"
+        );
+        let gap = col.navs[n_before..]
+            .iter()
+            .fold((t_kill, 0u64), |(prev, g), n| {
+                (n.t_ns.max(prev), g.max(n.t_ns.saturating_sub(prev)))
+            })
+            .1;
+        nav_gaps.push((id, gap as f64 * 1e-9));
     }
     assert!(ctl(d, &["stop"]).status.success());
     assert!(wait_exit(&mut child).success());
@@ -293,7 +324,8 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
     assert!(err.contains("0 gaps (0 samples lost)"), "{err}");
     restart_ms.sort_by(|a, b| a.total_cmp(b));
     eprintln!(
-        "kill -9 → replacement READY (seen through ldvnav ctl): {restart_ms:.0?} ms, median {:.0} ms",
+        "kill -9 → replacement READY (seen through ldvnav ctl): {restart_ms:.0?} ms, median {:.0} ms; \
+         longest gap in the navigation solution after each kill [s of sensor time]: {nav_gaps:.2?}",
         restart_ms[restart_ms.len() / 2]
     );
     let _ = std::fs::remove_dir_all(&dir);

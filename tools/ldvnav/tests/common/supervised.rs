@@ -45,11 +45,22 @@ pub fn up(config: &Path, domain: &Domain) -> Child {
 
 /// Polls `ctl status` until every row says ready; returns the table.
 pub fn wait_ready(domain: &Domain, rows: usize) -> String {
+    wait_rows(domain, rows, &[" ready "])
+}
+
+/// Polls `ctl status` until every row says ready or degraded (running, an input recently
+/// silent); returns the table.
+pub fn wait_running(domain: &Domain, rows: usize) -> String {
+    wait_rows(domain, rows, &[" ready ", " degraded "])
+}
+
+fn wait_rows(domain: &Domain, rows: usize, states: &[&str]) -> String {
     let t0 = Instant::now();
     loop {
         let out = ctl(domain, &["status"]);
         let table = String::from_utf8_lossy(&out.stdout).to_string();
-        if out.status.success() && table.matches(" ready ").count() == rows {
+        let up: usize = states.iter().map(|s| table.matches(s).count()).sum();
+        if out.status.success() && up == rows {
             return table;
         }
         assert!(
