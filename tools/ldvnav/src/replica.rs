@@ -1,8 +1,11 @@
 //! `ldvnav replica`: the paper's experiment end to end in simulation.
 //!
-//! Calibration run → `calibrate` → for every noise seed: drive → every mode → errors against
-//! truth and GPS → the table (median and worst over seeds) and Fig 7–10. One vehicle draw
-//! (`--vehicle-seed`) is shared by the calibration run and the drives, as on a real car.
+//! For every noise seed, a whole experiment: calibration run → `calibrate` (eq 28–29) → drive →
+//! every mode → errors against truth and GPS; then the table (median and worst over seeds) and
+//! Fig 7–10. One vehicle draw (`--vehicle-seed`) is shared by the calibration runs and the
+//! drives, as on a real car. Each seed calibrates afresh because the offline calibration's
+//! error is one GPS noise draw that every drive of a seed inherits: one calibration run shared
+//! by all seeds would make the median over seeds the median of a single draw.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -116,6 +119,24 @@ impl Row {
     }
 }
 
+/// The calibration run of drive noise seed `s` uses noise seed `CALIBRATION_NOISE_SEED_BASE + s`:
+/// derived from the drive's seed (every seed is a full experiment, reproducible from that seed
+/// alone) and disjoint from the drive seeds below 10⁶.
+const CALIBRATION_NOISE_SEED_BASE: u64 = 1_000_000;
+
+/// One seed's calibration run, against the simulated vehicle.
+#[derive(Debug, Clone, Serialize)]
+struct SeedCalibration {
+    /// Noise seed of the calibration run.
+    noise_seed: u64,
+    /// What `calibrate` found.
+    report: CalibReport,
+    /// k error (estimate / simulated − 1) [ppm].
+    k_error_ppm: f64,
+    /// θ error (estimate − simulated) [°].
+    theta_error_deg: f64,
+}
+
 /// Alignment errors at the end of a window.
 #[derive(Debug, Clone, Copy, Serialize, Default)]
 struct AlignErr {
@@ -131,6 +152,7 @@ struct SeedResult {
     rows: BTreeMap<&'static str, Report>,
     alignment: Vec<AlignErr>,
     beam: replica_beam::BeamSeed,
+    calibration: SeedCalibration,
 }
 
 /// Alignment-only run: attitude error against the truth at the end of a `window_s` window.
@@ -189,22 +211,33 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
     let robust_scn = Scenario::load(&a.robustness_scenario)
         .with_context(|| format!("scenario {}", a.robustness_scenario.display()))?;
 
-    // 1. Calibration run (its own noise seed, the drive's vehicle).
-    let copts = SimOptions {
-        noise_seed: 1_000_000 + a.vehicle_seed,
-        vehicle_seed: a.vehicle_seed,
-        perfect: false,
-    };
-    let (cd, vehicle) = simulate(&calib_scn, copts, "calibration")?;
-    let report = calibrate::calibrate(&sensors, &cd.imu, &cd.ldv, &cd.gps)?;
-    drop(cd);
-    let cal = calibrate::to_file(&report);
-    std::fs::write(a.out.join("calibration.toml"), cal.to_toml())?;
-    let (k_true, theta_true) = true_calibration(&vehicle);
-
-    // 2. Drives.
     let mut results = Vec::new();
+    let mut k_true = f64::NAN;
+    let mut theta_true = f64::NAN;
     for seed in 1..=a.seeds {
+        // 1. This seed's calibration run (the drive's vehicle, its own noise) and eq (28–29).
+        let copts = SimOptions {
+            noise_seed: CALIBRATION_NOISE_SEED_BASE + seed,
+            vehicle_seed: a.vehicle_seed,
+            perfect: false,
+        };
+        let (cd, vehicle) = simulate(&calib_scn, copts, &format!("calibration {seed}"))?;
+        let report = calibrate::calibrate(&sensors, &cd.imu, &cd.ldv, &cd.gps)?;
+        drop(cd);
+        let cal = calibrate::to_file(&report);
+        std::fs::write(
+            a.out.join(format!("calibration-seed{seed}.toml")),
+            cal.to_toml(),
+        )?;
+        (k_true, theta_true) = true_calibration(&vehicle);
+        let calibration = SeedCalibration {
+            noise_seed: copts.noise_seed,
+            k_error_ppm: (report.scale_factor / k_true - 1.0) * 1e6,
+            theta_error_deg: report.mounting_heading_deg - theta_true,
+            report,
+        };
+
+        // 2. The drive with this seed's calibration.
         let opts = SimOptions {
             noise_seed: seed,
             vehicle_seed: a.vehicle_seed,
@@ -265,6 +298,10 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             replica_beam::study(&inputs, (seed == 1).then_some(a.out.as_path()))?;
         rows.extend(beam_rows);
         eprintln!(
+            "seed {seed}: calibration k error {:+.0} ppm, θ error {:+.4}°",
+            calibration.k_error_ppm, calibration.theta_error_deg
+        );
+        eprintln!(
             "seed {seed}: 2-D max {:.2} m, 1-D max {:.2} m, pure SINS max {:.0} m ({:.0} s elapsed)",
             rows["ldv2d"].truth.max_horizontal_error_m,
             rows["ldv1d"].truth.max_horizontal_error_m,
@@ -282,20 +319,14 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             rows,
             alignment,
             beam,
+            calibration,
         });
     }
 
     // 3. Table.
-    let table = table(
-        &results,
-        &report,
-        k_true,
-        theta_true,
-        a.seeds,
-        a.vehicle_seed,
-    );
+    let table = table(&results, k_true, theta_true, a.seeds, a.vehicle_seed);
     std::fs::write(a.out.join("table.md"), &table)?;
-    let json = json_summary(&results, &report, k_true, theta_true);
+    let json = json_summary(&results, k_true, theta_true);
     std::fs::write(
         a.out.join("replica.json"),
         serde_json::to_string_pretty(&json)?,
@@ -318,14 +349,7 @@ fn stat<F: Fn(&Report) -> f64>(results: &[SeedResult], row: Row, f: F) -> (f64, 
     median_and_worst(&v)
 }
 
-fn table(
-    results: &[SeedResult],
-    cal: &CalibReport,
-    k_true: f64,
-    theta_true: f64,
-    seeds: u64,
-    vseed: u64,
-) -> String {
+fn table(results: &[SeedResult], k_true: f64, theta_true: f64, seeds: u64, vseed: u64) -> String {
     let mut s = String::new();
     let dist = results
         .first()
@@ -384,25 +408,32 @@ fn table(
             .collect()
     };
     s.push_str(&replica_beam::table(&beams, &row_max));
-    let _ = writeln!(
-        s,
-        "\nCalibration (eq 28–29): k = {:.6} (simulated {:.6}, error {:.0} ppm), θ = {:.4}° (simulated {:.4}°, error {:.4}°)",
-        cal.scale_factor,
-        k_true,
-        (cal.scale_factor / k_true - 1.0) * 1e6,
-        cal.mounting_heading_deg,
-        theta_true,
-        cal.mounting_heading_deg - theta_true
-    );
+    s.push_str(&calibration_lines(results, k_true, theta_true));
     s
 }
 
-fn json_summary(
-    results: &[SeedResult],
-    cal: &CalibReport,
-    k_true: f64,
-    theta_true: f64,
-) -> serde_json::Value {
+/// The per-seed calibration errors: |error| median / worst over seeds, and each seed's signed
+/// error (one calibration run per seed, so these are as many independent draws as drives).
+fn calibration_lines(results: &[SeedResult], k_true: f64, theta_true: f64) -> String {
+    let cals: Vec<&SeedCalibration> = results.iter().map(|r| &r.calibration).collect();
+    let (km, kw) = median_and_worst(&cals.iter().map(|c| c.k_error_ppm.abs()).collect::<Vec<_>>());
+    let (tm, tw) = median_and_worst(
+        &cals
+            .iter()
+            .map(|c| c.theta_error_deg.abs())
+            .collect::<Vec<_>>(),
+    );
+    let list = |f: fn(&SeedCalibration) -> String| -> String {
+        cals.iter().map(|c| f(c)).collect::<Vec<_>>().join(", ")
+    };
+    format!(
+        "\nCalibration (eq 28–29), one calibration run per seed (noise seed {CALIBRATION_NOISE_SEED_BASE} + drive seed), simulated k = {k_true:.6}, θ = {theta_true:.4}°: |error| median / worst k {km:.0} / {kw:.0} ppm, θ {tm:.4} / {tw:.4}° (per seed: k {} ppm; θ {}°)\n",
+        list(|c| format!("{:+.0}", c.k_error_ppm)),
+        list(|c| format!("{:+.4}", c.theta_error_deg)),
+    )
+}
+
+fn json_summary(results: &[SeedResult], k_true: f64, theta_true: f64) -> serde_json::Value {
     let mut modes = serde_json::Map::new();
     for row in Row::ALL {
         let mut median = serde_json::Map::new();
@@ -431,7 +462,7 @@ fn json_summary(
     }
     serde_json::json!({
         "modes": modes,
-        "calibration": {"estimated": cal, "true_scale_factor": k_true, "true_mounting_heading_deg": theta_true},
+        "calibration": {"true_scale_factor": k_true, "true_mounting_heading_deg": theta_true},
         "seeds": results,
     })
 }
