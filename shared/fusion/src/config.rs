@@ -250,6 +250,22 @@ impl Default for BeamToml {
     }
 }
 
+/// `[gps]` of the sensor file: the receiver's spec-sheet error model, horizontal, per axis.
+/// Only the calibration uses it (the variances of eq 28's GPS distances,
+/// `ldvnav_nav::calib`); the replica drive never fuses GPS.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GpsToml {
+    /// Gauss–Markov position error 1σ per horizontal axis [m].
+    pub horizontal_gm_sigma_m: f64,
+    /// Its correlation time [s].
+    pub horizontal_gm_tau_s: f64,
+    /// White position noise 1σ per horizontal axis [m].
+    pub horizontal_white_sigma_m: f64,
+    /// White (Doppler) velocity noise 1σ per horizontal axis [m/s].
+    pub velocity_white_sigma_m_per_s: f64,
+}
+
 /// The whole sensor file (`config/sensors/*.toml`).
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -265,6 +281,10 @@ pub struct SensorFile {
     /// Beam-level filter settings (optional section).
     #[serde(default)]
     pub beam: BeamToml,
+    /// GPS receiver error model (optional section; the calibration's combined GPS distance
+    /// needs it).
+    #[serde(default)]
+    pub gps: Option<GpsToml>,
 }
 
 /// `[ldv]` of a calibration file (eq 28–29 results).
@@ -544,6 +564,28 @@ impl SensorFile {
                 return Err(bad(k, v, "must be a positive number"));
             }
         }
+        if let Some(g) = &self.gps {
+            let nonneg = [
+                ("gps.horizontal_gm_sigma_m", g.horizontal_gm_sigma_m),
+                ("gps.horizontal_white_sigma_m", g.horizontal_white_sigma_m),
+                (
+                    "gps.velocity_white_sigma_m_per_s",
+                    g.velocity_white_sigma_m_per_s,
+                ),
+            ];
+            for (k, v) in nonneg {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(bad(k, v, "must be a number >= 0"));
+                }
+            }
+            if !(g.horizontal_gm_tau_s.is_finite() && g.horizontal_gm_tau_s > 0.0) {
+                return Err(bad(
+                    "gps.horizontal_gm_tau_s",
+                    g.horizontal_gm_tau_s,
+                    "must be a positive number",
+                ));
+            }
+        }
         if !(self.align.epoch1_fraction > 0.05 && self.align.epoch1_fraction < 0.95) {
             return Err(bad(
                 "align.epoch1_fraction",
@@ -560,6 +602,16 @@ impl SensorFile {
             wavelength_m: self.ldv.wavelength_nm * 1e-9,
             inclination_rad: self.ldv.inclination_deg.to_radians(),
         }
+    }
+
+    /// The GPS error model of the `[gps]` section, if the sheet has one.
+    pub fn gps_error_model(&self) -> Option<ldvnav_nav::calib::GpsErrorModel> {
+        self.gps.map(|g| ldvnav_nav::calib::GpsErrorModel {
+            gm_sigma_m: g.horizontal_gm_sigma_m,
+            gm_tau_s: g.horizontal_gm_tau_s,
+            white_sigma_m: g.horizontal_white_sigma_m,
+            velocity_sigma_m_per_s: g.velocity_white_sigma_m_per_s,
+        })
     }
 
     /// SI configuration for one mode, start position and calibration.
@@ -662,6 +714,21 @@ mod tests {
         assert!((c.imu.gyro_bias_rad_per_s - 2.424e-8).abs() < 1e-11);
         assert!((c.imu.accel_bias_m_per_s2 - 1.961e-4).abs() < 1e-7);
         assert!((c.ldv.speed_range_m_per_s.1 - 33.333).abs() < 1e-3);
+        let g = s
+            .gps_error_model()
+            .expect("the replica sheet has a [gps] section");
+        assert_eq!((g.gm_sigma_m, g.gm_tau_s), (2.5, 300.0));
+        assert_eq!((g.white_sigma_m, g.velocity_sigma_m_per_s), (0.3, 0.05));
+        // The section is optional, and checked when present.
+        let cut = PAPER_2018_SENSORS.split("[gps]").next().unwrap_or_default();
+        let without = SensorFile::parse_str("x.toml", cut).unwrap();
+        assert!(without.gps_error_model().is_none());
+        let text =
+            PAPER_2018_SENSORS.replace("horizontal_gm_tau_s = 300.0", "horizontal_gm_tau_s = 0.0");
+        let e = SensorFile::parse_str("x.toml", &text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gps.horizontal_gm_tau_s"), "{e}");
     }
 
     #[test]

@@ -1,22 +1,35 @@
 //! `ldvnav calibrate`: the paper's §1.2.3 procedure on a calibration run.
 //!
 //! The car stands, then drives a straight road from a stop at P to a stop at Q. From that:
-//! eq (28) k = s_GPS / s_LDV with P and Q averaged over their stops, and eq (29) the mounting
-//! heading θ between the GPS track (the vehicle's heading) and the track dead-reckoned from the
-//! IMU heading and the LDV velocity. The IMU heading comes from a stationary analytic
-//! alignment on the initial stop and free inertial navigation through the run (a few minutes:
-//! the gyro-bias heading drift is ≪ the GPS track-fit error).
+//! eq (28) k = s_GPS / s_LDV, and eq (29) the mounting heading θ between the GPS track (the
+//! vehicle's heading) and the track dead-reckoned from the IMU heading and the LDV velocity.
+//! The IMU heading comes from a stationary analytic alignment on the initial stop and free
+//! inertial navigation through the run (a few minutes: the gyro-bias heading *drift* is
+//! negligible). The alignment's own heading error, the east gyro error over Earth rate
+//! (ε_E / (Ω cos L): 0.005 °/h of bias is 0.02°, the ARW over a 180 s stop 0.015°), goes into θ
+//! one to one; with the GPS velocity's direction it is the larger part of θ's error.
+//!
+//! s_GPS (`--gps-distance`): `position-difference` is the paper's |Q − P| with P and Q averaged
+//! over their stops; `combined` (default) also measures the same distance as |∫ v_GPS dt| from
+//! the receiver's Doppler velocity and weights the two by their inverse variances from the
+//! sheet's `[gps]` error model (`ldvnav_nav::calib`). Why: the position error is correlated
+//! over minutes and barely cancels between P and Q (≈ 3 m 1σ on the replica's 4 km, ≈ 750 ppm
+//! of k), the velocity's white error integrates to ≈ 1 m. `--gps-direction` does the same for
+//! eq (29)'s GPS track direction: `line-fit` (the paper's line through the positions) or
+//! `combined` (default) with the direction of ∫ v_GPS dt.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
+use clap::{Args, ValueEnum};
 use ldvnav_fusion::config::{CalibrationFile, CalibrationLdv, SensorFile};
 use ldvnav_fusion::increment_of;
 use ldvnav_nav::align::{coarse_align_stationary, mean_rates};
+use ldvnav_nav::attitude::wrap_pi;
 use ldvnav_nav::calib::{
-    CalibConfig, DistanceKind, TrackPoint, ldv_distance_m, mean_point, mounting_heading,
-    scale_factor,
+    CalibConfig, DirectionEstimate, DistanceEstimate, DistanceKind, TrackPoint, chord_direction,
+    inverse_variance, inverse_variance_direction, ldv_distance_m, mean_point, mounting_heading,
+    position_difference_distance, scale_factor_of_distances, velocity_direction, velocity_distance,
 };
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
@@ -41,20 +54,128 @@ pub struct CalibrateArgs {
     /// Output calibration TOML.
     #[arg(long)]
     out: PathBuf,
+    /// The GPS distance P–Q of eq (28): the paper's stop-averaged position difference, or that
+    /// combined with the integrated GPS velocity by inverse variance (needs the sensor sheet's
+    /// `[gps]` section).
+    #[arg(long, value_enum, default_value_t = GpsDistance::Combined)]
+    gps_distance: GpsDistance,
+    /// The GPS track direction of eq (29): the paper's line fitted through the positions, or
+    /// that combined with the direction of the integrated GPS velocity by inverse variance
+    /// (needs the sensor sheet's `[gps]` section).
+    #[arg(long, value_enum, default_value_t = GpsDirection::Combined)]
+    gps_direction: GpsDirection,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
 }
 
+/// `--gps-distance`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GpsDistance {
+    /// |Q − P| from the stop-averaged GPS positions (the paper's eq 28).
+    PositionDifference,
+    /// |Q − P| and |∫ v_GPS dt| by inverse-variance weighting.
+    Combined,
+}
+
+impl GpsDistance {
+    /// The flag value.
+    pub fn name(self) -> &'static str {
+        match self {
+            GpsDistance::PositionDifference => "position-difference",
+            GpsDistance::Combined => "combined",
+        }
+    }
+}
+
+/// `--gps-direction`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GpsDirection {
+    /// The line fitted through the GPS positions (the paper's eq 29).
+    LineFit,
+    /// That and the direction of ∫ v_GPS dt by inverse-variance weighting.
+    Combined,
+}
+
+impl GpsDirection {
+    /// The flag value.
+    pub fn name(self) -> &'static str {
+        match self {
+            GpsDirection::LineFit => "line-fit",
+            GpsDirection::Combined => "combined",
+        }
+    }
+}
+
+/// The two methods of `ldvnav calibrate`: which GPS distance eq (28) uses and which GPS track
+/// direction eq (29) uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Methods {
+    /// eq (28).
+    pub distance: GpsDistance,
+    /// eq (29).
+    pub direction: GpsDirection,
+}
+
+impl Methods {
+    /// Position and velocity for both (the default).
+    pub const COMBINED: Methods = Methods {
+        distance: GpsDistance::Combined,
+        direction: GpsDirection::Combined,
+    };
+    /// The paper's: GPS positions only.
+    pub const POSITIONS_ONLY: Methods = Methods {
+        distance: GpsDistance::PositionDifference,
+        direction: GpsDirection::LineFit,
+    };
+}
+
+/// Seconds of each stop next to the drive that the GPS velocity integral covers. The stop spans
+/// come from the LDV (speed ≤ 0.05 m/s); a jerk-limited start stays below that for ≈ 1 s, so
+/// 5 s inside the stop surely starts and ends at rest, where the displacement is Q − P. More of
+/// the stop would add only velocity noise (0.05 m/s per 1 Hz fix at rest).
+const VELOCITY_REST_MARGIN_S: f64 = 5.0;
+
 /// What the calibration found, for reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct CalibReport {
-    /// eq (28).
+    /// Which s_gps `scale_factor` used and which GPS direction `mounting_heading_deg` used.
+    pub methods: Methods,
+    /// eq (28) with that s_gps: the calibration.
     pub scale_factor: f64,
-    /// eq (29) [°].
+    /// 1σ of `scale_factor` from the GPS error model [ppm] (None without a `[gps]` section).
+    pub scale_factor_sigma_ppm: Option<f64>,
+    /// eq (28) with the position difference.
+    pub scale_factor_position_difference: f64,
+    /// eq (28) with the combined distance (None without a `[gps]` section).
+    pub scale_factor_combined: Option<f64>,
+    /// eq (29) with that direction [°]: the calibration.
     pub mounting_heading_deg: f64,
-    /// GPS distance P→Q [m].
+    /// 1σ of `mounting_heading_deg` from the GPS error model [°] (the IMU's own heading error
+    /// from the stationary alignment is not in it).
+    pub mounting_heading_sigma_deg: Option<f64>,
+    /// eq (29) with the GPS line fit [°].
+    pub mounting_heading_line_fit_deg: f64,
+    /// 1σ of `mounting_heading_line_fit_deg` [°].
+    pub mounting_heading_line_fit_sigma_deg: Option<f64>,
+    /// eq (29) with the GPS velocity direction alone [°].
+    pub mounting_heading_velocity_deg: Option<f64>,
+    /// 1σ of `mounting_heading_velocity_deg` [°].
+    pub mounting_heading_velocity_sigma_deg: Option<f64>,
+    /// eq (29) with the combined direction [°].
+    pub mounting_heading_combined_deg: Option<f64>,
+    /// GPS distance P→Q used [m].
     pub s_gps_m: f64,
+    /// P→Q from the stop-averaged positions [m] and its 1σ from the model [m].
+    pub s_gps_position_m: f64,
+    /// 1σ of `s_gps_position_m` [m].
+    pub s_gps_position_sigma_m: Option<f64>,
+    /// P→Q as |∫ v_GPS dt| [m].
+    pub s_gps_velocity_m: Option<f64>,
+    /// 1σ of `s_gps_velocity_m` [m].
+    pub s_gps_velocity_sigma_m: Option<f64>,
     /// LDV distance P→Q [m].
     pub s_ldv_m: f64,
     /// RMS residual of the GPS line fit [m].
@@ -99,6 +220,7 @@ pub fn calibrate(
     imu: &[ImuIncrement],
     ldv: &[LdvDoppler],
     gps: &[GpsFix],
+    methods: Methods,
 ) -> Result<CalibReport> {
     let end_s = imu
         .last()
@@ -170,8 +292,6 @@ pub fn calibrate(
         track_b, ldv_vel, ..
     } = run;
     let ccfg = CalibConfig::default();
-    let p = mean_point(&gps_pts, p_stop.0, p_stop.1)?;
-    let q = mean_point(&gps_pts, q_stop.0, q_stop.1)?;
     // Integrate the LDV over the whole P→Q drive, from mid-stop to mid-stop.
     let (ta, tb) = (0.5 * (p_stop.0 + p_stop.1), 0.5 * (q_stop.0 + q_stop.1));
     let s_ldv = ldv_distance_m(
@@ -180,7 +300,63 @@ pub fn calibrate(
         tb,
         DistanceKind::Horizontal,
     )?;
-    let (k, s_gps) = scale_factor(&p, &q, s_ldv, DistanceKind::Horizontal, &ccfg)?;
+    // eq (28)'s s_gps: the stop-averaged position difference, and (with the sheet's GPS model)
+    // the GPS velocity integrated from rest at P to rest at Q.
+    let model = sensors.gps_error_model();
+    // The receiver reports velocity in the local ENU frame at each fix; the positions (tracks A
+    // and B) are in the tangent plane at `origin`. Over the 4 km road the local north turns
+    // against the origin's by Δλ sin L (≈ 0.017° at its far end), so the velocity is rotated
+    // into the origin's frame (ECEF in between) before it is integrated: unrotated, its
+    // direction disagreed with the positions' by 0.002° on the 0.9 km noise-free test below.
+    let c_origin = ldvnav_nav::earth::c_en(&origin);
+    let gps_vel: Vec<(f64, [f64; 2])> = gps
+        .iter()
+        .filter(|g| g.status & gps_status::VELOCITY_VALID != 0)
+        .map(|g| {
+            let here = Geodetic {
+                lat_rad: g.lat_rad,
+                lon_rad: g.lon_rad,
+                height_m: g.height_m,
+            };
+            let v = c_origin
+                * ldvnav_nav::earth::c_en(&here).transpose()
+                * Vector3::from(g.vel_enu_m_per_s);
+            (g.t_ns as f64 * NS, [v.x, v.y])
+        })
+        .collect();
+    let (pos, vel) = match &model {
+        Some(m) => {
+            let (pos, _, _) = position_difference_distance(&gps_pts, p_stop, q_stop, m)?;
+            let from = (p_stop.1 - VELOCITY_REST_MARGIN_S).max(ta);
+            let to = (q_stop.0 + VELOCITY_REST_MARGIN_S).min(tb);
+            let vel = velocity_distance(&gps_vel, from, to, m, &ccfg)?;
+            (pos, Some(vel))
+        }
+        None => {
+            let p = mean_point(&gps_pts, p_stop.0, p_stop.1)?;
+            let q = mean_point(&gps_pts, q_stop.0, q_stop.1)?;
+            let d = q.enu - p.enu;
+            let pos = DistanceEstimate {
+                s_m: d.x.hypot(d.y),
+                var_m2: f64::NAN,
+            };
+            (pos, None)
+        }
+    };
+    let combined = vel.map(|v| inverse_variance(pos, v));
+    let chosen = match methods.distance {
+        GpsDistance::PositionDifference => pos,
+        GpsDistance::Combined => combined.with_context(|| {
+            "--gps-distance combined needs the GPS error model: the sensor sheet has no [gps] \
+             section (add it, or use --gps-distance position-difference)"
+        })?,
+    };
+    let k = scale_factor_of_distances(chosen.s_m, s_ldv, &ccfg)?;
+    let k_pos = scale_factor_of_distances(pos.s_m, s_ldv, &ccfg)?;
+    let k_comb = combined
+        .map(|c| scale_factor_of_distances(c.s_m, s_ldv, &ccfg))
+        .transpose()?;
+    let finite = |x: f64| x.is_finite().then_some(x);
     // Tracks of the drive itself (moving part between the stops).
     let in_drive = |t: f64| t > p_stop.1 + 2.0 && t < q_stop.0 - 2.0;
     let track_a: Vec<TrackPoint> = gps_pts
@@ -189,12 +365,66 @@ pub fn calibrate(
         .filter(|p| in_drive(p.t_s))
         .collect();
     let track_b: Vec<TrackPoint> = track_b.into_iter().filter(|p| in_drive(p.t_s)).collect();
-    let (theta, fit_a, fit_b) = mounting_heading(&track_a, &track_b, &ccfg)?;
+    // eq (29) as the paper: the line fits of track A (GPS positions) and track B.
+    let (theta_fit, fit_a, fit_b) = mounting_heading(&track_a, &track_b, &ccfg)?;
+    // With the GPS model: the same angle with track A's direction from the GPS velocity over
+    // the span of track A (and track B's chord over the same span), and the two combined.
+    let (line, vel_theta, comb_theta) = match &model {
+        Some(m) => {
+            let line = DirectionEstimate {
+                direction_rad: theta_fit,
+                var_rad2: m.line_direction_variance_rad2(&track_a, &fit_a),
+            };
+            let (t1, t2) = match (track_a.first(), track_a.last()) {
+                (Some(a), Some(b)) => (a.t_s, b.t_s),
+                _ => bail!("no GPS fix while driving from P to Q"),
+            };
+            let dir_a = velocity_direction(&gps_vel, t1, t2, m, &ccfg)?;
+            let dir_b = chord_direction(&track_b, t1, t2, &ccfg)?;
+            let vel = DirectionEstimate {
+                direction_rad: wrap_pi(dir_a.direction_rad - dir_b),
+                var_rad2: dir_a.var_rad2,
+            };
+            (line, Some(vel), Some(inverse_variance_direction(line, vel)))
+        }
+        None => (
+            DirectionEstimate {
+                direction_rad: theta_fit,
+                var_rad2: f64::NAN,
+            },
+            None,
+            None,
+        ),
+    };
+    let theta = match methods.direction {
+        GpsDirection::LineFit => line,
+        GpsDirection::Combined => comb_theta.with_context(|| {
+            "--gps-direction combined needs the GPS error model: the sensor sheet has no [gps] \
+             section (add it, or use --gps-direction line-fit)"
+        })?,
+    };
+    let deg = |x: f64| x.to_degrees();
 
     let report = CalibReport {
+        methods,
         scale_factor: k,
-        mounting_heading_deg: theta.to_degrees(),
-        s_gps_m: s_gps,
+        // σ_k / k = σ_s / s_gps (the LDV distance's own white noise, 0.043 % per 10 ms sample,
+        // is ≈ 9 mm, 2 ppm, over the 4 km drive).
+        scale_factor_sigma_ppm: finite(chosen.sigma_m() / chosen.s_m * 1e6),
+        scale_factor_position_difference: k_pos,
+        scale_factor_combined: k_comb,
+        mounting_heading_deg: deg(theta.direction_rad),
+        mounting_heading_sigma_deg: finite(deg(theta.sigma_rad())),
+        mounting_heading_line_fit_deg: deg(line.direction_rad),
+        mounting_heading_line_fit_sigma_deg: finite(deg(line.sigma_rad())),
+        mounting_heading_velocity_deg: vel_theta.map(|v| deg(v.direction_rad)),
+        mounting_heading_velocity_sigma_deg: vel_theta.map(|v| deg(v.sigma_rad())),
+        mounting_heading_combined_deg: comb_theta.map(|v| deg(v.direction_rad)),
+        s_gps_m: chosen.s_m,
+        s_gps_position_m: pos.s_m,
+        s_gps_position_sigma_m: finite(pos.sigma_m()),
+        s_gps_velocity_m: vel.map(|v| v.s_m),
+        s_gps_velocity_sigma_m: vel.map(|v| v.sigma_m()),
         s_ldv_m: s_ldv,
         gps_fit_rms_m: fit_a.rms_residual_m,
         dr_fit_rms_m: fit_b.rms_residual_m,
@@ -397,14 +627,30 @@ pub fn main(a: CalibrateArgs) -> Result<()> {
         .with_context(|| format!("reading {}", a.input.display()))?;
     report_read_problems(&rec);
     let sensors = load_sensors(a.sensors.as_deref())?;
-    let report = calibrate(&sensors, &rec.imu, &rec.ldv, &rec.gps)?;
+    let methods = Methods {
+        distance: a.gps_distance,
+        direction: a.gps_direction,
+    };
+    let report = calibrate(&sensors, &rec.imu, &rec.ldv, &rec.gps, methods)?;
     let file = to_file(&report);
+    let sigma = |x: Option<f64>| x.map_or("unknown".to_string(), |s| format!("{s:.3} m"));
     let text = format!(
-        "# ldvnav calibration from {} (eq 28: k = s_gps / s_ldv; eq 29: IMU mounting heading)\n# s_gps = {:.3} m, s_ldv = {:.3} m, GPS fit rms {:.2} m\n{}",
+        "# ldvnav calibration from {} (eq 28: k = s_gps / s_ldv; eq 29: IMU mounting heading)\n\
+         # s_gps ({}) = {:.3} m, s_ldv = {:.3} m, GPS fit rms {:.2} m\n\
+         # s_gps position difference {:.3} m (1σ {}), velocity integral {} (1σ {})\n\
+         # GPS direction for θ: {}\n{}",
         a.input.display(),
+        report.methods.distance.name(),
         report.s_gps_m,
         report.s_ldv_m,
         report.gps_fit_rms_m,
+        report.s_gps_position_m,
+        sigma(report.s_gps_position_sigma_m),
+        report
+            .s_gps_velocity_m
+            .map_or("-".to_string(), |s| format!("{s:.3} m")),
+        sigma(report.s_gps_velocity_sigma_m),
+        report.methods.direction.name(),
         file.to_toml()
     );
     std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))?;
@@ -412,8 +658,11 @@ pub fn main(a: CalibrateArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         eprintln!(
-            "k = {:.6}, θ = {:.4}° → {}",
+            "k = {:.6} (1σ {} ppm), θ = {:.4}° → {}",
             report.scale_factor,
+            report
+                .scale_factor_sigma_ppm
+                .map_or("unknown".to_string(), |s| format!("{s:.0}")),
             report.mounting_heading_deg,
             a.out.display()
         );
@@ -464,19 +713,28 @@ mod tests {
             }
         }
         let sensors = load_sensors(None).expect("sensor sheet");
-        let r = calibrate(&sensors, &imu, &ldv, &gps).expect("calibration");
-        // eq (4): the 2-D forward velocity scales by 1 + (k_fwd + k_bwd)/2.
-        let k_true = 1.0 / (1.0 + 0.5 * (vehicle.ldv_scale_error[0] + vehicle.ldv_scale_error[1]));
-        let k_err_ppm = (r.scale_factor / k_true - 1.0) * 1e6;
-        let theta_err_deg = r.mounting_heading_deg - vehicle.ldv_mount_yaw_rad.to_degrees();
-        println!(
-            "noise-free eq 28/29: k {:.7} (true {k_true:.7}, {k_err_ppm:+.2} ppm), θ {:.5}° ({theta_err_deg:+.5}°), s_gps {:.3} m",
-            r.scale_factor, r.mounting_heading_deg, r.s_gps_m
-        );
-        assert!(k_err_ppm.abs() < 2.0, "scale error {k_err_ppm} ppm");
-        assert!(
-            theta_err_deg.abs() < 0.001,
-            "heading error {theta_err_deg}°"
-        );
+        for methods in [Methods::POSITIONS_ONLY, Methods::COMBINED] {
+            let r = calibrate(&sensors, &imu, &ldv, &gps, methods).expect("calibration");
+            // eq (4): the 2-D forward velocity scales by 1 + (k_fwd + k_bwd)/2.
+            let k_true =
+                1.0 / (1.0 + 0.5 * (vehicle.ldv_scale_error[0] + vehicle.ldv_scale_error[1]));
+            let k_err_ppm = (r.scale_factor / k_true - 1.0) * 1e6;
+            let theta_err_deg = r.mounting_heading_deg - vehicle.ldv_mount_yaw_rad.to_degrees();
+            println!(
+                "noise-free eq 28/29 ({:?}): k {:.7} (true {k_true:.7}, {k_err_ppm:+.2} ppm), θ {:.5}° ({theta_err_deg:+.5}°), s_gps {:.3} m (position {:.3} m, velocity {:.3?} m)",
+                methods,
+                r.scale_factor,
+                r.mounting_heading_deg,
+                r.s_gps_m,
+                r.s_gps_position_m,
+                r.s_gps_velocity_m
+            );
+            assert_eq!(r.methods, methods);
+            assert!(k_err_ppm.abs() < 2.0, "scale error {k_err_ppm} ppm");
+            assert!(
+                theta_err_deg.abs() < 0.001,
+                "heading error {theta_err_deg}°"
+            );
+        }
     }
 }

@@ -222,7 +222,13 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             perfect: false,
         };
         let (cd, vehicle) = simulate(&calib_scn, copts, &format!("calibration {seed}"))?;
-        let report = calibrate::calibrate(&sensors, &cd.imu, &cd.ldv, &cd.gps)?;
+        let report = calibrate::calibrate(
+            &sensors,
+            &cd.imu,
+            &cd.ldv,
+            &cd.gps,
+            calibrate::Methods::COMBINED,
+        )?;
         drop(cd);
         let cal = calibrate::to_file(&report);
         std::fs::write(

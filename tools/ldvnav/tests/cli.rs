@@ -5,7 +5,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{bin, ok, root, simulate_smoke, tmp};
+use common::{bin, ok, root, run, simulate_smoke, tmp};
 
 fn max_error(json: &str) -> f64 {
     let v: serde_json::Value = serde_json::from_str(json).unwrap();
@@ -157,5 +157,92 @@ fn bad_inputs_give_clear_errors() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.toml"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `ldvnav calibrate` on the replica's calibration run: the default uses the GPS velocity as
+/// well as the positions for eq (28)'s distance and eq (29)'s direction (issue 4), the flags
+/// give the paper's positions-only forms, the model's 1σ of the combination is below the
+/// positions' own, and without the sheet's `[gps]` section only the positions-only forms run.
+#[test]
+fn calibrate_flags_choose_the_gps_measurements() {
+    let d = tmp("calibrate");
+    let sim = d.join("cal.mcap");
+    let r = root();
+    run(Command::new(bin())
+        .current_dir(&r)
+        .args([
+            "sim",
+            "--scenario",
+            "config/scenarios/paper-2018-calibration.toml",
+            "--seed",
+            "1000001",
+            "--vehicle-seed",
+            "1",
+            "--out",
+        ])
+        .arg(&sim));
+    let calibrate = |extra: &[&str], sensors: Option<&Path>| {
+        let mut cmd = Command::new(bin());
+        cmd.current_dir(&r)
+            .args(["calibrate", "--json", "--input"])
+            .arg(&sim)
+            .arg("--out")
+            .arg(d.join("cal.toml"))
+            .args(extra);
+        if let Some(s) = sensors {
+            cmd.arg("--sensors").arg(s);
+        }
+        cmd.output().expect("spawn ldvnav")
+    };
+    let json = |o: &std::process::Output| -> serde_json::Value {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let comb = json(&calibrate(&[], None));
+    let paper = json(&calibrate(
+        &[
+            "--gps-distance",
+            "position-difference",
+            "--gps-direction",
+            "line-fit",
+        ],
+        None,
+    ));
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
+    assert_eq!(comb["methods"]["distance"], "combined");
+    assert_eq!(paper["methods"]["direction"], "line-fit");
+    assert_eq!(f(&comb, "scale_factor"), f(&comb, "scale_factor_combined"));
+    assert_eq!(
+        f(&paper, "scale_factor"),
+        f(&comb, "scale_factor_position_difference")
+    );
+    assert_eq!(
+        f(&paper, "mounting_heading_deg"),
+        f(&comb, "mounting_heading_line_fit_deg")
+    );
+    assert!(f(&comb, "scale_factor_sigma_ppm") < f(&paper, "scale_factor_sigma_ppm"));
+    assert!(f(&comb, "mounting_heading_sigma_deg") < f(&paper, "mounting_heading_sigma_deg"));
+    let text = std::fs::read_to_string(d.join("cal.toml")).unwrap();
+    assert!(text.contains("# GPS direction for θ: line-fit"), "{text}");
+
+    // A sheet without the GPS error model.
+    let sheet = std::fs::read_to_string(r.join("config/sensors/paper-2018.toml")).unwrap();
+    let bare = d.join("no-gps.toml");
+    std::fs::write(&bare, sheet.split("[gps]").next().unwrap()).unwrap();
+    let refused = calibrate(&[], Some(&bare));
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("[gps]"));
+    let bare_paper = json(&calibrate(
+        &[
+            "--gps-distance",
+            "position-difference",
+            "--gps-direction",
+            "line-fit",
+        ],
+        Some(&bare),
+    ));
+    assert_eq!(f(&bare_paper, "scale_factor"), f(&paper, "scale_factor"));
+    assert!(bare_paper["scale_factor_sigma_ppm"].is_null());
     let _ = std::fs::remove_dir_all(&d);
 }
