@@ -5,7 +5,10 @@
 //! Fig 7–10. One vehicle draw (`--vehicle-seed`) is shared by the calibration runs and the
 //! drives, as on a real car. Each seed calibrates afresh because the offline calibration's
 //! error is one GPS noise draw that every drive of a seed inherits: one calibration run shared
-//! by all seeds would make the median over seeds the median of a single draw.
+//! by all seeds would make the median over seeds the median of a single draw. The rows use the
+//! calibration from GPS positions and velocity (`calibrate::Methods::COMBINED`); one more row
+//! runs the 2-D filter with the paper's positions-only calibration of the same run, and the
+//! table reports both calibrations' errors.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -15,7 +18,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use ldvnav_eval::median_and_worst;
 use ldvnav_eval::plot::{Line, line_chart};
-use ldvnav_fusion::config::SensorFile;
+use ldvnav_fusion::config::{CalibrationFile, SensorFile};
 use ldvnav_fusion::{Fusion, Mode, run_streams_until};
 use ldvnav_nav::attitude::quat_from_array;
 use ldvnav_nav::ldv::Beam;
@@ -63,6 +66,7 @@ enum Row {
     PureSins,
     Ldv1d,
     Ldv2d,
+    Ldv2dPositionsCal,
     Ldv2dDr,
     Beam,
     BeamSmoothed,
@@ -72,10 +76,11 @@ enum Row {
 }
 
 impl Row {
-    const ALL: [Row; 9] = [
+    const ALL: [Row; 10] = [
         Row::PureSins,
         Row::Ldv1d,
         Row::Ldv2d,
+        Row::Ldv2dPositionsCal,
         Row::Ldv2dDr,
         Row::Beam,
         Row::BeamSmoothed,
@@ -88,6 +93,7 @@ impl Row {
             Row::PureSins => "pure-sins",
             Row::Ldv1d => "ldv1d",
             Row::Ldv2d => "ldv2d",
+            Row::Ldv2dPositionsCal => "ldv2d-positions-only-calibration",
             Row::Ldv2dDr => "ldv2d-dead-reckoning",
             Row::Beam => "ldv-beam",
             Row::BeamSmoothed => "ldv-beam-smoothed",
@@ -101,6 +107,9 @@ impl Row {
             Row::PureSins => "pure SINS",
             Row::Ldv1d => "1-D LDV/SINS",
             Row::Ldv2d => "2-D LDV/SINS",
+            Row::Ldv2dPositionsCal => {
+                "2-D LDV/SINS, calibration from GPS positions only (the paper's eq 28–29)"
+            }
             Row::Ldv2dDr => "2-D LDV dead reckoning",
             Row::Beam => "beam-level, online calibration, no calibration file (beyond the paper)",
             Row::BeamSmoothed => "beam-level, online calibration, smoothed",
@@ -124,17 +133,37 @@ impl Row {
 /// alone) and disjoint from the drive seeds below 10⁶.
 const CALIBRATION_NOISE_SEED_BASE: u64 = 1_000_000;
 
+/// Errors of one calibration against the simulated vehicle.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct CalErr {
+    /// k error (estimate / simulated − 1) [ppm].
+    k_ppm: f64,
+    /// θ error (estimate − simulated) [°].
+    theta_deg: f64,
+}
+
+impl CalErr {
+    fn of(c: &CalibrationFile, k_true: f64, theta_true: f64) -> Self {
+        Self {
+            k_ppm: (c.ldv.scale_factor / k_true - 1.0) * 1e6,
+            theta_deg: c.ldv.mounting_heading_deg - theta_true,
+        }
+    }
+}
+
 /// One seed's calibration run, against the simulated vehicle.
 #[derive(Debug, Clone, Serialize)]
 struct SeedCalibration {
     /// Noise seed of the calibration run.
     noise_seed: u64,
-    /// What `calibrate` found.
+    /// What `calibrate` found with the combined method (it reports the positions-only
+    /// estimates and the model's 1σ of both too).
     report: CalibReport,
-    /// k error (estimate / simulated − 1) [ppm].
-    k_error_ppm: f64,
-    /// θ error (estimate − simulated) [°].
-    theta_error_deg: f64,
+    /// GPS positions and velocity, eq (28–29) with the combined s_gps and track direction: the
+    /// calibration the rows use.
+    combined: CalErr,
+    /// GPS positions only (the paper's eq 28–29): the comparison row.
+    positions_only: CalErr,
 }
 
 /// Alignment errors at the end of a window.
@@ -229,17 +258,31 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             &cd.gps,
             calibrate::Methods::COMBINED,
         )?;
+        // The paper's calibration from the same run, for the comparison row.
+        let report_positions = calibrate::calibrate(
+            &sensors,
+            &cd.imu,
+            &cd.ldv,
+            &cd.gps,
+            calibrate::Methods::POSITIONS_ONLY,
+        )?;
         drop(cd);
         let cal = calibrate::to_file(&report);
+        let cal_positions = calibrate::to_file(&report_positions);
         std::fs::write(
             a.out.join(format!("calibration-seed{seed}.toml")),
             cal.to_toml(),
         )?;
+        std::fs::write(
+            a.out
+                .join(format!("calibration-positions-only-seed{seed}.toml")),
+            cal_positions.to_toml(),
+        )?;
         (k_true, theta_true) = true_calibration(&vehicle);
         let calibration = SeedCalibration {
             noise_seed: copts.noise_seed,
-            k_error_ppm: (report.scale_factor / k_true - 1.0) * 1e6,
-            theta_error_deg: report.mounting_heading_deg - theta_true,
+            combined: CalErr::of(&cal, k_true, theta_true),
+            positions_only: CalErr::of(&cal_positions, k_true, theta_true),
             report,
         };
 
@@ -281,6 +324,12 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             }
             rows.insert(row.key(), rep);
         }
+        // The paper's 2-D filter with the paper's calibration (GPS positions only), for the
+        // effect of the calibration alone.
+        let cfg = sensors.to_config(Mode::Ldv2d, drive.start.pos, &cal_positions);
+        let out = navigate(cfg, &d.imu, &d.ldv)?;
+        let rep = evaluate::evaluate(&tr, &gp, &out.whole_drive(), PosSource::Filter)?;
+        rows.insert(Row::Ldv2dPositionsCal.key(), rep);
         let mut alignment = Vec::new();
         for w in [60.0, 120.0, 300.0] {
             alignment.push(alignment_error(&sensors, &drive, &d, w)?);
@@ -303,9 +352,10 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         let (beam_rows, beam) =
             replica_beam::study(&inputs, (seed == 1).then_some(a.out.as_path()))?;
         rows.extend(beam_rows);
+        let (c, p) = (calibration.combined, calibration.positions_only);
         eprintln!(
-            "seed {seed}: calibration k error {:+.0} ppm, θ error {:+.4}°",
-            calibration.k_error_ppm, calibration.theta_error_deg
+            "seed {seed}: calibration k error {:+.0} ppm, θ error {:+.4}° (positions only: {:+.0} ppm, {:+.4}°)",
+            c.k_ppm, c.theta_deg, p.k_ppm, p.theta_deg
         );
         eprintln!(
             "seed {seed}: 2-D max {:.2} m, 1-D max {:.2} m, pure SINS max {:.0} m ({:.0} s elapsed)",
@@ -418,25 +468,56 @@ fn table(results: &[SeedResult], k_true: f64, theta_true: f64, seeds: u64, vseed
     s
 }
 
-/// The per-seed calibration errors: |error| median / worst over seeds, and each seed's signed
-/// error (one calibration run per seed, so these are as many independent draws as drives).
+/// The per-seed calibration errors of both methods: |error| median / worst over seeds, and each
+/// seed's signed error (one calibration run per seed, so these are as many independent draws
+/// as drives), with the 1σ the GPS error model gives.
 fn calibration_lines(results: &[SeedResult], k_true: f64, theta_true: f64) -> String {
     let cals: Vec<&SeedCalibration> = results.iter().map(|r| &r.calibration).collect();
-    let (km, kw) = median_and_worst(&cals.iter().map(|c| c.k_error_ppm.abs()).collect::<Vec<_>>());
-    let (tm, tw) = median_and_worst(
-        &cals
-            .iter()
-            .map(|c| c.theta_error_deg.abs())
-            .collect::<Vec<_>>(),
-    );
-    let list = |f: fn(&SeedCalibration) -> String| -> String {
-        cals.iter().map(|c| f(c)).collect::<Vec<_>>().join(", ")
+    let line = |what: &str, pick: fn(&SeedCalibration) -> CalErr, sigmas: String| -> String {
+        let e: Vec<CalErr> = cals.iter().map(|c| pick(c)).collect();
+        let (km, kw) = median_and_worst(&e.iter().map(|x| x.k_ppm.abs()).collect::<Vec<_>>());
+        let (tm, tw) = median_and_worst(&e.iter().map(|x| x.theta_deg.abs()).collect::<Vec<_>>());
+        let ks: Vec<String> = e.iter().map(|x| format!("{:+.0}", x.k_ppm)).collect();
+        let ts: Vec<String> = e.iter().map(|x| format!("{:+.4}", x.theta_deg)).collect();
+        format!(
+            "| {what} | {km:.0} / {kw:.0} | {} | {tm:.4} / {tw:.4} | {} | {sigmas} |\n",
+            ks.join(", "),
+            ts.join(", ")
+        )
     };
-    format!(
-        "\nCalibration (eq 28–29), one calibration run per seed (noise seed {CALIBRATION_NOISE_SEED_BASE} + drive seed), simulated k = {k_true:.6}, θ = {theta_true:.4}°: |error| median / worst k {km:.0} / {kw:.0} ppm, θ {tm:.4} / {tw:.4}° (per seed: k {} ppm; θ {}°)\n",
-        list(|c| format!("{:+.0}", c.k_error_ppm)),
-        list(|c| format!("{:+.4}", c.theta_error_deg)),
-    )
+    let first = cals.first().map(|c| &c.report);
+    let fmt = |x: Option<f64>, p: usize| x.map_or("—".to_string(), |v| format!("{v:.p$}"));
+    let pos_sigma = format!(
+        "{} ppm, {}°",
+        fmt(
+            first.and_then(|r| r
+                .s_gps_position_sigma_m
+                .map(|s| s / r.s_gps_position_m * 1e6)),
+            0
+        ),
+        fmt(first.and_then(|r| r.mounting_heading_line_fit_sigma_deg), 4)
+    );
+    let comb_sigma = format!(
+        "{} ppm, {}°",
+        fmt(first.and_then(|r| r.scale_factor_sigma_ppm), 0),
+        fmt(first.and_then(|r| r.mounting_heading_sigma_deg), 4)
+    );
+    let mut s = format!(
+        "\nCalibration (eq 28–29), one calibration run per seed (noise seed {CALIBRATION_NOISE_SEED_BASE} + drive seed), simulated k = {k_true:.6}, θ = {theta_true:.4}°; |error| median / worst over seeds, and per seed:\n\n"
+    );
+    s.push_str("| GPS measurement | k [ppm] | k per seed [ppm] | θ [°] | θ per seed [°] | model 1σ (GPS part) |\n");
+    s.push_str("|---|---|---|---|---|---|\n");
+    s.push_str(&line(
+        "positions only (the paper's)",
+        |c| c.positions_only,
+        pos_sigma,
+    ));
+    s.push_str(&line(
+        "positions + velocity, inverse-variance (the other rows' calibration)",
+        |c| c.combined,
+        comb_sigma,
+    ));
+    s
 }
 
 fn json_summary(results: &[SeedResult], k_true: f64, theta_true: f64) -> serde_json::Value {
