@@ -742,23 +742,14 @@ impl BeamNavigator {
     /// not kept: a resumed filter judges both beams afresh.
     pub fn snapshot(&self) -> Option<crate::Snapshot> {
         let r = self.run.as_deref()?;
-        let st = r.mech.state();
-        let cp = r.filter.kf().checkpoint();
-        let dr = r.dr.position();
         let m = r.filter.mounting();
-        Some(crate::Snapshot {
-            t_ns: st.t_ns,
-            pos: [st.pos.lat_rad, st.pos.lon_rad, st.pos.height_m],
-            vel_enu_m_per_s: st.vel_enu.into(),
-            q_nb: quat_to_array(&st.q_nb),
-            p: cp.p.as_slice().to_vec(),
-            gyro_bias_rad_per_s: cp.gyro_bias_rad_per_s.into(),
-            accel_bias_m_per_s2: cp.accel_bias_m_per_s2.into(),
-            dr_pos: [dr.lat_rad, dr.lon_rad, dr.height_m],
-            nav_seq: self.nav_seq,
-            status_seq: self.status_seq,
-            ldv_calibration: Some([r.filter.scale(), m.pitch_rad, m.yaw_rad]),
-        })
+        Some(crate::Snapshot::capture(
+            r.mech.state(),
+            &r.filter.kf().checkpoint(),
+            &r.dr.position(),
+            [self.nav_seq, self.status_seq],
+            Some([r.filter.scale(), m.pitch_rad, m.yaw_rad]),
+        ))
     }
 
     /// Resumes from a snapshot instead of re-navigating an alignment window (a restarted

@@ -103,6 +103,33 @@ pub struct Snapshot {
     pub ldv_calibration: Option<[f64; 3]>,
 }
 
+impl Snapshot {
+    /// A snapshot of a navigating filter of any size: its state, checkpoint (covariance and
+    /// biases), dead-reckoned position, next output sequence numbers (solution, status) and,
+    /// for the beam-level filter, its LDV calibration.
+    pub(crate) fn capture<const S: usize>(
+        st: &NavState,
+        cp: &kf::Checkpoint<S>,
+        dr: &Geodetic,
+        seqs: [u64; 2],
+        ldv_calibration: Option<[f64; 3]>,
+    ) -> Self {
+        Self {
+            t_ns: st.t_ns,
+            pos: [st.pos.lat_rad, st.pos.lon_rad, st.pos.height_m],
+            vel_enu_m_per_s: st.vel_enu.into(),
+            q_nb: quat_to_array(&st.q_nb),
+            p: cp.p.as_slice().to_vec(),
+            gyro_bias_rad_per_s: cp.gyro_bias_rad_per_s.into(),
+            accel_bias_m_per_s2: cp.accel_bias_m_per_s2.into(),
+            dr_pos: [dr.lat_rad, dr.lon_rad, dr.height_m],
+            nav_seq: seqs[0],
+            status_seq: seqs[1],
+            ldv_calibration,
+        }
+    }
+}
+
 /// Unknown vehicle acceleration while no navigator ran (1σ) [m/s²]: a car's typical
 /// longitudinal and lateral accelerations, so the bridged state's covariance says honestly how
 /// little is known after the outage.
@@ -225,22 +252,13 @@ impl Navigator {
     /// The state to resume from, while navigating.
     pub fn snapshot(&self) -> Option<Snapshot> {
         let n = self.nav.as_deref()?;
-        let st = n.mech.state();
-        let cp = n.kf.checkpoint();
-        let dr = n.dr.position();
-        Some(Snapshot {
-            t_ns: st.t_ns,
-            pos: [st.pos.lat_rad, st.pos.lon_rad, st.pos.height_m],
-            vel_enu_m_per_s: st.vel_enu.into(),
-            q_nb: quat_to_array(&st.q_nb),
-            p: cp.p.as_slice().to_vec(),
-            gyro_bias_rad_per_s: cp.gyro_bias_rad_per_s.into(),
-            accel_bias_m_per_s2: cp.accel_bias_m_per_s2.into(),
-            dr_pos: [dr.lat_rad, dr.lon_rad, dr.height_m],
-            nav_seq: self.nav_seq,
-            status_seq: self.status_seq,
-            ldv_calibration: None,
-        })
+        Some(Snapshot::capture(
+            n.mech.state(),
+            &n.kf.checkpoint(),
+            &n.dr.position(),
+            [self.nav_seq, self.status_seq],
+            None,
+        ))
     }
 
     /// Resumes navigation from a snapshot instead of waiting for an alignment (a restarted
