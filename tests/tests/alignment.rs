@@ -239,3 +239,67 @@ fn geometry_sensitivity_is_below_a_degree_per_mm_per_s() {
         prev = Some((w, s));
     }
 }
+
+/// A stop inside the alignment window, reached while the forward beam is out (noise-free
+/// smoke drive, 150 s window covering its stop at ≈ 130–157 s, forward beam flagged invalid
+/// from 115 s to 165 s): the window's dead-reckoned track must not travel through the stop.
+/// Before the stop was fed to the window as zero velocity, and recognised through the lone
+/// backward beam, the track bridged the whole gap with the velocities at its ends; on the
+/// replica's dropout drive that was 360 m at the hand-over.
+#[test]
+fn a_stop_during_a_forward_beam_dropout_does_not_move_the_window_track() {
+    let sc = scenario("smoke.toml");
+    let mut sf = SensorFile::load(&config_path("sensors", "smoke.toml")).expect("sensor file");
+    sf.align.window_s = 150.0;
+    let cfg = sf.to_config(Mode::Ldv2d, sc.start.pos, &CalibrationFile::default());
+    let mut fusion = Fusion::new(cfg).expect("pipeline");
+    let mut out = Outputs::default();
+    let mut truth: HashMap<u64, TruthState> = HashMap::new();
+    let dropout = 115_000_000_000..165_000_000_000u64;
+    let mut worst = 0.0f64;
+    let mut complete = false;
+    for s in Simulator::new(&sc, PERFECT).expect("simulator") {
+        match s {
+            SimSample::Truth(t) => {
+                truth.insert(t.t_ns, t);
+            }
+            SimSample::Imu(i) => fusion.push_imu(&i, &mut out).expect("IMU accepted"),
+            SimSample::Ldv(mut l) => {
+                if dropout.contains(&l.t_ns) {
+                    l.status &= !ldvnav_samples::ldv_status::FWD_VALID;
+                }
+                fusion.push_ldv(&l, &mut out).expect("LDV accepted");
+            }
+            SimSample::Gps(_) => {}
+        }
+        for a in &out.align {
+            if a.phase == align_phase::FAILED {
+                println!("FAILED at {}", a.t_ns);
+            }
+            if a.phase == align_phase::TRACK || a.phase == align_phase::COMPLETE {
+                let t = &truth[&a.t_ns];
+                let e = earth::geodetic_to_enu(
+                    &Geodetic {
+                        lat_rad: a.lat_rad,
+                        lon_rad: a.lon_rad,
+                        height_m: a.height_m,
+                    },
+                    &Geodetic {
+                        lat_rad: t.lat_rad,
+                        lon_rad: t.lon_rad,
+                        height_m: t.height_m,
+                    },
+                );
+                worst = worst.max(e.x.hypot(e.y));
+                complete |= a.phase == align_phase::COMPLETE;
+            }
+        }
+        out.clear();
+        if complete {
+            break;
+        }
+    }
+    println!("window track through a stop in a forward-beam dropout: max error {worst:.2} m");
+    assert!(complete, "the window never completed");
+    assert!(worst < 2.0, "track {worst:.1} m off");
+}

@@ -130,9 +130,22 @@ impl Aligner {
         let reading = self.fe.ldv(&self.cfg, s)?;
         let v_l = match reading {
             LdvReading::Velocity(v) => v,
-            // The window solve reads velocities at two epochs only; stops and dropouts add
-            // nothing (and a stop does not start a window).
-            LdvReading::Standstill | LdvReading::Nothing => return Ok(()),
+            // Inside the window a stop is an epoch of zero velocity and a dropout one the IMU
+            // bridges, both for the window's track only: without them the track bridged a
+            // stop entered during a forward-beam dropout with the speeds at the gap's ends
+            // (360 m of phantom travel on the replica's dropout drive). Neither starts a
+            // window.
+            LdvReading::Standstill | LdvReading::Nothing => {
+                if let Phase::Aligning { align, .. } = &mut self.phase {
+                    let fed = if reading == LdvReading::Standstill {
+                        align.feed_stop(s.t_ns)
+                    } else {
+                        align.feed_gap(s.t_ns)
+                    };
+                    fed.map_err(|e| ldv_error(s, e))?;
+                }
+                return Ok(());
+            }
         };
         if matches!(self.phase, Phase::Parked) {
             if v_l.norm() <= self.cfg.align.motion_threshold_m_per_s {

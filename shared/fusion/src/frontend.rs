@@ -157,16 +157,30 @@ impl Frontend {
         // after a valid slow sample means the car has stopped, which is itself a measurement —
         // zero velocity, good to the minimum speed. Without it, dead reckoning integrates the
         // last crawl speed across every stop and the filter coasts unaided through them.
-        Ok(match v_l {
-            Some(v) => {
+        let g = &cfg.ldv.geometry;
+        let lone_beam = [
+            (ldv_status::FWD_VALID, s.doppler_fwd_hz),
+            (ldv_status::BWD_VALID, s.doppler_bwd_hz),
+        ]
+        .into_iter()
+        .find(|(bit, _)| s.status & bit != 0);
+        Ok(match (v_l, lone_beam) {
+            (Some(v), _) => {
                 self.last_valid_speed = v.y.abs();
                 self.counters.ldv_ok += 1;
                 LdvReading::Velocity(v * cfg.ldv.scale_factor)
             }
-            None if self.last_valid_speed < STANDSTILL_ENTRY_SPEED_M_PER_S => {
+            // One beam where the mode needs two (a dropout of the other): no velocity, but its
+            // speed along the beam, over cos α, still says how fast the car goes — so that a
+            // stop reached while the other beam is out is recognised as one.
+            (None, Some((_, f))) => {
+                self.last_valid_speed = g.beam_velocity(f).abs() / g.inclination_rad.cos();
+                LdvReading::Nothing
+            }
+            (None, None) if self.last_valid_speed < STANDSTILL_ENTRY_SPEED_M_PER_S => {
                 LdvReading::Standstill
             }
-            None => LdvReading::Nothing,
+            (None, None) => LdvReading::Nothing,
         })
     }
 

@@ -178,12 +178,28 @@ struct Epoch {
     t_ns: u64,
     /// C_b^ib0 at the epoch.
     q_ib0_b: UnitQuaternion<f64>,
-    /// LDV ground velocity in b [m/s].
+    /// LDV ground velocity in b [m/s] (for a gap epoch, see `measured`: zero until bridged).
     v_b: Vector3<f64>,
+    /// What the velocity here is: the LDV's, a stop's zero, or unknown inside a dropout
+    /// (the track then takes it from the IMU once C_ib0^i is known, `bridge_gaps`).
+    kind: EpochKind,
     /// ∫_{t0}^{t} C_b^ib0 f^b dt [m/s].
     s_f: Vector3<f64>,
     /// ∫_{t_s}^{t} v^ib0 dt [m] (for the ω_ie term of the refined model).
     w: Vector3<f64>,
+}
+
+/// See [`Epoch::kind`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum EpochKind {
+    /// Measured by the LDV: a candidate for eq (24)'s two epochs.
+    Measured,
+    /// The LDV says the car stands: zero for the track, but not for eq (24) — the car may
+    /// still creep below the LDV's 0.1 km/h floor (28 mm/s), which at t_k1 would turn the
+    /// heading by degrees (0.008°/(mm/s) even with a 300 s window).
+    Stop,
+    /// No velocity (a dropout): bridged by the IMU for the track.
+    Gap,
 }
 
 /// Attitude and velocity at one LDV epoch of the window, from the solved C_ib0^i via eq (8).
@@ -193,7 +209,7 @@ pub struct AlignedEpoch {
     pub t_ns: u64,
     /// C_b^n (eq 8).
     pub c_nb: Matrix3<f64>,
-    /// LDV ground velocity in b as fed [m/s].
+    /// LDV ground velocity in b as fed, or bridged by the IMU across a dropout [m/s].
     pub v_b: Vector3<f64>,
     /// Ground velocity in ENU, C_b^n v^b [m/s].
     pub vel_enu: Vector3<f64>,
@@ -291,7 +307,7 @@ pub struct InertialFrameAlignment {
     prev_dtheta: Vector3<f64>,
     prev_dv: Vector3<f64>,
     // LDV
-    pending: VecDeque<(u64, Vector3<f64>)>,
+    pending: VecDeque<(u64, Option<Vector3<f64>>, EpochKind)>,
     last_ldv_ns: Option<u64>,
     epochs: Vec<Epoch>,
     k1: Option<usize>,
@@ -390,12 +406,12 @@ impl InertialFrameAlignment {
         self.prev_dv = dv;
         self.t_prev_ns = self.t_imu_ns;
         self.t_imu_ns = inc.t_ns;
-        while let Some(&(t, v)) = self.pending.front() {
+        while let Some(&(t, v, kind)) = self.pending.front() {
             if t > self.t_imu_ns || self.is_complete() {
                 break;
             }
             self.pending.pop_front();
-            self.record(t, v);
+            self.record(t, v, kind);
         }
         if self.is_complete() {
             self.pending.clear();
@@ -411,7 +427,34 @@ impl InertialFrameAlignment {
             }
             .into());
         }
+        self.feed_epoch(t_ns, Some(v_b), EpochKind::Measured)
+    }
+
+    /// An LDV epoch at a stop (zero velocity for the window's track, not a candidate for
+    /// eq 24): without it the track bridged a stop with the velocities at its ends.
+    pub fn feed_stop(&mut self, t_ns: u64) -> Result<(), AlignError> {
+        self.feed_epoch(t_ns, Some(Vector3::zeros()), EpochKind::Stop)
+    }
+
+    /// An LDV epoch without a velocity (the beams the mode needs are out). It takes no part
+    /// in eq (24), but the window's track needs it: across a dropout the velocity comes from
+    /// the IMU once C_ib0^i is known, where interpolating between the dropout's ends would
+    /// drive through a stop (or miss one) inside it.
+    pub fn feed_gap(&mut self, t_ns: u64) -> Result<(), AlignError> {
+        self.feed_epoch(t_ns, None, EpochKind::Gap)
+    }
+
+    fn feed_epoch(
+        &mut self,
+        t_ns: u64,
+        v_b: Option<Vector3<f64>>,
+        kind: EpochKind,
+    ) -> Result<(), AlignError> {
         if t_ns < self.t0_ns || self.is_complete() {
+            return Ok(());
+        }
+        if kind != EpochKind::Measured && self.epochs.is_empty() && self.pending.is_empty() {
+            // The window starts at a measured epoch (it is the reference of eq 20).
             return Ok(());
         }
         let last = self.pending.back().map(|p| p.0).or(self.last_ldv_ns);
@@ -427,20 +470,20 @@ impl InertialFrameAlignment {
                     start_ns: self.t_prev_ns,
                 });
             }
-            self.record(t_ns, v_b);
+            self.record(t_ns, v_b, kind);
         } else {
             if self.pending.len() >= MAX_PENDING {
                 return Err(AlignError::Backlog {
                     pending: self.pending.len(),
                 });
             }
-            self.pending.push_back((t_ns, v_b));
+            self.pending.push_back((t_ns, v_b, kind));
         }
         Ok(())
     }
 
     /// Stores one LDV epoch inside the last IMU interval [t_prev, t_imu].
-    fn record(&mut self, t_ns: u64, v_b: Vector3<f64>) {
+    fn record(&mut self, t_ns: u64, measured_v_b: Option<Vector3<f64>>, kind: EpochKind) {
         let f = frac(t_ns, self.t_prev_ns, self.t_imu_ns);
         // Inside one IMU interval: rotation vector and velocity increment scaled linearly
         // (errors are second order in the interval, ~1e-9 rad and ~1e-6 m/s at 200 Hz).
@@ -448,21 +491,29 @@ impl InertialFrameAlignment {
             (self.q_prev * rotvec_to_quat(&(self.last_phi * f))).into_inner(),
         );
         let s_f = self.s_f_prev + self.last_dv_ib0 * f;
+        // ∫v^ib0 dt only feeds the small ω_ie term: across a gap the last measured velocity
+        // is held.
+        let hold = self.epochs.last().map(|p| p.q_ib0_b * p.v_b);
+        let v_ib0 = measured_v_b.map_or(hold.unwrap_or_default(), |v| q * v);
         let w = match self.epochs.last() {
             Some(p) => {
                 let dt = secs(t_ns, p.t_ns);
-                p.w + 0.5 * dt * (p.q_ib0_b * p.v_b + q * v_b)
+                p.w + 0.5 * dt * (p.q_ib0_b * p.v_b + v_ib0)
             }
             None => Vector3::zeros(),
         };
         self.epochs.push(Epoch {
             t_ns,
             q_ib0_b: q,
-            v_b,
+            v_b: q.inverse() * v_ib0,
+            kind,
             s_f,
             w,
         });
         self.last_ldv_ns = Some(t_ns);
+        if kind != EpochKind::Measured {
+            return;
+        }
         let idx = self.epochs.len() - 1;
         if self.k1.is_none() && t_ns >= self.t_k1_target_ns {
             self.k1 = Some(idx);
@@ -513,11 +564,12 @@ impl InertialFrameAlignment {
             solve_eq24(&u1, &u2, &v1, &v2, self.cfg.min_u_angle_rad)?;
 
         let mut positions: Vec<Geodetic> = vec![self.origin; ep.len()];
+        let mut v_b = self.bridge_gaps(&c, &positions, earth_rate_term);
         if moving_frame || earth_rate_term {
             let w_ie_i = Vector3::new(0.0, 0.0, OMEGA_IE_RAD_PER_S);
             for _ in 0..self.cfg.refine_iterations.max(1) {
                 if moving_frame {
-                    positions = self.dead_reckon(&c);
+                    positions = self.dead_reckon(&c, &v_b);
                     // U(t) = ∫ C_e^i(t) C_n^e(pos_t) g^n(pos_t) dt by the trapezoid rule (the
                     // integrand turns at ω_ie: the rule's error is ~1e-10 m/s over 300 s).
                     let mut acc = Vector3::zeros();
@@ -539,22 +591,24 @@ impl InertialFrameAlignment {
                     u2c -= w_ie_i.cross(&(c * ep[k2].w));
                 }
                 (c, angle, defect) = solve_eq24(&u1c, &u2c, &v1, &v2, self.cfg.min_u_angle_rad)?;
+                v_b = self.bridge_gaps(&c, &positions, earth_rate_term);
             }
             if moving_frame {
-                positions = self.dead_reckon(&c);
+                positions = self.dead_reckon(&c, &v_b);
             }
         }
 
         let epochs: Vec<AlignedEpoch> = ep[..=k2]
             .iter()
             .zip(positions.iter())
-            .map(|(e, p)| {
+            .zip(v_b.iter())
+            .map(|((e, p), v)| {
                 let c_nb = eq8(p, self.t0_ns, e.t_ns, &c, &e.q_ib0_b);
                 AlignedEpoch {
                     t_ns: e.t_ns,
                     c_nb,
-                    v_b: e.v_b,
-                    vel_enu: c_nb * e.v_b,
+                    v_b: *v,
+                    vel_enu: c_nb * v,
                     pos: *p,
                 }
             })
@@ -584,18 +638,60 @@ impl InertialFrameAlignment {
         c_ie * (earth::c_en(pos).transpose() * earth::gravity_enu(pos.lat_rad, pos.height_m))
     }
 
-    /// Positions at every stored epoch (up to k2) from the LDV velocity and the attitude of
-    /// eq (8) with the given C_ib0^i (trapezoidal in velocity).
-    fn dead_reckon(&self, c: &Matrix3<f64>) -> Vec<Geodetic> {
-        let n = self
-            .k2
+    /// Epochs up to k2 (all of them before the window completes).
+    fn window_len(&self) -> usize {
+        self.k2
             .map_or(self.epochs.len(), |k| k + 1)
-            .min(self.epochs.len());
+            .min(self.epochs.len())
+    }
+
+    /// The body velocity at every epoch up to k2: the LDV's where it measured, and across a
+    /// dropout the IMU's, integrated from the last epoch with the specific-force equation the
+    /// solve rests on, v^ib0(t) = v^ib0(t_a) + ∫C_b^ib0 f^b dt + C_i^ib0 ∫C_n^i g^n dt
+    /// (− C_i^ib0 ω_ie^i × C_ib0^i ∫v^ib0 dt with the refined model's Earth-rate term), now
+    /// that C_ib0^i is known. Over a 15 s dropout a 20 µg accelerometer bias costs 3 mm/s.
+    fn bridge_gaps(
+        &self,
+        c: &Matrix3<f64>,
+        positions: &[Geodetic],
+        earth_rate_term: bool,
+    ) -> Vec<Vector3<f64>> {
+        let ep = &self.epochs[..self.window_len()];
+        let c_t = c.transpose();
+        let w_ie_i = Vector3::new(0.0, 0.0, OMEGA_IE_RAD_PER_S);
+        let mut out = Vec::with_capacity(ep.len());
+        let mut prev_ib0 = Vector3::zeros();
+        for (j, e) in ep.iter().enumerate() {
+            let v_ib0 = if e.kind != EpochKind::Gap || j == 0 {
+                e.q_ib0_b * e.v_b
+            } else {
+                let p = &ep[j - 1];
+                let dt = secs(e.t_ns, p.t_ns);
+                let g = 0.5
+                    * dt
+                    * (self.gravity_i(&positions[j - 1], p.t_ns)
+                        + self.gravity_i(&positions[j], e.t_ns));
+                let mut dv = (e.s_f - p.s_f) + c_t * g;
+                if earth_rate_term {
+                    dv -= c_t * w_ie_i.cross(&(c * prev_ib0)) * dt;
+                }
+                prev_ib0 + dv
+            };
+            out.push(e.q_ib0_b.inverse() * v_ib0);
+            prev_ib0 = v_ib0;
+        }
+        out
+    }
+
+    /// Positions at every stored epoch (up to k2) from the epochs' velocity `v_b` (LDV, or
+    /// bridged) and the attitude of eq (8) with the given C_ib0^i (trapezoidal in velocity).
+    fn dead_reckon(&self, c: &Matrix3<f64>, v_b: &[Vector3<f64>]) -> Vec<Geodetic> {
+        let n = self.window_len();
         let mut out = Vec::with_capacity(n);
         let mut pos = self.origin;
         let mut v_prev: Option<(u64, Vector3<f64>)> = None;
-        for e in &self.epochs[..n] {
-            let v_n = eq8(&pos, self.t0_ns, e.t_ns, c, &e.q_ib0_b) * e.v_b;
+        for (e, v) in self.epochs[..n].iter().zip(v_b) {
+            let v_n = eq8(&pos, self.t0_ns, e.t_ns, c, &e.q_ib0_b) * v;
             if let Some((tp, vp)) = v_prev {
                 let r = earth::geodetic_rate(&pos, &(0.5 * (vp + v_n))) * secs(e.t_ns, tp);
                 pos.lat_rad += r.x;
