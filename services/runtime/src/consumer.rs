@@ -312,16 +312,21 @@ impl OutQueue {
         }
     }
 
-    /// How many of each stream may go out now.
-    fn budget(&mut self) -> usize {
+    /// How many of each stream may go out now, at most `wanted`. The clock is read only when
+    /// the bucket cannot cover them: in steady state the queue holds one epoch's outputs, and
+    /// the receive path need not pay a clock read per sample.
+    fn budget(&mut self, wanted: usize) -> usize {
         if !self.paced {
-            return usize::MAX;
+            return wanted;
+        }
+        if self.tokens >= wanted as f64 {
+            return wanted;
         }
         let now = monotonic_ns();
         let dt = now.saturating_sub(self.filled_ns) as f64 * 1e-9;
         self.filled_ns = now;
         self.tokens = (self.tokens + dt * LIVE_OUTPUT_RATE_HZ).min(LIVE_OUTPUT_BURST);
-        self.tokens as usize
+        (self.tokens as usize).min(wanted)
     }
 }
 
@@ -500,7 +505,9 @@ impl Filter {
         if self.queue.nav.is_empty() && self.queue.status.is_empty() {
             return Ok(());
         }
-        let budget = self.queue.budget();
+        let budget = self
+            .queue
+            .budget(self.queue.nav.len().max(self.queue.status.len()));
         let (n_nav, n_st) = (
             budget.min(self.queue.nav.len()),
             budget.min(self.queue.status.len()),

@@ -307,7 +307,7 @@ pub struct InertialFrameAlignment {
     prev_dtheta: Vector3<f64>,
     prev_dv: Vector3<f64>,
     // LDV
-    pending: VecDeque<(u64, Option<Vector3<f64>>, EpochKind)>,
+    pending: VecDeque<(u64, Vector3<f64>, EpochKind)>,
     last_ldv_ns: Option<u64>,
     epochs: Vec<Epoch>,
     k1: Option<usize>,
@@ -427,13 +427,13 @@ impl InertialFrameAlignment {
             }
             .into());
         }
-        self.feed_epoch(t_ns, Some(v_b), EpochKind::Measured)
+        self.feed_epoch(t_ns, v_b, EpochKind::Measured)
     }
 
     /// An LDV epoch at a stop (zero velocity for the window's track, not a candidate for
     /// eq 24): without it the track bridged a stop with the velocities at its ends.
     pub fn feed_stop(&mut self, t_ns: u64) -> Result<(), AlignError> {
-        self.feed_epoch(t_ns, Some(Vector3::zeros()), EpochKind::Stop)
+        self.feed_epoch(t_ns, Vector3::zeros(), EpochKind::Stop)
     }
 
     /// An LDV epoch without a velocity (the beams the mode needs are out). It takes no part
@@ -441,13 +441,13 @@ impl InertialFrameAlignment {
     /// the IMU once C_ib0^i is known, where interpolating between the dropout's ends would
     /// drive through a stop (or miss one) inside it.
     pub fn feed_gap(&mut self, t_ns: u64) -> Result<(), AlignError> {
-        self.feed_epoch(t_ns, None, EpochKind::Gap)
+        self.feed_epoch(t_ns, Vector3::zeros(), EpochKind::Gap)
     }
 
     fn feed_epoch(
         &mut self,
         t_ns: u64,
-        v_b: Option<Vector3<f64>>,
+        v_b: Vector3<f64>,
         kind: EpochKind,
     ) -> Result<(), AlignError> {
         if t_ns < self.t0_ns || self.is_complete() {
@@ -483,7 +483,8 @@ impl InertialFrameAlignment {
     }
 
     /// Stores one LDV epoch inside the last IMU interval [t_prev, t_imu].
-    fn record(&mut self, t_ns: u64, measured_v_b: Option<Vector3<f64>>, kind: EpochKind) {
+    /// `v_b` is the epoch's velocity (zero at a stop; ignored in a gap).
+    fn record(&mut self, t_ns: u64, v_b: Vector3<f64>, kind: EpochKind) {
         let f = frac(t_ns, self.t_prev_ns, self.t_imu_ns);
         // Inside one IMU interval: rotation vector and velocity increment scaled linearly
         // (errors are second order in the interval, ~1e-9 rad and ~1e-6 m/s at 200 Hz).
@@ -493,8 +494,11 @@ impl InertialFrameAlignment {
         let s_f = self.s_f_prev + self.last_dv_ib0 * f;
         // ∫v^ib0 dt only feeds the small ω_ie term: across a gap the last measured velocity
         // is held.
-        let hold = self.epochs.last().map(|p| p.q_ib0_b * p.v_b);
-        let v_ib0 = measured_v_b.map_or(hold.unwrap_or_default(), |v| q * v);
+        let v_ib0 = match (kind, self.epochs.last()) {
+            (EpochKind::Gap, Some(p)) => p.q_ib0_b * p.v_b,
+            (EpochKind::Gap, None) => Vector3::zeros(),
+            _ => q * v_b,
+        };
         let w = match self.epochs.last() {
             Some(p) => {
                 let dt = secs(t_ns, p.t_ns);
