@@ -228,8 +228,8 @@ pub fn table(duration_s: f64) -> Result<String> {
         }
     }
     s.push_str(&format!(
-        "\nThe smoke drive on the simulator in real time, {duration_s:.0} s measured after a \
-         {BENCH_WINDOW_S:.0} s alignment; latency = navfilter's publish stamp of the solution \
+        "\nThe smoke drive on the simulator in real time, navfilter in the paper's 2-D mode, \
+         {duration_s:.0} s measured after a {BENCH_WINDOW_S:.0} s alignment; latency = navfilter's publish stamp of the solution \
          at sensor time t minus imu-acq's publish stamp of the increment at t (one \
          CLOCK_MONOTONIC). The LDV stamps coincide with every other IMU stamp at 200 Hz, so \
          half the solutions also wait for the LDV sample of the same instant (the merge \
