@@ -25,6 +25,10 @@ const TRACK_INTERVAL_NS: u64 = 100_000_000;
 /// a supervisor) can say how far the alignment is.
 const PROGRESS_INTERVAL_NS: u64 = 1_000_000_000;
 
+/// Smallest attitude σ the aligner reports [rad] (1e-6 rad ≈ 0.00006°): a fit that claims
+/// more is not believed, and the filter needs a positive P₀.
+const MIN_ATT_SIGMA_RAD: f64 = 1e-6;
+
 enum Phase {
     Parked,
     Aligning {
@@ -202,6 +206,17 @@ impl Aligner {
         };
         match align.solve() {
             Ok(res) => {
+                // The multi-epoch fit's own covariance where it has one (E, N, U at the
+                // window end); eq (24) has no error model and keeps the sheet's σ.
+                let base = match res.att_cov_enu {
+                    Some(p) => AlignmentSolution {
+                        att_std_rad: std::array::from_fn(|i| {
+                            p[(i, i)].max(0.0).sqrt().max(MIN_ATT_SIGMA_RAD)
+                        }),
+                        ..base
+                    },
+                    None => base,
+                };
                 self.publish(&res, base, out);
                 self.phase = Phase::Done;
                 Ok(())

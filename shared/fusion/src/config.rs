@@ -103,6 +103,18 @@ pub struct ImuSpecToml {
     pub gyro_bias_instability_deg_per_h: f64,
     /// Accelerometer bias instability (growth per hour) [µg].
     pub accel_bias_instability_ug: f64,
+    /// Gyro scale factor error, 1σ per axis [ppm] (0 when the sheet is silent).
+    #[serde(default)]
+    pub gyro_scale_factor_ppm: f64,
+    /// Gyro axis non-orthogonality, 1σ per axis pair [″] (0 when silent).
+    #[serde(default)]
+    pub gyro_nonorthogonality_arcsec: f64,
+    /// Accelerometer scale factor error, 1σ per axis [ppm] (0 when the sheet is silent).
+    #[serde(default)]
+    pub accel_scale_factor_ppm: f64,
+    /// Accelerometer axis non-orthogonality, 1σ per axis pair [″] (0 when silent).
+    #[serde(default)]
+    pub accel_nonorthogonality_arcsec: f64,
 }
 
 /// `[ldv]` of the sensor file.
@@ -140,6 +152,10 @@ pub struct AlignToml {
     /// Alignment model: "paper" (eq 11's fixed local frame, as printed) or "refined"
     /// (moving local frame and the Earth-rate term restored; see `ldvnav_nav::align`).
     pub model: AlignModelName,
+    /// How C_ib0^i is solved: "multi-epoch" (a least-squares fit over the whole window,
+    /// the default) or "two-epoch" (the paper's eq 24 from t_k1 and t_k2).
+    #[serde(default)]
+    pub solver: AlignSolverName,
     /// Prior 1σ level (tilt) error after alignment, for the filter's P₀ [°].
     pub tilt_sigma_deg: f64,
     /// Prior 1σ heading error after alignment [°].
@@ -156,6 +172,17 @@ pub enum AlignModelName {
     Paper,
     /// With the moving local frame and the Earth-rate term.
     Refined,
+}
+
+/// Alignment solver name in TOML (see `ldvnav_nav::align::AlignSolver`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlignSolverName {
+    /// Wahba fit over every epoch of the window.
+    #[default]
+    MultiEpoch,
+    /// The paper's eq (24) from two epochs.
+    TwoEpoch,
 }
 
 /// `[filter]` of the sensor file.
@@ -384,6 +411,14 @@ pub struct ImuSpec {
     pub gyro_bias_instability_rad_per_s: f64,
     /// Accel bias instability per hour [m/s²].
     pub accel_bias_instability_m_per_s2: f64,
+    /// Gyro scale factor error 1σ (fraction).
+    pub gyro_scale_factor: f64,
+    /// Gyro non-orthogonality 1σ [rad].
+    pub gyro_nonorthogonality_rad: f64,
+    /// Accel scale factor error 1σ (fraction).
+    pub accel_scale_factor: f64,
+    /// Accel non-orthogonality 1σ [rad].
+    pub accel_nonorthogonality_rad: f64,
 }
 
 /// LDV spec and installation in SI.
@@ -416,6 +451,8 @@ pub struct AlignSpec {
     pub motion_threshold_m_per_s: f64,
     /// Model.
     pub model: AlignModelName,
+    /// Solver.
+    pub solver: AlignSolverName,
     /// Prior tilt σ [rad].
     pub tilt_sigma_rad: f64,
     /// Prior heading σ [rad].
@@ -641,6 +678,12 @@ impl SensorFile {
                 gyro_bias_instability_rad_per_s: self.imu.gyro_bias_instability_deg_per_h
                     * DEG_PER_H,
                 accel_bias_instability_m_per_s2: self.imu.accel_bias_instability_ug * UG,
+                gyro_scale_factor: self.imu.gyro_scale_factor_ppm * 1e-6,
+                gyro_nonorthogonality_rad: (self.imu.gyro_nonorthogonality_arcsec / 3600.0)
+                    .to_radians(),
+                accel_scale_factor: self.imu.accel_scale_factor_ppm * 1e-6,
+                accel_nonorthogonality_rad: (self.imu.accel_nonorthogonality_arcsec / 3600.0)
+                    .to_radians(),
             },
             ldv: LdvSpec {
                 geometry: self.ldv_geometry(),
@@ -665,6 +708,7 @@ impl SensorFile {
                 epoch1_fraction: self.align.epoch1_fraction,
                 motion_threshold_m_per_s: self.align.motion_threshold_m_per_s,
                 model: self.align.model,
+                solver: self.align.solver,
                 tilt_sigma_rad: self.align.tilt_sigma_deg.to_radians(),
                 heading_sigma_rad: self.align.heading_sigma_deg.to_radians(),
                 position_sigma_m: self.align.position_sigma_m,

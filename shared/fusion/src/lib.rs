@@ -19,7 +19,7 @@ pub mod config;
 mod frontend;
 mod navigator;
 
-use ldvnav_nav::align::{AlignConfig, AlignModel};
+use ldvnav_nav::align::{AlignConfig, AlignModel, AlignPriors, AlignSolver};
 use ldvnav_nav::kf::{self, InitialSigmas, KfConfig, VelocityModel};
 use ldvnav_nav::state::{Increment, InputError};
 use ldvnav_samples::{
@@ -30,7 +30,7 @@ use thiserror::Error;
 
 pub use aligner::Aligner;
 pub use beam::NavHalf;
-use config::{AlignModelName, VelocityModelName};
+use config::{AlignModelName, AlignSolverName, VelocityModelName};
 pub use navigator::{Navigator, Snapshot, StartError, track_as_nav, whole_drive};
 
 const NS: f64 = 1e-9;
@@ -251,7 +251,40 @@ fn align_config(cfg: &FusionConfig) -> AlignConfig {
             AlignModelName::Paper => AlignModel::Paper,
             AlignModelName::Refined => AlignModel::Refined,
         },
+        solver: match cfg.align.solver {
+            AlignSolverName::MultiEpoch => AlignSolver::MultiEpoch,
+            AlignSolverName::TwoEpoch => AlignSolver::TwoEpoch,
+        },
+        priors: align_priors(cfg),
         ..AlignConfig::default()
+    }
+}
+
+/// The multi-epoch alignment's error model from the sensor sheet: the LDV's installation
+/// priors of the beam-level filter (the aligner sees the LDV before any calibration could
+/// correct it), the IMU's bias spec, and the LDV noise as it reaches the body velocity.
+fn align_priors(cfg: &FusionConfig) -> AlignPriors {
+    const G0: f64 = 9.806_65;
+    let tan_a = cfg.ldv.geometry.inclination_rad.tan();
+    // Per-beam relative noise σ_b gives the forward velocity σ_b v/√2 and the vertical one
+    // σ_b v/(√2 tan α) (eq 4–5): the larger of the two bounds the body velocity's error.
+    let beam = cfg.ldv.noise_rel[0].max(cfg.ldv.noise_rel[1]);
+    AlignPriors {
+        ldv_scale_sigma: cfg.beam.scale_sigma,
+        ldv_pitch_sigma_rad: cfg.beam.mount_sigma_rad[0],
+        ldv_heading_sigma_rad: cfg.beam.mount_sigma_rad[1],
+        // Under gravity a scale error and a non-orthogonality of the triad read as a bias
+        // of g × the error: over the window they are one more constant body-frame bias.
+        accel_bias_sigma_m_per_s2: (cfg.imu.accel_bias_m_per_s2.powi(2)
+            + (G0 * cfg.imu.accel_scale_factor).powi(2)
+            + (G0 * cfg.imu.accel_nonorthogonality_rad).powi(2))
+        .sqrt(),
+        gyro_bias_sigma_rad_per_s: cfg.imu.gyro_bias_rad_per_s,
+        gyro_scale_sigma: cfg.imu.gyro_scale_factor,
+        gyro_nonorthogonality_sigma_rad: cfg.imu.gyro_nonorthogonality_rad,
+        velocity_noise_rel: beam * std::f64::consts::FRAC_1_SQRT_2 * (1.0 / tan_a).max(1.0),
+        velocity_noise_floor_m_per_s: cfg.extra_velocity_noise_m_per_s,
+        velocity_error_corr_s: 1.0,
     }
 }
 

@@ -37,10 +37,10 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 use thiserror::Error;
 
-use crate::attitude::rotvec_to_quat;
+use crate::attitude::{rotvec_to_quat, skew};
 use crate::earth::{self, Geodetic, OMEGA_IE_RAD_PER_S};
 use crate::state::{Increment, InputError};
 
@@ -72,7 +72,104 @@ pub struct AlignConfig {
     pub model: AlignModel,
     /// Fixed-point iterations of [`AlignModel::Refined`] (2 already converge to < 1e-9 rad).
     pub refine_iterations: usize,
+    /// How C_ib0^i is solved from the window: eq (24) from two epochs, or a least-squares fit
+    /// over every epoch of the window.
+    pub solver: AlignSolver,
+    /// The multi-epoch fit's error model: what it estimates besides the attitude, and the
+    /// noise it weighs the epochs with (also what its reported covariance rests on).
+    pub priors: AlignPriors,
 }
+
+/// Error model of the multi-epoch fit (SI units; 1σ). A prior σ of 0 holds that error at
+/// zero (not estimated).
+///
+/// Why these: eq (22) equates the LDV-derived V(t) with the gravity integral U(t), so anything
+/// that makes the LDV velocity or the IMU integral wrong by a few cm/s moves the heading by a
+/// tenth of a degree (the heading is carried by the Earth-rate arc of U, only ≈ 30 m/s long
+/// after 300 s). The large ones are systematic and have a known shape over the window: an
+/// uncalibrated LDV scale (V's velocity term scaled), the beam plane's pitch (body-vertical
+/// velocity from forward speed; a difference of the two beams' scales is one too), the LDV's
+/// mounting heading (lateral body velocity v ψ that a 2-D LDV never sees: 87 mm/s at 36 km/h
+/// and 0.5°), and the IMU biases (∫C b dt). Fitted jointly with the attitude under their
+/// installation priors, they cost the attitude only what the window cannot tell apart.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AlignPriors {
+    /// LDV scale factor error (fraction).
+    pub ldv_scale_sigma: f64,
+    /// Beam-plane (effective mounting) pitch [rad].
+    pub ldv_pitch_sigma_rad: f64,
+    /// LDV mounting heading [rad].
+    pub ldv_heading_sigma_rad: f64,
+    /// Accelerometer bias per axis [m/s²].
+    pub accel_bias_sigma_m_per_s2: f64,
+    /// Gyro bias per axis [rad/s].
+    pub gyro_bias_sigma_rad_per_s: f64,
+    /// Gyro z-axis scale factor error (fraction).
+    pub gyro_scale_sigma: f64,
+    /// Gyro x and y axes' non-orthogonality to z [rad].
+    pub gyro_nonorthogonality_sigma_rad: f64,
+    /// LDV velocity noise per epoch as a fraction of the speed.
+    pub velocity_noise_rel: f64,
+    /// Velocity noise floor per epoch (unmodelled: road texture, body roll's lateral
+    /// velocity) [m/s].
+    pub velocity_noise_floor_m_per_s: f64,
+    /// Correlation time of the unmodelled velocity errors [s]: epochs closer than this are
+    /// not independent, so the fit's information is scaled down accordingly.
+    pub velocity_error_corr_s: f64,
+}
+
+/// What the multi-epoch fit estimated besides the attitude (same sign conventions as the
+/// priors: a measured LDV body velocity is v (1 + k) + θ x̂ × v − ψ ẑ × v).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignFit {
+    /// LDV scale error k.
+    pub ldv_scale: f64,
+    /// Beam-plane pitch θ [rad].
+    pub ldv_pitch_rad: f64,
+    /// Mounting heading ψ [rad].
+    pub ldv_heading_rad: f64,
+    /// Accelerometer bias, body frame [m/s²].
+    pub accel_bias: Vector3<f64>,
+    /// Gyro bias, body frame [rad/s].
+    pub gyro_bias: Vector3<f64>,
+    /// Gyro errors proportional to the yaw rotation [K_xz, K_yz, K_zz] (non-orthogonality of
+    /// x and y to z [rad], z scale factor).
+    pub gyro_yaw_coupling: Vector3<f64>,
+    /// 1σ of the twelve above, in the same order.
+    pub sigma: [f64; NP],
+    /// Epochs in the fit.
+    pub epochs: usize,
+    /// RMS of the normalised residuals (≈ 1 when the noise model holds).
+    pub rms_normalised_residual: f64,
+}
+
+/// How eq (22), C_ib0^i V(t) = U(t), is solved for C_ib0^i.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AlignSolver {
+    /// The paper's eq (24): the two epochs t_k1 and t_k2 and their cross product, inverted,
+    /// then the nearest rotation. Fragile twice over: U(t_k1) and U(t_k2) are only
+    /// ω_ie (t_k2 − t_k1) cos L apart (≈ 0.6° for 150 s), so a relative mismatch δ between
+    /// |V1|/|U1| and |V2|/|U2| (a scale error of the LDV, a beam-plane pitch error times a
+    /// different speed at the two epochs) becomes a shear of ≈ δ / angle in the inverted matrix
+    /// (10⁻⁴ → 0.6°), which the orthonormalisation turns into a tilt and heading error; and
+    /// every velocity error at the two instants (body roll's lateral velocity that no 2-D LDV
+    /// sees, a jolt) enters undamped.
+    TwoEpoch,
+    /// Wahba's problem over every measured epoch from `first_epoch_fraction` of the window to
+    /// t_k2: minimise Σ |U(t_k) − C V(t_k)|², solved exactly by the SVD of Σ U V^T. A common
+    /// scale error of V does not rotate the solution at all, and epoch-to-epoch velocity
+    /// errors average out over the window.
+    #[default]
+    MultiEpoch,
+}
+
+/// Epochs before this fraction of the window take no part in the multi-epoch fit: their U is
+/// short and nearly parallel to every later one, so they add noise, not geometry.
+const FIRST_EPOCH_FRACTION: f64 = 0.1;
+
+/// At most this many epochs enter the multi-epoch fit (evenly spread): 3000 over a 300 s
+/// window is one every 0.1 s, well inside the correlation time of the velocity errors.
+const MAX_FIT_EPOCHS: usize = 3000;
 
 impl Default for AlignConfig {
     /// The replica's 300 s window, t_k1 at its midpoint and t_k2 at its end.
@@ -84,6 +181,8 @@ impl Default for AlignConfig {
             min_u_angle_rad: 5e-4,
             model: AlignModel::Paper,
             refine_iterations: 3,
+            solver: AlignSolver::TwoEpoch,
+            priors: AlignPriors::default(),
         }
     }
 }
@@ -187,6 +286,18 @@ struct Epoch {
     s_f: Vector3<f64>,
     /// ∫_{t_s}^{t} v^ib0 dt [m] (for the ω_ie term of the refined model).
     w: Vector3<f64>,
+    /// ∫_{t0}^{t} C_b^ib0 dt [s]: how a constant body-frame IMU bias enters, ∫C b dt = M b
+    /// (an accelerometer bias into ∫C f dt, a gyro bias into the attitude of C_b^ib0).
+    m: Matrix3<f64>,
+    /// Σ over the increments of (M ε) × Δv^ib0 per unit ε: the gyro bias's effect on
+    /// ∫C f dt, N ε (the attitude error M ε turning each velocity increment).
+    n: Matrix3<f64>,
+    /// ∫ C_b^ib0 dθ_z: how the gyro errors proportional to the yaw rotation (the z scale
+    /// factor and the x, y axes' non-orthogonality to z, k = [K_xz, K_yz, K_zz]) turn
+    /// C_b^ib0, by M_z k. A car turns mostly about z, and every junction adds 90° of it.
+    mz: Matrix3<f64>,
+    /// Like `n`, for `mz`.
+    nz: Matrix3<f64>,
 }
 
 /// See [`Epoch::kind`].
@@ -245,6 +356,11 @@ pub struct AlignmentResult {
     pub orthonormality_defect: f64,
     /// C_b^n at every LDV epoch of the window (eq 8), for dead reckoning across it.
     pub epochs: Vec<AlignedEpoch>,
+    /// Covariance of the attitude error φ (E, N, U) at `t_end_ns` [rad²] from the multi-epoch
+    /// fit's error model (`None` for eq 24, which has none).
+    pub att_cov_enu: Option<Matrix3<f64>>,
+    /// The multi-epoch fit's nuisance estimates.
+    pub fit: Option<AlignFit>,
     raw: Vec<(u64, UnitQuaternion<f64>)>,
     q_end: UnitQuaternion<f64>,
 }
@@ -302,6 +418,14 @@ pub struct InertialFrameAlignment {
     q_prev: UnitQuaternion<f64>,
     s_f: Vector3<f64>,
     s_f_prev: Vector3<f64>,
+    m: Matrix3<f64>,
+    m_prev: Matrix3<f64>,
+    n: Matrix3<f64>,
+    n_prev: Matrix3<f64>,
+    mz: Matrix3<f64>,
+    mz_prev: Matrix3<f64>,
+    nz: Matrix3<f64>,
+    nz_prev: Matrix3<f64>,
     last_phi: Vector3<f64>,
     last_dv_ib0: Vector3<f64>,
     prev_dtheta: Vector3<f64>,
@@ -340,6 +464,14 @@ impl InertialFrameAlignment {
             q_prev: UnitQuaternion::identity(),
             s_f: Vector3::zeros(),
             s_f_prev: Vector3::zeros(),
+            m: Matrix3::zeros(),
+            m_prev: Matrix3::zeros(),
+            n: Matrix3::zeros(),
+            n_prev: Matrix3::zeros(),
+            mz: Matrix3::zeros(),
+            mz_prev: Matrix3::zeros(),
+            nz: Matrix3::zeros(),
+            nz_prev: Matrix3::zeros(),
             last_phi: Vector3::zeros(),
             last_dv_ib0: Vector3::zeros(),
             prev_dtheta: Vector3::zeros(),
@@ -398,7 +530,19 @@ impl InertialFrameAlignment {
         let dv_ib0 = self.q * dv_b;
         self.q_prev = self.q;
         self.s_f_prev = self.s_f;
+        self.m_prev = self.m;
+        self.n_prev = self.n;
+        self.mz_prev = self.mz;
+        self.nz_prev = self.nz;
+        // The gyro errors' attitude error at mid-interval turns this interval's Δv (first
+        // order: they are at most degrees per hour and parts per million).
+        let c_a = self.q.to_rotation_matrix().into_inner();
+        self.n -= skew(&dv_ib0) * (self.m + 0.5 * span_s * c_a);
+        self.nz -= skew(&dv_ib0) * (self.mz + 0.5 * dth.z * c_a);
         self.q = UnitQuaternion::new_normalize((self.q * rotvec_to_quat(&phi)).into_inner());
+        let c_mid = 0.5 * (c_a + self.q.to_rotation_matrix().into_inner());
+        self.m += span_s * c_mid;
+        self.mz += dth.z * c_mid;
         self.s_f += dv_ib0;
         self.last_phi = phi;
         self.last_dv_ib0 = dv_ib0;
@@ -492,6 +636,10 @@ impl InertialFrameAlignment {
             (self.q_prev * rotvec_to_quat(&(self.last_phi * f))).into_inner(),
         );
         let s_f = self.s_f_prev + self.last_dv_ib0 * f;
+        let m = self.m_prev + (self.m - self.m_prev) * f;
+        let n = self.n_prev + (self.n - self.n_prev) * f;
+        let mz = self.mz_prev + (self.mz - self.mz_prev) * f;
+        let nz = self.nz_prev + (self.nz - self.nz_prev) * f;
         // ∫v^ib0 dt only feeds the small ω_ie term: across a gap the last measured velocity
         // is held.
         let v_ib0 = match (kind, self.epochs.last()) {
@@ -513,6 +661,10 @@ impl InertialFrameAlignment {
             kind,
             s_f,
             w,
+            m,
+            n,
+            mz,
+            nz,
         });
         self.last_ldv_ns = Some(t_ns);
         if kind != EpochKind::Measured {
@@ -551,24 +703,35 @@ impl InertialFrameAlignment {
         let e0 = ep[0];
         // eq (20) in the exact integrated form: V(t) = C v^b|_{t_s}^{t} − ∫C f dt.
         let big_v = |e: &Epoch| e.q_ib0_b * e.v_b - e0.q_ib0_b * e0.v_b - (e.s_f - e0.s_f);
-        let (v1, v2) = (big_v(&ep[k1]), big_v(&ep[k2]));
+        // The epochs whose (U, V) pairs the solve uses: eq (24)'s two, or the fit's set.
+        let fit = self.fit_epochs(k1, k2);
+        let vs: Vec<Vector3<f64>> = fit.iter().map(|&k| big_v(&ep[k])).collect();
         let g0 = earth::normal_gravity(self.origin.lat_rad, self.origin.height_m);
         let ts = secs(e0.t_ns, self.t0_ns);
-        let u = |e: &Epoch| {
-            gravity_integral_origin(
-                self.origin.lat_rad,
-                self.origin.lon_rad,
-                g0,
-                ts,
-                secs(e.t_ns, self.t0_ns),
-            )
-        };
-        let (mut u1, mut u2) = (u(&ep[k1]), u(&ep[k2]));
-        let (mut c, mut angle, mut defect) =
-            solve_eq24(&u1, &u2, &v1, &v2, self.cfg.min_u_angle_rad)?;
+        let mut us: Vec<Vector3<f64>> = fit
+            .iter()
+            .map(|&k| {
+                gravity_integral_origin(
+                    self.origin.lat_rad,
+                    self.origin.lon_rad,
+                    g0,
+                    ts,
+                    secs(ep[k].t_ns, self.t0_ns),
+                )
+            })
+            .collect();
+        let (mut c, mut angle, mut defect) = self.solve_pairs(&us, &vs)?;
+        let batch = self.cfg.solver == AlignSolver::MultiEpoch;
+        let mut p = Nuisance::zeros();
+        let mut fit_out: Option<BatchFit> = None;
+        if batch && !(moving_frame || earth_rate_term) {
+            let f = self.fit_batch(&us, &fit, &c, &p)?;
+            (c, p) = (f.c, f.p);
+            fit_out = Some(f);
+        }
 
         let mut positions: Vec<Geodetic> = vec![self.origin; ep.len()];
-        let mut v_b = self.bridge_gaps(&c, &positions, earth_rate_term);
+        let mut v_b = self.bridge_gaps(&c, &positions, earth_rate_term, &p);
         if moving_frame || earth_rate_term {
             let w_ie_i = Vector3::new(0.0, 0.0, OMEGA_IE_RAD_PER_S);
             for _ in 0..self.cfg.refine_iterations.max(1) {
@@ -578,36 +741,53 @@ impl InertialFrameAlignment {
                     // integrand turns at ω_ie: the rule's error is ~1e-10 m/s over 300 s).
                     let mut acc = Vector3::zeros();
                     let mut prev = self.gravity_i(&positions[0], e0.t_ns);
+                    let mut next = fit.iter().copied().zip(us.iter_mut()).peekable();
+                    while let Some((_, u)) = next.next_if(|(k, _)| *k == 0) {
+                        *u = Vector3::zeros();
+                    }
                     for j in 1..=k2 {
                         let cur = self.gravity_i(&positions[j], ep[j].t_ns);
                         acc += 0.5 * secs(ep[j].t_ns, ep[j - 1].t_ns) * (prev + cur);
                         prev = cur;
-                        if j == k1 {
-                            u1 = acc;
+                        while let Some((_, u)) = next.next_if(|(k, _)| *k == j) {
+                            *u = acc;
                         }
                     }
-                    u2 = acc;
                 }
-                let (mut u1c, mut u2c) = (u1, u2);
+                let mut uc = us.clone();
                 if earth_rate_term {
                     // Restore the ω_ie term of eq (17): C V = U − ω_ie^i × C W, W = ∫v^ib0 dt.
-                    u1c -= w_ie_i.cross(&(c * ep[k1].w));
-                    u2c -= w_ie_i.cross(&(c * ep[k2].w));
+                    for (u, &k) in uc.iter_mut().zip(&fit) {
+                        *u -= w_ie_i.cross(&(c * ep[k].w));
+                    }
                 }
-                (c, angle, defect) = solve_eq24(&u1c, &u2c, &v1, &v2, self.cfg.min_u_angle_rad)?;
-                v_b = self.bridge_gaps(&c, &positions, earth_rate_term);
+                if batch {
+                    let f = self.fit_batch(&uc, &fit, &c, &p)?;
+                    (c, p) = (f.c, f.p);
+                    defect = f.rms;
+                    fit_out = Some(f);
+                } else {
+                    (c, angle, defect) = self.solve_pairs(&uc, &vs)?;
+                }
+                v_b = self.bridge_gaps(&c, &positions, earth_rate_term, &p);
             }
             if moving_frame {
                 positions = self.dead_reckon(&c, &v_b);
             }
         }
 
+        // The fitted gyro bias turned C_b^ib0 by M ε̂ by each epoch: take it back out.
+        let (eps, kz) = (gyro_part(&p), yaw_part(&p));
+        let unbias = |q: &UnitQuaternion<f64>, m: &Matrix3<f64>, mz: &Matrix3<f64>| {
+            let d = m * eps + mz * kz;
+            UnitQuaternion::new_normalize((rotvec_to_quat(&(-d)) * q).into_inner())
+        };
         let epochs: Vec<AlignedEpoch> = ep[..=k2]
             .iter()
             .zip(positions.iter())
             .zip(v_b.iter())
             .map(|((e, p), v)| {
-                let c_nb = eq8(p, self.t0_ns, e.t_ns, &c, &e.q_ib0_b);
+                let c_nb = eq8(p, self.t0_ns, e.t_ns, &c, &unbias(&e.q_ib0_b, &e.m, &e.mz));
                 AlignedEpoch {
                     t_ns: e.t_ns,
                     c_nb,
@@ -618,22 +798,183 @@ impl InertialFrameAlignment {
             })
             .collect();
         let pos_end = positions[k2];
+        let q_end = unbias(&self.q, &self.m, &self.mz);
+        let (att_cov_enu, fit_summary) = match &fit_out {
+            Some(f) => {
+                // e_i = e_α − C M_end e_ε (the end attitude also carries the gyro bias's
+                // error), turned into the ENU frame at the end.
+                let mut j = SMatrix::<f64, 3, NX>::zeros();
+                j.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+                j.fixed_view_mut::<3, 3>(0, 9).copy_from(&(-(c * self.m)));
+                j.fixed_view_mut::<3, 3>(0, 12).copy_from(&(-(c * self.mz)));
+                let cov_i = j * f.cov * j.transpose();
+                let c_ni = earth::c_en(&pos_end) * c_ie(secs(self.t_imu_ns, self.t0_ns));
+                let sigma = std::array::from_fn(|i| f.cov[(3 + i, 3 + i)].max(0.0).sqrt());
+                (
+                    Some(c_ni * cov_i * c_ni.transpose()),
+                    Some(AlignFit {
+                        ldv_scale: p[0],
+                        ldv_pitch_rad: p[1],
+                        ldv_heading_rad: p[2],
+                        accel_bias: Vector3::new(p[3], p[4], p[5]),
+                        gyro_bias: eps,
+                        gyro_yaw_coupling: kz,
+                        sigma,
+                        epochs: fit.len(),
+                        rms_normalised_residual: f.rms,
+                    }),
+                )
+            }
+            None => (None, None),
+        };
         Ok(AlignmentResult {
             model: self.cfg.model,
             t0_ns: self.t0_ns,
             t_k1_ns: ep[k1].t_ns,
             t_k2_ns: ep[k2].t_ns,
             t_end_ns: self.t_imu_ns,
-            c_nb: eq8(&pos_end, self.t0_ns, self.t_imu_ns, &c, &self.q),
+            c_nb: eq8(&pos_end, self.t0_ns, self.t_imu_ns, &c, &q_end),
             pos_end,
             vel_enu: epochs[k2].vel_enu,
             c_i_ib0: c,
             u_angle_rad: angle,
             orthonormality_defect: defect,
             epochs,
-            raw: ep[..=k2].iter().map(|e| (e.t_ns, e.q_ib0_b)).collect(),
-            q_end: self.q,
+            raw: ep[..=k2]
+                .iter()
+                .map(|e| (e.t_ns, unbias(&e.q_ib0_b, &e.m, &e.mz)))
+                .collect(),
+            q_end,
+            att_cov_enu,
+            fit: fit_summary,
         })
+    }
+
+    /// Indices of the epochs the solve uses, in time order: [k1, k2] for eq (24); for the
+    /// multi-epoch fit the measured epochs from [`FIRST_EPOCH_FRACTION`] of the window to k2
+    /// (evenly thinned to [`MAX_FIT_EPOCHS`]), always including k1 and k2.
+    fn fit_epochs(&self, k1: usize, k2: usize) -> Vec<usize> {
+        if self.cfg.solver == AlignSolver::TwoEpoch {
+            return vec![k1, k2];
+        }
+        let t_min = self.t0_ns
+            + (FIRST_EPOCH_FRACTION * self.cfg.k2_fraction * self.cfg.window_s * 1e9) as u64;
+        let measured: Vec<usize> = (0..=k2)
+            .filter(|&k| self.epochs[k].kind == EpochKind::Measured && self.epochs[k].t_ns >= t_min)
+            .collect();
+        let step = measured.len().div_ceil(MAX_FIT_EPOCHS).max(1);
+        let mut out: Vec<usize> = measured.iter().copied().step_by(step).collect();
+        out.extend([k1, k2]);
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// C_ib0^i from the (U, V) pairs with the configured solver; returns (C, the angle the U
+    /// vectors span, a data-inconsistency figure: eq (24)'s ‖CᵀC − I‖_F, or the fit's RMS
+    /// residual relative to the RMS |U|).
+    fn solve_pairs(
+        &self,
+        us: &[Vector3<f64>],
+        vs: &[Vector3<f64>],
+    ) -> Result<(Matrix3<f64>, f64, f64), AlignError> {
+        match self.cfg.solver {
+            AlignSolver::TwoEpoch => {
+                solve_eq24(&us[0], &us[1], &vs[0], &vs[1], self.cfg.min_u_angle_rad)
+            }
+            AlignSolver::MultiEpoch => solve_wahba(us, vs, self.cfg.min_u_angle_rad),
+        }
+    }
+
+    /// The multi-epoch fit with the nuisance errors of [`AlignPriors`]: Gauss–Newton from
+    /// (`c`, `p`) on Σ_k |U_k − C (V_k − A_k p)|² / σ_k² + Σ_j p_j² / σ_j², where A_k holds how
+    /// each nuisance error moves V at epoch k (linear in the error). Each step linearises the
+    /// rotation as C ← exp([α×]) C; four steps converge (the problem is nearly linear once
+    /// Wahba's solution starts it). Returns the estimate and the inverse normal matrix, the
+    /// covariance of (α, p) under the noise model.
+    fn fit_batch(
+        &self,
+        us: &[Vector3<f64>],
+        fit: &[usize],
+        c: &Matrix3<f64>,
+        p: &Nuisance,
+    ) -> Result<BatchFit, AlignError> {
+        let ep = &self.epochs;
+        let e0 = &ep[0];
+        let pr = &self.cfg.priors;
+        let big_v = |e: &Epoch| e.q_ib0_b * e.v_b - e0.q_ib0_b * e0.v_b - (e.s_f - e0.s_f);
+        let a0 = sensitivity(e0);
+        let rows: Vec<(Vector3<f64>, SMatrix<f64, 3, NP>, f64)> = fit
+            .iter()
+            .map(|&k| {
+                let e = &ep[k];
+                let sig2 = (pr.velocity_noise_rel * e.v_b.norm()).powi(2)
+                    + pr.velocity_noise_floor_m_per_s.powi(2);
+                (big_v(e), sensitivity(e) - a0, sig2)
+            })
+            .collect();
+        // Epochs closer than the errors' correlation time are not independent.
+        let span_s = match (fit.first(), fit.last()) {
+            (Some(&a), Some(&b)) if fit.len() > 1 => secs(ep[b].t_ns, ep[a].t_ns),
+            _ => 0.0,
+        };
+        let spacing_s = span_s / (fit.len().max(2) - 1) as f64;
+        let inflation = (pr.velocity_error_corr_s / spacing_s.max(1e-9)).max(1.0);
+        let prior_sigma = [
+            pr.ldv_scale_sigma,
+            pr.ldv_pitch_sigma_rad,
+            pr.ldv_heading_sigma_rad,
+            pr.accel_bias_sigma_m_per_s2,
+            pr.accel_bias_sigma_m_per_s2,
+            pr.accel_bias_sigma_m_per_s2,
+            pr.gyro_bias_sigma_rad_per_s,
+            pr.gyro_bias_sigma_rad_per_s,
+            pr.gyro_bias_sigma_rad_per_s,
+            pr.gyro_nonorthogonality_sigma_rad,
+            pr.gyro_nonorthogonality_sigma_rad,
+            pr.gyro_scale_sigma,
+        ];
+        // A zero prior pins the error at zero; the huge weight keeps the normal matrix
+        // invertible with the same code path.
+        let lam: [f64; NP] = prior_sigma.map(|s| if s > 0.0 { 1.0 / (s * s) } else { 1e20 });
+        let (mut c, mut p) = (*c, *p);
+        let mut cov = SMatrix::<f64, NX, NX>::zeros();
+        let mut rms = 0.0;
+        for _ in 0..4 {
+            let mut nm = SMatrix::<f64, NX, NX>::zeros();
+            let mut rhs = SVector::<f64, NX>::zeros();
+            let mut chi2 = 0.0;
+            for (u, (v, a, sig2)) in us.iter().zip(&rows) {
+                let y = c * (v - a * p);
+                let r = u - y;
+                let mut h = SMatrix::<f64, 3, NX>::zeros();
+                h.fixed_view_mut::<3, 3>(0, 0).copy_from(&skew(&y));
+                h.fixed_view_mut::<3, NP>(0, 3).copy_from(&(c * a));
+                let w = 1.0 / (sig2 * inflation);
+                nm += h.transpose() * h * w;
+                rhs -= h.transpose() * r * w;
+                chi2 += r.norm_squared() / sig2;
+            }
+            for j in 0..NP {
+                nm[(3 + j, 3 + j)] += lam[j];
+                rhs[3 + j] -= lam[j] * p[j];
+            }
+            let Some(inv) = nm.try_inverse() else {
+                return Err(AlignError::Singular(
+                    "normal matrix of the multi-epoch fit is singular".into(),
+                ));
+            };
+            let dx = inv * rhs;
+            if !dx.iter().all(|x| x.is_finite()) {
+                return Err(AlignError::Singular("multi-epoch fit diverged".into()));
+            }
+            let alpha = Vector3::new(dx[0], dx[1], dx[2]);
+            c = rotvec_to_quat(&alpha).to_rotation_matrix().into_inner() * c;
+            p += dx.fixed_rows::<NP>(3);
+            cov = inv;
+            rms = (chi2 / (3 * rows.len()).max(1) as f64).sqrt();
+        }
+        Ok(BatchFit { c, p, cov, rms })
     }
 
     /// C_n^i(t) g^n at `pos` (ENU gravity [0, 0, −γ]).
@@ -659,7 +1000,9 @@ impl InertialFrameAlignment {
         c: &Matrix3<f64>,
         positions: &[Geodetic],
         earth_rate_term: bool,
+        nu: &Nuisance,
     ) -> Vec<Vector3<f64>> {
+        let b_a = Vector3::new(nu[3], nu[4], nu[5]);
         let ep = &self.epochs[..self.window_len()];
         let c_t = c.transpose();
         let w_ie_i = Vector3::new(0.0, 0.0, OMEGA_IE_RAD_PER_S);
@@ -667,7 +1010,7 @@ impl InertialFrameAlignment {
         let mut prev_ib0 = Vector3::zeros();
         for (j, e) in ep.iter().enumerate() {
             let v_ib0 = if e.kind != EpochKind::Gap || j == 0 {
-                e.q_ib0_b * e.v_b
+                e.q_ib0_b * (e.v_b - ldv_error(nu, &e.v_b))
             } else {
                 let p = &ep[j - 1];
                 let dt = secs(e.t_ns, p.t_ns);
@@ -675,7 +1018,7 @@ impl InertialFrameAlignment {
                     * dt
                     * (self.gravity_i(&positions[j - 1], p.t_ns)
                         + self.gravity_i(&positions[j], e.t_ns));
-                let mut dv = (e.s_f - p.s_f) + c_t * g;
+                let mut dv = (e.s_f - p.s_f) - (e.m - p.m) * b_a + c_t * g;
                 if earth_rate_term {
                     dv -= c_t * w_ie_i.cross(&(c * prev_ib0)) * dt;
                 }
@@ -707,6 +1050,54 @@ impl InertialFrameAlignment {
         }
         out
     }
+}
+
+/// Nuisance errors of the multi-epoch fit: LDV scale, beam-plane pitch, mounting heading,
+/// accelerometer bias (3), gyro bias (3), gyro yaw coupling (3) — the order of
+/// [`AlignFit::sigma`].
+pub const NP: usize = 12;
+/// The fit's unknowns: the attitude correction α (3) and the nuisance errors.
+const NX: usize = 3 + NP;
+type Nuisance = SVector<f64, NP>;
+
+/// Outcome of [`InertialFrameAlignment::fit_batch`].
+struct BatchFit {
+    c: Matrix3<f64>,
+    p: Nuisance,
+    cov: SMatrix<f64, NX, NX>,
+    rms: f64,
+}
+
+/// How each nuisance error moves C_b^ib0 v^b − ∫C f dt at an epoch (V is this minus its value
+/// at the first epoch): columns scale, pitch, heading, accelerometer bias, gyro bias.
+fn sensitivity(e: &Epoch) -> SMatrix<f64, 3, NP> {
+    let c = e.q_ib0_b.to_rotation_matrix().into_inner();
+    let cv = c * e.v_b;
+    let mut a = SMatrix::<f64, 3, NP>::zeros();
+    a.set_column(0, &cv);
+    a.set_column(1, &(c * Vector3::x().cross(&e.v_b)));
+    a.set_column(2, &(-(c * Vector3::z().cross(&e.v_b))));
+    a.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-e.m));
+    a.fixed_view_mut::<3, 3>(0, 6)
+        .copy_from(&(-(skew(&cv) * e.m) - e.n));
+    a.fixed_view_mut::<3, 3>(0, 9)
+        .copy_from(&(-(skew(&cv) * e.mz) - e.nz));
+    a
+}
+
+/// The LDV part of the nuisance errors as a body-velocity error at velocity `v`.
+fn ldv_error(p: &Nuisance, v: &Vector3<f64>) -> Vector3<f64> {
+    p[0] * v + p[1] * Vector3::x().cross(v) - p[2] * Vector3::z().cross(v)
+}
+
+/// The gyro bias of the nuisance errors.
+fn gyro_part(p: &Nuisance) -> Vector3<f64> {
+    Vector3::new(p[6], p[7], p[8])
+}
+
+/// The gyro yaw coupling of the nuisance errors.
+fn yaw_part(p: &Nuisance) -> Vector3<f64> {
+    Vector3::new(p[9], p[10], p[11])
 }
 
 /// eq (10): C_i^e after `dt_s` seconds of Earth rotation.
@@ -803,6 +1194,61 @@ fn solve_eq24(
     let c = nearest_rotation(&raw)
         .ok_or_else(|| AlignError::Singular("eq (24) matrix cannot be orthonormalised".into()))?;
     Ok((c, angle, defect))
+}
+
+/// Wahba's problem: the rotation C minimising Σ |U_k − C V_k|² (equal weights: the velocity
+/// errors the fit has to absorb are of one size whatever the epoch, so the long late U's
+/// carry most of the geometry, as they should). With B = Σ U_k V_kᵀ = P S Qᵀ, the optimum
+/// is C = P diag(1, 1, det P det Q) Qᵀ — exact, with no linearisation and no orthonormalising
+/// of a raw matrix. Returns (C, the largest angle between the first U and any other, RMS
+/// residual / RMS |U|).
+fn solve_wahba(
+    us: &[Vector3<f64>],
+    vs: &[Vector3<f64>],
+    min_angle: f64,
+) -> Result<(Matrix3<f64>, f64, f64), AlignError> {
+    let (Some(first), Some(last)) = (us.first(), us.last()) else {
+        return Err(AlignError::Singular("no epochs to fit".into()));
+    };
+    if !us.iter().chain(vs).all(|x| x.iter().all(|c| c.is_finite())) {
+        return Err(AlignError::Singular(
+            "gravity or velocity integrals are not finite".into(),
+        ));
+    }
+    let angle = us
+        .iter()
+        .map(|u| u.cross(first).norm().atan2(u.dot(first)))
+        .fold(0.0, f64::max);
+    if angle.is_nan() || angle < min_angle {
+        return Err(AlignError::Degenerate {
+            angle_rad: angle,
+            min_rad: min_angle,
+        });
+    }
+    let (nu, nv) = (last.norm(), vs[vs.len() - 1].norm());
+    // Same plausibility test as eq (24): V must look like a vehicle under gravity.
+    if !(nv > 0.1 * nu && nv < 10.0 * nu) {
+        return Err(AlignError::Singular(format!(
+            "velocity integral |V| = {nv:.3e} inconsistent with the gravity integral |U| = \
+             {nu:.3e} m/s"
+        )));
+    }
+    let b: Matrix3<f64> = us.iter().zip(vs).map(|(u, v)| u * v.transpose()).sum();
+    let svd = b.svd(true, true);
+    let (Some(p), Some(qt)) = (svd.u, svd.v_t) else {
+        return Err(AlignError::Singular("SVD of the attitude profile failed".into()));
+    };
+    let mut d = Matrix3::identity();
+    if (p * qt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0; // singular values are sorted: flip the weakest direction
+    }
+    let c = p * d * qt;
+    let (mut r2, mut u2) = (0.0, 0.0);
+    for (u, v) in us.iter().zip(vs) {
+        r2 += (u - c * v).norm_squared();
+        u2 += u.norm_squared();
+    }
+    Ok((c, angle, (r2 / u2).sqrt()))
 }
 
 /// Nearest rotation (Frobenius) to `m`: the polar factor from the SVD.

@@ -10,6 +10,7 @@ mod evaluate;
 mod import;
 mod replica;
 mod replica_beam;
+mod study;
 mod run;
 mod services;
 mod sim;
@@ -30,6 +31,14 @@ struct Cli {
     command: Command,
 }
 
+/// `ldvnav study …`.
+#[derive(Subcommand)]
+enum StudyCommand {
+    /// The in-motion alignment (eq 8–24) at the window end: heading and tilt error
+    /// distributions and the reported σ's consistency (NEES).
+    Align(study::StudyArgs),
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Simulate truth, IMU, LDV and GPS for a scenario into an MCAP file.
@@ -42,6 +51,9 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// The whole paper study: calibration, drives for several noise seeds, every mode, table and figures.
     Replica(replica::ReplicaArgs),
+    /// Studies over many generated routes, start headings, latitudes and vehicles.
+    #[command(subcommand)]
+    Study(StudyCommand),
     /// Transport and pipeline benchmarks (tables for BENCHMARKS.md).
     Bench(bench::BenchArgs),
     /// A peer process of `ldvnav bench` (internal).
@@ -94,6 +106,7 @@ fn main() -> ExitCode {
         Command::Run(a) => run::main(a),
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
+        Command::Study(StudyCommand::Align(a)) => study::main(a),
         Command::Bench(a) => bench::main(a),
         Command::BenchPeer(a) => bench::peer_main(a),
         Command::Service(_) | Command::Record(_) | Command::Up(_) | Command::Fault(_) => {

@@ -24,12 +24,14 @@ pub mod body;
 pub mod faults;
 pub mod profile;
 pub mod road;
+pub mod routegen;
 pub mod scenario;
 pub mod sensors;
 mod sim;
 mod truth;
 
 pub use profile::{Route, RouteSummary, SegmentSpan};
+pub use routegen::RouteParams;
 pub use scenario::{Scenario, ScenarioError};
 pub use sensors::VehicleParams;
 pub use sim::{DEFAULT_PANELS, SimError, SimOptions, SimSample, Simulator, StreamCounts};

@@ -1,0 +1,90 @@
+//! The in-motion alignment (eq 8–24, multi-epoch fit) on drives it was not designed on:
+//! generated routes × start headings × latitudes, through `ldvnav study align` (the same
+//! `Fusion` pipeline as `ldvnav run`, streamed from the simulator).
+//!
+//! - Perfect sensors: what is left is the model's error alone. The bound 0.001° is the issue's
+//!   acceptance figure; the two-epoch eq (24) gave 0.0039° heading and 0.0019° tilt on the
+//!   same routes (RESULTS.md, "Alignment over routes").
+//! - The replica's sensors on three vehicles: the heading is then limited by physics, the east
+//!   gyro bias over the Earth rate, ε_E / (Ω cos L) ≈ 0.022° (1σ) for the sheet's 0.005°/h, so
+//!   the bounds are the 0.02° median and 0.05° worst; tilt ≤ 0.01° worst. The reported
+//!   σ must bear the errors out: no more than a quarter of the cases above the χ²(3) 95 % point
+//!   (5 % expected if the model were exact; the three vehicles' bias draws are shared by all
+//!   their cases, so the cases are not independent and the count is lumpy) and a mean NEES
+//!   within a factor of 2.5 of its expectation 3.
+
+mod common;
+
+use std::process::Command;
+
+use common::{bin, ok, root};
+
+fn study(args: &[&str]) -> serde_json::Value {
+    let out = ok(Command::new(bin())
+        .current_dir(root())
+        .args(["study", "align", "--json"])
+        .args(args));
+    serde_json::from_str(&out).expect("study JSON")
+}
+
+fn triple(v: &serde_json::Value, key: &str) -> [f64; 3] {
+    let a = v[key].as_array().unwrap_or_else(|| panic!("{key} missing"));
+    [0, 1, 2].map(|i| a[i].as_f64().unwrap())
+}
+
+#[test]
+fn perfect_sensors_align_to_a_thousandth_of_a_degree_on_any_route() {
+    let v = study(&[
+        "--perfect",
+        "--routes",
+        "20",
+        "--headings-deg",
+        "0,90,180,270",
+        "--lats-deg",
+        "0,30,45,60",
+        "--warmup-s",
+        "5",
+    ]);
+    let n = v["cases"].as_array().unwrap().len();
+    assert_eq!(n, 20 * 4 * 4, "every case of the matrix ran");
+    let h = triple(&v, "heading_deg");
+    let t = triple(&v, "tilt_deg");
+    println!("perfect sensors, {n} cases: heading {h:?}°, tilt {t:?}° (median, 90 %, worst)");
+    assert!(h[2] <= 0.001, "heading worst {}°", h[2]);
+    assert!(t[2] <= 0.001, "tilt worst {}°", t[2]);
+}
+
+#[test]
+fn replica_sensors_align_within_the_gyro_limit_and_report_an_honest_sigma() {
+    let v = study(&[
+        "--routes",
+        "20",
+        "--cycled",
+        "--headings-deg",
+        "0,90,180,270",
+        "--lats-deg",
+        "0,30,45,60",
+        "--vehicles",
+        "1,2,3",
+        "--warmup-s",
+        "5",
+    ]);
+    let cases = v["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 60, "every case ran");
+    let h = triple(&v, "heading_deg");
+    let t = triple(&v, "tilt_deg");
+    let mean_nees = v["mean_nees"].as_f64().unwrap();
+    let over = v["nees_over_p95"].as_u64().unwrap();
+    println!(
+        "replica sensors, {} cases: heading {h:?}°, tilt {t:?}°, mean NEES {mean_nees:.2}, {over} above the 95 % point",
+        cases.len()
+    );
+    assert!(h[0] <= 0.02, "heading median {}°", h[0]);
+    assert!(h[2] <= 0.05, "heading worst {}°", h[2]);
+    assert!(t[2] <= 0.01, "tilt worst {}°", t[2]);
+    assert!(
+        (3.0 / 2.5..=3.0 * 2.5).contains(&mean_nees),
+        "mean NEES {mean_nees}"
+    );
+    assert!(over as usize <= cases.len() / 4, "{over} cases above χ²(3) 95 %");
+}
