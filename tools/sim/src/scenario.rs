@@ -139,6 +139,14 @@ struct RawLdv {
     bwd_dropout_duration_min_s: f64,
     #[serde(default)]
     bwd_dropout_duration_max_s: f64,
+    #[serde(default)]
+    clock_offset_s: f64,
+    #[serde(default)]
+    clock_drift_ppm: f64,
+    #[serde(default)]
+    clock_jitter_s: f64,
+    #[serde(default)]
+    latency_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -323,6 +331,45 @@ pub struct LdvSpec {
     pub max_speed_m_per_s: f64,
     /// Dropouts, [forward, backward].
     pub dropout: [Dropout; 2],
+    /// The LDV's own clock: when it samples and how its samples are stamped.
+    pub clock: LdvClock,
+}
+
+/// The LDV's sampling clock and stamping, SI (`[ldv]` keys `clock_offset_s`,
+/// `clock_drift_ppm`, `clock_jitter_s`, `latency_s`; all zero by default).
+///
+/// What is modelled: the LDV samples on ticks of its own oscillator, sample k at the true
+/// instant t_k = offset + k / (rate (1 + drift)) on the run's (the IMU's) time axis — a
+/// positive drift is an oscillator running fast, so its ticks come more often. The sample
+/// reaches the acquisition `latency` later and is stamped there, on the run's time axis, with
+/// a stamping noise: stamp_k = t_k + latency + jitter_k. The stamp is thus also the delivery
+/// time: the simulator emits the sample at its stamp, in time order with the other streams,
+/// so a consumer sees it when a real acquisition would, and what it has to undo is the
+/// latency (a constant it can be told: the sensor sheet's `ldv.latency_s`) and the jitter
+/// (noise). The stamps are on the IMU's time axis, not on the LDV's oscillator: a stamp that
+/// drifted with the oscillator (50 ppm is 0.18 s per hour) would need a clock model in the
+/// filter, which real acquisitions replace by stamping on the host clock.
+///
+/// With everything zero and a period that is a whole number of the truth's half-IMU-interval
+/// nodes, samples fall on nodes and are taken from them exactly as before; otherwise each
+/// sample is evaluated from the truth at its own instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LdvClock {
+    /// True instant of the first sample [s] (the phase against the IMU's ticks).
+    pub offset_s: f64,
+    /// Oscillator rate error (fraction; +50 ppm = 5e-5: fast).
+    pub drift: f64,
+    /// Stamp noise, 1σ [s] (Gaussian, clipped at 3σ so that stamps keep their order).
+    pub jitter_s: f64,
+    /// Transport latency: stamp minus true instant, before jitter [s].
+    pub latency_s: f64,
+}
+
+impl LdvClock {
+    /// True when the clock is the default one (no phase, drift, jitter or latency).
+    pub fn is_ideal(&self) -> bool {
+        self.offset_s == 0.0 && self.drift == 0.0 && self.jitter_s == 0.0 && self.latency_s == 0.0
+    }
 }
 
 /// GPS error model, SI: per axis a first-order Gauss–Markov process plus white noise.
@@ -778,7 +825,10 @@ fn convert_ldv(r: &RawLdv, imu_rate_hz: f64) -> Result<LdvSpec, ScenarioError> {
                 reason: e.to_string(),
             }
         })?;
-    check_period("ldv", r.rate_hz, imu_rate_hz)?;
+    // A default clock needs the node grid (samples taken from the truth's nodes, as always);
+    // any other clock evaluates the truth at each sample's own instant, so any rate goes.
+    let clock = convert_ldv_clock(r)?;
+    check("ldv", "rate_hz", r.rate_hz, 0.01, imu_rate_hz)?;
     check_nonneg("ldv", "fwd_noise_pct", r.fwd_noise_pct)?;
     check_nonneg("ldv", "bwd_noise_pct", r.bwd_noise_pct)?;
     check_nonneg(
@@ -858,6 +908,34 @@ fn convert_ldv(r: &RawLdv, imu_rate_hz: f64) -> Result<LdvSpec, ScenarioError> {
                 r.bwd_dropout_duration_max_s,
             )?,
         ],
+        clock,
+    })
+}
+
+fn convert_ldv_clock(r: &RawLdv) -> Result<LdvClock, ScenarioError> {
+    let period_s = 1.0 / r.rate_hz;
+    check("ldv", "clock_offset_s", r.clock_offset_s, 0.0, 3600.0)?;
+    check("ldv", "clock_drift_ppm", r.clock_drift_ppm, -1000.0, 1000.0)?;
+    // Clipped at 3σ, two neighbours' jitter cannot swap their stamps while 6σ < one period.
+    if !(r.clock_jitter_s.is_finite()
+        && r.clock_jitter_s >= 0.0
+        && 6.0 * r.clock_jitter_s < period_s)
+    {
+        return Err(ScenarioError::Invalid {
+            section: "ldv",
+            key: "clock_jitter_s",
+            reason: format!(
+                "{} s: must be ≥ 0 and under a sixth of the sample period ({period_s} s)",
+                r.clock_jitter_s
+            ),
+        });
+    }
+    check("ldv", "latency_s", r.latency_s, 0.0, 1.0)?;
+    Ok(LdvClock {
+        offset_s: r.clock_offset_s,
+        drift: r.clock_drift_ppm * 1e-6,
+        jitter_s: r.clock_jitter_s,
+        latency_s: r.latency_s,
     })
 }
 

@@ -25,6 +25,7 @@ pub(crate) mod stream {
     pub const GPS: u64 = 3;
     pub const DROPOUT: u64 = 4;
     pub const ROAD: u64 = 5;
+    pub const LDV_CLOCK: u64 = 6;
 }
 
 /// A ChaCha8 generator for one noise source.
@@ -35,7 +36,7 @@ pub(crate) fn noise_rng(seed: u64, which: u64) -> ChaCha8Rng {
 }
 
 #[inline]
-fn gauss<R: rand::Rng + ?Sized>(rng: &mut R) -> f64 {
+pub(crate) fn gauss<R: rand::Rng + ?Sized>(rng: &mut R) -> f64 {
     rng.sample(StandardNormal)
 }
 

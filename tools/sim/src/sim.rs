@@ -9,8 +9,8 @@ use thiserror::Error;
 
 use crate::profile::{Route, RouteSummary};
 use crate::road::RoadProfile;
-use crate::scenario::{Scenario, ScenarioError};
-use crate::sensors::{GpsModel, ImuModel, LdvModel, VehicleParams, noise_rng, stream};
+use crate::scenario::{LdvClock, Scenario, ScenarioError};
+use crate::sensors::{GpsModel, ImuModel, LdvModel, VehicleParams, gauss, noise_rng, stream};
 use crate::truth::{Node, TruthEngine};
 
 /// Simpson panels per IMU interval (nodes every T_imu/4). One panel leaves a systematic
@@ -92,6 +92,49 @@ pub struct Simulator {
     segment_hint: usize,
     queue: VecDeque<SimSample>,
     duration_s: f64,
+    /// The LDV on its own clock (`None`: samples on the truth's nodes, the default clock).
+    ldv_clock: Option<LdvTimer>,
+}
+
+/// Sampling instants and stamps of an LDV on its own clock (see [`LdvClock`]).
+struct LdvTimer {
+    clock: LdvClock,
+    /// True sample spacing, 1 / (rate (1 + drift)) [s].
+    spacing_s: f64,
+    /// Index and true instant of the next sample [s].
+    k: u64,
+    next_s: f64,
+    jitter_rng: rand_chacha::ChaCha8Rng,
+    /// Measured samples whose stamp lies ahead of the truth generated so far.
+    due: VecDeque<LdvDoppler>,
+}
+
+impl LdvTimer {
+    fn advance(&mut self) {
+        self.k += 1;
+        self.next_s = self.clock.offset_s + self.k as f64 * self.spacing_s;
+    }
+
+    /// The stamp of a sample taken at `t_s`: latency plus clipped Gaussian jitter [ns].
+    fn stamp_ns(&mut self, t_s: f64) -> u64 {
+        let c = &self.clock;
+        let j = if c.jitter_s > 0.0 {
+            (c.jitter_s * gauss(&mut self.jitter_rng)).clamp(-3.0 * c.jitter_s, 3.0 * c.jitter_s)
+        } else {
+            0.0
+        };
+        ((t_s + c.latency_s + j) * 1e9).round().max(0.0) as u64
+    }
+}
+
+/// Order of samples at equal stamps: Truth, Imu, Ldv, Gps.
+fn rank(s: &SimSample) -> u8 {
+    match s {
+        SimSample::Truth(_) => 0,
+        SimSample::Imu(_) => 1,
+        SimSample::Ldv(_) => 2,
+        SimSample::Gps(_) => 3,
+    }
 }
 
 impl Simulator {
@@ -153,6 +196,18 @@ impl Simulator {
         let end_epoch = ((duration_s * 1e9).round() as u64).div_ceil(imu_period_ns);
         let dt = imu_period_ns as f64 * 1e-9;
         let engine = TruthEngine::new(scenario, route, road, panels, &vehicle);
+        // The default clock on the half-interval node grid keeps the node sampling (bit for
+        // bit what it always produced); any other clock samples the truth between nodes.
+        let clock = scenario.ldv.clock;
+        let on_grid = (2 * ldv_period_ns).is_multiple_of(imu_period_ns);
+        let ldv_clock = (!(clock.is_ideal() && on_grid)).then(|| LdvTimer {
+            clock,
+            spacing_s: 1.0 / (scenario.ldv.rate_hz * (1.0 + clock.drift)),
+            k: 0,
+            next_s: clock.offset_s,
+            jitter_rng: noise_rng(options.noise_seed, stream::LDV_CLOCK),
+            due: VecDeque::new(),
+        });
         let mut sim = Self {
             imu: ImuModel::new(
                 &vehicle,
@@ -174,10 +229,15 @@ impl Simulator {
             segment_hint: 0,
             queue: VecDeque::with_capacity(16),
             duration_s,
+            ldv_clock,
         };
         let n0 = *sim.engine.current();
         sim.push_truth(0, &n0);
         sim.push_aiding(0, &n0);
+        if sim.ldv_clock.is_some() {
+            sim.measure_ldv_between(&[n0], 0.0);
+            sim.release_ldv(0);
+        }
         Ok(sim)
     }
 
@@ -213,10 +273,22 @@ impl Simulator {
     /// Expected total number of samples per stream.
     pub fn expected_counts(&self) -> StreamCounts {
         let end_ns = self.end_epoch * self.imu_period_ns;
+        let ldv = match &self.ldv_clock {
+            None => end_ns / self.ldv_period_ns + 1,
+            // Up to jitter at the very end.
+            Some(c) => {
+                let span_s = end_ns as f64 * 1e-9 - c.clock.offset_s - c.clock.latency_s;
+                if span_s < 0.0 {
+                    0
+                } else {
+                    (span_s / c.spacing_s).floor() as u64 + 1
+                }
+            }
+        };
         StreamCounts {
             truth: self.end_epoch + 1,
             imu: self.end_epoch,
-            ldv: end_ns / self.ldv_period_ns + 1,
+            ldv,
             gps: end_ns / self.gps_period_ns + 1,
         }
     }
@@ -247,27 +319,74 @@ impl Simulator {
         self.queue.push_back(SimSample::Truth(s));
     }
 
+    /// One LDV sample from the truth node `n` (at the sample's true instant).
+    fn ldv_sample(&mut self, t_ns: u64, n: &Node) -> LdvDoppler {
+        let v_l = self.ldv.velocity_l(&n.c_bn, &n.v_n, &n.omega_nb_b);
+        let r = self.ldv.measure(n.t_s, &v_l);
+        let mut status = 0;
+        if r.valid[0] {
+            status |= ldv_status::FWD_VALID;
+        }
+        if r.valid[1] {
+            status |= ldv_status::BWD_VALID;
+        }
+        let s = LdvDoppler {
+            t_ns,
+            seq: self.counts.ldv,
+            doppler_fwd_hz: r.f_hz[0],
+            doppler_bwd_hz: r.f_hz[1],
+            status,
+            reserved: 0,
+        };
+        self.counts.ldv += 1;
+        s
+    }
+
+    /// Measures every LDV sample of an own-clock LDV whose true instant lies in
+    /// [`nodes[0].t_s`, `t_end_s`] (`nodes` in time order, the first at or before the first
+    /// instant), each from the truth at that instant, into the queue of samples due.
+    fn measure_ldv_between(&mut self, nodes: &[Node], t_end_s: f64) {
+        while let Some(c) = self.ldv_clock.as_ref()
+            && c.next_s <= t_end_s
+        {
+            let t = c.next_s;
+            let j = nodes.partition_point(|n| n.t_s <= t).max(1) - 1;
+            let n = self.engine.between(&nodes[j], t);
+            let c = self.ldv_clock.as_mut().expect("own clock");
+            let stamp = c.stamp_ns(t);
+            c.advance();
+            let s = self.ldv_sample(stamp, &n);
+            if let Some(c) = self.ldv_clock.as_mut() {
+                c.due.push_back(s);
+            }
+        }
+    }
+
+    /// Moves the own-clock LDV samples stamped at or before `t_ns` into the output, in time
+    /// order with what is already queued (Truth, Imu, Ldv, Gps at equal stamps).
+    fn release_ldv(&mut self, t_ns: u64) {
+        let Some(c) = self.ldv_clock.as_mut() else {
+            return;
+        };
+        if c.due.front().is_none_or(|s| s.t_ns > t_ns) {
+            return;
+        }
+        let mut all: Vec<SimSample> = self.queue.drain(..).collect();
+        while let Some(s) = c.due.front()
+            && s.t_ns <= t_ns
+        {
+            all.push(SimSample::Ldv(*s));
+            c.due.pop_front();
+        }
+        all.sort_by_key(|s| (s.t_ns(), rank(s)));
+        self.queue.extend(all);
+    }
+
     /// LDV and GPS samples due at node time `t_ns`.
     fn push_aiding(&mut self, t_ns: u64, n: &Node) {
-        if t_ns.is_multiple_of(self.ldv_period_ns) {
-            let v_l = self.ldv.velocity_l(&n.c_bn, &n.v_n, &n.omega_nb_b);
-            let r = self.ldv.measure(n.t_s, &v_l);
-            let mut status = 0;
-            if r.valid[0] {
-                status |= ldv_status::FWD_VALID;
-            }
-            if r.valid[1] {
-                status |= ldv_status::BWD_VALID;
-            }
-            self.queue.push_back(SimSample::Ldv(LdvDoppler {
-                t_ns,
-                seq: self.counts.ldv,
-                doppler_fwd_hz: r.f_hz[0],
-                doppler_bwd_hz: r.f_hz[1],
-                status,
-                reserved: 0,
-            }));
-            self.counts.ldv += 1;
+        if self.ldv_clock.is_none() && t_ns.is_multiple_of(self.ldv_period_ns) {
+            let s = self.ldv_sample(t_ns, n);
+            self.queue.push_back(SimSample::Ldv(s));
         }
         if t_ns.is_multiple_of(self.gps_period_ns) {
             let r = self.gps.measure(&n.pos, &n.v_n);
@@ -291,6 +410,7 @@ impl Simulator {
         let t0_ns = self.epoch * self.imu_period_ns;
         self.epoch += 1;
         let t1_ns = self.epoch * self.imu_period_ns;
+        let start = *self.engine.current();
         let out = self.engine.advance(t1_ns as f64 * 1e-9);
         let count = out.nodes.len() as u64;
         let last = out.nodes.len() - 1;
@@ -311,6 +431,13 @@ impl Simulator {
                 self.counts.imu += 1;
             }
             self.push_aiding(t_ns, n);
+        }
+        if self.ldv_clock.is_some() {
+            let mut nodes = Vec::with_capacity(out.nodes.len() + 1);
+            nodes.push(start);
+            nodes.extend_from_slice(&out.nodes);
+            self.measure_ldv_between(&nodes, t1_ns as f64 * 1e-9);
+            self.release_ldv(t1_ns);
         }
     }
 }

@@ -262,6 +262,17 @@ impl TruthEngine {
         o
     }
 
+    /// The truth's attitude, velocity and rates at `t_s` (≥ the time of `from`, within the
+    /// node step after it), for a sensor sampling between nodes (an LDV on its own clock):
+    /// the body state by one RK4 step from `from` — the integrator's own order, so the sample
+    /// is as exact as a node — and everything else from the closed-form profile. Position and
+    /// the Earth terms are not filled in (`pos` is the engine's current one; `omega_ib_b` and
+    /// `f_b` are not the sensed values): no LDV quantity depends on them.
+    pub(crate) fn between(&self, from: &Node, t_s: f64) -> Node {
+        let x = self.body_step(from, t_s - from.t_s);
+        self.kinematics(t_s, x)
+    }
+
     /// Advances one IMU interval ending at `t_end_s`.
     pub(crate) fn advance(&mut self, t_end_s: f64) -> Interval {
         let t_start = self.node.t_s;
@@ -330,5 +341,85 @@ fn placeholder_node(pos: Geodetic) -> Node {
         distance_m: 0.0,
         body: [0.0; 8],
         body_rate: [0.0; 8],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn engine(panels: usize) -> TruthEngine {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/scenarios/smoke.toml"
+        );
+        let sc = Scenario::load(path).expect("smoke scenario");
+        let route = Route::build(&sc).expect("route");
+        let half_wb = 0.5 * sc.body.wheelbase_m;
+        let mut rng = crate::sensors::noise_rng(7, 5);
+        let road = RoadProfile::generate(
+            -half_wb - 2.0,
+            route.distance_m + half_wb + 2.0,
+            |s| route.class_at(s),
+            &mut rng,
+        );
+        TruthEngine::new(&sc, route, road, panels, &VehicleParams::default())
+    }
+
+    /// The truth between two nodes (what an LDV on its own clock samples) is as accurate as
+    /// the nodes themselves: against an engine with four times the panels (nodes every
+    /// 0.3125 ms instead of 1.25 ms), the instants between the coarse nodes differ by no more
+    /// than twice what the coarse nodes themselves differ by (the ODE's step error, RK4 over
+    /// the road's piecewise input), and that is far below anything an LDV resolves (µm/s
+    /// against the beams' mm/s noise). Checked on the rough class C stretch, at speed.
+    #[test]
+    fn the_truth_between_nodes_is_as_exact_as_the_nodes() {
+        let (mut coarse, mut fine) = (engine(2), engine(8));
+        let dt = 0.005;
+        // [velocity m/s, rate rad/s, attitude], between nodes and at the coarse nodes.
+        let mut between = [0.0_f64; 3];
+        let mut at_nodes = [0.0_f64; 3];
+        let diff = |a: &Node, b: &Node| {
+            [
+                (a.v_n - b.v_n).norm(),
+                (a.omega_nb_b - b.omega_nb_b).norm(),
+                (a.c_bn - b.c_bn).norm(),
+            ]
+        };
+        let worst = |w: &mut [f64; 3], d: [f64; 3]| {
+            for k in 0..3 {
+                w[k] = w[k].max(d[k]);
+            }
+        };
+        for k in 1..=12_000u32 {
+            let t1 = k as f64 * dt;
+            let start = *coarse.current();
+            let c = coarse.advance(t1);
+            let f = fine.advance(t1);
+            if t1 < 35.0 {
+                continue;
+            }
+            // 16 fine nodes per interval; every fourth is a coarse node.
+            for (i, nf) in f.nodes.iter().enumerate() {
+                if i % 4 == 3 {
+                    worst(&mut at_nodes, diff(&c.nodes[i / 4], nf));
+                    continue;
+                }
+                let prev = std::iter::once(&start)
+                    .chain(c.nodes.iter())
+                    .rfind(|n| n.t_s <= nf.t_s)
+                    .expect("a node before");
+                worst(&mut between, diff(&coarse.between(prev, nf.t_s), nf));
+            }
+        }
+        for k in 0..3 {
+            assert!(
+                between[k] <= 2.0 * at_nodes[k] + 1e-12,
+                "quantity {k}: between nodes {:e}, at nodes {:e}",
+                between[k],
+                at_nodes[k]
+            );
+        }
+        assert!(at_nodes[0] > 0.0 && at_nodes[0] < 1e-6, "{at_nodes:?}");
     }
 }
