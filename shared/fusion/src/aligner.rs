@@ -14,7 +14,9 @@ use ldvnav_samples::{AlignmentSolution, ImuIncrement, LdvDoppler, align_phase, s
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::frontend::{Frontend, LdvReading};
+use crate::stamps::{Pacer, Step};
 use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, align_config, ldv_error};
+use ldvnav_nav::state::Increment;
 
 /// Spacing of the published window track [ns]. The track is for evaluation and display, so
 /// 10 Hz is plenty, and it keeps the burst at completion to 3000 samples for a 300 s window
@@ -40,6 +42,9 @@ enum Phase {
 pub struct Aligner {
     cfg: FusionConfig,
     fe: Frontend,
+    /// Measurement-instant order (`stamps`); no splitting: the alignment interpolates LDV
+    /// epochs inside the last IMU interval itself.
+    pacer: Pacer<(LdvDoppler, LdvReading)>,
     phase: Phase,
     seq: u64,
     failures: u64,
@@ -53,6 +58,7 @@ impl Aligner {
             .map_err(|e| FusionError::Align(e.to_string()))?;
         Ok(Self {
             fe: Frontend::new(&cfg),
+            pacer: Pacer::new(cfg.ldv.latency_ns, false),
             cfg,
             phase: Phase::Parked,
             seq: 0,
@@ -79,6 +85,46 @@ impl Aligner {
             return Ok(());
         }
         let inc = self.fe.imu(s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_imu(s, &inc, &mut steps);
+        self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
+    }
+
+    /// Runs paced steps in order until the window completes; `trigger` is the input sample
+    /// (stamp, stream) being processed, which a completion names. The first error is
+    /// returned, the rest still run.
+    fn run_steps(
+        &mut self,
+        steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        trigger: (u64, u32),
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let mut result = Ok(());
+        for step in steps {
+            if self.is_complete() {
+                break;
+            }
+            let r = match step {
+                Step::Imu { s, inc, .. } => self.imu_step(&s, &inc, trigger, out),
+                Step::Ldv {
+                    t_ns,
+                    item: (s, reading),
+                } => self.ldv_step(t_ns, &s, reading, trigger, out),
+            };
+            if result.is_ok() {
+                result = r;
+            }
+        }
+        result
+    }
+
+    fn imu_step(
+        &mut self,
+        s: &ImuIncrement,
+        inc: &Increment,
+        trigger: (u64, u32),
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
         if let Phase::Aligning {
             align,
             t0_ns,
@@ -103,13 +149,13 @@ impl Aligner {
                 // belongs before the window.
                 return Ok(());
             }
-            align.feed_imu(&inc).map_err(|source| SampleError::Imu {
+            align.feed_imu(inc).map_err(|source| SampleError::Imu {
                 seq: s.seq,
                 t_ns: s.t_ns,
                 source,
             })?;
             if align.is_complete() {
-                self.finish(s.t_ns, stream_rank::IMU, out)?;
+                self.finish(trigger.0, trigger.1, out)?;
             }
         }
         Ok(())
@@ -128,6 +174,21 @@ impl Aligner {
             return Ok(());
         }
         let reading = self.fe.ldv(&self.cfg, s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
+        self.run_steps(steps, (s.t_ns, stream_rank::LDV), out)
+    }
+
+    /// One LDV epoch at its measurement instant `t_ns`.
+    fn ldv_step(
+        &mut self,
+        t_ns: u64,
+        s: &LdvDoppler,
+        reading: LdvReading,
+        trigger: (u64, u32),
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let err = |e| ldv_error(s, e);
         let v_l = match reading {
             LdvReading::Velocity(v) => v,
             // Inside the window a stop is an epoch of zero velocity and a dropout one the IMU
@@ -138,11 +199,11 @@ impl Aligner {
             LdvReading::Standstill | LdvReading::Nothing => {
                 if let Phase::Aligning { align, .. } = &mut self.phase {
                     let fed = if reading == LdvReading::Standstill {
-                        align.feed_stop(s.t_ns)
+                        align.feed_stop(t_ns)
                     } else {
-                        align.feed_gap(s.t_ns)
+                        align.feed_gap(t_ns)
                     };
-                    fed.map_err(|e| ldv_error(s, e))?;
+                    fed.map_err(err)?;
                 }
                 return Ok(());
             }
@@ -151,11 +212,11 @@ impl Aligner {
             if v_l.norm() <= self.cfg.align.motion_threshold_m_per_s {
                 return Ok(());
             }
-            // The window starts at the IMU epoch at or before this sample, so the first
-            // increment fed starts exactly at t₀.
-            let t0 = self.fe.last_imu_ns.unwrap_or(s.t_ns).min(s.t_ns);
+            // The window starts at the IMU epoch at or before this sample's instant, so the
+            // first increment fed starts exactly at t₀.
+            let t0 = self.pacer.released_ns().unwrap_or(t_ns).min(t_ns);
             let align = InertialFrameAlignment::new(align_config(&self.cfg), self.cfg.start, t0)
-                .map_err(|e| ldv_error(s, e))?;
+                .map_err(err)?;
             self.phase = Phase::Aligning {
                 align: Box::new(align),
                 t0_ns: t0,
@@ -164,15 +225,13 @@ impl Aligner {
         }
         let v_b = self
             .fe
-            .imu_velocity_b(&self.cfg, &v_l, &self.fe.rate_at(s.t_ns));
+            .imu_velocity_b(&self.cfg, &v_l, &self.fe.rate_at(t_ns));
         let Phase::Aligning { align, .. } = &mut self.phase else {
             return Ok(());
         };
-        align
-            .feed_velocity(s.t_ns, v_b)
-            .map_err(|e| ldv_error(s, e))?;
+        align.feed_velocity(t_ns, v_b).map_err(err)?;
         if align.is_complete() {
-            self.finish(s.t_ns, stream_rank::LDV, out)?;
+            self.finish(trigger.0, trigger.1, out)?;
         }
         Ok(())
     }

@@ -41,7 +41,9 @@ use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::frontend::{Frontend, LdvReading};
 use crate::navigator::{FilterEstimates, StartError, solution_of};
+use crate::stamps::{Pacer, Step};
 use crate::{Counters, FusionConfig, FusionError, Navigator, Outputs, SampleError, kf_config};
+use ldvnav_nav::state::Increment;
 
 /// Samples kept before the hand-over, in alignment windows: a window spans its driving time
 /// plus the stops inside it (324 s for the replica's 300 s), so several windows' worth [-].
@@ -74,6 +76,8 @@ struct Mark {
 
 struct Running {
     fe: Frontend,
+    /// Measurement-instant order (`stamps`).
+    pacer: Pacer<(LdvDoppler, LdvReading)>,
     mech: Mechanization,
     filter: BeamFilter,
     dr: DeadReckoner,
@@ -256,13 +260,48 @@ impl BeamNavigator {
                 Ok(())
             }
             Some(r) => {
-                if let Some(sol) = r.imu(s, self.nav_seq)? {
-                    self.nav_seq += 1;
-                    out.nav.push(sol);
-                }
-                Ok(())
+                let steps = r.arrive_imu(s)?;
+                self.run_steps(steps, out)
             }
         }
+    }
+
+    /// Runs paced steps in order (after the hand-over); the first error is returned, the rest
+    /// still run.
+    fn run_steps(
+        &mut self,
+        steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let mut result = Ok(());
+        let smoothing = self.smoothing;
+        for step in steps {
+            let Some(r) = self.run.as_deref_mut() else {
+                break;
+            };
+            let r = match step {
+                Step::Imu { s, inc, end } => r.imu_step(&s, &inc, end, self.nav_seq).map(|sol| {
+                    if let Some(sol) = sol {
+                        self.nav_seq += 1;
+                        out.nav.push(sol);
+                    }
+                }),
+                Step::Ldv {
+                    t_ns,
+                    item: (s, reading),
+                } => r
+                    .ldv_step(&self.cfg, t_ns, &s, reading, smoothing)
+                    .map(|x| {
+                        if let Some((rep, status)) = x {
+                            self.account(&rep, status, out);
+                        }
+                    }),
+            };
+            if result.is_ok() {
+                result = r;
+            }
+        }
+        result
     }
 
     /// One LDV sample.
@@ -283,11 +322,8 @@ impl BeamNavigator {
             self.buffer(Buffered::Ldv(*s));
             return Ok(());
         };
-        let smoothing = self.smoothing;
-        if let Some((rep, status)) = r.ldv(&self.cfg, s, smoothing)? {
-            self.account(&rep, status, out);
-        }
-        Ok(())
+        let steps = r.arrive_ldv(&self.cfg, s)?;
+        self.run_steps(steps, out)
     }
 
     /// One GNSS fix: fused when `beam.gnss_aiding` is on, otherwise ignored.
@@ -470,6 +506,7 @@ impl BeamNavigator {
         }
         let mut run = Box::new(Running {
             fe: Frontend::new(&self.cfg),
+            pacer: Pacer::new(self.cfg.ldv.latency_ns, true),
             mech: Mechanization::new(*state),
             filter,
             dr: DeadReckoner::new(state.pos, state.t_ns),
@@ -529,8 +566,37 @@ impl BeamNavigator {
 }
 
 impl Running {
-    fn imu(&mut self, s: &ImuIncrement, seq: u64) -> Result<Option<NavSolution>, SampleError> {
+    /// An IMU sample in: checked, then paced.
+    fn arrive_imu(
+        &mut self,
+        s: &ImuIncrement,
+    ) -> Result<Vec<Step<(LdvDoppler, LdvReading)>>, SampleError> {
         let inc = self.fe.imu(s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_imu(s, &inc, &mut steps);
+        Ok(steps)
+    }
+
+    /// An LDV sample in: checked, then paced.
+    fn arrive_ldv(
+        &mut self,
+        cfg: &FusionConfig,
+        s: &LdvDoppler,
+    ) -> Result<Vec<Step<(LdvDoppler, LdvReading)>>, SampleError> {
+        let reading = self.fe.ldv(cfg, s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
+        Ok(steps)
+    }
+
+    /// A SINS step over an increment or a part of one; at the IMU epoch, the solution.
+    fn imu_step(
+        &mut self,
+        s: &ImuIncrement,
+        inc: &Increment,
+        end: bool,
+        seq: u64,
+    ) -> Result<Option<NavSolution>, SampleError> {
         if s.t_ns <= self.mech.state().t_ns {
             // Already in the state (a resumed filter gets its producer's recent history).
             return Ok(None);
@@ -544,8 +610,8 @@ impl Running {
                 s.t_ns.saturating_sub(s.interval_ns),
             );
         }
-        let st = crate::navigator::sins_step(&mut self.mech, self.filter.kf_mut(), s, &inc)?;
-        Ok(Some(self.solution(&st, seq)))
+        let st = crate::navigator::sins_step(&mut self.mech, self.filter.kf_mut(), s, inc)?;
+        Ok(end.then(|| self.solution(&st, seq)))
     }
 
     fn solution(&self, st: &NavState, seq: u64) -> NavSolution {
@@ -587,23 +653,25 @@ impl Running {
         )
     }
 
-    fn ldv(
+    /// One LDV measurement at its instant `t_ns`, the state propagated there.
+    fn ldv_step(
         &mut self,
         cfg: &FusionConfig,
+        t_ns: u64,
         s: &LdvDoppler,
+        reading: LdvReading,
         smoothing: bool,
     ) -> Result<Option<(BeamReport, FilterStatus)>, SampleError> {
-        let reading = self.fe.ldv(cfg, s)?;
-        if s.t_ns <= self.last_ldv_ns {
+        if t_ns <= self.last_ldv_ns {
             return Ok(None);
         }
-        self.last_ldv_ns = s.t_ns;
+        self.last_ldv_ns = t_ns;
         let fwd = s.status & ldv_status::FWD_VALID != 0;
         let bwd = s.status & ldv_status::BWD_VALID != 0;
         // A stop: the front end's standstill, and really no beam at all (one beam valid at low
         // speed is a dropout of the other, not a stop).
         let standstill = reading == LdvReading::Standstill && !fwd && !bwd;
-        let rate = self.fe.rate_at(s.t_ns);
+        let rate = self.fe.rate_at(t_ns);
         let mut st = *self.mech.state();
         let f_hz = [
             fwd.then_some(s.doppler_fwd_hz),
@@ -618,18 +686,18 @@ impl Running {
             .iter()
             .any(|&i| rep.components[i].decision == Decision::Accepted);
         if used {
-            self.last_aided_ns = s.t_ns;
+            self.last_aided_ns = t_ns;
         }
-        self.dead_reckon(cfg, s, &st, &rate, standstill);
-        if smoothing && s.t_ns >= self.next_mark_ns {
-            self.filter.kf_mut().smoother_mark(s.t_ns);
+        self.dead_reckon(cfg, t_ns, s, &st, &rate, standstill);
+        if smoothing && t_ns >= self.next_mark_ns {
+            self.filter.kf_mut().smoother_mark(t_ns);
             self.marks.push(Mark {
-                t_ns: s.t_ns,
+                t_ns,
                 correction: SVector::from_column_slice(&rep.correction),
             });
             self.next_mark_ns += cfg.beam.smoother_mark_ns;
         }
-        let status = self.status(s.t_ns, &rep);
+        let status = self.status(t_ns, &rep);
         Ok(Some((rep, status)))
     }
 
@@ -638,6 +706,7 @@ impl Running {
     fn dead_reckon(
         &mut self,
         cfg: &FusionConfig,
+        t_ns: u64,
         s: &LdvDoppler,
         st: &NavState,
         rate: &Vector3<f64>,
@@ -669,7 +738,7 @@ impl Running {
         } else {
             return;
         };
-        let _ = self.dr.update(s.t_ns, &c_nb, &v_b);
+        let _ = self.dr.update(t_ns, &c_nb, &v_b);
     }
 
     fn status(&self, t_ns: u64, rep: &BeamReport) -> FilterStatus {
@@ -804,6 +873,7 @@ impl BeamNavigator {
         };
         self.run = Some(Box::new(Running {
             fe: Frontend::new(&self.cfg),
+            pacer: Pacer::new(self.cfg.ldv.latency_ns, true),
             mech: Mechanization::new(state),
             filter,
             dr: DeadReckoner::new(dr_pos, s.t_ns),

@@ -125,6 +125,15 @@ pub struct LdvSpecToml {
     pub max_speed_km_h: f64,
     /// Lever arm IMU → beam crossing point, body right/forward/up [m].
     pub lever_arm_m: [f64; 3],
+    /// How much later than the measurement a sample is stamped [s] (≥ 0; 0 when absent): the
+    /// transport delay from the LDV's sampling instant to the acquisition's stamp. The filters
+    /// take a sample as measured at stamp − latency_s.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub latency_s: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// `[align]` of the sensor file.
@@ -403,6 +412,8 @@ pub struct LdvSpec {
     pub scale_factor: f64,
     /// Mounting angles C_l^b (the calibration supplies the heading; pitch and roll nominal 0).
     pub mounting: Euler,
+    /// Stamp minus measurement instant [ns] (`ldv.latency_s`).
+    pub latency_ns: u64,
 }
 
 /// Alignment settings in SI.
@@ -519,6 +530,13 @@ impl SensorFile {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(k, v, "must be a positive number"));
             }
+        }
+        if !(self.ldv.latency_s.is_finite() && (0.0..=1.0).contains(&self.ldv.latency_s)) {
+            return Err(bad(
+                "ldv.latency_s",
+                self.ldv.latency_s,
+                "must be in [0, 1] s (the stamp lies that much after the measurement)",
+            ));
         }
         if !(self.ldv.inclination_deg > 0.0 && self.ldv.inclination_deg < 90.0) {
             return Err(bad(
@@ -659,6 +677,7 @@ impl SensorFile {
                     roll_rad: 0.0,
                     yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
                 },
+                latency_ns: (self.ldv.latency_s * 1e9).round() as u64,
             },
             align: AlignSpec {
                 window_s: self.align.window_s,

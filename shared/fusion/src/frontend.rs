@@ -10,6 +10,7 @@ use ldvnav_nav::ldv::{self, Beam};
 use ldvnav_nav::state::{Increment, InputError};
 use ldvnav_samples::{ImuIncrement, LdvDoppler, imu_status, ldv_status};
 use nalgebra::{Matrix3, Vector3};
+use std::collections::VecDeque;
 
 use crate::{Counters, FusionConfig, Mode, SampleError, increment_of};
 
@@ -36,6 +37,19 @@ const INTERVAL_MEAN_WEIGHT: f64 = 0.2;
 
 /// Running mean interval above this many nominal periods raises `LDV_RATE_LOW` [-].
 const RATE_LOW_PERIODS: f64 = 2.5;
+
+/// IMU intervals whose mean rates `Frontend::rate_at` keeps: 0.32 s at 200 Hz, beyond the
+/// largest latency a sensor sheet may configure for the IMU rates it is used with.
+const RATE_HISTORY: usize = 64;
+
+/// One IMU interval's mean rate, with the one before it.
+#[derive(Debug, Clone, Copy)]
+struct IntervalRate {
+    t_end_ns: u64,
+    dt_s: f64,
+    rate_b: Vector3<f64>,
+    prev_rate_b: Vector3<f64>,
+}
 
 /// What one accepted LDV sample says.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -66,11 +80,9 @@ pub(crate) struct Frontend {
     pub(crate) c_bl: Matrix3<f64>,
     pub(crate) last_imu_ns: Option<u64>,
     pub(crate) last_ldv_ns: Option<u64>,
-    /// ω_ib^b of the last accepted IMU interval, for the lever-arm term.
-    last_rate_b: Vector3<f64>,
-    /// ω_ib^b of the interval before it, and the last interval's length [s]: see `rate_at`.
-    prev_rate_b: Vector3<f64>,
-    last_imu_dt_s: f64,
+    /// ω_ib^b of the last accepted IMU intervals, for the lever-arm term (newest last; see
+    /// `rate_at`): a measurement instant lies up to the latency before the newest interval.
+    rates: VecDeque<IntervalRate>,
     /// |forward speed| of the last valid LDV sample [m/s].
     last_valid_speed: f64,
     /// Samples to go before `INPUT_REJECTED` clears.
@@ -93,9 +105,7 @@ impl Frontend {
             c_bl: ldv::mounting_dcm(&cfg.ldv.mounting),
             last_imu_ns: None,
             last_ldv_ns: None,
-            last_rate_b: Vector3::zeros(),
-            prev_rate_b: Vector3::zeros(),
-            last_imu_dt_s: 0.0,
+            rates: VecDeque::with_capacity(RATE_HISTORY),
             last_valid_speed: 0.0,
             rejected_recently: 0,
             last_seen_ldv: None,
@@ -117,14 +127,20 @@ impl Frontend {
             }
         };
         let rate = inc.dtheta / inc.dt_s;
-        self.prev_rate_b = if self.last_imu_ns.is_some() {
-            self.last_rate_b
-        } else {
-            rate
+        let prev_rate_b = match (self.last_imu_ns, self.rates.back()) {
+            (Some(_), Some(r)) => r.rate_b,
+            _ => rate,
         };
+        if self.rates.len() == RATE_HISTORY {
+            self.rates.pop_front();
+        }
+        self.rates.push_back(IntervalRate {
+            t_end_ns: s.t_ns,
+            dt_s: inc.dt_s,
+            rate_b: rate,
+            prev_rate_b,
+        });
         self.last_imu_ns = Some(s.t_ns);
-        self.last_rate_b = rate;
-        self.last_imu_dt_s = inc.dt_s;
         self.counters.imu_ok += 1;
         self.rejected_recently = self.rejected_recently.saturating_sub(1);
         Ok(inc)
@@ -279,23 +295,35 @@ impl Frontend {
         ldv::imu_body_velocity(v_l, &self.c_bl, omega_nb_b, &cfg.ldv.lever_arm_b, measured)
     }
 
-    /// ω_ib^b at `t_ns` (at or just after the last IMU epoch). An interval's mean rate belongs
-    /// to its midpoint, half an interval before the LDV sample stamped at its end; on a rough
-    /// road (pitch accelerations of rad/s²) that lag leaves up to 5 mm/s of vertical lever-arm
-    /// velocity, and one alignment epoch turns that into 0.45° of tilt with the 60 s smoke
-    /// window. Linear extrapolation through the last two interval means leaves 0.8 mm/s.
+    /// ω_ib^b at `t_ns`, a measurement instant at, after or (by up to the latency) before the
+    /// last IMU epoch. An interval's mean rate belongs to its midpoint, half an interval before
+    /// an LDV sample at its end; on a rough road (pitch accelerations of rad/s²) that lag leaves
+    /// up to 5 mm/s of vertical lever-arm velocity, and one alignment epoch turns that into
+    /// 0.45° of tilt with the 60 s smoke window. Linear extrapolation through the last two
+    /// interval means leaves 0.8 mm/s; an instant before the last midpoint is interpolated
+    /// between the midpoints around it.
     pub(crate) fn rate_at(&self, t_ns: u64) -> Vector3<f64> {
-        let Some(t_imu) = self.last_imu_ns else {
-            return self.last_rate_b;
+        let Some(newest) = self.rates.back() else {
+            return Vector3::zeros();
         };
-        if self.last_imu_dt_s <= 0.0 {
-            return self.last_rate_b;
+        // The interval whose midpoint is the first at or after t (the newest if none is).
+        let mid_after =
+            |r: &IntervalRate| (t_ns as f64 - r.t_end_ns as f64) * NS + 0.5 * r.dt_s <= 0.0;
+        let r = if mid_after(newest) {
+            let j = self.rates.partition_point(|r| !mid_after(r));
+            &self.rates[j.min(self.rates.len() - 1)]
+        } else {
+            newest
+        };
+        if r.dt_s <= 0.0 {
+            return r.rate_b;
         }
-        let ahead_s = (t_ns as f64 - t_imu as f64) * NS;
-        // x = distance from the last interval's midpoint in intervals; beyond one interval past
-        // its end (an IMU gap) the linear model is not trusted further.
-        let x = (ahead_s / self.last_imu_dt_s + 0.5).clamp(0.0, 1.5);
-        self.last_rate_b + (self.last_rate_b - self.prev_rate_b) * x
+        let ahead_s = (t_ns as f64 - r.t_end_ns as f64) * NS;
+        // x = distance from the interval's midpoint in intervals: −1…0 interpolates from the
+        // interval before; beyond one interval past the newest end (an IMU gap) the linear
+        // model is not trusted further.
+        let x = (ahead_s / r.dt_s + 0.5).clamp(-1.0, 1.5);
+        r.rate_b + (r.rate_b - r.prev_rate_b) * x
     }
 }
 

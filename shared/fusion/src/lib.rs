@@ -18,6 +18,7 @@ pub mod beam;
 pub mod config;
 mod frontend;
 mod navigator;
+mod stamps;
 
 use ldvnav_nav::align::{AlignConfig, AlignModel};
 use ldvnav_nav::kf::{self, InitialSigmas, KfConfig, VelocityModel};

@@ -21,6 +21,7 @@ use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 use crate::frontend::{Frontend, LdvReading};
+use crate::stamps::{Pacer, Step};
 use crate::{
     Counters, FusionConfig, FusionError, Mode, Outputs, SampleError, kf_config, ldv_error,
 };
@@ -139,6 +140,9 @@ const OUTAGE_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 pub struct Navigator {
     cfg: FusionConfig,
     fe: Frontend,
+    /// Puts the input in measurement-instant order (`stamps`); LDV steps carry the screened
+    /// sample and its reading.
+    pacer: Pacer<(LdvDoppler, LdvReading)>,
     nav: Option<Box<Navigating>>,
     nav_seq: u64,
     status_seq: u64,
@@ -154,6 +158,7 @@ impl Navigator {
         Kf::new(kf_config(&cfg), &cfg.start).map_err(|e| FusionError::Filter(e.to_string()))?;
         Ok(Self {
             fe: Frontend::new(&cfg),
+            pacer: Pacer::new(cfg.ldv.latency_ns, true),
             cfg,
             nav: None,
             nav_seq: 0,
@@ -324,10 +329,46 @@ impl Navigator {
         Ok(())
     }
 
-    /// One IMU sample: bookkeeping before the hand-over, a SINS step and a navigation
-    /// solution after it.
+    /// One IMU sample: bookkeeping before the hand-over, SINS steps and a navigation solution
+    /// per IMU epoch after it (with the LDV samples measured inside its interval applied at
+    /// their instants: `stamps`).
     pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
         let inc = self.fe.imu(s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_imu(s, &inc, &mut steps);
+        self.run_steps(steps, out)
+    }
+
+    /// Runs paced steps in order; the first error is returned, the rest still run.
+    fn run_steps(
+        &mut self,
+        steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let mut result = Ok(());
+        for step in steps {
+            let r = match step {
+                Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
+                Step::Ldv {
+                    t_ns,
+                    item: (s, reading),
+                } => self.ldv_step(t_ns, &s, reading, out),
+            };
+            if result.is_ok() {
+                result = r;
+            }
+        }
+        result
+    }
+
+    /// A SINS step over an increment or a part of one; at the IMU epoch, the solution.
+    fn imu_step(
+        &mut self,
+        s: &ImuIncrement,
+        inc: &Increment,
+        end: bool,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
         let Some(n) = self.nav.as_deref_mut() else {
             return Ok(());
         };
@@ -340,7 +381,10 @@ impl Navigator {
             n.resumed_until_ns = s.t_ns + RESUMED_FLAG_NS;
             bridge(&mut n.mech, &mut n.kf, s.t_ns.saturating_sub(s.interval_ns));
         }
-        let st = sins_step(&mut n.mech, &mut n.kf, s, &inc)?;
+        let st = sins_step(&mut n.mech, &mut n.kf, s, inc)?;
+        if !end {
+            return Ok(());
+        }
         let health = health_bits(
             n,
             self.cfg.mode,
@@ -369,15 +413,32 @@ impl Navigator {
 
     fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
         let reading = self.fe.ldv(&self.cfg, s)?;
+        if reading.velocity().is_none() {
+            return Ok(());
+        }
+        let mut steps = Vec::new();
+        self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
+        self.run_steps(steps, out)
+    }
+
+    /// One LDV measurement at its instant `t_ns`, the SINS state propagated there: dead
+    /// reckoning in every mode and the filter update in the aided modes.
+    fn ldv_step(
+        &mut self,
+        t_ns: u64,
+        s: &LdvDoppler,
+        reading: LdvReading,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
         let Some(v_l) = reading.velocity() else {
             return Ok(());
         };
         let standstill = reading == LdvReading::Standstill;
-        let rate_b = self.fe.rate_at(s.t_ns);
+        let rate_b = self.fe.rate_at(t_ns);
         let Some(n) = self.nav.as_deref() else {
             return Ok(());
         };
-        if s.t_ns <= n.last_ldv_ns {
+        if t_ns <= n.last_ldv_ns {
             return Ok(());
         }
         let st = *n.mech.state();
@@ -394,9 +455,9 @@ impl Navigator {
         let Some(n) = self.nav.as_deref_mut() else {
             return Ok(());
         };
-        n.last_ldv_ns = s.t_ns;
+        n.last_ldv_ns = t_ns;
         // Dead reckoning runs in every mode, from the SINS attitude of this run.
-        let _ = n.dr.update(s.t_ns, &c_nb, &v_b);
+        let _ = n.dr.update(t_ns, &c_nb, &v_b);
         // Stops feed dead reckoning only. As a zero-velocity update in the filter they made
         // the 2-D replica worse (11.5 m against 8.0 m median max): with the offline scale
         // factor ~0.09 % off, stops pull the filter's error budget (accelerometer bias, tilt)
@@ -413,7 +474,7 @@ impl Navigator {
                     ldv_error(s, e)
                 })?;
         let mut status = FilterStatus {
-            t_ns: s.t_ns,
+            t_ns,
             seq: self.status_seq,
             num_components: 3,
             gate_threshold: n.gate.and_then(|g| g.vector_max_nis).unwrap_or(0.0),
