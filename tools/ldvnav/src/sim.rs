@@ -29,6 +29,25 @@ pub struct SimArgs {
     /// Stop after this much sensor time [s] (an excerpt of the scenario's drive).
     #[arg(long)]
     duration_s: Option<f64>,
+    /// The LDV on a clock of its own, over the scenario's `[ldv]` keys of the same names (the
+    /// recording's scenario text carries the result): output rate [Hz] (any, with a clock of
+    /// its own; on the default clock a whole multiple of half the IMU interval samples the
+    /// truth's nodes).
+    #[arg(long)]
+    ldv_rate_hz: Option<f64>,
+    /// True instant of the LDV's first sample [s] (its phase against the IMU ticks).
+    #[arg(long)]
+    ldv_clock_offset_s: Option<f64>,
+    /// LDV oscillator rate error [ppm] (> 0: fast, more samples per second).
+    #[arg(long, allow_negative_numbers = true)]
+    ldv_clock_drift_ppm: Option<f64>,
+    /// LDV stamp noise, 1σ [s] (clipped at 3σ).
+    #[arg(long)]
+    ldv_clock_jitter_s: Option<f64>,
+    /// LDV transport latency: stamp minus measurement instant [s]; tell the filter with the
+    /// sensor sheet's `ldv.latency_s`.
+    #[arg(long)]
+    ldv_latency_s: Option<f64>,
     /// Output MCAP file.
     #[arg(long)]
     out: PathBuf,
@@ -37,12 +56,31 @@ pub struct SimArgs {
     json: bool,
 }
 
+/// Sets `[ldv]` keys of a scenario text (the command line's LDV clock), keeping the rest.
+fn with_ldv_keys(text: &str, keys: &[(&str, Option<f64>)]) -> Result<String> {
+    if keys.iter().all(|(_, v)| v.is_none()) {
+        return Ok(text.to_string());
+    }
+    let mut doc: toml::Table = toml::from_str(text).context("scenario TOML")?;
+    let ldv = doc
+        .get_mut("ldv")
+        .and_then(|v| v.as_table_mut())
+        .context("the scenario has no [ldv] table")?;
+    for (k, v) in keys {
+        if let Some(v) = v {
+            ldv.insert((*k).to_string(), toml::Value::Float(*v));
+        }
+    }
+    Ok(toml::to_string(&doc)?)
+}
+
 /// Writes one simulation to `out`; returns the number of messages.
 pub fn simulate_to_file(
     scenario: &std::path::Path,
     opts: SimOptions,
     out: &std::path::Path,
     duration_s: Option<f64>,
+    ldv_keys: &[(&str, Option<f64>)],
 ) -> Result<u64> {
     if let Some(d) = duration_s {
         anyhow::ensure!(
@@ -53,6 +91,7 @@ pub fn simulate_to_file(
     let end_ns = duration_s.map_or(u64::MAX, |d| (d * 1e9) as u64);
     let text = std::fs::read_to_string(scenario)
         .with_context(|| format!("reading {}", scenario.display()))?;
+    let text = with_ldv_keys(&text, ldv_keys)?;
     let scn = Scenario::from_toml_str(&text)
         .with_context(|| format!("scenario {}", scenario.display()))?;
     let mut sim = Simulator::new(&scn, opts)?;
@@ -105,7 +144,14 @@ pub fn main(a: SimArgs) -> Result<()> {
         perfect: a.perfect,
     };
     let t = std::time::Instant::now();
-    let n = simulate_to_file(&a.scenario, opts, &a.out, a.duration_s)?;
+    let keys = [
+        ("rate_hz", a.ldv_rate_hz),
+        ("clock_offset_s", a.ldv_clock_offset_s),
+        ("clock_drift_ppm", a.ldv_clock_drift_ppm),
+        ("clock_jitter_s", a.ldv_clock_jitter_s),
+        ("latency_s", a.ldv_latency_s),
+    ];
+    let n = simulate_to_file(&a.scenario, opts, &a.out, a.duration_s, &keys)?;
     let secs = t.elapsed().as_secs_f64();
     if a.json {
         println!(

@@ -67,6 +67,70 @@ fn services_replay_is_byte_identical_to_offline() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// The same on an LDV with a clock of its own (97 Hz, +50 ppm, 3.3 ms phase, 0.1 ms jitter,
+/// 2 ms latency; the sheet told the latency): samples held for the latency and applied inside
+/// IMU intervals take the same steps in the services as offline, on the smoke drive.
+#[test]
+fn services_replay_of_an_ldv_on_its_own_clock_is_byte_identical() {
+    let d = tmp("determinism-async");
+    let rec = d.join("async.mcap");
+    let (scn, sensors) = smoke_paths();
+    ok(Command::new(bin())
+        .args(["sim", "--scenario", &scn, "--out"])
+        .arg(&rec)
+        .args([
+            "--ldv-rate-hz",
+            "97",
+            "--ldv-clock-offset-s",
+            "0.0033",
+            "--ldv-clock-drift-ppm",
+            "50",
+            "--ldv-clock-jitter-s",
+            "0.0001",
+            "--ldv-latency-s",
+            "0.002",
+        ]));
+    let sheet = d.join("sensors.toml");
+    let text = std::fs::read_to_string(&sensors).unwrap();
+    assert!(text.contains("rate_hz = 100.0\nnoise_fwd_pct"));
+    std::fs::write(
+        &sheet,
+        text.replace(
+            "rate_hz = 100.0\nnoise_fwd_pct",
+            "rate_hz = 97.0\nlatency_s = 0.002\nnoise_fwd_pct",
+        ),
+    )
+    .unwrap();
+    for mode in ["ldv2d", "ldv-beam"] {
+        let off = d.join(format!("offline-{mode}.mcap"));
+        let svc = d.join(format!("services-{mode}.mcap"));
+        for (out, services) in [(&off, false), (&svc, true)] {
+            let mut c = Command::new(bin());
+            c.args(["run", "--mode", mode, "--input"])
+                .arg(&rec)
+                .arg("--sensors")
+                .arg(&sheet)
+                .arg("--out")
+                .arg(out);
+            if services {
+                c.arg("--services");
+            }
+            ok(&mut c);
+        }
+        let (a, b) = (messages(&off), messages(&svc));
+        // Most of the 4-minute drive after the 60 s window, at 200 Hz.
+        assert!(a["/nav/solution"].len() > 120 * 200, "{mode}");
+        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
+            let (x, y) = (&a[topic], &b[topic]);
+            assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
+            if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
+                panic!("{mode} {topic}: message {i} differs");
+            }
+        }
+    }
+    std::fs::remove_dir_all(&d).ok();
+}
+
 fn smoke_paths() -> (String, String) {
     (
         root()
