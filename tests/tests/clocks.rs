@@ -4,15 +4,15 @@
 //! ticks does, in every mode; applying its samples at the last IMU epoch (the behaviour before
 //! measurement stamps were honoured) or ignoring the latency is measurably worse.
 //!
-//! The drive is the replica's route with its initial 12 min parked cut to 1 min, for 25 min
-//! (the 300 s alignment window, then ≈ 19 min of navigation over 11 km), over three noise
-//! seeds of vehicle 1. The
+//! The drive is the replica's route with its initial 12 min parked cut to 1 min: 15 min in the
+//! suite (the 300 s alignment window, then ≈ 8.5 min of navigation), 25 min for the figures
+//! (≈ 19 min of navigation over ≈ 11 km), over three noise seeds of vehicle 1. The
 //! paper modes run with the true LDV calibration of the drawn vehicle, so what the error shows
 //! is the timing, not the calibration run's noise (RESULTS.md: the calibration dominates the
 //! paper rows otherwise); the beam-level filter calibrates online as always.
 //!
-//! `cargo test --release -p ldvnav-tests --test clocks -- --nocapture` prints the table of
-//! RESULTS.md ("Sensors on their own clocks").
+//! `cargo test --release -p ldvnav-tests --test clocks figures -- --ignored --nocapture`
+//! prints the table of RESULTS.md ("Sensors on their own clocks").
 
 use ldvnav_fusion::config::{CalibrationFile, CalibrationLdv, SensorFile};
 use ldvnav_fusion::{Fusion, Mode, Outputs, run_streams};
@@ -206,7 +206,7 @@ fn one_seed(
     let start = sync_sc.start.pos;
     // The behaviour before measurement stamps were honoured, on an LDV whose stamps are its
     // measurement instants: each sample applied at the IMU epoch at or before its instant
-    // (0–5 ms early, 2.6 ms on average, for a clock that walks through every phase).
+    // (0–5 ms early, 2.5 ms on average, for a clock that walks through every phase).
     let latency_ns = (ASYNC_CLOCK.latency_s * 1e9).round() as u64;
     let at_last_epoch: Vec<LdvDoppler> = asy
         .ldv
@@ -358,7 +358,7 @@ fn study(drive_s: f64, contrast: &[Row]) -> Vec<Vec<(Row, [f64; 4])>> {
 /// statistics over seeds, not on each draw. And what the stamps prevent, for the 2-D and the
 /// beam-level filter: applying each sample at the IMU epoch at or before its instant (as the
 /// filters did before), or ignoring the 2 ms latency, is worse on every seed and by ≥ 25 % in
-/// the median (measured: 1.7–4.7×, RESULTS.md).
+/// the median (measured on this drive: 1.3–5.0× per seed, RESULTS.md).
 #[test]
 fn an_ldv_on_its_own_clock_navigates_as_well_as_one_on_imu_ticks() {
     let contrast = [Row::Ldv2d, Row::LdvBeam];
