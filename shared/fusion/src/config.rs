@@ -773,6 +773,29 @@ mod tests {
         assert!(e.contains("gyro_bias_rad"), "{e}");
     }
 
+    /// `ldv.latency_s`: 0 when absent (and not written back then), converted to ns, and a
+    /// negative value (a stamp before its measurement) refused by name.
+    #[test]
+    fn ldv_latency_is_optional_and_checked() {
+        let start = Geodetic::from_deg(28.2, 112.9, 50.0);
+        let s = SensorFile::parse_str("x.toml", PAPER_2018_SENSORS).unwrap();
+        assert_eq!(s.ldv.latency_s, 0.0);
+        let cal = CalibrationFile::default();
+        assert_eq!(s.to_config(Mode::Ldv2d, start, &cal).ldv.latency_ns, 0);
+        assert!(!toml::to_string(&s).unwrap().contains("latency_s"));
+        let with =
+            |v: &str| PAPER_2018_SENSORS.replace("[ldv]\n", &format!("[ldv]\nlatency_s = {v}\n"));
+        let s = SensorFile::parse_str("x.toml", &with("0.0025")).unwrap();
+        assert_eq!(
+            s.to_config(Mode::Ldv2d, start, &cal).ldv.latency_ns,
+            2_500_000
+        );
+        let e = SensorFile::parse_str("x.toml", &with("-0.002"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ldv.latency_s"), "{e}");
+    }
+
     #[test]
     fn bad_value_is_named() {
         let text = PAPER_2018_SENSORS.replace("inclination_deg = 30.0", "inclination_deg = 95.0");

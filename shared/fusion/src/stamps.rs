@@ -181,7 +181,6 @@ impl<L> Pacer<L> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
 
     const MS: u64 = 1_000_000;
 
@@ -283,7 +282,6 @@ mod tests {
                 ('i', 15 * MS, true)
             ]
         );
-        let _ = Vector3::<f64>::zeros();
     }
 
     /// The aligner's pacer does not split: LDV steps go on at once, IMU ones after the
