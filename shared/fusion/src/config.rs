@@ -137,6 +137,15 @@ pub struct LdvSpecToml {
     pub max_speed_km_h: f64,
     /// Lever arm IMU → beam crossing point, body right/forward/up [m].
     pub lever_arm_m: [f64; 3],
+    /// How much later than the measurement a sample is stamped [s] (≥ 0; 0 when absent): the
+    /// transport delay from the LDV's sampling instant to the acquisition's stamp. The filters
+    /// take a sample as measured at stamp − latency_s.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub latency_s: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// `[align]` of the sensor file.
@@ -438,6 +447,8 @@ pub struct LdvSpec {
     pub scale_factor: f64,
     /// Mounting angles C_l^b (the calibration supplies the heading; pitch and roll nominal 0).
     pub mounting: Euler,
+    /// Stamp minus measurement instant [ns] (`ldv.latency_s`).
+    pub latency_ns: u64,
 }
 
 /// Alignment settings in SI.
@@ -556,6 +567,13 @@ impl SensorFile {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(k, v, "must be a positive number"));
             }
+        }
+        if !(self.ldv.latency_s.is_finite() && (0.0..=1.0).contains(&self.ldv.latency_s)) {
+            return Err(bad(
+                "ldv.latency_s",
+                self.ldv.latency_s,
+                "must be in [0, 1] s (the stamp lies that much after the measurement)",
+            ));
         }
         if !(self.ldv.inclination_deg > 0.0 && self.ldv.inclination_deg < 90.0) {
             return Err(bad(
@@ -702,6 +720,7 @@ impl SensorFile {
                     roll_rad: 0.0,
                     yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
                 },
+                latency_ns: (self.ldv.latency_s * 1e9).round() as u64,
             },
             align: AlignSpec {
                 window_s: self.align.window_s,
@@ -796,6 +815,29 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gyro_bias_rad"), "{e}");
+    }
+
+    /// `ldv.latency_s`: 0 when absent (and not written back then), converted to ns, and a
+    /// negative value (a stamp before its measurement) refused by name.
+    #[test]
+    fn ldv_latency_is_optional_and_checked() {
+        let start = Geodetic::from_deg(28.2, 112.9, 50.0);
+        let s = SensorFile::parse_str("x.toml", PAPER_2018_SENSORS).unwrap();
+        assert_eq!(s.ldv.latency_s, 0.0);
+        let cal = CalibrationFile::default();
+        assert_eq!(s.to_config(Mode::Ldv2d, start, &cal).ldv.latency_ns, 0);
+        assert!(!toml::to_string(&s).unwrap().contains("latency_s"));
+        let with =
+            |v: &str| PAPER_2018_SENSORS.replace("[ldv]\n", &format!("[ldv]\nlatency_s = {v}\n"));
+        let s = SensorFile::parse_str("x.toml", &with("0.0025")).unwrap();
+        assert_eq!(
+            s.to_config(Mode::Ldv2d, start, &cal).ldv.latency_ns,
+            2_500_000
+        );
+        let e = SensorFile::parse_str("x.toml", &with("-0.002"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ldv.latency_s"), "{e}");
     }
 
     #[test]
