@@ -804,7 +804,8 @@ impl InertialFrameAlignment {
                 // e_i = e_α − C M_end e_ε (the end attitude also carries the gyro bias's
                 // error), turned into the ENU frame at the end.
                 let mut j = SMatrix::<f64, 3, NX>::zeros();
-                j.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+                j.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&Matrix3::identity());
                 j.fixed_view_mut::<3, 3>(0, 9).copy_from(&(-(c * self.m)));
                 j.fixed_view_mut::<3, 3>(0, 12).copy_from(&(-(c * self.mz)));
                 let cov_i = j * f.cov * j.transpose();
@@ -1236,7 +1237,9 @@ fn solve_wahba(
     let b: Matrix3<f64> = us.iter().zip(vs).map(|(u, v)| u * v.transpose()).sum();
     let svd = b.svd(true, true);
     let (Some(p), Some(qt)) = (svd.u, svd.v_t) else {
-        return Err(AlignError::Singular("SVD of the attitude profile failed".into()));
+        return Err(AlignError::Singular(
+            "SVD of the attitude profile failed".into(),
+        ));
     };
     let mut d = Matrix3::identity();
     if (p * qt).determinant() < 0.0 {

@@ -10,10 +10,10 @@ mod evaluate;
 mod import;
 mod replica;
 mod replica_beam;
-mod study;
 mod run;
 mod services;
 mod sim;
+mod study;
 mod up;
 
 use std::process::ExitCode;

@@ -168,9 +168,10 @@ pub fn align_case(
             SimSample::Gps(_) => {}
         }
         if pending.is_none()
-            && let Some(a) = out.align.iter().find(|a| {
-                a.phase == align_phase::COMPLETE || a.phase == align_phase::FAILED
-            })
+            && let Some(a) = out
+                .align
+                .iter()
+                .find(|a| a.phase == align_phase::COMPLETE || a.phase == align_phase::FAILED)
         {
             anyhow::ensure!(
                 a.phase == align_phase::COMPLETE,
@@ -347,6 +348,11 @@ pub fn main(a: StudyArgs) -> Result<()> {
             })
         );
     }
-    anyhow::ensure!(n == jobs.len(), "{} of {} cases failed", jobs.len() - n, jobs.len());
+    anyhow::ensure!(
+        n == jobs.len(),
+        "{} of {} cases failed",
+        jobs.len() - n,
+        jobs.len()
+    );
     Ok(())
 }

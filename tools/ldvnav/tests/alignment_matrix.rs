@@ -86,5 +86,8 @@ fn replica_sensors_align_within_the_gyro_limit_and_report_an_honest_sigma() {
         (3.0 / 2.5..=3.0 * 2.5).contains(&mean_nees),
         "mean NEES {mean_nees}"
     );
-    assert!(over as usize <= cases.len() / 4, "{over} cases above χ²(3) 95 %");
+    assert!(
+        over as usize <= cases.len() / 4,
+        "{over} cases above χ²(3) 95 %"
+    );
 }

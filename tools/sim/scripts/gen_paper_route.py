@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Generates the [[segment]] list of config/scenarios/paper-2018.toml (run once; the TOML is
-the source of truth, this script only documents how the route was made).
+the source of truth, this script only documents how the replica route was made). Routes for
+studies and tests come from the library generator in tools/sim/src/routegen.rs
+(`Scenario::with_generated_route`, `ldvnav study align`), which follows the same recipe.
 
 Urban drive per REPLICA.md: 720 s stationary, then ~2 h (7200 s) of driving over 29.67 km with
 junction turns (mostly 90 deg), some long curves, >= 20 stops of 20-90 s, cruise 20-60 km/h,

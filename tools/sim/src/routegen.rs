@@ -143,14 +143,18 @@ pub fn generate(seed: u64, p: &RouteParams) -> Vec<Segment> {
         out.push(first);
         match curve {
             Some((angle_rad, radius, direction)) => {
-                out.push(seg(SegmentKind::Cruise(CruiseLength::Distance(0.5 * cruise_m))));
+                out.push(seg(SegmentKind::Cruise(CruiseLength::Distance(
+                    0.5 * cruise_m,
+                ))));
                 out.push(seg(SegmentKind::Turn {
                     angle_rad,
                     direction,
                     shape: TurnShape::Radius(radius),
                     curve: true,
                 }));
-                out.push(seg(SegmentKind::Cruise(CruiseLength::Distance(0.5 * cruise_m))));
+                out.push(seg(SegmentKind::Cruise(CruiseLength::Distance(
+                    0.5 * cruise_m,
+                ))));
             }
             None => out.push(seg(SegmentKind::Cruise(CruiseLength::Distance(cruise_m)))),
         }
@@ -249,7 +253,10 @@ mod tests {
                 "route {seed}: {} m",
                 r.distance_m
             );
-            assert!(s.stop_durations_s.len() >= 30, "route {seed}: too few stops");
+            assert!(
+                s.stop_durations_s.len() >= 30,
+                "route {seed}: too few stops"
+            );
             assert!(s.turns >= 40, "route {seed}: {} turns", s.turns);
             assert!(s.max_abs_grade <= 0.04 + 1e-9);
             assert!(s.cruise_speed_range_m_per_s.1 <= 60.0 / 3.6 + 1e-9);
