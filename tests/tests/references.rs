@@ -71,10 +71,8 @@ fn grid() -> Vec<(Geodetic, Vector3<f64>)> {
     out
 }
 
-#[test]
-fn earth_model_matches_pymap3d_and_published_gravity() {
-    let pts = grid();
-    let origin = Geodetic::from_deg(45.0, 10.0, 100.0);
+/// The "earth" reference for every grid point.
+fn earth_reference(pts: &[(Geodetic, Vector3<f64>)]) -> Value {
     let req = json!({
         "origin": {"lat_deg": 45.0, "lon_deg": 10.0, "height_m": 100.0},
         // Finite-difference half step of the transport rate [s]: 80–250 m of travel, where the
@@ -88,7 +86,52 @@ fn earth_model_matches_pymap3d_and_published_gravity() {
             "ecef": earth::geodetic_to_ecef(p).as_slice(),
         })).collect::<Vec<_>>(),
     });
-    let ans = reference("earth", &req);
+    reference("earth", &req)
+}
+
+/// The simulator's own geodesy (the independent truth model's, `ldvnav_sim::geodesy`) against
+/// pymap3d and the Python normal field, on the same grid.
+#[test]
+fn simulator_geodesy_matches_pymap3d() {
+    use ldvnav_sim::geodesy;
+    let pts = grid();
+    let ans = earth_reference(&pts);
+    let mut worst_g = 0.0f64;
+    for ((p, _), r) in pts.iter().zip(ans["points"].as_array().expect("points")) {
+        let at = format!("lat {:.0}° h {} m", p.lat_rad.to_degrees(), p.height_m);
+        let x = geodesy::ecef(p.lat_rad, p.lon_rad, p.height_m);
+        let x_py = vec3(&r["ecef"]);
+        assert!((x - x_py).norm() < 1e-6, "{at}: ECEF {x:?} vs {x_py:?}");
+        // pymap3d's ECEF point back through the simulator's Heikkinen conversion.
+        let (lat, lon, h) = geodesy::geodetic(&x_py);
+        let back = geodesy::ecef(lat, lon, h);
+        assert!(
+            (back - x_py).norm() < 1e-6,
+            "{at}: geodetic of ECEF off by {} m",
+            (back - x_py).norm()
+        );
+        assert!((h - p.height_m).abs() < 1e-6, "{at}: height {h}");
+        let c = geodesy::ecef_to_enu(p.lat_rad, p.lon_rad);
+        for i in 0..3 {
+            for j in 0..3 {
+                let d = (c[(i, j)] - f(&r["c_en"][i][j])).abs();
+                assert!(d < 1e-14, "{at}: C_e^n[{i}][{j}] differs by {d}");
+            }
+        }
+        // The same field written twice (here in Rust, there in Python): round-off, 1e-12 of g.
+        let g = c * geodesy::normal_gravity(&x);
+        let d = (g - vec3(&r["gravity_enu"])).norm();
+        worst_g = worst_g.max(d);
+        assert!(d < 1e-11, "{at}: normal gravity {g:?} differs by {d} m/s²");
+    }
+    println!("simulator geodesy: worst normal-gravity difference {worst_g:.2e} m/s²");
+}
+
+#[test]
+fn earth_model_matches_pymap3d_and_published_gravity() {
+    let pts = grid();
+    let origin = Geodetic::from_deg(45.0, 10.0, 100.0);
+    let ans = earth_reference(&pts);
     let omega_published = f(&ans["omega_rad_per_s"]);
     let mut worst = [0.0f64; 8];
     for ((p, v), r) in pts.iter().zip(ans["points"].as_array().expect("points")) {

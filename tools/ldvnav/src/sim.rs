@@ -4,9 +4,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use clap::Args;
+use clap::{Args, ValueEnum};
 use ldvnav_record::{Writer, WriterOptions};
-use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator, TruthModel, TruthOptions};
 
 use crate::common::{meta, progress, start_entries};
 
@@ -26,6 +26,16 @@ pub struct SimArgs {
     /// Turn every sensor error off.
     #[arg(long)]
     perfect: bool,
+    /// Earth model of the truth: `default` shares the navigation's (ldvnav_nav::earth: a
+    /// perfect mechanization reproduces the truth exactly); `independent` integrates the
+    /// position in ECEF with the simulator's own WGS-84 geodesy, transport rate and exact
+    /// normal gravity field, so an error shared by the truth and the filter shows.
+    #[arg(long, value_enum, default_value_t = TruthModelArg::Default)]
+    truth_model: TruthModelArg,
+    /// Simpson panels per IMU interval of the truth quadrature (nodes every
+    /// T_imu / (2 · panels)); more checks the integration's own convergence.
+    #[arg(long, default_value_t = ldvnav_sim::DEFAULT_PANELS)]
+    truth_panels: usize,
     /// Stop after this much sensor time [s] (an excerpt of the scenario's drive).
     #[arg(long)]
     duration_s: Option<f64>,
@@ -37,13 +47,45 @@ pub struct SimArgs {
     json: bool,
 }
 
-/// Writes one simulation to `out`; returns the number of messages.
+/// `--truth-model`.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+pub enum TruthModelArg {
+    /// ldvnav_nav::earth, as the filter.
+    Default,
+    /// The simulator's own geodesy and gravity, ECEF integration.
+    Independent,
+}
+
+impl TruthModelArg {
+    fn model(self) -> TruthModel {
+        match self {
+            TruthModelArg::Default => TruthModel::Default,
+            TruthModelArg::Independent => TruthModel::Independent,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            TruthModelArg::Default => "default",
+            TruthModelArg::Independent => "independent",
+        }
+    }
+}
+
+/// Writes one simulation, its truth computed as `truth` says, to `out`; returns the number of
+/// messages.
 pub fn simulate_to_file(
     scenario: &std::path::Path,
     opts: SimOptions,
+    truth: TruthOptions,
     out: &std::path::Path,
     duration_s: Option<f64>,
 ) -> Result<u64> {
+    anyhow::ensure!(
+        (1..=64).contains(&truth.panels),
+        "--truth-panels {}: must be 1 to 64",
+        truth.panels
+    );
     if let Some(d) = duration_s {
         anyhow::ensure!(
             d.is_finite() && d > 0.0,
@@ -55,7 +97,7 @@ pub fn simulate_to_file(
         .with_context(|| format!("reading {}", scenario.display()))?;
     let scn = Scenario::from_toml_str(&text)
         .with_context(|| format!("scenario {}", scenario.display()))?;
-    let mut sim = Simulator::new(&scn, opts)?;
+    let mut sim = Simulator::with_truth(&scn, opts, None, truth)?;
     let mut w = Writer::create(out, WriterOptions::default())?;
     w.write_text_metadata(meta::SCENARIO, "toml", &text)?;
     let sim_meta: BTreeMap<String, String> = [
@@ -63,6 +105,15 @@ pub fn simulate_to_file(
         ("noise_seed", opts.noise_seed.to_string()),
         ("vehicle_seed", opts.vehicle_seed.to_string()),
         ("perfect", opts.perfect.to_string()),
+        (
+            "truth_model",
+            match truth.model {
+                TruthModel::Default => "default",
+                TruthModel::Independent => "independent",
+            }
+            .to_string(),
+        ),
+        ("truth_panels", truth.panels.to_string()),
         ("software", format!("ldvnav {}", env!("CARGO_PKG_VERSION"))),
     ]
     .into_iter()
@@ -105,12 +156,21 @@ pub fn main(a: SimArgs) -> Result<()> {
         perfect: a.perfect,
     };
     let t = std::time::Instant::now();
-    let n = simulate_to_file(&a.scenario, opts, &a.out, a.duration_s)?;
+    let truth = TruthOptions {
+        model: a.truth_model.model(),
+        panels: a.truth_panels,
+    };
+    let n = simulate_to_file(&a.scenario, opts, truth, &a.out, a.duration_s)?;
     let secs = t.elapsed().as_secs_f64();
     if a.json {
         println!(
             "{}",
-            serde_json::json!({"out": a.out.display().to_string(), "messages": n, "seconds": secs})
+            serde_json::json!({
+                "out": a.out.display().to_string(),
+                "messages": n,
+                "seconds": secs,
+                "truth_model": a.truth_model.name(),
+            })
         );
     } else {
         eprintln!("wrote {} ({n} messages) in {secs:.1} s", a.out.display());

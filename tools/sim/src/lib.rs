@@ -22,6 +22,7 @@
 
 pub mod body;
 pub mod faults;
+pub mod geodesy;
 pub mod profile;
 pub mod road;
 pub mod scenario;
@@ -32,4 +33,7 @@ mod truth;
 pub use profile::{Route, RouteSummary, SegmentSpan};
 pub use scenario::{Scenario, ScenarioError};
 pub use sensors::VehicleParams;
-pub use sim::{DEFAULT_PANELS, SimError, SimOptions, SimSample, Simulator, StreamCounts};
+pub use sim::{
+    DEFAULT_PANELS, SimError, SimOptions, SimSample, Simulator, StreamCounts, TruthOptions,
+};
+pub use truth::TruthModel;

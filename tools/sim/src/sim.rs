@@ -11,12 +11,30 @@ use crate::profile::{Route, RouteSummary};
 use crate::road::RoadProfile;
 use crate::scenario::{Scenario, ScenarioError};
 use crate::sensors::{GpsModel, ImuModel, LdvModel, VehicleParams, noise_rng, stream};
-use crate::truth::{Node, TruthEngine};
+use crate::truth::{Node, TruthEngine, TruthModel};
 
 /// Simpson panels per IMU interval (nodes every T_imu/4). One panel leaves a systematic
 /// 0.27 m horizontal drift in the perfect-sensor replica mechanization; two bring it to the
 /// mechanization's own level (7 mm), four change nothing further.
 pub const DEFAULT_PANELS: usize = 2;
+
+/// How the truth is computed: the Earth model and the quadrature's node spacing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TruthOptions {
+    /// Earth model (the default shares `ldvnav_nav::earth` with the filter).
+    pub model: TruthModel,
+    /// Simpson panels per IMU interval (nodes every T_imu / (2 · panels)), ≥ 1.
+    pub panels: usize,
+}
+
+impl Default for TruthOptions {
+    fn default() -> Self {
+        Self {
+            model: TruthModel::Default,
+            panels: DEFAULT_PANELS,
+        }
+    }
+}
 
 /// Seeds and switches of one run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -113,7 +131,32 @@ impl Simulator {
         } else {
             VehicleParams::draw(options.vehicle_seed, &scenario.imu, &scenario.ldv)
         };
-        Self::build(scenario, options, panels, vehicle)
+        Self::build(
+            scenario,
+            options,
+            TruthOptions {
+                panels,
+                ..TruthOptions::default()
+            },
+            vehicle,
+        )
+    }
+
+    /// As [`Simulator::new`] with the truth computed as `truth` says (an independent Earth
+    /// model, a finer quadrature), and optionally an explicit vehicle as in
+    /// [`Simulator::with_vehicle`].
+    pub fn with_truth(
+        scenario: &Scenario,
+        options: SimOptions,
+        vehicle: Option<VehicleParams>,
+        truth: TruthOptions,
+    ) -> Result<Self, SimError> {
+        let vehicle = match vehicle {
+            Some(v) => v,
+            None if options.perfect => VehicleParams::default(),
+            None => VehicleParams::draw(options.vehicle_seed, &scenario.imu, &scenario.ldv),
+        };
+        Self::build(scenario, options, truth, vehicle)
     }
 
     /// As [`Simulator::new`] with an explicit vehicle instead of the draw from
@@ -127,13 +170,13 @@ impl Simulator {
         options: SimOptions,
         vehicle: VehicleParams,
     ) -> Result<Self, SimError> {
-        Self::build(scenario, options, DEFAULT_PANELS, vehicle)
+        Self::build(scenario, options, TruthOptions::default(), vehicle)
     }
 
     fn build(
         scenario: &Scenario,
         options: SimOptions,
-        panels: usize,
+        truth: TruthOptions,
         vehicle: VehicleParams,
     ) -> Result<Self, SimError> {
         let route = Route::build(scenario)?;
@@ -152,7 +195,7 @@ impl Simulator {
         let duration_s = route.duration_s;
         let end_epoch = ((duration_s * 1e9).round() as u64).div_ceil(imu_period_ns);
         let dt = imu_period_ns as f64 * 1e-9;
-        let engine = TruthEngine::new(scenario, route, road, panels, &vehicle);
+        let engine = TruthEngine::new(scenario, route, road, truth.panels, &vehicle, truth.model);
         let mut sim = Self {
             imu: ImuModel::new(
                 &vehicle,

@@ -29,16 +29,38 @@
 //! geodetic position with RK4 over node pairs (the pair's midpoint node supplies RK4's midpoint
 //! velocity), the midpoint position by cubic Hermite interpolation, and Δθ = ∫ω_ib^b dt,
 //! Δv = ∫f^b dt by composite Simpson over the nodes of each IMU interval (error O(h⁴)).
+//!
+//! Two Earth models ([`TruthModel`]). `Default` takes position rates, Earth and transport rate
+//! and gravity from `ldvnav_nav::earth`, the functions the filter uses, so the mechanization
+//! reproduces the truth to its own round-off. `Independent` uses none of them: the position is
+//! integrated in ECEF (RK4 of ṙ^e = C_n^e v^n, the same node scheme), geodetic coordinates and
+//! the ENU axes come from the simulator's own [`crate::geodesy`], the transport rate from the
+//! rates of change of latitude and longitude of that ECEF track (λ̇ in closed form, L̇ by a
+//! central difference along the velocity), gravity from the exact normal field of the level
+//! ellipsoid (which also has the north component the filter's model leaves out), and the
+//! specific force from the ECEF equation f = r̈^e + 2ω_ie × ṙ^e − g^e. An error shared by the
+//! truth and the filter then no longer cancels.
 
 use ldvnav_nav::attitude::{Euler, euler_to_dcm};
 use ldvnav_nav::earth::{Geodetic, geodetic_rate, gravity_enu, omega_en_enu, omega_ie_enu};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 use crate::body::{BodyState, axpy, body_at_rest, body_rhs};
+use crate::geodesy;
 use crate::profile::Route;
 use crate::road::RoadProfile;
 use crate::scenario::{BodySpec, Scenario};
 use crate::sensors::VehicleParams;
+
+/// Which Earth model the truth is computed with (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TruthModel {
+    /// `ldvnav_nav::earth`, as the filter: the mechanization reproduces the truth exactly.
+    #[default]
+    Default,
+    /// The simulator's own geodesy and gravity, integrated in ECEF.
+    Independent,
+}
 
 /// Truth at one node.
 #[derive(Debug, Clone, Copy)]
@@ -59,6 +81,9 @@ pub(crate) struct Node {
     pub distance_m: f64,
     body: BodyState,
     body_rate: BodyState,
+    /// ECEF position and velocity (independent model only).
+    r_e: Vector3<f64>,
+    r_rate: Vector3<f64>,
 }
 
 /// q = q_z(ψ) ⊗ q_x(θ) ⊗ q_y(γ), exactly matching `euler_to_dcm` (the half-angle product,
@@ -88,6 +113,7 @@ pub(crate) struct TruthEngine {
     body: BodySpec,
     half_wb: f64,
     panels: usize,
+    model: TruthModel,
     /// C_v^b = C_l^b: vehicle (LDV) axes to IMU axes.
     c_vb: Matrix3<f64>,
     /// C_b^v = (C_l^b)ᵀ, applied to the vehicle attitude to give the IMU's.
@@ -115,6 +141,7 @@ impl TruthEngine {
         road: RoadProfile,
         panels: usize,
         vehicle: &VehicleParams,
+        model: TruthModel,
     ) -> Self {
         let body = sc.body;
         let c_vb = vehicle.ldv_c_lb();
@@ -128,6 +155,7 @@ impl TruthEngine {
             body,
             half_wb,
             panels: panels.max(1),
+            model,
             c_vb,
             c_bv: c_vb.transpose(),
             q_bv,
@@ -137,6 +165,10 @@ impl TruthEngine {
         let mut n = e.kinematics(0.0, b0);
         n.pos = pos;
         n.pos_rate = geodetic_rate(&pos, &n.v_n);
+        if model == TruthModel::Independent {
+            n.r_e = geodesy::ecef(pos.lat_rad, pos.lon_rad, pos.height_m);
+            n.r_rate = ecef_velocity(&n.r_e, &n.v_n);
+        }
         e.finish(&mut n);
         e.node = n;
         e
@@ -231,12 +263,18 @@ impl TruthEngine {
             distance_m: s,
             body: x,
             body_rate: xd,
+            r_e: self.node.r_e,
+            r_rate: Vector3::zeros(),
         }
     }
 
     /// Adds the Earth terms once the node's position is known.
     #[inline]
     fn finish(&self, n: &mut Node) {
+        if self.model == TruthModel::Independent {
+            finish_independent(n);
+            return;
+        }
         let w_ie = omega_ie_enu(n.pos.lat_rad);
         let w_en = omega_en_enu(&n.pos, &n.v_n);
         let c_nb = n.c_bn.transpose();
@@ -282,28 +320,13 @@ impl TruthEngine {
             let mut nm = self.kinematics(tm, xm);
             let x1 = self.body_step(&nm, t1 - tm);
             let mut n1 = self.kinematics(t1, x1);
-            // Position: RK4 over [t0, t1] with the midpoint node's velocity.
-            let hh = t1 - n0.t_s;
-            let k1 = n0.pos_rate;
-            let k2 = geodetic_rate(&geo_add(&n0.pos, &k1, 0.5 * hh), &nm.v_n);
-            let k3 = geodetic_rate(&geo_add(&n0.pos, &k2, 0.5 * hh), &nm.v_n);
-            let k4 = geodetic_rate(&geo_add(&n0.pos, &k3, hh), &n1.v_n);
-            let incr = (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0;
-            n1.pos = geo_add(&n0.pos, &incr, hh);
-            n1.pos_rate = geodetic_rate(&n1.pos, &n1.v_n);
-            // Cubic Hermite midpoint: (p0 + p1)/2 + hh/8 (ṗ0 − ṗ1).
-            let mid = 0.5
-                * (Vector3::new(n0.pos.lat_rad, n0.pos.lon_rad, n0.pos.height_m)
-                    + Vector3::new(n1.pos.lat_rad, n1.pos.lon_rad, n1.pos.height_m))
-                + hh / 8.0 * (n0.pos_rate - n1.pos_rate);
-            nm.pos = Geodetic {
-                lat_rad: mid.x,
-                lon_rad: mid.y,
-                height_m: mid.z,
-            };
-            nm.pos_rate = geodetic_rate(&nm.pos, &nm.v_n);
+            match self.model {
+                TruthModel::Default => step_geodetic(&n0, &mut nm, &mut n1),
+                TruthModel::Independent => step_ecef(&n0, &mut nm, &mut n1),
+            }
             self.finish(&mut nm);
             self.finish(&mut n1);
+            let hh = t1 - n0.t_s;
             // Simpson over the panel.
             dtheta += hh / 6.0 * (n0.omega_ib_b + 4.0 * nm.omega_ib_b + n1.omega_ib_b);
             dv += hh / 6.0 * (n0.f_b + 4.0 * nm.f_b + n1.f_b);
@@ -314,6 +337,94 @@ impl TruthEngine {
         self.node = n0;
         Interval { nodes, dtheta, dv }
     }
+}
+
+/// Position over one node pair (default model): RK4 of the geodetic rates over [t0, t1] with
+/// the midpoint node's velocity, the midpoint by cubic Hermite interpolation.
+fn step_geodetic(n0: &Node, nm: &mut Node, n1: &mut Node) {
+    let hh = n1.t_s - n0.t_s;
+    let k1 = n0.pos_rate;
+    let k2 = geodetic_rate(&geo_add(&n0.pos, &k1, 0.5 * hh), &nm.v_n);
+    let k3 = geodetic_rate(&geo_add(&n0.pos, &k2, 0.5 * hh), &nm.v_n);
+    let k4 = geodetic_rate(&geo_add(&n0.pos, &k3, hh), &n1.v_n);
+    let incr = (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0;
+    n1.pos = geo_add(&n0.pos, &incr, hh);
+    n1.pos_rate = geodetic_rate(&n1.pos, &n1.v_n);
+    // Cubic Hermite midpoint: (p0 + p1)/2 + hh/8 (ṗ0 − ṗ1).
+    let mid = 0.5
+        * (Vector3::new(n0.pos.lat_rad, n0.pos.lon_rad, n0.pos.height_m)
+            + Vector3::new(n1.pos.lat_rad, n1.pos.lon_rad, n1.pos.height_m))
+        + hh / 8.0 * (n0.pos_rate - n1.pos_rate);
+    nm.pos = Geodetic {
+        lat_rad: mid.x,
+        lon_rad: mid.y,
+        height_m: mid.z,
+    };
+    nm.pos_rate = geodetic_rate(&nm.pos, &nm.v_n);
+}
+
+/// ṙ^e = C_n^e v^n at the ECEF point `r` (the simulator's own ENU axes).
+fn ecef_velocity(r: &Vector3<f64>, v_n: &Vector3<f64>) -> Vector3<f64> {
+    let (lat, lon, _) = geodesy::geodetic(r);
+    geodesy::ecef_to_enu(lat, lon).transpose() * v_n
+}
+
+fn geodetic_of(r: &Vector3<f64>) -> Geodetic {
+    let (lat_rad, lon_rad, height_m) = geodesy::geodetic(r);
+    Geodetic {
+        lat_rad,
+        lon_rad,
+        height_m,
+    }
+}
+
+/// Position over one node pair (independent model): RK4 of ṙ^e = C_n^e(r) v^n, the midpoint by
+/// cubic Hermite interpolation, geodetic coordinates from the simulator's own conversion.
+fn step_ecef(n0: &Node, nm: &mut Node, n1: &mut Node) {
+    let hh = n1.t_s - n0.t_s;
+    let k1 = n0.r_rate;
+    let k2 = ecef_velocity(&(n0.r_e + 0.5 * hh * k1), &nm.v_n);
+    let k3 = ecef_velocity(&(n0.r_e + 0.5 * hh * k2), &nm.v_n);
+    let k4 = ecef_velocity(&(n0.r_e + hh * k3), &n1.v_n);
+    n1.r_e = n0.r_e + hh / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+    n1.r_rate = ecef_velocity(&n1.r_e, &n1.v_n);
+    nm.r_e = 0.5 * (n0.r_e + n1.r_e) + hh / 8.0 * (n0.r_rate - n1.r_rate);
+    nm.r_rate = ecef_velocity(&nm.r_e, &nm.v_n);
+    n1.pos = geodetic_of(&n1.r_e);
+    nm.pos = geodetic_of(&nm.r_e);
+}
+
+/// Half length [m] of the central difference that gives L̇: the latitude changes by ~1e-5 rad
+/// over it (round-off ~1e-11 of L̇), its curvature along the chord by (50 m / R)² ≈ 6e-11.
+const LATITUDE_DIFFERENCE_M: f64 = 50.0;
+
+/// The Earth terms of the independent model (module docs). `n.f_b` holds v̇^n on entry.
+fn finish_independent(n: &mut Node) {
+    let r = n.r_e;
+    let (lat, lon, _) = geodesy::geodetic(&r);
+    let c_en = geodesy::ecef_to_enu(lat, lon);
+    let r_dot = n.r_rate;
+    // Transport rate ω_en^n = [−L̇, λ̇ cos L, λ̇ sin L]: the ENU axes turn with the latitude about
+    // east (negatively) and with the longitude about the polar axis.
+    let lon_rate = (r.x * r_dot.y - r.y * r_dot.x) / (r.x * r.x + r.y * r.y);
+    let speed = r_dot.norm();
+    let lat_rate = if speed > 0.0 {
+        let d = r_dot * (LATITUDE_DIFFERENCE_M / speed);
+        let (lp, _, _) = geodesy::geodetic(&(r + d));
+        let (lm, _, _) = geodesy::geodetic(&(r - d));
+        (lp - lm) / (2.0 * LATITUDE_DIFFERENCE_M) * speed
+    } else {
+        0.0
+    };
+    let w_en = Vector3::new(-lat_rate, lon_rate * lat.cos(), lon_rate * lat.sin());
+    let w_ie_e = Vector3::new(0.0, 0.0, geodesy::OMEGA_RAD_PER_S);
+    let c_nb = n.c_bn.transpose();
+    n.omega_ib_b = n.omega_nb_b + c_nb * (c_en * w_ie_e + w_en);
+    // r̈^e = d/dt (C_n^e v^n) = C_n^e (v̇^n + ω_en^n × v^n); f^e = r̈^e + 2 ω_ie^e × ṙ^e − g^e.
+    let vdot = n.f_b;
+    let r_ddot = c_en.transpose() * (vdot + w_en.cross(&n.v_n));
+    let f_e = r_ddot + 2.0 * w_ie_e.cross(&r_dot) - geodesy::normal_gravity(&r);
+    n.f_b = c_nb * (c_en * f_e);
 }
 
 fn placeholder_node(pos: Geodetic) -> Node {
@@ -330,5 +441,7 @@ fn placeholder_node(pos: Geodetic) -> Node {
         distance_m: 0.0,
         body: [0.0; 8],
         body_rate: [0.0; 8],
+        r_e: Vector3::zeros(),
+        r_rate: Vector3::zeros(),
     }
 }
