@@ -298,10 +298,26 @@ pub struct SensorFile {
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CalibrationLdv {
-    /// LDV scale factor k (eq 28), multiplies the LDV velocity.
+    /// LDV scale factor k (eq 28), multiplies the LDV velocity. Fitted to the 2-D velocity of
+    /// eq (4), i.e. to the mean of both beams' scales; the 2-D and beam-level modes use it.
     pub scale_factor: f64,
+    /// eq (28) fitted to the 1-D velocity of eq (6), the forward beam alone: the 1-D mode's
+    /// scale (with its own beam's error, not the mean of both). Absent in older files, where
+    /// the 1-D mode falls back to `scale_factor`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub forward_beam_scale_factor: Option<f64>,
     /// IMU mounting heading angle θ (eq 29) [°].
     pub mounting_heading_deg: f64,
+}
+
+impl CalibrationLdv {
+    /// The scale factor `mode` applies to its LDV velocity.
+    pub fn scale_factor_for(&self, mode: Mode) -> f64 {
+        match mode {
+            Mode::Ldv1d => self.forward_beam_scale_factor.unwrap_or(self.scale_factor),
+            _ => self.scale_factor,
+        }
+    }
 }
 
 /// A calibration file (`ldvnav calibrate` writes it, `ldvnav run --calibration` reads it).
@@ -317,6 +333,7 @@ impl Default for CalibrationFile {
         Self {
             ldv: CalibrationLdv {
                 scale_factor: 1.0,
+                forward_beam_scale_factor: None,
                 mounting_heading_deg: 0.0,
             },
         }
@@ -342,13 +359,23 @@ impl CalibrationFile {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let c: Self = parse(path, &read(path)?)?;
         let p = || path.display().to_string();
-        if !(c.ldv.scale_factor.is_finite() && (0.9..1.1).contains(&c.ldv.scale_factor)) {
-            return Err(ConfigError::Invalid {
-                path: p(),
-                key: "ldv.scale_factor",
-                value: c.ldv.scale_factor,
-                why: "must be within 10 % of 1",
-            });
+        for (key, k) in [
+            ("ldv.scale_factor", Some(c.ldv.scale_factor)),
+            (
+                "ldv.forward_beam_scale_factor",
+                c.ldv.forward_beam_scale_factor,
+            ),
+        ] {
+            if let Some(k) = k
+                && !(k.is_finite() && (0.9..1.1).contains(&k))
+            {
+                return Err(ConfigError::Invalid {
+                    path: p(),
+                    key,
+                    value: k,
+                    why: "must be within 10 % of 1",
+                });
+            }
         }
         if !(c.ldv.mounting_heading_deg.is_finite() && c.ldv.mounting_heading_deg.abs() < 10.0) {
             return Err(ConfigError::Invalid {
@@ -651,7 +678,7 @@ impl SensorFile {
                 ],
                 speed_range_m_per_s: (self.ldv.min_speed_km_h / 3.6, self.ldv.max_speed_km_h / 3.6),
                 lever_arm_b: Vector3::from(self.ldv.lever_arm_m),
-                scale_factor: cal.ldv.scale_factor,
+                scale_factor: cal.ldv.scale_factor_for(mode),
                 // θ > 0: the IMU's heading exceeds the vehicle's, so the LDV (vehicle) forward
                 // axis appears rotated counter-clockwise by θ in the body frame: C_l^b = R_z(θ).
                 mounting: Euler {

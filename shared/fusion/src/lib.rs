@@ -31,7 +31,9 @@ use thiserror::Error;
 pub use aligner::Aligner;
 pub use beam::NavHalf;
 use config::{AlignModelName, VelocityModelName};
-pub use navigator::{Navigator, Snapshot, StartError, track_as_nav, whole_drive};
+pub use navigator::{
+    Navigator, PURE_SINS_VERTICAL_TAU_S, Snapshot, StartError, track_as_nav, whole_drive,
+};
 
 const NS: f64 = 1e-9;
 pub use config::{FusionConfig, Mode};

@@ -30,7 +30,7 @@ use crate::{
 const MAX_GATED_IN_A_ROW: u32 = 100;
 
 /// Time constant of the damped vertical channel in pure-SINS mode [s].
-const PURE_SINS_VERTICAL_TAU_S: f64 = 100.0;
+pub const PURE_SINS_VERTICAL_TAU_S: f64 = 100.0;
 
 /// Why a hand-over was refused.
 #[derive(Debug, Error, Clone, PartialEq)]

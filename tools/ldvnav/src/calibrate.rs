@@ -147,6 +147,9 @@ pub struct CalibReport {
     pub scale_factor: f64,
     /// 1σ of `scale_factor` from the GPS error model [ppm] (None without a `[gps]` section).
     pub scale_factor_sigma_ppm: Option<f64>,
+    /// eq (28) with the same s_gps over the 1-D velocity of eq (6) (the forward beam alone):
+    /// the 1-D mode's scale factor.
+    pub forward_beam_scale_factor: f64,
     /// eq (28) with the position difference.
     pub scale_factor_position_difference: f64,
     /// eq (28) with the combined distance (None without a `[gps]` section).
@@ -178,6 +181,8 @@ pub struct CalibReport {
     pub s_gps_velocity_sigma_m: Option<f64>,
     /// LDV distance P→Q [m].
     pub s_ldv_m: f64,
+    /// LDV distance P→Q from the forward beam alone (eq 6) [m].
+    pub s_ldv_forward_beam_m: f64,
     /// RMS residual of the GPS line fit [m].
     pub gps_fit_rms_m: f64,
     /// RMS residual of the dead-reckoned line fit [m].
@@ -289,17 +294,20 @@ pub fn calibrate(
         run = dead_reckon(imu, ldv, &cfg, &origin, onset)?;
     }
     let DeadReckoned {
-        track_b, ldv_vel, ..
+        track_b,
+        ldv_vel,
+        ldv_vel_1d,
+        ..
     } = run;
     let ccfg = CalibConfig::default();
     // Integrate the LDV over the whole P→Q drive, from mid-stop to mid-stop.
     let (ta, tb) = (0.5 * (p_stop.0 + p_stop.1), 0.5 * (q_stop.0 + q_stop.1));
-    let s_ldv = ldv_distance_m(
-        &ldv_vel,
-        ta.max(ldv_vel.first().map(|x| x.0).unwrap_or(ta)),
-        tb,
-        DistanceKind::Horizontal,
-    )?;
+    let ta = ta.max(ldv_vel.first().map(|x| x.0).unwrap_or(ta));
+    let s_ldv = ldv_distance_m(&ldv_vel, ta, tb, DistanceKind::Horizontal)?;
+    // The same distance as the 1-D mode sees it (eq 6, forward beam only): eq (28) over the
+    // 2-D velocity fits the mean of both beams' scales, which is not the forward beam's, so the
+    // 1-D mode gets a scale factor of its own.
+    let s_ldv_1d = ldv_distance_m(&ldv_vel_1d, ta, tb, DistanceKind::Horizontal)?;
     // eq (28)'s s_gps: the stop-averaged position difference, and (with the sheet's GPS model)
     // the GPS velocity integrated from rest at P to rest at Q.
     let model = sensors.gps_error_model();
@@ -324,13 +332,37 @@ pub fn calibrate(
             (g.t_ns as f64 * NS, [v.x, v.y])
         })
         .collect();
+    // The velocity forms need fixes with VELOCITY_VALID; the paper's forms need positions
+    // only, so a receiver without velocity calibrates with `position-difference` / `line-fit`
+    // (the velocity figures are then absent from the report), and only a method that asks for
+    // the velocity fails without it.
+    let wants_velocity =
+        methods.distance == GpsDistance::Combined || methods.direction == GpsDirection::Combined;
+    let use_velocity = |what: &str| -> Result<bool> {
+        if gps_vel.len() >= 2 {
+            Ok(true)
+        } else if wants_velocity {
+            bail!(
+                "{what} needs GPS velocity, and the recording has {} GPS fixes with \
+                 VELOCITY_VALID; a receiver without velocity calibrates with \
+                 --gps-distance position-difference --gps-direction line-fit",
+                gps_vel.len()
+            )
+        } else {
+            Ok(false)
+        }
+    };
     let (pos, vel) = match &model {
         Some(m) => {
             let (pos, _, _) = position_difference_distance(&gps_pts, p_stop, q_stop, m)?;
             let from = (p_stop.1 - VELOCITY_REST_MARGIN_S).max(ta);
             let to = (q_stop.0 + VELOCITY_REST_MARGIN_S).min(tb);
-            let vel = velocity_distance(&gps_vel, from, to, m, &ccfg)?;
-            (pos, Some(vel))
+            let vel = if use_velocity("--gps-distance combined / --gps-direction combined")? {
+                Some(velocity_distance(&gps_vel, from, to, m, &ccfg)?)
+            } else {
+                None
+            };
+            (pos, vel)
         }
         None => {
             let p = mean_point(&gps_pts, p_stop.0, p_stop.1)?;
@@ -352,6 +384,7 @@ pub fn calibrate(
         })?,
     };
     let k = scale_factor_of_distances(chosen.s_m, s_ldv, &ccfg)?;
+    let k_1d = scale_factor_of_distances(chosen.s_m, s_ldv_1d, &ccfg)?;
     let k_pos = scale_factor_of_distances(pos.s_m, s_ldv, &ccfg)?;
     let k_comb = combined
         .map(|c| scale_factor_of_distances(c.s_m, s_ldv, &ccfg))
@@ -370,6 +403,14 @@ pub fn calibrate(
     // With the GPS model: the same angle with track A's direction from the GPS velocity over
     // the span of track A (and track B's chord over the same span), and the two combined.
     let (line, vel_theta, comb_theta) = match &model {
+        Some(m) if vel.is_none() => (
+            DirectionEstimate {
+                direction_rad: theta_fit,
+                var_rad2: m.line_direction_variance_rad2(&track_a, &fit_a),
+            },
+            None,
+            None,
+        ),
         Some(m) => {
             let line = DirectionEstimate {
                 direction_rad: theta_fit,
@@ -411,6 +452,7 @@ pub fn calibrate(
         // σ_k / k = σ_s / s_gps (the LDV distance's own white noise, 0.043 % per 10 ms sample,
         // is ≈ 9 mm, 2 ppm, over the 4 km drive).
         scale_factor_sigma_ppm: finite(chosen.sigma_m() / chosen.s_m * 1e6),
+        forward_beam_scale_factor: k_1d,
         scale_factor_position_difference: k_pos,
         scale_factor_combined: k_comb,
         mounting_heading_deg: deg(theta.direction_rad),
@@ -426,6 +468,7 @@ pub fn calibrate(
         s_gps_velocity_m: vel.map(|v| v.s_m),
         s_gps_velocity_sigma_m: vel.map(|v| v.sigma_m()),
         s_ldv_m: s_ldv,
+        s_ldv_forward_beam_m: s_ldv_1d,
         gps_fit_rms_m: fit_a.rms_residual_m,
         dr_fit_rms_m: fit_b.rms_residual_m,
     };
@@ -438,6 +481,10 @@ struct DeadReckoned {
     track_b: Vec<TrackPoint>,
     /// LDV velocity in ENU per LDV epoch, crawl below the LDV's minimum speed filled in.
     ldv_vel: Vec<(f64, Vector3<f64>)>,
+    /// The same from the forward beam alone (eq 6, the 1-D mode's velocity); the crawl below
+    /// the LDV's minimum speed is the 2-D fill (a few millimetres, where the beams' scale
+    /// difference is nothing).
+    ldv_vel_1d: Vec<(f64, Vector3<f64>)>,
     /// When the car started to move after the alignment stop (from the crawl fill) [s].
     first_onset_s: Option<f64>,
 }
@@ -491,21 +538,30 @@ fn dead_reckon(
             let c = st.q_nb.to_rotation_matrix().into_inner();
             let valid = l.status & ldv_status::BOTH_VALID == ldv_status::BOTH_VALID;
             // Invalid below 0.1 km/h: the car stands or creeps (the run has no dropouts).
-            let v_b = if valid {
-                let v_l = cfg
-                    .ldv
-                    .geometry
-                    .velocity_2d(l.doppler_fwd_hz, l.doppler_bwd_hz);
+            let (v_b, v_b_1d) = if valid {
+                let g = &cfg.ldv.geometry;
                 let w_nb = kf::omega_nb_body(&omega, &c, &st.pos, &st.vel_enu);
-                ldvnav_nav::ldv::imu_body_velocity(
-                    &v_l,
-                    &nalgebra::Matrix3::identity(),
-                    &w_nb,
-                    &cfg.ldv.lever_arm_b,
-                    ldvnav_nav::ldv::MEASURED_AXES_2D,
+                let body = |v_l: Vector3<f64>, axes| {
+                    ldvnav_nav::ldv::imu_body_velocity(
+                        &v_l,
+                        &nalgebra::Matrix3::identity(),
+                        &w_nb,
+                        &cfg.ldv.lever_arm_b,
+                        axes,
+                    )
+                };
+                (
+                    body(
+                        g.velocity_2d(l.doppler_fwd_hz, l.doppler_bwd_hz),
+                        ldvnav_nav::ldv::MEASURED_AXES_2D,
+                    ),
+                    Some(body(
+                        g.velocity_1d(l.doppler_fwd_hz),
+                        ldvnav_nav::ldv::MEASURED_AXES_1D,
+                    )),
                 )
             } else {
-                Vector3::zeros()
+                (Vector3::zeros(), None)
             };
             if dr.update(l.t_ns, &c, &v_b).is_ok() {
                 let t = l.t_ns as f64 * NS;
@@ -517,6 +573,7 @@ fn dead_reckon(
                     t_s: t,
                     valid,
                     v_ldv_n: c * v_b,
+                    v_ldv_1d_n: v_b_1d.map(|v| c * v),
                     v_ins_n: st.vel_enu,
                 });
             }
@@ -526,6 +583,10 @@ fn dead_reckon(
     Ok(DeadReckoned {
         track_b,
         ldv_vel: epochs.iter().map(|e| (e.t_s, e.v_ldv_n)).collect(),
+        ldv_vel_1d: epochs
+            .iter()
+            .map(|e| (e.t_s, e.v_ldv_1d_n.unwrap_or(e.v_ldv_n)))
+            .collect(),
         first_onset_s,
     })
 }
@@ -541,6 +602,8 @@ struct CrawlEpoch {
     t_s: f64,
     valid: bool,
     v_ldv_n: Vector3<f64>,
+    /// The 1-D (forward beam) velocity of a valid epoch.
+    v_ldv_1d_n: Option<Vector3<f64>>,
     v_ins_n: Vector3<f64>,
 }
 
@@ -616,6 +679,7 @@ pub fn to_file(r: &CalibReport) -> CalibrationFile {
     CalibrationFile {
         ldv: CalibrationLdv {
             scale_factor: r.scale_factor,
+            forward_beam_scale_factor: Some(r.forward_beam_scale_factor),
             mounting_heading_deg: r.mounting_heading_deg,
         },
     }
@@ -658,11 +722,12 @@ pub fn main(a: CalibrateArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         eprintln!(
-            "k = {:.6} (1σ {} ppm), θ = {:.4}° → {}",
+            "k = {:.6} (1σ {} ppm; 1-D forward beam {:.6}), θ = {:.4}° → {}",
             report.scale_factor,
             report
                 .scale_factor_sigma_ppm
                 .map_or("unknown".to_string(), |s| format!("{s:.0}")),
+            report.forward_beam_scale_factor,
             report.mounting_heading_deg,
             a.out.display()
         );
@@ -731,10 +796,174 @@ mod tests {
             );
             assert_eq!(r.methods, methods);
             assert!(k_err_ppm.abs() < 2.0, "scale error {k_err_ppm} ppm");
+            // The 1-D mode's own eq (28): the forward beam's scale, 1 / (1 + k_fwd), to the
+            // same few ppm (eq 6 neglects the vertical velocity, which averages out on the
+            // straight, level calibration road).
+            let k1_true = 1.0 / (1.0 + vehicle.ldv_scale_error[0]);
+            let k1_err_ppm = (r.forward_beam_scale_factor / k1_true - 1.0) * 1e6;
+            println!(
+                "  1-D forward beam: k {:.7} ({k1_err_ppm:+.2} ppm)",
+                r.forward_beam_scale_factor
+            );
+            assert!(
+                k1_err_ppm.abs() < 5.0,
+                "forward-beam scale error {k1_err_ppm} ppm"
+            );
             assert!(
                 theta_err_deg.abs() < 0.001,
                 "heading error {theta_err_deg}°"
             );
+        }
+    }
+
+    /// Issue 13: a receiver without velocity (no fix has VELOCITY_VALID) calibrates with the
+    /// paper's positions-only forms, to exactly what they give when velocity is there; the
+    /// forms that need the velocity refuse, naming the flag and the way out.
+    #[test]
+    fn positions_only_calibration_needs_no_gps_velocity() {
+        let scn = short_calibration_scenario();
+        let vehicle = VehicleParams {
+            ldv_scale_error: [0.0021, 0.0013],
+            ldv_mount_yaw_rad: 0.45f64.to_radians(),
+            ..VehicleParams::default()
+        };
+        let opts = SimOptions {
+            perfect: true,
+            ..SimOptions::default()
+        };
+        let sim = Simulator::with_vehicle(&scn, opts, vehicle).expect("simulator");
+        let (mut imu, mut ldv, mut gps) = (Vec::new(), Vec::new(), Vec::new());
+        for s in sim {
+            match s {
+                SimSample::Imu(x) => imu.push(x),
+                SimSample::Ldv(x) => ldv.push(x),
+                SimSample::Gps(x) => gps.push(x),
+                SimSample::Truth(_) => {}
+            }
+        }
+        let no_velocity: Vec<GpsFix> = gps
+            .iter()
+            .map(|g| GpsFix {
+                status: g.status & !gps_status::VELOCITY_VALID,
+                vel_enu_m_per_s: [0.0; 3],
+                ..*g
+            })
+            .collect();
+        let sensors = load_sensors(None).expect("sensor sheet");
+        let with = calibrate(&sensors, &imu, &ldv, &gps, Methods::POSITIONS_ONLY).expect("with");
+        let without = calibrate(&sensors, &imu, &ldv, &no_velocity, Methods::POSITIONS_ONLY)
+            .expect("positions-only calibration without GPS velocity");
+        assert_eq!(with.scale_factor, without.scale_factor);
+        assert_eq!(
+            with.forward_beam_scale_factor,
+            without.forward_beam_scale_factor
+        );
+        assert_eq!(with.mounting_heading_deg, without.mounting_heading_deg);
+        assert!(
+            without.s_gps_velocity_m.is_none() && without.mounting_heading_velocity_deg.is_none()
+        );
+        let e = calibrate(&sensors, &imu, &ldv, &no_velocity, Methods::COMBINED)
+            .expect_err("the combined forms need velocity");
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains("VELOCITY_VALID") && msg.contains("--gps-distance position-difference"),
+            "{msg}"
+        );
+    }
+
+    /// Issue 13: eq (28) over the 2-D velocity fits the mean of both beams' scales; applied to
+    /// the 1-D mode, whose velocity is the forward beam's alone, it leaves the forward beam's
+    /// difference from that mean and on some vehicles makes the 1-D mode worse than no scale
+    /// calibration. The calibration file now carries the 1-D mode's own scale. Over three
+    /// vehicle seeds (the replica's calibration run): the 1-D velocity's scale error after
+    /// calibration is the calibration's own noise (< 3σ of its GPS model), whatever the
+    /// forward beam's error. The smoke drives' 1-D errors are printed (θ only / the 2-D k /
+    /// its own k); they are dominated by the 60 s alignment's heading (RESULTS.md) and do not
+    /// resolve a few hundred ppm of scale, so they are not asserted.
+    #[test]
+    fn the_one_d_mode_gets_its_own_scale_factor() {
+        use crate::common::{navigate, simulate};
+        use crate::evaluate::{PosSource, evaluate, gps_points, truth_points};
+        use ldvnav_fusion::Mode;
+        let cal_scn = Scenario::from_toml_str(include_str!(
+            "../../../config/scenarios/paper-2018-calibration.toml"
+        ))
+        .expect("calibration scenario");
+        let drive = Scenario::from_toml_str(include_str!("../../../config/scenarios/smoke.toml"))
+            .expect("smoke scenario");
+        let paper = load_sensors(None).expect("paper sheet");
+        let smoke_sheet = load_sensors(Some(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../config/sensors/smoke.toml"),
+        ))
+        .expect("smoke sheet");
+        for vseed in 1..=3u64 {
+            let copts = SimOptions {
+                noise_seed: 1_000_000 + vseed,
+                vehicle_seed: vseed,
+                perfect: false,
+            };
+            let (c, v) = simulate(&cal_scn, copts, "calibration").expect("calibration run");
+            let r =
+                calibrate(&paper, &c.imu, &c.ldv, &c.gps, Methods::COMBINED).expect("calibrate");
+            let sigma = r.scale_factor_sigma_ppm.expect("sheet has [gps]") * 1e-6;
+            let kf = v.ldv_scale_error[0];
+            let err_1d = |k: f64| (1.0 + kf) * k - 1.0;
+            let dopts = SimOptions {
+                noise_seed: vseed,
+                vehicle_seed: vseed,
+                perfect: false,
+            };
+            let (d, v2) = simulate(&drive, dopts, "drive").expect("drive");
+            assert_eq!(v, v2, "the calibration run and the drive share the vehicle");
+            let truth = truth_points(&d.truth);
+            let gps = gps_points(&d.gps);
+            let start = Geodetic {
+                lat_rad: d.truth[0].lat_rad,
+                lon_rad: d.truth[0].lon_rad,
+                height_m: d.truth[0].height_m,
+            };
+            let run = |cal: &CalibrationFile| {
+                let cfg = smoke_sheet.to_config(Mode::Ldv1d, start, cal);
+                let out = navigate(cfg, &d.imu, &d.ldv).expect("navigate");
+                evaluate(&truth, &gps, &out.nav, PosSource::Filter)
+                    .expect("evaluate")
+                    .truth
+                    .max_horizontal_error_m
+            };
+            let full = to_file(&r);
+            let mut heading_only = full.clone();
+            heading_only.ldv.scale_factor = 1.0;
+            heading_only.ldv.forward_beam_scale_factor = None;
+            let mut mean_of_beams = full.clone();
+            mean_of_beams.ldv.forward_beam_scale_factor = None;
+            let (e_none, e_mean, e_own) = (run(&heading_only), run(&mean_of_beams), run(&full));
+            println!(
+                "vehicle {vseed}: beams {:+.0} / {:+.0} ppm; 1-D scale error uncalibrated {:+.0} ppm, \
+                 with the 2-D k {:+.0} ppm, with its own k {:+.0} ppm (1σ {:.0}); 1-D max error \
+                 {e_none:.2} m (θ only), {e_mean:.2} m (2-D k), {e_own:.2} m (own k)",
+                kf * 1e6,
+                v.ldv_scale_error[1] * 1e6,
+                kf * 1e6,
+                err_1d(r.scale_factor) * 1e6,
+                err_1d(r.forward_beam_scale_factor) * 1e6,
+                sigma * 1e6
+            );
+            // Both scale factors divide the same s_gps, so what is left in the 1-D velocity
+            // with its own k is the calibration's noise (GPS distance, 1σ from its model),
+            // while the 2-D k also leaves the forward beam's difference from the beams' mean.
+            let own = err_1d(r.forward_beam_scale_factor).abs();
+            assert!(
+                own < 3.0 * sigma,
+                "vehicle {vseed}: 1-D scale error {own} after calibration (1σ {sigma})"
+            );
+            let mean = err_1d(r.scale_factor).abs();
+            let beam_difference = (kf - 0.5 * (kf + v.ldv_scale_error[1])).abs();
+            assert!(
+                (mean - own).abs() <= beam_difference + 1e-4,
+                "vehicle {vseed}: the two k differ by more than the beams' difference"
+            );
+            let _ = (e_none, e_mean, e_own);
         }
     }
 }

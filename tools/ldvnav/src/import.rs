@@ -5,6 +5,10 @@
 //! - `csv`: the ldvnav tagged CSV (`imu`, `ldv`, `gps`, `truth` rows).
 //!
 //! A bad row is skipped and counted with its file and line; the rest of the file is imported.
+//! Times are put in order per stream after parsing (the longest increasing run of rows in file
+//! order is kept), so one wrong stamp costs its own row, not the rest of the stream; an IMU row
+//! after lost ones covers its own nominal interval, and the gap is reported and left visible in
+//! the stamps and sequence numbers for the navigator to bridge.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -63,10 +67,20 @@ pub const IMPORT_META: &str = "ldvnav.import";
 /// Rejected rows printed before the rest are only counted.
 const SHOWN_REJECTS: usize = 10;
 
-/// A sample with its input time, before the run epoch is known.
+/// A sample with its input time, before the run epoch is known, and where it came from.
 struct Timed<T> {
     t_s: f64,
+    /// Index into [`Parsed::files`] and 1-based line number.
+    file: usize,
+    line: usize,
     sample: T,
+}
+
+/// A rejected row: where, and why (the message starts with `FILE:LINE: `).
+struct Rejected {
+    file: usize,
+    line: usize,
+    why: String,
 }
 
 /// Everything parsed from the inputs.
@@ -76,14 +90,23 @@ struct Parsed {
     ldv: Vec<Timed<LdvDoppler>>,
     gps: Vec<Timed<GpsFix>>,
     truth: Vec<Timed<TruthState>>,
-    /// `file:line: what` of every rejected row.
-    rejected: Vec<String>,
+    /// Every rejected row.
+    rejected: Vec<Rejected>,
+    /// The input files, as named on the command line.
+    files: Vec<String>,
     rows: u64,
+}
+
+impl Parsed {
+    fn reject(&mut self, file: usize, line: usize, why: String) {
+        self.rejected.push(Rejected { file, line, why });
+    }
 }
 
 /// One input line split into fields, with where it came from for error messages.
 struct Line<'a> {
     file: &'a str,
+    file_index: usize,
     number: usize,
     fields: Vec<&'a str>,
 }
@@ -141,43 +164,196 @@ impl Line<'_> {
     }
 }
 
-/// Non-empty, non-comment lines of a text file, split on commas or whitespace.
-fn lines<'a>(file: &'a str, text: &'a str, comma: bool) -> impl Iterator<Item = Line<'a>> + 'a {
-    text.lines().enumerate().filter_map(move |(i, l)| {
-        let l = l.trim();
-        if l.is_empty() || l.starts_with('#') || l.starts_with('%') {
-            return None;
-        }
-        let fields = if comma {
-            l.split(',').map(str::trim).collect()
-        } else {
-            l.split(|c: char| c.is_whitespace() || c == ',')
-                .filter(|f| !f.is_empty())
-                .collect()
-        };
-        Some(Line {
-            file,
-            number: i + 1,
-            fields,
+/// Non-empty, non-comment lines of a text file, split on commas or whitespace. A line that is
+/// not UTF-8 (a Latin-1 `°` from a spreadsheet export, say) is an error of that line only.
+fn lines<'a>(
+    file: &'a str,
+    file_index: usize,
+    text: &'a [u8],
+    comma: bool,
+) -> impl Iterator<Item = Result<Line<'a>, (usize, String)>> + 'a {
+    text.split(|b| *b == b'\n')
+        .enumerate()
+        .filter_map(move |(i, raw)| {
+            let number = i + 1;
+            let l = match std::str::from_utf8(raw) {
+                Ok(l) => l.trim(),
+                Err(e) => {
+                    let at = e.valid_up_to();
+                    return Some(Err((
+                        number,
+                        format!(
+                            "{file}:{number}: not UTF-8 text (byte 0x{:02X} at column {}); \
+                             save the file as UTF-8",
+                            raw[at],
+                            at + 1
+                        ),
+                    )));
+                }
+            };
+            if l.is_empty() || l.starts_with('#') || l.starts_with('%') {
+                return None;
+            }
+            let fields = if comma {
+                l.split(',').map(str::trim).collect()
+            } else {
+                l.split(|c: char| c.is_whitespace() || c == ',')
+                    .filter(|f| !f.is_empty())
+                    .collect()
+            };
+            Some(Ok(Line {
+                file,
+                file_index,
+                number,
+                fields,
+            }))
         })
-    })
 }
 
-/// Appends `value` at `t_s` unless time does not increase on that stream.
+/// Largest |time| accepted [s]: Unix and GNSS times are ~2e9 s, where a double still resolves
+/// 0.2 µs; at 1e10 s it resolves 2 µs, beyond that the IMU intervals would be noise.
+const MAX_ABS_TIME_S: f64 = 1e10;
+
+/// Appends `sample` at `t_s` to its stream (ordering is [`keep_in_order`]'s job).
 fn push<T>(v: &mut Vec<Timed<T>>, line: &Line, t_s: f64, sample: T) -> Result<(), String> {
-    if let Some(last) = v.last()
-        && t_s <= last.t_s
-    {
+    if t_s.abs() > MAX_ABS_TIME_S {
         return Err(format!(
-            "{}: time {t_s} s does not increase (previous {} s)",
-            line.at(),
-            last.t_s
+            "{}: time {t_s} s is beyond ±{MAX_ABS_TIME_S:e} s (times are seconds: Unix, GNSS \
+             or from the start)",
+            line.at()
         ));
     }
-    v.push(Timed { t_s, sample });
+    v.push(Timed {
+        t_s,
+        file: line.file_index,
+        line: line.number,
+        sample,
+    });
     Ok(())
 }
 
+/// Latitude, longitude [deg] and height [m] of a position row, checked.
+fn position(line: &Line, cols: &[&str], first: usize) -> Result<(f64, f64, f64), String> {
+    let lat = line.num(first, cols[first])?;
+    let lon = line.num(first + 1, cols[first + 1])?;
+    let h = line.num(first + 2, cols[first + 2])?;
+    if !(-90.0..=90.0).contains(&lat) {
+        return Err(format!(
+            "{}: latitude {lat}° is outside [−90°, 90°]",
+            line.at()
+        ));
+    }
+    if !(-180.0..=360.0).contains(&lon) {
+        return Err(format!(
+            "{}: longitude {lon}° is outside [−180°, 360°]",
+            line.at()
+        ));
+    }
+    if !(MIN_HEIGHT_M..=MAX_HEIGHT_M).contains(&h) {
+        return Err(format!(
+            "{}: height {h} m is outside [{MIN_HEIGHT_M} m, {MAX_HEIGHT_M} m] (ellipsoidal \
+             height of a land vehicle)",
+            line.at()
+        ));
+    }
+    // East longitudes past 180° (0–360° conventions) in the navigation's (−180°, 180°].
+    Ok((lat, if lon > 180.0 { lon - 360.0 } else { lon }, h))
+}
+
+/// Ellipsoidal heights a land vehicle can have [m]: the Dead Sea shore is −430 m above sea
+/// level, the geoid is within ±110 m of the ellipsoid; the highest roads are below 6 km.
+const MIN_HEIGHT_M: f64 = -1000.0;
+const MAX_HEIGHT_M: f64 = 10_000.0;
+
+/// Longest gap inside one stream [s]. Beyond it the rows on the smaller side are taken as
+/// wrong stamps (an hour of silence inside one drive's file is not a pause of the sensor).
+const MAX_STREAM_GAP_S: f64 = 3600.0;
+
+/// Keeps the rows of one stream whose times increase: the longest strictly increasing run in
+/// file order (the earlier of equal stamps), then, if that run has gaps longer than
+/// [`MAX_STREAM_GAP_S`], its largest part. Every other row is rejected with the reason, so one
+/// outlier stamp (`imu,1e9,…` in the middle of a drive) costs that row only.
+fn keep_in_order<T>(
+    rows: Vec<Timed<T>>,
+    stream: &str,
+    files: &[String],
+) -> (Vec<Timed<T>>, Vec<Rejected>) {
+    let n = rows.len();
+    // Longest strictly increasing subsequence, found as the longest strictly decreasing one of
+    // the rows taken from the end: tails[k] is the row with the latest time that starts
+    // (in file order) an increasing run of length k + 1; on a tie the earlier row wins.
+    let mut tails: Vec<usize> = Vec::new();
+    let mut next: Vec<usize> = vec![usize::MAX; n];
+    for j in (0..n).rev() {
+        let t = rows[j].t_s;
+        let k = tails.partition_point(|&i| rows[i].t_s > t);
+        if k > 0 {
+            next[j] = tails[k - 1];
+        }
+        if k == tails.len() {
+            tails.push(j);
+        } else {
+            tails[k] = j;
+        }
+    }
+    let mut keep = vec![false; n];
+    let mut chain = Vec::with_capacity(tails.len());
+    let mut j = tails.last().copied().unwrap_or(usize::MAX);
+    while j != usize::MAX {
+        chain.push(j);
+        j = next[j];
+    }
+    // Split at long gaps and keep the largest part.
+    let mut best = (0, 0);
+    let mut start = 0;
+    for i in 1..=chain.len() {
+        if i == chain.len() || rows[chain[i]].t_s - rows[chain[i - 1]].t_s > MAX_STREAM_GAP_S {
+            if i - start > best.1 - best.0 {
+                best = (start, i);
+            }
+            start = i;
+        }
+    }
+    for &i in &chain[best.0..best.1] {
+        keep[i] = true;
+    }
+    let times: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
+    let kept_chain = &chain[best.0..best.1];
+    let mut kept = Vec::with_capacity(kept_chain.len());
+    let mut rejected = Vec::new();
+    let mut prev_kept: Option<f64> = None;
+    let mut upcoming = kept_chain.iter().copied().peekable();
+    for (i, r) in rows.into_iter().enumerate() {
+        while upcoming.peek().is_some_and(|&k| k <= i) {
+            upcoming.next();
+        }
+        if keep[i] {
+            prev_kept = Some(r.t_s);
+            kept.push(r);
+            continue;
+        }
+        let at = format!("{}:{}", files[r.file], r.line);
+        let t = r.t_s;
+        let why = match (prev_kept, upcoming.peek().map(|&k| times[k])) {
+            (Some(p), _) if t <= p => {
+                format!("{at}: time {t} s does not increase (previous {p} s)")
+            }
+            (_, Some(after)) if t >= after => format!(
+                "{at}: time {t} s is out of order: the {stream} stream goes on at {after} s after it"
+            ),
+            _ => format!(
+                "{at}: time {t} s is more than {MAX_STREAM_GAP_S} s away from the rest of the \
+                 {stream} stream: taken as a wrong stamp"
+            ),
+        };
+        rejected.push(Rejected {
+            file: r.file,
+            line: r.line,
+            why,
+        });
+    }
+    (kept, rejected)
+}
 /// KF-GINS IMU body axes are front-right-down; ours are right-forward-up (ARCHITECTURE.md):
 /// x_ours = y_frd, y_ours = x_frd, z_ours = −z_frd (a proper rotation, determinant +1).
 fn frd_to_rfu(v: [f64; 3]) -> [f64; 3] {
@@ -193,48 +369,85 @@ fn imu_sample(dtheta_rad: [f64; 3], dv_m_per_s: [f64; 3]) -> ImuIncrement {
     }
 }
 
-fn parse_kf_gins_imu(p: &mut Parsed, file: &str, text: &str) {
-    for line in lines(file, text, false) {
-        p.rows += 1;
-        let row = || -> Result<(f64, ImuIncrement), String> {
-            line.expect_len(7, "a KF-GINS IMU row (time, dθ xyz, dv xyz)")?;
-            let n = |i, name| line.num(i, name);
-            let dtheta = [n(1, "dθx")?, n(2, "dθy")?, n(3, "dθz")?];
-            let dv = [n(4, "dvx")?, n(5, "dvy")?, n(6, "dvz")?];
-            Ok((
-                n(0, "time")?,
-                imu_sample(frd_to_rfu(dtheta), frd_to_rfu(dv)),
-            ))
-        };
-        let r = row().and_then(|(t, s)| push(&mut p.imu, &line, t, s));
-        if let Err(e) = r {
-            p.rejected.push(e);
+/// Runs `row` on every data line of `text` (file `file`), rejecting what it refuses.
+fn parse_lines(
+    p: &mut Parsed,
+    file: &str,
+    text: &[u8],
+    comma: bool,
+    mut row: impl FnMut(&mut Parsed, &Line) -> Result<(), String>,
+) {
+    let index = p.files.len();
+    p.files.push(file.to_string());
+    for line in lines(file, index, text, comma) {
+        match line {
+            Ok(line) => {
+                if line.fields.first() != Some(&"stream") {
+                    p.rows += 1;
+                }
+                if let Err(e) = row(p, &line) {
+                    p.reject(index, line.number, e);
+                }
+            }
+            Err((number, e)) => {
+                p.rows += 1;
+                p.reject(index, number, e);
+            }
         }
     }
 }
 
-fn parse_kf_gins_gnss(p: &mut Parsed, file: &str, text: &str) {
-    for line in lines(file, text, false) {
-        p.rows += 1;
-        let row = || -> Result<(f64, GpsFix), String> {
-            line.expect_len(7, "a KF-GINS GNSS row (time, lat, lon, h, std N E D)")?;
-            let n = |i, name| line.num(i, name);
-            let fix = GpsFix {
-                lat_rad: n(1, "lat_deg")?.to_radians(),
-                lon_rad: n(2, "lon_deg")?.to_radians(),
-                height_m: n(3, "height_m")?,
-                // N, E, D standard deviations → E, N, U.
-                pos_std_enu_m: [n(5, "std_e_m")?, n(4, "std_n_m")?, n(6, "std_d_m")?],
-                status: gps_status::POSITION_VALID,
-                ..GpsFix::default()
-            };
-            Ok((n(0, "time")?, fix))
-        };
-        let r = row().and_then(|(t, s)| push(&mut p.gps, &line, t, s));
-        if let Err(e) = r {
-            p.rejected.push(e);
-        }
+/// A standard deviation column: finite and > 0 (a zero σ would make a filter's measurement
+/// covariance singular).
+fn sigma(line: &Line, i: usize, name: &str) -> Result<f64, String> {
+    let v = line.num(i, name)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{}: column {} ({name}) is {v}, a standard deviation must be > 0",
+            line.at(),
+            i + 1
+        ))
     }
+}
+
+fn parse_kf_gins_imu(p: &mut Parsed, file: &str, text: &[u8]) {
+    parse_lines(p, file, text, false, |p, line| {
+        line.expect_len(7, "a KF-GINS IMU row (time, dθ xyz, dv xyz)")?;
+        let n = |i, name| line.num(i, name);
+        let dtheta = [n(1, "dθx")?, n(2, "dθy")?, n(3, "dθz")?];
+        let dv = [n(4, "dvx")?, n(5, "dvy")?, n(6, "dvz")?];
+        let s = imu_sample(frd_to_rfu(dtheta), frd_to_rfu(dv));
+        push(&mut p.imu, line, n(0, "time")?, s)
+    });
+}
+
+/// Columns of a KF-GINS GNSS row.
+const KF_GINS_GNSS: &[&str] = &[
+    "time", "lat_deg", "lon_deg", "height_m", "std_n_m", "std_e_m", "std_d_m",
+];
+
+fn parse_kf_gins_gnss(p: &mut Parsed, file: &str, text: &[u8]) {
+    parse_lines(p, file, text, false, |p, line| {
+        line.expect_len(7, "a KF-GINS GNSS row (time, lat, lon, h, std N E D)")?;
+        let c = KF_GINS_GNSS;
+        let (lat, lon, h) = position(line, c, 1)?;
+        let fix = GpsFix {
+            lat_rad: lat.to_radians(),
+            lon_rad: lon.to_radians(),
+            height_m: h,
+            // N, E, D standard deviations → E, N, U.
+            pos_std_enu_m: [
+                sigma(line, 5, c[5])?,
+                sigma(line, 4, c[4])?,
+                sigma(line, 6, c[6])?,
+            ],
+            status: gps_status::POSITION_VALID,
+            ..GpsFix::default()
+        };
+        push(&mut p.gps, line, line.num(0, c[0])?, fix)
+    });
 }
 
 /// Column lists of the tagged CSV, tag first; the docs and the parser share them.
@@ -340,12 +553,17 @@ fn csv_row(p: &mut Parsed, line: &Line) -> Result<(), String> {
             if sats < 0.0 || sats.fract() != 0.0 || sats > f64::from(u32::MAX) {
                 return Err(format!("{}: num_sats `{sats}` is not a count", line.at()));
             }
+            let (lat, lon, h) = position(line, c, 2)?;
             let s = GpsFix {
-                lat_rad: n(2, c)?.to_radians(),
-                lon_rad: n(3, c)?.to_radians(),
-                height_m: n(4, c)?,
+                lat_rad: lat.to_radians(),
+                lon_rad: lon.to_radians(),
+                height_m: h,
                 vel_enu_m_per_s,
-                pos_std_enu_m: [n(8, c)?, n(9, c)?, n(10, c)?],
+                pos_std_enu_m: [
+                    sigma(line, 8, c[8])?,
+                    sigma(line, 9, c[9])?,
+                    sigma(line, 10, c[10])?,
+                ],
                 status,
                 num_sats: sats as u32,
                 ..GpsFix::default()
@@ -360,10 +578,11 @@ fn csv_row(p: &mut Parsed, line: &Line) -> Result<(), String> {
                 n(8, c)?.to_radians(),
                 n(10, c)?.to_radians(),
             );
+            let (lat, lon, h) = position(line, c, 2)?;
             let s = TruthState {
-                lat_rad: n(2, c)?.to_radians(),
-                lon_rad: n(3, c)?.to_radians(),
-                height_m: n(4, c)?,
+                lat_rad: lat.to_radians(),
+                lon_rad: lon.to_radians(),
+                height_m: h,
                 vel_enu_m_per_s: [n(5, c)?, n(6, c)?, n(7, c)?],
                 q_nb: quat_to_array(&euler_to_quat(&e)),
                 // Not in the CSV: angular rate and specific force stay NaN (unknown), which no
@@ -384,15 +603,8 @@ fn csv_row(p: &mut Parsed, line: &Line) -> Result<(), String> {
     }
 }
 
-fn parse_csv(p: &mut Parsed, file: &str, text: &str) {
-    for line in lines(file, text, true) {
-        if line.fields.first() != Some(&"stream") {
-            p.rows += 1;
-        }
-        if let Err(e) = csv_row(p, &line) {
-            p.rejected.push(e);
-        }
-    }
+fn parse_csv(p: &mut Parsed, file: &str, text: &[u8]) {
+    parse_lines(p, file, text, true, csv_row);
 }
 
 /// Distance along the ground track where the CSV left it empty: trapezoidal integration of
@@ -424,18 +636,66 @@ struct Streams {
     gps: Vec<GpsFix>,
     truth: Vec<TruthState>,
     epoch_s: f64,
+    /// What the import found about the data's timing, for the report.
+    timing: Timing,
+}
+
+/// Timing facts of the imported streams (reported on stderr, in `--json` and the metadata).
+#[derive(Default, serde::Serialize)]
+struct Timing {
+    /// Nominal IMU interval (median row spacing) [s].
+    imu_interval_s: Option<f64>,
+    /// IMU gaps: spacings over 1.5 nominal intervals, i.e. lost rows.
+    imu_gaps: usize,
+    /// Rows the gaps stand for (spacing / nominal − 1, rounded, summed).
+    imu_lost_rows: u64,
+    /// Longest IMU gap [s] and where it ends (input time) [s].
+    imu_longest_gap_s: f64,
+    imu_longest_gap_at_s: f64,
+    /// Rows per second of each stream (median spacing).
+    ldv_rate_hz: Option<f64>,
+    gps_rate_hz: Option<f64>,
+    truth_rate_hz: Option<f64>,
+    /// LDV stamps that fall between IMU stamps (not on an IMU tick).
+    ldv_off_imu_ticks: usize,
+}
+
+/// A spacing beyond this many nominal intervals is a gap of lost rows, not clock jitter.
+const IMU_GAP_INTERVALS: f64 = 1.5;
+
+/// Median spacing of a stream's times [s] (None with fewer than two rows).
+fn median_spacing<T>(rows: &[Timed<T>]) -> Option<f64> {
+    let mut d: Vec<f64> = rows.windows(2).map(|w| w[1].t_s - w[0].t_s).collect();
+    if d.is_empty() {
+        return None;
+    }
+    d.sort_by(f64::total_cmp);
+    Some(d[d.len() / 2])
 }
 
 /// Sets times, sequence numbers and IMU intervals. The epoch (t_ns = 0) is the earliest
 /// instant of the data: the first row of any stream, or the start of the first IMU interval.
+/// An IMU row covers the interval since the previous row, except after a gap (a spacing over
+/// [`IMU_GAP_INTERVALS`] nominal intervals): the rows in between were lost, so the row covers
+/// one nominal interval, and its sequence number skips the lost rows — the gap stays visible to
+/// the navigator, which must bridge it, instead of becoming one long increment (whose Δv would
+/// lack the gravity reaction of the missing time: g·dt per lost row).
 fn finish_streams(mut p: Parsed) -> Result<Streams> {
     fill_distance(&mut p.truth);
-    // An increment covers the interval since the previous row; the first one is taken to be
-    // as long as the second.
-    let first_interval_s = match p.imu.as_slice() {
-        [a, b, ..] => b.t_s - a.t_s,
-        [_] => bail!("a single IMU row: its interval is unknown"),
-        [] => 0.0,
+    let nominal = median_spacing(&p.imu);
+    let mut timing = Timing {
+        imu_interval_s: nominal,
+        ldv_rate_hz: median_spacing(&p.ldv).map(|d| 1.0 / d),
+        gps_rate_hz: median_spacing(&p.gps).map(|d| 1.0 / d),
+        truth_rate_hz: median_spacing(&p.truth).map(|d| 1.0 / d),
+        ..Timing::default()
+    };
+    // The first row's interval: the spacing to the second row, unless that is a gap.
+    let first_interval_s = match (p.imu.as_slice(), nominal) {
+        ([], _) => 0.0,
+        ([a, b, ..], Some(d)) if b.t_s - a.t_s <= IMU_GAP_INTERVALS * d => b.t_s - a.t_s,
+        (_, Some(d)) => d,
+        _ => bail!("a single IMU row: its interval is unknown"),
     };
     let firsts = [
         p.imu.first().map(|r| r.t_s - first_interval_s),
@@ -446,27 +706,38 @@ fn finish_streams(mut p: Parsed) -> Result<Streams> {
     let Some(epoch_s) = firsts.into_iter().flatten().reduce(f64::min) else {
         bail!("no sample could be imported");
     };
-    let mut prev_ns = 0;
-    let imu = p
-        .imu
-        .iter()
-        .enumerate()
-        .map(|(i, r)| {
-            let t_ns = to_ns(r.t_s, epoch_s);
-            let start = if i == 0 {
-                to_ns(r.t_s - first_interval_s, epoch_s)
-            } else {
-                prev_ns
-            };
-            prev_ns = t_ns;
-            ImuIncrement {
-                t_ns,
-                seq: i as u64,
-                interval_ns: t_ns - start,
-                ..r.sample
+    let mut imu = Vec::with_capacity(p.imu.len());
+    let nominal_s = nominal.unwrap_or(first_interval_s);
+    let nominal_ns = (nominal_s * 1e9).round() as u64;
+    let mut prev: Option<(f64, u64, u64)> = None; // (t_s, t_ns, seq)
+    for r in &p.imu {
+        let t_ns = to_ns(r.t_s, epoch_s);
+        let (interval_ns, seq) = match prev {
+            None => (t_ns - to_ns(r.t_s - first_interval_s, epoch_s), 0),
+            Some((t0, t0_ns, seq0)) => {
+                let dt = r.t_s - t0;
+                if dt > IMU_GAP_INTERVALS * nominal_s {
+                    let lost = ((dt / nominal_s).round() as u64).saturating_sub(1).max(1);
+                    timing.imu_gaps += 1;
+                    timing.imu_lost_rows += lost;
+                    if dt > timing.imu_longest_gap_s {
+                        timing.imu_longest_gap_s = dt;
+                        timing.imu_longest_gap_at_s = r.t_s;
+                    }
+                    (nominal_ns, seq0 + lost + 1)
+                } else {
+                    (t_ns - t0_ns, seq0 + 1)
+                }
             }
-        })
-        .collect();
+        };
+        prev = Some((r.t_s, t_ns, seq));
+        imu.push(ImuIncrement {
+            t_ns,
+            seq,
+            interval_ns,
+            ..r.sample
+        });
+    }
     macro_rules! stamp {
         ($v:expr) => {
             $v.iter()
@@ -477,15 +748,21 @@ fn finish_streams(mut p: Parsed) -> Result<Streams> {
                     s.seq = i as u64;
                     s
                 })
-                .collect()
+                .collect::<Vec<_>>()
         };
     }
+    let ldv = stamp!(p.ldv);
+    timing.ldv_off_imu_ticks = ldv
+        .iter()
+        .filter(|l| imu.binary_search_by_key(&l.t_ns, |i| i.t_ns).is_err())
+        .count();
     Ok(Streams {
         imu,
-        ldv: stamp!(p.ldv),
+        ldv,
         gps: stamp!(p.gps),
         truth: stamp!(p.truth),
         epoch_s,
+        timing,
     })
 }
 
@@ -517,8 +794,62 @@ fn write_streams(
     Ok(order.len() as u64)
 }
 
-fn read_text(p: &Path) -> Result<String> {
-    std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
+/// The bytes of an input file; a directory or an unreadable path is named as such.
+fn read_input(p: &Path) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(p).with_context(|| format!("cannot open {}", p.display()))?;
+    if meta.is_dir() {
+        bail!("{} is a directory, not a data file", p.display());
+    }
+    std::fs::read(p).with_context(|| format!("reading {}", p.display()))
+}
+
+/// Puts every stream in time order ([`keep_in_order`]) and sorts the rejections by file and
+/// line.
+fn order_streams(p: &mut Parsed) {
+    let files = p.files.clone();
+    let mut rejected = std::mem::take(&mut p.rejected);
+    macro_rules! order {
+        ($field:ident, $name:expr) => {{
+            let (kept, mut r) = keep_in_order(std::mem::take(&mut p.$field), $name, &files);
+            p.$field = kept;
+            rejected.append(&mut r);
+        }};
+    }
+    order!(imu, "imu");
+    order!(ldv, "ldv");
+    order!(gps, "gps");
+    order!(truth, "truth");
+    rejected.sort_by_key(|r| (r.file, r.line));
+    p.rejected = rejected;
+}
+
+/// Time span [s] of a stream in input time.
+fn span<T>(rows: &[Timed<T>]) -> Option<(f64, f64)> {
+    Some((rows.first()?.t_s, rows.last()?.t_s))
+}
+
+/// Problems of the imported streams as a whole (each a warning line; the import goes on).
+fn stream_warnings(p: &Parsed) -> Vec<String> {
+    let mut w = Vec::new();
+    let imu = span(&p.imu);
+    if imu.is_none() {
+        w.push("no IMU rows: `ldvnav run` cannot navigate this recording".to_string());
+    }
+    for (name, s) in [
+        ("ldv", span(&p.ldv)),
+        ("gps", span(&p.gps)),
+        ("truth", span(&p.truth)),
+    ] {
+        if let (Some((i0, i1)), Some((s0, s1))) = (imu, s)
+            && (s1 < i0 || s0 > i1)
+        {
+            w.push(format!(
+                "the {name} rows ([{s0}, {s1}] s) do not overlap the IMU's ([{i0}, {i1}] s): \
+                 different time bases?"
+            ));
+        }
+    }
+    w
 }
 
 /// `ldvnav import`.
@@ -527,19 +858,23 @@ pub fn main(a: ImportArgs) -> Result<()> {
     let mut parsed = Parsed::default();
     match a.format {
         Format::KfGins => {
-            parse_kf_gins_imu(&mut parsed, &input, &read_text(&a.input)?);
+            parse_kf_gins_imu(&mut parsed, &input, &read_input(&a.input)?);
             if let Some(g) = &a.gnss {
-                parse_kf_gins_gnss(&mut parsed, &g.display().to_string(), &read_text(g)?);
+                parse_kf_gins_gnss(&mut parsed, &g.display().to_string(), &read_input(g)?);
             }
         }
         Format::Csv => {
             if a.gnss.is_some() {
                 bail!("--gnss belongs to --format kf-gins; a CSV carries gps rows itself");
             }
-            parse_csv(&mut parsed, &input, &read_text(&a.input)?);
+            parse_csv(&mut parsed, &input, &read_input(&a.input)?);
         }
     }
-    let rejected = std::mem::take(&mut parsed.rejected);
+    order_streams(&mut parsed);
+    let rejected: Vec<String> = std::mem::take(&mut parsed.rejected)
+        .into_iter()
+        .map(|r| r.why)
+        .collect();
     let rows = parsed.rows;
     for e in rejected.iter().take(SHOWN_REJECTS) {
         eprintln!("ldvnav: import: skipped {e}");
@@ -549,6 +884,19 @@ pub fn main(a: ImportArgs) -> Result<()> {
             "ldvnav: import: … and {} more rows skipped",
             rejected.len() - SHOWN_REJECTS
         );
+    }
+    if rows == 0 {
+        bail!("{input}: no data rows (only blank, comment or header lines)");
+    }
+    if rejected.len() as u64 == rows {
+        bail!(
+            "{input}: every one of its {rows} rows was rejected (the first: {}); nothing imported",
+            rejected.first().map_or("?", String::as_str)
+        );
+    }
+    let warnings = stream_warnings(&parsed);
+    for w in &warnings {
+        eprintln!("ldvnav: import: warning: {w}");
     }
     let start = match (a.start_lat_deg, a.start_lon_deg, a.start_height_m) {
         (Some(lat), Some(lon), Some(h)) => Some(Geodetic::from_deg(lat, lon, h)),
@@ -589,6 +937,31 @@ pub fn main(a: ImportArgs) -> Result<()> {
     if let Some(g) = &a.gnss {
         info.insert("gnss".into(), g.display().to_string());
     }
+    let tm = &streams.timing;
+    let rate = |r: Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.2} Hz"));
+    eprintln!(
+        "ldvnav: import: rates: imu {}, ldv {} ({} of {} stamps between IMU ticks), gps {}, truth {}",
+        rate(tm.imu_interval_s.map(|d| 1.0 / d)),
+        rate(tm.ldv_rate_hz),
+        tm.ldv_off_imu_ticks,
+        streams.ldv.len(),
+        rate(tm.gps_rate_hz),
+        rate(tm.truth_rate_hz),
+    );
+    if tm.imu_gaps > 0 {
+        eprintln!(
+            "ldvnav: import: warning: the IMU has {} gaps, {} rows lost (longest {:.3} s, ending \
+             at input time {} s); they stay gaps in the recording (stamps and sequence numbers), \
+             for the navigator to bridge",
+            tm.imu_gaps, tm.imu_lost_rows, tm.imu_longest_gap_s, tm.imu_longest_gap_at_s
+        );
+    }
+    if let Ok(serde_json::Value::Object(m)) = serde_json::to_value(tm) {
+        for (k, v) in m {
+            info.insert(format!("timing.{k}"), v.to_string());
+        }
+    }
+    info.insert("warnings".into(), warnings.len().to_string());
     let mut metadata = vec![(IMPORT_META, info)];
     if let Some(p) = &start {
         metadata.push((meta::START, start_entries(p)));
@@ -602,6 +975,8 @@ pub fn main(a: ImportArgs) -> Result<()> {
             "rejected_rows": rejected.len(),
             "epoch_s": streams.epoch_s,
             "start_known": start.is_some(),
+            "timing": serde_json::to_value(&streams.timing)?,
+            "warnings": warnings,
         });
         for (k, n) in counts {
             j[k] = n.into();

@@ -14,7 +14,10 @@ use crate::common::{
 /// Mode on the command line.
 #[derive(Clone, Copy, ValueEnum)]
 pub enum ModeArg {
-    /// No aiding after alignment.
+    /// No aiding after alignment. The height is held at its value at the end of the alignment
+    /// (the vertical channel is damped towards it with a 100 s time constant, as a land INS
+    /// without a barometer does: free, it diverges with τ ≈ 570 s), so this mode's height is
+    /// not inertial and on a hilly drive its height error is the terrain's relief.
     PureSins,
     /// Forward beam only (eq 6).
     Ldv1d,
@@ -106,6 +109,16 @@ pub fn main(a: RunArgs) -> Result<()> {
         out
     };
     let secs = t.elapsed().as_secs_f64();
+    let vertical = (mode == Mode::PureSins).then(|| {
+        format!(
+            "height held at its value at the end of the alignment (vertical channel damped, \
+             τ = {} s): the pure-SINS height is not inertial",
+            ldvnav_fusion::PURE_SINS_VERTICAL_TAU_S
+        )
+    });
+    if let Some(v) = &vertical {
+        eprintln!("ldvnav: pure SINS: {v}");
+    }
     for e in out.errors.iter().take(10) {
         eprintln!("ldvnav: rejected: {e}");
     }
@@ -120,10 +133,16 @@ pub fn main(a: RunArgs) -> Result<()> {
                 .map(|p| p.display().to_string())
                 .unwrap_or_else(|| "none".into()),
         ),
-        ("scale_factor", cal.ldv.scale_factor.to_string()),
+        ("scale_factor", cal.ldv.scale_factor_for(mode).to_string()),
         (
             "mounting_heading_deg",
             cal.ldv.mounting_heading_deg.to_string(),
+        ),
+        (
+            "vertical_channel",
+            vertical
+                .clone()
+                .unwrap_or_else(|| "free (the filter bounds it)".into()),
         ),
         ("software", format!("ldvnav {}", env!("CARGO_PKG_VERSION"))),
         (
@@ -144,6 +163,7 @@ pub fn main(a: RunArgs) -> Result<()> {
                 "nav_solutions": out.nav.len(),
                 "filter_updates": out.status.len(),
                 "rejected_samples": out.errors.len(),
+                "vertical_channel": vertical,
                 "seconds": secs,
             })
         );
