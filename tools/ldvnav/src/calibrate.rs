@@ -302,12 +302,12 @@ pub fn calibrate(
     let ccfg = CalibConfig::default();
     // Integrate the LDV over the whole P→Q drive, from mid-stop to mid-stop.
     let (ta, tb) = (0.5 * (p_stop.0 + p_stop.1), 0.5 * (q_stop.0 + q_stop.1));
-    let ta = ta.max(ldv_vel.first().map(|x| x.0).unwrap_or(ta));
-    let s_ldv = ldv_distance_m(&ldv_vel, ta, tb, DistanceKind::Horizontal)?;
+    let ta_ldv = ta.max(ldv_vel.first().map(|x| x.0).unwrap_or(ta));
+    let s_ldv = ldv_distance_m(&ldv_vel, ta_ldv, tb, DistanceKind::Horizontal)?;
     // The same distance as the 1-D mode sees it (eq 6, forward beam only): eq (28) over the
     // 2-D velocity fits the mean of both beams' scales, which is not the forward beam's, so the
     // 1-D mode gets a scale factor of its own.
-    let s_ldv_1d = ldv_distance_m(&ldv_vel_1d, ta, tb, DistanceKind::Horizontal)?;
+    let s_ldv_1d = ldv_distance_m(&ldv_vel_1d, ta_ldv, tb, DistanceKind::Horizontal)?;
     // eq (28)'s s_gps: the stop-averaged position difference, and (with the sheet's GPS model)
     // the GPS velocity integrated from rest at P to rest at Q.
     let model = sensors.gps_error_model();
