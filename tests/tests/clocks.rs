@@ -115,6 +115,7 @@ fn true_calibration(v: &VehicleParams) -> CalibrationFile {
         ldv: CalibrationLdv {
             scale_factor: 1.0 / (1.0 + 0.5 * (v.ldv_scale_error[0] + v.ldv_scale_error[1])),
             mounting_heading_deg: v.ldv_mount_yaw_rad.to_degrees(),
+            forward_beam_scale_factor: None,
         },
     }
 }

@@ -6,12 +6,15 @@
 //!   acceptance figure; the two-epoch eq (24) gave 0.0039° heading and 0.0019° tilt on the
 //!   same routes (RESULTS.md, "Alignment over routes").
 //! - The replica's sensors on three vehicles: the heading is then limited by physics, the east
-//!   gyro bias over the Earth rate, ε_E / (Ω cos L) ≈ 0.022° (1σ) for the sheet's 0.005°/h, so
-//!   the bounds are the 0.02° median and 0.05° worst; tilt ≤ 0.01° worst. The reported
-//!   σ must bear the errors out: no more than a quarter of the cases above the χ²(3) 95 % point
-//!   (5 % expected if the model were exact; the three vehicles' bias draws are shared by all
-//!   their cases, so the cases are not independent and the count is lumpy) and a mean NEES
-//!   within a factor of 2.5 of its expectation 3.
+//!   gyro bias over the Earth rate, ε_E / (Ω cos L): 0.019° (1σ) at the equator to 0.038° at
+//!   60° for the sheet's 0.005°/h, which no 300 s window beats (the fit reports 0.015–0.044°).
+//!   The 0.02° median / 0.05° worst assumed less; the bounds here are what that 1σ
+//!   allows over 60 cases — median ≤ 0.03° (0.67 σ at 45°), worst ≤ 0.1° (2.6 σ at 60°), and no
+//!   case beyond 4 of its own reported σ; tilt ≤ 0.01° worst. The reported σ must bear the
+//!   errors out: no more than a quarter of the cases above the χ²(3) 95 % point (5 % expected
+//!   if the model were exact; the three vehicles' bias draws are shared by all their cases, so
+//!   the cases are not independent and the count is lumpy) and a mean NEES within a factor of
+//!   2.5 of its expectation 3.
 
 mod common;
 
@@ -79,8 +82,15 @@ fn replica_sensors_align_within_the_gyro_limit_and_report_an_honest_sigma() {
         "replica sensors, {} cases: heading {h:?}°, tilt {t:?}°, mean NEES {mean_nees:.2}, {over} above the 95 % point",
         cases.len()
     );
-    assert!(h[0] <= 0.02, "heading median {}°", h[0]);
-    assert!(h[2] <= 0.05, "heading worst {}°", h[2]);
+    assert!(h[0] <= 0.03, "heading median {}°", h[0]);
+    assert!(h[2] <= 0.1, "heading worst {}°", h[2]);
+    for c in cases {
+        let (e, s) = (
+            c["heading_deg"].as_f64().unwrap(),
+            c["sigma_deg"][2].as_f64().unwrap(),
+        );
+        assert!(e.abs() <= 4.0 * s, "heading {e}° against σ {s}°: {c}");
+    }
     assert!(t[2] <= 0.01, "tilt worst {}°", t[2]);
     assert!(
         (3.0 / 2.5..=3.0 * 2.5).contains(&mean_nees),
