@@ -91,10 +91,15 @@ pub struct SensorInput {
     events_pending: bool,
 }
 
-/// A live stream is declared silent after this many nominal periods without a sample (and at
-/// least 20 ms), so a dead LDV costs the IMU path one short stall, not one per sample.
+/// A live stream is declared silent after this many nominal periods without a sample, and at
+/// least [`MIN_SILENCE`], so a dead LDV costs the IMU path one short stall, not one per sample.
 const SILENT_AFTER_PERIODS: f64 = 5.0;
-const MIN_SILENCE: Duration = Duration::from_millis(20);
+/// A producer that is only descheduled is not silent: on a 2-core machine at load 10 a process
+/// waits tens of milliseconds for a core, and the 20 ms this was before declared a healthy IMU
+/// stream silent, let the LDV samples behind it go first and delivered the IMU samples out of
+/// order (123 in one run), enough for the beam filter to exclude a good beam. 200 ms is ten
+/// times that; a producer that really died costs the other stream one 200 ms stall.
+const MIN_SILENCE: Duration = Duration::from_millis(200);
 /// In a lossless replay a stream is silent when its producer has gone; a hung producer is
 /// given this long.
 const REPLAY_SILENCE: Duration = Duration::from_secs(2);

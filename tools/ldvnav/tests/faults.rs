@@ -1,5 +1,6 @@
 //! Fault injection by swapping the LDV producer of a running vehicle set (`ldvnav ctl swap
-//! ldv-acq -- ldvnav fault …`), one fault mode per set, at 20× real time on the smoke drive:
+//! ldv-acq -- ldvnav fault …`), one fault mode per set, at up to 20× real time on the smoke
+//! drive (less on a loaded machine: [`common::adaptive_speed`]):
 //! the navigation filter must flag the fault within 1 s of sensor time, exclude what is bad
 //! (the faulty beam, or the whole stream when its samples or clock cannot be trusted), and its
 //! position must stay within a bound of the fault-free run's.
@@ -14,10 +15,12 @@ use ldvnav_samples::{FilterStatus, NavSolution, filter_decision, nav_health};
 mod common;
 use common::set::Collector;
 use common::supervised::{Scratch, ctl, up, vehicle_set, wait_exit, write_set};
-use common::{bin, root, run, tmp};
+use common::{adaptive_speed, bin, root, run, tmp};
 
-/// Replay speed of the set [× real time].
-const SPEED: &str = "20";
+/// Fastest replay speed of the set [× real time]; a loaded machine gets less.
+const MAX_SPEED: u32 = 20;
+/// Slowest: 100 s of sensor time to the hand-over still take under half a minute.
+const MIN_SPEED: u32 = 4;
 /// Sensor time after the fault's onset over which the deviation is measured [s].
 const WATCH_S: f64 = 10.0;
 /// Largest deviation from the fault-free run allowed within `WATCH_S` [m]. Coasting on the
@@ -149,19 +152,22 @@ struct Outcome {
 }
 
 /// One fault mode swapped in for the LDV producer of its own vehicle set.
-fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>) -> Outcome {
+fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>, speed: u32) -> Outcome {
     let scratch = Scratch(Domain::unique(&format!("flt{k}")));
     let d = &scratch.0;
     let dir = tmp(&format!("faults-{k}"));
     let text =
-        vehicle_set(&dir).replace("\"--speed\", \"1\"", &format!("\"--speed\", \"{SPEED}\""));
+        vehicle_set(&dir).replace("\"--speed\", \"1\"", &format!("\"--speed\", \"{speed}\""));
+    let speed_arg = speed.to_string();
+    // Wall-time limits only catch a set that stopped: three times the nominal duration.
+    let wall = |sensor_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sensor_s / speed as f64);
     let f = write_set(&format!("flt{k}"), &text);
     let mut col = Collector::on(d, Delivery::Live);
     col.watch_ldv();
     let mut child = up(&f, d);
     // Navigating (the smoke drive's 60 s window ends at 91 s of sensor time).
     assert!(
-        col.collect_until(Duration::from_secs(60), |c| c
+        col.collect_until(wall(100.0), |c| c
             .navs
             .last()
             .is_some_and(|n| n.t_ns >= 100_000_000_000)),
@@ -186,7 +192,7 @@ fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>) -> Outcome {
         "--scenario",
         scenario.to_str().unwrap(),
         "--speed",
-        SPEED,
+        &speed_arg,
         "--fault-after-s",
         "1",
     ];
@@ -208,7 +214,7 @@ fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>) -> Outcome {
     };
     while !watched(&col) {
         assert!(
-            t0.elapsed() < Duration::from_secs(30),
+            t0.elapsed() < wall(WATCH_S + 5.0),
             "{}: no fault seen or no navigation after it",
             case.name
         );
@@ -335,6 +341,7 @@ fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>) -> Outcome {
 #[test]
 fn swapped_in_ldv_faults_are_flagged_within_a_second_and_the_error_stays_bounded() {
     let base = baseline();
+    let speed = adaptive_speed(MAX_SPEED, MIN_SPEED);
     // One set at a time: two at once at 20× real time overload a 2-core machine, and a live
     // set that cannot keep up is another test.
     let results: Vec<(usize, Outcome)> = CASES
@@ -344,10 +351,11 @@ fn swapped_in_ldv_faults_are_flagged_within_a_second_and_the_error_stays_bounded
             // LDVNAV_FAULT_CASES=substring runs only the matching cases.
             std::env::var("LDVNAV_FAULT_CASES").map_or(true, |f| c.name.contains(f.as_str()))
         })
-        .map(|(k, c)| (k, inject(k, c, &base)))
+        .map(|(k, c)| (k, inject(k, c, &base, speed)))
         .collect();
     let mut results = results;
     results.sort_by_key(|(k, _)| *k);
+    eprintln!("at {speed}× real time");
     eprintln!(
         "| fault (swapped in for ldv-acq) | flagged after [s] | max deviation in {WATCH_S} s [m] | what the filter did |"
     );

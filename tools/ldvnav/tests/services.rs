@@ -7,7 +7,7 @@ use std::time::Duration;
 
 mod common;
 use common::set::{Collector, TestSet};
-use common::{bin, ok, root, tmp};
+use common::{adaptive_speed, bin, ok, root, tmp};
 
 /// Raw message bytes per topic, in file order.
 fn messages(path: &Path) -> BTreeMap<String, Vec<Vec<u8>>> {
@@ -163,12 +163,26 @@ fn start_consumers_with(
     );
 }
 
-fn start_producer(set: &mut TestSet, service: &str, speed: &str) {
+/// The speed of the live sets here: up to 20× real time, less on a loaded machine (a set that
+/// cannot keep up drops samples, which is another test), chosen once per test binary.
+fn live_speed() -> u32 {
+    static SPEED: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    *SPEED.get_or_init(|| adaptive_speed(20, 4))
+}
+
+/// A wall-time limit for what takes `secs` at 20× real time, at [`live_speed`]: it only catches
+/// a set that stopped, so it is generous.
+fn at_speed(secs: u64) -> Duration {
+    Duration::from_secs(10 + secs * 20 / live_speed() as u64)
+}
+
+fn start_producer(set: &mut TestSet, service: &str) {
     let (scn, _) = smoke_paths();
+    let speed = live_speed().to_string();
     set.spawn(
         service,
         service,
-        &["--source", "sim", "--scenario", &scn, "--speed", speed],
+        &["--source", "sim", "--scenario", &scn, "--speed", &speed],
     );
 }
 
@@ -195,9 +209,9 @@ fn live_run_stays_within_the_offline_error() {
     let mut set = TestSet::new("live", "live");
     let mut col = Collector::new(&set);
     start_consumers(&mut set, &mut col);
-    start_producer(&mut set, "imu-acq", "20");
-    start_producer(&mut set, "ldv-acq", "20");
-    let done = col.collect_until(Duration::from_secs(60), |c| {
+    start_producer(&mut set, "imu-acq");
+    start_producer(&mut set, "ldv-acq");
+    let done = col.collect_until(at_speed(60), |c| {
         c.navs
             .last()
             .is_some_and(|n| n.t_ns >= offline.last().unwrap().t_ns)
@@ -234,10 +248,10 @@ fn producer_killed_and_restarted_while_consumers_run() {
     let mut set = TestSet::new("restart", "live");
     let mut col = Collector::new(&set);
     start_consumers(&mut set, &mut col);
-    start_producer(&mut set, "imu-acq", "20");
-    start_producer(&mut set, "ldv-acq", "20");
+    start_producer(&mut set, "imu-acq");
+    start_producer(&mut set, "ldv-acq");
     // Navigating for 10 s of sensor time.
-    assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 1000));
+    assert!(col.collect_until(at_speed(30), |c| c.statuses.len() > 1000));
     set.signal("ldv-acq", libc::SIGKILL);
     // Killed by a signal: no exit code.
     assert_eq!(set.wait("ldv-acq", Duration::from_secs(5)), None);
@@ -245,9 +259,9 @@ fn producer_killed_and_restarted_while_consumers_run() {
     col.collect_for(Duration::from_millis(400));
     assert!(set.is_running("navfilter") && set.is_running("align"));
     let n_before = col.statuses.len();
-    start_producer(&mut set, "ldv-acq", "20");
+    start_producer(&mut set, "ldv-acq");
     let end = offline.last().unwrap().t_ns;
-    assert!(col.collect_until(Duration::from_secs(60), |c| {
+    assert!(col.collect_until(at_speed(60), |c| {
         c.navs.last().is_some_and(|n| n.t_ns >= end)
     }));
     stop(&mut set, &["navfilter", "align"]);
@@ -394,9 +408,9 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
     let mut set = TestSet::new("rec", "live");
     let mut col = Collector::new(&set);
     start_consumers(&mut set, &mut col);
-    start_producer(&mut set, "imu-acq", "20");
-    start_producer(&mut set, "ldv-acq", "20");
-    assert!(col.collect_until(Duration::from_secs(30), |c| c.statuses.len() > 200));
+    start_producer(&mut set, "imu-acq");
+    start_producer(&mut set, "ldv-acq");
+    assert!(col.collect_until(at_speed(30), |c| c.statuses.len() > 200));
     set.spawn("recorder", "recorder", &["--out", out.to_str().unwrap()]);
     assert!(col.collect_until(Duration::from_secs(10), |c| c.ready(&["recorder"])));
     col.collect_for(Duration::from_millis(1500));
@@ -445,10 +459,10 @@ fn resume_after_kill_9(mode: &str) {
     let mut set = TestSet::new("resume", "live");
     let mut col = Collector::new(&set);
     start_consumers_with(&mut set, &mut col, mode, &["--resume-file", &snap_s]);
-    start_producer(&mut set, "imu-acq", "20");
-    start_producer(&mut set, "ldv-acq", "20");
+    start_producer(&mut set, "imu-acq");
+    start_producer(&mut set, "ldv-acq");
     // Killed while navigating, past its first snapshots (the hand-over is at 91 s).
-    assert!(col.collect_until(Duration::from_secs(30), |c| {
+    assert!(col.collect_until(at_speed(30), |c| {
         c.navs.last().is_some_and(|n| n.t_ns >= 110_000_000_000)
     }));
     set.signal("navfilter", libc::SIGKILL);
@@ -471,7 +485,7 @@ fn resume_after_kill_9(mode: &str) {
         ],
     );
     let end = offline.last().unwrap().t_ns;
-    assert!(col.collect_until(Duration::from_secs(60), |c| {
+    assert!(col.collect_until(at_speed(60), |c| {
         c.navs.last().is_some_and(|n| n.t_ns >= end)
     }));
     stop(&mut set, &["navfilter", "align"]);

@@ -52,3 +52,37 @@ pub fn simulate_smoke(out: &Path) {
         ])
         .arg(out));
 }
+
+/// The share of one core a thread of this process gets now, in (0, 1]: it spins for 300 ms of
+/// wall time and reads its own CPU time. About 1 on an idle machine, 2/(n + 1) with n busy
+/// processes on 2 cores (≈ 0.3 at load 6).
+pub fn cpu_share() -> f64 {
+    let cpu_ns = || {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: a valid, writable timespec; the thread CPU clock always exists on Linux.
+        unsafe {
+            libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts);
+        }
+        ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+    };
+    let (t0, c0) = (std::time::Instant::now(), cpu_ns());
+    let mut x = 0u64;
+    while t0.elapsed() < std::time::Duration::from_millis(300) {
+        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+    }
+    ((cpu_ns() - c0) / t0.elapsed().as_nanos() as f64).clamp(0.01, 1.0)
+}
+
+/// The real-time factor for a live set in a test: `max` when the machine has a core to spare,
+/// scaled down with [`cpu_share`] on a loaded one (never below `min`), so the set's processes
+/// keep up with their sensors whatever else runs. Every assertion is on sensor time, so the
+/// factor changes how long a test takes, not what it checks.
+pub fn adaptive_speed(max: u32, min: u32) -> u32 {
+    let share = cpu_share();
+    let speed = ((max as f64 * share).floor() as u32).clamp(min, max);
+    eprintln!("CPU share {share:.2}: live set at {speed}× real time");
+    speed
+}

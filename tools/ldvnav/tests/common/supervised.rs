@@ -33,14 +33,77 @@ pub fn ctl(domain: &Domain, args: &[&str]) -> Output {
         .unwrap()
 }
 
-pub fn up(config: &Path, domain: &Domain) -> Child {
-    Command::new(bin())
+/// A running `ldvnav up`: stopped (SIGTERM, then SIGKILL after the services' grace) when
+/// dropped, so a failing test never leaves a set behind; its services follow it (the
+/// supervisor starts them with a parent-death signal). Its stderr is read on a thread, so a
+/// chatty supervisor never blocks on a full pipe.
+pub struct Up {
+    child: Child,
+    stderr: Option<std::thread::JoinHandle<String>>,
+}
+
+impl std::ops::Deref for Up {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.child
+    }
+}
+
+impl std::ops::DerefMut for Up {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.child
+    }
+}
+
+impl Up {
+    /// Everything the supervisor wrote to stderr (waits for it to exit).
+    pub fn stderr_text(&mut self) -> String {
+        let _ = self.child.wait();
+        self.stderr
+            .take()
+            .map(|t| t.join().unwrap_or_default())
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            // SAFETY: kill(2) on our own child.
+            unsafe {
+                libc::kill(self.child.id() as i32, libc::SIGTERM);
+            }
+            let t0 = Instant::now();
+            while matches!(self.child.try_wait(), Ok(None)) {
+                if t0.elapsed() > Duration::from_secs(10) {
+                    let _ = self.child.kill();
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        let _ = self.child.wait();
+    }
+}
+
+pub fn up(config: &Path, domain: &Domain) -> Up {
+    let mut child = Command::new(bin())
         .args(["up", "--quiet", "--domain", &domain.name, "--config"])
         .arg(config)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap()
+        .unwrap();
+    let mut pipe = child.stderr.take().unwrap();
+    let stderr = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = std::io::Read::read_to_string(&mut pipe, &mut s);
+        s
+    });
+    Up {
+        child,
+        stderr: Some(stderr),
+    }
 }
 
 /// Polls `ctl status` until every row says ready; returns the table.
@@ -90,9 +153,9 @@ pub fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
 pub fn vehicle_set(dir: &Path) -> String {
     let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
     let cfg = root().join("config").canonicalize().unwrap();
-    text.replace("${config_dir}/../out/vehicle", &dir.display().to_string())
+    text.replace("${config_dir}/../out/${domain}", &dir.display().to_string())
         .replace(
-            "\"../out/vehicle\"",
+            "\"../out/${domain}\"",
             &format!("{:?}", dir.display().to_string()),
         )
         .replace("${config_dir}", &cfg.display().to_string())
