@@ -1,5 +1,6 @@
 //! A recorder process killed with SIGKILL mid-recording: the file keeps everything up to at most
-//! one second before the kill, reads back with the project reader and with Python's
+//! one second before the kill — and so does the file cut at the recorder's last sync to the
+//! disk, which is what a power loss leaves — reads back with the project reader and with Python's
 //! `NonSeekingReader`, and `pymcap-cli recover` turns it into a file `doctor` accepts, still
 //! within one second of the kill.
 //!
@@ -81,12 +82,16 @@ fn child_records_until_killed() {
     let rotate_s: Option<u64> = std::env::var(ROTATE_ENV).ok().map(|v| v.parse().unwrap());
     let opts = RecorderOptions {
         rotate_duration_ns: rotate_s.map(|s| s * 1_000_000_000),
+        // Not a multiple of the 0.5 s flush: the kill then finds data flushed after the last
+        // sync (at 2.8 s; flushed to 3.3 s), which the power-loss cut drops.
+        fsync_wall_interval_ns: Some(700 * MS),
         ..RecorderOptions::default()
     };
     let mut r = Recorder::create(&out, opts, wall0).unwrap();
     r.add_text_metadata(metadata::CONFIG, "toml", "crash = true\n")
         .unwrap();
     println!("started {wall0}");
+    let mut syncs = 0;
     let (imu_pub, ldv_pub, gps_pub) = (PublisherId(1), PublisherId(2), PublisherId(3));
     for i in 0u64.. {
         let due = start + Duration::from_nanos(i * 5 * MS);
@@ -94,11 +99,21 @@ fn child_records_until_killed() {
             std::thread::sleep(wait);
         }
         let wall = wall0 + start.elapsed().as_nanos() as u64;
+        let t_rec = Instant::now();
         r.record(imu_pub, &imu(i), wall).unwrap();
+        let rec_us = t_rec.elapsed().as_secs_f64() * 1e6;
         r.record(imu_pub, &nav(i), wall).unwrap();
         // What has been handed to the recorder, for the parent's loss measurement (stdout is
         // line-buffered: each line reaches the pipe at once).
         println!("recorded {}", imu(i).t_ns);
+        if r.stats().syncs > syncs {
+            syncs = r.stats().syncs;
+            // What a power loss now would leave: the file up to this length, at least.
+            let (_, len) = r.synced();
+            println!("synced {len} {}", imu(i).t_ns);
+            // The record call that synced: its time is the sync's cost.
+            println!("sync_us {rec_us:.0}");
+        }
         if i % 2 == 0 && !LDV_DROPPED.contains(&(i / 2)) {
             r.record(ldv_pub, &ldv(i / 2), wall).unwrap();
         }
@@ -185,18 +200,37 @@ fn spawn_child(out: &Path, rotate_s: Option<u64>) -> Child {
     }
 }
 
-/// SIGKILLs the child; returns the sensor time it had produced up to.
-fn kill(mut c: Child) -> u64 {
+/// SIGKILLs the child; returns the sensor time it had produced up to and its last sync point
+/// (file length, IMU time recorded up to then).
+fn kill(mut c: Child) -> (u64, Option<(u64, u64)>) {
     c.process.kill().unwrap(); // SIGKILL
     let killed_at = wall_now_ns();
     c.process.wait().unwrap();
     c.reader.join().unwrap();
-    let handed_over = c
-        .lines
-        .try_iter()
+    let lines: Vec<String> = c.lines.try_iter().collect();
+    let handed_over = lines
+        .iter()
         .filter_map(|l| l.trim().strip_prefix("recorded ")?.parse::<u64>().ok())
-        .last()
+        .next_back()
         .expect("the child recorded samples");
+    let mut sync_us: Vec<f64> = lines
+        .iter()
+        .filter_map(|l| l.trim().strip_prefix("sync_us ")?.parse().ok())
+        .collect();
+    sync_us.sort_by(f64::total_cmp);
+    if let (Some(m), Some(w)) = (sync_us.get(sync_us.len() / 2), sync_us.last()) {
+        eprintln!(
+            "fsync every 0.7 s: {} syncs, median {m:.0} µs, worst {w:.0} µs per sync",
+            sync_us.len()
+        );
+    }
+    let synced = lines
+        .iter()
+        .filter_map(|l| {
+            let (len, t) = l.trim().strip_prefix("synced ")?.split_once(' ')?;
+            Some((len.parse().ok()?, t.parse().ok()?))
+        })
+        .next_back();
     // One more IMU period: a sample can be recorded and the process killed before its line.
     let produced = handed_over + 5 * MS;
     eprintln!(
@@ -204,7 +238,7 @@ fn kill(mut c: Child) -> u64 {
         (killed_at - c.started_wall_ns) as f64 * 1e-9,
         produced as f64 * 1e-9
     );
-    produced
+    (produced, synced)
 }
 
 /// One plain and one rotating (every second) recording process, killed at the same moment.
@@ -214,9 +248,51 @@ fn sigkill_loses_at_most_one_second() {
     let rotated = scratch("rotated.mcap");
     let children = [spawn_child(&out, None), spawn_child(&rotated, Some(1))];
     std::thread::sleep(RUN);
-    let [plain, rot] = children.map(kill);
+    let [(plain, synced), (rot, _)] = children.map(kill);
+    check_power_loss(&out, plain, synced.expect("the child synced its file"));
     check_plain(&out, plain);
     check_rotated(&rotated, rot);
+}
+
+/// A power loss drops what the kernel had not yet written back: the file cut at the recorder's
+/// last sync point (its length then) still holds every sample recorded before that sync, loses
+/// at most one second, and reads with the project reader and Python's `NonSeekingReader`.
+fn check_power_loss(out: &Path, produced: u64, (len, synced_t): (u64, u64)) {
+    let cut = scratch("power-loss.mcap");
+    let bytes = std::fs::read(out).unwrap();
+    assert!(
+        len as usize <= bytes.len() && len > 0,
+        "synced {len} of {}",
+        bytes.len()
+    );
+    std::fs::write(&cut, &bytes[..len as usize]).unwrap();
+    let rec = read_all(&cut).unwrap();
+    for e in &rec.errors {
+        assert!(matches!(e, ReadError::Truncated { .. }), "{e}");
+    }
+    let last = rec.imu.last().expect("IMU samples before the sync").t_ns;
+    let loss = loss_s(produced, last);
+    eprintln!(
+        "power loss at the kill (file cut at its last sync, {len} of {} bytes): {} IMU samples \
+         to t = {:.3} s, loss {loss:.3} s",
+        bytes.len(),
+        rec.imu.len(),
+        last as f64 * 1e-9
+    );
+    assert!(
+        last >= synced_t,
+        "samples recorded before the sync are missing"
+    );
+    assert!(loss <= 1.0, "lost {loss:.3} s");
+    assert_eq!(
+        rec.imu,
+        (0..rec.imu.len() as u64).map(imu).collect::<Vec<_>>()
+    );
+    let py = python_decode(&cut);
+    assert_eq!(py["unfinished"], true, "{}", py["error"]);
+    let (n_py, last_py) = python_last_imu_t(&py);
+    assert_eq!((n_py, last_py), (rec.imu.len(), last));
+    std::fs::remove_file(&cut).ok();
 }
 
 fn check_plain(out: &Path, produced: u64) {

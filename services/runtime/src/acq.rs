@@ -92,6 +92,15 @@ where
         let Some(p) = pick(s) else { continue };
         if pacer.is_stale(p.t_ns()) {
             skipped += 1;
+            // Skipping minutes of a drive takes the simulator seconds on a loaded machine: the
+            // heartbeats go on meanwhile, or the supervisor takes the catching-up producer for
+            // a hung one and kills it again (a restart storm that left a 4 s IMU hole).
+            if skipped.is_multiple_of(256) {
+                hb.tick().map_err(Failure::runtime)?;
+                if bus.stop_requested() {
+                    break;
+                }
+            }
             continue;
         }
         if skipped > 0 {
@@ -144,9 +153,11 @@ struct Pacer {
 }
 
 /// A paced sample this late at start-up is skipped rather than published (see
-/// [`Pacer::is_stale`]) [ns]: one IMU period, so a restarted producer's first sample does not
-/// precede the last one its predecessor published.
-const STALE_AFTER_NS: u64 = 5_000_000;
+/// [`Pacer::is_stale`]) [ns of wall time]. Younger samples every consumer still takes in time
+/// order (their silence timeout, `ldvnav_bus::input`, is at least 200 ms), so a restarted
+/// producer publishes them instead of leaving a hole; and they are younger than the shortest
+/// restart (the supervisor's 50 ms backoff), so none is one its predecessor already published.
+const STALE_AFTER_NS: u64 = 20_000_000;
 
 impl Pacer {
     fn new(speed: SpeedArg) -> Self {

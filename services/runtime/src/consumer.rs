@@ -196,7 +196,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
                 align_phase::COMPLETE => {
                     f.window.push(r.value);
                     f.pending = Some(r.value);
-                    f.release_held(&mut nav_out, &mut status_out)?;
+                    f.release_held(&mut nav_out, &mut status_out, &mut hb)?;
                 }
                 _ => {}
             }
@@ -211,7 +211,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             continue;
         }
         match input.next(&bus, TICK).map_err(Failure::runtime)? {
-            Next::Sample(s) => f.feed(s, &mut nav_out, &mut status_out)?,
+            Next::Sample(s) => f.feed(s, &mut nav_out, &mut status_out, &mut hb)?,
             Next::Idle => {
                 f.drain(&mut nav_out, &mut status_out)?;
                 nav_out.notify_pending().map_err(Failure::runtime)?;
@@ -330,6 +330,10 @@ impl OutQueue {
     }
 }
 
+/// Longest hand-over during which the navigation filter keeps beating from its helper thread
+/// (wall time): ten times the replica window's re-navigation on a loaded 2-core machine.
+const HAND_OVER_BEAT_LIMIT: Duration = Duration::from_secs(60);
+
 /// How long the navigation filter reports DEGRADED after an input fell silent (wall time).
 const DEGRADED_AFTER_SILENCE: Duration = Duration::from_secs(5);
 
@@ -408,6 +412,7 @@ impl Filter {
         s: Sample,
         nav: &mut Pub<Nav>,
         st: &mut Pub<FilterStatusTopic>,
+        hb: &mut HeartbeatPublisher,
     ) -> Result<(), Failure> {
         if !self.navigator.is_navigating() {
             match self.pending {
@@ -423,7 +428,7 @@ impl Filter {
                 Some(a) => {
                     if merge_key(s.t_ns(), s.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream) {
                         self.out.clear();
-                        if let Err(e) = self.navigator.start_with(&self.window, &mut self.out) {
+                        if let Err(e) = self.hand_over(hb) {
                             eprintln!("navfilter: hand-over refused: {e}");
                         }
                         // The beam navigator's re-navigated window goes out at the hand-over.
@@ -436,10 +441,32 @@ impl Filter {
         self.push(s, nav, st)
     }
 
+    /// The hand-over: the beam navigator re-navigates the whole alignment window, twice, with
+    /// a smoother between (seconds for the replica's 300 s window on a loaded machine). It runs
+    /// on a helper thread while this one keeps the heartbeats going, up to
+    /// [`HAND_OVER_BEAT_LIMIT`]: the supervisor took the busy filter for hung (3 s without a
+    /// beat) and killed it in the middle of its hand-over. A hand-over that takes longer than
+    /// the limit stops the beats again, so a real hang inside it is still caught.
+    fn hand_over(&mut self, hb: &mut HeartbeatPublisher) -> Result<(), ldvnav_fusion::StartError> {
+        let (navigator, window, out) = (&mut self.navigator, &self.window, &mut self.out);
+        std::thread::scope(|scope| {
+            let work = scope.spawn(|| navigator.start_with(window, out));
+            let t0 = std::time::Instant::now();
+            while !work.is_finished() {
+                if t0.elapsed() < HAND_OVER_BEAT_LIMIT {
+                    let _ = hb.tick();
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            work.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
+        })
+    }
+
     fn release_held(
         &mut self,
         nav: &mut Pub<Nav>,
         st: &mut Pub<FilterStatusTopic>,
+        hb: &mut HeartbeatPublisher,
     ) -> Result<(), Failure> {
         if let (Some(a), Some(first)) = (self.pending, self.held.front())
             && merge_key(first.t_ns(), first.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream)
@@ -453,7 +480,7 @@ impl Filter {
             );
         }
         while let Some(s) = self.held.pop_front() {
-            self.feed(s, nav, st)?;
+            self.feed(s, nav, st, hb)?;
         }
         Ok(())
     }

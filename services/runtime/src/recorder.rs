@@ -30,6 +30,15 @@ pub struct RecorderArgs {
     /// Start a new file after this many seconds of sensor time.
     #[arg(long)]
     pub rotate_s: Option<f64>,
+    /// Put the recording on the disk (fdatasync) this often [s of wall time], so a power loss
+    /// loses no more than that; 0 leaves it to the operating system.
+    #[arg(long, default_value_t = 0.5)]
+    pub fsync_interval_s: f64,
+    /// Finish the file cleanly and stop recording once the file system holding it has less
+    /// than this much free [MiB] (checked every 0.5 s): on a full disk the file could not even
+    /// get its summary. 0: record until a write fails.
+    #[arg(long, default_value_t = 64)]
+    pub min_free_mib: u64,
     /// Files recorded as metadata (scenario, sensors, calibration), e.g. `--meta-file
     /// config=config/sensors/paper-2018.toml`.
     #[arg(long, value_parser = parse_meta)]
@@ -62,17 +71,69 @@ impl<T: Topic> Stream<T>
 where
     T::Payload: RecordSample,
 {
-    /// Records everything waiting; how many.
-    fn drain(&self, rec: &mut Recorder) -> Result<usize, Failure> {
+    /// Records what is waiting, at most [`DRAIN_BATCH`] samples; how many.
+    fn drain(&self, rec: &mut Recorder) -> Result<usize, Stop> {
         let mut n = 0;
-        while let Some(r) = self.sub.try_recv().map_err(Failure::runtime)? {
+        while n < DRAIN_BATCH
+            && let Some(r) = self
+                .sub
+                .try_recv()
+                .map_err(|e| Stop::Fail(Failure::runtime(e)))?
+        {
             rec.record(PublisherId(r.origin), &r.value, wall_ns())
-                .map_err(Failure::runtime)?;
+                .map_err(Stop::Write)?;
             n += 1;
         }
         self.sub.take_events();
         Ok(n)
     }
+}
+
+/// Samples taken from one stream before the loop beats and ticks again. A burst (the
+/// navigation filter's hand-over sends its re-navigated window at 50 000 solutions/s, 90 000
+/// for the replica's 300 s window) kept the loop in one stream's drain for seconds on a loaded
+/// machine, without a heartbeat: the supervisor killed the busy recorder as hung.
+const DRAIN_BATCH: usize = 2048;
+
+/// Why the recording loop ended early.
+enum Stop {
+    /// The bus failed.
+    Fail(Failure),
+    /// The file could not be written.
+    Write(ldvnav_record::WriteError),
+}
+
+/// Bytes free for this user on the file system holding `path` (None: not known, e.g. a device).
+fn free_bytes(path: &std::path::Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty())?;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    // SAFETY: a valid NUL-terminated path and a zeroed statvfs for the call to fill.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return None;
+    }
+    Some(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// True when `e` (or what caused it) is the file system being full (ENOSPC, or a quota).
+fn is_disk_full(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(x) = cur {
+        if let Some(io) = x.downcast_ref::<std::io::Error>()
+            && matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            )
+        {
+            return true;
+        }
+        if x.to_string().contains("No space left on device") {
+            return true;
+        }
+        cur = x.source();
+    }
+    false
 }
 
 /// The output path, never an existing recording: a restarted recorder (after a crash) must not
@@ -82,6 +143,10 @@ fn fresh_output(out: &std::path::Path) -> anyhow::Result<PathBuf> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
+    }
+    // A device or pipe (/dev/full in a test, a FIFO to another program) is written as is.
+    if std::fs::metadata(out).is_ok_and(|m| !m.is_file() && !m.is_dir()) {
+        return Ok(out.to_path_buf());
     }
     let taken = |p: &std::path::Path| !ldvnav_record::recording_files(p).is_empty();
     if !taken(out) {
@@ -115,11 +180,31 @@ fn wall_ns() -> u64 {
 
 /// `recorder`.
 pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
+    if a.rotate_mib == Some(0) {
+        return Err(Failure::config(anyhow::anyhow!(
+            "--rotate-mib 0: a file needs at least 1 MiB (0 would start a new file per sample)"
+        )));
+    }
+    if let Some(r) = a.rotate_s
+        && !(r.is_finite() && r >= 1.0)
+    {
+        return Err(Failure::config(anyhow::anyhow!(
+            "--rotate-s {r}: at least 1 s of sensor time per file"
+        )));
+    }
+    if !(a.fsync_interval_s.is_finite() && (0.0..=3600.0).contains(&a.fsync_interval_s)) {
+        return Err(Failure::config(anyhow::anyhow!(
+            "--fsync-interval-s {}: 0 (off) or a number of seconds up to 3600",
+            a.fsync_interval_s
+        )));
+    }
     let (bus, id) = a.bus.open("recorder")?;
     let out = fresh_output(&a.out).map_err(Failure::config)?;
     let opts = RecorderOptions {
         rotate_bytes: a.rotate_mib.map(|m| m * 1024 * 1024),
         rotate_duration_ns: a.rotate_s.map(|s| (s * 1e9) as u64),
+        fsync_wall_interval_ns: (a.fsync_interval_s > 0.0)
+            .then_some((a.fsync_interval_s * 1e9) as u64),
         ..RecorderOptions::default()
     };
     let mut rec = Recorder::create(&out, opts, wall_ns()).map_err(Failure::config)?;
@@ -175,16 +260,72 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
         wall_ns(),
     )
     .map_err(Failure::runtime)?;
+    let drain_all = |rec: &mut Recorder| -> Result<usize, Stop> {
+        let n = imu.drain(rec)?
+            + ldv.drain(rec)?
+            + gps.drain(rec)?
+            + truth.drain(rec)?
+            + align.drain(rec)?
+            + nav.drain(rec)?
+            + status.drain(rec)?
+            + beats.drain(rec)?;
+        rec.tick(wall_ns()).map_err(Stop::Write)?;
+        Ok(n)
+    };
+    let reserve = a.min_free_mib * 1024 * 1024;
+    let mut next_space_check = 0u64;
     while !bus.stop_requested() {
-        let n = imu.drain(&mut rec)?
-            + ldv.drain(&mut rec)?
-            + gps.drain(&mut rec)?
-            + truth.drain(&mut rec)?
-            + align.drain(&mut rec)?
-            + nav.drain(&mut rec)?
-            + status.drain(&mut rec)?
-            + beats.drain(&mut rec)?;
-        rec.tick(wall_ns()).map_err(Failure::runtime)?;
+        let now = wall_ns();
+        if reserve > 0 && now >= next_space_check {
+            next_space_check = now + 500_000_000;
+            let (file, _) = rec.synced();
+            let file = file.to_path_buf();
+            if let Some(free) = free_bytes(&file)
+                && free < reserve
+            {
+                let t = rec.stats();
+                hb.stopping();
+                let how = match rec.finish() {
+                    Ok(_) => "finished cleanly".to_string(),
+                    Err(e) => format!("left unfinished ({e})"),
+                };
+                eprintln!(
+                    "recorder: disk full: {:.1} MiB free for {}, below --min-free-mib {}; \
+                     recording stopped after {} samples, the file {how}; the set goes on \
+                     without a recording",
+                    free as f64 / 1048576.0,
+                    file.display(),
+                    a.min_free_mib,
+                    t.samples
+                );
+                return Ok(());
+            }
+        }
+        let n = match drain_all(&mut rec) {
+            Ok(n) => n,
+            Err(Stop::Fail(f)) => return Err(f),
+            Err(Stop::Write(e)) if is_disk_full(&e) => {
+                // Disk full: end the file as well as the disk allows and step aside; the set
+                // goes on navigating without a recording (a restart would fail the same way,
+                // so this is a clean exit, and the supervisor leaves it stopped).
+                let t = rec.stats();
+                hb.stopping();
+                let how = match rec.finish() {
+                    Ok(_) => "finished".to_string(),
+                    Err(f) => format!(
+                        "left unfinished ({f}), readable up to its last flush with any MCAP \
+                         reader"
+                    ),
+                };
+                eprintln!(
+                    "recorder: disk full: {e}; recording stopped after {} samples, the file {how}; \
+                     the set goes on without a recording",
+                    t.samples
+                );
+                return Ok(());
+            }
+            Err(Stop::Write(e)) => return Err(Failure::runtime(e)),
+        };
         let st = rec.stats();
         hb.set_counters(st.samples, 0, st.lost);
         hb.tick().map_err(Failure::runtime)?;
@@ -196,10 +337,12 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
     // SIGTERM/SIGINT: finish the file (summary, indexes) before exiting.
     let summary = rec.finish().map_err(Failure::runtime)?;
     eprintln!(
-        "recorder: {} samples, {} gaps ({} samples lost), {} file(s): {}",
+        "recorder: {} samples, {} gaps ({} samples lost), {} republished solutions not recorded \
+         again, {} file(s): {}",
         summary.stats.samples,
         summary.stats.gaps,
         summary.stats.lost,
+        summary.stats.duplicates,
         summary.files.len(),
         summary
             .files

@@ -4,11 +4,14 @@
 //! cycle, missing binary), so `ldvnav up --check` gives the whole list in one go.
 //!
 //! Top level: `domain` (default `vehicle`), `delivery` (`live` | `lossless`), `log_dir`
-//! (one `<id>.log` per service; relative to the file). Each `[[service]]`: `id`, `binary`
+//! (one `<id>.log` per service; relative to the file; `${domain}` in it is the set's domain,
+//! so the same file run in two domains keeps two sets of files). Each `[[service]]`: `id`, `binary`
 //! (a bare name is looked up next to the running program, then on PATH; with a `/`, relative
 //! to the file), `args`, `env`, `depends_on`, `readiness` (`heartbeat` | `spawned`), `restart`
 //! (`never` | `on-failure` | `always`), `max_restarts`, `backoff_ms`, `backoff_max_ms`,
-//! `heartbeat_timeout_ms` (0: not watched), `startup_deadline_ms`, `stop_grace_ms`. Every
+//! `heartbeat_timeout_ms` (the liveness lease: a ready service silent this long is killed
+//! as hung and restarted; doubled for its next process per hang in a row, up to 4×; 0: not
+//! watched), `startup_deadline_ms`, `stop_grace_ms`. Every
 //! service also gets `LDVNAV_EPOCH_NS`, `LDVNAV_DOMAIN` and `LDVNAV_SERVICE_ID`.
 
 use std::collections::{BTreeMap, HashMap};
@@ -163,9 +166,13 @@ fn default_backoff_ms() -> u64 {
 fn default_backoff_max_ms() -> u64 {
     2000
 }
-// Heartbeats come every 100 ms: five missed in a row is a hang, not scheduling jitter.
+// The liveness lease. Heartbeats come every 100 ms, but a lease of a few beats is what a
+// loaded machine breaks: at load 6 on 2 cores a 500 ms lease declared a healthy producer hung
+// four times in 3 s. Three seconds (thirty beats; ROS 2's bond defaults to 4 s) is far beyond
+// scheduling delay and still stops a hung producer within seconds; a crash is seen at once,
+// whatever the lease, from the child's exit.
 fn default_heartbeat_timeout_ms() -> u64 {
-    500
+    3000
 }
 fn default_startup_deadline_ms() -> u64 {
     10_000
@@ -214,7 +221,8 @@ pub struct ServiceSet {
     pub domain: Domain,
     /// Delivery policy of the set.
     pub delivery: Delivery,
-    /// Directory for one `<id>.log` per service (None: children inherit stdout/stderr).
+    /// Directory for one `<id>.log` per service (None: children inherit stdout/stderr), as
+    /// written relative to the file (may hold `${domain}`: [`ServiceSet::log_dir_in`]).
     pub log_dir: Option<PathBuf>,
     /// Directory of the file (`${config_dir}`).
     pub config_dir: PathBuf,
@@ -265,6 +273,13 @@ impl ServiceSet {
         };
         let delivery = get(&table, "delivery", Delivery::default(), top, &mut problems);
         let log_dir: Option<String> = get(&table, "log_dir", None, top, &mut problems);
+        if let Some(p) = log_dir.as_deref().and_then(unknown_placeholder) {
+            problems.push(format!(
+                "log_dir: unknown placeholder `{p}` (known: ${{domain}}, ${{config_dir}})"
+            ));
+        } else if log_dir.as_deref().is_some_and(|d| d.contains("${id}")) {
+            problems.push("log_dir: `${id}` means nothing here (one directory per set)".into());
+        }
         let raw_services = table.get("service").cloned();
 
         let mut raws: Vec<RawService> = Vec::new();
@@ -349,6 +364,18 @@ impl ServiceSet {
             services,
             start_order,
         })
+    }
+
+    /// The log directory of the set run in `domain`: `${domain}` substituted, so two sets of
+    /// one file in two domains never write the same files.
+    pub fn log_dir_in(&self, domain: &Domain) -> Option<PathBuf> {
+        let d = self.log_dir.as_ref()?.display().to_string();
+        Some(PathBuf::from(substitute(
+            &d,
+            &domain.name,
+            "",
+            &self.config_dir,
+        )))
     }
 
     /// The index of service `id`.

@@ -77,6 +77,9 @@ pub fn up(a: &UpArgs) -> u8 {
             let s = &set.services[i];
             println!("  {:<12} {}", s.id, s.program.display());
         }
+        if let Some(d) = set.log_dir_in(domain.as_ref().unwrap_or(&set.domain)) {
+            println!("log_dir {}", d.display());
+        }
         return 0;
     }
     let opts = Options {
@@ -84,7 +87,12 @@ pub fn up(a: &UpArgs) -> u8 {
         status_line,
         ..Options::default()
     };
-    match run(&set, &opts) {
+    let effective = opts.domain.clone().unwrap_or_else(|| set.domain.clone());
+    let r = run(&set, &opts);
+    // A clean stop (or a failed start) leaves nothing of the domain behind, once no process of
+    // it is left (a monitor or `ldvnav record` still attached keeps it).
+    effective.remove_if_unused();
+    match r {
         Ok(r) => {
             if let Some(t) = r.startup {
                 tracing::info!(startup_ms = t.as_millis() as u64, "stopped");
@@ -98,6 +106,10 @@ pub fn up(a: &UpArgs) -> u8 {
         Err(e @ SupervisorError::Ctl(_)) => {
             eprintln!("ldvnav up: {e}");
             EXIT_BUS
+        }
+        Err(e @ SupervisorError::LogDir { .. }) => {
+            eprintln!("ldvnav up: {e}");
+            EXIT_CONFIG
         }
         Err(e) => {
             eprintln!("ldvnav up: {e}");
@@ -121,6 +133,10 @@ pub enum CtlCommand {
 
 /// Sends `cmd` to the supervisor of `domain` and returns what to print.
 pub fn ctl(domain: &Domain, cmd: &CtlCommand, timeout: Duration) -> Result<String, CtlError> {
+    // A domain that does not exist has no supervisor; opening a node would create it.
+    if !domain.exists() {
+        return Err(CtlError::NoSupervisor(domain.name.clone()));
+    }
     let bus = Bus::open(
         &format!("ldvnav-ctl-{}", std::process::id()),
         domain,

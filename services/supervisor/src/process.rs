@@ -1,6 +1,7 @@
 //! Child processes: spawn in their own process group, signal the group, describe exits.
 
 use std::fs::OpenOptions;
+use std::os::unix::fs::OpenOptionsExt;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -39,10 +40,13 @@ pub fn spawn(launch: &Launch, log: Option<&Path>) -> std::io::Result<Child> {
         // signal to the group also reaches anything the service started itself.
         .process_group(0);
     if let Some(path) = log {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir)?;
-        }
-        let f = OpenOptions::new().create(true).append(true).open(path)?;
+        // Owner-only: a service's log holds the vehicle's track and the set's command lines.
+        // (The supervisor made the directory, 0700, before starting anything.)
+        let f = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .mode(0o600)
+            .open(path)?;
         cmd.stdout(f.try_clone()?).stderr(f);
     }
     // SAFETY: the closure runs in the child between fork and exec and only calls prctl and

@@ -29,9 +29,19 @@ const EXIT_CONFIG: i32 = crate::EXIT_CONFIG as i32;
 
 /// Loop period when no heartbeat wakes it.
 const TICK: Duration = Duration::from_millis(5);
-/// A service ready this long before it fails was not crash-looping: its failure count (and
-/// backoff) start over, so an isolated crash is restarted after the base backoff.
+/// A service that beat this long after it was ready before it failed was not crash-looping: its
+/// failure count (and backoff) start over, so an isolated crash is restarted after the base
+/// backoff. Measured to its last heartbeat, not to the failure: a process that hung at once is
+/// not "stable" because the lease took a while to run out.
 const STABLE: Duration = Duration::from_secs(1);
+/// Restart-storm damping for hangs: each hang in a row doubles the lease of the service's next
+/// process, up to this factor. A machine too loaded for the configured lease then stops
+/// killing a live service over and over (each kill costs its stream a restart), and a real
+/// hang is still caught, a little later.
+const MAX_LEASE_FACTOR: u32 = 4;
+/// Beating this many leases without a hang ends a run of hangs (the lease goes back to the
+/// configured one).
+const LEASE_RECOVERY: u32 = 10;
 
 /// Why the supervisor stopped with an error.
 #[derive(Debug, Error)]
@@ -42,6 +52,15 @@ pub enum SupervisorError {
     /// Control service setup.
     #[error("control service: {0}")]
     Ctl(#[from] CtlError),
+    /// The log directory cannot be made or written (checked before anything starts, so the
+    /// set never waits for services that could not even open their log).
+    #[error("log_dir {path}: {why}")]
+    LogDir {
+        /// The directory.
+        path: String,
+        /// What failed.
+        why: String,
+    },
     /// A service failed before it was ready during startup; the set was stopped.
     #[error("startup failed: service `{id}` {why}")]
     Startup {
@@ -165,6 +184,8 @@ struct Proc {
     rate_hz: f64,
     /// Killed for missing heartbeats (its exit is then a hang, whatever the status says).
     hung: bool,
+    /// The liveness lease of this process: `heartbeat_timeout_ms`, doubled per hang in a row.
+    lease: Duration,
     /// Heartbeats with this service's id but another pid (a wrapper that did not exec).
     foreign_pid: Option<u32>,
 }
@@ -179,18 +200,31 @@ struct Unit {
     proc: Option<Proc>,
     restarts: u32,
     failures: u32,
+    /// Hangs in a row (restart-storm damping, [`MAX_LEASE_FACTOR`]).
+    hangs: u32,
     reply: Option<Pending>,
 }
 
 /// Runs `set` until stopped. Returns the journal, or why startup failed.
 pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> {
+    let domain = opts.domain.clone().unwrap_or_else(|| set.domain.clone());
+    // Stale state of this domain (dead nodes of a set that crashed, the management segment)
+    // goes before anything starts, when no process of the domain is alive. A live supervisor
+    // keeps it, and the second is then refused by the control service.
+    domain.remove_if_unused();
+    if let Some(dir) = set.log_dir_in(&domain) {
+        prepare_log_dir(&dir).map_err(|e| SupervisorError::LogDir {
+            path: dir.display().to_string(),
+            why: e.to_string(),
+        })?;
+    }
     let mut s = Supervisor::new(set, opts)?;
     let r = s.main_loop();
     s.stop_all();
     match r {
         Ok(()) => Ok(std::mem::take(&mut s.report)),
         Err((id, mut why)) => {
-            if let Some(tail) = log_tail(set, &id) {
+            if let Some(tail) = log_tail(set, &domain, &id) {
                 why.push_str(&format!("; its last output:\n{tail}"));
             }
             Err(SupervisorError::Startup {
@@ -202,10 +236,23 @@ pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> 
     }
 }
 
+/// Creates the log directory owner-only (what a service writes there is the vehicle's track)
+/// and checks that a file can be made in it.
+fn prepare_log_dir(dir: &std::path::Path) -> std::io::Result<()> {
+    use std::os::unix::fs::DirBuilderExt;
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(dir)?;
+    let probe = dir.join(format!(".ldvnav-probe-{}", std::process::id()));
+    std::fs::File::create(&probe)?;
+    std::fs::remove_file(&probe)
+}
+
 /// The last lines a service wrote to its log file (when the set has a `log_dir`): a startup
 /// failure then shows the service's own reason, not only its exit code.
-fn log_tail(set: &ServiceSet, id: &str) -> Option<String> {
-    let text = std::fs::read_to_string(set.log_dir.as_ref()?.join(format!("{id}.log"))).ok()?;
+fn log_tail(set: &ServiceSet, domain: &Domain, id: &str) -> Option<String> {
+    let text = std::fs::read_to_string(set.log_dir_in(domain)?.join(format!("{id}.log"))).ok()?;
     let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
     let tail = lines[lines.len().saturating_sub(3)..]
         .iter()
@@ -280,6 +327,7 @@ impl<'a> Supervisor<'a> {
                 proc: None,
                 restarts: 0,
                 failures: 0,
+                hangs: 0,
                 reply: None,
             })
             .collect();
@@ -400,6 +448,9 @@ impl<'a> Supervisor<'a> {
             }
             p.last_beat = Some(now);
             p.beat_state = b.state;
+            let recovered = p
+                .ready_at
+                .is_some_and(|r| now - r >= p.lease * LEASE_RECOVERY);
             p.samples_out = b.samples_out;
             p.lost = b.lost;
             match p.rate_ref {
@@ -409,6 +460,9 @@ impl<'a> Supervisor<'a> {
                 }
                 None => p.rate_ref = Some((now, b.samples_out)),
                 _ => {}
+            }
+            if recovered {
+                self.units[u].hangs = 0;
             }
             let ready = matches!(b.state, service_state::READY | service_state::DEGRADED);
             if ready && self.units[u].phase == Phase::Starting {
@@ -459,10 +513,12 @@ impl<'a> Supervisor<'a> {
     fn spawn_unit(&mut self, u: usize, now: Instant) {
         let launch = self.launch(u);
         let spec = &self.set.services[self.units[u].spec];
+        let lease = spec
+            .heartbeat_timeout
+            .saturating_mul((1u32 << self.units[u].hangs.min(8)).min(MAX_LEASE_FACTOR));
         let log = self
             .set
-            .log_dir
-            .as_ref()
+            .log_dir_in(&self.domain)
             .map(|d| d.join(format!("{}.log", spec.id)));
         match spawn(&launch, log.as_deref()) {
             Ok(child) => {
@@ -479,6 +535,7 @@ impl<'a> Supervisor<'a> {
                     rate_ref: None,
                     rate_hz: 0.0,
                     hung: false,
+                    lease,
                     foreign_pid: None,
                 });
                 self.units[u].phase = Phase::Starting;
@@ -541,8 +598,7 @@ impl<'a> Supervisor<'a> {
             let pid = p.pid;
             let mut how = describe(status);
             if p.hung {
-                let t = self.set.services[self.units[u].spec].heartbeat_timeout;
-                how = format!("hung (no heartbeat for {} ms), {how}", t.as_millis());
+                how = format!("hung (no heartbeat for {} ms), {how}", p.lease.as_millis());
             }
             let failure = p.hung || !status.success();
             self.log(
@@ -560,7 +616,7 @@ impl<'a> Supervisor<'a> {
             }
             let was_ready = p.ready_at.is_some();
             if let Some(r) = p.ready_at
-                && now - r >= STABLE
+                && p.last_beat.unwrap_or(r).saturating_duration_since(r) >= STABLE
             {
                 self.units[u].failures = 0;
             }
@@ -597,7 +653,14 @@ impl<'a> Supervisor<'a> {
                     };
                     // Exit 2 is the services' "usage or configuration error": the same
                     // command would fail the same way, so restarting only hides it.
-                    if status.code() == Some(EXIT_CONFIG) && !p.hung {
+                    if status.code() == Some(EXIT_CONFIG)
+                        && !p.hung
+                        && self.units[u].fallback.is_some()
+                    {
+                        // A swapped-in command with a configuration error: the set keeps its
+                        // previous producer (after_failure puts it back).
+                        self.after_failure(u, now, format!("{why}: a configuration error"));
+                    } else if status.code() == Some(EXIT_CONFIG) && !p.hung {
                         self.units[u].phase = Phase::Failed;
                         let why = format!("{why}: a configuration error, not restarted");
                         self.answer_error(u, &why);
@@ -693,14 +756,14 @@ impl<'a> Supervisor<'a> {
                 Phase::Running
                     if !spec.heartbeat_timeout.is_zero()
                         && !p.hung
-                        && p.last_beat
-                            .is_some_and(|t| now - t > spec.heartbeat_timeout) =>
+                        && p.last_beat.is_some_and(|t| now - t > p.lease) =>
                 {
                     // A hung process cannot be trusted to act on SIGTERM: waiting out the
                     // grace period would only lengthen the outage.
                     p.hung = true;
                     let pid = p.pid;
                     signal_group(pid, libc::SIGKILL);
+                    self.units[u].hangs += 1;
                     self.log(u, EventKind::Hung { pid });
                 }
                 Phase::Stopping {

@@ -150,9 +150,47 @@ impl Domain {
         Ok(cfg)
     }
 
+    /// True when the domain has a root directory: something ran or runs in it. A client that
+    /// only talks to a running set (`ldvnav ctl`, `ldvnav record`) checks this first, so asking
+    /// about a domain that does not exist creates nothing.
+    pub fn exists(&self) -> bool {
+        std::path::Path::new(&self.root_path()).is_dir()
+    }
+
+    /// True when no process of this domain is alive (none ever ran, or every node has exited
+    /// or died). iceoryx2's node list, which reads the node monitors without creating anything.
+    pub fn is_unused(&self) -> bool {
+        if !self.exists() {
+            return true;
+        }
+        let Ok(cfg) = self.config() else {
+            return false;
+        };
+        let mut alive = false;
+        let listed = Node::<ipc::Service>::list(&cfg, |state| {
+            if matches!(state, NodeState::Alive(_) | NodeState::Inaccessible(_)) {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        listed.is_ok() && !alive
+    }
+
+    /// Removes everything of the domain if no process of it is alive: after a clean stop
+    /// nothing is left behind, and a set starting in a domain that crashed before starts from
+    /// nothing (dead nodes' directories, the management segment). Returns whether it did.
+    pub fn remove_if_unused(&self) -> bool {
+        if self.is_unused() {
+            self.remove_leftovers();
+            return true;
+        }
+        false
+    }
+
     /// Removes what iceoryx2 leaves behind after every node of the domain exited (a small
     /// management file per prefix in /dev/shm and the root directory). For tests and one-off
-    /// runs; never call it while a set runs in the domain.
+    /// runs; never call it while a set runs in the domain ([`Domain::remove_if_unused`] checks).
     pub fn remove_leftovers(&self) {
         let _ = std::fs::remove_dir_all(self.root_path());
         if let Ok(rd) = std::fs::read_dir("/dev/shm") {
@@ -163,6 +201,106 @@ impl Domain {
                 }
             }
         }
+    }
+}
+
+/// Access to a domain's files ([`Domain::prepare`]): owner-only unless `LDVNAV_GROUP_ACCESS=1`
+/// (then the owner's group may read and write too, for a set whose processes run as several
+/// users of one group). Never anyone else.
+fn shared_mode(owner: u32) -> u32 {
+    match std::env::var("LDVNAV_GROUP_ACCESS").as_deref() {
+        Ok("1") => owner | (owner >> 3),
+        _ => owner,
+    }
+}
+
+impl Domain {
+    /// Before iceoryx2 creates anything: the domain's root directory exists, is this user's,
+    /// and only this user can enter it (iceoryx2 makes its own directories inside 0755, which
+    /// behind a 0700 root no one else reaches); every file of the domain's prefix in /dev/shm is
+    /// this user's. A file planted there by another user (iceoryx2's management segment is
+    /// created readable and writable by everyone, and 16 bytes of garbage in it stop every
+    /// process of the domain) is refused by name instead of used.
+    fn prepare(&self) -> Result<(), String> {
+        use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        let root = std::path::PathBuf::from(self.root_path());
+        if let Some(parent) = root.parent()
+            && !parent.exists()
+        {
+            // The parent is shared by every user's domains, like /tmp: sticky, so no one
+            // removes or replaces another user's domain in it.
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o1777)
+                .create(parent)
+                .map_err(|e| format!("creating {}: {e}", parent.display()))?;
+            let _ = std::fs::set_permissions(parent, std::fs::Permissions::from_mode(0o1777));
+        }
+        match std::fs::symlink_metadata(&root) {
+            Err(_) => std::fs::DirBuilder::new()
+                .mode(shared_mode(0o700))
+                .create(&root)
+                .or_else(|e| if root.is_dir() { Ok(()) } else { Err(e) })
+                .map_err(|e| format!("creating {}: {e}", root.display()))?,
+            Ok(m) if !m.is_dir() || m.uid() != me => {
+                return Err(format!(
+                    "{} belongs to uid {} (or is not a directory), not to this user (uid {me}): \
+                     another user's domain; use another --domain",
+                    root.display(),
+                    m.uid()
+                ));
+            }
+            Ok(m) => {
+                if m.mode() & 0o7777 != shared_mode(0o700) {
+                    std::fs::set_permissions(
+                        &root,
+                        std::fs::Permissions::from_mode(shared_mode(0o700)),
+                    )
+                    .map_err(|e| format!("restricting {}: {e}", root.display()))?;
+                }
+            }
+        }
+        for (path, m) in self.shm_files() {
+            if m.uid() != me {
+                return Err(format!(
+                    "{} belongs to uid {}, not to this user (uid {me}): planted by another user? \
+                     Remove it (as that user or root) or use another --domain",
+                    path.display(),
+                    m.uid()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// After the node exists: iceoryx2 0.10 creates the domain's management segment (the node
+    /// counter in /dev/shm) with global access, by design and without a setting, so any local
+    /// user could write it; it is made owner-only here (group with `LDVNAV_GROUP_ACCESS=1`).
+    /// The other segments are created owner-only by iceoryx2 itself.
+    fn restrict_shm(&self) -> Result<(), String> {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = shared_mode(0o600);
+        for (path, m) in self.shm_files() {
+            if m.permissions().mode() & 0o077 & !mode != 0 {
+                std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode))
+                    .map_err(|e| format!("restricting {}: {e}", path.display()))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The domain's files in /dev/shm (its prefix), with their metadata (not followed).
+    fn shm_files(&self) -> Vec<(std::path::PathBuf, std::fs::Metadata)> {
+        let prefix = self.prefix();
+        let Ok(rd) = std::fs::read_dir("/dev/shm") else {
+            return Vec::new();
+        };
+        rd.flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .filter_map(|e| Some((e.path(), std::fs::symlink_metadata(e.path()).ok()?)))
+            .collect()
     }
 }
 
@@ -177,7 +315,14 @@ impl Bus {
     /// Creates the node `name` in `domain`; `delivery` is the set's hand-over policy. Dead
     /// nodes' resources are cleaned up on creation (a producer killed with -9 leaves them).
     pub fn open(name: &str, domain: &Domain, delivery: Delivery) -> Result<Self, BusError> {
+        quiet_iceoryx2_log();
         let cfg = domain.config()?;
+        let refused = |why: String| BusError::Node {
+            node: name.to_string(),
+            domain: domain.name.clone(),
+            why,
+        };
+        domain.prepare().map_err(refused)?;
         let node_name = NodeName::new(name).map_err(|e| BusError::Name {
             what: "node",
             name: name.to_string(),
@@ -193,6 +338,7 @@ impl Bus {
                 why: format!("{e:?}"),
             })?;
         let _ = node.try_cleanup_dead_nodes();
+        domain.restrict_shm().map_err(refused)?;
         install_stop_handler();
         Ok(Self {
             node,
@@ -241,6 +387,15 @@ impl Bus {
     pub fn cleanup_dead_nodes(&self) {
         let _ = self.node.try_cleanup_dead_nodes();
     }
+}
+
+/// iceoryx2 logs its own notices (no config file found, so its defaults; a dead node cleaned
+/// up) to the terminal, where they landed on top of `ldvnav up`'s status line. Every problem
+/// that matters comes back to ldvnav as an error, which says it with its context, so only
+/// iceoryx2's errors are printed; `IOX2_LOG_LEVEL` (e.g. `Info`) brings the rest back.
+fn quiet_iceoryx2_log() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
 static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);

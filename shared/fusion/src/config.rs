@@ -514,6 +514,12 @@ impl SensorFile {
             ("ldv.noise_bwd_pct", self.ldv.noise_bwd_pct),
             ("ldv.max_speed_km_h", self.ldv.max_speed_km_h),
             ("align.window_s", self.align.window_s),
+            // Priors and gates of zero give a singular covariance or a filter that refuses
+            // every measurement ("0 solutions", exit 0): refused here, by name.
+            ("align.tilt_sigma_deg", self.align.tilt_sigma_deg),
+            ("align.heading_sigma_deg", self.align.heading_sigma_deg),
+            ("align.position_sigma_m", self.align.position_sigma_m),
+            ("filter.gate_chi2", self.filter.gate_chi2),
         ];
         for (k, v) in pos {
             if !(v.is_finite() && v > 0.0) {
@@ -526,6 +532,36 @@ impl SensorFile {
                 self.ldv.inclination_deg,
                 "must be in (0, 90)",
             ));
+        }
+        let i = &self.imu;
+        let noise = [
+            ("imu.gyro_bias_deg_per_h", i.gyro_bias_deg_per_h),
+            ("imu.gyro_arw_deg_per_sqrt_h", i.gyro_arw_deg_per_sqrt_h),
+            ("imu.accel_bias_ug", i.accel_bias_ug),
+            ("imu.accel_vrw_ug_per_sqrt_hz", i.accel_vrw_ug_per_sqrt_hz),
+            (
+                "imu.gyro_bias_instability_deg_per_h",
+                i.gyro_bias_instability_deg_per_h,
+            ),
+            ("imu.accel_bias_instability_ug", i.accel_bias_instability_ug),
+            ("ldv.min_speed_km_h", self.ldv.min_speed_km_h),
+            (
+                "align.motion_threshold_m_per_s",
+                self.align.motion_threshold_m_per_s,
+            ),
+            (
+                "filter.extra_velocity_noise_m_per_s",
+                self.filter.extra_velocity_noise_m_per_s,
+            ),
+        ];
+        for (k, v) in noise {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(
+                    k,
+                    v,
+                    "must be a number >= 0 (a noise or bias 1σ, a speed)",
+                ));
+            }
         }
         let b = &self.beam;
         let nonneg = [
@@ -752,6 +788,47 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gyro_bias_rad"), "{e}");
+    }
+
+    /// Zero priors and gates, and negative noise, were accepted and gave a filter that
+    /// produced nothing (rc 0): each is refused naming its key.
+    #[test]
+    fn zero_priors_zero_gates_and_negative_noise_are_named() {
+        let sheet = |from: &str, to: &str| {
+            assert!(PAPER_2018_SENSORS.contains(from), "{from}");
+            SensorFile::parse_str("x.toml", &PAPER_2018_SENSORS.replace(from, to))
+                .unwrap_err()
+                .to_string()
+        };
+        for (from, to, key) in [
+            (
+                "tilt_sigma_deg = 0.01",
+                "tilt_sigma_deg = 0.0",
+                "align.tilt_sigma_deg",
+            ),
+            (
+                "heading_sigma_deg = 0.05",
+                "heading_sigma_deg = 0",
+                "align.heading_sigma_deg",
+            ),
+            ("gate_chi2 = 21.1", "gate_chi2 = 0.0", "filter.gate_chi2"),
+            ("gate_chi2 = 21.1", "gate_chi2 = -3.0", "filter.gate_chi2"),
+        ] {
+            let e = sheet(from, to);
+            assert!(e.contains(key), "{to}: {e}");
+        }
+        let neg = PAPER_2018_SENSORS
+            .lines()
+            .find(|l| l.starts_with("gyro_arw_deg_per_sqrt_h"))
+            .unwrap();
+        let e = sheet(neg, "gyro_arw_deg_per_sqrt_h = -0.001");
+        assert!(e.contains("imu.gyro_arw_deg_per_sqrt_h"), "{e}");
+        let neg = PAPER_2018_SENSORS
+            .lines()
+            .find(|l| l.starts_with("noise_fwd_pct"))
+            .unwrap();
+        let e = sheet(neg, "noise_fwd_pct = -0.04");
+        assert!(e.contains("ldv.noise_fwd_pct"), "{e}");
     }
 
     #[test]

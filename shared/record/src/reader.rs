@@ -357,8 +357,16 @@ impl Reader<File> {
             source,
         };
         let file = File::open(path).map_err(open_err)?;
-        let len = file.metadata().map_err(open_err)?.len();
-        Ok(Self::new(file, name, Some(len)))
+        let meta = file.metadata().map_err(open_err)?;
+        if meta.is_dir() {
+            // Reading a directory fails with EISDIR at the first byte: "read error near byte 8"
+            // said nothing about why.
+            return Err(open_err(io::Error::new(
+                io::ErrorKind::IsADirectory,
+                "a directory, not an MCAP file",
+            )));
+        }
+        Ok(Self::new(file, name, Some(meta.len())))
     }
 }
 

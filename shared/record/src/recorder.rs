@@ -36,6 +36,10 @@ pub struct RecorderOptions {
     /// Flush at least this often in wall time [ns], so a kill loses at most this much even
     /// when log time stalls (inputs paused) or runs slower than the wall clock.
     pub flush_wall_interval_ns: u64,
+    /// Also put the file on the disk (fdatasync) at least this often in wall time [ns]: a
+    /// flush survives a killed process, only a sync survives a power loss (the vehicle's
+    /// ignition off). `None`: never (the operating system writes back when it likes, ~30 s).
+    pub fsync_wall_interval_ns: Option<u64>,
 }
 
 /// Half a second between flushes, in log and in wall time: a kill then loses at most ~0.5 s
@@ -54,6 +58,9 @@ impl Default for RecorderOptions {
             rotate_bytes: None,
             rotate_duration_ns: None,
             flush_wall_interval_ns: LIVE_FLUSH_NS,
+            // With every wall-time flush: a power loss then loses what a kill loses, < 1 s.
+            // Its cost at live rates is in BENCHMARKS.md.
+            fsync_wall_interval_ns: Some(LIVE_FLUSH_NS),
         }
     }
 }
@@ -76,12 +83,19 @@ pub struct RecorderStats {
     /// Samples whose sequence number was not above the last one of their producer (duplicate
     /// or reordered delivery); recorded anyway.
     pub out_of_sequence: u64,
+    /// Navigation outputs (solution, filter status) not recorded because one for the same or a
+    /// later sensor instant already was: a navigation filter restarted from its snapshot
+    /// re-navigates from the snapshot's instant and republishes what its predecessor had
+    /// already sent. The first copy is kept, so the recording has one per instant.
+    pub duplicates: u64,
     /// (stream, producer) pairs seen.
     pub producers: u64,
     /// Files started (1 without rotation).
     pub files: u64,
     /// Flushes triggered by wall time ([`RecorderOptions::flush_wall_interval_ns`]).
     pub wall_flushes: u64,
+    /// Syncs to the disk ([`RecorderOptions::fsync_wall_interval_ns`]).
+    pub syncs: u64,
     /// Health events written to `/health/log` (the recorder's own and [`Recorder::event`]s).
     pub events: u64,
 }
@@ -111,7 +125,12 @@ pub struct Recorder {
     start_wall_ns: u64,
     segment_start_log_ns: Option<u64>,
     last_seq: HashMap<(Stream, PublisherId), u64>,
+    /// The latest sensor instant recorded per derived stream (see [`RecorderStats::duplicates`]).
+    last_output_ns: HashMap<Stream, u64>,
     next_wall_flush_ns: u64,
+    next_fsync_ns: Option<u64>,
+    /// The current file's length at its last sync.
+    synced_len: u64,
     stats: RecorderStats,
 }
 
@@ -133,6 +152,10 @@ impl Recorder {
         Ok(Recorder {
             base,
             next_wall_flush_ns: start_wall_ns.saturating_add(opts.flush_wall_interval_ns),
+            next_fsync_ns: opts
+                .fsync_wall_interval_ns
+                .map(|d| start_wall_ns.saturating_add(d)),
+            synced_len: 0,
             opts,
             writer,
             files: vec![first],
@@ -140,6 +163,7 @@ impl Recorder {
             start_wall_ns,
             segment_start_log_ns: None,
             last_seq: HashMap::new(),
+            last_output_ns: HashMap::new(),
             stats: RecorderStats {
                 files: 1,
                 ..RecorderStats::default()
@@ -191,6 +215,19 @@ impl Recorder {
         sample: &T,
         receive_wall_ns: u64,
     ) -> Result<(), WriteError> {
+        if matches!(T::STREAM, Stream::Nav | Stream::FilterStatus)
+            && let Some(t) = sample.log_time_ns()
+        {
+            match self.last_output_ns.get(&T::STREAM) {
+                Some(&last) if t <= last => {
+                    self.stats.duplicates += 1;
+                    return Ok(());
+                }
+                _ => {
+                    self.last_output_ns.insert(T::STREAM, t);
+                }
+            }
+        }
         let log_ns = sample
             .log_time_ns()
             .unwrap_or(self.writer.last_log_time_ns());
@@ -259,12 +296,33 @@ impl Recorder {
     /// Flushes if the wall-time flush interval has passed. Call it from the service's idle
     /// wake-ups too, so a stalled input still gets its data to disk within the interval.
     pub fn tick(&mut self, wall_ns: u64) -> Result<(), WriteError> {
+        if let (Some(due), Some(every)) = (self.next_fsync_ns, self.opts.fsync_wall_interval_ns)
+            && wall_ns >= due
+        {
+            self.next_fsync_ns = Some(wall_ns.saturating_add(every));
+            self.next_wall_flush_ns = wall_ns.saturating_add(self.opts.flush_wall_interval_ns);
+            self.stats.wall_flushes += 1;
+            self.synced_len = self.writer.sync()?;
+            self.stats.syncs += 1;
+            return Ok(());
+        }
         if wall_ns < self.next_wall_flush_ns {
             return Ok(());
         }
         self.next_wall_flush_ns = wall_ns.saturating_add(self.opts.flush_wall_interval_ns);
         self.stats.wall_flushes += 1;
         self.writer.flush()
+    }
+
+    /// The file being written and its length at its last sync to the disk: what a power loss
+    /// now would leave of it at least (0 before the first sync).
+    pub fn synced(&self) -> (&Path, u64) {
+        (
+            self.files
+                .last()
+                .map_or(self.base.as_path(), |p| p.as_path()),
+            self.synced_len,
+        )
     }
 
     /// Flushes now (e.g. before a planned pause).
@@ -318,6 +376,7 @@ impl Recorder {
             next.write_metadata(name, entries)?;
         }
         std::mem::replace(&mut self.writer, next).finish()?;
+        self.synced_len = 0;
         self.files.push(path);
         self.stats.files += 1;
         self.segment_start_log_ns = Some(log_ns);

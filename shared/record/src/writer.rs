@@ -148,6 +148,8 @@ pub struct WriteStats {
     pub logs: u64,
     /// Flushes done (explicit and periodic).
     pub flushes: u64,
+    /// Of which also synced to the disk ([`Writer::sync`]).
+    pub syncs: u64,
 }
 
 /// Channel slots, in [`catalogue`] order: the payload streams by [`Stream::index`], then the
@@ -193,6 +195,9 @@ pub struct Writer<W: Write> {
     next_fix_ns: u64,
     pose_origin: Option<[f64; 3]>,
     stats: WriteStats,
+    /// The file behind the stream (a second handle), for [`Writer::sync`]; and whether its
+    /// directory entry was synced yet.
+    sync_file: Option<(File, bool)>,
 }
 
 impl Writer<BufWriter<File>> {
@@ -204,7 +209,10 @@ impl Writer<BufWriter<File>> {
             path: name.clone(),
             source,
         })?;
-        Self::from_writer(BufWriter::with_capacity(64 * 1024, file), name, opts)
+        let sync = file.try_clone().ok().map(|f| (f, false));
+        let mut w = Self::from_writer(BufWriter::with_capacity(64 * 1024, file), name, opts)?;
+        w.sync_file = sync;
+        Ok(w)
     }
 }
 
@@ -267,6 +275,7 @@ impl<W: Write> Writer<W> {
             next_fix_ns: 0,
             pose_origin: None,
             stats: WriteStats::default(),
+            sync_file: None,
         })
     }
 
@@ -378,6 +387,35 @@ impl<W: Write> Writer<W> {
         })
     }
 
+    /// [`Writer::flush`], then has the operating system put the file's data on the disk
+    /// (fdatasync; the first time also its directory entry): what was written survives a power
+    /// loss, not only a killed process. Returns the file's length at that point: a file cut
+    /// there (the unsynced pages a power loss drops) reads back with everything before it.
+    /// A writer without a file behind it ([`Writer::from_writer`]) only flushes.
+    pub fn sync(&mut self) -> Result<u64, WriteError> {
+        self.flush()?;
+        if let Some((f, dir_synced)) = self.sync_file.as_mut() {
+            let err = |source| WriteError::Flush {
+                path: self.path.clone(),
+                source,
+            };
+            f.sync_data().map_err(err)?;
+            if !*dir_synced {
+                if let Some(dir) = Path::new(&self.path).parent() {
+                    let dir = if dir.as_os_str().is_empty() {
+                        Path::new(".")
+                    } else {
+                        dir
+                    };
+                    File::open(dir).and_then(|d| d.sync_all()).map_err(err)?;
+                }
+                *dir_synced = true;
+            }
+            self.stats.syncs += 1;
+        }
+        Ok(self.bytes_written())
+    }
+
     /// What was written so far.
     pub fn stats(&self) -> WriteStats {
         self.stats
@@ -399,8 +437,11 @@ impl<W: Write> Writer<W> {
         self.last_log_ns
     }
 
-    /// Writes the summary, footer and end magic, flushes, and returns the stream.
+    /// Writes the summary, footer and end magic, flushes (and syncs a file to the disk), and
+    /// returns the stream.
     pub fn finish_into_inner(mut self) -> Result<(W, WriteStats), WriteError> {
+        // A finished file (a clean stop, a rotation) goes to the disk as a whole.
+        let sync = self.sync_file.take();
         self.inner.finish().map_err(|source| WriteError::Mcap {
             path: self.path.clone(),
             what: "the summary".into(),
@@ -409,8 +450,14 @@ impl<W: Write> Writer<W> {
         let stats = self.stats;
         let path = self.path.clone();
         let mut w = self.inner.into_inner().into_inner().inner;
-        w.flush()
-            .map_err(|source| WriteError::Flush { path, source })?;
+        w.flush().map_err(|source| WriteError::Flush {
+            path: path.clone(),
+            source,
+        })?;
+        if let Some((f, _)) = sync {
+            f.sync_data()
+                .map_err(|source| WriteError::Flush { path, source })?;
+        }
         Ok((w, stats))
     }
 

@@ -274,3 +274,50 @@ fn metadata_is_kept_for_every_file() {
         fs::remove_file(p).ok();
     }
 }
+
+/// A navigation filter restarted from its snapshot (publisher B) re-navigates from the
+/// snapshot's instant and republishes solutions its predecessor (A) had already sent: the
+/// recording keeps one solution and one filter status per sensor instant (the first copy),
+/// and counts the rest. Sensor streams are not touched.
+#[test]
+fn a_resumed_filter_republishing_solutions_leaves_one_per_instant() {
+    let path = scratch("dups.mcap");
+    let mut r = Recorder::create(&path, RecorderOptions::default(), WALL0).unwrap();
+    for i in 0..50 {
+        r.record(A, &nav(i), WALL0 + i * MS).unwrap();
+        r.record(A, &filter_status(i), WALL0 + i * MS).unwrap();
+    }
+    // A died after solution 49; B resumes from a snapshot at 40 and goes on to 80.
+    for (k, i) in (40..80).enumerate() {
+        let mut n = nav(i);
+        n.seq = k as u64;
+        n.health |= ldvnav_samples::nav_health::RESUMED;
+        r.record(B, &n, WALL0 + (60 + i) * MS).unwrap();
+        let mut s = filter_status(i);
+        s.seq = k as u64;
+        r.record(B, &s, WALL0 + (60 + i) * MS).unwrap();
+    }
+    // The same IMU instant from two producers is recorded twice: sensor data is never dropped.
+    r.record(A, &imu(7), WALL0).unwrap();
+    r.record(B, &imu(7), WALL0).unwrap();
+    // Solutions and statuses 40..=49 of B: A had recorded them.
+    assert_eq!(r.stats().duplicates, 10 + 10);
+    r.finish().unwrap();
+    let got = read_all(&path).unwrap();
+    assert!(got.is_intact(), "{:?}", got.errors);
+    let t: Vec<u64> = got.nav.iter().map(|n| n.t_ns).collect();
+    assert_eq!(t, (0..80).map(|i| nav(i).t_ns).collect::<Vec<_>>());
+    assert_eq!(got.nav[..50], (0..50).map(nav).collect::<Vec<_>>()[..]);
+    assert!(
+        got.nav[50..]
+            .iter()
+            .all(|n| n.health & ldvnav_samples::nav_health::RESUMED != 0)
+    );
+    let ts: Vec<u64> = got.filter_status.iter().map(|s| s.t_ns).collect();
+    assert_eq!(
+        ts,
+        (0..80).map(|i| filter_status(i).t_ns).collect::<Vec<_>>()
+    );
+    assert_eq!(got.imu.len(), 2);
+    fs::remove_file(&path).ok();
+}

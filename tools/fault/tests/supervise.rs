@@ -533,6 +533,26 @@ fn swap_replaces_one_producer_and_a_bad_swap_falls_back() {
         let r = row(rows, "ldv-acq");
         r.state == supervised_state::READY && r.message().contains("--fault dropout")
     });
+    // A command that exits at once with a configuration error (exit 2, here an unknown flag)
+    // is not "given up": the previous producer comes back as well.
+    let e = swap(&[
+        FAULT,
+        "--stream",
+        "ldv",
+        "--scenario",
+        &sc,
+        "--no-such-flag",
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("exit code 2") && e.contains("configuration error"),
+        "{e}"
+    );
+    run.wait_status(&c, "fallback ready after a configuration error", |rows| {
+        let r = row(rows, "ldv-acq");
+        r.state == supervised_state::READY && r.message().contains("--fault dropout")
+    });
     // An empty swap returns to the configured command.
     let answer = swap(&[]).unwrap();
     assert!(

@@ -429,7 +429,43 @@ pub fn calibrate(
         gps_fit_rms_m: fit_a.rms_residual_m,
         dr_fit_rms_m: fit_b.rms_residual_m,
     };
+    check_straight(sensors, &report)?;
     Ok(report)
+}
+
+/// GPS positions of a straight drive scatter about their fitted line by the GPS error alone;
+/// more than this many of its 1σ is a drive that is not straight.
+const STRAIGHT_FIT_SIGMAS: f64 = 5.0;
+/// The limit without a `[gps]` error model in the sheet [m] (5 × a typical 3 m receiver).
+const STRAIGHT_FIT_RMS_M: f64 = 15.0;
+
+/// Eq (28)–(29) compare distances and directions along one straight line: a drive that bends
+/// gives a scale and a mounting heading that mean nothing (k = 0.843 from a drive whose GPS
+/// fit rms was 77 m). Refused, with the reason.
+fn check_straight(sensors: &SensorFile, r: &CalibReport) -> Result<()> {
+    let (limit, why) = match sensors.gps_error_model() {
+        Some(g) => {
+            let sigma = g.gm_sigma_m.hypot(g.white_sigma_m);
+            (
+                STRAIGHT_FIT_SIGMAS * sigma,
+                format!("{STRAIGHT_FIT_SIGMAS} × the sheet's GPS 1σ of {sigma:.1} m"),
+            )
+        }
+        None => (
+            STRAIGHT_FIT_RMS_M,
+            "the limit without a [gps] error model".to_string(),
+        ),
+    };
+    // A NaN rms (no fit) is refused too.
+    if r.gps_fit_rms_m.is_nan() || r.gps_fit_rms_m > limit {
+        bail!(
+            "not a straight calibration drive: the GPS positions lie {:.1} m (rms) off their \
+             fitted line, more than {limit:.1} m ({why}); eq (28)-(29) need one straight run \
+             (the paper's calibration drive), so no calibration was written",
+            r.gps_fit_rms_m
+        );
+    }
+    Ok(())
 }
 
 /// Track B and the ENU LDV velocity of a calibration run, dead-reckoned from a stationary

@@ -197,6 +197,11 @@ pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> 
     navigate_with(cfg, imu, ldv, NavOptions::default())
 }
 
+/// Why a run ends without navigation: the alignment window never completed (no motion, no
+/// valid LDV, or the input ends before the window does). Offline and `--services` alike.
+pub const NO_ALIGNMENT: &str =
+    "the vehicle never moved (or the LDV never reported valid): no alignment, no navigation";
+
 /// [`navigate`] with GNSS fixes and the smoother.
 pub fn navigate_with(
     cfg: FusionConfig,
@@ -220,9 +225,7 @@ pub fn navigate_with(
         .iter()
         .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
     {
-        bail!(
-            "the vehicle never moved (or the LDV never reported valid): no alignment, no navigation"
-        );
+        bail!("{NO_ALIGNMENT}");
     }
     if opts.smooth
         && let Some(b) = fusion.beam()
@@ -249,6 +252,62 @@ pub fn navigate_with(
 
 /// Writes a navigation output file.
 pub fn write_nav(
+    path: &Path,
+    run: &RunOutput,
+    run_meta: &std::collections::BTreeMap<String, String>,
+) -> Result<()> {
+    write_atomically(path, |tmp| write_nav_to(tmp, run, run_meta))
+}
+
+/// True when `a` and `b` name the same file (through any path, symbolic or hard link).
+fn same_file(a: &Path, b: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
+/// Refuses an output that is one of the command's inputs: no command ever destroys its input.
+pub fn refuse_overwriting_input(out: &Path, inputs: &[&Path]) -> Result<()> {
+    for i in inputs {
+        if same_file(out, i) {
+            bail!(
+                "--out {} is the input {}: refusing to overwrite it (write elsewhere)",
+                out.display(),
+                i.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Writes a file through `write` under a temporary name next to `out`, then renames it to
+/// `out`: an interrupted or failed run leaves neither half a file under the output's name nor
+/// a destroyed previous output (the rename is atomic within the directory).
+pub fn write_atomically<T>(out: &Path, write: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    let name = out
+        .file_name()
+        .with_context(|| format!("--out {}: not a file name", out.display()))?;
+    let tmp = out.with_file_name(format!(
+        ".{}.{}.partial",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    match write(&tmp) {
+        Ok(v) => {
+            std::fs::rename(&tmp, out)
+                .with_context(|| format!("renaming {} to {}", tmp.display(), out.display()))?;
+            Ok(v)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn write_nav_to(
     path: &Path,
     run: &RunOutput,
     run_meta: &std::collections::BTreeMap<String, String>,

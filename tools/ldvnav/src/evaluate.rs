@@ -174,17 +174,14 @@ pub fn main(a: EvalArgs) -> Result<()> {
     let whole = ldvnav_fusion::whole_drive(&nav.align, &nav.nav);
     let rep = evaluate(&tr, &gp, &whole, src)?;
     if let Some(dir) = &a.plots {
-        std::fs::create_dir_all(dir)?;
-        error_plot(
-            &dir.join("position_error.png"),
-            &[("navigation", &rep.series)],
-        )?;
-        route_plot(
-            &dir.join("route.png"),
-            &truth.truth,
-            &truth.gps,
-            &[("navigation", &whole)],
-        )?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--plots {}: cannot create the directory", dir.display()))?;
+        let png = dir.join("position_error.png");
+        error_plot(&png, &[("navigation", &rep.series)])
+            .with_context(|| format!("--plots: writing {}", png.display()))?;
+        let png = dir.join("route.png");
+        route_plot(&png, &truth.truth, &truth.gps, &[("navigation", &whole)])
+            .with_context(|| format!("--plots: writing {}", png.display()))?;
     }
     if a.json {
         println!("{}", serde_json::to_string(&rep)?);

@@ -74,7 +74,22 @@ fn main() -> ExitCode {
     // Services have their own documented exit codes.
     match cli.command {
         Command::Service(s) => return services::main(s),
-        Command::Record(a) => return services::main(services::ServiceCommand::Recorder(a)),
+        Command::Record(a) => {
+            // Attaching to a set that is not there would record nothing, silently (and
+            // create the domain's files).
+            match ldvnav_bus::Domain::new(&a.bus.domain) {
+                Ok(d) if d.is_unused() => {
+                    eprintln!(
+                        "ldvnav record: no service set is running in domain {:?} (start one with \
+                         `ldvnav up`, or name its domain with --domain)",
+                        d.name
+                    );
+                    return ExitCode::from(ldvnav_service::exit::CONFIG);
+                }
+                _ => {}
+            }
+            return services::main(services::ServiceCommand::Recorder(a));
+        }
         Command::Fault(a) => {
             let r = ldvnav_fault::run(&a);
             if let ldvnav_fault::Exit::Config(e)

@@ -70,6 +70,12 @@ pub struct RunArgs {
 /// `ldvnav run`.
 pub fn main(a: RunArgs) -> Result<()> {
     // Configuration first: a bad key should not wait for a large recording to load.
+    let inputs: Vec<&std::path::Path> = [Some(a.input.as_path()), a.sensors.as_deref()]
+        .into_iter()
+        .chain([a.calibration.as_deref()])
+        .flatten()
+        .collect();
+    common::refuse_overwriting_input(&a.out, &inputs)?;
     let sensors = load_sensors(a.sensors.as_deref())?;
     let cal = load_calibration(a.calibration.as_deref())?;
     let rec = ldvnav_record::read_all(&a.input)

@@ -73,6 +73,19 @@ impl Set {
         if let Some(e) = epoch_ns {
             c.env("LDVNAV_EPOCH_NS", e.to_string());
         }
+        // SAFETY: the closure runs in the child between fork and exec and only calls prctl
+        // and getppid, which are async-signal-safe.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut c, || {
+                // This process killed (even by SIGKILL) must not leave its services running
+                // and holding the domain's shared memory: they get SIGTERM and stop.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if libc::getppid() == 1 {
+                    return Err(std::io::Error::other("parent exited during spawn"));
+                }
+                Ok(())
+            });
+        }
         let child = c.spawn().with_context(|| format!("starting {id}"))?;
         self.children.push((id.to_string(), child));
         Ok(())
@@ -236,6 +249,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     }
     let mut out = RunOutput::default();
     let mut navfilter_done = false;
+    let mut align_done = false;
     loop {
         let mut got = false;
         while let Some(s) = nav.try_recv()? {
@@ -259,6 +273,17 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
             if navfilter_done {
                 break;
             }
+            // The aligner ends only when its input ended before the window completed (once
+            // complete it stays for its hand-over): the filter would wait for a hand-over that
+            // never comes. The offline run's error, not a hang.
+            if align_done
+                && !out
+                    .align
+                    .iter()
+                    .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
+            {
+                bail!("{}", crate::common::NO_ALIGNMENT);
+            }
             if let Some((id, st)) = set.exited() {
                 if id == "navfilter" {
                     // Its last samples are already in our buffers: one more drain, then stop.
@@ -271,6 +296,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
                 if !st.success() {
                     bail!("{id} failed ({st})");
                 }
+                align_done |= id == "align";
             }
             waiter.wait(Duration::from_millis(20));
         }

@@ -29,9 +29,12 @@ pub struct SimArgs {
     /// Stop after this much sensor time [s] (an excerpt of the scenario's drive).
     #[arg(long)]
     duration_s: Option<f64>,
-    /// Output MCAP file.
+    /// Output MCAP file (never overwritten without `--force`).
     #[arg(long)]
     out: PathBuf,
+    /// Replace an existing `--out`.
+    #[arg(long)]
+    force: bool,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
@@ -56,8 +59,21 @@ pub fn simulate_to_file(
     let scn = Scenario::from_toml_str(&text)
         .with_context(|| format!("scenario {}", scenario.display()))?;
     let mut sim = Simulator::new(&scn, opts)?;
+    crate::common::write_atomically(out, |tmp| {
+        write_sim(&mut sim, &scn, &text, opts, tmp, end_ns)
+    })
+}
+
+fn write_sim(
+    sim: &mut Simulator,
+    scn: &Scenario,
+    text: &str,
+    opts: SimOptions,
+    out: &std::path::Path,
+    end_ns: u64,
+) -> Result<u64> {
     let mut w = Writer::create(out, WriterOptions::default())?;
-    w.write_text_metadata(meta::SCENARIO, "toml", &text)?;
+    w.write_text_metadata(meta::SCENARIO, "toml", text)?;
     let sim_meta: BTreeMap<String, String> = [
         ("scenario_name", scn.name.clone()),
         ("noise_seed", opts.noise_seed.to_string()),
@@ -104,6 +120,13 @@ pub fn main(a: SimArgs) -> Result<()> {
         vehicle_seed: a.vehicle_seed,
         perfect: a.perfect,
     };
+    if a.out.exists() && !a.force {
+        anyhow::bail!(
+            "--out {} exists: refusing to overwrite it (--force replaces it)",
+            a.out.display()
+        );
+    }
+    crate::common::refuse_overwriting_input(&a.out, &[&a.scenario])?;
     let t = std::time::Instant::now();
     let n = simulate_to_file(&a.scenario, opts, &a.out, a.duration_s)?;
     let secs = t.elapsed().as_secs_f64();

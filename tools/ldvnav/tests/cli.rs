@@ -246,3 +246,333 @@ fn calibrate_flags_choose_the_gps_measurements() {
     assert!(bare_paper["scale_factor_sigma_ppm"].is_null());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A drive that stays parked (the smoke scenario cut after its first, parked segment): the
+/// alignment never completes. The offline run and `run --services` end with the same error
+/// and exit code; before, the service set waited for a hand-over that never came.
+#[test]
+fn run_services_ends_with_the_offline_error_when_the_alignment_never_completes() {
+    let d = tmp("noalign");
+    let text = std::fs::read_to_string(root().join("config/scenarios/smoke.toml")).unwrap();
+    let cut = text.match_indices("[[segment]]").nth(1).unwrap().0;
+    let scenario = d.join("parked.toml");
+    std::fs::write(&scenario, &text[..cut]).unwrap();
+    let drive = d.join("parked.mcap");
+    run(Command::new(bin())
+        .args(["sim", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&drive));
+    let mut outcomes = Vec::new();
+    for services in [false, true] {
+        let mut cmd = Command::new(bin());
+        cmd.current_dir(root())
+            .args([
+                "run",
+                "--mode",
+                "ldv-beam",
+                "--sensors",
+                "config/sensors/smoke.toml",
+            ])
+            .arg("--input")
+            .arg(&drive)
+            .arg("--out")
+            .arg(d.join("nav.mcap"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        if services {
+            cmd.arg("--services");
+        }
+        let mut child = cmd.spawn().unwrap();
+        let t0 = std::time::Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if t0.elapsed() > std::time::Duration::from_secs(60) {
+                let _ = child.kill();
+                panic!("run (services: {services}) still waiting after 60 s");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        let line = err
+            .lines()
+            .find(|l| l.starts_with("ldvnav: error:"))
+            .unwrap_or_else(|| panic!("no error line (services: {services}):\n{err}"))
+            .to_string();
+        assert!(line.contains("no alignment"), "{line}");
+        outcomes.push((out.status.code(), line));
+    }
+    assert_eq!(outcomes[0], outcomes[1]);
+    assert!(!d.join("nav.mcap").exists(), "no output from a failed run");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The processes of one domain (`--domain <name>` on their command line).
+fn processes_of_domain(stem: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        let zombie = std::fs::read_to_string(e.path().join("stat")).is_ok_and(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|r| r.trim_start().starts_with('Z'))
+        });
+        if cmd.contains(stem) && !zombie {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// `ldvnav run --services` killed with SIGKILL while its services run: they follow it (a
+/// parent-death signal) instead of running on and holding the domain's shared memory.
+#[test]
+fn services_of_a_killed_run_follow_it() {
+    let d = tmp("orphans");
+    let drive = d.join("smoke.mcap");
+    simulate_smoke(&drive);
+    let mut parent = Command::new(bin())
+        .current_dir(root())
+        .args([
+            "run",
+            "--mode",
+            "ldv-beam",
+            "--sensors",
+            "config/sensors/smoke.toml",
+        ])
+        .arg("--input")
+        .arg(&drive)
+        .arg("--out")
+        .arg(d.join("nav.mcap"))
+        .arg("--services")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The run's domain is `run-<its pid>-0`.
+    let stem = format!("--domain run-{}-", parent.id());
+    let t0 = std::time::Instant::now();
+    let children = loop {
+        let c = processes_of_domain(&stem);
+        if !c.is_empty() {
+            break c;
+        }
+        assert!(
+            parent.try_wait().unwrap().is_none(),
+            "the run ended before a service was seen"
+        );
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(30),
+            "no service started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    };
+    parent.kill().unwrap();
+    parent.wait().unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let left = processes_of_domain(&stem);
+        if left.is_empty() {
+            break;
+        }
+        if t0.elapsed() > std::time::Duration::from_secs(10) {
+            for p in &left {
+                // SAFETY: kill(2); cleaning up after a failed assertion.
+                unsafe {
+                    libc::kill(*p as i32, libc::SIGKILL);
+                }
+            }
+            panic!("services {left:?} (of {children:?}) outlived their killed parent");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    ldvnav_bus::Domain {
+        name: format!("run-{}-0", parent.id()),
+    }
+    .remove_leftovers();
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// No command destroys its input: `run --out` naming the input (directly or through a link) is
+/// refused and the input is untouched; `sim` does not overwrite an existing file without
+/// `--force`; outputs appear only complete (written under a temporary name, then renamed).
+#[test]
+fn no_command_overwrites_its_input_or_an_existing_output() {
+    let d = tmp("overwrite");
+    let drive = d.join("drive.mcap");
+    simulate_smoke(&drive);
+    let before = std::fs::read(&drive).unwrap();
+    let link = d.join("link.mcap");
+    std::fs::hard_link(&drive, &link).unwrap();
+    for out in [&drive, &link] {
+        let o = Command::new(bin())
+            .current_dir(root())
+            .args(["run", "--mode", "ldv2d", "--input"])
+            .arg(&drive)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && e.contains("refusing to overwrite"),
+            "{e}"
+        );
+    }
+    assert!(
+        std::fs::read(&drive).unwrap() == before,
+        "the input changed"
+    );
+    let sim = |force: bool| {
+        let mut c = Command::new(bin());
+        c.current_dir(root())
+            .args([
+                "sim",
+                "--scenario",
+                "config/scenarios/smoke.toml",
+                "--seed",
+                "4",
+            ])
+            .arg("--out")
+            .arg(&drive);
+        if force {
+            c.arg("--force");
+        }
+        c.output().unwrap()
+    };
+    let o = sim(false);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("--force"), "{e}");
+    assert!(
+        std::fs::read(&drive).unwrap() == before,
+        "sim overwrote without --force"
+    );
+    assert!(sim(true).status.success());
+    assert!(
+        std::fs::read(&drive).unwrap() != before,
+        "--force replaced the file"
+    );
+    // Nothing half-written is left next to the outputs.
+    let names: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.contains("partial")), "{names:?}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// More bad input, each refused with an error naming what is wrong: a directory as `--input`,
+/// `record --rotate-mib 0`, `record` on a domain where no set runs, `eval --plots` on a path
+/// that cannot be a directory, `calibrate` on a drive that is not straight (the smoke drive
+/// turns), `ctl` on a domain that does not exist (which creates nothing).
+#[test]
+fn more_bad_inputs_are_named() {
+    let d = tmp("bad2");
+    let drive = d.join("smoke.mcap");
+    simulate_smoke(&drive);
+    let fails = |args: &[&str], needles: &[&str]| {
+        let o = Command::new(bin())
+            .current_dir(root())
+            .args(args)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(!o.status.success(), "{args:?} succeeded:\n{e}");
+        for n in needles {
+            assert!(e.contains(n), "{args:?}: {n:?} missing in:\n{e}");
+        }
+        e
+    };
+    let dir = d.display().to_string();
+    let out = d.join("o.mcap").display().to_string();
+    fails(
+        &["run", "--mode", "ldv2d", "--input", &dir, "--out", &out],
+        &[&dir, "a directory"],
+    );
+    let nosuch = format!("nosuch-{}", std::process::id());
+    fails(
+        &["record", "--domain", &nosuch, "--out", &out],
+        &["no service set is running", &nosuch],
+    );
+    fails(
+        &[
+            "service",
+            "recorder",
+            "--domain",
+            &nosuch,
+            "--out",
+            &out,
+            "--rotate-mib",
+            "0",
+        ],
+        &["--rotate-mib 0"],
+    );
+    let shm_before = std::fs::read_dir("/dev/shm").unwrap().count();
+    fails(
+        &["ctl", "--domain", &nosuch, "status"],
+        &["no supervisor", &nosuch],
+    );
+    assert!(
+        !Path::new(&format!("/tmp/iceoryx2/ldvnav-{nosuch}")).exists(),
+        "ctl created the domain"
+    );
+    let leftovers: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(&nosuch))
+        .collect();
+    assert!(
+        leftovers.is_empty(),
+        "{leftovers:?} (of {shm_before} files)"
+    );
+    let nav = d.join("nav.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args([
+            "run",
+            "--mode",
+            "ldv2d",
+            "--sensors",
+            "config/sensors/smoke.toml",
+        ])
+        .arg("--input")
+        .arg(&drive)
+        .arg("--out")
+        .arg(&nav));
+    let plots = format!("{}/x", drive.display());
+    fails(
+        &[
+            "eval",
+            "--truth",
+            drive.to_str().unwrap(),
+            "--nav",
+            nav.to_str().unwrap(),
+            "--plots",
+            &plots,
+        ],
+        &["--plots", &plots],
+    );
+    let cal = d.join("cal.toml");
+    fails(
+        &[
+            "calibrate",
+            "--sensors",
+            "config/sensors/smoke.toml",
+            "--input",
+            drive.to_str().unwrap(),
+            "--out",
+            cal.to_str().unwrap(),
+        ],
+        &["not a straight calibration drive", "rms"],
+    );
+    assert!(!cal.exists(), "a calibration was written");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -256,7 +256,8 @@ fn producer_killed_and_restarted_while_consumers_run() {
     // Killed by a signal: no exit code.
     assert_eq!(set.wait("ldv-acq", Duration::from_secs(5)), None);
     let t_kill = col.statuses.last().unwrap().t_ns;
-    col.collect_for(Duration::from_millis(400));
+    // 8 s of sensor time without LDV (0.4 s of wall time at 20x).
+    col.collect_for(Duration::from_secs_f64(8.0 / live_speed() as f64));
     assert!(set.is_running("navfilter") && set.is_running("align"));
     let n_before = col.statuses.len();
     start_producer(&mut set, "ldv-acq");
@@ -413,7 +414,8 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
     assert!(col.collect_until(at_speed(30), |c| c.statuses.len() > 200));
     set.spawn("recorder", "recorder", &["--out", out.to_str().unwrap()]);
     assert!(col.collect_until(Duration::from_secs(10), |c| c.ready(&["recorder"])));
-    col.collect_for(Duration::from_millis(1500));
+    // 30 s of sensor time (1.5 s of wall time at 20x).
+    col.collect_for(Duration::from_secs_f64(30.0 / live_speed() as f64));
     stop(&mut set, &["recorder"]);
     let rec = ldvnav_record::read_all(&out).unwrap();
     assert!(rec.is_intact(), "{:?} {:?}", rec.end, rec.errors);
@@ -427,7 +429,7 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
         assert!(n > 0, "no {what} recorded");
     }
     assert!(rec.gaps.is_empty(), "gaps: {:?}", rec.gaps);
-    // 1.5 s at 20x is 30 s of sensor time: at 200 Hz, some 6000 increments, consecutive.
+    // 30 s of sensor time: at 200 Hz, some 6000 increments, consecutive.
     assert!(rec.imu.len() > 3000, "{} IMU samples", rec.imu.len());
     assert!(rec.imu.windows(2).all(|w| w[1].seq == w[0].seq + 1));
     stop(&mut set, &["navfilter", "align"]);

@@ -12,7 +12,7 @@ use common::set::Collector;
 use common::supervised::{
     Scratch, ctl, up, vehicle_set, wait_exit, wait_ready, wait_running, write_set,
 };
-use common::{bin, root};
+use common::{adaptive_speed, bin, root};
 
 /// Two long sleepers, `b` after `a`.
 const SLEEPERS: &str = r#"
@@ -236,13 +236,12 @@ fn a_configuration_error_exit_is_not_restarted() {
     );
     let mut child = up(&f, d);
     assert!(wait_exit(&mut child).success());
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let err = child.stderr_text();
     assert_eq!(err.matches("not restarted").count(), 1, "{err}");
     assert!(!err.contains("Spawned"), "{err}");
 }
 
-/// The vehicle set at 20× real time, navigating, survives kill -9 of each service in turn:
+/// The vehicle set at up to 20× real time (less on a loaded machine), navigating, survives kill -9 of each service in turn:
 /// the supervisor restarts it, navigation goes on (the navigation filter resumes from its
 /// snapshot), and the recorder — killed first, so that its replacement records the rest —
 /// finds no sample lost within any producer's life (a killed producer's downtime is not a
@@ -253,7 +252,11 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
     let d = &scratch.0;
     let dir = std::env::temp_dir().join(format!("ldvnav-up-{}-veh", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let text = vehicle_set(&dir).replace("\"--speed\", \"1\"", "\"--speed\", \"20\"");
+    let speed = adaptive_speed(20, 4);
+    let text =
+        vehicle_set(&dir).replace("\"--speed\", \"1\"", &format!("\"--speed\", \"{speed}\""));
+    // Wall-time limits only catch a set that stopped: three times the nominal duration.
+    let wall = |sensor_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sensor_s / speed as f64);
     let f = write_set("veh", &text);
     let mut col = Collector::on(d, Delivery::Live);
     let mut child = up(&f, d);
@@ -262,7 +265,7 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
     // Navigating (the smoke drive's hand-over is at 91 s of sensor time).
     let t_up = Instant::now();
     assert!(
-        col.collect_until(Duration::from_secs(60), |c| last_nav(c) >= 100_000_000_000),
+        col.collect_until(wall(100.0), |c| last_nav(c) >= 100_000_000_000),
         "never navigated"
     );
     eprintln!(
@@ -304,8 +307,7 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
         restart_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         // Navigation goes on: 2 s of sensor time past the kill.
         assert!(
-            col.collect_until(Duration::from_secs(10), |c| last_nav(c)
-                >= t_kill + 2_000_000_000),
+            col.collect_until(wall(2.0), |c| last_nav(c) >= t_kill + 2_000_000_000),
             "{id}: navigation did not resume"
         );
         let gap = col.navs[n_before..]
@@ -322,6 +324,31 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
     // The second recorder's summary at its clean stop: every producer restart seen, nothing
     // lost within any producer's life.
     assert!(err.contains("0 gaps (0 samples lost)"), "{err}");
+    // The navigation filter, killed and resumed from its snapshot, re-navigated from the
+    // snapshot's instant; the recording still holds one solution and one filter status per
+    // sensor instant.
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 2, "{files:?}");
+    for f in &files {
+        let rec = ldvnav_record::read_all(f).unwrap();
+        let increasing = |t: Vec<u64>| t.windows(2).all(|w| w[0] < w[1]);
+        assert!(
+            increasing(rec.nav.iter().map(|n| n.t_ns).collect()),
+            "{}: a sensor instant with two solutions",
+            f.display()
+        );
+        assert!(
+            increasing(rec.filter_status.iter().map(|n| n.t_ns).collect()),
+            "{}: a sensor instant with two filter statuses",
+            f.display()
+        );
+    }
     restart_ms.sort_by(|a, b| a.total_cmp(b));
     eprintln!(
         "kill -9 → replacement READY (seen through ldvnav ctl): {restart_ms:.0?} ms, median {:.0} ms; \
@@ -329,4 +356,115 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
         restart_ms[restart_ms.len() / 2]
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One file run in two domains at once: `${domain}` in `log_dir` gives each set its own log
+/// directory (created owner-only), and `--check` names it.
+#[test]
+fn each_domain_of_one_file_gets_its_own_log_dir() {
+    use std::os::unix::fs::PermissionsExt;
+    let s1 = Scratch(Domain::unique("updom"));
+    let s2 = Scratch(Domain::unique("updom"));
+    let f = write_set(
+        "dom",
+        &format!("log_dir = \"logs/${{domain}}\"\n{SLEEPERS}"),
+    );
+    let logs = f.parent().unwrap().join("logs");
+    let check = Command::new(bin())
+        .args(["up", "--check", "--domain", &s1.0.name, "--config"])
+        .arg(&f)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        text.contains(&logs.join(&s1.0.name).display().to_string()),
+        "{text}"
+    );
+    let mut a = up(&f, &s1.0);
+    let mut b = up(&f, &s2.0);
+    wait_ready(&s1.0, 2);
+    wait_ready(&s2.0, 2);
+    for d in [&s1.0, &s2.0] {
+        let dir = logs.join(&d.name);
+        for id in ["a", "b"] {
+            let log = dir.join(format!("{id}.log"));
+            let mode = std::fs::metadata(&log).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o600, "{}", log.display());
+        }
+        let mode = std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o700, "{}", dir.display());
+    }
+    for (d, child) in [(&s1.0, &mut a), (&s2.0, &mut b)] {
+        assert!(ctl(d, &["stop"]).status.success());
+        assert!(wait_exit(child).success());
+    }
+    let _ = std::fs::remove_dir_all(&logs);
+}
+
+/// A log directory that cannot be made: one error naming it, exit 2, before anything starts
+/// (before, every service failed to start with "No such file or directory" and `up` waited at
+/// 0/2 ready for ever).
+#[test]
+fn an_unusable_log_dir_is_one_clear_error() {
+    let scratch = Scratch(Domain::unique("uplog"));
+    let f = write_set(
+        "badlog",
+        &format!("log_dir = \"/dev/null/logs\"\n{SLEEPERS}"),
+    );
+    let mut child = up(&f, &scratch.0);
+    let status = wait_exit(&mut child);
+    let err = child.stderr_text();
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("/dev/null/logs"), "{err}");
+    assert_eq!(
+        err.lines().filter(|l| !l.trim().is_empty()).count(),
+        1,
+        "{err}"
+    );
+}
+
+/// The domain's files: owner-only while the set runs (iceoryx2's management segment, which it
+/// creates writable by everyone, included), gone after a clean stop; stale state of the domain
+/// (a dead set's leftovers, here a junk segment and a dead node's directory) is removed by the
+/// next `up` before it starts.
+#[test]
+fn the_domain_is_owner_only_and_nothing_is_left_after_a_clean_stop() {
+    use std::os::unix::fs::PermissionsExt;
+    let scratch = Scratch(Domain::unique("upown"));
+    let d = &scratch.0;
+    let root = std::path::PathBuf::from(d.root_path());
+    let shm = || -> Vec<(String, u32)> {
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&d.prefix()))
+            .map(|e| {
+                let mode = e.metadata().unwrap().permissions().mode() & 0o777;
+                (e.file_name().to_string_lossy().into_owned(), mode)
+            })
+            .collect()
+    };
+    // Leftovers of a set that died: a segment and a node directory.
+    std::fs::create_dir_all(root.join("nodes/dead-node")).unwrap();
+    let junk = format!("/dev/shm/{}junk_segment", d.prefix());
+    std::fs::write(&junk, [0xffu8; 16]).unwrap();
+    let f = write_set("own", SLEEPERS);
+    let mut child = up(&f, d);
+    wait_ready(d, 2);
+    assert!(!Path::new(&junk).exists(), "stale segment kept");
+    assert!(
+        !root.join("nodes/dead-node").exists(),
+        "stale node directory kept"
+    );
+    let files = shm();
+    assert!(!files.is_empty());
+    for (name, mode) in &files {
+        assert_eq!(mode & 0o077, 0, "{name} is {mode:o}");
+    }
+    let mode = std::fs::metadata(&root).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o700, "{}", root.display());
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut child).success());
+    assert_eq!(shm(), Vec::<(String, u32)>::new(), "left in /dev/shm");
+    assert!(!root.exists(), "{} left", root.display());
 }

@@ -563,9 +563,19 @@ impl Scenario {
             segments,
         };
         // Driving the route once catches impossible segments at load time, with their index.
-        crate::profile::Route::build(&scenario)?;
+        let route = crate::profile::Route::build(&scenario)?;
+        if route.duration_s > MAX_DURATION_S {
+            return Err(ScenarioError::Parse(format!(
+                "the segments last {:.0} s: a scenario lasts at most {MAX_DURATION_S} s",
+                route.duration_s
+            )));
+        }
         Ok(scenario)
     }
+
+    /// Longest scenario [s]: a day of driving (24 h, ~11 times the replica drive; its recording
+    /// is some 4 GB). A typo such as `duration_s = 1e12` would otherwise fill the disk.
+    pub const MAX_DURATION_S: f64 = MAX_DURATION_S;
 
     /// Length of the scenario [s] (sum of the segment durations).
     pub fn duration_s(&self) -> f64 {
@@ -574,6 +584,11 @@ impl Scenario {
             .unwrap_or(0.0)
     }
 }
+
+/// See [`Scenario::MAX_DURATION_S`].
+const MAX_DURATION_S: f64 = 86_400.0;
+/// Longest segment distance [m]: a day at the highest speed a scenario allows is far less.
+const MAX_DISTANCE_M: f64 = 10_000_000.0;
 
 fn check(
     section: &'static str,
@@ -966,8 +981,18 @@ fn convert_segment(index: usize, value: toml::Value) -> Result<Segment, Scenario
     }
     let need = |key: &str, v: Option<f64>| v.ok_or_else(|| err(format!("{key} missing")));
     let positive = |key: &str, v: f64| {
-        if v.is_finite() && v > 0.0 {
+        let most = match key {
+            "duration_s" => MAX_DURATION_S,
+            "distance_m" => MAX_DISTANCE_M,
+            _ => f64::INFINITY,
+        };
+        if v.is_finite() && v > 0.0 && v <= most {
             Ok(v)
+        } else if v > most {
+            Err(err(format!(
+                "{key} = {v} is beyond the documented maximum {most} (a scenario lasts at most \
+                 {MAX_DURATION_S} s)"
+            )))
         } else {
             Err(err(format!("{key} = {v} must be > 0")))
         }

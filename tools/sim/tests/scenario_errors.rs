@@ -116,3 +116,26 @@ fn shipped_scenarios_load() {
         Scenario::load(common::scenario_path(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
     }
 }
+
+/// `duration_s = 1e12` (a typo) would fill the disk: refused, naming the key and the documented
+/// maximum; so is a set of segments that adds up to more than it.
+#[test]
+fn a_scenario_beyond_the_documented_maximum_is_refused() {
+    let e = err(&common::with_segments(
+        "[[segment]]\nkind = \"stationary\"\nduration_s = 1e12\nroad_class = \"B\"\n",
+    ));
+    println!("{e}");
+    assert!(e.contains("duration_s") && e.contains("86400"), "{e}");
+    let e = err(&common::with_segments(
+        &"[[segment]]\nkind = \"stationary\"\nduration_s = 50000.0\nroad_class = \"B\"\n\n"
+            .repeat(2),
+    ));
+    println!("{e}");
+    assert!(e.contains("at most 86400"), "{e}");
+    assert!(
+        Scenario::from_toml_str(&common::with_segments(
+            "[[segment]]\nkind = \"stationary\"\nduration_s = 86400.0\nroad_class = \"B\"\n",
+        ))
+        .is_ok()
+    );
+}
