@@ -178,7 +178,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             n: 0,
         },
         stamps: a.stamps.as_ref().map(|_| Vec::new()),
-        resume_file: a.resume_file.clone(),
+        snapshots: a.resume_file.clone().map(SnapshotWriter::start),
         last_snapshot_ns: 0,
         queue: OutQueue::new(bus.delivery()),
     };
@@ -271,7 +271,7 @@ struct Filter {
     out: Outputs,
     rej: Rejections,
     stamps: Option<Vec<(u64, u64)>>,
-    resume_file: Option<PathBuf>,
+    snapshots: Option<SnapshotWriter>,
     last_snapshot_ns: u64,
     queue: OutQueue,
 }
@@ -381,6 +381,49 @@ fn load_snapshot(path: &std::path::Path, max_age_s: f64) -> Option<ldvnav_fusion
                 path.display()
             );
             None
+        }
+    }
+}
+
+/// Writes the resume snapshots on its own thread: a write can block for seconds when the disk
+/// is busy (the kernel throttles writers while it writes back), and in the filter's loop that
+/// stopped its heartbeats (the soak saw the navigation filter killed as hung at load 12). A
+/// snapshot offered while the previous one is still being written is skipped; the next second
+/// brings a newer one.
+struct SnapshotWriter {
+    tx: Option<std::sync::mpsc::SyncSender<ldvnav_fusion::Snapshot>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl SnapshotWriter {
+    fn start(path: PathBuf) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<ldvnav_fusion::Snapshot>(1);
+        let thread = std::thread::spawn(move || {
+            for snap in rx {
+                if let Err(e) = save_snapshot(&path, &snap) {
+                    eprintln!("navfilter: writing {}: {e}", path.display());
+                }
+            }
+        });
+        Self {
+            tx: Some(tx),
+            thread: Some(thread),
+        }
+    }
+
+    fn offer(&self, snap: ldvnav_fusion::Snapshot) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.try_send(snap);
+        }
+    }
+}
+
+impl Drop for SnapshotWriter {
+    fn drop(&mut self) {
+        // The last snapshot offered is written before the process goes.
+        drop(self.tx.take());
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
     }
 }
@@ -500,14 +543,12 @@ impl Filter {
             self.rej.note(&e);
         }
         self.publish(nav, st)?;
-        if let Some(path) = &self.resume_file
+        if let Some(w) = &self.snapshots
             && s.t_ns() >= self.last_snapshot_ns + SNAPSHOT_INTERVAL_NS
             && let Some(snap) = self.navigator.snapshot()
         {
             self.last_snapshot_ns = s.t_ns();
-            if let Err(e) = save_snapshot(path, &snap) {
-                eprintln!("navfilter: writing {}: {e}", path.display());
-            }
+            w.offer(snap);
         }
         Ok(())
     }
