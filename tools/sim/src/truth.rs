@@ -476,7 +476,14 @@ mod tests {
             |s| route.class_at(s),
             &mut rng,
         );
-        TruthEngine::new(&sc, route, road, panels, &VehicleParams::default())
+        TruthEngine::new(
+            &sc,
+            route,
+            road,
+            panels,
+            &VehicleParams::default(),
+            TruthModel::Default,
+        )
     }
 
     /// The truth between two nodes (what an LDV on its own clock samples) is as accurate as
