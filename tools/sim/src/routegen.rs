@@ -247,7 +247,8 @@ mod tests {
             assert_eq!(a.segments, b.segments, "route {seed} not deterministic");
             let r = Route::build(&a).unwrap();
             let s = &r.summary;
-            // 50 blocks of 300–900 m plus turns: 20–50 km, of which the stops are ≥ 30.
+            // 50 blocks of 300–900 m plus turns: 20–50 km; 84 % of the blocks end in a stop, a
+            // quarter of those straight on, so ≈ 38 of the 49 junctions turn (≥ 25 allows 3σ).
             assert!(
                 (20e3..50e3).contains(&r.distance_m),
                 "route {seed}: {} m",
@@ -257,7 +258,7 @@ mod tests {
                 s.stop_durations_s.len() >= 30,
                 "route {seed}: too few stops"
             );
-            assert!(s.turns >= 40, "route {seed}: {} turns", s.turns);
+            assert!(s.turns >= 25, "route {seed}: {} turns", s.turns);
             assert!(s.max_abs_grade <= 0.04 + 1e-9);
             assert!(s.cruise_speed_range_m_per_s.1 <= 60.0 / 3.6 + 1e-9);
         }
