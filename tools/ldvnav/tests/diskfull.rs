@@ -114,8 +114,17 @@ fn a_full_disk_ends_the_recording_and_the_set_keeps_navigating() {
         assert_eq!(files.len(), 1, "{files:?}");
         let rec = ldvnav_record::read_all(&files[0]).unwrap();
         assert!(!rec.imu.is_empty(), "{:?}", rec.errors);
-        assert!(rec.is_intact(), "{:?} {:?}", rec.end, rec.errors);
-        assert!(line.contains("finished cleanly"), "{line}");
+        // Either the free-space check stopped the recorder first and it finished the file, or
+        // (a fast set on a small disk: the space went between two checks) the write itself
+        // hit ENOSPC, and then the file must be readable up to its last flush and say so.
+        if line.contains("finished cleanly") {
+            assert!(rec.is_intact(), "{:?} {:?}", rec.end, rec.errors);
+        } else {
+            assert!(
+                line.contains("disk full") && line.contains("readable up to its last flush"),
+                "{line}"
+            );
+        }
         eprintln!(
             "{}: {} IMU samples to t = {:.1} s, end {:?}",
             files[0].display(),
