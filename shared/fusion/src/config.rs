@@ -256,7 +256,7 @@ pub struct BeamToml {
 }
 
 impl Default for BeamToml {
-    /// Sigmas from the replica's installation spec (REPLICA.md: 0.2 % per beam, mounting 0.3°
+    /// Sigmas from the replica's installation spec (docs/replica.md: 0.2 % per beam, mounting 0.3°
     /// pitch and 0.5° heading), widened a little: the estimated pitch is the effective one
     /// (`kf_beam` docs), which adds (k_fwd − k_bwd)/(2 tan α) ≈ 0.14° (1σ) to the pitch.
     fn default() -> Self {

@@ -839,7 +839,7 @@ mod tests {
         assert!((m.enu - gps[1].enu).norm() < 1e-9);
     }
 
-    /// The replica receiver (REPLICA.md): GM 2.5 m / 300 s + 0.3 m white, velocity 0.05 m/s.
+    /// The replica receiver (docs/replica.md): GM 2.5 m / 300 s + 0.3 m white, velocity 0.05 m/s.
     const REPLICA_GPS: GpsErrorModel = GpsErrorModel {
         gm_sigma_m: 2.5,
         gm_tau_s: 300.0,

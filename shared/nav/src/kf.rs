@@ -128,7 +128,7 @@ pub enum VelocityModel {
     AttitudeCoupled,
 }
 
-/// The IMU error specification in the units data sheets (and REPLICA.md) use. Converted once
+/// The IMU error specification in the units data sheets (and docs/replica.md) use. Converted once
 /// to SI by [`KfConfig::from_imu_spec`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuSpec {
@@ -149,8 +149,8 @@ pub struct ImuSpec {
 }
 
 impl ImuSpec {
-    /// The replica's navigation-grade RLG IMU (REPLICA.md, "IMU"): 0.005 °/h bias,
-    /// 0.0008 °/√h ARW, 20 µg bias, 10 µg/√Hz VRW. REPLICA.md specifies constant biases only;
+    /// The replica's navigation-grade RLG IMU (docs/replica.md, "IMU"): 0.005 °/h bias,
+    /// 0.0008 °/√h ARW, 20 µg bias, 10 µg/√Hz VRW. docs/replica.md specifies constant biases only;
     /// the instabilities (0.001 °/h and 2 µg per hour, i.e. 20 % and 10 % of the constant bias)
     /// are filter tuning, not part of the scenario: they keep the bias states from freezing and
     /// leave room for the unmodelled scale-factor and misalignment errors.
@@ -226,7 +226,7 @@ impl KfConfig {
 
     /// The replica IMU with initial navigation errors typical after the in-motion alignment:
     /// attitude 0.005° level / 0.03° heading, velocity 0.05 m/s, position 1 m (tune freely;
-    /// only the IMU part is fixed by REPLICA.md).
+    /// only the IMU part is fixed by docs/replica.md).
     pub fn replica() -> Self {
         Self::from_imu_spec(
             &ImuSpec::REPLICA,

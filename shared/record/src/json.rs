@@ -244,7 +244,7 @@ impl LogEvent {
 ///
 /// `from_seq..=to_seq` is the inclusive range of **missing** sequence numbers of `publisher` on
 /// `topic`, so `to_seq - from_seq + 1` samples were lost. Sequence numbers restart per
-/// publisher (PLATFORM.md), hence the publisher id.
+/// publisher (docs/platform.md), hence the publisher id.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GapEvent {
     /// Topic of the stream with the gap.

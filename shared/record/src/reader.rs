@@ -1,6 +1,6 @@
 //! A tolerant, streaming reader of the project layout.
 //!
-//! It drives mcap's sans-io `LinearReader` with `skip_end_magic(true)` (PLATFORM.md: the only
+//! It drives mcap's sans-io `LinearReader` with `skip_end_magic(true)` (docs/platform.md: the only
 //! Rust reader that reads a crashed file up to its last whole record) and `emit_chunks(true)`,
 //! so it sees every top-level record whole and can count byte offsets for error messages
 //! (the linear reader does not report them). Each chunk is then opened with a second

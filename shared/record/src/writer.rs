@@ -1,6 +1,6 @@
 //! The crash-safe MCAP writer of the project layout.
 //!
-//! Crash safety follows the measurements in PLATFORM.md: the mcap writer runs with
+//! Crash safety follows the measurements in docs/platform.md: the mcap writer runs with
 //! `disable_seeking(true)` on a [`NoSeek`] stream, so nothing is ever rewritten in place and a
 //! killed process leaves a file that is valid up to the last completed write; the open chunk and
 //! the `BufWriter` are pushed out by a `flush()` at least every `flush_interval_ns` of log time,

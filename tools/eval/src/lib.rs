@@ -63,7 +63,7 @@ pub struct ErrorSeries {
     pub attitude_deg: Vec<[f64; 3]>,
 }
 
-/// The figures the paper's table reports, with the JSON field names of CLI.md.
+/// The figures the paper's table reports, with the JSON field names of docs/cli.md.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct Summary {
     /// Largest horizontal error over the drive [m].

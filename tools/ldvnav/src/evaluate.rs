@@ -45,7 +45,7 @@ pub enum PosSource {
 /// Errors of one navigation run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
-    /// Against the truth, with the JSON field names of CLI.md at top level.
+    /// Against the truth, with the JSON field names of docs/cli.md at top level.
     #[serde(flatten)]
     pub truth: Summary,
     /// Against GPS (what the paper could measure).

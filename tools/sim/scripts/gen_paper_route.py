@@ -4,7 +4,7 @@ the source of truth, this script only documents how the replica route was made).
 studies and tests come from the library generator in tools/sim/src/routegen.rs
 (`Scenario::with_generated_route`, `ldvnav study align`), which follows the same recipe.
 
-Urban drive per REPLICA.md: 720 s stationary, then ~2 h (7200 s) of driving over 29.67 km with
+Urban drive per docs/replica.md: 720 s stationary, then ~2 h (7200 s) of driving over 29.67 km with
 junction turns (mostly 90 deg), some long curves, >= 20 stops of 20-90 s, cruise 20-60 km/h,
 accel <= 2, braking <= 3 m/s^2, grades within +-4 %, ISO 8608 class B ~70 % / C ~30 % of the
 distance, start-to-end >= 5 km.

@@ -264,7 +264,7 @@ pub struct ImuSpec {
 }
 
 impl ImuSpec {
-    /// The replica's navigation-grade RLG IMU (REPLICA.md table).
+    /// The replica's navigation-grade RLG IMU (docs/replica.md table).
     pub fn navigation() -> Self {
         Self::from_datasheet(200.0, [0.005, 0.0008, 5.0, 5.0], [20.0, 10.0, 20.0, 5.0])
     }

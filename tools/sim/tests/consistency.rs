@@ -133,7 +133,7 @@ fn smoke_drive_with_a_large_mounting_is_consistent() {
 
 #[test]
 fn replica_drive_with_mounting_stays_within_a_metre() {
-    // The REPLICA.md 1σ mounting (heading 0.5°, pitch 0.3°, roll 0.2°).
+    // The docs/replica.md 1σ mounting (heading 0.5°, pitch 0.3°, roll 0.2°).
     let e = run_sim(mounted(&common::load("paper-2018.toml"), 0.5, 0.3, 0.2));
     println!(
         "paper-2018 (2.2 h, perfect sensors, mounting (0.5°, 0.3°, 0.2°)): max horizontal {:.3} m, final {:.3} m, max vertical {:.3} m",

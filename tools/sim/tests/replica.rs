@@ -1,4 +1,4 @@
-//! The replica scenarios match REPLICA.md, and the body motion is what the paper is about.
+//! The replica scenarios match docs/replica.md, and the body motion is what the paper is about.
 
 mod common;
 
