@@ -1,4 +1,4 @@
-//! `ldvnav`: the command line of the ldvnav navigation system (see ../shared/docs/docs/cli.md and
+//! `ldvnav`: the command line of the ldvnav navigation system (see docs/cli.md and
 //! README.md). Each subcommand is a thin wrapper over the library crates.
 
 mod bench;
