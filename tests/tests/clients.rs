@@ -39,13 +39,10 @@ fn distinct<T: RecordSample>(i: u64, period_ns: u64) -> T {
     T::decode(&buf).expect("generated payload decodes")
 }
 
-/// Python's decoding of `T`'s channel equals `written`, value for value, with log time = the
-/// sample time and publish time as given.
-fn assert_channel<T: RecordSample>(
-    decoded: &Value,
-    written: &[T],
-    publish_ns: impl Fn(usize) -> Option<u64>,
-) {
+/// Python's decoding of `T`'s channel equals `written`, value for value, with log time and
+/// publish time both the sample time on the file's calendar (`origin` + `t_ns`,
+/// docs/formats.md "Time in the recordings").
+fn assert_channel<T: RecordSample>(decoded: &Value, written: &[T], origin: u64) {
     let got = messages(decoded, T::TOPIC);
     assert_eq!(got.len(), written.len(), "{}: message count", T::TOPIC);
     let ch = &decoded["channels"][T::TOPIC];
@@ -54,17 +51,23 @@ fn assert_channel<T: RecordSample>(
     for (i, (m, s)) in got.iter().zip(written).enumerate() {
         assert_eq!(m["data"], s.to_json(), "{} message {i}", T::TOPIC);
         if let Some(t) = s.log_time_ns() {
-            assert_eq!(m["log_time"], t, "{} message {i}", T::TOPIC);
-        }
-        if let Some(p) = publish_ns(i) {
-            assert_eq!(m["publish_time"], p, "{} message {i}", T::TOPIC);
+            assert_eq!(m["log_time"], origin + t, "{} message {i}", T::TOPIC);
+            assert_eq!(m["publish_time"], origin + t, "{} message {i}", T::TOPIC);
         }
     }
 }
 
+/// `pymcap-cli doctor` finds nothing to complain about: exit 0, and no error or warning
+/// among its findings (only its "info" notes, e.g. a file without attachments).
 fn doctor_passes(file: &Path) {
     let (code, text) = pymcap(&["doctor", file.to_str().unwrap()]);
     assert_eq!(code, 0, "pymcap-cli doctor {}:\n{text}", file.display());
+    let lower = text.to_lowercase();
+    assert!(
+        !lower.contains("warning") && !lower.contains("error"),
+        "pymcap-cli doctor {} reports warnings or errors:\n{text}",
+        file.display()
+    );
 }
 
 /// Every stream the recorder takes, through the Recorder, rotated once: Python decodes each
@@ -115,13 +118,8 @@ fn python_decodes_every_channel_of_a_recording() {
                 .unwrap();
         }
     }
-    r.event(
-        LogLevel::Error,
-        "navfilter",
-        "filter diverged",
-        wall(5_000 * MS),
-    )
-    .unwrap();
+    r.event(LogLevel::Error, "navfilter", "filter diverged")
+        .unwrap();
     // A lost sample: LDV seq 500 and 501 never arrive.
     let late: LdvDoppler = distinct(502, 10 * MS);
     r.record(PublisherId(8), &late, wall(late.t_ns)).unwrap();
@@ -133,6 +131,9 @@ fn python_decodes_every_channel_of_a_recording() {
     // recorder's business); then Python must agree with it and with the written values.
     let ours: Vec<Recording> = summary.files.iter().map(|f| read_all(f).unwrap()).collect();
     let n_imu0 = ours[0].imu.len();
+    // The recorder's calendar is its options' (a set's recorder gets the set's epoch).
+    let origin = RecorderOptions::default().writer.time_origin_unix_ns;
+    assert!(ours.iter().all(|r| r.time_origin_unix_ns() == origin));
     // NaN != NaN, so compare written and read samples through their JSON view.
     let same = |a: &[ImuIncrement], b: &[ImuIncrement]| {
         a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_json() == y.to_json())
@@ -150,15 +151,15 @@ fn python_decodes_every_channel_of_a_recording() {
             same(&imu[off..off + a], &ours[k].imu),
             "file {k}: IMU differs"
         );
-        assert_channel(&py, &ours[k].imu, |i| Some(wall(ours[k].imu[i].t_ns)));
-        assert_channel(&py, &ours[k].truth, |i| Some(wall(ours[k].truth[i].t_ns)));
-        assert_channel(&py, &ours[k].nav, |_| None);
+        assert_channel(&py, &ours[k].imu, origin);
+        assert_channel(&py, &ours[k].truth, origin);
+        assert_channel(&py, &ours[k].nav, origin);
         assert!(nav[off..off + b] == ours[k].nav, "file {k}: nav differs");
-        assert_channel(&py, &ours[k].ldv, |_| None);
-        assert_channel(&py, &ours[k].gps, |_| None);
-        assert_channel(&py, &ours[k].align, |_| None);
-        assert_channel(&py, &ours[k].filter_status, |_| None);
-        assert_channel(&py, &ours[k].heartbeat, |_| None);
+        assert_channel(&py, &ours[k].ldv, origin);
+        assert_channel(&py, &ours[k].gps, origin);
+        assert_channel(&py, &ours[k].align, origin);
+        assert_channel(&py, &ours[k].filter_status, origin);
+        assert_channel(&py, &ours[k].heartbeat, origin);
 
         // The derived Foxglove channels: first message equals what the library derives.
         let fixes = messages(&py, topics::LOCATION_FIX);
@@ -166,10 +167,18 @@ fn python_decodes_every_channel_of_a_recording() {
         assert_eq!(fixes.len() as u64, ours[k].stats.location_fixes);
         assert_eq!(poses.len(), fixes.len());
         assert!(!poses.is_empty());
+        // Their timestamps are on the file's calendar, like the message times.
         let n0 = &ours[k].nav[0];
-        let fix = LocationFix::from_nav(n0).unwrap();
+        let on_calendar = FoxgloveTime::from_ns(origin + n0.t_ns);
+        let fix = LocationFix {
+            timestamp: on_calendar,
+            ..LocationFix::from_nav(n0).unwrap()
+        };
         assert_eq!(fixes[0]["data"], serde_json::to_value(&fix).unwrap());
-        let pose = PoseInFrame::from_nav(n0, [n0.lat_rad, n0.lon_rad, n0.height_m]).unwrap();
+        let pose = PoseInFrame {
+            timestamp: on_calendar,
+            ..PoseInFrame::from_nav(n0, [n0.lat_rad, n0.lon_rad, n0.height_m]).unwrap()
+        };
         assert_eq!(poses[0]["data"], serde_json::to_value(&pose).unwrap());
         assert_eq!(
             py["channels"][topics::POSE]["schema"],
@@ -201,7 +210,12 @@ fn python_decodes_every_channel_of_a_recording() {
             let lines = messages(&py, topics::LOG);
             assert_eq!(lines.len(), rec.logs.len());
             for (m, l) in lines.iter().zip(&rec.logs) {
-                assert_eq!(m["data"], serde_json::to_value(l).unwrap());
+                let shown = LogEvent {
+                    timestamp: FoxgloveTime::from_ns(origin + l.timestamp.to_ns()),
+                    ..l.clone()
+                };
+                assert_eq!(m["data"], serde_json::to_value(&shown).unwrap());
+                assert_eq!(m["log_time"], origin + l.timestamp.to_ns());
             }
             if !lines.is_empty() {
                 assert_eq!(py["channels"][topics::LOG]["schema"], "foxglove.Log");
@@ -254,11 +268,12 @@ fn python_decodes_a_simulator_file() {
     assert!(ours.is_intact());
     assert!(ours.imu.len() > 10_000 && ours.gps.len() >= 50 && !ours.ldv.is_empty());
     let py = python_decode(&path);
-    let same_time = |_| None;
-    assert_channel(&py, &ours.imu, same_time);
-    assert_channel(&py, &ours.ldv, same_time);
-    assert_channel(&py, &ours.gps, same_time);
-    assert_channel(&py, &ours.truth, same_time);
+    let origin = DEFAULT_TIME_ORIGIN_UNIX_NS;
+    assert_eq!(ours.time_origin_unix_ns(), origin);
+    assert_channel(&py, &ours.imu, origin);
+    assert_channel(&py, &ours.ldv, origin);
+    assert_channel(&py, &ours.gps, origin);
+    assert_channel(&py, &ours.truth, origin);
     doctor_passes(&path);
     std::fs::remove_file(&path).ok();
 }

@@ -178,6 +178,22 @@ fn wall_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// The set's epoch on the calendar [Unix ns], the recording's time origin (sensor time 0):
+/// `LDVNAV_EPOCH_UNIX_NS` from the supervisor, else derived from its `LDVNAV_EPOCH_NS`
+/// (CLOCK_MONOTONIC) by reading both clocks now; `None` for a recorder started by hand, which
+/// then takes it from its first sample.
+fn set_epoch_unix_ns() -> Option<u64> {
+    if let Some(t) = std::env::var("LDVNAV_EPOCH_UNIX_NS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        return Some(t);
+    }
+    let mono: u64 = std::env::var("LDVNAV_EPOCH_NS").ok()?.parse().ok()?;
+    let since = ldvnav_bus::monotonic_ns().saturating_sub(mono);
+    Some(wall_ns().saturating_sub(since))
+}
+
 /// `recorder`.
 pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
     if a.rotate_mib == Some(0) {
@@ -206,6 +222,17 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
         fsync_wall_interval_ns: (a.fsync_interval_s > 0.0)
             .then_some((a.fsync_interval_s * 1e9) as u64),
         ..RecorderOptions::default()
+    };
+    let opts = match set_epoch_unix_ns() {
+        Some(origin) => {
+            let mut o = opts;
+            o.writer.time_origin_unix_ns = origin;
+            o
+        }
+        None => RecorderOptions {
+            time_origin_from_first_sample: true,
+            ..opts
+        },
     };
     let mut rec = Recorder::create(&out, opts, wall_ns()).map_err(Failure::config)?;
     rec.add_metadata(
@@ -253,13 +280,8 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
     waiter.add(&beats.sub);
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
-    rec.event(
-        ldvnav_record::LogLevel::Info,
-        &id,
-        "recorder attached",
-        wall_ns(),
-    )
-    .map_err(Failure::runtime)?;
+    rec.event(ldvnav_record::LogLevel::Info, &id, "recorder attached")
+        .map_err(Failure::runtime)?;
     let drain_all = |rec: &mut Recorder| -> Result<usize, Stop> {
         let n = imu.drain(rec)?
             + ldv.drain(rec)?

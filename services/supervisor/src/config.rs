@@ -5,14 +5,16 @@
 //!
 //! Top level: `domain` (default `vehicle`), `delivery` (`live` | `lossless`), `log_dir`
 //! (one `<id>.log` per service; relative to the file; `${domain}` in it is the set's domain,
-//! so the same file run in two domains keeps two sets of files). Each `[[service]]`: `id`, `binary`
+//! so the same file run in two domains keeps two sets of files), `group_access` (`true`: the
+//! owner's group may read and write the set's files too; default owner-only). Each `[[service]]`: `id`, `binary`
 //! (a bare name is looked up next to the running program, then on PATH; with a `/`, relative
 //! to the file), `args`, `env`, `depends_on`, `readiness` (`heartbeat` | `spawned`), `restart`
 //! (`never` | `on-failure` | `always`), `max_restarts`, `backoff_ms`, `backoff_max_ms`,
 //! `heartbeat_timeout_ms` (the liveness lease: a ready service silent this long is killed
 //! as hung and restarted; doubled for its next process per hang in a row, up to 4×; 0: not
 //! watched), `startup_deadline_ms`, `stop_grace_ms`. Every
-//! service also gets `LDVNAV_EPOCH_NS`, `LDVNAV_DOMAIN` and `LDVNAV_SERVICE_ID`.
+//! service also gets `LDVNAV_EPOCH_NS`, `LDVNAV_EPOCH_UNIX_NS` (the same instant as Unix time, the
+//! recordings' time origin), `LDVNAV_DOMAIN` and `LDVNAV_SERVICE_ID`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -153,7 +155,7 @@ const SERVICE_KEYS: [&str; 13] = [
     "startup_deadline_ms",
     "stop_grace_ms",
 ];
-const TOP_KEYS: [&str; 4] = ["domain", "delivery", "log_dir", "service"];
+const TOP_KEYS: [&str; 5] = ["domain", "delivery", "log_dir", "group_access", "service"];
 
 fn default_max_restarts() -> u32 {
     10
@@ -224,6 +226,9 @@ pub struct ServiceSet {
     /// Directory for one `<id>.log` per service (None: children inherit stdout/stderr), as
     /// written relative to the file (may hold `${domain}`: [`ServiceSet::log_dir_in`]).
     pub log_dir: Option<PathBuf>,
+    /// Share the set's files (shared memory, logs, recordings' directory) with the owner's
+    /// group, for services that run as several users of one group; default owner-only.
+    pub group_access: bool,
     /// Directory of the file (`${config_dir}`).
     pub config_dir: PathBuf,
     /// Services in file order.
@@ -273,6 +278,7 @@ impl ServiceSet {
         };
         let delivery = get(&table, "delivery", Delivery::default(), top, &mut problems);
         let log_dir: Option<String> = get(&table, "log_dir", None, top, &mut problems);
+        let group_access: bool = get(&table, "group_access", false, top, &mut problems);
         if let Some(p) = log_dir.as_deref().and_then(unknown_placeholder) {
             problems.push(format!(
                 "log_dir: unknown placeholder `{p}` (known: ${{domain}}, ${{config_dir}})"
@@ -360,6 +366,7 @@ impl ServiceSet {
             domain,
             delivery,
             log_dir: log_dir.map(|d| config_dir.join(d)),
+            group_access,
             config_dir: config_dir.to_path_buf(),
             services,
             start_order,

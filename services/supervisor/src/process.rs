@@ -40,13 +40,17 @@ pub fn spawn(launch: &Launch, log: Option<&Path>) -> std::io::Result<Child> {
         // signal to the group also reaches anything the service started itself.
         .process_group(0);
     if let Some(path) = log {
-        // Owner-only: a service's log holds the vehicle's track and the set's command lines.
-        // (The supervisor made the directory, 0700, before starting anything.)
+        // Owner-only (or group, `group_access`): a service's log holds the vehicle's track and
+        // the set's command lines. (The supervisor made the directory before starting anything.)
         let f = OpenOptions::new()
             .create(true)
             .append(true)
-            .mode(0o600)
+            .mode(ldvnav_bus::access_mode(0o600))
             .open(path)?;
+        // The umask may have taken the group's bits off (and an older log keeps its mode).
+        f.set_permissions(std::os::unix::fs::PermissionsExt::from_mode(
+            ldvnav_bus::access_mode(0o600),
+        ))?;
         cmd.stdout(f.try_clone()?).stderr(f);
     }
     // SAFETY: the closure runs in the child between fork and exec and only calls prctl and

@@ -208,6 +208,9 @@ struct Unit {
 /// Runs `set` until stopped. Returns the journal, or why startup failed.
 pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> {
     let domain = opts.domain.clone().unwrap_or_else(|| set.domain.clone());
+    if set.group_access {
+        ldvnav_bus::set_group_access(true);
+    }
     // Stale state of this domain (dead nodes of a set that crashed, the management segment)
     // goes before anything starts, when no process of the domain is alive. A live supervisor
     // keeps it, and the second is then refused by the control service.
@@ -236,14 +239,20 @@ pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> 
     }
 }
 
-/// Creates the log directory owner-only (what a service writes there is the vehicle's track)
+/// Creates the log directory owner-only, or for the group with `group_access` (what a service
+/// writes there is the vehicle's track)
 /// and checks that a file can be made in it.
 fn prepare_log_dir(dir: &std::path::Path) -> std::io::Result<()> {
     use std::os::unix::fs::DirBuilderExt;
     std::fs::DirBuilder::new()
         .recursive(true)
-        .mode(0o700)
+        .mode(ldvnav_bus::access_mode(0o700))
         .create(dir)?;
+    // Whatever the umask took off, and whatever mode an older directory had.
+    std::fs::set_permissions(
+        dir,
+        std::os::unix::fs::PermissionsExt::from_mode(ldvnav_bus::access_mode(0o700)),
+    )?;
     let probe = dir.join(format!(".ldvnav-probe-{}", std::process::id()));
     std::fs::File::create(&probe)?;
     std::fs::remove_file(&probe)
@@ -289,6 +298,8 @@ struct Supervisor<'a> {
     units: Vec<Unit>,
     by_id: HashMap<String, usize>,
     epoch_ns: String,
+    /// The epoch as Unix time [ns]: `LDVNAV_EPOCH_UNIX_NS`, every recording's time origin.
+    epoch_unix_ns: String,
     started: Instant,
     starting_up: bool,
     report: Report,
@@ -348,6 +359,19 @@ impl<'a> Supervisor<'a> {
             Err(_) => monotonic_ns(),
         }
         .to_string();
+        // The same instant on the calendar, for the recordings' time origin: inherited with the
+        // epoch, else read off the two clocks now.
+        let epoch_unix_ns = std::env::var("LDVNAV_EPOCH_UNIX_NS")
+            .ok()
+            .filter(|v| v.parse::<u64>().is_ok())
+            .unwrap_or_else(|| {
+                let mono = epoch_ns.parse::<u64>().unwrap_or_else(|_| monotonic_ns());
+                let since = monotonic_ns().saturating_sub(mono);
+                let unix = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64);
+                unix.saturating_sub(since).to_string()
+            });
         Ok(Self {
             set,
             opts,
@@ -363,6 +387,7 @@ impl<'a> Supervisor<'a> {
             units,
             by_id,
             epoch_ns,
+            epoch_unix_ns,
             started: Instant::now(),
             starting_up: true,
             report: Report::default(),
@@ -505,6 +530,10 @@ impl<'a> Supervisor<'a> {
         let mut env: Vec<(String, String)> =
             spec.env.iter().map(|(k, v)| (k.clone(), sub(v))).collect();
         env.push(("LDVNAV_EPOCH_NS".into(), self.epoch_ns.clone()));
+        env.push(("LDVNAV_EPOCH_UNIX_NS".into(), self.epoch_unix_ns.clone()));
+        if self.set.group_access {
+            env.push(("LDVNAV_GROUP_ACCESS".into(), "1".into()));
+        }
         env.push(("LDVNAV_DOMAIN".into(), self.domain.name.clone()));
         env.push(("LDVNAV_SERVICE_ID".into(), spec.id.clone()));
         Launch { program, args, env }

@@ -204,13 +204,30 @@ impl Domain {
     }
 }
 
-/// Access to a domain's files ([`Domain::prepare`]): owner-only unless `LDVNAV_GROUP_ACCESS=1`
-/// (then the owner's group may read and write too, for a set whose processes run as several
-/// users of one group). Never anyone else.
-fn shared_mode(owner: u32) -> u32 {
-    match std::env::var("LDVNAV_GROUP_ACCESS").as_deref() {
-        Ok("1") => owner | (owner >> 3),
-        _ => owner,
+static GROUP_ACCESS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Opens every file and directory of this process's domains (and the supervisor's logs) to the
+/// owner's group too: the service-set file's `group_access = true`, for a set whose processes
+/// run as several users of one group. The supervisor calls it for itself and passes
+/// `LDVNAV_GROUP_ACCESS=1` to every service, which [`group_access`] also honours.
+pub fn set_group_access(on: bool) {
+    GROUP_ACCESS.store(on, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// Whether the owner's group shares this process's domain files ([`set_group_access`] or
+/// `LDVNAV_GROUP_ACCESS=1`).
+pub fn group_access() -> bool {
+    GROUP_ACCESS.load(std::sync::atomic::Ordering::SeqCst)
+        || std::env::var("LDVNAV_GROUP_ACCESS").as_deref() == Ok("1")
+}
+
+/// The mode of a domain file or directory whose owner bits are `owner` ([`Domain::prepare`]):
+/// owner-only, or the owner's group too under [`group_access`]. Never anyone else.
+pub fn access_mode(owner: u32) -> u32 {
+    if group_access() {
+        owner | (owner >> 3)
+    } else {
+        owner
     }
 }
 
@@ -239,11 +256,19 @@ impl Domain {
             let _ = std::fs::set_permissions(parent, std::fs::Permissions::from_mode(0o1777));
         }
         match std::fs::symlink_metadata(&root) {
-            Err(_) => std::fs::DirBuilder::new()
-                .mode(shared_mode(0o700))
-                .create(&root)
-                .or_else(|e| if root.is_dir() { Ok(()) } else { Err(e) })
-                .map_err(|e| format!("creating {}: {e}", root.display()))?,
+            Err(_) => {
+                std::fs::DirBuilder::new()
+                    .mode(access_mode(0o700))
+                    .create(&root)
+                    .or_else(|e| if root.is_dir() { Ok(()) } else { Err(e) })
+                    .map_err(|e| format!("creating {}: {e}", root.display()))?;
+                // The umask may have taken the group's bits off.
+                std::fs::set_permissions(
+                    &root,
+                    std::fs::Permissions::from_mode(access_mode(0o700)),
+                )
+                .map_err(|e| format!("restricting {}: {e}", root.display()))?;
+            }
             Ok(m) if !m.is_dir() || m.uid() != me => {
                 return Err(format!(
                     "{} belongs to uid {} (or is not a directory), not to this user (uid {me}): \
@@ -253,10 +278,16 @@ impl Domain {
                 ));
             }
             Ok(m) => {
-                if m.mode() & 0o7777 != shared_mode(0o700) {
+                // Others never; the group when this process is told so. A process started
+                // without the setting (`ldvnav ctl` by hand) leaves a group-shared domain as
+                // it is rather than locking the group's services out.
+                let mode = m.mode() & 0o7777;
+                let foreign = mode & 0o7007 != 0 || mode & 0o700 != 0o700;
+                let widen = group_access() && mode & 0o070 != 0o070;
+                if foreign || widen {
                     std::fs::set_permissions(
                         &root,
-                        std::fs::Permissions::from_mode(shared_mode(0o700)),
+                        std::fs::Permissions::from_mode(access_mode(0o700)),
                     )
                     .map_err(|e| format!("restricting {}: {e}", root.display()))?;
                 }
@@ -277,13 +308,16 @@ impl Domain {
 
     /// After the node exists: iceoryx2 0.10 creates the domain's management segment (the node
     /// counter in /dev/shm) with global access, by design and without a setting, so any local
-    /// user could write it; it is made owner-only here (group with `LDVNAV_GROUP_ACCESS=1`).
+    /// user could write it; it is made owner-only here (group too under [`group_access`]).
     /// The other segments are created owner-only by iceoryx2 itself.
     fn restrict_shm(&self) -> Result<(), String> {
         use std::os::unix::fs::PermissionsExt;
-        let mode = shared_mode(0o600);
+        let mode = access_mode(0o600);
         for (path, m) in self.shm_files() {
-            if m.permissions().mode() & 0o077 & !mode != 0 {
+            // iceoryx2 makes the management segment 0666: anything open to others is set to
+            // this process's mode; a segment already restricted is left alone (see `prepare`).
+            let now = m.permissions().mode() & 0o777;
+            if now & 0o007 != 0 {
                 std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode))
                     .map_err(|e| format!("restricting {}: {e}", path.display()))?;
             }

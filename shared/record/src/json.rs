@@ -43,12 +43,20 @@ impl FoxgloveTime {
             nsec: (t_ns % 1_000_000_000) as u32,
         }
     }
+
+    /// The stamp as nanoseconds.
+    pub fn to_ns(self) -> u64 {
+        self.sec
+            .saturating_mul(1_000_000_000)
+            .saturating_add(u64::from(self.nsec))
+    }
 }
 
 /// `foxglove.LocationFix`, field names exactly as Foxglove's schema spells them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LocationFix {
-    /// Time of the fix (run-epoch sensor time, like every log time in the file).
+    /// Time of the fix: in the file, on the calendar (the file's time origin + sensor time,
+    /// like its log time); `from_nav` gives sensor time.
     pub timestamp: FoxgloveTime,
     /// Reference frame.
     pub frame_id: String,
@@ -212,7 +220,8 @@ pub enum LogLevel {
 /// A service health event as a `foxglove.Log` line (field names as Foxglove spells them).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LogEvent {
-    /// When (run-epoch sensor time, the file's log time base).
+    /// When: sensor time in this crate's API; in the file on the calendar (the writer adds
+    /// the file's time origin, the reader takes it off again).
     pub timestamp: FoxgloveTime,
     /// [`LogLevel`] as its number (0 would be "unknown").
     pub level: u8,

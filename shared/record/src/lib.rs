@@ -61,4 +61,6 @@ pub use sample::{
     ChannelSpec, DecodeError, MESSAGE_ENCODING, Record, RecordSample, SCHEMA_ENCODING, Stream,
     TYPE_NAME_KEY, catalogue, topics,
 };
-pub use writer::{WriteError, WriteStats, Writer, WriterOptions, metadata};
+pub use writer::{
+    DEFAULT_TIME_ORIGIN_UNIX_NS, WriteError, WriteStats, Writer, WriterOptions, metadata,
+};

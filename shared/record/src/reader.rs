@@ -27,7 +27,7 @@ use mcap::McapError;
 use mcap::records::{self, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-use crate::json::GapEvent;
+use crate::json::{FoxgloveTime, GapEvent};
 use crate::sample::{
     DecodeError, MESSAGE_ENCODING, Record, SCHEMA_ENCODING, Stream, TYPE_NAME_KEY, topics,
 };
@@ -317,6 +317,9 @@ struct State {
     header_seen: bool,
     footer_seen: bool,
     max_log_time: u64,
+    /// The file's [`metadata::TIME`] origin [Unix ns], taken off every log and publish time
+    /// (0 for files written before it existed: their times are sensor time already).
+    time_origin_ns: u64,
     /// Messages on channels not (yet) defined, kept in case a definition follows.
     orphans: Vec<Orphan>,
     orphan_bytes: usize,
@@ -397,6 +400,7 @@ impl<R: Read> Reader<R> {
                 header_seen: false,
                 footer_seen: false,
                 max_log_time: 0,
+                time_origin_ns: 0,
                 orphans: Vec::new(),
                 orphan_bytes: 0,
             },
@@ -432,7 +436,14 @@ impl<R: Read> Reader<R> {
         &self.state.metadata
     }
 
-    /// Log time of the message last yielded [ns].
+    /// The file's time origin [ns since the Unix epoch] (metadata `ldvnav.time`; 0 for files
+    /// without one): the log times in the file are this plus the sensor times this reader
+    /// returns.
+    pub fn time_origin_unix_ns(&self) -> u64 {
+        self.state.time_origin_ns
+    }
+
+    /// Log time of the message last yielded [ns, sensor time: the file's origin taken off].
     pub fn last_log_time_ns(&self) -> u64 {
         self.last_log_time
     }
@@ -667,6 +678,14 @@ impl State {
             }
             Ok(records::Record::Channel(ch)) => self.channel(ch, location),
             Ok(records::Record::Metadata(m)) => {
+                if m.name == metadata::TIME
+                    && let Some(t) = m
+                        .metadata
+                        .get(metadata::ORIGIN_UNIX_NS_KEY)
+                        .and_then(|v| v.parse().ok())
+                {
+                    self.time_origin_ns = t;
+                }
                 self.metadata.insert(m.name, m.metadata);
             }
             Ok(records::Record::Unknown { .. }) => self.stats.unknown_records += 1,
@@ -833,6 +852,12 @@ impl State {
                 }
             },
             ChannelKind::Gap | ChannelKind::Log => match json_record(&info.kind, payload) {
+                Ok(Record::Log(mut l)) => {
+                    l.timestamp = FoxgloveTime::from_ns(
+                        l.timestamp.to_ns().saturating_sub(self.time_origin_ns),
+                    );
+                    Record::Log(l)
+                }
                 Ok(r) => r,
                 Err(source) => {
                     self.stats.bad_payloads += 1;
@@ -872,8 +897,8 @@ impl State {
         }
         self.queue.push_back(Ok(Decoded {
             record,
-            log_time,
-            publish_time,
+            log_time: log_time.saturating_sub(self.time_origin_ns),
+            publish_time: publish_time.saturating_sub(self.time_origin_ns),
         }));
     }
 }
@@ -915,6 +940,16 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// The file's time origin [ns since the Unix epoch] (see
+    /// [`Reader::time_origin_unix_ns`]); 0 for a file without one.
+    pub fn time_origin_unix_ns(&self) -> u64 {
+        self.metadata
+            .get(metadata::TIME)
+            .and_then(|m| m.get(metadata::ORIGIN_UNIX_NS_KEY))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0)
+    }
+
     /// The text of a metadata record written with
     /// [`Writer::write_text_metadata`](crate::Writer::write_text_metadata).
     pub fn text_metadata(&self, name: &str) -> Option<&str> {

@@ -40,6 +40,11 @@ pub struct RecorderOptions {
     /// flush survives a killed process, only a sync survives a power loss (the vehicle's
     /// ignition off). `None`: never (the operating system writes back when it likes, ~30 s).
     pub fsync_wall_interval_ns: Option<u64>,
+    /// The file's calendar when the set's epoch is not known
+    /// ([`WriterOptions::time_origin_unix_ns`] then unused): the first sample's receive wall
+    /// time minus its sensor time, which for a live set at real time is its epoch within the
+    /// transport latency (a recorder attached to a running set with `ldvnav record`).
+    pub time_origin_from_first_sample: bool,
 }
 
 /// Half a second between flushes, in log and in wall time: a kill then loses at most ~0.5 s
@@ -61,6 +66,7 @@ impl Default for RecorderOptions {
             // With every wall-time flush: a power loss then loses what a kill loses, < 1 s.
             // Its cost at live rates is in BENCHMARKS.md.
             fsync_wall_interval_ns: Some(LIVE_FLUSH_NS),
+            time_origin_from_first_sample: false,
         }
     }
 }
@@ -194,8 +200,10 @@ impl Recorder {
         self.add_metadata(name, metadata::text_entries(format, text))
     }
 
-    /// Records one sample from `publisher`, received at `receive_wall_ns` (the publish time of
-    /// the message; the log time is the sample's sensor time). A jump in the producer's
+    /// Records one sample from `publisher`, received at `receive_wall_ns` (which paces the
+    /// flushes and syncs). The message's log and publish times are both the sample's sensor
+    /// time on the file's calendar: a replay at N× or a machine whose clocks disagree gives
+    /// the same file, and the MCAP rule publish ≤ log holds. A jump in the producer's
     /// sequence numbers (the payload's `seq`) is written as a gap event before the sample.
     pub fn record<T: RecordSample>(
         &mut self,
@@ -231,12 +239,19 @@ impl Recorder {
         let log_ns = sample
             .log_time_ns()
             .unwrap_or(self.writer.last_log_time_ns());
+        if self.opts.time_origin_from_first_sample {
+            let origin = receive_wall_ns.saturating_sub(log_ns);
+            if self.writer.set_time_origin_unix_ns(origin) {
+                self.opts.writer.time_origin_unix_ns = origin;
+                self.opts.time_origin_from_first_sample = false;
+            }
+        }
         self.rotate_if_due(log_ns)?;
         match self.last_seq.insert((T::STREAM, publisher), seq) {
             None => {
                 self.stats.producers += 1;
                 let msg = format!("producer {publisher} on {} from seq {seq}", T::TOPIC);
-                self.log_at(log_ns, LogLevel::Info, msg, receive_wall_ns)?;
+                self.log_at(log_ns, LogLevel::Info, msg)?;
             }
             Some(last) if seq == last.wrapping_add(1) => {}
             Some(last) if seq > last => {
@@ -250,7 +265,7 @@ impl Recorder {
                     to - from + 1,
                     T::TOPIC
                 );
-                self.log_at(log_ns, LogLevel::Warning, msg, receive_wall_ns)?;
+                self.log_at(log_ns, LogLevel::Warning, msg)?;
             }
             Some(last) => {
                 self.stats.out_of_sequence += 1;
@@ -258,37 +273,25 @@ impl Recorder {
                 self.last_seq.insert((T::STREAM, publisher), last);
             }
         }
-        self.writer.write_at(sample, log_ns, receive_wall_ns)?;
+        self.writer.write_at(sample, log_ns, log_ns)?;
         self.stats.samples += 1;
         self.tick(receive_wall_ns)
     }
 
     /// Writes a service health event (a service started, restarted, died, ...) to
     /// `/health/log`, at the latest log time recorded so far.
-    pub fn event(
-        &mut self,
-        level: LogLevel,
-        name: &str,
-        message: &str,
-        wall_ns: u64,
-    ) -> Result<(), WriteError> {
+    pub fn event(&mut self, level: LogLevel, name: &str, message: &str) -> Result<(), WriteError> {
         let e = LogEvent::new(self.writer.last_log_time_ns(), level, name, message);
-        self.put_event(&e, wall_ns)
+        self.put_event(&e)
     }
 
     /// The recorder's own events (producers attaching, losses), at the sample's log time.
-    fn log_at(
-        &mut self,
-        log_ns: u64,
-        level: LogLevel,
-        message: String,
-        wall_ns: u64,
-    ) -> Result<(), WriteError> {
-        self.put_event(&LogEvent::new(log_ns, level, "recorder", message), wall_ns)
+    fn log_at(&mut self, log_ns: u64, level: LogLevel, message: String) -> Result<(), WriteError> {
+        self.put_event(&LogEvent::new(log_ns, level, "recorder", message))
     }
 
-    fn put_event(&mut self, e: &LogEvent, wall_ns: u64) -> Result<(), WriteError> {
-        self.writer.write_log(e, wall_ns)?;
+    fn put_event(&mut self, e: &LogEvent) -> Result<(), WriteError> {
+        self.writer.write_log(e, e.timestamp.to_ns())?;
         self.stats.events += 1;
         Ok(())
     }

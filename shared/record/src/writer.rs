@@ -20,7 +20,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::write::NoSeek;
 use mcap::{Compression, McapError, WriteOptions};
 
-use crate::json::{GapEvent, LocationFix, LogEvent, PoseInFrame};
+use crate::json::{FoxgloveTime, GapEvent, LocationFix, LogEvent, PoseInFrame};
 use crate::sample::{ChannelSpec, RecordSample, Stream, TYPE_NAME_KEY, catalogue};
 
 /// Well-known metadata record names.
@@ -38,6 +38,11 @@ pub mod metadata {
     /// A live recording: start wall time, segment number, previous segment (see
     /// [`Recorder`](crate::Recorder)).
     pub const RECORDING: &str = "ldvnav.recording";
+    /// The file's time origin (`origin_unix_ns`): every message's log and publish time is this
+    /// Unix instant plus the sample's sensor stamp (see [`WriterOptions::time_origin_unix_ns`]).
+    pub const TIME: &str = "ldvnav.time";
+    /// Key of [`TIME`]'s origin [ns since the Unix epoch].
+    pub const ORIGIN_UNIX_NS_KEY: &str = "origin_unix_ns";
     /// Origin (`lat_rad`, `lon_rad`, `height_m`) of the `foxglove.PoseInFrame` east-north-up
     /// frame: the first finite navigation fix of the file.
     pub const POSE_ORIGIN: &str = "ldvnav.pose_origin";
@@ -72,7 +77,18 @@ pub struct WriterOptions {
     pub foxglove_interval_ns: Option<u64>,
     /// zstd level (0 = library default).
     pub compression_level: u32,
+    /// The Unix instant of sensor time 0 [ns]: MCAP log and publish times are this plus the
+    /// sensor stamp, so viewers show the drive on the calendar (a live set's epoch as Unix
+    /// time; simulated and imported data [`DEFAULT_TIME_ORIGIN_UNIX_NS`] unless they carry
+    /// their own). Written into the file as metadata [`metadata::TIME`]; the reader subtracts
+    /// it again, so every API of this crate stays in sensor time.
+    pub time_origin_unix_ns: u64,
 }
+
+/// Sensor time 0 of simulated data and of imports without absolute stamps:
+/// 2018-01-01T00:00:00Z, the year of the paper this project follows. A documented constant,
+/// not "now", so the same input always gives the same bytes.
+pub const DEFAULT_TIME_ORIGIN_UNIX_NS: u64 = 1_514_764_800_000_000_000;
 
 impl Default for WriterOptions {
     fn default() -> Self {
@@ -84,6 +100,7 @@ impl Default for WriterOptions {
             flush_interval_ns: 1_000_000_000,
             foxglove_interval_ns: Some(100_000_000),
             compression_level: 1,
+            time_origin_unix_ns: DEFAULT_TIME_ORIGIN_UNIX_NS,
         }
     }
 }
@@ -198,6 +215,8 @@ pub struct Writer<W: Write> {
     /// The file behind the stream (a second handle), for [`Writer::sync`]; and whether its
     /// directory entry was synced yet.
     sync_file: Option<(File, bool)>,
+    /// Whether the [`metadata::TIME`] record is in the file (it precedes the first message).
+    origin_written: bool,
 }
 
 impl Writer<BufWriter<File>> {
@@ -276,7 +295,24 @@ impl<W: Write> Writer<W> {
             pose_origin: None,
             stats: WriteStats::default(),
             sync_file: None,
+            origin_written: false,
         })
+    }
+
+    /// Sets the file's time origin ([`WriterOptions::time_origin_unix_ns`]) while no message
+    /// is written yet (a recorder that learns the set's epoch from its first sample); `false`
+    /// once the file's times are fixed.
+    pub fn set_time_origin_unix_ns(&mut self, origin_unix_ns: u64) -> bool {
+        if self.origin_written {
+            return false;
+        }
+        self.opts.time_origin_unix_ns = origin_unix_ns;
+        true
+    }
+
+    /// The file's time origin [ns since the Unix epoch].
+    pub fn time_origin_unix_ns(&self) -> u64 {
+        self.opts.time_origin_unix_ns
     }
 
     /// Writes a sample at its own log time ([`RecordSample::log_time_ns`]), publish time = log
@@ -337,9 +373,14 @@ impl<W: Write> Writer<W> {
     /// Writes a health event to [`topics::LOG`](crate::topics::LOG), logged at the event's
     /// timestamp, published at `publish_time_ns`.
     pub fn write_log(&mut self, event: &LogEvent, publish_time_ns: u64) -> Result<(), WriteError> {
-        let t = event.timestamp;
-        let log_ns = t.sec.saturating_mul(1_000_000_000) + u64::from(t.nsec);
-        self.put_json(event, "a log event", LOG_SLOT, log_ns, publish_time_ns)?;
+        let log_ns = event.timestamp.to_ns();
+        // Foxglove's Log panel shows the event's own timestamp: on the calendar, like the
+        // message's log time.
+        let shown = LogEvent {
+            timestamp: self.absolute(event.timestamp),
+            ..event.clone()
+        };
+        self.put_json(&shown, "a log event", LOG_SLOT, log_ns, publish_time_ns)?;
         self.stats.logs += 1;
         self.maybe_flush()
     }
@@ -466,14 +507,28 @@ impl<W: Write> Writer<W> {
         self.finish_into_inner().map(|(_, s)| s)
     }
 
+    /// A sensor-time Foxglove timestamp on the file's calendar ([`WriterOptions::time_origin_unix_ns`]).
+    fn absolute(&self, t: FoxgloveTime) -> FoxgloveTime {
+        FoxgloveTime::from_ns(t.to_ns().saturating_add(self.opts.time_origin_unix_ns))
+    }
+
     fn put(&mut self, slot: usize, log_time: u64, publish_time: u64) -> Result<(), WriteError> {
+        if !self.origin_written {
+            // Before the first message, so a streaming reader knows the origin from it on.
+            let entries = BTreeMap::from([(
+                metadata::ORIGIN_UNIX_NS_KEY.to_string(),
+                self.opts.time_origin_unix_ns.to_string(),
+            )]);
+            self.write_metadata(metadata::TIME, &entries)?;
+            self.origin_written = true;
+        }
         let header = MessageHeader {
             channel_id: self.channel_ids[slot],
             // Per-channel write counter: a hole in it means the writer lost messages, which the
             // payload `seq` (producer side) cannot tell.
             sequence: self.sequence[slot],
-            log_time,
-            publish_time,
+            log_time: log_time.saturating_add(self.opts.time_origin_unix_ns),
+            publish_time: publish_time.saturating_add(self.opts.time_origin_unix_ns),
         };
         self.sequence[slot] = self.sequence[slot].wrapping_add(1);
         self.inner
@@ -502,9 +557,10 @@ impl<W: Write> Writer<W> {
         if nav.t_ns < self.next_fix_ns {
             return Ok(());
         }
-        let Some(fix) = LocationFix::from_nav(nav) else {
+        let Some(mut fix) = LocationFix::from_nav(nav) else {
             return Ok(());
         };
+        fix.timestamp = self.absolute(fix.timestamp);
         self.put_json(&fix, "a location fix", FIX_SLOT, log_time, publish_time)?;
         self.stats.location_fixes += 1;
         let origin = match self.pose_origin {
@@ -521,7 +577,8 @@ impl<W: Write> Writer<W> {
                 o
             }
         };
-        if let Some(pose) = PoseInFrame::from_nav(nav, origin) {
+        if let Some(mut pose) = PoseInFrame::from_nav(nav, origin) {
+            pose.timestamp = self.absolute(pose.timestamp);
             self.put_json(&pose, "a pose", POSE_SLOT, log_time, publish_time)?;
             self.stats.poses += 1;
         }

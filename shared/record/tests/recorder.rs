@@ -98,11 +98,16 @@ fn gaps_are_detected_per_producer_and_written() {
     );
     assert_eq!(got.logs[1].timestamp, FoxgloveTime::from_ns(imu(13).t_ns));
     assert!(got.logs.iter().all(|l| l.name == "recorder"));
-    // Receive wall time is the publish time.
+    // Log and publish time are the sensor time (on the file's calendar: the reader takes the
+    // origin off), whatever the receive wall time was.
     let mut rd = Reader::open(&path).unwrap();
     let first = rd.find(|m| matches!(m, Ok(Record::Imu(_)))).unwrap();
-    assert!(first.is_ok());
-    assert_eq!(rd.last_publish_time_ns(), WALL0);
+    assert!(matches!(first, Ok(Record::Imu(s)) if s == imu(0)));
+    assert_eq!(
+        (rd.last_log_time_ns(), rd.last_publish_time_ns()),
+        (imu(0).t_ns, imu(0).t_ns)
+    );
+    assert_eq!(rd.time_origin_unix_ns(), DEFAULT_TIME_ORIGIN_UNIX_NS);
     let rec = &got.metadata[metadata::RECORDING];
     assert_eq!(rec["start_wall_ns"], WALL0.to_string());
     assert_eq!(rec["segment"], "0");
@@ -320,4 +325,45 @@ fn a_resumed_filter_republishing_solutions_leaves_one_per_instant() {
     );
     assert_eq!(got.imu.len(), 2);
     fs::remove_file(&path).ok();
+}
+
+/// A recorder that does not know the set's epoch takes its calendar from the first sample:
+/// receive wall time minus sensor time; the raw MCAP times are that origin plus the stamps, in
+/// every rotated file, and the reader gives the stamps back.
+#[test]
+fn a_recorder_started_by_hand_puts_the_drive_on_the_calendar_of_its_first_sample() {
+    let base = scratch("origin-first-sample.mcap");
+    let opts = RecorderOptions {
+        rotate_duration_ns: Some(S),
+        time_origin_from_first_sample: true,
+        ..RecorderOptions::default()
+    };
+    let mut r = Recorder::create(&base, opts, WALL0).unwrap();
+    // The set started 7 s before the recorder saw its first sample (t = 100 × 5 ms = 0.5 s),
+    // 250 µs after it was published.
+    let origin = WALL0 - 7 * S;
+    for i in 100..700u64 {
+        let s = imu(i);
+        r.record(A, &s, origin + s.t_ns + 250_000).unwrap();
+    }
+    let summary = r.finish().unwrap();
+    assert!(summary.files.len() >= 3, "{:?}", summary.files);
+    for f in &summary.files {
+        let bytes = fs::read(f).unwrap();
+        let rec = read_all(f).unwrap();
+        assert_eq!(
+            rec.time_origin_unix_ns(),
+            origin + 250_000,
+            "{}",
+            f.display()
+        );
+        // The raw header of every message: log = publish = origin + t.
+        let mut raw = mcap::MessageStream::new(&bytes).unwrap();
+        let m = raw.next().unwrap().unwrap();
+        assert_eq!(m.log_time, m.publish_time);
+        assert!(m.log_time >= origin + imu(100).t_ns, "{}", m.log_time);
+        let first = rec.imu.first().unwrap();
+        assert_eq!(m.log_time - rec.time_origin_unix_ns(), first.t_ns);
+        fs::remove_file(f).ok();
+    }
 }

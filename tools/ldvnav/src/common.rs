@@ -251,12 +251,17 @@ pub fn navigate_with(
 }
 
 /// Writes a navigation output file.
+/// `time_origin_unix_ns`: the input's calendar (its file's time origin), so the navigation
+/// file lines up with the drive it came from in a viewer.
 pub fn write_nav(
     path: &Path,
     run: &RunOutput,
     run_meta: &std::collections::BTreeMap<String, String>,
+    time_origin_unix_ns: u64,
 ) -> Result<()> {
-    write_atomically(path, |tmp| write_nav_to(tmp, run, run_meta))
+    write_atomically(path, |tmp| {
+        write_nav_to(tmp, run, run_meta, time_origin_unix_ns)
+    })
 }
 
 /// True when `a` and `b` name the same file (through any path, symbolic or hard link).
@@ -311,8 +316,13 @@ fn write_nav_to(
     path: &Path,
     run: &RunOutput,
     run_meta: &std::collections::BTreeMap<String, String>,
+    time_origin_unix_ns: u64,
 ) -> Result<()> {
-    let mut w = Writer::create(path, WriterOptions::default())?;
+    let opts = WriterOptions {
+        time_origin_unix_ns,
+        ..WriterOptions::default()
+    };
+    let mut w = Writer::create(path, opts)?;
     w.write_metadata(meta::RUN, run_meta)?;
     // Interleave by time so the file reads back in log-time order.
     let (mut i, mut j, mut k) = (0, 0, 0);

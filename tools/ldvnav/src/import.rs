@@ -54,6 +54,14 @@ pub struct ImportArgs {
     /// Start ellipsoidal height [m].
     #[arg(long, requires = "start_lat_deg")]
     start_height_m: Option<f64>,
+    /// The input times are GPS seconds of this GPS week (KF-GINS files are): the recording's
+    /// calendar is then the drive's own (docs/formats.md, "Time").
+    #[arg(long, conflicts_with = "time_origin_unix_s")]
+    gps_week: Option<u32>,
+    /// The Unix time [s] of input time 0 (default: input times ≥ 1e9 s are Unix time itself,
+    /// smaller ones count from 2018-01-01T00:00:00Z, the project's documented epoch).
+    #[arg(long)]
+    time_origin_unix_s: Option<f64>,
     /// Output MCAP file.
     #[arg(long)]
     out: PathBuf,
@@ -624,6 +632,35 @@ fn fill_distance(truth: &mut [Timed<TruthState>]) {
     }
 }
 
+/// GPS time 0 (1980-01-06T00:00:00Z) as Unix time [s].
+const GPS_EPOCH_UNIX_S: f64 = 315_964_800.0;
+/// GPS time − UTC since 2017-01-01 [s] (the leap seconds GPS time does not have).
+pub const GPS_MINUS_UTC_S: f64 = 18.0;
+/// Seconds in a GPS week.
+pub const GPS_WEEK_S: f64 = 604_800.0;
+
+/// The recording's time origin [Unix ns]: the Unix instant of its sensor time 0, which is input
+/// time `epoch_s` (the earliest instant in the data).
+fn time_origin_unix_ns(
+    epoch_s: f64,
+    gps_week: Option<u32>,
+    origin_unix_s: Option<f64>,
+) -> Result<u64> {
+    let unix_s = match (gps_week, origin_unix_s) {
+        (Some(w), _) => GPS_EPOCH_UNIX_S + f64::from(w) * GPS_WEEK_S - GPS_MINUS_UTC_S + epoch_s,
+        (None, Some(o)) => o + epoch_s,
+        (None, None) if epoch_s >= 1e9 => epoch_s,
+        (None, None) => ldvnav_record::DEFAULT_TIME_ORIGIN_UNIX_NS as f64 * 1e-9 + epoch_s,
+    };
+    if !(unix_s.is_finite() && (0.0..=4.0e9).contains(&unix_s)) {
+        bail!(
+            "the recording's start {unix_s} s (Unix) is outside 1970..2096: check --gps-week / \
+             --time-origin-unix-s"
+        );
+    }
+    Ok((unix_s * 1e9).round() as u64)
+}
+
 /// Nanoseconds since the run epoch `t0_s`.
 fn to_ns(t_s: f64, t0_s: f64) -> u64 {
     ((t_s - t0_s) * 1e9).round().max(0.0) as u64
@@ -771,8 +808,13 @@ fn write_streams(
     s: &Streams,
     out: &Path,
     metadata: &[(&str, BTreeMap<String, String>)],
+    time_origin_unix_ns: u64,
 ) -> Result<u64> {
-    let mut w = Writer::create(out, WriterOptions::default())?;
+    let opts = WriterOptions {
+        time_origin_unix_ns,
+        ..WriterOptions::default()
+    };
+    let mut w = Writer::create(out, opts)?;
     for (name, entries) in metadata {
         w.write_metadata(name, entries)?;
     }
@@ -966,7 +1008,8 @@ pub fn main(a: ImportArgs) -> Result<()> {
     if let Some(p) = &start {
         metadata.push((meta::START, start_entries(p)));
     }
-    let messages = write_streams(&streams, &a.out, &metadata)?;
+    let origin = time_origin_unix_ns(streams.epoch_s, a.gps_week, a.time_origin_unix_s)?;
+    let messages = write_streams(&streams, &a.out, &metadata, origin)?;
     if a.json {
         let mut j = serde_json::json!({
             "out": a.out.display().to_string(),

@@ -159,7 +159,13 @@ pub fn main(a: RunArgs) -> Result<()> {
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    common::write_nav(&a.out, &out, &meta)?;
+    // A file older than the time origin reads as sensor time from 0: keep the documented
+    // default calendar for it rather than 1970.
+    let origin = match rec.time_origin_unix_ns() {
+        0 => ldvnav_record::DEFAULT_TIME_ORIGIN_UNIX_NS,
+        t => t,
+    };
+    common::write_nav(&a.out, &out, &meta, origin)?;
     if a.json {
         println!(
             "{}",

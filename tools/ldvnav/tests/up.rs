@@ -468,3 +468,53 @@ fn the_domain_is_owner_only_and_nothing_is_left_after_a_clean_stop() {
     assert_eq!(shm(), Vec::<(String, u32)>::new(), "left in /dev/shm");
     assert!(!root.exists(), "{} left", root.display());
 }
+
+/// `group_access = true` in the set file: the domain directory and the logs are the owner's
+/// group's too (0770 / 0660), still nothing for anyone else, and no shared-memory segment is
+/// open to others; the services are told so (`LDVNAV_GROUP_ACCESS=1`).
+#[test]
+fn group_access_in_the_set_file_opens_the_domain_to_the_group_and_no_further() {
+    use std::os::unix::fs::PermissionsExt;
+    let scratch = Scratch(Domain::unique("upgrp"));
+    let d = &scratch.0;
+    let root = std::path::PathBuf::from(d.root_path());
+    let text = format!(
+        "group_access = true\nlog_dir = \"logs-${{domain}}\"\n{}",
+        SLEEPERS.replace(
+            "binary = \"sleep\"\nargs = [\"60\"]\ndepends_on",
+            "binary = \"sh\"\nargs = [\"-c\", \"echo $LDVNAV_GROUP_ACCESS; sleep 60\"]\ndepends_on"
+        )
+    );
+    let f = write_set("grp", &text);
+    let logs = f.parent().unwrap().join(format!("logs-{}", d.name));
+    let mut child = up(&f, d);
+    wait_ready(d, 2);
+    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    let segments: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&d.prefix()))
+        .map(|e| e.path())
+        .collect();
+    assert!(!segments.is_empty());
+    for p in &segments {
+        assert_eq!(mode(p) & 0o007, 0, "{} is {:o}", p.display(), mode(p));
+    }
+    assert_eq!(mode(&root), 0o770, "{}", root.display());
+    assert_eq!(mode(&logs), 0o770, "{}", logs.display());
+    let b_log = logs.join("b.log");
+    assert_eq!(mode(&b_log), 0o660, "{}", b_log.display());
+    // The service saw the setting (its log has the echo once it ran).
+    let mut said = String::new();
+    for _ in 0..200 {
+        said = std::fs::read_to_string(&b_log).unwrap_or_default();
+        if !said.is_empty() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert_eq!(said.trim(), "1", "b.log: {said:?}");
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut child).success());
+    std::fs::remove_dir_all(&logs).ok();
+}
