@@ -179,7 +179,8 @@ impl Aligner {
         }
         let reading = self.fe.ldv(&self.cfg, s)?;
         let mut steps = Vec::new();
-        self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
+        // The aligner's pacer does not split: never stale.
+        let _ = self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
         self.run_steps(steps, (s.t_ns, stream_rank::LDV), out)
     }
 

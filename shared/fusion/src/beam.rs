@@ -585,7 +585,9 @@ impl Running {
     ) -> Result<Vec<Step<(LdvDoppler, LdvReading)>>, SampleError> {
         let reading = self.fe.ldv(cfg, s)?;
         let mut steps = Vec::new();
-        self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
+        if !self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps) {
+            self.fe.counters.ldv_stale += 1;
+        }
         Ok(steps)
     }
 

@@ -151,6 +151,9 @@ pub struct Counters {
     pub ldv_beams_rejected: u64,
     /// LDV velocity updates rejected by the χ² gate.
     pub ldv_gated: u64,
+    /// LDV samples measured before the navigation state's time, not applied (released out of
+    /// order after a silence: `stamps`); counted among `ldv_ok` by the front end.
+    pub ldv_stale: u64,
     /// Alignment windows that failed and restarted.
     pub align_failures: u64,
     /// Filter covariance repairs.
@@ -167,6 +170,7 @@ impl std::ops::Add for Counters {
             ldv_rejected: self.ldv_rejected + o.ldv_rejected,
             ldv_beams_rejected: self.ldv_beams_rejected + o.ldv_beams_rejected,
             ldv_gated: self.ldv_gated + o.ldv_gated,
+            ldv_stale: self.ldv_stale + o.ldv_stale,
             align_failures: self.align_failures + o.align_failures,
             covariance_repairs: self.covariance_repairs + o.covariance_repairs,
         }

@@ -417,7 +417,9 @@ impl Navigator {
             return Ok(());
         }
         let mut steps = Vec::new();
-        self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
+        if !self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps) {
+            self.fe.counters.ldv_stale += 1;
+        }
         self.run_steps(steps, out)
     }
 

@@ -16,6 +16,18 @@
 //!   constant over the interval, as the increment itself assumes), the state propagated to the
 //!   instant, the sample applied there, and the rest of the increment propagated after it.
 //!
+//! A sample measured before the state's time cannot be applied at its instant: the state has
+//! moved on, and comparing today's velocity with a past measurement turns the vehicle's
+//! acceleration into innovation (a·Δt: 0.1 m/s after 0.6 s at 0.15 m/s², twenty beam σ). In-order
+//! input never produces one — an increment is held until no earlier measurement can come — so
+//! it is input the merge released out of order, after it had declared the stream silent and let
+//! the other stream's later samples go first (a producer restarted or swapped in, or one
+//! descheduled past the silence timeout). Such a *stale* sample is dropped and counted
+//! ([`crate::Counters::ldv_stale`]). Applied, the stale samples after a producer swap had the
+//! beam filter exclude both good beams (innovation runs of 0.05–0.1 m/s at 0.4–0.65 s
+//! stale); the aligner's pacer, which does not split, passes them on (its integrals place
+//! them).
+//!
 //! With L = 0 nothing is held: an increment goes on as it arrives, and an LDV sample on an IMU
 //! tick (the default simulator clock) is applied at that epoch as it always was, so such input
 //! gives the same output bit for bit. A latency delays the navigation output by L (at most one
@@ -91,16 +103,23 @@ impl<L> Pacer<L> {
         self.release(s.t_ns, out);
     }
 
-    /// An accepted LDV sample stamped `stamp_ns`; appends the steps it releases.
-    pub(crate) fn push_ldv(&mut self, stamp_ns: u64, item: L, out: &mut Vec<Step<L>>) {
+    /// An accepted LDV sample stamped `stamp_ns`; appends the steps it releases. Returns
+    /// false, and appends nothing for it, when a splitting pacer finds the sample stale
+    /// (measured before the state's time: see the module documentation).
+    #[must_use]
+    pub(crate) fn push_ldv(&mut self, stamp_ns: u64, item: L, out: &mut Vec<Step<L>>) -> bool {
         self.release(stamp_ns, out);
         let t_ns = self.instant(stamp_ns);
+        if self.split && self.released_ns.is_some_and(|r| t_ns < r) {
+            return false;
+        }
         let at_or_before_state = self.released_ns.is_none_or(|r| t_ns <= r);
         if !self.split || at_or_before_state {
             out.push(Step::Ldv { t_ns, item });
         } else {
             self.ldv.push_back((t_ns, item));
         }
+        true
     }
 
     /// Hands on every held increment the input at `now_ns` has covered by the latency.
@@ -216,10 +235,10 @@ mod tests {
         let mut out = Vec::new();
         let (s, i) = imu(5);
         p.push_imu(&s, &i, &mut out);
-        p.push_ldv(5 * MS, 1, &mut out);
+        assert!(p.push_ldv(5 * MS, 1, &mut out));
         assert_eq!(trace(&out), [('i', 5 * MS, true), ('l', 5 * MS, false)]);
         out.clear();
-        p.push_ldv(7 * MS, 2, &mut out);
+        assert!(p.push_ldv(7 * MS, 2, &mut out));
         assert!(out.is_empty(), "waits for the increment that covers it");
         let (s, i) = imu(10);
         p.push_imu(&s, &i, &mut out);
@@ -257,9 +276,9 @@ mod tests {
         p.push_imu(&s, &i, &mut out);
         assert_eq!(trace(&out), [('i', 5 * MS, true)]);
         out.clear();
-        p.push_ldv(11 * MS, 7, &mut out);
+        assert!(p.push_ldv(11 * MS, 7, &mut out));
         assert!(out.is_empty());
-        p.push_ldv(12 * MS + 500_000, 8, &mut out);
+        assert!(p.push_ldv(12 * MS + 500_000, 8, &mut out));
         assert_eq!(
             trace(&out),
             [
@@ -284,6 +303,38 @@ mod tests {
         );
     }
 
+    /// A sample measured before the state's time (released out of order by the merge after a
+    /// silence) is dropped by a splitting pacer, however it is stamped relative to its
+    /// latency; one on the state's epoch is applied there, and the aligner's pacer passes a
+    /// stale one on.
+    #[test]
+    fn samples_measured_before_the_state_are_stale() {
+        for latency_ms in [0, 2] {
+            let mut p = Pacer::new(latency_ms * MS, true);
+            let mut out = Vec::new();
+            for t in [5, 10, 15] {
+                let (s, i) = imu(t);
+                p.push_imu(&s, &i, &mut out);
+            }
+            let released = p.released_ns().unwrap();
+            out.clear();
+            // Measured 1 ns and 3 ms before the state: stale.
+            assert!(!p.push_ldv(released - 1 + latency_ms * MS, 1, &mut out));
+            assert!(!p.push_ldv(released - 3 * MS + latency_ms * MS, 2, &mut out));
+            assert!(out.is_empty(), "{latency_ms} ms: {:?}", trace(&out));
+            // On the state's epoch: applied there.
+            assert!(p.push_ldv(released + latency_ms * MS, 3, &mut out));
+            assert_eq!(trace(&out).last(), Some(&('l', released, false)));
+        }
+        let mut p = Pacer::new(0, false);
+        let mut out = Vec::new();
+        let (s, i) = imu(10);
+        p.push_imu(&s, &i, &mut out);
+        out.clear();
+        assert!(p.push_ldv(7 * MS, 1, &mut out));
+        assert_eq!(trace(&out), [('l', 7 * MS, false)]);
+    }
+
     /// The aligner's pacer does not split: LDV steps go on at once, IMU ones after the
     /// latency.
     #[test]
@@ -292,8 +343,8 @@ mod tests {
         let mut out = Vec::new();
         let (s, i) = imu(5);
         p.push_imu(&s, &i, &mut out);
-        p.push_ldv(6 * MS, 1, &mut out);
-        p.push_ldv(8 * MS, 2, &mut out);
+        assert!(p.push_ldv(6 * MS, 1, &mut out));
+        assert!(p.push_ldv(8 * MS, 2, &mut out));
         assert_eq!(
             trace(&out),
             [

@@ -338,11 +338,14 @@ fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>, speed: u32) ->
     }
 }
 
-// Known regression after the LDV-stamp pacer and the hardening merged together (each
-// branch passed alone; offline replays stay byte-identical): in the live set the beam filter
-// now excludes the good backward beam after a forward-beam fault. Ignored until fixed; see
-// the closing note of session 4 and issue 13.
-#[ignore = "known regression: good backward beam excluded after a swapped forward-beam fault"]
+// After a swap the merge declares the LDV stream silent and lets the IMU go on; the new
+// producer's first samples then come out of order, measured up to ~0.65 s before the state.
+// Applied there, they had the beam filter exclude both good beams before the fault began;
+// the navigators now drop them as stale (`ldvnav_fusion` `stamps`), and no case excludes the
+// backward beam any more. Still ignored: on the 2-core machine at load 14 the flag delay of
+// the noise burst (1.01 and 1.88 s) and once of the +1 % scale step (1.50 s) exceeded 1 s,
+// and once the both-beam dropout deviated by 274 m (0.25 m in the other runs); see issue 13.
+#[ignore = "intermittent under load: noise-burst flag delay > 1 s, one 274 m both-beam dropout"]
 #[test]
 fn swapped_in_ldv_faults_are_flagged_within_a_second_and_the_error_stays_bounded() {
     let base = baseline();
