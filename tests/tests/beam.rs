@@ -356,6 +356,20 @@ fn nees(nav: &BeamNavigator, d: &Data, truth_cal: &[f64; 3], t_ns: u64) -> f64 {
     e.dot(&chol.solve(&e))
 }
 
+/// NEES of the two tilt states alone (the "tilt NEES").
+fn tilt_nees(nav: &BeamNavigator, d: &Data, t_ns: u64) -> f64 {
+    let st = nav.state().expect("navigating");
+    let tr = truth_at(d, t_ns);
+    let c_est = st.q_nb.to_rotation_matrix().into_inner();
+    let c_true = quat_from_array(&tr.q_nb).to_rotation_matrix().into_inner();
+    let phi = attitude_error(&c_est, &c_true);
+    let p = nav.filter().expect("navigating").kf().p();
+    let pt = nalgebra::Matrix2::new(p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
+    let e = nalgebra::Vector2::new(phi.x, phi.y);
+    let inv = pt.try_inverse().expect("tilt P invertible");
+    e.dot(&(inv * e))
+}
+
 /// Consistency on the smoke drive: the NEES of the 12 navigation and calibration states,
 /// averaged over seeds at each second, must lie inside the two-sided 99 % χ² interval of that
 /// average at nearly every second, and its time average near 12.
@@ -364,7 +378,8 @@ fn nees(nav: &BeamNavigator, d: &Data, truth_cal: &[f64; 3], t_ns: u64) -> f64 {
 /// errors and mounting, the rough road. The IMU's scale-factor and non-orthogonality errors are
 /// off, because the filter has no states for them: with them, the 5″ gyro non-orthogonality
 /// tilts the platform by 5″ × 90° = 3.8e-5 rad in the smoke drive's junction turn, ten times
-/// the filter's tilt σ, and the tilt NEES reaches ~100 (an open item, not a tuning matter).
+/// the filter's tilt σ: with them on (`LDVNAV_FULL_IMU=1`), 4 seeds, the tilt NEES reaches
+/// 58–337 and the 12-state time average 185 (an open item, not a tuning matter).
 #[test]
 fn filter_is_consistent_on_the_smoke_drive() {
     let sc = scenario("smoke.toml");
@@ -385,7 +400,10 @@ fn filter_is_consistent_on_the_smoke_drive() {
             accel_nonorthogonality_rad: [0.0; 6],
             ..drawn
         };
-        let (d, v) = simulate(&sc, opts, Some(modelled));
+        // LDVNAV_FULL_IMU=1 measures the filter with the IMU's scale factors and
+        // non-orthogonality on as well (RESULTS.md; the bounds below then fail).
+        let full = std::env::var_os("LDVNAV_FULL_IMU").is_some();
+        let (d, v) = simulate(&sc, opts, Some(if full { drawn } else { modelled }));
         let truth = effective_truth(&v, &cfg.ldv.geometry);
         // Initial errors drawn from the filter's own P₀ (the sensor sheet's alignment σ, the
         // start position σ, 0.05 m/s), so that NEES has its χ² expectation from the start.
@@ -398,12 +416,21 @@ fn filter_is_consistent_on_the_smoke_drive() {
             vel_offset_m_per_s: Vector3::new(z[6], z[7], z[8]) * 0.05,
             ..setup(cfg, &d)
         };
+        let mut tilt_max: f64 = 0.0;
+        let mut all: Vec<f64> = Vec::new();
         run(&x, |nav, t| {
-            per_second
-                .entry(t)
-                .or_default()
-                .push(nees(nav, &d, &truth, t));
+            let n = nees(nav, &d, &truth, t);
+            all.push(n);
+            tilt_max = tilt_max.max(tilt_nees(nav, &d, t));
+            per_second.entry(t).or_default().push(n);
         });
+        all.sort_by(f64::total_cmp);
+        println!(
+            "seed {seed}: NEES12 median {:.2} p95 {:.2} max {:.2}; tilt NEES max {tilt_max:.1}",
+            all[all.len() / 2],
+            all[all.len() * 95 / 100],
+            all[all.len() - 1]
+        );
     }
     let dof = 12.0 * seeds as f64;
     // Wilson–Hilferty χ² quantiles at z = ±2.576.
