@@ -919,13 +919,18 @@ pub enum NavHalf {
     Velocity(Box<Navigator>),
     /// Mode `ldv-beam`.
     Beam(Box<BeamNavigator>),
+    /// Mode `gnss-ins` (no LDV, aligned from GNSS).
+    Gnss(Box<crate::gnss::GnssNavigator>),
 }
 
 impl NavHalf {
     /// The half for `cfg.mode`; `smoothing` records the beam filter's pass for the smoother.
     pub fn new(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
         Ok(match cfg.mode {
-            crate::Mode::LdvBeam => NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?)),
+            crate::Mode::LdvBeam | crate::Mode::LdvGnss => {
+                NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?))
+            }
+            crate::Mode::GnssIns => NavHalf::Gnss(Box::new(crate::gnss::GnssNavigator::new(cfg)?)),
             _ => NavHalf::Velocity(Box::new(Navigator::new(cfg)?)),
         })
     }
@@ -935,6 +940,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.counters(),
             NavHalf::Beam(n) => n.counters(),
+            NavHalf::Gnss(n) => n.counters(),
         }
     }
 
@@ -943,6 +949,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.is_navigating(),
             NavHalf::Beam(n) => n.is_navigating(),
+            NavHalf::Gnss(n) => n.is_navigating(),
         }
     }
 
@@ -951,6 +958,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.push_imu(s, out),
             NavHalf::Beam(n) => n.push_imu(s, out),
+            NavHalf::Gnss(n) => n.push_imu(s, out),
         }
     }
 
@@ -959,6 +967,8 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.push_ldv(s, out),
             NavHalf::Beam(n) => n.push_ldv(s, out),
+            // No LDV in this mode.
+            NavHalf::Gnss(_) => Ok(()),
         }
     }
 
@@ -967,6 +977,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(_) => Ok(()),
             NavHalf::Beam(n) => n.push_gps(s),
+            NavHalf::Gnss(n) => n.push_gps(s),
         }
     }
 
@@ -987,6 +998,8 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.start(a),
             NavHalf::Beam(n) => n.start(align, out),
+            // Aligns itself from GNSS: an LDV alignment is not its start.
+            NavHalf::Gnss(_) => Ok(()),
         }
     }
 
@@ -995,6 +1008,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.snapshot(),
             NavHalf::Beam(n) => n.snapshot(),
+            NavHalf::Gnss(_) => None,
         }
     }
 
@@ -1003,6 +1017,10 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.resume(s),
             NavHalf::Beam(n) => n.resume(s),
+            NavHalf::Gnss(_) => Err(StartError::NotComplete {
+                seq: s.nav_seq,
+                phase: 0,
+            }),
         }
     }
 
@@ -1027,13 +1045,14 @@ impl NavHalf {
                 let align = out.align.clone();
                 let _ = n.start(&align, out);
             }
+            NavHalf::Gnss(_) => {}
         }
     }
 
     #[allow(missing_docs)]
     pub fn beam(&mut self) -> Option<&mut BeamNavigator> {
         match self {
-            NavHalf::Velocity(_) => None,
+            NavHalf::Velocity(_) | NavHalf::Gnss(_) => None,
             NavHalf::Beam(n) => Some(n),
         }
     }

@@ -56,6 +56,10 @@ pub enum Mode {
     /// Beyond the paper: each beam's own measurement plus zero lateral velocity, with the LDV
     /// scale and mounting estimated online (`ldvnav_nav::kf_beam`).
     LdvBeam,
+    /// Loosely coupled GNSS/INS without the LDV (`ldvnav_nav::kf_gnss`), aligned from GNSS.
+    GnssIns,
+    /// The beam-level LDV filter with GNSS aiding (`ldv-beam` with `beam.gnss_aiding` on).
+    LdvGnss,
 }
 
 impl Mode {
@@ -71,6 +75,8 @@ impl Mode {
             Mode::Ldv1d => "ldv1d",
             Mode::Ldv2d => "ldv2d",
             Mode::LdvBeam => "ldv-beam",
+            Mode::GnssIns => "gnss-ins",
+            Mode::LdvGnss => "ldv-gnss",
         }
     }
 }
@@ -328,6 +334,71 @@ pub struct SensorFile {
     /// needs it).
     #[serde(default)]
     pub gps: Option<GpsToml>,
+    /// GNSS/INS settings of mode `gnss-ins` (optional section).
+    #[serde(default)]
+    pub gnss_ins: GnssInsToml,
+}
+
+/// `[gnss_ins]` of the sensor file: mode `gnss-ins`'s alignment and the fallbacks for fixes
+/// that claim no accuracy. The antenna lever arm is `beam.gnss_lever_arm_m` (one antenna).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GnssInsToml {
+    /// Horizontal GNSS speed from which the track gives the heading [m/s].
+    pub align_speed_m_per_s: f64,
+    /// Prior 1σ tilt after the coarse level [°].
+    pub align_tilt_sigma_deg: f64,
+    /// Prior 1σ heading after the track alignment (sideslip, antenna motion) [°]; the track's
+    /// own σ_v / speed when larger.
+    pub align_heading_sigma_deg: f64,
+    /// The track is not used while its σ_v / speed exceeds this [°].
+    pub align_heading_max_deg: f64,
+    /// Receiver velocity 1σ per axis [m/s].
+    pub velocity_sigma_m_per_s: f64,
+    /// Horizontal position 1σ for fixes that claim none [m].
+    pub position_sigma_m: f64,
+    /// Vertical position 1σ for fixes that claim none [m].
+    pub vertical_sigma_m: f64,
+    /// Random walk of the IMU scale-factor states [ppm/√h].
+    pub scale_walk_ppm_per_sqrt_h: f64,
+}
+
+impl Default for GnssInsToml {
+    fn default() -> Self {
+        Self {
+            align_speed_m_per_s: 3.0,
+            align_tilt_sigma_deg: 1.0,
+            align_heading_sigma_deg: 2.0,
+            align_heading_max_deg: 10.0,
+            velocity_sigma_m_per_s: 0.1,
+            position_sigma_m: 2.5,
+            vertical_sigma_m: 5.0,
+            scale_walk_ppm_per_sqrt_h: 1.0,
+        }
+    }
+}
+
+/// [`GnssInsToml`] in SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssInsSpec {
+    /// See [`GnssInsToml`].
+    pub align_speed_m_per_s: f64,
+    /// [rad].
+    pub align_tilt_sigma_rad: f64,
+    /// [rad].
+    pub align_heading_sigma_rad: f64,
+    /// [rad].
+    pub align_heading_max_rad: f64,
+    /// [m/s].
+    pub velocity_sigma_m_per_s: f64,
+    /// [m].
+    pub position_sigma_m: f64,
+    /// [m].
+    pub vertical_sigma_m: f64,
+    /// [1/√s].
+    pub scale_rw_per_sqrt_s: f64,
+    /// IMU → antenna, body [m] (`beam.gnss_lever_arm_m`).
+    pub lever_arm_b: Vector3<f64>,
 }
 
 /// `[ldv]` of a calibration file (eq 28–29 results).
@@ -553,6 +624,8 @@ pub struct FusionConfig {
     pub extra_velocity_noise_m_per_s: f64,
     /// Beam-level filter.
     pub beam: BeamSpec,
+    /// Mode `gnss-ins` settings.
+    pub gnss: GnssInsSpec,
 }
 
 const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
@@ -798,7 +871,28 @@ impl SensorFile {
             velocity_model: self.filter.velocity_model,
             gate_chi2: self.filter.gate_chi2,
             extra_velocity_noise_m_per_s: self.filter.extra_velocity_noise_m_per_s,
-            beam: self.beam_spec(),
+            beam: BeamSpec {
+                // Mode ldv-gnss is the beam-level filter with its GNSS aiding on.
+                gnss_aiding: self.beam.gnss_aiding || mode == Mode::LdvGnss,
+                ..self.beam_spec()
+            },
+            gnss: self.gnss_ins_spec(),
+        }
+    }
+
+    fn gnss_ins_spec(&self) -> GnssInsSpec {
+        let g = &self.gnss_ins;
+        GnssInsSpec {
+            align_speed_m_per_s: g.align_speed_m_per_s,
+            align_tilt_sigma_rad: g.align_tilt_sigma_deg.to_radians(),
+            align_heading_sigma_rad: g.align_heading_sigma_deg.to_radians(),
+            align_heading_max_rad: g.align_heading_max_deg.to_radians(),
+            velocity_sigma_m_per_s: g.velocity_sigma_m_per_s,
+            position_sigma_m: g.position_sigma_m,
+            vertical_sigma_m: g.vertical_sigma_m,
+            // ppm/√h → 1/√s.
+            scale_rw_per_sqrt_s: g.scale_walk_ppm_per_sqrt_h * 1e-6 / 60.0,
+            lever_arm_b: Vector3::from(self.beam.gnss_lever_arm_m),
         }
     }
 

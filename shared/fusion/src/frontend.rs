@@ -425,7 +425,9 @@ fn check_ldv(
     Ok(match cfg.mode {
         Mode::Ldv1d if fwd_ok => Some(g.velocity_1d(s.doppler_fwd_hz)),
         // Pure SINS still dead-reckons with the 2-D velocity (the table's DR row).
-        Mode::Ldv2d | Mode::PureSins | Mode::LdvBeam if fwd_ok && bwd_ok => {
+        Mode::Ldv2d | Mode::PureSins | Mode::LdvBeam | Mode::LdvGnss | Mode::GnssIns
+            if fwd_ok && bwd_ok =>
+        {
             Some(g.velocity_2d(s.doppler_fwd_hz, s.doppler_bwd_hz))
         }
         _ => None,

@@ -17,6 +17,7 @@ mod aligner;
 pub mod beam;
 pub mod config;
 mod frontend;
+pub mod gnss;
 mod navigator;
 mod stamps;
 
@@ -226,6 +227,10 @@ impl Fusion {
     /// One IMU sample.
     pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
         let nav = self.navigator.push_imu(s, out);
+        if matches!(self.navigator, beam::NavHalf::Gnss(_)) {
+            // Mode gnss-ins aligns itself from GNSS: no LDV alignment runs.
+            return nav;
+        }
         let align = self.aligner.push_imu(s, out);
         self.hand_over(out);
         nav.and(align)
@@ -233,6 +238,9 @@ impl Fusion {
 
     /// One LDV sample.
     pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        if matches!(self.navigator, beam::NavHalf::Gnss(_)) {
+            return Ok(());
+        }
         let nav = self.navigator.push_ldv(s, out);
         let align = self.aligner.push_ldv(s, out);
         self.hand_over(out);

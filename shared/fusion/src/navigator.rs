@@ -583,6 +583,8 @@ fn mode_code(mode: Mode) -> u32 {
         Mode::Ldv1d => nav_mode::LDV_1D,
         Mode::Ldv2d => nav_mode::LDV_2D,
         Mode::LdvBeam => nav_mode::LDV_BEAM,
+        Mode::GnssIns => nav_mode::GNSS_INS,
+        Mode::LdvGnss => nav_mode::LDV_GNSS,
     }
 }
 

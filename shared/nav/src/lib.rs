@@ -26,6 +26,7 @@ pub mod dr;
 pub mod earth;
 pub mod kf;
 pub mod kf_beam;
+pub mod kf_gnss;
 pub mod ldv;
 pub mod mech;
 pub mod smoother;

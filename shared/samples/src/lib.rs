@@ -210,6 +210,10 @@ pub mod nav_mode {
     pub const LDV_2D: u32 = 4;
     /// SINS aided by per-beam measurements (beam-level filter).
     pub const LDV_BEAM: u32 = 5;
+    /// Loosely coupled GNSS/INS, no LDV (`--mode gnss-ins`).
+    pub const GNSS_INS: u32 = 6;
+    /// Beam-level LDV filter with GNSS aiding (`--mode ldv-gnss`).
+    pub const LDV_GNSS: u32 = 7;
 }
 
 /// Bits of [`NavSolution::health`].
@@ -232,6 +236,8 @@ pub mod nav_health {
     /// interval, or the time since the last one, above 2.5 periods): the filter uses what
     /// comes, with less support.
     pub const LDV_RATE_LOW: u32 = 1 << 7;
+    /// A GNSS fix entered the filter within the last 1.5 s (mode `gnss-ins`).
+    pub const GNSS_AIDING: u32 = 1 << 8;
 }
 
 /// The navigation solution, published at the IMU rate.

@@ -202,6 +202,10 @@ pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> 
 pub const NO_ALIGNMENT: &str =
     "the vehicle never moved (or the LDV never reported valid): no alignment, no navigation";
 
+/// Why a `gnss-ins` run ends without navigation.
+pub const NO_GNSS_ALIGNMENT: &str = "mode gnss-ins: no GNSS fix while moving at the sheet's \
+     gnss_ins.align_speed_m_per_s (or the recording has no GPS stream): no alignment, no navigation";
+
 /// [`navigate`] with GNSS fixes and the smoother.
 pub fn navigate_with(
     cfg: FusionConfig,
@@ -220,7 +224,11 @@ pub fn navigate_with(
         out.align.extend_from_slice(&o.align);
         true
     });
-    if !out
+    if cfg.mode == ldvnav_fusion::Mode::GnssIns {
+        if out.nav.is_empty() {
+            bail!("{NO_GNSS_ALIGNMENT}");
+        }
+    } else if !out
         .align
         .iter()
         .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)

@@ -7,6 +7,7 @@ mod calibrate;
 mod common;
 mod ctl;
 mod evaluate;
+mod export;
 mod import;
 mod replica;
 mod replica_beam;
@@ -73,6 +74,8 @@ enum Command {
     Up(up::UpArgs),
     /// Talk to a running supervisor: status, restart, stop, swap.
     Ctl(ctl::CtlArgs),
+    /// Export a navigation output to an outside format (KF-GINS navigation result text).
+    Export(export::ExportArgs),
 }
 
 fn main() -> ExitCode {
@@ -129,6 +132,7 @@ fn main() -> ExitCode {
         }
         Command::Import(a) => import::main(a),
         Command::Ctl(a) => ctl::main(a),
+        Command::Export(a) => export::main(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

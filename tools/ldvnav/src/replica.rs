@@ -306,7 +306,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             let row = match mode {
                 Mode::PureSins => Row::PureSins,
                 Mode::Ldv1d => Row::Ldv1d,
-                Mode::Ldv2d | Mode::LdvBeam => Row::Ldv2d,
+                Mode::Ldv2d | Mode::LdvBeam | Mode::GnssIns | Mode::LdvGnss => Row::Ldv2d,
             };
             if mode == Mode::PureSins {
                 // Dead reckoning: the unaided SINS attitude with the 2-D LDV velocity.

@@ -25,6 +25,12 @@ pub enum ModeArg {
     Ldv2d,
     /// Beam-level filter with online LDV calibration (beyond the paper).
     LdvBeam,
+    /// Loosely coupled GNSS/INS without the LDV: aligned from GNSS, 21-state filter (IMU
+    /// biases and, when the sheet gives them, scale factors), fixes at their own stamps.
+    GnssIns,
+    /// The beam-level LDV filter with GNSS aiding: GNSS calibrates the LDV online and bounds
+    /// the heading; in GNSS outages the LDV carries the solution.
+    LdvGnss,
 }
 
 impl From<ModeArg> for Mode {
@@ -34,6 +40,8 @@ impl From<ModeArg> for Mode {
             ModeArg::Ldv1d => Mode::Ldv1d,
             ModeArg::Ldv2d => Mode::Ldv2d,
             ModeArg::LdvBeam => Mode::LdvBeam,
+            ModeArg::GnssIns => Mode::GnssIns,
+            ModeArg::LdvGnss => Mode::LdvGnss,
         }
     }
 }
@@ -88,7 +96,7 @@ pub fn main(a: RunArgs) -> Result<()> {
     let start = start_of(&rec)?;
     let cfg = sensors.to_config(mode, start, &cal);
     let t = std::time::Instant::now();
-    if a.smooth && mode != Mode::LdvBeam {
+    if a.smooth && !matches!(mode, Mode::LdvBeam | Mode::LdvGnss) {
         anyhow::bail!("--smooth needs --mode ldv-beam");
     }
     if a.services && a.smooth {

@@ -160,6 +160,16 @@ struct RawGps {
     vertical_gm_tau_s: f64,
     vertical_white_sigma_m: f64,
     velocity_white_sigma_m_per_s: f64,
+    #[serde(default)]
+    outage_period_s: f64,
+    #[serde(default)]
+    outage_duration_s: f64,
+    #[serde(default)]
+    outage_offset_s: f64,
+    #[serde(default)]
+    long_outage_start_s: f64,
+    #[serde(default)]
+    long_outage_duration_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -391,6 +401,30 @@ pub struct GpsSpec {
     pub vertical_white_sigma_m: f64,
     /// Velocity white noise 1σ per axis [m/s].
     pub velocity_white_sigma_m_per_s: f64,
+    /// GNSS outages (tunnels, urban canyons): one of `outage_duration_s` every
+    /// `outage_period_s`, the first starting at `outage_offset_s` (period 0: none) [s].
+    pub outage_period_s: f64,
+    /// See `outage_period_s` [s].
+    pub outage_duration_s: f64,
+    /// See `outage_period_s` [s].
+    pub outage_offset_s: f64,
+    /// One more outage from `long_outage_start_s` for `long_outage_duration_s` (0: none) [s].
+    pub long_outage_start_s: f64,
+    /// See `long_outage_start_s` [s].
+    pub long_outage_duration_s: f64,
+}
+
+impl GpsSpec {
+    /// Whether the receiver has no fix at drive time `t_s` (inside an outage).
+    pub fn in_outage(&self, t_s: f64) -> bool {
+        let periodic = self.outage_period_s > 0.0
+            && t_s >= self.outage_offset_s
+            && (t_s - self.outage_offset_s) % self.outage_period_s < self.outage_duration_s;
+        let long = self.long_outage_duration_s > 0.0
+            && t_s >= self.long_outage_start_s
+            && t_s < self.long_outage_start_s + self.long_outage_duration_s;
+        periodic || long
+    }
 }
 
 /// Half-car body model, SI.
@@ -971,6 +1005,21 @@ fn convert_gps(r: &RawGps, imu_rate_hz: f64) -> Result<GpsSpec, ScenarioError> {
         "velocity_white_sigma_m_per_s",
         r.velocity_white_sigma_m_per_s,
     )?;
+    check_nonneg("gps", "outage_period_s", r.outage_period_s)?;
+    check_nonneg("gps", "outage_duration_s", r.outage_duration_s)?;
+    check_nonneg("gps", "outage_offset_s", r.outage_offset_s)?;
+    check_nonneg("gps", "long_outage_start_s", r.long_outage_start_s)?;
+    check_nonneg("gps", "long_outage_duration_s", r.long_outage_duration_s)?;
+    if r.outage_period_s > 0.0 && r.outage_duration_s >= r.outage_period_s {
+        return Err(ScenarioError::Invalid {
+            section: "gps",
+            key: "outage_duration_s",
+            reason: format!(
+                "{} must be shorter than outage_period_s = {}",
+                r.outage_duration_s, r.outage_period_s
+            ),
+        });
+    }
     Ok(GpsSpec {
         rate_hz: r.rate_hz,
         horizontal_gm_sigma_m: r.horizontal_gm_sigma_m,
@@ -980,6 +1029,11 @@ fn convert_gps(r: &RawGps, imu_rate_hz: f64) -> Result<GpsSpec, ScenarioError> {
         vertical_gm_tau_s: r.vertical_gm_tau_s,
         vertical_white_sigma_m: r.vertical_white_sigma_m,
         velocity_white_sigma_m_per_s: r.velocity_white_sigma_m_per_s,
+        outage_period_s: r.outage_period_s,
+        outage_duration_s: r.outage_duration_s,
+        outage_offset_s: r.outage_offset_s,
+        long_outage_start_s: r.long_outage_start_s,
+        long_outage_duration_s: r.long_outage_duration_s,
     })
 }
 

@@ -104,6 +104,7 @@ pub struct Simulator {
     imu_period_ns: u64,
     ldv_period_ns: u64,
     gps_period_ns: u64,
+    gps_spec: crate::scenario::GpsSpec,
     end_epoch: u64,
     epoch: u64,
     counts: StreamCounts,
@@ -266,6 +267,7 @@ impl Simulator {
             imu_period_ns,
             ldv_period_ns,
             gps_period_ns,
+            gps_spec: scenario.gps,
             end_epoch,
             epoch: 0,
             counts: StreamCounts::default(),
@@ -332,7 +334,13 @@ impl Simulator {
             truth: self.end_epoch + 1,
             imu: self.end_epoch,
             ldv,
-            gps: end_ns / self.gps_period_ns + 1,
+            gps: (0..=end_ns / self.gps_period_ns)
+                .filter(|k| {
+                    !self
+                        .gps_spec
+                        .in_outage((k * self.gps_period_ns) as f64 * 1e-9)
+                })
+                .count() as u64,
         }
     }
 
@@ -432,7 +440,12 @@ impl Simulator {
             self.queue.push_back(SimSample::Ldv(s));
         }
         if t_ns.is_multiple_of(self.gps_period_ns) {
+            // The error processes run through an outage (the receiver's errors do not wait),
+            // so a drive with outages has the same fixes outside them as one without.
             let r = self.gps.measure(&n.pos, &n.v_n);
+            if self.gps_spec.in_outage(t_ns as f64 * 1e-9) {
+                return;
+            }
             self.queue.push_back(SimSample::Gps(GpsFix {
                 t_ns,
                 seq: self.counts.gps,

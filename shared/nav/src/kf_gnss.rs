@@ -1,0 +1,614 @@
+//! Loosely coupled GNSS/INS: a 21-state error-state Kalman filter without any LDV.
+//!
+//! # State
+//! x = [φ (3), δv (3), δL δλ δh, ε (3), ∇ (3), δs_g (3), δs_a (3)]: the 15 states of eq (25)
+//! (`kf`, same order, units and "estimate minus truth" signs) followed by the residual gyro
+//! and accelerometer scale factors per body axis [-]. The IMU is modelled as
+//! ω̃ = (I + diag s_g) ω + b_g and f̃ = (I + diag s_a) f + b_a; the compensated outputs
+//! ω̂ = (ω̃ − b̂_g) ⊘ (1 + ŝ_g) then carry ε + diag(ω) δs_g, so beyond eq (26) the attitude
+//! rows get −Ĉ_b^n diag(ω̂) and the velocity rows Ĉ_b^n diag(f̂) in the scale columns. A
+//! sheet that gives no scale-factor σ leaves those states at zero variance: they never move,
+//! and the filter is the 15-state one.
+//!
+//! # Model
+//! F is eq (26)'s (`kf::system_matrix`) with the scale columns; the scale factors are random
+//! walks. Prediction accumulates IMU steps (time-averaged Ĉ_b^n, f^n, ω^b, f^b) and propagates
+//! them in one step with Φ = I + F dt + (F dt)²/2 and the trapezoid Q_d, as `kf` does.
+//!
+//! # Measurement
+//! GNSS antenna position, and velocity when the receiver gives it, at the antenna lever arm
+//! l^b: z_r = r̂_IMU + Ĉ l − r_GNSS (ENU metres) with H = [[(Ĉ l)×] 0 D_r 0 …] and
+//! z_v = v̂ + Ĉ (ω_nb × l) − v_GNSS with H = [[(Ĉ(ω_nb × l))×] I 0 …], one joint update,
+//! Joseph form, χ² gated (`kf::chi2_999`).
+
+use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
+
+use crate::attitude::skew;
+use crate::earth::{self, Geodetic};
+use crate::kf::{self, FilterError, KfConfig, chi2_999, idx};
+use crate::kf_beam::GnssFix;
+use crate::ldv::lever_arm_velocity;
+use crate::state::{Increment, NavState};
+
+/// Number of states.
+pub const NG: usize = 21;
+/// First gyro scale-factor state.
+pub const GYRO_SCALE: usize = 15;
+/// First accelerometer scale-factor state.
+pub const ACCEL_SCALE: usize = 18;
+/// Longest accumulated prediction before it is propagated [s]: the scale coupling changes
+/// with the rate in turns, so this is shorter than `kf::MAX_PENDING_S`.
+pub const MAX_PENDING_S: f64 = 0.1;
+/// Consecutive gated-out fixes after which the next one is taken anyway: a filter that has
+/// drifted beyond its own covariance (a long outage on a poor IMU) must not lock itself out.
+pub const MAX_GATED_RUN: u32 = 5;
+
+type Mat = SMatrix<f64, NG, NG>;
+type Vec21 = SVector<f64, NG>;
+
+/// Configuration, SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssInsConfig {
+    /// IMU noise, bias walks and the initial σ of the first 15 states.
+    pub kf: KfConfig,
+    /// Initial 1σ gyro scale factor per axis [-] (0: state frozen).
+    pub gyro_scale_sigma: f64,
+    /// Initial 1σ accelerometer scale factor per axis [-] (0: state frozen).
+    pub accel_scale_sigma: f64,
+    /// Scale-factor random walk [1/√s] (both sensors; 0 with a zero σ).
+    pub scale_rw_per_sqrt_s: f64,
+}
+
+/// What one GNSS update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssReport {
+    /// Innovation: position E, N, U [m], then velocity E, N, U [m/s] (zeros without one).
+    pub innovation: [f64; 6],
+    /// √S_ii of each component.
+    pub innovation_std: [f64; 6],
+    /// Components offered (3 or 6).
+    pub components: usize,
+    /// Normalised innovation squared.
+    pub nis: f64,
+    /// χ² threshold used.
+    pub gate: f64,
+    /// Whether the fix entered the filter.
+    pub applied: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    dt_s: f64,
+    c_dt: Matrix3<f64>,
+    fn_dt: Vector3<f64>,
+    w_dt: Vector3<f64>,
+    fb_dt: Vector3<f64>,
+    v_dt: Vector3<f64>,
+    pos: Geodetic,
+}
+
+impl Pending {
+    fn empty() -> Self {
+        Self {
+            dt_s: 0.0,
+            c_dt: Matrix3::zeros(),
+            fn_dt: Vector3::zeros(),
+            w_dt: Vector3::zeros(),
+            fb_dt: Vector3::zeros(),
+            v_dt: Vector3::zeros(),
+            pos: Geodetic {
+                lat_rad: 0.0,
+                lon_rad: 0.0,
+                height_m: 0.0,
+            },
+        }
+    }
+}
+
+/// The GNSS/INS filter (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct GnssInsFilter {
+    cfg: GnssInsConfig,
+    x: Vec21,
+    p: Mat,
+    p0: Mat,
+    qc_aug: f64,
+    gyro_bias: Vector3<f64>,
+    accel_bias: Vector3<f64>,
+    gyro_scale: Vector3<f64>,
+    accel_scale: Vector3<f64>,
+    pending: Pending,
+    gated_run: u32,
+    repairs: u64,
+    last_repaired: bool,
+}
+
+impl GnssInsFilter {
+    /// A filter with P₀ from `cfg` (position σ converted to radians at `pos`), x = 0.
+    pub fn new(cfg: GnssInsConfig, pos: &Geodetic) -> Result<Self, FilterError> {
+        for (what, v) in [
+            ("gyro scale sigma", cfg.gyro_scale_sigma),
+            ("accelerometer scale sigma", cfg.accel_scale_sigma),
+            ("scale random walk", cfg.scale_rw_per_sqrt_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(FilterError::Config(format!(
+                    "{what} must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        // The 15-state part exactly as `kf` builds it (and validates it).
+        let base = kf::Kf::new(cfg.kf, pos)?;
+        let mut p0 = Mat::zeros();
+        p0.fixed_view_mut::<15, 15>(0, 0).copy_from(base.p0());
+        for k in 0..3 {
+            p0[(GYRO_SCALE + k, GYRO_SCALE + k)] = cfg.gyro_scale_sigma.powi(2);
+            p0[(ACCEL_SCALE + k, ACCEL_SCALE + k)] = cfg.accel_scale_sigma.powi(2);
+        }
+        Ok(Self {
+            cfg,
+            x: Vec21::zeros(),
+            p: p0,
+            p0,
+            qc_aug: cfg.scale_rw_per_sqrt_s.powi(2),
+            gyro_bias: Vector3::zeros(),
+            accel_bias: Vector3::zeros(),
+            gyro_scale: Vector3::zeros(),
+            accel_scale: Vector3::zeros(),
+            pending: Pending::empty(),
+            gated_run: 0,
+            repairs: 0,
+            last_repaired: false,
+        })
+    }
+
+    /// The increment with the estimated biases and scale factors removed.
+    pub fn compensate(&self, inc: &Increment) -> Increment {
+        let one = Vector3::repeat(1.0);
+        Increment {
+            dtheta: (inc.dtheta - self.gyro_bias * inc.dt_s)
+                .component_div(&(one + self.gyro_scale)),
+            dv: (inc.dv - self.accel_bias * inc.dt_s).component_div(&(one + self.accel_scale)),
+            ..*inc
+        }
+    }
+
+    /// Adds one mechanized IMU step (`comp` the compensated increment, `state` the state at its
+    /// end, `f_n` the specific force in n) to the pending prediction; propagates once the
+    /// pending interval reaches [`MAX_PENDING_S`].
+    pub fn accumulate(
+        &mut self,
+        state: &NavState,
+        f_n: &Vector3<f64>,
+        comp: &Increment,
+    ) -> Result<(), FilterError> {
+        let dt = comp.dt_s;
+        if !(dt.is_finite() && dt > 0.0 && dt <= kf::MAX_PREDICT_S) {
+            return Err(FilterError::BadInterval {
+                dt_s: dt,
+                max_s: kf::MAX_PREDICT_S,
+            });
+        }
+        let finite = [f_n.as_slice(), comp.dtheta.as_slice(), comp.dv.as_slice()]
+            .iter()
+            .all(|s| s.iter().all(|v| v.is_finite()));
+        if !finite {
+            return Err(FilterError::NonFinite {
+                what: "prediction input (f^n, Δθ, Δv)",
+                index: 0,
+            });
+        }
+        let c = state.q_nb.to_rotation_matrix().into_inner();
+        let p = &mut self.pending;
+        p.dt_s += dt;
+        p.c_dt += c * dt;
+        p.fn_dt += f_n * dt;
+        p.w_dt += comp.dtheta;
+        p.fb_dt += comp.dv;
+        p.v_dt += state.vel_enu * dt;
+        p.pos = state.pos;
+        if p.dt_s >= MAX_PENDING_S {
+            self.flush();
+        }
+        Ok(())
+    }
+
+    /// Propagates the pending interval, if any.
+    pub fn flush(&mut self) {
+        let p = self.pending;
+        if p.dt_s <= 0.0 {
+            return;
+        }
+        self.pending = Pending::empty();
+        let inv = 1.0 / p.dt_s;
+        let (c, f_n, w_b, f_b) = (p.c_dt * inv, p.fn_dt * inv, p.w_dt * inv, p.fb_dt * inv);
+        let st = NavState {
+            t_ns: 0,
+            pos: p.pos,
+            vel_enu: p.v_dt * inv,
+            q_nb: Default::default(),
+        };
+        let mut f = Mat::zeros();
+        f.fixed_view_mut::<15, 15>(0, 0)
+            .copy_from(&kf::system_matrix(&st, &c, &f_n));
+        f.fixed_view_mut::<3, 3>(idx::ATT, GYRO_SCALE)
+            .copy_from(&(-c * Matrix3::from_diagonal(&w_b)));
+        f.fixed_view_mut::<3, 3>(idx::VEL, ACCEL_SCALE)
+            .copy_from(&(c * Matrix3::from_diagonal(&f_b)));
+        // Qc = G Q Gᵀ of eq (26) plus the scale-factor walks.
+        let g = kf::noise_input(&c);
+        let q = kf::noise_psd(&self.cfg.kf);
+        let qc15 = g * SMatrix::<f64, 12, 12>::from_diagonal(&q) * g.transpose();
+        let mut qc = Mat::zeros();
+        qc.fixed_view_mut::<15, 15>(0, 0).copy_from(&qc15);
+        for k in GYRO_SCALE..NG {
+            if self.p0[(k, k)] > 0.0 {
+                qc[(k, k)] = self.qc_aug;
+            }
+        }
+        let pieces = (p.dt_s / kf::MAX_PREDICT_S).ceil().max(1.0);
+        let dt = p.dt_s / pieces;
+        let fd = f * dt;
+        let phi = Mat::identity() + fd + fd * fd * 0.5;
+        for _ in 0..pieces as usize {
+            let half = qc * (0.5 * dt);
+            self.p = phi * (self.p + half) * phi.transpose() + half;
+            self.x = phi * self.x;
+        }
+        self.enforce_health();
+    }
+
+    /// One GNSS fix at the state's instant: joint position (+ velocity) update, gated, then
+    /// closed-loop feedback into `state`. `omega_ib_b` is the raw gyro rate for the lever-arm
+    /// velocity.
+    pub fn update_gnss(
+        &mut self,
+        state: &mut NavState,
+        fix: &GnssFix,
+        lever_b: &Vector3<f64>,
+        omega_ib_b: &Vector3<f64>,
+    ) -> Result<GnssReport, FilterError> {
+        let finite = [fix.pos.lat_rad, fix.pos.lon_rad, fix.pos.height_m]
+            .iter()
+            .chain(fix.pos_std_m.iter())
+            .all(|v| v.is_finite());
+        if !finite || fix.pos_std_m.iter().any(|s| *s <= 0.0) {
+            return Err(FilterError::NonFinite {
+                what: "GNSS position or its σ (must be finite, σ > 0)",
+                index: 0,
+            });
+        }
+        self.flush();
+        let st = *state;
+        let c = st.q_nb.to_rotation_matrix().into_inner();
+        let (rm, rn) = earth::radii(st.pos.lat_rad);
+        let arm_n = c * lever_b;
+        let dr = earth::geodetic_to_enu(&st.pos, &fix.pos) + arm_n;
+        let mut h = SMatrix::<f64, 6, NG>::zeros();
+        h[(0, idx::LON)] = (rn + st.pos.height_m) * st.pos.lat_rad.cos();
+        h[(1, idx::LAT)] = rm + st.pos.height_m;
+        h[(2, idx::HGT)] = 1.0;
+        h.fixed_view_mut::<3, 3>(0, idx::ATT)
+            .copy_from(&skew(&arm_n));
+        let mut z = SVector::<f64, 6>::zeros();
+        z.fixed_rows_mut::<3>(0).copy_from(&dr);
+        let mut r = SMatrix::<f64, 6, 6>::zeros();
+        for k in 0..3 {
+            r[(k, k)] = fix.pos_std_m[k].powi(2);
+        }
+        let vel = fix
+            .vel_enu
+            .filter(|v| v.iter().all(|x| x.is_finite()) && fix.vel_std_m_per_s > 0.0);
+        let report = if let Some(v_fix) = vel {
+            let w_nb = kf::omega_nb_body(
+                &((omega_ib_b - self.gyro_bias)
+                    .component_div(&(Vector3::repeat(1.0) + self.gyro_scale))),
+                &c,
+                &st.pos,
+                &st.vel_enu,
+            );
+            let arm_v = c * lever_arm_velocity(&w_nb, lever_b);
+            z.fixed_rows_mut::<3>(3)
+                .copy_from(&(st.vel_enu + arm_v - v_fix));
+            h.fixed_view_mut::<3, 3>(3, idx::VEL)
+                .copy_from(&Matrix3::identity());
+            h.fixed_view_mut::<3, 3>(3, idx::ATT)
+                .copy_from(&skew(&arm_v));
+            for k in 3..6 {
+                r[(k, k)] = fix.vel_std_m_per_s.powi(2);
+            }
+            self.update(&z, &h, &r)?
+        } else {
+            let z3: SVector<f64, 3> = z.fixed_rows::<3>(0).into_owned();
+            let h3: SMatrix<f64, 3, NG> = h.fixed_rows::<3>(0).into_owned();
+            let r3: Matrix3<f64> = r.fixed_view::<3, 3>(0, 0).into_owned();
+            self.update(&z3, &h3, &r3)?
+        };
+        if report.applied {
+            self.feedback(state);
+        }
+        Ok(report)
+    }
+
+    fn update<const M: usize>(
+        &mut self,
+        z: &SVector<f64, M>,
+        h: &SMatrix<f64, M, NG>,
+        r: &SMatrix<f64, M, M>,
+    ) -> Result<GnssReport, FilterError> {
+        let y = z - h * self.x;
+        let ph: SMatrix<f64, NG, M> = self.p * h.transpose();
+        let s = h * ph + r;
+        let s = (s + s.transpose()) * 0.5;
+        let chol = Cholesky::new(s).ok_or(FilterError::SingularInnovation)?;
+        let nis = y.dot(&chol.solve(&y));
+        if !nis.is_finite() {
+            return Err(FilterError::SingularInnovation);
+        }
+        let gate = chi2_999(M).unwrap_or(f64::INFINITY);
+        let mut rep = GnssReport {
+            innovation: [0.0; 6],
+            innovation_std: [0.0; 6],
+            components: M,
+            nis,
+            gate,
+            applied: false,
+        };
+        for k in 0..M {
+            rep.innovation[k] = y[k];
+            rep.innovation_std[k] = s[(k, k)].sqrt();
+        }
+        if nis > gate && self.gated_run < MAX_GATED_RUN {
+            self.gated_run += 1;
+            return Ok(rep);
+        }
+        self.gated_run = 0;
+        let k: SMatrix<f64, NG, M> = chol.solve(&ph.transpose()).transpose();
+        let a = Mat::identity() - k * h;
+        self.p = a * self.p * a.transpose() + k * r * k.transpose();
+        self.x += k * y;
+        self.enforce_health();
+        rep.applied = true;
+        Ok(rep)
+    }
+
+    /// Closed-loop correction: removes the navigation errors from `state`, adds the sensor
+    /// error estimates to the compensation, zeroes x.
+    pub fn feedback(&mut self, state: &mut NavState) {
+        self.flush();
+        let x = self.x;
+        kf::correct_state(state, &x);
+        self.gyro_bias += x.fixed_rows::<3>(idx::GYRO_BIAS);
+        self.accel_bias += x.fixed_rows::<3>(idx::ACCEL_BIAS);
+        self.gyro_scale += x.fixed_rows::<3>(GYRO_SCALE);
+        self.accel_scale += x.fixed_rows::<3>(ACCEL_SCALE);
+        self.x = Vec21::zeros();
+    }
+
+    fn enforce_health(&mut self) {
+        self.last_repaired = false;
+        if !(self.p.iter().all(|v| v.is_finite()) && self.x.iter().all(|v| v.is_finite())) {
+            self.p = self.p0;
+            self.x = Vec21::zeros();
+            self.repairs += 1;
+            self.last_repaired = true;
+            return;
+        }
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        for i in 0..NG {
+            if self.p[(i, i)] < 0.0 {
+                self.p.row_mut(i).fill(0.0);
+                self.p.column_mut(i).fill(0.0);
+                self.repairs += 1;
+                self.last_repaired = true;
+            }
+        }
+    }
+
+    /// Error-state covariance.
+    pub fn p(&self) -> &Mat {
+        &self.p
+    }
+
+    /// Adds `gap_s` of unmodelled acceleration `accel_sigma` to velocity and position (an IMU
+    /// gap bridged at constant velocity).
+    pub fn inflate_gap(&mut self, pos: &Geodetic, gap_s: f64, accel_sigma_m_per_s2: f64) {
+        self.flush();
+        let (rm, rn) = earth::radii(pos.lat_rad);
+        let sv = accel_sigma_m_per_s2 * gap_s;
+        let sp = 0.5 * accel_sigma_m_per_s2 * gap_s * gap_s;
+        for i in 0..3 {
+            self.p[(idx::VEL + i, idx::VEL + i)] += sv * sv;
+        }
+        self.p[(idx::LAT, idx::LAT)] += (sp / (rm + pos.height_m)).powi(2);
+        self.p[(idx::LON, idx::LON)] += (sp / ((rn + pos.height_m) * pos.lat_rad.cos())).powi(2);
+        self.p[(idx::HGT, idx::HGT)] += sp * sp;
+    }
+
+    /// 1σ in navigation units at `pos`.
+    pub fn sigmas(&self, pos: &Geodetic) -> kf::Sigmas {
+        let d = self.p.diagonal().map(|v| v.max(0.0).sqrt());
+        let (rm, rn) = earth::radii(pos.lat_rad);
+        kf::Sigmas {
+            att_rad: d.fixed_rows::<3>(idx::ATT).into_owned(),
+            vel_m_per_s: d.fixed_rows::<3>(idx::VEL).into_owned(),
+            pos_m: Vector3::new(
+                d[idx::LON] * (rn + pos.height_m) * pos.lat_rad.cos(),
+                d[idx::LAT] * (rm + pos.height_m),
+                d[idx::HGT],
+            ),
+            gyro_bias_rad_per_s: d.fixed_rows::<3>(idx::GYRO_BIAS).into_owned(),
+            accel_bias_m_per_s2: d.fixed_rows::<3>(idx::ACCEL_BIAS).into_owned(),
+        }
+    }
+
+    /// Gyro bias estimate, body [rad/s].
+    pub fn gyro_bias(&self) -> Vector3<f64> {
+        self.gyro_bias
+    }
+    /// Accelerometer bias estimate, body [m/s²].
+    pub fn accel_bias(&self) -> Vector3<f64> {
+        self.accel_bias
+    }
+    /// Gyro scale-factor estimate per axis [-].
+    pub fn gyro_scale(&self) -> Vector3<f64> {
+        self.gyro_scale
+    }
+    /// Accelerometer scale-factor estimate per axis [-].
+    pub fn accel_scale(&self) -> Vector3<f64> {
+        self.accel_scale
+    }
+    /// Covariance repairs and resets so far.
+    pub fn repairs(&self) -> u64 {
+        self.repairs
+    }
+    /// The last step needed a repair.
+    pub fn last_step_repaired(&self) -> bool {
+        self.last_repaired
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::attitude::{Euler, euler_to_quat};
+
+    fn cfg(scale_sigma: f64) -> GnssInsConfig {
+        GnssInsConfig {
+            kf: KfConfig::replica(),
+            gyro_scale_sigma: scale_sigma,
+            accel_scale_sigma: scale_sigma,
+            scale_rw_per_sqrt_s: 0.0,
+        }
+    }
+
+    fn state() -> NavState {
+        NavState {
+            t_ns: 0,
+            pos: Geodetic::from_deg(30.5, 114.3, 20.0),
+            vel_enu: Vector3::new(3.0, 9.0, 0.1),
+            q_nb: euler_to_quat(&Euler {
+                pitch_rad: 0.02,
+                roll_rad: -0.01,
+                yaw_rad: 0.7,
+            }),
+        }
+    }
+
+    /// H of the position rows against central differences of the antenna position as a
+    /// function of the error state (errors = estimate − truth, φ from Ĉ = (I − [φ×]) C).
+    #[test]
+    fn position_rows_match_numerical_jacobian() {
+        let truth = state();
+        let lever = Vector3::new(0.3, -0.5, 1.4);
+        let antenna = |x: &Vec21| {
+            let mut est = truth;
+            est.pos.lat_rad += x[idx::LAT];
+            est.pos.lon_rad += x[idx::LON];
+            est.pos.height_m += x[idx::HGT];
+            let phi = Vector3::new(x[0], x[1], x[2]);
+            est.q_nb = crate::attitude::rotvec_to_quat(&-phi) * truth.q_nb;
+            earth::geodetic_to_enu(&est.pos, &truth.pos) + est.q_nb * lever
+        };
+        let mut f = GnssInsFilter::new(cfg(0.0), &truth.pos).unwrap();
+        let fix = GnssFix {
+            pos: truth.pos,
+            vel_enu: None,
+            pos_std_m: Vector3::repeat(1.0),
+            vel_std_m_per_s: 0.1,
+        };
+        // The filter's H is reached through its innovation: with x = e_k·δ the innovation
+        // changes by H e_k δ; compare with the numerical derivative of the antenna position.
+        for k in [0, 1, 2, idx::LAT, idx::LON, idx::HGT] {
+            let step = if k < 3 {
+                1e-6
+            } else if k == idx::HGT {
+                1e-3
+            } else {
+                1e-9
+            };
+            let mut e = Vec21::zeros();
+            e[k] = step;
+            let num = (antenna(&e) - antenna(&(-e))) / (2.0 * step);
+            f.x = Vec21::zeros();
+            let mut s0 = truth;
+            let r0 = f
+                .update_gnss(&mut s0, &fix, &lever, &Vector3::zeros())
+                .unwrap();
+            // Restore and repeat with x = e: innovation z − H x drops by H e.
+            let mut f2 = GnssInsFilter::new(cfg(0.0), &truth.pos).unwrap();
+            f2.x = e;
+            let mut s1 = truth;
+            let r1 = f2
+                .update_gnss(&mut s1, &fix, &lever, &Vector3::zeros())
+                .unwrap();
+            for i in 0..3 {
+                let he = (r0.innovation[i] - r1.innovation[i]) / step;
+                assert!(
+                    (he - num[i]).abs() <= 1e-4 * num.norm().max(1.0),
+                    "state {k} row {i}: H {he} vs numerical {}",
+                    num[i]
+                );
+            }
+            f = GnssInsFilter::new(cfg(0.0), &truth.pos).unwrap();
+        }
+    }
+
+    /// A residual gyro scale factor is observable through the attitude it builds up in a
+    /// turn: F's scale column equals the attitude error a rotation at rate ω and scale δs
+    /// leaves, −Ĉ diag(ω) δs per second.
+    #[test]
+    fn scale_column_drives_attitude_as_a_scaled_rate() {
+        let st = state();
+        let mut f = GnssInsFilter::new(cfg(1e-3), &st.pos).unwrap();
+        let w = Vector3::new(0.0, 0.0, 0.3);
+        let comp = Increment {
+            t_ns: 5_000_000,
+            dt_s: 0.005,
+            dtheta: w * 0.005,
+            dv: Vector3::new(0.0, 0.0, 9.8 * 0.005),
+        };
+        f.x[GYRO_SCALE + 2] = 1e-3;
+        let f_n = Vector3::new(0.0, 0.0, 9.8);
+        for _ in 0..20 {
+            f.accumulate(&st, &f_n, &comp).unwrap();
+        }
+        f.flush();
+        let c = st.q_nb.to_rotation_matrix().into_inner();
+        let expect = -c * Vector3::new(0.0, 0.0, 0.3e-3) * 0.1;
+        let got = Vector3::new(f.x[0], f.x[1], f.x[2]);
+        assert!(
+            (got - expect).norm() < 0.02 * expect.norm(),
+            "{got} vs {expect}"
+        );
+    }
+
+    /// A frozen state (σ = 0) never moves, whatever the fix says.
+    #[test]
+    fn zero_sigma_scale_states_stay_frozen() {
+        let mut st = state();
+        let mut f = GnssInsFilter::new(cfg(0.0), &st.pos).unwrap();
+        let comp = Increment {
+            t_ns: 5_000_000,
+            dt_s: 0.005,
+            dtheta: Vector3::new(0.0, 0.0, 0.3 * 0.005),
+            dv: Vector3::new(0.1, 0.2, 9.8 * 0.005),
+        };
+        for _ in 0..200 {
+            f.accumulate(&st, &Vector3::new(0.0, 0.0, 9.8), &comp)
+                .unwrap();
+        }
+        let mut pos = st.pos;
+        pos.lat_rad += 1e-6;
+        let fix = GnssFix {
+            pos,
+            vel_enu: Some(st.vel_enu + Vector3::new(0.2, 0.0, 0.0)),
+            pos_std_m: Vector3::repeat(2.0),
+            vel_std_m_per_s: 0.1,
+        };
+        f.update_gnss(&mut st, &fix, &Vector3::zeros(), &Vector3::zeros())
+            .unwrap();
+        assert_eq!(f.gyro_scale(), Vector3::zeros());
+        assert_eq!(f.accel_scale(), Vector3::zeros());
+    }
+}
