@@ -183,8 +183,14 @@ pub fn main(a: EvalArgs) -> Result<()> {
         route_plot(&png, &truth.truth, &truth.gps, &[("navigation", &whole)])
             .with_context(|| format!("--plots: writing {}", png.display()))?;
     }
+    let outages = outage_errors(&truth.gps, &rep.series);
     if a.json {
-        println!("{}", serde_json::to_string(&rep)?);
+        let mut v = serde_json::to_value(&rep)?;
+        v["rms_horizontal_error_m"] = serde_json::json!(rms(&rep.series.horizontal_m));
+        if let Some(o) = &outages {
+            v["gps_outages"] = serde_json::to_value(o)?;
+        }
+        println!("{v}");
     } else {
         let s = &rep.truth;
         println!(
@@ -200,8 +206,83 @@ pub fn main(a: EvalArgs) -> Result<()> {
             "vs GPS:   max {:.2} m, final {:.2} m",
             g.max_horizontal_error_m, g.final_horizontal_error_m
         );
+        if let Some(o) = &outages {
+            println!(
+                "GPS outages ({}): max {:.2} m, RMS {:.2} m; per-outage max RMS {:.2} m",
+                o.count, o.max_horizontal_error_m, o.rms_horizontal_error_m, o.per_outage_max_rms_m
+            );
+        }
     }
     Ok(())
+}
+
+/// Horizontal error inside the recording's GNSS outages.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct OutageErrors {
+    /// Outages found: gaps of more than [`OUTAGE_GAP_PERIODS`] fix periods [-].
+    pub count: usize,
+    /// Largest error inside any outage [m].
+    pub max_horizontal_error_m: f64,
+    /// RMS over every evaluated epoch inside the outages [m].
+    pub rms_horizontal_error_m: f64,
+    /// RMS over the outages of each outage's maximum [m].
+    pub per_outage_max_rms_m: f64,
+    /// Each outage: start, end [s] and its maximum error [m].
+    pub outages: Vec<(f64, f64, f64)>,
+}
+
+/// A gap between valid fixes longer than this many median fix spacings is an outage.
+pub const OUTAGE_GAP_PERIODS: f64 = 3.0;
+
+fn rms(x: &[f64]) -> f64 {
+    if x.is_empty() {
+        return 0.0;
+    }
+    (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+/// The errors of `series` inside the GPS stream's outages (`None` without any).
+pub fn outage_errors(gps: &[GpsFix], series: &ErrorSeries) -> Option<OutageErrors> {
+    let t: Vec<f64> = gps
+        .iter()
+        .filter(|g| g.status & gps_status::POSITION_VALID != 0)
+        .map(|g| g.t_ns as f64 * 1e-9)
+        .collect();
+    let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    d.sort_by(f64::total_cmp);
+    let period = *d.get(d.len() / 2)?;
+    let gaps: Vec<(f64, f64)> = t
+        .windows(2)
+        .filter(|w| w[1] - w[0] > OUTAGE_GAP_PERIODS * period)
+        .map(|w| (w[0], w[1]))
+        .collect();
+    let mut all = Vec::new();
+    let mut outages = Vec::new();
+    for (a, b) in gaps {
+        let inside: Vec<f64> = series
+            .t_s
+            .iter()
+            .zip(&series.horizontal_m)
+            .filter(|(t, _)| **t > a && **t < b)
+            .map(|(_, e)| *e)
+            .collect();
+        if inside.is_empty() {
+            continue;
+        }
+        outages.push((a, b, inside.iter().copied().fold(0.0, f64::max)));
+        all.extend(inside);
+    }
+    if outages.is_empty() {
+        return None;
+    }
+    let maxima: Vec<f64> = outages.iter().map(|o| o.2).collect();
+    Some(OutageErrors {
+        count: outages.len(),
+        max_horizontal_error_m: maxima.iter().copied().fold(0.0, f64::max),
+        rms_horizontal_error_m: rms(&all),
+        per_outage_max_rms_m: rms(&maxima),
+        outages,
+    })
 }
 
 /// Fig 10: horizontal error over time, one line per run.
