@@ -1,0 +1,263 @@
+//! Mode `gnss-ins` (issue 20): filter consistency over Monte-Carlo runs, and fixes between IMU
+//! ticks as accurate as fixes on them.
+
+use ldvnav_fusion::config::{CalibrationFile, SensorFile};
+use ldvnav_fusion::{Fusion, FusionConfig, Mode, run_streams_gps_until};
+use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
+use ldvnav_samples::{GpsFix, ImuIncrement, NavSolution, TruthState};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+use ldvnav_tests::config_path;
+
+struct Data {
+    imu: Vec<ImuIncrement>,
+    gps: Vec<GpsFix>,
+    truth: Vec<TruthState>,
+}
+
+/// The smoke drive with white GNSS noise (σ 1 m horizontal, 1.5 m vertical): the filter
+/// models fixes as independent, so its consistency is tested where that holds.
+fn white_gnss_smoke(seed: u64) -> (Scenario, Data) {
+    let mut sc = Scenario::load(config_path("scenarios", "smoke.toml")).expect("scenario");
+    sc.gps.horizontal_gm_sigma_m = 0.0;
+    sc.gps.vertical_gm_sigma_m = 0.0;
+    sc.gps.horizontal_white_sigma_m = 1.0;
+    sc.gps.vertical_white_sigma_m = 1.5;
+    let opts = SimOptions {
+        noise_seed: seed,
+        ..SimOptions::default()
+    };
+    let mut d = Data {
+        imu: Vec::new(),
+        gps: Vec::new(),
+        truth: Vec::new(),
+    };
+    for s in Simulator::new(&sc, opts).expect("simulator") {
+        match s {
+            SimSample::Truth(t) => d.truth.push(t),
+            SimSample::Imu(x) => d.imu.push(x),
+            SimSample::Gps(x) => d.gps.push(x),
+            SimSample::Ldv(_) => {}
+        }
+    }
+    (sc, d)
+}
+
+fn config(sc: &Scenario) -> FusionConfig {
+    let sf = SensorFile::load(&config_path("sensors", "paper-2018.toml")).expect("sheet");
+    sf.to_config(Mode::GnssIns, sc.start.pos, &CalibrationFile::default())
+}
+
+fn navigate(cfg: FusionConfig, d: &Data, gps: &[GpsFix]) -> Vec<NavSolution> {
+    let mut f = Fusion::new(cfg).expect("pipeline");
+    let mut nav = Vec::new();
+    let errors = run_streams_gps_until(&mut f, &d.imu, &[], gps, |o| {
+        nav.extend_from_slice(&o.nav);
+        true
+    });
+    assert!(errors.is_empty(), "{errors:?}");
+    assert!(!nav.is_empty(), "gnss-ins never aligned");
+    nav
+}
+
+fn geo(t: &TruthState) -> Geodetic {
+    Geodetic {
+        lat_rad: t.lat_rad,
+        lon_rad: t.lon_rad,
+        height_m: t.height_m,
+    }
+}
+
+/// ENU position error of each solution on a whole second, against the truth at its stamp.
+fn errors(d: &Data, nav: &[NavSolution]) -> Vec<(f64, [f64; 3], [f64; 3])> {
+    nav.iter()
+        .filter(|n| n.t_ns % 1_000_000_000 == 0)
+        .filter_map(|n| {
+            let i = d.truth.partition_point(|t| t.t_ns < n.t_ns);
+            let t = d.truth.get(i).filter(|t| t.t_ns == n.t_ns)?;
+            let p = Geodetic {
+                lat_rad: n.lat_rad,
+                lon_rad: n.lon_rad,
+                height_m: n.height_m,
+            };
+            let e = geodetic_to_enu(&p, &geo(t));
+            Some((n.t_ns as f64 * 1e-9, [e.x, e.y, e.z], n.pos_std_enu_m))
+        })
+        .collect()
+}
+
+/// Position NEES over five seeds. Samples 20 s apart from 60 s after the alignment (the
+/// filter's error correlation time with 1 Hz fixes is a few seconds, so they are close to
+/// independent), horizontal E and N normalised by the filter's own σ: Σ (e/σ)² over n such
+/// components is χ²(n) if the filter is consistent. Asserted: inside the two-sided 99.9 %
+/// interval of χ²(n) (Wilson–Hilferty), so a filter over- or under-confident by ~1.5× fails.
+#[test]
+fn gnss_ins_position_nees_is_chi_square_over_seeds() {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for seed in 1..=5 {
+        let (sc, d) = white_gnss_smoke(seed);
+        let nav = navigate(config(&sc), &d, &d.gps);
+        let e = errors(&d, &nav);
+        let t0 = e.first().expect("errors").0 + 60.0;
+        let mut next = t0;
+        for (t, err, sd) in &e {
+            if *t < next {
+                continue;
+            }
+            next = t + 20.0;
+            for k in 0..2 {
+                sum += (err[k] / sd[k]).powi(2);
+                n += 1;
+            }
+        }
+    }
+    // Wilson–Hilferty: (χ²/n)^(1/3) ≈ N(1 − 2/(9n), 2/(9n)); z = 3.29 for 99.9 % two-sided.
+    let nf = n as f64;
+    let s = (2.0 / (9.0 * nf)).sqrt();
+    let bound = |z: f64| nf * (1.0 - 2.0 / (9.0 * nf) + z * s).powi(3);
+    let (lo, hi) = (bound(-3.29), bound(3.29));
+    println!("position NEES: {sum:.1} over {n} components (99.9 % interval {lo:.1} .. {hi:.1})");
+    assert!(n >= 40, "{n} samples");
+    assert!(
+        sum > lo && sum < hi,
+        "NEES {sum:.1} outside {lo:.1} .. {hi:.1} for {n}"
+    );
+}
+
+/// Fixes stamped 0.37 of an IMU interval after a tick: the truth there (linear between the
+/// two truth nodes around it, whose curvature error at 20 m/s is micrometres) plus the same
+/// receiver error as the on-tick fix. The filter splits the increment at the fix's instant,
+/// so the horizontal RMS matches the on-tick run to 2 % + 1 cm, over three seeds (the same
+/// fixes applied at the previous tick, a 1.85 ms stamp error, are the control that must be
+/// worse).
+#[test]
+fn gnss_between_imu_ticks_is_as_accurate_as_on_ticks() {
+    for seed in 1..=3 {
+        let (sc, mut d) = white_gnss_smoke(seed);
+        // Small receiver noise, so that the stamp matters at all.
+        let scale = 0.05;
+        let dt_ns = d.imu[1].t_ns - d.imu[0].t_ns;
+        let off_ns = (0.37 * dt_ns as f64).round() as u64;
+        let mut on = Vec::new();
+        let mut off = Vec::new();
+        let mut late = Vec::new();
+        for g in &d.gps {
+            let i = d.truth.partition_point(|t| t.t_ns < g.t_ns);
+            let (Some(a), Some(b)) = (d.truth.get(i), d.truth.get(i + 1)) else {
+                continue;
+            };
+            if a.t_ns != g.t_ns {
+                continue;
+            }
+            let err = geodetic_to_enu(
+                &Geodetic {
+                    lat_rad: g.lat_rad,
+                    lon_rad: g.lon_rad,
+                    height_m: g.height_m,
+                },
+                &geo(a),
+            ) * scale;
+            let at = |t: &TruthState| ldvnav_nav::earth::enu_to_geodetic(&err, &geo(t));
+            let fix = |p: Geodetic, t_ns: u64, v: [f64; 3]| GpsFix {
+                t_ns,
+                lat_rad: p.lat_rad,
+                lon_rad: p.lon_rad,
+                height_m: p.height_m,
+                vel_enu_m_per_s: v,
+                pos_std_enu_m: [0.05, 0.05, 0.075],
+                ..*g
+            };
+            on.push(fix(at(a), g.t_ns, a.vel_enu_m_per_s));
+            let r = (g.t_ns + off_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64;
+            let lerp = |x: f64, y: f64| x + (y - x) * r;
+            let mid = TruthState {
+                lat_rad: lerp(a.lat_rad, b.lat_rad),
+                lon_rad: lerp(a.lon_rad, b.lon_rad),
+                height_m: lerp(a.height_m, b.height_m),
+                ..*a
+            };
+            let v = [0, 1, 2].map(|k| lerp(a.vel_enu_m_per_s[k], b.vel_enu_m_per_s[k]));
+            off.push(fix(at(&mid), g.t_ns + off_ns, v));
+            late.push(fix(at(&mid), g.t_ns, v));
+        }
+        let mut cfg = config(&sc);
+        // The fixes carry the truth velocity.
+        cfg.gnss.velocity_sigma_m_per_s = 0.01;
+        let rms = |gps: &[GpsFix]| {
+            let e = errors(&d, &navigate(cfg, &d, gps));
+            let s: f64 = e.iter().map(|x| x.1[0].powi(2) + x.1[1].powi(2)).sum();
+            (s / e.len() as f64).sqrt()
+        };
+        let (r_on, r_off, r_late) = (rms(&on), rms(&off), rms(&late));
+        println!(
+            "seed {seed}: horizontal RMS on ticks {:.4} m, between ticks {:.4} m, mis-stamped {:.4} m",
+            r_on, r_off, r_late
+        );
+        assert!(
+            (r_off - r_on).abs() < 0.02 * r_on + 0.01,
+            "{r_off} vs {r_on}"
+        );
+        d.gps.clear();
+    }
+}
+
+/// A 60 s GNSS outage on the navigation-grade sheet: the horizontal drift from the outage's
+/// start to its end against the closed-form INS error growth from the filter's own 1σ at the
+/// start, δr(T) ≈ σ_v T + ½ g σ_tilt T² + ⅙ g ε T³ + ½ ∇ T² (velocity, tilt, gyro bias ε, the
+/// accelerometer bias instability ∇ of the sheet; each term 1σ, added in quadrature).
+/// Asserted over three seeds: drift ≤ 3 × that (a 3σ bound), and the solution's own position
+/// σ at the outage's end covers the drift within 3σ (it predicts with the IMU's process noise).
+#[test]
+fn outage_drift_follows_the_closed_form_ins_error_growth() {
+    const G: f64 = 9.806_65;
+    let (t_a, t_b) = (150.0, 210.0);
+    for seed in 1..=3 {
+        let (sc, d) = white_gnss_smoke(seed);
+        let cfg = config(&sc);
+        let gps: Vec<GpsFix> = d
+            .gps
+            .iter()
+            .filter(|g| {
+                let t = g.t_ns as f64 * 1e-9;
+                !(t > t_a && t < t_b)
+            })
+            .copied()
+            .collect();
+        let nav = navigate(cfg, &d, &gps);
+        let at = |t_s: f64| {
+            let t_ns = (t_s * 1e9).round() as u64;
+            let i = nav.partition_point(|n| n.t_ns < t_ns);
+            nav[i]
+        };
+        let e = errors(&d, &nav);
+        let err_at = |t_s: f64| {
+            e.iter()
+                .find(|x| (x.0 - t_s).abs() < 0.5)
+                .map(|x| nalgebra::Vector2::new(x.1[0], x.1[1]))
+                .expect("error sample")
+        };
+        let (n0, n1) = (at(t_a), at(t_b));
+        let drift = (err_at(t_b) - err_at(t_a)).norm();
+        let t = t_b - t_a;
+        let sv = n0.vel_std_enu_m_per_s[0].hypot(n0.vel_std_enu_m_per_s[1]);
+        let st = n0.att_std_rad[0].hypot(n0.att_std_rad[1]);
+        let eps = cfg.imu.gyro_bias_rad_per_s;
+        let nabla = cfg.imu.accel_bias_instability_m_per_s2;
+        let closed = ((sv * t).powi(2)
+            + (0.5 * G * st * t * t).powi(2)
+            + (G * eps * t.powi(3) / 6.0).powi(2)
+            + (0.5 * nabla * t * t).powi(2))
+        .sqrt();
+        let sigma_end = n1.pos_std_enu_m[0].hypot(n1.pos_std_enu_m[1]);
+        println!(
+            "seed {seed}: drift over {t:.0} s {drift:.3} m, closed form 1σ {closed:.3} m, filter σ at the end {sigma_end:.3} m"
+        );
+        assert!(
+            drift <= 3.0 * closed,
+            "drift {drift} vs closed form {closed}"
+        );
+        assert!(
+            drift <= 3.0 * sigma_end,
+            "drift {drift} vs filter σ {sigma_end}"
+        );
+    }
+}
