@@ -921,13 +921,18 @@ pub enum NavHalf {
     Velocity(Box<Navigator>),
     /// Mode `ldv-beam`.
     Beam(Box<BeamNavigator>),
+    /// Mode `gnss-ins` (no LDV, aligned from GNSS).
+    Gnss(Box<crate::gnss::GnssNavigator>),
 }
 
 impl NavHalf {
     /// The half for `cfg.mode`; `smoothing` records the beam filter's pass for the smoother.
     pub fn new(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
         Ok(match cfg.mode {
-            crate::Mode::LdvBeam => NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?)),
+            crate::Mode::LdvBeam | crate::Mode::LdvGnss => {
+                NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?))
+            }
+            crate::Mode::GnssIns => NavHalf::Gnss(Box::new(crate::gnss::GnssNavigator::new(cfg)?)),
             _ => NavHalf::Velocity(Box::new(Navigator::new(cfg)?)),
         })
     }
@@ -937,6 +942,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.counters(),
             NavHalf::Beam(n) => n.counters(),
+            NavHalf::Gnss(n) => n.counters(),
         }
     }
 
@@ -945,6 +951,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.is_navigating(),
             NavHalf::Beam(n) => n.is_navigating(),
+            NavHalf::Gnss(n) => n.is_navigating(),
         }
     }
 
@@ -953,6 +960,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.push_imu(s, out),
             NavHalf::Beam(n) => n.push_imu(s, out),
+            NavHalf::Gnss(n) => n.push_imu(s, out),
         }
     }
 
@@ -961,6 +969,8 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.push_ldv(s, out),
             NavHalf::Beam(n) => n.push_ldv(s, out),
+            // No LDV in this mode.
+            NavHalf::Gnss(_) => Ok(()),
         }
     }
 
@@ -969,6 +979,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(_) => Ok(()),
             NavHalf::Beam(n) => n.push_gps(s),
+            NavHalf::Gnss(n) => n.push_gps(s),
         }
     }
 
@@ -989,6 +1000,8 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.start(a),
             NavHalf::Beam(n) => n.start(align, out),
+            // Aligns itself from GNSS: an LDV alignment is not its start.
+            NavHalf::Gnss(_) => Ok(()),
         }
     }
 
@@ -997,6 +1010,7 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.snapshot(),
             NavHalf::Beam(n) => n.snapshot(),
+            NavHalf::Gnss(_) => None,
         }
     }
 
@@ -1005,6 +1019,10 @@ impl NavHalf {
         match self {
             NavHalf::Velocity(n) => n.resume(s),
             NavHalf::Beam(n) => n.resume(s),
+            NavHalf::Gnss(_) => Err(StartError::NotComplete {
+                seq: s.nav_seq,
+                phase: 0,
+            }),
         }
     }
 
@@ -1029,13 +1047,14 @@ impl NavHalf {
                 let align = out.align.clone();
                 let _ = n.start(&align, out);
             }
+            NavHalf::Gnss(_) => {}
         }
     }
 
     #[allow(missing_docs)]
     pub fn beam(&mut self) -> Option<&mut BeamNavigator> {
         match self {
-            NavHalf::Velocity(_) => None,
+            NavHalf::Velocity(_) | NavHalf::Gnss(_) => None,
             NavHalf::Beam(n) => Some(n),
         }
     }
