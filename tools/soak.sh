@@ -26,8 +26,8 @@ domain="soak-$$"
 cfg="$work/set.toml"
 config_dir="$PWD/config"
 sed -e "s|\"--speed\", \"1\"|\"--speed\", \"$speed\"|g" \
-    -e "s|\${config_dir}/scenarios/smoke.toml|$PWD/$scenario|g" \
-    -e "s|\${config_dir}/sensors/smoke.toml|$PWD/$sensors|g" \
+    -e "s|\${config_dir}/scenarios/endless.toml|$PWD/$scenario|g" \
+    -e "s|\${config_dir}/sensors/paper-2018.toml|$PWD/$sensors|g" \
     -e "s|\${config_dir}/../out/\${domain}|$work|g" \
     -e "s|^log_dir = .*|log_dir = \"$work\"|" \
     -e "s|\${config_dir}|$config_dir|g" \

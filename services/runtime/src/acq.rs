@@ -88,6 +88,7 @@ where
     let mut stamps: Vec<(u64, u64)> = Vec::new();
     let mut pacer = Pacer::new(a.speed);
     let mut skipped = 0u64;
+    let mut last_t_ns: Option<u64> = None;
     for s in source {
         let Some(p) = pick(s) else { continue };
         if pacer.is_stale(p.t_ns()) {
@@ -104,13 +105,21 @@ where
             continue;
         }
         if skipped > 0 {
-            eprintln!("{name}: joined a running set: skipped {skipped} samples already past");
+            // The set's clock (its epoch) started before this process could publish: at a
+            // fresh start the set's start-up time, after a restart the time it was down.
+            eprintln!(
+                "{name}: publishing from sensor time {:.2} s on: the set's clock was already \
+                 there when this producer started, and a sensor sends the present, not the \
+                 past ({skipped} earlier samples not sent)",
+                p.t_ns() as f64 * 1e-9
+            );
             skipped = 0;
         }
         if !pacer.wait_until(&bus, p.t_ns()) {
             break;
         }
         out.send(&p).map_err(Failure::runtime)?;
+        last_t_ns = Some(p.t_ns());
         if a.speed != SpeedArg::Max {
             // Paced: every sample is announced at once, whatever the delivery policy.
             out.notify_pending().map_err(Failure::runtime)?;
@@ -122,6 +131,18 @@ where
         hb.tick().map_err(Failure::runtime)?;
     }
     out.notify_pending().map_err(Failure::runtime)?;
+    if !bus.stop_requested() {
+        // A finite source (a scenario's route, a recording) has ended: the set's supervisor
+        // sees this process stop cleanly and reports the drive's end.
+        eprintln!(
+            "{name}: the drive ended at t = {:.2} s (end of the {})",
+            last_t_ns.unwrap_or(0) as f64 * 1e-9,
+            match a.source.source {
+                crate::source::SourceKind::Sim => "scenario",
+                crate::source::SourceKind::Replay => "recording",
+            }
+        );
+    }
     hb.stopping();
     if let Some(path) = &a.stamps {
         write_stamps(path, &stamps).map_err(Failure::runtime)?;

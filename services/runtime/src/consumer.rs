@@ -10,7 +10,9 @@ use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput};
 use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
 use ldvnav_fusion::{Aligner, NavHalf, Outputs, SampleError, merge_key};
-use ldvnav_samples::{AlignmentSolution, FilterStatus, NavSolution, align_phase, service_state};
+use ldvnav_samples::{
+    AlignmentSolution, FilterStatus, NavSolution, align_phase, nav_health, service_state,
+};
 
 use crate::acq::write_stamps;
 use crate::{BusArgs, Failure, NavArgs};
@@ -181,8 +183,14 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         snapshots: a.resume_file.clone().map(SnapshotWriter::start),
         last_snapshot_ns: 0,
         queue: OutQueue::new(bus.delivery()),
+        last_sent: None,
+        nav_seq_offset: 0,
     };
     let mut ended = false;
+    // Live: when input stops while navigating, say so once (nav_health::INPUT_ENDED).
+    let live = bus.delivery() == Delivery::Live;
+    let mut last_input = std::time::Instant::now();
+    let mut input_ended_reported = false;
     let (mut seen_silences, mut last_silence) = (0u64, None::<std::time::Instant>);
     loop {
         while let Some(r) = align_in.try_recv().map_err(Failure::runtime)? {
@@ -211,9 +219,22 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             continue;
         }
         match input.next(&bus, TICK).map_err(Failure::runtime)? {
-            Next::Sample(s) => f.feed(s, &mut nav_out, &mut status_out, &mut hb)?,
+            Next::Sample(s) => {
+                last_input = std::time::Instant::now();
+                input_ended_reported = false;
+                f.feed(s, &mut nav_out, &mut status_out, &mut hb)?
+            }
             Next::Idle => {
                 f.drain(&mut nav_out, &mut status_out)?;
+                if live
+                    && !input_ended_reported
+                    && f.queue.nav.is_empty()
+                    && last_input.elapsed().as_secs_f64() > nav_health::INPUT_ENDED_AFTER_S
+                    && f.navigator.is_navigating()
+                {
+                    input_ended_reported = true;
+                    f.report_input_ended(&mut nav_out)?;
+                }
                 nav_out.notify_pending().map_err(Failure::runtime)?;
                 status_out.notify_pending().map_err(Failure::runtime)?;
             }
@@ -234,7 +255,8 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             last_silence = Some(std::time::Instant::now());
         }
         let degraded = f.navigator.is_navigating()
-            && last_silence.is_some_and(|t| t.elapsed() < DEGRADED_AFTER_SILENCE);
+            && (input_ended_reported
+                || last_silence.is_some_and(|t| t.elapsed() < DEGRADED_AFTER_SILENCE));
         let want = if degraded {
             service_state::DEGRADED
         } else {
@@ -274,6 +296,11 @@ struct Filter {
     snapshots: Option<SnapshotWriter>,
     last_snapshot_ns: u64,
     queue: OutQueue,
+    /// The last solution sent (as sent).
+    last_sent: Option<NavSolution>,
+    /// Solutions this process added to the navigator's sequence (the input-ended reports), so
+    /// the stream's sequence numbers stay gap- and duplicate-free.
+    nav_seq_offset: u64,
 }
 
 /// Outputs on their way to the bus, in the order they were made.
@@ -580,8 +607,10 @@ impl Filter {
             budget.min(self.queue.nav.len()),
             budget.min(self.queue.status.len()),
         );
-        for x in self.queue.nav.drain(..n_nav) {
+        for mut x in self.queue.nav.drain(..n_nav) {
+            x.seq += self.nav_seq_offset;
             nav.send(&x).map_err(Failure::runtime)?;
+            self.last_sent = Some(x);
             if let Some(v) = self.stamps.as_mut() {
                 v.push((x.t_ns, monotonic_ns()));
             }
@@ -592,6 +621,27 @@ impl Filter {
         if self.queue.paced {
             self.queue.tokens -= n_nav.max(n_st) as f64;
         }
+        Ok(())
+    }
+
+    /// Input has stopped: the latest solution once more, flagged no longer aided
+    /// ([`nav_health::INPUT_ENDED`]), so a viewer or the supervisor knows the track ends here.
+    fn report_input_ended(&mut self, nav: &mut Pub<Nav>) -> Result<(), Failure> {
+        let Some(mut x) = self.last_sent else {
+            return Ok(());
+        };
+        x.seq += 1;
+        x.health =
+            (x.health & !nav_health::LDV_AIDING) | nav_health::COASTING | nav_health::INPUT_ENDED;
+        self.nav_seq_offset += 1;
+        nav.send(&x).map_err(Failure::runtime)?;
+        self.last_sent = Some(x);
+        eprintln!(
+            "navfilter: no input for {:.0} s after sensor time {:.2} s: the drive ended or the \
+             sources are gone; the solution is no longer aided",
+            nav_health::INPUT_ENDED_AFTER_S,
+            x.t_ns as f64 * 1e-9
+        );
         Ok(())
     }
 

@@ -172,6 +172,11 @@ fn fresh_output(out: &std::path::Path) -> anyhow::Result<PathBuf> {
     unreachable!("an unused name exists")
 }
 
+/// The file being written.
+fn out_file(rec: &Recorder) -> PathBuf {
+    rec.files().last().cloned().unwrap_or_default()
+}
+
 fn wall_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -226,7 +231,22 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
             .map_err(|e| Failure::config(anyhow::anyhow!("{}: {e}", path.display())))?;
         rec.add_text_metadata(name, "toml", &text)
             .map_err(Failure::runtime)?;
+        if name == metadata::SCENARIO {
+            // The drive's origin: the scenario's known start, the same for every file of the
+            // recording and for a restarted recorder's files, so a viewer shows one drive.
+            let sc = ldvnav_sim::Scenario::from_toml_str(&text).map_err(|e| {
+                Failure::config(anyhow::anyhow!(
+                    "--meta-file scenario={}: {e}",
+                    path.display()
+                ))
+            })?;
+            let p = sc.start.pos;
+            rec.set_pose_origin([p.lat_rad, p.lon_rad, p.height_m])
+                .map_err(Failure::runtime)?;
+        }
     }
+    eprintln!("recorder: writing {}", out_file(&rec).display());
+    let mut files_seen = rec.files().len();
     macro_rules! open {
         ($t:ty) => {
             Stream::<$t> {
@@ -326,6 +346,10 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
             }
             Err(Stop::Write(e)) => return Err(Failure::runtime(e)),
         };
+        if rec.files().len() != files_seen {
+            files_seen = rec.files().len();
+            eprintln!("recorder: writing {} (rotated)", out_file(&rec).display());
+        }
         let st = rec.stats();
         hb.set_counters(st.samples, 0, st.lost);
         hb.tick().map_err(Failure::runtime)?;

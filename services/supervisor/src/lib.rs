@@ -23,7 +23,10 @@ use ldvnav_samples::{CtlRequest, CtlResponse, ctl_command, supervised_state};
 
 pub use config::{ConfigError, ServiceSet};
 pub use ctl::{CtlClient, CtlError};
-pub use supervisor::{Event, EventKind, Options, Report, SupervisorError, nav_summary, run};
+pub use supervisor::{
+    Event, EventKind, NAV_ROW_ID, Options, Report, Summary, SupervisorError, mode_name,
+    nav_summary, run,
+};
 
 /// Exit code of a usage or configuration error (the services' contract).
 pub const EXIT_CONFIG: u8 = 2;
@@ -45,6 +48,9 @@ pub struct UpArgs {
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
+    /// Stop the set after this much wall time [s] (a bounded run; Ctrl-C stops it sooner).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
 }
 
 /// `ldvnav up`: loads the file; with `--check`, prints what would run and stops there.
@@ -87,6 +93,17 @@ pub fn up(a: &UpArgs) -> u8 {
         status_line,
         ..Options::default()
     };
+    if let Some(d) = a.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            eprintln!("ldvnav up: --duration-s {d}: must be a positive number of seconds");
+            return EXIT_CONFIG;
+        }
+        let stop = opts.stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(d));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        });
+    }
     let effective = opts.domain.clone().unwrap_or_else(|| set.domain.clone());
     let r = run(&set, &opts);
     // A clean stop (or a failed start) leaves nothing of the domain behind, once no process of
@@ -97,6 +114,7 @@ pub fn up(a: &UpArgs) -> u8 {
             if let Some(t) = r.startup {
                 tracing::info!(startup_ms = t.as_millis() as u64, "stopped");
             }
+            eprintln!("{}", summary_text(&r.summary));
             0
         }
         Err(e @ SupervisorError::Bus(_)) => {
@@ -118,6 +136,172 @@ pub fn up(a: &UpArgs) -> u8 {
     }
 }
 
+/// What `ldvnav up` prints when the set has stopped.
+pub fn summary_text(s: &Summary) -> String {
+    let mut out = format!(
+        "ldvnav up: ran {}; drove {:.2} km; {} navigation solutions{}",
+        hms(s.run_time.as_secs_f64()),
+        s.distance_m * 1e-3,
+        s.solutions,
+        s.last_t_s
+            .map(|t| format!(" (last at sensor time {t:.1} s)"))
+            .unwrap_or_default()
+    );
+    if let Some(t) = s.drive_ended_t_s {
+        out.push_str(&format!("; the drive ended at t = {t:.1} s"));
+    }
+    out.push_str(&format!(
+        "\n  faults seen: {} process failures (crashes, hangs), {} beam exclusions; restarts: {}",
+        s.failures, s.beam_exclusions, s.restarts
+    ));
+    if let Some(r) = &s.recording {
+        out.push_str(&format!(
+            "\n  recording: {r} (rotated segments: {}-NNNN.mcap next to it)",
+            r.strip_suffix(".mcap").unwrap_or(r)
+        ));
+    }
+    out
+}
+
+fn hms(secs: f64) -> String {
+    let s = secs.max(0.0).round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// The navigation as `ctl status` reports it (the row [`NAV_ROW_ID`] of the answer).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct NavStatus {
+    /// Sensor time of the latest solution [s].
+    pub t_s: Option<f64>,
+    /// Aiding mode (`ldv-beam`, `ldv-2d`, `ldv-1d`, `pure-sins`, …).
+    pub mode: Option<String>,
+    /// `aiding`, `coasting`, `ended`, `unaided` or `aligning` (docs/status.md).
+    pub aiding: String,
+    /// Flags (docs/status.md).
+    pub flags: Vec<String>,
+    /// Horizontal position 1σ [m].
+    pub position_sigma_m: Option<f64>,
+    /// Sensor time since the last LDV-aided solution [s].
+    pub since_aiding_s: Option<f64>,
+    /// Latest latitude [deg].
+    pub lat_deg: Option<f64>,
+    /// Latest longitude [deg].
+    pub lon_deg: Option<f64>,
+    /// Latest speed [km/h].
+    pub speed_km_h: Option<f64>,
+    /// Sensor time at which the drive ended (every producer finished) [s].
+    pub drive_ended_t_s: Option<f64>,
+    /// Solutions the supervisor received.
+    pub solutions: u64,
+    /// Distance travelled by the solution [m].
+    pub distance_m: f64,
+}
+
+/// The flag names of `nav_health` bits, in the order they are listed.
+pub const HEALTH_FLAGS: [(u32, &str); 8] = [
+    (
+        ldvnav_samples::nav_health::FWD_BEAM_EXCLUDED,
+        "fwd-beam-excluded",
+    ),
+    (
+        ldvnav_samples::nav_health::BWD_BEAM_EXCLUDED,
+        "bwd-beam-excluded",
+    ),
+    (ldvnav_samples::nav_health::COASTING, "coasting"),
+    (ldvnav_samples::nav_health::LDV_RATE_LOW, "ldv-rate-low"),
+    (ldvnav_samples::nav_health::RESUMED, "resumed"),
+    (ldvnav_samples::nav_health::INPUT_REJECTED, "input-rejected"),
+    (
+        ldvnav_samples::nav_health::COVARIANCE_REPAIRED,
+        "covariance-repaired",
+    ),
+    (ldvnav_samples::nav_health::INPUT_ENDED, "input-ended"),
+];
+
+impl NavStatus {
+    /// From the navigation row's message and the service rows (whose states and lost-sample
+    /// counts give the `degraded` and `gaps` flags).
+    pub fn parse(message: &str, services: &[CtlResponse]) -> Self {
+        use ldvnav_samples::{nav_health, nav_mode};
+        let kv: std::collections::HashMap<&str, &str> = message
+            .split_whitespace()
+            .filter_map(|p| p.split_once('='))
+            .collect();
+        let num = |k: &str| kv.get(k).and_then(|v| v.parse::<f64>().ok());
+        let health = kv.get("health").and_then(|v| v.parse::<u32>().ok());
+        let mode = kv.get("mode").and_then(|v| v.parse::<u32>().ok());
+        let mut flags: Vec<String> = HEALTH_FLAGS
+            .iter()
+            .filter(|(b, _)| health.is_some_and(|h| h & b != 0))
+            .map(|(_, n)| n.to_string())
+            .collect();
+        if services.iter().any(|r| r.lost > 0) {
+            flags.push("gaps".into());
+        }
+        if services
+            .iter()
+            .any(|r| r.state == supervised_state::DEGRADED)
+        {
+            flags.push("degraded".into());
+        }
+        let aiding = match (health, mode) {
+            (None, _) => "aligning",
+            (Some(h), _) if h & nav_health::INPUT_ENDED != 0 => "ended",
+            (Some(_), Some(nav_mode::PURE_SINS)) => "unaided",
+            (Some(h), _) if h & nav_health::LDV_AIDING != 0 => "aiding",
+            (Some(_), _) => "coasting",
+        };
+        let ended = num("ended_t_s");
+        Self {
+            t_s: num("t_s"),
+            mode: mode.map(|m| mode_name(m).to_string()),
+            aiding: if ended.is_some() { "ended" } else { aiding }.into(),
+            flags,
+            position_sigma_m: num("sigma_m"),
+            since_aiding_s: num("since_aiding_s"),
+            lat_deg: num("lat_deg"),
+            lon_deg: num("lon_deg"),
+            speed_km_h: num("speed_m_s").map(|v| v * 3.6),
+            drive_ended_t_s: ended,
+            solutions: num("solutions").unwrap_or(0.0) as u64,
+            distance_m: num("distance_m").unwrap_or(0.0),
+        }
+    }
+}
+
+/// `ctl status --json`: the answer as one JSON object (fields in docs/status.md).
+pub fn status_json(domain: &str, rows: &[CtlResponse]) -> String {
+    let (nav, services): (Vec<&CtlResponse>, Vec<&CtlResponse>) =
+        rows.iter().partition(|r| r.service_id() == NAV_ROW_ID);
+    let service_rows: Vec<CtlResponse> = services.iter().map(|r| **r).collect();
+    let services: Vec<serde_json::Value> = services
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "id": r.service_id(),
+                "state": supervised_state::name(r.state),
+                "pid": (r.pid != 0).then_some(r.pid),
+                "uptime_s": r.uptime_ms as f64 * 1e-3,
+                "restarts": r.restarts,
+                "rate_hz": r.rate_hz,
+                "samples": r.samples_out,
+                "lost": r.lost,
+                "command": r.message(),
+            })
+        })
+        .collect();
+    let navigation = nav
+        .first()
+        .map(|r| NavStatus::parse(&r.message(), &service_rows));
+    serde_json::json!({
+        "schema": 1,
+        "domain": domain,
+        "services": services,
+        "navigation": navigation,
+    })
+    .to_string()
+}
+
 /// One `ldvnav ctl` command.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum CtlCommand {
@@ -133,6 +317,16 @@ pub enum CtlCommand {
 
 /// Sends `cmd` to the supervisor of `domain` and returns what to print.
 pub fn ctl(domain: &Domain, cmd: &CtlCommand, timeout: Duration) -> Result<String, CtlError> {
+    ctl_as(domain, cmd, timeout, false)
+}
+
+/// As [`ctl`]; `json` prints a status answer as JSON ([`status_json`]).
+pub fn ctl_as(
+    domain: &Domain,
+    cmd: &CtlCommand,
+    timeout: Duration,
+    json: bool,
+) -> Result<String, CtlError> {
     // A domain that does not exist has no supervisor; opening a node would create it.
     if !domain.exists() {
         return Err(CtlError::NoSupervisor(domain.name.clone()));
@@ -157,20 +351,25 @@ pub fn ctl(domain: &Domain, cmd: &CtlCommand, timeout: Duration) -> Result<Strin
     })?;
     let rows = client.call(req, timeout)?;
     Ok(match cmd {
+        CtlCommand::Status if json => status_json(&domain.name, &rows),
         CtlCommand::Status => status_table(&rows),
         _ => rows.first().map(|r| r.message()).unwrap_or_default(),
     })
 }
 
-/// The `ctl status` table.
+/// The `ctl status` table: one line per service, the command lines after the table (whole,
+/// not cut to a column), then the navigation.
 pub fn status_table(rows: &[CtlResponse]) -> String {
+    let (nav, rows): (Vec<&CtlResponse>, Vec<&CtlResponse>) =
+        rows.iter().partition(|r| r.service_id() == NAV_ROW_ID);
+    let service_rows: Vec<CtlResponse> = rows.iter().map(|r| **r).collect();
     let mut s = format!(
-        "{:<12} {:>8} {:<9} {:>10} {:>8} {:>9} {:>10} {:>6}  command\n",
+        "{:<12} {:>8} {:<9} {:>10} {:>8} {:>9} {:>10} {:>6}\n",
         "service", "pid", "state", "uptime_s", "restarts", "rate_hz", "samples", "lost"
     );
-    for r in rows {
+    for r in &rows {
         s.push_str(&format!(
-            "{:<12} {:>8} {:<9} {:>10.1} {:>8} {:>9.1} {:>10} {:>6}  {}\n",
+            "{:<12} {:>8} {:<9} {:>10.1} {:>8} {:>9.1} {:>10} {:>6}\n",
             r.service_id(),
             if r.pid == 0 {
                 "-".to_string()
@@ -183,7 +382,35 @@ pub fn status_table(rows: &[CtlResponse]) -> String {
             r.rate_hz,
             r.samples_out,
             r.lost,
-            r.message()
+        ));
+    }
+    s.push_str("\ncommands:\n");
+    for r in &rows {
+        s.push_str(&format!("  {:<12} {}\n", r.service_id(), r.message()));
+    }
+    if let Some(n) = nav.first() {
+        let n = NavStatus::parse(&n.message(), &service_rows);
+        let opt =
+            |v: Option<f64>, digits: usize| v.map_or("-".to_string(), |v| format!("{v:.digits$}"));
+        s.push_str(&format!(
+            "\nnavigation: mode {}, {}{}\n  t {} s  position sigma {} m  since aiding {} s  \
+             {} km/h  flags {}\n  {} solutions, {:.2} km travelled\n",
+            n.mode.as_deref().unwrap_or("-"),
+            n.aiding,
+            n.drive_ended_t_s
+                .map(|t| format!(" (drive ended at t = {t:.1} s)"))
+                .unwrap_or_default(),
+            opt(n.t_s, 1),
+            opt(n.position_sigma_m, 2),
+            opt(n.since_aiding_s, 2),
+            opt(n.speed_km_h, 1),
+            if n.flags.is_empty() {
+                "-".to_string()
+            } else {
+                n.flags.join(",")
+            },
+            n.solutions,
+            n.distance_m * 1e-3,
         ));
     }
     s

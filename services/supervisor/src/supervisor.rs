@@ -27,6 +27,9 @@ use crate::process::{Launch, describe, signal_group, spawn};
 /// The services' exit code of a usage or configuration error.
 const EXIT_CONFIG: i32 = crate::EXIT_CONFIG as i32;
 
+/// Service id of the navigation row in a `ctl status` answer (not a valid service id).
+pub const NAV_ROW_ID: &str = "@navigation";
+
 /// Loop period when no heartbeat wakes it.
 const TICK: Duration = Duration::from_millis(5);
 /// A service that beat this long after it was ready before it failed was not crash-looping: its
@@ -146,6 +149,71 @@ pub struct Report {
     pub events: Vec<Event>,
     /// From the first start to the whole set ready (None: never got there).
     pub startup: Option<Duration>,
+    /// What the run did, for the summary `ldvnav up` prints at the end.
+    pub summary: Summary,
+}
+
+/// A run in figures (the navigation as the supervisor saw it on the bus: a live set only).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Summary {
+    /// Wall time from the first start to the stop.
+    pub run_time: Duration,
+    /// Navigation solutions received.
+    pub solutions: u64,
+    /// Distance travelled by the navigation solution [m] (sum of the horizontal steps between
+    /// the solutions received).
+    pub distance_m: f64,
+    /// Sensor time of the last solution [s].
+    pub last_t_s: Option<f64>,
+    /// Restarts of every service (crashes, hangs, `ctl restart`, `ctl swap`).
+    pub restarts: u32,
+    /// Process failures: crashes, hangs and kills.
+    pub failures: u32,
+    /// Times a beam was newly excluded by fault detection.
+    pub beam_exclusions: u32,
+    /// Sensor time at which the drive ended (every producer finished) [s].
+    pub drive_ended_t_s: Option<f64>,
+    /// The recorder's `--out` (rotated segments are `<stem>-NNNN.mcap` next to it).
+    pub recording: Option<String>,
+}
+
+/// What the supervisor follows of the navigation (a live set): for the status line, `ctl
+/// status` and the summary.
+#[derive(Debug, Clone, Default)]
+struct NavWatch {
+    last: Option<NavSolution>,
+    /// Sensor time of the last solution with LDV aiding [ns].
+    last_aided_ns: Option<u64>,
+    solutions: u64,
+    distance_m: f64,
+    beam_exclusions: u32,
+}
+
+impl NavWatch {
+    fn take(&mut self, n: NavSolution) {
+        use ldvnav_samples::nav_health as h;
+        if let Some(p) = &self.last {
+            // Horizontal step on the local sphere: solutions arrive at 200 Hz (a few cm
+            // apart), so the flat-Earth step is exact to far below the solution's own error.
+            const R_M: f64 = 6_371_000.0;
+            let dn = (n.lat_rad - p.lat_rad) * R_M;
+            let de = (n.lon_rad - p.lon_rad) * R_M * p.lat_rad.cos();
+            let step = dn.hypot(de);
+            // A jump (a resumed filter, a restart's re-navigated window) is not travel.
+            if step.is_finite() && step < 100.0 && n.t_ns > p.t_ns {
+                self.distance_m += step;
+            }
+            let excl = h::FWD_BEAM_EXCLUDED | h::BWD_BEAM_EXCLUDED;
+            if n.health & excl & !p.health != 0 {
+                self.beam_exclusions += 1;
+            }
+        }
+        if n.health & h::LDV_AIDING != 0 {
+            self.last_aided_ns = Some(n.t_ns);
+        }
+        self.solutions += 1;
+        self.last = Some(n);
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -168,6 +236,8 @@ enum Phase {
         then: After,
     },
     Stopped,
+    /// Exited cleanly on its own (its source ended) and not restarted.
+    Finished,
     Failed,
 }
 
@@ -221,6 +291,8 @@ pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> 
     let mut s = Supervisor::new(set, opts)?;
     let r = s.main_loop();
     s.stop_all();
+    s.follow_nav();
+    s.report.summary = s.summary();
     match r {
         Ok(()) => Ok(std::mem::take(&mut s.report)),
         Err((id, mut why)) => {
@@ -280,7 +352,10 @@ struct Supervisor<'a> {
     bus: Bus,
     beats: Sub<HeartbeatTopic>,
     nav: Option<Sub<Nav>>,
-    last_nav: Option<NavSolution>,
+    watch: NavWatch,
+    /// Services that ended cleanly on their own (a finite source), with the sensor time of
+    /// the navigation then [s].
+    finished: Vec<(String, Option<f64>)>,
     /// Alignment progress for the status line before navigation starts.
     align: Option<Sub<Align>>,
     last_align: Option<AlignmentSolution>,
@@ -312,9 +387,14 @@ impl<'a> Supervisor<'a> {
         let beats = Sub::new(&bus)?;
         // Only a live set is watched: a lossless (replay) producer would wait for this
         // subscriber, and a status line is for people watching a vehicle anyway.
-        let watch = opts.status_line && set.delivery == Delivery::Live;
-        let nav = if watch { Some(Sub::new(&bus)?) } else { None };
-        let align = if watch { Some(Sub::new(&bus)?) } else { None };
+        // The navigation is followed in a live set for `ctl status` and the summary too.
+        let live = set.delivery == Delivery::Live;
+        let nav = if live { Some(Sub::new(&bus)?) } else { None };
+        let align = if live && opts.status_line {
+            Some(Sub::new(&bus)?)
+        } else {
+            None
+        };
         let units = set
             .services
             .iter()
@@ -355,7 +435,8 @@ impl<'a> Supervisor<'a> {
             bus,
             beats,
             nav,
-            last_nav: None,
+            watch: NavWatch::default(),
+            finished: Vec::new(),
             align,
             last_align: None,
             ctl,
@@ -408,6 +489,7 @@ impl<'a> Supervisor<'a> {
                     "set ready"
                 );
             }
+            self.follow_nav();
             self.serve_ctl(now);
             if self.opts.status_line {
                 self.status_line(now);
@@ -421,7 +503,7 @@ impl<'a> Supervisor<'a> {
                 && self
                     .units
                     .iter()
-                    .all(|u| matches!(u.phase, Phase::Stopped | Phase::Failed))
+                    .all(|u| matches!(u.phase, Phase::Stopped | Phase::Finished | Phase::Failed))
             {
                 tracing::info!("every service has ended");
                 return Ok(());
@@ -667,6 +749,13 @@ impl<'a> Supervisor<'a> {
                         self.log(u, EventKind::GaveUp { why });
                     } else if restart {
                         self.after_failure(u, now, why);
+                    } else if status.success() && was_ready {
+                        // Ended on its own: a producer at the end of its scenario or recording.
+                        self.units[u].phase = Phase::Finished;
+                        self.answer_error(u, &why);
+                        let id = self.set.services[self.units[u].spec].id.clone();
+                        let t = self.watch.last.map(|n| n.t_ns as f64 * 1e-9);
+                        self.finished.push((id, t));
                     } else {
                         self.units[u].phase = Phase::Stopped;
                         self.answer_error(u, &why);
@@ -882,7 +971,7 @@ impl<'a> Supervisor<'a> {
     }
 
     fn send_status(&self, req: &Pending, now: Instant) {
-        let n = self.set.start_order.len() as u32;
+        let n = self.set.start_order.len() as u32 + u32::from(self.nav.is_some());
         for (k, &u) in self.set.start_order.iter().enumerate() {
             let unit = &self.units[u];
             let mut r = CtlResponse {
@@ -903,15 +992,139 @@ impl<'a> Supervisor<'a> {
             }
             respond(req, r);
         }
+        if self.nav.is_some() {
+            respond(req, self.nav_row(n - 1, n));
+        }
     }
 
-    fn status_line(&mut self, now: Instant) {
+    /// Takes the navigation solutions that arrived.
+    fn follow_nav(&mut self) {
         if let Some(nav) = &self.nav {
             while let Ok(Some(s)) = nav.try_recv() {
-                self.last_nav = Some(s.value);
+                self.watch.take(s.value);
             }
             nav.take_events();
         }
+    }
+
+    /// The drive's end, once every producer has finished: "drive ended at t = 243.1 s".
+    fn drive_ended(&self) -> Option<f64> {
+        // The acquisition services: those given a `--source` (the sensor producers).
+        let producers: Vec<&str> = self
+            .set
+            .services
+            .iter()
+            .filter(|s| s.args.iter().any(|a| a == "--source"))
+            .map(|s| s.id.as_str())
+            .collect();
+        if producers.is_empty()
+            || !producers
+                .iter()
+                .all(|p| self.finished.iter().any(|(id, _)| id == p))
+        {
+            return None;
+        }
+        self.watch
+            .last
+            .map(|n| n.t_ns as f64 * 1e-9)
+            .or_else(|| {
+                self.finished
+                    .iter()
+                    .filter_map(|(_, t)| *t)
+                    .reduce(f64::max)
+            })
+            .or(Some(0.0))
+    }
+
+    /// The run in figures.
+    fn summary(&self) -> Summary {
+        let failures = self
+            .report
+            .events
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e.kind,
+                    EventKind::Exited { failure: true, .. } | EventKind::Hung { .. }
+                )
+            })
+            .count() as u32;
+        let recording = self
+            .set
+            .services
+            .iter()
+            .zip(&self.units)
+            .find_map(|(spec, u)| {
+                let args: Vec<String> = match &u.command {
+                    Some(argv) => argv.clone(),
+                    None => spec.args.clone(),
+                };
+                let i = args.iter().position(|a| a == "--out")?;
+                let is_recorder = args.iter().any(|a| a == "recorder");
+                is_recorder.then(|| {
+                    substitute(
+                        &args[i + 1],
+                        &self.domain.name,
+                        &spec.id,
+                        &self.set.config_dir,
+                    )
+                })
+            });
+        Summary {
+            run_time: self.started.elapsed(),
+            solutions: self.watch.solutions,
+            distance_m: self.watch.distance_m,
+            last_t_s: self.watch.last.map(|n| n.t_ns as f64 * 1e-9),
+            restarts: self.units.iter().map(|u| u.restarts).sum(),
+            failures,
+            beam_exclusions: self.watch.beam_exclusions,
+            drive_ended_t_s: self.drive_ended(),
+            recording,
+        }
+    }
+
+    /// The navigation row of `ctl status` ([`NAV_ROW_ID`]): `key=value` pairs, parsed back by
+    /// [`crate::NavStatus::parse`].
+    fn nav_row(&self, index: u32, count: u32) -> CtlResponse {
+        let mut r = CtlResponse {
+            index,
+            count,
+            ..CtlResponse::default()
+        };
+        r.set_service_id(NAV_ROW_ID);
+        let mut m = String::new();
+        if let Some(n) = &self.watch.last {
+            let since = self
+                .watch
+                .last_aided_ns
+                .map(|a| format!("{:.3}", n.t_ns.saturating_sub(a) as f64 * 1e-9))
+                .unwrap_or_else(|| "-".into());
+            let [se, sn, _] = n.pos_std_enu_m;
+            let [ve, vn, vu] = n.vel_enu_m_per_s;
+            m.push_str(&format!(
+                "t_s={:.3} mode={} health={} sigma_m={:.3} since_aiding_s={since} \
+                 lat_deg={:.7} lon_deg={:.7} speed_m_s={:.2}",
+                n.t_ns as f64 * 1e-9,
+                n.mode,
+                n.health,
+                se.hypot(sn),
+                n.lat_rad.to_degrees(),
+                n.lon_rad.to_degrees(),
+                (ve * ve + vn * vn + vu * vu).sqrt(),
+            ));
+        }
+        if let Some(t) = self.drive_ended() {
+            m.push_str(&format!(" ended_t_s={t:.3}"));
+        }
+        m.push_str(&format!(
+            " solutions={} distance_m={:.1}",
+            self.watch.solutions, self.watch.distance_m
+        ));
+        r.set_message(m.trim());
+        r
+    }
+
+    fn status_line(&mut self, now: Instant) {
         if let Some(align) = &self.align {
             while let Ok(Some(s)) = align.try_recv() {
                 self.last_align = Some(s.value);
@@ -953,12 +1166,18 @@ impl<'a> Supervisor<'a> {
                 bad.join(", ")
             )
         };
-        let nav = match (&self.last_nav, &self.last_align) {
+        let nav = match (&self.watch.last, &self.last_align) {
             (None, Some(a)) => align_summary(a),
             (None, None) => "parked: waiting for the vehicle to move to align".to_string(),
             (n, _) => nav_summary(n.as_ref()),
         };
-        let line = format!("{nav} | {services}");
+        let line = match self.drive_ended() {
+            Some(t) => format!(
+                "drive ended at t = {t:.1} s (the sources finished): navigation no longer aided \
+                 | {nav} | {services}"
+            ),
+            None => format!("{nav} | {services}"),
+        };
         let mut err = std::io::stderr().lock();
         if tty {
             let _ = write!(err, "\r\x1b[K{line}");
@@ -974,7 +1193,7 @@ impl<'a> Supervisor<'a> {
         for u in order {
             self.answer_error(u, "the set is stopping");
             let Some(mut p) = self.units[u].proc.take() else {
-                if !matches!(self.units[u].phase, Phase::Failed) {
+                if !matches!(self.units[u].phase, Phase::Failed | Phase::Finished) {
                     self.units[u].phase = Phase::Stopped;
                 }
                 continue;
@@ -1029,6 +1248,7 @@ fn state_of(u: &Unit) -> u32 {
         Phase::Backoff { .. } => supervised_state::BACKOFF,
         Phase::Stopping { .. } => supervised_state::STOPPING,
         Phase::Stopped => supervised_state::STOPPED,
+        Phase::Finished => supervised_state::FINISHED,
         Phase::Failed => supervised_state::FAILED,
     }
 }
@@ -1046,6 +1266,19 @@ pub fn align_summary(a: &AlignmentSolution) -> String {
     }
 }
 
+/// The name of a [`nav_mode`] value.
+pub fn mode_name(mode: u32) -> &'static str {
+    match mode {
+        nav_mode::UNALIGNED => "unaligned",
+        nav_mode::ALIGNING => "aligning",
+        nav_mode::PURE_SINS => "pure-sins",
+        nav_mode::LDV_1D => "ldv-1d",
+        nav_mode::LDV_2D => "ldv-2d",
+        nav_mode::LDV_BEAM => "ldv-beam",
+        _ => "mode?",
+    }
+}
+
 /// "t 123.4 s  28.200011°N 112.900032°E  36.2 km/h  ldv-2d  aiding".
 pub fn nav_summary(n: Option<&NavSolution>) -> String {
     let Some(n) = n else {
@@ -1055,15 +1288,7 @@ pub fn nav_summary(n: Option<&NavSolution>) -> String {
     let speed = (ve * ve + vn * vn + vu * vu).sqrt() * 3.6;
     let lat = n.lat_rad.to_degrees();
     let lon = n.lon_rad.to_degrees();
-    let mode = match n.mode {
-        nav_mode::UNALIGNED => "unaligned",
-        nav_mode::ALIGNING => "aligning",
-        nav_mode::PURE_SINS => "pure-sins",
-        nav_mode::LDV_1D => "ldv-1d",
-        nav_mode::LDV_2D => "ldv-2d",
-        nav_mode::LDV_BEAM => "ldv-beam",
-        _ => "mode?",
-    };
+    let mode = mode_name(n.mode);
     let flags = [
         (nav_health::LDV_AIDING, "aiding"),
         (nav_health::COASTING, "COASTING"),
@@ -1073,6 +1298,7 @@ pub fn nav_summary(n: Option<&NavSolution>) -> String {
         (nav_health::INPUT_REJECTED, "input-rejected"),
         (nav_health::RESUMED, "resumed"),
         (nav_health::LDV_RATE_LOW, "LDV-RATE-LOW"),
+        (nav_health::INPUT_ENDED, "INPUT-ENDED"),
     ];
     let health: Vec<&str> = flags
         .iter()

@@ -132,6 +132,8 @@ pub struct Recorder {
     /// The current file's length at its last sync.
     synced_len: u64,
     stats: RecorderStats,
+    /// The drive's `foxglove.PoseInFrame` origin, carried into every new file.
+    pose_origin: Option<[f64; 3]>,
 }
 
 impl Recorder {
@@ -168,7 +170,16 @@ impl Recorder {
                 files: 1,
                 ..RecorderStats::default()
             },
+            pose_origin: None,
         })
+    }
+
+    /// The origin of the `foxglove.PoseInFrame` frame for the whole recording (lat, lon
+    /// [rad], height [m]): every file, the current one and each rotated one, uses it. Without
+    /// it, the first file's first fix is carried over to the later files.
+    pub fn set_pose_origin(&mut self, o: [f64; 3]) -> Result<(), WriteError> {
+        self.pose_origin = Some(o);
+        self.writer.set_pose_origin(o)
     }
 
     /// Adds a metadata record (scenario, configuration, calibration, software version) to the
@@ -374,6 +385,11 @@ impl Recorder {
         )?;
         for (name, entries) in &self.metadata {
             next.write_metadata(name, entries)?;
+        }
+        // One frame for the whole drive: the 3-D view does not jump back to 0 at a rotation.
+        if let Some(o) = self.pose_origin.or(self.writer.pose_origin()) {
+            self.pose_origin = Some(o);
+            next.set_pose_origin(o)?;
         }
         std::mem::replace(&mut self.writer, next).finish()?;
         self.synced_len = 0;

@@ -39,7 +39,9 @@ pub mod metadata {
     /// [`Recorder`](crate::Recorder)).
     pub const RECORDING: &str = "ldvnav.recording";
     /// Origin (`lat_rad`, `lon_rad`, `height_m`) of the `foxglove.PoseInFrame` east-north-up
-    /// frame: the first finite navigation fix of the file.
+    /// frame: the drive's when the writer is told it ([`Writer::set_pose_origin`]; a
+    /// recorder keeps one origin across its rotated files), else the file's first finite
+    /// navigation fix.
     pub const POSE_ORIGIN: &str = "ldvnav.pose_origin";
     /// Key under which [`Writer::write_text_metadata`](crate::Writer::write_text_metadata) stores
     /// the text.
@@ -488,6 +490,28 @@ impl<W: Write> Writer<W> {
         Ok(())
     }
 
+    /// Sets the origin of the `foxglove.PoseInFrame` frame (lat, lon [rad], height [m]) and
+    /// records it ([`metadata::POSE_ORIGIN`]), unless the file already has one: every pose of
+    /// the file is then relative to it, so the files of one drive share one frame.
+    pub fn set_pose_origin(&mut self, o: [f64; 3]) -> Result<(), WriteError> {
+        if self.pose_origin.is_some() || !o.iter().all(|v| v.is_finite()) {
+            return Ok(());
+        }
+        let entries = [("lat_rad", o[0]), ("lon_rad", o[1]), ("height_m", o[2])]
+            .into_iter()
+            // `{:e}` of an f64 prints the shortest digits that parse back exactly.
+            .map(|(k, v)| (k.to_string(), format!("{v:e}")))
+            .collect();
+        self.write_metadata(metadata::POSE_ORIGIN, &entries)?;
+        self.pose_origin = Some(o);
+        Ok(())
+    }
+
+    /// The origin of this file's `foxglove.PoseInFrame` frame, once known.
+    pub fn pose_origin(&self) -> Option<[f64; 3]> {
+        self.pose_origin
+    }
+
     /// The Foxglove views of a navigation solution, decimated together so the Map and 3D
     /// panels show the same instants.
     fn maybe_foxglove(
@@ -511,13 +535,7 @@ impl<W: Write> Writer<W> {
             Some(o) => o,
             None => {
                 let o = [nav.lat_rad, nav.lon_rad, nav.height_m];
-                let entries = [("lat_rad", o[0]), ("lon_rad", o[1]), ("height_m", o[2])]
-                    .into_iter()
-                    // `{:e}` of an f64 prints the shortest digits that parse back exactly.
-                    .map(|(k, v)| (k.to_string(), format!("{v:e}")))
-                    .collect();
-                self.write_metadata(metadata::POSE_ORIGIN, &entries)?;
-                self.pose_origin = Some(o);
+                self.set_pose_origin(o)?;
                 o
             }
         };

@@ -232,6 +232,14 @@ pub mod nav_health {
     /// interval, or the time since the last one, above 2.5 periods): the filter uses what
     /// comes, with less support.
     pub const LDV_RATE_LOW: u32 = 1 << 7;
+    /// Live set: no IMU or LDV sample for [`INPUT_ENDED_AFTER_S`] while navigating (the drive
+    /// ended, or every source is gone). Set on one last copy of the latest solution, with
+    /// `LDV_AIDING` cleared and `COASTING` set: the filter is no longer aided, and nothing
+    /// follows until input returns.
+    pub const INPUT_ENDED: u32 = 1 << 8;
+    /// Wall time without any input after which a live navigation filter reports
+    /// [`INPUT_ENDED`] [s] (a producer's restart takes well under it).
+    pub const INPUT_ENDED_AFTER_S: f64 = 2.0;
 }
 
 /// The navigation solution, published at the IMU rate.
@@ -526,6 +534,9 @@ pub mod supervised_state {
     pub const STOPPED: u32 = 6;
     /// Gave up: restarts exhausted or startup failed.
     pub const FAILED: u32 = 7;
+    /// Ended on its own, cleanly (exit 0): a producer whose source is exhausted (the end of a
+    /// finite scenario or of a recording), not restarted.
+    pub const FINISHED: u32 = 8;
 
     /// Lower-case name of a state.
     pub fn name(state: u32) -> &'static str {
@@ -538,6 +549,7 @@ pub mod supervised_state {
             STOPPING => "stopping",
             STOPPED => "stopped",
             FAILED => "failed",
+            FINISHED => "finished",
             _ => "unknown",
         }
     }

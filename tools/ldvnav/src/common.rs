@@ -144,6 +144,54 @@ pub fn load_sensors(path: Option<&Path>) -> Result<SensorFile> {
     })
 }
 
+/// The smoke drive's sheet (config/sensors/smoke.toml), embedded as the replica's is.
+pub const SMOKE_SENSORS: &str = include_str!("../../../config/sensors/smoke.toml");
+
+/// The sensor sheet a recording's scenario names (its `sensor_sheet` key), when it names one:
+/// `(where it came from, its text)`. The sheets of the tree are embedded; any other name is
+/// looked for in `config/sensors/<name>.toml` under the working directory.
+pub fn sheet_of_recording(rec: &Recording) -> Result<Option<(String, String)>> {
+    let Some(text) = rec.metadata.get(meta::SCENARIO).and_then(|m| m.get("text")) else {
+        return Ok(None);
+    };
+    let scn = Scenario::from_toml_str(text)
+        .with_context(|| format!("{}: its scenario metadata", rec.path))?;
+    let Some(name) = scn.sensor_sheet else {
+        return Ok(None);
+    };
+    Ok(Some(match name.as_str() {
+        "paper-2018" => (
+            "config/sensors/paper-2018.toml (embedded)".into(),
+            PAPER_2018_SENSORS.into(),
+        ),
+        "smoke" => (
+            "config/sensors/smoke.toml (embedded)".into(),
+            SMOKE_SENSORS.into(),
+        ),
+        other => {
+            let p = Path::new("config/sensors").join(format!("{other}.toml"));
+            let t = std::fs::read_to_string(&p).with_context(|| {
+                format!(
+                    "{}: its scenario names sensor_sheet {other:?}, but {} cannot be read \
+                     (give --sensors)",
+                    rec.path,
+                    p.display()
+                )
+            })?;
+            (p.display().to_string(), t)
+        }
+    }))
+}
+
+/// A file removed when this goes out of scope.
+pub struct RemoveOnDrop(pub std::path::PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// Loads a calibration file or the identity calibration.
 pub fn load_calibration(path: Option<&Path>) -> Result<CalibrationFile> {
     Ok(match path {

@@ -23,8 +23,13 @@ pub struct CtlArgs {
 
 #[derive(Subcommand)]
 enum CtlSub {
-    /// Service table: pid, state, uptime, restarts, stream rate.
-    Status,
+    /// Service table (state, pid, uptime, restarts, rate, lost samples), the command lines
+    /// and the navigation (mode, aiding, flags, position σ); fields in docs/status.md.
+    Status {
+        /// One JSON object instead of the table (stable fields, docs/status.md).
+        #[arg(long)]
+        json: bool,
+    },
     /// Restart one service.
     Restart {
         /// Service id.
@@ -49,13 +54,14 @@ pub fn main(a: CtlArgs) -> Result<()> {
         .or_else(|| std::env::var("LDVNAV_DOMAIN").ok())
         .unwrap_or_else(|| "vehicle".into());
     let domain = Domain::new(&name).context("--domain")?;
+    let json = matches!(a.command, CtlSub::Status { json: true });
     let cmd = match a.command {
-        CtlSub::Status => CtlCommand::Status,
+        CtlSub::Status { .. } => CtlCommand::Status,
         CtlSub::Restart { service } => CtlCommand::Restart(service),
         CtlSub::Stop => CtlCommand::Stop,
         CtlSub::Swap { service, command } => CtlCommand::Swap(service, command),
     };
-    let out = ldvnav_supervisor::ctl(&domain, &cmd, Duration::from_millis(a.timeout_ms))?;
+    let out = ldvnav_supervisor::ctl_as(&domain, &cmd, Duration::from_millis(a.timeout_ms), json)?;
     println!("{}", out.trim_end());
     Ok(())
 }

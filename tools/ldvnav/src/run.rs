@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use ldvnav_fusion::Mode;
+use ldvnav_fusion::config::SensorFile;
 
 use crate::common::{
     self, NavOptions, load_calibration, load_sensors, navigate_with, report_read_problems, start_of,
@@ -50,7 +51,8 @@ pub struct RunArgs {
     /// Calibration file from `ldvnav calibrate` (default: scale 1, mounting 0).
     #[arg(long)]
     calibration: Option<PathBuf>,
-    /// Sensor spec file (default: the embedded config/sensors/paper-2018.toml).
+    /// Sensor spec file (default: the sheet the recording's scenario names with
+    /// `sensor_sheet`, else the embedded config/sensors/paper-2018.toml).
     #[arg(long)]
     sensors: Option<PathBuf>,
     /// Output MCAP with the navigation solution, filter status and alignment.
@@ -79,11 +81,28 @@ pub fn main(a: RunArgs) -> Result<()> {
         .flatten()
         .collect();
     common::refuse_overwriting_input(&a.out, &inputs)?;
-    let sensors = load_sensors(a.sensors.as_deref())?;
+    let mut sensors = load_sensors(a.sensors.as_deref())?;
     let cal = load_calibration(a.calibration.as_deref())?;
     let rec = ldvnav_record::read_all(&a.input)
         .with_context(|| format!("reading {}", a.input.display()))?;
     report_read_problems(&rec);
+    // Without --sensors, the sheet the drive's scenario names: a smoke drive's 60 s window, a
+    // replica-class drive's 300 s one (a sheet whose window the drive cannot fill leaves the
+    // alignment unfinished).
+    let mut picked_sheet: Option<common::RemoveOnDrop> = None;
+    if a.sensors.is_none()
+        && let Some((from, text)) = common::sheet_of_recording(&rec)?
+    {
+        sensors = SensorFile::parse_str(&from, &text)?;
+        eprintln!("sensors: {from}, as the recording's scenario names (--sensors overrides)");
+        if a.services {
+            // The service processes read a sheet from a file.
+            let p = std::env::temp_dir()
+                .join(format!("ldvnav-run-{}-sensors.toml", std::process::id()));
+            std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+            picked_sheet = Some(common::RemoveOnDrop(p));
+        }
+    }
     let mode: Mode = a.mode.into();
     let start = start_of(&rec)?;
     let cfg = sensors.to_config(mode, start, &cal);
@@ -99,7 +118,10 @@ pub fn main(a: RunArgs) -> Result<()> {
         crate::services::run_replay_set(&crate::services::ReplaySet {
             input: &a.input,
             mode,
-            sensors: a.sensors.as_deref(),
+            sensors: a
+                .sensors
+                .as_deref()
+                .or(picked_sheet.as_ref().map(|p| p.0.as_path())),
             calibration: a.calibration.as_deref(),
             start_deg: common::start_deg_of(&rec)?,
         })?

@@ -140,6 +140,11 @@ pub fn simulate_to_file(
     let scn = Scenario::from_toml_str(&text)
         .with_context(|| format!("scenario {}", scenario.display()))?;
     let mut sim = Simulator::with_truth(&scn, opts, None, truth)?;
+    anyhow::ensure!(
+        !sim.is_endless() || duration_s.is_some(),
+        "scenario {} is endless ([endless]): give --duration-s",
+        scenario.display()
+    );
     crate::common::write_atomically(out, |tmp| {
         write_sim(&mut sim, &scn, &text, opts, truth, tmp, end_ns)
     })
@@ -183,6 +188,11 @@ fn write_sim(
     )?;
     w.write_metadata(meta::START, &start_entries(&scn.start.pos))?;
     let pb = progress(1000, "simulating");
+    let span_s = if end_ns == u64::MAX {
+        scn.duration_s()
+    } else {
+        (end_ns as f64 * 1e-9).min(sim.duration_s())
+    };
     let mut n = 0u64;
     for s in sim.by_ref() {
         if s.t_ns() > end_ns {
@@ -196,7 +206,7 @@ fn write_sim(
         }
         n += 1;
         if n.is_multiple_of(50_000) {
-            pb.set_position((1000.0 * s.t_ns() as f64 * 1e-9 / scn.duration_s().max(1e-9)) as u64);
+            pb.set_position((1000.0 * s.t_ns() as f64 * 1e-9 / span_s.max(1e-9)) as u64);
         }
     }
     pb.finish_and_clear();

@@ -98,7 +98,8 @@ fn a_full_disk_ends_the_recording_and_the_set_keeps_navigating() {
     );
     let table = String::from_utf8_lossy(&ctl(d, &["status"]).stdout).to_string();
     let recorder = table.lines().find(|l| l.starts_with("recorder")).unwrap();
-    assert!(recorder.contains("stopped"), "{table}");
+    // Ended on its own (exit 0) and not restarted.
+    assert!(recorder.contains("finished"), "{table}");
     for id in ["imu-acq", "ldv-acq", "align", "navfilter"] {
         let row = table.lines().find(|l| l.starts_with(id)).unwrap();
         assert!(

@@ -36,9 +36,11 @@ fn pid_alive(pid: &str) -> bool {
 }
 
 fn pids(table: &str) -> Vec<String> {
+    // The service rows: after the header, up to the blank line before the command lines.
     table
         .lines()
         .skip(1)
+        .take_while(|l| !l.trim().is_empty())
         .filter_map(|l| l.split_whitespace().nth(1).map(String::from))
         .collect()
 }

@@ -61,6 +61,45 @@ impl RoadProfile {
         Self { s0_m, z_m }
     }
 
+    /// The samples from `back_m` before `s_m` on, shifted by −`s_m`: the head of the next
+    /// leg's road when a leg ends at distance `s_m` (`back_m` covers the rear wheel and the
+    /// interpolation's neighbours), on the same grid points, so the heights under the car are
+    /// the same numbers, not an interpolation.
+    pub(crate) fn tail_from(&self, s_m: f64, back_m: f64) -> RoadHead {
+        let i0 = ((((s_m - back_m) - self.s0_m) / ROAD_GRID_M)
+            .floor()
+            .max(0.0) as usize)
+            .min(self.z_m.len().saturating_sub(4));
+        RoadHead {
+            s0_m: self.s0_m + i0 as f64 * ROAD_GRID_M - s_m,
+            z_m: self.z_m[i0..].to_vec(),
+        }
+    }
+
+    /// A profile continuing `head` (its grid and samples) to `s1_m`, as [`Self::generate`]
+    /// does from zero.
+    pub(crate) fn generate_after<R: rand::Rng + ?Sized>(
+        head: RoadHead,
+        s1_m: f64,
+        class_at: impl Fn(f64) -> RoadClass,
+        rng: &mut R,
+    ) -> Self {
+        let RoadHead { s0_m, mut z_m } = head;
+        let n = (((s1_m - s0_m) / ROAD_GRID_M).ceil() as usize + 4).max(z_m.len());
+        let a = core::f64::consts::TAU * HIGH_PASS_N;
+        let phi = (-a * ROAD_GRID_M).exp();
+        let mut z = *z_m.last().unwrap_or(&0.0);
+        for i in z_m.len()..n {
+            let s = s0_m + i as f64 * ROAD_GRID_M;
+            let gw = (core::f64::consts::TAU * ISO8608_N0).powi(2) * class_at(s).gd_n0_m3();
+            let sigma = (0.5 * gw * (1.0 - phi * phi) / (2.0 * a)).sqrt();
+            let w: f64 = rng.sample(StandardNormal);
+            z = phi * z + sigma * w;
+            z_m.push(z);
+        }
+        Self { s0_m, z_m }
+    }
+
     /// Height at distance `s` [m] (held at the ends outside the generated span).
     #[inline]
     pub(crate) fn height(&self, s: f64) -> f64 {
@@ -82,6 +121,13 @@ impl RoadProfile {
                         * ((2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3)
                             + tau * (3.0 * (p1 - p2) + p3 - p0))))
     }
+}
+
+/// The end of a road profile, carried over to the next leg of an endless drive.
+#[derive(Debug, Clone)]
+pub(crate) struct RoadHead {
+    s0_m: f64,
+    z_m: Vec<f64>,
 }
 
 #[cfg(test)]

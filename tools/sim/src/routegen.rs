@@ -13,8 +13,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::scenario::{
-    CruiseLength, Direction, RoadClass, Scenario, ScenarioError, Segment, SegmentKind, Start,
-    TurnShape,
+    CruiseLength, Direction, Endless, Limits, RoadClass, Scenario, ScenarioError, Segment,
+    SegmentKind, Start, TurnShape,
 };
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -195,6 +195,52 @@ pub fn generate(seed: u64, p: &RouteParams) -> Vec<Segment> {
         }
     }
     out
+}
+
+/// Seed of leg `k` of an endless drive: one stream of routes per `route_seed`, each leg its own
+/// (splitmix64 of the pair, so neighbouring seeds give unrelated legs).
+pub fn leg_seed(route_seed: u64, k: u64) -> u64 {
+    let mut z = route_seed
+        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        .wrapping_add(k.wrapping_add(1).wrapping_mul(0xbf58_476d_1ce4_e5b9));
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The segments of leg `k` of an endless drive: [`generate`]d blocks from [`leg_seed`], ending
+/// at a stop on level road, so the next leg starts from rest where this one stopped, with the
+/// body at rest on the same road (the simulator joins them). The first leg starts with the
+/// warm-up; junction turns are an unbiased random walk (the drive wanders, it never heads
+/// anywhere). Cruise speeds stay within the scenario's speed limit.
+pub fn leg_segments(e: &Endless, k: u64, limits: &Limits) -> Vec<Segment> {
+    let defaults = RouteParams::default();
+    let hi = defaults
+        .cruise_range_m_per_s
+        .1
+        .min(limits.max_speed_m_per_s);
+    let lo = defaults.cruise_range_m_per_s.0.min(0.5 * hi);
+    let p = RouteParams {
+        // A later leg starts with a second at rest (the driver's foot off the brake): the
+        // route then starts without acceleration, as the previous leg ended, and the body
+        // starts in the pitch it stood in (an immediate start would step the body's
+        // acceleration pitch, 0.2°/(m/s²)).
+        warmup_s: if k == 0 { e.warmup_s } else { 1.0 },
+        blocks: e.blocks_per_leg,
+        mean_block_m: e.mean_block_m,
+        cruise_range_m_per_s: (lo, hi),
+        heading_bias: 1.0,
+        ..defaults
+    };
+    let mut segs = generate(leg_seed(e.route_seed, k), &p);
+    // The last block on level road: the next leg's route starts at grade 0 (the profile's
+    // initial grade), so the join has no step in pitch.
+    let last_block = segs
+        .iter()
+        .rposition(|s| s.road_class.is_some() && s.label.is_none())
+        .unwrap_or(0);
+    segs[last_block].grade_rad = Some(0.0);
+    segs
 }
 
 impl Scenario {

@@ -72,9 +72,36 @@ struct RawScenario {
     ldv: RawLdv,
     gps: RawGps,
     body: RawBody,
+    /// The sensor sheet the navigation of this scenario uses, by name (config/sensors/NAME.toml).
+    #[serde(default)]
+    sensor_sheet: Option<String>,
+    /// A drive generated leg after leg (instead of the segment list).
+    #[serde(default)]
+    endless: Option<RawEndless>,
     /// Kept as plain TOML values so each segment is decoded on its own and its errors carry
     /// the segment's index.
+    #[serde(default)]
     segment: Vec<toml::Value>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEndless {
+    route_seed: u64,
+    #[serde(default = "default_blocks_per_leg")]
+    blocks_per_leg: usize,
+    #[serde(default)]
+    warmup_s: f64,
+    #[serde(default = "default_mean_block_m")]
+    mean_block_m: f64,
+}
+
+fn default_blocks_per_leg() -> usize {
+    8
+}
+
+fn default_mean_block_m() -> f64 {
+    600.0
 }
 
 #[derive(Debug, Deserialize)]
@@ -214,8 +241,27 @@ pub struct Scenario {
     pub gps: GpsSpec,
     /// Vehicle body (half-car) parameters.
     pub body: BodySpec,
-    /// The route, driven in order.
+    /// The route, driven in order (of an endless scenario: its first leg).
     pub segments: Vec<Segment>,
+    /// The sensor sheet its navigation uses, by name (`config/sensors/<name>.toml`).
+    pub sensor_sheet: Option<String>,
+    /// A drive without end: generated routes driven one after the other
+    /// ([`crate::routegen::leg_segments`], [`crate::Simulator`]).
+    pub endless: Option<Endless>,
+}
+
+/// An endless drive: legs of generated urban route (`routegen`), each ending at a stop, driven
+/// one after the other from where the last one stopped.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Endless {
+    /// Seed of the route generator (leg k draws its route from this seed and k).
+    pub route_seed: u64,
+    /// Blocks (junction to junction) per leg.
+    pub blocks_per_leg: usize,
+    /// Standing still before the first leg [s].
+    pub warmup_s: f64,
+    /// Mean cruise length of a block [m].
+    pub mean_block_m: f64,
 }
 
 /// Initial state: at rest at `pos` facing `heading_rad` (clockwise from north).
@@ -593,10 +639,71 @@ impl Scenario {
         for (index, value) in raw.segment.into_iter().enumerate() {
             segments.push(convert_segment(index, value)?);
         }
+        let endless = match raw.endless {
+            None => None,
+            Some(e) => {
+                if !segments.is_empty() {
+                    return Err(ScenarioError::Parse(
+                        "[endless] generates the route: a scenario has either [endless] or \
+                         [[segment]]s, not both"
+                            .into(),
+                    ));
+                }
+                if !(1..=1000).contains(&e.blocks_per_leg) {
+                    return Err(ScenarioError::Parse(format!(
+                        "endless.blocks_per_leg = {}: must be 1 to 1000",
+                        e.blocks_per_leg
+                    )));
+                }
+                check("endless", "warmup_s", e.warmup_s, 0.0, 3600.0)?;
+                check("endless", "mean_block_m", e.mean_block_m, 50.0, 10_000.0)?;
+                let e = Endless {
+                    route_seed: e.route_seed,
+                    blocks_per_leg: e.blocks_per_leg,
+                    warmup_s: e.warmup_s,
+                    mean_block_m: e.mean_block_m,
+                };
+                // Legs join at whole seconds, where every stream has a sample (see
+                // `Simulator`): each rate must divide 1 Hz's period, and the LDV be on the
+                // IMU's clock.
+                for (name, r) in [
+                    ("imu.rate_hz", imu.rate_hz),
+                    ("ldv.rate_hz", ldv.rate_hz),
+                    ("gps.rate_hz", gps.rate_hz),
+                ] {
+                    let period_ns = (1e9 / r).round() as u64;
+                    if period_ns == 0 || !1_000_000_000u64.is_multiple_of(period_ns) {
+                        return Err(ScenarioError::Parse(format!(
+                            "{name} = {r}: an endless drive needs rates whose period divides 1 s"
+                        )));
+                    }
+                }
+                if !ldv.clock.is_ideal() {
+                    return Err(ScenarioError::Parse(
+                        "an endless drive needs the LDV on the IMU's clock (no clock_* or \
+                         latency_s keys)"
+                            .into(),
+                    ));
+                }
+                segments = crate::routegen::leg_segments(&e, 0, &limits);
+                Some(e)
+            }
+        };
         if segments.is_empty() {
             return Err(ScenarioError::Parse(
                 "at least one [[segment]] is required".into(),
             ));
+        }
+        if let Some(name) = &raw.sensor_sheet
+            && (name.is_empty()
+                || !name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+        {
+            return Err(ScenarioError::Parse(format!(
+                "sensor_sheet = {name:?}: a sheet's name (config/sensors/<name>.toml: letters, \
+                 digits, - and _)"
+            )));
         }
         let scenario = Scenario {
             name: raw.name,
@@ -608,6 +715,8 @@ impl Scenario {
             gps,
             body,
             segments,
+            sensor_sheet: raw.sensor_sheet,
+            endless,
         };
         // Driving the route once catches impossible segments at load time, with their index.
         let route = crate::profile::Route::build(&scenario)?;

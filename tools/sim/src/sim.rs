@@ -8,8 +8,8 @@ use ldvnav_samples::{
 use thiserror::Error;
 
 use crate::profile::{Route, RouteSummary};
-use crate::road::RoadProfile;
-use crate::scenario::{LdvClock, Scenario, ScenarioError};
+use crate::road::{RoadHead, RoadProfile};
+use crate::scenario::{Endless, LdvClock, Scenario, ScenarioError, SegmentKind, Start};
 use crate::sensors::{GpsModel, ImuModel, LdvModel, VehicleParams, gauss, noise_rng, stream};
 use crate::truth::{Node, TruthEngine, TruthModel};
 
@@ -112,6 +112,50 @@ pub struct Simulator {
     duration_s: f64,
     /// The LDV on its own clock (`None`: samples on the truth's nodes, the default clock).
     ldv_clock: Option<LdvTimer>,
+    /// An endless scenario's chain of legs (`None`: the scenario's one route).
+    chain: Option<Box<LegChain>>,
+}
+
+/// The legs of an endless drive. Each leg is a simulator of its own generated route; the next
+/// one is built when a leg ends, from the pose it stopped in and the road under the car, so
+/// only one leg's road and route are in memory however long the drive. Sample times, sequence
+/// numbers, distance and segment indices run on across legs.
+struct LegChain {
+    template: Scenario,
+    endless: Endless,
+    options: SimOptions,
+    truth: TruthOptions,
+    vehicle: VehicleParams,
+    /// Index of the current leg.
+    leg: u64,
+    /// Sensor time of the current leg's t = 0 [ns].
+    t_offset_ns: u64,
+    distance_offset_m: f64,
+    segment_offset: u32,
+    /// Samples emitted per stream over all legs (their sequence numbers).
+    counts: StreamCounts,
+}
+
+/// The scenario of leg `k` of an endless drive starting at `start`: the template's sensors on
+/// the leg's generated route, its last stop held to a whole second so that legs join where
+/// every stream (rates dividing 1 Hz, checked at load) has a sample.
+fn leg_scenario(
+    template: &Scenario,
+    e: &Endless,
+    k: u64,
+    start: Start,
+) -> Result<Scenario, SimError> {
+    let mut sc = template.clone();
+    sc.start = start;
+    sc.segments = crate::routegen::leg_segments(e, k, &template.limits);
+    let d = Route::build(&sc)?.duration_s;
+    let pad = d.ceil() - d;
+    if let Some(SegmentKind::Stationary { duration_s }) =
+        sc.segments.last_mut().map(|s| &mut s.kind)
+    {
+        *duration_s += pad;
+    }
+    Ok(sc)
 }
 
 /// Sampling instants and stamps of an LDV on its own clock (see [`LdvClock`]).
@@ -222,16 +266,54 @@ impl Simulator {
         truth: TruthOptions,
         vehicle: VehicleParams,
     ) -> Result<Self, SimError> {
+        let Some(endless) = scenario.endless else {
+            return Self::build_leg(scenario, options, truth, vehicle, None);
+        };
+        let first = leg_scenario(scenario, &endless, 0, scenario.start)?;
+        let mut sim = Self::build_leg(&first, options, truth, vehicle, None)?;
+        {
+            sim.chain = Some(Box::new(LegChain {
+                template: scenario.clone(),
+                endless,
+                options,
+                truth,
+                vehicle,
+                leg: 0,
+                t_offset_ns: 0,
+                distance_offset_m: 0.0,
+                segment_offset: 0,
+                counts: StreamCounts::default(),
+            }));
+        }
+        Ok(sim)
+    }
+
+    /// One route's simulator; `head` continues the previous leg's road under the car.
+    fn build_leg(
+        scenario: &Scenario,
+        options: SimOptions,
+        truth: TruthOptions,
+        vehicle: VehicleParams,
+        head: Option<RoadHead>,
+    ) -> Result<Self, SimError> {
         let route = Route::build(scenario)?;
         let half_wb = 0.5 * scenario.body.wheelbase_m;
         // The road depends on the noise seed only: one road for every vehicle draw.
         let mut road_rng = noise_rng(options.noise_seed, stream::ROAD);
-        let road = RoadProfile::generate(
-            -half_wb - 2.0,
-            route.distance_m + half_wb + 2.0,
-            |s| route.class_at(s),
-            &mut road_rng,
-        );
+        let road = match head {
+            None => RoadProfile::generate(
+                -half_wb - 2.0,
+                route.distance_m + half_wb + 2.0,
+                |s| route.class_at(s),
+                &mut road_rng,
+            ),
+            Some(h) => RoadProfile::generate_after(
+                h,
+                route.distance_m + half_wb + 2.0,
+                |s| route.class_at(s),
+                &mut road_rng,
+            ),
+        };
         let imu_period_ns = (1e9 / scenario.imu.rate_hz).round() as u64;
         let ldv_period_ns = (1e9 / scenario.ldv.rate_hz).round() as u64;
         let gps_period_ns = (1e9 / scenario.gps.rate_hz).round() as u64;
@@ -273,6 +355,7 @@ impl Simulator {
             queue: VecDeque::with_capacity(16),
             duration_s,
             ldv_clock,
+            chain: None,
         };
         let n0 = *sim.engine.current();
         sim.push_truth(0, &n0);
@@ -289,9 +372,58 @@ impl Simulator {
         &self.vehicle
     }
 
-    /// Scenario length [s] (the last IMU epoch is at or just after it).
+    /// Scenario length [s] (the last IMU epoch is at or just after it); infinite for an
+    /// endless scenario.
     pub fn duration_s(&self) -> f64 {
-        self.duration_s
+        if self.chain.is_some() {
+            f64::INFINITY
+        } else {
+            self.duration_s
+        }
+    }
+
+    /// True when the scenario is endless (the iterator never ends).
+    pub fn is_endless(&self) -> bool {
+        self.chain.is_some()
+    }
+
+    /// Index of the leg being driven (0 for a scenario of one route).
+    pub fn leg(&self) -> u64 {
+        self.chain.as_ref().map_or(0, |c| c.leg)
+    }
+
+    /// Starts the next leg of an endless drive where the current one stopped.
+    fn next_leg(&mut self) -> Result<(), SimError> {
+        let Some(mut chain) = self.chain.take() else {
+            return Ok(());
+        };
+        let end = *self.engine.current();
+        let route = self.engine.route();
+        let leg_distance_m = route.distance_m;
+        let leg_segments = route.spans.len() as u32;
+        let start = Start {
+            pos: end.pos,
+            // The route's yaw is counter-clockwise from north, the heading clockwise.
+            heading_rad: -end.vehicle_euler.yaw_rad,
+        };
+        // The rear wheel and the interpolation's neighbours behind it, as the first leg's
+        // road starts (`build_leg`).
+        let back_m = 0.5 * chain.template.body.wheelbase_m + 2.0;
+        let head = self.engine.road().tail_from(leg_distance_m, back_m);
+        let k = chain.leg + 1;
+        let sc = leg_scenario(&chain.template, &chain.endless, k, start)?;
+        let options = SimOptions {
+            noise_seed: crate::routegen::leg_seed(chain.options.noise_seed, k),
+            ..chain.options
+        };
+        let next = Self::build_leg(&sc, options, chain.truth, chain.vehicle, Some(head))?;
+        chain.t_offset_ns += self.end_epoch * self.imu_period_ns;
+        chain.distance_offset_m += end.distance_m;
+        chain.segment_offset += leg_segments;
+        chain.leg = k;
+        *self = next;
+        self.chain = Some(chain);
+        Ok(())
     }
 
     /// Sensor time reached so far [s].
@@ -485,10 +617,8 @@ impl Simulator {
     }
 }
 
-impl Iterator for Simulator {
-    type Item = SimSample;
-
-    fn next(&mut self) -> Option<SimSample> {
+impl Simulator {
+    fn next_in_leg(&mut self) -> Option<SimSample> {
         loop {
             if let Some(s) = self.queue.pop_front() {
                 return Some(s);
@@ -497,6 +627,69 @@ impl Iterator for Simulator {
                 return None;
             }
             self.step();
+        }
+    }
+}
+
+impl LegChain {
+    /// A leg's sample on the drive's axes: time, sequence number, distance and segment.
+    fn rewrite(&mut self, s: SimSample) -> SimSample {
+        let t = self.t_offset_ns;
+        let c = &mut self.counts;
+        let next = |n: &mut u64| {
+            let v = *n;
+            *n += 1;
+            v
+        };
+        match s {
+            SimSample::Truth(mut x) => {
+                x.t_ns += t;
+                x.seq = next(&mut c.truth);
+                x.distance_m += self.distance_offset_m;
+                x.segment += self.segment_offset;
+                SimSample::Truth(x)
+            }
+            SimSample::Imu(mut x) => {
+                x.t_ns += t;
+                x.seq = next(&mut c.imu);
+                SimSample::Imu(x)
+            }
+            SimSample::Ldv(mut x) => {
+                x.t_ns += t;
+                x.seq = next(&mut c.ldv);
+                SimSample::Ldv(x)
+            }
+            SimSample::Gps(mut x) => {
+                x.t_ns += t;
+                x.seq = next(&mut c.gps);
+                SimSample::Gps(x)
+            }
+        }
+    }
+}
+
+impl Iterator for Simulator {
+    type Item = SimSample;
+
+    fn next(&mut self) -> Option<SimSample> {
+        loop {
+            let s = self.next_in_leg();
+            match (s, self.chain.as_mut()) {
+                (Some(s), None) => return Some(s),
+                // A leg's t = 0 samples are the previous leg's last ones (same instant, same
+                // state: the car at rest on the same road).
+                (Some(s), Some(c)) if c.leg > 0 && s.t_ns() == 0 => continue,
+                (Some(s), Some(c)) => return Some(c.rewrite(s)),
+                (None, None) => return None,
+                (None, Some(_)) => {
+                    if let Err(e) = self.next_leg() {
+                        // Leg routes are generated within the scenario's limits; one that is
+                        // not drivable ends the drive rather than the process.
+                        eprintln!("endless drive: the next leg cannot be built: {e}");
+                        return None;
+                    }
+                }
+            }
         }
     }
 }

@@ -178,6 +178,10 @@ impl TruthEngine {
         &self.node
     }
 
+    pub(crate) fn road(&self) -> &RoadProfile {
+        &self.road
+    }
+
     pub(crate) fn route(&self) -> &Route {
         &self.route
     }

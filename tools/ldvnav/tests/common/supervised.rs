@@ -149,9 +149,15 @@ pub fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
     }
 }
 
-/// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`.
+/// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`, on the smoke drive
+/// (4 minutes, its sheet's 60 s alignment window: navigating at 91 s of sensor time) instead
+/// of the endless drive with the replica's 300 s window, which the tests need not wait out.
 pub fn vehicle_set(dir: &Path) -> String {
     let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
+    assert!(text.contains("scenarios/endless.toml") && text.contains("sensors/paper-2018.toml"));
+    let text = text
+        .replace("scenarios/endless.toml", "scenarios/smoke.toml")
+        .replace("sensors/paper-2018.toml", "sensors/smoke.toml");
     let cfg = root().join("config").canonicalize().unwrap();
     text.replace("${config_dir}/../out/${domain}", &dir.display().to_string())
         .replace(
