@@ -20,7 +20,7 @@
 mod common;
 
 use std::path::PathBuf;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
 use common::{bin, root};
@@ -135,19 +135,9 @@ fn every_readme_command_runs_as_written() {
                     let domain = Domain::unique("readme");
                     args.extend(["--domain".into(), domain.name.clone()]);
                     args.extend(["--duration-s".into(), "900".into()]);
-                    let mut child = Command::new(bin())
-                        .args(&args)
-                        .current_dir(root())
-                        .stdout(Stdio::null())
-                        .stderr(Stdio::piped())
-                        .spawn()
-                        .unwrap();
-                    let mut pipe = child.stderr.take().unwrap();
-                    let stderr = std::thread::spawn(move || {
-                        let mut s = String::new();
-                        let _ = std::io::Read::read_to_string(&mut pipe, &mut s);
-                        s
-                    });
+                    let (child, stderr) = common::supervised::spawn_reading_stderr(
+                        Command::new(bin()).args(&args).current_dir(root()),
+                    );
                     ctl_ready(&domain, 5);
                     up = Some(UpRun {
                         child: Some(child),

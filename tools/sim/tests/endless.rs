@@ -25,6 +25,16 @@ fn angle(a: [f64; 4], b: [f64; 4]) -> f64 {
     2.0 * d.abs().min(1.0).acos()
 }
 
+/// One stream's sample: its sequence number is the next, its stamp one period after the last
+/// (the legs' time axes and counters are one).
+fn next_in_stream(state: &mut (u64, Option<u64>), seq: u64, t_ns: u64, period_ns: u64) {
+    assert_eq!(seq, state.0, "sequence at {t_ns} ns");
+    if let Some(p) = state.1 {
+        assert_eq!(t_ns - p, period_ns, "spacing at {t_ns} ns");
+    }
+    *state = (seq + 1, Some(t_ns));
+}
+
 #[test]
 fn legs_join_without_a_step_and_two_simulators_agree() {
     let sc = short_legs();
@@ -39,8 +49,7 @@ fn legs_join_without_a_step_and_two_simulators_agree() {
         let mut b = Simulator::new(&sc, opts).unwrap();
         assert!(a.is_endless() && a.duration_s().is_infinite());
         let mut last_truth: Option<ldvnav_samples::TruthState> = None;
-        let (mut imu_seq, mut ldv_seq, mut gps_seq) = (0u64, 0u64, 0u64);
-        let (mut last_ldv_t, mut last_gps_t) = (None::<u64>, None::<u64>);
+        let (mut imu, mut ldv, mut gps) = ((0u64, None), (0u64, None), (0u64, None));
         let mut joins = 0;
         let mut worst_join_angle = 0.0_f64;
         let mut worst_join_force = 0.0_f64;
@@ -82,26 +91,9 @@ fn legs_join_without_a_step_and_two_simulators_agree() {
                     }
                     last_truth = Some(t);
                 }
-                SimSample::Imu(i) => {
-                    assert_eq!(i.seq, imu_seq);
-                    imu_seq += 1;
-                }
-                SimSample::Ldv(l) => {
-                    assert_eq!(l.seq, ldv_seq);
-                    ldv_seq += 1;
-                    if let Some(p) = last_ldv_t {
-                        assert_eq!(l.t_ns - p, 10_000_000, "seed {seed}: LDV spacing");
-                    }
-                    last_ldv_t = Some(l.t_ns);
-                }
-                SimSample::Gps(g) => {
-                    assert_eq!(g.seq, gps_seq);
-                    gps_seq += 1;
-                    if let Some(p) = last_gps_t {
-                        assert_eq!(g.t_ns - p, 1_000_000_000, "seed {seed}: GPS spacing");
-                    }
-                    last_gps_t = Some(g.t_ns);
-                }
+                SimSample::Imu(i) => next_in_stream(&mut imu, i.seq, i.t_ns, 5_000_000),
+                SimSample::Ldv(l) => next_in_stream(&mut ldv, l.seq, l.t_ns, 10_000_000),
+                SimSample::Gps(g) => next_in_stream(&mut gps, g.seq, g.t_ns, 1_000_000_000),
             }
         }
         assert_eq!(joins, 4, "seed {seed}");
@@ -121,8 +113,6 @@ fn legs_join_without_a_step_and_two_simulators_agree() {
 
 #[test]
 fn a_scenario_is_endless_or_has_segments_not_both() {
-    let sc = short_legs();
-    let _ = sc;
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../config/scenarios/endless.toml"

@@ -87,9 +87,21 @@ impl Drop for Up {
 }
 
 pub fn up(config: &Path, domain: &Domain) -> Up {
-    let mut child = Command::new(bin())
-        .args(["up", "--quiet", "--domain", &domain.name, "--config"])
-        .arg(config)
+    let (child, stderr) = spawn_reading_stderr(
+        Command::new(bin())
+            .args(["up", "--quiet", "--domain", &domain.name, "--config"])
+            .arg(config),
+    );
+    Up {
+        child,
+        stderr: Some(stderr),
+    }
+}
+
+/// Starts `cmd` with its stderr read on a thread (a chatty process never blocks on a full
+/// pipe); the thread returns everything it wrote.
+pub fn spawn_reading_stderr(cmd: &mut Command) -> (Child, std::thread::JoinHandle<String>) {
+    let mut child = cmd
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -100,10 +112,7 @@ pub fn up(config: &Path, domain: &Domain) -> Up {
         let _ = std::io::Read::read_to_string(&mut pipe, &mut s);
         s
     });
-    Up {
-        child,
-        stderr: Some(stderr),
-    }
+    (child, stderr)
 }
 
 /// Polls `ctl status` until every row says ready; returns the table.
