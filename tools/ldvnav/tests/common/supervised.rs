@@ -87,9 +87,21 @@ impl Drop for Up {
 }
 
 pub fn up(config: &Path, domain: &Domain) -> Up {
-    let mut child = Command::new(bin())
-        .args(["up", "--quiet", "--domain", &domain.name, "--config"])
-        .arg(config)
+    let (child, stderr) = spawn_reading_stderr(
+        Command::new(bin())
+            .args(["up", "--quiet", "--domain", &domain.name, "--config"])
+            .arg(config),
+    );
+    Up {
+        child,
+        stderr: Some(stderr),
+    }
+}
+
+/// Starts `cmd` with its stderr read on a thread (a chatty process never blocks on a full
+/// pipe); the thread returns everything it wrote.
+pub fn spawn_reading_stderr(cmd: &mut Command) -> (Child, std::thread::JoinHandle<String>) {
+    let mut child = cmd
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -100,10 +112,7 @@ pub fn up(config: &Path, domain: &Domain) -> Up {
         let _ = std::io::Read::read_to_string(&mut pipe, &mut s);
         s
     });
-    Up {
-        child,
-        stderr: Some(stderr),
-    }
+    (child, stderr)
 }
 
 /// Polls `ctl status` until every row says ready; returns the table.
@@ -149,9 +158,15 @@ pub fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
     }
 }
 
-/// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`.
+/// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`, on the smoke drive
+/// (4 minutes, its sheet's 60 s alignment window: navigating at 91 s of sensor time) instead
+/// of the endless drive with the replica's 300 s window, which the tests need not wait out.
 pub fn vehicle_set(dir: &Path) -> String {
     let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
+    assert!(text.contains("scenarios/endless.toml") && text.contains("sensors/paper-2018.toml"));
+    let text = text
+        .replace("scenarios/endless.toml", "scenarios/smoke.toml")
+        .replace("sensors/paper-2018.toml", "sensors/smoke.toml");
     let cfg = root().join("config").canonicalize().unwrap();
     text.replace("${config_dir}/../out/${domain}", &dir.display().to_string())
         .replace(
