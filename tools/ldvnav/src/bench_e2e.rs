@@ -53,7 +53,47 @@ struct E2e {
     cpu_pct: Vec<(String, f64)>,
 }
 
-fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<E2e> {
+/// A Foxglove viewer on the set: the viz service and a WebSocket client subscribed to every
+/// channel it serves (tests/python/foxglove_client.py with the repository's pinned Python).
+struct Viewer {
+    port: u16,
+}
+
+/// The viewer's topics: everything the viz serves.
+const VIEWER_TOPICS: [&str; 10] = [
+    "/nav/location_fix",
+    "/nav/pose",
+    "/nav/trajectory",
+    "/nav/solution",
+    "/nav/filter_status",
+    "/ldv/doppler",
+    "/imu/increments",
+    "/align/solution",
+    "/health/heartbeat",
+    "/health/log",
+];
+
+/// The Python with the pinned clients: `$LDVNAV_PYTHON`, else the repository's .venv.
+fn viewer_python(root: &Path) -> Result<std::path::PathBuf> {
+    let p = std::env::var_os("LDVNAV_PYTHON")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| root.join(".venv/bin/python"));
+    anyhow::ensure!(
+        p.exists(),
+        "the e2e table's viewer needs the pinned Python clients: {} is missing (run \
+         tools/setup-python.sh or set LDVNAV_PYTHON)",
+        p.display()
+    );
+    Ok(p)
+}
+
+fn run_e2e(
+    imu_rate_hz: f64,
+    wake: &str,
+    duration_s: f64,
+    dir: &Path,
+    viewer: Option<Viewer>,
+) -> Result<E2e> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let scn_text = std::fs::read_to_string(root.join("config/scenarios/smoke.toml"))?;
     let sen_text = std::fs::read_to_string(root.join("config/sensors/smoke.toml"))?;
@@ -97,9 +137,17 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         }
         procs.spawn_with(id, &a, None, true)?;
     }
+    let mut consumers = 2;
+    if let Some(v) = &viewer {
+        let mut a = vec!["viz".to_string()];
+        a.extend(common.iter().cloned());
+        a.extend(["--port".into(), v.port.to_string()]);
+        procs.spawn_with("viz", &a, None, true)?;
+        consumers += 1;
+    }
     let t0 = Instant::now();
     let mut ready = 0;
-    while ready < 2 {
+    while ready < consumers {
         while let Some(b) = beats.try_recv()? {
             ready += usize::from(b.value.state == service_state::READY);
         }
@@ -134,6 +182,25 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
         std::thread::sleep(Duration::from_millis(20));
     }
     drop(nav);
+    // The viewer connects once the set navigates, and reads everything until the end.
+    let mut client = match &viewer {
+        Some(v) => {
+            let mut c = Command::new(viewer_python(&root)?);
+            c.arg(root.join("tests/python/foxglove_client.py"))
+                .arg(format!("--url=ws://127.0.0.1:{}", v.port))
+                .arg(format!("--timeout-s={}", duration_s + 60.0))
+                .stdout(Stdio::null())
+                .stderr(Stdio::null());
+            for t in VIEWER_TOPICS {
+                c.arg(format!("--topic={t}:100000000"));
+            }
+            let child = c.spawn().context("starting the viewer")?;
+            // Connected and subscribed before the measurement starts.
+            std::thread::sleep(Duration::from_secs(3));
+            Some(child)
+        }
+        None => None,
+    };
     let pids = procs.pids();
     let cpu0: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let w0 = monotonic_ns();
@@ -151,6 +218,10 @@ fn run_e2e(imu_rate_hz: f64, wake: &str, duration_s: f64, dir: &Path) -> Result<
             (id.clone(), pct)
         })
         .collect();
+    if let Some(c) = &mut client {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
     // Producers first, so the consumers see the end of their input.
     for (id, _) in pids.iter().rev() {
         procs.terminate(id);
@@ -209,23 +280,42 @@ pub fn table(duration_s: f64) -> Result<String> {
          | IMU / LDV rate | navfilter wake-up | p50 [µs] | p99 [µs] | p99.9 [µs] | samples | CPU [% of a core]: navfilter, align, imu-acq, ldv-acq |\n\
          |---|---|---|---|---|---|---|\n",
     );
-    for rate in [200.0, 1000.0] {
-        for wake in ["event", "predictive"] {
-            let r = run_e2e(rate, wake, duration_s, &dir)?;
-            let cpu: Vec<String> = r.cpu_pct.iter().map(|(_, c)| format!("{c:.2}")).collect();
-            eprintln!(
-                "e2e {rate} Hz {wake}: p50 {:.1} µs, cpu {:?}",
-                r.p50_us, r.cpu_pct
-            );
-            s.push_str(&format!(
-                "| {rate:.0} / 100 Hz | {wake} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
-                r.p50_us,
-                r.p99_us,
-                r.p999_us,
-                r.n,
-                cpu.join(", ")
-            ));
-        }
+    // The four runs without a viewer, then the vehicle set's case (200 Hz, event wake-up)
+    // with the viz serving a Foxglove viewer that subscribed to everything.
+    let runs = [
+        (200.0, "event", false),
+        (200.0, "predictive", false),
+        (1000.0, "event", false),
+        (1000.0, "predictive", false),
+        (200.0, "event", true),
+    ];
+    for (rate, wake, with_viewer) in runs {
+        let viewer = with_viewer
+            .then(|| {
+                std::net::TcpListener::bind("127.0.0.1:0")
+                    .and_then(|l| l.local_addr())
+                    .map(|a| Viewer { port: a.port() })
+            })
+            .transpose()?;
+        let r = run_e2e(rate, wake, duration_s, &dir, viewer)?;
+        let cpu: Vec<String> = r.cpu_pct.iter().map(|(_, c)| format!("{c:.2}")).collect();
+        eprintln!(
+            "e2e {rate} Hz {wake} viewer {with_viewer}: p50 {:.1} µs, cpu {:?}",
+            r.p50_us, r.cpu_pct
+        );
+        let label = if with_viewer {
+            format!("{wake}, Foxglove viewer on the viz (CPU: …, viz last)")
+        } else {
+            wake.to_string()
+        };
+        s.push_str(&format!(
+            "| {rate:.0} / 100 Hz | {label} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+            r.p50_us,
+            r.p99_us,
+            r.p999_us,
+            r.n,
+            cpu.join(", ")
+        ));
     }
     s.push_str(&format!(
         "\nThe smoke drive on the simulator in real time, navfilter in the paper's 2-D mode, \
@@ -233,7 +323,10 @@ pub fn table(duration_s: f64) -> Result<String> {
          at sensor time t minus imu-acq's publish stamp of the increment at t (one \
          CLOCK_MONOTONIC). The LDV stamps coincide with every other IMU stamp at 200 Hz, so \
          half the solutions also wait for the LDV sample of the same instant (the merge \
-         releases the IMU sample before an LDV one only when no LDV sample can come first).\n\n"
+         releases the IMU sample before an LDV one only when no LDV sample can come first). \
+         The last row adds the viz service and a Foxglove WebSocket viewer \
+         (tests/python/foxglove_client.py) subscribed to all its channels, connected \
+         before the measurement.\n\n"
     ));
     std::fs::remove_dir_all(&dir).ok();
     Ok(s)

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use ldvnav_eval::plot::{Line, line_chart};
+use ldvnav_eval::plot::{Line, Style, line_chart};
 use ldvnav_eval::{ErrorSeries, NavPoint, RefPoint, Summary, error_series, summarize};
 use ldvnav_nav::attitude::quat_from_array;
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
@@ -176,11 +176,20 @@ pub fn main(a: EvalArgs) -> Result<()> {
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("--plots {}: cannot create the directory", dir.display()))?;
+        let mut mode = run_mode(&nav);
+        if a.dead_reckoning {
+            mode.push_str(", dead reckoning");
+        }
+        let what = format!(
+            "{} on {}",
+            file_name(&a.nav),
+            describe_drive(&a.truth, &truth)
+        );
         let png = dir.join("position_error.png");
-        error_plot(&png, &[("navigation", &rep.series)])
+        error_plot(&png, &what, &[(&mode, &rep.series)])
             .with_context(|| format!("--plots: writing {}", png.display()))?;
         let png = dir.join("route.png");
-        route_plot(&png, &truth.truth, &truth.gps, &[("navigation", &whole)])
+        route_plot(&png, &what, &truth.truth, &truth.gps, &[(&mode, &whole)])
             .with_context(|| format!("--plots: writing {}", png.display()))?;
     }
     if a.json {
@@ -204,8 +213,57 @@ pub fn main(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// Fig 10: horizontal error over time, one line per run.
-pub fn error_plot(path: &Path, runs: &[(&str, &ErrorSeries)]) -> Result<()> {
+/// The last component of a path, for titles.
+fn file_name(p: &Path) -> String {
+    p.file_name().map_or_else(
+        || p.display().to_string(),
+        |f| f.to_string_lossy().into_owned(),
+    )
+}
+
+/// A recording named for a title: its file and, from the simulator's metadata, the scenario
+/// and seeds ("drive.mcap (scenario smoke, noise seed 3, vehicle seed 1)").
+pub fn describe_drive(path: &Path, rec: &ldvnav_record::Recording) -> String {
+    let name = file_name(path);
+    let Some(sim) = rec.metadata.get(crate::common::meta::SIM) else {
+        return name;
+    };
+    let get = |k: &str| sim.get(k).map_or("?", String::as_str);
+    format!(
+        "{name} (scenario {}, noise seed {}, vehicle seed {})",
+        get("scenario_name"),
+        get("noise_seed"),
+        get("vehicle_seed")
+    )
+}
+
+/// The navigation mode of an `ldvnav run` output ("ldv2d", "ldv-beam, smoothed"), from its
+/// run metadata; "navigation" when the file does not say (a live recording).
+pub fn run_mode(rec: &ldvnav_record::Recording) -> String {
+    let Some(run) = rec.metadata.get(crate::common::meta::RUN) else {
+        return "navigation".into();
+    };
+    let mut m = run
+        .get("mode")
+        .cloned()
+        .unwrap_or_else(|| "navigation".into());
+    if run.get("smoothed").is_some_and(|v| v == "true") {
+        m.push_str(", smoothed");
+    }
+    m
+}
+
+/// The modes of a figure's runs for its title: the one mode, or all of them.
+fn modes_of(labels: &[&str]) -> String {
+    match labels {
+        [one] => format!("mode {one}"),
+        many => format!("modes {}", many.join(" / ")),
+    }
+}
+
+/// Fig 10: horizontal error over time, one line per run (labelled with its mode); the title
+/// names the modes and `what` was navigated (file or drive and seed).
+pub fn error_plot(path: &Path, what: &str, runs: &[(&str, &ErrorSeries)]) -> Result<()> {
     let pts: Vec<Vec<(f64, f64)>> = runs
         .iter()
         .map(|(_, s)| {
@@ -219,14 +277,12 @@ pub fn error_plot(path: &Path, runs: &[(&str, &ErrorSeries)]) -> Result<()> {
     let lines: Vec<Line<'_>> = runs
         .iter()
         .zip(&pts)
-        .map(|((l, _), p)| Line {
-            label: l,
-            points: p,
-        })
+        .map(|((l, _), p)| Line::series(l, p))
         .collect();
+    let labels: Vec<&str> = runs.iter().map(|(l, _)| *l).collect();
     line_chart(
         &path.to_string_lossy(),
-        "Horizontal position error",
+        &format!("Horizontal position error, {}: {what}", modes_of(&labels)),
         "time [s]",
         "error [m]",
         &lines,
@@ -235,9 +291,12 @@ pub fn error_plot(path: &Path, runs: &[(&str, &ErrorSeries)]) -> Result<()> {
     Ok(())
 }
 
-/// Fig 7: the route in the local plane (east, north from the start), truth, GPS and runs.
+/// Fig 7: the route in the local plane (east, north from the start): GPS, the runs, and the
+/// truth drawn last, on top, so a run that follows it closely does not hide it. The title
+/// names the modes and `what` was navigated.
 pub fn route_plot(
     path: &Path,
+    what: &str,
     truth: &[TruthState],
     gps: &[GpsFix],
     runs: &[(&str, &[NavSolution])],
@@ -279,25 +338,23 @@ pub fn route_plot(
                 .collect()
         })
         .collect();
-    let mut lines = vec![
-        Line {
-            label: "truth",
-            points: &tr,
-        },
-        Line {
-            label: "GPS",
-            points: &gp,
-        },
-    ];
+    let mut lines = vec![Line {
+        label: "GPS",
+        points: &gp,
+        style: Style::Series,
+    }];
     for ((l, _), p) in runs.iter().zip(&rp) {
-        lines.push(Line {
-            label: l,
-            points: p,
-        });
+        lines.push(Line::series(l, p));
     }
+    lines.push(Line {
+        label: "truth",
+        points: &tr,
+        style: Style::Truth,
+    });
+    let labels: Vec<&str> = runs.iter().map(|(l, _)| *l).collect();
     line_chart(
         &path.to_string_lossy(),
-        "Route (Fig 7)",
+        &format!("Route, {}: {what}", modes_of(&labels)),
         "east [m]",
         "north [m]",
         &lines,

@@ -293,6 +293,11 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             perfect: false,
         };
         let (d, _) = simulate(&drive, opts, &format!("drive {seed}"))?;
+        // The figures' titles name the drive and its seeds.
+        let what = format!(
+            "{} (noise seed {seed}, vehicle seed {})",
+            drive.name, a.vehicle_seed
+        );
         let tr = truth_points(&d.truth);
         let gp = gps_points(&d.gps);
         let mut rows = BTreeMap::new();
@@ -335,7 +340,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             alignment.push(alignment_error(&sensors, &drive, &d, w)?);
         }
         if seed == 1 {
-            figures(&a.out, &d, &sensors, &nav_2d, &series)?;
+            figures(&a.out, &what, &d, &sensors, &nav_2d, &series)?;
         }
         // Beyond the paper: the beam-level filter, and the dropout drive with the same seeds.
         let (dd, _) = simulate(&robust_scn, opts, &format!("dropouts {seed}"))?;
@@ -349,8 +354,10 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
             refs: [(&tr, &gp), (&tr_d, &gp_d)],
             vehicle: &vehicle,
         };
-        let (beam_rows, beam) =
-            replica_beam::study(&inputs, (seed == 1).then_some(a.out.as_path()))?;
+        let (beam_rows, beam) = replica_beam::study(
+            &inputs,
+            (seed == 1).then_some((a.out.as_path(), what.as_str())),
+        )?;
         rows.extend(beam_rows);
         let (c, p) = (calibration.combined, calibration.positions_only);
         eprintln!(
@@ -554,9 +561,10 @@ fn json_summary(results: &[SeedResult], k_true: f64, theta_true: f64) -> serde_j
     })
 }
 
-/// Fig 7–10 from the first seed.
+/// Fig 7–10 from the first seed; `what` names the drive and its seeds for the titles.
 fn figures(
     dir: &Path,
+    what: &str,
     d: &SensorData,
     sensors: &SensorFile,
     nav_2d: &[ldvnav_samples::NavSolution],
@@ -564,6 +572,7 @@ fn figures(
 ) -> Result<()> {
     evaluate::route_plot(
         &dir.join("fig7_route.png"),
+        &format!("{what} (Fig 7)"),
         &d.truth,
         &d.gps,
         &[("2-D LDV/SINS", nav_2d)],
@@ -582,13 +591,10 @@ fn figures(
         .collect();
     line_chart(
         &dir.join("fig8_ldv_velocity.png").to_string_lossy(),
-        "2-D LDV forward velocity (Fig 8)",
+        &format!("2-D LDV forward velocity, {what} (Fig 8)"),
         "time [s]",
         "speed [km/h]",
-        &[Line {
-            label: "2-D LDV",
-            points: &fwd,
-        }],
+        &[Line::series("2-D LDV", &fwd)],
         false,
     )?;
     // Fig 9: each beam's own 1-D velocity (eq 6 form) over 10 s of cruising.
@@ -620,24 +626,19 @@ fn figures(
     let (b1, b2) = (beam(Beam::Forward), beam(Beam::Backward));
     line_chart(
         &dir.join("fig9_beams.png").to_string_lossy(),
-        "Forward and backward beam velocities (Fig 9)",
+        &format!("Forward and backward beam velocities, {what} (Fig 9)"),
         "time [s]",
         "velocity [m/s]",
         &[
-            Line {
-                label: "forward beam",
-                points: &b1,
-            },
-            Line {
-                label: "backward beam",
-                points: &b2,
-            },
+            Line::series("forward beam", &b1),
+            Line::series("backward beam", &b2),
         ],
         false,
     )?;
     for (row, s) in series {
         evaluate::error_plot(
             &dir.join(format!("fig10_error_{}.png", row.key())),
+            &format!("{what} (Fig 10)"),
             &[(row.title(), s)],
         )?;
     }
@@ -646,6 +647,10 @@ fn figures(
         .filter(|(r, _)| *r != Row::PureSins)
         .map(|(r, s)| (r.title(), s))
         .collect();
-    evaluate::error_plot(&dir.join("fig10_error_aided.png"), &lines)?;
+    evaluate::error_plot(
+        &dir.join("fig10_error_aided.png"),
+        &format!("{what} (Fig 10)"),
+        &lines,
+    )?;
     Ok(())
 }

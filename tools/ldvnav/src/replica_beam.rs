@@ -8,7 +8,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use ldvnav_eval::median_and_worst;
-use ldvnav_eval::plot::{Line, line_chart};
+use ldvnav_eval::plot::{Line, Style, line_chart};
 use ldvnav_fusion::Mode;
 use ldvnav_fusion::config::{CalibrationFile, SensorFile};
 use ldvnav_nav::ldv::LdvGeometry;
@@ -80,10 +80,11 @@ pub struct SeedInputs<'a> {
 }
 
 /// Rows of the beam study for one seed: (key, report) and the extra measurements. With
-/// `figures`, the convergence plots of this seed go to `dir`.
+/// `figures` = (dir, what), the convergence plots of this seed go to `dir`, titled with `what`
+/// (the drive and its seeds).
 pub fn study(
     x: &SeedInputs<'_>,
-    figures: Option<&Path>,
+    figures: Option<(&Path, &str)>,
 ) -> Result<(Vec<(&'static str, Report)>, BeamSeed)> {
     let none = CalibrationFile::default();
     let beam_cfg = x.sensors.to_config(Mode::LdvBeam, x.drive.start.pos, &none);
@@ -105,8 +106,8 @@ pub fn study(
         seed.calibration_error = to_report_units(e);
         seed.calibration_sigma = to_report_units(last.ldv_calibration_std);
     }
-    if let Some(dir) = figures {
-        convergence_plots(dir, &out, &truth)?;
+    if let Some((dir, what)) = figures {
+        convergence_plots(dir, what, &out, &truth, &imu_limits(x.vehicle))?;
     }
 
     let (tr_d, gp_d) = x.refs[1];
@@ -170,9 +171,28 @@ fn detection_delay(status: &[FilterStatus], beam: u32, t_fault_ns: u64) -> Optio
         .map(|s| (s.t_ns - t_fault_ns) as f64 * 1e-9)
 }
 
+/// Where the online calibration cannot go below, set by IMU errors no state models (RESULTS.md,
+/// online calibration), in the plots' units: the scale estimate measures the LDV against the
+/// accelerometers, so it comes out off by minus the forward (body y) accelerometer's scale
+/// factor [ppm]; the mounting angles are measured against the IMU axes, which are off by their
+/// non-orthogonality (the vehicle's largest accelerometer term) [°].
+fn imu_limits(v: &VehicleParams) -> [f64; 2] {
+    let nonorth = v
+        .accel_nonorthogonality_rad
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()));
+    [-v.accel_scale_factor[1] * 1e6, nonorth.to_degrees()]
+}
+
 /// Estimate − simulated of k [ppm], θ_m and ψ_m [°] with ±1σ, forward and smoothed, over the
-/// drive (one point per second).
-fn convergence_plots(dir: &Path, out: &RunOutput, truth: &[f64; 3]) -> Result<()> {
+/// drive (one point per second), with the IMU-limited level of [`imu_limits`] dashed.
+fn convergence_plots(
+    dir: &Path,
+    what: &str,
+    out: &RunOutput,
+    truth: &[f64; 3],
+    limits: &[f64; 2],
+) -> Result<()> {
     let t0 = out.status.first().map_or(0, |s| s.t_ns);
     let names = [
         (
@@ -225,24 +245,44 @@ fn convergence_plots(dir: &Path, out: &RunOutput, truth: &[f64; 3]) -> Result<()
                     .collect()
             };
             let (e, u, l, sm) = (keep(&est), keep(&up), keep(&lo), keep(&smooth));
-            let lines = [
-                Line {
-                    label: "forward estimate − simulated",
-                    points: &e,
-                },
-                Line {
-                    label: "+1σ",
-                    points: &u,
-                },
-                Line {
-                    label: "−1σ",
-                    points: &l,
-                },
-                Line {
-                    label: "smoothed − simulated",
-                    points: &sm,
-                },
+            let mut lines = vec![
+                Line::series("forward estimate − simulated", &e),
+                Line::series("+1σ", &u),
+                Line::series("−1σ", &l),
+                Line::series("smoothed − simulated", &sm),
             ];
+            let span_s = (
+                e.first().map_or(0.0, |p| p.0),
+                e.last().map_or(0.0, |p| p.0),
+            );
+            let level = |v: f64| vec![(span_s.0, v), (span_s.1, v)];
+            let (hi, lo_lim, label) = if i == 0 {
+                let v = limits[0];
+                (
+                    level(v),
+                    None,
+                    format!("IMU limit: −forward accel. scale {v:+.1} ppm"),
+                )
+            } else {
+                let v = limits[1];
+                (
+                    level(v),
+                    Some(level(-v)),
+                    format!("IMU limit: ±accel. non-orthogonality {v:.4}°"),
+                )
+            };
+            lines.push(Line {
+                label: &label,
+                points: &hi,
+                style: Style::Level,
+            });
+            if let Some(lo_lim) = &lo_lim {
+                lines.push(Line {
+                    label: "",
+                    points: lo_lim,
+                    style: Style::Level,
+                });
+            }
             let name = file.replace(".png", &format!("{part}.png"));
             let span = if early {
                 "first 10 min"
@@ -251,7 +291,7 @@ fn convergence_plots(dir: &Path, out: &RunOutput, truth: &[f64; 3]) -> Result<()
             };
             line_chart(
                 &dir.join(name).to_string_lossy(),
-                &format!("{title}, {span}"),
+                &format!("{title}, {span}: {what}"),
                 "time [s]",
                 ylab,
                 &lines,

@@ -19,6 +19,10 @@ pub enum ServiceCommand {
     Navfilter(ConsumerArgs),
     /// Records every stream of a running set into MCAP.
     Recorder(RecorderArgs),
+    /// Live view: serves the set's streams to Foxglove over its WebSocket protocol
+    /// (ws://127.0.0.1:8765 by default; layout docs/foxglove-layout.json).
+    #[cfg(feature = "viz")]
+    Viz(ldvnav_viz::VizArgs),
 }
 
 /// Runs a service in this process.
@@ -29,6 +33,8 @@ pub fn main(c: ServiceCommand) -> ExitCode {
         ServiceCommand::Align(a) => main_of("align", || ldvnav_service::run_align(a)),
         ServiceCommand::Navfilter(a) => main_of("navfilter", || ldvnav_service::run_navfilter(a)),
         ServiceCommand::Recorder(a) => main_of("recorder", || ldvnav_service::run_recorder(a)),
+        #[cfg(feature = "viz")]
+        ServiceCommand::Viz(a) => main_of("viz", || ldvnav_viz::run_viz(a)),
     }
 }
 

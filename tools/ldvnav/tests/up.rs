@@ -260,7 +260,14 @@ fn the_vehicle_set_survives_kill_9_of_each_service() {
     let f = write_set("veh", &text);
     let mut col = Collector::on(d, Delivery::Live);
     let mut child = up(&f, d);
-    let ids = ["recorder", "imu-acq", "ldv-acq", "align", "navfilter"];
+    let ids = [
+        "recorder",
+        "imu-acq",
+        "ldv-acq",
+        "align",
+        "navfilter",
+        "viz",
+    ];
     let last_nav = |c: &Collector| c.navs.last().map_or(0, |n| n.t_ns);
     // Navigating (the smoke drive's hand-over is at 91 s of sensor time).
     let t_up = Instant::now();

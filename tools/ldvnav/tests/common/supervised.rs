@@ -160,4 +160,7 @@ pub fn vehicle_set(dir: &Path) -> String {
         )
         .replace("${config_dir}", &cfg.display().to_string())
         .replace("binary = \"ldvnav\"", &format!("binary = {:?}", bin()))
+        // The live view on a port of the kernel's choice: parallel tests (and a user's own
+        // set) each have theirs.
+        .replace("\"--port\", \"8765\"", "\"--port\", \"0\"")
 }
