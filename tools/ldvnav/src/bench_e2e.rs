@@ -304,7 +304,9 @@ pub fn table(duration_s: f64) -> Result<String> {
             r.p50_us, r.cpu_pct
         );
         let label = if with_viewer {
-            format!("{wake}, Foxglove viewer on the viz (CPU: …, viz last)")
+            format!(
+                "{wake}, Foxglove viewer on the viz (CPU: navfilter, align, viz, imu-acq, ldv-acq)"
+            )
         } else {
             wake.to_string()
         };
