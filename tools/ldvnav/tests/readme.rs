@@ -138,7 +138,9 @@ fn every_readme_command_runs_as_written() {
                     let (child, stderr) = common::supervised::spawn_reading_stderr(
                         Command::new(bin()).args(&args).current_dir(root()),
                     );
-                    ctl_ready(&domain, 5);
+                    // Every service of the default set (config/vehicle.toml) ready.
+                    let set = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
+                    ctl_ready(&domain, set.matches("[[service]]").count());
                     up = Some(UpRun {
                         child: Some(child),
                         domain,
