@@ -1,0 +1,196 @@
+//! The incremental stream parser: bytes in any chunking (serial reads, UDP datagrams) →
+//! frames, with every byte and frame it could not use counted. It never panics and never
+//! blocks: a candidate frame is only judged once all its bytes are there, and a candidate that
+//! fails costs one byte, so the frame after any garbage is found at its first byte.
+
+use crate::frame::{DeviceKind, Frame, SYNC0, crc_ok, decode_imu, decode_ldv};
+
+/// What the parser has seen since it started.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ParserStats {
+    /// Bytes pushed.
+    pub bytes: u64,
+    /// Frames decoded and passed on.
+    pub frames: u64,
+    /// Candidate frames (a whole header) whose CRC failed and that held no other header:
+    /// corrupted bytes.
+    pub crc_errors: u64,
+    /// Candidate frames whose CRC failed and that held the start of another frame: bytes were
+    /// lost (a dropped byte, a cable pulled mid-frame).
+    pub short_frames: u64,
+    /// The right sync word followed by a wrong length or version byte.
+    pub bad_headers: u64,
+    /// Bytes skipped while looking for a sync word (garbage, or the rest of a rejected frame).
+    pub skipped_bytes: u64,
+    /// Jumps in the device sequence number (each counts once, however many frames it missed).
+    pub seq_gaps: u64,
+    /// Frames the sequence jumps say are missing.
+    pub lost_frames: u64,
+    /// Frames with the sequence number of the previous one (dropped, not passed on).
+    pub duplicates: u64,
+    /// Sequence numbers going backwards by more than half the range: the device restarted.
+    pub restarts: u64,
+}
+
+impl ParserStats {
+    /// Frames that arrived damaged (CRC, short or bad header).
+    pub fn corrupted(&self) -> u64 {
+        self.crc_errors + self.short_frames + self.bad_headers
+    }
+}
+
+/// A frame with its sequence number unwrapped to 64 bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Parsed {
+    /// The frame.
+    pub frame: Frame,
+    /// Device sequence number, unwrapped (first frame: its own 16-bit number).
+    pub seq: u64,
+}
+
+/// The stream parser of one device.
+#[derive(Debug, Clone)]
+pub struct StreamParser {
+    kind: DeviceKind,
+    buf: Vec<u8>,
+    pos: usize,
+    last_seq: Option<u64>,
+    stats: ParserStats,
+}
+
+impl StreamParser {
+    /// A parser for frames of `kind`.
+    pub fn new(kind: DeviceKind) -> Self {
+        Self {
+            kind,
+            buf: Vec::with_capacity(4096),
+            pos: 0,
+            last_seq: None,
+            stats: ParserStats::default(),
+        }
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> ParserStats {
+        self.stats
+    }
+
+    /// Device kind.
+    pub fn kind(&self) -> DeviceKind {
+        self.kind
+    }
+
+    /// Forgets a partial frame (after a silence: the next bytes cannot continue it) and counts
+    /// it as short.
+    pub fn flush_partial(&mut self) {
+        let rest = self.buf.len() - self.pos;
+        if rest > 0 {
+            if self.buf[self.pos] == SYNC0 {
+                self.stats.short_frames += 1;
+            }
+            self.stats.skipped_bytes += rest as u64;
+        }
+        self.buf.clear();
+        self.pos = 0;
+    }
+
+    /// Feeds bytes; decoded frames are appended to `out` in stream order.
+    pub fn push(&mut self, bytes: &[u8], out: &mut Vec<Parsed>) {
+        self.stats.bytes += bytes.len() as u64;
+        // Compact before growing: what is before `pos` is consumed.
+        if self.pos > 0 && self.pos >= self.buf.len() / 2 {
+            self.buf.drain(..self.pos);
+            self.pos = 0;
+        }
+        self.buf.extend_from_slice(bytes);
+        self.scan(out);
+    }
+
+    fn header_at(&self, i: usize) -> bool {
+        self.buf.len() >= i + 4 && self.buf[i..i + 4] == self.kind.header()
+    }
+
+    fn scan(&mut self, out: &mut Vec<Parsed>) {
+        let len = self.kind.frame_len();
+        let sync1 = self.kind.sync1();
+        loop {
+            let avail = &self.buf[self.pos..];
+            let Some(off) = avail.iter().position(|&b| b == SYNC0) else {
+                self.stats.skipped_bytes += avail.len() as u64;
+                self.pos = self.buf.len();
+                return;
+            };
+            self.stats.skipped_bytes += off as u64;
+            self.pos += off;
+            let i = self.pos;
+            if self.buf.len() < i + 4 {
+                return;
+            }
+            if self.buf[i + 1] != sync1 {
+                self.skip_one();
+                continue;
+            }
+            if !self.header_at(i) {
+                self.stats.bad_headers += 1;
+                self.skip_one();
+                continue;
+            }
+            if self.buf.len() < i + len {
+                return;
+            }
+            let cand = &self.buf[i..i + len];
+            if crc_ok(cand) {
+                let frame = match self.kind {
+                    DeviceKind::Imu => Frame::Imu(decode_imu(cand)),
+                    DeviceKind::Ldv => Frame::Ldv(decode_ldv(cand)),
+                };
+                self.pos = i + len;
+                self.accept(frame, out);
+                continue;
+            }
+            // A header inside the failed candidate means the frame was cut short and the next
+            // one started; otherwise its bytes were damaged. Either way only the first byte is
+            // given up, so the next frame is found wherever it starts.
+            if (1..len).any(|j| self.header_at(i + j)) {
+                self.stats.short_frames += 1;
+            } else {
+                self.stats.crc_errors += 1;
+            }
+            self.skip_one();
+        }
+    }
+
+    fn skip_one(&mut self) {
+        self.pos += 1;
+        self.stats.skipped_bytes += 1;
+    }
+
+    fn accept(&mut self, frame: Frame, out: &mut Vec<Parsed>) {
+        let s16 = frame.seq();
+        let seq = match self.last_seq {
+            None => s16 as u64,
+            Some(last) => {
+                let d = s16.wrapping_sub(last as u16);
+                if d == 0 {
+                    self.stats.duplicates += 1;
+                    return;
+                }
+                if d < 0x8000 {
+                    if d > 1 {
+                        self.stats.seq_gaps += 1;
+                        self.stats.lost_frames += d as u64 - 1;
+                    }
+                    last + d as u64
+                } else {
+                    // Backwards: a restarted device (or a very old duplicate); start over past
+                    // the last number so the published sequence never repeats.
+                    self.stats.restarts += 1;
+                    last + 1
+                }
+            }
+        };
+        self.last_seq = Some(seq);
+        self.stats.frames += 1;
+        out.push(Parsed { frame, seq });
+    }
+}
