@@ -11,8 +11,9 @@ use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::{Bus, Pub, monotonic_ns};
 use ldvnav_samples::service_state;
 
-use crate::source::{Acquired, Source, SourceArgs};
+use crate::source::{Acquired, Source, SourceArgs, SourceKind};
 use crate::{BusArgs, Failure, SpeedArg};
+use ldvnav_devices::DeviceKind;
 
 /// Arguments of the acquisition services.
 #[derive(Args, Debug, Clone)]
@@ -23,6 +24,9 @@ pub struct AcqArgs {
     #[command(flatten)]
     #[allow(missing_docs)]
     pub source: SourceArgs,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub device: crate::device::DeviceArgs,
     /// Pacing: a factor of real time (1 = real time) or `max`.
     #[arg(long, default_value = "1")]
     pub speed: SpeedArg,
@@ -38,6 +42,9 @@ pub struct AcqArgs {
 
 /// `imu-acq`.
 pub fn run_imu_acq(a: AcqArgs) -> Result<(), Failure> {
+    if a.source.source == SourceKind::Device {
+        return crate::device::run_device::<Imu>("imu-acq", &a, DeviceKind::Imu);
+    }
     run::<Imu>("imu-acq", a, |s| match s {
         Acquired::Imu(i) => Some(i),
         Acquired::Ldv(_) => None,
@@ -46,6 +53,9 @@ pub fn run_imu_acq(a: AcqArgs) -> Result<(), Failure> {
 
 /// `ldv-acq`.
 pub fn run_ldv_acq(a: AcqArgs) -> Result<(), Failure> {
+    if a.source.source == SourceKind::Device {
+        return crate::device::run_device::<Ldv>("ldv-acq", &a, DeviceKind::Ldv);
+    }
     run::<Ldv>("ldv-acq", a, |s| match s {
         Acquired::Ldv(l) => Some(l),
         Acquired::Imu(_) => None,
@@ -53,7 +63,7 @@ pub fn run_ldv_acq(a: AcqArgs) -> Result<(), Failure> {
 }
 
 /// Sensor time of a payload.
-trait Stamped {
+pub(crate) trait Stamped {
     fn t_ns(&self) -> u64;
 }
 impl Stamped for ldvnav_samples::ImuIncrement {

@@ -15,6 +15,7 @@
 mod acq;
 mod args;
 mod consumer;
+mod device;
 mod recorder;
 mod source;
 
@@ -23,6 +24,7 @@ use std::process::ExitCode;
 pub use acq::{AcqArgs, run_imu_acq, run_ldv_acq};
 pub use args::{BusArgs, NavArgs, SpeedArg};
 pub use consumer::{ConsumerArgs, WakeArg, run_align, run_navfilter};
+pub use device::{DeviceArgs, DeviceStats, ParityArg, TransportKind};
 pub use recorder::{RecorderArgs, run_recorder};
 pub use source::{Acquired, Source, SourceArgs, SourceKind};
 

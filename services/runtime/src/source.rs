@@ -1,6 +1,8 @@
 //! Where an acquisition service's samples come from: the simulator's streaming API (the
 //! embedded default), or an MCAP file (simulator output or a recording — finished, rotated or
-//! crashed: the reader takes everything up to the last whole record).
+//! crashed: the reader takes everything up to the last whole record). The `device` source (a
+//! serial line or UDP) is not an iterator of samples: `imu-acq`/`ldv-acq` read it in
+//! `device.rs`.
 
 use std::path::PathBuf;
 
@@ -18,6 +20,8 @@ pub enum SourceKind {
     Sim,
     /// An MCAP file (needs `--input`).
     Replay,
+    /// A device over serial or UDP (imu-acq and ldv-acq only; docs/devices.md).
+    Device,
 }
 
 /// Source arguments of the acquisition services.
@@ -64,6 +68,11 @@ impl Source {
     pub fn open(a: &SourceArgs) -> Result<Self, Failure> {
         let problems = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
         let inner: Box<dyn Iterator<Item = Acquired> + Send> = match a.source {
+            SourceKind::Device => {
+                return Err(Failure::config(anyhow::anyhow!(
+                    "--source device is read by imu-acq and ldv-acq only"
+                )));
+            }
             SourceKind::Sim => {
                 let path = a.scenario.as_ref().ok_or_else(|| {
                     Failure::config(anyhow::anyhow!("--source sim needs --scenario PATH"))

@@ -15,9 +15,11 @@ pub const IMU_FRAME_LEN: usize = 48;
 /// Length of an LDV counter frame [bytes].
 pub const LDV_FRAME_LEN: usize = 38;
 
-/// Δθ per LSB [rad]: 2⁻³⁰ (±2 rad per interval, 0.9 nrad resolution).
+/// Δθ per LSB [rad]: 2⁻³⁰ (0.9 nrad resolution; the sums wrap at 4 rad, so an increment
+/// between two frames received must stay under 2 rad).
 pub const DTHETA_LSB_RAD: f64 = 1.0 / (1u64 << 30) as f64;
-/// Δv per LSB [m/s]: 2⁻²⁴ (±128 m/s per interval, 60 nm/s resolution).
+/// Δv per LSB [m/s]: 2⁻²⁴ (60 nm/s resolution; the sums wrap at 256 m/s, ±128 m/s between
+/// two frames received).
 pub const DV_LSB_M_PER_S: f64 = 1.0 / (1u64 << 24) as f64;
 
 /// Which device a frame or stream is.
@@ -80,11 +82,11 @@ pub struct ImuFrame {
     pub status: u16,
     /// Device clock at the end of the integration interval [ticks].
     pub tick: u64,
-    /// Integration interval [ticks].
+    /// This frame's integration interval [ticks].
     pub interval_ticks: u32,
-    /// Δθ [LSB of [`DTHETA_LSB_RAD`]].
+    /// Σ Δθ since power-on [LSB of [`DTHETA_LSB_RAD`]], wrapping.
     pub dtheta: [i32; 3],
-    /// Δv [LSB of [`DV_LSB_M_PER_S`]].
+    /// Σ Δv since power-on [LSB of [`DV_LSB_M_PER_S`]], wrapping.
     pub dv: [i32; 3],
 }
 
@@ -248,32 +250,87 @@ pub fn decode_ldv(b: &[u8]) -> LdvFrame {
     }
 }
 
-/// Turns IMU increments into frame integers, carrying each axis's rounding remainder into the
-/// next frame (as a real IMU's output accumulator does), so the sum of the sent increments
-/// equals the sum of the true ones to one LSB however long the run.
+/// The IMU's output accumulators: the running sums of Δθ and Δv since power-on, in LSB,
+/// wrapping at 2³² (what the frame carries). Each sum is the rounded true sum, so nothing is
+/// lost to rounding however long the run, and a frame lost in transport loses no motion: the
+/// next frame's sums still hold it.
 #[derive(Debug, Clone, Default)]
-pub struct ImuQuantizer {
-    rem_dtheta: [f64; 3],
-    rem_dv: [f64; 3],
+pub struct ImuAccumulator {
+    dtheta: [f64; 3],
+    dv: [f64; 3],
 }
 
-impl ImuQuantizer {
-    /// Quantised Δθ [rad] and Δv [m/s] (NaN and out-of-range values saturate; the status word
-    /// says whether they are valid).
-    pub fn quantize(&mut self, dtheta_rad: [f64; 3], dv_m_per_s: [f64; 3]) -> ([i32; 3], [i32; 3]) {
-        let q = |v: f64, lsb: f64, rem: &mut f64| -> i32 {
-            let want = v / lsb + *rem;
-            let n = want.round().clamp(i32::MIN as f64, i32::MAX as f64);
-            *rem = if want.is_finite() { want - n } else { 0.0 };
-            if n.is_finite() { n as i32 } else { 0 }
-        };
+impl ImuAccumulator {
+    /// Adds one interval's Δθ [rad] and Δv [m/s]; the wrapped sums for the frame (NaN adds
+    /// nothing: the status word says the triad is invalid).
+    pub fn add(&mut self, dtheta_rad: [f64; 3], dv_m_per_s: [f64; 3]) -> ([i32; 3], [i32; 3]) {
+        let wrap = |sum: f64| -> i32 { (sum.round() as i128).rem_euclid(1 << 32) as u32 as i32 };
         let mut a = [0i32; 3];
         let mut v = [0i32; 3];
         for k in 0..3 {
-            a[k] = q(dtheta_rad[k], DTHETA_LSB_RAD, &mut self.rem_dtheta[k]);
-            v[k] = q(dv_m_per_s[k], DV_LSB_M_PER_S, &mut self.rem_dv[k]);
+            if dtheta_rad[k].is_finite() {
+                self.dtheta[k] += dtheta_rad[k] / DTHETA_LSB_RAD;
+            }
+            if dv_m_per_s[k].is_finite() {
+                self.dv[k] += dv_m_per_s[k] / DV_LSB_M_PER_S;
+            }
+            a[k] = wrap(self.dtheta[k]);
+            v[k] = wrap(self.dv[k]);
         }
         (a, v)
+    }
+}
+
+/// One increment recovered from two IMU frames' accumulators.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuDelta {
+    /// Interval since the previous frame received [ticks].
+    pub interval_ticks: u64,
+    /// Δθ [rad].
+    pub dtheta_rad: [f64; 3],
+    /// Δv [m/s].
+    pub dv_m_per_s: [f64; 3],
+    /// Frames lost in between whose motion this increment carries.
+    pub bridged: u64,
+}
+
+/// Turns the accumulators of successive IMU frames into increments. A frame lost in transport
+/// is bridged (the next increment spans both intervals) up to `max_bridge` frames; a longer
+/// gap (a pulled cable) is not: the first frame after it starts over with its own interval,
+/// and the motion of the gap is lost, as the sequence gap says.
+#[derive(Debug, Clone)]
+pub struct ImuDifferencer {
+    max_bridge: u64,
+    prev: Option<(u64, u64, [i32; 3], [i32; 3])>,
+}
+
+impl ImuDifferencer {
+    /// Bridges gaps of up to `max_bridge` lost frames.
+    pub fn new(max_bridge: u64) -> Self {
+        Self {
+            max_bridge,
+            prev: None,
+        }
+    }
+
+    /// The increment that ends at frame `f` (unwrapped sequence `seq`), or `None` for the
+    /// first frame after a start or a long gap, whose own interval's increment is not known.
+    pub fn next(&mut self, f: &ImuFrame, seq: u64) -> Option<ImuDelta> {
+        let prev = self.prev.replace((seq, f.tick, f.dtheta, f.dv));
+        let (pseq, ptick, pa, pv) = prev?;
+        let lost = seq.checked_sub(pseq + 1)?;
+        if lost > self.max_bridge || f.tick <= ptick {
+            return None;
+        }
+        let d = |now: [i32; 3], before: [i32; 3], lsb: f64| {
+            [0, 1, 2].map(|k| now[k].wrapping_sub(before[k]) as f64 * lsb)
+        };
+        Some(ImuDelta {
+            interval_ticks: f.tick - ptick,
+            dtheta_rad: d(f.dtheta, pa, DTHETA_LSB_RAD),
+            dv_m_per_s: d(f.dv, pv, DV_LSB_M_PER_S),
+            bridged: lost,
+        })
     }
 }
 

@@ -9,8 +9,8 @@ pub mod parser;
 pub mod sync;
 
 pub use frame::{
-    BeamCount, DeviceKind, Frame, ImuFrame, ImuQuantizer, LdvFrame, beam_frequency_hz, count_beam,
-    encode_imu, encode_ldv,
+    BeamCount, DeviceKind, Frame, ImuAccumulator, ImuDelta, ImuDifferencer, ImuFrame, LdvFrame,
+    beam_frequency_hz, count_beam, encode_imu, encode_ldv,
 };
 pub use parser::{Parsed, ParserStats, StreamParser};
 pub use sync::{ClockSync, SyncConfig, SyncStatus};

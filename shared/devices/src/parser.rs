@@ -6,7 +6,7 @@
 use crate::frame::{DeviceKind, Frame, SYNC0, crc_ok, decode_imu, decode_ldv};
 
 /// What the parser has seen since it started.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ParserStats {
     /// Bytes pushed.
     pub bytes: u64,

@@ -58,8 +58,8 @@ pub struct SyncStatus {
     pub locked: bool,
     /// Times the fit was lost (clock step, device restart, rate out of range).
     pub lost: u64,
-    /// Largest least-delay residual over the window [ns]: every bucket had a point this close
-    /// to the line, which bounds the mapping's error inside the window (docs/devices.md).
+    /// Mean least-delay residual over the window [ns]: how far above the line each bucket's
+    /// best frame was, on average; the scale of the mapping's error (docs/devices.md).
     pub residual_ns: f64,
     /// Fitted rate error of the device clock [ppm] (positive: device fast).
     pub drift_ppm: f64,
@@ -154,7 +154,10 @@ impl ClockSync {
         }
         self.last_tick = tick;
         let mut p = self.reduce(tick, host_ns);
+        // Only a locked fit can tell a step: before, a point below the line is just the
+        // least delay so far (a device that starts with a backlog is received late at first).
         if let Some(l) = self.line
+            && self.status.locked
             && p.z < l.at(p.x) - self.cfg.step_tolerance_ns
         {
             // Earlier than the least delay allows: the device clock stepped.
@@ -218,11 +221,15 @@ impl ClockSync {
         }
         self.line = Some(line);
         self.status.drift_ppm = drift_ppm;
-        // Over the finished buckets: the one still filling may so far hold only a spike.
-        self.status.residual_ns = pts[..pts.len() - 1]
-            .iter()
-            .map(|p| p.z - line.at(p.x))
-            .fold(0.0, f64::max);
+        // Over the finished buckets (the one still filling may so far hold only a spike):
+        // the mean excess delay of each bucket's best frame over the line, the scale of the
+        // mapping's error (docs/devices.md).
+        let done = &pts[..pts.len() - 1];
+        self.status.residual_ns = if done.is_empty() {
+            0.0
+        } else {
+            done.iter().map(|p| p.z - line.at(p.x)).sum::<f64>() / done.len() as f64
+        };
         self.status.locked = pts.len() >= self.cfg.min_buckets;
         true
     }

@@ -91,6 +91,7 @@ pub fn main(a: BenchArgs) -> Result<()> {
     }
     if matches!(a.table, Table::All | Table::Throughput) {
         md.push_str(&crate::bench_e2e::throughput_table()?);
+        md.push_str(&crate::bench_devices::table()?);
     }
     print!("{md}");
     if let Some(p) = &a.write {

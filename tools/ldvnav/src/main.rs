@@ -2,10 +2,12 @@
 //! README.md). Each subcommand is a thin wrapper over the library crates.
 
 mod bench;
+mod bench_devices;
 mod bench_e2e;
 mod calibrate;
 mod common;
 mod ctl;
+mod emulate;
 mod evaluate;
 mod import;
 mod replica;
@@ -73,6 +75,9 @@ enum Command {
     Up(up::UpArgs),
     /// Talk to a running supervisor: status, restart, stop, swap.
     Ctl(ctl::CtlArgs),
+    /// Play the simulator or a recording as IMU or LDV-counter device frames over UDP or a
+    /// pseudo-terminal, with a device clock and byte faults (docs/devices.md).
+    Emulate(emulate::EmulateArgs),
 }
 
 fn main() -> ExitCode {
@@ -129,6 +134,7 @@ fn main() -> ExitCode {
         }
         Command::Import(a) => import::main(a),
         Command::Ctl(a) => ctl::main(a),
+        Command::Emulate(a) => emulate::main(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -151,7 +151,13 @@ pub fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
 
 /// The vehicle set as `config/vehicle.toml` runs it, recording into `dir`.
 pub fn vehicle_set(dir: &Path) -> String {
-    let text = std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
+    set_text(dir, "config/vehicle.toml")
+}
+
+/// A service-set file of the tree (`file`, from the root) with its outputs in `dir`, its
+/// config paths absolute and this build's binary.
+pub fn set_text(dir: &Path, file: &str) -> String {
+    let text = std::fs::read_to_string(root().join(file)).unwrap();
     let cfg = root().join("config").canonicalize().unwrap();
     text.replace("${config_dir}/../out/${domain}", &dir.display().to_string())
         .replace(

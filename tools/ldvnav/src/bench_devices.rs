@@ -1,0 +1,173 @@
+//! `ldvnav bench`: the device source's two figures (docs/devices.md): frames the stream parser
+//! takes per second, and the latency it adds between a frame's receipt and its sample's
+//! publication on the bus (an `ldv-acq --source device` process fed by `ldvnav emulate`).
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use ldvnav_devices::{
+    BeamCount, DeviceKind, ImuFrame, LdvFrame, StreamParser, encode_imu, encode_ldv,
+};
+
+/// Frames per kind in the parse measurement.
+const FRAMES: u64 = 400_000;
+/// Sensor seconds of the latency measurement.
+const LATENCY_S: f64 = 15.0;
+
+/// The Markdown section.
+pub fn table() -> Result<String> {
+    let mut md = String::from(
+        "### Device acquisition (`--source device`)\n\n\
+         | figure | IMU frames (48 B) | LDV counter frames (38 B) |\n|---|---|---|\n",
+    );
+    let (imu_fps, imu_mbs) = parse_rate(DeviceKind::Imu)?;
+    let (ldv_fps, ldv_mbs) = parse_rate(DeviceKind::Ldv)?;
+    md.push_str(&format!(
+        "| stream parser, 4 KiB reads, one core | {:.2} M frames/s ({imu_mbs:.0} MB/s) | {:.2} M frames/s ({ldv_mbs:.0} MB/s) |\n",
+        imu_fps / 1e6,
+        ldv_fps / 1e6
+    ));
+    let (p50, p99, n) = receive_to_publish_us()?;
+    md.push_str(&format!(
+        "| added latency, datagram received → sample published (ldv-acq, 100 Hz over UDP loopback, {n} samples) | | p50 {p50:.1} µs, p99 {p99:.1} µs |\n\n"
+    ));
+    Ok(md)
+}
+
+/// Frames per second and MB/s of the parser on a clean stream.
+fn parse_rate(kind: DeviceKind) -> Result<(f64, f64)> {
+    let mut stream = Vec::new();
+    for k in 0..FRAMES {
+        let seq = k as u16;
+        match kind {
+            DeviceKind::Imu => stream.extend_from_slice(&encode_imu(&ImuFrame {
+                seq,
+                status: 3,
+                tick: k * 50_000,
+                interval_ticks: 50_000,
+                dtheta: [k as i32; 3],
+                dv: [-(k as i32); 3],
+            })),
+            DeviceKind::Ldv => stream.extend_from_slice(&encode_ldv(&LdvFrame {
+                seq,
+                status: 3,
+                tick: k * 1_000_000,
+                fwd: BeamCount {
+                    count: 300_000 + k as u32,
+                    gate_ticks: 1_000_000,
+                    level: 200,
+                },
+                bwd: BeamCount {
+                    count: 290_000,
+                    gate_ticks: 1_000_000,
+                    level: 200,
+                },
+            })),
+        }
+    }
+    let mut p = StreamParser::new(kind);
+    let mut out = Vec::with_capacity(256);
+    let t0 = Instant::now();
+    let mut n = 0u64;
+    for chunk in stream.chunks(4096) {
+        out.clear();
+        p.push(chunk, &mut out);
+        n += out.len() as u64;
+    }
+    let dt = t0.elapsed().as_secs_f64();
+    if n != FRAMES {
+        bail!("the parser found {n} of {FRAMES} frames in a clean stream");
+    }
+    Ok((n as f64 / dt, stream.len() as f64 / dt / 1e6))
+}
+
+struct Killed(Child);
+impl Drop for Killed {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(self.0.id() as i32, libc::SIGTERM);
+        }
+        let t0 = Instant::now();
+        while matches!(self.0.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// p50 and p99 of publish − receive [µs] over an emulated LDV counter's samples, and how many.
+fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
+    let exe = std::env::current_exe()?;
+    let dir = std::env::temp_dir().join(format!("ldvnav-bench-devices-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let csv = dir.join("stamps.csv");
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let addr = format!("127.0.0.1:{port}");
+    let domain = ldvnav_bus::Domain::unique("bdev");
+    let scenario =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/smoke.toml");
+    let mut reader = Killed(
+        Command::new(&exe)
+            .args([
+                "service",
+                "ldv-acq",
+                "--domain",
+                &domain.name,
+                "--source",
+                "device",
+            ])
+            .args(["--udp-bind", &addr, "--stamps"])
+            .arg(&csv)
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .context("starting ldv-acq")?,
+    );
+    // The reader binds before its bus is up; give it a moment to listen.
+    std::thread::sleep(Duration::from_millis(500));
+    let emulator = Killed(
+        Command::new(&exe)
+            .args([
+                "emulate",
+                "--device",
+                "ldv",
+                "--udp-target",
+                &addr,
+                "--scenario",
+            ])
+            .arg(&scenario)
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .context("starting the emulator")?,
+    );
+    std::thread::sleep(Duration::from_secs_f64(LATENCY_S));
+    drop(emulator);
+    // SAFETY: kill(2) on our own child; it writes the stamps at exit.
+    unsafe {
+        libc::kill(reader.0.id() as i32, libc::SIGTERM);
+    }
+    let _ = reader.0.wait();
+    domain.remove_leftovers();
+    let text = std::fs::read_to_string(&csv).context("the reader's stamps")?;
+    let mut lat: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let v: Vec<u64> = l.split(',').filter_map(|x| x.parse().ok()).collect();
+            (v.len() == 3).then(|| v[1].saturating_sub(v[2]) as f64 / 1e3)
+        })
+        .collect();
+    let _ = std::fs::remove_dir_all(&dir);
+    if lat.len() < 100 {
+        bail!("only {} samples published by the device reader", lat.len());
+    }
+    lat.sort_by(f64::total_cmp);
+    let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
+    Ok((q(0.5), q(0.99), lat.len()))
+}
