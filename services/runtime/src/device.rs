@@ -120,11 +120,37 @@ pub struct DeviceStats {
 
 enum Link {
     Udp(UdpSocket),
-    Serial(Box<dyn serialport::SerialPort>),
+    /// The port, `None` while it is gone (a USB adapter unplugged: reopened every 0.5 s, the
+    /// silence meanwhile a flagged gap), and what reopens it.
+    Serial {
+        port: Option<Box<dyn serialport::SerialPort>>,
+        args: DeviceArgs,
+        retry_ns: u64,
+    },
 }
 
 /// How long one read waits before the loop beats and checks for a stop.
 const READ_TIMEOUT: Duration = Duration::from_millis(5);
+
+fn open_serial(a: &DeviceArgs) -> anyhow::Result<Box<dyn serialport::SerialPort>> {
+    let path = a
+        .serial_path
+        .as_ref()
+        .context("--transport serial needs --serial-path")?;
+    let parity = match a.serial_parity {
+        ParityArg::None => serialport::Parity::None,
+        ParityArg::Even => serialport::Parity::Even,
+        ParityArg::Odd => serialport::Parity::Odd,
+    };
+    serialport::new(path.to_string_lossy(), a.serial_baud)
+        .parity(parity)
+        .data_bits(serialport::DataBits::Eight)
+        .stop_bits(serialport::StopBits::One)
+        .flow_control(serialport::FlowControl::None)
+        .timeout(READ_TIMEOUT)
+        .open()
+        .with_context(|| format!("--serial-path {}", path.display()))
+}
 
 impl Link {
     fn open(a: &DeviceArgs) -> Result<Self, Failure> {
@@ -137,47 +163,60 @@ impl Link {
                     .map_err(Failure::runtime)?;
                 Ok(Link::Udp(s))
             }
-            TransportKind::Serial => {
-                let path = a.serial_path.as_ref().ok_or_else(|| {
-                    Failure::config(anyhow::anyhow!("--transport serial needs --serial-path"))
-                })?;
-                let parity = match a.serial_parity {
-                    ParityArg::None => serialport::Parity::None,
-                    ParityArg::Even => serialport::Parity::Even,
-                    ParityArg::Odd => serialport::Parity::Odd,
-                };
-                let p = serialport::new(path.to_string_lossy(), a.serial_baud)
-                    .parity(parity)
-                    .data_bits(serialport::DataBits::Eight)
-                    .stop_bits(serialport::StopBits::One)
-                    .flow_control(serialport::FlowControl::None)
-                    .timeout(READ_TIMEOUT)
-                    .open()
-                    .with_context(|| format!("--serial-path {}", path.display()))
-                    .map_err(Failure::config)?;
-                Ok(Link::Serial(p))
-            }
+            // The first open must work: a wrong path is a configuration error.
+            TransportKind::Serial => Ok(Link::Serial {
+                port: Some(open_serial(a).map_err(Failure::config)?),
+                args: a.clone(),
+                retry_ns: 0,
+            }),
         }
     }
 
-    /// Bytes read into `buf` (0 after the timeout).
+    /// Bytes read into `buf` (0 after the timeout, or while a serial port is gone).
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let r = match self {
-            Link::Udp(s) => s.recv(buf),
-            Link::Serial(p) => p.read(buf),
+        let transient = |e: &std::io::Error| {
+            matches!(
+                e.kind(),
+                std::io::ErrorKind::TimedOut
+                    | std::io::ErrorKind::WouldBlock
+                    | std::io::ErrorKind::Interrupted
+            )
         };
-        match r {
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(0)
+        match self {
+            Link::Udp(s) => match s.recv(buf) {
+                Err(e) if transient(&e) => Ok(0),
+                r => r,
+            },
+            Link::Serial {
+                port,
+                args,
+                retry_ns,
+            } => {
+                let now = monotonic_ns();
+                let Some(p) = port else {
+                    if now >= *retry_ns {
+                        match open_serial(args) {
+                            Ok(p) => {
+                                eprintln!("serial port reopened");
+                                *port = Some(p);
+                            }
+                            Err(_) => *retry_ns = now + 500_000_000,
+                        }
+                    }
+                    std::thread::sleep(READ_TIMEOUT);
+                    return Ok(0);
+                };
+                match p.read(buf) {
+                    Err(e) if transient(&e) => Ok(0),
+                    Err(e) => {
+                        eprintln!("serial port: {e} (unplugged?): reopening every 0.5 s");
+                        *port = None;
+                        *retry_ns = now + 500_000_000;
+                        Ok(0)
+                    }
+                    r => r,
+                }
             }
-            r => r,
         }
     }
 }
