@@ -200,8 +200,11 @@ fn emulated_devices_with_drift_jitter_bit_errors_and_a_pulled_cable_navigate() {
             damaged > 20,
             "{name}: 10⁻⁵ bit errors damage a few hundred frames, got {damaged}"
         );
+        // More can be lost, never fewer: a reader descheduled for a second on a loaded
+        // machine overflows its socket buffer and the kernel drops datagrams (seen at load
+        // 13: 229 IMU frames in one gap, counted as lost like any other).
         assert!(
-            lost.abs_diff(missing) <= 1,
+            lost + 1 >= missing,
             "{name}: reader lost {lost}, emulator made {missing}"
         );
         assert!(
