@@ -167,6 +167,16 @@ pub fn vehicle_set(dir: &Path) -> String {
     let text = text
         .replace("scenarios/endless.toml", "scenarios/smoke.toml")
         .replace("sensors/paper-2018.toml", "sensors/smoke.toml");
+    rewrite_set(dir, &text)
+}
+
+/// A service-set file of the tree (`file`, from the root) with its outputs in `dir`, its
+/// config paths absolute and this build's binary.
+pub fn set_text(dir: &Path, file: &str) -> String {
+    rewrite_set(dir, &std::fs::read_to_string(root().join(file)).unwrap())
+}
+
+fn rewrite_set(dir: &Path, text: &str) -> String {
     let cfg = root().join("config").canonicalize().unwrap();
     text.replace("${config_dir}/../out/${domain}", &dir.display().to_string())
         .replace(
