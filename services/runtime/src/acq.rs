@@ -150,6 +150,7 @@ where
             match a.source.source {
                 crate::source::SourceKind::Sim => "scenario",
                 crate::source::SourceKind::Replay => "recording",
+                crate::source::SourceKind::Device => "device stream",
             }
         );
     }

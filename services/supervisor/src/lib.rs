@@ -198,7 +198,7 @@ pub struct NavStatus {
 }
 
 /// The flag names of `nav_health` bits, in the order they are listed.
-pub const HEALTH_FLAGS: [(u32, &str); 8] = [
+pub const HEALTH_FLAGS: [(u32, &str); 9] = [
     (
         ldvnav_samples::nav_health::FWD_BEAM_EXCLUDED,
         "fwd-beam-excluded",

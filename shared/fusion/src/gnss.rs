@@ -134,7 +134,9 @@ impl GnssNavigator {
             return Ok(());
         };
         let mut steps = Vec::new();
-        r.pacer.push_ldv(s.t_ns, *s, &mut steps);
+        if !r.pacer.push_ldv(s.t_ns, *s, &mut steps) {
+            self.fe.counters.gps_stale += 1;
+        }
         let mut out = Outputs::default();
         let res = self.run_steps(steps, &mut out);
         self.held.append(&mut out.status);

@@ -155,6 +155,8 @@ pub struct Counters {
     /// LDV samples measured before the navigation state's time, not applied (released out of
     /// order after a silence: `stamps`); counted among `ldv_ok` by the front end.
     pub ldv_stale: u64,
+    /// GNSS fixes measured before the navigation state's time, not applied (mode `gnss-ins`).
+    pub gps_stale: u64,
     /// Alignment windows that failed and restarted.
     pub align_failures: u64,
     /// Filter covariance repairs.
@@ -172,6 +174,7 @@ impl std::ops::Add for Counters {
             ldv_beams_rejected: self.ldv_beams_rejected + o.ldv_beams_rejected,
             ldv_gated: self.ldv_gated + o.ldv_gated,
             ldv_stale: self.ldv_stale + o.ldv_stale,
+            gps_stale: self.gps_stale + o.gps_stale,
             align_failures: self.align_failures + o.align_failures,
             covariance_repairs: self.covariance_repairs + o.covariance_repairs,
         }

@@ -294,9 +294,6 @@ pub fn outage_errors(gps: &[GpsFix], series: &ErrorSeries) -> Option<OutageError
     })
 }
 
-/// Fig 10: horizontal error over time, one line per run.
-pub fn error_plot(path: &Path, runs: &[(&str, &ErrorSeries)]) -> Result<()> {
-
 /// The last component of a path, for titles.
 fn file_name(p: &Path) -> String {
     p.file_name().map_or_else(
