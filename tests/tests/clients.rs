@@ -175,9 +175,12 @@ fn python_decodes_every_channel_of_a_recording() {
             ..LocationFix::from_nav(n0).unwrap()
         };
         assert_eq!(fixes[0]["data"], serde_json::to_value(&fix).unwrap());
+        // The pose frame is the drive's, not the file's: centred on the first solution of
+        // the first file, in every rotated file.
+        let d0 = &ours[0].nav[0];
         let pose = PoseInFrame {
             timestamp: on_calendar,
-            ..PoseInFrame::from_nav(n0, [n0.lat_rad, n0.lon_rad, n0.height_m]).unwrap()
+            ..PoseInFrame::from_nav(n0, [d0.lat_rad, d0.lon_rad, d0.height_m]).unwrap()
         };
         assert_eq!(poses[0]["data"], serde_json::to_value(&pose).unwrap());
         assert_eq!(

@@ -156,8 +156,11 @@ impl Drop for Running {
     }
 }
 
+/// Every service row ready (the status answer's navigation row is not a service).
 fn all_ready(rows: &[CtlResponse]) -> bool {
-    rows.iter().all(|r| r.state == supervised_state::READY)
+    rows.iter()
+        .filter(|r| r.service_id() != ldvnav_supervisor::NAV_ROW_ID)
+        .all(|r| r.state == supervised_state::READY)
 }
 
 fn row<'a>(rows: &'a [CtlResponse], id: &str) -> &'a CtlResponse {
@@ -187,7 +190,11 @@ fn starts_in_dependency_order_behind_readiness_and_stops_in_reverse() {
     .concat();
     let (mut run, c) = Running::start_ready("order", &set);
     let rows = run.status(&c);
-    let order: Vec<String> = rows.iter().map(|r| r.service_id()).collect();
+    let order: Vec<String> = rows
+        .iter()
+        .map(|r| r.service_id())
+        .filter(|id| id != ldvnav_supervisor::NAV_ROW_ID)
+        .collect();
     assert_eq!(order, ["imu", "ldv", "nav"], "status lists start order");
     let r = run.finish().unwrap();
     let ev = &r.events;

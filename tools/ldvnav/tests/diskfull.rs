@@ -75,15 +75,16 @@ fn a_full_disk_ends_the_recording_and_the_set_keeps_navigating() {
     assert!(
         col.collect_until(wall(240.0), |_| {
             said = std::fs::read_to_string(&log).unwrap_or_default();
-            said.contains("disk full")
+            // The whole message: the recorder may be half-way through writing it.
+            said.find("disk full")
+                .is_some_and(|i| said[i..].contains("the set goes on"))
         }),
         "the recorder never reported a full disk:\n{said}"
     );
-    let line = said
-        .lines()
-        .find(|l| l.contains("disk full"))
-        .unwrap()
-        .to_string();
+    // From "disk full" to the end of the message (an error's own text may span lines).
+    let from = said.find("disk full").unwrap();
+    let to = from + said[from..].find("the set goes on").unwrap();
+    let line = said[from..to + "the set goes on".len()].to_string();
     eprintln!("{line}");
     assert!(line.contains("the set goes on"), "{line}");
     // Navigating on: 10 s of sensor time past the moment the recorder stopped.

@@ -118,7 +118,7 @@ fn a_restarted_producer_on_a_loaded_machine_is_not_taken_for_hung() {
         let text = std::fs::read_to_string(&log).unwrap_or_default();
         let lines: Vec<String> = text
             .lines()
-            .filter(|l| l.contains("skipped"))
+            .filter(|l| l.contains("earlier samples not sent"))
             .map(String::from)
             .collect();
         (lines, text)
@@ -153,9 +153,11 @@ fn a_restarted_producer_on_a_loaded_machine_is_not_taken_for_hung() {
         t_ready.elapsed().as_secs_f64() - skip_s - 3.5
     );
     assert_eq!(n, 1, "restarts other than the kill's (state {state})");
+    // "… (N earlier samples not sent)"
     let samples: u64 = skipped
-        .split_whitespace()
-        .find_map(|w| w.parse().ok())
+        .rsplit_once('(')
+        .and_then(|(_, r)| r.split_whitespace().next())
+        .and_then(|w| w.parse().ok())
         .unwrap_or(0);
     // At least a minute of the drive (200 Hz) skipped: the catching-up this test is about.
     assert!(samples >= 12_000, "{skipped}");

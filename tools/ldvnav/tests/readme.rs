@@ -162,7 +162,10 @@ fn every_readme_command_runs_as_written() {
                         let v: serde_json::Value = serde_json::from_slice(&o.stdout)
                             .unwrap_or_else(|e| panic!("{line}: not JSON ({e})"));
                         assert_eq!(v["schema"], 1, "{v}");
-                        assert_eq!(v["services"].as_array().map(Vec::len), Some(5), "{v}");
+                        let set =
+                            std::fs::read_to_string(root().join("config/vehicle.toml")).unwrap();
+                        let n = set.matches("[[service]]").count();
+                        assert_eq!(v["services"].as_array().map(Vec::len), Some(n), "{v}");
                         assert!(v["navigation"]["aiding"].is_string(), "{v}");
                     }
                     if args.get(1).map(String::as_str) == Some("stop") {
