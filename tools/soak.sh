@@ -18,7 +18,9 @@ speed="${2:-20}"
 scenario="${3:-config/scenarios/paper-2018.toml}"
 sensors="${4:-config/sensors/paper-2018.toml}"
 every_s="${SAMPLE_S:-60}"
-bin="$PWD/target/release/ldvnav"
+# The build cargo made (CARGO_TARGET_DIR if set, as cargo itself reads it).
+bin="${CARGO_TARGET_DIR:-$PWD/target}/release/ldvnav"
+case "$bin" in /*) ;; *) bin="$PWD/$bin" ;; esac
 [ -x "$bin" ] || { echo "soak.sh: build first: cargo build --release -p ldvnav" >&2; exit 2; }
 
 work="$(mktemp -d /tmp/ldvnav-soak.XXXXXX)"
