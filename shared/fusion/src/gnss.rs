@@ -33,7 +33,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::frontend::Frontend;
 use crate::navigator::{FilterEstimates, solution_of};
-use crate::stamps::{Pacer, Step};
+use crate::stamps::{Pacer, Step, each_step};
 use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, kf_config};
 
 /// A solution this long after the last applied fix is flagged `COASTING` [ns].
@@ -148,17 +148,10 @@ impl GnssNavigator {
         steps: Vec<Step<GpsFix>>,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
-        let mut result = Ok(());
-        for step in steps {
-            let r = match step {
-                Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
-                Step::Ldv { t_ns, item } => self.fix_step(t_ns, &item, out),
-            };
-            if result.is_ok() {
-                result = r;
-            }
-        }
-        result
+        each_step(steps, |step| match step {
+            Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
+            Step::Ldv { t_ns, item } => self.fix_step(t_ns, &item, out),
+        })
     }
 
     fn imu_step(

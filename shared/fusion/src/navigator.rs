@@ -21,7 +21,7 @@ use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 use crate::frontend::{Frontend, LdvReading};
-use crate::stamps::{Pacer, Step};
+use crate::stamps::{Pacer, Step, each_step};
 use crate::{
     Counters, FusionConfig, FusionError, Mode, Outputs, SampleError, kf_config, ldv_error,
 };
@@ -345,20 +345,13 @@ impl Navigator {
         steps: Vec<Step<(LdvDoppler, LdvReading)>>,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
-        let mut result = Ok(());
-        for step in steps {
-            let r = match step {
-                Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
-                Step::Ldv {
-                    t_ns,
-                    item: (s, reading),
-                } => self.ldv_step(t_ns, &s, reading, out),
-            };
-            if result.is_ok() {
-                result = r;
-            }
-        }
-        result
+        each_step(steps, |step| match step {
+            Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
+            Step::Ldv {
+                t_ns,
+                item: (s, reading),
+            } => self.ldv_step(t_ns, &s, reading, out),
+        })
     }
 
     /// A SINS step over an increment or a part of one; at the IMU epoch, the solution.

@@ -39,6 +39,22 @@ use std::collections::VecDeque;
 use ldvnav_nav::state::Increment;
 use ldvnav_samples::ImuIncrement;
 
+/// Runs `step` on every step in order and returns the first error: a rejected step does not
+/// hold back the ones after it (each is a measurement of its own).
+pub(crate) fn each_step<L, E>(
+    steps: Vec<Step<L>>,
+    mut step: impl FnMut(Step<L>) -> Result<(), E>,
+) -> Result<(), E> {
+    let mut result = Ok(());
+    for s in steps {
+        let r = step(s);
+        if result.is_ok() {
+            result = r;
+        }
+    }
+    result
+}
+
 /// One step of a navigator, in measurement-instant order.
 #[derive(Debug, Clone, Copy)]
 pub(crate) enum Step<L> {
