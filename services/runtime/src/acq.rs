@@ -1,12 +1,12 @@
-//! `imu-acq` and `ldv-acq`: publish one sensor's raw samples from a source, paced in real time,
-//! N× real time, or as fast as possible.
+//! `imu-acq`, `ldv-acq` and `gps-acq`: publish one sensor's raw samples from a source, paced in
+//! real time, N× real time, or as fast as possible.
 
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
-use ldvnav_bus::catalogue::{Imu, Ldv, Topic};
+use ldvnav_bus::catalogue::{Gps, Imu, Ldv, Topic};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::{Bus, Pub, monotonic_ns};
 use ldvnav_samples::service_state;
@@ -47,7 +47,7 @@ pub fn run_imu_acq(a: AcqArgs) -> Result<(), Failure> {
     }
     run::<Imu>("imu-acq", a, |s| match s {
         Acquired::Imu(i) => Some(i),
-        Acquired::Ldv(_) => None,
+        _ => None,
     })
 }
 
@@ -58,7 +58,22 @@ pub fn run_ldv_acq(a: AcqArgs) -> Result<(), Failure> {
     }
     run::<Ldv>("ldv-acq", a, |s| match s {
         Acquired::Ldv(l) => Some(l),
-        Acquired::Imu(_) => None,
+        _ => None,
+    })
+}
+
+/// `gps-acq`: the GNSS receiver's fixes (simulator or replay; a receiver device link is not
+/// implemented yet, docs/devices.md).
+pub fn run_gps_acq(a: AcqArgs) -> Result<(), Failure> {
+    if a.source.source == SourceKind::Device {
+        return Err(Failure::config(anyhow::anyhow!(
+            "gps-acq: --source device is not supported (no GNSS receiver protocol yet); use \
+             --source sim or --source replay"
+        )));
+    }
+    run::<Gps>("gps-acq", a, |s| match s {
+        Acquired::Gps(g) => Some(g),
+        _ => None,
     })
 }
 
@@ -72,6 +87,11 @@ impl Stamped for ldvnav_samples::ImuIncrement {
     }
 }
 impl Stamped for ldvnav_samples::LdvDoppler {
+    fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
+}
+impl Stamped for ldvnav_samples::GpsFix {
     fn t_ns(&self) -> u64 {
         self.t_ns
     }

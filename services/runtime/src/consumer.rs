@@ -7,12 +7,10 @@ use std::time::Duration;
 use clap::Args;
 use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Nav};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
-use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput};
+use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput, StreamUse};
 use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
-use ldvnav_fusion::{Aligner, NavHalf, Outputs, SampleError, merge_key};
-use ldvnav_samples::{
-    AlignmentSolution, FilterStatus, NavSolution, align_phase, nav_health, service_state,
-};
+use ldvnav_fusion::{Aligner, NavHalf, NavStage, Outputs, SampleError};
+use ldvnav_samples::{FilterStatus, NavSolution, StreamKind, nav_health, service_state};
 
 use crate::acq::write_stamps;
 use crate::{BusArgs, Failure, NavArgs};
@@ -79,7 +77,7 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
     let cfg = a.nav.config()?;
     let (bus, id) = a.bus.open("align")?;
     let mut input =
-        Some(SensorInput::new(&bus, cfg.imu.rate_hz, cfg.ldv.rate_hz).map_err(Failure::bus)?);
+        Some(SensorInput::new(&bus, &uses(&cfg.alignment_streams())).map_err(Failure::bus)?);
     // A hand-over is never dropped, live or not.
     let mut out_align =
         Pub::<Align>::with_delivery(&bus, Delivery::Lossless).map_err(Failure::bus)?;
@@ -107,6 +105,7 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
                 let r = match &s {
                     Sample::Imu(i) => aligner.push_imu(i, &mut out),
                     Sample::Ldv(l) => aligner.push_ldv(l, &mut out),
+                    Sample::Gps(_) => Ok(()),
                 };
                 if let Err(e) = r {
                     rej.note(&e);
@@ -127,11 +126,7 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
         if let Some(i) = input.as_ref() {
             last_stats = i.stats();
         }
-        hb.set_counters(
-            out_align.sent(),
-            rej.n,
-            last_stats.lost[0] + last_stats.lost[1],
-        );
+        hb.set_counters(out_align.sent(), rej.n, last_stats.lost_total());
         hb.tick().map_err(Failure::runtime)?;
     }
     hb.stopping();
@@ -149,17 +144,27 @@ const HOLD_MAX_SAMPLES: usize = 36_000;
 pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let cfg = a.nav.config()?;
     let (bus, id) = a.bus.open("navfilter")?;
-    let mut input =
-        SensorInput::new(&bus, cfg.imu.rate_hz, cfg.ldv.rate_hz).map_err(Failure::bus)?;
+    let streams = uses(&cfg.navigation_streams());
+    let mut input = SensorInput::new(&bus, &streams).map_err(Failure::bus)?;
+    if streams.iter().any(|u| u.kind == StreamKind::Gps) {
+        eprintln!(
+            "navfilter: mode {} fuses GNSS fixes ({})",
+            cfg.mode.name(),
+            StreamKind::Gps.info().service
+        );
+    }
     let align_in = Sub::<Align>::new(&bus).map_err(Failure::bus)?;
     let mut nav_out = Pub::<Nav>::new(&bus).map_err(Failure::bus)?;
     let mut status_out = Pub::<FilterStatusTopic>::new(&bus).map_err(Failure::bus)?;
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
-    let mut navigator = NavHalf::new(cfg, false).map_err(Failure::config)?;
+    let mut stage = NavStage::new(
+        NavHalf::new(cfg, false).map_err(Failure::config)?,
+        HOLD_MAX_SAMPLES,
+    );
     if let Some(path) = &a.resume_file
         && let Some(snap) = load_snapshot(path, a.resume_max_age_s)
     {
-        match navigator.resume(&snap) {
+        match stage.resume(&snap) {
             Ok(()) => eprintln!(
                 "navfilter: resumed from {} (state at {} ns)",
                 path.display(),
@@ -170,10 +175,9 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     }
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
     let mut f = Filter {
-        navigator,
-        held: VecDeque::new(),
-        pending: None,
-        window: Vec::new(),
+        stage,
+        rejected: Vec::new(),
+        late_reported: false,
         out: Outputs::default(),
         rej: Rejections {
             service: "navfilter",
@@ -194,25 +198,12 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let (mut seen_silences, mut last_silence) = (0u64, None::<std::time::Instant>);
     loop {
         while let Some(r) = align_in.try_recv().map_err(Failure::runtime)? {
-            if f.navigator.is_navigating() || f.pending.is_some() {
-                continue;
-            }
-            match r.value.phase {
-                // The window's messages, for the beam navigator's re-navigation.
-                align_phase::TRACK => f.window.push(r.value),
-                align_phase::FAILED => f.window.clear(),
-                align_phase::COMPLETE => {
-                    f.window.push(r.value);
-                    f.pending = Some(r.value);
-                    f.release_held(&mut nav_out, &mut status_out, &mut hb)?;
-                }
-                _ => {}
-            }
+            f.feed_align(&r.value, &mut nav_out, &mut status_out, &mut hb)?;
         }
         align_in.take_events();
         if ended {
             // Input is over; the hand-over may still be on its way from a slower aligner.
-            if f.navigator.is_navigating() || f.pending.is_some() || !bus.wait(TICK) {
+            if f.stage.is_navigating() || f.stage.has_hand_over() || !bus.wait(TICK) {
                 break;
             }
             hb.tick().map_err(Failure::runtime)?;
@@ -230,7 +221,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
                     && !input_ended_reported
                     && f.queue.nav.is_empty()
                     && last_input.elapsed().as_secs_f64() > nav_health::INPUT_ENDED_AFTER_S
-                    && f.navigator.is_navigating()
+                    && f.stage.is_navigating()
                 {
                     input_ended_reported = true;
                     f.report_input_ended(&mut nav_out)?;
@@ -242,19 +233,15 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             Next::Stop => break,
         }
         let st = input.stats();
-        hb.set_counters(
-            nav_out.sent(),
-            f.rej.n,
-            st.lost[0] + st.lost[1] + nav_out.dropped(),
-        );
+        hb.set_counters(nav_out.sent(), f.rej.n, st.lost_total() + nav_out.dropped());
         // Degraded while an input has fallen silent recently (a producer restarting, a
         // sensor dropping out), not for the rest of the run after one silence.
-        let silences = st.silences.iter().sum::<u64>();
+        let silences = st.silences_total();
         if silences != seen_silences {
             seen_silences = silences;
             last_silence = Some(std::time::Instant::now());
         }
-        let degraded = f.navigator.is_navigating()
+        let degraded = f.stage.is_navigating()
             && (input_ended_reported
                 || last_silence.is_some_and(|t| t.elapsed() < DEGRADED_AFTER_SILENCE));
         let want = if degraded {
@@ -282,14 +269,20 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     Ok(())
 }
 
+/// The stream table's rows with the sheet's rates.
+fn uses(streams: &[(StreamKind, f64)]) -> Vec<StreamUse> {
+    streams
+        .iter()
+        .map(|&(kind, rate_hz)| StreamUse { kind, rate_hz })
+        .collect()
+}
+
 struct Filter {
-    navigator: NavHalf,
-    /// Samples received before the hand-over is known.
-    held: VecDeque<Sample>,
-    /// A hand-over whose trigger sample has not been reached yet.
-    pending: Option<AlignmentSolution>,
-    /// The completed window's TRACK epochs and its COMPLETE solution.
-    window: Vec<AlignmentSolution>,
+    /// The navigator behind the hand-over cut (the same stage `Fusion` runs offline).
+    stage: NavStage,
+    /// Rejections of the current call (kept for its capacity).
+    rejected: Vec<SampleError>,
+    late_reported: bool,
     out: Outputs,
     rej: Rejections,
     stamps: Option<Vec<(u64, u64)>>,
@@ -360,6 +353,27 @@ impl OutQueue {
 /// Longest hand-over during which the navigation filter keeps beating from its helper thread
 /// (wall time): ten times the replica window's re-navigation on a loaded 2-core machine.
 const HAND_OVER_BEAT_LIMIT: Duration = Duration::from_secs(60);
+
+/// Runs `work` (a hand-over: the beam navigator re-navigates the whole alignment window,
+/// twice, with a smoother between; seconds for the replica's 300 s window on a loaded machine)
+/// on a helper thread while this one keeps the heartbeats going, up to
+/// [`HAND_OVER_BEAT_LIMIT`]: the supervisor took the busy filter for hung (3 s without a beat)
+/// and killed it in the middle of its hand-over. A hand-over that takes longer than the limit
+/// stops the beats again, so a real hang inside it is still caught.
+fn beating<R: Send>(hb: &mut HeartbeatPublisher, work: impl FnOnce() -> R + Send) -> R {
+    std::thread::scope(|scope| {
+        let work = scope.spawn(work);
+        let t0 = std::time::Instant::now();
+        while !work.is_finished() {
+            if t0.elapsed() < HAND_OVER_BEAT_LIMIT {
+                // A beat that cannot go out now is the next one's to make.
+                let _ = hb.tick();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        work.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
+    })
+}
 
 /// How long the navigation filter reports DEGRADED after an input fell silent (wall time).
 const DEGRADED_AFTER_SILENCE: Duration = Duration::from_secs(5);
@@ -473,10 +487,7 @@ fn save_snapshot(path: &std::path::Path, s: &ldvnav_fusion::Snapshot) -> std::io
 }
 
 impl Filter {
-    /// One sample in processing order. Before the hand-over it is held (or, beyond the hold
-    /// limit, taken into the navigator's bookkeeping); with a hand-over pending, samples up to
-    /// its trigger are bookkeeping and the first one after it starts navigation — exactly the
-    /// cut `Fusion` makes in one process.
+    /// One sample in processing order, through the stage (held, bookkeeping or navigation).
     fn feed(
         &mut self,
         s: Sample,
@@ -484,100 +495,70 @@ impl Filter {
         st: &mut Pub<FilterStatusTopic>,
         hb: &mut HeartbeatPublisher,
     ) -> Result<(), Failure> {
-        if !self.navigator.is_navigating() {
-            match self.pending {
-                None => {
-                    self.held.push_back(s);
-                    if self.held.len() > HOLD_MAX_SAMPLES
-                        && let Some(old) = self.held.pop_front()
-                    {
-                        self.push(old, nav, st)?;
-                    }
-                    return Ok(());
-                }
-                Some(a) => {
-                    if merge_key(s.t_ns(), s.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream) {
-                        self.out.clear();
-                        if let Err(e) = self.hand_over(hb) {
-                            eprintln!("navfilter: hand-over refused: {e}");
-                        }
-                        // The beam navigator's re-navigated window goes out at the hand-over.
-                        self.publish(nav, st)?;
-                        self.pending = None;
-                    }
-                }
-            }
-        }
-        self.push(s, nav, st)
-    }
-
-    /// The hand-over: the beam navigator re-navigates the whole alignment window, twice, with
-    /// a smoother between (seconds for the replica's 300 s window on a loaded machine). It runs
-    /// on a helper thread while this one keeps the heartbeats going, up to
-    /// [`HAND_OVER_BEAT_LIMIT`]: the supervisor took the busy filter for hung (3 s without a
-    /// beat) and killed it in the middle of its hand-over. A hand-over that takes longer than
-    /// the limit stops the beats again, so a real hang inside it is still caught.
-    fn hand_over(&mut self, hb: &mut HeartbeatPublisher) -> Result<(), ldvnav_fusion::StartError> {
-        let (navigator, window, out) = (&mut self.navigator, &self.window, &mut self.out);
-        std::thread::scope(|scope| {
-            let work = scope.spawn(|| navigator.start_with(window, out));
-            let t0 = std::time::Instant::now();
-            while !work.is_finished() {
-                if t0.elapsed() < HAND_OVER_BEAT_LIMIT {
-                    let _ = hb.tick();
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            work.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
-        })
-    }
-
-    fn release_held(
-        &mut self,
-        nav: &mut Pub<Nav>,
-        st: &mut Pub<FilterStatusTopic>,
-        hb: &mut HeartbeatPublisher,
-    ) -> Result<(), Failure> {
-        if let (Some(a), Some(first)) = (self.pending, self.held.front())
-            && merge_key(first.t_ns(), first.rank()) > merge_key(a.trigger_t_ns, a.trigger_stream)
-        {
-            // Started late (or restarted): the samples up to the trigger are gone; start at
-            // the first one held. Not byte-identical with an offline run, and said so.
-            eprintln!(
-                "navfilter: hand-over at {} ns precedes the oldest held sample ({} ns): starting late",
-                a.trigger_t_ns,
-                first.t_ns()
-            );
-        }
-        while let Some(s) = self.held.pop_front() {
-            self.feed(s, nav, st, hb)?;
-        }
-        Ok(())
-    }
-
-    fn push(
-        &mut self,
-        s: Sample,
-        nav: &mut Pub<Nav>,
-        st: &mut Pub<FilterStatusTopic>,
-    ) -> Result<(), Failure> {
         self.out.clear();
-        let r = match &s {
-            Sample::Imu(i) => self.navigator.push_imu(i, &mut self.out),
-            Sample::Ldv(l) => self.navigator.push_ldv(l, &mut self.out),
-        };
-        if let Err(e) = r {
-            self.rej.note(&e);
+        self.rejected.clear();
+        let (stage, out, rejected) = (&mut self.stage, &mut self.out, &mut self.rejected);
+        if stage.starts_with(&s) {
+            // The hand-over: the beam navigator re-navigates the window first.
+            beating(hb, || stage.push(&s, out, rejected));
+        } else {
+            stage.push(&s, out, rejected);
         }
-        self.publish(nav, st)?;
+        self.after_step(nav, st)?;
         if let Some(w) = &self.snapshots
             && s.t_ns() >= self.last_snapshot_ns + SNAPSHOT_INTERVAL_NS
-            && let Some(snap) = self.navigator.snapshot()
+            && let Some(snap) = self.stage.snapshot()
         {
             self.last_snapshot_ns = s.t_ns();
             w.offer(snap);
         }
         Ok(())
+    }
+
+    /// One alignment message: a COMPLETE one releases the held samples (and may start
+    /// navigation at once, when samples past its trigger are already held).
+    fn feed_align(
+        &mut self,
+        a: &ldvnav_samples::AlignmentSolution,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+        hb: &mut HeartbeatPublisher,
+    ) -> Result<(), Failure> {
+        self.out.clear();
+        self.rejected.clear();
+        let (stage, out, rejected) = (&mut self.stage, &mut self.out, &mut self.rejected);
+        if stage.align_starts(a) {
+            beating(hb, || stage.push_align(a, out, rejected));
+        } else {
+            stage.push_align(a, out, rejected);
+        }
+        self.after_step(nav, st)
+    }
+
+    /// Reports what the stage refused or said, and publishes its outputs.
+    fn after_step(
+        &mut self,
+        nav: &mut Pub<Nav>,
+        st: &mut Pub<FilterStatusTopic>,
+    ) -> Result<(), Failure> {
+        for e in &self.rejected {
+            if matches!(e, SampleError::HandOver { .. }) {
+                eprintln!("navfilter: {e}");
+            }
+            self.rej.note(e);
+        }
+        if !self.late_reported
+            && let Some(l) = self.stage.late_start()
+        {
+            // Started late (or restarted): the samples up to the trigger had gone.
+            self.late_reported = true;
+            eprintln!(
+                "navfilter: hand-over at {} ns precedes the oldest held sample ({} ns): \
+                 starting late (not byte-identical with an offline run)",
+                l.trigger_t_ns, l.first_t_ns
+            );
+        }
+        self.publish(nav, st)
     }
 
     /// Queues what the last call produced and sends what the pace allows.

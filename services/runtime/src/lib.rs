@@ -1,6 +1,6 @@
 //! The ldvnav service processes' shared part. Each service binary (`services/<name>`) and
-//! `ldvnav service <name>` call one of the `run_*` functions here (imu-acq, ldv-acq, align,
-//! navfilter, recorder); the maths they run is
+//! `ldvnav service <name>` call one of the `run_*` functions here (imu-acq, ldv-acq, gps-acq,
+//! align, navfilter, recorder); the maths they run is
 //! `ldvnav-fusion`, the same code the offline runner uses.
 //!
 //! Exit codes of every service:
@@ -21,7 +21,7 @@ mod source;
 
 use std::process::ExitCode;
 
-pub use acq::{AcqArgs, run_imu_acq, run_ldv_acq};
+pub use acq::{AcqArgs, run_gps_acq, run_imu_acq, run_ldv_acq};
 pub use args::{BusArgs, NavArgs, SpeedArg};
 pub use consumer::{ConsumerArgs, WakeArg, run_align, run_navfilter};
 pub use device::{DeviceArgs, DeviceStats, ParityArg, TransportKind};

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use ldvnav_record::{Reader, Record};
-use ldvnav_samples::{ImuIncrement, LdvDoppler};
+use ldvnav_samples::{GpsFix, ImuIncrement, LdvDoppler};
 use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
 
 use crate::Failure;
@@ -20,7 +20,7 @@ pub enum SourceKind {
     Sim,
     /// An MCAP file (needs `--input`).
     Replay,
-    /// A device over serial or UDP (imu-acq and ldv-acq only; docs/devices.md).
+    /// A device over serial or UDP (imu-acq and ldv-acq; docs/devices.md).
     Device,
 }
 
@@ -54,6 +54,8 @@ pub enum Acquired {
     Imu(ImuIncrement),
     /// LDV.
     Ldv(LdvDoppler),
+    /// GNSS.
+    Gps(GpsFix),
 }
 
 /// A stream of samples of every sensor (the caller keeps its own).
@@ -90,7 +92,8 @@ impl Source {
                 Box::new(sim.filter_map(|s| match s {
                     SimSample::Imu(i) => Some(Acquired::Imu(i)),
                     SimSample::Ldv(l) => Some(Acquired::Ldv(l)),
-                    _ => None,
+                    SimSample::Gps(g) => Some(Acquired::Gps(g)),
+                    SimSample::Truth(_) => None,
                 }))
             }
             SourceKind::Replay => {
@@ -113,6 +116,7 @@ impl Source {
                 Box::new(readers.into_iter().flatten().filter_map(move |r| match r {
                     Ok(Record::Imu(i)) => Some(Acquired::Imu(i)),
                     Ok(Record::Ldv(l)) => Some(Acquired::Ldv(l)),
+                    Ok(Record::Gps(g)) => Some(Acquired::Gps(g)),
                     Ok(_) => None,
                     Err(e) => {
                         eprintln!("replay: {e}");

@@ -2,11 +2,13 @@
 //! through [`Topic`] implementations here, so every `open_or_create` asks for the same QoS.
 //!
 //! Names mirror the MCAP topics of `ldvnav-record` (`ldvnav/imu/increments` ↔
-//! `/imu/increments`), so a recorder maps one to the other without a table of its own.
+//! `/imu/increments`), so a recorder maps one to the other without a table of its own. The
+//! sensor streams' names come from the stream table (`ldvnav_samples::STREAMS`), which the
+//! consumers' merge reads too.
 
 use ldvnav_samples::{
     AlignmentSolution, BenchPayload, FilterStatus, GpsFix, Heartbeat, ImuIncrement, LdvDoppler,
-    NavSolution, TruthState,
+    NavSolution, StreamKind, TruthState,
 };
 
 /// QoS of one publish/subscribe service.
@@ -50,7 +52,7 @@ const SENSOR: Qos = Qos {
 };
 
 macro_rules! topic {
-    ($(#[$m:meta])* $name:ident, $payload:ty, $svc:literal, $qos:expr) => {
+    ($(#[$m:meta])* $name:ident, $payload:ty, $svc:expr, $qos:expr) => {
         $(#[$m])*
         #[derive(Debug, Clone, Copy)]
         pub struct $name;
@@ -64,13 +66,15 @@ macro_rules! topic {
 
 topic!(
     /// Raw IMU increments.
-    Imu, ImuIncrement, "ldvnav/imu/increments", SENSOR);
+    Imu, ImuIncrement, StreamKind::Imu.info().service, SENSOR);
 topic!(
     /// Raw LDV Doppler frequencies.
-    Ldv, LdvDoppler, "ldvnav/ldv/doppler", SENSOR);
+    Ldv, LdvDoppler, StreamKind::Ldv.info().service, SENSOR);
 topic!(
-    /// GPS fixes (reference for evaluation and calibration drives).
-    Gps, GpsFix, "ldvnav/gps/fix", Qos { history: 64, buffer: 64, ..SENSOR });
+    /// GNSS fixes: the aiding of modes `gnss-ins` and `ldv-gnss`, the reference of evaluation
+    /// and calibration drives. 64 fixes are a minute at 1 Hz, the same seconds of history as
+    /// the other sensor streams hold and more.
+    Gps, GpsFix, StreamKind::Gps.info().service, Qos { history: 64, buffer: 64, ..SENSOR });
 topic!(
     /// Simulator truth (only the simulator publishes it).
     Truth, TruthState, "ldvnav/truth/state", SENSOR);

@@ -1,41 +1,25 @@
-//! The sensor input of a consumer (alignment, navigation filter): IMU and LDV subscribers, the
-//! time-ordered merge, silence detection, and per-producer sequence accounting.
+//! The sensor input of a consumer (alignment, navigation filter): a subscriber per stream it
+//! takes (rows of the stream table, `ldvnav_samples::STREAMS`), the time-ordered merge,
+//! silence detection, and per-producer sequence accounting.
 
 use std::time::Duration;
 
-use ldvnav_samples::{ImuIncrement, LdvDoppler, stream_rank};
+pub use ldvnav_samples::Sample;
+use ldvnav_samples::{STREAMS, StreamKind};
 
-use crate::catalogue::{Imu, Ldv};
+use crate::catalogue::{Gps, Imu, Ldv};
 use crate::merge::{StreamSpec, TimeMerge};
 use crate::port::{Sub, WaitOutcome, Waiter};
 use crate::wake::Predictor;
 use crate::{Bus, BusError, Delivery, monotonic_ns};
 
-/// One merged input sample.
-#[derive(Debug, Clone, Copy)]
-pub enum Sample {
-    /// IMU increment.
-    Imu(ImuIncrement),
-    /// LDV Doppler sample.
-    Ldv(LdvDoppler),
-}
-
-impl Sample {
-    /// Sensor time [ns].
-    pub fn t_ns(&self) -> u64 {
-        match self {
-            Sample::Imu(s) => s.t_ns,
-            Sample::Ldv(s) => s.t_ns,
-        }
-    }
-
-    /// [`stream_rank`] of its stream.
-    pub fn rank(&self) -> u32 {
-        match self {
-            Sample::Imu(_) => stream_rank::IMU,
-            Sample::Ldv(_) => stream_rank::LDV,
-        }
-    }
+/// One stream a consumer takes, at the nominal rate its sensor sheet gives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamUse {
+    /// Which stream of the table.
+    pub kind: StreamKind,
+    /// Its nominal rate [Hz]: the merge's watermark and the live silence timeout.
+    pub rate_hz: f64,
 }
 
 /// What [`SensorInput::next`] produced.
@@ -51,19 +35,32 @@ pub enum Next {
     Stop,
 }
 
-/// Counters of the input side, for heartbeats and status.
+/// Counters of the input side, for heartbeats and status, per stream of the table
+/// (`[kind as usize]`; zero for a stream the consumer does not take).
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct InputStats {
-    /// Samples received per stream (IMU, LDV).
-    pub received: [u64; 2],
-    /// Samples missing by sequence number, per stream (gaps within one producer).
-    pub lost: [u64; 2],
+    /// Samples received.
+    pub received: [u64; STREAMS.len()],
+    /// Samples missing by sequence number (gaps within one producer).
+    pub lost: [u64; STREAMS.len()],
     /// Times a stream's producer changed (a restart or a swap: sequence numbers restart).
-    pub producer_changes: [u64; 2],
+    pub producer_changes: [u64; STREAMS.len()],
     /// Times a stream was declared silent.
-    pub silences: [u64; 2],
+    pub silences: [u64; STREAMS.len()],
     /// Samples released out of order (they came after their stream was declared silent).
     pub out_of_order: u64,
+}
+
+impl InputStats {
+    /// Samples lost over every stream.
+    pub fn lost_total(&self) -> u64 {
+        self.lost.iter().sum()
+    }
+
+    /// Silences over every stream.
+    pub fn silences_total(&self) -> u64 {
+        self.silences.iter().sum()
+    }
 }
 
 #[derive(Debug, Default, Clone, Copy)]
@@ -74,15 +71,79 @@ struct Track {
     seen_publisher: bool,
 }
 
+/// A subscriber of one sensor stream, whatever its payload.
+enum AnySub {
+    Imu(Sub<Imu>),
+    Ldv(Sub<Ldv>),
+    Gps(Sub<Gps>),
+}
+
+impl AnySub {
+    fn new(bus: &Bus, kind: StreamKind) -> Result<Self, BusError> {
+        Ok(match kind {
+            StreamKind::Imu => AnySub::Imu(Sub::new(bus)?),
+            StreamKind::Ldv => AnySub::Ldv(Sub::new(bus)?),
+            StreamKind::Gps => AnySub::Gps(Sub::new(bus)?),
+        })
+    }
+
+    /// The next waiting sample and the producer it came from.
+    fn try_recv(&self) -> Result<Option<(u128, Sample)>, BusError> {
+        Ok(match self {
+            AnySub::Imu(s) => s.try_recv()?.map(|r| (r.origin, Sample::Imu(r.value))),
+            AnySub::Ldv(s) => s.try_recv()?.map(|r| (r.origin, Sample::Ldv(r.value))),
+            AnySub::Gps(s) => s.try_recv()?.map(|r| (r.origin, Sample::Gps(r.value))),
+        })
+    }
+
+    fn has_samples(&self) -> bool {
+        match self {
+            AnySub::Imu(s) => s.has_samples(),
+            AnySub::Ldv(s) => s.has_samples(),
+            AnySub::Gps(s) => s.has_samples(),
+        }
+    }
+
+    fn take_events(&self) {
+        match self {
+            AnySub::Imu(s) => drop(s.take_events()),
+            AnySub::Ldv(s) => drop(s.take_events()),
+            AnySub::Gps(s) => drop(s.take_events()),
+        }
+    }
+
+    fn publishers(&self) -> usize {
+        match self {
+            AnySub::Imu(s) => s.publishers(),
+            AnySub::Ldv(s) => s.publishers(),
+            AnySub::Gps(s) => s.publishers(),
+        }
+    }
+
+    fn add_to(&self, w: &mut Waiter) {
+        match self {
+            AnySub::Imu(s) => w.add(s),
+            AnySub::Ldv(s) => w.add(s),
+            AnySub::Gps(s) => w.add(s),
+        }
+    }
+}
+
+/// One subscribed stream: its subscriber, silence timeout and sequence accounting.
+struct Input {
+    kind: StreamKind,
+    sub: AnySub,
+    silence_ns: u64,
+    track: Track,
+}
+
 /// See the module documentation.
 pub struct SensorInput {
-    imu: Sub<Imu>,
-    ldv: Sub<Ldv>,
+    /// In the order given to [`SensorInput::new`]; merge stream `i` is `streams[i]`.
+    streams: Vec<Input>,
     merge: TimeMerge<Sample>,
     waiter: Waiter,
     delivery: Delivery,
-    silence_ns: [u64; 2],
-    track: [Track; 2],
     stats: InputStats,
     stop: bool,
     /// Predictive wake-up on the IMU stream ([`crate::wake`]), live only.
@@ -94,6 +155,8 @@ pub struct SensorInput {
 /// A live stream is declared silent after this many nominal periods without a sample, and at
 /// least [`MIN_SILENCE`], so a dead LDV costs the IMU path one short stall, not one per sample.
 const SILENT_AFTER_PERIODS: f64 = 5.0;
+/// Of a slow stream, the time past its expected sample after which it is silent [s].
+const SLOW_STREAM_SLACK_S: f64 = 0.3;
 /// A producer that is only descheduled is not silent: on a 2-core machine at load 10 a process
 /// waits tens of milliseconds for a core, and the 20 ms this was before declared a healthy IMU
 /// stream silent, let the LDV samples behind it go first and delivered the IMU samples out of
@@ -105,43 +168,54 @@ const MIN_SILENCE: Duration = Duration::from_millis(200);
 const REPLAY_SILENCE: Duration = Duration::from_secs(2);
 
 impl SensorInput {
-    /// Subscribes to IMU and LDV. The rates give the watermarks and the live silence timeouts.
-    pub fn new(bus: &Bus, imu_rate_hz: f64, ldv_rate_hz: f64) -> Result<Self, BusError> {
-        let imu = Sub::<Imu>::new(bus)?;
-        let ldv = Sub::<Ldv>::new(bus)?;
+    /// Subscribes to `streams` (each at most once). Their rates give the watermarks and the
+    /// live silence timeouts; their table ranks the order at equal stamps.
+    pub fn new(bus: &Bus, streams: &[StreamUse]) -> Result<Self, BusError> {
         let mut waiter = Waiter::new();
-        waiter.add(&imu);
-        waiter.add(&ldv);
         let silence = |rate: f64| {
-            let d = Duration::from_secs_f64(SILENT_AFTER_PERIODS / rate.max(1e-3));
+            let period = 1.0 / rate.max(1e-3);
+            // A slow stream (GNSS at 1 Hz) going quiet is an outage (a tunnel), not a dead
+            // producer: five periods would hold every IMU sample behind its watermark for 5 s;
+            // one period and a slack declares it silent 0.3 s after the fix that did not come.
+            let d = Duration::from_secs_f64(
+                (SILENT_AFTER_PERIODS * period).min(period + SLOW_STREAM_SLACK_S),
+            );
             match bus.delivery() {
                 Delivery::Live => d.max(MIN_SILENCE),
                 Delivery::Lossless => REPLAY_SILENCE,
             }
             .as_nanos() as u64
         };
+        let mut inputs: Vec<Input> = Vec::with_capacity(streams.len());
+        let mut specs = Vec::with_capacity(streams.len());
+        for u in streams {
+            if inputs.iter().any(|i| i.kind == u.kind) {
+                continue;
+            }
+            let sub = AnySub::new(bus, u.kind)?;
+            sub.add_to(&mut waiter);
+            let rank = u.kind.info().rank;
+            specs.push(match bus.delivery() {
+                Delivery::Live => StreamSpec::at_rate(rank, u.rate_hz),
+                Delivery::Lossless => StreamSpec::unbounded(rank),
+            });
+            inputs.push(Input {
+                kind: u.kind,
+                sub,
+                silence_ns: silence(u.rate_hz),
+                // Live, a stream that never appears is silent after its timeout from now; in
+                // a lossless replay it is waited for (its producer may start a little later).
+                track: Track {
+                    last_arrival_ns: monotonic_ns(),
+                    ..Track::default()
+                },
+            });
+        }
         Ok(Self {
-            imu,
-            ldv,
-            merge: TimeMerge::new(&match bus.delivery() {
-                Delivery::Live => [
-                    StreamSpec::at_rate(stream_rank::IMU, imu_rate_hz),
-                    StreamSpec::at_rate(stream_rank::LDV, ldv_rate_hz),
-                ],
-                Delivery::Lossless => [
-                    StreamSpec::unbounded(stream_rank::IMU),
-                    StreamSpec::unbounded(stream_rank::LDV),
-                ],
-            }),
+            streams: inputs,
+            merge: TimeMerge::new(&specs),
             waiter,
             delivery: bus.delivery(),
-            silence_ns: [silence(imu_rate_hz), silence(ldv_rate_hz)],
-            // Live, a stream that never appears is silent after its timeout from now; in a
-            // lossless replay it is waited for (its producer may start a little later).
-            track: [Track {
-                last_arrival_ns: monotonic_ns(),
-                ..Track::default()
-            }; 2],
             stats: InputStats::default(),
             stop: false,
             predictive: None,
@@ -173,8 +247,7 @@ impl SensorInput {
         if self.events_pending {
             // Notifications of samples taken by polling: drained between samples, off the
             // latency path, so the listener's socket never fills up.
-            self.imu.take_events();
-            self.ldv.take_events();
+            self.take_events();
             self.events_pending = false;
         }
         loop {
@@ -205,7 +278,8 @@ impl SensorInput {
             // Sleep until a producer notifies, the caller's deadline, or a silence deadline.
             let mut wait = max_wait - waited;
             if let Some(j) = self.merge.blocked_on() {
-                let due = self.track[j].last_arrival_ns + self.silence_ns[j];
+                let s = &self.streams[j];
+                let due = s.track.last_arrival_ns + s.silence_ns;
                 wait = wait.min(Duration::from_nanos(due.saturating_sub(now)).max(MIN_POLL));
             }
             if let Some(p) = self.predictive
@@ -213,7 +287,7 @@ impl SensorInput {
                 && due + crate::wake::SPIN_NS > now
                 && due < now + wait.as_nanos() as u64
                 && crate::wake::predictive_wait(due, || {
-                    self.imu.has_samples() || self.ldv.has_samples()
+                    self.streams.iter().any(|s| s.sub.has_samples())
                 })
             {
                 self.events_pending = true;
@@ -223,75 +297,82 @@ impl SensorInput {
                 // A signal: the next turn checks for SIGTERM/SIGINT.
                 continue;
             }
-            self.imu.take_events();
-            self.ldv.take_events();
+            self.take_events();
+        }
+    }
+
+    fn take_events(&self) {
+        for s in &self.streams {
+            s.sub.take_events();
         }
     }
 
     /// Receives into the merge wherever it has room.
     fn pull(&mut self) -> Result<(), BusError> {
         let now = monotonic_ns();
-        if self.merge.wants(0)
-            && let Some(r) = self.imu.try_recv()?
-        {
-            self.account(0, r.origin, r.value.seq, now);
-            if let Some(p) = self.predictive.as_mut() {
+        for i in 0..self.streams.len() {
+            if !self.merge.wants(i) {
+                continue;
+            }
+            let Some((origin, sample)) = self.streams[i].sub.try_recv()? else {
+                continue;
+            };
+            self.account(i, origin, sample.seq(), now);
+            if self.streams[i].kind == StreamKind::Imu
+                && let Some(p) = self.predictive.as_mut()
+            {
                 p.arrived(now);
             }
-            let _ = self.merge.offer(0, r.value.t_ns, Sample::Imu(r.value));
-        }
-        if self.merge.wants(1)
-            && let Some(r) = self.ldv.try_recv()?
-        {
-            self.account(1, r.origin, r.value.seq, now);
-            let _ = self.merge.offer(1, r.value.t_ns, Sample::Ldv(r.value));
+            // `wants` held: the merge has room for it.
+            let offered = self.merge.offer(i, sample.t_ns(), sample);
+            debug_assert!(offered.is_ok());
         }
         Ok(())
     }
 
     /// Sequence accounting keyed on the producer: numbers restart with every publisher.
     fn account(&mut self, i: usize, origin: u128, seq: u64, now: u64) {
-        let t = &mut self.track[i];
+        let k = self.streams[i].kind as usize;
+        let t = &mut self.streams[i].track;
         t.last_arrival_ns = now;
         t.seen_publisher = true;
-        self.stats.received[i] += 1;
+        self.stats.received[k] += 1;
         if t.origin != Some(origin) {
             if t.origin.is_some() {
-                self.stats.producer_changes[i] += 1;
+                self.stats.producer_changes[k] += 1;
             }
             t.origin = Some(origin);
         } else if seq > t.last_seq + 1 {
-            self.stats.lost[i] += seq - t.last_seq - 1;
+            self.stats.lost[k] += seq - t.last_seq - 1;
         }
         t.last_seq = seq;
     }
 
     fn update_silence(&mut self, now: u64) {
-        let pubs = [self.imu.publishers(), self.ldv.publishers()];
-        for (j, &n_pub) in pubs.iter().enumerate() {
-            let t = &mut self.track[j];
+        for j in 0..self.streams.len() {
+            let n_pub = self.streams[j].sub.publishers();
+            let s = &mut self.streams[j];
             if n_pub > 0 {
-                t.seen_publisher = true;
+                s.track.seen_publisher = true;
             }
             if !self.merge.wants(j) || self.merge.is_silent(j) {
                 continue;
             }
-            let gone = self.delivery == Delivery::Lossless && t.seen_publisher && n_pub == 0;
-            let waited_ns = now.saturating_sub(t.last_arrival_ns);
-            let quiet = (self.delivery == Delivery::Live || t.seen_publisher)
-                && waited_ns > self.silence_ns[j];
+            let gone = self.delivery == Delivery::Lossless && s.track.seen_publisher && n_pub == 0;
+            let waited_ns = now.saturating_sub(s.track.last_arrival_ns);
+            let quiet = (self.delivery == Delivery::Live || s.track.seen_publisher)
+                && waited_ns > s.silence_ns;
             if gone || quiet {
                 self.merge.set_silent(j, true);
-                self.stats.silences[j] += 1;
+                self.stats.silences[s.kind as usize] += 1;
             }
         }
     }
 
     fn all_gone(&self) -> bool {
-        let pubs = [self.imu.publishers(), self.ldv.publishers()];
-        (0..2).all(|j| self.track[j].seen_publisher && pubs[j] == 0)
-            && !self.imu.has_samples()
-            && !self.ldv.has_samples()
+        self.streams
+            .iter()
+            .all(|s| s.track.seen_publisher && s.sub.publishers() == 0 && !s.sub.has_samples())
     }
 }
 

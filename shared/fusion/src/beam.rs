@@ -85,6 +85,8 @@ struct Running {
     /// Last LDV epoch at which a beam or the stop's zero velocity was used [ns]: the lateral
     /// constraint alone does not make the solution aided (the along-track error is then free).
     last_aided_ns: u64,
+    /// Last GNSS fix fused (`beam.gnss_aiding`) [ns].
+    last_fix_ns: Option<u64>,
     /// Resumed from a snapshot: the first IMU sample bridges the outage.
     bridge_pending: bool,
     /// Solutions before this time carry `RESUMED` [ns].
@@ -512,6 +514,7 @@ impl BeamNavigator {
             dr: DeadReckoner::new(state.pos, state.t_ns),
             last_ldv_ns: state.t_ns,
             last_aided_ns: state.t_ns,
+            last_fix_ns: None,
             bridge_pending: false,
             resumed_until_ns: 0,
             next_mark_ns: state.t_ns + self.cfg.beam.smoother_mark_ns,
@@ -630,6 +633,12 @@ impl Running {
         health |= self.fe.input_health(st.t_ns);
         if st.t_ns < self.resumed_until_ns {
             health |= nav_health::RESUMED;
+        }
+        if self
+            .last_fix_ns
+            .is_some_and(|t| st.t_ns.saturating_sub(t) <= crate::gnss::COAST_AFTER_NS)
+        {
+            health |= nav_health::GNSS_AIDING;
         }
         // Fault exclusion in the solution itself, so a consumer of the navigation stream alone
         // sees it (the filter status carries the per-epoch decisions).
@@ -800,6 +809,7 @@ impl Running {
                 why: e.to_string(),
             })?;
         *self.mech.state_mut() = st;
+        self.last_fix_ns = Some(s.t_ns);
         Ok(())
     }
 }
@@ -881,6 +891,7 @@ impl BeamNavigator {
             dr: DeadReckoner::new(dr_pos, s.t_ns),
             last_ldv_ns: s.t_ns,
             last_aided_ns: s.t_ns,
+            last_fix_ns: None,
             bridge_pending: true,
             resumed_until_ns: 0,
             next_mark_ns: u64::MAX,
@@ -1026,29 +1037,10 @@ impl NavHalf {
         }
     }
 
-    /// Starts from the aligner's output of this call (its COMPLETE solution, after the TRACK
-    /// epochs); the beam navigator's window outputs are appended to `out`.
-    pub(crate) fn start(&mut self, out: &mut Outputs) {
-        let Some(a) = out
-            .align
-            .iter()
-            .rfind(|a| a.phase == align_phase::COMPLETE)
-            .copied()
-        else {
-            return;
-        };
-        // The aligner's own output: refusing it would be a bug, and the pipeline would then
-        // simply keep waiting (visible as no navigation output).
-        match self {
-            NavHalf::Velocity(n) => {
-                let _ = n.start(&a);
-            }
-            NavHalf::Beam(n) => {
-                let align = out.align.clone();
-                let _ = n.start(&align, out);
-            }
-            NavHalf::Gnss(_) => {}
-        }
+    /// True for the mode that aligns itself from GNSS (`gnss-ins`): no LDV alignment is its
+    /// start, so nothing waits for one.
+    pub fn aligns_itself(&self) -> bool {
+        matches!(self, NavHalf::Gnss(_))
     }
 
     #[allow(missing_docs)]

@@ -65,8 +65,15 @@ pub enum Mode {
 impl Mode {
     /// The paper's modes, in the order of its table.
     pub const ALL: [Mode; 3] = [Mode::PureSins, Mode::Ldv1d, Mode::Ldv2d];
-    /// Every mode (the paper's and the beam-level filter).
-    pub const EVERY: [Mode; 4] = [Mode::PureSins, Mode::Ldv1d, Mode::Ldv2d, Mode::LdvBeam];
+    /// Every mode: the paper's, the beam-level filter, and the two with GNSS.
+    pub const EVERY: [Mode; 6] = [
+        Mode::PureSins,
+        Mode::Ldv1d,
+        Mode::Ldv2d,
+        Mode::LdvBeam,
+        Mode::GnssIns,
+        Mode::LdvGnss,
+    ];
 
     /// The kebab-case name used on the command line and in reports.
     pub fn name(self) -> &'static str {
@@ -313,6 +320,14 @@ pub struct GpsToml {
     pub horizontal_white_sigma_m: f64,
     /// White (Doppler) velocity noise 1σ per horizontal axis [m/s].
     pub velocity_white_sigma_m_per_s: f64,
+    /// Nominal fix rate [Hz] (default 1): the navigation filter's input merge waits for a
+    /// fix no earlier than 98 % of a period after the last.
+    #[serde(default = "default_gps_rate_hz")]
+    pub rate_hz: f64,
+}
+
+fn default_gps_rate_hz() -> f64 {
+    1.0
 }
 
 /// The whole sensor file (`config/sensors/*.toml`).
@@ -399,6 +414,8 @@ pub struct GnssInsSpec {
     pub scale_rw_per_sqrt_s: f64,
     /// IMU → antenna, body [m] (`beam.gnss_lever_arm_m`).
     pub lever_arm_b: Vector3<f64>,
+    /// The receiver's nominal fix rate (`gps.rate_hz`) [Hz].
+    pub gps_rate_hz: f64,
 }
 
 /// `[ldv]` of a calibration file (eq 28–29 results).
@@ -628,6 +645,42 @@ pub struct FusionConfig {
     pub gnss: GnssInsSpec,
 }
 
+impl FusionConfig {
+    /// True when the navigation of this configuration fuses GNSS fixes: mode `gnss-ins`, and
+    /// the beam-level filter with its GNSS aiding on (mode `ldv-gnss`, or `ldv-beam` with
+    /// `beam.gnss_aiding`).
+    pub fn uses_gnss(&self) -> bool {
+        match self.mode {
+            Mode::GnssIns => true,
+            Mode::LdvBeam | Mode::LdvGnss => self.beam.gnss_aiding,
+            _ => false,
+        }
+    }
+
+    /// The sensor streams the navigation filter takes, with their nominal rates [Hz]: IMU
+    /// always, LDV unless the mode is `gnss-ins`, GNSS when [`Self::uses_gnss`].
+    pub fn navigation_streams(&self) -> Vec<(ldvnav_samples::StreamKind, f64)> {
+        use ldvnav_samples::StreamKind;
+        let mut v = vec![(StreamKind::Imu, self.imu.rate_hz)];
+        if self.mode != Mode::GnssIns {
+            v.push((StreamKind::Ldv, self.ldv.rate_hz));
+        }
+        if self.uses_gnss() {
+            v.push((StreamKind::Gps, self.gnss.gps_rate_hz));
+        }
+        v
+    }
+
+    /// The streams the in-motion alignment takes (eq 8–24): IMU and LDV.
+    pub fn alignment_streams(&self) -> Vec<(ldvnav_samples::StreamKind, f64)> {
+        use ldvnav_samples::StreamKind;
+        vec![
+            (StreamKind::Imu, self.imu.rate_hz),
+            (StreamKind::Ldv, self.ldv.rate_hz),
+        ]
+    }
+}
+
 const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
 const UG: f64 = 9.806_65e-6;
 
@@ -782,12 +835,13 @@ impl SensorFile {
                     return Err(bad(k, v, "must be a number >= 0"));
                 }
             }
-            if !(g.horizontal_gm_tau_s.is_finite() && g.horizontal_gm_tau_s > 0.0) {
-                return Err(bad(
-                    "gps.horizontal_gm_tau_s",
-                    g.horizontal_gm_tau_s,
-                    "must be a positive number",
-                ));
+            for (k, v) in [
+                ("gps.horizontal_gm_tau_s", g.horizontal_gm_tau_s),
+                ("gps.rate_hz", g.rate_hz),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(bad(k, v, "must be a positive number"));
+                }
             }
         }
         if !(self.align.epoch1_fraction > 0.05 && self.align.epoch1_fraction < 0.95) {
@@ -893,6 +947,7 @@ impl SensorFile {
             // ppm/√h → 1/√s.
             scale_rw_per_sqrt_s: g.scale_walk_ppm_per_sqrt_h * 1e-6 / 60.0,
             lever_arm_b: Vector3::from(self.beam.gnss_lever_arm_m),
+            gps_rate_hz: self.gps.map_or(default_gps_rate_hz(), |g| g.rate_hz),
         }
     }
 

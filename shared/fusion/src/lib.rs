@@ -19,13 +19,15 @@ pub mod config;
 mod frontend;
 pub mod gnss;
 mod navigator;
+pub mod stage;
 mod stamps;
 
 use ldvnav_nav::align::{AlignConfig, AlignModel, AlignPriors, AlignSolver};
 use ldvnav_nav::kf::{self, InitialSigmas, KfConfig, VelocityModel};
 use ldvnav_nav::state::{Increment, InputError};
 use ldvnav_samples::{
-    AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, stream_rank,
+    AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, Sample,
+    stream_rank,
 };
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -36,6 +38,7 @@ use config::{AlignModelName, AlignSolverName, VelocityModelName};
 pub use navigator::{
     Navigator, PURE_SINS_VERTICAL_TAU_S, Snapshot, StartError, track_as_nav, whole_drive,
 };
+pub use stage::{LateStart, NavStage};
 
 const NS: f64 = 1e-9;
 pub use config::{FusionConfig, Mode};
@@ -88,6 +91,15 @@ pub enum SampleError {
         t_ns: u64,
         /// Why.
         why: String,
+    },
+    /// The navigator refused the alignment's hand-over; it keeps waiting (no navigation
+    /// output follows).
+    #[error("hand-over at {t_ns} ns refused: {source}")]
+    HandOver {
+        /// The alignment's trigger time.
+        t_ns: u64,
+        /// Why.
+        source: StartError,
     },
     /// One beam of an LDV sample was invalid (NaN, infinite, beyond the speed range) while the
     /// sensor flagged it valid: the sample was used without that beam. Reported after the
@@ -188,12 +200,15 @@ pub fn merge_key(t_ns: u64, stream_rank: u32) -> (u64, u32) {
     (t_ns, stream_rank)
 }
 
-/// The whole pipeline in one process: every sample goes to the navigator (bookkeeping until
-/// the hand-over) and then to the aligner, and the aligner's COMPLETE solution starts the
-/// navigator at once — exactly what the two services do across processes.
+/// The whole pipeline in one process: every sample goes to the navigator's stage
+/// ([`NavStage`]: bookkeeping until the hand-over) and then to the aligner, whose messages go
+/// to the stage at once — exactly what the two services do across processes, where the
+/// navfilter's stage receives them from the align service.
 pub struct Fusion {
     aligner: Aligner,
-    navigator: beam::NavHalf,
+    stage: NavStage,
+    /// Rejections of the current call (kept for its capacity).
+    rejected: Vec<SampleError>,
 }
 
 impl Fusion {
@@ -207,56 +222,66 @@ impl Fusion {
     pub fn with_smoothing(cfg: FusionConfig, smoothing: bool) -> Result<Self, FusionError> {
         Ok(Self {
             aligner: Aligner::new(cfg)?,
-            navigator: beam::NavHalf::new(cfg, smoothing)?,
+            // The aligner is in this process: its COMPLETE solution comes in the call of its
+            // trigger, so nothing needs holding.
+            stage: NavStage::new(beam::NavHalf::new(cfg, smoothing)?, 0),
+            rejected: Vec::new(),
         })
     }
 
     /// The beam-level navigator, in mode `ldv-beam`.
     pub fn beam(&mut self) -> Option<&mut beam::BeamNavigator> {
-        self.navigator.beam()
+        self.stage.navigator_mut().beam()
     }
 
-    /// One GNSS fix (used only by the beam-level navigator with `beam.gnss_aiding`).
+    /// One GNSS fix (modes `gnss-ins` and `ldv-gnss`; the others ignore it).
     pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
-        self.navigator.push_gps(s)
+        self.push(&Sample::Gps(*s), &mut Outputs::default())
     }
 
     /// Health counters of the whole run.
     pub fn counters(&self) -> Counters {
-        self.aligner.counters() + self.navigator.counters()
+        self.aligner.counters() + self.stage.navigator().counters()
     }
 
     /// True once the filter navigates.
     pub fn is_navigating(&self) -> bool {
-        self.navigator.is_navigating()
+        self.stage.is_navigating()
     }
 
     /// One IMU sample.
     pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
-        let nav = self.navigator.push_imu(s, out);
-        if matches!(self.navigator, beam::NavHalf::Gnss(_)) {
-            // Mode gnss-ins aligns itself from GNSS: no LDV alignment runs.
-            return nav;
-        }
-        let align = self.aligner.push_imu(s, out);
-        self.hand_over(out);
-        nav.and(align)
+        self.push(&Sample::Imu(*s), out)
     }
 
     /// One LDV sample.
     pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
-        if matches!(self.navigator, beam::NavHalf::Gnss(_)) {
-            return Ok(());
-        }
-        let nav = self.navigator.push_ldv(s, out);
-        let align = self.aligner.push_ldv(s, out);
-        self.hand_over(out);
-        nav.and(align)
+        self.push(&Sample::Ldv(*s), out)
     }
 
-    fn hand_over(&mut self, out: &mut Outputs) {
-        if !self.navigator.is_navigating() {
-            self.navigator.start(out);
+    /// One sample of any stream, in processing order; the first refusal it caused.
+    pub fn push(&mut self, s: &Sample, out: &mut Outputs) -> Result<(), SampleError> {
+        self.rejected.clear();
+        self.stage.push(s, out, &mut self.rejected);
+        // Mode gnss-ins aligns itself from GNSS: no LDV alignment runs.
+        if !self.stage.navigator().aligns_itself() {
+            let first = out.align.len();
+            let align = match s {
+                Sample::Imu(i) => self.aligner.push_imu(i, out),
+                Sample::Ldv(l) => self.aligner.push_ldv(l, out),
+                Sample::Gps(_) => Ok(()),
+            };
+            if let Err(e) = align {
+                self.rejected.push(e);
+            }
+            for k in first..out.align.len() {
+                let a = out.align[k];
+                self.stage.push_align(&a, out, &mut self.rejected);
+            }
+        }
+        match self.rejected.first() {
+            Some(e) => Err(e.clone()),
+            None => Ok(()),
         }
     }
 }

@@ -152,6 +152,139 @@ pub mod stream_rank {
     pub const GPS: u32 = 2;
 }
 
+/// The sensor streams of the pipeline: one entry each in [`STREAMS`], which the bus catalogue
+/// (service names, QoS class), the consumers' time-ordered merge (rank, nominal rate) and the
+/// recorder (MCAP topic) all read. Adding a sensor stream is a payload type, a variant here
+/// and in [`Sample`], and its row in [`STREAMS`]; the compiler then names every `match` that
+/// must learn it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum StreamKind {
+    /// [`ImuIncrement`]s.
+    Imu,
+    /// [`LdvDoppler`] samples.
+    Ldv,
+    /// [`GpsFix`]es.
+    Gps,
+}
+
+/// Where a stream's nominal rate comes from (the sensor sheet's key, for the messages).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RateSource {
+    /// `imu.rate_hz` of the sensor sheet.
+    ImuRate,
+    /// `ldv.rate_hz` of the sensor sheet.
+    LdvRate,
+    /// `gps.rate_hz` of the sensor sheet.
+    GpsRate,
+}
+
+/// One row of the stream table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamInfo {
+    /// The stream.
+    pub kind: StreamKind,
+    /// Short name (`imu`, `ldv`, `gps`): logs, heartbeat counters, status.
+    pub name: &'static str,
+    /// iceoryx2 service name (also its event service's).
+    pub service: &'static str,
+    /// MCAP topic of recordings (the service name without the `ldvnav` prefix).
+    pub topic: &'static str,
+    /// Payload type name (as in its `type_name`).
+    pub payload: &'static str,
+    /// Order at equal stamps ([`stream_rank`]).
+    pub rank: u32,
+    /// The sheet key of its nominal rate (the merge's watermark and the silence timeout).
+    pub rate: RateSource,
+}
+
+/// The stream table, indexed by [`StreamKind`] (`STREAMS[kind as usize]`).
+pub const STREAMS: [StreamInfo; 3] = [
+    StreamInfo {
+        kind: StreamKind::Imu,
+        name: "imu",
+        service: "ldvnav/imu/increments",
+        topic: "/imu/increments",
+        payload: "ldvnav.ImuIncrement.v1",
+        rank: stream_rank::IMU,
+        rate: RateSource::ImuRate,
+    },
+    StreamInfo {
+        kind: StreamKind::Ldv,
+        name: "ldv",
+        service: "ldvnav/ldv/doppler",
+        topic: "/ldv/doppler",
+        payload: "ldvnav.LdvDoppler.v1",
+        rank: stream_rank::LDV,
+        rate: RateSource::LdvRate,
+    },
+    StreamInfo {
+        kind: StreamKind::Gps,
+        name: "gps",
+        service: "ldvnav/gps/fix",
+        topic: "/gps/fix",
+        payload: "ldvnav.GpsFix.v1",
+        rank: stream_rank::GPS,
+        rate: RateSource::GpsRate,
+    },
+];
+
+impl StreamKind {
+    /// Its row of [`STREAMS`].
+    pub const fn info(self) -> &'static StreamInfo {
+        &STREAMS[self as usize]
+    }
+}
+
+/// One sensor sample of any stream, as the merge releases it and the pipeline consumes it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sample {
+    /// IMU increment.
+    Imu(ImuIncrement),
+    /// LDV Doppler sample.
+    Ldv(LdvDoppler),
+    /// GNSS fix.
+    Gps(GpsFix),
+}
+
+impl Sample {
+    /// Sensor time [ns].
+    pub fn t_ns(&self) -> u64 {
+        match self {
+            Sample::Imu(s) => s.t_ns,
+            Sample::Ldv(s) => s.t_ns,
+            Sample::Gps(s) => s.t_ns,
+        }
+    }
+
+    /// Per-producer sequence number.
+    pub fn seq(&self) -> u64 {
+        match self {
+            Sample::Imu(s) => s.seq,
+            Sample::Ldv(s) => s.seq,
+            Sample::Gps(s) => s.seq,
+        }
+    }
+
+    /// Its stream.
+    pub fn kind(&self) -> StreamKind {
+        match self {
+            Sample::Imu(_) => StreamKind::Imu,
+            Sample::Ldv(_) => StreamKind::Ldv,
+            Sample::Gps(_) => StreamKind::Gps,
+        }
+    }
+
+    /// [`stream_rank`] of its stream.
+    pub fn rank(&self) -> u32 {
+        self.kind().info().rank
+    }
+
+    /// The processing-order key: sensor time, then stream rank.
+    pub fn key(&self) -> (u64, u32) {
+        (self.t_ns(), self.rank())
+    }
+}
+
 /// Result of the LDV-aided inertial-frame alignment (eq 8–24).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("ldvnav.AlignmentSolution.v2")]
@@ -236,7 +369,7 @@ pub mod nav_health {
     /// interval, or the time since the last one, above 2.5 periods): the filter uses what
     /// comes, with less support.
     pub const LDV_RATE_LOW: u32 = 1 << 7;
-    /// A GNSS fix entered the filter within the last 1.5 s (mode `gnss-ins`).
+    /// A GNSS fix entered the filter within the last 1.5 s (modes `gnss-ins` and `ldv-gnss`).
     pub const GNSS_AIDING: u32 = 1 << 8;
     /// Live set: no IMU or LDV sample for [`INPUT_ENDED_AFTER_S`] while navigating (the drive
     /// ended, or every source is gone). Set on one last copy of the latest solution, with
@@ -662,6 +795,28 @@ pub struct BenchPayload {
 mod tests {
     use super::*;
     use core::mem::{align_of, size_of};
+
+    /// The table is indexed by its kind, its ranks are the processing order, and every
+    /// service name is its MCAP topic under `ldvnav` (the recorder maps one to the other).
+    #[test]
+    fn stream_table_is_consistent() {
+        for (i, s) in STREAMS.iter().enumerate() {
+            assert_eq!(s.kind as usize, i, "{}", s.name);
+            assert_eq!(s.kind.info(), s);
+            assert_eq!(s.service, format!("ldvnav{}", s.topic), "{}", s.name);
+            if i > 0 {
+                assert!(STREAMS[i - 1].rank < s.rank, "{}", s.name);
+            }
+        }
+        let fix = Sample::Gps(GpsFix {
+            t_ns: 7,
+            ..GpsFix::default()
+        });
+        assert_eq!(fix.key(), (7, stream_rank::GPS));
+        assert!(
+            Sample::Imu(ImuIncrement::default()).key() < Sample::Ldv(LdvDoppler::default()).key()
+        );
+    }
 
     /// A failure here means a layout changed: bump the type's `vN` and update the numbers.
     #[test]

@@ -581,6 +581,7 @@ fn t_ns(s: &Acquired) -> u64 {
     match s {
         Acquired::Imu(x) => x.t_ns,
         Acquired::Ldv(x) => x.t_ns,
+        Acquired::Gps(x) => x.t_ns,
     }
 }
 

@@ -132,6 +132,7 @@ pub fn main(a: RunArgs) -> Result<()> {
                 .or(picked_sheet.as_ref().map(|p| p.0.as_path())),
             calibration: a.calibration.as_deref(),
             start_deg: common::start_deg_of(&rec)?,
+            uses_gnss: cfg.uses_gnss(),
         })?
     } else {
         let opts = NavOptions {

@@ -13,6 +13,9 @@ pub enum ServiceCommand {
     ImuAcq(AcqArgs),
     /// LDV acquisition: publishes raw Doppler frequencies from a source.
     LdvAcq(AcqArgs),
+    /// GNSS acquisition: publishes the receiver's fixes from a source (modes gnss-ins and
+    /// ldv-gnss fuse them; the recorder keeps them as the drive's reference).
+    GpsAcq(AcqArgs),
     /// In-motion alignment: publishes the window track and the hand-over.
     Align(ConsumerArgs),
     /// Navigation filter and dead reckoning.
@@ -30,6 +33,7 @@ pub fn main(c: ServiceCommand) -> ExitCode {
     match c {
         ServiceCommand::ImuAcq(a) => main_of("imu-acq", || ldvnav_service::run_imu_acq(a)),
         ServiceCommand::LdvAcq(a) => main_of("ldv-acq", || ldvnav_service::run_ldv_acq(a)),
+        ServiceCommand::GpsAcq(a) => main_of("gps-acq", || ldvnav_service::run_gps_acq(a)),
         ServiceCommand::Align(a) => main_of("align", || ldvnav_service::run_align(a)),
         ServiceCommand::Navfilter(a) => main_of("navfilter", || ldvnav_service::run_navfilter(a)),
         ServiceCommand::Recorder(a) => main_of("recorder", || ldvnav_service::run_recorder(a)),
@@ -169,6 +173,8 @@ pub struct ReplaySet<'a> {
     pub calibration: Option<&'a Path>,
     /// Known start: latitude [deg], longitude [deg], height [m].
     pub start_deg: [f64; 3],
+    /// The mode fuses GNSS (`FusionConfig::uses_gnss`): a gps-acq replays the fixes.
+    pub uses_gnss: bool,
 }
 
 /// Replays a recording through the real service processes as fast as possible (lossless) and
@@ -214,15 +220,22 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     nav_args.extend(path_arg("--sensors", r.sensors));
     nav_args.extend(path_arg("--calibration", r.calibration));
     let mut set = Set::default();
-    for id in ["navfilter", "align"] {
+    // Mode gnss-ins aligns itself from GNSS: no align service, and its filter takes no LDV.
+    let with_align = r.mode != Mode::GnssIns;
+    let consumers: &[&str] = if with_align {
+        &["navfilter", "align"]
+    } else {
+        &["navfilter"]
+    };
+    for id in consumers {
         let mut a = vec![id.to_string()];
         a.extend(nav_args.iter().cloned());
         set.spawn(id, &a)?;
     }
-    // Readiness barrier: both consumers subscribed before any producer starts.
+    // Readiness barrier: every consumer subscribed before any producer starts.
     let mut ready: Vec<String> = Vec::new();
     let t0 = Instant::now();
-    while !(ready.contains(&"navfilter".to_string()) && ready.contains(&"align".to_string())) {
+    while !consumers.iter().all(|c| ready.iter().any(|r| r == c)) {
         while let Some(b) = beats.try_recv()? {
             if b.value.state == service_state::READY {
                 ready.push(b.value.service_id());
@@ -233,12 +246,22 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
             bail!("{id} exited before it was ready ({st})");
         }
         if t0.elapsed() > Duration::from_secs(30) {
-            bail!("navfilter/align not ready after 30 s (ready: {ready:?})");
+            bail!("{consumers:?} not ready after 30 s (ready: {ready:?})");
         }
         waiter.wait(Duration::from_millis(20));
     }
     let input = r.input.display().to_string();
-    for id in ["imu-acq", "ldv-acq"] {
+    // Each producer waits for every consumer of its stream (lossless: a sample sent before
+    // its consumers listen is lost).
+    let producers = [
+        ("imu-acq", consumers.len()),
+        ("ldv-acq", usize::from(with_align) * 2),
+        ("gps-acq", usize::from(r.uses_gnss)),
+    ];
+    for (id, subscribers) in producers {
+        if subscribers == 0 {
+            continue;
+        }
         let mut a = vec![id.to_string()];
         a.extend(common.iter().cloned());
         a.extend([
@@ -249,7 +272,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
             "--speed".into(),
             "max".into(),
             "--wait-subscribers".into(),
-            "2".into(),
+            subscribers.to_string(),
         ]);
         set.spawn(id, &a)?;
     }
@@ -282,7 +305,8 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
             // The aligner ends only when its input ended before the window completed (once
             // complete it stays for its hand-over): the filter would wait for a hand-over that
             // never comes. The offline run's error, not a hang.
-            if align_done
+            if with_align
+                && align_done
                 && !out
                     .align
                     .iter()

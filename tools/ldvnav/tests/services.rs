@@ -131,6 +131,61 @@ fn services_replay_of_an_ldv_on_its_own_clock_is_byte_identical() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// GNSS through the service set: `run --services` starts a gps-acq replaying the fixes, the
+/// navfilter takes the GNSS stream from the stream table into its merge, and the solution is
+/// the offline one byte for byte — in mode `ldv-gnss` (the beam filter with GNSS aiding, after
+/// the LDV alignment) and `gnss-ins` (no align service, no LDV). The solutions must carry the
+/// GNSS_AIDING flag: the fixes were fused, not dropped on the way.
+#[test]
+fn services_replay_with_gnss_is_byte_identical_to_offline() {
+    let d = tmp("determinism-gnss");
+    let rec = d.join("smoke.mcap");
+    let (scn, sensors) = smoke_paths();
+    ok(Command::new(bin())
+        .args(["sim", "--scenario", &scn, "--out"])
+        .arg(&rec));
+    for mode in ["ldv-gnss", "gnss-ins"] {
+        let off = d.join(format!("offline-{mode}.mcap"));
+        let svc = d.join(format!("services-{mode}.mcap"));
+        for (out, services) in [(&off, false), (&svc, true)] {
+            let mut c = Command::new(bin());
+            c.args(["run", "--mode", mode, "--sensors", &sensors, "--input"])
+                .arg(&rec)
+                .arg("--out")
+                .arg(out);
+            if services {
+                c.arg("--services");
+            }
+            ok(&mut c);
+        }
+        let (a, b) = (messages(&off), messages(&svc));
+        let nav = &a["/nav/solution"];
+        assert!(nav.len() > 120 * 200, "{mode}: {} solutions", nav.len());
+        let aided = ldvnav_record::read_all(&svc)
+            .unwrap()
+            .nav
+            .iter()
+            .filter(|n| n.health & ldvnav_samples::nav_health::GNSS_AIDING != 0)
+            .count();
+        assert!(
+            aided > nav.len() / 2,
+            "{mode}: {aided} GNSS-aided solutions"
+        );
+        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
+            let empty = Vec::new();
+            let (x, y) = (
+                a.get(topic).unwrap_or(&empty),
+                b.get(topic).unwrap_or(&empty),
+            );
+            assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
+            if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
+                panic!("{mode} {topic}: message {i} differs");
+            }
+        }
+    }
+    std::fs::remove_dir_all(&d).ok();
+}
+
 fn smoke_paths() -> (String, String) {
     (
         root()
