@@ -185,17 +185,16 @@ impl NavStage {
 
     /// A sample past the hold: the hand-over first if this sample is past the trigger.
     fn feed(&mut self, s: &Sample, out: &mut Outputs, rejected: &mut Vec<SampleError>) {
+        // Refused: the navigator keeps doing its bookkeeping and the refusal is the caller's
+        // to report (no output follows).
         if self.starts_with(s)
             && let Some(a) = self.pending.take()
+            && let Err(e) = self.navigator.start_with(&self.window, out)
         {
-            if let Err(e) = self.navigator.start_with(&self.window, out) {
-                // Refused: the navigator keeps doing its bookkeeping and the refusal is the
-                // caller's to report (no output follows).
-                rejected.push(SampleError::HandOver {
-                    t_ns: a.trigger_t_ns,
-                    source: e,
-                });
-            }
+            rejected.push(SampleError::HandOver {
+                t_ns: a.trigger_t_ns,
+                source: e,
+            });
         }
         let r = match s {
             Sample::Imu(i) => self.navigator.push_imu(i, out),
@@ -225,7 +224,7 @@ mod tests {
         Vec<(usize, AlignmentSolution)>,
     ) {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        let sc = Scenario::load(&root.join("config/scenarios/smoke.toml")).unwrap();
+        let sc = Scenario::load(root.join("config/scenarios/smoke.toml")).unwrap();
         let sheet = SensorFile::load(&root.join("config/sensors/smoke.toml")).unwrap();
         let cfg = sheet.to_config(mode, sc.start.pos, &CalibrationFile::default());
         let sim = Simulator::new(&sc, SimOptions::default()).unwrap();
