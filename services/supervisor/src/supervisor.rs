@@ -85,6 +85,10 @@ pub struct Options {
     pub status_line: bool,
     /// Set from outside to stop the set (SIGINT/SIGTERM and `ctl stop` also stop it).
     pub stop: Arc<AtomicBool>,
+    /// Stop the set once every one of these services has ended (a replay: the navigation
+    /// filter has consumed its input; the aligner idles for its hand-over's history until
+    /// stopped). Empty: run until stopped or until every service has ended.
+    pub until_ended: Vec<String>,
 }
 
 /// What happened to a service, with the CLOCK_MONOTONIC time it was seen.
@@ -520,6 +524,19 @@ impl<'a> Supervisor<'a> {
                 self.status_line(now);
             }
             if self.stop_wanted() {
+                return Ok(());
+            }
+            if !self.opts.until_ended.is_empty()
+                && self.opts.until_ended.iter().all(|id| {
+                    self.by_id.get(id).is_some_and(|&i| {
+                        matches!(
+                            self.units[i].phase,
+                            Phase::Stopped | Phase::Finished | Phase::Failed
+                        )
+                    })
+                })
+            {
+                tracing::info!(services = ?self.opts.until_ended, "ended: stopping the set");
                 return Ok(());
             }
             // Everything ended for good (end of input, policy `never`, restarts used up):

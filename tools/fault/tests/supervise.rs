@@ -68,6 +68,7 @@ impl Running {
             domain: Some(domain.clone()),
             status_line: false,
             stop: stop.clone(),
+            ..Options::default()
         };
         let thread = Some(std::thread::spawn(move || {
             ldvnav_supervisor::run(&set, &opts)

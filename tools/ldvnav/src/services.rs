@@ -1,5 +1,5 @@
-//! `ldvnav service <name>`: one service process of the set, and the orchestration of a set for
-//! `ldvnav run --services`.
+//! `ldvnav service <name>`: one service process of the set; `ldvnav run --services`, the
+//! replay set under the supervisor (the one `ldvnav up` runs); and the bench's process set.
 
 use std::process::ExitCode;
 
@@ -62,11 +62,8 @@ pub(crate) struct Set {
 }
 
 impl Set {
-    fn spawn(&mut self, id: &str, args: &[String]) -> Result<()> {
-        self.spawn_with(id, args, None, false)
-    }
-
-    /// [`Set::spawn`] with a shared epoch (`LDVNAV_EPOCH_NS`) and, `quiet`, stderr discarded.
+    /// Starts `ldvnav service <args>` as `id`, with a shared epoch (`LDVNAV_EPOCH_NS`) and,
+    /// `quiet`, stderr discarded.
     pub(crate) fn spawn_with(
         &mut self,
         id: &str,
@@ -107,17 +104,6 @@ impl Set {
             .iter()
             .map(|(id, c)| (id.clone(), c.id()))
             .collect()
-    }
-
-    /// A child that exited, with its status (taken out of the set).
-    fn exited(&mut self) -> Option<(String, std::process::ExitStatus)> {
-        let i = self
-            .children
-            .iter_mut()
-            .position(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))?;
-        let (id, mut c) = self.children.remove(i);
-        let st = c.wait().ok()?;
-        Some((id, st))
     }
 
     pub(crate) fn terminate(&mut self, id: &str) {
@@ -186,6 +172,44 @@ pub fn run_replay_set(r: &ReplaySet) -> Result<RunOutput> {
     out
 }
 
+/// One service of the replay set as a service-set file entry: the running ldvnav binary,
+/// never restarted (a replay that fails is an error to report, not to retry), with a lease of
+/// minutes: a lossless producer blocks, without beating, while the navigation filter
+/// re-navigates its window (seconds; the filter beats through it for up to a minute).
+fn replay_service(id: &str, args: Vec<String>, depends_on: &[&str]) -> Result<toml::Table> {
+    let exe = std::env::current_exe().context("locating the ldvnav executable")?;
+    let mut t = toml::Table::new();
+    t.insert("id".into(), id.into());
+    t.insert("binary".into(), exe.display().to_string().into());
+    let mut argv = vec![
+        "service".to_string(),
+        id.to_string(),
+        "--domain".into(),
+        "${domain}".into(),
+        "--id".into(),
+        "${id}".into(),
+        "--delivery".into(),
+        "lossless".into(),
+    ];
+    argv.extend(args);
+    t.insert(
+        "args".into(),
+        toml::Value::Array(argv.into_iter().map(toml::Value::from).collect()),
+    );
+    t.insert(
+        "depends_on".into(),
+        toml::Value::Array(depends_on.iter().map(|d| toml::Value::from(*d)).collect()),
+    );
+    t.insert("restart".into(), "never".into());
+    t.insert("heartbeat_timeout_ms".into(), REPLAY_LEASE_MS.into());
+    t.insert("startup_deadline_ms".into(), 30_000.into());
+    t.insert("stop_grace_ms".into(), 5_000.into());
+    Ok(t)
+}
+
+/// The replay services' liveness lease [ms]: five times the longest hand-over beat limit.
+const REPLAY_LEASE_MS: i64 = 300_000;
+
 fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     let bus = Bus::open("run-collector", domain, Delivery::Lossless)?;
     // Subscribe before anything publishes: lossless means nothing is lost once subscribed.
@@ -198,28 +222,20 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     waiter.add(&align);
     waiter.add(&status);
     waiter.add(&beats);
-    let common = vec![
-        "--domain".to_string(),
-        domain.name.clone(),
-        "--delivery".into(),
-        "lossless".into(),
-    ];
-    let mut nav_args = common.clone();
-    nav_args.extend([
-        "--mode".into(),
+    let mut nav_args = vec![
+        "--mode".to_string(),
         r.mode.name().into(),
         // Display of f64 is the shortest text that parses back to the same bits.
         format!("--start-lat-deg={}", r.start_deg[0]),
         format!("--start-lon-deg={}", r.start_deg[1]),
         format!("--start-height-m={}", r.start_deg[2]),
-    ]);
+    ];
     let path_arg = |flag: &str, p: Option<&Path>| -> Vec<String> {
         p.map(|p| vec![flag.to_string(), p.display().to_string()])
             .unwrap_or_default()
     };
     nav_args.extend(path_arg("--sensors", r.sensors));
     nav_args.extend(path_arg("--calibration", r.calibration));
-    let mut set = Set::default();
     // Mode gnss-ins aligns itself from GNSS: no align service, and its filter takes no LDV.
     let with_align = r.mode != Mode::GnssIns;
     let consumers: &[&str] = if with_align {
@@ -227,32 +243,12 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     } else {
         &["navfilter"]
     };
+    let mut services = Vec::new();
     for id in consumers {
-        let mut a = vec![id.to_string()];
-        a.extend(nav_args.iter().cloned());
-        set.spawn(id, &a)?;
+        services.push(replay_service(id, nav_args.clone(), &[])?);
     }
-    // Readiness barrier: every consumer subscribed before any producer starts.
-    let mut ready: Vec<String> = Vec::new();
-    let t0 = Instant::now();
-    while !consumers.iter().all(|c| ready.iter().any(|r| r == c)) {
-        while let Some(b) = beats.try_recv()? {
-            if b.value.state == service_state::READY {
-                ready.push(b.value.service_id());
-            }
-        }
-        beats.take_events();
-        if let Some((id, st)) = set.exited() {
-            bail!("{id} exited before it was ready ({st})");
-        }
-        if t0.elapsed() > Duration::from_secs(30) {
-            bail!("{consumers:?} not ready after 30 s (ready: {ready:?})");
-        }
-        waiter.wait(Duration::from_millis(20));
-    }
-    let input = r.input.display().to_string();
-    // Each producer waits for every consumer of its stream (lossless: a sample sent before
-    // its consumers listen is lost).
+    // Each producer starts once every consumer is READY (subscribed), and waits for every
+    // consumer of its stream (lossless: a sample sent before its consumers listen is lost).
     let producers = [
         ("imu-acq", consumers.len()),
         ("ldv-acq", usize::from(with_align) * 2),
@@ -262,24 +258,43 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
         if subscribers == 0 {
             continue;
         }
-        let mut a = vec![id.to_string()];
-        a.extend(common.iter().cloned());
-        a.extend([
-            "--source".into(),
-            "replay".into(),
-            "--input".into(),
-            input.clone(),
-            "--speed".into(),
-            "max".into(),
-            "--wait-subscribers".into(),
-            subscribers.to_string(),
-        ]);
-        set.spawn(id, &a)?;
+        let args = [
+            "--source",
+            "replay",
+            "--input",
+            &r.input.display().to_string(),
+            "--speed",
+            "max",
+            "--wait-subscribers",
+            &subscribers.to_string(),
+        ]
+        .map(String::from)
+        .to_vec();
+        services.push(replay_service(id, args, consumers)?);
     }
+    let mut file = toml::Table::new();
+    file.insert("domain".into(), domain.name.clone().into());
+    file.insert("delivery".into(), "lossless".into());
+    file.insert(
+        "service".into(),
+        toml::Value::Array(services.into_iter().map(toml::Value::Table).collect()),
+    );
+    let text = toml::to_string(&file).context("writing the replay set")?;
+    let set = ldvnav_supervisor::ServiceSet::parse(&text, Path::new("."))
+        .map_err(|p| anyhow::anyhow!("the replay set: {}", p.join("; ")))?;
+    // The supervisor the vehicle set runs under, in this process: the set ends when the
+    // navigation filter has consumed the recording.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let opts = ldvnav_supervisor::Options {
+        domain: Some(domain.clone()),
+        status_line: false,
+        stop: stop.clone(),
+        until_ended: vec!["navfilter".into()],
+    };
+    let supervisor = std::thread::spawn(move || ldvnav_supervisor::run(&set, &opts));
     let mut out = RunOutput::default();
-    let mut navfilter_done = false;
-    let mut align_done = false;
-    loop {
+    let mut align_ended = false;
+    let collected = loop {
         let mut got = false;
         while let Some(s) = nav.try_recv()? {
             out.nav.push(s.value);
@@ -293,49 +308,57 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
             out.status.push(s.value);
             got = true;
         }
-        while beats.try_recv()?.is_some() {}
+        while let Some(b) = beats.try_recv()? {
+            align_ended |=
+                b.value.service_id() == "align" && b.value.state == service_state::STOPPING;
+        }
         for s in [nav.take_events(), align.take_events(), status.take_events()] {
             let _ = s;
         }
         beats.take_events();
-        if !got {
-            if navfilter_done {
-                break;
-            }
-            // The aligner ends only when its input ended before the window completed (once
-            // complete it stays for its hand-over): the filter would wait for a hand-over that
-            // never comes. The offline run's error, not a hang.
-            if with_align
-                && align_done
-                && !out
-                    .align
-                    .iter()
-                    .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
-            {
-                bail!("{}", crate::common::NO_ALIGNMENT);
-            }
-            if let Some((id, st)) = set.exited() {
-                if id == "navfilter" {
-                    // Its last samples are already in our buffers: one more drain, then stop.
-                    navfilter_done = true;
-                    if !st.success() {
-                        bail!("navfilter failed ({st})");
-                    }
-                    continue;
-                }
-                if !st.success() {
-                    bail!("{id} failed ({st})");
-                }
-                align_done |= id == "align";
-            }
-            waiter.wait(Duration::from_millis(20));
+        if got {
+            continue;
+        }
+        if supervisor.is_finished() {
+            // Every output was published before its service ended: it is in our buffers,
+            // and this turn found none left.
+            break Ok(());
+        }
+        // The aligner ends only when its input ended before the window completed (once
+        // complete it stays for its hand-over): the filter would wait for a hand-over that
+        // never comes. The offline run's error, not a hang.
+        if with_align
+            && align_ended
+            && !out
+                .align
+                .iter()
+                .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
+        {
+            break Err(anyhow::anyhow!("{}", crate::common::NO_ALIGNMENT));
+        }
+        waiter.wait(Duration::from_millis(20));
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let report = supervisor
+        .join()
+        .map_err(|_| anyhow::anyhow!("the replay set's supervisor panicked"))?
+        .context("the replay set")?;
+    collected?;
+    // A service that failed (a non-zero exit, a signal) fails the run; the aligner stopped
+    // by the set's end is not a failure.
+    for e in &report.events {
+        if let ldvnav_supervisor::EventKind::Exited { how, failure, .. } = &e.kind
+            && *failure
+        {
+            bail!("{} failed ({how})", e.id);
         }
     }
-    set.terminate("align");
-    for (id, code) in set.wait_all(Duration::from_secs(5)) {
-        if code != Some(0) {
-            bail!("{id} ended with exit code {code:?}");
-        }
+    if out.nav.is_empty()
+        && !report.events.iter().any(|e| {
+            e.id == "navfilter" && matches!(e.kind, ldvnav_supervisor::EventKind::Exited { .. })
+        })
+    {
+        bail!("the navigation filter never ran");
     }
     Ok(out)
 }

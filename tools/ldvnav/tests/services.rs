@@ -357,6 +357,80 @@ fn live_run_stays_within_the_offline_error() {
     );
 }
 
+/// GNSS in the live set: a gps-acq beside the IMU and LDV producers, the consumers in mode
+/// `ldv-gnss`. The navigation filter takes the fixes from the bus as they come (1 Hz), so the
+/// solutions carry GNSS_AIDING, and the error stays within the offline ldv-gnss run's (+2 %, as
+/// for the set without GNSS).
+#[test]
+fn live_gnss_set_fuses_the_fixes() {
+    let (scn, sensors) = smoke_paths();
+    let sc = ldvnav_sim::Scenario::load(&scn).unwrap();
+    let sheet = ldvnav_fusion::config::SensorFile::load(Path::new(&sensors)).unwrap();
+    let (mut truth, mut imu, mut ldv, mut gps) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for s in ldvnav_sim::Simulator::new(&sc, ldvnav_sim::SimOptions::default()).unwrap() {
+        match s {
+            ldvnav_sim::SimSample::Truth(t) => truth.push(t),
+            ldvnav_sim::SimSample::Imu(i) => imu.push(i),
+            ldvnav_sim::SimSample::Ldv(l) => ldv.push(l),
+            ldvnav_sim::SimSample::Gps(g) => gps.push(g),
+        }
+    }
+    let cfg = sheet.to_config(
+        ldvnav_fusion::Mode::LdvGnss,
+        sc.start.pos,
+        &Default::default(),
+    );
+    let mut f = ldvnav_fusion::Fusion::new(cfg).unwrap();
+    let mut offline = Vec::new();
+    ldvnav_fusion::run_streams_gps_until(&mut f, &imu, &ldv, &gps, |o| {
+        offline.extend_from_slice(&o.nav);
+        true
+    });
+    let mut set = TestSet::new("livegnss", "live");
+    let mut col = Collector::new(&set);
+    start_consumers_with(&mut set, &mut col, "ldv-gnss", &[]);
+    for p in ["imu-acq", "ldv-acq", "gps-acq"] {
+        start_producer(&mut set, p);
+    }
+    let end = offline.last().unwrap().t_ns;
+    assert!(
+        col.collect_until(at_speed(60), |c| c
+            .navs
+            .last()
+            .is_some_and(|n| n.t_ns >= end)),
+        "live run did not reach the end: {} solutions",
+        col.navs.len()
+    );
+    stop(&mut set, &["navfilter", "align"]);
+    let aided = |v: &[ldvnav_samples::NavSolution]| {
+        v.iter()
+            .filter(|n| n.health & ldvnav_samples::nav_health::GNSS_AIDING != 0)
+            .count()
+    };
+    let (e_off, e_live) = (
+        max_error_m(&truth, &offline),
+        max_error_m(&truth, &col.navs),
+    );
+    println!(
+        "ldv-gnss: max horizontal error offline {e_off:.3} m, live {e_live:.3} m; GNSS-aided \
+         solutions {} / {} live, {} / {} offline",
+        aided(&col.navs),
+        col.navs.len(),
+        aided(&offline),
+        offline.len()
+    );
+    assert!(aided(&offline) > offline.len() / 2);
+    assert!(
+        aided(&col.navs) as f64 > 0.95 * aided(&offline) as f64,
+        "live: {} GNSS-aided solutions",
+        aided(&col.navs)
+    );
+    assert!(
+        e_live <= 1.02 * e_off + 0.05,
+        "live {e_live} m vs offline {e_off} m"
+    );
+}
+
 /// kill -9 of the LDV producer mid-drive, restarted by hand 0.4 s later (8 s of sensor time at
 /// 20x): the consumers keep running, navigation coasts on the SINS through the gap, the new
 /// producer (a new publisher, its sequence restarting) is picked up with no action on their

@@ -68,6 +68,28 @@ fn check_accepts_the_vehicle_set_in_dependency_order() {
     assert!(at("navfilter") < at("imu-acq") && at("navfilter") < at("ldv-acq"));
 }
 
+/// The GNSS vehicle set checks too, with its gps-acq after the consumers like the other
+/// producers.
+#[test]
+fn check_accepts_the_gnss_vehicle_set() {
+    let out = Command::new(bin())
+        .args(["up", "--check", "--config"])
+        .arg(root().join("config/vehicle-gnss.toml"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let at = |id: &str| {
+        text.find(&format!("  {id} "))
+            .unwrap_or_else(|| panic!("{id}: {text}"))
+    };
+    assert!(at("navfilter") < at("gps-acq") && at("align") < at("gps-acq"));
+}
+
 #[test]
 fn check_names_every_problem_and_exits_2() {
     let f = write_set(
