@@ -31,13 +31,25 @@ pub struct ExportArgs {
     /// Output text file.
     #[arg(long)]
     out: PathBuf,
-    /// Seconds of week of the recording's t = 0 (default: the `epoch_s` of the imported
-    /// recording the run names, else 0).
+    /// Seconds of week of the recording's t = 0. Default: from the recording's time origin
+    /// (its calendar: GPS time = UTC + 18 s); for a run of a KF-GINS import made without
+    /// `--gps-week`, the import's `epoch_s` (the input's own seconds of week).
     #[arg(long)]
     epoch_sow_s: Option<f64>,
-    /// GPS week written in the first column.
-    #[arg(long, default_value_t = 0)]
-    gps_week: u32,
+    /// GPS week of the recording's t = 0 (default: from the time origin, as the seconds of
+    /// week; 0 where the origin was assumed). Rows after a week's end go on in the next week.
+    #[arg(long)]
+    gps_week: Option<u32>,
+}
+
+/// GPS week and seconds of week of a Unix instant (GPS − UTC = 18 s, the leap seconds since
+/// 1980 as of 2017; no leap second has been added since).
+pub fn gps_week_sow(unix_ns: u64) -> (u32, f64) {
+    // The Unix instant in f64 seconds keeps 0.2 µs at 2026: below the format's 1 µs.
+    let gps_s =
+        unix_ns as f64 * 1e-9 - crate::import::GPS_EPOCH_UNIX_S + crate::import::GPS_MINUS_UTC_S;
+    let week = (gps_s / crate::import::GPS_WEEK_S).floor().max(0.0);
+    (week as u32, gps_s - week * crate::import::GPS_WEEK_S)
 }
 
 /// `ldvnav export`.
@@ -52,11 +64,16 @@ pub fn main(a: ExportArgs) -> Result<()> {
             a.input.display()
         );
     }
-    let epoch = match a.epoch_sow_s {
-        Some(e) => e,
-        None => epoch_of_run(&rec),
+    let (week0, sow0) = match import_epoch_of_run(&rec) {
+        // No calendar: the input's own seconds, week unknown.
+        Some(e) => (0, e),
+        None => match rec.time_origin_unix_ns() {
+            0 => (0, 0.0),
+            t => gps_week_sow(t),
+        },
     };
-    let text = kf_gins_nav(&rec.nav, a.gps_week, epoch);
+    let (week, epoch) = (a.gps_week.unwrap_or(week0), a.epoch_sow_s.unwrap_or(sow0));
+    let text = kf_gins_nav(&rec.nav, week, epoch);
     let tmp = a.out.with_extension("tmp-export");
     let mut f =
         std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
@@ -67,26 +84,25 @@ pub fn main(a: ExportArgs) -> Result<()> {
         "{}: {} solutions (week {}, t = 0 at {} s of week)",
         a.out.display(),
         rec.nav.len(),
-        a.gps_week,
+        week,
         epoch
     );
     Ok(())
 }
 
-/// The import epoch of the recording a run names (`ldvnav.run` → `input` → `ldvnav.import`
-/// → `epoch_s`), or 0.
-fn epoch_of_run(rec: &ldvnav_record::Recording) -> f64 {
-    let Some(input) = rec.metadata.get(meta::RUN).and_then(|m| m.get("input")) else {
-        return 0.0;
-    };
-    let Ok(src) = ldvnav_record::read_all(Path::new(input)) else {
-        return 0.0;
-    };
-    src.metadata
-        .get(crate::import::IMPORT_META)
-        .and_then(|m| m.get("epoch_s"))
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0.0)
+/// The import epoch (`epoch_s`) of the recording a run names (`ldvnav.run` → `input` →
+/// `ldvnav.import`), when that import had no calendar (its time origin was assumed): the
+/// input's own seconds are then the only true time.
+fn import_epoch_of_run(rec: &ldvnav_record::Recording) -> Option<f64> {
+    let input = rec.metadata.get(meta::RUN)?.get("input")?;
+    let src = ldvnav_record::read_all(Path::new(input)).ok()?;
+    let info = src.metadata.get(crate::import::IMPORT_META)?;
+    if info.get(crate::import::TIME_ORIGIN_KEY).map(String::as_str)
+        != Some(crate::import::TIME_ORIGIN_ASSUMED)
+    {
+        return None;
+    }
+    info.get("epoch_s")?.parse().ok()
 }
 
 /// KF-GINS navigation rows. Our ENU velocity becomes N, E, D; roll (about forward) and pitch
@@ -95,7 +111,10 @@ fn epoch_of_run(rec: &ldvnav_record::Recording) -> f64 {
 pub fn kf_gins_nav(nav: &[NavSolution], week: u32, epoch_sow_s: f64) -> String {
     let mut s = String::with_capacity(nav.len() * 160);
     for n in nav {
-        let sow = epoch_sow_s + n.t_ns as f64 * 1e-9;
+        // Past the week's end the rows go on in the next week.
+        let t = epoch_sow_s + n.t_ns as f64 * 1e-9;
+        let weeks = (t / crate::import::GPS_WEEK_S).floor().max(0.0);
+        let (week, sow) = (week + weeks as u32, t - weeks * crate::import::GPS_WEEK_S);
         let v = n.vel_enu_m_per_s;
         let mut yaw = n.heading_rad.to_degrees();
         if yaw > 180.0 {
@@ -115,4 +134,35 @@ pub fn kf_gins_nav(nav: &[NavSolution], week: u32, epoch_sow_s: f64) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The simulator's documented epoch, 2018-01-01T00:00:00Z, a Monday: GPS week 1982 began
+    /// on Sunday 2017-12-31, so one day and the 18 leap seconds into it (an independent
+    /// calendar fact, not this code's arithmetic).
+    #[test]
+    fn the_simulator_epoch_is_week_1982_day_1() {
+        let (week, sow) = gps_week_sow(1_514_764_800_000_000_000);
+        assert_eq!(week, 1982);
+        assert!((sow - 86_418.0).abs() < 1e-6, "{sow}");
+    }
+
+    /// A row past the end of the week is written in the next week, from 0 s.
+    #[test]
+    fn rows_roll_over_into_the_next_week() {
+        let n = NavSolution {
+            t_ns: 1_000_000_000,
+            ..NavSolution::default()
+        };
+        let text = kf_gins_nav(&[n], 2000, 604_799.5);
+        let cols: Vec<f64> = text
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        assert_eq!(cols[0], 2001.0);
+        assert!((cols[1] - 0.5).abs() < 1e-6, "{}", cols[1]);
+    }
 }

@@ -633,11 +633,15 @@ fn fill_distance(truth: &mut [Timed<TruthState>]) {
 }
 
 /// GPS time 0 (1980-01-06T00:00:00Z) as Unix time [s].
-const GPS_EPOCH_UNIX_S: f64 = 315_964_800.0;
+pub const GPS_EPOCH_UNIX_S: f64 = 315_964_800.0;
 /// GPS time − UTC since 2017-01-01 [s] (the leap seconds GPS time does not have).
 pub const GPS_MINUS_UTC_S: f64 = 18.0;
 /// Seconds in a GPS week.
 pub const GPS_WEEK_S: f64 = 604_800.0;
+/// Key of the import metadata saying how the time origin was found.
+pub const TIME_ORIGIN_KEY: &str = "time_origin";
+/// Its value when no calendar was given (input times are not Unix, no week, no origin).
+pub const TIME_ORIGIN_ASSUMED: &str = "assumed";
 
 /// The recording's time origin [Unix ns]: the Unix instant of its sensor time 0, which is input
 /// time `epoch_s` (the earliest instant in the data).
@@ -976,6 +980,11 @@ pub fn main(a: ImportArgs) -> Result<()> {
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
+    if a.gps_week.is_none() && a.time_origin_unix_s.is_none() && streams.epoch_s < 1e9 {
+        // Seconds of week (or of a day) with no week given: the calendar of the file is the
+        // documented default, not the drive's; an export takes its seconds from `epoch_s`.
+        info.insert(TIME_ORIGIN_KEY.into(), TIME_ORIGIN_ASSUMED.into());
+    }
     if let Some(g) = &a.gnss {
         info.insert("gnss".into(), g.display().to_string());
     }
