@@ -469,9 +469,11 @@ fn the_domain_is_owner_only_and_nothing_is_left_after_a_clean_stop() {
             .unwrap()
             .flatten()
             .filter(|e| e.file_name().to_string_lossy().starts_with(&d.prefix()))
-            .map(|e| {
-                let mode = e.metadata().unwrap().permissions().mode() & 0o777;
-                (e.file_name().to_string_lossy().into_owned(), mode)
+            // A segment can vanish between the listing and the stat (iceoryx2 removes its
+            // transient ones); only those still there are judged.
+            .filter_map(|e| {
+                let mode = e.metadata().ok()?.permissions().mode() & 0o777;
+                Some((e.file_name().to_string_lossy().into_owned(), mode))
             })
             .collect()
     };
@@ -525,11 +527,12 @@ fn group_access_in_the_set_file_opens_the_domain_to_the_group_and_no_further() {
         .unwrap()
         .flatten()
         .filter(|e| e.file_name().to_string_lossy().starts_with(&d.prefix()))
-        .map(|e| e.path())
+        // Stat while listing: a transient segment removed in between is not judged.
+        .filter_map(|e| Some((e.path(), e.metadata().ok()?.permissions().mode() & 0o777)))
         .collect();
     assert!(!segments.is_empty());
-    for p in &segments {
-        assert_eq!(mode(p) & 0o007, 0, "{} is {:o}", p.display(), mode(p));
+    for (p, m) in &segments {
+        assert_eq!(m & 0o007, 0, "{} is {:o}", p.display(), m);
     }
     assert_eq!(mode(&root), 0o770, "{}", root.display());
     assert_eq!(mode(&logs), 0o770, "{}", logs.display());
