@@ -216,13 +216,30 @@ impl Pacer {
         let shared: Option<u64> = std::env::var("LDVNAV_EPOCH_NS")
             .ok()
             .and_then(|v| v.parse().ok());
+        Self::with_epoch(speed, shared, monotonic_ns())
+    }
+
+    /// A pacer on the set's epoch `shared` (CLOCK_MONOTONIC ns), or on its first sample's
+    /// instant `now_ns` when there is none.
+    fn with_epoch(speed: SpeedArg, shared: Option<u64>, now_ns: u64) -> Self {
         Self {
             speed,
-            epoch_ns: shared.unwrap_or_else(monotonic_ns),
+            epoch_ns: shared.unwrap_or(now_ns),
             shared_epoch: shared.is_some(),
+            // With a shared epoch, every producer maps sensor time 0 to it, so the IMU and LDV
+            // sample stamped t go out at the same instant; alone, the first sample is t₀.
             t0_ns: shared.map(|_| 0),
             started: false,
         }
+    }
+
+    /// When sample time `t_ns` is due (CLOCK_MONOTONIC ns); `None` as fast as possible.
+    fn due_ns(&mut self, t_ns: u64) -> Option<u64> {
+        let SpeedArg::Factor(f) = self.speed else {
+            return None;
+        };
+        let t0 = *self.t0_ns.get_or_insert(t_ns);
+        Some(self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64)
     }
 
     /// True, until the first sample goes out, when sample time `t_ns` is already past by more
@@ -230,13 +247,18 @@ impl Pacer {
     /// epoch publishes "now", as a real sensor would, not the past. Once publishing, a late
     /// sample is published late (catching up): skipping it would lose an increment.
     fn is_stale(&self, t_ns: u64) -> bool {
-        if self.started {
+        self.is_stale_at(t_ns, monotonic_ns())
+    }
+
+    /// [`Self::is_stale`] at the instant `now_ns`.
+    fn is_stale_at(&self, t_ns: u64, now_ns: u64) -> bool {
+        if self.started || !self.shared_epoch {
             return false;
         }
         match (self.speed, self.t0_ns) {
-            (SpeedArg::Factor(f), Some(t0)) if self.shared_epoch => {
+            (SpeedArg::Factor(f), Some(t0)) => {
                 let due = self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64;
-                monotonic_ns() > due + STALE_AFTER_NS
+                now_ns > due + STALE_AFTER_NS
             }
             _ => false,
         }
@@ -244,19 +266,9 @@ impl Pacer {
 
     /// Sleeps until sample time `t_ns` is due; `false` on SIGTERM/SIGINT.
     fn wait_until(&mut self, bus: &Bus, t_ns: u64) -> bool {
-        let SpeedArg::Factor(f) = self.speed else {
+        let Some(due) = self.due_ns(t_ns) else {
             return !bus.stop_requested();
         };
-        // With a shared epoch, every producer maps sensor time 0 to it, so the IMU and LDV
-        // sample stamped t go out at the same instant.
-        let t0 = *self
-            .t0_ns
-            .get_or_insert(if std::env::var("LDVNAV_EPOCH_NS").is_ok() {
-                0
-            } else {
-                t_ns
-            });
-        let due = self.epoch_ns + ((t_ns.saturating_sub(t0)) as f64 / f) as u64;
         self.started = true;
         loop {
             let now = monotonic_ns();
@@ -267,5 +279,52 @@ impl Pacer {
                 return false;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    /// On the set's epoch, sensor time t is due at epoch + t / speed, for every producer alike.
+    #[test]
+    fn a_shared_epoch_maps_sensor_time_to_wall_time() {
+        let mut p = Pacer::with_epoch(SpeedArg::Factor(1.0), Some(100 * S), 0);
+        assert_eq!(p.due_ns(0), Some(100 * S));
+        assert_eq!(p.due_ns(5 * S), Some(105 * S));
+        let mut fast = Pacer::with_epoch(SpeedArg::Factor(20.0), Some(100 * S), 0);
+        assert_eq!(fast.due_ns(20 * S), Some(101 * S));
+    }
+
+    /// Alone (no shared epoch), the first sample is due at once and the rest follow it.
+    #[test]
+    fn alone_the_first_sample_starts_the_clock() {
+        let mut p = Pacer::with_epoch(SpeedArg::Factor(2.0), None, 7 * S);
+        assert_eq!(p.due_ns(30 * S), Some(7 * S));
+        assert_eq!(p.due_ns(32 * S), Some(8 * S));
+        assert!(!p.is_stale_at(0, u64::MAX), "alone, nothing is stale");
+    }
+
+    /// Joining a running set: samples more than 20 ms past are skipped until one is
+    /// published, then none is (a late sample is caught up on, not lost).
+    #[test]
+    fn a_late_joiner_skips_the_past_then_catches_up() {
+        let mut p = Pacer::with_epoch(SpeedArg::Factor(1.0), Some(100 * S), 0);
+        let now = 110 * S;
+        assert!(p.is_stale_at(5 * S, now));
+        assert!(p.is_stale_at(10 * S - STALE_AFTER_NS - 1, now));
+        assert!(!p.is_stale_at(10 * S - STALE_AFTER_NS, now));
+        p.started = true;
+        assert!(!p.is_stale_at(5 * S, now));
+    }
+
+    /// As fast as possible: nothing is due and nothing is stale.
+    #[test]
+    fn max_speed_is_not_paced() {
+        let mut p = Pacer::with_epoch(SpeedArg::Max, Some(100 * S), 0);
+        assert_eq!(p.due_ns(5 * S), None);
+        assert!(!p.is_stale_at(0, u64::MAX));
     }
 }

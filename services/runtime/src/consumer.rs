@@ -1,6 +1,5 @@
 //! `align` and `navfilter`: the two halves of `ldvnav_fusion::Fusion` as processes.
 
-use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -10,9 +9,11 @@ use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput, StreamUse};
 use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
 use ldvnav_fusion::{Aligner, NavHalf, NavStage, Outputs, SampleError};
-use ldvnav_samples::{FilterStatus, NavSolution, StreamKind, nav_health, service_state};
+use ldvnav_samples::{NavSolution, StreamKind, nav_health, service_state};
 
 use crate::acq::write_stamps;
+use crate::out_queue::OutQueue;
+use crate::snapshot::SnapshotWriter;
 use crate::{BusArgs, Failure, NavArgs};
 
 /// Arguments of `align` and `navfilter`.
@@ -162,7 +163,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         HOLD_MAX_SAMPLES,
     );
     if let Some(path) = &a.resume_file
-        && let Some(snap) = load_snapshot(path, a.resume_max_age_s)
+        && let Some(snap) = crate::snapshot::load(path, a.resume_max_age_s, set_epoch())
     {
         match stage.resume(&snap) {
             Ok(()) => eprintln!(
@@ -184,9 +185,12 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             n: 0,
         },
         stamps: a.stamps.as_ref().map(|_| Vec::new()),
-        snapshots: a.resume_file.clone().map(SnapshotWriter::start),
+        snapshots: a
+            .resume_file
+            .clone()
+            .map(|p| SnapshotWriter::start(p, set_epoch())),
         last_snapshot_ns: 0,
-        queue: OutQueue::new(bus.delivery()),
+        queue: OutQueue::new(bus.delivery() == Delivery::Live),
         last_sent: None,
         nav_seq_offset: 0,
     };
@@ -296,60 +300,6 @@ struct Filter {
     nav_seq_offset: u64,
 }
 
-/// Outputs on their way to the bus, in the order they were made.
-///
-/// Live, they leave at a bounded rate. Why: at the hand-over the beam navigator re-navigates
-/// the alignment window and emits it at once — 12 000 solutions and 6 000 statuses for the
-/// smoke drive's 60 s — and a live publisher drops what a subscriber's buffer (4096, 2048)
-/// cannot take: the recorder lost a third of the back-filled window. Paced at
-/// [`LIVE_OUTPUT_RATE_HZ`] the burst drains in a quarter of a second while the live solutions
-/// queue behind it (their order, and so every subscriber's sequence accounting, is kept).
-/// Lossless sets block on the slowest subscriber anyway and send at once.
-struct OutQueue {
-    nav: VecDeque<NavSolution>,
-    status: VecDeque<FilterStatus>,
-    paced: bool,
-    /// Samples the bucket may send now, and when it was last filled [ns].
-    tokens: f64,
-    filled_ns: u64,
-}
-
-/// Live output rate while a backlog drains, per stream [samples/s]: well above any live rate
-/// (200 Hz × a 20× replay), well below what a subscriber drains (the recorder: 2 M/s).
-const LIVE_OUTPUT_RATE_HZ: f64 = 50_000.0;
-
-/// Largest burst the bucket allows, per stream: a quarter of the smallest subscriber buffer.
-const LIVE_OUTPUT_BURST: f64 = 512.0;
-
-impl OutQueue {
-    fn new(delivery: Delivery) -> Self {
-        Self {
-            nav: VecDeque::new(),
-            status: VecDeque::new(),
-            paced: delivery == Delivery::Live,
-            tokens: LIVE_OUTPUT_BURST,
-            filled_ns: monotonic_ns(),
-        }
-    }
-
-    /// How many of each stream may go out now, at most `wanted`. The clock is read only when
-    /// the bucket cannot cover them: in steady state the queue holds one epoch's outputs, and
-    /// the receive path need not pay a clock read per sample.
-    fn budget(&mut self, wanted: usize) -> usize {
-        if !self.paced {
-            return wanted;
-        }
-        if self.tokens >= wanted as f64 {
-            return wanted;
-        }
-        let now = monotonic_ns();
-        let dt = now.saturating_sub(self.filled_ns) as f64 * 1e-9;
-        self.filled_ns = now;
-        self.tokens = (self.tokens + dt * LIVE_OUTPUT_RATE_HZ).min(LIVE_OUTPUT_BURST);
-        (self.tokens as usize).min(wanted)
-    }
-}
-
 /// Longest hand-over during which the navigation filter keeps beating from its helper thread
 /// (wall time): ten times the replica window's re-navigation on a loaded 2-core machine.
 const HAND_OVER_BEAT_LIMIT: Duration = Duration::from_secs(60);
@@ -381,109 +331,10 @@ const DEGRADED_AFTER_SILENCE: Duration = Duration::from_secs(5);
 /// Sensor time between two resume snapshots [ns].
 const SNAPSHOT_INTERVAL_NS: u64 = 1_000_000_000;
 
-/// The resume file: the snapshot and the set it belongs to.
-#[derive(serde::Serialize, serde::Deserialize)]
-struct ResumeFile {
-    /// `LDVNAV_EPOCH_NS` of the set that wrote it: a new run of the set (a new epoch, its sensor
-    /// clock restarted) must not resume a previous run's state.
-    epoch_ns: Option<u64>,
-    snapshot: ldvnav_fusion::Snapshot,
-}
-
+/// `LDVNAV_EPOCH_NS` of this set: a resume file of another run of the set (a new epoch, its
+/// sensor clock restarted) must not be resumed.
 fn set_epoch() -> Option<u64> {
     std::env::var("LDVNAV_EPOCH_NS").ok()?.parse().ok()
-}
-
-/// A resume snapshot if the file exists, parses, is recent enough and is this set's.
-fn load_snapshot(path: &std::path::Path, max_age_s: f64) -> Option<ldvnav_fusion::Snapshot> {
-    let meta = std::fs::metadata(path).ok()?;
-    let age = meta.modified().ok()?.elapsed().unwrap_or_default();
-    if age.as_secs_f64() > max_age_s {
-        eprintln!(
-            "navfilter: {} is {:.0} s old: aligning afresh",
-            path.display(),
-            age.as_secs_f64()
-        );
-        return None;
-    }
-    let text = std::fs::read_to_string(path).ok()?;
-    match serde_json::from_str::<ResumeFile>(&text) {
-        Ok(f) if f.epoch_ns == set_epoch() => Some(f.snapshot),
-        Ok(_) => {
-            eprintln!(
-                "navfilter: {} is from another run of the set: aligning afresh",
-                path.display()
-            );
-            None
-        }
-        Err(e) => {
-            eprintln!(
-                "navfilter: {}: not a snapshot ({e}): aligning afresh",
-                path.display()
-            );
-            None
-        }
-    }
-}
-
-/// Writes the resume snapshots on its own thread: a write can block for seconds when the disk
-/// is busy (the kernel throttles writers while it writes back), and in the filter's loop that
-/// stopped its heartbeats (the soak saw the navigation filter killed as hung at load 12). A
-/// snapshot offered while the previous one is still being written is skipped; the next second
-/// brings a newer one.
-struct SnapshotWriter {
-    tx: Option<std::sync::mpsc::SyncSender<ldvnav_fusion::Snapshot>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl SnapshotWriter {
-    fn start(path: PathBuf) -> Self {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<ldvnav_fusion::Snapshot>(1);
-        let thread = std::thread::spawn(move || {
-            for snap in rx {
-                if let Err(e) = save_snapshot(&path, &snap) {
-                    eprintln!("navfilter: writing {}: {e}", path.display());
-                }
-            }
-        });
-        Self {
-            tx: Some(tx),
-            thread: Some(thread),
-        }
-    }
-
-    fn offer(&self, snap: ldvnav_fusion::Snapshot) {
-        if let Some(tx) = &self.tx {
-            let _ = tx.try_send(snap);
-        }
-    }
-}
-
-impl Drop for SnapshotWriter {
-    fn drop(&mut self) {
-        // The last snapshot offered is written before the process goes.
-        drop(self.tx.take());
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-/// Writes a snapshot atomically (a reader never sees half a file).
-fn save_snapshot(path: &std::path::Path, s: &ldvnav_fusion::Snapshot) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    let file = ResumeFile {
-        epoch_ns: set_epoch(),
-        snapshot: s.clone(),
-    };
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    std::fs::write(
-        &tmp,
-        serde_json::to_vec(&file).map_err(std::io::Error::other)?,
-    )?;
-    std::fs::rename(tmp, path)
 }
 
 impl Filter {
@@ -581,9 +432,10 @@ impl Filter {
         if self.queue.nav.is_empty() && self.queue.status.is_empty() {
             return Ok(());
         }
-        let budget = self
-            .queue
-            .budget(self.queue.nav.len().max(self.queue.status.len()));
+        let budget = self.queue.budget(
+            self.queue.nav.len().max(self.queue.status.len()),
+            monotonic_ns,
+        );
         let (n_nav, n_st) = (
             budget.min(self.queue.nav.len()),
             budget.min(self.queue.status.len()),
@@ -599,9 +451,7 @@ impl Filter {
         for x in self.queue.status.drain(..n_st) {
             st.send(&x).map_err(Failure::runtime)?;
         }
-        if self.queue.paced {
-            self.queue.tokens -= n_nav.max(n_st) as f64;
-        }
+        self.queue.spend(n_nav.max(n_st));
         Ok(())
     }
 

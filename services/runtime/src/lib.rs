@@ -16,7 +16,9 @@ mod acq;
 mod args;
 mod consumer;
 mod device;
+mod out_queue;
 mod recorder;
+mod snapshot;
 mod source;
 
 use std::process::ExitCode;
