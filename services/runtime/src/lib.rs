@@ -73,6 +73,12 @@ impl Failure {
 /// Runs a service body, printing a failure as `<service>: error: …` and mapping it to its
 /// exit code.
 pub fn main_of(service: &str, body: impl FnOnce() -> Result<(), Failure>) -> ExitCode {
+    // Exit code 0 on SIGTERM/SIGINT (the table above) needs the graceful stop: the signals set
+    // the bus's stop flag, which every loop checks.
+    if let Err(e) = ldvnav_bus::install_stop_signals() {
+        eprintln!("{service}: error: cannot install the SIGTERM/SIGINT handlers: {e}");
+        return ExitCode::from(exit::RUNTIME);
+    }
     match body() {
         Ok(()) => ExitCode::from(exit::OK),
         Err(f) => {

@@ -23,5 +23,12 @@ fn main() -> ExitCode {
         // terminal.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    ExitCode::from(ldvnav_supervisor::up(&Args::parse().up))
+    let args = Args::parse();
+    // Ctrl-C / SIGTERM stop the set in reverse order (the supervisor's loop reads the bus's
+    // stop flag) instead of killing the supervisor.
+    if let Err(e) = ldvnav_bus::install_stop_signals() {
+        eprintln!("supervisor: cannot install the SIGTERM/SIGINT handlers: {e}");
+        return ExitCode::FAILURE;
+    }
+    ExitCode::from(ldvnav_supervisor::up(&args.up))
 }

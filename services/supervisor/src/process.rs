@@ -53,30 +53,40 @@ pub fn spawn(launch: &Launch, log: Option<&Path>) -> std::io::Result<Child> {
         ))?;
         cmd.stdout(f.try_clone()?).stderr(f);
     }
-    // SAFETY: the closure runs in the child between fork and exec and only calls prctl and
-    // getppid, which are async-signal-safe.
+    pdeathsig_on_spawn(&mut cmd);
+    cmd.spawn()
+}
+
+/// If the supervisor dies (even by SIGKILL), its services get SIGTERM rather than running on
+/// unsupervised and holding the streams. `pre_exec` is the one `unsafe` left in the crate:
+/// the standard library cannot check what the closure does between fork and exec.
+#[allow(unsafe_code)]
+fn pdeathsig_on_spawn(cmd: &mut Command) {
+    use rustix::process::{Pid, Signal, getppid, set_parent_process_death_signal};
+    // SAFETY: the closure runs in the child between fork and exec; it only makes the prctl and
+    // getppid system calls (rustix: no allocation, no locks), which are async-signal-safe.
     unsafe {
         cmd.pre_exec(|| {
-            // If the supervisor dies (even by SIGKILL), its services get SIGTERM rather than
-            // running on unsupervised and holding the streams.
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-            if libc::getppid() == 1 {
+            set_parent_process_death_signal(Some(Signal::TERM))?;
+            // The parent died before the prctl: the death signal will never come.
+            if getppid() == Some(Pid::INIT) {
                 return Err(std::io::Error::other("supervisor exited during spawn"));
             }
             Ok(())
         });
     }
-    cmd.spawn()
 }
 
-/// Sends `sig` to the process group led by `pid`.
+/// Sends `sig` (a signal number, e.g. `libc::SIGTERM`) to the process group led by `pid`.
 pub fn signal_group(pid: u32, sig: i32) {
-    if pid > 1 {
-        // SAFETY: kill has no memory effects; a group that is already gone yields ESRCH.
-        unsafe {
-            libc::kill(-(pid as i32), sig);
-        }
-    }
+    let (Some(group), Some(sig)) = (
+        rustix::process::Pid::from_raw(pid as i32).filter(|p| p.as_raw_nonzero().get() > 1),
+        rustix::process::Signal::from_named_raw(sig),
+    ) else {
+        return;
+    };
+    // A group that is already gone yields ESRCH: nothing to do.
+    let _ = rustix::process::kill_process_group(group, sig);
 }
 
 /// "exit code 1", "killed by signal 9 (SIGKILL)".

@@ -23,6 +23,8 @@ pub mod merge;
 mod port;
 pub mod wake;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
@@ -240,8 +242,7 @@ impl Domain {
     /// process of the domain) is refused by name instead of used.
     fn prepare(&self) -> Result<(), String> {
         use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
-        // SAFETY: geteuid has no preconditions.
-        let me = unsafe { libc::geteuid() };
+        let me = rustix::process::geteuid().as_raw();
         let root = std::path::PathBuf::from(self.root_path());
         if let Some(parent) = root.parent()
             && !parent.exists()
@@ -373,7 +374,6 @@ impl Bus {
             })?;
         let _ = node.try_cleanup_dead_nodes();
         domain.restrict_shm().map_err(refused)?;
-        install_stop_handler();
         Ok(Self {
             node,
             domain: domain.clone(),
@@ -396,23 +396,19 @@ impl Bus {
         self.delivery
     }
 
-    /// Sleeps up to `d`; `false` once SIGINT or SIGTERM was received (the service then stops
-    /// gracefully). A signal cuts the sleep short.
+    /// Sleeps up to `d`; `false` once [`stop_requested`] (SIGINT or SIGTERM after
+    /// [`install_stop_signals`]: the service then stops gracefully). A signal cuts the sleep
+    /// short.
     pub fn wait(&self, d: Duration) -> bool {
         if !stop_requested() {
-            let ts = libc::timespec {
-                tv_sec: d.as_secs().min(i32::MAX as u64) as libc::time_t,
-                tv_nsec: d.subsec_nanos() as libc::c_long,
-            };
-            // SAFETY: valid timespec; a null remainder pointer is allowed.
-            unsafe {
-                libc::nanosleep(&ts, std::ptr::null_mut());
-            }
+            // One nanosleep, not restarted: a signal whose handler ran (the stop flag's) ends
+            // it with EINTR, so the caller sees the stop at once. The remainder is not slept.
+            let _ = rustix::thread::nanosleep(&timespec(d));
         }
         !stop_requested()
     }
 
-    /// True once SIGINT or SIGTERM was received (an atomic load: cheap enough per sample).
+    /// [`stop_requested`]: true once SIGINT or SIGTERM was received.
     pub fn stop_requested(&self) -> bool {
         stop_requested()
     }
@@ -432,46 +428,53 @@ fn quiet_iceoryx2_log() {
     ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
-static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// The process's stop flag (see [`stop_flag`]).
+static STOP: std::sync::LazyLock<Arc<AtomicBool>> =
+    std::sync::LazyLock::new(|| Arc::new(AtomicBool::new(false)));
 
-extern "C" fn on_stop_signal(_: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
-    STOP.store(true, std::sync::atomic::Ordering::SeqCst);
+/// The flag [`stop_requested`] and [`Bus::wait`] read. The library installs no signal
+/// handler: which signals stop a process, and how, is its binary's decision, made once in
+/// `main` with [`install_stop_signals`] (or by registering this flag itself). Setting it
+/// directly stops every loop of this process as a signal would.
+pub fn stop_flag() -> Arc<AtomicBool> {
+    Arc::clone(&STOP)
 }
 
-/// SIGTERM and SIGINT set a flag instead of killing the process, so a service finishes its
-/// loop, publishes STOPPING and exits 0. (iceoryx2's own handler is installed only by
-/// `Node::wait`, which ldvnav does not call: its per-call `nanosleep` cost a system call per
-/// sample.)
-fn install_stop_handler() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let handler: extern "C" fn(libc::c_int) = on_stop_signal;
-        // SAFETY: the handler only performs an atomic store.
-        unsafe {
-            libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
-            libc::signal(libc::SIGINT, handler as libc::sighandler_t);
-        }
-    });
+/// For a binary's `main`: SIGTERM and SIGINT set [`stop_flag`] instead of killing the process,
+/// so a service finishes its loop, publishes STOPPING and exits 0.
+///
+/// The handler (signal-hook's, an atomic store: async-signal-safe) is what also cuts a
+/// blocked wait short: `poll`, `nanosleep` and `clock_nanosleep` are never restarted after a
+/// handler ran (signal(7)), whatever `SA_RESTART` says, so [`Waiter::wait`] returns
+/// [`WaitOutcome::Interrupted`] and [`Bus::wait`] returns `false` in the thread the signal
+/// landed on. iceoryx2's own handler is installed only by `Node::wait`, which ldvnav does not
+/// call (its per-call `nanosleep` cost a system call per sample).
+pub fn install_stop_signals() -> std::io::Result<()> {
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop_flag())?;
+    }
+    Ok(())
 }
 
-/// True once this process received SIGTERM or SIGINT (after [`Bus::open`]).
+/// True once [`stop_flag`] was set: by SIGTERM or SIGINT after [`install_stop_signals`]
+/// (an atomic load: cheap enough per sample).
 pub fn stop_requested() -> bool {
-    STOP.load(std::sync::atomic::Ordering::SeqCst)
+    STOP.load(Ordering::SeqCst)
+}
+
+/// A duration as a `timespec` (seconds saturated far beyond any wait of ldvnav's).
+pub(crate) fn timespec(d: Duration) -> rustix::time::Timespec {
+    rustix::time::Timespec {
+        tv_sec: d.as_secs().min(i32::MAX as u64) as i64,
+        tv_nsec: d.subsec_nanos().into(),
+    }
 }
 
 /// CLOCK_MONOTONIC [ns]: one clock shared by every process of the machine, so a stamp taken
 /// by a producer can be compared with one taken by a consumer (latency), and it never jumps
 /// with NTP (heartbeat timeouts). Never sensor time.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always supported on
-    // Linux, so the call cannot fail.
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
-    }
+    // CLOCK_MONOTONIC is always supported on Linux: the call cannot fail.
+    let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }

@@ -311,11 +311,18 @@ impl<T: Topic> Sub<T> {
         self.factory.dynamic_config().number_of_publishers()
     }
 
-    /// The listener's file descriptor, for [`Waiter`].
-    fn fd(&self) -> i32 {
-        // SAFETY: the descriptor is only polled, never closed or read here; it lives as long
-        // as `self.listener`.
-        unsafe { self.listener.file_descriptor().native_handle() }
+    /// The listener's file descriptor, for [`Waiter`], as a `'static` borrow: the descriptor
+    /// lives as long as `self.listener`, and a [`Waiter`] only polls it (never reads or closes
+    /// it) while the service holds both in its own structs; that is the contract of
+    /// [`Waiter::add`].
+    #[allow(unsafe_code)]
+    fn fd(&self) -> rustix::fd::BorrowedFd<'static> {
+        // SAFETY: iceoryx2's `native_handle` is `unsafe` because the caller must not close or
+        // read the descriptor: it is only polled. `borrow_raw` needs the descriptor open for
+        // the borrow's life: it is while the listener lives (the contract above).
+        unsafe {
+            rustix::fd::BorrowedFd::borrow_raw(self.listener.file_descriptor().native_handle())
+        }
     }
 }
 
@@ -335,7 +342,7 @@ pub enum WaitOutcome {
 /// subscribers in plain structs.
 #[derive(Debug, Default)]
 pub struct Waiter {
-    fds: Vec<libc::pollfd>,
+    fds: Vec<rustix::event::PollFd<'static>>,
 }
 
 impl Waiter {
@@ -344,35 +351,22 @@ impl Waiter {
         Self::default()
     }
 
-    /// Adds a subscriber to wait on.
+    /// Adds a subscriber to wait on. The waiter must not outlive the subscriber (it polls the
+    /// subscriber's listener descriptor without borrowing the subscriber).
     pub fn add<T: Topic>(&mut self, sub: &Sub<T>) {
-        self.fds.push(libc::pollfd {
-            fd: sub.fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        });
+        self.fds.push(rustix::event::PollFd::from_borrowed_fd(
+            sub.fd(),
+            rustix::event::PollFlags::IN,
+        ));
     }
 
     /// Waits until a listener is readable or `timeout` passes (µs resolution: `ppoll`).
     pub fn wait(&mut self, timeout: Duration) -> WaitOutcome {
-        let ts = libc::timespec {
-            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
-            tv_nsec: timeout.subsec_nanos() as libc::c_long,
-        };
-        // SAFETY: `fds` is a valid array of pollfd of the given length, `ts` a valid timespec,
-        // and a null signal mask keeps the current one.
-        let r = unsafe {
-            libc::ppoll(
-                self.fds.as_mut_ptr(),
-                self.fds.len() as libc::nfds_t,
-                &ts,
-                std::ptr::null(),
-            )
-        };
-        match r {
-            0 => WaitOutcome::Timeout,
-            r if r > 0 => WaitOutcome::Woken,
-            _ => WaitOutcome::Interrupted,
+        match rustix::event::poll(&mut self.fds, Some(&crate::timespec(timeout))) {
+            Ok(0) => WaitOutcome::Timeout,
+            Ok(_) => WaitOutcome::Woken,
+            // EINTR: a signal's handler ran (a stop request is checked by the caller).
+            Err(_) => WaitOutcome::Interrupted,
         }
     }
 }

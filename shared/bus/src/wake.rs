@@ -67,28 +67,21 @@ pub fn sleep_until(t_ns: u64) {
     if monotonic_ns() >= t_ns {
         return;
     }
-    let ts = libc::timespec {
-        tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
+    let ts = rustix::time::Timespec {
+        tv_sec: (t_ns / 1_000_000_000) as i64,
+        tv_nsec: (t_ns % 1_000_000_000) as i64,
     };
-    // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-    unsafe {
-        libc::clock_nanosleep(
-            libc::CLOCK_MONOTONIC,
-            libc::TIMER_ABSTIME,
-            &ts,
-            std::ptr::null_mut(),
-        );
-    }
+    // EINTR (a signal) ends the sleep early, which the callers allow for: they re-check the
+    // clock and the stop flag.
+    let _ = rustix::thread::clock_nanosleep_absolute(rustix::thread::ClockId::Monotonic, &ts);
 }
 
 /// Timer slack is the kernel's licence to delay a sleeper's wake-up (50 µs by default);
 /// predictive wake-up and periodic publishing need it small.
 pub fn set_timer_slack_1ns() {
-    // SAFETY: prctl(PR_SET_TIMERSLACK) takes one integer argument.
-    unsafe {
-        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
-    }
+    // Best effort: a kernel that refuses keeps its default slack, which costs latency, not
+    // correctness.
+    let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
 }
 
 /// Sleeps until `MARGIN_NS` before `due`, then polls `ready` until it holds or `SPIN_NS`

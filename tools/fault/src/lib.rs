@@ -408,7 +408,24 @@ impl Port {
     }
 }
 
-/// Runs the producer until SIGTERM/SIGINT or the end of the scenario.
+/// For the binary's `main` (`ldvnav fault`, `ldvnav-fault`), before [`run`]: SIGINT, and
+/// SIGTERM unless `--ignore-sigterm`, set the bus's stop flag (a graceful stop, exit 0). With
+/// `--ignore-sigterm` SIGTERM is caught and dropped, so it does nothing at all and the
+/// supervisor must SIGKILL after its grace period.
+pub fn install_signals(a: &FaultArgs) -> std::io::Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    if a.ignore_sigterm {
+        signal_hook::flag::register(SIGINT, ldvnav_bus::stop_flag())?;
+        let nobody_reads = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        signal_hook::flag::register(SIGTERM, nobody_reads)?;
+        Ok(())
+    } else {
+        ldvnav_bus::install_stop_signals()
+    }
+}
+
+/// Runs the producer until SIGTERM/SIGINT (see [`install_signals`]) or the end of the
+/// scenario.
 pub fn run(a: &FaultArgs) -> Exit {
     match run_inner(a) {
         Ok(()) => Exit::Done,
@@ -463,14 +480,6 @@ fn run_inner(a: &FaultArgs) -> Result<(), Exit> {
 
     let (bus, id) = bus_args.open(name).map_err(failure)?;
     let bus_err = |e: ldvnav_bus::BusError| Exit::Bus(e.into());
-    if a.ignore_sigterm {
-        // After `Bus::open`, which installs the bus's graceful-stop handler: SIG_IGN replaces
-        // it, so SIGTERM does nothing at all.
-        // SAFETY: installing SIG_IGN has no preconditions.
-        unsafe {
-            libc::signal(libc::SIGTERM, libc::SIG_IGN);
-        }
-    }
     let mut beat = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(bus_err)?;
     let mut port = match a.stream {
         Stream::Imu => Port::Imu(Pub::new(&bus).map_err(bus_err)?),

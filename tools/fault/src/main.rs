@@ -3,10 +3,14 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use ldvnav_fault::{Exit, FaultArgs, run};
+use ldvnav_fault::{Exit, FaultArgs, install_signals, run};
 
 fn main() -> ExitCode {
     let args = FaultArgs::parse();
+    if let Err(e) = install_signals(&args) {
+        eprintln!("ldvnav-fault: cannot install the SIGTERM/SIGINT handlers: {e}");
+        return ExitCode::FAILURE;
+    }
     let r = run(&args);
     match &r {
         Exit::Done => {}

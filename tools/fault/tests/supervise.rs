@@ -383,8 +383,8 @@ fn kill_9_of_each_service_is_restarted_and_only_its_downtime_is_lost() {
             }
             let before = *row(&run.status(&c), id);
             let t_kill = monotonic_ns();
-            // SAFETY: kill has no memory effects; the pid is our child.
-            unsafe { libc::kill(before.pid as i32, libc::SIGKILL) };
+            let pid = rustix::process::Pid::from_raw(before.pid as i32).expect("a child's pid");
+            rustix::process::kill_process(pid, rustix::process::Signal::KILL).expect("kill");
             let t0 = Instant::now();
             loop {
                 drain(&mut imu, &mut ldv);

@@ -321,15 +321,11 @@ fn periodic(period_ns: u64, count: u64, mut f: impl FnMut(u64)) {
     }
 }
 
-/// This process's CPU time (user + system) [ns].
+/// This process's CPU time (user + system, every thread) [ns]: CLOCK_PROCESS_CPUTIME_ID, the
+/// same sum as getrusage(RUSAGE_SELF)'s utime + stime at ns instead of µs resolution.
 pub fn cpu_ns() -> u64 {
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: valid out pointer.
-    unsafe {
-        libc::getrusage(libc::RUSAGE_SELF, &mut ru);
-    }
-    let tv = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1000;
-    tv(ru.ru_utime) + tv(ru.ru_stime)
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ProcessCPUTime);
+    t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
 }
 
 /// Percentile of sorted values.

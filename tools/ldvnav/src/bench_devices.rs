@@ -82,13 +82,16 @@ fn parse_rate(kind: DeviceKind) -> Result<(f64, f64)> {
     Ok((n as f64 / dt, stream.len() as f64 / dt / 1e6))
 }
 
+/// SIGTERM to our own child (one already reaped yields ESRCH: nothing to do).
+fn term(c: &Child) {
+    let pid = rustix::process::Pid::from_child(c);
+    let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+}
+
 struct Killed(Child);
 impl Drop for Killed {
     fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child.
-        unsafe {
-            libc::kill(self.0.id() as i32, libc::SIGTERM);
-        }
+        term(&self.0);
         let t0 = Instant::now();
         while matches!(self.0.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(10));
@@ -148,10 +151,8 @@ fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
     );
     std::thread::sleep(Duration::from_secs_f64(LATENCY_S));
     drop(emulator);
-    // SAFETY: kill(2) on our own child; it writes the stamps at exit.
-    unsafe {
-        libc::kill(reader.0.id() as i32, libc::SIGTERM);
-    }
+    // It writes the stamps at exit.
+    term(&reader.0);
     let _ = reader.0.wait();
     domain.remove_leftovers();
     let text = std::fs::read_to_string(&csv).context("the reader's stamps")?;

@@ -13,7 +13,6 @@
 use std::io::Write as _;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
@@ -154,12 +153,6 @@ pub struct EmulatorStats {
     pub skipped_stale: u64,
     /// Sequence number of the first frame sent.
     pub first_seq: u64,
-}
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
 }
 
 enum Link {
@@ -467,11 +460,7 @@ pub fn main(a: EmulateArgs) -> Result<()> {
             bail!("{k} {v}: must be finite and non-negative");
         }
     }
-    // SAFETY: installs an async-signal-safe handler (one atomic store).
-    unsafe {
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-    }
+    ldvnav_bus::install_stop_signals().context("installing the SIGTERM/SIGINT handlers")?;
     // The default 50 µs timer slack would be a transport delay of the emulated device.
     ldvnav_bus::wake::set_timer_slack_1ns();
     let source = Source::open(&a.source).map_err(|f| f.error)?;
@@ -507,7 +496,7 @@ pub fn main(a: EmulateArgs) -> Result<()> {
         .map(|p| ((p * 1e9) as u64, ((p + a.pull_s) * 1e9) as u64));
     let mut cut_done = false;
     for s in source {
-        if STOP.load(Ordering::Relaxed) {
+        if ldvnav_bus::stop_requested() {
             break;
         }
         let Some((t, seq, frame)) = enc.encode(&s) else {
@@ -588,7 +577,7 @@ pub fn main(a: EmulateArgs) -> Result<()> {
 /// do not add up); false on SIGTERM/SIGINT.
 fn sleep_until(due: u64) -> bool {
     loop {
-        if STOP.load(Ordering::Relaxed) {
+        if ldvnav_bus::stop_requested() {
             return false;
         }
         let now = monotonic_ns();

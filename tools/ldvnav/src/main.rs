@@ -114,6 +114,10 @@ fn main() -> ExitCode {
             return services::main(services::ServiceCommand::Recorder(a));
         }
         Command::Fault(a) => {
+            if let Err(e) = ldvnav_fault::install_signals(&a) {
+                eprintln!("ldvnav fault: cannot install the SIGTERM/SIGINT handlers: {e}");
+                return ExitCode::FAILURE;
+            }
             let r = ldvnav_fault::run(&a);
             if let ldvnav_fault::Exit::Config(e)
             | ldvnav_fault::Exit::Bus(e)
