@@ -467,6 +467,14 @@ fn noisy_smoke(seed: u64) -> (Scenario, Data, VehicleParams) {
     (sc, d, v)
 }
 
+/// The absolute bound of a horizontal error [m] measured once on these deterministic runs
+/// (seeded noise and initial errors, a fixed sheet): 1.5× the measured value plus 5 cm. The
+/// margin covers another machine's floating point and small retuning; it catches what a
+/// ratio between two runs cannot (both sides of the ratio worse together).
+fn bound_m(measured_m: f64) -> f64 {
+    1.5 * measured_m + 0.05
+}
+
 fn rms(v: &[(f64, f64)]) -> f64 {
     (v.iter().map(|x| x.1 * x.1).sum::<f64>() / v.len() as f64).sqrt()
 }
@@ -478,7 +486,10 @@ fn rms(v: &[(f64, f64)]) -> f64 {
 /// shows the largest such excess. At the last epoch both are the same state.)
 #[test]
 fn smoother_is_never_worse_than_the_forward_filter() {
-    for seed in 1..=3 {
+    // Measured (seed: forward max, smoothed max [m]): the absolute figures behind the
+    // comparison.
+    let measured = [(1, 0.535, 0.031), (2, 1.082, 0.286), (3, 0.656, 0.349)];
+    for (seed, fwd_m, sm_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let cfg = beam_cfg(&sc);
         let z = normals(100 + seed, 6);
@@ -507,6 +518,16 @@ fn smoother_is_never_worse_than_the_forward_filter() {
         );
         assert!(max(&sm) <= max(&fwd), "seed {seed}");
         assert!(rms(&sm) <= rms(&fwd), "seed {seed}");
+        assert!(
+            max(&fwd) < bound_m(fwd_m),
+            "seed {seed}: forward {}",
+            max(&fwd)
+        );
+        assert!(
+            max(&sm) < bound_m(sm_m),
+            "seed {seed}: smoothed {}",
+            max(&sm)
+        );
     }
 }
 
@@ -534,6 +555,9 @@ fn bias_step_and_stuck_beam_are_detected_within_a_second_and_excluded() {
         .any(|s| s.decisions & (filter_decision::excluded(0) | filter_decision::excluded(1)) != 0);
     assert!(!any_exclusion, "false alarm in the fault-free run");
     let base = max_error(&d, &clean.nav);
+    // The faulty runs are bounded relative to this one: it is bounded itself (0.542 m
+    // measured).
+    assert!(base < bound_m(0.542), "fault-free run: {base} m");
     let g = cfg.ldv.geometry;
     let from = d
         .ldv
@@ -638,6 +662,8 @@ fn one_beam_dropping_out_costs_little() {
     }
     println!("forward beam out {out_s:.0} s: max error {m:.3} m, without dropouts {clean:.3} m");
     assert!(m <= 1.2 * clean + 0.1, "{m} m against {clean} m");
+    // The reference itself, 0.261 m measured (with dropouts 0.342 m).
+    assert!(clean < bound_m(0.261), "without dropouts: {clean} m");
 }
 
 /// Optional GNSS aiding with its lever arm: fixes of an antenna 1.5 m above and 0.5 m ahead of
@@ -717,7 +743,10 @@ fn gnss_aiding_with_lever_arm_bounds_the_position() {
 #[test]
 fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
     use ldvnav_fusion::{Fusion, run_streams};
-    for seed in 1..=3 {
+    // Measured (seed: beam-level max, paper 2-D max [m]): the ratio below holds with a wide
+    // margin (the beam filter is 5–8× better), so each is bounded on its own as well.
+    let measured = [(1, 4.25, 33.32), (2, 3.63, 17.74), (3, 1.97, 15.34)];
+    for (seed, beam_m, paper_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let run_mode = |mode: Mode| {
             let cfg = sensors().to_config(mode, sc.start.pos, &CalibrationFile::default());
@@ -748,5 +777,7 @@ fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
             mb <= 1.5 * mp,
             "seed {seed}: beam {mb:.2} m vs paper {mp:.2} m"
         );
+        assert!(mb < bound_m(beam_m), "seed {seed}: beam-level {mb:.2} m");
+        assert!(mp < bound_m(paper_m), "seed {seed}: paper 2-D {mp:.2} m");
     }
 }

@@ -102,21 +102,37 @@ fn smoke_drive_is_consistent() {
 }
 
 #[test]
-fn replica_drive_stays_within_a_metre() {
+fn replica_drive_stays_within_two_centimetres() {
     let sc = common::load("paper-2018.toml");
     let e = run(&sc, ldvnav_sim::DEFAULT_PANELS);
     println!(
-        "paper-2018 (2.2 h, perfect sensors): max horizontal {:.3} m, final {:.3} m, max vertical {:.3} m",
+        "paper-2018 (2.2 h, perfect sensors): max horizontal {:.4e} m, final {:.4e} m, max vertical {:.4e} m",
         e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
     );
-    // The same with 4× finer quadrature nodes: if the error barely changes, what remains is
-    // the mechanization's own (two-sample, 200 Hz) algorithm error, not the simulator's.
-    let f = run(&sc, 4);
+    // The same with twice the default quadrature panels: if the error barely changes, what
+    // remains is the mechanization's own (two-sample, 200 Hz) algorithm error, not the
+    // simulator's.
+    let f = run(&sc, 2 * ldvnav_sim::DEFAULT_PANELS);
     println!(
-        "paper-2018 with 4 Simpson panels per IMU interval: max horizontal {:.3} m, final {:.3} m",
+        "paper-2018 with twice the Simpson panels per IMU interval: max horizontal {:.4e} m, final {:.4e} m",
         f.max_horizontal_m, f.final_horizontal_m
     );
-    assert!(e.max_horizontal_m < 1.0, "{}", e.max_horizontal_m);
+    // Perfect sensors and a deterministic run: the 6.7 mm measured is the mechanization's
+    // algorithm error over 2.2 h. 3× of it leaves room for another machine's floating point;
+    // an inconsistency between the truth and the increments (a missing Earth-rate or
+    // transport-rate term, a mounting applied to one output only) costs metres over the drive.
+    assert!(e.max_horizontal_m < 0.02, "{}", e.max_horizontal_m);
+    // The convergence the comment above promises: were the simulator's quadrature error the
+    // residual, halving the panel width would shrink it ≈ 2⁴ = 16× (Simpson, O(h⁴)); measured
+    // it moves 5 % (6.69 → 7.03 mm), so what remains is the mechanization's. Under 20 %
+    // asserts it.
+    let change = (f.max_horizontal_m - e.max_horizontal_m).abs();
+    assert!(
+        change < 0.2 * e.max_horizontal_m,
+        "twice the panels moved the error by {change:.3e} m of {:.3e} m: the simulator's quadrature, \
+         not the mechanization, limits it",
+        e.max_horizontal_m
+    );
 }
 
 #[test]
@@ -132,14 +148,16 @@ fn smoke_drive_with_a_large_mounting_is_consistent() {
 }
 
 #[test]
-fn replica_drive_with_mounting_stays_within_a_metre() {
+fn replica_drive_with_mounting_stays_within_two_centimetres() {
     // The docs/replica.md 1σ mounting (heading 0.5°, pitch 0.3°, roll 0.2°).
     let e = run_sim(mounted(&common::load("paper-2018.toml"), 0.5, 0.3, 0.2));
     println!(
-        "paper-2018 (2.2 h, perfect sensors, mounting (0.5°, 0.3°, 0.2°)): max horizontal {:.3} m, final {:.3} m, max vertical {:.3} m",
+        "paper-2018 (2.2 h, perfect sensors, mounting (0.5°, 0.3°, 0.2°)): max horizontal {:.4e} m, final {:.4e} m, max vertical {:.4e} m",
         e.max_horizontal_m, e.final_horizontal_m, e.max_vertical_m
     );
-    assert!(e.max_horizontal_m < 1.0, "{}", e.max_horizontal_m);
+    // As without the mounting (6.7 mm measured, the same algorithm error): a mounting that
+    // one IMU output missed would show as metres.
+    assert!(e.max_horizontal_m < 0.02, "{}", e.max_horizontal_m);
 }
 
 /// Default quadrature against twice as many panels: the increments agree to the quadrature's
@@ -171,4 +189,8 @@ fn increments_converge_with_finer_quadrature() {
         "2 vs 4 panels: max |ΔΔθ| {dth:.3e} rad, max |ΔΔv| {dv:.3e} m/s, max truth position {pos:.3e} m"
     );
     assert!(dth < 1e-8 && dv < 1e-6, "{dth} {dv}");
+    // The truth moves only through the body ODE's step (2.6 µm measured over the smoke
+    // drive); 1e-4 m is far below anything the navigation tests resolve, far above the
+    // measured, and fails if the panels changed the trajectory itself.
+    assert!(pos < 1e-4, "truth moved {pos} m with the panels");
 }

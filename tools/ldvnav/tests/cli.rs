@@ -52,16 +52,21 @@ fn smoke_replica_orders_the_modes() {
         "smoke max horizontal error: pure SINS {:.2} m, 1-D {:.2} m, 2-D {:.2} m",
         err[0], err[1], err[2]
     );
-    // Each mode against its own figure (noise seed 3, the smoke sheet's 60 s window), 1.5×
-    // the measured value: pure SINS 29.9 m (2208 m before the multi-epoch alignment fit:
-    // over a few minutes pure SINS is now limited by the window's heading, like the aided
-    // modes), 1-D 110.9 m (the forward beam's jolt error, eq 7), 2-D 31.8 m.
-    for (name, e, bound) in [
-        ("pure SINS", err[0], 45.0),
-        ("1-D", err[1], 166.0),
-        ("2-D", err[2], 48.0),
+    // Each mode against its own figure (noise seed 3, the smoke sheet's 60 s window): pure
+    // SINS 29.9 m (limited over a few minutes by the window's heading, like the aided modes),
+    // 1-D 110.9 m (the forward beam's jolt error, eq 7), 2-D 31.8 m. The run is deterministic,
+    // so the band is for another machine's floating point and small retuning: within 1.5× of
+    // the figure either way. Above it is a regression; far below it the evaluation is not
+    // measuring what it should (a solution compared with itself, a truth read as the nav).
+    for (name, e, measured) in [
+        ("pure SINS", err[0], 29.9),
+        ("1-D", err[1], 110.9),
+        ("2-D", err[2], 31.8),
     ] {
-        assert!(e <= bound, "{name}: {e} m > {bound} m");
+        assert!(
+            (measured / 1.5..=measured * 1.5).contains(&e),
+            "{name}: {e} m, measured {measured} m"
+        );
     }
     assert!(err[1] > 2.0 * err[2], "1-D {} vs 2-D {}", err[1], err[2]);
     let _ = std::fs::remove_dir_all(&d);
@@ -107,6 +112,15 @@ fn beam_mode_runs_forward_and_smoothed() {
         err[1],
         err[0]
     );
+    // The figures themselves (measured: forward 2.41 m, smoothed 0.20 m on the same
+    // deterministic drive as above), 1.5× plus 5 cm: what the ordering alone would let through
+    // is both getting worse together, e.g. back to the paper 2-D filter's 31.8 m.
+    for (name, e, measured) in [("forward", err[0], 2.41), ("smoothed", err[1], 0.20)] {
+        assert!(
+            e < 1.5 * measured + 0.05,
+            "beam-level {name}: {e} m, measured {measured} m"
+        );
+    }
     let out = Command::new(bin())
         .current_dir(&r)
         .args(["run", "--mode", "ldv2d", "--smooth", "--input"])
