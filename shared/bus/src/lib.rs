@@ -319,8 +319,12 @@ impl Domain {
             // this process's mode; a segment already restricted is left alone (see `prepare`).
             let now = m.permissions().mode() & 0o777;
             if now & 0o007 != 0 {
-                std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode))
-                    .map_err(|e| format!("restricting {}: {e}", path.display()))?;
+                match std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)) {
+                    // Another process of the domain removed it between the listing and here
+                    // (a node or port going away): nothing left to restrict.
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    r => r.map_err(|e| format!("restricting {}: {e}", path.display()))?,
+                }
             }
         }
         Ok(())
