@@ -1,7 +1,7 @@
 //! `ldvnav study align`: the in-motion alignment over many generated routes, start headings,
 //! latitudes and vehicles, as distributions (median / 90 % / worst) rather than one drive.
 //!
-//! Each case simulates a generated route (tools/sim `routegen`) with the replica's sensors
+//! Each case simulates a generated route (shared/sim `routegen`) with the replica's sensors
 //! and streams it straight into the same `Fusion` pipeline `ldvnav run` uses, until the
 //! COMPLETE alignment; nothing is held in memory but the truth around the window's end.
 
