@@ -107,17 +107,30 @@ fn nav_at(nav: &[NavPoint], t: f64, hint: &mut usize) -> Option<NavPoint> {
     })
 }
 
-/// Errors of `nav` against `reference` once per second from `from_t_s` on. Reference epochs are
-/// taken on whole seconds (GPS is 1 Hz; truth at the IMU rate is decimated).
+/// The reference epochs [`error_series`] evaluates at from `from_t_s` on: the first epoch of
+/// each whole second (GPS is 1 Hz; truth at the IMU rate is decimated). A caller that keeps only
+/// the navigation output around these epochs (the last one at or before each and the one after
+/// it) gets the same series as from the whole output.
+pub fn reference_epochs(
+    reference: &[RefPoint],
+    from_t_s: f64,
+) -> impl Iterator<Item = &RefPoint> + '_ {
+    let mut next_t = from_t_s.ceil();
+    reference.iter().filter(move |r| {
+        if r.t_s + 1e-6 < next_t {
+            return false;
+        }
+        next_t = r.t_s.floor() + 1.0;
+        true
+    })
+}
+
+/// Errors of `nav` against `reference` once per second from `from_t_s` on, at
+/// [`reference_epochs`].
 pub fn error_series(reference: &[RefPoint], nav: &[NavPoint], from_t_s: f64) -> ErrorSeries {
     let mut out = ErrorSeries::default();
     let mut hint = 0;
-    let mut next_t = from_t_s.ceil();
-    for r in reference {
-        if r.t_s + 1e-6 < next_t {
-            continue;
-        }
-        next_t = r.t_s.floor() + 1.0;
+    for r in reference_epochs(reference, from_t_s) {
         let Some(n) = nav_at(nav, r.t_s, &mut hint) else {
             continue;
         };

@@ -254,6 +254,33 @@ pub const NO_ALIGNMENT: &str =
 pub const NO_GNSS_ALIGNMENT: &str = "mode gnss-ins: no GNSS fix while moving at the sheet's \
      gnss_ins.align_speed_m_per_s (or the recording has no GPS stream): no alignment, no navigation";
 
+/// What a run keeps of its navigation solutions and filter status, in time order (alignment
+/// output is always kept whole: it covers the window only). A study that needs a few figures
+/// of a run keeps only the samples they are computed from instead of hours of 200 Hz output.
+pub trait OutputFilter {
+    /// An alignment output, seen before any navigation solution that follows it in time.
+    fn align(&mut self, _a: &AlignmentSolution) {}
+    /// Appends what is to be kept of `n` to `kept` (everything, by default).
+    fn nav(&mut self, n: &NavSolution, kept: &mut Vec<NavSolution>) {
+        kept.push(*n);
+    }
+    /// Appends what is to be kept of `s` to `kept` (everything, by default).
+    fn status(&mut self, s: &FilterStatus, kept: &mut Vec<FilterStatus>) {
+        kept.push(*s);
+    }
+    /// After the last output.
+    fn finish(&mut self, _nav: &mut Vec<NavSolution>, _status: &mut Vec<FilterStatus>) {}
+    /// Room to reserve for the solutions of a run over `n_imu` IMU samples.
+    fn nav_capacity(&self, n_imu: usize) -> usize {
+        n_imu
+    }
+}
+
+/// Keeps every output ([`navigate_with`]).
+pub struct KeepAll;
+
+impl OutputFilter for KeepAll {}
+
 /// [`navigate`] with GNSS fixes and the smoother.
 pub fn navigate_with(
     cfg: FusionConfig,
@@ -261,17 +288,37 @@ pub fn navigate_with(
     ldv: &[LdvDoppler],
     opts: NavOptions<'_>,
 ) -> Result<RunOutput> {
+    navigate_filtered(cfg, imu, ldv, opts, &mut KeepAll)
+}
+
+/// [`navigate_with`] keeping what `keep` selects (the smoother is applied to the kept
+/// solutions: its correction of a solution depends on that solution's time alone).
+pub fn navigate_filtered(
+    cfg: FusionConfig,
+    imu: &[ImuIncrement],
+    ldv: &[LdvDoppler],
+    opts: NavOptions<'_>,
+    keep: &mut dyn OutputFilter,
+) -> Result<RunOutput> {
     let mut fusion = Fusion::with_smoothing(cfg, opts.smooth)?;
     let mut out = RunOutput {
-        nav: Vec::with_capacity(imu.len()),
+        nav: Vec::with_capacity(keep.nav_capacity(imu.len())),
         ..Default::default()
     };
     out.errors = run_streams_gps_until(&mut fusion, imu, ldv, opts.gps, |o| {
-        out.nav.extend_from_slice(&o.nav);
-        out.status.extend_from_slice(&o.status);
+        for a in &o.align {
+            keep.align(a);
+        }
         out.align.extend_from_slice(&o.align);
+        for n in &o.nav {
+            keep.nav(n, &mut out.nav);
+        }
+        for s in &o.status {
+            keep.status(s, &mut out.status);
+        }
         true
     });
+    keep.finish(&mut out.nav, &mut out.status);
     if cfg.mode == ldvnav_fusion::Mode::GnssIns {
         if out.nav.is_empty() {
             bail!("{NO_GNSS_ALIGNMENT}");

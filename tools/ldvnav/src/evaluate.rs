@@ -57,19 +57,21 @@ pub struct Report {
 
 /// Reference points from truth states.
 pub fn truth_points(truth: &[TruthState]) -> Vec<RefPoint> {
-    truth
-        .iter()
-        .map(|t| RefPoint {
-            t_s: t.t_ns as f64 * 1e-9,
-            pos: Geodetic {
-                lat_rad: t.lat_rad,
-                lon_rad: t.lon_rad,
-                height_m: t.height_m,
-            },
-            q_nb: Some(quat_from_array(&t.q_nb)),
-            distance_m: t.distance_m,
-        })
-        .collect()
+    truth.iter().map(truth_point).collect()
+}
+
+/// The reference point of one truth state.
+pub fn truth_point(t: &TruthState) -> RefPoint {
+    RefPoint {
+        t_s: t.t_ns as f64 * 1e-9,
+        pos: Geodetic {
+            lat_rad: t.lat_rad,
+            lon_rad: t.lon_rad,
+            height_m: t.height_m,
+        },
+        q_nb: Some(quat_from_array(&t.q_nb)),
+        distance_m: t.distance_m,
+    }
 }
 
 /// Reference points from valid GPS fixes.
@@ -382,6 +384,22 @@ pub fn route_plot(
     gps: &[GpsFix],
     runs: &[(&str, &[NavSolution])],
 ) -> Result<()> {
+    route_plot_every(path, what, truth, gps, runs, ROUTE_PLOT_STEP)
+}
+
+/// Every how many truth and navigation epochs [`route_plot`] draws one (1 s at 200 Hz).
+pub const ROUTE_PLOT_STEP: usize = 200;
+
+/// [`route_plot`] drawing every `step`-th truth and navigation epoch (1: inputs already
+/// decimated by [`ROUTE_PLOT_STEP`]).
+pub fn route_plot_every(
+    path: &Path,
+    what: &str,
+    truth: &[TruthState],
+    gps: &[GpsFix],
+    runs: &[(&str, &[NavSolution])],
+    step: usize,
+) -> Result<()> {
     let Some(t0) = truth.first() else {
         return Ok(());
     };
@@ -403,7 +421,7 @@ pub fn route_plot(
     };
     let tr: Vec<(f64, f64)> = truth
         .iter()
-        .step_by(200)
+        .step_by(step)
         .map(|t| en(t.lat_rad, t.lon_rad, t.height_m))
         .collect();
     let gp: Vec<(f64, f64)> = gps
@@ -414,7 +432,7 @@ pub fn route_plot(
         .iter()
         .map(|(_, n)| {
             n.iter()
-                .step_by(200)
+                .step_by(step)
                 .map(|s| en(s.lat_rad, s.lon_rad, s.height_m))
                 .collect()
         })

@@ -13,6 +13,7 @@ mod export;
 mod import;
 mod replica;
 mod replica_beam;
+mod replica_keep;
 mod run;
 mod services;
 mod sim;

@@ -27,9 +27,14 @@ use ldvnav_sim::{Scenario, SimOptions, VehicleParams};
 use serde::Serialize;
 
 use crate::calibrate::{self, CalibReport};
-use crate::common::{SensorData, load_sensors, navigate, simulate};
-use crate::evaluate::{self, PosSource, Report, gps_points, truth_points};
+use crate::common::{NavOptions, SensorData, load_sensors, navigate_filtered, simulate};
+use crate::evaluate::{self, PosSource, Report, gps_points};
 use crate::replica_beam;
+use crate::replica_keep::{RowKeep, StatusKeep};
+use ldvnav_eval::RefPoint;
+use ldvnav_samples::TruthState;
+use ldvnav_sim::{SimSample, Simulator};
+use rayon::prelude::*;
 
 /// Arguments of `ldvnav replica`.
 #[derive(Args)]
@@ -58,6 +63,16 @@ pub struct ReplicaArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Worker threads (0: one per core). The results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Alignment windows whose attitude error the table reports [s].
+    #[arg(long, value_delimiter = ',', default_value = "60,120,300")]
+    alignment_windows_s: Vec<f64>,
+    /// Times from which the bias step and the stuck beam are injected [s] (the first moving
+    /// LDV epoch after each; a short drive needs earlier ones).
+    #[arg(long, value_delimiter = ',', default_values_t = replica_beam::FAULT_FROM_S)]
+    fault_from_s: Vec<f64>,
 }
 
 /// Table rows.
@@ -189,6 +204,7 @@ fn alignment_error(
     sensors: &SensorFile,
     scn: &Scenario,
     d: &SensorData,
+    truth: &[RefPoint],
     window_s: f64,
 ) -> Result<AlignErr> {
     let mut s2 = sensors.clone();
@@ -204,13 +220,12 @@ fn alignment_error(
         true
     });
     let a = sol.context("alignment did not complete")?;
-    let i = d
-        .truth
-        .partition_point(|t| t.t_ns < a.t_ns)
-        .min(d.truth.len() - 1);
-    let t = &d.truth[i];
+    anyhow::ensure!(!truth.is_empty(), "no truth");
+    // The truth epoch at or after the solution's (sample times in seconds order as in ns).
+    let t_a = a.t_ns as f64 * 1e-9;
+    let i = truth.partition_point(|t| t.t_s < t_a).min(truth.len() - 1);
     let qe = quat_from_array(&a.q_nb);
-    let qt = quat_from_array(&t.q_nb);
+    let qt = truth[i].q_nb.context("truth without attitude")?;
     let et = ldvnav_nav::attitude::quat_to_euler(&qt);
     let ee = ldvnav_nav::attitude::quat_to_euler(&qe);
     Ok(AlignErr {
@@ -221,6 +236,48 @@ fn alignment_error(
     })
 }
 
+/// A drive simulated into memory without its truth states: the truth as evaluation reference
+/// points (what every row is evaluated against) and, for the figures, every
+/// [`evaluate::ROUTE_PLOT_STEP`]-th state. The 200 Hz truth states themselves are the largest
+/// stream and nothing else reads them.
+struct Drive {
+    data: SensorData,
+    truth: Vec<RefPoint>,
+    gps: Vec<RefPoint>,
+    truth_plot: Vec<TruthState>,
+}
+
+fn simulate_drive(scn: &Scenario, opts: SimOptions) -> Result<(Drive, VehicleParams)> {
+    let mut sim = Simulator::new(scn, opts).context("building the simulator")?;
+    let vehicle = *sim.vehicle();
+    let mut data = SensorData::default();
+    let mut truth = Vec::new();
+    let mut truth_plot = Vec::new();
+    for s in sim.by_ref() {
+        match s {
+            SimSample::Truth(t) => {
+                if truth.len() % evaluate::ROUTE_PLOT_STEP == 0 {
+                    truth_plot.push(t);
+                }
+                truth.push(evaluate::truth_point(&t));
+            }
+            SimSample::Imu(i) => data.imu.push(i),
+            SimSample::Ldv(l) => data.ldv.push(l),
+            SimSample::Gps(g) => data.gps.push(g),
+        }
+    }
+    let gps = gps_points(&data.gps);
+    Ok((
+        Drive {
+            data,
+            truth,
+            gps,
+            truth_plot,
+        },
+        vehicle,
+    ))
+}
+
 /// What the calibration should have found, from the simulated vehicle.
 fn true_calibration(v: &VehicleParams) -> (f64, f64) {
     // The 2-D forward velocity scales by 1 + (k_fwd + k_bwd)/2 (eq 4), so k = 1/that.
@@ -228,166 +285,352 @@ fn true_calibration(v: &VehicleParams) -> (f64, f64) {
     (k, v.ldv_mount_yaw_rad.to_degrees())
 }
 
-/// `ldvnav replica`.
-pub fn main(a: ReplicaArgs) -> Result<()> {
-    let t_start = std::time::Instant::now();
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let sensors = load_sensors(a.sensors.as_deref())?;
-    let drive = Scenario::load(&a.scenario)
-        .with_context(|| format!("scenario {}", a.scenario.display()))?;
-    let calib_scn = Scenario::load(&a.calibration_scenario)
-        .with_context(|| format!("scenario {}", a.calibration_scenario.display()))?;
-    let robust_scn = Scenario::load(&a.robustness_scenario)
-        .with_context(|| format!("scenario {}", a.robustness_scenario.display()))?;
+/// The study's inputs, shared by every seed.
+struct Study<'a> {
+    a: &'a ReplicaArgs,
+    sensors: SensorFile,
+    drive: Scenario,
+    calib_scn: Scenario,
+    robust_scn: Scenario,
+    t_start: std::time::Instant,
+}
 
-    let mut results = Vec::new();
-    let mut k_true = f64::NAN;
-    let mut theta_true = f64::NAN;
-    for seed in 1..=a.seeds {
-        // 1. This seed's calibration run (the drive's vehicle, its own noise) and eq (28–29).
-        let copts = SimOptions {
-            noise_seed: CALIBRATION_NOISE_SEED_BASE + seed,
-            vehicle_seed: a.vehicle_seed,
-            perfect: false,
-        };
-        let (cd, vehicle) = simulate(&calib_scn, copts, &format!("calibration {seed}"))?;
-        let report = calibrate::calibrate(
-            &sensors,
-            &cd.imu,
-            &cd.ldv,
-            &cd.gps,
-            calibrate::Methods::COMBINED,
-        )?;
-        // The paper's calibration from the same run, for the comparison row.
-        let report_positions = calibrate::calibrate(
-            &sensors,
-            &cd.imu,
-            &cd.ldv,
-            &cd.gps,
-            calibrate::Methods::POSITIONS_ONLY,
-        )?;
-        drop(cd);
-        let cal = calibrate::to_file(&report);
-        let cal_positions = calibrate::to_file(&report_positions);
-        std::fs::write(
-            a.out.join(format!("calibration-seed{seed}.toml")),
-            cal.to_toml(),
-        )?;
-        std::fs::write(
-            a.out
-                .join(format!("calibration-positions-only-seed{seed}.toml")),
-            cal_positions.to_toml(),
-        )?;
-        (k_true, theta_true) = true_calibration(&vehicle);
-        let calibration = SeedCalibration {
-            noise_seed: copts.noise_seed,
-            combined: CalErr::of(&cal, k_true, theta_true),
-            positions_only: CalErr::of(&cal_positions, k_true, theta_true),
-            report,
-        };
+/// One seed's outcome and the simulated calibration it was measured against.
+struct SeedOut {
+    result: SeedResult,
+    k_true: f64,
+    theta_true: f64,
+}
 
-        // 2. The drive with this seed's calibration.
-        let opts = SimOptions {
-            noise_seed: seed,
-            vehicle_seed: a.vehicle_seed,
-            perfect: false,
-        };
-        let (d, _) = simulate(&drive, opts, &format!("drive {seed}"))?;
-        // The figures' titles name the drive and its seeds.
-        let what = format!(
-            "{} (noise seed {seed}, vehicle seed {})",
-            drive.name, a.vehicle_seed
-        );
-        let tr = truth_points(&d.truth);
-        let gp = gps_points(&d.gps);
-        let mut rows = BTreeMap::new();
-        let mut series = Vec::new();
-        let mut nav_2d = Vec::new();
-        for mode in Mode::ALL {
-            let cfg = sensors.to_config(mode, drive.start.pos, &cal);
-            let out = navigate(cfg, &d.imu, &d.ldv)?;
-            let whole = out.whole_drive();
-            let rep = evaluate::evaluate(&tr, &gp, &whole, PosSource::Filter)?;
-            let row = match mode {
-                Mode::PureSins => Row::PureSins,
-                Mode::Ldv1d => Row::Ldv1d,
-                Mode::Ldv2d | Mode::LdvBeam | Mode::GnssIns | Mode::LdvGnss => Row::Ldv2d,
-            };
-            if mode == Mode::PureSins {
-                // Dead reckoning: the unaided SINS attitude with the 2-D LDV velocity.
-                let dr = evaluate::evaluate(&tr, &gp, &whole, PosSource::DeadReckoning)?;
-                if seed == 1 {
-                    series.push((Row::Ldv2dDr, dr.series.clone()));
+/// One seed's calibration run, calibrated both ways (eq 28–29).
+struct SeedCal {
+    cal: CalibrationFile,
+    cal_positions: CalibrationFile,
+    report: CalibReport,
+    noise_seed: u64,
+}
+
+fn calibration_run(x: &Study<'_>, seed: u64) -> Result<SeedCal> {
+    let copts = SimOptions {
+        noise_seed: CALIBRATION_NOISE_SEED_BASE + seed,
+        vehicle_seed: x.a.vehicle_seed,
+        perfect: false,
+    };
+    let (cd, _) = simulate(&x.calib_scn, copts, &format!("calibration {seed}"))?;
+    let run = |m| calibrate::calibrate(&x.sensors, &cd.imu, &cd.ldv, &cd.gps, m);
+    // The paper's calibration from the same run, for the comparison row.
+    let (report, report_positions) = rayon::join(
+        || run(calibrate::Methods::COMBINED),
+        || run(calibrate::Methods::POSITIONS_ONLY),
+    );
+    let (report, report_positions) = (report?, report_positions?);
+    Ok(SeedCal {
+        cal: calibrate::to_file(&report),
+        cal_positions: calibrate::to_file(&report_positions),
+        report,
+        noise_seed: copts.noise_seed,
+    })
+}
+
+/// One navigation run of a seed; the runs are independent of each other and run in parallel.
+#[derive(Debug, Clone, Copy)]
+enum Job {
+    /// A paper mode with the combined calibration (pure SINS also gives dead reckoning).
+    Mode(Mode),
+    /// The 2-D filter with the positions-only calibration.
+    PositionsCal,
+    /// The alignment alone, window `i` of `--alignment-windows-s`.
+    Align(usize),
+    /// A run of the beam study.
+    Beam(replica_beam::BeamJob),
+}
+
+enum JobOut {
+    Mode(
+        Mode,
+        Report,
+        Option<Report>,
+        Option<Vec<ldvnav_samples::NavSolution>>,
+    ),
+    PositionsCal(Report),
+    Align(AlignErr),
+    Beam(replica_beam::BeamOut),
+}
+
+/// One seed: its calibration run, the drive and the dropout drive, every row's run.
+fn run_seed(x: &Study<'_>, seed: u64) -> Result<SeedOut> {
+    let a = x.a;
+    let opts = SimOptions {
+        noise_seed: seed,
+        vehicle_seed: a.vehicle_seed,
+        perfect: false,
+    };
+    // 1. This seed's calibration run (the drive's vehicle, its own noise) and eq (28–29),
+    //    alongside the drive and the dropout drive with the same seeds.
+    let (sc, (d, dd)) = rayon::join(
+        || calibration_run(x, seed),
+        || {
+            rayon::join(
+                || simulate_drive(&x.drive, opts),
+                || simulate_drive(&x.robust_scn, opts),
+            )
+        },
+    );
+    let SeedCal {
+        cal,
+        cal_positions,
+        report,
+        noise_seed,
+    } = sc?;
+    let ((drive, vehicle), (dropouts, _)) = (d?, dd?);
+    let Drive {
+        data: d,
+        truth: tr,
+        gps: gp,
+        truth_plot,
+    } = drive;
+    let Drive {
+        data: dd,
+        truth: tr_d,
+        gps: gp_d,
+        ..
+    } = dropouts;
+    std::fs::write(
+        a.out.join(format!("calibration-seed{seed}.toml")),
+        cal.to_toml(),
+    )?;
+    std::fs::write(
+        a.out
+            .join(format!("calibration-positions-only-seed{seed}.toml")),
+        cal_positions.to_toml(),
+    )?;
+    let (k_true, theta_true) = true_calibration(&vehicle);
+    let calibration = SeedCalibration {
+        noise_seed,
+        combined: CalErr::of(&cal, k_true, theta_true),
+        positions_only: CalErr::of(&cal_positions, k_true, theta_true),
+        report,
+    };
+
+    // 2. Every row's run on the drives with this seed's calibration.
+    // The figures' titles name the drive and its seeds.
+    let what = format!(
+        "{} (noise seed {seed}, vehicle seed {})",
+        x.drive.name, a.vehicle_seed
+    );
+    let first = seed == 1;
+    let inputs = replica_beam::SeedInputs {
+        sensors: &x.sensors,
+        drive: &x.drive,
+        cal: &cal,
+        data: &d,
+        dropouts: &dd,
+        refs: [(&tr, &gp), (&tr_d, &gp_d)],
+        vehicle: &vehicle,
+        fault_from_s: [a.fault_from_s[0], a.fault_from_s[1]],
+    };
+    // The longest runs first, so that the short ones fill the cores at the end.
+    let mut jobs: Vec<Job> = replica_beam::BeamJob::ALL.map(Job::Beam).to_vec();
+    jobs.extend(Mode::ALL.map(Job::Mode));
+    jobs.push(Job::PositionsCal);
+    jobs.extend((0..a.alignment_windows_s.len()).map(Job::Align));
+    let outs: Vec<Result<JobOut>> = jobs
+        .par_iter()
+        .map(|&job| -> Result<JobOut> {
+            Ok(match job {
+                Job::Mode(mode) => {
+                    let cfg = x.sensors.to_config(mode, x.drive.start.pos, &cal);
+                    // The first seed's 2-D run is drawn whole (Fig 7).
+                    let plot = first && mode == Mode::Ldv2d;
+                    let mut keep = RowKeep::new(&tr, &gp, StatusKeep::Nothing);
+                    if plot {
+                        keep = keep.plot_every(evaluate::ROUTE_PLOT_STEP);
+                    }
+                    let out =
+                        navigate_filtered(cfg, &d.imu, &d.ldv, NavOptions::default(), &mut keep)?;
+                    let whole = out.whole_drive();
+                    // The route figure's track: every ROUTE_PLOT_STEP-th epoch of the whole
+                    // drive, the alignment track's first.
+                    let nav = plot.then(|| {
+                        let first_nav = out.nav.get(..1).unwrap_or_default();
+                        let track = ldvnav_fusion::whole_drive(&out.align, first_nav);
+                        let mut v: Vec<_> = track[..track.len() - first_nav.len()]
+                            .iter()
+                            .step_by(evaluate::ROUTE_PLOT_STEP)
+                            .copied()
+                            .collect();
+                        v.extend(keep.take_plot());
+                        v
+                    });
+                    let rep = evaluate::evaluate(&tr, &gp, &whole, PosSource::Filter)?;
+                    // Dead reckoning: the unaided SINS attitude with the 2-D LDV velocity.
+                    let dr = if mode == Mode::PureSins {
+                        Some(evaluate::evaluate(
+                            &tr,
+                            &gp,
+                            &whole,
+                            PosSource::DeadReckoning,
+                        )?)
+                    } else {
+                        None
+                    };
+                    JobOut::Mode(mode, rep, dr, nav)
                 }
-                rows.insert(Row::Ldv2dDr.key(), dr);
+                Job::PositionsCal => {
+                    // The paper's 2-D filter with the paper's calibration (GPS positions
+                    // only), for the effect of the calibration alone.
+                    let cfg = x
+                        .sensors
+                        .to_config(Mode::Ldv2d, x.drive.start.pos, &cal_positions);
+                    let mut keep = RowKeep::new(&tr, &gp, StatusKeep::Nothing);
+                    let out =
+                        navigate_filtered(cfg, &d.imu, &d.ldv, NavOptions::default(), &mut keep)?;
+                    JobOut::PositionsCal(evaluate::evaluate(
+                        &tr,
+                        &gp,
+                        &out.whole_drive(),
+                        PosSource::Filter,
+                    )?)
+                }
+                Job::Align(i) => JobOut::Align(alignment_error(
+                    &x.sensors,
+                    &x.drive,
+                    &d,
+                    &tr,
+                    a.alignment_windows_s[i],
+                )?),
+                Job::Beam(b) => JobOut::Beam(replica_beam::run_job(
+                    &inputs,
+                    b,
+                    first.then_some((a.out.as_path(), what.as_str())),
+                )?),
+            })
+        })
+        .collect();
+    let mut rows = BTreeMap::new();
+    let mut series = Vec::new();
+    let mut nav_2d = Vec::new();
+    let mut alignment = vec![AlignErr::default(); a.alignment_windows_s.len()];
+    let mut beam_outs = Vec::new();
+    for (job, out) in jobs.iter().zip(outs) {
+        match out? {
+            JobOut::Mode(mode, rep, dr, nav) => {
+                let row = match mode {
+                    Mode::PureSins => Row::PureSins,
+                    Mode::Ldv1d => Row::Ldv1d,
+                    Mode::Ldv2d | Mode::LdvBeam | Mode::GnssIns | Mode::LdvGnss => Row::Ldv2d,
+                };
+                if let Some(dr) = dr {
+                    if first {
+                        series.push((Row::Ldv2dDr, dr.series.clone()));
+                    }
+                    rows.insert(Row::Ldv2dDr.key(), dr);
+                }
+                if first {
+                    series.push((row, rep.series.clone()));
+                }
+                if let Some(nav) = nav {
+                    nav_2d = nav;
+                }
+                rows.insert(row.key(), rep);
             }
-            if seed == 1 {
-                series.push((row, rep.series.clone()));
-                if mode == Mode::Ldv2d {
-                    nav_2d = whole;
+            JobOut::PositionsCal(rep) => {
+                rows.insert(Row::Ldv2dPositionsCal.key(), rep);
+            }
+            JobOut::Align(e) => {
+                if let Job::Align(i) = job {
+                    alignment[*i] = e;
                 }
             }
-            rows.insert(row.key(), rep);
+            JobOut::Beam(b) => beam_outs.push(b),
         }
-        // The paper's 2-D filter with the paper's calibration (GPS positions only), for the
-        // effect of the calibration alone.
-        let cfg = sensors.to_config(Mode::Ldv2d, drive.start.pos, &cal_positions);
-        let out = navigate(cfg, &d.imu, &d.ldv)?;
-        let rep = evaluate::evaluate(&tr, &gp, &out.whole_drive(), PosSource::Filter)?;
-        rows.insert(Row::Ldv2dPositionsCal.key(), rep);
-        let mut alignment = Vec::new();
-        for w in [60.0, 120.0, 300.0] {
-            alignment.push(alignment_error(&sensors, &drive, &d, w)?);
-        }
-        if seed == 1 {
-            figures(&a.out, &what, &d, &sensors, &nav_2d, &series)?;
-        }
-        // Beyond the paper: the beam-level filter, and the dropout drive with the same seeds.
-        let (dd, _) = simulate(&robust_scn, opts, &format!("dropouts {seed}"))?;
-        let (tr_d, gp_d) = (truth_points(&dd.truth), gps_points(&dd.gps));
-        let inputs = replica_beam::SeedInputs {
-            sensors: &sensors,
-            drive: &drive,
-            cal: &cal,
-            data: &d,
-            dropouts: &dd,
-            refs: [(&tr, &gp), (&tr_d, &gp_d)],
-            vehicle: &vehicle,
-        };
-        let (beam_rows, beam) = replica_beam::study(
-            &inputs,
-            (seed == 1).then_some((a.out.as_path(), what.as_str())),
-        )?;
-        rows.extend(beam_rows);
-        let (c, p) = (calibration.combined, calibration.positions_only);
-        eprintln!(
-            "seed {seed}: calibration k error {:+.0} ppm, θ error {:+.4}° (positions only: {:+.0} ppm, {:+.4}°)",
-            c.k_ppm, c.theta_deg, p.k_ppm, p.theta_deg
-        );
-        eprintln!(
-            "seed {seed}: 2-D max {:.2} m, 1-D max {:.2} m, pure SINS max {:.0} m ({:.0} s elapsed)",
-            rows["ldv2d"].truth.max_horizontal_error_m,
-            rows["ldv1d"].truth.max_horizontal_error_m,
-            rows["pure-sins"].truth.max_horizontal_error_m,
-            t_start.elapsed().as_secs_f64()
-        );
-        eprintln!(
-            "seed {seed}: beam-level max {:.2} m forward, {:.2} m smoothed ({:.0} s elapsed)",
-            rows["ldv-beam"].truth.max_horizontal_error_m,
-            rows["ldv-beam-smoothed"].truth.max_horizontal_error_m,
-            t_start.elapsed().as_secs_f64()
-        );
-        results.push(SeedResult {
+    }
+    if first {
+        figures(&a.out, &what, &d, &truth_plot, &x.sensors, &nav_2d, &series)?;
+    }
+    drop(nav_2d);
+    drop(dd);
+    let (beam_rows, beam) = replica_beam::assemble(beam_outs)?;
+    rows.extend(beam_rows);
+    let (c, p) = (calibration.combined, calibration.positions_only);
+    eprintln!(
+        "seed {seed}: calibration k error {:+.0} ppm, θ error {:+.4}° (positions only: {:+.0} ppm, {:+.4}°)",
+        c.k_ppm, c.theta_deg, p.k_ppm, p.theta_deg
+    );
+    eprintln!(
+        "seed {seed}: 2-D max {:.2} m, 1-D max {:.2} m, pure SINS max {:.0} m ({:.0} s elapsed)",
+        rows["ldv2d"].truth.max_horizontal_error_m,
+        rows["ldv1d"].truth.max_horizontal_error_m,
+        rows["pure-sins"].truth.max_horizontal_error_m,
+        x.t_start.elapsed().as_secs_f64()
+    );
+    eprintln!(
+        "seed {seed}: beam-level max {:.2} m forward, {:.2} m smoothed ({:.0} s elapsed)",
+        rows["ldv-beam"].truth.max_horizontal_error_m,
+        rows["ldv-beam-smoothed"].truth.max_horizontal_error_m,
+        x.t_start.elapsed().as_secs_f64()
+    );
+    Ok(SeedOut {
+        result: SeedResult {
             seed,
             rows,
             alignment,
             beam,
             calibration,
-        });
+        },
+        k_true,
+        theta_true,
+    })
+}
+
+/// `ldvnav replica`.
+pub fn main(a: ReplicaArgs) -> Result<()> {
+    let t_start = std::time::Instant::now();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    anyhow::ensure!(
+        a.fault_from_s.len() == 2,
+        "--fault-from-s needs two times (bias step, stuck beam)"
+    );
+    anyhow::ensure!(
+        !a.alignment_windows_s.is_empty(),
+        "--alignment-windows-s needs at least one window"
+    );
+    let x = Study {
+        a: &a,
+        sensors: load_sensors(a.sensors.as_deref())?,
+        drive: Scenario::load(&a.scenario)
+            .with_context(|| format!("scenario {}", a.scenario.display()))?,
+        calib_scn: Scenario::load(&a.calibration_scenario)
+            .with_context(|| format!("scenario {}", a.calibration_scenario.display()))?,
+        robust_scn: Scenario::load(&a.robustness_scenario)
+            .with_context(|| format!("scenario {}", a.robustness_scenario.display()))?,
+        t_start,
+    };
+    // Seeds one after the other, each seed's runs in parallel: one seed's drives are in
+    // memory at a time, and every run is computed alone from its inputs, so the results do
+    // not depend on the number of threads.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads)
+        .build()
+        .context("building the thread pool")?;
+    let mut results = Vec::new();
+    let mut k_true = f64::NAN;
+    let mut theta_true = f64::NAN;
+    for seed in 1..=a.seeds {
+        let o = pool.install(|| run_seed(&x, seed))?;
+        (k_true, theta_true) = (o.k_true, o.theta_true);
+        results.push(o.result);
     }
 
     // 3. Table.
-    let table = table(&results, k_true, theta_true, a.seeds, a.vehicle_seed);
+    let table = table(
+        &results,
+        k_true,
+        theta_true,
+        a.seeds,
+        a.vehicle_seed,
+        &a.alignment_windows_s,
+    );
     std::fs::write(a.out.join("table.md"), &table)?;
     let json = json_summary(&results, k_true, theta_true);
     std::fs::write(
@@ -412,7 +655,14 @@ fn stat<F: Fn(&Report) -> f64>(results: &[SeedResult], row: Row, f: F) -> (f64, 
     median_and_worst(&v)
 }
 
-fn table(results: &[SeedResult], k_true: f64, theta_true: f64, seeds: u64, vseed: u64) -> String {
+fn table(
+    results: &[SeedResult],
+    k_true: f64,
+    theta_true: f64,
+    seeds: u64,
+    vseed: u64,
+    windows_s: &[f64],
+) -> String {
     let mut s = String::new();
     let dist = results
         .first()
@@ -446,7 +696,7 @@ fn table(results: &[SeedResult], k_true: f64, theta_true: f64, seeds: u64, vseed
     );
     let _ = writeln!(s, "| window [s] | pitch | roll | heading |");
     let _ = writeln!(s, "|---|---|---|---|");
-    for (i, w) in [60.0, 120.0, 300.0].iter().enumerate() {
+    for (i, w) in windows_s.iter().enumerate() {
         let col = |f: fn(&AlignErr) -> f64| {
             let v: Vec<f64> = results
                 .iter()
@@ -566,16 +816,19 @@ fn figures(
     dir: &Path,
     what: &str,
     d: &SensorData,
+    truth_plot: &[TruthState],
     sensors: &SensorFile,
     nav_2d: &[ldvnav_samples::NavSolution],
     series: &[(Row, ldvnav_eval::ErrorSeries)],
 ) -> Result<()> {
-    evaluate::route_plot(
+    // Both already decimated by ROUTE_PLOT_STEP.
+    evaluate::route_plot_every(
         &dir.join("fig7_route.png"),
         &format!("{what} (Fig 7)"),
-        &d.truth,
+        truth_plot,
         &d.gps,
         &[("2-D LDV/SINS", nav_2d)],
+        1,
     )?;
     let g = sensors.ldv_geometry();
     let fwd: Vec<(f64, f64)> = d

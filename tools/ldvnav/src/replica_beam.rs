@@ -17,12 +17,13 @@ use ldvnav_sim::faults::{LdvFault, inject};
 use ldvnav_sim::{Scenario, VehicleParams};
 use serde::Serialize;
 
-use crate::common::{NavOptions, RunOutput, SensorData, navigate, navigate_with};
+use crate::common::{NavOptions, RunOutput, SensorData, navigate_filtered};
 use crate::evaluate::{self, PosSource, Report};
+use crate::replica_keep::{RowKeep, StatusKeep};
 use ldvnav_eval::RefPoint;
 
-/// Time from which a fault is injected: the first moving LDV epoch after this [s].
-const FAULT_FROM_S: [f64; 2] = [3000.0, 5000.0];
+/// Default time from which each fault is injected: the first moving LDV epoch after this [s].
+pub const FAULT_FROM_S: [f64; 2] = [3000.0, 5000.0];
 /// The bias step added to the forward beam [Hz]: 30 kHz is ≈ 8 mm/s, about 2σ of one sample
 /// at 40 km/h, too small for the per-sample gate alone.
 const BIAS_STEP_HZ: f64 = 30e3;
@@ -77,76 +78,185 @@ pub struct SeedInputs<'a> {
     pub refs: [(&'a [RefPoint], &'a [RefPoint]); 2],
     /// The simulated vehicle.
     pub vehicle: &'a VehicleParams,
+    /// Time from which each fault is injected [s] (the first moving LDV epoch after it).
+    pub fault_from_s: [f64; 2],
 }
 
-/// Rows of the beam study for one seed: (key, report) and the extra measurements. With
-/// `figures` = (dir, what), the convergence plots of this seed go to `dir`, titled with `what`
-/// (the drive and its seeds).
-pub fn study(
+/// One navigation run of the beam study; the runs of a seed are independent of each other.
+#[derive(Debug, Clone, Copy)]
+pub enum BeamJob {
+    /// The beam-level filter on the drive, forward and smoothed.
+    Forward,
+    /// The paper's 2-D filter on the dropout drive.
+    Dropouts2d,
+    /// The beam-level filter on the dropout drive, forward and smoothed.
+    DropoutsBeam,
+    /// The beam-level filter on the drive with fault `k` of [`FAULTS`] injected.
+    Fault(usize),
+}
+
+impl BeamJob {
+    /// Every run of one seed, the longest first.
+    pub const ALL: [BeamJob; 5] = [
+        BeamJob::Forward,
+        BeamJob::DropoutsBeam,
+        BeamJob::Fault(0),
+        BeamJob::Fault(1),
+        BeamJob::Dropouts2d,
+    ];
+}
+
+/// What one [`BeamJob`] measured.
+pub enum BeamOut {
+    /// Forward and smoothed reports, final calibration error and 1σ.
+    Forward(Report, Report, Option<([f64; 3], [f64; 3])>),
+    /// The 2-D filter with dropouts.
+    Dropouts2d(Report),
+    /// The beam-level filter with dropouts, forward and smoothed.
+    DropoutsBeam(Report, Report),
+    /// Fault `k`: detection delay and max error.
+    Fault(usize, Option<f64>, f64),
+}
+
+/// The faults injected mid-drive.
+const FAULTS: [LdvFault; 2] = [LdvFault::ForwardBias(BIAS_STEP_HZ), LdvFault::BackwardStuck];
+
+/// Runs one job of the beam study. With `figures` = (dir, what), the forward run writes this
+/// seed's convergence plots to `dir`, titled with `what` (the drive and its seeds).
+pub fn run_job(
     x: &SeedInputs<'_>,
+    job: BeamJob,
     figures: Option<(&Path, &str)>,
-) -> Result<(Vec<(&'static str, Report)>, BeamSeed)> {
+) -> Result<BeamOut> {
     let none = CalibrationFile::default();
     let beam_cfg = x.sensors.to_config(Mode::LdvBeam, x.drive.start.pos, &none);
     let (tr, gp) = x.refs[0];
+    let (tr_d, gp_d) = x.refs[1];
     let opts = NavOptions {
         gps: &x.data.gps,
         smooth: true,
     };
-    let out = navigate_with(beam_cfg, &x.data.imu, &x.data.ldv, opts)?;
-    let fwd = evaluate::evaluate(tr, gp, &out.whole_drive(), PosSource::Filter)?;
-    let smoothed = out
-        .whole_drive_smoothed()
-        .context("the smoother produced nothing")?;
-    let sm = evaluate::evaluate(tr, gp, &smoothed, PosSource::Filter)?;
-    let truth = effective_calibration(x.vehicle, &beam_cfg.ldv.geometry);
+    Ok(match job {
+        BeamJob::Forward => {
+            let status = if figures.is_some() {
+                StatusKeep::All
+            } else {
+                StatusKeep::Last
+            };
+            let mut keep = RowKeep::new(tr, gp, status);
+            let out = navigate_filtered(beam_cfg, &x.data.imu, &x.data.ldv, opts, &mut keep)?;
+            let fwd = evaluate::evaluate(tr, gp, &out.whole_drive(), PosSource::Filter)?;
+            let smoothed = out
+                .whole_drive_smoothed()
+                .context("the smoother produced nothing")?;
+            let sm = evaluate::evaluate(tr, gp, &smoothed, PosSource::Filter)?;
+            let truth = effective_calibration(x.vehicle, &beam_cfg.ldv.geometry);
+            let cal = out.status.last().map(|last| {
+                let e: [f64; 3] = core::array::from_fn(|i| last.ldv_calibration[i] - truth[i]);
+                (
+                    to_report_units(e),
+                    to_report_units(last.ldv_calibration_std),
+                )
+            });
+            if let Some((dir, what)) = figures {
+                convergence_plots(dir, what, &out, &truth, &imu_limits(x.vehicle))?;
+            }
+            BeamOut::Forward(fwd, sm, cal)
+        }
+        BeamJob::Dropouts2d => {
+            let cfg_2d = x.sensors.to_config(Mode::Ldv2d, x.drive.start.pos, x.cal);
+            let mut keep = RowKeep::new(tr_d, gp_d, StatusKeep::Nothing);
+            let d2 = navigate_filtered(
+                cfg_2d,
+                &x.dropouts.imu,
+                &x.dropouts.ldv,
+                NavOptions::default(),
+                &mut keep,
+            )?;
+            BeamOut::Dropouts2d(evaluate::evaluate(
+                tr_d,
+                gp_d,
+                &d2.whole_drive(),
+                PosSource::Filter,
+            )?)
+        }
+        BeamJob::DropoutsBeam => {
+            let mut keep = RowKeep::new(tr_d, gp_d, StatusKeep::Nothing);
+            let db =
+                navigate_filtered(beam_cfg, &x.dropouts.imu, &x.dropouts.ldv, opts, &mut keep)?;
+            let drop_beam = evaluate::evaluate(tr_d, gp_d, &db.whole_drive(), PosSource::Filter)?;
+            let drop_beam_sm = evaluate::evaluate(
+                tr_d,
+                gp_d,
+                &db.whole_drive_smoothed()
+                    .context("the smoother produced nothing")?,
+                PosSource::Filter,
+            )?;
+            BeamOut::DropoutsBeam(drop_beam, drop_beam_sm)
+        }
+        BeamJob::Fault(k) => {
+            let fault = FAULTS[k];
+            let from = fault_start(&x.data.ldv, x.fault_from_s[k], &beam_cfg.ldv.geometry)?;
+            let mut ldv = x.data.ldv.clone();
+            inject(&mut ldv, from, fault);
+            let t_fault = ldv[from].t_ns;
+            let mut keep = RowKeep::new(
+                tr,
+                gp,
+                StatusKeep::FirstExcluded {
+                    beam: k as u32,
+                    from_ns: t_fault,
+                },
+            );
+            let run = navigate_filtered(
+                beam_cfg,
+                &x.data.imu,
+                &ldv,
+                NavOptions::default(),
+                &mut keep,
+            )?;
+            drop(ldv);
+            let rep = evaluate::evaluate(tr, gp, &run.whole_drive(), PosSource::Filter)?;
+            let delay = detection_delay(&run.status, k as u32, t_fault);
+            BeamOut::Fault(k, delay, rep.truth.max_horizontal_error_m)
+        }
+    })
+}
+
+/// Rows of the beam study for one seed, (key, report), and the extra measurements, from the
+/// outputs of [`BeamJob::ALL`].
+pub fn assemble(outs: Vec<BeamOut>) -> Result<(Vec<(&'static str, Report)>, BeamSeed)> {
     let mut seed = BeamSeed::default();
-    if let Some(last) = out.status.last() {
-        let e: [f64; 3] = core::array::from_fn(|i| last.ldv_calibration[i] - truth[i]);
-        seed.calibration_error = to_report_units(e);
-        seed.calibration_sigma = to_report_units(last.ldv_calibration_std);
-    }
-    if let Some((dir, what)) = figures {
-        convergence_plots(dir, what, &out, &truth, &imu_limits(x.vehicle))?;
-    }
-
-    let (tr_d, gp_d) = x.refs[1];
-    let cfg_2d = x.sensors.to_config(Mode::Ldv2d, x.drive.start.pos, x.cal);
-    let d2 = navigate(cfg_2d, &x.dropouts.imu, &x.dropouts.ldv)?;
-    let drop_2d = evaluate::evaluate(tr_d, gp_d, &d2.whole_drive(), PosSource::Filter)?;
-    let db = navigate_with(beam_cfg, &x.dropouts.imu, &x.dropouts.ldv, opts)?;
-    let drop_beam = evaluate::evaluate(tr_d, gp_d, &db.whole_drive(), PosSource::Filter)?;
-    let drop_beam_sm = evaluate::evaluate(
-        tr_d,
-        gp_d,
-        &db.whole_drive_smoothed()
-            .context("the smoother produced nothing")?,
-        PosSource::Filter,
-    )?;
-
-    let faults = [LdvFault::ForwardBias(BIAS_STEP_HZ), LdvFault::BackwardStuck];
-    for (k, fault) in faults.into_iter().enumerate() {
-        let from = fault_start(&x.data.ldv, FAULT_FROM_S[k], &beam_cfg.ldv.geometry)?;
-        let mut ldv = x.data.ldv.clone();
-        inject(&mut ldv, from, fault);
-        let run = navigate(beam_cfg, &x.data.imu, &ldv)?;
-        let rep = evaluate::evaluate(tr, gp, &run.whole_drive(), PosSource::Filter)?;
-        let delay = detection_delay(&run.status, k as u32, ldv[from].t_ns);
-        if k == 0 {
-            seed.bias_delay_s = delay;
-            seed.bias_max_m = rep.truth.max_horizontal_error_m;
-        } else {
-            seed.stuck_delay_s = delay;
-            seed.stuck_max_m = rep.truth.max_horizontal_error_m;
+    let (mut fwd, mut sm, mut d2, mut db, mut dbs) = (None, None, None, None, None);
+    for o in outs {
+        match o {
+            BeamOut::Forward(f, s, cal) => {
+                if let Some((e, sd)) = cal {
+                    seed.calibration_error = e;
+                    seed.calibration_sigma = sd;
+                }
+                (fwd, sm) = (Some(f), Some(s));
+            }
+            BeamOut::Dropouts2d(r) => d2 = Some(r),
+            BeamOut::DropoutsBeam(f, s) => (db, dbs) = (Some(f), Some(s)),
+            BeamOut::Fault(0, delay, max) => {
+                seed.bias_delay_s = delay;
+                seed.bias_max_m = max;
+            }
+            BeamOut::Fault(_, delay, max) => {
+                seed.stuck_delay_s = delay;
+                seed.stuck_max_m = max;
+            }
         }
     }
+    let missing = || anyhow::anyhow!("a beam-study run is missing");
     Ok((
         vec![
-            ("ldv-beam", fwd),
-            ("ldv-beam-smoothed", sm),
-            ("ldv2d-dropouts", drop_2d),
-            ("ldv-beam-dropouts", drop_beam),
-            ("ldv-beam-dropouts-smoothed", drop_beam_sm),
+            ("ldv-beam", fwd.ok_or_else(missing)?),
+            ("ldv-beam-smoothed", sm.ok_or_else(missing)?),
+            ("ldv2d-dropouts", d2.ok_or_else(missing)?),
+            ("ldv-beam-dropouts", db.ok_or_else(missing)?),
+            ("ldv-beam-dropouts-smoothed", dbs.ok_or_else(missing)?),
         ],
         seed,
     ))

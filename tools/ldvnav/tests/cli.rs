@@ -22,6 +22,49 @@ fn eval_max(sim: &Path, nav: &Path) -> f64 {
     max_error(&json)
 }
 
+/// `ldvnav replica` runs each seed's drives and rows in parallel: the table and the JSON are
+/// the same bytes with one worker thread and with two (every run is computed alone from its
+/// inputs and the results are assembled in a fixed order). The smoke drive stands in for the
+/// 2.2 h one (and for the dropout drive), with alignment and fault times that fit it.
+#[test]
+fn replica_results_do_not_depend_on_the_thread_count() {
+    let d = tmp("replica-threads");
+    let r = root();
+    let run_with = |threads: &str| -> (String, String) {
+        let out = d.join(format!("threads-{threads}"));
+        ok(Command::new(bin()).current_dir(&r).args([
+            "replica",
+            "--seeds",
+            "2",
+            "--scenario",
+            "config/scenarios/smoke.toml",
+            "--robustness-scenario",
+            "config/scenarios/smoke.toml",
+            "--sensors",
+            "config/sensors/smoke.toml",
+            "--alignment-windows-s",
+            "60",
+            "--fault-from-s",
+            "100,150",
+            "--threads",
+            threads,
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+        (
+            std::fs::read_to_string(out.join("table.md")).unwrap(),
+            std::fs::read_to_string(out.join("replica.json")).unwrap(),
+        )
+    };
+    let (t1, j1) = run_with("1");
+    let (t2, j2) = run_with("2");
+    assert!(t1.contains("| 2-D LDV/SINS |"), "{t1}");
+    assert!(t1.contains("| 60 |"), "{t1}");
+    assert_eq!(t1, t2);
+    assert_eq!(j1, j2);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// The smoke replica: every mode's error on a few minutes of jolting drive with the replica's
 /// sensors, and the 2-D LDV's advantage over the 1-D (eq 7).
 #[test]
