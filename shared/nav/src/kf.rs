@@ -855,7 +855,7 @@ impl<const S: usize> ErrorStateKf<S> {
             self.health.last_step_repaired = true;
             return true;
         }
-        self.p = sym(&self.p);
+        sym_in_place(&mut self.p);
         let mut repaired = false;
         for i in 0..S {
             if self.p[(i, i)] <= 0.0 {
@@ -1006,6 +1006,18 @@ fn joseph_product<const S: usize, const M: usize>(
         }
     }
     out
+}
+
+/// [`sym`] in place: each pair computed once (the sum is commutative, so both halves get the
+/// same number `sym` gives them), without the transposed copy.
+fn sym_in_place<const M: usize>(a: &mut SMatrix<f64, M, M>) {
+    for j in 0..M {
+        for i in j..M {
+            let m = (a[(i, j)] + a[(j, i)]) * 0.5;
+            a[(i, j)] = m;
+            a[(j, i)] = m;
+        }
+    }
 }
 
 fn sym<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
@@ -1608,6 +1620,16 @@ mod tests {
         let pos = Geodetic::from_deg(28.2, 112.9, 50.0);
         let w_ib = c.transpose() * earth::omega_ie_enu(pos.lat_rad);
         assert!(omega_nb_body(&w_ib, &c, &pos, &Vector3::zeros()).norm() < 1e-20);
+    }
+
+    /// The in-place symmetrisation gives `sym`'s numbers exactly.
+    #[test]
+    fn in_place_symmetrisation_equals_sym() {
+        let a = StateMatrix::from_fn(|i, j| ((i * 31 + j * 17) as f64).sin() * 10f64.powi(j as i32 % 5));
+        let mut b = a;
+        sym_in_place(&mut b);
+        assert_eq!(b, sym(&a));
+        assert_ne!(a, sym(&a));
     }
 
     /// The structured Joseph product against nalgebra's dense one, bit for bit, for the

@@ -39,6 +39,10 @@ pub struct BenchArgs {
     /// Replace the generated section of this Markdown file with the tables.
     #[arg(long)]
     write: Option<PathBuf>,
+    /// Noise seeds of the study row of the throughput table (`ldvnav replica`; 0 leaves the
+    /// row out).
+    #[arg(long, default_value_t = 5)]
+    replica_seeds: u64,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -79,9 +83,10 @@ pub fn main(a: BenchArgs) -> Result<()> {
     let mut md = String::new();
     md.push_str(&format!(
         "Measured by `ldvnav bench` on {} ({} logical CPUs); medians of one run, other load on \
-         the machine as it was.\n\n",
+         the machine as it was (load average {} at the start).\n\n",
         hostname(),
-        std::thread::available_parallelism().map_or(0, |n| n.get())
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        load_average()
     ));
     if matches!(a.table, Table::All | Table::Hop) {
         md.push_str(&hop_table(a.hop_duration_s)?);
@@ -90,7 +95,7 @@ pub fn main(a: BenchArgs) -> Result<()> {
         md.push_str(&crate::bench_e2e::table(a.e2e_duration_s)?);
     }
     if matches!(a.table, Table::All | Table::Throughput) {
-        md.push_str(&crate::bench_e2e::throughput_table()?);
+        md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);
         md.push_str(&crate::bench_devices::table()?);
     }
     print!("{md}");
@@ -117,6 +122,14 @@ fn write_section(path: &Path, body: &str) -> Result<()> {
         _ => format!("{old}\n## Service set and transport (`ldvnav bench`)\n\n{section}"),
     };
     std::fs::write(path, new).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The 1, 5 and 15 min load averages (/proc/loadavg), or "unknown".
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .map(|l| l.split_whitespace().take(3).collect::<Vec<_>>().join(", "))
+        .unwrap_or_else(|| "unknown".into())
 }
 
 fn hostname() -> String {

@@ -335,21 +335,24 @@ pub fn table(duration_s: f64) -> Result<String> {
 }
 
 /// Table 3.
-pub fn throughput_table() -> Result<String> {
+pub fn throughput_table(replica_seeds: u64) -> Result<String> {
     let dir = std::env::temp_dir().join(format!("ldvnav-bench-tp-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let rec = dir.join("replica.mcap");
     let exe = std::env::current_exe()?;
-    let st = Command::new(&exe)
-        .args(["sim", "--scenario"])
+    let mut sim = Command::new(&exe);
+    sim.args(["sim", "--scenario"])
         .arg(root.join("config/scenarios/paper-2018.toml"))
         .arg("--out")
         .arg(&rec)
-        .stderr(Stdio::null())
-        .status()?;
-    anyhow::ensure!(st.success(), "simulating the replica drive");
+        .stderr(Stdio::null());
+    let (sim_s, _) = timed_child(&mut sim, "simulating the replica drive")?;
     let rec_data = ldvnav_record::read_all(&rec)?;
+    let rec_messages = rec_data.imu.len()
+        + rec_data.ldv.len()
+        + rec_data.gps.len()
+        + rec_data.truth.len();
     let sensor_s = rec_data.imu.last().map_or(0.0, |s| s.t_ns as f64 * 1e-9);
     // In-process navigation alone (what `ldvnav run` spends between reading and writing).
     let start = crate::common::start_of(&rec_data)?;
@@ -362,6 +365,11 @@ pub fn throughput_table() -> Result<String> {
         "### 3. Throughput: the 2.2 h replica drive, 2-D mode\n\n\
          | runner | wall [s] | × real time |\n|---|---|---|\n",
     );
+    s.push_str(&format!(
+        "| `ldvnav sim` (simulate, write MCAP: {} messages) | {sim_s:.2} | {:.0} |\n",
+        rec_messages,
+        sensor_s / sim_s
+    ));
     s.push_str(&format!(
         "| offline (`Fusion` in one process, recording in memory) | {t_off:.2} | {:.0} |\n",
         sensor_s / t_off
@@ -382,18 +390,51 @@ pub fn throughput_table() -> Result<String> {
         if services {
             c.arg("--services");
         }
-        let t = Instant::now();
-        anyhow::ensure!(c.status()?.success(), "{label} failed");
-        let secs = t.elapsed().as_secs_f64();
+        let (secs, _) = timed_child(&mut c, label)?;
         s.push_str(&format!(
             "| {label} | {secs:.2} | {:.0} |\n",
             sensor_s / secs
         ));
     }
     s.push_str(&format!(
-        "\nSensor time of the drive: {sensor_s:.0} s. Targets: offline ≥ 10000×, \
-         multiprocess ≥ 2000×.\n\n"
+        "\nSensor time of the drive: {sensor_s:.0} s. Targets: offline ≥ 10000×, `ldvnav run` \
+         ≥ 5000×, multiprocess ≥ 2000×, `ldvnav sim` ≤ 4 s.\n\n"
     ));
+    if replica_seeds > 0 {
+        let mut c = Command::new(&exe);
+        c.current_dir(&root)
+            .args(["replica", "--seeds", &replica_seeds.to_string(), "--out"])
+            .arg(dir.join("replica-out"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        let (secs, rss) = timed_child(&mut c, "ldvnav replica")?;
+        s.push_str(&format!(
+            "**The study** (`ldvnav replica --seeds {replica_seeds}`: per seed a calibration \
+             run, the drive and the dropout drive simulated, 13 navigation runs, table and \
+             figures): {secs:.1} s wall, peak RSS {:.2} GB (targets for 5 seeds: ≤ 60 s, \
+             ≤ 1.5 GB).\n\n",
+            rss as f64 / 1e9
+        ));
+    }
     std::fs::remove_dir_all(&dir).ok();
     Ok(s)
+}
+
+/// Runs a child to its end: wall time [s] and its peak resident set [bytes] (the child's own
+/// rusage, not the maximum over every child this process waited for).
+fn timed_child(c: &mut Command, what: &str) -> Result<(f64, u64)> {
+    let t = Instant::now();
+    let child = c.spawn().with_context(|| format!("starting {what}"))?;
+    let mut status = 0;
+    // SAFETY: a zeroed rusage is a valid value for the kernel to fill.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: the child is ours and not waited for elsewhere; both pointers are valid.
+    let r = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut ru) };
+    let secs = t.elapsed().as_secs_f64();
+    anyhow::ensure!(r > 0, "waiting for {what}: {}", std::io::Error::last_os_error());
+    anyhow::ensure!(
+        libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
+        "{what} failed (wait status {status})"
+    );
+    Ok((secs, ru.ru_maxrss as u64 * 1024))
 }
