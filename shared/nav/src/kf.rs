@@ -717,7 +717,7 @@ impl<const S: usize> ErrorStateKf<S> {
         // difference of two nearly equal matrices (error ε ‖P‖). The Joseph test in
         // tests/filter.rs breaks both the conventional and the expanded form.
         let a = SMatrix::<f64, S, S>::identity() - k * h;
-        self.p = joseph_product(&a, &self.p, h, &k) + k * r * k.transpose();
+        self.p = a * self.p * a.transpose() + k * r * k.transpose();
         self.x += k * y;
         self.enforce_health();
     }
@@ -954,58 +954,6 @@ fn check_predict_inputs(
     check_finite("INS velocity v_n (E, N, U)", state.vel_enu.as_slice())?;
     check_finite("attitude C_b^n", c_nb.as_slice())?;
     check_finite("specific force f_n (E, N, U)", f_n.as_slice())
-}
-
-/// A P Aᵀ for A = I − K H, bit for bit the dense product `a * p * a.transpose()` at a fraction
-/// of its cost: H of a velocity or beam update is zero in most columns (biases, position, the
-/// states a beam does not see), and there A = I − K·0 is the unit column, so the dense product's
-/// terms through those columns are exact zeros but for one exact copy. The terms left are summed
-/// in the dense product's order (nalgebra accumulates column by column, in increasing inner
-/// index), and adding an exact zero changes nothing, so the result is the same number for every
-/// element. A non-finite K makes those terms NaN rather than zero: then the dense product.
-fn joseph_product<const S: usize, const M: usize>(
-    a: &SMatrix<f64, S, S>,
-    p: &SMatrix<f64, S, S>,
-    h: &SMatrix<f64, M, S>,
-    k: &SMatrix<f64, S, M>,
-) -> SMatrix<f64, S, S> {
-    if !k.iter().all(|v| v.is_finite()) {
-        return a * p * a.transpose();
-    }
-    let mut full = [false; S];
-    for (l, f) in full.iter_mut().enumerate() {
-        *f = h.column(l).iter().any(|v| *v != 0.0);
-    }
-    let (a_s, p_s) = (a.as_slice(), p.as_slice());
-    // A P, column j = Σ_l A[:, l] P[l, j].
-    let mut ap = SMatrix::<f64, S, S>::zeros();
-    for (j, y) in ap.as_mut_slice().chunks_exact_mut(S).enumerate() {
-        for l in 0..S {
-            let b = p_s[j * S + l];
-            if full[l] {
-                for (yi, ai) in y.iter_mut().zip(&a_s[l * S..(l + 1) * S]) {
-                    *yi += ai * b;
-                }
-            } else {
-                y[l] += a_s[l * S + l] * b;
-            }
-        }
-    }
-    // (A P) Aᵀ, column j = Σ_l (A P)[:, l] A[j, l].
-    let mut out = SMatrix::<f64, S, S>::zeros();
-    let ap_s = ap.as_slice();
-    for (j, y) in out.as_mut_slice().chunks_exact_mut(S).enumerate() {
-        for l in 0..S {
-            if !(full[l] || l == j) {
-                continue;
-            }
-            let c = a_s[l * S + j];
-            for (yi, xi) in y.iter_mut().zip(&ap_s[l * S..(l + 1) * S]) {
-                *yi += xi * c;
-            }
-        }
-    }
-    out
 }
 
 /// [`sym`] in place: each pair computed once (the sum is commutative, so both halves get the
@@ -1625,63 +1573,12 @@ mod tests {
     /// The in-place symmetrisation gives `sym`'s numbers exactly.
     #[test]
     fn in_place_symmetrisation_equals_sym() {
-        let a = StateMatrix::from_fn(|i, j| ((i * 31 + j * 17) as f64).sin() * 10f64.powi(j as i32 % 5));
+        let a = StateMatrix::from_fn(|i, j| {
+            ((i * 31 + j * 17) as f64).sin() * 10f64.powi(j as i32 % 5)
+        });
         let mut b = a;
         sym_in_place(&mut b);
         assert_eq!(b, sym(&a));
         assert_ne!(a, sym(&a));
-    }
-
-    /// The structured Joseph product against nalgebra's dense one, bit for bit, for the
-    /// velocity update's H (attitude and velocity columns), a beam row of the 18-state filter
-    /// with scattered columns, and a dense H; on a correlated P and a K of mixed magnitudes
-    /// (a deterministic pseudo-random fill: the claim is about the arithmetic, not the values).
-    #[test]
-    fn structured_joseph_product_equals_the_dense_one_exactly() {
-        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
-        fn check<const S: usize, const M: usize>(next: &mut dyn FnMut() -> f64, cols: &[usize]) {
-            let l = SMatrix::<f64, S, S>::from_fn(|i, j| if i >= j { next() } else { 0.0 });
-            let p = l * l.transpose() + SMatrix::<f64, S, S>::identity() * 1e-6;
-            let mut h = SMatrix::<f64, M, S>::zeros();
-            for &c in cols {
-                for m in 0..M {
-                    h[(m, c)] = next() * 10f64.powi((c % 5) as i32 - 2);
-                }
-            }
-            let k = SMatrix::<f64, S, M>::from_fn(|i, _| next() * 10f64.powi(i as i32 % 7 - 3));
-            let a = SMatrix::<f64, S, S>::identity() - k * h;
-            let dense = a * p * a.transpose();
-            let fast = joseph_product(&a, &p, &h, &k);
-            for (x, y) in dense.iter().zip(fast.iter()) {
-                // Equal bits; a zero may differ in sign only (0 + (−0) is +0).
-                assert!(
-                    x.to_bits() == y.to_bits() || (*x == 0.0 && *y == 0.0),
-                    "{x} vs {y}"
-                );
-            }
-        }
-        check::<N, 3>(&mut next, &[0, 1, 2, 3, 4, 5]);
-        check::<18, 1>(&mut next, &[0, 1, 2, 3, 4, 5, 15, 16, 17]);
-        check::<18, 1>(&mut next, &[3, 11, 17]);
-        check::<N, 3>(&mut next, &(0..N).collect::<Vec<_>>());
-        // A K that is not finite takes the dense product (NaN where the dense one has it).
-        let p = StateMatrix::identity();
-        let mut h = SMatrix::<f64, 1, N>::zeros();
-        h[(0, 3)] = 1.0;
-        let mut k = SMatrix::<f64, N, 1>::zeros();
-        k[(0, 0)] = f64::NAN;
-        let a = StateMatrix::identity() - k * h;
-        let dense = a * p * a.transpose();
-        let fast = joseph_product(&a, &p, &h, &k);
-        assert_eq!(
-            dense.iter().filter(|v| v.is_nan()).count(),
-            fast.iter().filter(|v| v.is_nan()).count()
-        );
     }
 }

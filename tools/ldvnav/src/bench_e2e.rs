@@ -349,10 +349,8 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
         .stderr(Stdio::null());
     let (sim_s, _) = timed_child(&mut sim, "simulating the replica drive")?;
     let rec_data = ldvnav_record::read_all(&rec)?;
-    let rec_messages = rec_data.imu.len()
-        + rec_data.ldv.len()
-        + rec_data.gps.len()
-        + rec_data.truth.len();
+    let rec_messages =
+        rec_data.imu.len() + rec_data.ldv.len() + rec_data.gps.len() + rec_data.truth.len();
     let sensor_s = rec_data.imu.last().map_or(0.0, |s| s.t_ns as f64 * 1e-9);
     // In-process navigation alone (what `ldvnav run` spends between reading and writing).
     let start = crate::common::start_of(&rec_data)?;
@@ -431,7 +429,11 @@ fn timed_child(c: &mut Command, what: &str) -> Result<(f64, u64)> {
     // SAFETY: the child is ours and not waited for elsewhere; both pointers are valid.
     let r = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut ru) };
     let secs = t.elapsed().as_secs_f64();
-    anyhow::ensure!(r > 0, "waiting for {what}: {}", std::io::Error::last_os_error());
+    anyhow::ensure!(
+        r > 0,
+        "waiting for {what}: {}",
+        std::io::Error::last_os_error()
+    );
     anyhow::ensure!(
         libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
         "{what} failed (wait status {status})"
