@@ -190,7 +190,7 @@ mod tests {
     #[test]
     fn kept_solutions_evaluate_exactly_as_the_whole_output() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        let scn = Scenario::load(&root.join("config/scenarios/smoke.toml")).unwrap();
+        let scn = Scenario::load(root.join("config/scenarios/smoke.toml")).unwrap();
         let sheet = SensorFile::parse_str("smoke", SMOKE_SENSORS).unwrap();
         let opts = SimOptions {
             noise_seed: 3,
