@@ -132,6 +132,8 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
             rej.n,
             last_stats.lost[0] + last_stats.lost[1],
         );
+        let c = aligner.counters();
+        hb.set_imu_gaps(c.imu_gaps, c.imu_gap_ns as f64 * 1e-9);
         hb.tick().map_err(Failure::runtime)?;
     }
     hb.stopping();
@@ -247,6 +249,8 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
             f.rej.n,
             st.lost[0] + st.lost[1] + nav_out.dropped(),
         );
+        let c = f.navigator.counters();
+        hb.set_imu_gaps(c.imu_gaps, c.imu_gap_ns as f64 * 1e-9);
         // Degraded while an input has fallen silent recently (a producer restarting, a
         // sensor dropping out), not for the rest of the run after one silence.
         let silences = st.silences.iter().sum::<u64>();

@@ -198,7 +198,7 @@ pub struct NavStatus {
 }
 
 /// The flag names of `nav_health` bits, in the order they are listed.
-pub const HEALTH_FLAGS: [(u32, &str); 9] = [
+pub const HEALTH_FLAGS: [(u32, &str); 10] = [
     (
         ldvnav_samples::nav_health::FWD_BEAM_EXCLUDED,
         "fwd-beam-excluded",
@@ -217,6 +217,7 @@ pub const HEALTH_FLAGS: [(u32, &str); 9] = [
     ),
     (ldvnav_samples::nav_health::INPUT_ENDED, "input-ended"),
     (ldvnav_samples::nav_health::GNSS_AIDING, "gnss-aiding"),
+    (ldvnav_samples::nav_health::IMU_GAP, "imu-gap"),
 ];
 
 impl NavStatus {
@@ -249,6 +250,14 @@ impl NavStatus {
             (None, _) => "aligning",
             (Some(h), _) if h & nav_health::INPUT_ENDED != 0 => "ended",
             (Some(_), Some(nav_mode::PURE_SINS)) => "unaided",
+            // Inside an IMU gap: LDV dead reckoning at the held attitude, neither aided nor
+            // coasting SINS.
+            (Some(h), _)
+                if h & nav_health::IMU_GAP != 0
+                    && h & (nav_health::LDV_AIDING | nav_health::COASTING) == 0 =>
+            {
+                "imu-gap"
+            }
             (Some(h), _) if h & nav_health::LDV_AIDING != 0 => "aiding",
             (Some(_), _) => "coasting",
         };
@@ -287,6 +296,8 @@ pub fn status_json(domain: &str, rows: &[CtlResponse]) -> String {
                 "rate_hz": r.rate_hz,
                 "samples": r.samples_out,
                 "lost": r.lost,
+                "imu_gaps": r.imu_gaps,
+                "imu_gap_s": r.imu_gap_s,
                 "command": r.message(),
             })
         })
@@ -365,12 +376,21 @@ pub fn status_table(rows: &[CtlResponse]) -> String {
         rows.iter().partition(|r| r.service_id() == NAV_ROW_ID);
     let service_rows: Vec<CtlResponse> = rows.iter().map(|r| **r).collect();
     let mut s = format!(
-        "{:<12} {:>8} {:<9} {:>10} {:>8} {:>9} {:>10} {:>6}\n",
-        "service", "pid", "state", "uptime_s", "restarts", "rate_hz", "samples", "lost"
+        "{:<12} {:>8} {:<9} {:>10} {:>8} {:>9} {:>10} {:>6} {:>8} {:>9}\n",
+        "service",
+        "pid",
+        "state",
+        "uptime_s",
+        "restarts",
+        "rate_hz",
+        "samples",
+        "lost",
+        "imu_gaps",
+        "imu_gap_s"
     );
     for r in &rows {
         s.push_str(&format!(
-            "{:<12} {:>8} {:<9} {:>10.1} {:>8} {:>9.1} {:>10} {:>6}\n",
+            "{:<12} {:>8} {:<9} {:>10.1} {:>8} {:>9.1} {:>10} {:>6} {:>8} {:>9.2}\n",
             r.service_id(),
             if r.pid == 0 {
                 "-".to_string()
@@ -383,6 +403,8 @@ pub fn status_table(rows: &[CtlResponse]) -> String {
             r.rate_hz,
             r.samples_out,
             r.lost,
+            r.imu_gaps,
+            r.imu_gap_s,
         ));
     }
     s.push_str("\ncommands:\n");

@@ -250,6 +250,9 @@ struct Proc {
     beat_state: u32,
     samples_out: u64,
     lost: u64,
+    /// IMU gaps the process met and their total sensor time [s], from its heartbeats.
+    imu_gaps: u64,
+    imu_gap_s: f64,
     rate_ref: Option<(Instant, u64)>,
     rate_hz: f64,
     /// Killed for missing heartbeats (its exit is then a hang, whatever the status says).
@@ -560,6 +563,8 @@ impl<'a> Supervisor<'a> {
                 .is_some_and(|r| now - r >= p.lease * LEASE_RECOVERY);
             p.samples_out = b.samples_out;
             p.lost = b.lost;
+            p.imu_gaps = b.imu_gaps;
+            p.imu_gap_s = b.imu_gap_s;
             match p.rate_ref {
                 Some((t, n)) if now - t >= Duration::from_secs(1) => {
                     p.rate_hz = b.samples_out.saturating_sub(n) as f64 / (now - t).as_secs_f64();
@@ -643,6 +648,8 @@ impl<'a> Supervisor<'a> {
                     beat_state: service_state::STARTING,
                     samples_out: 0,
                     lost: 0,
+                    imu_gaps: 0,
+                    imu_gap_s: 0.0,
                     rate_ref: None,
                     rate_hz: 0.0,
                     hung: false,
@@ -1018,6 +1025,8 @@ impl<'a> Supervisor<'a> {
                 r.rate_hz = p.rate_hz;
                 r.samples_out = p.samples_out;
                 r.lost = p.lost;
+                r.imu_gaps = p.imu_gaps;
+                r.imu_gap_s = p.imu_gap_s;
             }
             respond(req, r);
         }
@@ -1329,6 +1338,7 @@ pub fn nav_summary(n: Option<&NavSolution>) -> String {
         (nav_health::LDV_RATE_LOW, "LDV-RATE-LOW"),
         (nav_health::INPUT_ENDED, "INPUT-ENDED"),
         (nav_health::GNSS_AIDING, "gnss"),
+        (nav_health::IMU_GAP, "IMU-GAP"),
     ];
     let health: Vec<&str> = flags
         .iter()

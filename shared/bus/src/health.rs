@@ -56,6 +56,13 @@ impl HeartbeatPublisher {
         self.beat.lost = lost;
     }
 
+    /// Updates the IMU gaps the service met (count, total sensor time [s]) carried by the next
+    /// beat.
+    pub fn set_imu_gaps(&mut self, gaps: u64, gap_s: f64) {
+        self.beat.imu_gaps = gaps;
+        self.beat.imu_gap_s = gap_s;
+    }
+
     /// Publishes if the interval has passed since the last beat.
     pub fn tick(&mut self) -> Result<(), BusError> {
         if monotonic_ns().saturating_sub(self.last_ns) >= self.interval_ns {

@@ -31,6 +31,12 @@ const PROGRESS_INTERVAL_NS: u64 = 1_000_000_000;
 /// more is not believed, and the filter needs a positive P₀.
 const MIN_ATT_SIGMA_RAD: f64 = 1e-6;
 
+/// Longest IMU gap inside a window that is filled rather than giving the window up [ns]: a
+/// few lost increments, over which the rates and specific forces interpolated between the
+/// increments either side are good to 1e-4 rad even in a car body's 1.4 Hz pitching. Longer
+/// gaps restart the window (`Aligner::restart_window`).
+const FILL_MAX_NS: u64 = 50_000_000;
+
 enum Phase {
     Parked,
     Aligning {
@@ -52,6 +58,9 @@ pub struct Aligner {
     phase: Phase,
     seq: u64,
     failures: u64,
+    /// End of the last increment stepped [ns], and its ω_ib^b and f^b [rad/s, m/s²]: one
+    /// end of a filled gap.
+    last_step: Option<(u64, Vector3<f64>, Vector3<f64>)>,
 }
 
 impl Aligner {
@@ -67,6 +76,7 @@ impl Aligner {
             phase: Phase::Parked,
             seq: 0,
             failures: 0,
+            last_step: None,
         })
     }
 
@@ -129,6 +139,15 @@ impl Aligner {
         trigger: (u64, u32),
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
+        let rates = (inc.dtheta / inc.dt_s, inc.dv / inc.dt_s);
+        let before = self.last_step.replace((s.t_ns, rates.0, rates.1));
+        let start = s.t_ns.saturating_sub(s.interval_ns);
+        let gap_ns = before.map_or(0, |(end, ..)| {
+            crate::gap::missing_before(end, start, self.fe.imu_period_ns)
+        });
+        if gap_ns > FILL_MAX_NS && matches!(self.phase, Phase::Aligning { .. }) {
+            return Err(self.restart_window(s, gap_ns, out));
+        }
         if let Phase::Aligning {
             align,
             t0_ns,
@@ -152,6 +171,29 @@ impl Aligner {
                 // LDV sample that opened the window: live merge across a producer's start)
                 // belongs before the window.
                 return Ok(());
+            }
+            if let Some((_, w0, f0)) = before.filter(|_| gap_ns > 0 && start > *t0_ns) {
+                // A few lost increments: filled at the nominal interval with rates and
+                // specific forces interpolated between the increments either side.
+                let (t_start, step) = (start - gap_ns, self.fe.imu_period_ns.max(1));
+                let mut t = t_start;
+                while t < start {
+                    let next = (t + step).min(start);
+                    let dt_s = (next - t) as f64 * 1e-9;
+                    let x = (0.5 * (t + next) as f64 - t_start as f64) / gap_ns as f64;
+                    let fill = Increment {
+                        t_ns: next,
+                        dt_s,
+                        dtheta: (w0 + (rates.0 - w0) * x) * dt_s,
+                        dv: (f0 + (rates.1 - f0) * x) * dt_s,
+                    };
+                    align.feed_imu(&fill).map_err(|source| SampleError::Imu {
+                        seq: s.seq,
+                        t_ns: s.t_ns,
+                        source,
+                    })?;
+                    t = next;
+                }
             }
             align.feed_imu(inc).map_err(|source| SampleError::Imu {
                 seq: s.seq,
@@ -298,6 +340,39 @@ impl Aligner {
                     why: e.to_string(),
                 })
             }
+        }
+    }
+
+    /// An IMU gap inside the window longer than [`FILL_MAX_NS`]: the window is given up
+    /// (published FAILED, counted) and a new one starts at the next moving LDV sample. It is
+    /// not bridged as the navigators bridge theirs: eq (8)'s C_b(t)^b(0) is the product of
+    /// every increment since the window's start, so a lost rotation sits in every later
+    /// epoch's ∫C f dt, and eq (24) turns a tilt error δ into a specific-force error g δ over
+    /// the rest of the window, which the aligner's σ does not report. A new window costs
+    /// driving time; a wrong hand-over costs the whole drive.
+    fn restart_window(&mut self, s: &ImuIncrement, gap_ns: u64, out: &mut Outputs) -> SampleError {
+        let window_start_ns = match &self.phase {
+            Phase::Aligning { t0_ns, .. } => *t0_ns,
+            _ => 0,
+        };
+        self.failures += 1;
+        self.phase = Phase::Parked;
+        out.align.push(AlignmentSolution {
+            t_ns: s.t_ns,
+            seq: self.next_seq(),
+            window_start_ns,
+            trigger_t_ns: s.t_ns,
+            trigger_stream: stream_rank::IMU,
+            phase: align_phase::FAILED,
+            ..Default::default()
+        });
+        SampleError::AlignmentFailed {
+            t_ns: s.t_ns,
+            why: format!(
+                "IMU gap of {:.3} s before increment seq {} inside the window: restarting it",
+                gap_ns as f64 * 1e-9,
+                s.seq
+            ),
         }
     }
 

@@ -40,6 +40,7 @@ use ldvnav_samples::{
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::frontend::{Frontend, LdvReading};
+use crate::gap::{self, GapBridge};
 use crate::navigator::{FilterEstimates, StartError, solution_of};
 use crate::stamps::{Pacer, Step};
 use crate::{Counters, FusionConfig, FusionError, Navigator, Outputs, SampleError, kf_config};
@@ -89,6 +90,8 @@ struct Running {
     bridge_pending: bool,
     /// Solutions before this time carry `RESUMED` [ns].
     resumed_until_ns: u64,
+    /// IMU gaps (`crate::gap`).
+    gap: GapBridge,
     next_mark_ns: u64,
     marks: Vec<Mark>,
 }
@@ -289,13 +292,24 @@ impl BeamNavigator {
                 Step::Ldv {
                     t_ns,
                     item: (s, reading),
-                } => r
-                    .ldv_step(&self.cfg, t_ns, &s, reading, smoothing)
-                    .map(|x| {
+                } => {
+                    // Inside an IMU gap the state is bridged to the instant first, and the
+                    // stream gets the bridged solution there.
+                    let bridged = r.bridge_gap_to(t_ns, self.nav_seq).map(|sol| {
+                        if let Some(sol) = sol {
+                            self.nav_seq += 1;
+                            out.nav.push(sol);
+                        }
+                    });
+                    let Some(r) = self.run.as_deref_mut() else {
+                        break;
+                    };
+                    bridged.and(r.ldv_step(&self.cfg, t_ns, &s, reading, smoothing).map(|x| {
                         if let Some((rep, status)) = x {
                             self.account(&rep, status, out);
                         }
-                    }),
+                    }))
+                }
             };
             if result.is_ok() {
                 result = r;
@@ -506,7 +520,7 @@ impl BeamNavigator {
         }
         let mut run = Box::new(Running {
             fe: Frontend::new(&self.cfg),
-            pacer: Pacer::new(self.cfg.ldv.latency_ns, true),
+            pacer: crate::navigator::paced(&self.cfg),
             mech: Mechanization::new(*state),
             filter,
             dr: DeadReckoner::new(state.pos, state.t_ns),
@@ -514,6 +528,7 @@ impl BeamNavigator {
             last_aided_ns: state.t_ns,
             bridge_pending: false,
             resumed_until_ns: 0,
+            gap: GapBridge::default(),
             next_mark_ns: state.t_ns + self.cfg.beam.smoother_mark_ns,
             marks: vec![Mark {
                 t_ns: state.t_ns,
@@ -545,6 +560,12 @@ impl BeamNavigator {
             };
         }
         self.smoothing = smoothing_before;
+        // Gaps in the seeded history and the re-navigated window are the aligner's to count
+        // (the velocity navigator's counters start at the hand-over too).
+        if let Some(r) = self.run.as_deref_mut() {
+            let c = &mut r.fe.counters;
+            (c.imu_gaps, c.imu_gap_ns, c.imu_stale, c.ldv_gaps) = (0, 0, 0, 0);
+        }
         Ok(())
     }
 
@@ -600,7 +621,11 @@ impl Running {
         seq: u64,
     ) -> Result<Option<NavSolution>, SampleError> {
         if s.t_ns <= self.mech.state().t_ns {
-            // Already in the state (a resumed filter gets its producer's recent history).
+            // Already in the state (a resumed filter gets its producer's recent history), or
+            // a state bridged across an IMU gap past it.
+            if self.gap.health(self.mech.state().t_ns) != 0 {
+                self.fe.counters.imu_stale += 1;
+            }
             return Ok(None);
         }
         if self.bridge_pending {
@@ -612,18 +637,59 @@ impl Running {
                 s.t_ns.saturating_sub(s.interval_ns),
             );
         }
-        let st = crate::navigator::sins_step(&mut self.mech, self.filter.kf_mut(), s, inc)?;
+        let period_ns = self.fe.imu_period_ns;
+        let Some(inc) = gap::prepare_increment(
+            &mut self.gap,
+            &mut self.mech,
+            self.filter.kf_mut(),
+            s,
+            inc,
+            period_ns,
+        )
+        .map_err(|e| SampleError::Filter {
+            t_ns: s.t_ns,
+            why: e.to_string(),
+        })?
+        else {
+            return Ok(None);
+        };
+        let st = crate::navigator::sins_step(&mut self.mech, self.filter.kf_mut(), s, &inc)?;
+        self.gap.after_increment(&self.mech, inc.dt_s);
         Ok(end.then(|| self.solution(&st, seq)))
+    }
+
+    /// An LDV instant inside an IMU gap (`gap::gap_ahead`): the state bridged there, and its
+    /// solution (flagged `IMU_GAP`).
+    fn bridge_gap_to(&mut self, t_ns: u64, seq: u64) -> Result<Option<NavSolution>, SampleError> {
+        let period_ns = self.fe.imu_period_ns;
+        if t_ns <= self.last_ldv_ns
+            || !gap::gap_ahead(self.mech.state().t_ns, t_ns, period_ns, self.gap.is_open())
+        {
+            return Ok(None);
+        }
+        self.gap
+            .bridge_to(&mut self.mech, self.filter.kf_mut(), t_ns, period_ns, None)
+            .map_err(|e| SampleError::Filter {
+                t_ns,
+                why: e.to_string(),
+            })?;
+        let st = *self.mech.state();
+        Ok(Some(self.solution(&st, seq)))
     }
 
     fn solution(&self, st: &NavState, seq: u64) -> NavSolution {
         let kf = self.filter.kf();
         let recent = self.last_aided_ns + 1_000_000_000 >= st.t_ns;
-        let mut health = if recent && kf.pending_s() < 1.0 {
+        // Inside an IMU gap the solution is the LDV's dead reckoning at a held attitude:
+        // neither aided nor coasting SINS.
+        let mut health = if self.gap.is_open() {
+            0
+        } else if recent && kf.pending_s() < 1.0 {
             nav_health::LDV_AIDING
         } else {
             nav_health::COASTING
         };
+        health |= self.gap.health(st.t_ns);
         if kf.health().last_step_repaired {
             health |= nav_health::COVARIANCE_REPAIRED;
         }
@@ -757,6 +823,9 @@ impl Running {
             ldv_calibration_std: sig,
             ..Default::default()
         };
+        if self.gap.health(t_ns) != 0 {
+            status.decisions |= filter_decision::IMU_GAP;
+        }
         for (i, c) in rep.components.iter().enumerate() {
             status.innovation[i] = c.innovation;
             status.innovation_std[i] = c.std;
@@ -875,7 +944,7 @@ impl BeamNavigator {
         };
         self.run = Some(Box::new(Running {
             fe: Frontend::new(&self.cfg),
-            pacer: Pacer::new(self.cfg.ldv.latency_ns, true),
+            pacer: crate::navigator::paced(&self.cfg),
             mech: Mechanization::new(state),
             filter,
             dr: DeadReckoner::new(dr_pos, s.t_ns),
@@ -883,6 +952,7 @@ impl BeamNavigator {
             last_aided_ns: s.t_ns,
             bridge_pending: true,
             resumed_until_ns: 0,
+            gap: GapBridge::default(),
             next_mark_ns: u64::MAX,
             marks: Vec::new(),
         }));

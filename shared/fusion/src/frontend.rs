@@ -38,6 +38,10 @@ const INTERVAL_MEAN_WEIGHT: f64 = 0.2;
 /// Running mean interval above this many nominal periods raises `LDV_RATE_LOW` [-].
 const RATE_LOW_PERIODS: f64 = 2.5;
 
+/// An interval between accepted LDV samples beyond this many nominal periods is a time gap
+/// [-]: one lost sample leaves two periods, a clock's jitter a small fraction of one.
+const LDV_GAP_PERIODS: f64 = 1.5;
+
 /// IMU intervals whose mean rates `Frontend::rate_at` keeps: 0.32 s at 200 Hz, beyond the
 /// largest latency a sensor sheet may configure for the IMU rates it is used with.
 const RATE_HISTORY: usize = 64;
@@ -96,6 +100,10 @@ pub(crate) struct Frontend {
     ldv_interval_mean_s: f64,
     /// Nominal LDV sample period [s].
     ldv_period_s: f64,
+    /// Nominal IMU interval, from the sensor sheet's rate [ns].
+    pub(crate) imu_period_ns: u64,
+    /// Time missing before the last accepted increment: 0, or the IMU gap it closed [ns].
+    pub(crate) imu_gap_before_ns: u64,
     pub(crate) counters: Counters,
 }
 
@@ -112,6 +120,8 @@ impl Frontend {
             ldv_clock_step_ns: 0,
             ldv_interval_mean_s: 1.0 / cfg.ldv.rate_hz,
             ldv_period_s: 1.0 / cfg.ldv.rate_hz,
+            imu_period_ns: (1e9 / cfg.imu.rate_hz).round() as u64,
+            imu_gap_before_ns: 0,
             counters: Counters::default(),
         }
     }
@@ -126,6 +136,20 @@ impl Frontend {
                 return Err(e);
             }
         };
+        // A time gap, whatever the sequence numbers say: a producer that numbers what it sends
+        // (not what it measured) leaves consecutive numbers across lost increments, and one
+        // that reports the longer interval it covers leaves a sequence gap without lost time.
+        self.imu_gap_before_ns = self.last_imu_ns.map_or(0, |last| {
+            crate::gap::missing_before(
+                last,
+                s.t_ns.saturating_sub(s.interval_ns),
+                self.imu_period_ns,
+            )
+        });
+        if self.imu_gap_before_ns > 0 {
+            self.counters.imu_gaps += 1;
+            self.counters.imu_gap_ns += self.imu_gap_before_ns;
+        }
         let rate = inc.dtheta / inc.dt_s;
         let prev_rate_b = match (self.last_imu_ns, self.rates.back()) {
             (Some(_), Some(r)) => r.rate_b,
@@ -167,6 +191,13 @@ impl Frontend {
         if let Some(last) = self.last_ldv_ns {
             let dt = (s.t_ns - last) as f64 * NS;
             self.ldv_interval_mean_s += INTERVAL_MEAN_WEIGHT * (dt - self.ldv_interval_mean_s);
+            // Lost LDV samples: a sequence gap within one producer, or a time gap of more than
+            // 1.5 nominal periods (one lost sample leaves two). The navigation uses what comes;
+            // `LDV_RATE_LOW` says when that is too little.
+            let seq_gap = seen.is_some_and(|(_, q)| s.seq > q.wrapping_add(1));
+            if seq_gap || dt > LDV_GAP_PERIODS * self.ldv_period_s {
+                self.counters.ldv_gaps += 1;
+            }
         }
         self.last_ldv_ns = Some(s.t_ns);
         // The LDV reports its beams invalid below its minimum speed (0.1 km/h): invalid right

@@ -17,6 +17,7 @@ mod aligner;
 pub mod beam;
 pub mod config;
 mod frontend;
+pub mod gap;
 pub mod gnss;
 mod navigator;
 mod stamps;
@@ -161,6 +162,16 @@ pub struct Counters {
     pub align_failures: u64,
     /// Filter covariance repairs.
     pub covariance_repairs: u64,
+    /// IMU gaps: time missing between two accepted increments beyond half the sheet's
+    /// interval (`gap::IMU_GAP_INTERVALS`), each bridged by the navigators (`gap`).
+    pub imu_gaps: u64,
+    /// Total sensor time of those gaps [ns].
+    pub imu_gap_ns: u64,
+    /// IMU increments that ended at or before a state already bridged past them (they came
+    /// after the LDV samples of their time, released first across the gap), not applied.
+    pub imu_stale: u64,
+    /// LDV gaps: samples missing by sequence number, or a time gap beyond 1.5 nominal periods.
+    pub ldv_gaps: u64,
 }
 
 impl std::ops::Add for Counters {
@@ -177,6 +188,10 @@ impl std::ops::Add for Counters {
             gps_stale: self.gps_stale + o.gps_stale,
             align_failures: self.align_failures + o.align_failures,
             covariance_repairs: self.covariance_repairs + o.covariance_repairs,
+            imu_gaps: self.imu_gaps + o.imu_gaps,
+            imu_gap_ns: self.imu_gap_ns + o.imu_gap_ns,
+            imu_stale: self.imu_stale + o.imu_stale,
+            ldv_gaps: self.ldv_gaps + o.ldv_gaps,
         }
     }
 }

@@ -21,6 +21,7 @@ use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
 use crate::frontend::{Frontend, LdvReading};
+use crate::gap::{self, GapBridge};
 use crate::stamps::{Pacer, Step, each_step};
 use crate::{
     Counters, FusionConfig, FusionError, Mode, Outputs, SampleError, kf_config, ldv_error,
@@ -67,6 +68,8 @@ struct Navigating {
     bridge_pending: bool,
     /// Solutions before this time carry `RESUMED` [ns].
     resumed_until_ns: u64,
+    /// IMU gaps (`crate::gap`).
+    gap: GapBridge,
 }
 
 /// How long solutions after a resume carry `RESUMED` [ns]: long enough for a 1 Hz status
@@ -158,7 +161,7 @@ impl Navigator {
         Kf::new(kf_config(&cfg), &cfg.start).map_err(|e| FusionError::Filter(e.to_string()))?;
         Ok(Self {
             fe: Frontend::new(&cfg),
-            pacer: Pacer::new(cfg.ldv.latency_ns, true),
+            pacer: paced(&cfg),
             cfg,
             nav: None,
             nav_seq: 0,
@@ -248,6 +251,7 @@ impl Navigator {
             last_ldv_ns: a.t_ns,
             bridge_pending: false,
             resumed_until_ns: 0,
+            gap: GapBridge::default(),
         }));
         // Counters count from the hand-over: a process that started late has no earlier ones.
         self.fe.counters = Counters::default();
@@ -322,6 +326,7 @@ impl Navigator {
             last_ldv_ns: s.t_ns,
             bridge_pending: true,
             resumed_until_ns: 0,
+            gap: GapBridge::default(),
         }));
         self.nav_seq = s.nav_seq;
         self.status_seq = s.status_seq;
@@ -366,7 +371,11 @@ impl Navigator {
             return Ok(());
         };
         if s.t_ns <= n.mech.state().t_ns {
-            // Already in the state (a resumed filter gets its producer's recent history).
+            // Already in the state (a resumed filter gets its producer's recent history), or
+            // a state bridged across an IMU gap past it.
+            if n.gap.health(n.mech.state().t_ns) != 0 {
+                self.fe.counters.imu_stale += 1;
+            }
             return Ok(());
         }
         if n.bridge_pending {
@@ -374,7 +383,17 @@ impl Navigator {
             n.resumed_until_ns = s.t_ns + RESUMED_FLAG_NS;
             bridge(&mut n.mech, &mut n.kf, s.t_ns.saturating_sub(s.interval_ns));
         }
-        let st = sins_step(&mut n.mech, &mut n.kf, s, inc)?;
+        let period_ns = self.fe.imu_period_ns;
+        let Some(inc) = gap::prepare_increment(&mut n.gap, &mut n.mech, &mut n.kf, s, inc, period_ns)
+            .map_err(|e| SampleError::Filter {
+                t_ns: s.t_ns,
+                why: e.to_string(),
+            })?
+        else {
+            return Ok(());
+        };
+        let st = sins_step(&mut n.mech, &mut n.kf, s, &inc)?;
+        n.gap.after_increment(&n.mech, inc.dt_s);
         if !end {
             return Ok(());
         }
@@ -430,6 +449,9 @@ impl Navigator {
         };
         let standstill = reading == LdvReading::Standstill;
         let rate_b = self.fe.rate_at(t_ns);
+        if self.nav.as_deref().is_some_and(|n| t_ns > n.last_ldv_ns) {
+            self.bridge_gap_to(t_ns, out)?;
+        }
         let Some(n) = self.nav.as_deref() else {
             return Ok(());
         };
@@ -468,6 +490,7 @@ impl Navigator {
                     self.fe.counters.ldv_rejected += 1;
                     ldv_error(s, e)
                 })?;
+        let in_gap = n.gap.health(t_ns) != 0;
         let mut status = FilterStatus {
             t_ns,
             seq: self.status_seq,
@@ -498,11 +521,57 @@ impl Navigator {
         if r.covariance_repaired {
             self.covariance_repairs += 1;
         }
+        if in_gap {
+            status.decisions |= filter_decision::IMU_GAP;
+        }
         status.updates_total = self.fe.counters.ldv_ok;
         status.rejections_total = self.ldv_gated;
         out.status.push(status);
         Ok(())
     }
+
+    /// An LDV instant inside an IMU gap (`gap::gap_ahead`): bridges the state there and
+    /// publishes the bridged solution, flagged `IMU_GAP`, so the stream and the status line
+    /// go on through the gap on the LDV's dead reckoning.
+    fn bridge_gap_to(&mut self, t_ns: u64, out: &mut Outputs) -> Result<(), SampleError> {
+        let period_ns = self.fe.imu_period_ns;
+        let Some(n) = self.nav.as_deref_mut() else {
+            return Ok(());
+        };
+        if !gap::gap_ahead(n.mech.state().t_ns, t_ns, period_ns, n.gap.is_open()) {
+            return Ok(());
+        }
+        n.gap
+            .bridge_to(&mut n.mech, &mut n.kf, t_ns, period_ns, None)
+            .map_err(|e| SampleError::Filter {
+                t_ns,
+                why: e.to_string(),
+            })?;
+        let st = *n.mech.state();
+        let health = health_bits(
+            n,
+            self.cfg.mode,
+            self.fe.last_ldv_ns,
+            self.fe.input_health(t_ns),
+        );
+        out.nav.push(nav_solution(
+            n,
+            &st,
+            mode_code(self.cfg.mode),
+            health,
+            self.nav_seq,
+        ));
+        self.nav_seq += 1;
+        Ok(())
+    }
+}
+
+/// The navigators' pacer: the sheet's LDV latency, splitting, and the IMU-gap release
+/// (`Pacer::with_gap_after`) at [`gap::GAP_AHEAD_INTERVALS`] nominal IMU intervals.
+pub(crate) fn paced<L>(cfg: &FusionConfig) -> Pacer<L> {
+    let period_ns = 1e9 / cfg.imu.rate_hz;
+    Pacer::new(cfg.ldv.latency_ns, true)
+        .with_gap_after((gap::GAP_AHEAD_INTERVALS * period_ns).round() as u64)
 }
 
 /// One SINS step of both navigators: the filter's bias estimates removed from the increment,
@@ -585,11 +654,13 @@ fn mode_code(mode: Mode) -> u32 {
 
 /// Health bits of a navigating pipeline.
 fn health_bits(n: &Navigating, mode: Mode, last_ldv_ns: Option<u64>, input_health: u32) -> u32 {
-    let mut h = input_health;
+    let mut h = input_health | n.gap.health(n.mech.state().t_ns);
     if n.mech.state().t_ns < n.resumed_until_ns {
         h |= nav_health::RESUMED;
     }
-    if mode != Mode::PureSins {
+    // Inside an IMU gap the solution is the LDV's dead reckoning at a held attitude: neither
+    // aided SINS nor coasting SINS.
+    if mode != Mode::PureSins && !n.gap.is_open() {
         let recent = last_ldv_ns.is_some_and(|t| t + 1_000_000_000 >= n.mech.state().t_ns);
         h |= if n.kf.pending_s() < 1.0 && recent {
             nav_health::LDV_AIDING

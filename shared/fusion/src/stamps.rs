@@ -90,6 +90,9 @@ pub(crate) struct Pacer<L> {
     ldv: VecDeque<(u64, L)>,
     /// End of the last increment handed on [ns].
     released_ns: Option<u64>,
+    /// An LDV instant this far past the last increment handed on, with none held, lies in an
+    /// IMU gap [ns] (0: never; see [`Pacer::with_gap_after`]).
+    gap_after_ns: u64,
 }
 
 impl<L> Pacer<L> {
@@ -100,7 +103,19 @@ impl<L> Pacer<L> {
             imu: VecDeque::new(),
             ldv: VecDeque::new(),
             released_ns: None,
+            gap_after_ns: 0,
         }
+    }
+
+    /// A splitting pacer that hands on an LDV sample measured more than `ns` after the last
+    /// increment handed on, when no increment is held, at once (with those waiting before
+    /// it) instead of waiting for the increment that covers it: in stamp order every
+    /// increment ending before the instant would have arrived, so the IMU has a gap (a killed
+    /// producer), and the navigator bridges the state to each such sample (`crate::gap`)
+    /// rather than holding the whole gap's LDV back until the IMU returns.
+    pub(crate) fn with_gap_after(mut self, ns: u64) -> Self {
+        self.gap_after_ns = ns;
+        self
     }
 
     /// Measurement instant of an LDV sample stamped `stamp_ns`.
@@ -130,7 +145,18 @@ impl<L> Pacer<L> {
             return false;
         }
         let at_or_before_state = self.released_ns.is_none_or(|r| t_ns <= r);
-        if !self.split || at_or_before_state {
+        let in_imu_gap = self.split
+            && self.gap_after_ns > 0
+            && self.imu.is_empty()
+            && self
+                .released_ns
+                .is_some_and(|r| t_ns > r.saturating_add(self.gap_after_ns));
+        if in_imu_gap {
+            while let Some((t, waiting)) = self.ldv.pop_front() {
+                out.push(Step::Ldv { t_ns: t, item: waiting });
+            }
+        }
+        if !self.split || at_or_before_state || in_imu_gap {
             out.push(Step::Ldv { t_ns, item });
         } else {
             self.ldv.push_back((t_ns, item));
@@ -369,5 +395,44 @@ mod tests {
                 ('l', 6 * MS, false)
             ]
         );
+    }
+
+    /// An IMU gap (increments missing after 10 ms, LDV samples going on): a pacer with the
+    /// gap release hands on the samples measured more than its 7.5 ms past the last
+    /// increment at once, with the one waiting before them; without it they all wait for the
+    /// next increment. With an increment held (a latency), nothing changes.
+    #[test]
+    fn samples_inside_an_imu_gap_go_on_at_once() {
+        let mut p = Pacer::new(0, true).with_gap_after(7_500_000);
+        let mut out = Vec::new();
+        for t in [5, 10] {
+            let (s, i) = imu(t);
+            p.push_imu(&s, &i, &mut out);
+        }
+        out.clear();
+        assert!(p.push_ldv(14 * MS, 1, &mut out));
+        assert!(out.is_empty(), "inside the next interval: waits");
+        assert!(p.push_ldv(20 * MS, 2, &mut out));
+        assert_eq!(trace(&out), [('l', 14 * MS, false), ('l', 20 * MS, false)]);
+        out.clear();
+        let (s, i) = imu(30);
+        p.push_imu(&s, &i, &mut out);
+        assert_eq!(trace(&out), [('i', 30 * MS, true)]);
+        let mut plain = Pacer::new(0, true);
+        let mut out = Vec::new();
+        let (s, i) = imu(10);
+        plain.push_imu(&s, &i, &mut out);
+        out.clear();
+        assert!(plain.push_ldv(20 * MS, 2, &mut out));
+        assert!(out.is_empty());
+        let mut held = Pacer::new(2 * MS, true).with_gap_after(7_500_000);
+        let mut out = Vec::new();
+        for t in [5, 10] {
+            let (s, i) = imu(t);
+            held.push_imu(&s, &i, &mut out);
+        }
+        out.clear();
+        assert!(held.push_ldv(11 * MS, 1, &mut out));
+        assert_eq!(trace(&out), [], "the 10 ms increment is held, no gap");
     }
 }

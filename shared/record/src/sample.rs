@@ -253,10 +253,10 @@ fields {
 });
 
 record_sample!(Heartbeat, Heartbeat, topic: topics::HEARTBEAT, schema: "ldvnav_msgs/msg/Heartbeat",
-type_name: "ldvnav.Heartbeat.v1", log_time: |_s| None,
+type_name: "ldvnav.Heartbeat.v2", log_time: |_s| None,
 fields {
     wall_ns: u64, seq: u64, service_id: [u8; 32], pid: u32, state: u32, samples_out: u64,
-    rejected_in: u64, lost: u64,
+    rejected_in: u64, lost: u64, imu_gaps: u64, imu_gap_s: f64,
 });
 
 /// The payload streams, in catalogue order.

@@ -66,7 +66,7 @@ fn encoded_lengths_are_pinned() {
     assert_eq!(AlignmentSolution::ENCODED_LEN, 180);
     assert_eq!(NavSolution::ENCODED_LEN, 276);
     assert_eq!(FilterStatus::ENCODED_LEN, 172);
-    assert_eq!(Heartbeat::ENCODED_LEN, 84);
+    assert_eq!(Heartbeat::ENCODED_LEN, 100);
     // The structs have no holes and CDR adds no padding: payload = header + struct bytes.
     fn no_padding<T: RecordSample>() {
         assert_eq!(

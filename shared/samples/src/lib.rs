@@ -243,6 +243,13 @@ pub mod nav_health {
     /// `LDV_AIDING` cleared and `COASTING` set: the filter is no longer aided, and nothing
     /// follows until input returns.
     pub const INPUT_ENDED: u32 = 1 << 9;
+    /// IMU increments were lost (time missing between two increments beyond half the nominal
+    /// interval: a killed producer, a damaged recording): the navigator bridges the gap —
+    /// tilt and body-frame velocity held, heading turned at the vehicle's turn rate, LDV dead
+    /// reckoning, covariance grown by the gap's unknown motion — and flags the solutions inside
+    /// it (published at the LDV instants, never with `LDV_AIDING` or `COASTING`) and for 2 s of
+    /// sensor time after it.
+    pub const IMU_GAP: u32 = 1 << 10;
     /// Wall time without any input after which a live navigation filter reports
     /// [`INPUT_ENDED`] [s] (a producer's restart takes well under it).
     pub const INPUT_ENDED_AFTER_S: f64 = 2.0;
@@ -310,6 +317,9 @@ pub mod filter_decision {
     pub const fn excluded(i: u32) -> u32 {
         1 << (16 + i)
     }
+    /// The update was made while [`super::nav_health::IMU_GAP`] held: on a state bridged
+    /// across an IMU gap, or within 2 s after it.
+    pub const IMU_GAP: u32 = 1 << 24;
 }
 
 /// Kalman filter diagnostics, published at the LDV (measurement) rate.
@@ -389,7 +399,7 @@ pub mod service_state {
 
 /// Liveness and readiness of one service, published about once a second.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("ldvnav.Heartbeat.v1")]
+#[type_name("ldvnav.Heartbeat.v2")]
 #[repr(C)]
 pub struct Heartbeat {
     /// Monotonic wall time of the publishing process [ns] (heartbeats are about processes, not
@@ -409,6 +419,12 @@ pub struct Heartbeat {
     pub rejected_in: u64,
     /// Samples lost to overflow or sequence gaps since start.
     pub lost: u64,
+    /// IMU gaps (time missing between increments) the service met since start, bridged by a
+    /// navigator, restarting a window in the aligner (v2; the IMU's consumers: navfilter,
+    /// align; 0 elsewhere).
+    pub imu_gaps: u64,
+    /// Total sensor time of those gaps [s].
+    pub imu_gap_s: f64,
 }
 
 impl Heartbeat {
@@ -564,7 +580,7 @@ pub mod supervised_state {
 /// One answer of the supervisor: a STATUS request gets one response per service (`index` of
 /// `count`), every other request a single one.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("ldvnav.CtlResponse.v1")]
+#[type_name("ldvnav.CtlResponse.v2")]
 #[repr(C)]
 pub struct CtlResponse {
     /// Row index within this answer.
@@ -587,6 +603,10 @@ pub struct CtlResponse {
     pub samples_out: u64,
     /// Samples the current process counted as lost.
     pub lost: u64,
+    /// IMU gaps the current process met, from its heartbeats (v2).
+    pub imu_gaps: u64,
+    /// Their total sensor time [s].
+    pub imu_gap_s: f64,
     /// Service id, NUL-padded UTF-8.
     pub service_id: [u8; 32],
     /// Error message or the service's command line, NUL-padded UTF-8.
@@ -606,6 +626,8 @@ impl Default for CtlResponse {
             rate_hz: 0.0,
             samples_out: 0,
             lost: 0,
+            imu_gaps: 0,
+            imu_gap_s: 0.0,
             service_id: [0; 32],
             message: [0; 192],
         }
@@ -687,7 +709,7 @@ mod tests {
             (size_of::<FilterStatus>(), align_of::<FilterStatus>()),
             (168, 8)
         );
-        assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (80, 8));
+        assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (96, 8));
         assert_eq!(size_of::<BenchPayload>(), 128);
         assert_eq!(
             (size_of::<CtlRequest>(), align_of::<CtlRequest>()),
@@ -695,7 +717,7 @@ mod tests {
         );
         assert_eq!(
             (size_of::<CtlResponse>(), align_of::<CtlResponse>()),
-            (280, 8)
+            (296, 8)
         );
         assert_eq!(
             (size_of::<TruthState>(), align_of::<TruthState>()),

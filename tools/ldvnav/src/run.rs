@@ -158,6 +158,22 @@ pub fn main(a: RunArgs) -> Result<()> {
     for e in out.errors.iter().take(10) {
         eprintln!("ldvnav: rejected: {e}");
     }
+    // IMU gaps (lost increments; a damaged chunk's among them) by the rule every consumer
+    // applies, and the solutions the navigation flagged for them while it bridged them.
+    let (gaps, gap_ns) = ldvnav_fusion::gap::stream_gaps(&rec.imu, cfg.imu.rate_hz);
+    let gap_s = gap_ns as f64 * 1e-9;
+    let bad_chunks = rec.stats.bad_chunks;
+    let gap_solutions = out
+        .nav
+        .iter()
+        .filter(|n| n.health & ldvnav_samples::nav_health::IMU_GAP != 0)
+        .count();
+    if gaps > 0 || bad_chunks > 0 {
+        eprintln!(
+            "ldvnav: {gaps} IMU gaps, {gap_s:.3} s in all ({bad_chunks} damaged chunks skipped \
+             by the reader): bridged, {gap_solutions} solutions flagged IMU_GAP"
+        );
+    }
     let meta: BTreeMap<String, String> = [
         ("mode", mode.name().to_string()),
         ("smoothed", a.smooth.to_string()),
@@ -205,13 +221,18 @@ pub fn main(a: RunArgs) -> Result<()> {
                 "nav_solutions": out.nav.len(),
                 "filter_updates": out.status.len(),
                 "rejected_samples": out.errors.len(),
+                "imu_gaps": gaps,
+                "imu_gap_s": gap_s,
+                "imu_gap_solutions": gap_solutions,
+                "damaged_chunks": bad_chunks,
                 "vertical_channel": vertical,
                 "seconds": secs,
             })
         );
     } else {
         eprintln!(
-            "{}: {} solutions, {} LDV updates, {} rejected samples, {secs:.1} s",
+            "{}: {} solutions, {} LDV updates, {} rejected samples, {gaps} IMU gaps \
+             ({gap_s:.3} s), {secs:.1} s",
             a.out.display(),
             out.nav.len(),
             out.status.len(),

@@ -139,6 +139,8 @@ pub fn heartbeat(i: u64) -> Heartbeat {
         samples_out: i * 200,
         rejected_in: i,
         lost: i / 2,
+        imu_gaps: i / 5,
+        imu_gap_s: f(i, 16),
     };
     h.set_service_id("navfilter");
     h
