@@ -52,10 +52,14 @@ pub const IMU_GAP_FLAG_NS: u64 = 2_000_000_000;
 /// oscillations and the gyro noise of one 5 ms increment, short against a curve's entry.
 pub const TURN_RATE_MEAN_S: f64 = 0.2;
 
-/// 1σ yaw acceleration the turn-rate model does not know over a gap [rad/s²]: at 15 m/s a
-/// curve whose curvature grows by 1/900 m⁻¹ per second (a clothoid entering a 200 m curve
-/// in 4.5 s). Heading σ ½ σ_α T²: 0.7° after a 1 s gap, 18° after 6 s.
-pub const TURN_ACCEL_SIGMA_RAD_PER_S2: f64 = 0.02;
+/// 1σ yaw acceleration the turn-rate model does not know over a gap [rad/s²]: at 10 m/s a
+/// path curvature changing by 1/3300 m⁻¹ per second (a clothoid entering a 300 m curve over
+/// 11 s) — what the turn rates at the gap's two ends do not show. Heading σ ½ σ_α T²: 0.09°
+/// after a 1 s gap, 3° after 6 s. Sized on the smoke drive's damaged chunks (RESULTS.md, IMU
+/// gaps): the heading a bridged second of straight road leaves is good to 0.003°, and a σ
+/// of 0.5° there (σ_α = 0.02) let the beam-level filter move its heading on the innovations
+/// after the gap (+6 m over the drive), while 0.002–0.005 kept the intact file's error.
+pub const TURN_ACCEL_SIGMA_RAD_PER_S2: f64 = 0.003;
 
 /// Growth of the tilt's 1σ over a gap [rad/s] (a car's pitch and roll rates on a rough road)
 /// ...

@@ -479,8 +479,11 @@ impl Navigator {
         // the 2-D replica worse (11.5 m against 8.0 m median max): with the offline scale
         // factor ~0.09 % off, stops pull the filter's error budget (accelerometer bias, tilt)
         // away from what the moving updates need. The beam-level filter with an estimated
-        // scale factor is where ZUPTs belong.
-        if !aided || standstill {
+        // scale factor is where ZUPTs belong. While `IMU_GAP` holds they are applied: the
+        // velocity is then the bridge's held one, not an inertial one, and a stop is the only
+        // measurement of it (a damaged chunk lost as the car came to rest left 1.2 m/s, which
+        // the coasting SINS carried through a 20 s stop: 11 m on the smoke drive).
+        if !aided || (standstill && n.gap.health(t_ns) == 0) {
             return Ok(());
         }
         let gate = if gate_off { None } else { n.gate };

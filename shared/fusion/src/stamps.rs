@@ -400,7 +400,8 @@ mod tests {
     /// An IMU gap (increments missing after 10 ms, LDV samples going on): a pacer with the
     /// gap release hands on the samples measured more than its 7.5 ms past the last
     /// increment at once, with the one waiting before them; without it they all wait for the
-    /// next increment. With an increment held (a latency), nothing changes.
+    /// next increment. With the increment that covers a sample held (a latency), the sample
+    /// waits for it as before.
     #[test]
     fn samples_inside_an_imu_gap_go_on_at_once() {
         let mut p = Pacer::new(0, true).with_gap_after(7_500_000);
@@ -427,12 +428,14 @@ mod tests {
         assert!(out.is_empty());
         let mut held = Pacer::new(2 * MS, true).with_gap_after(7_500_000);
         let mut out = Vec::new();
-        for t in [5, 10] {
+        for t in [5, 30] {
             let (s, i) = imu(t);
             held.push_imu(&s, &i, &mut out);
         }
         out.clear();
-        assert!(held.push_ldv(11 * MS, 1, &mut out));
-        assert_eq!(trace(&out), [], "the 10 ms increment is held, no gap");
+        // Measured at 29 ms, 24 ms after the last increment handed on, but the one covering
+        // it is held for the latency: it waits for it (and splits it).
+        assert!(held.push_ldv(31 * MS, 1, &mut out));
+        assert!(out.is_empty(), "{:?}", trace(&out));
     }
 }
