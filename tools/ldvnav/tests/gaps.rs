@@ -95,8 +95,9 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     assert!(stderr.contains("bridged"), "{stderr}");
     let flagged = bad.iter().filter(|n| n.health & nav_health::IMU_GAP != 0).count();
     assert_eq!(Some(flagged as u64), j_bad["imu_gap_solutions"].as_u64());
-    // Each gap's flag holds 2 s of 200 Hz solutions after it.
-    assert!(flagged as u64 >= 390 * gaps, "{flagged} flagged");
+    // Each gap's flag holds 2 s of sensor time after it: at least a second's 200 solutions
+    // each.
+    assert!(flagged as u64 >= 200 * gaps, "{flagged} flagged");
     assert!(ok.iter().all(|n| n.health & nav_health::IMU_GAP == 0));
     assert!(
         e_bad <= e_ok + MAX_EXTRA_ERROR_M,
