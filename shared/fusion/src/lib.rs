@@ -512,4 +512,80 @@ mod tests {
         assert!(f.counters().align_failures >= 1);
         assert!(!f.is_navigating());
     }
+
+    /// The aligner's gap policy: a few lost increments (20 ms) are filled and the window goes
+    /// on; an IMU gap of 0.5 s inside the window gives the window up — published FAILED,
+    /// counted, reported as an IMU gap — and a new window starts at the next moving LDV sample
+    /// after it; both gaps are counted with their lengths.
+    #[test]
+    fn an_imu_gap_restarts_the_alignment_window() {
+        let mut sheet = SensorFile::parse_str("paper-2018.toml", PAPER_2018_SENSORS).unwrap();
+        sheet.align.window_s = 100.0;
+        let start = Geodetic::from_deg(28.2, 112.9, 50.0);
+        let cfg = sheet.to_config(Mode::Ldv2d, start, &CalibrationFile::default());
+        let mut a = Aligner::new(cfg).unwrap();
+        let g = sheet.ldv_geometry();
+        let w = omega_ie_enu(start.lat_rad);
+        let fz = -gravity_enu(start.lat_rad, start.height_m);
+        let v = Vector3::new(0.0, 1.0, 0.0);
+        let mut out = Outputs::default();
+        let mut align = Vec::new();
+        let mut errors = Vec::new();
+        // IMU increments ending in (5 s, 5.02 s] and (10 s, 10.5 s] are lost.
+        let lost = |k: u64| (1001..=1004).contains(&k) || (2001..=2100).contains(&k);
+        for k in 1..=4000u64 {
+            let t_ns = k * 5_000_000;
+            out.clear();
+            if !lost(k) {
+                let imu = ImuIncrement {
+                    t_ns,
+                    seq: k,
+                    interval_ns: 5_000_000,
+                    dtheta_rad: (w * 0.005).into(),
+                    dv_m_per_s: (fz * 0.005).into(),
+                    status: imu_status::GYRO_VALID | imu_status::ACCEL_VALID,
+                    reserved: 0,
+                };
+                if let Err(e) = a.push_imu(&imu, &mut out) {
+                    errors.push(e);
+                }
+            }
+            if k % 2 == 0 {
+                let ldv = LdvDoppler {
+                    t_ns,
+                    seq: k / 2,
+                    doppler_fwd_hz: g.doppler_hz(Beam::Forward, &v),
+                    doppler_bwd_hz: g.doppler_hz(Beam::Backward, &v),
+                    status: ldv_status::BOTH_VALID,
+                    reserved: 0,
+                };
+                if let Err(e) = a.push_ldv(&ldv, &mut out) {
+                    errors.push(e);
+                }
+            }
+            align.extend_from_slice(&out.align);
+        }
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert!(
+            matches!(&errors[0], SampleError::AlignmentFailed { t_ns, why }
+                if *t_ns == 10_505_000_000 && why.contains("IMU gap of 0.500 s")),
+            "{errors:?}"
+        );
+        let failed: Vec<_> = align
+            .iter()
+            .filter(|s| s.phase == ldvnav_samples::align_phase::FAILED)
+            .collect();
+        assert_eq!(failed.len(), 1);
+        assert_eq!(failed[0].window_start_ns, 10_000_000, "the first LDV epoch");
+        let c = a.counters();
+        assert_eq!(
+            (c.align_failures, c.imu_gaps, c.imu_gap_ns),
+            (1, 2, 520_000_000)
+        );
+        // The new window starts after the gap, and runs.
+        let last = align.last().unwrap();
+        assert_eq!(last.phase, ldvnav_samples::align_phase::COLLECTING);
+        assert!(last.window_start_ns >= 10_505_000_000, "{last:?}");
+        assert!(last.t_ns >= 19_000_000_000);
+    }
 }
