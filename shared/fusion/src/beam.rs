@@ -304,11 +304,14 @@ impl BeamNavigator {
                     let Some(r) = self.run.as_deref_mut() else {
                         break;
                     };
-                    bridged.and(r.ldv_step(&self.cfg, t_ns, &s, reading, smoothing).map(|x| {
-                        if let Some((rep, status)) = x {
-                            self.account(&rep, status, out);
-                        }
-                    }))
+                    bridged.and(
+                        r.ldv_step(&self.cfg, t_ns, &s, reading, smoothing)
+                            .map(|x| {
+                                if let Some((rep, status)) = x {
+                                    self.account(&rep, status, out);
+                                }
+                            }),
+                    )
                 }
             };
             if result.is_ok() {

@@ -229,7 +229,11 @@ pub(crate) fn add_gap_motion_noise<const S: usize>(
     e1_s: f64,
 ) {
     let dt = (e1_s - e0_s).max(0.0);
-    let tilt = |e: f64| (TILT_RATE_SIGMA_RAD_PER_S * e).min(TILT_SIGMA_MAX_RAD).powi(2);
+    let tilt = |e: f64| {
+        (TILT_RATE_SIGMA_RAD_PER_S * e)
+            .min(TILT_SIGMA_MAX_RAD)
+            .powi(2)
+    };
     let heading = |e: f64| (0.5 * TURN_ACCEL_SIGMA_RAD_PER_S2 * e * e).powi(2);
     let q_att = Matrix3::from_diagonal(&Vector3::new(
         tilt(e1_s) - tilt(e0_s),
@@ -285,7 +289,11 @@ pub fn stream_gaps(imu: &[ImuIncrement], rate_hz: f64) -> (u64, u64) {
     let mut n = 0;
     let mut total = 0;
     for w in imu.windows(2) {
-        let m = missing_before(w[0].t_ns, w[1].t_ns.saturating_sub(w[1].interval_ns), period_ns);
+        let m = missing_before(
+            w[0].t_ns,
+            w[1].t_ns.saturating_sub(w[1].interval_ns),
+            period_ns,
+        );
         if m > 0 {
             n += 1;
             total += m;
@@ -447,7 +455,13 @@ mod tests {
 
     /// Navigates `d` from a perfect hand-over at 0 without the IMU increments ending in
     /// `imu_lost` and the LDV samples in `ldv_lost` (both (from, to] [ns]).
-    fn navigate(mode: Mode, d: &Drive, turn: f64, imu_lost: (u64, u64), ldv_lost: (u64, u64)) -> Run {
+    fn navigate(
+        mode: Mode,
+        d: &Drive,
+        turn: f64,
+        imu_lost: (u64, u64),
+        ldv_lost: (u64, u64),
+    ) -> Run {
         let cfg = config(mode);
         let mut nav = NavHalf::new(cfg, false).unwrap();
         let mut out = Outputs::default();
@@ -520,7 +534,11 @@ mod tests {
             assert_eq!(inside.len(), 200, "{mode:?}");
             let flag = nav_health::IMU_GAP;
             assert!(inside.iter().all(|n| n.health & flag != 0));
-            assert!(inside.iter().all(|n| n.health & nav_health::LDV_AIDING == 0));
+            assert!(
+                inside
+                    .iter()
+                    .all(|n| n.health & nav_health::LDV_AIDING == 0)
+            );
             let flagged = |t0: u64, t1: u64| {
                 bridged
                     .nav
@@ -528,7 +546,10 @@ mod tests {
                     .filter(|n| n.t_ns > t0 && n.t_ns < t1)
                     .all(|n| n.health & flag != 0)
             };
-            assert!(flagged(gap.1, gap.1 + IMU_GAP_FLAG_NS), "{mode:?}: held 2 s");
+            assert!(
+                flagged(gap.1, gap.1 + IMU_GAP_FLAG_NS),
+                "{mode:?}: held 2 s"
+            );
             let after = gap.1 + IMU_GAP_FLAG_NS + IMU_NS;
             assert!(
                 bridged
@@ -544,7 +565,11 @@ mod tests {
                 .iter()
                 .filter(|s| s.t_ns > gap.0 && s.t_ns <= gap.1);
             assert!(st_gap.clone().count() >= 190, "{mode:?}");
-            assert!(st_gap.clone().all(|s| s.decisions & filter_decision::IMU_GAP != 0));
+            assert!(
+                st_gap
+                    .clone()
+                    .all(|s| s.decisions & filter_decision::IMU_GAP != 0)
+            );
             assert!(
                 clean
                     .status
@@ -622,7 +647,8 @@ mod tests {
             let (p0, p1, st) = bridged(1);
             let arw = kfc.arw_rad_per_sqrt_s.z;
             let bias = p0[(idx::GYRO_BIAS + 2, idx::GYRO_BIAS + 2)];
-            let want_h = arw * arw * t + bias * t * t + (0.5 * TURN_ACCEL_SIGMA_RAD_PER_S2 * t * t).powi(2);
+            let want_h =
+                arw * arw * t + bias * t * t + (0.5 * TURN_ACCEL_SIGMA_RAD_PER_S2 * t * t).powi(2);
             let got_h = p1[(idx::ATT + 2, idx::ATT + 2)] - p0[(idx::ATT + 2, idx::ATT + 2)];
             assert!(
                 (got_h / want_h - 1.0).abs() < 0.02,

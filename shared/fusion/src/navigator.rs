@@ -384,11 +384,13 @@ impl Navigator {
             bridge(&mut n.mech, &mut n.kf, s.t_ns.saturating_sub(s.interval_ns));
         }
         let period_ns = self.fe.imu_period_ns;
-        let Some(inc) = gap::prepare_increment(&mut n.gap, &mut n.mech, &mut n.kf, s, inc, period_ns)
-            .map_err(|e| SampleError::Filter {
-                t_ns: s.t_ns,
-                why: e.to_string(),
-            })?
+        let Some(inc) =
+            gap::prepare_increment(&mut n.gap, &mut n.mech, &mut n.kf, s, inc, period_ns).map_err(
+                |e| SampleError::Filter {
+                    t_ns: s.t_ns,
+                    why: e.to_string(),
+                },
+            )?
         else {
             return Ok(());
         };

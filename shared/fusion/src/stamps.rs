@@ -153,7 +153,10 @@ impl<L> Pacer<L> {
                 .is_some_and(|r| t_ns > r.saturating_add(self.gap_after_ns));
         if in_imu_gap {
             while let Some((t, waiting)) = self.ldv.pop_front() {
-                out.push(Step::Ldv { t_ns: t, item: waiting });
+                out.push(Step::Ldv {
+                    t_ns: t,
+                    item: waiting,
+                });
             }
         }
         if !self.split || at_or_before_state || in_imu_gap {

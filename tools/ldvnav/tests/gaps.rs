@@ -90,10 +90,19 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     // One gap per chunk (two neighbouring damaged chunks would make one longer gap), each of
     // at most a chunk's span (the smoke recording's chunks hold ≈ 1 s).
     assert!(gaps >= bad_chunks - 1 && gaps <= bad_chunks, "{gaps} gaps");
-    assert!(gap_s > 0.5 * gaps as f64 && gap_s < 1.5 * gaps as f64, "{gap_s} s");
-    assert!(stderr.contains("is damaged, its messages were skipped"), "{stderr}");
+    assert!(
+        gap_s > 0.5 * gaps as f64 && gap_s < 1.5 * gaps as f64,
+        "{gap_s} s"
+    );
+    assert!(
+        stderr.contains("is damaged, its messages were skipped"),
+        "{stderr}"
+    );
     assert!(stderr.contains("bridged"), "{stderr}");
-    let flagged = bad.iter().filter(|n| n.health & nav_health::IMU_GAP != 0).count();
+    let flagged = bad
+        .iter()
+        .filter(|n| n.health & nav_health::IMU_GAP != 0)
+        .count();
     assert_eq!(Some(flagged as u64), j_bad["imu_gap_solutions"].as_u64());
     // Each gap's flag holds 2 s of sensor time after it: at least a second's 200 solutions
     // each.
