@@ -5,11 +5,20 @@
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
+use std::time::{Duration, Instant};
 
+use ldvnav_bus::{Delivery, Domain};
 use ldvnav_samples::{NavSolution, nav_health};
 
 mod common;
-use common::{bin, root, run, tmp};
+use common::set::Collector;
+use common::supervised::{Scratch, ctl, up, vehicle_set, wait_exit, write_set};
+use common::{adaptive_speed, bin, root, run, tmp};
+
+/// Kills of imu-acq while driving.
+const KILLS: usize = 20;
+/// Sensor time the navigation runs on the restarted producer before the next kill [ns].
+const BETWEEN_KILLS_NS: u64 = 500_000_000;
 
 /// Allowed growth of the maximum horizontal error over the intact file's [m] (issue 13).
 const MAX_EXTRA_ERROR_M: f64 = 5.0;
@@ -35,6 +44,22 @@ fn max_error_m(navs: &[NavSolution], truth: &Truth) -> f64 {
             Some(((n.lat_rad - lat) * r).hypot((n.lon_rad - lon) * r * lat.cos()))
         })
         .fold(0.0, f64::max)
+}
+
+/// Max horizontal error of the solutions at or after `from_ns` [m].
+fn max_error_from_m(navs: &[NavSolution], truth: &Truth, from_ns: u64) -> f64 {
+    let later: Vec<NavSolution> = navs.iter().filter(|n| n.t_ns >= from_ns).copied().collect();
+    max_error_m(&later, truth)
+}
+
+fn row(table: &str, id: &str) -> Vec<String> {
+    table
+        .lines()
+        .find(|l| l.starts_with(id))
+        .unwrap_or_else(|| panic!("no {id} row in {table}"))
+        .split_whitespace()
+        .map(String::from)
+        .collect()
 }
 
 /// `ldvnav run --mode ldv-beam --json` of `input` into `out`: the JSON summary and stderr.
@@ -111,6 +136,175 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     assert!(
         e_bad <= e_ok + MAX_EXTRA_ERROR_M,
         "max error {e_bad:.2} m, intact {e_ok:.2} m"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The vehicle set at up to 5× real time (less on a loaded machine), navigating (beam-level filter), with imu-acq killed
+/// (SIGKILL) 20 times: each time the supervisor restarts it, and 0.5 s of sensor time after
+/// the replacement is ready it is killed again. The restarted producer publishes "now", so
+/// every kill loses a stretch of IMU increments (the restart's wall time × the speed). The maximum
+/// horizontal error over the drive stays within 5 m of the fault-free run's (the same drive
+/// offline); solutions inside the gaps carry IMU_GAP and not LDV_AIDING; the navfilter's
+/// heartbeats and `ctl status` count the gaps. Kill timing is on sensor time, read from the
+/// solutions, so a loaded machine only changes the gaps' lengths.
+#[test]
+#[ignore = "a live set of its own; not yet within the 5 m bound: 11.7 m against 2.4 m fault-free (RESULTS.md, IMU gaps)"]
+fn kill_9_of_the_imu_producer_20_times_while_driving() {
+    let dir = tmp("gaps-kill");
+    let (drive, base_nav) = (dir.join("drive.mcap"), dir.join("base.mcap"));
+    run(Command::new(bin())
+        .current_dir(root())
+        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
+        .arg(&drive));
+    navigate(&drive, &base_nav);
+    let truth = truth_of(&drive);
+    let base = ldvnav_record::read_all(&base_nav).unwrap().nav;
+
+    // At 5× real time a restart's ≈ 0.3 s of wall time is a gap of ≈ 1.5 s of sensor time
+    // (the issue's kill-loop left 0.2–5.9 s), so the 20 kills fit the smoke drive's 226 s.
+    let speed = adaptive_speed(5, 4);
+    let scratch = Scratch(Domain::unique("gapkill"));
+    let d = &scratch.0;
+    // 20 kills need more than the configured 10 restarts, and a short backoff keeps each gap
+    // to the restart itself (the backoff doubles per kill within a second of the last).
+    let text = vehicle_set(&dir)
+        .replace("\"--speed\", \"1\"", &format!("\"--speed\", \"{speed}\""))
+        .replace("max_restarts = 10", "max_restarts = 100")
+        .replace("backoff_max_ms = 2000", "backoff_max_ms = 100");
+    let f = write_set("gapkill", &text);
+    let mut col = Collector::on(d, Delivery::Live);
+    let mut child = up(&f, d);
+    let last_nav = |c: &Collector| c.navs.last().map_or(0, |n| n.t_ns);
+    // Navigating (the smoke drive's hand-over is at 91 s of sensor time).
+    assert!(
+        col.collect_until(Duration::from_secs(40 + 300 / speed as u64), |c| last_nav(
+            c
+        )
+            >= 100_000_000_000),
+        "never navigated"
+    );
+    let first_kill_ns = last_nav(&col);
+    let mut killed_at = Vec::new();
+    // Inside a gap: IMU_GAP without LDV_AIDING (after it, both for 2 s).
+    let in_gap = |n: &NavSolution| {
+        n.health & nav_health::IMU_GAP != 0 && n.health & nav_health::LDV_AIDING == 0
+    };
+    for k in 0..KILLS {
+        let table = String::from_utf8_lossy(&ctl(d, &["status"]).stdout).into_owned();
+        let old = row(&table, "imu-acq")[1].clone();
+        col.collect_for(Duration::from_millis(1));
+        killed_at.push(last_nav(&col));
+        assert!(
+            Command::new("kill")
+                .args(["-9", &old])
+                .status()
+                .unwrap()
+                .success()
+        );
+        let t0 = Instant::now();
+        loop {
+            col.collect_for(Duration::from_millis(5));
+            let out = ctl(d, &["status"]);
+            let r = row(&String::from_utf8_lossy(&out.stdout), "imu-acq");
+            if r[1] != old && (r[2] == "ready" || r[2] == "degraded") {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "kill {k}: imu-acq not back"
+            );
+        }
+        // The navigation goes on through the gap (bridged on the LDV): the next kill waits
+        // until the new producer's increments are in (a solution off the gap) and 0.5 s of
+        // sensor time more.
+        let back = last_nav(&col);
+        assert!(
+            col.collect_until(Duration::from_secs(20), |c| c
+                .navs
+                .iter()
+                .rev()
+                .take_while(|n| n.t_ns > back)
+                .any(|n| !in_gap(n))),
+            "kill {k}: the IMU did not come back (navigation at {:.1} s)",
+            last_nav(&col) as f64 * 1e-9
+        );
+        let resumed = last_nav(&col);
+        assert!(
+            col.collect_until(Duration::from_secs(20), |c| last_nav(c)
+                >= resumed + BETWEEN_KILLS_NS),
+            "kill {k}: navigation did not go on"
+        );
+    }
+    let last_kill_ns = *killed_at.last().unwrap();
+    // 10 s of sensor time after the last kill, then the counters.
+    assert!(
+        col.collect_until(Duration::from_secs(30), |c| last_nav(c)
+            >= last_kill_ns + 10_000_000_000),
+        "navigation stopped after the kills"
+    );
+    let table = String::from_utf8_lossy(&ctl(d, &["status"]).stdout).into_owned();
+    let beat = col
+        .last_beat
+        .get("navfilter")
+        .copied()
+        .expect("navfilter beats");
+    assert!(ctl(d, &["stop"]).status.success());
+    assert!(wait_exit(&mut child).success());
+
+    // The gaps as the solutions show them: runs of IMU_GAP solutions without LDV_AIDING.
+    let navs: Vec<&NavSolution> = col
+        .navs
+        .iter()
+        .filter(|n| n.t_ns >= first_kill_ns)
+        .collect();
+    let mut gaps_seen = 0;
+    let mut prev = false;
+    for n in &navs {
+        let g = in_gap(n);
+        if g && !prev {
+            gaps_seen += 1;
+        }
+        prev = g;
+    }
+    // Every kill left a gap before the next kill's time.
+    for w in killed_at.windows(2) {
+        assert!(
+            navs.iter()
+                .any(|n| n.t_ns > w[0] && n.t_ns < w[1] && in_gap(n)),
+            "no IMU_GAP solution between kills at {:.1} and {:.1} s",
+            w[0] as f64 * 1e-9,
+            w[1] as f64 * 1e-9
+        );
+    }
+    let err_kill = max_error_from_m(&col.navs, &truth, first_kill_ns);
+    let err_base = max_error_from_m(&base, &truth, first_kill_ns);
+    let navfilter = row(&table, "navfilter");
+    eprintln!(
+        "at {speed}x: {KILLS} kills from {:.1} to {:.1} s: {gaps_seen} gaps in the solutions; navfilter \
+         heartbeat {} gaps, {:.2} s (ctl status: {} gaps, {} s); max horizontal error \
+         {err_kill:.2} m with the kills, {err_base:.2} m fault-free",
+        first_kill_ns as f64 * 1e-9,
+        last_kill_ns as f64 * 1e-9,
+        beat.imu_gaps,
+        beat.imu_gap_s,
+        navfilter[8],
+        navfilter[9]
+    );
+    assert!(gaps_seen >= KILLS, "{gaps_seen} gaps flagged");
+    assert!(
+        beat.imu_gaps >= KILLS as u64,
+        "heartbeat: {} gaps",
+        beat.imu_gaps
+    );
+    assert!(beat.imu_gap_s > 0.0);
+    assert!(
+        navfilter[8].parse::<u64>().unwrap() >= KILLS as u64,
+        "{table}"
+    );
+    assert!(
+        err_kill <= err_base + MAX_EXTRA_ERROR_M,
+        "max error {err_kill:.2} m with the kills, {err_base:.2} m without"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
