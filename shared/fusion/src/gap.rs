@@ -128,6 +128,15 @@ impl GapBridge {
         self.open_since_ns.is_some()
     }
 
+    /// The body rate ω_ib^b of the bridged motion at `st` (what a bias-free gyro would read):
+    /// for the LDV's lever-arm term inside a gap, where the last real interval's rate — a
+    /// moment of the body's pitching, 0.05 rad/s on a rough road, 6 cm/s at the 1.2 m lever
+    /// arm — would be held for the whole gap.
+    pub(crate) fn body_rate(&self, st: &NavState) -> Vector3<f64> {
+        let w_in = omega_ie_enu(st.pos.lat_rad) + omega_en_enu(&st.pos, &st.vel_enu);
+        st.q_nb.inverse() * (w_in + Vector3::z() * self.turn_rate_rad_per_s)
+    }
+
     /// `IMU_GAP` while a gap is open and until [`IMU_GAP_FLAG_NS`] after it closed.
     pub(crate) fn health(&self, t_ns: u64) -> u32 {
         if self.is_open() || t_ns < self.flag_until_ns {
@@ -172,7 +181,21 @@ impl GapBridge {
         // The two-sample coning and sculling terms and the acceleration extrapolation must
         // not mix real and synthetic increments.
         mech.reset_history();
-        let r0 = self.turn_rate_rad_per_s;
+        let mut r0 = self.turn_rate_rad_per_s;
+        if let Some(r1) = end_rate.filter(|_| t0 > since) {
+            // Closing a gap bridged so far at the held mean rate r0 (LDV instants inside it):
+            // over the whole gap [since, t_ns] the rate runs linearly from r0 to r1, so the
+            // stretch already bridged missed ∫ (r1 − r0)(t − since)/T dt of heading, turned
+            // in now about the vertical with the body-fixed velocity, and the last stretch
+            // starts at the interpolated rate.
+            let (done_s, total_s) = ((t0 - since) as f64 * NS, (t_ns - since) as f64 * NS);
+            let missed = (r1 - r0) * done_s * done_s / (2.0 * total_s);
+            let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), missed);
+            let st = mech.state_mut();
+            st.q_nb = turn * st.q_nb;
+            st.vel_enu = turn * st.vel_enu;
+            r0 += (r1 - r0) * done_s / total_s;
+        }
         let span = (t_ns - t0) as f64;
         let step_ns = step_ns.max(1);
         let mut t = t0;

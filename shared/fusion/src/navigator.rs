@@ -450,12 +450,16 @@ impl Navigator {
             return Ok(());
         };
         let standstill = reading == LdvReading::Standstill;
-        let rate_b = self.fe.rate_at(t_ns);
         if self.nav.as_deref().is_some_and(|n| t_ns > n.last_ldv_ns) {
             self.bridge_gap_to(t_ns, out)?;
         }
         let Some(n) = self.nav.as_deref() else {
             return Ok(());
+        };
+        let rate_b = if n.gap.is_open() {
+            n.gap.body_rate(n.mech.state()) + n.kf.gyro_bias()
+        } else {
+            self.fe.rate_at(t_ns)
         };
         if t_ns <= n.last_ldv_ns {
             return Ok(());
