@@ -742,11 +742,7 @@ impl Running {
         // A stop: the front end's standstill, and really no beam at all (one beam valid at low
         // speed is a dropout of the other, not a stop).
         let standstill = reading == LdvReading::Standstill && !fwd && !bwd;
-        let rate = if self.gap.is_open() {
-            self.gap.body_rate(self.mech.state()) + self.filter.kf().gyro_bias()
-        } else {
-            self.fe.rate_at(t_ns)
-        };
+        let rate = self.fe.rate_at(t_ns);
         let mut st = *self.mech.state();
         let f_hz = [
             fwd.then_some(s.doppler_fwd_hz),

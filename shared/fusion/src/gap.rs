@@ -128,15 +128,6 @@ impl GapBridge {
         self.open_since_ns.is_some()
     }
 
-    /// The body rate ω_ib^b of the bridged motion at `st` (what a bias-free gyro would read):
-    /// for the LDV's lever-arm term inside a gap, where the last real interval's rate — a
-    /// moment of the body's pitching, 0.05 rad/s on a rough road, 6 cm/s at the 1.2 m lever
-    /// arm — would be held for the whole gap.
-    pub(crate) fn body_rate(&self, st: &NavState) -> Vector3<f64> {
-        let w_in = omega_ie_enu(st.pos.lat_rad) + omega_en_enu(&st.pos, &st.vel_enu);
-        st.q_nb.inverse() * (w_in + Vector3::z() * self.turn_rate_rad_per_s)
-    }
-
     /// `IMU_GAP` while a gap is open and until [`IMU_GAP_FLAG_NS`] after it closed.
     pub(crate) fn health(&self, t_ns: u64) -> u32 {
         if self.is_open() || t_ns < self.flag_until_ns {

@@ -456,11 +456,7 @@ impl Navigator {
         let Some(n) = self.nav.as_deref() else {
             return Ok(());
         };
-        let rate_b = if n.gap.is_open() {
-            n.gap.body_rate(n.mech.state()) + n.kf.gyro_bias()
-        } else {
-            self.fe.rate_at(t_ns)
-        };
+        let rate_b = self.fe.rate_at(t_ns);
         if t_ns <= n.last_ldv_ns {
             return Ok(());
         }

@@ -149,7 +149,7 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
 /// heartbeats and `ctl status` count the gaps. Kill timing is on sensor time, read from the
 /// solutions, so a loaded machine only changes the gaps' lengths.
 #[test]
-#[ignore = "a live set of its own; not yet within the 5 m bound: 11.7 m against 2.4 m fault-free (RESULTS.md, IMU gaps)"]
+#[ignore = "a live set of its own; not yet within the 5 m bound: 11.5-16.7 m against 2.4 m fault-free (RESULTS.md, IMU gaps)"]
 fn kill_9_of_the_imu_producer_20_times_while_driving() {
     let dir = tmp("gaps-kill");
     let (drive, base_nav) = (dir.join("drive.mcap"), dir.join("base.mcap"));
