@@ -128,6 +128,8 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
             last_stats = i.stats();
         }
         hb.set_counters(out_align.sent(), rej.n, last_stats.lost_total());
+        let c = aligner.counters();
+        hb.set_imu_gaps(c.imu_gaps, c.imu_gap_ns as f64 * 1e-9);
         hb.tick().map_err(Failure::runtime)?;
     }
     hb.stopping();
@@ -238,6 +240,8 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         }
         let st = input.stats();
         hb.set_counters(nav_out.sent(), f.rej.n, st.lost_total() + nav_out.dropped());
+        let c = f.stage.navigator().counters();
+        hb.set_imu_gaps(c.imu_gaps, c.imu_gap_ns as f64 * 1e-9);
         // Degraded while an input has fallen silent recently (a producer restarting, a
         // sensor dropping out), not for the rest of the run after one silence.
         let silences = st.silences_total();
