@@ -357,9 +357,11 @@ where
         },
         ..DeviceStats::default()
     };
-    // Silence: 5 periods of the device, and never under 50 ms of wall time (a descheduled
-    // reader on a loaded machine is not a pulled cable).
-    let silence_ns = ((5.0 / rate_hz / speed * 1e9) as u64).max(50_000_000);
+    // Silence: 5 periods of the device, and never under 200 ms of wall time: a descheduled
+    // reader or sender on a loaded machine is not a pulled cable (at load 7 on 2 cores a 50 ms
+    // floor counted a third silence in the devices test), and 200 ms is the bus input's floor
+    // for the same reason (ldvnav_bus::input).
+    let silence_ns = ((5.0 / rate_hz / speed * 1e9) as u64).max(200_000_000);
     let mut buf = vec![0u8; 65536];
     let mut frames: Vec<Parsed> = Vec::new();
     let mut last_bytes_ns: Option<u64> = None;
