@@ -483,8 +483,15 @@ fn the_domain_is_owner_only_and_nothing_is_left_after_a_clean_stop() {
     std::fs::write(&junk, [0xffu8; 16]).unwrap();
     let f = write_set("own", SLEEPERS);
     let mut child = up(&f, d);
-    wait_ready(d, 2);
+    // The supervisor removes stale state only when no process of the domain is alive, so
+    // this test opens no node of its own (a status client is one) before the junk is gone:
+    // under load the client's node came first and the supervisor rightly kept everything.
+    let t0 = std::time::Instant::now();
+    while Path::new(&junk).exists() && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     assert!(!Path::new(&junk).exists(), "stale segment kept");
+    wait_ready(d, 2);
     assert!(
         !root.join("nodes/dead-node").exists(),
         "stale node directory kept"
