@@ -22,6 +22,26 @@ fn messages(path: &Path) -> BTreeMap<String, Vec<Vec<u8>>> {
     m
 }
 
+/// The navigation outputs of two runs (`messages` of their files) are the same bytes, message
+/// for message; a topic absent from both (no alignment in mode gnss-ins) is the same too.
+fn assert_same_outputs(
+    a: &BTreeMap<String, Vec<Vec<u8>>>,
+    b: &BTreeMap<String, Vec<Vec<u8>>>,
+    mode: &str,
+) {
+    let empty = Vec::new();
+    for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
+        let (x, y) = (
+            a.get(topic).unwrap_or(&empty),
+            b.get(topic).unwrap_or(&empty),
+        );
+        assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
+        if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
+            panic!("{mode} {topic}: message {i} differs");
+        }
+    }
+}
+
 /// `ldvnav run --services` replays a recording through imu-acq, ldv-acq, align and navfilter
 /// (lossless, as fast as possible) and publishes exactly what the offline runner computes: on
 /// the first 40 minutes of the replica drive (parked, 300 s of alignment while driving, then
@@ -56,13 +76,7 @@ fn services_replay_is_byte_identical_to_offline() {
         let nav = &a["/nav/solution"];
         // 21 minutes at 200 Hz after the hand-over.
         assert!(nav.len() > 21 * 60 * 200, "{mode}: {} solutions", nav.len());
-        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
-            let (x, y) = (&a[topic], &b[topic]);
-            assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
-            if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
-                panic!("{mode} {topic}: message {i} differs");
-            }
-        }
+        assert_same_outputs(&a, &b, mode);
     }
     std::fs::remove_dir_all(&d).ok();
 }
@@ -120,13 +134,7 @@ fn services_replay_of_an_ldv_on_its_own_clock_is_byte_identical() {
         let (a, b) = (messages(&off), messages(&svc));
         // Most of the 4-minute drive after the 60 s window, at 200 Hz.
         assert!(a["/nav/solution"].len() > 120 * 200, "{mode}");
-        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
-            let (x, y) = (&a[topic], &b[topic]);
-            assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
-            if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
-                panic!("{mode} {topic}: message {i} differs");
-            }
-        }
+        assert_same_outputs(&a, &b, mode);
     }
     std::fs::remove_dir_all(&d).ok();
 }
@@ -171,17 +179,7 @@ fn services_replay_with_gnss_is_byte_identical_to_offline() {
             aided > nav.len() / 2,
             "{mode}: {aided} GNSS-aided solutions"
         );
-        for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
-            let empty = Vec::new();
-            let (x, y) = (
-                a.get(topic).unwrap_or(&empty),
-                b.get(topic).unwrap_or(&empty),
-            );
-            assert_eq!(x.len(), y.len(), "{mode} {topic}: message count");
-            if let Some(i) = (0..x.len()).find(|&i| x[i] != y[i]) {
-                panic!("{mode} {topic}: message {i} differs");
-            }
-        }
+        assert_same_outputs(&a, &b, mode);
     }
     std::fs::remove_dir_all(&d).ok();
 }

@@ -45,23 +45,29 @@ fn pids(table: &str) -> Vec<String> {
         .collect()
 }
 
-#[test]
-fn check_accepts_the_vehicle_set_in_dependency_order() {
+/// `up --check` of a shipped set file: it passes, and the position of each service in the
+/// start order it prints.
+fn checked_start_order(file: &str) -> impl Fn(&str) -> usize {
     let out = Command::new(bin())
         .args(["up", "--check", "--config"])
-        .arg(root().join("config/vehicle.toml"))
+        .arg(root().join(file))
         .output()
         .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
-        "{text}{}",
+        "{file}: {text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let at = |id: &str| {
+    move |id: &str| {
         text.find(&format!("  {id} "))
             .unwrap_or_else(|| panic!("{id}: {text}"))
-    };
+    }
+}
+
+#[test]
+fn check_accepts_the_vehicle_set_in_dependency_order() {
+    let at = checked_start_order("config/vehicle.toml");
     // Recorder first, then the consumers, the producers last: every consumer listens before
     // the first sample is published.
     assert!(at("recorder") < at("align") && at("align") < at("navfilter"));
@@ -72,21 +78,7 @@ fn check_accepts_the_vehicle_set_in_dependency_order() {
 /// producers.
 #[test]
 fn check_accepts_the_gnss_vehicle_set() {
-    let out = Command::new(bin())
-        .args(["up", "--check", "--config"])
-        .arg(root().join("config/vehicle-gnss.toml"))
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let at = |id: &str| {
-        text.find(&format!("  {id} "))
-            .unwrap_or_else(|| panic!("{id}: {text}"))
-    };
+    let at = checked_start_order("config/vehicle-gnss.toml");
     assert!(at("navfilter") < at("gps-acq") && at("align") < at("gps-acq"));
 }
 
