@@ -41,13 +41,19 @@ pub const IMU_GAP_INTERVALS: f64 = 0.5;
 /// An LDV measurement instant more than this many nominal IMU intervals after the navigation
 /// state (with no increment waiting that would cover it) lies inside an IMU gap [-]: in stamp
 /// order every increment ending before the instant has arrived by then, so without a gap the
-/// state is at most one increment behind. An increment may be longer than the nominal
-/// interval: the device reader bridges up to 10 lost frames into one increment with no motion
-/// lost (docs/devices.md), and at 1.5 intervals the LDV samples before such an increment were
-/// taken for a gap, bridged with made-up motion and the real increment dropped (3.8× the error
-/// of the simulator-source run in the devices end-to-end test). Twelve intervals (60 ms at
-/// 200 Hz) hold an LDV sample that short while in a real gap (a killed producer: 0.2–6 s).
-pub const GAP_AHEAD_INTERVALS: f64 = 12.0;
+/// state is at most one interval behind.
+pub const GAP_AHEAD_INTERVALS: f64 = 1.5;
+
+/// The pacer hands an LDV sample on ahead of the IMU (an IMU gap, `Pacer::with_gap_after`)
+/// only this many nominal intervals past the last increment [-]. An increment may be longer
+/// than the nominal interval: the device reader bridges up to 10 lost frames into one
+/// increment with no motion lost (docs/devices.md). Released at 1.5 intervals, the LDV samples
+/// before such an increment were taken for a gap, bridged with made-up motion and the real
+/// increment dropped (3.8× the error of the simulator-source run in the devices end-to-end
+/// test). Twelve intervals (60 ms at 200 Hz) wait for the longest bridged increment; in a real
+/// gap (a killed producer: 0.2–6 s) the samples held meanwhile go on together, each bridged to
+/// (they are more than [`GAP_AHEAD_INTERVALS`] ahead).
+pub const GAP_RELEASE_INTERVALS: f64 = 12.0;
 
 /// How long after a gap closes the solutions still carry `IMU_GAP` [ns]: a 1 Hz display shows
 /// it, and the LDV updates remove the tilt and velocity error a gap leaves within it.

@@ -572,11 +572,11 @@ impl Navigator {
 }
 
 /// The navigators' pacer: the sheet's LDV latency, splitting, and the IMU-gap release
-/// (`Pacer::with_gap_after`) at [`gap::GAP_AHEAD_INTERVALS`] nominal IMU intervals.
+/// (`Pacer::with_gap_after`) at [`gap::GAP_RELEASE_INTERVALS`] nominal IMU intervals.
 pub(crate) fn paced<L>(cfg: &FusionConfig) -> Pacer<L> {
     let period_ns = 1e9 / cfg.imu.rate_hz;
     Pacer::new(cfg.ldv.latency_ns, true)
-        .with_gap_after((gap::GAP_AHEAD_INTERVALS * period_ns).round() as u64)
+        .with_gap_after((gap::GAP_RELEASE_INTERVALS * period_ns).round() as u64)
 }
 
 /// One SINS step of both navigators: the filter's bias estimates removed from the increment,
