@@ -193,8 +193,13 @@ fn a_foxglove_viewer_gets_fixes_that_match_the_navigation_solution() {
         .iter()
         .filter_map(|l| l["data"]["message"].as_str())
         .collect();
+    // The health log reaches the viewer: services' "… up" lines. Which of them it gets
+    // depends on when it subscribed (a line sent before that is not replayed): once the
+    // navfilter's came before the viewer and only viz, align and ldv-acq arrived.
     assert!(
-        lines.iter().any(|l| l.starts_with("navfilter up")),
+        lines
+            .iter()
+            .any(|l| l.contains(" up (pid ") && l.ends_with("ready)")),
         "{lines:?}"
     );
 }
