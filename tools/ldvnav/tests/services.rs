@@ -42,6 +42,33 @@ fn assert_same_outputs(
     }
 }
 
+/// `ldvnav run` of `rec` in `mode` offline and with `--services` (and `--sensors` when given);
+/// the two output files, in `d`.
+fn run_offline_and_services(
+    d: &Path,
+    rec: &Path,
+    mode: &str,
+    sensors: Option<&Path>,
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    let off = d.join(format!("offline-{mode}.mcap"));
+    let svc = d.join(format!("services-{mode}.mcap"));
+    for (out, services) in [(&off, false), (&svc, true)] {
+        let mut c = Command::new(bin());
+        c.args(["run", "--mode", mode, "--input"])
+            .arg(rec)
+            .arg("--out")
+            .arg(out);
+        if let Some(s) = sensors {
+            c.arg("--sensors").arg(s);
+        }
+        if services {
+            c.arg("--services");
+        }
+        ok(&mut c);
+    }
+    (off, svc)
+}
+
 /// `ldvnav run --services` replays a recording through imu-acq, ldv-acq, align and navfilter
 /// (lossless, as fast as possible) and publishes exactly what the offline runner computes: on
 /// the first 40 minutes of the replica drive (parked, 300 s of alignment while driving, then
@@ -59,19 +86,7 @@ fn services_replay_is_byte_identical_to_offline() {
     // Both filters: the paper's 2-D velocity filter and the beam-level one (which
     // re-navigates the alignment window at the hand-over).
     for mode in ["ldv2d", "ldv-beam"] {
-        let off = d.join(format!("offline-{mode}.mcap"));
-        let svc = d.join(format!("services-{mode}.mcap"));
-        for (out, services) in [(&off, false), (&svc, true)] {
-            let mut c = Command::new(bin());
-            c.args(["run", "--mode", mode, "--input"])
-                .arg(&rec)
-                .arg("--out")
-                .arg(out);
-            if services {
-                c.arg("--services");
-            }
-            ok(&mut c);
-        }
+        let (off, svc) = run_offline_and_services(&d, &rec, mode, None);
         let (a, b) = (messages(&off), messages(&svc));
         let nav = &a["/nav/solution"];
         // 21 minutes at 200 Hz after the hand-over.
@@ -116,21 +131,7 @@ fn services_replay_of_an_ldv_on_its_own_clock_is_byte_identical() {
     )
     .unwrap();
     for mode in ["ldv2d", "ldv-beam"] {
-        let off = d.join(format!("offline-{mode}.mcap"));
-        let svc = d.join(format!("services-{mode}.mcap"));
-        for (out, services) in [(&off, false), (&svc, true)] {
-            let mut c = Command::new(bin());
-            c.args(["run", "--mode", mode, "--input"])
-                .arg(&rec)
-                .arg("--sensors")
-                .arg(&sheet)
-                .arg("--out")
-                .arg(out);
-            if services {
-                c.arg("--services");
-            }
-            ok(&mut c);
-        }
+        let (off, svc) = run_offline_and_services(&d, &rec, mode, Some(&sheet));
         let (a, b) = (messages(&off), messages(&svc));
         // Most of the 4-minute drive after the 60 s window, at 200 Hz.
         assert!(a["/nav/solution"].len() > 120 * 200, "{mode}");
@@ -153,19 +154,7 @@ fn services_replay_with_gnss_is_byte_identical_to_offline() {
         .args(["sim", "--scenario", &scn, "--out"])
         .arg(&rec));
     for mode in ["ldv-gnss", "gnss-ins"] {
-        let off = d.join(format!("offline-{mode}.mcap"));
-        let svc = d.join(format!("services-{mode}.mcap"));
-        for (out, services) in [(&off, false), (&svc, true)] {
-            let mut c = Command::new(bin());
-            c.args(["run", "--mode", mode, "--sensors", &sensors, "--input"])
-                .arg(&rec)
-                .arg("--out")
-                .arg(out);
-            if services {
-                c.arg("--services");
-            }
-            ok(&mut c);
-        }
+        let (off, svc) = run_offline_and_services(&d, &rec, mode, Some(Path::new(&sensors)));
         let (a, b) = (messages(&off), messages(&svc));
         let nav = &a["/nav/solution"];
         assert!(nav.len() > 120 * 200, "{mode}: {} solutions", nav.len());
