@@ -99,7 +99,7 @@ impl Aligner {
             return Ok(());
         }
         let inc = self.fe.imu(s)?;
-        let mut steps = Vec::new();
+        let mut steps = self.pacer.buffer();
         self.pacer.push_imu(s, &inc, &mut steps);
         self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
     }
@@ -109,12 +109,12 @@ impl Aligner {
     /// returned, the rest still run.
     fn run_steps(
         &mut self,
-        steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        mut steps: Vec<Step<(LdvDoppler, LdvReading)>>,
         trigger: (u64, u32),
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
         let mut result = Ok(());
-        for step in steps {
+        for step in steps.drain(..) {
             if self.is_complete() {
                 break;
             }
@@ -129,6 +129,7 @@ impl Aligner {
                 result = r;
             }
         }
+        self.pacer.recycle(steps);
         result
     }
 
@@ -220,7 +221,7 @@ impl Aligner {
             return Ok(());
         }
         let reading = self.fe.ldv(&self.cfg, s)?;
-        let mut steps = Vec::new();
+        let mut steps = self.pacer.buffer();
         // The aligner's pacer does not split: never stale.
         let _ = self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps);
         self.run_steps(steps, (s.t_ns, stream_rank::LDV), out)

@@ -275,12 +275,24 @@ impl BeamNavigator {
     /// still run.
     fn run_steps(
         &mut self,
-        steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        mut steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        let result = self.run_steps_in(&mut steps, out);
+        if let Some(r) = self.run.as_deref_mut() {
+            r.pacer.recycle(steps);
+        }
+        result
+    }
+
+    fn run_steps_in(
+        &mut self,
+        steps: &mut Vec<Step<(LdvDoppler, LdvReading)>>,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
         let mut result = Ok(());
         let smoothing = self.smoothing;
-        for step in steps {
+        for step in steps.drain(..) {
             let Some(r) = self.run.as_deref_mut() else {
                 break;
             };
@@ -599,7 +611,7 @@ impl Running {
         s: &ImuIncrement,
     ) -> Result<Vec<Step<(LdvDoppler, LdvReading)>>, SampleError> {
         let inc = self.fe.imu(s)?;
-        let mut steps = Vec::new();
+        let mut steps = self.pacer.buffer();
         self.pacer.push_imu(s, &inc, &mut steps);
         Ok(steps)
     }
@@ -611,7 +623,7 @@ impl Running {
         s: &LdvDoppler,
     ) -> Result<Vec<Step<(LdvDoppler, LdvReading)>>, SampleError> {
         let reading = self.fe.ldv(cfg, s)?;
-        let mut steps = Vec::new();
+        let mut steps = self.pacer.buffer();
         if !self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps) {
             self.fe.counters.ldv_stale += 1;
         }

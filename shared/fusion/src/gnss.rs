@@ -118,7 +118,7 @@ impl GnssNavigator {
             self.level.dt_sum += inc.dt_s;
             return Ok(());
         };
-        let mut steps = Vec::new();
+        let mut steps = r.pacer.buffer();
         r.pacer.push_imu(s, &inc, &mut steps);
         self.run_steps(steps, out)
     }
@@ -133,7 +133,7 @@ impl GnssNavigator {
             self.try_align(s);
             return Ok(());
         };
-        let mut steps = Vec::new();
+        let mut steps = r.pacer.buffer();
         if !r.pacer.push_ldv(s.t_ns, *s, &mut steps) {
             self.fe.counters.gps_stale += 1;
         }
@@ -145,13 +145,17 @@ impl GnssNavigator {
 
     fn run_steps(
         &mut self,
-        steps: Vec<Step<GpsFix>>,
+        mut steps: Vec<Step<GpsFix>>,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
-        each_step(steps, |step| match step {
+        let r = each_step(&mut steps, |step| match step {
             Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
             Step::Ldv { t_ns, item } => self.fix_step(t_ns, &item, out),
-        })
+        });
+        if let Some(run) = self.run.as_deref_mut() {
+            run.pacer.recycle(steps);
+        }
+        r
     }
 
     fn imu_step(

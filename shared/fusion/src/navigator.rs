@@ -339,7 +339,7 @@ impl Navigator {
     /// their instants: `stamps`).
     pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
         let inc = self.fe.imu(s)?;
-        let mut steps = Vec::new();
+        let mut steps = self.pacer.buffer();
         self.pacer.push_imu(s, &inc, &mut steps);
         self.run_steps(steps, out)
     }
@@ -347,16 +347,18 @@ impl Navigator {
     /// Runs paced steps in order; the first error is returned, the rest still run.
     fn run_steps(
         &mut self,
-        steps: Vec<Step<(LdvDoppler, LdvReading)>>,
+        mut steps: Vec<Step<(LdvDoppler, LdvReading)>>,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
-        each_step(steps, |step| match step {
+        let r = each_step(&mut steps, |step| match step {
             Step::Imu { s, inc, end } => self.imu_step(&s, &inc, end, out),
             Step::Ldv {
                 t_ns,
                 item: (s, reading),
             } => self.ldv_step(t_ns, &s, reading, out),
-        })
+        });
+        self.pacer.recycle(steps);
+        r
     }
 
     /// A SINS step over an increment or a part of one; at the IMU epoch, the solution.
@@ -430,7 +432,7 @@ impl Navigator {
         if reading.velocity().is_none() {
             return Ok(());
         }
-        let mut steps = Vec::new();
+        let mut steps = self.pacer.buffer();
         if !self.pacer.push_ldv(s.t_ns, (*s, reading), &mut steps) {
             self.fe.counters.ldv_stale += 1;
         }

@@ -42,11 +42,11 @@ use ldvnav_samples::ImuIncrement;
 /// Runs `step` on every step in order and returns the first error: a rejected step does not
 /// hold back the ones after it (each is a measurement of its own).
 pub(crate) fn each_step<L, E>(
-    steps: Vec<Step<L>>,
+    steps: &mut Vec<Step<L>>,
     mut step: impl FnMut(Step<L>) -> Result<(), E>,
 ) -> Result<(), E> {
     let mut result = Ok(());
-    for s in steps {
+    for s in steps.drain(..) {
         let r = step(s);
         if result.is_ok() {
             result = r;
@@ -93,6 +93,8 @@ pub(crate) struct Pacer<L> {
     /// An LDV instant this far past the last increment handed on, with none held, lies in an
     /// IMU gap [ns] (0: never; see [`Pacer::with_gap_after`]).
     gap_after_ns: u64,
+    /// The step buffer between samples ([`Pacer::buffer`]).
+    spare: Vec<Step<L>>,
 }
 
 impl<L> Pacer<L> {
@@ -104,7 +106,20 @@ impl<L> Pacer<L> {
             ldv: VecDeque::new(),
             released_ns: None,
             gap_after_ns: 0,
+            spare: Vec::new(),
         }
+    }
+
+    /// An empty buffer for the steps of one sample, with the capacity of the last one given
+    /// back ([`Pacer::recycle`]): one allocation per pacer instead of one per sample.
+    pub(crate) fn buffer(&mut self) -> Vec<Step<L>> {
+        std::mem::take(&mut self.spare)
+    }
+
+    /// Takes a step buffer back for the next sample.
+    pub(crate) fn recycle(&mut self, mut steps: Vec<Step<L>>) {
+        steps.clear();
+        self.spare = steps;
     }
 
     /// A splitting pacer that hands on an LDV sample measured more than `ns` after the last

@@ -105,6 +105,31 @@ impl Pending {
     }
 }
 
+/// The top nine rows of Φ = I + F dt + (F dt)²/2 (`fd` = F dt): F's rows below the navigation
+/// states are zero (biases and scale factors are random walks), so Φ is the identity there and
+/// (F dt)² needs only the navigation rows, [A A, A B] for F dt = [A B; 0 0]. The sums run over
+/// the same terms in the same order as the dense product's, whose extra terms are exact zeros.
+fn transition_top(fd: &Mat) -> SMatrix<f64, 9, NG> {
+    let top: SMatrix<f64, 9, NG> = fd.fixed_rows::<9>(0).into_owned();
+    let a: SMatrix<f64, 9, 9> = fd.fixed_view::<9, 9>(0, 0).into_owned();
+    let mut eye = SMatrix::<f64, 9, NG>::zeros();
+    eye.fill_diagonal(1.0);
+    (eye + top) + (a * top) * 0.5
+}
+
+/// Φ M Φᵀ for Φ = [R; 0 I] (`r` its top nine rows): Φ M differs from M in the top rows only
+/// (R M), and (Φ M) Φᵀ from Φ M in the left nine columns only ((Φ M) Rᵀ), so the product costs
+/// 2 · 9 · 21² multiply-adds instead of 2 · 21³, each sum over the dense product's terms in its
+/// order (the identity part contributes its one element exactly).
+fn propagate(r: &SMatrix<f64, 9, NG>, m: &Mat) -> Mat {
+    let mut phi_m = *m;
+    let top: SMatrix<f64, 9, NG> = r * m;
+    phi_m.fixed_rows_mut::<9>(0).copy_from(&top);
+    let left: SMatrix<f64, NG, 9> = phi_m * r.transpose();
+    phi_m.fixed_columns_mut::<9>(0).copy_from(&left);
+    phi_m
+}
+
 /// The GNSS/INS filter (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct GnssInsFilter {
@@ -248,12 +273,12 @@ impl GnssInsFilter {
         }
         let pieces = (p.dt_s / kf::MAX_PREDICT_S).ceil().max(1.0);
         let dt = p.dt_s / pieces;
-        let fd = f * dt;
-        let phi = Mat::identity() + fd + fd * fd * 0.5;
+        let phi_top = transition_top(&(f * dt));
         for _ in 0..pieces as usize {
             let half = qc * (0.5 * dt);
-            self.p = phi * (self.p + half) * phi.transpose() + half;
-            self.x = phi * self.x;
+            self.p = propagate(&phi_top, &(self.p + half)) + half;
+            let x_top = phi_top * self.x;
+            self.x.fixed_rows_mut::<9>(0).copy_from(&x_top);
         }
         self.enforce_health();
     }
@@ -492,6 +517,51 @@ mod tests {
                 roll_rad: -0.01,
                 yaw_rad: 0.7,
             }),
+        }
+    }
+
+    /// The structured Φ and Φ M Φᵀ give the dense products' numbers exactly (`==`, so a zero's
+    /// sign aside): the same terms in the same order, the skipped ones exact zeros.
+    #[test]
+    fn structured_propagation_equals_the_dense_one() {
+        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        // F dt with zero rows below the navigation states; M symmetric with a scale spread
+        // like a covariance's.
+        let mut fd = Mat::zeros();
+        for i in 0..9 {
+            for j in 0..NG {
+                fd[(i, j)] = next() * 1e-2;
+            }
+        }
+        let g = Mat::from_fn(|i, j| next() * 10f64.powi(-((i + j) as i32 % 7)));
+        let m = g * g.transpose();
+        let phi = Mat::identity() + fd + fd * fd * 0.5;
+        let r = transition_top(&fd);
+        assert!(
+            r == phi.fixed_rows::<9>(0).into_owned(),
+            "top rows of Φ differ"
+        );
+        assert!(
+            phi.fixed_rows::<12>(9).into_owned()
+                == Mat::identity().fixed_rows::<12>(9).into_owned()
+        );
+        let dense = phi * m * phi.transpose();
+        let structured = propagate(&r, &m);
+        for i in 0..NG {
+            for j in 0..NG {
+                assert!(
+                    structured[(i, j)] == dense[(i, j)],
+                    "({i}, {j}): {} against {}",
+                    structured[(i, j)],
+                    dense[(i, j)]
+                );
+            }
         }
     }
 

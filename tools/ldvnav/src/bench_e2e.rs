@@ -357,9 +357,18 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
     let cfg = sheet.to_config(ldvnav_fusion::Mode::Ldv2d, start, &Default::default());
     let (_, t_off) =
         crate::bench::timed(|| crate::common::navigate(cfg, &rec_data.imu, &rec_data.ldv))?;
+    // Mode gnss-ins in memory: the IMU and the fixes, no LDV (issue 20's 10000× target).
+    let cfg_gnss = sheet.to_config(ldvnav_fusion::Mode::GnssIns, start, &Default::default());
+    let gnss_opts = crate::common::NavOptions {
+        gps: &rec_data.gps,
+        smooth: false,
+    };
+    let (_, t_gnss) = crate::bench::timed(|| {
+        crate::common::navigate_with(cfg_gnss, &rec_data.imu, &[], gnss_opts)
+    })?;
     drop(rec_data);
     let mut s = String::from(
-        "### 3. Throughput: the 2.2 h replica drive, 2-D mode\n\n\
+        "### 3. Throughput: the 2.2 h replica drive, 2-D mode unless named\n\n\
          | runner | wall [s] | × real time |\n|---|---|---|\n",
     );
     s.push_str(&format!(
@@ -371,15 +380,25 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
         "| offline (`Fusion` in one process, recording in memory) | {t_off:.2} | {:.0} |\n",
         sensor_s / t_off
     ));
-    for (label, services) in [
-        ("`ldvnav run` (read, navigate, write MCAP)", false),
+    s.push_str(&format!(
+        "| offline, mode gnss-ins (`Fusion`, IMU and GNSS in memory) | {t_gnss:.2} | {:.0} |\n",
+        sensor_s / t_gnss
+    ));
+    for (label, mode, services) in [
+        ("`ldvnav run` (read, navigate, write MCAP)", "ldv2d", false),
+        (
+            "`ldvnav run --mode gnss-ins` (read, navigate, write MCAP)",
+            "gnss-ins",
+            false,
+        ),
         (
             "`ldvnav run --services` (4 processes over iceoryx2, lossless; read and write included)",
+            "ldv2d",
             true,
         ),
     ] {
         let mut c = Command::new(&exe);
-        c.args(["run", "--mode", "ldv2d", "--input"])
+        c.args(["run", "--mode", mode, "--input"])
             .arg(&rec)
             .arg("--out")
             .arg(dir.join("nav.mcap"))
@@ -394,8 +413,8 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
         ));
     }
     s.push_str(&format!(
-        "\nSensor time of the drive: {sensor_s:.0} s. Targets: offline ≥ 10000×, `ldvnav run` \
-         ≥ 5000×, multiprocess ≥ 2000×, `ldvnav sim` ≤ 4 s.\n\n"
+        "\nSensor time of the drive: {sensor_s:.0} s. Targets: offline ≥ 10000× (both modes), \
+         `ldvnav run` ≥ 5000×, multiprocess ≥ 2000×, `ldvnav sim` ≤ 4 s.\n\n"
     ));
     if replica_seeds > 0 {
         let mut c = Command::new(&exe);

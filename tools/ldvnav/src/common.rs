@@ -305,11 +305,14 @@ pub fn navigate_filtered(
         nav: Vec::with_capacity(keep.nav_capacity(imu.len())),
         ..Default::default()
     };
+    // Whether the run navigated at all: what `keep` keeps of it may be nothing.
+    let mut navigated = false;
     out.errors = run_streams_gps_until(&mut fusion, imu, ldv, opts.gps, |o| {
         for a in &o.align {
             keep.align(a);
         }
         out.align.extend_from_slice(&o.align);
+        navigated |= !o.nav.is_empty();
         for n in &o.nav {
             keep.nav(n, &mut out.nav);
         }
@@ -320,7 +323,7 @@ pub fn navigate_filtered(
     });
     keep.finish(&mut out.nav, &mut out.status);
     if cfg.mode == ldvnav_fusion::Mode::GnssIns {
-        if out.nav.is_empty() {
+        if !navigated {
             bail!("{NO_GNSS_ALIGNMENT}");
         }
     } else if !out
@@ -430,25 +433,226 @@ fn write_nav_to(
     // Interleave by time so the file reads back in log-time order.
     let (mut i, mut j, mut k) = (0, 0, 0);
     loop {
-        let ta = run.align.get(k).map(|s| s.t_ns).unwrap_or(u64::MAX);
-        let tn = run.nav.get(i).map(|s| s.t_ns).unwrap_or(u64::MAX);
-        let ts = run.status.get(j).map(|s| s.t_ns).unwrap_or(u64::MAX);
-        if ta == u64::MAX && tn == u64::MAX && ts == u64::MAX {
-            break;
-        }
-        if ta <= tn && ta <= ts {
-            w.write(&run.align[k])?;
-            k += 1;
-        } else if tn <= ts {
-            w.write(&run.nav[i])?;
-            i += 1;
-        } else {
-            w.write(&run.status[j])?;
-            j += 1;
+        let heads = [
+            run.align.get(k).map(|s| s.t_ns),
+            run.nav.get(i).map(|s| s.t_ns),
+            run.status.get(j).map(|s| s.t_ns),
+        ];
+        match next_output(heads) {
+            Some(OutStream::Align) => {
+                w.write(&run.align[k])?;
+                k += 1;
+            }
+            Some(OutStream::Nav) => {
+                w.write(&run.nav[i])?;
+                i += 1;
+            }
+            Some(OutStream::Status) => {
+                w.write(&run.status[j])?;
+                j += 1;
+            }
+            None => break,
         }
     }
     w.finish()?;
     Ok(())
+}
+
+/// The three output streams of a navigation file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum OutStream {
+    Align,
+    Nav,
+    Status,
+}
+
+/// Which stream's head goes into a navigation file next, from the heads' times (alignment,
+/// solution, status; `None`: nothing left): the earliest, alignment before solution before
+/// status at equal times; `None` once every stream is empty. The one rule of every navigation
+/// file, whether written at the end ([`write_nav`]) or while navigating ([`NavFileSink`]).
+fn next_output(heads: [Option<u64>; 3]) -> Option<OutStream> {
+    let [ta, tn, ts] = heads.map(|t| t.unwrap_or(u64::MAX));
+    if ta == u64::MAX && tn == u64::MAX && ts == u64::MAX {
+        None
+    } else if ta <= tn && ta <= ts {
+        Some(OutStream::Align)
+    } else if tn <= ts {
+        Some(OutStream::Nav)
+    } else {
+        Some(OutStream::Status)
+    }
+}
+
+/// One output of a run on its way to the writing thread.
+enum NavItem {
+    Align(AlignmentSolution),
+    Nav(NavSolution),
+    Status(FilterStatus),
+    /// No alignment output follows.
+    AlignmentOver,
+}
+
+/// What a [`NavFileSink`] counted of the outputs it wrote.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NavCounts {
+    /// Navigation solutions.
+    pub nav: usize,
+    /// Filter status messages.
+    pub status: usize,
+    /// Solutions flagged `IMU_GAP`.
+    pub imu_gap_solutions: usize,
+}
+
+impl NavCounts {
+    /// The counts of a run's collected output.
+    pub fn of(run: &RunOutput) -> Self {
+        Self {
+            nav: run.nav.len(),
+            status: run.status.len(),
+            imu_gap_solutions: run
+                .nav
+                .iter()
+                .filter(|n| n.health & ldvnav_samples::nav_health::IMU_GAP != 0)
+                .count(),
+        }
+    }
+}
+
+/// Writes a navigation file while the run navigates: an [`OutputFilter`] that keeps no
+/// solution or status in memory but hands every output to a writing thread
+/// ([`crate::write_thread`]), which merges the three streams exactly as [`write_nav`] does.
+/// The merge needs the head of every stream that can still grow: the solutions and the status
+/// grow until the run ends, the alignment until its COMPLETE hand-over (the aligner publishes
+/// nothing after it: `Aligner::is_complete`), or not at all in mode `gnss-ins`, which aligns
+/// itself. Only what the heads cannot decide yet waits in the thread's queues (a status
+/// interval's worth in the LDV modes, one GNSS interval in `gnss-ins`; a mode without status,
+/// `pure-sins`, waits to the end as [`write_nav`] does). So the file is byte for byte
+/// [`write_nav`]'s of the same run (`tests::streamed_file_equals_the_file_written_at_the_end`).
+pub struct NavFileSink {
+    thread: crate::write_thread::WriteThread<NavItem>,
+    counts: NavCounts,
+    align_over: bool,
+}
+
+impl NavFileSink {
+    /// Creates the file and starts its writing thread; `mode` tells whether an alignment runs.
+    pub fn start(
+        path: &Path,
+        mode: ldvnav_fusion::Mode,
+        run_meta: &std::collections::BTreeMap<String, String>,
+        time_origin_unix_ns: u64,
+    ) -> Result<Self> {
+        let opts = WriterOptions {
+            time_origin_unix_ns,
+            ..WriterOptions::default()
+        };
+        let mut w = Writer::create(path, opts)?;
+        w.write_metadata(meta::RUN, run_meta)?;
+        let thread = crate::write_thread::WriteThread::spawn(move |mut feed| {
+            let mut q = MergeQueues::default();
+            while let Some(mut batch) = feed.next_batch() {
+                for item in batch.drain(..) {
+                    match item {
+                        NavItem::Align(a) => q.align.push_back(a),
+                        NavItem::Nav(n) => q.nav.push_back(n),
+                        NavItem::Status(s) => q.status.push_back(s),
+                        NavItem::AlignmentOver => q.align_over = true,
+                    }
+                }
+                feed.recycle(batch);
+                q.write_decided(&mut w)?;
+            }
+            q.ended = true;
+            q.write_decided(&mut w)?;
+            w.finish()?;
+            Ok(())
+        })?;
+        let mut sink = Self {
+            thread,
+            counts: NavCounts::default(),
+            align_over: false,
+        };
+        if mode == ldvnav_fusion::Mode::GnssIns {
+            sink.end_alignment();
+        }
+        Ok(sink)
+    }
+
+    fn end_alignment(&mut self) {
+        if !self.align_over {
+            self.align_over = true;
+            self.thread.push(NavItem::AlignmentOver);
+        }
+    }
+
+    /// Waits until everything is written and the file finished; what was written.
+    pub fn finish(self) -> Result<NavCounts> {
+        self.thread.finish()?;
+        Ok(self.counts)
+    }
+}
+
+impl OutputFilter for NavFileSink {
+    fn align(&mut self, a: &AlignmentSolution) {
+        self.thread.push(NavItem::Align(*a));
+        if a.phase == ldvnav_samples::align_phase::COMPLETE {
+            self.end_alignment();
+        }
+    }
+    fn nav(&mut self, n: &NavSolution, _kept: &mut Vec<NavSolution>) {
+        self.counts.nav += 1;
+        if n.health & ldvnav_samples::nav_health::IMU_GAP != 0 {
+            self.counts.imu_gap_solutions += 1;
+        }
+        self.thread.push(NavItem::Nav(*n));
+    }
+    fn status(&mut self, s: &FilterStatus, _kept: &mut Vec<FilterStatus>) {
+        self.counts.status += 1;
+        self.thread.push(NavItem::Status(*s));
+    }
+    fn finish(&mut self, _nav: &mut Vec<NavSolution>, _status: &mut Vec<FilterStatus>) {
+        self.thread.hand_over();
+    }
+    fn nav_capacity(&self, _n_imu: usize) -> usize {
+        0
+    }
+}
+
+/// The writing thread's queues of [`NavFileSink`].
+#[derive(Default)]
+struct MergeQueues {
+    align: std::collections::VecDeque<AlignmentSolution>,
+    nav: std::collections::VecDeque<NavSolution>,
+    status: std::collections::VecDeque<FilterStatus>,
+    align_over: bool,
+    ended: bool,
+}
+
+impl MergeQueues {
+    /// Writes every output whose place in the file is decided.
+    fn write_decided<W: std::io::Write>(&mut self, w: &mut Writer<W>) -> Result<()> {
+        loop {
+            // An empty stream that can still grow hides its next head.
+            let hidden = |empty: bool, over: bool| empty && !over;
+            if hidden(self.align.is_empty(), self.align_over || self.ended)
+                || hidden(self.nav.is_empty(), self.ended)
+                || hidden(self.status.is_empty(), self.ended)
+            {
+                return Ok(());
+            }
+            let heads = [
+                self.align.front().map(|s| s.t_ns),
+                self.nav.front().map(|s| s.t_ns),
+                self.status.front().map(|s| s.t_ns),
+            ];
+            match next_output(heads) {
+                Some(OutStream::Align) => w.write(&self.align.pop_front().expect("head"))?,
+                Some(OutStream::Nav) => w.write(&self.nav.pop_front().expect("head"))?,
+                Some(OutStream::Status) => w.write(&self.status.pop_front().expect("head"))?,
+                None => return Ok(()),
+            }
+        }
+    }
 }
 
 /// Fails when a recording could not be read cleanly, naming what was lost.
@@ -465,5 +669,56 @@ pub fn report_read_problems(rec: &Recording) {
             "ldvnav: warning: {}: {skipped} messages skipped (unknown channel or bad payload)",
             rec.path
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ldvnav_fusion::Mode;
+    use ldvnav_fusion::config::CalibrationFile;
+    use ldvnav_sim::{Scenario, SimOptions};
+
+    /// [`NavFileSink`] (written while navigating, on its own thread) gives the bytes of
+    /// [`write_nav`] (written from the whole collected output at the end), in a mode with an
+    /// alignment and status at the LDV rate, in `gnss-ins` (no alignment, status once per fix)
+    /// and in `pure-sins` (no status at all); and the same counts.
+    #[test]
+    fn streamed_file_equals_the_file_written_at_the_end() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let scn = Scenario::load(root.join("config/scenarios/smoke.toml")).unwrap();
+        let sheet = SensorFile::parse_str("smoke", SMOKE_SENSORS).unwrap();
+        let (d, _) = simulate(&scn, SimOptions::default(), "smoke").unwrap();
+        let dir = std::env::temp_dir().join(format!("ldvnav-sink-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let meta = std::collections::BTreeMap::from([("mode".to_string(), "x".to_string())]);
+        let origin = ldvnav_record::DEFAULT_TIME_ORIGIN_UNIX_NS;
+        for mode in [Mode::Ldv2d, Mode::GnssIns, Mode::PureSins] {
+            let cfg = sheet.to_config(mode, scn.start.pos, &CalibrationFile::default());
+            let opts = NavOptions {
+                gps: &d.gps,
+                smooth: false,
+            };
+            let whole = navigate_with(cfg, &d.imu, &d.ldv, opts).unwrap();
+            assert!(!whole.nav.is_empty(), "{mode:?}");
+            let (at_end, streamed) = (dir.join("end.mcap"), dir.join("streamed.mcap"));
+            write_nav(&at_end, &whole, &meta, origin).unwrap();
+            let mut sink = NavFileSink::start(&streamed, mode, &meta, origin).unwrap();
+            let run = navigate_filtered(cfg, &d.imu, &d.ldv, opts, &mut sink).unwrap();
+            let counts = sink.finish().unwrap();
+            assert!(run.nav.is_empty() && run.status.is_empty(), "{mode:?} kept output");
+            let expect = NavCounts::of(&whole);
+            assert_eq!(
+                (counts.nav, counts.status, counts.imu_gap_solutions),
+                (expect.nav, expect.status, expect.imu_gap_solutions),
+                "{mode:?}"
+            );
+            assert_eq!(
+                std::fs::read(&at_end).unwrap(),
+                std::fs::read(&streamed).unwrap(),
+                "{mode:?}: the streamed file differs"
+            );
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

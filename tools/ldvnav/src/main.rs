@@ -19,6 +19,7 @@ mod services;
 mod sim;
 mod study;
 mod up;
+mod write_thread;
 
 use std::process::ExitCode;
 

@@ -9,7 +9,8 @@ use ldvnav_fusion::Mode;
 use ldvnav_fusion::config::SensorFile;
 
 use crate::common::{
-    self, NavOptions, load_calibration, load_sensors, navigate_with, report_read_problems, start_of,
+    self, NavOptions, load_calibration, load_sensors, navigate_filtered, navigate_with,
+    report_read_problems, start_of,
 };
 
 /// Mode on the command line.
@@ -122,30 +123,6 @@ pub fn main(a: RunArgs) -> Result<()> {
         // Smoothing is post-processing of the recorded forward pass, in this process.
         anyhow::bail!("--smooth runs offline only (not with --services)");
     }
-    let out = if a.services {
-        crate::services::run_replay_set(&crate::services::ReplaySet {
-            input: &a.input,
-            mode,
-            sensors: a
-                .sensors
-                .as_deref()
-                .or(picked_sheet.as_ref().map(|p| p.0.as_path())),
-            calibration: a.calibration.as_deref(),
-            start_deg: common::start_deg_of(&rec)?,
-            uses_gnss: cfg.uses_gnss(),
-        })?
-    } else {
-        let opts = NavOptions {
-            gps: &rec.gps,
-            smooth: a.smooth,
-        };
-        let mut out = navigate_with(cfg, &rec.imu, &rec.ldv, opts)?;
-        if let Some(s) = out.smoothed.take() {
-            out.nav = s;
-        }
-        out
-    };
-    let secs = t.elapsed().as_secs_f64();
     let vertical = (mode == Mode::PureSins).then(|| {
         format!(
             "height held at its value at the end of the alignment (vertical channel damped, \
@@ -153,28 +130,6 @@ pub fn main(a: RunArgs) -> Result<()> {
             ldvnav_fusion::PURE_SINS_VERTICAL_TAU_S
         )
     });
-    if let Some(v) = &vertical {
-        eprintln!("ldvnav: pure SINS: {v}");
-    }
-    for e in out.errors.iter().take(10) {
-        eprintln!("ldvnav: rejected: {e}");
-    }
-    // IMU gaps (lost increments; a damaged chunk's among them) by the rule every consumer
-    // applies, and the solutions the navigation flagged for them while it bridged them.
-    let (gaps, gap_ns) = ldvnav_fusion::gap::stream_gaps(&rec.imu, cfg.imu.rate_hz);
-    let gap_s = gap_ns as f64 * 1e-9;
-    let bad_chunks = rec.stats.bad_chunks;
-    let gap_solutions = out
-        .nav
-        .iter()
-        .filter(|n| n.health & ldvnav_samples::nav_health::IMU_GAP != 0)
-        .count();
-    if gaps > 0 || bad_chunks > 0 {
-        eprintln!(
-            "ldvnav: {gaps} IMU gaps, {gap_s:.3} s in all ({bad_chunks} damaged chunks skipped \
-             by the reader): bridged, {gap_solutions} solutions flagged IMU_GAP"
-        );
-    }
     let meta: BTreeMap<String, String> = [
         ("mode", mode.name().to_string()),
         ("smoothed", a.smooth.to_string()),
@@ -212,15 +167,73 @@ pub fn main(a: RunArgs) -> Result<()> {
         0 => ldvnav_record::DEFAULT_TIME_ORIGIN_UNIX_NS,
         t => t,
     };
-    common::write_nav(&a.out, &out, &meta, origin)?;
+    let opts = NavOptions {
+        gps: &rec.gps,
+        smooth: a.smooth,
+    };
+    let (out, counts, secs) = if a.services {
+        let out = crate::services::run_replay_set(&crate::services::ReplaySet {
+            input: &a.input,
+            mode,
+            sensors: a
+                .sensors
+                .as_deref()
+                .or(picked_sheet.as_ref().map(|p| p.0.as_path())),
+            calibration: a.calibration.as_deref(),
+            start_deg: common::start_deg_of(&rec)?,
+            uses_gnss: cfg.uses_gnss(),
+        })?;
+        let secs = t.elapsed().as_secs_f64();
+        common::write_nav(&a.out, &out, &meta, origin)?;
+        let counts = common::NavCounts::of(&out);
+        (out, counts, secs)
+    } else if a.smooth {
+        // The smoothed solutions exist only once the forward pass has ended.
+        let mut out = navigate_with(cfg, &rec.imu, &rec.ldv, opts)?;
+        if let Some(s) = out.smoothed.take() {
+            out.nav = s;
+        }
+        let secs = t.elapsed().as_secs_f64();
+        common::write_nav(&a.out, &out, &meta, origin)?;
+        let counts = common::NavCounts::of(&out);
+        (out, counts, secs)
+    } else {
+        // Written while navigating, on a second thread (`common::NavFileSink`): the same
+        // bytes; the time is then that of both.
+        let (out, counts) = common::write_atomically(&a.out, |tmp| {
+            let mut sink = common::NavFileSink::start(tmp, mode, &meta, origin)?;
+            let out = navigate_filtered(cfg, &rec.imu, &rec.ldv, opts, &mut sink);
+            let counts = sink.finish()?;
+            Ok((out?, counts))
+        })?;
+        (out, counts, t.elapsed().as_secs_f64())
+    };
+    if let Some(v) = &vertical {
+        eprintln!("ldvnav: pure SINS: {v}");
+    }
+    for e in out.errors.iter().take(10) {
+        eprintln!("ldvnav: rejected: {e}");
+    }
+    // IMU gaps (lost increments; a damaged chunk's among them) by the rule every consumer
+    // applies, and the solutions the navigation flagged for them while it bridged them.
+    let (gaps, gap_ns) = ldvnav_fusion::gap::stream_gaps(&rec.imu, cfg.imu.rate_hz);
+    let gap_s = gap_ns as f64 * 1e-9;
+    let bad_chunks = rec.stats.bad_chunks;
+    let gap_solutions = counts.imu_gap_solutions;
+    if gaps > 0 || bad_chunks > 0 {
+        eprintln!(
+            "ldvnav: {gaps} IMU gaps, {gap_s:.3} s in all ({bad_chunks} damaged chunks skipped \
+             by the reader): bridged, {gap_solutions} solutions flagged IMU_GAP"
+        );
+    }
     if a.json {
         println!(
             "{}",
             serde_json::json!({
                 "out": a.out.display().to_string(),
                 "mode": mode.name(),
-                "nav_solutions": out.nav.len(),
-                "filter_updates": out.status.len(),
+                "nav_solutions": counts.nav,
+                "filter_updates": counts.status,
                 "rejected_samples": out.errors.len(),
                 "imu_gaps": gaps,
                 "imu_gap_s": gap_s,
@@ -235,8 +248,8 @@ pub fn main(a: RunArgs) -> Result<()> {
             "{}: {} solutions, {} LDV updates, {} rejected samples, {gaps} IMU gaps \
              ({gap_s:.3} s), {secs:.1} s",
             a.out.display(),
-            out.nav.len(),
-            out.status.len(),
+            counts.nav,
+            counts.status,
             out.errors.len()
         );
     }

@@ -193,24 +193,37 @@ fn write_sim(
     } else {
         (end_ns as f64 * 1e-9).min(sim.duration_s())
     };
+    // The samples are written on a second thread (`write_thread`) in the order simulated:
+    // the same file, with the encoding and compression off the simulator's core.
+    let mut writer = crate::write_thread::WriteThread::spawn(move |mut feed| {
+        while let Some(batch) = feed.next_batch() {
+            for s in &batch {
+                match s {
+                    SimSample::Truth(x) => w.write(x)?,
+                    SimSample::Imu(x) => w.write(x)?,
+                    SimSample::Ldv(x) => w.write(x)?,
+                    SimSample::Gps(x) => w.write(x)?,
+                }
+            }
+            feed.recycle(batch);
+        }
+        w.finish()?;
+        Ok(())
+    })?;
     let mut n = 0u64;
     for s in sim.by_ref() {
         if s.t_ns() > end_ns {
             break;
         }
-        match &s {
-            SimSample::Truth(x) => w.write(x)?,
-            SimSample::Imu(x) => w.write(x)?,
-            SimSample::Ldv(x) => w.write(x)?,
-            SimSample::Gps(x) => w.write(x)?,
-        }
+        let t_ns = s.t_ns();
+        writer.push(s);
         n += 1;
         if n.is_multiple_of(50_000) {
-            pb.set_position((1000.0 * s.t_ns() as f64 * 1e-9 / span_s.max(1e-9)) as u64);
+            pb.set_position((1000.0 * t_ns as f64 * 1e-9 / span_s.max(1e-9)) as u64);
         }
     }
+    writer.finish()?;
     pb.finish_and_clear();
-    w.finish()?;
     Ok(n)
 }
 
