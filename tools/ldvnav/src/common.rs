@@ -706,7 +706,10 @@ mod tests {
             let mut sink = NavFileSink::start(&streamed, mode, &meta, origin).unwrap();
             let run = navigate_filtered(cfg, &d.imu, &d.ldv, opts, &mut sink).unwrap();
             let counts = sink.finish().unwrap();
-            assert!(run.nav.is_empty() && run.status.is_empty(), "{mode:?} kept output");
+            assert!(
+                run.nav.is_empty() && run.status.is_empty(),
+                "{mode:?} kept output"
+            );
             let expect = NavCounts::of(&whole);
             assert_eq!(
                 (counts.nav, counts.status, counts.imu_gap_solutions),
