@@ -52,7 +52,8 @@ pub use json::{
     log_spec, pose_spec,
 };
 pub use reader::{
-    FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all, read_from,
+    FileEnd, Location, ReadError, ReadStats, Reader, Recording, UnknownChannel, read_all,
+    read_all_but, read_from,
 };
 pub use recorder::{
     PublisherId, Recorder, RecorderOptions, RecorderStats, RecorderSummary, recording_files,

@@ -234,6 +234,9 @@ pub struct ReadStats {
     pub unknown_records: u64,
     /// Messages whose log time is below the largest log time before them.
     pub out_of_order: u64,
+    /// Messages of the streams the reader was told to leave out ([`Reader::leave_out`]):
+    /// neither decoded nor yielded.
+    pub left_out: u64,
 }
 
 /// A channel the reader skips: a topic outside the layout, or a layout topic whose schema,
@@ -323,6 +326,8 @@ struct State {
     /// Messages on channels not (yet) defined, kept in case a definition follows.
     orphans: Vec<Orphan>,
     orphan_bytes: usize,
+    /// Streams neither decoded nor yielded, by [`Stream::index`].
+    left_out: [bool; Stream::ALL.len()],
 }
 
 /// A message record whose channel was unknown when it was read.
@@ -403,12 +408,23 @@ impl<R: Read> Reader<R> {
                 time_origin_ns: 0,
                 orphans: Vec::new(),
                 orphan_bytes: 0,
+                left_out: [false; Stream::ALL.len()],
             },
             end: None,
             fed: 0,
             last_log_time: 0,
             last_publish_time: 0,
         }
+    }
+
+    /// Leaves the messages of `streams` out: counted ([`ReadStats::left_out`]), neither
+    /// decoded nor yielded (a consumer that never uses them, e.g. the truth of a simulated drive
+    /// when only navigating it, skips their decoding and their memory).
+    pub fn leave_out(mut self, streams: &[Stream]) -> Self {
+        for s in streams {
+            self.state.left_out[s.index()] = true;
+        }
+        self
     }
 
     /// The file name used in errors.
@@ -837,6 +853,10 @@ impl State {
             return;
         };
         let record = match info.kind {
+            ChannelKind::Sample(stream) if self.left_out[stream.index()] => {
+                self.stats.left_out += 1;
+                return;
+            }
             ChannelKind::Sample(stream) => match stream.decode(payload) {
                 Ok(r) => r,
                 Err(source) => {
@@ -1003,6 +1023,11 @@ impl Recording {
 /// everything before it returned.
 pub fn read_all(path: impl AsRef<Path>) -> Result<Recording, ReadError> {
     read_from(Reader::open(path)?)
+}
+
+/// [`read_all`] without the messages of `streams` ([`Reader::leave_out`]).
+pub fn read_all_but(path: impl AsRef<Path>, streams: &[Stream]) -> Result<Recording, ReadError> {
+    read_from(Reader::open(path)?.leave_out(streams))
 }
 
 /// [`read_all`] over any reader.

@@ -142,6 +142,33 @@ fn write_file(path: &Path, opts: WriterOptions, ticks: u64) -> Written {
     out
 }
 
+/// A stream left out is counted and absent, and every other stream reads as in full.
+#[test]
+fn a_stream_left_out_is_counted_and_the_rest_reads_whole() {
+    let path = scratch("left-out.mcap");
+    let written = write_file(&path, WriterOptions::default(), 2_000);
+    let whole = read_all(&path).unwrap();
+    let got = read_all_but(&path, &[Stream::Truth]).unwrap();
+    assert!(got.errors.is_empty(), "{:?}", got.errors);
+    assert!(got.truth.is_empty());
+    assert_eq!(got.stats.left_out as usize, written.rec.truth.len());
+    assert!(!written.rec.truth.is_empty());
+    assert_eq!(whole.stats.left_out, 0);
+    assert_eq!(
+        got.stats.decoded + got.stats.left_out,
+        whole.stats.decoded,
+        "left out = not decoded"
+    );
+    assert_eq!(got.stats.skipped(), 0);
+    assert_eq!(got.imu, whole.imu);
+    assert_eq!(got.ldv, whole.ldv);
+    assert_eq!(got.gps, whole.gps);
+    assert_eq!(got.nav, whole.nav);
+    assert_eq!(got.filter_status, whole.filter_status);
+    assert_eq!(got.metadata, whole.metadata);
+    assert_eq!(got.end, whole.end);
+}
+
 #[test]
 fn file_round_trip_every_layout() {
     for (name, opts) in layouts() {

@@ -92,7 +92,8 @@ pub fn main(a: RunArgs) -> Result<()> {
     common::refuse_overwriting_input(&a.out, &inputs)?;
     let mut sensors = load_sensors(a.sensors.as_deref())?;
     let cal = load_calibration(a.calibration.as_deref())?;
-    let rec = ldvnav_record::read_all(&a.input)
+    // Navigation never reads the truth of a simulated drive: not decoded, not held.
+    let rec = ldvnav_record::read_all_but(&a.input, &[ldvnav_record::Stream::Truth])
         .with_context(|| format!("reading {}", a.input.display()))?;
     report_read_problems(&rec);
     // Without --sensors, the sheet the drive's scenario names: a smoke drive's 60 s window, a
