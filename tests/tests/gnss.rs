@@ -261,3 +261,123 @@ fn outage_drift_follows_the_closed_form_ins_error_growth() {
         );
     }
 }
+
+/// The smoke drive on the MEMS sheet's IMU (10 °/h, 0.2 °/√h, 2 mg), white GNSS, and a 60 s
+/// GNSS outage from 150 s.
+fn mems_smoke(seed: u64) -> (Scenario, Data, Vec<ldvnav_samples::LdvDoppler>) {
+    let mut sc = Scenario::load(config_path("scenarios", "smoke.toml")).expect("scenario");
+    sc.imu = ldvnav_sim::scenario::ImuSpec::mems();
+    sc.imu.gyro_arw_rad_per_sqrt_s = 0.2_f64.to_radians() / 60.0;
+    sc.gps.horizontal_gm_sigma_m = 0.0;
+    sc.gps.vertical_gm_sigma_m = 0.0;
+    sc.gps.horizontal_white_sigma_m = 1.0;
+    sc.gps.vertical_white_sigma_m = 1.5;
+    let opts = SimOptions {
+        noise_seed: seed,
+        vehicle_seed: seed,
+        ..SimOptions::default()
+    };
+    let mut d = Data {
+        imu: Vec::new(),
+        gps: Vec::new(),
+        truth: Vec::new(),
+    };
+    let mut ldv = Vec::new();
+    for s in Simulator::new(&sc, opts).expect("simulator") {
+        match s {
+            SimSample::Truth(t) => d.truth.push(t),
+            SimSample::Imu(x) => d.imu.push(x),
+            SimSample::Gps(x) => d.gps.push(x),
+            SimSample::Ldv(x) => ldv.push(x),
+        }
+    }
+    (sc, d, ldv)
+}
+
+/// Issue 20 item 4: ldv-gnss on a MEMS IMU. Its gyro cannot find north from the Earth rate, so
+/// the MEMS sheet starts every mode from the GNSS track (`align.solver = "gnss-track"`); the
+/// beam-level filter then calibrates the LDV online and, through a 60 s GNSS outage, the LDV
+/// carries the solution where the MEMS INS alone (gnss-ins) drifts with its gyro and
+/// accelerometer biases. Measured over six seeds (noise and vehicle): ldv-gnss starts at
+/// 34 s, its largest horizontal error in the outage 0.64–3.07 m (median 2.1 m), gnss-ins's
+/// 6.8–13.1 m (median 11.7 m). Asserted: every seed starts before 120 s, stays under 4.5 m
+/// (1.5× the worst) and under 0.6× gnss-ins's (worst seed 0.39×), and the median is under a
+/// third of gnss-ins's median.
+#[test]
+fn ldv_gnss_on_a_mems_imu_starts_from_gnss_and_bridges_an_outage() {
+    let (t_a, t_b) = (150.0, 210.0);
+    let (mut lgs, mut gis) = (Vec::new(), Vec::new());
+    for seed in 1..=6 {
+        let (sc, d, ldv) = mems_smoke(seed);
+        let sheet = SensorFile::load(&config_path("sensors", "mems.toml")).expect("sheet");
+        let gps: Vec<GpsFix> = d
+            .gps
+            .iter()
+            .filter(|g| {
+                let t = g.t_ns as f64 * 1e-9;
+                !(t > t_a && t < t_b)
+            })
+            .copied()
+            .collect();
+        let outage_max = |mode: Mode, ldv: &[ldvnav_samples::LdvDoppler]| {
+            let cfg = sheet.to_config(mode, sc.start.pos, &CalibrationFile::default());
+            assert!(cfg.aligns_on_gnss(), "the MEMS sheet starts from GNSS");
+            let mut f = Fusion::new(cfg).expect("pipeline");
+            let mut nav = Vec::new();
+            let errors = run_streams_gps_until(&mut f, &d.imu, ldv, &gps, |o| {
+                nav.extend_from_slice(&o.nav);
+                true
+            });
+            assert!(errors.is_empty(), "{mode:?}: {errors:?}");
+            assert!(!nav.is_empty(), "{mode:?} never aligned");
+            let e = errors_all(&d, &nav);
+            let first = e.first().map_or(f64::NAN, |x| x.0);
+            let max = e
+                .iter()
+                .filter(|x| x.0 > t_a && x.0 < t_b)
+                .map(|x| x.1[0].hypot(x.1[1]))
+                .fold(0.0, f64::max);
+            (first, max)
+        };
+        let (start_lg, lg) = outage_max(Mode::LdvGnss, &ldv);
+        let (_, gi) = outage_max(Mode::GnssIns, &[]);
+        println!(
+            "seed {seed}: ldv-gnss from t = {start_lg:.1} s, outage max {lg:.2} m; gnss-ins {gi:.2} m"
+        );
+        assert!(start_lg < t_a - 30.0, "ldv-gnss started at {start_lg} s");
+        assert!(lg < 4.5, "seed {seed}: ldv-gnss outage max {lg} m");
+        assert!(
+            lg < 0.6 * gi,
+            "seed {seed}: ldv-gnss {lg} m vs gnss-ins {gi} m"
+        );
+        lgs.push(lg);
+        gis.push(gi);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+    };
+    let (m_lg, m_gi) = (median(&mut lgs), median(&mut gis));
+    assert!(
+        m_lg < m_gi / 3.0,
+        "median ldv-gnss {m_lg} m vs gnss-ins {m_gi} m"
+    );
+}
+
+/// [`errors`] at every solution on a tenth of a second (the truth's nodes).
+fn errors_all(d: &Data, nav: &[NavSolution]) -> Vec<(f64, [f64; 3], [f64; 3])> {
+    nav.iter()
+        .filter(|n| n.t_ns % 100_000_000 == 0)
+        .filter_map(|n| {
+            let i = d.truth.partition_point(|t| t.t_ns < n.t_ns);
+            let t = d.truth.get(i).filter(|t| t.t_ns == n.t_ns)?;
+            let p = Geodetic {
+                lat_rad: n.lat_rad,
+                lon_rad: n.lon_rad,
+                height_m: n.height_m,
+            };
+            let e = geodetic_to_enu(&p, &geo(t));
+            Some((n.t_ns as f64 * 1e-9, [e.x, e.y, e.z], n.pos_std_enu_m))
+        })
+        .collect()
+}

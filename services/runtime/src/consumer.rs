@@ -106,7 +106,7 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
                 let r = match &s {
                     Sample::Imu(i) => aligner.push_imu(i, &mut out),
                     Sample::Ldv(l) => aligner.push_ldv(l, &mut out),
-                    Sample::Gps(_) => Ok(()),
+                    Sample::Gps(g) => aligner.push_gps(g, &mut out),
                 };
                 if let Err(e) = r {
                     rej.note(&e);

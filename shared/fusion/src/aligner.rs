@@ -10,7 +10,9 @@ use ldvnav_nav::align::{AlignmentResult, InertialFrameAlignment};
 use ldvnav_nav::attitude::{quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_samples::{AlignmentSolution, ImuIncrement, LdvDoppler, align_phase, stream_rank};
+use ldvnav_samples::{
+    AlignmentSolution, GpsFix, ImuIncrement, LdvDoppler, align_phase, gps_status, stream_rank,
+};
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::frontend::{Frontend, LdvReading};
@@ -61,6 +63,8 @@ pub struct Aligner {
     /// End of the last increment stepped [ns], and its ω_ib^b and f^b [rad/s, m/s²]: one
     /// end of a filled gap.
     last_step: Option<(u64, Vector3<f64>, Vector3<f64>)>,
+    /// `align.solver = "gnss-track"`: the specific force since the last fix (no eq 8–24).
+    track: Option<crate::gnss::Level>,
 }
 
 impl Aligner {
@@ -77,6 +81,7 @@ impl Aligner {
             seq: 0,
             failures: 0,
             last_step: None,
+            track: cfg.aligns_on_gnss().then(crate::gnss::Level::default),
         })
     }
 
@@ -99,9 +104,54 @@ impl Aligner {
             return Ok(());
         }
         let inc = self.fe.imu(s)?;
+        if let Some(lv) = &mut self.track {
+            lv.dv_sum += inc.dv;
+            lv.dt_sum += inc.dt_s;
+            return Ok(());
+        }
         let mut steps = Vec::new();
         self.pacer.push_imu(s, &inc, &mut steps);
         self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
+    }
+
+    /// One GNSS fix: the `gnss-track` solver's start (ignored by eq 8–24's solvers). Level from
+    /// the mean specific force since the previous fix, heading from the track (`gnss` module
+    /// documentation), published as a COMPLETE hand-over at the fix's instant with the
+    /// `gnss_ins.align_*` σ; the navigation filter then refines what GNSS and the LDV observe.
+    /// An increment that spans the fix's instant is taken whole by the filter after it: a
+    /// receiver stamped on IMU ticks (the simulator's) is exact, another one is off by under
+    /// one IMU interval of motion, far inside the start's position σ.
+    pub fn push_gps(&mut self, s: &GpsFix, out: &mut Outputs) -> Result<(), SampleError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        let Some(lv) = self.track.as_mut() else {
+            return Ok(());
+        };
+        crate::gnss::check_fix(s)?;
+        if s.status & gps_status::POSITION_VALID == 0 {
+            return Ok(());
+        }
+        let level = std::mem::take(lv);
+        lv.prev = Some(*s);
+        let Some(start) = crate::gnss::track_start(&self.cfg, &level, s) else {
+            return Ok(());
+        };
+        let base = AlignmentSolution {
+            window_start_ns: level.prev.map_or(s.t_ns, |p| p.t_ns),
+            trigger_t_ns: s.t_ns,
+            trigger_stream: stream_rank::GPS,
+            att_std_rad: start.att_sigma_rad.into(),
+            ..Default::default()
+        };
+        let st = start.state;
+        let sol = self.solution(base, st.t_ns, &st.q_nb, &st.pos, &st.vel_enu);
+        out.align.push(AlignmentSolution {
+            phase: align_phase::COMPLETE,
+            ..sol
+        });
+        self.phase = Phase::Done;
+        Ok(())
     }
 
     /// Runs paced steps in order until the window completes; `trigger` is the input sample
@@ -216,7 +266,7 @@ impl Aligner {
     }
 
     fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
-        if self.is_complete() {
+        if self.is_complete() || self.track.is_some() {
             return Ok(());
         }
         let reading = self.fe.ldv(&self.cfg, s)?;

@@ -175,7 +175,8 @@ pub struct AlignToml {
     /// (moving local frame and the Earth-rate term restored; see `ldvnav_nav::align`).
     pub model: AlignModelName,
     /// How C_ib0^i is solved: "multi-epoch" (a least-squares fit over the whole window,
-    /// the default) or "two-epoch" (the paper's eq 24 from t_k1 and t_k2).
+    /// the default) or "two-epoch" (the paper's eq 24 from t_k1 and t_k2); "gnss-track"
+    /// skips the LDV alignment and starts from the GNSS track (see [`AlignSolverName`]).
     #[serde(default)]
     pub solver: AlignSolverName,
     /// Prior 1σ level (tilt) error after alignment, for the filter's P₀ [°].
@@ -205,6 +206,11 @@ pub enum AlignSolverName {
     MultiEpoch,
     /// The paper's eq (24) from two epochs.
     TwoEpoch,
+    /// No eq (8)–(24): level from the specific force between two GNSS fixes and heading from
+    /// the GNSS track, as mode `gnss-ins` aligns (`crate::gnss`). For an IMU whose gyro cannot
+    /// find north from the Earth rate (a MEMS gyro's 10 °/h against 15 °/h): the LDV modes
+    /// then start from GNSS and the filter refines the rest. Needs GNSS fixes in the input.
+    GnssTrack,
 }
 
 /// `[filter]` of the sensor file.
@@ -671,13 +677,25 @@ impl FusionConfig {
         v
     }
 
-    /// The streams the in-motion alignment takes (eq 8–24): IMU and LDV.
+    /// The streams the in-motion alignment takes: IMU and LDV (eq 8–24), IMU and GNSS for
+    /// `align.solver = "gnss-track"`.
     pub fn alignment_streams(&self) -> Vec<(ldvnav_samples::StreamKind, f64)> {
         use ldvnav_samples::StreamKind;
+        if self.align.solver == AlignSolverName::GnssTrack {
+            return vec![
+                (StreamKind::Imu, self.imu.rate_hz),
+                (StreamKind::Gps, self.gnss.gps_rate_hz),
+            ];
+        }
         vec![
             (StreamKind::Imu, self.imu.rate_hz),
             (StreamKind::Ldv, self.ldv.rate_hz),
         ]
+    }
+
+    /// True when the alignment takes GNSS fixes (`align.solver = "gnss-track"`).
+    pub fn aligns_on_gnss(&self) -> bool {
+        self.align.solver == AlignSolverName::GnssTrack
     }
 }
 

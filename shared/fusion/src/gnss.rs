@@ -47,12 +47,12 @@ const GAP_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 
 /// What the aligner keeps between fixes.
 #[derive(Debug, Default, Clone, Copy)]
-struct Level {
+pub(crate) struct Level {
     /// Σ Δv (raw) since the previous fix [m/s] and Σ dt [s].
-    dv_sum: Vector3<f64>,
-    dt_sum: f64,
+    pub dv_sum: Vector3<f64>,
+    pub dt_sum: f64,
     /// The previous valid fix.
-    prev: Option<GpsFix>,
+    pub prev: Option<GpsFix>,
 }
 
 struct Running {
@@ -262,57 +262,19 @@ impl GnssNavigator {
     fn try_align(&mut self, s: &GpsFix) {
         let lv = std::mem::take(&mut self.level);
         self.level.prev = Some(*s);
-        let Some(prev) = lv.prev else {
+        let Some(start) = track_start(&self.cfg, &lv, s) else {
             return;
         };
-        let dt = s.t_ns.saturating_sub(prev.t_ns) as f64 * NS;
-        if dt <= 0.0 || lv.dt_sum <= 0.0 || dt > 5.0 {
-            return;
-        }
-        let pos = geo(s);
         let g = &self.cfg.gnss;
-        let both_vel = s.status & prev.status & gps_status::VELOCITY_VALID != 0;
-        let (vel, sigma_v, accel) = if both_vel {
-            let v = Vector3::from(s.vel_enu_m_per_s);
-            let a = (v - Vector3::from(prev.vel_enu_m_per_s)) / dt;
-            (v, g.velocity_sigma_m_per_s, a)
-        } else {
-            let d = earth::geodetic_to_enu(&pos, &geo(&prev));
-            let sh = Vector3::from(s.pos_std_enu_m).xy().norm();
-            (d / dt, std::f64::consts::SQRT_2 * sh / dt, Vector3::zeros())
-        };
-        let speed = vel.xy().norm();
-        if speed < g.align_speed_m_per_s || sigma_v / speed > g.align_heading_max_rad {
-            return;
-        }
-        let f_b = lv.dv_sum / lv.dt_sum;
-        let f_n = accel - earth::gravity_enu(pos.lat_rad, pos.height_m);
-        let Some(c_nb) = triad(&f_b, &Vector3::new(0.0, 1.0, 0.0), &f_n, &vel) else {
-            return;
-        };
-        let q_nb = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_nb));
-        // The IMU is the antenna minus the lever arm.
-        let imu_pos = earth::enu_to_geodetic(&(-(c_nb * g.lever_arm_b)), &pos);
-        let state = NavState {
-            t_ns: s.t_ns,
-            pos: imu_pos,
-            vel_enu: vel,
-            q_nb,
-        };
         let mut fc = filter_config(&self.cfg);
-        let heading_sigma = g.align_heading_sigma_rad.max(sigma_v / speed);
-        fc.kf.initial.att_rad = Vector3::new(
-            g.align_tilt_sigma_rad,
-            g.align_tilt_sigma_rad,
-            heading_sigma,
-        );
-        fc.kf.initial.vel_m_per_s = Vector3::repeat(sigma_v);
+        fc.kf.initial.att_rad = start.att_sigma_rad;
+        fc.kf.initial.vel_m_per_s = Vector3::repeat(start.vel_sigma_m_per_s);
         fc.kf.initial.pos_m =
             Vector3::from(s.pos_std_enu_m).map(|x| if x > 0.0 { x } else { g.position_sigma_m });
-        let Ok(filter) = GnssInsFilter::new(fc, &imu_pos) else {
+        let Ok(filter) = GnssInsFilter::new(fc, &start.state.pos) else {
             return;
         };
-        let mech = Mechanization::new(state);
+        let mech = Mechanization::new(start.state);
         self.run = Some(Box::new(Running {
             pacer: Pacer::new(0, true),
             mech,
@@ -323,6 +285,63 @@ impl GnssNavigator {
             rejections: 0,
         }));
     }
+}
+
+/// What the specific force and two GNSS fixes give (module documentation): the IMU's state
+/// at the later fix and its 1σ attitude (tilt, tilt, heading) and velocity errors.
+pub(crate) struct TrackStart {
+    pub state: NavState,
+    pub att_sigma_rad: Vector3<f64>,
+    pub vel_sigma_m_per_s: f64,
+}
+
+/// The alignment from GNSS at fix `s`, given `lv` (the specific force summed since the
+/// previous fix, and that fix): `None` until the vehicle moves at `gnss_ins.align_speed_m_per_s`
+/// with a track good to `gnss_ins.align_heading_max_deg`. Shared by mode `gnss-ins` and the
+/// aligner's `gnss-track` solver.
+pub(crate) fn track_start(cfg: &FusionConfig, lv: &Level, s: &GpsFix) -> Option<TrackStart> {
+    let prev = lv.prev?;
+    let dt = s.t_ns.saturating_sub(prev.t_ns) as f64 * NS;
+    if dt <= 0.0 || lv.dt_sum <= 0.0 || dt > 5.0 {
+        return None;
+    }
+    let pos = geo(s);
+    let g = &cfg.gnss;
+    let both_vel = s.status & prev.status & gps_status::VELOCITY_VALID != 0;
+    let (vel, sigma_v, accel) = if both_vel {
+        let v = Vector3::from(s.vel_enu_m_per_s);
+        let a = (v - Vector3::from(prev.vel_enu_m_per_s)) / dt;
+        (v, g.velocity_sigma_m_per_s, a)
+    } else {
+        let d = earth::geodetic_to_enu(&pos, &geo(&prev));
+        let sh = Vector3::from(s.pos_std_enu_m).xy().norm();
+        (d / dt, std::f64::consts::SQRT_2 * sh / dt, Vector3::zeros())
+    };
+    let speed = vel.xy().norm();
+    if speed < g.align_speed_m_per_s || sigma_v / speed > g.align_heading_max_rad {
+        return None;
+    }
+    let f_b = lv.dv_sum / lv.dt_sum;
+    let f_n = accel - earth::gravity_enu(pos.lat_rad, pos.height_m);
+    let c_nb = triad(&f_b, &Vector3::new(0.0, 1.0, 0.0), &f_n, &vel)?;
+    let q_nb = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_nb));
+    // The IMU is the antenna minus the lever arm.
+    let imu_pos = earth::enu_to_geodetic(&(-(c_nb * g.lever_arm_b)), &pos);
+    let heading_sigma = g.align_heading_sigma_rad.max(sigma_v / speed);
+    Some(TrackStart {
+        state: NavState {
+            t_ns: s.t_ns,
+            pos: imu_pos,
+            vel_enu: vel,
+            q_nb,
+        },
+        att_sigma_rad: Vector3::new(
+            g.align_tilt_sigma_rad,
+            g.align_tilt_sigma_rad,
+            heading_sigma,
+        ),
+        vel_sigma_m_per_s: sigma_v,
+    })
 }
 
 /// The filter configuration from the sheet: the IMU part as every mode builds it, the scale
@@ -361,7 +380,7 @@ pub(crate) fn antenna_fix(cfg: &FusionConfig, s: &GpsFix) -> GnssFix {
     }
 }
 
-fn check_fix(s: &GpsFix) -> Result<(), SampleError> {
+pub(crate) fn check_fix(s: &GpsFix) -> Result<(), SampleError> {
     let vals = [s.lat_rad, s.lon_rad, s.height_m]
         .into_iter()
         .chain(s.vel_enu_m_per_s)

@@ -249,9 +249,10 @@ impl Fusion {
         self.stage.navigator_mut().beam()
     }
 
-    /// One GNSS fix (modes `gnss-ins` and `ldv-gnss`; the others ignore it).
-    pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
-        self.push(&Sample::Gps(*s), &mut Outputs::default())
+    /// One GNSS fix: the navigation of modes `gnss-ins` and `ldv-gnss`, and the alignment of
+    /// `align.solver = "gnss-track"` (whose hand-over comes out in `out`); others ignore it.
+    pub fn push_gps(&mut self, s: &GpsFix, out: &mut Outputs) -> Result<(), SampleError> {
+        self.push(&Sample::Gps(*s), out)
     }
 
     /// Health counters of the whole run.
@@ -284,7 +285,7 @@ impl Fusion {
             let align = match s {
                 Sample::Imu(i) => self.aligner.push_imu(i, out),
                 Sample::Ldv(l) => self.aligner.push_ldv(l, out),
-                Sample::Gps(_) => Ok(()),
+                Sample::Gps(g) => self.aligner.push_gps(g, out),
             };
             if let Err(e) = align {
                 self.rejected.push(e);
@@ -312,6 +313,9 @@ fn align_config(cfg: &FusionConfig) -> AlignConfig {
         solver: match cfg.align.solver {
             AlignSolverName::MultiEpoch => AlignSolver::MultiEpoch,
             AlignSolverName::TwoEpoch => AlignSolver::TwoEpoch,
+            // Not eq (8)–(24) at all (the aligner's GNSS-track start): the window solver is
+            // never run, and its configuration only has to validate.
+            AlignSolverName::GnssTrack => AlignSolver::MultiEpoch,
         },
         priors: align_priors(cfg),
         ..AlignConfig::default()
@@ -462,7 +466,7 @@ pub fn run_streams_gps_until(
             }
             _ => {
                 k += 1;
-                fusion.push_gps(&gps[k - 1])
+                fusion.push_gps(&gps[k - 1], &mut out)
             }
         };
         if let Err(e) = r {

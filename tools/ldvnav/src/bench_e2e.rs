@@ -7,7 +7,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use ldvnav_bus::catalogue::{HeartbeatTopic, Nav};
+use ldvnav_bus::catalogue::{HeartbeatTopic, Imu, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, monotonic_ns};
 use ldvnav_samples::service_state;
 
@@ -114,6 +114,7 @@ fn run_e2e(
     let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
     let beats = Sub::<HeartbeatTopic>::new(&bus)?;
     let nav = Sub::<Nav>::new(&bus)?;
+    let imu = Sub::<Imu>::new(&bus)?;
     let common = [
         "--domain".to_string(),
         domain.name.clone(),
@@ -180,7 +181,9 @@ fn run_e2e(
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    drop(nav);
+    // The first solution comes out before the navfilter has re-navigated its held window
+    // (the hand-over); the measurement starts once it is caught up, not during that burst.
+    wait_caught_up(&nav, &imu, "the set navigates")?;
     // The viewer connects once the set navigates, and reads everything until the end.
     let mut client = match &viewer {
         Some(v) => {
@@ -194,12 +197,16 @@ fn run_e2e(
                 c.arg(format!("--topic={t}:100000000"));
             }
             let child = c.spawn().context("starting the viewer")?;
-            // Connected and subscribed before the measurement starts.
+            // Connected and subscribed before the measurement starts, and the set caught up
+            // with whatever the viewer's start cost it.
             std::thread::sleep(Duration::from_secs(3));
+            wait_caught_up(&nav, &imu, "the viewer connected")?;
             Some(child)
         }
         None => None,
     };
+    drop(nav);
+    drop(imu);
     let pids = procs.pids();
     let cpu0: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let w0 = monotonic_ns();
@@ -244,6 +251,36 @@ fn run_e2e(
         n: lat.len(),
         cpu_pct,
     })
+}
+
+/// How close to the newest IMU sample a solution must be for the set to count as caught up
+/// [ns]: a few IMU intervals, far below the hand-over's backlog (a whole window).
+const CAUGHT_UP_NS: u64 = 50_000_000;
+
+/// Waits until a navigation solution is within [`CAUGHT_UP_NS`] of the newest IMU sample on the
+/// bus (both sensor time, so the wait is the same at any load), draining both subscribers.
+fn wait_caught_up(nav: &Sub<Nav>, imu: &Sub<Imu>, after: &str) -> Result<()> {
+    let t0 = Instant::now();
+    let (mut t_imu, mut t_nav) = (0u64, 0u64);
+    loop {
+        while let Some(s) = imu.try_recv()? {
+            t_imu = t_imu.max(s.value.t_ns);
+        }
+        while let Some(s) = nav.try_recv()? {
+            t_nav = t_nav.max(s.value.t_ns);
+        }
+        if t_imu > 0 && t_nav + CAUGHT_UP_NS >= t_imu {
+            return Ok(());
+        }
+        if t0.elapsed() > Duration::from_secs(120) {
+            bail!(
+                "the navfilter did not catch up after {after}: solution at {:.3} s, IMU at {:.3} s",
+                t_nav as f64 * 1e-9,
+                t_imu as f64 * 1e-9
+            );
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }
 
 /// Replaces `key = …` in section `[section]` of a TOML text.

@@ -254,6 +254,22 @@ pub const NO_ALIGNMENT: &str =
 pub const NO_GNSS_ALIGNMENT: &str = "mode gnss-ins: no GNSS fix while moving at the sheet's \
      gnss_ins.align_speed_m_per_s (or the recording has no GPS stream): no alignment, no navigation";
 
+/// Why a run whose sheet starts from GNSS (`align.solver = "gnss-track"`) ends without one.
+pub const NO_TRACK_ALIGNMENT: &str = "align.solver = gnss-track: no GNSS fix while moving at \
+     the sheet's gnss_ins.align_speed_m_per_s (or the recording has no GPS stream): no alignment, \
+     no navigation";
+
+/// The reason for a run that never aligned, for the configuration it ran.
+pub fn no_alignment(cfg: &FusionConfig) -> &'static str {
+    if cfg.mode == ldvnav_fusion::Mode::GnssIns {
+        NO_GNSS_ALIGNMENT
+    } else if cfg.aligns_on_gnss() {
+        NO_TRACK_ALIGNMENT
+    } else {
+        NO_ALIGNMENT
+    }
+}
+
 /// What a run keeps of its navigation solutions and filter status, in time order (alignment
 /// output is always kept whole: it covers the window only). A study that needs a few figures
 /// of a run keeps only the samples they are computed from instead of hours of 200 Hz output.
@@ -328,7 +344,7 @@ pub fn navigate_filtered(
         .iter()
         .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
     {
-        bail!("{NO_ALIGNMENT}");
+        bail!("{}", no_alignment(&cfg));
     }
     if opts.smooth
         && let Some(b) = fusion.beam()

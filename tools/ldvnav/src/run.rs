@@ -132,7 +132,10 @@ pub fn main(a: RunArgs) -> Result<()> {
                 .or(picked_sheet.as_ref().map(|p| p.0.as_path())),
             calibration: a.calibration.as_deref(),
             start_deg: common::start_deg_of(&rec)?,
-            uses_gnss: cfg.uses_gnss(),
+            nav_streams: cfg.navigation_streams().iter().map(|s| s.0).collect(),
+            align_streams: (mode != Mode::GnssIns)
+                .then(|| cfg.alignment_streams().iter().map(|s| s.0).collect()),
+            no_alignment: common::no_alignment(&cfg),
         })?
     } else {
         let opts = NavOptions {

@@ -50,7 +50,7 @@ use anyhow::{Context, Result, bail};
 use ldvnav_bus::catalogue::{Align, FilterStatusTopic, HeartbeatTopic, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, Waiter};
 use ldvnav_fusion::Mode;
-use ldvnav_samples::service_state;
+use ldvnav_samples::{StreamKind, service_state};
 
 use crate::common::RunOutput;
 
@@ -159,8 +159,13 @@ pub struct ReplaySet<'a> {
     pub calibration: Option<&'a Path>,
     /// Known start: latitude [deg], longitude [deg], height [m].
     pub start_deg: [f64; 3],
-    /// The mode fuses GNSS (`FusionConfig::uses_gnss`): a gps-acq replays the fixes.
-    pub uses_gnss: bool,
+    /// The streams the navigation filter takes (`FusionConfig::navigation_streams`).
+    pub nav_streams: Vec<StreamKind>,
+    /// The streams the align service takes (`FusionConfig::alignment_streams`); `None` for a
+    /// mode that aligns itself (gnss-ins: no align service).
+    pub align_streams: Option<Vec<StreamKind>>,
+    /// What to say when the set never aligns (`common::no_alignment`).
+    pub no_alignment: &'static str,
 }
 
 /// Replays a recording through the real service processes as fast as possible (lossless) and
@@ -237,7 +242,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     nav_args.extend(path_arg("--sensors", r.sensors));
     nav_args.extend(path_arg("--calibration", r.calibration));
     // Mode gnss-ins aligns itself from GNSS: no align service, and its filter takes no LDV.
-    let with_align = r.mode != Mode::GnssIns;
+    let with_align = r.align_streams.is_some();
     let consumers: &[&str] = if with_align {
         &["navfilter", "align"]
     } else {
@@ -249,10 +254,14 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     }
     // Each producer starts once every consumer is READY (subscribed), and waits for every
     // consumer of its stream (lossless: a sample sent before its consumers listen is lost).
+    let takers = |k: StreamKind| {
+        usize::from(r.nav_streams.contains(&k))
+            + usize::from(r.align_streams.as_ref().is_some_and(|a| a.contains(&k)))
+    };
     let producers = [
-        ("imu-acq", consumers.len()),
-        ("ldv-acq", usize::from(with_align) * 2),
-        ("gps-acq", usize::from(r.uses_gnss)),
+        ("imu-acq", takers(StreamKind::Imu)),
+        ("ldv-acq", takers(StreamKind::Ldv)),
+        ("gps-acq", takers(StreamKind::Gps)),
     ];
     for (id, subscribers) in producers {
         if subscribers == 0 {
@@ -334,7 +343,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
                 .iter()
                 .any(|a| a.phase == ldvnav_samples::align_phase::COMPLETE)
         {
-            break Err(anyhow::anyhow!("{}", crate::common::NO_ALIGNMENT));
+            break Err(anyhow::anyhow!("{}", r.no_alignment));
         }
         waiter.wait(Duration::from_millis(20));
     };

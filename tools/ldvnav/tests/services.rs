@@ -170,6 +170,30 @@ fn services_replay_with_gnss_is_byte_identical_to_offline() {
         );
         assert_same_outputs(&a, &b, mode);
     }
+    // The MEMS sheet starts ldv-gnss from the GNSS track (`align.solver = "gnss-track"`): the
+    // align service then takes the GPS stream instead of the LDV, and its hand-over is
+    // triggered by a fix.
+    let dm = d.join("mems");
+    std::fs::create_dir_all(&dm).unwrap();
+    let mems = root().join("config/sensors/mems.toml");
+    let (off, svc) = run_offline_and_services(&dm, &rec, "ldv-gnss", Some(&mems));
+    let (a, b) = (messages(&off), messages(&svc));
+    assert!(
+        a["/nav/solution"].len() > 120 * 200,
+        "MEMS sheet: too few solutions"
+    );
+    let align = ldvnav_record::read_all(&svc).unwrap().align;
+    let complete: Vec<_> = align
+        .iter()
+        .filter(|x| x.phase == ldvnav_samples::align_phase::COMPLETE)
+        .collect();
+    assert_eq!(complete.len(), 1, "MEMS sheet: one hand-over");
+    assert_eq!(
+        complete[0].trigger_stream,
+        ldvnav_samples::stream_rank::GPS,
+        "MEMS sheet: the hand-over comes from a GNSS fix"
+    );
+    assert_same_outputs(&a, &b, "ldv-gnss, MEMS sheet");
     std::fs::remove_dir_all(&d).ok();
 }
 
