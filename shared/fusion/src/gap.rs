@@ -139,6 +139,42 @@ impl GapBridge {
         self.open_since_ns.is_some()
     }
 
+    /// Closing a gap that ends at `end_ns` (the first increment after it starts there) and was
+    /// bridged so far, from its start to the state's time, at the held mean rate r0 (LDV
+    /// instants inside it): over the whole gap the rate runs linearly from r0 to `r1`, the
+    /// rate that increment measured, so the stretch already bridged missed heading
+    /// ∫ (r1 − r0)(t − since)/T dt = (r1 − r0) D²/(2T) (D bridged of T) and, with the
+    /// velocity turning with it, the sideways displacement ∫ v (r1 − r0) t²/(2T) dt =
+    /// (U × v)(r1 − r0) D³/(6T). Both are turned in now (heading about the vertical, the
+    /// body-fixed velocity with it, the position moved sideways); returns the rate at the
+    /// state's time on that line, where the rest of the gap starts (the gap closes with the
+    /// increment that follows, so the turn-in is made once). A curve's exit inside a
+    /// gap (yaw rate falling from 0.03 rad/s to 0 over 1.5 s) otherwise leaves the whole
+    /// held rate's heading, 2.6° — the live kill-loop's heading step on the smoke drive.
+    /// No-op without an open gap or when nothing of it was bridged.
+    pub(crate) fn turn_in_missed(&mut self, mech: &mut Mechanization, r1: f64, end_ns: u64) -> f64 {
+        let r0 = self.turn_rate_rad_per_s;
+        let t0 = mech.state().t_ns;
+        let Some(since) = self.open_since_ns.filter(|&s| t0 > s) else {
+            return r0;
+        };
+        let done_s = (t0 - since) as f64 * NS;
+        let total_s = (end_ns.max(t0) - since) as f64 * NS;
+        let dr = r1 - r0;
+        let missed = dr * done_s * done_s / (2.0 * total_s);
+        let st = mech.state_mut();
+        let sideways =
+            Vector3::z().cross(&st.vel_enu) * (dr * done_s.powi(3) / (6.0 * total_s));
+        let (rm, rn) = radii(st.pos.lat_rad);
+        let h = st.pos.height_m;
+        st.pos.lat_rad += sideways.y / (rm + h);
+        st.pos.lon_rad += sideways.x / ((rn + h) * st.pos.lat_rad.cos());
+        let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), missed);
+        st.q_nb = turn * st.q_nb;
+        st.vel_enu = turn * st.vel_enu;
+        r0 + dr * done_s / total_s
+    }
+
     /// `IMU_GAP` while a gap is open and until [`IMU_GAP_FLAG_NS`] after it closed.
     pub(crate) fn health(&self, t_ns: u64) -> u32 {
         if self.is_open() || t_ns < self.flag_until_ns {
@@ -184,19 +220,8 @@ impl GapBridge {
         // not mix real and synthetic increments.
         mech.reset_history();
         let mut r0 = self.turn_rate_rad_per_s;
-        if let Some(r1) = end_rate.filter(|_| t0 > since) {
-            // Closing a gap bridged so far at the held mean rate r0 (LDV instants inside it):
-            // over the whole gap [since, t_ns] the rate runs linearly from r0 to r1, so the
-            // stretch already bridged missed ∫ (r1 − r0)(t − since)/T dt of heading, turned
-            // in now about the vertical with the body-fixed velocity, and the last stretch
-            // starts at the interpolated rate.
-            let (done_s, total_s) = ((t0 - since) as f64 * NS, (t_ns - since) as f64 * NS);
-            let missed = (r1 - r0) * done_s * done_s / (2.0 * total_s);
-            let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), missed);
-            let st = mech.state_mut();
-            st.q_nb = turn * st.q_nb;
-            st.vel_enu = turn * st.vel_enu;
-            r0 += (r1 - r0) * done_s / total_s;
+        if let Some(r1) = end_rate {
+            r0 = self.turn_in_missed(mech, r1, t_ns);
         }
         let span = (t_ns - t0) as f64;
         let step_ns = step_ns.max(1);
@@ -345,11 +370,18 @@ pub(crate) fn prepare_increment<const S: usize>(
         return Ok(None);
     }
     let start = s.t_ns.saturating_sub(s.interval_ns);
+    let w_after = inc.dtheta / inc.dt_s - kf.gyro_bias();
     if missing_before(t0, start, period_ns) > 0 || (gap.is_open() && start > t0) {
-        let w_after = inc.dtheta / inc.dt_s - kf.gyro_bias();
         let r1 = turn_rate(mech.state(), &w_after);
         gap.bridge_to(mech, kf, start, period_ns, Some(r1))?;
         return Ok(Some(*inc));
+    }
+    if gap.is_open() {
+        // The state was bridged to an LDV instant at or past the increment's start: the gap
+        // ends here, and what the held rate missed is turned in before the increment.
+        let r1 = turn_rate(mech.state(), &w_after);
+        gap.turn_in_missed(mech, r1, start);
+        gap.turn_rate_rad_per_s = r1;
     }
     if gap.is_open() && start < t0 {
         // The linear share after the state, as the pacer splits an interval.
