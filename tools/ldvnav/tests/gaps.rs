@@ -140,6 +140,107 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A copy of the recording `input` without the IMU increments ending inside the `cut`
+/// windows ((from, to] [ns]): what a killed IMU producer leaves, the LDV and every other stream
+/// going on. Metadata (the scenario, its sensor sheet) and the time origin are kept.
+fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
+    use ldvnav_record::{Writer, WriterOptions, metadata};
+    let rec = ldvnav_record::read_all(input).unwrap();
+    let opts = WriterOptions {
+        time_origin_unix_ns: rec.time_origin_unix_ns(),
+        ..Default::default()
+    };
+    let mut w = Writer::create(out, opts).unwrap();
+    for (name, entries) in rec.metadata.iter().filter(|(n, _)| *n != metadata::TIME) {
+        w.write_metadata(name, entries).unwrap();
+    }
+    let kept = |t: u64| !cut.iter().any(|&(a, b)| t > a && t <= b);
+    // Time order, the IMU first at equal stamps (the streams' rank).
+    let (mut i, mut l, mut t) = (0, 0, 0);
+    let imu: Vec<_> = rec.imu.iter().filter(|s| kept(s.t_ns)).collect();
+    while i < imu.len() || l < rec.ldv.len() || t < rec.truth.len() {
+        let ti = imu.get(i).map_or(u64::MAX, |s| s.t_ns);
+        let tl = rec.ldv.get(l).map_or(u64::MAX, |s| s.t_ns);
+        let tt = rec.truth.get(t).map_or(u64::MAX, |s| s.t_ns);
+        if ti <= tl && ti <= tt {
+            w.write(imu[i]).unwrap();
+            i += 1;
+        } else if tl <= tt {
+            w.write(&rec.ldv[l]).unwrap();
+            l += 1;
+        } else {
+            w.write(&rec.truth[t]).unwrap();
+            t += 1;
+        }
+    }
+    w.finish().unwrap();
+}
+
+/// The live kill-loop below, made deterministic: the smoke drive's IMU stream cut 20 times
+/// from 100 s, each cut 0.5 s after the last one's end (what the loop's kills leave, with the
+/// LDV going on through every gap), for cuts of 1 s and 1.5 s (the live loop's restarts at 4×
+/// leave 0.9–1.7 s). `ldvnav run` reports 20 gaps of the cut length; the solutions inside
+/// each gap (at the LDV instants) carry IMU_GAP and never LDV_AIDING; and the maximum
+/// horizontal error from the first cut on stays within 5 m of the intact file's (issue 13).
+/// The first cuts fall on a curve's exit (yaw rate 0.05 → 0 rad/s): a bridge that kept the
+/// held turn rate's heading there left 21 m (1 s) and 23 m (1.5 s).
+#[test]
+fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
+    let dir = tmp("gaps-cut");
+    let drive = dir.join("drive.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
+        .arg(&drive));
+    let truth = truth_of(&drive);
+    let first_ns = 100_000_000_000;
+    let base_nav = dir.join("base.mcap");
+    navigate(&drive, &base_nav);
+    let base = ldvnav_record::read_all(&base_nav).unwrap().nav;
+    let e_base = max_error_from_m(&base, &truth, first_ns);
+    for cut_ns in [1_000_000_000u64, 1_500_000_000] {
+        let windows: Vec<(u64, u64)> = (0..KILLS as u64)
+            .map(|k| first_ns + k * (cut_ns + BETWEEN_KILLS_NS))
+            .map(|a| (a, a + cut_ns))
+            .collect();
+        let (cut, nav) = (dir.join("cut.mcap"), dir.join("cut-nav.mcap"));
+        cut_imu(&drive, &cut, &windows);
+        let (j, stderr) = navigate(&cut, &nav);
+        let navs = ldvnav_record::read_all(&nav).unwrap().nav;
+        let e_cut = max_error_from_m(&navs, &truth, first_ns);
+        let gap_s = j["imu_gap_s"].as_f64().unwrap();
+        eprintln!(
+            "{KILLS} IMU cuts of {:.1} s: {} gaps, {gap_s:.3} s; max horizontal error from \
+             {:.0} s {e_cut:.2} m, intact {e_base:.2} m",
+            cut_ns as f64 * 1e-9,
+            j["imu_gaps"],
+            first_ns as f64 * 1e-9
+        );
+        assert_eq!(j["imu_gaps"].as_u64(), Some(KILLS as u64), "{stderr}");
+        let want_s = KILLS as f64 * cut_ns as f64 * 1e-9;
+        assert!((gap_s - want_s).abs() < 1e-6, "{gap_s} s of gaps");
+        for &(a, b) in &windows {
+            let inside: Vec<&NavSolution> =
+                navs.iter().filter(|n| n.t_ns > a && n.t_ns < b).collect();
+            // The LDV's 100 Hz instants inside the gap, bridged (the last interval's first
+            // 1.5 IMU periods wait for the IMU).
+            assert!(
+                inside.len() as u64 >= (b - a) / 10_000_000 - 2,
+                "{} solutions in the gap at {:.1} s",
+                inside.len(),
+                a as f64 * 1e-9
+            );
+            assert!(inside.iter().all(|n| n.health & nav_health::IMU_GAP != 0
+                && n.health & nav_health::LDV_AIDING == 0));
+        }
+        assert!(
+            e_cut <= e_base + MAX_EXTRA_ERROR_M,
+            "cuts of {cut_ns} ns: max error {e_cut:.2} m, intact {e_base:.2} m"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The vehicle set at up to 5× real time (less on a loaded machine), navigating (beam-level filter), with imu-acq killed
 /// (SIGKILL) 20 times: each time the supervisor restarts it, and 0.5 s of sensor time after
 /// the replacement is ready it is killed again. The restarted producer publishes "now", so
