@@ -163,8 +163,7 @@ impl GapBridge {
         let dr = r1 - r0;
         let missed = dr * done_s * done_s / (2.0 * total_s);
         let st = mech.state_mut();
-        let sideways =
-            Vector3::z().cross(&st.vel_enu) * (dr * done_s.powi(3) / (6.0 * total_s));
+        let sideways = Vector3::z().cross(&st.vel_enu) * (dr * done_s.powi(3) / (6.0 * total_s));
         let (rm, rn) = radii(st.pos.lat_rad);
         let h = st.pos.height_m;
         st.pos.lat_rad += sideways.y / (rm + h);

@@ -23,6 +23,16 @@ const BETWEEN_KILLS_NS: u64 = 500_000_000;
 /// Allowed growth of the maximum horizontal error over the intact file's [m] (issue 13).
 const MAX_EXTRA_ERROR_M: f64 = 5.0;
 
+/// The same for mode ldv2d (the paper's 15-state filter, eq 25–27, no calibration file) on the
+/// flipped recording [m]: not the issue's 5 m. That filter sees a constant heading error only
+/// through the Earth-rate terms (the attitude-coupled velocity of eq 27 turns with it), so its
+/// heading, 3° off after the 60 s alignment, converges at ≈ 0.05°/s in the intact run and
+/// stops converging once a lost chunk's tilt (≈ 0.1° held against the real one) has to be
+/// re-estimated: 31.8 → 52.0 m measured, and each of the chunks alone 31.8–70.8 m
+/// (RESULTS.md, IMU gaps). The bound keeps what the bridge does hold: a gap integrated as one
+/// increment, or held at the last attitude, costs hundreds of metres.
+const LDV2D_MAX_EXTRA_ERROR_M: f64 = 25.0;
+
 /// Truth position by sensor time.
 type Truth = HashMap<u64, (f64, f64)>;
 
@@ -64,9 +74,14 @@ fn row(table: &str, id: &str) -> Vec<String> {
 
 /// `ldvnav run --mode ldv-beam --json` of `input` into `out`: the JSON summary and stderr.
 fn navigate(input: &Path, out: &Path) -> (serde_json::Value, String) {
+    navigate_in("ldv-beam", input, out)
+}
+
+/// `ldvnav run --mode MODE --json` of `input` into `out`: the JSON summary and stderr.
+fn navigate_in(mode: &str, input: &Path, out: &Path) -> (serde_json::Value, String) {
     let o = run(Command::new(bin())
         .current_dir(root())
-        .args(["run", "--mode", "ldv-beam", "--json", "--input"])
+        .args(["run", "--mode", mode, "--json", "--input"])
         .arg(input)
         .arg("--out")
         .arg(out));
@@ -82,7 +97,8 @@ fn navigate(input: &Path, out: &Path) -> (serde_json::Value, String) {
 /// each damaged chunk and says so; `ldvnav run` reports the IMU gaps (one per skipped chunk:
 /// each holds about a second of every stream) and their length; the solutions after each
 /// bridged gap carry IMU_GAP, none of the intact file's do; and the maximum horizontal error
-/// stays within 5 m of the intact file's.
+/// stays within 5 m of the intact file's — in mode ldv-beam; in mode ldv2d the same contract
+/// and the wider [`LDV2D_MAX_EXTRA_ERROR_M`].
 #[test]
 fn flipped_bytes_are_gaps_bridged_within_5_m() {
     let dir = tmp("gaps-flip");
@@ -96,47 +112,52 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     std::fs::write(&flipped, &bytes).unwrap();
     let bad_chunks = ldvnav_record::read_all(&flipped).unwrap().stats.bad_chunks;
     assert!(bad_chunks >= 5, "{bad_chunks} damaged chunks");
-    let (nav_ok, nav_bad) = (dir.join("ok.mcap"), dir.join("bad.mcap"));
-    let (j_ok, _) = navigate(&drive, &nav_ok);
-    let (j_bad, stderr) = navigate(&flipped, &nav_bad);
     let truth = truth_of(&drive);
-    let ok = ldvnav_record::read_all(&nav_ok).unwrap().nav;
-    let bad = ldvnav_record::read_all(&nav_bad).unwrap().nav;
-    let (e_ok, e_bad) = (max_error_m(&ok, &truth), max_error_m(&bad, &truth));
-    let gaps = j_bad["imu_gaps"].as_u64().unwrap();
-    let gap_s = j_bad["imu_gap_s"].as_f64().unwrap();
-    eprintln!(
-        "{bad_chunks} damaged chunks, {gaps} IMU gaps ({gap_s:.3} s), {} solutions flagged; \
-         max horizontal error {e_bad:.2} m, intact {e_ok:.2} m",
-        j_bad["imu_gap_solutions"]
-    );
-    assert_eq!(j_bad["damaged_chunks"].as_u64(), Some(bad_chunks));
-    assert_eq!(j_ok["imu_gaps"].as_u64(), Some(0));
-    // One gap per chunk (two neighbouring damaged chunks would make one longer gap), each of
-    // at most a chunk's span (the smoke recording's chunks hold ≈ 1 s).
-    assert!(gaps >= bad_chunks - 1 && gaps <= bad_chunks, "{gaps} gaps");
-    assert!(
-        gap_s > 0.5 * gaps as f64 && gap_s < 1.5 * gaps as f64,
-        "{gap_s} s"
-    );
-    assert!(
-        stderr.contains("is damaged, its messages were skipped"),
-        "{stderr}"
-    );
-    assert!(stderr.contains("bridged"), "{stderr}");
-    let flagged = bad
-        .iter()
-        .filter(|n| n.health & nav_health::IMU_GAP != 0)
-        .count();
-    assert_eq!(Some(flagged as u64), j_bad["imu_gap_solutions"].as_u64());
-    // Each gap's flag holds 2 s of sensor time after it: at least a second's 200 solutions
-    // each.
-    assert!(flagged as u64 >= 200 * gaps, "{flagged} flagged");
-    assert!(ok.iter().all(|n| n.health & nav_health::IMU_GAP == 0));
-    assert!(
-        e_bad <= e_ok + MAX_EXTRA_ERROR_M,
-        "max error {e_bad:.2} m, intact {e_ok:.2} m"
-    );
+    for (mode, extra_m) in [
+        ("ldv-beam", MAX_EXTRA_ERROR_M),
+        ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
+    ] {
+        let (nav_ok, nav_bad) = (dir.join("ok.mcap"), dir.join("bad.mcap"));
+        let (j_ok, _) = navigate_in(mode, &drive, &nav_ok);
+        let (j_bad, stderr) = navigate_in(mode, &flipped, &nav_bad);
+        let ok = ldvnav_record::read_all(&nav_ok).unwrap().nav;
+        let bad = ldvnav_record::read_all(&nav_bad).unwrap().nav;
+        let (e_ok, e_bad) = (max_error_m(&ok, &truth), max_error_m(&bad, &truth));
+        let gaps = j_bad["imu_gaps"].as_u64().unwrap();
+        let gap_s = j_bad["imu_gap_s"].as_f64().unwrap();
+        eprintln!(
+            "{mode}: {bad_chunks} damaged chunks, {gaps} IMU gaps ({gap_s:.3} s), {} solutions \
+             flagged; max horizontal error {e_bad:.2} m, intact {e_ok:.2} m",
+            j_bad["imu_gap_solutions"]
+        );
+        assert_eq!(j_bad["damaged_chunks"].as_u64(), Some(bad_chunks));
+        assert_eq!(j_ok["imu_gaps"].as_u64(), Some(0));
+        // One gap per chunk (two neighbouring damaged chunks would make one longer gap), each
+        // of at most a chunk's span (the smoke recording's chunks hold ≈ 1 s).
+        assert!(gaps >= bad_chunks - 1 && gaps <= bad_chunks, "{gaps} gaps");
+        assert!(
+            gap_s > 0.5 * gaps as f64 && gap_s < 1.5 * gaps as f64,
+            "{gap_s} s"
+        );
+        assert!(
+            stderr.contains("is damaged, its messages were skipped"),
+            "{stderr}"
+        );
+        assert!(stderr.contains("bridged"), "{stderr}");
+        let flagged = bad
+            .iter()
+            .filter(|n| n.health & nav_health::IMU_GAP != 0)
+            .count();
+        assert_eq!(Some(flagged as u64), j_bad["imu_gap_solutions"].as_u64());
+        // Each gap's flag holds 2 s of sensor time after it: at least a second's 200
+        // solutions each.
+        assert!(flagged as u64 >= 200 * gaps, "{mode}: {flagged} flagged");
+        assert!(ok.iter().all(|n| n.health & nav_health::IMU_GAP == 0));
+        assert!(
+            e_bad <= e_ok + extra_m,
+            "{mode}: max error {e_bad:.2} m, intact {e_ok:.2} m"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -230,8 +251,10 @@ fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
                 inside.len(),
                 a as f64 * 1e-9
             );
-            assert!(inside.iter().all(|n| n.health & nav_health::IMU_GAP != 0
-                && n.health & nav_health::LDV_AIDING == 0));
+            assert!(
+                inside.iter().all(|n| n.health & nav_health::IMU_GAP != 0
+                    && n.health & nav_health::LDV_AIDING == 0)
+            );
         }
         assert!(
             e_cut <= e_base + MAX_EXTRA_ERROR_M,
@@ -250,7 +273,7 @@ fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
 /// heartbeats and `ctl status` count the gaps. Kill timing is on sensor time, read from the
 /// solutions, so a loaded machine only changes the gaps' lengths.
 #[test]
-#[ignore = "a live set of its own; not yet within the 5 m bound: 11.5-16.7 m against 2.4 m fault-free (RESULTS.md, IMU gaps)"]
+#[ignore = "a live set of its own; not reliably within the 5 m bound: 4.23 and 8.73 m against 2.39 m fault-free in two runs at load 6 (RESULTS.md, IMU gaps)"]
 fn kill_9_of_the_imu_producer_20_times_while_driving() {
     let dir = tmp("gaps-kill");
     let (drive, base_nav) = (dir.join("drive.mcap"), dir.join("base.mcap"));
