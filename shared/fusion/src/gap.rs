@@ -441,13 +441,20 @@ mod tests {
     }
 
     fn drive_of(n: u64, turn_rad_per_s: f64, accel: impl Fn(f64) -> f64) -> Drive {
+        drive_turning(n, |_| turn_rad_per_s, accel)
+    }
+
+    /// [`drive_of`] with the turn rate a function of time [s] (held over each increment at
+    /// its midpoint).
+    fn drive_turning(n: u64, turn: impl Fn(f64) -> f64, accel: impl Fn(f64) -> f64) -> Drive {
         let mut mech = Mechanization::new(level_state(10.0));
         let mut imu = Vec::new();
         let mut truth = vec![*mech.state()];
         for k in 1..=n {
             let st = *mech.state();
             let dt = IMU_NS as f64 * NS;
-            let mut inc = synthetic_increment(&st, turn_rad_per_s, k * IMU_NS, dt);
+            let mid_s = (k * IMU_NS) as f64 * NS - 0.5 * dt;
+            let mut inc = synthetic_increment(&st, turn(mid_s), k * IMU_NS, dt);
             let fwd = st.q_nb * Vector3::y();
             let c_bn = st.q_nb.to_rotation_matrix().into_inner().transpose();
             inc.dv += c_bn * fwd * accel((k * IMU_NS) as f64 * NS - 0.5 * dt) * dt;
@@ -518,6 +525,17 @@ mod tests {
         imu_lost: (u64, u64),
         ldv_lost: (u64, u64),
     ) -> Run {
+        navigate_turning(mode, d, |_| turn, imu_lost, ldv_lost)
+    }
+
+    /// [`navigate`] of a drive turning at `turn(t)` (the LDV's lever-arm rate).
+    fn navigate_turning(
+        mode: Mode,
+        d: &Drive,
+        turn: impl Fn(f64) -> f64,
+        imu_lost: (u64, u64),
+        ldv_lost: (u64, u64),
+    ) -> Run {
         let cfg = config(mode);
         let mut nav = NavHalf::new(cfg, false).unwrap();
         let mut out = Outputs::default();
@@ -535,7 +553,8 @@ mod tests {
                 nav.push_imu(s, &mut out).unwrap();
             }
             if k % 2 == 0 && !inside(s.t_ns, ldv_lost) {
-                nav.push_ldv(&ldv(&cfg, d, k, turn), &mut out).unwrap();
+                let t_s = s.t_ns as f64 * NS;
+                nav.push_ldv(&ldv(&cfg, d, k, turn(t_s)), &mut out).unwrap();
             }
             run.nav.extend_from_slice(&out.nav);
             run.status.extend_from_slice(&out.status);
@@ -669,6 +688,39 @@ mod tests {
             assert!(w_clean < 0.01, "{mode:?}: {w_clean}");
             assert!(w_gap < 0.005, "{mode:?}: {w_gap} m");
             assert!(h_gap < 1e-6, "{mode:?}: {h_gap} rad");
+            assert_eq!(bridged.counters.imu_gaps, 1, "{mode:?}");
+        }
+    }
+
+    /// A curve's exit inside an IMU gap with the LDV on (a killed producer): the turn rate
+    /// falls linearly from 0.05 rad/s to 0 over the 1.5 s gap. The bridge holds the rate
+    /// before the gap while it publishes the LDV instants inside it, and the last of them lies
+    /// at the first increment's start; at the close the heading the held rate missed,
+    /// ½ (r1 − r0) T = −0.0375 rad, and its sideways displacement ((r1 − r0) v T²/6 = 0.19 m)
+    /// are turned in — the linear ramp is this drive's motion, so after the gap the attitude
+    /// is within 1e-4 rad of the truth (0.0375 rad without the turn-in) and the position
+    /// within 5 cm.
+    #[test]
+    fn a_curve_exit_inside_a_gap_is_turned_in_at_the_close() {
+        let turn = |t: f64| 0.05 * ((11.5 - t) / 1.5).clamp(0.0, 1.0);
+        let d = drive_turning(4000, turn, |_| 0.0);
+        let gap = (10_000 * MS, 11_500 * MS);
+        for mode in [Mode::Ldv2d, Mode::LdvBeam] {
+            let bridged = navigate_turning(mode, &d, turn, gap, (0, 0));
+            let n = bridged
+                .nav
+                .iter()
+                .find(|n| n.t_ns == gap.1 + IMU_NS)
+                .unwrap();
+            let t = &d.truth[(n.t_ns / IMU_NS) as usize];
+            let att = (UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                n.q_nb[0], n.q_nb[1], n.q_nb[2], n.q_nb[3],
+            )) * t.q_nb.inverse())
+            .angle();
+            let e = error_m(&d, n);
+            eprintln!("{mode:?}: after the gap attitude error {att:.2e} rad, position {e:.4} m");
+            assert!(att < 1e-4, "{mode:?}: {att} rad");
+            assert!(e < 0.05, "{mode:?}: {e} m");
             assert_eq!(bridged.counters.imu_gaps, 1, "{mode:?}");
         }
     }
