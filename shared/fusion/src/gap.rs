@@ -139,6 +139,41 @@ impl GapBridge {
         self.open_since_ns.is_some()
     }
 
+    /// Closing a gap that ends at `end_ns` (the first increment after it starts there) and was
+    /// bridged so far, from its start to the state's time, at the held mean rate r0 (LDV
+    /// instants inside it): over the whole gap the rate runs linearly from r0 to `r1`, the
+    /// rate that increment measured, so the stretch already bridged missed heading
+    /// ∫ (r1 − r0)(t − since)/T dt = (r1 − r0) D²/(2T) (D bridged of T) and, with the
+    /// velocity turning with it, the sideways displacement ∫ v (r1 − r0) t²/(2T) dt =
+    /// (U × v)(r1 − r0) D³/(6T). Both are turned in now (heading about the vertical, the
+    /// body-fixed velocity with it, the position moved sideways); returns the rate at the
+    /// state's time on that line, where the rest of the gap starts (the gap closes with the
+    /// increment that follows, so the turn-in is made once). A curve's exit inside a
+    /// gap (yaw rate falling from 0.03 rad/s to 0 over 1.5 s) otherwise leaves the whole
+    /// held rate's heading, 2.6° — the live kill-loop's heading step on the smoke drive.
+    /// No-op without an open gap or when nothing of it was bridged.
+    pub(crate) fn turn_in_missed(&mut self, mech: &mut Mechanization, r1: f64, end_ns: u64) -> f64 {
+        let r0 = self.turn_rate_rad_per_s;
+        let t0 = mech.state().t_ns;
+        let Some(since) = self.open_since_ns.filter(|&s| t0 > s) else {
+            return r0;
+        };
+        let done_s = (t0 - since) as f64 * NS;
+        let total_s = (end_ns.max(t0) - since) as f64 * NS;
+        let dr = r1 - r0;
+        let missed = dr * done_s * done_s / (2.0 * total_s);
+        let st = mech.state_mut();
+        let sideways = Vector3::z().cross(&st.vel_enu) * (dr * done_s.powi(3) / (6.0 * total_s));
+        let (rm, rn) = radii(st.pos.lat_rad);
+        let h = st.pos.height_m;
+        st.pos.lat_rad += sideways.y / (rm + h);
+        st.pos.lon_rad += sideways.x / ((rn + h) * st.pos.lat_rad.cos());
+        let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), missed);
+        st.q_nb = turn * st.q_nb;
+        st.vel_enu = turn * st.vel_enu;
+        r0 + dr * done_s / total_s
+    }
+
     /// `IMU_GAP` while a gap is open and until [`IMU_GAP_FLAG_NS`] after it closed.
     pub(crate) fn health(&self, t_ns: u64) -> u32 {
         if self.is_open() || t_ns < self.flag_until_ns {
@@ -184,19 +219,8 @@ impl GapBridge {
         // not mix real and synthetic increments.
         mech.reset_history();
         let mut r0 = self.turn_rate_rad_per_s;
-        if let Some(r1) = end_rate.filter(|_| t0 > since) {
-            // Closing a gap bridged so far at the held mean rate r0 (LDV instants inside it):
-            // over the whole gap [since, t_ns] the rate runs linearly from r0 to r1, so the
-            // stretch already bridged missed ∫ (r1 − r0)(t − since)/T dt of heading, turned
-            // in now about the vertical with the body-fixed velocity, and the last stretch
-            // starts at the interpolated rate.
-            let (done_s, total_s) = ((t0 - since) as f64 * NS, (t_ns - since) as f64 * NS);
-            let missed = (r1 - r0) * done_s * done_s / (2.0 * total_s);
-            let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), missed);
-            let st = mech.state_mut();
-            st.q_nb = turn * st.q_nb;
-            st.vel_enu = turn * st.vel_enu;
-            r0 += (r1 - r0) * done_s / total_s;
+        if let Some(r1) = end_rate {
+            r0 = self.turn_in_missed(mech, r1, t_ns);
         }
         let span = (t_ns - t0) as f64;
         let step_ns = step_ns.max(1);
@@ -345,11 +369,18 @@ pub(crate) fn prepare_increment<const S: usize>(
         return Ok(None);
     }
     let start = s.t_ns.saturating_sub(s.interval_ns);
+    let w_after = inc.dtheta / inc.dt_s - kf.gyro_bias();
     if missing_before(t0, start, period_ns) > 0 || (gap.is_open() && start > t0) {
-        let w_after = inc.dtheta / inc.dt_s - kf.gyro_bias();
         let r1 = turn_rate(mech.state(), &w_after);
         gap.bridge_to(mech, kf, start, period_ns, Some(r1))?;
         return Ok(Some(*inc));
+    }
+    if gap.is_open() {
+        // The state was bridged to an LDV instant at or past the increment's start: the gap
+        // ends here, and what the held rate missed is turned in before the increment.
+        let r1 = turn_rate(mech.state(), &w_after);
+        gap.turn_in_missed(mech, r1, start);
+        gap.turn_rate_rad_per_s = r1;
     }
     if gap.is_open() && start < t0 {
         // The linear share after the state, as the pacer splits an interval.
@@ -410,13 +441,20 @@ mod tests {
     }
 
     fn drive_of(n: u64, turn_rad_per_s: f64, accel: impl Fn(f64) -> f64) -> Drive {
+        drive_turning(n, |_| turn_rad_per_s, accel)
+    }
+
+    /// [`drive_of`] with the turn rate a function of time [s] (held over each increment at
+    /// its midpoint).
+    fn drive_turning(n: u64, turn: impl Fn(f64) -> f64, accel: impl Fn(f64) -> f64) -> Drive {
         let mut mech = Mechanization::new(level_state(10.0));
         let mut imu = Vec::new();
         let mut truth = vec![*mech.state()];
         for k in 1..=n {
             let st = *mech.state();
             let dt = IMU_NS as f64 * NS;
-            let mut inc = synthetic_increment(&st, turn_rad_per_s, k * IMU_NS, dt);
+            let mid_s = (k * IMU_NS) as f64 * NS - 0.5 * dt;
+            let mut inc = synthetic_increment(&st, turn(mid_s), k * IMU_NS, dt);
             let fwd = st.q_nb * Vector3::y();
             let c_bn = st.q_nb.to_rotation_matrix().into_inner().transpose();
             inc.dv += c_bn * fwd * accel((k * IMU_NS) as f64 * NS - 0.5 * dt) * dt;
@@ -487,6 +525,17 @@ mod tests {
         imu_lost: (u64, u64),
         ldv_lost: (u64, u64),
     ) -> Run {
+        navigate_turning(mode, d, |_| turn, imu_lost, ldv_lost)
+    }
+
+    /// [`navigate`] of a drive turning at `turn(t)` (the LDV's lever-arm rate).
+    fn navigate_turning(
+        mode: Mode,
+        d: &Drive,
+        turn: impl Fn(f64) -> f64,
+        imu_lost: (u64, u64),
+        ldv_lost: (u64, u64),
+    ) -> Run {
         let cfg = config(mode);
         let mut nav = NavHalf::new(cfg, false).unwrap();
         let mut out = Outputs::default();
@@ -504,7 +553,8 @@ mod tests {
                 nav.push_imu(s, &mut out).unwrap();
             }
             if k % 2 == 0 && !inside(s.t_ns, ldv_lost) {
-                nav.push_ldv(&ldv(&cfg, d, k, turn), &mut out).unwrap();
+                let t_s = s.t_ns as f64 * NS;
+                nav.push_ldv(&ldv(&cfg, d, k, turn(t_s)), &mut out).unwrap();
             }
             run.nav.extend_from_slice(&out.nav);
             run.status.extend_from_slice(&out.status);
@@ -638,6 +688,39 @@ mod tests {
             assert!(w_clean < 0.01, "{mode:?}: {w_clean}");
             assert!(w_gap < 0.005, "{mode:?}: {w_gap} m");
             assert!(h_gap < 1e-6, "{mode:?}: {h_gap} rad");
+            assert_eq!(bridged.counters.imu_gaps, 1, "{mode:?}");
+        }
+    }
+
+    /// A curve's exit inside an IMU gap with the LDV on (a killed producer): the turn rate
+    /// falls linearly from 0.05 rad/s to 0 over the 1.5 s gap. The bridge holds the rate
+    /// before the gap while it publishes the LDV instants inside it, and the last of them lies
+    /// at the first increment's start; at the close the heading the held rate missed,
+    /// ½ (r1 − r0) T = −0.0375 rad, and its sideways displacement ((r1 − r0) v T²/6 = 0.19 m)
+    /// are turned in — the linear ramp is this drive's motion, so after the gap the attitude
+    /// is within 1e-4 rad of the truth (0.0375 rad without the turn-in) and the position
+    /// within 5 cm.
+    #[test]
+    fn a_curve_exit_inside_a_gap_is_turned_in_at_the_close() {
+        let turn = |t: f64| 0.05 * ((11.5 - t) / 1.5).clamp(0.0, 1.0);
+        let d = drive_turning(4000, turn, |_| 0.0);
+        let gap = (10_000 * MS, 11_500 * MS);
+        for mode in [Mode::Ldv2d, Mode::LdvBeam] {
+            let bridged = navigate_turning(mode, &d, turn, gap, (0, 0));
+            let n = bridged
+                .nav
+                .iter()
+                .find(|n| n.t_ns == gap.1 + IMU_NS)
+                .unwrap();
+            let t = &d.truth[(n.t_ns / IMU_NS) as usize];
+            let att = (UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                n.q_nb[0], n.q_nb[1], n.q_nb[2], n.q_nb[3],
+            )) * t.q_nb.inverse())
+            .angle();
+            let e = error_m(&d, n);
+            eprintln!("{mode:?}: after the gap attitude error {att:.2e} rad, position {e:.4} m");
+            assert!(att < 1e-4, "{mode:?}: {att} rad");
+            assert!(e < 0.05, "{mode:?}: {e} m");
             assert_eq!(bridged.counters.imu_gaps, 1, "{mode:?}");
         }
     }

@@ -23,6 +23,16 @@ const BETWEEN_KILLS_NS: u64 = 500_000_000;
 /// Allowed growth of the maximum horizontal error over the intact file's [m] (issue 13).
 const MAX_EXTRA_ERROR_M: f64 = 5.0;
 
+/// The same for mode ldv2d (the paper's 15-state filter, eq 25–27, no calibration file) on the
+/// flipped recording [m]: not the issue's 5 m. That filter sees a constant heading error only
+/// through the Earth-rate terms (the attitude-coupled velocity of eq 27 turns with it), so its
+/// heading, 3° off after the 60 s alignment, converges at ≈ 0.05°/s in the intact run and
+/// stops converging once a lost chunk's tilt (≈ 0.1° held against the real one) has to be
+/// re-estimated: 31.8 → 52.0 m measured, and each of the chunks alone 31.8–70.8 m
+/// (RESULTS.md, IMU gaps). The bound keeps what the bridge does hold: a gap integrated as one
+/// increment, or held at the last attitude, costs hundreds of metres.
+const LDV2D_MAX_EXTRA_ERROR_M: f64 = 25.0;
+
 /// Truth position by sensor time.
 type Truth = HashMap<u64, (f64, f64)>;
 
@@ -64,9 +74,14 @@ fn row(table: &str, id: &str) -> Vec<String> {
 
 /// `ldvnav run --mode ldv-beam --json` of `input` into `out`: the JSON summary and stderr.
 fn navigate(input: &Path, out: &Path) -> (serde_json::Value, String) {
+    navigate_in("ldv-beam", input, out)
+}
+
+/// `ldvnav run --mode MODE --json` of `input` into `out`: the JSON summary and stderr.
+fn navigate_in(mode: &str, input: &Path, out: &Path) -> (serde_json::Value, String) {
     let o = run(Command::new(bin())
         .current_dir(root())
-        .args(["run", "--mode", "ldv-beam", "--json", "--input"])
+        .args(["run", "--mode", mode, "--json", "--input"])
         .arg(input)
         .arg("--out")
         .arg(out));
@@ -82,7 +97,8 @@ fn navigate(input: &Path, out: &Path) -> (serde_json::Value, String) {
 /// each damaged chunk and says so; `ldvnav run` reports the IMU gaps (one per skipped chunk:
 /// each holds about a second of every stream) and their length; the solutions after each
 /// bridged gap carry IMU_GAP, none of the intact file's do; and the maximum horizontal error
-/// stays within 5 m of the intact file's.
+/// stays within 5 m of the intact file's — in mode ldv-beam; in mode ldv2d the same contract
+/// and the wider [`LDV2D_MAX_EXTRA_ERROR_M`].
 #[test]
 fn flipped_bytes_are_gaps_bridged_within_5_m() {
     let dir = tmp("gaps-flip");
@@ -96,47 +112,155 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     std::fs::write(&flipped, &bytes).unwrap();
     let bad_chunks = ldvnav_record::read_all(&flipped).unwrap().stats.bad_chunks;
     assert!(bad_chunks >= 5, "{bad_chunks} damaged chunks");
-    let (nav_ok, nav_bad) = (dir.join("ok.mcap"), dir.join("bad.mcap"));
-    let (j_ok, _) = navigate(&drive, &nav_ok);
-    let (j_bad, stderr) = navigate(&flipped, &nav_bad);
     let truth = truth_of(&drive);
-    let ok = ldvnav_record::read_all(&nav_ok).unwrap().nav;
-    let bad = ldvnav_record::read_all(&nav_bad).unwrap().nav;
-    let (e_ok, e_bad) = (max_error_m(&ok, &truth), max_error_m(&bad, &truth));
-    let gaps = j_bad["imu_gaps"].as_u64().unwrap();
-    let gap_s = j_bad["imu_gap_s"].as_f64().unwrap();
-    eprintln!(
-        "{bad_chunks} damaged chunks, {gaps} IMU gaps ({gap_s:.3} s), {} solutions flagged; \
-         max horizontal error {e_bad:.2} m, intact {e_ok:.2} m",
-        j_bad["imu_gap_solutions"]
-    );
-    assert_eq!(j_bad["damaged_chunks"].as_u64(), Some(bad_chunks));
-    assert_eq!(j_ok["imu_gaps"].as_u64(), Some(0));
-    // One gap per chunk (two neighbouring damaged chunks would make one longer gap), each of
-    // at most a chunk's span (the smoke recording's chunks hold ≈ 1 s).
-    assert!(gaps >= bad_chunks - 1 && gaps <= bad_chunks, "{gaps} gaps");
-    assert!(
-        gap_s > 0.5 * gaps as f64 && gap_s < 1.5 * gaps as f64,
-        "{gap_s} s"
-    );
-    assert!(
-        stderr.contains("is damaged, its messages were skipped"),
-        "{stderr}"
-    );
-    assert!(stderr.contains("bridged"), "{stderr}");
-    let flagged = bad
-        .iter()
-        .filter(|n| n.health & nav_health::IMU_GAP != 0)
-        .count();
-    assert_eq!(Some(flagged as u64), j_bad["imu_gap_solutions"].as_u64());
-    // Each gap's flag holds 2 s of sensor time after it: at least a second's 200 solutions
-    // each.
-    assert!(flagged as u64 >= 200 * gaps, "{flagged} flagged");
-    assert!(ok.iter().all(|n| n.health & nav_health::IMU_GAP == 0));
-    assert!(
-        e_bad <= e_ok + MAX_EXTRA_ERROR_M,
-        "max error {e_bad:.2} m, intact {e_ok:.2} m"
-    );
+    for (mode, extra_m) in [
+        ("ldv-beam", MAX_EXTRA_ERROR_M),
+        ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
+    ] {
+        let (nav_ok, nav_bad) = (dir.join("ok.mcap"), dir.join("bad.mcap"));
+        let (j_ok, _) = navigate_in(mode, &drive, &nav_ok);
+        let (j_bad, stderr) = navigate_in(mode, &flipped, &nav_bad);
+        let ok = ldvnav_record::read_all(&nav_ok).unwrap().nav;
+        let bad = ldvnav_record::read_all(&nav_bad).unwrap().nav;
+        let (e_ok, e_bad) = (max_error_m(&ok, &truth), max_error_m(&bad, &truth));
+        let gaps = j_bad["imu_gaps"].as_u64().unwrap();
+        let gap_s = j_bad["imu_gap_s"].as_f64().unwrap();
+        eprintln!(
+            "{mode}: {bad_chunks} damaged chunks, {gaps} IMU gaps ({gap_s:.3} s), {} solutions \
+             flagged; max horizontal error {e_bad:.2} m, intact {e_ok:.2} m",
+            j_bad["imu_gap_solutions"]
+        );
+        assert_eq!(j_bad["damaged_chunks"].as_u64(), Some(bad_chunks));
+        assert_eq!(j_ok["imu_gaps"].as_u64(), Some(0));
+        // One gap per chunk (two neighbouring damaged chunks would make one longer gap), each
+        // of at most a chunk's span (the smoke recording's chunks hold ≈ 1 s).
+        assert!(gaps >= bad_chunks - 1 && gaps <= bad_chunks, "{gaps} gaps");
+        assert!(
+            gap_s > 0.5 * gaps as f64 && gap_s < 1.5 * gaps as f64,
+            "{gap_s} s"
+        );
+        assert!(
+            stderr.contains("is damaged, its messages were skipped"),
+            "{stderr}"
+        );
+        assert!(stderr.contains("bridged"), "{stderr}");
+        let flagged = bad
+            .iter()
+            .filter(|n| n.health & nav_health::IMU_GAP != 0)
+            .count();
+        assert_eq!(Some(flagged as u64), j_bad["imu_gap_solutions"].as_u64());
+        // Each gap's flag holds 2 s of sensor time after it: at least a second's 200
+        // solutions each.
+        assert!(flagged as u64 >= 200 * gaps, "{mode}: {flagged} flagged");
+        assert!(ok.iter().all(|n| n.health & nav_health::IMU_GAP == 0));
+        assert!(
+            e_bad <= e_ok + extra_m,
+            "{mode}: max error {e_bad:.2} m, intact {e_ok:.2} m"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A copy of the recording `input` without the IMU increments ending inside the `cut`
+/// windows ((from, to] [ns]): what a killed IMU producer leaves, the LDV and every other stream
+/// going on. Metadata (the scenario, its sensor sheet) and the time origin are kept.
+fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
+    use ldvnav_record::{Writer, WriterOptions, metadata};
+    let rec = ldvnav_record::read_all(input).unwrap();
+    let opts = WriterOptions {
+        time_origin_unix_ns: rec.time_origin_unix_ns(),
+        ..Default::default()
+    };
+    let mut w = Writer::create(out, opts).unwrap();
+    for (name, entries) in rec.metadata.iter().filter(|(n, _)| *n != metadata::TIME) {
+        w.write_metadata(name, entries).unwrap();
+    }
+    let kept = |t: u64| !cut.iter().any(|&(a, b)| t > a && t <= b);
+    // Time order, the IMU first at equal stamps (the streams' rank).
+    let (mut i, mut l, mut t) = (0, 0, 0);
+    let imu: Vec<_> = rec.imu.iter().filter(|s| kept(s.t_ns)).collect();
+    while i < imu.len() || l < rec.ldv.len() || t < rec.truth.len() {
+        let ti = imu.get(i).map_or(u64::MAX, |s| s.t_ns);
+        let tl = rec.ldv.get(l).map_or(u64::MAX, |s| s.t_ns);
+        let tt = rec.truth.get(t).map_or(u64::MAX, |s| s.t_ns);
+        if ti <= tl && ti <= tt {
+            w.write(imu[i]).unwrap();
+            i += 1;
+        } else if tl <= tt {
+            w.write(&rec.ldv[l]).unwrap();
+            l += 1;
+        } else {
+            w.write(&rec.truth[t]).unwrap();
+            t += 1;
+        }
+    }
+    w.finish().unwrap();
+}
+
+/// The live kill-loop below, made deterministic: the smoke drive's IMU stream cut 20 times
+/// from 100 s, each cut 0.5 s after the last one's end (what the loop's kills leave, with the
+/// LDV going on through every gap), for cuts of 1 s and 1.5 s (the live loop's restarts at 4×
+/// leave 0.9–1.7 s). `ldvnav run` reports 20 gaps of the cut length; the solutions inside
+/// each gap (at the LDV instants) carry IMU_GAP and never LDV_AIDING; and the maximum
+/// horizontal error from the first cut on stays within 5 m of the intact file's (issue 13).
+/// The first cuts fall on a curve's exit (yaw rate 0.05 → 0 rad/s): a bridge that kept the
+/// held turn rate's heading there left 21 m (1 s) and 23 m (1.5 s).
+#[test]
+fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
+    let dir = tmp("gaps-cut");
+    let drive = dir.join("drive.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
+        .arg(&drive));
+    let truth = truth_of(&drive);
+    let first_ns = 100_000_000_000;
+    let base_nav = dir.join("base.mcap");
+    navigate(&drive, &base_nav);
+    let base = ldvnav_record::read_all(&base_nav).unwrap().nav;
+    let e_base = max_error_from_m(&base, &truth, first_ns);
+    for cut_ns in [1_000_000_000u64, 1_500_000_000] {
+        let windows: Vec<(u64, u64)> = (0..KILLS as u64)
+            .map(|k| first_ns + k * (cut_ns + BETWEEN_KILLS_NS))
+            .map(|a| (a, a + cut_ns))
+            .collect();
+        let (cut, nav) = (dir.join("cut.mcap"), dir.join("cut-nav.mcap"));
+        cut_imu(&drive, &cut, &windows);
+        let (j, stderr) = navigate(&cut, &nav);
+        let navs = ldvnav_record::read_all(&nav).unwrap().nav;
+        let e_cut = max_error_from_m(&navs, &truth, first_ns);
+        let gap_s = j["imu_gap_s"].as_f64().unwrap();
+        eprintln!(
+            "{KILLS} IMU cuts of {:.1} s: {} gaps, {gap_s:.3} s; max horizontal error from \
+             {:.0} s {e_cut:.2} m, intact {e_base:.2} m",
+            cut_ns as f64 * 1e-9,
+            j["imu_gaps"],
+            first_ns as f64 * 1e-9
+        );
+        assert_eq!(j["imu_gaps"].as_u64(), Some(KILLS as u64), "{stderr}");
+        let want_s = KILLS as f64 * cut_ns as f64 * 1e-9;
+        assert!((gap_s - want_s).abs() < 1e-6, "{gap_s} s of gaps");
+        for &(a, b) in &windows {
+            let inside: Vec<&NavSolution> =
+                navs.iter().filter(|n| n.t_ns > a && n.t_ns < b).collect();
+            // The LDV's 100 Hz instants inside the gap, bridged (the last interval's first
+            // 1.5 IMU periods wait for the IMU).
+            assert!(
+                inside.len() as u64 >= (b - a) / 10_000_000 - 2,
+                "{} solutions in the gap at {:.1} s",
+                inside.len(),
+                a as f64 * 1e-9
+            );
+            assert!(
+                inside.iter().all(|n| n.health & nav_health::IMU_GAP != 0
+                    && n.health & nav_health::LDV_AIDING == 0)
+            );
+        }
+        assert!(
+            e_cut <= e_base + MAX_EXTRA_ERROR_M,
+            "cuts of {cut_ns} ns: max error {e_cut:.2} m, intact {e_base:.2} m"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -149,7 +273,7 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
 /// heartbeats and `ctl status` count the gaps. Kill timing is on sensor time, read from the
 /// solutions, so a loaded machine only changes the gaps' lengths.
 #[test]
-#[ignore = "a live set of its own; not yet within the 5 m bound: 11.5-16.7 m against 2.4 m fault-free (RESULTS.md, IMU gaps)"]
+#[ignore = "a live set of its own; not reliably within the 5 m bound: 4.23 and 8.73 m against 2.39 m fault-free in two runs at load 6 (RESULTS.md, IMU gaps)"]
 fn kill_9_of_the_imu_producer_20_times_while_driving() {
     let dir = tmp("gaps-kill");
     let (drive, base_nav) = (dir.join("drive.mcap"), dir.join("base.mcap"));
