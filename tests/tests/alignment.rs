@@ -16,7 +16,7 @@
 use std::collections::HashMap;
 
 use ldvnav_fusion::config::{CalibrationFile, SensorFile};
-use ldvnav_fusion::{Fusion, Mode, Outputs};
+use ldvnav_fusion::{Fusion, Mode, Outputs, SampleSink};
 use ldvnav_nav::align::{AlignConfig, AlignModel, InertialFrameAlignment, gravity_integral_origin};
 use ldvnav_nav::attitude::{attitude_error, dcm_to_euler, quat_from_array, wrap_pi};
 use ldvnav_nav::earth::{self, Geodetic};

@@ -8,7 +8,7 @@
 
 use ldvnav_fusion::beam::BeamNavigator;
 use ldvnav_fusion::config::{CalibrationFile, SensorFile};
-use ldvnav_fusion::{FusionConfig, Mode, Outputs};
+use ldvnav_fusion::{FusionConfig, Mode, Outputs, SampleSink};
 use ldvnav_nav::attitude::{Euler, attitude_error, quat_from_array};
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
 use ldvnav_nav::ldv::LdvGeometry;
@@ -137,7 +137,7 @@ fn run(x: &Setup<'_>, mut probe: impl FnMut(&BeamNavigator, u64)) -> Run {
                     window_start_ns: tr.t_ns,
                     ..Default::default()
                 };
-                nav.start(&[a], &mut out).expect("start");
+                nav.start(&[a], &mut out, &mut Vec::new()).expect("start");
                 started = true;
             }
         } else if t[1] <= t[2] {

@@ -15,7 +15,7 @@
 //! prints the table of RESULTS.md ("Sensors on their own clocks").
 
 use ldvnav_fusion::config::{CalibrationFile, CalibrationLdv, SensorFile};
-use ldvnav_fusion::{Fusion, Mode, Outputs, run_streams};
+use ldvnav_fusion::{Fusion, Mode, Outputs, SampleSink, run_streams};
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
 use ldvnav_samples::{ImuIncrement, LdvDoppler, NavSolution, TruthState, nav_mode};
 use ldvnav_sim::scenario::{LdvClock, SegmentKind};

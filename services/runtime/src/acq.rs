@@ -137,7 +137,7 @@ where
         if skipped > 0 {
             // The set's clock (its epoch) started before this process could publish: at a
             // fresh start the set's start-up time, after a restart the time it was down.
-            eprintln!(
+            tracing::info!(
                 "{name}: publishing from sensor time {:.2} s on: the set's clock was already \
                  there when this producer started, and a sensor sends the present, not the \
                  past ({skipped} earlier samples not sent)",
@@ -164,7 +164,7 @@ where
     if !bus.stop_requested() {
         // A finite source (a scenario's route, a recording) has ended: the set's supervisor
         // sees this process stop cleanly and reports the drive's end.
-        eprintln!(
+        tracing::info!(
             "{name}: the drive ended at t = {:.2} s (end of the {})",
             last_t_ns.unwrap_or(0) as f64 * 1e-9,
             match a.source.source {

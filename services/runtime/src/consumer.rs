@@ -8,7 +8,7 @@ use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Nav};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::input::{InputStats, Next, Sample, SensorInput, StreamUse};
 use ldvnav_bus::{Delivery, Pub, Sub, monotonic_ns};
-use ldvnav_fusion::{Aligner, NavHalf, NavStage, Outputs, SampleError};
+use ldvnav_fusion::{Aligner, Chain, NavHalf, NavStage, Outputs, SampleError, SampleSink};
 use ldvnav_samples::{NavSolution, StreamKind, nav_health, service_state};
 
 use crate::acq::write_stamps;
@@ -67,7 +67,7 @@ impl Rejections {
     fn note(&mut self, e: &SampleError) {
         self.n += 1;
         if self.n <= LOG_FIRST_REJECTIONS || self.n.is_multiple_of(1000) {
-            eprintln!("{}: rejected ({} so far): {e}", self.service, self.n);
+            tracing::warn!("{}: rejected ({} so far): {}", self.service, self.n, Chain(e));
         }
     }
 }
@@ -103,12 +103,7 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
         match inp.next(&bus, TICK).map_err(Failure::runtime)? {
             Next::Sample(s) => {
                 out.clear();
-                let r = match &s {
-                    Sample::Imu(i) => aligner.push_imu(i, &mut out),
-                    Sample::Ldv(l) => aligner.push_ldv(l, &mut out),
-                    Sample::Gps(_) => Ok(()),
-                };
-                if let Err(e) = r {
+                if let Err(e) = aligner.push(&s, &mut out) {
                     rej.note(&e);
                 }
                 for x in &out.align {
@@ -133,7 +128,7 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
         hb.tick().map_err(Failure::runtime)?;
     }
     hb.stopping();
-    eprintln!("align: stopped; input {last_stats:?}, rejected {}", rej.n);
+    tracing::info!("align: stopped; input {last_stats:?}, rejected {}", rej.n);
     Ok(())
 }
 
@@ -150,7 +145,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let streams = uses(&cfg.navigation_streams());
     let mut input = SensorInput::new(&bus, &streams).map_err(Failure::bus)?;
     if streams.iter().any(|u| u.kind == StreamKind::Gps) {
-        eprintln!(
+        tracing::info!(
             "navfilter: mode {} fuses GNSS fixes ({})",
             cfg.mode.name(),
             StreamKind::Gps.info().service
@@ -168,12 +163,12 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         && let Some(snap) = crate::snapshot::load(path, a.resume_max_age_s, set_epoch())
     {
         match stage.resume(&snap) {
-            Ok(()) => eprintln!(
+            Ok(()) => tracing::info!(
                 "navfilter: resumed from {} (state at {} ns)",
                 path.display(),
                 snap.t_ns
             ),
-            Err(e) => eprintln!("navfilter: not resuming from {}: {e}", path.display()),
+            Err(e) => tracing::warn!("navfilter: not resuming from {}: {e}", path.display()),
         }
     }
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
@@ -266,11 +261,18 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     nav_out.notify_pending().map_err(Failure::runtime)?;
     status_out.notify_pending().map_err(Failure::runtime)?;
     hb.stopping();
-    eprintln!(
+    tracing::info!(
         "navfilter: stopped; input {:?}, rejected {}",
         input.stats(),
         f.rej.n
     );
+    let internal = f.stage.navigator().counters().internal_errors;
+    if internal > 0 {
+        tracing::error!(
+            "navfilter: {internal} internal errors (results the pipeline holds impossible: a \
+             bug to report)"
+        );
+    }
     if let (Some(path), Some(v)) = (&a.stamps, &f.stamps) {
         write_stamps(path, v).map_err(Failure::runtime)?;
     }
@@ -398,7 +400,7 @@ impl Filter {
     ) -> Result<(), Failure> {
         for e in &self.rejected {
             if matches!(e, SampleError::HandOver { .. }) {
-                eprintln!("navfilter: {e}");
+                tracing::warn!("navfilter: {}", Chain(e));
             }
             self.rej.note(e);
         }
@@ -407,7 +409,7 @@ impl Filter {
         {
             // Started late (or restarted): the samples up to the trigger had gone.
             self.late_reported = true;
-            eprintln!(
+            tracing::warn!(
                 "navfilter: hand-over at {} ns precedes the oldest held sample ({} ns): \
                  starting late (not byte-identical with an offline run)",
                 l.trigger_t_ns, l.first_t_ns
@@ -471,7 +473,7 @@ impl Filter {
         self.nav_seq_offset += 1;
         nav.send(&x).map_err(Failure::runtime)?;
         self.last_sent = Some(x);
-        eprintln!(
+        tracing::warn!(
             "navfilter: no input for {:.0} s after sensor time {:.2} s: the drive ended or the \
              sources are gone; the solution is no longer aided",
             nav_health::INPUT_ENDED_AFTER_S,

@@ -197,7 +197,7 @@ impl Link {
                     if now >= *retry_ns {
                         match open_serial(args) {
                             Ok(p) => {
-                                eprintln!("serial port reopened");
+                                tracing::info!("serial port reopened");
                                 *port = Some(p);
                             }
                             Err(_) => *retry_ns = now + 500_000_000,
@@ -209,7 +209,7 @@ impl Link {
                 match p.read(buf) {
                     Err(e) if transient(&e) => Ok(0),
                     Err(e) => {
-                        eprintln!("serial port: {e} (unplugged?): reopening every 0.5 s");
+                        tracing::warn!("serial port: {e} (unplugged?): reopening every 0.5 s");
                         *port = None;
                         *retry_ns = now + 500_000_000;
                         Ok(0)
@@ -379,7 +379,7 @@ where
                 stats.overruns += 1;
             }
             if stats.silent {
-                eprintln!(
+                tracing::info!(
                     "{name}: device back after {:.3} s of wall time",
                     (rx - last_bytes_ns.unwrap_or(rx)) as f64 / 1e9
                 );
@@ -426,7 +426,7 @@ where
             stats.silent = true;
             stats.silences += 1;
             parser.flush_partial();
-            eprintln!(
+            tracing::warn!(
                 "{name}: device silent for {} ms: a gap (cable?)",
                 silence_ns / 1_000_000
             );
@@ -460,7 +460,7 @@ where
     }
     out.notify_pending().map_err(Failure::runtime)?;
     hb.stopping();
-    eprintln!(
+    tracing::info!(
         "{name}: device: {}",
         serde_json::to_string(&stats).unwrap_or_default()
     );

@@ -78,13 +78,13 @@ pub fn main_of(service: &str, body: impl FnOnce() -> Result<(), Failure>) -> Exi
     // Exit code 0 on SIGTERM/SIGINT (the table above) needs the graceful stop: the signals set
     // the bus's stop flag, which every loop checks.
     if let Err(e) = ldvnav_bus::install_stop_signals() {
-        eprintln!("{service}: error: cannot install the SIGTERM/SIGINT handlers: {e}");
+        tracing::error!("{service}: error: cannot install the SIGTERM/SIGINT handlers: {e}");
         return ExitCode::from(exit::RUNTIME);
     }
     match body() {
         Ok(()) => ExitCode::from(exit::OK),
         Err(f) => {
-            eprintln!("{service}: error: {:#}", f.error);
+            tracing::error!("{service}: error: {:#}", f.error);
             ExitCode::from(f.code)
         }
     }

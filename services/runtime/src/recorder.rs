@@ -155,7 +155,7 @@ fn fresh_output(out: &std::path::Path) -> anyhow::Result<PathBuf> {
     for k in 1.. {
         let p = out.with_file_name(format!("{stem}.{k}.{ext}"));
         if !taken(&p) {
-            eprintln!(
+            tracing::info!(
                 "recorder: {} exists: recording to {}",
                 out.display(),
                 p.display()
@@ -266,7 +266,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
                 .map_err(Failure::runtime)?;
         }
     }
-    eprintln!("recorder: writing {}", out_file(&rec).display());
+    tracing::info!("recorder: writing {}", out_file(&rec).display());
     let mut files_seen = rec.files().len();
     macro_rules! open {
         ($t:ty) => {
@@ -325,7 +325,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
                     Ok(_) => "finished cleanly".to_string(),
                     Err(e) => format!("left unfinished ({e})"),
                 };
-                eprintln!(
+                tracing::warn!(
                     "recorder: disk full: {:.1} MiB free for {}, below --min-free-mib {}; \
                      recording stopped after {} samples, the file {how}; the set goes on \
                      without a recording",
@@ -353,7 +353,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
                          reader"
                     ),
                 };
-                eprintln!(
+                tracing::warn!(
                     "recorder: disk full: {e}; recording stopped after {} samples, the file {how}; \
                      the set goes on without a recording",
                     t.samples
@@ -364,7 +364,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
         };
         if rec.files().len() != files_seen {
             files_seen = rec.files().len();
-            eprintln!("recorder: writing {} (rotated)", out_file(&rec).display());
+            tracing::info!("recorder: writing {} (rotated)", out_file(&rec).display());
         }
         let st = rec.stats();
         hb.set_counters(st.samples, 0, st.lost);
@@ -376,7 +376,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
     hb.stopping();
     // SIGTERM/SIGINT: finish the file (summary, indexes) before exiting.
     let summary = rec.finish().map_err(Failure::runtime)?;
-    eprintln!(
+    tracing::info!(
         "recorder: {} samples, {} gaps ({} samples lost), {} republished solutions not recorded \
          again, {} file(s): {}",
         summary.stats.samples,

@@ -21,7 +21,7 @@ pub(crate) fn load(path: &Path, max_age_s: f64, epoch_ns: Option<u64>) -> Option
     let meta = std::fs::metadata(path).ok()?;
     let age = meta.modified().ok()?.elapsed().unwrap_or_default();
     if age.as_secs_f64() > max_age_s {
-        eprintln!(
+        tracing::info!(
             "navfilter: {} is {:.0} s old: aligning afresh",
             path.display(),
             age.as_secs_f64()
@@ -32,14 +32,14 @@ pub(crate) fn load(path: &Path, max_age_s: f64, epoch_ns: Option<u64>) -> Option
     match serde_json::from_str::<ResumeFile>(&text) {
         Ok(f) if f.epoch_ns == epoch_ns => Some(f.snapshot),
         Ok(_) => {
-            eprintln!(
+            tracing::info!(
                 "navfilter: {} is from another run of the set: aligning afresh",
                 path.display()
             );
             None
         }
         Err(e) => {
-            eprintln!(
+            tracing::warn!(
                 "navfilter: {}: not a snapshot ({e}): aligning afresh",
                 path.display()
             );
@@ -82,7 +82,7 @@ impl SnapshotWriter {
         let thread = std::thread::spawn(move || {
             for snap in rx {
                 if let Err(e) = save(&path, &snap, epoch_ns) {
-                    eprintln!("navfilter: writing {}: {e}", path.display());
+                    tracing::warn!("navfilter: writing {}: {e}", path.display());
                 }
             }
         });

@@ -119,7 +119,7 @@ impl Source {
                     Ok(Record::Gps(g)) => Some(Acquired::Gps(g)),
                     Ok(_) => None,
                     Err(e) => {
-                        eprintln!("replay: {e}");
+                        tracing::warn!("replay: {e}");
                         p.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         None
                     }

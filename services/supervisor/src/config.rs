@@ -270,7 +270,7 @@ impl ServiceSet {
         let top = "top level";
         let domain = match get::<Option<String>>(&table, "domain", None, top, &mut problems) {
             Some(d) => Domain::new(&d)
-                .map_err(|e| problems.push(format!("domain: {e}")))
+                .map_err(|e| problems.push(format!("domain: {:#}", anyhow::Error::from(e))))
                 .ok(),
             None => Some(Domain {
                 name: "vehicle".into(),

@@ -30,10 +30,11 @@ pub enum CtlError {
     #[error("another supervisor already runs in domain {0:?}")]
     AlreadyRunning(String),
     /// Transport failure.
-    #[error("control service {}: {why}", control::NAME)]
+    #[error("control service {}", control::NAME)]
     Transport {
         /// iceoryx2's reason.
-        why: String,
+        #[source]
+        source: ldvnav_bus::Cause,
     },
     /// The supervisor did not answer in time.
     #[error("no answer from the supervisor within {0:?}")]
@@ -46,9 +47,9 @@ pub enum CtlError {
     Bus(#[from] BusError),
 }
 
-fn transport(e: impl std::fmt::Debug) -> CtlError {
+fn transport(e: impl std::error::Error + Send + Sync + 'static) -> CtlError {
     CtlError::Transport {
-        why: format!("{e:?}"),
+        source: Box::new(e),
     }
 }
 

@@ -68,7 +68,7 @@ pub fn up(a: &UpArgs) -> u8 {
     let domain = match domain.map(Domain::new).transpose() {
         Ok(d) => d,
         Err(e) => {
-            eprintln!("ldvnav up: --domain: {e}");
+            eprintln!("ldvnav up: --domain: {:#}", anyhow::Error::from(e));
             return EXIT_CONFIG;
         }
     };
@@ -118,19 +118,19 @@ pub fn up(a: &UpArgs) -> u8 {
             0
         }
         Err(e @ SupervisorError::Bus(_)) => {
-            eprintln!("ldvnav up: {e}");
+            eprintln!("ldvnav up: {:#}", anyhow::Error::from(e));
             EXIT_BUS
         }
         Err(e @ SupervisorError::Ctl(_)) => {
-            eprintln!("ldvnav up: {e}");
+            eprintln!("ldvnav up: {:#}", anyhow::Error::from(e));
             EXIT_BUS
         }
         Err(e @ SupervisorError::LogDir { .. }) => {
-            eprintln!("ldvnav up: {e}");
+            eprintln!("ldvnav up: {:#}", anyhow::Error::from(e));
             EXIT_CONFIG
         }
         Err(e) => {
-            eprintln!("ldvnav up: {e}");
+            eprintln!("ldvnav up: {:#}", anyhow::Error::from(e));
             1
         }
     }

@@ -50,19 +50,20 @@ const LEASE_RECOVERY: u32 = 10;
 #[derive(Debug, Error)]
 pub enum SupervisorError {
     /// Bus or control service setup.
-    #[error("bus setup: {0}")]
+    #[error("bus setup")]
     Bus(#[from] BusError),
     /// Control service setup.
-    #[error("control service: {0}")]
+    #[error("control service")]
     Ctl(#[from] CtlError),
     /// The log directory cannot be made or written (checked before anything starts, so the
     /// set never waits for services that could not even open their log).
-    #[error("log_dir {path}: {why}")]
+    #[error("log_dir {path}")]
     LogDir {
         /// The directory.
         path: String,
         /// What failed.
-        why: String,
+        #[source]
+        source: std::io::Error,
     },
     /// A service failed before it was ready during startup; the set was stopped.
     #[error("startup failed: service `{id}` {why}")]
@@ -295,7 +296,7 @@ pub fn run(set: &ServiceSet, opts: &Options) -> Result<Report, SupervisorError> 
     if let Some(dir) = set.log_dir_in(&domain) {
         prepare_log_dir(&dir).map_err(|e| SupervisorError::LogDir {
             path: dir.display().to_string(),
-            why: e.to_string(),
+            source: e,
         })?;
     }
     let mut s = Supervisor::new(set, opts)?;
@@ -934,7 +935,7 @@ impl<'a> Supervisor<'a> {
                 Ok(Some(r)) => r,
                 Ok(None) => return,
                 Err(e) => {
-                    tracing::warn!(error = %e, "control request");
+                    tracing::warn!(error = format!("{:#}", anyhow::Error::from(e)), "control request");
                     return;
                 }
             };

@@ -34,46 +34,56 @@ use thiserror::Error;
 pub use iceoryx2;
 pub use port::{Held, Pub, Received, Sub, WaitOutcome, Waiter};
 
-/// Errors of bus setup and transport; every message names the service or node concerned.
+/// The reason under a [`BusError`]: iceoryx2's error, or the domain's own check.
+pub type Cause = Box<dyn std::error::Error + Send + Sync>;
+
+/// Errors of bus setup and transport; every message names the service or node concerned and
+/// leaves the reason to the source chain (printed by anyhow's `{:#}`).
 #[derive(Debug, Error)]
 pub enum BusError {
     /// A name iceoryx2 refuses (too long, bad characters).
-    #[error("invalid {what} name {name:?}: {why}")]
+    #[error("invalid {what} name {name:?}")]
     Name {
         /// node, service or domain.
         what: &'static str,
         /// The name.
         name: String,
-        /// iceoryx2's reason.
-        why: String,
+        /// Why.
+        #[source]
+        source: Cause,
     },
     /// The node could not be created.
-    #[error("cannot create node {node:?} in domain {domain:?}: {why}")]
+    #[error("cannot create node {node:?} in domain {domain:?}")]
     Node {
         /// Node name.
         node: String,
         /// Domain.
         domain: String,
-        /// iceoryx2's reason.
-        why: String,
+        /// Why.
+        #[source]
+        source: Cause,
     },
     /// A service could not be opened or created (e.g. incompatible type or QoS).
-    #[error("service {service:?}: {why}")]
+    #[error("service {service:?}: {what}")]
     Service {
         /// Service name.
         service: String,
+        /// The pub/sub service or its event service.
+        what: &'static str,
         /// iceoryx2's reason.
-        why: String,
+        #[source]
+        source: Cause,
     },
     /// A port could not be created or used.
-    #[error("service {service:?}: {what}: {why}")]
+    #[error("service {service:?}: {what}")]
     Port {
         /// Service name.
         service: String,
         /// publisher, subscriber, notifier, listener, send, receive...
         what: &'static str,
         /// iceoryx2's reason.
-        why: String,
+        #[source]
+        source: Cause,
     },
 }
 
@@ -108,7 +118,7 @@ impl Domain {
             return Err(BusError::Name {
                 what: "domain",
                 name: name.to_string(),
-                why: "1–32 characters of [A-Za-z0-9_-]".into(),
+                source: "1–32 characters of [A-Za-z0-9_-]".into(),
             });
         }
         Ok(Self {
@@ -139,15 +149,14 @@ impl Domain {
 
     /// The iceoryx2 configuration of this domain.
     pub fn config(&self) -> Result<Config, BusError> {
-        let bad = |why: String| BusError::Name {
+        let bad = |e| BusError::Name {
             what: "domain",
             name: self.name.clone(),
-            why,
+            source: Box::new(e),
         };
         let mut cfg = Config::default();
-        cfg.global.prefix =
-            FileName::new(self.prefix().as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
-        let root = Path::new(self.root_path().as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+        cfg.global.prefix = FileName::new(self.prefix().as_bytes()).map_err(bad)?;
+        let root = Path::new(self.root_path().as_bytes()).map_err(bad)?;
         cfg.global.set_root_path(&root);
         Ok(cfg)
     }
@@ -359,13 +368,13 @@ impl Bus {
         let refused = |why: String| BusError::Node {
             node: name.to_string(),
             domain: domain.name.clone(),
-            why,
+            source: why.into(),
         };
         domain.prepare().map_err(refused)?;
         let node_name = NodeName::new(name).map_err(|e| BusError::Name {
             what: "node",
             name: name.to_string(),
-            why: format!("{e:?}"),
+            source: Box::new(e),
         })?;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -374,7 +383,7 @@ impl Bus {
             .map_err(|e| BusError::Node {
                 node: name.to_string(),
                 domain: domain.name.clone(),
-                why: format!("{e:?}"),
+                source: Box::new(e),
             })?;
         let _ = node.try_cleanup_dead_nodes();
         domain.restrict_shm().map_err(refused)?;

@@ -27,15 +27,17 @@ fn service_name<T: Topic>() -> Result<ServiceName, BusError> {
     ServiceName::new(T::NAME).map_err(|e| BusError::Name {
         what: "service",
         name: T::NAME.to_string(),
-        why: format!("{e:?}"),
+        source: Box::new(e),
     })
 }
 
-fn port_err<T: Topic>(what: &'static str) -> impl Fn(String) -> BusError {
-    move |why| BusError::Port {
+fn port_err<T: Topic, E: std::error::Error + Send + Sync + 'static>(
+    what: &'static str,
+) -> impl Fn(E) -> BusError {
+    move |e| BusError::Port {
         service: T::NAME.to_string(),
         what,
-        why,
+        source: Box::new(e),
     }
 }
 
@@ -51,10 +53,15 @@ fn open<T: Topic>(
 > {
     let name = service_name::<T>()?;
     let q = T::QOS;
-    let svc_err = |why: String| BusError::Service {
-        service: T::NAME.to_string(),
-        why,
-    };
+    fn svc_err<T: Topic, E: std::error::Error + Send + Sync + 'static>(
+        what: &'static str,
+    ) -> impl Fn(E) -> BusError {
+        move |e| BusError::Service {
+            service: T::NAME.to_string(),
+            what,
+            source: Box::new(e),
+        }
+    }
     let ps = bus
         .node()
         .service_builder(&name)
@@ -67,7 +74,7 @@ fn open<T: Topic>(
         .max_publishers(q.max_publishers)
         .max_subscribers(q.max_subscribers)
         .open_or_create()
-        .map_err(|e| svc_err(format!("{e:?}")))?;
+        .map_err(svc_err::<T, _>("pub/sub service"))?;
     let ev = bus
         .node()
         .service_builder(&name)
@@ -82,7 +89,7 @@ fn open<T: Topic>(
         .notifier_dropped_event(EventId::new(EVENT_PRODUCER_LEFT))
         .notifier_dead_event(EventId::new(EVENT_PRODUCER_DIED))
         .open_or_create()
-        .map_err(|e| svc_err(format!("event service: {e:?}")))?;
+        .map_err(svc_err::<T, _>("event service"))?;
     Ok((ps, ev))
 }
 
@@ -138,12 +145,12 @@ impl<T: Topic> Pub<T> {
             .publisher_builder()
             .backpressure_strategy(strategy)
             .create()
-            .map_err(|e| port_err::<T>("publisher")(format!("{e:?}")))?;
+            .map_err(port_err::<T, _>("publisher"))?;
         let notifier = ev
             .notifier_builder()
             .default_event_id(EventId::new(EVENT_DATA))
             .create()
-            .map_err(|e| port_err::<T>("notifier")(format!("{e:?}")))?;
+            .map_err(port_err::<T, _>("notifier"))?;
         Ok(Self {
             publisher,
             notifier,
@@ -160,11 +167,11 @@ impl<T: Topic> Pub<T> {
         let sample = self
             .publisher
             .loan_uninit()
-            .map_err(|e| port_err::<T>("loan")(format!("{e:?}")))?;
+            .map_err(port_err::<T, _>("loan"))?;
         let n = sample
             .write_payload(*value)
             .send()
-            .map_err(|e| port_err::<T>("send")(format!("{e:?}")))?;
+            .map_err(port_err::<T, _>("send"))?;
         self.sent += 1;
         self.unnotified += 1;
         match self.delivery {
@@ -188,7 +195,7 @@ impl<T: Topic> Pub<T> {
             self.unnotified = 0;
             self.notifier
                 .notify()
-                .map_err(|e| port_err::<T>("notify")(format!("{e:?}")))?;
+                .map_err(port_err::<T, _>("notify"))?;
         }
         Ok(())
     }
@@ -262,11 +269,11 @@ impl<T: Topic> Sub<T> {
             .buffer_size(T::QOS.buffer)
             .history_request(T::QOS.history)
             .create()
-            .map_err(|e| port_err::<T>("subscriber")(format!("{e:?}")))?;
+            .map_err(port_err::<T, _>("subscriber"))?;
         let listener = ev
             .listener_builder()
             .create()
-            .map_err(|e| port_err::<T>("listener")(format!("{e:?}")))?;
+            .map_err(port_err::<T, _>("listener"))?;
         Ok(Self {
             subscriber,
             listener,
@@ -283,7 +290,7 @@ impl<T: Topic> Sub<T> {
                 value: *s.payload(),
             })),
             Ok(None) => Ok(None),
-            Err(e) => Err(port_err::<T>("receive")(format!("{e:?}"))),
+            Err(e) => Err(port_err::<T, _>("receive")(e)),
         }
     }
 

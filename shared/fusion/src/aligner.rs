@@ -13,6 +13,7 @@ use ldvnav_nav::earth::Geodetic;
 use ldvnav_samples::{AlignmentSolution, ImuIncrement, LdvDoppler, align_phase, stream_rank};
 use nalgebra::{UnitQuaternion, Vector3};
 
+use crate::SampleSink;
 use crate::frontend::{Frontend, LdvReading};
 use crate::stamps::{Pacer, Step};
 use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, align_config, ldv_error};
@@ -66,9 +67,7 @@ pub struct Aligner {
 impl Aligner {
     /// An aligner parked at `cfg.start`, waiting for the vehicle to move.
     pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
-        align_config(&cfg)
-            .validate()
-            .map_err(|e| FusionError::Align(e.to_string()))?;
+        align_config(&cfg).validate().map_err(FusionError::Align)?;
         Ok(Self {
             fe: Frontend::new(&cfg),
             pacer: Pacer::new(cfg.ldv.latency_ns, false),
@@ -83,25 +82,6 @@ impl Aligner {
     /// True once a window has completed (the aligner then ignores its input).
     pub fn is_complete(&self) -> bool {
         matches!(self.phase, Phase::Done)
-    }
-
-    /// Input counters up to completion, and the failed windows.
-    pub fn counters(&self) -> Counters {
-        Counters {
-            align_failures: self.failures,
-            ..self.fe.counters
-        }
-    }
-
-    /// One IMU sample.
-    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
-        if self.is_complete() {
-            return Ok(());
-        }
-        let inc = self.fe.imu(s)?;
-        let mut steps = Vec::new();
-        self.pacer.push_imu(s, &inc, &mut steps);
-        self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
     }
 
     /// Runs paced steps in order until the window completes; `trigger` is the input sample
@@ -205,14 +185,6 @@ impl Aligner {
             }
         }
         Ok(())
-    }
-
-    /// One LDV sample.
-    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
-        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
-        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
-        let used = self.push_ldv_screened(&s, out);
-        self.fe.beam_masked(used, masked)
     }
 
     fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
@@ -335,10 +307,7 @@ impl Aligner {
                 });
                 // Start over: the parked logic restarts the window at the next moving sample.
                 self.phase = Phase::Parked;
-                Err(SampleError::AlignmentFailed {
-                    t_ns,
-                    why: e.to_string(),
-                })
+                Err(SampleError::AlignmentFailed { t_ns, source: e })
             }
         }
     }
@@ -366,13 +335,10 @@ impl Aligner {
             phase: align_phase::FAILED,
             ..Default::default()
         });
-        SampleError::AlignmentFailed {
+        SampleError::AlignmentImuGap {
             t_ns: s.t_ns,
-            why: format!(
-                "IMU gap of {:.3} s before increment seq {} inside the window: restarting it",
-                gap_ns as f64 * 1e-9,
-                s.seq
-            ),
+            gap_s: gap_ns as f64 * 1e-9,
+            seq: s.seq,
         }
     }
 
@@ -402,7 +368,13 @@ impl Aligner {
         let c_end = res.c_nb;
         if res.t_end_ns > dr.t_ns() {
             let v_b_end = c_end.transpose() * res.vel_enu;
-            let _ = dr.update(res.t_end_ns, &c_end, &v_b_end);
+            crate::dead_reckon_step(
+                &mut dr,
+                res.t_end_ns,
+                &c_end,
+                &v_b_end,
+                &mut self.fe.counters.internal_errors,
+            );
         }
         let q_end = UnitQuaternion::from_matrix(&c_end);
         let sol = self.solution(base, res.t_end_ns, &q_end, &dr.position(), &res.vel_enu);
@@ -434,5 +406,38 @@ impl Aligner {
             vel_enu_m_per_s: (*vel_enu).into(),
             ..base
         }
+    }
+}
+
+impl SampleSink for Aligner {
+    /// Input counters up to completion, and the failed windows.
+    fn counters(&self) -> Counters {
+        Counters {
+            align_failures: self.failures,
+            ..self.fe.counters
+        }
+    }
+    /// One IMU sample.
+    fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        let inc = self.fe.imu(s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_imu(s, &inc, &mut steps);
+        self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
+    }
+    /// One LDV sample.
+    fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
+        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
+        let used = self.push_ldv_screened(&s, out);
+        self.fe.beam_masked(used, masked)
+    }
+
+    /// Never: the aligner's output is the hand-over ([`Aligner::is_complete`]), not a
+    /// navigation solution.
+    fn is_navigating(&self) -> bool {
+        false
     }
 }

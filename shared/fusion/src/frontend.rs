@@ -399,16 +399,16 @@ pub(crate) fn screen_ldv(cfg: &FusionConfig, s: &LdvDoppler) -> (LdvDoppler, Opt
     let fwd = g.check_frequency(Beam::Forward, s.doppler_fwd_hz, vmax);
     let bwd = g.check_frequency(Beam::Backward, s.doppler_bwd_hz, vmax);
     let mut out = *s;
-    let (beam, why) = match (fwd, bwd) {
+    let (beam, source) = match (fwd, bwd) {
         (Err(e), Ok(_)) => {
             out.status &= !ldv_status::FWD_VALID;
             out.doppler_fwd_hz = 0.0;
-            ("forward", e.to_string())
+            ("forward", e)
         }
         (Ok(_), Err(e)) => {
             out.status &= !ldv_status::BWD_VALID;
             out.doppler_bwd_hz = 0.0;
-            ("backward", e.to_string())
+            ("backward", e)
         }
         _ => return (*s, None),
     };
@@ -416,7 +416,7 @@ pub(crate) fn screen_ldv(cfg: &FusionConfig, s: &LdvDoppler) -> (LdvDoppler, Opt
         seq: s.seq,
         t_ns: s.t_ns,
         beam,
-        why,
+        source,
     };
     (out, Some(err))
 }
@@ -447,11 +447,11 @@ fn check_ldv(
     let bwd_ok = s.status & ldv_status::BWD_VALID != 0;
     if fwd_ok {
         g.check_frequency(Beam::Forward, s.doppler_fwd_hz, vmax)
-            .map_err(|e| bad(e.to_string()))?;
+            .map_err(|e| crate::ldv_error(s, e))?;
     }
     if bwd_ok {
         g.check_frequency(Beam::Backward, s.doppler_bwd_hz, vmax)
-            .map_err(|e| bad(e.to_string()))?;
+            .map_err(|e| crate::ldv_error(s, e))?;
     }
     Ok(match cfg.mode {
         Mode::Ldv1d if fwd_ok => Some(g.velocity_1d(s.doppler_fwd_hz)),

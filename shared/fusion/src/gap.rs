@@ -219,7 +219,7 @@ impl GapBridge {
             self.turn_rate_rad_per_s = r1;
         }
         mech.reset_history();
-        kf.flush()?;
+        kf.flush();
         let mut p = *kf.p();
         let st = mech.state();
         add_gap_motion_noise(
@@ -367,7 +367,7 @@ pub(crate) fn prepare_increment<const S: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::beam::NavHalf;
+    use crate::{NavHalf, SampleSink};
     use crate::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
     use crate::kf_config;
     use crate::{FusionConfig, Mode, Outputs};
@@ -490,7 +490,8 @@ mod tests {
         let cfg = config(mode);
         let mut nav = NavHalf::new(cfg, false).unwrap();
         let mut out = Outputs::default();
-        nav.start_with(&[hand_over()], &mut out).unwrap();
+        nav.start_with(&[hand_over()], &mut out, &mut Vec::new())
+            .unwrap();
         let mut run = Run {
             nav: Vec::new(),
             status: Vec::new(),

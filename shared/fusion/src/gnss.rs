@@ -31,6 +31,7 @@ use ldvnav_samples::{
 };
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
+use crate::SampleSink;
 use crate::frontend::Frontend;
 use crate::navigator::{FilterEstimates, solution_of};
 use crate::stamps::{Pacer, Step, each_step};
@@ -81,8 +82,7 @@ pub struct GnssNavigator {
 impl GnssNavigator {
     /// A navigator waiting for a moving fix.
     pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
-        GnssInsFilter::new(filter_config(&cfg), &cfg.start)
-            .map_err(|e| FusionError::Filter(e.to_string()))?;
+        GnssInsFilter::new(filter_config(&cfg), &cfg.start).map_err(FusionError::Filter)?;
         Ok(Self {
             fe: Frontend::new(&cfg),
             cfg,
@@ -93,54 +93,6 @@ impl GnssNavigator {
             status_seq: 0,
             gated: 0,
         })
-    }
-
-    /// True once aligned.
-    pub fn is_navigating(&self) -> bool {
-        self.run.is_some()
-    }
-
-    /// Health counters.
-    pub fn counters(&self) -> Counters {
-        Counters {
-            ldv_gated: self.gated,
-            covariance_repairs: self.run.as_ref().map_or(0, |r| r.filter.repairs()),
-            ..self.fe.counters
-        }
-    }
-
-    /// One IMU sample.
-    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
-        out.status.append(&mut self.held);
-        let inc = self.fe.imu(s)?;
-        let Some(r) = self.run.as_deref_mut() else {
-            self.level.dv_sum += inc.dv;
-            self.level.dt_sum += inc.dt_s;
-            return Ok(());
-        };
-        let mut steps = Vec::new();
-        r.pacer.push_imu(s, &inc, &mut steps);
-        self.run_steps(steps, out)
-    }
-
-    /// One GNSS fix: aligns on the first moving one, then updates the filter at its instant.
-    pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
-        check_fix(s)?;
-        if s.status & gps_status::POSITION_VALID == 0 {
-            return Ok(());
-        }
-        let Some(r) = self.run.as_deref_mut() else {
-            self.try_align(s);
-            return Ok(());
-        };
-        let mut steps = Vec::new();
-        if !r.pacer.push_ldv(s.t_ns, *s, &mut steps) {
-            self.fe.counters.gps_stale += 1;
-        }
-        let mut out = Outputs::default();
-        let res = self.run_steps(steps, &mut out);
-        self.held.append(&mut out.status);
-        res
     }
 
     fn run_steps(
@@ -200,7 +152,7 @@ impl GnssNavigator {
             .accumulate(&st, &r.mech.specific_force_n(), &comp)
             .map_err(|e| SampleError::Filter {
                 t_ns: s.t_ns,
-                why: e.to_string(),
+                source: e,
             })?;
         if end {
             let sol = self.solution(&st);
@@ -240,9 +192,10 @@ impl GnssNavigator {
         let rep = r
             .filter
             .update_gnss(&mut st, &fix, &cfg.gnss.lever_arm_b, &r.last_rate_b)
-            .map_err(|e| SampleError::Filter {
+            .map_err(|e| SampleError::GpsRefused {
+                seq: s.seq,
                 t_ns,
-                why: format!("GNSS fix seq {}: {e}", s.seq),
+                source: e,
             })?;
         *r.mech.state_mut() = st;
         if rep.applied {
@@ -325,6 +278,62 @@ impl GnssNavigator {
     }
 }
 
+impl SampleSink for GnssNavigator {
+    /// True once aligned.
+    fn is_navigating(&self) -> bool {
+        self.run.is_some()
+    }
+    /// Health counters.
+    fn counters(&self) -> Counters {
+        Counters {
+            ldv_gated: self.gated,
+            covariance_repairs: self.run.as_ref().map_or(0, |r| r.filter.repairs()),
+            ..self.fe.counters
+        }
+    }
+    /// One IMU sample.
+    fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        out.status.append(&mut self.held);
+        let inc = self.fe.imu(s)?;
+        let Some(r) = self.run.as_deref_mut() else {
+            self.level.dv_sum += inc.dv;
+            self.level.dt_sum += inc.dt_s;
+            return Ok(());
+        };
+        let mut steps = Vec::new();
+        r.pacer.push_imu(s, &inc, &mut steps);
+        self.run_steps(steps, out)
+    }
+    /// One GNSS fix: aligns on the first moving one, then updates the filter at its instant.
+    fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
+        check_fix(s)?;
+        if s.status & gps_status::POSITION_VALID == 0 {
+            return Ok(());
+        }
+        let Some(r) = self.run.as_deref_mut() else {
+            self.try_align(s);
+            return Ok(());
+        };
+        let mut steps = Vec::new();
+        if !r.pacer.push_ldv(s.t_ns, *s, &mut steps) {
+            self.fe.counters.gps_stale += 1;
+        }
+        let mut out = Outputs::default();
+        let res = self.run_steps(steps, &mut out);
+        self.held.append(&mut out.status);
+        res
+    }
+
+    /// No LDV in this mode.
+    fn push_ldv(
+        &mut self,
+        _s: &ldvnav_samples::LdvDoppler,
+        _out: &mut Outputs,
+    ) -> Result<(), SampleError> {
+        Ok(())
+    }
+}
+
 /// The filter configuration from the sheet: the IMU part as every mode builds it, the scale
 /// factors from the sheet's scale-factor σ (zero freezes them).
 pub(crate) fn filter_config(cfg: &FusionConfig) -> GnssInsConfig {
@@ -367,12 +376,9 @@ fn check_fix(s: &GpsFix) -> Result<(), SampleError> {
         .chain(s.vel_enu_m_per_s)
         .chain(s.pos_std_enu_m);
     if vals.into_iter().any(|v| !v.is_finite()) || s.lat_rad.abs() > std::f64::consts::FRAC_PI_2 {
-        return Err(SampleError::Filter {
+        return Err(SampleError::Gps {
+            seq: s.seq,
             t_ns: s.t_ns,
-            why: format!(
-                "GNSS fix seq {}: position, velocity or σ not finite or out of range",
-                s.seq
-            ),
         });
     }
     Ok(())

@@ -15,16 +15,21 @@
 
 mod aligner;
 pub mod beam;
+pub mod calibration;
 pub mod config;
 mod frontend;
 pub mod gap;
 pub mod gnss;
+mod half;
 mod navigator;
 pub mod stage;
 mod stamps;
 
+use ldvnav_nav::align::AlignError;
 use ldvnav_nav::align::{AlignConfig, AlignModel, AlignPriors, AlignSolver};
+use ldvnav_nav::kf::FilterError;
 use ldvnav_nav::kf::{self, InitialSigmas, KfConfig, VelocityModel};
+use ldvnav_nav::ldv::LdvError;
 use ldvnav_nav::state::{Increment, InputError};
 use ldvnav_samples::{
     AlignmentSolution, FilterStatus, GpsFix, ImuIncrement, LdvDoppler, NavSolution, Sample,
@@ -34,8 +39,8 @@ use nalgebra::Vector3;
 use thiserror::Error;
 
 pub use aligner::Aligner;
-pub use beam::NavHalf;
 use config::{AlignModelName, AlignSolverName, VelocityModelName};
+pub use half::NavHalf;
 pub use navigator::{
     Navigator, PURE_SINS_VERTICAL_TAU_S, Snapshot, StartError, track_as_nav, whole_drive,
 };
@@ -45,16 +50,19 @@ const NS: f64 = 1e-9;
 pub use config::{FusionConfig, Mode};
 
 /// Why one input sample was refused. The pipeline keeps running; the caller counts and logs.
+/// A variant that wraps a lower error names the sample in its own message and leaves the
+/// cause to [`std::error::Error::source`]: print it with [`Chain`] (or anyhow's `{:#}`).
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SampleError {
     /// An IMU sample was invalid.
-    #[error("IMU sample seq {seq} at {t_ns} ns rejected: {source}")]
+    #[error("IMU sample seq {seq} at {t_ns} ns rejected")]
     Imu {
         /// Its sequence number.
         seq: u64,
         /// Its time.
         t_ns: u64,
         /// Why.
+        #[source]
         source: InputError,
     },
     /// The IMU flagged its own sample invalid.
@@ -68,44 +76,94 @@ pub enum SampleError {
         status: u32,
     },
     /// The filter refused a step (its state was left unchanged).
-    #[error("filter step at {t_ns} ns refused: {why}")]
+    #[error("filter step at {t_ns} ns refused")]
     Filter {
         /// Sample time.
         t_ns: u64,
         /// Why.
-        why: String,
+        #[source]
+        source: FilterError,
+    },
+    /// A GNSS fix had a non-finite or out-of-range position, velocity or σ.
+    #[error(
+        "GNSS fix seq {seq} at {t_ns} ns rejected: position, velocity or σ not finite or out of \
+         range"
+    )]
+    Gps {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+    },
+    /// The GNSS filter refused a fix (its state was left unchanged).
+    #[error("GNSS fix seq {seq} at {t_ns} ns refused")]
+    GpsRefused {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+        /// Why.
+        #[source]
+        source: FilterError,
     },
     /// An alignment window failed and restarts at the next moving LDV sample.
-    #[error("alignment window ending at {t_ns} ns failed: {why}")]
+    #[error("alignment window ending at {t_ns} ns failed")]
     AlignmentFailed {
         /// Time of the failure.
         t_ns: u64,
         /// Why.
-        why: String,
+        #[source]
+        source: AlignError,
     },
-    /// An LDV sample was invalid.
+    /// An IMU gap inside an alignment window: the window restarts at the next moving LDV
+    /// sample (`Aligner`: eq 8's attitude product cannot bridge a lost rotation).
+    #[error(
+        "alignment window ending at {t_ns} ns failed: IMU gap of {gap_s:.3} s before increment \
+         seq {seq} inside the window: restarting it"
+    )]
+    AlignmentImuGap {
+        /// Time of the failure.
+        t_ns: u64,
+        /// Length of the gap [s].
+        gap_s: f64,
+        /// The increment after the gap.
+        seq: u64,
+    },
+    /// An LDV sample was invalid (its time, its clock).
     #[error("LDV sample seq {seq} at {t_ns} ns rejected: {why}")]
     Ldv {
         /// Its sequence number.
         seq: u64,
         /// Its time.
         t_ns: u64,
-        /// Why.
+        /// What was wrong with it (a description, no lower error).
         why: String,
+    },
+    /// An LDV sample was refused by the computation it went into.
+    #[error("LDV sample seq {seq} at {t_ns} ns rejected")]
+    LdvRefused {
+        /// Its sequence number.
+        seq: u64,
+        /// Its time.
+        t_ns: u64,
+        /// Why.
+        #[source]
+        source: LdvCause,
     },
     /// The navigator refused the alignment's hand-over; it keeps waiting (no navigation
     /// output follows).
-    #[error("hand-over at {t_ns} ns refused: {source}")]
+    #[error("hand-over at {t_ns} ns refused")]
     HandOver {
         /// The alignment's trigger time.
         t_ns: u64,
         /// Why.
+        #[source]
         source: StartError,
     },
     /// One beam of an LDV sample was invalid (NaN, infinite, beyond the speed range) while the
     /// sensor flagged it valid: the sample was used without that beam. Reported after the
     /// sample has been processed, so the other beam's measurement is not lost with it.
-    #[error("LDV sample seq {seq} at {t_ns} ns: {beam} beam rejected ({why}); used without it")]
+    #[error("LDV sample seq {seq} at {t_ns} ns: {beam} beam rejected; used without it")]
     LdvBeam {
         /// Its sequence number.
         seq: u64,
@@ -114,19 +172,50 @@ pub enum SampleError {
         /// `forward` or `backward`.
         beam: &'static str,
         /// Why.
-        why: String,
+        #[source]
+        source: LdvError,
     },
 }
 
+/// What refused an LDV sample ([`SampleError::LdvRefused`]).
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum LdvCause {
+    /// Its beams' values ([`ldvnav_nav::ldv`]).
+    #[error(transparent)]
+    Ldv(#[from] LdvError),
+    /// The alignment (eq 8–24).
+    #[error(transparent)]
+    Align(#[from] AlignError),
+    /// The filter's update.
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+}
+
+/// An error and its sources on one line, `outer: inner: …` (as anyhow's `{:#}`): the log
+/// form of a [`SampleError`], whose message leaves its cause to the source chain.
+pub struct Chain<'a>(pub &'a (dyn std::error::Error + 'static));
+
+impl std::fmt::Display for Chain<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)?;
+        let mut cause = self.0.source();
+        while let Some(c) = cause {
+            write!(f, ": {c}")?;
+            cause = c.source();
+        }
+        Ok(())
+    }
+}
+
 /// Fatal configuration problems found when the pipeline is built.
-#[derive(Debug, Error)]
+#[derive(Debug, Error, Clone, PartialEq)]
 pub enum FusionError {
     /// The alignment configuration was refused.
-    #[error("alignment configuration: {0}")]
-    Align(String),
+    #[error("alignment configuration")]
+    Align(#[source] AlignError),
     /// The filter configuration was refused.
-    #[error("filter configuration: {0}")]
-    Filter(String),
+    #[error("filter configuration")]
+    Filter(#[source] FilterError),
 }
 
 /// What one call produced. The caller drains the vectors (they are cleared by the next call).
@@ -184,6 +273,9 @@ pub struct Counters {
     pub imu_stale: u64,
     /// LDV gaps: samples missing by sequence number, or a time gap beyond 1.5 nominal periods.
     pub ldv_gaps: u64,
+    /// Results the code holds impossible that happened anyway (each is a debug assertion; a
+    /// release build counts it and goes on): nonzero is a bug to report.
+    pub internal_errors: u64,
 }
 
 impl std::ops::Add for Counters {
@@ -204,7 +296,38 @@ impl std::ops::Add for Counters {
             imu_gap_ns: self.imu_gap_ns + o.imu_gap_ns,
             imu_stale: self.imu_stale + o.imu_stale,
             ldv_gaps: self.ldv_gaps + o.ldv_gaps,
+            internal_errors: self.internal_errors + o.internal_errors,
         }
+    }
+}
+
+/// A result that cannot be an error: asserted in debug builds, counted in `internal_errors`
+/// in release builds (the caller goes on as if it had succeeded).
+pub(crate) fn cannot_fail<E: std::fmt::Display>(
+    internal_errors: &mut u64,
+    what: &str,
+    r: Result<(), E>,
+) {
+    if let Err(e) = r {
+        debug_assert!(false, "{what}: {e}");
+        *internal_errors += 1;
+    }
+}
+
+/// One dead-reckoning step at an LDV instant. An instant the reckoner has already passed is
+/// skipped: a resumed filter is given its producer's recent history, which its snapshot's
+/// dead-reckoned position already holds. Non-finite input cannot reach it (the front end
+/// refuses such samples).
+pub(crate) fn dead_reckon_step(
+    dr: &mut ldvnav_nav::dr::DeadReckoner,
+    t_ns: u64,
+    c_nb: &nalgebra::Matrix3<f64>,
+    v_b: &Vector3<f64>,
+    internal_errors: &mut u64,
+) {
+    match dr.update(t_ns, c_nb, v_b) {
+        Ok(()) | Err(InputError::TimeNotIncreasing { .. }) => {}
+        Err(e) => cannot_fail(internal_errors, "dead reckoning", Err(e)),
     }
 }
 
@@ -213,6 +336,42 @@ impl std::ops::Add for Counters {
 /// to t). `stream_rank` is a [`ldvnav_samples::stream_rank`] value.
 pub fn merge_key(t_ns: u64, stream_rank: u32) -> (u64, u32) {
     (t_ns, stream_rank)
+}
+
+/// What every stage of the pipeline is to its caller: [`Aligner`], the navigators
+/// ([`Navigator`], [`beam::BeamNavigator`], [`gnss::GnssNavigator`]), their [`NavHalf`] and
+/// the whole [`Fusion`] take samples in processing order (the refusal of one sample is
+/// returned; the stage keeps running), report their health counters and say whether they
+/// navigate. The hand-over (`start`, `snapshot`, `resume`) is not in it: its input differs
+/// between the navigators (one COMPLETE solution, or the window's TRACK epochs with it), so
+/// [`NavHalf`] dispatches it itself.
+pub trait SampleSink {
+    /// One IMU sample.
+    fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError>;
+
+    /// One LDV sample.
+    fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError>;
+
+    /// One GNSS fix; a stage that does not fuse GNSS ignores it. Its outputs come with the
+    /// next IMU sample.
+    fn push_gps(&mut self, _s: &GpsFix) -> Result<(), SampleError> {
+        Ok(())
+    }
+
+    /// One sample of any stream, in processing order.
+    fn push(&mut self, s: &Sample, out: &mut Outputs) -> Result<(), SampleError> {
+        match s {
+            Sample::Imu(i) => self.push_imu(i, out),
+            Sample::Ldv(l) => self.push_ldv(l, out),
+            Sample::Gps(g) => self.push_gps(g),
+        }
+    }
+
+    /// Health counters (since the hand-over, for a navigator).
+    fn counters(&self) -> Counters;
+
+    /// True once navigation solutions come out.
+    fn is_navigating(&self) -> bool;
 }
 
 /// The whole pipeline in one process: every sample goes to the navigator's stage
@@ -239,7 +398,7 @@ impl Fusion {
             aligner: Aligner::new(cfg)?,
             // The aligner is in this process: its COMPLETE solution comes in the call of its
             // trigger, so nothing needs holding.
-            stage: NavStage::new(beam::NavHalf::new(cfg, smoothing)?, 0),
+            stage: NavStage::new(NavHalf::new(cfg, smoothing)?, 0),
             rejected: Vec::new(),
         })
     }
@@ -248,45 +407,40 @@ impl Fusion {
     pub fn beam(&mut self) -> Option<&mut beam::BeamNavigator> {
         self.stage.navigator_mut().beam()
     }
+}
 
-    /// One GNSS fix (modes `gnss-ins` and `ldv-gnss`; the others ignore it).
-    pub fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
-        self.push(&Sample::Gps(*s), &mut Outputs::default())
-    }
-
+impl SampleSink for Fusion {
     /// Health counters of the whole run.
-    pub fn counters(&self) -> Counters {
+    fn counters(&self) -> Counters {
         self.aligner.counters() + self.stage.navigator().counters()
     }
 
     /// True once the filter navigates.
-    pub fn is_navigating(&self) -> bool {
+    fn is_navigating(&self) -> bool {
         self.stage.is_navigating()
     }
 
-    /// One IMU sample.
-    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+    fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
         self.push(&Sample::Imu(*s), out)
     }
 
-    /// One LDV sample.
-    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+    fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
         self.push(&Sample::Ldv(*s), out)
     }
 
+    /// One GNSS fix (modes `gnss-ins` and `ldv-gnss`; the others ignore it).
+    fn push_gps(&mut self, s: &GpsFix) -> Result<(), SampleError> {
+        self.push(&Sample::Gps(*s), &mut Outputs::default())
+    }
+
     /// One sample of any stream, in processing order; the first refusal it caused.
-    pub fn push(&mut self, s: &Sample, out: &mut Outputs) -> Result<(), SampleError> {
+    fn push(&mut self, s: &Sample, out: &mut Outputs) -> Result<(), SampleError> {
         self.rejected.clear();
         self.stage.push(s, out, &mut self.rejected);
         // Mode gnss-ins aligns itself from GNSS: no LDV alignment runs.
         if !self.stage.navigator().aligns_itself() {
             let first = out.align.len();
-            let align = match s {
-                Sample::Imu(i) => self.aligner.push_imu(i, out),
-                Sample::Ldv(l) => self.aligner.push_ldv(l, out),
-                Sample::Gps(_) => Ok(()),
-            };
-            if let Err(e) = align {
+            if let Err(e) = self.aligner.push(s, out) {
                 self.rejected.push(e);
             }
             for k in first..out.align.len() {
@@ -389,11 +543,11 @@ pub fn increment_of(s: &ImuIncrement) -> Increment {
 }
 
 /// An LDV-sample error naming the sample.
-fn ldv_error(s: &LdvDoppler, e: impl std::fmt::Display) -> SampleError {
-    SampleError::Ldv {
+fn ldv_error(s: &LdvDoppler, e: impl Into<LdvCause>) -> SampleError {
+    SampleError::LdvRefused {
         seq: s.seq,
         t_ns: s.t_ns,
-        why: e.to_string(),
+        source: e.into(),
     }
 }
 
@@ -529,9 +683,10 @@ mod tests {
             }
         }
         assert!(
-            errors
-                .iter()
-                .any(|e| matches!(e, SampleError::AlignmentFailed { .. })),
+            errors.iter().any(|e| matches!(
+                e,
+                SampleError::AlignmentFailed { .. } | SampleError::AlignmentImuGap { .. }
+            )),
             "{errors:?}"
         );
         assert!(f.counters().align_failures >= 1);
@@ -592,8 +747,9 @@ mod tests {
         }
         assert_eq!(errors.len(), 1, "{errors:?}");
         assert!(
-            matches!(&errors[0], SampleError::AlignmentFailed { t_ns, why }
-                if *t_ns == 10_505_000_000 && why.contains("IMU gap of 0.500 s")),
+            matches!(&errors[0], SampleError::AlignmentImuGap { t_ns, .. }
+                if *t_ns == 10_505_000_000)
+                && errors[0].to_string().contains("IMU gap of 0.500 s"),
             "{errors:?}"
         );
         let failed: Vec<_> = align

@@ -10,8 +10,8 @@
 use ldvnav_nav::attitude::{quat_from_array, quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_nav::kf::{self, ErrorStateKf, Gate, Kf};
-use ldvnav_nav::mech::{Mechanization, VerticalChannel};
+use ldvnav_nav::kf::{self, ErrorStateKf, FilterError, Gate, Kf};
+use ldvnav_nav::mech::{Mechanization, VerticalChannel, VerticalChannelError};
 use ldvnav_nav::state::{Increment, NavState};
 use ldvnav_samples::{
     AlignmentSolution, FilterStatus, ImuIncrement, LdvDoppler, NavSolution, align_phase,
@@ -20,6 +20,7 @@ use ldvnav_samples::{
 use nalgebra::{Matrix3, Vector3};
 use thiserror::Error;
 
+use crate::SampleSink;
 use crate::frontend::{Frontend, LdvReading};
 use crate::gap::{self, GapBridge};
 use crate::stamps::{Pacer, Step, each_step};
@@ -52,6 +53,33 @@ pub enum StartError {
         seq: u64,
         /// What is wrong.
         why: String,
+    },
+    /// The filter refused the solution's state or covariance.
+    #[error("alignment solution seq {seq} rejected by the filter")]
+    Filter {
+        /// Its sequence number.
+        seq: u64,
+        /// Why.
+        #[source]
+        source: FilterError,
+    },
+    /// The mechanization refused its damped vertical channel at the solution's height.
+    #[error("alignment solution seq {seq} rejected by the vertical channel")]
+    VerticalChannel {
+        /// Its sequence number.
+        seq: u64,
+        /// Why.
+        #[source]
+        source: VerticalChannelError,
+    },
+    /// The navigator's configuration was refused.
+    #[error("alignment solution seq {seq} cannot start the navigator")]
+    Config {
+        /// Its sequence number.
+        seq: u64,
+        /// Why.
+        #[source]
+        source: crate::FusionError,
     },
     /// The navigator already navigates.
     #[error("already navigating")]
@@ -108,6 +136,24 @@ pub struct Snapshot {
 }
 
 impl Snapshot {
+    /// The filter checkpoint it holds (the caller has checked that `p` is S × S).
+    pub(crate) fn checkpoint<const S: usize>(&self) -> kf::Checkpoint<S> {
+        kf::Checkpoint {
+            p: nalgebra::SMatrix::<f64, S, S>::from_column_slice(&self.p),
+            gyro_bias_rad_per_s: Vector3::from(self.gyro_bias_rad_per_s),
+            accel_bias_m_per_s2: Vector3::from(self.accel_bias_m_per_s2),
+        }
+    }
+
+    /// The dead-reckoned position it holds.
+    pub(crate) fn dr_position(&self) -> Geodetic {
+        Geodetic {
+            lat_rad: self.dr_pos[0],
+            lon_rad: self.dr_pos[1],
+            height_m: self.dr_pos[2],
+        }
+    }
+
     /// A snapshot of a navigating filter of any size: its state, checkpoint (covariance and
     /// biases), dead-reckoned position, next output sequence numbers (solution, status) and,
     /// for the beam-level filter, its LDV calibration.
@@ -158,7 +204,7 @@ pub struct Navigator {
 impl Navigator {
     /// A navigator waiting for its hand-over.
     pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
-        Kf::new(kf_config(&cfg), &cfg.start).map_err(|e| FusionError::Filter(e.to_string()))?;
+        Kf::new(kf_config(&cfg), &cfg.start).map_err(FusionError::Filter)?;
         Ok(Self {
             fe: Frontend::new(&cfg),
             pacer: paced(&cfg),
@@ -170,20 +216,6 @@ impl Navigator {
             ldv_gated: 0,
             covariance_repairs: 0,
         })
-    }
-
-    /// True once started.
-    pub fn is_navigating(&self) -> bool {
-        self.nav.is_some()
-    }
-
-    /// Counters since the hand-over.
-    pub fn counters(&self) -> Counters {
-        Counters {
-            ldv_gated: self.ldv_gated,
-            covariance_repairs: self.covariance_repairs,
-            ..self.fe.counters
-        }
     }
 
     /// Starts navigating from a COMPLETE alignment at its `t_ns`; every sample pushed after
@@ -230,15 +262,16 @@ impl Navigator {
         if self.cfg.mode == Mode::PureSins {
             // Pure inertial: the vertical channel diverges within minutes (τ ≈ 570 s); hold it
             // to the height at alignment end, as a land INS without a barometer does.
-            let _ = mech.set_vertical_channel(VerticalChannel::Damped {
+            mech.set_vertical_channel(VerticalChannel::Damped {
                 height_ref_m: pos.height_m,
                 time_constant_s: PURE_SINS_VERTICAL_TAU_S,
-            });
+            })
+            .map_err(|source| StartError::VerticalChannel { seq: a.seq, source })?;
         }
         let mut kfc = kf_config(&self.cfg);
         kfc.initial.att_rad = Vector3::from(a.att_std_rad);
         kfc.initial.pos_m = Vector3::repeat(self.cfg.align.position_sigma_m);
-        let kf = Kf::new(kfc, &pos).map_err(|e| invalid(&e.to_string()))?;
+        let kf = Kf::new(kfc, &pos).map_err(|source| StartError::Filter { seq: a.seq, source })?;
         let gate = (self.cfg.gate_chi2 > 0.0).then_some(Gate {
             vector_max_nis: Some(self.cfg.gate_chi2),
             component_max_nis: None,
@@ -296,24 +329,23 @@ impl Navigator {
             vel_enu: Vector3::from(s.vel_enu_m_per_s),
             q_nb: quat_from_array(&s.q_nb),
         };
-        let mut kf = Kf::new(kf_config(&self.cfg), &pos).map_err(|e| invalid(&e.to_string()))?;
-        kf.restore(&kf::Checkpoint {
-            p: kf::StateMatrix::from_column_slice(&s.p),
-            gyro_bias_rad_per_s: Vector3::from(s.gyro_bias_rad_per_s),
-            accel_bias_m_per_s2: Vector3::from(s.accel_bias_m_per_s2),
-        })
-        .map_err(|e| invalid(&e.to_string()))?;
-        let dr_pos = Geodetic {
-            lat_rad: s.dr_pos[0],
-            lon_rad: s.dr_pos[1],
-            height_m: s.dr_pos[2],
+        let filter_refused = |source| StartError::Filter {
+            seq: s.nav_seq,
+            source,
         };
+        let mut kf = Kf::new(kf_config(&self.cfg), &pos).map_err(filter_refused)?;
+        kf.restore(&s.checkpoint()).map_err(filter_refused)?;
+        let dr_pos = s.dr_position();
         let mut mech = Mechanization::new(state);
         if self.cfg.mode == Mode::PureSins {
-            let _ = mech.set_vertical_channel(VerticalChannel::Damped {
+            mech.set_vertical_channel(VerticalChannel::Damped {
                 height_ref_m: pos.height_m,
                 time_constant_s: PURE_SINS_VERTICAL_TAU_S,
-            });
+            })
+            .map_err(|source| StartError::VerticalChannel {
+                seq: s.nav_seq,
+                source,
+            })?;
         }
         self.nav = Some(Box::new(Navigating {
             mech,
@@ -332,16 +364,6 @@ impl Navigator {
         self.status_seq = s.status_seq;
         self.fe.counters = Counters::default();
         Ok(())
-    }
-
-    /// One IMU sample: bookkeeping before the hand-over, SINS steps and a navigation solution
-    /// per IMU epoch after it (with the LDV samples measured inside its interval applied at
-    /// their instants: `stamps`).
-    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
-        let inc = self.fe.imu(s)?;
-        let mut steps = Vec::new();
-        self.pacer.push_imu(s, &inc, &mut steps);
-        self.run_steps(steps, out)
     }
 
     /// Runs paced steps in order; the first error is returned, the rest still run.
@@ -381,14 +403,18 @@ impl Navigator {
         if n.bridge_pending {
             n.bridge_pending = false;
             n.resumed_until_ns = s.t_ns + RESUMED_FLAG_NS;
-            bridge(&mut n.mech, &mut n.kf, s.t_ns.saturating_sub(s.interval_ns));
+            crate::cannot_fail(
+                &mut self.fe.counters.internal_errors,
+                "bridging a resumed outage",
+                bridge(&mut n.mech, &mut n.kf, s.t_ns.saturating_sub(s.interval_ns)),
+            );
         }
         let period_ns = self.fe.imu_period_ns;
         let Some(inc) =
             gap::prepare_increment(&mut n.gap, &mut n.mech, &mut n.kf, s, inc, period_ns).map_err(
                 |e| SampleError::Filter {
                     t_ns: s.t_ns,
-                    why: e.to_string(),
+                    source: e,
                 },
             )?
         else {
@@ -414,15 +440,6 @@ impl Navigator {
         ));
         self.nav_seq += 1;
         Ok(())
-    }
-
-    /// One LDV sample: bookkeeping before the hand-over; after it, dead reckoning in every mode
-    /// and the filter update in the aided modes.
-    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
-        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
-        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
-        let used = self.push_ldv_screened(&s, out);
-        self.fe.beam_masked(used, masked)
     }
 
     fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
@@ -476,7 +493,13 @@ impl Navigator {
         };
         n.last_ldv_ns = t_ns;
         // Dead reckoning runs in every mode, from the SINS attitude of this run.
-        let _ = n.dr.update(t_ns, &c_nb, &v_b);
+        crate::dead_reckon_step(
+            &mut n.dr,
+            t_ns,
+            &c_nb,
+            &v_b,
+            &mut self.fe.counters.internal_errors,
+        );
         // Stops feed dead reckoning only. As a zero-velocity update in the filter they made
         // the 2-D replica worse (11.5 m against 8.0 m median max): with the offline scale
         // factor ~0.09 % off, stops pull the filter's error budget (accelerometer bias, tilt)
@@ -548,10 +571,7 @@ impl Navigator {
         }
         n.gap
             .bridge_to(&mut n.mech, &mut n.kf, t_ns, period_ns, None)
-            .map_err(|e| SampleError::Filter {
-                t_ns,
-                why: e.to_string(),
-            })?;
+            .map_err(|e| SampleError::Filter { t_ns, source: e })?;
         let st = *n.mech.state();
         let health = health_bits(
             n,
@@ -568,6 +588,38 @@ impl Navigator {
         ));
         self.nav_seq += 1;
         Ok(())
+    }
+}
+
+impl SampleSink for Navigator {
+    /// True once started.
+    fn is_navigating(&self) -> bool {
+        self.nav.is_some()
+    }
+    /// Counters since the hand-over.
+    fn counters(&self) -> Counters {
+        Counters {
+            ldv_gated: self.ldv_gated,
+            covariance_repairs: self.covariance_repairs,
+            ..self.fe.counters
+        }
+    }
+    /// One IMU sample: bookkeeping before the hand-over, SINS steps and a navigation solution
+    /// per IMU epoch after it (with the LDV samples measured inside its interval applied at
+    /// their instants: `stamps`).
+    fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        let inc = self.fe.imu(s)?;
+        let mut steps = Vec::new();
+        self.pacer.push_imu(s, &inc, &mut steps);
+        self.run_steps(steps, out)
+    }
+    /// One LDV sample: bookkeeping before the hand-over; after it, dead reckoning in every mode
+    /// and the filter update in the aided modes.
+    fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
+        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
+        let used = self.push_ldv_screened(&s, out);
+        self.fe.beam_masked(used, masked)
     }
 }
 
@@ -604,7 +656,7 @@ pub(crate) fn sins_step<const S: usize>(
     kf.accumulate(&st, &c_nb, &mech.specific_force_n(), inc.dt_s)
         .map_err(|e| SampleError::Filter {
             t_ns: s.t_ns,
-            why: e.to_string(),
+            source: e,
         })?;
     Ok(st)
 }
@@ -618,10 +670,10 @@ pub(crate) fn bridge<const S: usize>(
     mech: &mut Mechanization,
     kf: &mut ErrorStateKf<S>,
     t_ns: u64,
-) {
+) -> Result<(), FilterError> {
     let st = *mech.state();
     if t_ns <= st.t_ns {
-        return;
+        return Ok(());
     }
     let gap_s = (t_ns - st.t_ns) as f64 * 1e-9;
     let (r_m, r_n) = ldvnav_nav::earth::radii(st.pos.lat_rad);
@@ -642,7 +694,9 @@ pub(crate) fn bridge<const S: usize>(
     cp.p[(kf::idx::LAT, kf::idx::LAT)] += (sp / (r_m + h)).powi(2);
     cp.p[(kf::idx::LON, kf::idx::LON)] += (sp / ((r_n + h) * st.pos.lat_rad.cos())).powi(2);
     cp.p[(kf::idx::HGT, kf::idx::HGT)] += sp * sp;
-    let _ = kf.restore(&cp);
+    // The grown covariance is finite whenever the filter's was (its health check keeps it
+    // so), so the restore cannot refuse it.
+    kf.restore(&cp)
 }
 
 /// The payload's mode code of a pipeline mode.

@@ -19,7 +19,8 @@ use std::collections::VecDeque;
 
 use ldvnav_samples::{AlignmentSolution, Sample, align_phase};
 
-use crate::beam::NavHalf;
+use crate::NavHalf;
+use crate::SampleSink;
 use crate::{Outputs, SampleError, Snapshot, StartError};
 
 /// See the module documentation.
@@ -189,19 +190,14 @@ impl NavStage {
         // to report (no output follows).
         if self.starts_with(s)
             && let Some(a) = self.pending.take()
-            && let Err(e) = self.navigator.start_with(&self.window, out)
+            && let Err(e) = self.navigator.start_with(&self.window, out, rejected)
         {
             rejected.push(SampleError::HandOver {
                 t_ns: a.trigger_t_ns,
                 source: e,
             });
         }
-        let r = match s {
-            Sample::Imu(i) => self.navigator.push_imu(i, out),
-            Sample::Ldv(l) => self.navigator.push_ldv(l, out),
-            Sample::Gps(g) => self.navigator.push_gps(g),
-        };
-        if let Err(e) = r {
+        if let Err(e) = self.navigator.push(s, out) {
             rejected.push(e);
         }
     }

@@ -62,7 +62,7 @@ fn bench(c: &mut Criterion) {
                 .expect("acc");
             kf.accumulate(black_box(&st), &c_nb, &f_n, 0.005)
                 .expect("acc");
-            kf.flush().expect("flush")
+            kf.flush()
         })
     });
 

@@ -506,7 +506,7 @@ impl<const S: usize> ErrorStateKf<S> {
         dt_s: f64,
     ) -> Result<(), FilterError> {
         check_predict_inputs(state, c_nb, f_n, dt_s)?;
-        self.flush()?;
+        self.flush();
         self.step(&state.pos, &state.vel_enu, c_nb, f_n, dt_s);
         Ok(())
     }
@@ -531,16 +531,17 @@ impl<const S: usize> ErrorStateKf<S> {
         p.v_dt += state.vel_enu * dt_s;
         p.pos = state.pos;
         if p.dt_s >= MAX_PENDING_S {
-            self.flush()?;
+            self.flush();
         }
         Ok(())
     }
 
-    /// Propagates the accumulated interval, if any.
-    pub fn flush(&mut self) -> Result<(), FilterError> {
+    /// Propagates the accumulated interval, if any. It cannot fail: every pending step was
+    /// checked when it was accumulated.
+    pub fn flush(&mut self) {
         let p = self.pending;
         if p.dt_s <= 0.0 {
-            return Ok(());
+            return;
         }
         self.pending = Pending::empty();
         let inv = 1.0 / p.dt_s;
@@ -557,7 +558,6 @@ impl<const S: usize> ErrorStateKf<S> {
                 dt,
             );
         }
-        Ok(())
     }
 
     /// Length of the accumulated, not yet propagated interval [s].
@@ -634,7 +634,7 @@ impl<const S: usize> ErrorStateKf<S> {
         check_finite("measurement z", z.as_slice())?;
         check_finite("measurement matrix H", h.as_slice())?;
         check_finite("measurement noise R", r.as_slice())?;
-        self.flush()?;
+        self.flush();
 
         let y = z - h * self.x;
         let ph_t: SMatrix<f64, S, M> = self.p * h.transpose();
@@ -727,8 +727,7 @@ impl<const S: usize> ErrorStateKf<S> {
     /// and returns the correction that was applied. P is unchanged (the reset is a shift of the
     /// error origin). Pending predictions are flushed first so that x refers to `state`'s time.
     pub fn feedback(&mut self, state: &mut NavState) -> SVector<f64, S> {
-        // Flushing cannot fail: the pending inputs were validated when accumulated.
-        let _ = self.flush();
+        self.flush();
         let x = self.x;
         correct_state(state, &x);
         // ε, ∇ are what is left after the current estimate is subtracted, so they add to it.
@@ -789,14 +788,14 @@ impl<const S: usize> ErrorStateKf<S> {
     /// Starts recording the forward pass for the fixed-interval smoother ([`crate::smoother`]),
     /// with the first mark now (`t_ns`). Call right after a feedback (x = 0).
     pub fn enable_smoothing(&mut self, t_ns: u64) {
-        let _ = self.flush();
+        self.flush();
         self.tap = Some(Box::new(crate::smoother::Tap::new(t_ns, &self.p)));
     }
 
     /// Closes a smoother interval at `t_ns` (after the feedback of that epoch). No-op unless
     /// smoothing is enabled.
     pub fn smoother_mark(&mut self, t_ns: u64) {
-        let _ = self.flush();
+        self.flush();
         let p = self.p;
         if let Some(t) = self.tap.as_deref_mut() {
             t.mark(t_ns, &p);
@@ -1504,7 +1503,7 @@ mod tests {
             a.predict(&st, &c, &f_n, 0.005).expect("predict");
             b.accumulate(&st, &c, &f_n, 0.005).expect("accumulate");
         }
-        b.flush().expect("flush");
+        b.flush();
         let (sa, sb) = (a.sigmas(&st.pos), b.sigmas(&st.pos));
         let rel = |x: &Vector3<f64>, y: &Vector3<f64>| (x - y).norm() / x.norm();
         println!(

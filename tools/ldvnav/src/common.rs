@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use ldvnav_fusion::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
-use ldvnav_fusion::{Fusion, FusionConfig, SampleError, run_streams_gps_until};
+use ldvnav_fusion::{Fusion, FusionConfig, SampleError, SampleSink, run_streams_gps_until};
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_record::{Recording, Writer, WriterOptions};
 use ldvnav_samples::{
@@ -211,6 +211,8 @@ pub struct RunOutput {
     pub align: Vec<AlignmentSolution>,
     /// Rejected input samples.
     pub errors: Vec<SampleError>,
+    /// The pipeline's health counters at the end of the run.
+    pub counters: ldvnav_fusion::Counters,
     /// With [`NavOptions::smooth`] in mode `ldv-beam`: the smoothed solutions.
     pub smoothed: Option<Vec<NavSolution>>,
     /// With smoothing: the smoothed LDV calibration [k, θ_m, ψ_m] and its 1σ per mark.
@@ -319,6 +321,7 @@ pub fn navigate_filtered(
         true
     });
     keep.finish(&mut out.nav, &mut out.status);
+    out.counters = fusion.counters();
     if cfg.mode == ldvnav_fusion::Mode::GnssIns {
         if out.nav.is_empty() {
             bail!("{NO_GNSS_ALIGNMENT}");

@@ -84,17 +84,42 @@ enum Command {
     Emulate(emulate::EmulateArgs),
 }
 
-fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
+/// The log subscriber (`RUST_LOG` overrides the default filter). The processes that run the
+/// service runtime (`service`, `record`, `fault`, `emulate`) log its lines at info and as the
+/// bare message, `<service>: …`, the form their logs and the tests read; the other commands
+/// log warnings in tracing's usual form.
+fn init_logging(command: &Command) {
+    let service = matches!(
+        command,
+        Command::Service(_) | Command::Record(_) | Command::Fault(_) | Command::Emulate(_)
+    );
+    let default = if service {
+        "warn,ldvnav_service=info"
+    } else {
+        "warn"
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| default.into());
+    // A service's stderr is its log file under the supervisor: colour codes only on a
+    // terminal.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let fmt = tracing_subscriber::fmt()
+        .with_env_filter(filter)
         .with_writer(std::io::stderr)
-        // A service's stderr is its log file under the supervisor: colour codes only on a
-        // terminal.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+        .with_ansi(ansi);
+    if service {
+        fmt.without_time()
+            .with_level(false)
+            .with_target(false)
+            .init();
+    } else {
+        fmt.init();
+    }
+}
+
+fn main() -> ExitCode {
     let cli = Cli::parse();
+    init_logging(&cli.command);
     // Services have their own documented exit codes.
     match cli.command {
         Command::Service(s) => return services::main(s),

@@ -6,7 +6,7 @@
 //! drives, as on a real car. Each seed calibrates afresh because the offline calibration's
 //! error is one GPS noise draw that every drive of a seed inherits: one calibration run shared
 //! by all seeds would make the median over seeds the median of a single draw. The rows use the
-//! calibration from GPS positions and velocity (`calibrate::Methods::COMBINED`); one more row
+//! calibration from GPS positions and velocity (`calibration::Methods::COMBINED`); one more row
 //! runs the 2-D filter with the paper's positions-only calibration of the same run, and the
 //! table reports both calibrations' errors.
 
@@ -18,6 +18,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use ldvnav_eval::median_and_worst;
 use ldvnav_eval::plot::{Line, line_chart};
+use ldvnav_fusion::calibration::{self, CalibReport};
 use ldvnav_fusion::config::{CalibrationFile, SensorFile};
 use ldvnav_fusion::{Fusion, Mode, run_streams_until};
 use ldvnav_nav::attitude::quat_from_array;
@@ -26,7 +27,6 @@ use ldvnav_samples::align_phase;
 use ldvnav_sim::{Scenario, SimOptions, VehicleParams};
 use serde::Serialize;
 
-use crate::calibrate::{self, CalibReport};
 use crate::common::{NavOptions, SensorData, load_sensors, navigate_filtered, simulate};
 use crate::evaluate::{self, PosSource, Report, gps_points};
 use crate::replica_beam;
@@ -317,16 +317,16 @@ fn calibration_run(x: &Study<'_>, seed: u64) -> Result<SeedCal> {
         perfect: false,
     };
     let (cd, _) = simulate(&x.calib_scn, copts, &format!("calibration {seed}"))?;
-    let run = |m| calibrate::calibrate(&x.sensors, &cd.imu, &cd.ldv, &cd.gps, m);
+    let run = |m| calibration::calibrate(&x.sensors, &cd.imu, &cd.ldv, &cd.gps, m);
     // The paper's calibration from the same run, for the comparison row.
     let (report, report_positions) = rayon::join(
-        || run(calibrate::Methods::COMBINED),
-        || run(calibrate::Methods::POSITIONS_ONLY),
+        || run(calibration::Methods::COMBINED),
+        || run(calibration::Methods::POSITIONS_ONLY),
     );
     let (report, report_positions) = (report?, report_positions?);
     Ok(SeedCal {
-        cal: calibrate::to_file(&report),
-        cal_positions: calibrate::to_file(&report_positions),
+        cal: calibration::to_file(&report),
+        cal_positions: calibration::to_file(&report_positions),
         report,
         noise_seed: copts.noise_seed,
     })

@@ -157,7 +157,13 @@ pub fn main(a: RunArgs) -> Result<()> {
         eprintln!("ldvnav: pure SINS: {v}");
     }
     for e in out.errors.iter().take(10) {
-        eprintln!("ldvnav: rejected: {e}");
+        eprintln!("ldvnav: rejected: {}", ldvnav_fusion::Chain(e));
+    }
+    if out.counters.internal_errors > 0 {
+        eprintln!(
+            "ldvnav: {} internal errors (results the pipeline holds impossible: a bug to report)",
+            out.counters.internal_errors
+        );
     }
     // IMU gaps (lost increments; a damaged chunk's among them) by the rule every consumer
     // applies, and the solutions the navigation flagged for them while it bridged them.

@@ -8,7 +8,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use ldvnav_fusion::config::{AlignSolverName, SensorFile};
-use ldvnav_fusion::{Fusion, Mode, Outputs};
+use ldvnav_fusion::{Fusion, Mode, Outputs, SampleSink};
 use ldvnav_nav::attitude::{attitude_error, quat_from_array, quat_to_euler, wrap_pi};
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_samples::{AlignmentSolution, TruthState, align_phase};
