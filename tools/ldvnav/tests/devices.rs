@@ -287,6 +287,18 @@ fn emulated_devices_with_drift_jitter_bit_errors_and_a_pulled_cable_navigate() {
          vs {ref_gap:.3} m",
         dev_rms / ref_rms
     );
+    // The reference itself, so that the ratios above cannot pass on a reference that got
+    // worse: the offline run of this drive is deterministic (0.738 m RMS, 0.346 m from the
+    // pulled cable on; RESULTS.md, "IMU gaps and device-bridged increments"); the bounds leave
+    // a third for retuning the filter, not for noise (there is none between runs).
+    assert!(
+        ref_rms < 1.0,
+        "simulator-source reference RMS {ref_rms:.3} m"
+    );
+    assert!(
+        ref_gap < 0.5,
+        "simulator-source reference after the pull {ref_gap:.3} m"
+    );
     assert!(dev_rms <= 1.2 * ref_rms, "{dev_rms:.3} m vs {ref_rms:.3} m");
     assert!(
         dev_gap <= 1.2 * ref_gap.max(0.05),
