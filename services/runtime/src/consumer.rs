@@ -67,7 +67,12 @@ impl Rejections {
     fn note(&mut self, e: &SampleError) {
         self.n += 1;
         if self.n <= LOG_FIRST_REJECTIONS || self.n.is_multiple_of(1000) {
-            tracing::warn!("{}: rejected ({} so far): {}", self.service, self.n, Chain(e));
+            tracing::warn!(
+                "{}: rejected ({} so far): {}",
+                self.service,
+                self.n,
+                Chain(e)
+            );
         }
     }
 }
@@ -412,7 +417,8 @@ impl Filter {
             tracing::warn!(
                 "navfilter: hand-over at {} ns precedes the oldest held sample ({} ns): \
                  starting late (not byte-identical with an offline run)",
-                l.trigger_t_ns, l.first_t_ns
+                l.trigger_t_ns,
+                l.first_t_ns
             );
         }
         self.publish(nav, st)

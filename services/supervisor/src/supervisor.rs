@@ -935,7 +935,10 @@ impl<'a> Supervisor<'a> {
                 Ok(Some(r)) => r,
                 Ok(None) => return,
                 Err(e) => {
-                    tracing::warn!(error = format!("{:#}", anyhow::Error::from(e)), "control request");
+                    tracing::warn!(
+                        error = format!("{:#}", anyhow::Error::from(e)),
+                        "control request"
+                    );
                     return;
                 }
             };

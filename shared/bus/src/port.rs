@@ -193,9 +193,7 @@ impl<T: Topic> Pub<T> {
     pub fn notify_pending(&mut self) -> Result<(), BusError> {
         if self.unnotified > 0 {
             self.unnotified = 0;
-            self.notifier
-                .notify()
-                .map_err(port_err::<T, _>("notify"))?;
+            self.notifier.notify().map_err(port_err::<T, _>("notify"))?;
         }
         Ok(())
     }

@@ -853,7 +853,7 @@ mod tests {
     /// forms that need the velocity refuse, naming the flag and the way out.
     #[test]
     fn positions_only_calibration_needs_no_gps_velocity() {
-        let (vehicle, imu, ldv, gps) = noise_free_run();
+        let (_, imu, ldv, gps) = noise_free_run();
         let no_velocity: Vec<GpsFix> = gps
             .iter()
             .map(|g| GpsFix {

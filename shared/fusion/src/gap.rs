@@ -367,10 +367,10 @@ pub(crate) fn prepare_increment<const S: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{NavHalf, SampleSink};
     use crate::config::{CalibrationFile, PAPER_2018_SENSORS, SensorFile};
     use crate::kf_config;
     use crate::{FusionConfig, Mode, Outputs};
+    use crate::{NavHalf, SampleSink};
     use ldvnav_nav::kf::Kf;
     use ldvnav_nav::ldv::Beam;
     use ldvnav_samples::{

@@ -98,8 +98,8 @@ fn init_logging(command: &Command) {
     } else {
         "warn"
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| default.into());
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
     // A service's stderr is its log file under the supervisor: colour codes only on a
     // terminal.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());

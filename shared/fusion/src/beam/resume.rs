@@ -4,11 +4,10 @@
 use ldvnav_nav::attitude::{Euler, quat_from_array};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_nav::kf::Checkpoint;
 use ldvnav_nav::kf_beam::{BeamFilter, NB};
 use ldvnav_nav::mech::Mechanization;
 use ldvnav_nav::state::NavState;
-use nalgebra::{SMatrix, Vector3};
+use nalgebra::Vector3;
 
 use super::{BeamNavigator, Running, beam_config};
 use crate::frontend::Frontend;
