@@ -126,7 +126,6 @@ pub fn main(a: CalibrateArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ldvnav_fusion::calibration::CalibReport;
     use ldvnav_fusion::config::CalibrationFile;
     use ldvnav_nav::earth::Geodetic;
     use ldvnav_sim::{Scenario, SimOptions};

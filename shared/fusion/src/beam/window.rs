@@ -34,6 +34,14 @@ use crate::navigator::StartError;
 use crate::{Navigator, Outputs, SampleError};
 use ldvnav_samples::Sample;
 
+/// How one pass over the window starts: the filter's configuration, whether it records for the
+/// smoother, and the covariance and biases it starts from (the first pass's smoothed ones).
+struct Pass<'a> {
+    bc: BeamConfig,
+    smoothing: bool,
+    restore: Option<&'a Checkpoint<NB>>,
+}
+
 impl BeamNavigator {
     /// Starts from the COMPLETE solution among `align` (with the window's TRACK epochs before
     /// it) and re-navigates the buffered window. Outputs of the window go to `out`, the
@@ -119,10 +127,12 @@ impl BeamNavigator {
             // Its refusals are the second pass's (the same samples), reported from there.
             let mut first_pass_rejected = Vec::new();
             self.begin(
-                bc1,
+                Pass {
+                    bc: bc1,
+                    smoothing: true,
+                    restore: None,
+                },
                 &state,
-                true,
-                None,
                 &buffered,
                 &mut Outputs::default(),
                 &mut first_pass_rejected,
@@ -172,10 +182,12 @@ impl BeamNavigator {
             self.covariance_repairs = 0;
         }
         self.begin(
-            bc,
+            Pass {
+                bc,
+                smoothing: self.smoothing,
+                restore: restore.as_ref(),
+            },
             &state,
-            self.smoothing,
-            restore.as_ref(),
             &buffered,
             out,
             rejected,
@@ -186,14 +198,17 @@ impl BeamNavigator {
     /// Starts the filter at `state` and navigates the buffered samples after it.
     fn begin(
         &mut self,
-        bc: BeamConfig,
+        pass: Pass<'_>,
         state: &NavState,
-        smoothing: bool,
-        restore: Option<&Checkpoint<NB>>,
         buffered: &[Sample],
         out: &mut Outputs,
         rejected: &mut Vec<SampleError>,
     ) -> Result<(), FilterError> {
+        let Pass {
+            bc,
+            smoothing,
+            restore,
+        } = pass;
         let mut filter = BeamFilter::new(bc, &state.pos)?;
         if let Some(cp) = restore {
             filter.kf_mut().restore(cp)?;
