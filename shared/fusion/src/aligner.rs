@@ -15,6 +15,7 @@ use ldvnav_samples::{
 };
 use nalgebra::{UnitQuaternion, Vector3};
 
+use crate::SampleSink;
 use crate::frontend::{Frontend, LdvReading};
 use crate::stamps::{Pacer, Step};
 use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, align_config, ldv_error};
@@ -70,9 +71,7 @@ pub struct Aligner {
 impl Aligner {
     /// An aligner parked at `cfg.start`, waiting for the vehicle to move.
     pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
-        align_config(&cfg)
-            .validate()
-            .map_err(|e| FusionError::Align(e.to_string()))?;
+        align_config(&cfg).validate().map_err(FusionError::Align)?;
         Ok(Self {
             fe: Frontend::new(&cfg),
             pacer: Pacer::new(cfg.ldv.latency_ns, false),
@@ -88,70 +87,6 @@ impl Aligner {
     /// True once a window has completed (the aligner then ignores its input).
     pub fn is_complete(&self) -> bool {
         matches!(self.phase, Phase::Done)
-    }
-
-    /// Input counters up to completion, and the failed windows.
-    pub fn counters(&self) -> Counters {
-        Counters {
-            align_failures: self.failures,
-            ..self.fe.counters
-        }
-    }
-
-    /// One IMU sample.
-    pub fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
-        if self.is_complete() {
-            return Ok(());
-        }
-        let inc = self.fe.imu(s)?;
-        if let Some(lv) = &mut self.track {
-            lv.dv_sum += inc.dv;
-            lv.dt_sum += inc.dt_s;
-            return Ok(());
-        }
-        let mut steps = self.pacer.buffer();
-        self.pacer.push_imu(s, &inc, &mut steps);
-        self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
-    }
-
-    /// One GNSS fix: the `gnss-track` solver's start (ignored by eq 8–24's solvers). Level from
-    /// the mean specific force since the previous fix, heading from the track (`gnss` module
-    /// documentation), published as a COMPLETE hand-over at the fix's instant with the
-    /// `gnss_ins.align_*` σ; the navigation filter then refines what GNSS and the LDV observe.
-    /// An increment that spans the fix's instant is taken whole by the filter after it: a
-    /// receiver stamped on IMU ticks (the simulator's) is exact, another one is off by under
-    /// one IMU interval of motion, far inside the start's position σ.
-    pub fn push_gps(&mut self, s: &GpsFix, out: &mut Outputs) -> Result<(), SampleError> {
-        if self.is_complete() {
-            return Ok(());
-        }
-        let Some(lv) = self.track.as_mut() else {
-            return Ok(());
-        };
-        crate::gnss::check_fix(s)?;
-        if s.status & gps_status::POSITION_VALID == 0 {
-            return Ok(());
-        }
-        let level = std::mem::take(lv);
-        lv.prev = Some(*s);
-        let Some(start) = crate::gnss::track_start(&self.cfg, &level, s) else {
-            return Ok(());
-        };
-        let base = AlignmentSolution {
-            window_start_ns: level.prev.map_or(s.t_ns, |p| p.t_ns),
-            trigger_t_ns: s.t_ns,
-            trigger_stream: stream_rank::GPS,
-            att_std_rad: start.att_sigma_rad.into(),
-            ..Default::default()
-        };
-        let st = start.state;
-        let sol = self.solution(base, st.t_ns, &st.q_nb, &st.pos, &st.vel_enu);
-        out.align.push(AlignmentSolution {
-            phase: align_phase::COMPLETE,
-            ..sol
-        });
-        self.phase = Phase::Done;
-        Ok(())
     }
 
     /// Runs paced steps in order until the window completes; `trigger` is the input sample
@@ -256,14 +191,6 @@ impl Aligner {
             }
         }
         Ok(())
-    }
-
-    /// One LDV sample.
-    pub fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
-        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
-        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
-        let used = self.push_ldv_screened(&s, out);
-        self.fe.beam_masked(used, masked)
     }
 
     fn push_ldv_screened(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
@@ -386,10 +313,7 @@ impl Aligner {
                 });
                 // Start over: the parked logic restarts the window at the next moving sample.
                 self.phase = Phase::Parked;
-                Err(SampleError::AlignmentFailed {
-                    t_ns,
-                    why: e.to_string(),
-                })
+                Err(SampleError::AlignmentFailed { t_ns, source: e })
             }
         }
     }
@@ -417,13 +341,10 @@ impl Aligner {
             phase: align_phase::FAILED,
             ..Default::default()
         });
-        SampleError::AlignmentFailed {
+        SampleError::AlignmentImuGap {
             t_ns: s.t_ns,
-            why: format!(
-                "IMU gap of {:.3} s before increment seq {} inside the window: restarting it",
-                gap_ns as f64 * 1e-9,
-                s.seq
-            ),
+            gap_s: gap_ns as f64 * 1e-9,
+            seq: s.seq,
         }
     }
 
@@ -453,7 +374,13 @@ impl Aligner {
         let c_end = res.c_nb;
         if res.t_end_ns > dr.t_ns() {
             let v_b_end = c_end.transpose() * res.vel_enu;
-            let _ = dr.update(res.t_end_ns, &c_end, &v_b_end);
+            crate::dead_reckon_step(
+                &mut dr,
+                res.t_end_ns,
+                &c_end,
+                &v_b_end,
+                &mut self.fe.counters.internal_errors,
+            );
         }
         let q_end = UnitQuaternion::from_matrix(&c_end);
         let sol = self.solution(base, res.t_end_ns, &q_end, &dr.position(), &res.vel_enu);
@@ -485,5 +412,84 @@ impl Aligner {
             vel_enu_m_per_s: (*vel_enu).into(),
             ..base
         }
+    }
+}
+
+impl SampleSink for Aligner {
+    /// Input counters up to completion, and the failed windows.
+    fn counters(&self) -> Counters {
+        Counters {
+            align_failures: self.failures,
+            ..self.fe.counters
+        }
+    }
+    /// One IMU sample.
+    fn push_imu(&mut self, s: &ImuIncrement, out: &mut Outputs) -> Result<(), SampleError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        let inc = self.fe.imu(s)?;
+        if let Some(lv) = &mut self.track {
+            lv.dv_sum += inc.dv;
+            lv.dt_sum += inc.dt_s;
+            return Ok(());
+        }
+        let mut steps = self.pacer.buffer();
+        self.pacer.push_imu(s, &inc, &mut steps);
+        self.run_steps(steps, (s.t_ns, stream_rank::IMU), out)
+    }
+
+    /// One GNSS fix: the `gnss-track` solver's start (ignored by eq 8–24's solvers). Level from
+    /// the mean specific force since the previous fix, heading from the track (`gnss` module
+    /// documentation), published as a COMPLETE hand-over at the fix's instant with the
+    /// `gnss_ins.align_*` σ; the navigation filter then refines what GNSS and the LDV observe.
+    /// An increment that spans the fix's instant is taken whole by the filter after it: a
+    /// receiver stamped on IMU ticks (the simulator's) is exact, another one is off by under
+    /// one IMU interval of motion, far inside the start's position σ.
+    fn push_gps(&mut self, s: &GpsFix, out: &mut Outputs) -> Result<(), SampleError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        let Some(lv) = self.track.as_mut() else {
+            return Ok(());
+        };
+        crate::gnss::check_fix(s)?;
+        if s.status & gps_status::POSITION_VALID == 0 {
+            return Ok(());
+        }
+        let level = std::mem::take(lv);
+        lv.prev = Some(*s);
+        let Some(start) = crate::gnss::track_start(&self.cfg, &level, s) else {
+            return Ok(());
+        };
+        let base = AlignmentSolution {
+            window_start_ns: level.prev.map_or(s.t_ns, |p| p.t_ns),
+            trigger_t_ns: s.t_ns,
+            trigger_stream: stream_rank::GPS,
+            att_std_rad: start.att_sigma_rad.into(),
+            ..Default::default()
+        };
+        let st = start.state;
+        let sol = self.solution(base, st.t_ns, &st.q_nb, &st.pos, &st.vel_enu);
+        out.align.push(AlignmentSolution {
+            phase: align_phase::COMPLETE,
+            ..sol
+        });
+        self.phase = Phase::Done;
+        Ok(())
+    }
+
+    /// One LDV sample.
+    fn push_ldv(&mut self, s: &LdvDoppler, out: &mut Outputs) -> Result<(), SampleError> {
+        // One bad beam masks that beam, not the sample (`frontend::screen_ldv`).
+        let (s, masked) = crate::frontend::screen_ldv(&self.cfg, s);
+        let used = self.push_ldv_screened(&s, out);
+        self.fe.beam_masked(used, masked)
+    }
+
+    /// Never: the aligner's output is the hand-over ([`Aligner::is_complete`]), not a
+    /// navigation solution.
+    fn is_navigating(&self) -> bool {
+        false
     }
 }
