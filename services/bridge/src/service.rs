@@ -1,0 +1,602 @@
+//! The `bridge` service: chosen iceoryx2 topics of one domain published on Zenoh keys
+//! `ldvnav/<vehicle>/<topic>` (`--out`), and Zenoh keys published into the domain (`--in`).
+//!
+//! Two halves of a vehicle's set (the sensors' computer, the navigation computer), each with
+//! its own supervisor and iceoryx2 domain, are joined by one bridge each: the acquisition side
+//! sends the sensor streams out, the navigation side takes them in and may send its solutions
+//! back or on to a fleet back end (docs/bridge.md).
+//!
+//! Per incoming topic it counts what it forwarded, what it refused (a wrong type or version, a
+//! malformed attachment: never published), what the producer's sequence numbers say was lost
+//! on the way, what arrived older than `--max-age-ms` (dropped: a live filter cannot use it)
+//! and the transport latency (the sending bridge's stamp against the receiving clock); the
+//! sums go into its heartbeat (`ctl status`: `samples_out`, `lost`), the detail into the
+//! `--stats` JSON file and a log line every 10 s.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::{Args, ValueEnum};
+use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
+use ldvnav_bus::{Delivery, WaitOutcome, Waiter};
+use ldvnav_samples::service_state;
+use ldvnav_service::{BusArgs, Failure, exit};
+use serde::Serialize;
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+use crate::topics::{self, InPort, OutPort, TOPICS};
+use crate::wire::Attachment;
+
+/// Zenoh's role for this process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    /// Talks directly to the peers it connects to or that connect to it (a vehicle's
+    /// computers on one network, no router needed).
+    Peer,
+    /// Only through the one router or peer it connects to (a vehicle behind a back end).
+    Client,
+}
+
+/// Zenoh arguments shared by the service and the fleet recorder.
+#[derive(Args, Debug, Clone)]
+pub struct ZenohArgs {
+    /// Zenoh mode.
+    #[arg(long = "zenoh-mode", value_enum, default_value = "peer")]
+    pub mode: ZenohMode,
+    /// Endpoint to listen on (repeatable; peer mode). Loopback by default: another address
+    /// opens the vehicle's streams, unauthenticated, to that network.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (repeatable), e.g. `tcp/10.0.0.2:7447`; retried until it answers.
+    #[arg(long)]
+    pub connect: Vec<String>,
+}
+
+/// The default listening endpoint of a peer: loopback only.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+
+impl ZenohArgs {
+    /// The Zenoh configuration: the mode, the endpoints, no multicast scouting (a bridge
+    /// talks to the endpoints it is given, never to whatever answers on the LAN).
+    pub fn config(&self) -> Result<zenoh::Config, Failure> {
+        let listen: Vec<String> = match (self.mode, self.listen.is_empty()) {
+            (ZenohMode::Peer, true) => vec![DEFAULT_LISTEN.to_string()],
+            _ => self.listen.clone(),
+        };
+        if self.mode == ZenohMode::Client && self.connect.is_empty() {
+            return Err(config_err(anyhow::anyhow!(
+                "--zenoh-mode client needs --connect ENDPOINT (the router or peer to talk through)"
+            )));
+        }
+        let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+        let mode = match self.mode {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+        };
+        let mut c = zenoh::Config::default();
+        let set = |c: &mut zenoh::Config, k: &str, v: String| {
+            c.insert_json5(k, &v)
+                .map_err(|e| config_err(anyhow::anyhow!("zenoh config `{k}` = {v}: {e}")))
+        };
+        set(&mut c, "mode", format!("\"{mode}\""))?;
+        set(&mut c, "listen/endpoints", json(&listen))?;
+        set(&mut c, "connect/endpoints", json(&self.connect))?;
+        set(&mut c, "scouting/multicast/enabled", "false".into())?;
+        // A peer that is not there yet (the other computer still booting) is retried, not
+        // fatal: both halves of a set start in any order.
+        if self.mode == ZenohMode::Peer {
+            set(&mut c, "connect/exit_on_failure", "false".into())?;
+        }
+        // Retried every second at most (Zenoh's default backs off to 4 s): a computer that
+        // comes up, or a link that comes back, is joined within a second.
+        set(
+            &mut c,
+            "connect/retry",
+            "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }".into(),
+        )?;
+        Ok(c)
+    }
+}
+
+/// Arguments of the bridge service.
+#[derive(Args, Debug, Clone)]
+pub struct BridgeArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub bus: BusArgs,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub zenoh: ZenohArgs,
+    /// The vehicle: the second part of every key (`ldvnav/<vehicle>/<topic>`).
+    #[arg(long, default_value = "vehicle")]
+    pub vehicle: String,
+    /// A topic of this domain to publish on Zenoh (repeatable): imu/increments, ldv/doppler,
+    /// gps/fix, align/solution, nav/solution, nav/filter_status, health/heartbeat.
+    #[arg(long = "out")]
+    pub out_topics: Vec<String>,
+    /// A topic to take from Zenoh into this domain (repeatable; any of `--out`'s but
+    /// health/heartbeat).
+    #[arg(long = "in")]
+    pub in_topics: Vec<String>,
+    /// Incoming samples older than this (the sending bridge's stamp against this host's
+    /// clock) are dropped and counted `expired` [ms]: after a link outage the backlog is
+    /// history, and a live set takes the outage as a gap. Needs the hosts' clocks in step
+    /// (PTP, NTP). 0: never (lossless replay).
+    #[arg(long, default_value_t = 0)]
+    pub max_age_ms: u64,
+    /// Per-topic counters and latency as JSON, rewritten every second.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+}
+
+fn config_err(e: impl Into<anyhow::Error>) -> Failure {
+    Failure {
+        code: exit::CONFIG,
+        error: e.into(),
+    }
+}
+fn bus_err(e: impl Into<anyhow::Error>) -> Failure {
+    Failure {
+        code: exit::BUS,
+        error: e.into(),
+    }
+}
+fn runtime(e: impl Into<anyhow::Error>) -> Failure {
+    Failure {
+        code: exit::RUNTIME,
+        error: e.into(),
+    }
+}
+
+/// A checked vehicle name: one key chunk, no wildcards.
+pub fn check_vehicle(v: &str) -> Result<(), Failure> {
+    let ok = !v.is_empty()
+        && v.len() <= 64
+        && v
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(config_err(anyhow::anyhow!(
+            "--vehicle {v:?}: 1–64 characters of [A-Za-z0-9_-] (it is one part of a Zenoh key)"
+        )))
+    }
+}
+
+/// The Zenoh key of a topic of a vehicle.
+pub fn key(vehicle: &str, topic: &str) -> String {
+    format!("ldvnav/{vehicle}/{topic}")
+}
+
+/// Latencies kept per topic for the percentiles (about 20 s of IMU at 200 Hz).
+const LATENCY_WINDOW: usize = 4096;
+
+/// Counters of one topic and direction.
+#[derive(Debug, Default, Serialize)]
+pub struct TopicStats {
+    /// The topic.
+    pub topic: String,
+    /// `out` (iceoryx2 → Zenoh) or `in` (Zenoh → iceoryx2).
+    pub direction: &'static str,
+    /// The Zenoh key.
+    pub key: String,
+    /// Samples forwarded.
+    pub forwarded: u64,
+    /// Incoming samples refused (wrong type or version, malformed), never published.
+    pub refused: u64,
+    /// Samples missing by the producers' sequence numbers (lost before this bridge).
+    pub lost: u64,
+    /// Sequence gaps (each a run of lost samples).
+    pub gaps: u64,
+    /// Incoming samples older than `--max-age-ms`, dropped.
+    pub expired: u64,
+    /// Incoming samples at or behind the last sequence number of their producer, dropped.
+    pub duplicates: u64,
+    /// Outgoing samples Zenoh did not take (a session error).
+    pub send_errors: u64,
+    /// Median latency over the last samples [ms] (incoming only).
+    pub latency_p50_ms: Option<f64>,
+    /// 99th percentile [ms].
+    pub latency_p99_ms: Option<f64>,
+    /// Largest latency since start [ms].
+    pub latency_max_ms: Option<f64>,
+    /// The last refusal, for the log.
+    pub last_refusal: Option<String>,
+    #[serde(skip)]
+    last_seq: HashMap<u128, u64>,
+    #[serde(skip)]
+    latencies_ns: VecDeque<i64>,
+    #[serde(skip)]
+    max_latency_ns: Option<i64>,
+    #[serde(skip)]
+    last_rx: Option<Instant>,
+    #[serde(skip)]
+    mean_interval_s: f64,
+}
+
+impl TopicStats {
+    fn new(topic: &str, direction: &'static str, key: String) -> Self {
+        Self {
+            topic: topic.into(),
+            direction,
+            key,
+            ..Self::default()
+        }
+    }
+
+    /// Accounts one received sample's sequence number; false: a duplicate (drop it).
+    fn sequence(&mut self, source: u128, seq: u64) -> bool {
+        match self.last_seq.insert(source, seq) {
+            Some(last) if seq <= last => {
+                self.last_seq.insert(source, last);
+                self.duplicates += 1;
+                false
+            }
+            Some(last) if seq > last + 1 => {
+                self.gaps += 1;
+                self.lost += seq - last - 1;
+                true
+            }
+            _ => true,
+        }
+    }
+
+    fn latency(&mut self, ns: i64) {
+        if self.latencies_ns.len() == LATENCY_WINDOW {
+            self.latencies_ns.pop_front();
+        }
+        self.latencies_ns.push_back(ns);
+        self.max_latency_ns = Some(self.max_latency_ns.map_or(ns, |m| m.max(ns)));
+    }
+
+    fn arrived(&mut self, now: Instant) {
+        if let Some(last) = self.last_rx {
+            let dt = now.duration_since(last).as_secs_f64();
+            self.mean_interval_s = if self.mean_interval_s == 0.0 {
+                dt
+            } else {
+                0.99 * self.mean_interval_s + 0.01 * dt
+            };
+        }
+        self.last_rx = Some(now);
+    }
+
+    /// An incoming topic that had samples and has had none for 1 s or 10 of its intervals.
+    fn silent(&self, now: Instant) -> bool {
+        self.last_rx.is_some_and(|t| {
+            now.duration_since(t).as_secs_f64() > (10.0 * self.mean_interval_s).max(1.0)
+        })
+    }
+
+    fn summarise(&mut self) {
+        let mut v: Vec<i64> = self.latencies_ns.iter().copied().collect();
+        v.sort_unstable();
+        let pick = |q: f64| {
+            (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize] as f64 / 1e6)
+        };
+        self.latency_p50_ms = pick(0.5);
+        self.latency_p99_ms = pick(0.99);
+        self.latency_max_ms = self.max_latency_ns.map(|m| m as f64 / 1e6);
+    }
+}
+
+/// The whole stats file.
+#[derive(Debug, Serialize)]
+struct StatsFile<'a> {
+    vehicle: &'a str,
+    mode: ZenohMode,
+    max_age_ms: u64,
+    topics: Vec<&'a TopicStats>,
+}
+
+/// Unix time now [ns].
+pub fn unix_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+fn check_topics(a: &BridgeArgs) -> Result<(), Failure> {
+    let mut problems = Vec::new();
+    for (flag, list) in [("--out", &a.out_topics), ("--in", &a.in_topics)] {
+        for t in list {
+            if topics::type_name(t).is_none() {
+                problems.push(format!(
+                    "{flag} {t:?}: not a bridged topic (one of {})",
+                    TOPICS.join(", ")
+                ));
+            }
+        }
+    }
+    if a.in_topics.iter().any(|t| t == "health/heartbeat") {
+        problems.push(
+            "--in health/heartbeat: another set's heartbeats would be taken for this set's \
+             services by its supervisor (a fleet back end reads them from Zenoh instead)"
+                .into(),
+        );
+    }
+    for t in &a.in_topics {
+        if a.out_topics.contains(t) {
+            problems.push(format!(
+                "{t:?} both --out and --in: the bridge would echo its own samples"
+            ));
+        }
+    }
+    if a.out_topics.is_empty() && a.in_topics.is_empty() {
+        problems.push("no topic to bridge: give --out TOPIC and/or --in TOPIC".into());
+    }
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        Err(config_err(anyhow::anyhow!("{}", problems.join("; "))))
+    }
+}
+
+/// Samples taken from one outgoing topic before the loop looks at the others and beats.
+const DRAIN_BATCH: usize = 2048;
+/// Received samples buffered per incoming topic between two passes of the loop.
+const IN_QUEUE: usize = 16_384;
+
+/// Runs the bridge until SIGTERM/SIGINT.
+pub fn run(a: BridgeArgs) -> Result<(), Failure> {
+    check_vehicle(&a.vehicle)?;
+    check_topics(&a)?;
+    let zcfg = a.zenoh.config()?;
+    let (bus, id) = a.bus.open("bridge")?;
+    let mut beat = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(bus_err)?;
+    beat.publish_now().map_err(bus_err)?;
+
+    let session = zenoh::open(zcfg)
+        .wait()
+        .map_err(|e| config_err(anyhow::anyhow!("cannot open the Zenoh session: {e}")))?;
+    // Live: never hold the set for a slow link (Zenoh drops, the far side counts the gap);
+    // lossless replay: wait for the link like the bus waits for its slowest consumer.
+    let (congestion, express) = match bus.delivery() {
+        Delivery::Live => (CongestionControl::Drop, true),
+        Delivery::Lossless => (CongestionControl::Block, false),
+    };
+
+    let mut waiter = Waiter::new();
+    let mut outs: Vec<(Box<dyn OutPort>, zenoh::pubsub::Publisher<'static>, TopicStats)> =
+        Vec::new();
+    for t in &a.out_topics {
+        let port = topics::out_port(&bus, t)
+            .unwrap_or_else(|| unreachable!("checked"))
+            .map_err(bus_err)?;
+        port.add_to(&mut waiter);
+        let k = key(&a.vehicle, t);
+        let publisher = session
+            .declare_publisher(k.clone())
+            .congestion_control(congestion)
+            .express(express)
+            .wait()
+            .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {k}: {e}")))?;
+        outs.push((port, publisher, TopicStats::new(t, "out", k)));
+    }
+    type InSub = zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >;
+    let mut ins: Vec<(Box<dyn InPort>, InSub, TopicStats)> = Vec::new();
+    for t in &a.in_topics {
+        let port = topics::in_port(&bus, t)
+            .unwrap_or_else(|| unreachable!("checked"))
+            .map_err(bus_err)?;
+        let k = key(&a.vehicle, t);
+        let sub = session
+            .declare_subscriber(k.clone())
+            .with(zenoh::handlers::FifoChannel::new(IN_QUEUE))
+            .wait()
+            .map_err(|e| runtime(anyhow::anyhow!("zenoh subscriber {k}: {e}")))?;
+        ins.push((port, sub, TopicStats::new(t, "in", k)));
+    }
+    eprintln!(
+        "{id}: up, vehicle {:?}, zenoh {:?} listen {:?} connect {:?}, out {:?}, in {:?}, max age {} ms",
+        a.vehicle,
+        a.zenoh.mode,
+        a.zenoh.listen,
+        a.zenoh.connect,
+        a.out_topics,
+        a.in_topics,
+        a.max_age_ms
+    );
+    beat.set_state(service_state::READY).map_err(bus_err)?;
+
+    let max_age_ns = (a.max_age_ms as i64).saturating_mul(1_000_000);
+    // Incoming samples are polled: Zenoh delivers them on its own threads, so the loop wakes
+    // every millisecond while it has incoming topics (the latency it adds is under 1 ms).
+    let idle_wait = if ins.is_empty() {
+        Duration::from_millis(100)
+    } else {
+        Duration::from_millis(1)
+    };
+    let mut next_stats = Instant::now() + Duration::from_secs(1);
+    let mut next_log = Instant::now() + Duration::from_secs(10);
+    let mut degraded_topics: Vec<String> = Vec::new();
+    while !bus.stop_requested() {
+        for (port, publisher, st) in outs.iter_mut() {
+            let sent_unix_ns = unix_ns();
+            port.drain(DRAIN_BATCH, &mut |s| {
+                let att = Attachment {
+                    type_name: topics::type_name(&st.topic).unwrap_or_default().to_string(),
+                    seq: s.seq,
+                    sent_unix_ns,
+                    source: s.origin,
+                }
+                .encode();
+                match publisher.put(s.bytes.to_vec()).attachment(att).wait() {
+                    Ok(()) => st.forwarded += 1,
+                    Err(_) => st.send_errors += 1,
+                }
+            })
+            .map_err(runtime)?;
+        }
+        let now = Instant::now();
+        for (port, sub, st) in ins.iter_mut() {
+            while let Ok(Some(sample)) = sub.try_recv() {
+                st.arrived(now);
+                let payload = sample.payload().to_bytes();
+                let att = sample.attachment().map(|z| z.to_bytes());
+                // Checked before anything is published: a refused sample never enters the set.
+                let parsed = match att.as_deref().map(Attachment::decode) {
+                    Some(Ok(p)) => Some(p),
+                    _ => None,
+                };
+                if let Some(p) = &parsed {
+                    let latency = unix_ns() - p.sent_unix_ns;
+                    if !st.sequence(p.source, p.seq) {
+                        continue;
+                    }
+                    st.latency(latency);
+                    if max_age_ns > 0 && latency > max_age_ns {
+                        st.expired += 1;
+                        continue;
+                    }
+                }
+                match port.publish(&payload, att.as_deref()).map_err(runtime)? {
+                    Ok(_) => st.forwarded += 1,
+                    Err(e) => {
+                        st.refused += 1;
+                        if st.refused == 1 || st.refused.is_power_of_two() {
+                            eprintln!("{id}: {}: refused ({} so far): {e}", st.key, st.refused);
+                        }
+                        st.last_refusal = Some(e.to_string());
+                    }
+                }
+            }
+        }
+
+        let all = outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2));
+        let (fwd, refused, lost) = all.fold((0, 0, 0), |(f, r, l), s| {
+            (f + s.forwarded, r + s.refused, l + s.lost + s.expired)
+        });
+        beat.set_counters(fwd, refused, lost);
+        let silent: Vec<String> = ins
+            .iter()
+            .filter(|i| i.2.silent(now))
+            .map(|i| i.2.topic.clone())
+            .collect();
+        if silent != degraded_topics {
+            let state = if silent.is_empty() {
+                eprintln!("{id}: every incoming topic flows again");
+                service_state::READY
+            } else {
+                eprintln!("{id}: silent (link down?): {}", silent.join(", "));
+                service_state::DEGRADED
+            };
+            beat.set_state(state).map_err(bus_err)?;
+            degraded_topics = silent;
+        }
+        beat.tick().map_err(bus_err)?;
+
+        if now >= next_stats {
+            next_stats = now + Duration::from_secs(1);
+            for s in outs.iter_mut().map(|o| &mut o.2).chain(ins.iter_mut().map(|i| &mut i.2)) {
+                s.summarise();
+            }
+            if let Some(path) = &a.stats {
+                let file = StatsFile {
+                    vehicle: &a.vehicle,
+                    mode: a.zenoh.mode,
+                    max_age_ms: a.max_age_ms,
+                    topics: outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2)).collect(),
+                };
+                let text = serde_json::to_string_pretty(&file).unwrap_or_default();
+                let tmp = path.with_extension("json.tmp");
+                if std::fs::write(&tmp, text).is_ok() {
+                    let _ = std::fs::rename(&tmp, path);
+                }
+            }
+            if now >= next_log {
+                next_log = now + Duration::from_secs(10);
+                for s in outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2)) {
+                    eprintln!(
+                        "{id}: {} {}: forwarded {} refused {} lost {} ({} gaps) expired {} \
+                         duplicates {} latency p50 {:.2?} p99 {:.2?} max {:.2?} ms",
+                        s.direction,
+                        s.key,
+                        s.forwarded,
+                        s.refused,
+                        s.lost,
+                        s.gaps,
+                        s.expired,
+                        s.duplicates,
+                        s.latency_p50_ms,
+                        s.latency_p99_ms,
+                        s.latency_max_ms
+                    );
+                }
+            }
+        }
+        if waiter.wait(idle_wait) == WaitOutcome::Interrupted && bus.stop_requested() {
+            break;
+        }
+    }
+    beat.stopping();
+    let _ = session.close().wait();
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_gaps_duplicates_and_new_producers() {
+        let mut s = TopicStats::default();
+        assert!(s.sequence(1, 10));
+        assert!(s.sequence(1, 11));
+        assert!(s.sequence(1, 15)); // 12, 13, 14 lost
+        assert_eq!((s.lost, s.gaps), (3, 1));
+        assert!(!s.sequence(1, 15)); // the same again
+        assert!(!s.sequence(1, 3)); // behind
+        assert_eq!(s.duplicates, 2);
+        // A restarted producer (a new publisher id) starts again at 0: no loss.
+        assert!(s.sequence(2, 0));
+        assert!(s.sequence(1, 16));
+        assert_eq!((s.lost, s.gaps), (3, 1));
+    }
+
+    #[test]
+    fn latency_percentiles() {
+        let mut s = TopicStats::default();
+        for ms in 1..=100 {
+            s.latency(ms * 1_000_000);
+        }
+        s.summarise();
+        assert_eq!(s.latency_p50_ms, Some(51.0)); // index round(99 × 0.5) = 50
+        assert_eq!(s.latency_p99_ms, Some(99.0));
+        assert_eq!(s.latency_max_ms, Some(100.0));
+    }
+
+    #[test]
+    fn bad_configuration_is_named() {
+        let parse = |args: &[&str]| {
+            use clap::Parser;
+            #[derive(Parser)]
+            struct Cli {
+                #[command(flatten)]
+                a: BridgeArgs,
+            }
+            let mut v = vec!["x"];
+            v.extend_from_slice(args);
+            Cli::parse_from(v).a
+        };
+        let e = check_topics(&parse(&["--out", "imu/nothing"])).unwrap_err();
+        assert!(format!("{}", e.error).contains("imu/nothing"));
+        let e = check_topics(&parse(&["--in", "health/heartbeat"])).unwrap_err();
+        assert!(format!("{}", e.error).contains("supervisor"));
+        let e = check_topics(&parse(&["--in", "nav/solution", "--out", "nav/solution"])).unwrap_err();
+        assert!(format!("{}", e.error).contains("echo"));
+        assert!(check_topics(&parse(&["--out", "imu/increments", "--in", "nav/solution"])).is_ok());
+        assert!(check_vehicle("car-1").is_ok());
+        assert!(check_vehicle("car/1").is_err());
+        assert!(check_vehicle("*").is_err());
+        let z = parse(&["--zenoh-mode", "client", "--out", "imu/increments"]);
+        assert!(z.zenoh.config().is_err());
+    }
+}

@@ -1,0 +1,207 @@
+//! The streams a bridge can carry, by their topic: the iceoryx2 service name without its
+//! `ldvnav/` prefix (`imu/increments`), which is also the recordings' MCAP topic without its
+//! leading `/` and the last part of the Zenoh key `ldvnav/<vehicle>/<topic>`.
+
+use ldvnav_bus::catalogue::{
+    Align, FilterStatusTopic, Gps, HeartbeatTopic, Imu, Ldv, Nav, Topic,
+};
+use ldvnav_bus::{Bus, BusError, Pub, Sub, Waiter};
+use ldvnav_record::{PublisherId, Recorder, WriteError};
+
+use crate::wire::{self, Attachment, Plain, WireError};
+
+/// Every topic a bridge carries, in the order `--help` lists them.
+pub const TOPICS: [&str; 7] = [
+    "imu/increments",
+    "ldv/doppler",
+    "gps/fix",
+    "align/solution",
+    "nav/solution",
+    "nav/filter_status",
+    "health/heartbeat",
+];
+
+/// The topic of a catalogue service.
+fn topic_of<T: Topic>() -> &'static str {
+    T::NAME.strip_prefix("ldvnav/").unwrap_or(T::NAME)
+}
+
+/// Calls `$body` with `$T` bound to the catalogue topic named `$name`, or evaluates `$none`.
+macro_rules! with_topic {
+    ($name:expr, $T:ident => $body:expr, _ => $none:expr) => {{
+        let n: &str = $name;
+        if n == topic_of::<Imu>() {
+            type $T = Imu;
+            $body
+        } else if n == topic_of::<Ldv>() {
+            type $T = Ldv;
+            $body
+        } else if n == topic_of::<Gps>() {
+            type $T = Gps;
+            $body
+        } else if n == topic_of::<Align>() {
+            type $T = Align;
+            $body
+        } else if n == topic_of::<Nav>() {
+            type $T = Nav;
+            $body
+        } else if n == topic_of::<FilterStatusTopic>() {
+            type $T = FilterStatusTopic;
+            $body
+        } else if n == topic_of::<HeartbeatTopic>() {
+            type $T = HeartbeatTopic;
+            $body
+        } else {
+            $none
+        }
+    }};
+}
+
+/// The versioned payload type of a topic.
+pub fn type_name(topic: &str) -> Option<&'static str> {
+    with_topic!(topic, T => Some(<<T as Topic>::Payload as Plain>::TYPE_NAME), _ => None)
+}
+
+/// A sample taken from iceoryx2 for Zenoh.
+pub struct Outgoing<'a> {
+    /// The payload's bytes.
+    pub bytes: &'a [u8],
+    /// Its sequence number.
+    pub seq: u64,
+    /// Its producer's iceoryx2 publisher id.
+    pub origin: u128,
+}
+
+/// The iceoryx2 side of an outgoing topic: a subscriber.
+pub trait OutPort {
+    /// Adds the subscriber's wake-up to `w`.
+    fn add_to(&self, w: &mut Waiter);
+    /// Hands up to `max` waiting samples to `f`; returns how many.
+    fn drain(
+        &mut self,
+        max: usize,
+        f: &mut dyn FnMut(Outgoing<'_>),
+    ) -> Result<usize, BusError>;
+}
+
+struct SubPort<T: Topic>(Sub<T>);
+
+impl<T: Topic> OutPort for SubPort<T>
+where
+    T::Payload: Plain + SeqOf,
+{
+    fn add_to(&self, w: &mut Waiter) {
+        w.add(&self.0);
+    }
+
+    fn drain(
+        &mut self,
+        max: usize,
+        f: &mut dyn FnMut(Outgoing<'_>),
+    ) -> Result<usize, BusError> {
+        let _ = self.0.take_events();
+        let mut n = 0;
+        while n < max {
+            let Some(r) = self.0.try_recv()? else { break };
+            f(Outgoing {
+                bytes: wire::to_bytes(&r.value),
+                seq: r.value.seq_of(),
+                origin: r.origin,
+            });
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// The producer sequence number of a payload (the `seq` field every payload has).
+pub trait SeqOf {
+    /// `seq`.
+    fn seq_of(&self) -> u64;
+}
+
+macro_rules! seq_of {
+    ($($t:ty),*) => {$(impl SeqOf for $t { fn seq_of(&self) -> u64 { self.seq } })*};
+}
+seq_of!(
+    ldvnav_samples::ImuIncrement,
+    ldvnav_samples::LdvDoppler,
+    ldvnav_samples::GpsFix,
+    ldvnav_samples::AlignmentSolution,
+    ldvnav_samples::NavSolution,
+    ldvnav_samples::FilterStatus,
+    ldvnav_samples::Heartbeat
+);
+
+/// A subscriber of `topic` in the bus's domain.
+pub fn out_port(bus: &Bus, topic: &str) -> Option<Result<Box<dyn OutPort>, BusError>> {
+    with_topic!(topic, T => Some(Sub::<T>::new(bus).map(|s| Box::new(SubPort(s)) as Box<dyn OutPort>)), _ => None)
+}
+
+/// The iceoryx2 side of an incoming topic: a publisher.
+pub trait InPort {
+    /// Checks and publishes one received sample; returns its attachment.
+    fn publish(
+        &mut self,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+    ) -> Result<Result<Attachment, WireError>, BusError>;
+}
+
+struct PubPort<T: Topic>(Pub<T>);
+
+impl<T: Topic> InPort for PubPort<T>
+where
+    T::Payload: Plain,
+{
+    fn publish(
+        &mut self,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+    ) -> Result<Result<Attachment, WireError>, BusError> {
+        match wire::decode::<T::Payload>(payload, attachment) {
+            Ok((v, a)) => {
+                self.0.send(&v)?;
+                Ok(Ok(a))
+            }
+            Err(e) => Ok(Err(e)),
+        }
+    }
+}
+
+/// A publisher of `topic` in the bus's domain.
+pub fn in_port(bus: &Bus, topic: &str) -> Option<Result<Box<dyn InPort>, BusError>> {
+    with_topic!(topic, T => Some(Pub::<T>::new(bus).map(|p| Box::new(PubPort(p)) as Box<dyn InPort>)), _ => None)
+}
+
+/// Decodes a sample of `topic` and records it (the fleet recorder). `Ok(None)`: not a topic
+/// of the bridge (another application's key under `ldvnav/`), ignored.
+pub fn record(
+    rec: &mut Recorder,
+    topic: &str,
+    payload: &[u8],
+    attachment: Option<&[u8]>,
+    receive_wall_ns: u64,
+) -> Option<Result<Result<Attachment, WireError>, WriteError>> {
+    with_topic!(topic, T => Some(match wire::decode::<<T as Topic>::Payload>(payload, attachment) {
+        Ok((v, a)) => rec.record(PublisherId(a.source), &v, receive_wall_ns).map(|()| Ok(a)),
+        Err(e) => Ok(Err(e)),
+    }), _ => None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every listed topic has its payload, and it is the stream table's for the sensors.
+    #[test]
+    fn topics_resolve() {
+        for t in TOPICS {
+            assert!(type_name(t).is_some(), "{t}");
+        }
+        for s in ldvnav_samples::STREAMS {
+            assert_eq!(type_name(&s.topic[1..]), Some(s.payload), "{}", s.name);
+        }
+        assert_eq!(type_name("nav/nothing"), None);
+    }
+}
