@@ -441,32 +441,30 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
                 st.arrived(now);
                 let payload = sample.payload().to_bytes();
                 let att = sample.attachment().map(|z| z.to_bytes());
-                // Checked before anything is published: a refused sample never enters the set.
-                let parsed = match att.as_deref().map(Attachment::decode) {
-                    Some(Ok(p)) => Some(p),
-                    _ => None,
-                };
-                if let Some(p) = &parsed {
-                    let latency = unix_ns() - p.sent_unix_ns;
-                    if !st.sequence(p.source, p.seq) {
-                        continue;
-                    }
-                    st.latency(latency);
-                    if max_age_ns > 0 && latency > max_age_ns {
-                        st.expired += 1;
-                        continue;
-                    }
-                }
-                match port.publish(&payload, att.as_deref()).map_err(runtime)? {
-                    Ok(_) => st.forwarded += 1,
+                // Checked before anything is counted or published: a refused sample never
+                // enters the set, nor the loss and latency figures.
+                let p = match port.accept(&payload, att.as_deref()) {
+                    Ok(p) => p,
                     Err(e) => {
                         st.refused += 1;
-                        if st.refused == 1 || st.refused.is_power_of_two() {
+                        if st.refused.is_power_of_two() {
                             eprintln!("{id}: {}: refused ({} so far): {e}", st.key, st.refused);
                         }
                         st.last_refusal = Some(e.to_string());
+                        continue;
                     }
+                };
+                if !st.sequence(p.source, p.seq) {
+                    continue;
                 }
+                let latency = unix_ns() - p.sent_unix_ns;
+                st.latency(latency);
+                if max_age_ns > 0 && latency > max_age_ns {
+                    st.expired += 1;
+                    continue;
+                }
+                port.publish().map_err(runtime)?;
+                st.forwarded += 1;
             }
         }
 

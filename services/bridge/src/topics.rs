@@ -138,40 +138,39 @@ pub fn out_port(bus: &Bus, topic: &str) -> Option<Result<Box<dyn OutPort>, BusEr
     with_topic!(topic, T => Some(Sub::<T>::new(bus).map(|s| Box::new(SubPort(s)) as Box<dyn OutPort>)), _ => None)
 }
 
-/// The iceoryx2 side of an incoming topic: a publisher.
+/// The iceoryx2 side of an incoming topic: a publisher. A sample is checked first
+/// ([`InPort::accept`]: type, version, size), accounted by the caller, then published
+/// ([`InPort::publish`]).
 pub trait InPort {
-    /// Checks and publishes one received sample; returns its attachment.
-    fn publish(
-        &mut self,
-        payload: &[u8],
-        attachment: Option<&[u8]>,
-    ) -> Result<Result<Attachment, WireError>, BusError>;
+    /// Decodes and keeps one received sample; its attachment, or why it is refused.
+    fn accept(&mut self, payload: &[u8], attachment: Option<&[u8]>) -> Result<Attachment, WireError>;
+    /// Publishes the sample [`InPort::accept`] kept last.
+    fn publish(&mut self) -> Result<(), BusError>;
 }
 
-struct PubPort<T: Topic>(Pub<T>);
+struct PubPort<T: Topic>(Pub<T>, Option<T::Payload>);
 
 impl<T: Topic> InPort for PubPort<T>
 where
     T::Payload: Plain,
 {
-    fn publish(
-        &mut self,
-        payload: &[u8],
-        attachment: Option<&[u8]>,
-    ) -> Result<Result<Attachment, WireError>, BusError> {
-        match wire::decode::<T::Payload>(payload, attachment) {
-            Ok((v, a)) => {
-                self.0.send(&v)?;
-                Ok(Ok(a))
-            }
-            Err(e) => Ok(Err(e)),
+    fn accept(&mut self, payload: &[u8], attachment: Option<&[u8]>) -> Result<Attachment, WireError> {
+        let (v, a) = wire::decode::<T::Payload>(payload, attachment)?;
+        self.1 = Some(v);
+        Ok(a)
+    }
+
+    fn publish(&mut self) -> Result<(), BusError> {
+        match self.1.take() {
+            Some(v) => self.0.send(&v).map(|_| ()),
+            None => Ok(()),
         }
     }
 }
 
 /// A publisher of `topic` in the bus's domain.
 pub fn in_port(bus: &Bus, topic: &str) -> Option<Result<Box<dyn InPort>, BusError>> {
-    with_topic!(topic, T => Some(Pub::<T>::new(bus).map(|p| Box::new(PubPort(p)) as Box<dyn InPort>)), _ => None)
+    with_topic!(topic, T => Some(Pub::<T>::new(bus).map(|p| Box::new(PubPort(p, None)) as Box<dyn InPort>)), _ => None)
 }
 
 /// Decodes a sample of `topic` and records it (the fleet recorder). `Ok(None)`: not a topic

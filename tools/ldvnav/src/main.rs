@@ -66,8 +66,9 @@ enum Command {
     /// A fault-injecting IMU or LDV producer (what `ldvnav ctl swap` puts in place of an
     /// acquisition service; same as the `ldvnav-fault` binary).
     Fault(ldvnav_fault::FaultArgs),
-    /// Attach a recorder to a running set (every stream into MCAP; SIGINT/SIGTERM finishes the file).
-    Record(ldvnav_service::RecorderArgs),
+    /// Attach a recorder to a running set (every stream into MCAP; SIGINT/SIGTERM finishes the
+    /// file), or with `--zenoh` record a fleet's vehicles from Zenoh, one MCAP per vehicle.
+    Record(RecordArgs),
     /// Run one service process of the set (the same code as the stand-alone service binaries).
     #[command(subcommand)]
     Service(services::ServiceCommand),
@@ -84,6 +85,47 @@ enum Command {
     Emulate(emulate::EmulateArgs),
 }
 
+/// `ldvnav record`.
+#[derive(clap::Args)]
+struct RecordArgs {
+    #[command(flatten)]
+    rec: ldvnav_service::RecorderArgs,
+    /// Record from Zenoh instead of a local set: the endpoint of a vehicle's bridge or of a
+    /// router (repeatable), e.g. `tcp/10.0.0.7:7447`; `--out` is then a directory holding
+    /// `<vehicle>.mcap` per vehicle (docs/bridge.md). Runs the `ldvnav-bridge` binary next to
+    /// this one.
+    #[arg(long)]
+    zenoh: Vec<String>,
+    /// With `--zenoh`: the vehicle to record, or `*` for all.
+    #[arg(long, requires = "zenoh", default_value = "*")]
+    vehicle: String,
+}
+
+/// `ldvnav record --zenoh`: runs `ldvnav-bridge record` in this process's place (its own
+/// binary, so that this one does not link Zenoh); returns only when that fails.
+fn record_zenoh(a: &RecordArgs) -> ExitCode {
+    use std::os::unix::process::CommandExt;
+    let bridge = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join("ldvnav-bridge")));
+    let Some(bridge) = bridge.filter(|b| b.is_file()) else {
+        eprintln!(
+            "ldvnav record --zenoh: the ldvnav-bridge binary is not next to ldvnav; build it with \
+             `cargo build --release -p ldvnav-bridge`"
+        );
+        return ExitCode::from(ldvnav_service::exit::CONFIG);
+    };
+    let mut c = std::process::Command::new(&bridge);
+    c.args(["record", "--vehicle", &a.vehicle, "--out"])
+        .arg(&a.rec.out);
+    for e in &a.zenoh {
+        c.args(["--connect", e]);
+    }
+    let e = c.exec();
+    eprintln!("ldvnav record --zenoh: cannot run {}: {e}", bridge.display());
+    ExitCode::from(ldvnav_service::exit::RUNTIME)
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -98,7 +140,8 @@ fn main() -> ExitCode {
     // Services have their own documented exit codes.
     match cli.command {
         Command::Service(s) => return services::main(s),
-        Command::Record(a) => {
+        Command::Record(a) if !a.zenoh.is_empty() => return record_zenoh(&a),
+        Command::Record(RecordArgs { rec: a, .. }) => {
             // Attaching to a set that is not there would record nothing, silently (and
             // create the domain's files).
             match ldvnav_bus::Domain::new(&a.bus.domain) {

@@ -86,3 +86,67 @@ pub fn adaptive_speed(max: u32, min: u32) -> u32 {
     eprintln!("CPU share {share:.2}: live set at {speed}× real time");
     speed
 }
+
+/// The smoke scenario and its sensor sheet, absolute.
+pub fn smoke_paths() -> (String, String) {
+    (
+        root()
+            .join("config/scenarios/smoke.toml")
+            .display()
+            .to_string(),
+        root()
+            .join("config/sensors/smoke.toml")
+            .display()
+            .to_string(),
+    )
+}
+
+/// Truth and the offline (in-process) solution of the smoke drive (noise and vehicle seed 1,
+/// the simulator source's defaults) in `mode`.
+pub fn smoke_offline_in(
+    mode: ldvnav_fusion::Mode,
+) -> (
+    Vec<ldvnav_samples::TruthState>,
+    Vec<ldvnav_samples::NavSolution>,
+) {
+    let (scn, sensors) = smoke_paths();
+    let sc = ldvnav_sim::Scenario::load(&scn).unwrap();
+    let sheet = ldvnav_fusion::config::SensorFile::load(Path::new(&sensors)).unwrap();
+    let (mut truth, mut imu, mut ldv) = (Vec::new(), Vec::new(), Vec::new());
+    for s in ldvnav_sim::Simulator::new(
+        &sc,
+        ldvnav_sim::SimOptions {
+            noise_seed: 1,
+            vehicle_seed: 1,
+            perfect: false,
+        },
+    )
+    .unwrap()
+    {
+        match s {
+            ldvnav_sim::SimSample::Truth(t) => truth.push(t),
+            ldvnav_sim::SimSample::Imu(i) => imu.push(i),
+            ldvnav_sim::SimSample::Ldv(l) => ldv.push(l),
+            ldvnav_sim::SimSample::Gps(_) => {}
+        }
+    }
+    let cfg = sheet.to_config(mode, sc.start.pos, &Default::default());
+    let mut f = ldvnav_fusion::Fusion::new(cfg).unwrap();
+    let mut navs = Vec::new();
+    ldvnav_fusion::run_streams(&mut f, &imu, &ldv, |o| navs.extend_from_slice(&o.nav));
+    (truth, navs)
+}
+
+/// Largest horizontal distance of the solutions from the truth at their time stamps [m].
+pub fn max_error_m(truth: &[ldvnav_samples::TruthState], navs: &[ldvnav_samples::NavSolution]) -> f64 {
+    const R: f64 = 6_371_000.0;
+    navs.iter()
+        .filter_map(|n| {
+            let i = truth.partition_point(|t| t.t_ns < n.t_ns);
+            let t = truth.get(i)?;
+            let de = (n.lon_rad - t.lon_rad) * R * t.lat_rad.cos();
+            let dn = (n.lat_rad - t.lat_rad) * R;
+            Some(de.hypot(dn))
+        })
+        .fold(0.0, f64::max)
+}

@@ -56,6 +56,15 @@ impl std::ops::DerefMut for Up {
 }
 
 impl Up {
+    /// A supervisor started some other way (in a network namespace: `ip netns exec … ldvnav
+    /// up`, which execs into `ldvnav`, so the child is the supervisor itself).
+    pub fn from_parts(child: Child, stderr: std::thread::JoinHandle<String>) -> Self {
+        Up {
+            child,
+            stderr: Some(stderr),
+        }
+    }
+
     /// Everything the supervisor wrote to stderr (waits for it to exit).
     pub fn stderr_text(&mut self) -> String {
         let _ = self.child.wait();
