@@ -355,10 +355,13 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
         .wait()
         .map_err(|e| config_err(anyhow::anyhow!("cannot open the Zenoh session: {e}")))?;
     // Live: never hold the set for a slow link (Zenoh drops, the far side counts the gap);
-    // lossless replay: wait for the link like the bus waits for its slowest consumer.
-    let (congestion, express) = match bus.delivery() {
-        Delivery::Live => (CongestionControl::Drop, true),
-        Delivery::Lossless => (CongestionControl::Block, false),
+    // lossless replay: wait for the link like the bus waits for its slowest consumer. Never
+    // `express`: unbatched, each sample takes a whole slot of Zenoh's short transmission
+    // queue, and a sending thread descheduled for a few milliseconds on a loaded machine
+    // dropped hundreds of IMU samples (1.7 % at load 11); batched, a slot holds hundreds.
+    let congestion = match bus.delivery() {
+        Delivery::Live => CongestionControl::Drop,
+        Delivery::Lossless => CongestionControl::Block,
     };
 
     let mut waiter = Waiter::new();
@@ -373,7 +376,6 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
         let publisher = session
             .declare_publisher(k.clone())
             .congestion_control(congestion)
-            .express(express)
             .wait()
             .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {k}: {e}")))?;
         outs.push((port, publisher, TopicStats::new(t, "out", k)));

@@ -65,6 +65,15 @@ impl Up {
         }
     }
 
+    /// Stops the supervisor (SIGTERM) and returns everything it wrote to stderr.
+    pub fn stop_text(&mut self) -> String {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGTERM);
+        }
+        self.stderr_text()
+    }
+
     /// Everything the supervisor wrote to stderr (waits for it to exit).
     pub fn stderr_text(&mut self) -> String {
         let _ = self.child.wait();
