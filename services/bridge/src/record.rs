@@ -129,7 +129,10 @@ pub fn run(a: RecordArgs) -> Result<(), Failure> {
                     meta.insert("source".to_string(), format!("zenoh {sel}"));
                     rec.add_metadata("ldvnav.fleet", meta)
                         .map_err(|e| runtime(anyhow::anyhow!("{}: {e}", path.display())))?;
-                    eprintln!("ldvnav-bridge record: vehicle {vehicle} into {}", path.display());
+                    eprintln!(
+                        "ldvnav-bridge record: vehicle {vehicle} into {}",
+                        path.display()
+                    );
                     vehicles.insert(
                         vehicle.to_string(),
                         Vehicle {
@@ -174,7 +177,10 @@ pub fn run(a: RecordArgs) -> Result<(), Failure> {
     drop(sub);
     let _ = session.close().wait();
     for (name, v) in vehicles {
-        let s = v.rec.finish().map_err(|e| runtime(anyhow::anyhow!("vehicle {name}: {e}")))?;
+        let s = v
+            .rec
+            .finish()
+            .map_err(|e| runtime(anyhow::anyhow!("vehicle {name}: {e}")))?;
         let files: Vec<String> = s.files.iter().map(|f| f.display().to_string()).collect();
         println!(
             "vehicle {name}: {} samples, {} lost in {} gaps, {} refused, {} ignored -> {}",

@@ -155,8 +155,7 @@ fn runtime(e: impl Into<anyhow::Error>) -> Failure {
 pub fn check_vehicle(v: &str) -> Result<(), Failure> {
     let ok = !v.is_empty()
         && v.len() <= 64
-        && v
-            .chars()
+        && v.chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
     if ok {
         Ok(())
@@ -337,8 +336,9 @@ fn check_topics(a: &BridgeArgs) -> Result<(), Failure> {
     }
 }
 
-/// Samples taken from one outgoing topic before the loop looks at the others and beats.
-const DRAIN_BATCH: usize = 2048;
+/// Samples taken from one outgoing topic before the loop looks at the others and beats: at
+/// most a quarter second when every send waits on a full link.
+const DRAIN_BATCH: usize = 256;
 /// Received samples buffered per incoming topic between two passes of the loop.
 const IN_QUEUE: usize = 16_384;
 
@@ -365,8 +365,11 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
     };
 
     let mut waiter = Waiter::new();
-    let mut outs: Vec<(Box<dyn OutPort>, zenoh::pubsub::Publisher<'static>, TopicStats)> =
-        Vec::new();
+    let mut outs: Vec<(
+        Box<dyn OutPort>,
+        zenoh::pubsub::Publisher<'static>,
+        TopicStats,
+    )> = Vec::new();
     for t in &a.out_topics {
         let port = topics::out_port(&bus, t)
             .unwrap_or_else(|| unreachable!("checked"))
@@ -380,9 +383,8 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {k}: {e}")))?;
         outs.push((port, publisher, TopicStats::new(t, "out", k)));
     }
-    type InSub = zenoh::pubsub::Subscriber<
-        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
-    >;
+    type InSub =
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
     let mut ins: Vec<(Box<dyn InPort>, InSub, TopicStats)> = Vec::new();
     for t in &a.in_topics {
         let port = topics::in_port(&bus, t)
@@ -495,7 +497,11 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
 
         if now >= next_stats {
             next_stats = now + Duration::from_secs(1);
-            for s in outs.iter_mut().map(|o| &mut o.2).chain(ins.iter_mut().map(|i| &mut i.2)) {
+            for s in outs
+                .iter_mut()
+                .map(|o| &mut o.2)
+                .chain(ins.iter_mut().map(|i| &mut i.2))
+            {
                 s.summarise();
             }
             if let Some(path) = &a.stats {
@@ -503,7 +509,11 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
                     vehicle: &a.vehicle,
                     mode: a.zenoh.mode,
                     max_age_ms: a.max_age_ms,
-                    topics: outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2)).collect(),
+                    topics: outs
+                        .iter()
+                        .map(|o| &o.2)
+                        .chain(ins.iter().map(|i| &i.2))
+                        .collect(),
                 };
                 let text = serde_json::to_string_pretty(&file).unwrap_or_default();
                 let tmp = path.with_extension("json.tmp");
@@ -590,7 +600,8 @@ mod tests {
         assert!(format!("{}", e.error).contains("imu/nothing"));
         let e = check_topics(&parse(&["--in", "health/heartbeat"])).unwrap_err();
         assert!(format!("{}", e.error).contains("supervisor"));
-        let e = check_topics(&parse(&["--in", "nav/solution", "--out", "nav/solution"])).unwrap_err();
+        let e =
+            check_topics(&parse(&["--in", "nav/solution", "--out", "nav/solution"])).unwrap_err();
         assert!(format!("{}", e.error).contains("echo"));
         assert!(check_topics(&parse(&["--out", "imu/increments", "--in", "nav/solution"])).is_ok());
         assert!(check_vehicle("car-1").is_ok());

@@ -2,9 +2,7 @@
 //! `ldvnav/` prefix (`imu/increments`), which is also the recordings' MCAP topic without its
 //! leading `/` and the last part of the Zenoh key `ldvnav/<vehicle>/<topic>`.
 
-use ldvnav_bus::catalogue::{
-    Align, FilterStatusTopic, Gps, HeartbeatTopic, Imu, Ldv, Nav, Topic,
-};
+use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Gps, HeartbeatTopic, Imu, Ldv, Nav, Topic};
 use ldvnav_bus::{Bus, BusError, Pub, Sub, Waiter};
 use ldvnav_record::{PublisherId, Recorder, WriteError};
 
@@ -77,11 +75,7 @@ pub trait OutPort {
     /// Adds the subscriber's wake-up to `w`.
     fn add_to(&self, w: &mut Waiter);
     /// Hands up to `max` waiting samples to `f`; returns how many.
-    fn drain(
-        &mut self,
-        max: usize,
-        f: &mut dyn FnMut(Outgoing<'_>),
-    ) -> Result<usize, BusError>;
+    fn drain(&mut self, max: usize, f: &mut dyn FnMut(Outgoing<'_>)) -> Result<usize, BusError>;
 }
 
 struct SubPort<T: Topic>(Sub<T>);
@@ -94,14 +88,15 @@ where
         w.add(&self.0);
     }
 
-    fn drain(
-        &mut self,
-        max: usize,
-        f: &mut dyn FnMut(Outgoing<'_>),
-    ) -> Result<usize, BusError> {
-        let _ = self.0.take_events();
+    fn drain(&mut self, max: usize, f: &mut dyn FnMut(Outgoing<'_>)) -> Result<usize, BusError> {
         let mut n = 0;
         while n < max {
+            // The producers' wake-ups are taken every 32 samples: a batch whose sends wait on a
+            // full link (Zenoh's drop policy waits up to 1 ms per sample) takes a while, and the
+            // wake-ups that came meanwhile are for samples this batch still takes.
+            if n % 32 == 0 {
+                let _ = self.0.take_events();
+            }
             let Some(r) = self.0.try_recv()? else { break };
             f(Outgoing {
                 bytes: wire::to_bytes(&r.value),
@@ -143,7 +138,11 @@ pub fn out_port(bus: &Bus, topic: &str) -> Option<Result<Box<dyn OutPort>, BusEr
 /// ([`InPort::publish`]).
 pub trait InPort {
     /// Decodes and keeps one received sample; its attachment, or why it is refused.
-    fn accept(&mut self, payload: &[u8], attachment: Option<&[u8]>) -> Result<Attachment, WireError>;
+    fn accept(
+        &mut self,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+    ) -> Result<Attachment, WireError>;
     /// Publishes the sample [`InPort::accept`] kept last.
     fn publish(&mut self) -> Result<(), BusError>;
 }
@@ -154,7 +153,11 @@ impl<T: Topic> InPort for PubPort<T>
 where
     T::Payload: Plain,
 {
-    fn accept(&mut self, payload: &[u8], attachment: Option<&[u8]>) -> Result<Attachment, WireError> {
+    fn accept(
+        &mut self,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+    ) -> Result<Attachment, WireError> {
         let (v, a) = wire::decode::<T::Payload>(payload, attachment)?;
         self.1 = Some(v);
         Ok(a)

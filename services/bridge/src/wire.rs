@@ -16,7 +16,9 @@ use ldvnav_samples::{
 };
 
 #[cfg(target_endian = "big")]
-compile_error!("the bridge's wire layout is little-endian: a big-endian host would need byte swaps");
+compile_error!(
+    "the bridge's wire layout is little-endian: a big-endian host would need byte swaps"
+);
 
 /// First four bytes of every attachment.
 pub const MAGIC: [u8; 4] = *b"LDVZ";
@@ -148,7 +150,10 @@ pub fn from_bytes<P: Plain>(b: &[u8]) -> Option<P> {
 }
 
 /// Checks an attachment against the expected payload type and decodes the payload.
-pub fn decode<P: Plain>(payload: &[u8], attachment: Option<&[u8]>) -> Result<(P, Attachment), WireError> {
+pub fn decode<P: Plain>(
+    payload: &[u8],
+    attachment: Option<&[u8]>,
+) -> Result<(P, Attachment), WireError> {
     let a = Attachment::decode(attachment.ok_or(WireError::NoAttachment)?)?;
     if a.type_name != P::TYPE_NAME {
         return Err(WireError::WrongType {
@@ -215,7 +220,10 @@ mod tests {
         assert_eq!(b[4], 1);
         assert_eq!(u16::from_le_bytes([b[6], b[7]]), 22);
         assert_eq!(u64::from_le_bytes(b[8..16].try_into().unwrap()), a.seq);
-        assert_eq!(i64::from_le_bytes(b[16..24].try_into().unwrap()), a.sent_unix_ns);
+        assert_eq!(
+            i64::from_le_bytes(b[16..24].try_into().unwrap()),
+            a.sent_unix_ns
+        );
         assert_eq!(u128::from_le_bytes(b[24..40].try_into().unwrap()), a.source);
         assert_eq!(&b[40..], a.type_name.as_bytes());
         assert_eq!(Attachment::decode(&b), Ok(a));
@@ -278,10 +286,16 @@ mod tests {
             decode::<ImuIncrement>(&b[..72], Some(&att("ldvnav.ImuIncrement.v1"))),
             Err(WireError::WrongSize { got: 72, .. })
         ));
-        assert_eq!(decode::<ImuIncrement>(b, None), Err(WireError::NoAttachment));
+        assert_eq!(
+            decode::<ImuIncrement>(b, None),
+            Err(WireError::NoAttachment)
+        );
         let mut bad = att("ldvnav.ImuIncrement.v1");
         bad[4] = 9;
-        assert_eq!(decode::<ImuIncrement>(b, Some(&bad)), Err(WireError::Version(9)));
+        assert_eq!(
+            decode::<ImuIncrement>(b, Some(&bad)),
+            Err(WireError::Version(9))
+        );
         bad[0] = b'X';
         assert!(matches!(
             decode::<ImuIncrement>(b, Some(&bad)),

@@ -158,7 +158,8 @@ fn samples_cross_and_bad_ones_are_refused() {
     zc.insert_json5("listen/endpoints", "[]").unwrap();
     zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{py}\"]"))
         .unwrap();
-    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
     let z = zenoh::open(zc).wait().unwrap();
     let key = format!("ldvnav/{vehicle}/imu/increments");
     let zp = z.declare_publisher(key).wait().unwrap();
@@ -220,7 +221,11 @@ fn samples_cross_and_bad_ones_are_refused() {
         t["last_refusal"].as_str().unwrap().contains("ImuIncrement"),
         "{st}"
     );
-    assert_eq!(t["forwarded"].as_u64().unwrap(), got.len() as u64 + 1, "{st}");
+    assert_eq!(
+        t["forwarded"].as_u64().unwrap(),
+        got.len() as u64 + 1,
+        "{st}"
+    );
     assert!(t["latency_p50_ms"].as_f64().unwrap() >= 0.0, "{st}");
     let sx_st = stats(&sx);
     assert_eq!(sx_st["topics"][0]["direction"], "out");
@@ -251,7 +256,10 @@ fn samples_cross_and_bad_ones_are_refused() {
             if let Some(s) = c.try_wait().unwrap() {
                 break s.code();
             }
-            assert!(t0.elapsed() < Duration::from_secs(10), "bridge did not stop");
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "bridge did not stop"
+            );
             std::thread::sleep(Duration::from_millis(10));
         };
         assert_eq!(code, Some(0), "bridge exit code after SIGTERM");
@@ -264,7 +272,10 @@ fn bad_arguments_exit_2_naming_the_problem() {
     for (args, says) in [
         (vec!["--out", "imu/nothing"], "imu/nothing"),
         (vec!["--in", "health/heartbeat"], "supervisor"),
-        (vec!["--vehicle", "a/b", "--out", "imu/increments"], "--vehicle"),
+        (
+            vec!["--vehicle", "a/b", "--out", "imu/increments"],
+            "--vehicle",
+        ),
         (
             vec!["--zenoh-mode", "client", "--out", "imu/increments"],
             "--connect",

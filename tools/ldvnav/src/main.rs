@@ -122,7 +122,10 @@ fn record_zenoh(a: &RecordArgs) -> ExitCode {
         c.args(["--connect", e]);
     }
     let e = c.exec();
-    eprintln!("ldvnav record --zenoh: cannot run {}: {e}", bridge.display());
+    eprintln!(
+        "ldvnav record --zenoh: cannot run {}: {e}",
+        bridge.display()
+    );
     ExitCode::from(ldvnav_service::exit::RUNTIME)
 }
 

@@ -138,7 +138,10 @@ pub fn smoke_offline_in(
 }
 
 /// Largest horizontal distance of the solutions from the truth at their time stamps [m].
-pub fn max_error_m(truth: &[ldvnav_samples::TruthState], navs: &[ldvnav_samples::NavSolution]) -> f64 {
+pub fn max_error_m(
+    truth: &[ldvnav_samples::TruthState],
+    navs: &[ldvnav_samples::NavSolution],
+) -> f64 {
     const R: f64 = 6_371_000.0;
     navs.iter()
         .filter_map(|n| {
