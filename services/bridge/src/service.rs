@@ -342,6 +342,19 @@ const DRAIN_BATCH: usize = 256;
 /// Received samples buffered per incoming topic between two passes of the loop.
 const IN_QUEUE: usize = 16_384;
 
+/// An outgoing topic: its iceoryx2 subscriber, Zenoh publisher and counters.
+type OutTopic = (
+    Box<dyn OutPort>,
+    zenoh::pubsub::Publisher<'static>,
+    TopicStats,
+);
+/// An incoming topic: its iceoryx2 publisher, Zenoh subscriber and counters.
+type InTopic = (
+    Box<dyn InPort>,
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    TopicStats,
+);
+
 /// Runs the bridge until SIGTERM/SIGINT.
 pub fn run(a: BridgeArgs) -> Result<(), Failure> {
     check_vehicle(&a.vehicle)?;
@@ -365,11 +378,7 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
     };
 
     let mut waiter = Waiter::new();
-    let mut outs: Vec<(
-        Box<dyn OutPort>,
-        zenoh::pubsub::Publisher<'static>,
-        TopicStats,
-    )> = Vec::new();
+    let mut outs: Vec<OutTopic> = Vec::new();
     for t in &a.out_topics {
         let port = topics::out_port(&bus, t)
             .unwrap_or_else(|| unreachable!("checked"))
@@ -383,9 +392,7 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {k}: {e}")))?;
         outs.push((port, publisher, TopicStats::new(t, "out", k)));
     }
-    type InSub =
-        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
-    let mut ins: Vec<(Box<dyn InPort>, InSub, TopicStats)> = Vec::new();
+    let mut ins: Vec<InTopic> = Vec::new();
     for t in &a.in_topics {
         let port = topics::in_port(&bus, t)
             .unwrap_or_else(|| unreachable!("checked"))

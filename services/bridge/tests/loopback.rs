@@ -2,7 +2,7 @@
 //! a sequence gap is counted as lost, a wrong type or version and a truncated payload are
 //! refused and counted (and never reach the far domain), and the counters reach the heartbeat.
 
-use std::path::PathBuf;
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -47,7 +47,7 @@ fn bridge(domain: &Domain, id: &str, args: &[String]) -> Child {
         .unwrap()
 }
 
-fn stats(path: &PathBuf) -> serde_json::Value {
+fn stats(path: &Path) -> serde_json::Value {
     std::fs::read_to_string(path)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())

@@ -544,9 +544,9 @@ fn a_back_end_records_two_vehicles() {
     for car in ["car1", "car2"] {
         let last: serde_json::Value = text
             .lines()
+            .rev()
             .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter(|v| v["vehicle"] == car)
-            .last()
+            .find(|v| v["vehicle"] == car)
             .unwrap_or_else(|| panic!("zenoh_fleet.py printed nothing of {car}: {text}"));
         assert_eq!(last["services"]["navfilter"], "ready", "{car}: {last}");
         assert!(
