@@ -39,6 +39,19 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // The service runtime logs through tracing: its lines (the error that ends the service
+    // among them) at info, as the bare message, the form every service's log has; the rest
+    // (Zenoh's own) at warn. `RUST_LOG` overrides. Colour codes only on a terminal.
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| "warn,ldvnav_service=info".into());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .without_time()
+        .with_level(false)
+        .with_target(false)
+        .init();
     match cli.command {
         Command::Service(a) => ldvnav_service::main_of("bridge", || service::run(a)),
         Command::Record(a) => ldvnav_service::main_of("ldvnav-bridge record", || record::run(a)),
