@@ -96,7 +96,18 @@ impl Running {
     fn client(&self) -> CtlClient {
         let t0 = Instant::now();
         loop {
-            let bus = Bus::open("test-ctl", &self.domain, Delivery::Live).unwrap();
+            // The supervisor creates the domain and cleans up stale nodes as it starts: a node
+            // opened in that moment can fail (iceoryx2 InternalError); try again, as for a
+            // supervisor not yet listening.
+            let bus = match Bus::open("test-ctl", &self.domain, Delivery::Live) {
+                Ok(b) => b,
+                Err(e) if t0.elapsed() < Duration::from_secs(10) => {
+                    eprintln!("test-ctl: {e}; retrying");
+                    std::thread::sleep(Duration::from_millis(10));
+                    continue;
+                }
+                Err(e) => panic!("{e}"),
+            };
             match CtlClient::new(bus) {
                 Ok(c) => return c,
                 Err(CtlError::NoSupervisor(_)) if t0.elapsed() < Duration::from_secs(10) => {

@@ -271,11 +271,14 @@ fn split_set_navigates_across_the_link() {
     let done = col.collect_until(Duration::from_secs(240), |c| {
         c.navs.last().is_some_and(|n| n.t_ns >= end)
     });
+    // The link may join a few samples after the producers start (a live set: on a quiet
+    // machine at 9× it once missed 3); within the parked start's first second (200 samples)
+    // nothing of the navigation depends on them (the alignment starts when the car moves).
     let first_imu = imu_b.try_recv().unwrap().map(|r| r.value.seq);
-    assert_eq!(
-        first_imu,
-        Some(0),
-        "host B did not get the drive from its first IMU sample (the link joined late)"
+    assert!(
+        first_imu.is_some_and(|s| s < 200),
+        "host B did not get the drive from its parked start (the link joined late): first IMU \
+         seq {first_imu:?}"
     );
     let stats_b = bridge_stats(&s.dir, "bridge-b.json");
     assert!(
