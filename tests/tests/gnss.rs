@@ -69,8 +69,14 @@ fn geo(t: &TruthState) -> Geodetic {
 
 /// ENU position error of each solution on a whole second, against the truth at its stamp.
 fn errors(d: &Data, nav: &[NavSolution]) -> Vec<(f64, [f64; 3], [f64; 3])> {
+    errors_every(d, nav, 1_000_000_000)
+}
+
+/// ENU position error of each solution stamped on a multiple of `every_ns`, against the truth
+/// at its stamp.
+fn errors_every(d: &Data, nav: &[NavSolution], every_ns: u64) -> Vec<(f64, [f64; 3], [f64; 3])> {
     nav.iter()
-        .filter(|n| n.t_ns % 1_000_000_000 == 0)
+        .filter(|n| n.t_ns % every_ns == 0)
         .filter_map(|n| {
             let i = d.truth.partition_point(|t| t.t_ns < n.t_ns);
             let t = d.truth.get(i).filter(|t| t.t_ns == n.t_ns)?;
@@ -366,18 +372,5 @@ fn ldv_gnss_on_a_mems_imu_starts_from_gnss_and_bridges_an_outage() {
 
 /// [`errors`] at every solution on a tenth of a second (the truth's nodes).
 fn errors_all(d: &Data, nav: &[NavSolution]) -> Vec<(f64, [f64; 3], [f64; 3])> {
-    nav.iter()
-        .filter(|n| n.t_ns % 100_000_000 == 0)
-        .filter_map(|n| {
-            let i = d.truth.partition_point(|t| t.t_ns < n.t_ns);
-            let t = d.truth.get(i).filter(|t| t.t_ns == n.t_ns)?;
-            let p = Geodetic {
-                lat_rad: n.lat_rad,
-                lon_rad: n.lon_rad,
-                height_m: n.height_m,
-            };
-            let e = geodetic_to_enu(&p, &geo(t));
-            Some((n.t_ns as f64 * 1e-9, [e.x, e.y, e.z], n.pos_std_enu_m))
-        })
-        .collect()
+    errors_every(d, nav, 100_000_000)
 }
