@@ -21,7 +21,7 @@ use clap::{Args, ValueEnum};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::{Delivery, WaitOutcome, Waiter};
 use ldvnav_samples::service_state;
-use ldvnav_service::{BusArgs, Failure, exit};
+use ldvnav_service::{BusArgs, Failure};
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
@@ -132,24 +132,7 @@ pub struct BridgeArgs {
     pub stats: Option<PathBuf>,
 }
 
-fn config_err(e: impl Into<anyhow::Error>) -> Failure {
-    Failure {
-        code: exit::CONFIG,
-        error: e.into(),
-    }
-}
-fn bus_err(e: impl Into<anyhow::Error>) -> Failure {
-    Failure {
-        code: exit::BUS,
-        error: e.into(),
-    }
-}
-fn runtime(e: impl Into<anyhow::Error>) -> Failure {
-    Failure {
-        code: exit::RUNTIME,
-        error: e.into(),
-    }
-}
+use ldvnav_service::failure::{bus as bus_err, config as config_err, runtime};
 
 /// A checked vehicle name: one key chunk, no wildcards.
 pub fn check_vehicle(v: &str) -> Result<(), Failure> {

@@ -52,23 +52,45 @@ pub struct Failure {
 }
 
 impl Failure {
-    pub(crate) fn config(e: impl Into<anyhow::Error>) -> Self {
+    /// A usage or configuration error ([`exit::CONFIG`]).
+    pub fn config(e: impl Into<anyhow::Error>) -> Self {
         Self {
             code: exit::CONFIG,
             error: e.into(),
         }
     }
-    pub(crate) fn bus(e: impl Into<anyhow::Error>) -> Self {
+    /// A bus setup error ([`exit::BUS`]).
+    pub fn bus(e: impl Into<anyhow::Error>) -> Self {
         Self {
             code: exit::BUS,
             error: e.into(),
         }
     }
-    pub(crate) fn runtime(e: impl Into<anyhow::Error>) -> Self {
+    /// A failure while running ([`exit::RUNTIME`]).
+    pub fn runtime(e: impl Into<anyhow::Error>) -> Self {
         Self {
             code: exit::RUNTIME,
             error: e.into(),
         }
+    }
+}
+
+/// [`Failure`]'s constructors as functions, for the `map_err(...)` of a service's set-up outside
+/// this crate (the bridge, the viz): one mapping of an error kind to its exit code.
+pub mod failure {
+    use super::Failure;
+
+    /// [`Failure::config`].
+    pub fn config(e: impl Into<anyhow::Error>) -> Failure {
+        Failure::config(e)
+    }
+    /// [`Failure::bus`].
+    pub fn bus(e: impl Into<anyhow::Error>) -> Failure {
+        Failure::bus(e)
+    }
+    /// [`Failure::runtime`].
+    pub fn runtime(e: impl Into<anyhow::Error>) -> Failure {
+        Failure::runtime(e)
     }
 }
 

@@ -391,6 +391,56 @@ impl ServiceSet {
     }
 }
 
+/// A service set built in memory (`ldvnav run --services`, the benchmark, the tests): written
+/// out as the file it stands for and checked by [`ServiceSet::parse`], so it runs exactly as
+/// that file would under `ldvnav up`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SetFile {
+    /// `domain`.
+    pub domain: String,
+    /// `delivery`: `live` or `lossless`.
+    pub delivery: String,
+    /// `log_dir` (absolute; None: the services inherit this process's stdout and stderr).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log_dir: Option<String>,
+    /// The `[[service]]` entries, in file order.
+    pub service: Vec<ServiceEntry>,
+}
+
+/// One `[[service]]` of a [`SetFile`]; a key left None takes the file's default.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct ServiceEntry {
+    /// `id`.
+    pub id: String,
+    /// `binary`.
+    pub binary: String,
+    /// `args`.
+    pub args: Vec<String>,
+    /// `depends_on`.
+    pub depends_on: Vec<String>,
+    /// `restart`: `never`, `on-failure` or `always`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub restart: Option<String>,
+    /// `heartbeat_timeout_ms`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub heartbeat_timeout_ms: Option<u64>,
+    /// `startup_deadline_ms`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub startup_deadline_ms: Option<u64>,
+    /// `stop_grace_ms`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_grace_ms: Option<u64>,
+}
+
+impl SetFile {
+    /// The checked set (every problem named, as for a file); relative paths are taken from
+    /// the working directory.
+    pub fn to_set(&self) -> Result<ServiceSet, Vec<String>> {
+        let text = toml::to_string(self).map_err(|e| vec![format!("writing the set: {e}")])?;
+        ServiceSet::parse(&text, Path::new("."))
+    }
+}
+
 /// `service[3] (id "x")` or `service[3]`: where a problem is, before its id is known good.
 fn service_label(i: usize, item: &toml::Value) -> String {
     match item.get("id").and_then(|v| v.as_str()) {

@@ -21,7 +21,7 @@ use std::time::Duration;
 use ldvnav_bus::{Bus, Delivery, Domain};
 use ldvnav_samples::{CtlRequest, CtlResponse, ctl_command, supervised_state};
 
-pub use config::{ConfigError, ServiceSet};
+pub use config::{ConfigError, ServiceEntry, ServiceSet, SetFile};
 pub use ctl::{CtlClient, CtlError};
 pub use supervisor::{
     Event, EventKind, NAV_ROW_ID, Options, Report, Summary, SupervisorError, mode_name,
@@ -339,16 +339,6 @@ pub fn ctl_as(
     timeout: Duration,
     json: bool,
 ) -> Result<String, CtlError> {
-    // A domain that does not exist has no supervisor; opening a node would create it.
-    if !domain.exists() {
-        return Err(CtlError::NoSupervisor(domain.name.clone()));
-    }
-    let bus = Bus::open(
-        &format!("ldvnav-ctl-{}", std::process::id()),
-        domain,
-        Delivery::Live,
-    )?;
-    let client = CtlClient::new(bus)?;
     let (code, service, argv): (u32, &str, &[String]) = match cmd {
         CtlCommand::Status => (ctl_command::STATUS, "", &[]),
         CtlCommand::Restart(s) => (ctl_command::RESTART, s, &[]),
@@ -361,12 +351,78 @@ pub fn ctl_as(
             ldvnav_samples::CTL_ARGV_BYTES
         ))
     })?;
-    let rows = client.call(req, timeout)?;
+    let rows = call(domain, req, timeout)?;
     Ok(match cmd {
         CtlCommand::Status if json => status_json(&domain.name, &rows),
         CtlCommand::Status => status_table(&rows),
         _ => rows.first().map(|r| r.message()).unwrap_or_default(),
     })
+}
+
+/// The rows of a STATUS answer (services in start order, then the navigation row
+/// [`NAV_ROW_ID`] of a live set): what `ctl status` prints, for a caller that reads the pids
+/// and states itself.
+pub fn status_rows(domain: &Domain, timeout: Duration) -> Result<Vec<CtlResponse>, CtlError> {
+    let req = CtlRequest::new(ctl_command::STATUS, "", &[])
+        .ok_or_else(|| CtlError::Refused("an empty status request did not fit".into()))?;
+    call(domain, req, timeout)
+}
+
+fn call(domain: &Domain, req: CtlRequest, timeout: Duration) -> Result<Vec<CtlResponse>, CtlError> {
+    // A domain that does not exist has no supervisor; opening a node would create it.
+    if !domain.exists() {
+        return Err(CtlError::NoSupervisor(domain.name.clone()));
+    }
+    let bus = Bus::open(
+        &format!("ldvnav-ctl-{}", std::process::id()),
+        domain,
+        Delivery::Live,
+    )?;
+    CtlClient::new(bus)?.call(req, timeout)
+}
+
+/// A set run by the supervisor on a thread of this process (`ldvnav run --services`, the
+/// benchmark, the tests): the same [`run`] as `ldvnav up`. Dropped, it stops the set (every
+/// service in reverse order) and waits for it, so a caller that fails half-way leaves no
+/// process behind; its services also get SIGTERM if this process dies (the parent-death
+/// signal follows the supervisor's thread, which ends only after the set has stopped).
+pub struct Background {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Result<Report, SupervisorError>>>,
+}
+
+impl Background {
+    /// Starts `set` with `opts` (whose `stop` flag this handle sets).
+    pub fn start(set: ServiceSet, opts: Options) -> Self {
+        let stop = opts.stop.clone();
+        let thread = std::thread::spawn(move || run(&set, &opts));
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// True once the supervisor has returned (the set ended, or its start failed).
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Stops the set and returns the supervisor's journal (a panic of its thread goes on
+    /// here).
+    pub fn stop(mut self) -> Result<Report, SupervisorError> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let t = self.thread.take().expect("joined only here or on drop");
+        t.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// The `ctl status` table: one line per service, the command lines after the table (whole,

@@ -90,6 +90,14 @@ pub struct Options {
     /// filter has consumed its input; the aligner idles for its hand-over's history until
     /// stopped). Empty: run until stopped or until every service has ended.
     pub until_ended: Vec<String>,
+    /// The set's epoch (`LDVNAV_EPOCH_NS`, CLOCK_MONOTONIC [ns]): a caller that places sensor
+    /// time 0 itself (a test set, the benchmark joining the drive where it moves). None: the
+    /// supervisor's own `LDVNAV_EPOCH_NS`, else now.
+    pub epoch_ns: Option<u64>,
+    /// Receives a copy of every journal entry as it is made: a caller in the same process
+    /// that follows the set (which process exited how) while it runs, not only in the
+    /// [`Report`] at the end.
+    pub journal: Option<std::sync::mpsc::Sender<Event>>,
 }
 
 /// What happened to a service, with the CLOCK_MONOTONIC time it was seen.
@@ -436,30 +444,34 @@ impl<'a> Supervisor<'a> {
             .enumerate()
             .map(|(i, s)| (s.id.clone(), i))
             .collect();
-        // One epoch for the whole set, inherited if the supervisor itself was given one, so
-        // every real-time source maps sensor time 0 to the same instant, across restarts too.
-        let epoch_ns = match std::env::var("LDVNAV_EPOCH_NS").map(|v| v.parse::<u64>()) {
-            Ok(Ok(t)) => t,
-            Ok(Err(e)) => {
-                tracing::warn!(error = %e, "LDVNAV_EPOCH_NS is not a ns count; using now");
-                monotonic_ns()
-            }
-            Err(_) => monotonic_ns(),
-        }
-        .to_string();
-        // The same instant on the calendar, for the recordings' time origin: inherited with the
-        // epoch, else read off the two clocks now.
+        // One epoch for the whole set: the caller's, else inherited if the supervisor itself
+        // was given one, so every real-time source maps sensor time 0 to the same instant,
+        // across restarts too.
+        let epoch_ns = match opts.epoch_ns {
+            Some(t) => t,
+            None => match std::env::var("LDVNAV_EPOCH_NS").map(|v| v.parse::<u64>()) {
+                Ok(Ok(t)) => t,
+                Ok(Err(e)) => {
+                    tracing::warn!(error = %e, "LDVNAV_EPOCH_NS is not a ns count; using now");
+                    monotonic_ns()
+                }
+                Err(_) => monotonic_ns(),
+            },
+        };
+        // The same instant on the calendar, for the recordings' time origin: inherited with an
+        // inherited epoch, else read off the two clocks now.
         let epoch_unix_ns = std::env::var("LDVNAV_EPOCH_UNIX_NS")
             .ok()
-            .filter(|v| v.parse::<u64>().is_ok())
+            .filter(|v| opts.epoch_ns.is_none() && v.parse::<u64>().is_ok())
             .unwrap_or_else(|| {
-                let mono = epoch_ns.parse::<u64>().unwrap_or_else(|_| monotonic_ns());
-                let since = monotonic_ns().saturating_sub(mono);
+                // Signed: a caller's epoch may lie ahead (producers that start after it).
+                let since = i128::from(monotonic_ns()) - i128::from(epoch_ns);
                 let unix = std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_nanos() as u64);
-                unix.saturating_sub(since).to_string()
+                    .map_or(0, |d| d.as_nanos() as i128);
+                (unix - since).max(0).to_string()
             });
+        let epoch_ns = epoch_ns.to_string();
         Ok(Self {
             set,
             opts,
@@ -493,11 +505,16 @@ impl<'a> Supervisor<'a> {
             | EventKind::GaveUp { .. } => tracing::warn!(service = %id, event = ?kind),
             _ => tracing::info!(service = %id, event = ?kind),
         }
-        self.report.events.push(Event {
+        let e = Event {
             t_ns: monotonic_ns(),
             id,
             kind,
-        });
+        };
+        if let Some(j) = &self.opts.journal {
+            // A follower that went away only stops following; the set goes on.
+            let _ = j.send(e.clone());
+        }
+        self.report.events.push(e);
     }
 
     fn stop_wanted(&self) -> bool {

@@ -41,7 +41,8 @@ use ldvnav_record::{
 };
 use ldvnav_samples::service_state;
 use ldvnav_samples::{AlignmentSolution, Heartbeat, NavSolution, align_phase, nav_health};
-use ldvnav_service::{BusArgs, Failure, exit};
+use ldvnav_service::failure::{bus as bus_err, config, runtime};
+use ldvnav_service::{BusArgs, Failure};
 use serde::Serialize;
 
 /// Arguments of the viz service.
@@ -86,25 +87,6 @@ const TRAJECTORY_PERIOD_NS: u64 = 1_000_000_000;
 const SILENT_AFTER: Duration = Duration::from_secs(3);
 /// Samples taken from one stream before the loop beats again (as the recorder does).
 const DRAIN_BATCH: usize = 2048;
-
-fn config(e: impl Into<anyhow::Error>) -> Failure {
-    Failure {
-        code: exit::CONFIG,
-        error: e.into(),
-    }
-}
-fn bus_err(e: impl Into<anyhow::Error>) -> Failure {
-    Failure {
-        code: exit::BUS,
-        error: e.into(),
-    }
-}
-fn runtime(e: impl Into<anyhow::Error>) -> Failure {
-    Failure {
-        code: exit::RUNTIME,
-        error: e.into(),
-    }
-}
 
 /// A Foxglove channel from a recording channel's description.
 fn channel_of(spec: &ChannelSpec) -> Result<Arc<RawChannel>, Failure> {

@@ -1,11 +1,11 @@
 //! [`NavHalf`]: the navigation half of the configured mode, the one type the stage, `Fusion`
 //! and the navfilter service drive.
 
-use ldvnav_samples::{AlignmentSolution, GpsFix, ImuIncrement, LdvDoppler, align_phase};
+use ldvnav_samples::{AlignmentSolution, GpsFix, ImuIncrement, LdvDoppler};
 
 use crate::SampleSink;
 use crate::beam::BeamNavigator;
-use crate::navigator::StartError;
+use crate::navigator::{StartError, complete_of};
 use crate::{Counters, FusionConfig, FusionError, Navigator, Outputs, SampleError};
 
 /// The navigation half of the configured mode: the velocity [`Navigator`] (paper modes) or
@@ -41,12 +41,7 @@ impl NavHalf {
         out: &mut Outputs,
         rejected: &mut Vec<SampleError>,
     ) -> Result<(), StartError> {
-        let Some(a) = align.iter().rfind(|a| a.phase == align_phase::COMPLETE) else {
-            return Err(StartError::NotComplete {
-                seq: align.last().map_or(0, |a| a.seq),
-                phase: align.last().map_or(0, |a| a.phase),
-            });
-        };
+        let a = complete_of(align)?;
         match self {
             NavHalf::Velocity(n) => n.start(a),
             NavHalf::Beam(n) => n.start(align, out, rejected),

@@ -86,6 +86,18 @@ pub enum StartError {
     AlreadyNavigating,
 }
 
+/// The COMPLETE hand-over among the alignment messages of a window (the last one: the aligner
+/// publishes its TRACK epochs, then COMPLETE); without one, which message was last instead.
+pub(crate) fn complete_of(align: &[AlignmentSolution]) -> Result<&AlignmentSolution, StartError> {
+    align
+        .iter()
+        .rfind(|a| a.phase == align_phase::COMPLETE)
+        .ok_or_else(|| StartError::NotComplete {
+            seq: align.last().map_or(0, |a| a.seq),
+            phase: align.last().map_or(0, |a| a.phase),
+        })
+}
+
 struct Navigating {
     mech: Mechanization,
     kf: Kf,

@@ -7,12 +7,12 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use ldvnav_bus::catalogue::{HeartbeatTopic, Imu, Nav};
+use ldvnav_bus::catalogue::{Imu, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, monotonic_ns};
-use ldvnav_samples::service_state;
+use ldvnav_supervisor::{ServiceEntry, SetFile};
 
 use crate::bench::percentile;
-use crate::services::Set;
+use crate::services::{checked, service_entry};
 
 /// Where the smoke drive is moving (its first segment is parked) [s]: producers join a set
 /// whose sensor clock started this long ago, so alignment starts at once.
@@ -112,21 +112,24 @@ fn run_e2e(
     let nav_stamps = dir.join("nav-stamps.csv");
     let domain = Domain::unique("e2e");
     let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
-    let beats = Sub::<HeartbeatTopic>::new(&bus)?;
     let nav = Sub::<Nav>::new(&bus)?;
     let imu = Sub::<Imu>::new(&bus)?;
-    let common = [
-        "--domain".to_string(),
-        domain.name.clone(),
-        "--delivery".into(),
-        "live".into(),
-    ];
     let s = |x: &Path| x.display().to_string();
-    let mut procs = Set::default();
+    // The live set under the supervisor, as `ldvnav up` runs the vehicle set: the consumers
+    // (and the viz), then the producers once they are ready. Never restarted: a service
+    // that fails spoils the run, which then fails rather than measure a replacement. Each
+    // service's output goes to its log in `dir`, not to the table's terminal.
+    let entry = |id: &str, args: Vec<String>, after: &[&str]| -> Result<ServiceEntry> {
+        Ok(ServiceEntry {
+            restart: Some("never".into()),
+            startup_deadline_ms: Some(20_000),
+            stop_grace_ms: Some(10_000),
+            ..service_entry(id, "live", args, after)?
+        })
+    };
+    let mut services = Vec::new();
     for id in ["navfilter", "align"] {
-        let mut a = vec![id.to_string()];
-        a.extend(common.iter().cloned());
-        a.extend(["--sensors".into(), s(&sen), "--scenario".into(), s(&scn)]);
+        let mut a = vec!["--sensors".into(), s(&sen), "--scenario".into(), s(&scn)];
         if id == "navfilter" {
             a.extend([
                 "--stamps".into(),
@@ -135,47 +138,51 @@ fn run_e2e(
                 wake.into(),
             ]);
         }
-        procs.spawn_with(id, &a, None, true)?;
+        services.push(entry(id, a, &[])?);
     }
-    let mut consumers = 2;
+    let mut consumers = vec!["navfilter", "align"];
     if let Some(v) = &viewer {
-        let mut a = vec!["viz".to_string()];
-        a.extend(common.iter().cloned());
-        a.extend(["--port".into(), v.port.to_string()]);
-        procs.spawn_with("viz", &a, None, true)?;
-        consumers += 1;
+        services.push(entry("viz", vec!["--port".into(), v.port.to_string()], &[])?);
+        consumers.push("viz");
     }
-    let t0 = Instant::now();
-    let mut ready = 0;
-    while ready < consumers {
-        while let Some(b) = beats.try_recv()? {
-            ready += usize::from(b.value.state == service_state::READY);
-        }
-        if t0.elapsed() > Duration::from_secs(20) {
-            bail!("consumers not ready");
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let epoch = monotonic_ns() - (SKIP_TO_S * 1e9) as u64;
     for id in ["imu-acq", "ldv-acq"] {
-        let mut a = vec![id.to_string()];
-        a.extend(common.iter().cloned());
-        a.extend([
+        let mut a = vec![
             "--source".into(),
             "sim".into(),
             "--scenario".into(),
             s(&scn),
             "--speed".into(),
             "1".into(),
-        ]);
+        ];
         if id == "imu-acq" {
             a.extend(["--stamps".into(), s(&imu_stamps)]);
         }
-        procs.spawn_with(id, &a, Some(epoch), true)?;
+        services.push(entry(id, a, &consumers)?);
     }
+    let file = SetFile {
+        domain: domain.name.clone(),
+        delivery: "live".into(),
+        log_dir: Some(s(&dir.join("logs"))),
+        service: services,
+    };
+    // Sensor time SKIP_TO_S is now: the producers, started once the consumers are ready,
+    // join the drive where it moves.
+    let opts = ldvnav_supervisor::Options {
+        domain: Some(domain.clone()),
+        epoch_ns: Some(monotonic_ns() - (SKIP_TO_S * 1e9) as u64),
+        ..Default::default()
+    };
+    let supervisor = ldvnav_supervisor::Background::start(checked(&file, "the e2e set")?, opts);
     // Alignment first (not measured), then the measurement interval.
     let t_align = Instant::now();
     while nav.try_recv()?.is_none() {
+        if supervisor.is_finished() {
+            let why = match supervisor.stop() {
+                Err(e) => format!("{:#}", anyhow::Error::from(e)),
+                Ok(_) => "every service ended".into(),
+            };
+            bail!("the e2e set stopped before it navigated: {why}");
+        }
         if t_align.elapsed() > Duration::from_secs_f64(3.0 * BENCH_WINDOW_S + 30.0) {
             bail!("the set did not start navigating");
         }
@@ -207,7 +214,9 @@ fn run_e2e(
     };
     drop(nav);
     drop(imu);
-    let pids = procs.pids();
+    // The processes measured are the ones the supervisor runs, in start order (consumers,
+    // then producers), as `ctl status` lists them.
+    let pids = service_pids(&domain)?;
     let cpu0: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let w0 = monotonic_ns();
     std::thread::sleep(Duration::from_secs_f64(duration_s));
@@ -228,14 +237,25 @@ fn run_e2e(
         let _ = c.kill();
         let _ = c.wait();
     }
-    // Producers first, so the consumers see the end of their input.
-    for (id, _) in pids.iter().rev() {
-        procs.terminate(id);
-    }
-    procs.wait_all(Duration::from_secs(10));
-    drop(beats);
+    // The supervisor stops the producers first, so the consumers see the end of their input.
+    let t_stop = monotonic_ns();
+    let report = supervisor.stop().context("the e2e set")?;
     drop(bus);
     domain.remove_leftovers();
+    // A service that failed or was replaced during the run spoils its figures.
+    for e in report.events.iter().filter(|e| e.t_ns < t_stop) {
+        match &e.kind {
+            ldvnav_supervisor::EventKind::Exited { how, failure, .. } if *failure => {
+                bail!("{} failed during the e2e run ({how})", e.id)
+            }
+            ldvnav_supervisor::EventKind::Spawned { pid }
+                if !pids.iter().any(|(id, p)| *id == e.id && p == pid) =>
+            {
+                bail!("{} was restarted during the e2e run", e.id)
+            }
+            _ => {}
+        }
+    }
     let imu = read_stamps(&imu_stamps)?;
     let nav = read_stamps(&nav_stamps)?;
     let mut lat: Vec<u64> = nav
@@ -251,6 +271,20 @@ fn run_e2e(
         n: lat.len(),
         cpu_pct,
     })
+}
+
+/// (id, pid) of every service of the set in `domain`, in start order, from its supervisor's
+/// status (`ldvnav ctl status`); an error if one is not running.
+fn service_pids(domain: &Domain) -> Result<Vec<(String, u32)>> {
+    let rows = ldvnav_supervisor::status_rows(domain, Duration::from_secs(10))
+        .context("the e2e set's status")?;
+    rows.iter()
+        .filter(|r| r.service_id() != ldvnav_supervisor::NAV_ROW_ID)
+        .map(|r| match r.pid {
+            0 => bail!("{} is not running", r.service_id()),
+            pid => Ok((r.service_id(), pid)),
+        })
+        .collect()
 }
 
 /// How close to the newest IMU sample a solution must be for the set to count as caught up

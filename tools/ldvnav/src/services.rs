@@ -1,5 +1,6 @@
 //! `ldvnav service <name>`: one service process of the set; `ldvnav run --services`, the
-//! replay set under the supervisor (the one `ldvnav up` runs); and the bench's process set.
+//! replay set under the supervisor (the one `ldvnav up` runs), in memory; and the entries the
+//! benchmark's live set is made of.
 
 use std::process::ExitCode;
 
@@ -43,108 +44,45 @@ pub fn main(c: ServiceCommand) -> ExitCode {
 }
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use ldvnav_bus::catalogue::{Align, FilterStatusTopic, HeartbeatTopic, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, Waiter};
 use ldvnav_fusion::Mode;
 use ldvnav_samples::{StreamKind, service_state};
+use ldvnav_supervisor::{ServiceEntry, SetFile};
 
 use crate::common::RunOutput;
 
-/// Service processes (`ldvnav service …` children of this process), killed if the
-/// orchestration fails half-way.
-#[derive(Default)]
-pub(crate) struct Set {
-    children: Vec<(String, Child)>,
+/// `ldvnav service <id> --domain ${domain} --id ${id} <args>` of the running ldvnav binary, as
+/// an entry of an in-memory set (the replay set here, the benchmark's live set).
+pub(crate) fn service_entry(
+    id: &str,
+    delivery: &str,
+    args: Vec<String>,
+    depends_on: &[&str],
+) -> Result<ServiceEntry> {
+    let exe = std::env::current_exe().context("locating the ldvnav executable")?;
+    let mut argv: Vec<String> = [
+        "service", id, "--domain", "${domain}", "--id", "${id}", "--delivery", delivery,
+    ]
+    .map(String::from)
+    .to_vec();
+    argv.extend(args);
+    Ok(ServiceEntry {
+        id: id.into(),
+        binary: exe.display().to_string(),
+        args: argv,
+        depends_on: depends_on.iter().map(|d| d.to_string()).collect(),
+        ..ServiceEntry::default()
+    })
 }
 
-impl Set {
-    /// Starts `ldvnav service <args>` as `id`, with a shared epoch (`LDVNAV_EPOCH_NS`) and,
-    /// `quiet`, stderr discarded.
-    pub(crate) fn spawn_with(
-        &mut self,
-        id: &str,
-        args: &[String],
-        epoch_ns: Option<u64>,
-        quiet: bool,
-    ) -> Result<()> {
-        let exe = std::env::current_exe().context("locating the ldvnav executable")?;
-        let mut c = Command::new(exe);
-        c.arg("service").args(args).stdin(Stdio::null());
-        if quiet {
-            c.stderr(Stdio::null());
-        }
-        if let Some(e) = epoch_ns {
-            c.env("LDVNAV_EPOCH_NS", e.to_string());
-        }
-        // SAFETY: the closure runs in the child between fork and exec and only calls prctl
-        // and getppid, which are async-signal-safe.
-        unsafe {
-            std::os::unix::process::CommandExt::pre_exec(&mut c, || {
-                // This process killed (even by SIGKILL) must not leave its services running
-                // and holding the domain's shared memory: they get SIGTERM and stop.
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                if libc::getppid() == 1 {
-                    return Err(std::io::Error::other("parent exited during spawn"));
-                }
-                Ok(())
-            });
-        }
-        let child = c.spawn().with_context(|| format!("starting {id}"))?;
-        self.children.push((id.to_string(), child));
-        Ok(())
-    }
-
-    /// (id, pid) of every child, in start order.
-    pub(crate) fn pids(&self) -> Vec<(String, u32)> {
-        self.children
-            .iter()
-            .map(|(id, c)| (id.clone(), c.id()))
-            .collect()
-    }
-
-    pub(crate) fn terminate(&mut self, id: &str) {
-        if let Some((_, c)) = self.children.iter_mut().find(|(i, _)| i == id) {
-            // SAFETY: kill(2) on a child's pid we own; at worst the pid already exited.
-            unsafe {
-                libc::kill(c.id() as i32, libc::SIGTERM);
-            }
-        }
-    }
-
-    pub(crate) fn wait_all(&mut self, grace: Duration) -> Vec<(String, Option<i32>)> {
-        let t0 = Instant::now();
-        let mut out = Vec::new();
-        for (id, c) in &mut self.children {
-            let code = loop {
-                match c.try_wait() {
-                    Ok(Some(st)) => break st.code(),
-                    Ok(None) if t0.elapsed() < grace => {
-                        std::thread::sleep(Duration::from_millis(5))
-                    }
-                    _ => {
-                        let _ = c.kill();
-                        break c.wait().ok().and_then(|s| s.code());
-                    }
-                }
-            };
-            out.push((id.clone(), code));
-        }
-        self.children.clear();
-        out
-    }
-}
-
-impl Drop for Set {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.children {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
+/// The set `file` checked as `ldvnav up` checks a file.
+pub(crate) fn checked(file: &SetFile, what: &str) -> Result<ldvnav_supervisor::ServiceSet> {
+    file.to_set()
+        .map_err(|p| anyhow::anyhow!("{what}: {}", p.join("; ")))
 }
 
 /// What `ldvnav run --services` needs to start the set.
@@ -177,43 +115,22 @@ pub fn run_replay_set(r: &ReplaySet) -> Result<RunOutput> {
     out
 }
 
-/// One service of the replay set as a service-set file entry: the running ldvnav binary,
-/// never restarted (a replay that fails is an error to report, not to retry), with a lease of
-/// minutes: a lossless producer blocks, without beating, while the navigation filter
-/// re-navigates its window (seconds; the filter beats through it for up to a minute).
-fn replay_service(id: &str, args: Vec<String>, depends_on: &[&str]) -> Result<toml::Table> {
-    let exe = std::env::current_exe().context("locating the ldvnav executable")?;
-    let mut t = toml::Table::new();
-    t.insert("id".into(), id.into());
-    t.insert("binary".into(), exe.display().to_string().into());
-    let mut argv = vec![
-        "service".to_string(),
-        id.to_string(),
-        "--domain".into(),
-        "${domain}".into(),
-        "--id".into(),
-        "${id}".into(),
-        "--delivery".into(),
-        "lossless".into(),
-    ];
-    argv.extend(args);
-    t.insert(
-        "args".into(),
-        toml::Value::Array(argv.into_iter().map(toml::Value::from).collect()),
-    );
-    t.insert(
-        "depends_on".into(),
-        toml::Value::Array(depends_on.iter().map(|d| toml::Value::from(*d)).collect()),
-    );
-    t.insert("restart".into(), "never".into());
-    t.insert("heartbeat_timeout_ms".into(), REPLAY_LEASE_MS.into());
-    t.insert("startup_deadline_ms".into(), 30_000.into());
-    t.insert("stop_grace_ms".into(), 5_000.into());
-    Ok(t)
+/// One service of the replay set: never restarted (a replay that fails is an error to report,
+/// not to retry), with a lease of minutes: a lossless producer blocks, without beating, while
+/// the navigation filter re-navigates its window (seconds; the filter beats through it for up
+/// to a minute).
+fn replay_service(id: &str, args: Vec<String>, depends_on: &[&str]) -> Result<ServiceEntry> {
+    Ok(ServiceEntry {
+        restart: Some("never".into()),
+        heartbeat_timeout_ms: Some(REPLAY_LEASE_MS),
+        startup_deadline_ms: Some(30_000),
+        stop_grace_ms: Some(5_000),
+        ..service_entry(id, "lossless", args, depends_on)?
+    })
 }
 
 /// The replay services' liveness lease [ms]: five times the longest hand-over beat limit.
-const REPLAY_LEASE_MS: i64 = 300_000;
+const REPLAY_LEASE_MS: u64 = 300_000;
 
 fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     let bus = Bus::open("run-collector", domain, Delivery::Lossless)?;
@@ -281,26 +198,21 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
         .to_vec();
         services.push(replay_service(id, args, consumers)?);
     }
-    let mut file = toml::Table::new();
-    file.insert("domain".into(), domain.name.clone().into());
-    file.insert("delivery".into(), "lossless".into());
-    file.insert(
-        "service".into(),
-        toml::Value::Array(services.into_iter().map(toml::Value::Table).collect()),
-    );
-    let text = toml::to_string(&file).context("writing the replay set")?;
-    let set = ldvnav_supervisor::ServiceSet::parse(&text, Path::new("."))
-        .map_err(|p| anyhow::anyhow!("the replay set: {}", p.join("; ")))?;
+    let file = SetFile {
+        domain: domain.name.clone(),
+        delivery: "lossless".into(),
+        log_dir: None,
+        service: services,
+    };
+    let set = checked(&file, "the replay set")?;
     // The supervisor the vehicle set runs under, in this process: the set ends when the
     // navigation filter has consumed the recording.
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let opts = ldvnav_supervisor::Options {
         domain: Some(domain.clone()),
-        status_line: false,
-        stop: stop.clone(),
         until_ended: vec!["navfilter".into()],
+        ..Default::default()
     };
-    let supervisor = std::thread::spawn(move || ldvnav_supervisor::run(&set, &opts));
+    let supervisor = ldvnav_supervisor::Background::start(set, opts);
     let mut out = RunOutput::default();
     let mut align_ended = false;
     let collected = loop {
@@ -347,11 +259,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
         }
         waiter.wait(Duration::from_millis(20));
     };
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let report = supervisor
-        .join()
-        .map_err(|_| anyhow::anyhow!("the replay set's supervisor panicked"))?
-        .context("the replay set")?;
+    let report = supervisor.stop().context("the replay set")?;
     collected?;
     // A service that failed (a non-zero exit, a signal) fails the run; the aligner stopped
     // by the set's end is not a failure.

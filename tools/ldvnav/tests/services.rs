@@ -205,27 +205,30 @@ fn smoke_offline() -> (
     smoke_offline_in(ldvnav_fusion::Mode::Ldv2d)
 }
 
-fn start_consumers(set: &mut TestSet, col: &mut Collector) {
-    start_consumers_with(set, col, "ldv2d", &[]);
+/// Declares the consumers (navfilter, align) of the smoke drive in mode ldv2d.
+fn start_consumers(set: &mut TestSet) {
+    start_consumers_with(set, "ldv2d", &[]);
 }
 
-fn start_consumers_with(
-    set: &mut TestSet,
-    col: &mut Collector,
-    mode: &str,
-    navfilter_args: &[&str],
-) {
+fn start_consumers_with(set: &mut TestSet, mode: &str, navfilter_args: &[&str]) {
     let (scn, sensors) = smoke_paths();
-    for s in ["navfilter", "align"] {
+    for s in CONSUMERS {
         let mut a = vec!["--sensors", &sensors, "--scenario", &scn, "--mode", mode];
         if s == "navfilter" {
             a.extend_from_slice(navfilter_args);
         }
         set.spawn(s, s, &a);
     }
+}
+
+const CONSUMERS: [&str; 2] = ["navfilter", "align"];
+
+/// Starts the declared set and waits until the consumers are ready (the producers follow
+/// them: the supervisor's barrier).
+fn start(set: &mut TestSet, col: &mut Collector) {
+    set.start();
     assert!(
-        col.collect_until(Duration::from_secs(20), |c| c
-            .ready(&["navfilter", "align"])),
+        col.collect_until(Duration::from_secs(60), |c| c.ready(&CONSUMERS)),
         "consumers not ready: {:?}",
         col.last_beat.keys().collect::<Vec<_>>()
     );
@@ -247,10 +250,11 @@ fn at_speed(secs: u64) -> Duration {
 fn start_producer(set: &mut TestSet, service: &str) {
     let (scn, _) = smoke_paths();
     let speed = live_speed().to_string();
-    set.spawn(
+    set.spawn_after(
         service,
         service,
         &["--source", "sim", "--scenario", &scn, "--speed", &speed],
+        &CONSUMERS,
     );
 }
 
@@ -276,9 +280,10 @@ fn live_run_stays_within_the_offline_error() {
     let (truth, offline) = smoke_offline();
     let mut set = TestSet::new("live", "live");
     let mut col = Collector::new(&set);
-    start_consumers(&mut set, &mut col);
+    start_consumers(&mut set);
     start_producer(&mut set, "imu-acq");
     start_producer(&mut set, "ldv-acq");
+    start(&mut set, &mut col);
     let done = col.collect_until(at_speed(60), |c| {
         c.navs
             .last()
@@ -341,10 +346,11 @@ fn live_gnss_set_fuses_the_fixes() {
     });
     let mut set = TestSet::new("livegnss", "live");
     let mut col = Collector::new(&set);
-    start_consumers_with(&mut set, &mut col, "ldv-gnss", &[]);
+    start_consumers_with(&mut set, "ldv-gnss", &[]);
     for p in ["imu-acq", "ldv-acq", "gps-acq"] {
         start_producer(&mut set, p);
     }
+    start(&mut set, &mut col);
     let end = offline.last().unwrap().t_ns;
     assert!(
         col.collect_until(at_speed(60), |c| c
@@ -393,9 +399,10 @@ fn producer_killed_and_restarted_while_consumers_run() {
     let (truth, offline) = smoke_offline();
     let mut set = TestSet::new("restart", "live");
     let mut col = Collector::new(&set);
-    start_consumers(&mut set, &mut col);
+    start_consumers(&mut set);
     start_producer(&mut set, "imu-acq");
     start_producer(&mut set, "ldv-acq");
+    start(&mut set, &mut col);
     // Navigating for 10 s of sensor time.
     assert!(col.collect_until(at_speed(30), |c| c.statuses.len() > 1000));
     set.signal("ldv-acq", libc::SIGKILL);
@@ -484,7 +491,8 @@ fn bad_input_on_the_bus_is_counted_not_fatal() {
     use ldvnav_samples::{ImuIncrement, LdvDoppler, imu_status, ldv_status};
     let mut set = TestSet::new("badin", "live");
     let mut col = Collector::new(&set);
-    start_consumers(&mut set, &mut col);
+    start_consumers(&mut set);
+    start(&mut set, &mut col);
     let mut imu = ldvnav_bus::Pub::<Imu>::new(&col.bus).unwrap();
     let mut ldv = ldvnav_bus::Pub::<Ldv>::new(&col.bus).unwrap();
     let good = |k: u64| ImuIncrement {
@@ -554,11 +562,12 @@ fn recorder_attaches_to_a_running_set_and_finishes_on_sigterm() {
     let out = d.join("attached.mcap");
     let mut set = TestSet::new("rec", "live");
     let mut col = Collector::new(&set);
-    start_consumers(&mut set, &mut col);
+    start_consumers(&mut set);
     start_producer(&mut set, "imu-acq");
     start_producer(&mut set, "ldv-acq");
+    start(&mut set, &mut col);
     assert!(col.collect_until(at_speed(30), |c| c.statuses.len() > 200));
-    set.spawn("recorder", "recorder", &["--out", out.to_str().unwrap()]);
+    set.attach("recorder", "recorder", &["--out", out.to_str().unwrap()]);
     assert!(col.collect_until(Duration::from_secs(10), |c| c.ready(&["recorder"])));
     // 30 s of sensor time (1.5 s of wall time at 20x).
     col.collect_for(Duration::from_secs_f64(30.0 / live_speed() as f64));
@@ -606,9 +615,10 @@ fn resume_after_kill_9(mode: &str) {
     let snap_s = snap.to_str().unwrap().to_string();
     let mut set = TestSet::new("resume", "live");
     let mut col = Collector::new(&set);
-    start_consumers_with(&mut set, &mut col, mode, &["--resume-file", &snap_s]);
+    start_consumers_with(&mut set, mode, &["--resume-file", &snap_s]);
     start_producer(&mut set, "imu-acq");
     start_producer(&mut set, "ldv-acq");
+    start(&mut set, &mut col);
     // Killed while navigating, past its first snapshots (the hand-over is at 91 s).
     assert!(col.collect_until(at_speed(30), |c| {
         c.navs.last().is_some_and(|n| n.t_ns >= 110_000_000_000)

@@ -86,20 +86,19 @@ fn a_foxglove_viewer_gets_fixes_that_match_the_navigation_solution() {
         "viz",
         &["--port", &port.to_string(), "--rate-hz", "20"],
     );
-    assert!(
-        col.collect_until(Duration::from_secs(20), |c| c.ready(&[
-            "navfilter",
-            "align",
-            "viz"
-        ])),
-        "consumers not ready: {:?}",
-        col.last_beat.keys().collect::<Vec<_>>()
-    );
+    // The producers once the consumers are ready (the supervisor's barrier).
+    let consumers = ["navfilter", "align", "viz"];
     let speed_s = speed.to_string();
     for p in ["imu-acq", "ldv-acq"] {
         let a = ["--source", "sim", "--scenario", &scn, "--speed", &speed_s];
-        set.spawn(p, p, &a);
+        set.spawn_after(p, p, &a, &consumers);
     }
+    set.start();
+    assert!(
+        col.collect_until(Duration::from_secs(60), |c| c.ready(&consumers)),
+        "consumers not ready: {:?}",
+        col.last_beat.keys().collect::<Vec<_>>()
+    );
     // 300 fixes at 20 Hz: 15 s of navigation after the smoke drive's hand-over at 91 s.
     let n_fix = 300;
     let wall = Duration::from_secs(30 + 130 * 20 / speed as u64);

@@ -30,7 +30,7 @@ use super::{BeamNavigator, Mark, Running, beam_config};
 use crate::SampleSink;
 use crate::frontend::Frontend;
 use crate::gap::GapBridge;
-use crate::navigator::StartError;
+use crate::navigator::{StartError, complete_of};
 use crate::{Navigator, Outputs, SampleError};
 use ldvnav_samples::Sample;
 
@@ -55,12 +55,7 @@ impl BeamNavigator {
         if self.run.is_some() {
             return Err(StartError::AlreadyNavigating);
         }
-        let Some(a) = align.iter().rfind(|a| a.phase == align_phase::COMPLETE) else {
-            return Err(StartError::NotComplete {
-                seq: align.last().map_or(0, |a| a.seq),
-                phase: align.last().map_or(0, |a| a.phase),
-            });
-        };
+        let a = complete_of(align)?;
         // Validates the hand-over exactly as the velocity navigator does.
         Navigator::new(self.cfg)
             .map_err(|source| StartError::Config { seq: a.seq, source })?
