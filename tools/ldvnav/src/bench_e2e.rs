@@ -142,7 +142,11 @@ fn run_e2e(
     }
     let mut consumers = vec!["navfilter", "align"];
     if let Some(v) = &viewer {
-        services.push(entry("viz", vec!["--port".into(), v.port.to_string()], &[])?);
+        services.push(entry(
+            "viz",
+            vec!["--port".into(), v.port.to_string()],
+            &[],
+        )?);
         consumers.push("viz");
     }
     for id in ["imu-acq", "ldv-acq"] {

@@ -65,7 +65,14 @@ pub(crate) fn service_entry(
 ) -> Result<ServiceEntry> {
     let exe = std::env::current_exe().context("locating the ldvnav executable")?;
     let mut argv: Vec<String> = [
-        "service", id, "--domain", "${domain}", "--id", "${id}", "--delivery", delivery,
+        "service",
+        id,
+        "--domain",
+        "${domain}",
+        "--id",
+        "${id}",
+        "--delivery",
+        delivery,
     ]
     .map(String::from)
     .to_vec();

@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 use ldvnav_bus::catalogue::{FilterStatusTopic, HeartbeatTopic, Ldv, Nav};
 use ldvnav_bus::{Bus, Delivery, Domain, Sub, Waiter};
 use ldvnav_samples::{FilterStatus, Heartbeat, NavSolution, supervised_state};
-use ldvnav_supervisor::{Background, CtlCommand, CtlError, Event, EventKind, ServiceEntry, SetFile};
+use ldvnav_supervisor::{
+    Background, CtlCommand, CtlError, Event, EventKind, ServiceEntry, SetFile,
+};
 
 use super::bin;
 
@@ -80,7 +82,10 @@ impl TestSet {
     pub fn spawn_after(&mut self, service: &str, id: &str, args: &[&str], after: &[&str]) {
         let argv = self.args(service, id, args);
         if self.supervisor.is_none() {
-            assert!(self.entries.iter().all(|e| e.id != id), "{id} declared twice");
+            assert!(
+                self.entries.iter().all(|e| e.id != id),
+                "{id} declared twice"
+            );
             self.entries.push(ServiceEntry {
                 id: id.into(),
                 binary: bin().into(),
@@ -104,7 +109,10 @@ impl TestSet {
         let cmd = if entry.args == argv {
             CtlCommand::Restart(id.into())
         } else {
-            CtlCommand::Swap(id.into(), [bin().to_string()].into_iter().chain(argv).collect())
+            CtlCommand::Swap(
+                id.into(),
+                [bin().to_string()].into_iter().chain(argv).collect(),
+            )
         };
         let domain = self.domain.clone();
         self.requests.push((
@@ -121,7 +129,9 @@ impl TestSet {
             log_dir: None,
             service: self.entries.clone(),
         };
-        let set = file.to_set().unwrap_or_else(|p| panic!("the test set: {p:?}"));
+        let set = file
+            .to_set()
+            .unwrap_or_else(|p| panic!("the test set: {p:?}"));
         let (tx, rx) = channel();
         let opts = ldvnav_supervisor::Options {
             domain: Some(self.domain.clone()),
