@@ -119,12 +119,14 @@ pub struct LdvFrame {
 }
 
 /// A decoded frame of either device.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Frame {
     /// IMU.
     Imu(ImuFrame),
     /// LDV counter.
     Ldv(LdvFrame),
+    /// IMU in the Xsens MTData2 format (`crate::xsens`).
+    Xsens(crate::xsens::XsensFrame),
 }
 
 impl Frame {
@@ -133,6 +135,7 @@ impl Frame {
         match self {
             Frame::Imu(f) => f.seq,
             Frame::Ldv(f) => f.seq,
+            Frame::Xsens(f) => f.seq,
         }
     }
     /// Device clock [ticks].
@@ -140,6 +143,7 @@ impl Frame {
         match self {
             Frame::Imu(f) => f.tick,
             Frame::Ldv(f) => f.tick,
+            Frame::Xsens(f) => f.tick,
         }
     }
 }

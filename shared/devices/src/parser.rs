@@ -40,7 +40,7 @@ impl ParserStats {
 }
 
 /// A frame with its sequence number unwrapped to 64 bits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Parsed {
     /// The frame.
     pub frame: Frame,
@@ -54,7 +54,7 @@ pub struct StreamParser {
     kind: DeviceKind,
     buf: Vec<u8>,
     pos: usize,
-    last_seq: Option<u64>,
+    seq: SeqUnwrap,
     stats: ParserStats,
 }
 
@@ -65,7 +65,7 @@ impl StreamParser {
             kind,
             buf: Vec::with_capacity(4096),
             pos: 0,
-            last_seq: None,
+            seq: SeqUnwrap::default(),
             stats: ParserStats::default(),
         }
     }
@@ -166,31 +166,47 @@ impl StreamParser {
     }
 
     fn accept(&mut self, frame: Frame, out: &mut Vec<Parsed>) {
-        let s16 = frame.seq();
-        let seq = match self.last_seq {
+        let Some(seq) = self.seq.next(frame.seq(), &mut self.stats) else {
+            return;
+        };
+        self.stats.frames += 1;
+        out.push(Parsed { frame, seq });
+    }
+}
+
+/// The 16-bit device sequence number unwrapped to 64 bits, with its gaps, duplicates and
+/// restarts counted (shared by both parsers).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct SeqUnwrap {
+    last: Option<u64>,
+}
+
+impl SeqUnwrap {
+    /// The unwrapped number of a frame numbered `s16`, or `None` for a duplicate (dropped).
+    pub(crate) fn next(&mut self, s16: u16, stats: &mut ParserStats) -> Option<u64> {
+        let seq = match self.last {
             None => s16 as u64,
             Some(last) => {
                 let d = s16.wrapping_sub(last as u16);
                 if d == 0 {
-                    self.stats.duplicates += 1;
-                    return;
+                    stats.duplicates += 1;
+                    return None;
                 }
                 if d < 0x8000 {
                     if d > 1 {
-                        self.stats.seq_gaps += 1;
-                        self.stats.lost_frames += d as u64 - 1;
+                        stats.seq_gaps += 1;
+                        stats.lost_frames += d as u64 - 1;
                     }
                     last + d as u64
                 } else {
                     // Backwards: a restarted device (or a very old duplicate); start over past
                     // the last number so the published sequence never repeats.
-                    self.stats.restarts += 1;
+                    stats.restarts += 1;
                     last + 1
                 }
             }
         };
-        self.last_seq = Some(seq);
-        self.stats.frames += 1;
-        out.push(Parsed { frame, seq });
+        self.last = Some(seq);
+        Some(seq)
     }
 }
