@@ -375,25 +375,62 @@ impl XsensParser {
         self.stats.skipped_bytes += 1;
     }
 
-    /// Whether an MTData2 header starts in the last two bytes before `end` and runs past it
-    /// (`None`: the bytes after `end` that decide it are not there yet; at `final_`, missing
-    /// bytes count as no header).
-    fn tail_header(&self, end: usize, final_: bool) -> Option<bool> {
-        const H: [u8; 3] = [PREAMBLE, BUS_ID, MID_MTDATA2];
-        for back in [1usize, 2] {
-            let from = end - back;
-            let have = (self.buf.len() - from).min(3);
-            if self.buf[from..from + have] != H[..have] {
+    /// Whether a valid MTData2 message starts inside the candidate `[i, i + total)` and runs
+    /// past its end (`None`: the bytes that decide it are not there yet; at `final_`,
+    /// missing bytes count as no such message).
+    fn overlaps_next(&self, i: usize, total: usize, final_: bool) -> Option<bool> {
+        for j in 1..total {
+            let at = i + j;
+            if self.buf[at] != PREAMBLE {
                 continue;
             }
-            if have == 3 {
-                return Some(true);
+            let end = self.buf.len();
+            let prefix = [PREAMBLE, BUS_ID, MID_MTDATA2];
+            let head = (end - at).min(3);
+            if self.buf[at..at + head] != prefix[..head] {
+                continue;
             }
-            if !final_ {
+            // Its header, length and bytes: all must be there to judge it.
+            let Some((hdr, len)) = self.length_at(at) else {
+                if final_ {
+                    continue;
+                }
                 return None;
+            };
+            if len > MAX_DATA_LEN || j + hdr + len + 1 <= total {
+                continue;
+            }
+            let t = hdr + len + 1;
+            if end < at + t {
+                if final_ {
+                    continue;
+                }
+                return None;
+            }
+            let m = &self.buf[at..at + t];
+            if m[1..].iter().fold(0u8, |a, &x| a.wrapping_add(x)) == 0
+                && decode_data(&m[hdr..hdr + len]).is_ok()
+            {
+                return Some(true);
             }
         }
         Some(false)
+    }
+
+    /// Header length and data length of the message starting at `at`, if its length bytes
+    /// are there.
+    fn length_at(&self, at: usize) -> Option<(usize, usize)> {
+        let b = &self.buf;
+        if b.len() < at + 4 {
+            return None;
+        }
+        if b[at + 3] != LEN_EXTENDED {
+            return Some((4, b[at + 3] as usize));
+        }
+        if b.len() < at + 6 {
+            return None;
+        }
+        Some((6, u16::from_be_bytes([b[at + 4], b[at + 5]]) as usize))
     }
 
     fn scan(&mut self, out: &mut Vec<Parsed>) {
@@ -422,6 +459,10 @@ impl XsensParser {
             }
             let (hdr, len) = if self.buf[i + 3] == LEN_EXTENDED {
                 if self.buf.len() < i + 6 {
+                    if final_ {
+                        self.skip_one();
+                        continue;
+                    }
                     return;
                 }
                 (6, u16::from_be_bytes([self.buf[i + 4], self.buf[i + 5]]) as usize)
@@ -435,20 +476,34 @@ impl XsensParser {
             }
             let total = hdr + len + 1;
             if self.buf.len() < i + total {
+                // At a silence the rest is not coming: the candidate was cut short, and a
+                // message inside what it announced is still looked for.
+                if final_ {
+                    self.stats.short_frames += 1;
+                    self.skip_one();
+                    continue;
+                }
                 return;
             }
             let cand = &self.buf[i..i + total];
             let sum = cand[1..].iter().fold(0u8, |a, &x| a.wrapping_add(x));
-            // A byte or two lost from the last packet make the candidate end inside the next
-            // message's header, whose preamble then stands as the checksum (right one time in
-            // 256); accepting it would cost the next message too. A genuine message never
-            // ends on the start of a header that the next bytes complete, so look at them —
-            // waiting for them only when the last byte or two could start one.
-            let tail = match self.tail_header(i + total, final_) {
-                Some(t) => t,
-                None => return,
+            // A message cut short (bytes lost, a truncated send) makes the candidate run into
+            // the next message, whose bytes then stand as its end and checksum (right one
+            // time in 256) and can even keep its packet structure. So a candidate whose
+            // checksum holds is refused (as short) when a valid message starts inside it and
+            // runs past its end: accepting it would lose that one too. Deciding may need the
+            // bytes after the candidate; a genuine message holds the start of a header only
+            // by chance (FA FF 36 in a payload, about once in 10⁶), so the wait for them is
+            // almost only ever for damaged ones.
+            let overlaps = if sum == 0 {
+                match self.overlaps_next(i, total, final_) {
+                    Some(o) => o,
+                    None => return,
+                }
+            } else {
+                false
             };
-            if sum == 0 && tail {
+            if overlaps {
                 self.stats.short_frames += 1;
             } else if sum == 0 {
                 match decode_data(&cand[hdr..hdr + len]) {
