@@ -19,8 +19,8 @@ use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
 use ldvnav_bus::{Pub, monotonic_ns};
 use ldvnav_devices::frame::{imu_flags, ldv_flags};
 use ldvnav_devices::{
-    ClockSync, DeviceKind, Frame, ImuDifferencer, Parsed, ParserStats, StreamParser, SyncConfig,
-    beam_frequency_hz,
+    AxisMap, ClockSync, DeviceKind, Frame, ImuDifferencer, Parsed, ParserStats, StreamParser,
+    SyncConfig, XsensIncrements, XsensParser, XsensStats, beam_frequency_hz,
 };
 use ldvnav_samples::{ImuIncrement, LdvDoppler, imu_status, ldv_status, service_state};
 use serde::Serialize;
@@ -48,6 +48,17 @@ pub enum ParityArg {
     Odd,
 }
 
+/// `--format`: the device's wire format (docs/devices.md).
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeviceFormat {
+    /// ldvnav's own IMU and LDV counter frames (CRC-32, sync words).
+    Ldvnav,
+    /// The Xsens MTi MTData2 message of the XBus protocol (IMU only): PacketCounter,
+    /// SampleTimeFine, DeltaQ, DeltaV, StatusWord.
+    XsensMtdata2,
+}
+
 /// Arguments of the `device` source.
 #[derive(Args, Debug, Clone)]
 pub struct DeviceArgs {
@@ -66,7 +77,15 @@ pub struct DeviceArgs {
     /// Serial parity (serial).
     #[arg(long, value_enum, default_value = "none")]
     pub serial_parity: ParityArg,
-    /// Device clock rate [Hz] (default: IMU 10 MHz, LDV counter 100 MHz).
+    /// Wire format of the device's frames.
+    #[arg(long, value_enum, default_value = "ldvnav")]
+    pub format: DeviceFormat,
+    /// IMU sensor axes → body axes (right, forward, up), as the signed sensor axis of each
+    /// body axis (xsens-mtdata2; the default is a sensor mounted x forward, y left, z up).
+    #[arg(long, default_value = "-y,x,z")]
+    pub imu_axes: AxisMap,
+    /// Device clock rate [Hz] (default: IMU 10 MHz, LDV counter 100 MHz, xsens-mtdata2 10 kHz,
+    /// its SampleTimeFine).
     #[arg(long)]
     pub tick_hz: Option<f64>,
     /// LDV counter's reference clock [Hz] (gate ticks).
@@ -99,7 +118,8 @@ pub struct DeviceStats {
     pub overruns: u64,
     /// Frames refused after decoding (a stamp before the epoch, a gate of zero ticks).
     pub refused: u64,
-    /// IMU frames lost in transport whose motion a later increment carries.
+    /// IMU frames lost in transport whose motion a later increment carries (ldvnav frames:
+    /// from the accumulators; xsens-mtdata2: filled from the neighbours' increments).
     pub bridged: u64,
     /// Frames that only restarted the IMU's differences (the first after a start or a gap
     /// longer than the bridge).
@@ -116,6 +136,38 @@ pub struct DeviceStats {
     pub sync_residual_us: f64,
     /// Fitted device clock rate error [ppm].
     pub sync_drift_ppm: f64,
+    /// The Xsens parser's own counters (xsens-mtdata2 only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub xsens: Option<XsensStats>,
+}
+
+/// The stream parser of the link's format.
+enum Parser {
+    Native(StreamParser),
+    Xsens(XsensParser),
+}
+
+impl Parser {
+    fn push(&mut self, b: &[u8], out: &mut Vec<Parsed>) {
+        match self {
+            Parser::Native(p) => p.push(b, out),
+            Parser::Xsens(p) => p.push(b, out),
+        }
+    }
+    fn stats(&self) -> ParserStats {
+        match self {
+            Parser::Native(p) => p.stats(),
+            Parser::Xsens(p) => p.stats(),
+        }
+    }
+    /// Drops a partial frame at a silence; an Xsens message that only waited for the next
+    /// bytes is judged first and may come out.
+    fn flush_partial(&mut self, out: &mut Vec<Parsed>) {
+        match self {
+            Parser::Native(p) => p.flush_partial(),
+            Parser::Xsens(p) => p.flush_partial(out),
+        }
+    }
 }
 
 enum Link {
@@ -224,6 +276,7 @@ impl Link {
 /// What turning frames into payloads needs besides the frame.
 pub(crate) struct Convert<'a> {
     imu: &'a mut ImuDifferencer,
+    xsens: &'a mut XsensIncrements,
     ref_hz: f64,
     sync: &'a ClockSync,
     /// IMU frames lost in transport whose motion this increment carries.
@@ -237,14 +290,21 @@ pub(crate) trait FromFrame: Sized {
 
 impl FromFrame for ImuIncrement {
     fn from_frame(p: &Parsed, t_ns: u64, c: &mut Convert) -> Option<Self> {
-        let Frame::Imu(f) = p.frame else { return None };
-        let d = c.imu.next(&f, p.seq)?;
+        let (d, gyro_valid, accel_valid) = match p.frame {
+            Frame::Imu(f) => (
+                c.imu.next(&f, p.seq)?,
+                f.status & imu_flags::GYRO_VALID != 0,
+                f.status & imu_flags::ACCEL_VALID != 0,
+            ),
+            Frame::Xsens(f) => (c.xsens.next(&f, p.seq)?, f.gyro_valid(), f.accel_valid()),
+            Frame::Ldv(_) => return None,
+        };
         c.bridged += d.bridged;
         let mut status = 0;
-        if f.status & imu_flags::GYRO_VALID != 0 {
+        if gyro_valid {
             status |= imu_status::GYRO_VALID;
         }
-        if f.status & imu_flags::ACCEL_VALID != 0 {
+        if accel_valid {
             status |= imu_status::ACCEL_VALID;
         }
         Some(ImuIncrement {
@@ -311,7 +371,14 @@ where
             )));
         }
     };
+    let xsens = d.format == DeviceFormat::XsensMtdata2;
+    if xsens && kind != DeviceKind::Imu {
+        return Err(Failure::config(anyhow::anyhow!(
+            "{name}: --format xsens-mtdata2 is an IMU format; an LDV counter sends ldvnav frames"
+        )));
+    }
     let (tick_default, rate_default) = match kind {
+        DeviceKind::Imu if xsens => (ldvnav_devices::xsens::SAMPLE_TIME_FINE_HZ, 200.0),
         DeviceKind::Imu => (10e6, 200.0),
         DeviceKind::Ldv => (100e6, 100.0),
     };
@@ -346,7 +413,11 @@ where
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
 
-    let mut parser = StreamParser::new(kind);
+    let mut parser = if xsens {
+        Parser::Xsens(XsensParser::new())
+    } else {
+        Parser::Native(StreamParser::new(kind))
+    };
     let mut cfg = SyncConfig::for_tick_hz(tick_hz);
     cfg.latency_ns = d.latency_s * 1e9;
     let mut sync = ClockSync::new(cfg);
@@ -370,10 +441,15 @@ where
     let mut stamps: Vec<(u64, u64, u64)> = Vec::new();
     // Bridges up to 10 lost IMU frames (50 ms at 200 Hz; docs/devices.md).
     let mut imu_diff = ImuDifferencer::new(10);
+    // Fills up to 3 lost Xsens frames (15 ms at 200 Hz) from their neighbours' increments;
+    // a longer loss is a gap for the navigation's IMU gap handling (docs/devices.md).
+    let mut xsens_inc = XsensIncrements::new(3, d.imu_axes);
     let to_sensor = |mono: u64| ((mono as i64 - epoch_ns) as f64 * speed) as i64;
     while !bus.stop_requested() {
         let n = link.read(&mut buf).map_err(Failure::runtime)?;
         let rx = monotonic_ns();
+        frames.clear();
+        let mut observe = true;
         if n > 0 {
             if n == buf.len() {
                 stats.overruns += 1;
@@ -386,50 +462,55 @@ where
                 stats.silent = false;
             }
             last_bytes_ns = Some(rx);
-            frames.clear();
             parser.push(&buf[..n], &mut frames);
-            let host = to_sensor(rx);
-            for p in &frames {
-                sync.observe(p.frame.tick(), host);
-                let Some(t) = sync.map(p.frame.tick()).filter(|t| *t > 0) else {
-                    stats.refused += 1;
-                    continue;
-                };
-                // The fit moves by microseconds when it updates: keep stamps increasing.
-                let t = (t as u64).max(last_t.map_or(0, |l| l + 1));
-                let mut c = Convert {
-                    imu: &mut imu_diff,
-                    ref_hz: d.ref_hz,
-                    sync: &sync,
-                    bridged: 0,
-                };
-                let sample = T::Payload::from_frame(p, t, &mut c);
-                stats.bridged += c.bridged;
-                let Some(sample) = sample else {
-                    // The first IMU frame after a start or a long gap: no increment yet.
-                    stats.restarted += 1;
-                    continue;
-                };
-                out.send(&sample).map_err(Failure::runtime)?;
-                last_t = Some(t);
-                if a.stamps.is_some() {
-                    stamps.push((t, monotonic_ns(), rx));
-                }
-            }
-            if !frames.is_empty() {
-                out.notify_pending().map_err(Failure::runtime)?;
-            }
         } else if let Some(last) = last_bytes_ns
             && !stats.silent
             && rx.saturating_sub(last) > silence_ns
         {
             stats.silent = true;
             stats.silences += 1;
-            parser.flush_partial();
+            // An Xsens message that waited for the next bytes (to be told from a damaged one)
+            // comes out here; received before the silence, it does not enter the clock fit.
+            parser.flush_partial(&mut frames);
+            observe = false;
             tracing::warn!(
                 "{name}: device silent for {} ms: a gap (cable?)",
                 silence_ns / 1_000_000
             );
+        }
+        let host = to_sensor(rx);
+        for p in &frames {
+            if observe {
+                sync.observe(p.frame.tick(), host);
+            }
+            let Some(t) = sync.map(p.frame.tick()).filter(|t| *t > 0) else {
+                stats.refused += 1;
+                continue;
+            };
+            // The fit moves by microseconds when it updates: keep stamps increasing.
+            let t = (t as u64).max(last_t.map_or(0, |l| l + 1));
+            let mut c = Convert {
+                imu: &mut imu_diff,
+                xsens: &mut xsens_inc,
+                ref_hz: d.ref_hz,
+                sync: &sync,
+                bridged: 0,
+            };
+            let sample = T::Payload::from_frame(p, t, &mut c);
+            stats.bridged += c.bridged;
+            let Some(sample) = sample else {
+                // The first IMU frame after a start or a long gap: no increment yet.
+                stats.restarted += 1;
+                continue;
+            };
+            out.send(&sample).map_err(Failure::runtime)?;
+            last_t = Some(t);
+            if a.stamps.is_some() {
+                stamps.push((t, monotonic_ns(), rx));
+            }
+        }
+        if !frames.is_empty() {
+            out.notify_pending().map_err(Failure::runtime)?;
         }
         let ps = parser.stats();
         let st = sync.status();
@@ -439,6 +520,9 @@ where
         stats.sync_lost = st.lost;
         stats.sync_residual_us = st.residual_ns / 1e3;
         stats.sync_drift_ppm = st.drift_ppm;
+        if let Parser::Xsens(p) = &parser {
+            stats.xsens = Some(p.xsens_stats());
+        }
         hb.set_counters(
             out.sent(),
             ps.corrupted() + stats.refused,

@@ -26,7 +26,7 @@ use std::process::ExitCode;
 pub use acq::{AcqArgs, run_gps_acq, run_imu_acq, run_ldv_acq};
 pub use args::{BusArgs, NavArgs, SpeedArg};
 pub use consumer::{ConsumerArgs, WakeArg, run_align, run_navfilter};
-pub use device::{DeviceArgs, DeviceStats, ParityArg, TransportKind};
+pub use device::{DeviceArgs, DeviceFormat, DeviceStats, ParityArg, TransportKind};
 pub use recorder::{RecorderArgs, run_recorder};
 pub use source::{Acquired, Source, SourceArgs, SourceKind};
 

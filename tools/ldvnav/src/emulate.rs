@@ -1,7 +1,8 @@
 //! `ldvnav emulate --device {imu,ldv}`: plays the simulator or a recording as device frames
 //! (docs/devices.md) over UDP on loopback or a pseudo-terminal, on the device's own clock, with
 //! transport delays and byte faults, so the `device` source can be run and tested without
-//! hardware.
+//! hardware. The IMU can also be an Xsens MTi sending MTData2 messages (`--format
+//! xsens-mtdata2`, mounted as `--imu-axes` says).
 //!
 //! Time: a sample of sensor time t is measured at t on the set's axis; the device stamps it
 //! with its own clock, ticks = ((t·(1 + drift) + offset) · tick rate) + jitter, and the frame
@@ -18,11 +19,12 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use ldvnav_bus::monotonic_ns;
 use ldvnav_devices::frame::{imu_flags, ldv_flags};
+use ldvnav_devices::xsens::{Precision, SAMPLE_TIME_FINE_HZ, encode_mtdata2, sample_from_body};
 use ldvnav_devices::{
-    BeamCount, ImuAccumulator, ImuFrame, LdvFrame, count_beam, encode_imu, encode_ldv,
+    AxisMap, BeamCount, ImuAccumulator, ImuFrame, LdvFrame, count_beam, encode_imu, encode_ldv,
 };
 use ldvnav_samples::{imu_status, ldv_status};
-use ldvnav_service::{Acquired, Source, SourceArgs, SpeedArg};
+use ldvnav_service::{Acquired, DeviceFormat, Source, SourceArgs, SpeedArg};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -67,7 +69,14 @@ pub struct EmulateArgs {
     /// Pacing: a factor of real time.
     #[arg(long, default_value = "1")]
     pub speed: SpeedArg,
-    /// Device clock rate [Hz] (default: IMU 10 MHz, LDV 100 MHz).
+    /// Wire format (xsens-mtdata2: the IMU as an Xsens MTi sends MTData2 messages).
+    #[arg(long, value_enum, default_value = "ldvnav")]
+    pub format: DeviceFormat,
+    /// How the emulated Xsens sensor is mounted: the signed sensor axis of each body axis
+    /// (right, forward, up), as the reader's `--imu-axes` (xsens-mtdata2).
+    #[arg(long, default_value = "-y,x,z")]
+    pub imu_axes: AxisMap,
+    /// Device clock rate [Hz] (default: IMU 10 MHz, LDV 100 MHz, xsens-mtdata2 10 kHz).
     #[arg(long)]
     pub tick_hz: Option<f64>,
     /// LDV counter reference clock [Hz].
@@ -337,6 +346,8 @@ impl Faults {
 /// One sample as a device frame, with the sensor time it was measured at.
 struct Encoder {
     device: DeviceArg,
+    format: DeviceFormat,
+    axes: AxisMap,
     tick_hz: f64,
     ref_hz: f64,
     gate_ticks: u32,
@@ -360,6 +371,23 @@ impl Encoder {
 
     fn encode(&mut self, s: &Acquired) -> Option<(u64, u64, Vec<u8>)> {
         match (self.device, s) {
+            (DeviceArg::Imu, Acquired::Imu(i)) if self.format == DeviceFormat::XsensMtdata2 => {
+                // SampleTimeFine is the device clock in 10 kHz ticks, wrapping at 2³².
+                let time = self.tick(i.t_ns) as u32;
+                let valid = (
+                    i.status & imu_status::GYRO_VALID != 0,
+                    i.status & imu_status::ACCEL_VALID != 0,
+                );
+                let m = sample_from_body(
+                    i.seq as u16,
+                    time,
+                    i.dtheta_rad,
+                    i.dv_m_per_s,
+                    valid,
+                    &self.axes,
+                );
+                Some((i.t_ns, i.seq, encode_mtdata2(&m, Precision::F32)))
+            }
             (DeviceArg::Imu, Acquired::Imu(i)) => {
                 let (dtheta, dv) = self.acc.add(i.dtheta_rad, i.dv_m_per_s);
                 let mut status = 0;
@@ -460,6 +488,10 @@ pub fn main(a: EmulateArgs) -> Result<()> {
             bail!("{k} {v}: must be finite and non-negative");
         }
     }
+    let xsens = a.format == DeviceFormat::XsensMtdata2;
+    if xsens && a.device != DeviceArg::Imu {
+        bail!("--format xsens-mtdata2 is an IMU format (--device imu)");
+    }
     ldvnav_bus::install_stop_signals().context("installing the SIGTERM/SIGINT handlers")?;
     // The default 50 µs timer slack would be a transport delay of the emulated device.
     ldvnav_bus::wake::set_timer_slack_1ns();
@@ -467,7 +499,10 @@ pub fn main(a: EmulateArgs) -> Result<()> {
     let mut link = Link::open(&a)?;
     let mut enc = Encoder {
         device: a.device,
+        format: a.format,
+        axes: a.imu_axes,
         tick_hz: a.tick_hz.unwrap_or(match a.device {
+            DeviceArg::Imu if xsens => SAMPLE_TIME_FINE_HZ,
             DeviceArg::Imu => 10e6,
             DeviceArg::Ldv => 100e6,
         }),

@@ -39,10 +39,20 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// config/vehicle-devices.toml with the test's directory, ports, speed and the pulled cable.
-fn device_set(dir: &Path, imu_port: u16, ldv_port: u16) -> String {
+/// config/vehicle-devices.toml with the test's directory, ports, speed and the pulled cable;
+/// the IMU (emulator and reader) in wire format `imu_format`.
+fn device_set(dir: &Path, imu_port: u16, ldv_port: u16, imu_format: &str) -> String {
     let ldv_target = format!("\"--udp-target\", \"127.0.0.1:{ldv_port}\",");
+    let format = format!("\"--format\", \"{imu_format}\", ");
     set_text(dir, "config/vehicle-devices.toml")
+        .replace(
+            "\"--udp-bind\", \"127.0.0.1:47101\", ",
+            &format!("\"--udp-bind\", \"127.0.0.1:47101\", {format}"),
+        )
+        .replace(
+            "\"--udp-target\", \"127.0.0.1:47101\",",
+            &format!("\"--udp-target\", \"127.0.0.1:47101\", {format}"),
+        )
         // The drive of `simulate_smoke`, the reference.
         .replace(
             "\"--source\", \"sim\",",
@@ -125,7 +135,18 @@ fn stamp_errors_us(
 
 #[test]
 fn emulated_devices_with_drift_jitter_bit_errors_and_a_pulled_cable_navigate() {
-    let dir = tmp("devices");
+    navigate_on_emulated_devices("ldvnav");
+}
+
+/// The same set with the IMU an Xsens MTi sending MTData2 messages (docs/devices.md): its
+/// 10 kHz SampleTimeFine quantises the device stamps to ±50 µs, inside the same 100 µs bound.
+#[test]
+fn emulated_xsens_imu_with_drift_jitter_bit_errors_navigates() {
+    navigate_on_emulated_devices("xsens-mtdata2");
+}
+
+fn navigate_on_emulated_devices(imu_format: &str) {
+    let dir = tmp(&format!("devices-{imu_format}"));
     // The simulator-source reference: the same drive and seeds (noise seed 3), offline (the
     // code path the services run; byte-identical with a lossless services replay).
     let (drive, nav) = (dir.join("ref-drive.mcap"), dir.join("ref-nav.mcap"));
@@ -151,7 +172,10 @@ fn emulated_devices_with_drift_jitter_bit_errors_and_a_pulled_cable_navigate() {
     let d = &scratch.0;
     let out = dir.join("set");
     std::fs::create_dir_all(&out).unwrap();
-    let f = write_set("devices", &device_set(&out, free_port(), free_port()));
+    let f = write_set(
+        &format!("devices-{imu_format}"),
+        &device_set(&out, free_port(), free_port(), imu_format),
+    );
     let mut col = Collector::on(d, Delivery::Live);
     let mut child = up(&f, d);
     // Wall time only bounds a set that stopped: three times the nominal duration.
@@ -183,7 +207,15 @@ fn emulated_devices_with_drift_jitter_bit_errors_and_a_pulled_cable_navigate() {
         json(&out.join("imu-device.json")),
         json(&out.join("ldv-device.json")),
     );
-    eprintln!("imu-acq {imu_acq}\nldv-acq {ldv_acq}\nimu-device {imu_emu}\nldv-device {ldv_emu}");
+    eprintln!(
+        "IMU format {imu_format}\nimu-acq {imu_acq}\nldv-acq {ldv_acq}\nimu-device {imu_emu}\nldv-device {ldv_emu}"
+    );
+    if imu_format == "xsens-mtdata2" {
+        // The reader parsed Xsens messages (its own counters are there) and published them.
+        assert!(imu_acq["xsens"].is_object(), "{imu_acq}");
+        // Every intact message published but the first (it only starts the increments).
+        assert!(u(&imu_acq, "published") + 2 >= u(&imu_emu, "intact"), "{imu_acq}");
+    }
 
     // 1. Every corrupted frame counted: each one the emulator damaged or lost to the pulled
     // cable is missing from the reader's sequence, and (but for a hit sync word) rejected by
