@@ -383,6 +383,12 @@ where
         DeviceKind::Ldv => (100e6, 100.0),
     };
     let tick_hz = d.tick_hz.unwrap_or(tick_default);
+    // The Xsens parser's ticks are SampleTimeFine's, subdivided (its regular-rate line).
+    let fit_tick_hz = if xsens {
+        tick_hz * ldvnav_devices::xsens::SUB_TICKS as f64
+    } else {
+        tick_hz
+    };
     let rate_hz = d.frame_rate_hz.unwrap_or(rate_default);
     for (key, v) in [
         ("--tick-hz", tick_hz),
@@ -418,7 +424,7 @@ where
     } else {
         Parser::Native(StreamParser::new(kind))
     };
-    let mut cfg = SyncConfig::for_tick_hz(tick_hz);
+    let mut cfg = SyncConfig::for_tick_hz(fit_tick_hz);
     cfg.latency_ns = d.latency_s * 1e9;
     let mut sync = ClockSync::new(cfg);
     let mut stats = DeviceStats {

@@ -26,6 +26,16 @@ pub const LEN_EXTENDED: u8 = 0xFF;
 pub const MAX_DATA_LEN: usize = 1024;
 /// SampleTimeFine clock [Hz].
 pub const SAMPLE_TIME_FINE_HZ: f64 = 10_000.0;
+/// Sub-ticks of the parser's output [`XsensFrame::tick`] per SampleTimeFine tick: a 10 MHz
+/// clock, as ldvnav's own IMU frame.
+pub const SUB_TICKS: u64 = 1000;
+/// Rate of [`XsensFrame::tick`] [Hz].
+pub const TICK_HZ: f64 = SAMPLE_TIME_FINE_HZ * SUB_TICKS as f64;
+/// Messages in the regular-rate fit of the sample times (16 s at 200 Hz).
+const REGULAR_WINDOW: usize = 3200;
+/// A sample time further than this from the regular-rate line [SampleTimeFine ticks] is a
+/// step of the device's clock or output rate: the fit starts over.
+const REGULAR_STEP_TICKS: f64 = 2.0;
 
 /// Data identifiers (XDI) this reader understands. The two low bits of an XDI select the
 /// precision (00 f32, 11 f64); DeltaQ and DeltaV are in the sensor frame whatever the
@@ -85,7 +95,9 @@ pub struct XsensFrame {
     pub seq: u16,
     /// SampleTimeFine as sent.
     pub sample_time_fine: u32,
-    /// SampleTimeFine unwrapped to 64 bits [10 kHz ticks] (set by the parser).
+    /// The sample instant on the device clock [1/[`TICK_HZ`] s = 100 ns] (set by the parser):
+    /// SampleTimeFine unwrapped to 64 bits, on the line of the regular output rate
+    /// ([`RegularRate`]).
     pub tick: u64,
     /// DeltaQ (q0 real), sensor frame.
     pub delta_q: [f64; 4],
@@ -305,6 +317,7 @@ pub struct XsensParser {
     pos: usize,
     seq: SeqUnwrap,
     last_time: Option<(u32, u64)>,
+    regular: RegularRate,
     stats: ParserStats,
     xstats: XsensStats,
 }
@@ -323,6 +336,7 @@ impl XsensParser {
             pos: 0,
             seq: SeqUnwrap::default(),
             last_time: None,
+            regular: RegularRate::default(),
             stats: ParserStats::default(),
             xstats: XsensStats::default(),
         }
@@ -539,7 +553,7 @@ impl XsensParser {
         // one is a wrap; any other step back is the device's own (a restart), passed on for
         // the clock fit to see.
         let raw = f.sample_time_fine;
-        f.tick = match self.last_time {
+        let unwrapped = match self.last_time {
             None => raw as u64,
             Some((last_raw, last_tick)) => {
                 let base = last_tick - last_raw as u64;
@@ -551,12 +565,88 @@ impl XsensParser {
                 }
             }
         };
-        self.last_time = Some((raw, f.tick));
+        self.last_time = Some((raw, unwrapped));
+        f.tick = (self.regular.next(seq, unwrapped) * SUB_TICKS as f64).round() as u64;
         self.stats.frames += 1;
         out.push(Parsed {
             frame: Frame::Xsens(f),
             seq,
         });
+    }
+}
+
+/// Sample times on the line of the device's regular output rate. SampleTimeFine counts at
+/// 10 kHz: a stamp taken from it alone is quantised to ±50 µs when the samples fall between
+/// its ticks. An MTi outputs at a fixed rate of its own clock, so the sample times of
+/// successive messages lie on a line in their sequence number, and the least-squares line
+/// through the last 3200 (16 s at 200 Hz, the clock fit's window) averages the rounding out:
+/// the rounding error runs through one tick as the samples' phase slides along the ticks,
+/// and the line's error is about its half-tick amplitude divided by the number of such slides
+/// in the window (50 ppm off the nominal period at 200 Hz: one slide per 2 s, 8 in the window,
+/// a few µs). Where the phase does not slide (samples on the ticks, as an MTi's own output
+/// is), the line gives back the ticks. A time off the line by more than 2 ticks (an output
+/// rate changed, the clock stepped, the device restarted) starts the line over.
+#[derive(Debug, Clone, Default)]
+pub struct RegularRate {
+    pts: std::collections::VecDeque<(u64, u64)>,
+    /// Reference point of the sums (the first point since the line started over).
+    origin: (u64, u64),
+    /// Σx, Σy, Σx², Σxy over the kept points, x and y relative to `origin`: exact integers.
+    sums: [i128; 4],
+}
+
+impl RegularRate {
+    /// The sample time [SampleTimeFine ticks, fractional] of the message numbered `seq`
+    /// (unwrapped) with SampleTimeFine `tick` (unwrapped).
+    pub fn next(&mut self, seq: u64, tick: u64) -> f64 {
+        let restart = match self.pts.back() {
+            None => true,
+            Some(&(s0, t0)) => {
+                seq <= s0
+                    || tick < t0
+                    || self
+                        .fit(seq)
+                        .is_some_and(|at| (tick as f64 - at).abs() > REGULAR_STEP_TICKS)
+            }
+        };
+        if restart {
+            self.pts.clear();
+            self.sums = [0; 4];
+            self.origin = (seq, tick);
+        }
+        self.pts.push_back((seq, tick));
+        self.add(seq, tick, 1);
+        if self.pts.len() > REGULAR_WINDOW {
+            if let Some((s, t)) = self.pts.pop_front() {
+                self.add(s, t, -1);
+            }
+        }
+        self.fit(seq).unwrap_or(tick as f64)
+    }
+
+    fn add(&mut self, seq: u64, tick: u64, sign: i128) {
+        let x = (seq - self.origin.0) as i128;
+        let y = tick as i128 - self.origin.1 as i128;
+        for (k, v) in [x, y, x * x, x * y].into_iter().enumerate() {
+            self.sums[k] += sign * v;
+        }
+    }
+
+    /// The least-squares line through the kept points, at `seq` (`None` under two points).
+    fn fit(&self, seq: u64) -> Option<f64> {
+        let n = self.pts.len() as i128;
+        if n < 2 {
+            return None;
+        }
+        let [sx, sy, sxx, sxy] = self.sums;
+        let den = n * sxx - sx * sx;
+        if den <= 0 {
+            return None;
+        }
+        let slope = (n * sxy - sx * sy) as f64 / den as f64;
+        let x = (seq - self.origin.0) as f64;
+        let (mx, my) = (sx as f64 / n as f64, sy as f64 / n as f64);
+        Some(self.origin.1 as f64 + my + slope * (x - mx))
     }
 }
 

@@ -35,6 +35,11 @@ fn message(seq: u16, rng: &mut ChaCha8Rng) -> (XsensFrame, Vec<u8>) {
     let Frame::Xsens(f) = out[0].frame else {
         unreachable!()
     };
+    // Compared by the time sent (the parser's tick depends on the stream's history).
+    let f = XsensFrame {
+        tick: f.sample_time_fine as u64,
+        ..f
+    };
     (f, b)
 }
 

@@ -4,7 +4,7 @@
 //! SampleTimeFine and PacketCounter.
 
 use ldvnav_devices::xsens::{
-    Precision, XsensFrame, encode_message, encode_mtdata2, quat_to_rotvec, sample_from_body, xdi,
+    Precision, RegularRate, XsensFrame, encode_message, encode_mtdata2, quat_to_rotvec, sample_from_body, xdi,
 };
 use ldvnav_devices::{AxisMap, Frame, Parsed, XsensIncrements, XsensParser, XsensSample};
 use rand::{RngExt, SeedableRng};
@@ -68,7 +68,7 @@ fn both_precisions_and_the_extended_length_decode() {
         let (out, _) = parse(&encode_mtdata2(&s, p));
         assert_eq!(out.len(), 1, "{p:?}");
         let f = xs(&out[0]);
-        assert_eq!((f.seq, f.sample_time_fine, f.tick), (7, 123_456, 123_456));
+        assert_eq!((f.seq, f.sample_time_fine, f.tick), (7, 123_456, 123_456_000));
         let tol = if p == Precision::F32 { 1e-7 } else { 0.0 };
         for k in 0..4 {
             assert!((f.delta_q[k] - s.delta_q[k]).abs() <= tol * s.delta_q[k].abs().max(1e-3));
@@ -200,7 +200,7 @@ fn round_trip_returns_the_body_increments_within_f32_quantisation() {
         let (mut worst_a, mut worst_v) = (0.0f64, 0.0f64);
         for (k, p) in out.iter().enumerate().skip(1) {
             let d = inc.next(&xs(p), p.seq).unwrap();
-            assert_eq!((d.interval_ticks, d.bridged), (50, 0));
+            assert_eq!((d.interval_ticks, d.bridged), (50_000, 0));
             for i in 0..3 {
                 worst_a = worst_a.max((d.dtheta_rad[i] - truth[k].0[i]).abs());
                 // f32 keeps 24 bits: half an ulp relative.
@@ -243,7 +243,7 @@ fn up_to_three_lost_frames_are_filled_and_longer_losses_stay_gaps() {
                 (Some(d), Some(l)) => {
                     assert!(l <= 3);
                     assert_eq!(d.bridged as usize, l);
-                    assert_eq!(d.interval_ticks, 50 * (l as u64 + 1));
+                    assert_eq!(d.interval_ticks, 50_000 * (l as u64 + 1));
                     // The span's true motion against the filled one: the rate is smooth (0.8
                     // rad/s swinging at 0.7 rad/s, 2 m/s² at 0.3 rad/s), so linear
                     // interpolation over ≤ 20 ms misses by ~ rate'' · T³: far under 10⁻⁶.
@@ -294,7 +294,10 @@ fn sample_time_fine_and_packet_counter_unwrap() {
     let seqs: Vec<u64> = out.iter().map(|x| x.seq).collect();
     let ticks: Vec<u64> = out.iter().map(|x| xs(x).tick).collect();
     assert_eq!(seqs, (65_533..65_539).collect::<Vec<u64>>());
-    assert_eq!(ticks, (0..6).map(|k| t0 as u64 + 50 * k).collect::<Vec<u64>>());
+    assert_eq!(
+        ticks,
+        (0..6).map(|k| (t0 as u64 + 50 * k) * 1000).collect::<Vec<u64>>()
+    );
     assert_eq!(p.xsens_stats().time_wraps, 1);
     // A step back that is not a wrap (the device restarted) is passed on as a step back,
     // for the clock fit to see.
@@ -302,8 +305,37 @@ fn sample_time_fine_and_packet_counter_unwrap() {
     b2.extend(encode_mtdata2(&sample(3, 100), Precision::F32));
     let (out, _) = parse(&b2);
     let last = xs(out.last().unwrap()).tick;
-    assert_eq!(last, 100 + (1u64 << 32));
+    assert_eq!(last, (100 + (1u64 << 32)) * 1000);
     assert!(last < ticks[5]);
+}
+
+#[test]
+fn regular_rate_recovers_sample_instants_between_ticks() {
+    // A device whose samples fall between its 10 kHz ticks (its output period 50.0025 ticks:
+    // the emulator's 200 Hz on a clock 50 ppm fast), then a clock step of 30 ticks.
+    let mut r = RegularRate::default();
+    let (mut worst_raw, mut worst) = (0.0f64, 0.0f64);
+    for k in 0..20_000u64 {
+        let step = if k >= 10_000 { 30.0 } else { 0.0 };
+        let truth = 1e6 + 50.0025 * k as f64 + 0.3 + step;
+        let tick = truth.round() as u64;
+        let got = r.next(k, tick);
+        // Judged once the window is full (after the start and after the step).
+        if (3200..10_000).contains(&k) || k >= 13_200 {
+            worst = worst.max((got - truth).abs());
+            worst_raw = worst_raw.max((tick as f64 - truth).abs());
+        }
+    }
+    eprintln!("regular rate: worst {worst:.4} ticks, raw {worst_raw:.4}");
+    // Raw ticks miss by up to half a tick (50 µs); the line by about 0.5 / 8 slides of the
+    // phase through a tick in its 3200-message window.
+    assert!(worst_raw > 0.45, "{worst_raw}");
+    assert!(worst < 0.1, "regular-rate error {worst} ticks");
+    // Samples on the ticks (an MTi's own output): the ticks come back.
+    let mut r = RegularRate::default();
+    for k in 0..5000u64 {
+        assert!((r.next(k, 7 + 50 * k) - (7 + 50 * k) as f64).abs() < 1e-6);
+    }
 }
 
 #[test]

@@ -51,6 +51,8 @@ enum Table {
     Hop,
     E2e,
     Throughput,
+    /// Only the device acquisition section (also part of `throughput`).
+    Devices,
 }
 
 /// Arguments of the hidden `ldvnav bench-peer`.
@@ -96,6 +98,9 @@ pub fn main(a: BenchArgs) -> Result<()> {
     }
     if matches!(a.table, Table::All | Table::Throughput) {
         md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);
+        md.push_str(&crate::bench_devices::table()?);
+    }
+    if a.table == Table::Devices {
         md.push_str(&crate::bench_devices::table()?);
     }
     print!("{md}");

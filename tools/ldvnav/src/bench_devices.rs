@@ -1,13 +1,15 @@
-//! `ldvnav bench`: the device source's two figures (docs/devices.md): frames the stream parser
-//! takes per second, and the latency it adds between a frame's receipt and its sample's
+//! `ldvnav bench`: the device source's two figures (docs/devices.md): frames the stream parsers
+//! (ldvnav's IMU and LDV counter frames, the Xsens MTData2 message) take per second, and the latency it adds between a frame's receipt and its sample's
 //! publication on the bus (an `ldv-acq --source device` process fed by `ldvnav emulate`).
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use ldvnav_devices::xsens::{Precision, encode_mtdata2, sample_from_body};
 use ldvnav_devices::{
-    BeamCount, DeviceKind, ImuFrame, LdvFrame, StreamParser, encode_imu, encode_ldv,
+    AxisMap, BeamCount, DeviceKind, ImuFrame, LdvFrame, StreamParser, XsensParser, encode_imu,
+    encode_ldv,
 };
 
 /// Frames per kind in the parse measurement.
@@ -19,18 +21,21 @@ const LATENCY_S: f64 = 15.0;
 pub fn table() -> Result<String> {
     let mut md = String::from(
         "### Device acquisition (`--source device`)\n\n\
-         | figure | IMU frames (48 B) | LDV counter frames (38 B) |\n|---|---|---|\n",
+         | figure | IMU frames (48 B) | LDV counter frames (38 B) | Xsens MTData2 (58 B) |\n\
+         |---|---|---|---|\n",
     );
     let (imu_fps, imu_mbs) = parse_rate(DeviceKind::Imu)?;
     let (ldv_fps, ldv_mbs) = parse_rate(DeviceKind::Ldv)?;
+    let (xs_fps, xs_mbs) = xsens_parse_rate()?;
     md.push_str(&format!(
-        "| stream parser, 4 KiB reads, one core | {:.2} M frames/s ({imu_mbs:.0} MB/s) | {:.2} M frames/s ({ldv_mbs:.0} MB/s) |\n",
+        "| stream parser, 4 KiB reads, one core | {:.2} M frames/s ({imu_mbs:.0} MB/s) | {:.2} M frames/s ({ldv_mbs:.0} MB/s) | {:.2} M frames/s ({xs_mbs:.0} MB/s) |\n",
         imu_fps / 1e6,
-        ldv_fps / 1e6
+        ldv_fps / 1e6,
+        xs_fps / 1e6
     ));
     let (p50, p99, n) = receive_to_publish_us()?;
     md.push_str(&format!(
-        "| added latency, datagram received → sample published (ldv-acq, 100 Hz over UDP loopback, {n} samples) | | p50 {p50:.1} µs, p99 {p99:.1} µs |\n\n"
+        "| added latency, datagram received → sample published (ldv-acq, 100 Hz over UDP loopback, {n} samples) | | p50 {p50:.1} µs, p99 {p99:.1} µs | |\n\n"
     ));
     Ok(md)
 }
@@ -78,6 +83,42 @@ fn parse_rate(kind: DeviceKind) -> Result<(f64, f64)> {
     let dt = t0.elapsed().as_secs_f64();
     if n != FRAMES {
         bail!("the parser found {n} of {FRAMES} frames in a clean stream");
+    }
+    Ok((n as f64 / dt, stream.len() as f64 / dt / 1e6))
+}
+
+/// Frames per second and MB/s of the Xsens parser on a clean stream of f32 MTData2 messages
+/// (PacketCounter, SampleTimeFine, DeltaQ, DeltaV, StatusWord).
+fn xsens_parse_rate() -> Result<(f64, f64)> {
+    let mut stream = Vec::new();
+    let axes = AxisMap::default();
+    for k in 0..FRAMES {
+        let w = [1e-3, -2e-3, 5e-4].map(|x| x * (1.0 + (k % 7) as f64 * 0.1));
+        let m = sample_from_body(
+            k as u16,
+            (k * 50) as u32,
+            w,
+            [0.01, -0.02, 0.049],
+            (true, true),
+            &axes,
+        );
+        stream.extend_from_slice(&encode_mtdata2(&m, Precision::F32));
+    }
+    let mut p = XsensParser::new();
+    let mut out = Vec::with_capacity(256);
+    let t0 = Instant::now();
+    let mut n = 0u64;
+    for chunk in stream.chunks(4096) {
+        out.clear();
+        p.push(chunk, &mut out);
+        n += out.len() as u64;
+    }
+    out.clear();
+    p.flush_partial(&mut out);
+    n += out.len() as u64;
+    let dt = t0.elapsed().as_secs_f64();
+    if n != FRAMES {
+        bail!("the Xsens parser found {n} of {FRAMES} messages in a clean stream");
     }
     Ok((n as f64 / dt, stream.len() as f64 / dt / 1e6))
 }
