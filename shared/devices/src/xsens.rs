@@ -152,7 +152,11 @@ fn floats(v: &[f64], p: Precision) -> Vec<u8> {
 /// DeltaV, StatusWord).
 pub fn encode_mtdata2(s: &XsensSample, p: Precision) -> Vec<u8> {
     let mut data = Vec::with_capacity(96);
-    put_packet(&mut data, xdi::PACKET_COUNTER, &s.packet_counter.to_be_bytes());
+    put_packet(
+        &mut data,
+        xdi::PACKET_COUNTER,
+        &s.packet_counter.to_be_bytes(),
+    );
     put_packet(
         &mut data,
         xdi::SAMPLE_TIME_FINE,
@@ -411,7 +415,7 @@ impl XsensParser {
                 }
                 return None;
             };
-            if len > MAX_DATA_LEN || j + hdr + len + 1 <= total {
+            if len > MAX_DATA_LEN || j + hdr + len < total {
                 continue;
             }
             let t = hdr + len + 1;
@@ -479,7 +483,10 @@ impl XsensParser {
                     }
                     return;
                 }
-                (6, u16::from_be_bytes([self.buf[i + 4], self.buf[i + 5]]) as usize)
+                (
+                    6,
+                    u16::from_be_bytes([self.buf[i + 4], self.buf[i + 5]]) as usize,
+                )
             } else {
                 (4, self.buf[i + 3] as usize)
             };
@@ -616,10 +623,10 @@ impl RegularRate {
         }
         self.pts.push_back((seq, tick));
         self.add(seq, tick, 1);
-        if self.pts.len() > REGULAR_WINDOW {
-            if let Some((s, t)) = self.pts.pop_front() {
-                self.add(s, t, -1);
-            }
+        if self.pts.len() > REGULAR_WINDOW
+            && let Some((s, t)) = self.pts.pop_front()
+        {
+            self.add(s, t, -1);
         }
         self.fit(seq).unwrap_or(tick as f64)
     }
@@ -713,7 +720,13 @@ impl std::fmt::Display for AxisMap {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let n = ["x", "y", "z"];
         let s: Vec<String> = (0..3)
-            .map(|k| format!("{}{}", if self.sign[k] < 0.0 { "-" } else { "" }, n[self.axis[k]]))
+            .map(|k| {
+                format!(
+                    "{}{}",
+                    if self.sign[k] < 0.0 { "-" } else { "" },
+                    n[self.axis[k]]
+                )
+            })
             .collect();
         write!(f, "{}", s.join(","))
     }
@@ -725,7 +738,11 @@ impl AxisMap {
         // Sign of the permutation times the product of the signs.
         let [a, b, c] = self.axis;
         let inversions = (a > b) as u8 + (a > c) as u8 + (b > c) as u8;
-        let perm = if inversions % 2 == 0 { 1.0 } else { -1.0 };
+        let perm = if inversions.is_multiple_of(2) {
+            1.0
+        } else {
+            -1.0
+        };
         perm * self.sign.iter().product::<f64>()
     }
 
@@ -765,11 +782,7 @@ pub fn quat_to_rotvec(q: [f64; 4]) -> [f64; 3] {
 /// Unit quaternion (q0 real) of a rotation vector [rad].
 pub fn rotvec_to_quat(r: [f64; 3]) -> [f64; 4] {
     let a = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-    let k = if a < 1e-12 {
-        0.5
-    } else {
-        (a / 2.0).sin() / a
-    };
+    let k = if a < 1e-12 { 0.5 } else { (a / 2.0).sin() / a };
     [(a / 2.0).cos(), r[0] * k, r[1] * k, r[2] * k]
 }
 

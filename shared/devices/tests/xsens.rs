@@ -4,7 +4,8 @@
 //! SampleTimeFine and PacketCounter.
 
 use ldvnav_devices::xsens::{
-    Precision, RegularRate, XsensFrame, encode_message, encode_mtdata2, quat_to_rotvec, sample_from_body, xdi,
+    Precision, RegularRate, XsensFrame, encode_message, encode_mtdata2, quat_to_rotvec,
+    sample_from_body, xdi,
 };
 use ldvnav_devices::{AxisMap, Frame, Parsed, XsensIncrements, XsensParser, XsensSample};
 use rand::{RngExt, SeedableRng};
@@ -51,7 +52,10 @@ fn layout_matches_the_documented_table() {
     // The checksum makes the sum from the bus id on 0 mod 256.
     assert_eq!(b[1..].iter().fold(0u8, |a, &x| a.wrapping_add(x)), 0);
     // The protocol's own example: ReqDID (MID 0x00, no data) is FA FF 00 00 01.
-    assert_eq!(encode_message(0x00, &[]), vec![0xFA, 0xFF, 0x00, 0x00, 0x01]);
+    assert_eq!(
+        encode_message(0x00, &[]),
+        vec![0xFA, 0xFF, 0x00, 0x00, 0x01]
+    );
     let f64_ = encode_mtdata2(&sample(1, 2), Precision::F64);
     assert_eq!(f64_.len(), 58 + 16 + 12);
     assert_eq!(&f64_[16..19], &[0x80, 0x33, 32]);
@@ -68,7 +72,10 @@ fn both_precisions_and_the_extended_length_decode() {
         let (out, _) = parse(&encode_mtdata2(&s, p));
         assert_eq!(out.len(), 1, "{p:?}");
         let f = xs(&out[0]);
-        assert_eq!((f.seq, f.sample_time_fine, f.tick), (7, 123_456, 123_456_000));
+        assert_eq!(
+            (f.seq, f.sample_time_fine, f.tick),
+            (7, 123_456, 123_456_000)
+        );
         let tol = if p == Precision::F32 { 1e-7 } else { 0.0 };
         for k in 0..4 {
             assert!((f.delta_q[k] - s.delta_q[k]).abs() <= tol * s.delta_q[k].abs().max(1e-3));
@@ -148,14 +155,18 @@ fn axis_mapping_parses_validates_and_maps() {
             ]
         };
         let (a, b) = ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
-        assert_eq!(m.to_body(cross(a, b)), cross(m.to_body(a), m.to_body(b)), "{s}");
+        assert_eq!(
+            m.to_body(cross(a, b)),
+            cross(m.to_body(a), m.to_body(b)),
+            "{s}"
+        );
     }
 }
 
 /// A smoothly turning and accelerating vehicle's body increments over 5 ms frames.
 fn trajectory(n: usize, seed: u64) -> Vec<([f64; 3], [f64; 3])> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let ph: [f64; 6] = [0; 6].map(|_| rng.random_range(0.0..6.28));
+    let ph: [f64; 6] = [0; 6].map(|_| rng.random_range(0.0..std::f64::consts::TAU));
     (0..n)
         .map(|k| {
             let t = k as f64 * 0.005;
@@ -196,7 +207,10 @@ fn round_trip_returns_the_body_increments_within_f32_quantisation() {
         assert_eq!(out.len(), truth.len());
         assert_eq!(p.stats().corrupted(), 0);
         let mut inc = XsensIncrements::new(3, axes);
-        assert!(inc.next(&xs(&out[0]), out[0].seq).is_none(), "first frame: no interval");
+        assert!(
+            inc.next(&xs(&out[0]), out[0].seq).is_none(),
+            "first frame: no interval"
+        );
         let (mut worst_a, mut worst_v) = (0.0f64, 0.0f64);
         for (k, p) in out.iter().enumerate().skip(1) {
             let d = inc.next(&xs(p), p.seq).unwrap();
@@ -206,7 +220,10 @@ fn round_trip_returns_the_body_increments_within_f32_quantisation() {
                 // f32 keeps 24 bits: half an ulp relative.
                 let tol_v = truth[k].1[i].abs() * 2f64.powi(-24) * 1.01 + 1e-15;
                 let ev = (d.dv_m_per_s[i] - truth[k].1[i]).abs();
-                assert!(ev <= tol_v, "frame {k} axis {i}: Δv error {ev:e} > {tol_v:e}");
+                assert!(
+                    ev <= tol_v,
+                    "frame {k} axis {i}: Δv error {ev:e} > {tol_v:e}"
+                );
                 worst_v = worst_v.max(ev);
             }
         }
@@ -265,7 +282,11 @@ fn up_to_three_lost_frames_are_filled_and_longer_losses_stay_gaps() {
         p.push(&msgs[k], &mut out);
         handle(&out, &mut filled, &mut gaps, &mut restarts);
         // Lose 0 (mostly) to 6 frames.
-        let skip = if rng.random_bool(0.2) { rng.random_range(1..=6) } else { 0 };
+        let skip = if rng.random_bool(0.2) {
+            rng.random_range(1..=6)
+        } else {
+            0
+        };
         skipped += skip as u64;
         k += 1 + skip;
     }
@@ -296,7 +317,9 @@ fn sample_time_fine_and_packet_counter_unwrap() {
     assert_eq!(seqs, (65_533..65_539).collect::<Vec<u64>>());
     assert_eq!(
         ticks,
-        (0..6).map(|k| (t0 as u64 + 50 * k) * 1000).collect::<Vec<u64>>()
+        (0..6)
+            .map(|k| (t0 as u64 + 50 * k) * 1000)
+            .collect::<Vec<u64>>()
     );
     assert_eq!(p.xsens_stats().time_wraps, 1);
     // A step back that is not a wrap (the device restarted) is passed on as a step back,

@@ -214,7 +214,10 @@ fn navigate_on_emulated_devices(imu_format: &str) {
         // The reader parsed Xsens messages (its own counters are there) and published them.
         assert!(imu_acq["xsens"].is_object(), "{imu_acq}");
         // Every intact message published but the first (it only starts the increments).
-        assert!(u(&imu_acq, "published") + 2 >= u(&imu_emu, "intact"), "{imu_acq}");
+        assert!(
+            u(&imu_acq, "published") + 2 >= u(&imu_emu, "intact"),
+            "{imu_acq}"
+        );
     }
 
     // 1. Every corrupted frame counted: each one the emulator damaged or lost to the pulled
@@ -337,13 +340,15 @@ fn navigate_on_emulated_devices(imu_format: &str) {
         // per-interval increments): the ~200 lost here are filled from their neighbours,
         // within ~1e-6 rad and ~1e-4 m/s each (the vehicle's vibration), where ldvnav's
         // accumulators bridge exactly. That moves the whole solution, from the hand-over on,
-        // by about a metre either way — 0.60–0.68 m RMS against the reference's 0.74 m, but
-        // 1.0–1.1 m against 0.35 m over the 10 s from the pull — while with no IMU bit errors
+        // by up to a metre either way — 0.53–0.68 m RMS against the reference's 0.74 m, but
+        // 0.73–1.1 m against 0.35 m over the 10 s from the pull — while with no IMU bit errors
         // the same set reproduces the reference (0.76 and 0.32 m; RESULTS.md). So the gap is
         // judged against the run's own solution before it: the pulled LDV cable is a
         // flagged gap, not a wrong solution.
         let (dev_before, _) = error_m(&col.navs, &sim.truth, PULL_AT_S - 10.0, PULL_AT_S);
-        eprintln!("Xsens: the 10 s before the pull {dev_before:.3} m, from the pull on {dev_gap:.3} m");
+        eprintln!(
+            "Xsens: the 10 s before the pull {dev_before:.3} m, from the pull on {dev_gap:.3} m"
+        );
         assert!(
             dev_gap <= 1.2 * dev_before.max(0.05),
             "{dev_gap:.3} m from the pull on vs {dev_before:.3} m before it"
