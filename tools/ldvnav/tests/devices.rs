@@ -145,7 +145,15 @@ fn emulated_xsens_imu_with_drift_jitter_bit_errors_navigates() {
     navigate_on_emulated_devices("xsens-mtdata2");
 }
 
+/// The two real-time sets run one after the other: side by side they would double the load
+/// that the stamp bound's host latencies see.
+static ONE_SET_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn navigate_on_emulated_devices(imu_format: &str) {
+    // A failed first case poisons the lock; the second still runs on its own.
+    let _one = ONE_SET_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     let dir = tmp(&format!("devices-{imu_format}"));
     // The simulator-source reference: the same drive and seeds (noise seed 3), offline (the
     // code path the services run; byte-identical with a lossless services replay).
