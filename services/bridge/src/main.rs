@@ -8,6 +8,7 @@
 //! A binary of its own so that the `ldvnav` CLI does not link Zenoh (its build time).
 //! Exit codes as every service's: 0 stopped, 1 runtime error, 2 configuration, 3 bus setup.
 
+mod flow;
 mod record;
 mod service;
 mod topics;

@@ -15,17 +15,19 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use ldvnav_bus::health::{DEFAULT_INTERVAL, HeartbeatPublisher};
-use ldvnav_bus::{Delivery, WaitOutcome, Waiter};
+use ldvnav_bus::{Bus, Delivery, Domain, WaitOutcome, Waiter};
 use ldvnav_samples::service_state;
 use ldvnav_service::{BusArgs, Failure, exit};
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
+use crate::flow::{self, ACK_EVERY, Credit, OutFlow};
 use crate::topics::{self, InPort, OutPort, TOPICS};
 use crate::wire::Attachment;
 
@@ -127,6 +129,10 @@ pub struct BridgeArgs {
     /// (PTP, NTP). 0: never (lossless replay).
     #[arg(long, default_value_t = 0)]
     pub max_age_ms: u64,
+    /// Lossless sets only: an incoming topic is announced ready to the sending bridge (which
+    /// sends nothing before) once this many consumers subscribe to it in this domain.
+    #[arg(long, default_value_t = 0)]
+    pub wait_subscribers: usize,
     /// Per-topic counters and latency as JSON, rewritten every second.
     #[arg(long)]
     pub stats: Option<PathBuf>,
@@ -175,7 +181,7 @@ pub fn key(vehicle: &str, topic: &str) -> String {
 const LATENCY_WINDOW: usize = 4096;
 
 /// Counters of one topic and direction.
-#[derive(Debug, Default, Serialize)]
+#[derive(Debug, Default, Clone, Serialize)]
 pub struct TopicStats {
     /// The topic.
     pub topic: String,
@@ -341,6 +347,9 @@ fn check_topics(a: &BridgeArgs) -> Result<(), Failure> {
 const DRAIN_BATCH: usize = 256;
 /// Received samples buffered per incoming topic between two passes of the loop.
 const IN_QUEUE: usize = 16_384;
+/// A lossless receiver repeats its credit this often while nothing changes: the sender may
+/// start (or reconnect) after the receiver's last word, and pub/sub keeps no history.
+const CREDIT_REPEAT: Duration = Duration::from_millis(100);
 
 /// An outgoing topic: its iceoryx2 subscriber, Zenoh publisher and counters.
 type OutTopic = (
@@ -348,12 +357,149 @@ type OutTopic = (
     zenoh::pubsub::Publisher<'static>,
     TopicStats,
 );
+/// A Zenoh subscriber with its queue.
+type ZSub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 /// An incoming topic: its iceoryx2 publisher, Zenoh subscriber and counters.
-type InTopic = (
-    Box<dyn InPort>,
-    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    TopicStats,
-);
+type InTopic = (Box<dyn InPort>, ZSub, TopicStats);
+
+/// The flow control of an outgoing topic of a lossless set ([`crate::flow`]).
+struct OutCtl {
+    flow: OutFlow,
+    credits: ZSub,
+    end: zenoh::pubsub::Publisher<'static>,
+}
+
+/// An incoming topic of a lossless set: taken in by a thread of its own, which blocks on its
+/// slowest consumer as a lossless producer does, while the other topics go on (the far
+/// merge may be waiting for one of them).
+struct LosslessIn {
+    stats: Arc<Mutex<TopicStats>>,
+    thread: Option<std::thread::JoinHandle<Result<(), Failure>>>,
+}
+
+/// Accounts one received sample (type and version checked first: a refused sample never
+/// enters the set, nor the loss and latency figures); its attachment when it is to be
+/// published.
+fn take_in(
+    id: &str,
+    port: &mut dyn InPort,
+    st: &mut TopicStats,
+    sample: &zenoh::sample::Sample,
+    max_age_ns: i64,
+    now: Instant,
+) -> Option<Attachment> {
+    st.arrived(now);
+    let payload = sample.payload().to_bytes();
+    let att = sample.attachment().map(|z| z.to_bytes());
+    let p = match port.accept(&payload, att.as_deref()) {
+        Ok(p) => p,
+        Err(e) => {
+            st.refused += 1;
+            if st.refused.is_power_of_two() {
+                eprintln!("{id}: {}: refused ({} so far): {e}", st.key, st.refused);
+            }
+            st.last_refusal = Some(e.to_string());
+            return None;
+        }
+    };
+    if !st.sequence(p.source, p.seq) {
+        return None;
+    }
+    let latency = unix_ns() - p.sent_unix_ns;
+    st.latency(latency);
+    if max_age_ns > 0 && latency > max_age_ns {
+        st.expired += 1;
+        return None;
+    }
+    Some(p)
+}
+
+/// What a lossless incoming topic's thread needs.
+struct InThread {
+    id: String,
+    topic: String,
+    domain: Domain,
+    data: ZSub,
+    end: ZSub,
+    credit: zenoh::pubsub::Publisher<'static>,
+    receiver: u64,
+    wait_subscribers: usize,
+    stats: Arc<Mutex<TopicStats>>,
+}
+
+fn lock(st: &Mutex<TopicStats>) -> std::sync::MutexGuard<'_, TopicStats> {
+    st.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// One lossless incoming topic: its own node (iceoryx2 ports stay in the thread that made
+/// them), publishes every accepted sample (waiting for the slowest consumer), grants the
+/// sender credit ([`crate::flow`]) and ends the stream when the sender says it ended.
+fn lossless_in(t: InThread) -> Result<(), Failure> {
+    let node = format!("{}-{}", t.id, t.topic.replace('/', "-"));
+    let bus = Bus::open(&node, &t.domain, Delivery::Lossless).map_err(bus_err)?;
+    // Its publisher appears with the first sample: a lossless consumer that sees a producer
+    // and then nothing for 2 s takes the stream for silent (and would let the other stream's
+    // later samples go first).
+    let mut port = topics::in_port(&bus, &t.topic, true)
+        .unwrap_or_else(|| unreachable!("checked"))
+        .map_err(bus_err)?;
+    // Nothing may come before the consumers listen: the sender waits for the first credit.
+    while port.subscribers() < t.wait_subscribers {
+        if !bus.wait(Duration::from_millis(2)) {
+            return Ok(());
+        }
+    }
+    let mut credit = Credit {
+        receiver: t.receiver,
+        published: 0,
+        source: 0,
+        seq: 0,
+    };
+    let send_credit = |c: &Credit| {
+        t.credit
+            .put(c.encode().to_vec())
+            .wait()
+            .map_err(|e| runtime(anyhow::anyhow!("credit of {}: {e}", t.topic)))
+    };
+    send_credit(&credit)?;
+    let mut last_credit = Instant::now();
+    let mut unacked = 0u64;
+    while !bus.stop_requested() {
+        // Sent only once every sample of the stream was acknowledged, so all are published.
+        while let Ok(Some(_)) = t.end.try_recv() {
+            port.release();
+            eprintln!(
+                "{}: {}: the sender's producers ended: the stream ends here too",
+                t.id, t.topic
+            );
+        }
+        let mut next = match t.data.recv_timeout(Duration::from_millis(50)) {
+            Ok(s) => s,
+            Err(_) => break, // the session closed
+        };
+        while let Some(sample) = next.take() {
+            let now = Instant::now();
+            let taken = take_in(&t.id, port.as_mut(), &mut lock(&t.stats), &sample, 0, now);
+            if let Some(a) = taken {
+                port.publish(&bus).map_err(runtime)?;
+                lock(&t.stats).forwarded += 1;
+                credit.published += 1;
+                (credit.source, credit.seq) = (a.source, a.seq);
+                unacked += 1;
+                if unacked >= ACK_EVERY {
+                    send_credit(&credit)?;
+                    (unacked, last_credit) = (0, Instant::now());
+                }
+            }
+            next = t.data.try_recv().ok().flatten();
+        }
+        if unacked > 0 || last_credit.elapsed() >= CREDIT_REPEAT {
+            send_credit(&credit)?;
+            (unacked, last_credit) = (0, Instant::now());
+        }
+    }
+    Ok(())
+}
 
 /// Runs the bridge until SIGTERM/SIGINT.
 pub fn run(a: BridgeArgs) -> Result<(), Failure> {
@@ -367,18 +513,27 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
     let session = zenoh::open(zcfg)
         .wait()
         .map_err(|e| config_err(anyhow::anyhow!("cannot open the Zenoh session: {e}")))?;
-    // Live: never hold the set for a slow link (Zenoh drops, the far side counts the gap);
-    // lossless replay: wait for the link like the bus waits for its slowest consumer. Never
-    // `express`: unbatched, each sample takes a whole slot of Zenoh's short transmission
-    // queue, and a sending thread descheduled for a few milliseconds on a loaded machine
-    // dropped hundreds of IMU samples (1.7 % at load 11); batched, a slot holds hundreds.
+    // Live: a real-time stream wants the newest sample, never an old one late, and never a
+    // producer held for a slow link: congestion control *drop* (Zenoh waits at most 1 ms for
+    // a free batch, then drops, and drops at once while the link stays congested; the far
+    // side counts the gap). This is what rmw_zenoh does for best-effort and keep-last
+    // topics. Lossless (a replay): *block*, reliable; the credit of [`crate::flow`] keeps
+    // the link's queues short, so a put waits for the link's throughput only, never for a
+    // far consumer (Zenoh closes a session whose put has blocked for 5 s). Never `express`:
+    // unbatched, each sample takes a whole slot of Zenoh's short transmission queue, and a
+    // sending thread descheduled for a few milliseconds on a loaded machine dropped
+    // hundreds of IMU samples (1.7 % at load 11); batched, a slot holds hundreds.
+    let lossless = bus.delivery() == Delivery::Lossless;
     let congestion = match bus.delivery() {
         Delivery::Live => CongestionControl::Drop,
         Delivery::Lossless => CongestionControl::Block,
     };
+    // This process's id as a lossless receiver (any value unique among a link's receivers).
+    let receiver = (unix_ns() as u64) ^ (u64::from(std::process::id()) << 40);
 
     let mut waiter = Waiter::new();
     let mut outs: Vec<OutTopic> = Vec::new();
+    let mut ctls: Vec<Option<OutCtl>> = Vec::new();
     for t in &a.out_topics {
         let port = topics::out_port(&bus, t)
             .unwrap_or_else(|| unreachable!("checked"))
@@ -390,37 +545,100 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             .congestion_control(congestion)
             .wait()
             .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {k}: {e}")))?;
+        // Heartbeats are never held: their producers publish them live in any set.
+        let ctl = if lossless && t != "health/heartbeat" {
+            let (ck, ek) = (flow::credit_key(&a.vehicle, t), flow::end_key(&a.vehicle, t));
+            let credits = session
+                .declare_subscriber(ck.clone())
+                .with(zenoh::handlers::FifoChannel::new(1024))
+                .wait()
+                .map_err(|e| runtime(anyhow::anyhow!("zenoh subscriber {ck}: {e}")))?;
+            let end = session
+                .declare_publisher(ek.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {ek}: {e}")))?;
+            Some(OutCtl {
+                flow: OutFlow::default(),
+                credits,
+                end,
+            })
+        } else {
+            None
+        };
         outs.push((port, publisher, TopicStats::new(t, "out", k)));
+        ctls.push(ctl);
     }
     let mut ins: Vec<InTopic> = Vec::new();
+    let mut lossless_ins: Vec<LosslessIn> = Vec::new();
     for t in &a.in_topics {
-        let port = topics::in_port(&bus, t)
-            .unwrap_or_else(|| unreachable!("checked"))
-            .map_err(bus_err)?;
         let k = key(&a.vehicle, t);
         let sub = session
             .declare_subscriber(k.clone())
             .with(zenoh::handlers::FifoChannel::new(IN_QUEUE))
             .wait()
             .map_err(|e| runtime(anyhow::anyhow!("zenoh subscriber {k}: {e}")))?;
-        ins.push((port, sub, TopicStats::new(t, "in", k)));
+        if lossless {
+            let (ck, ek) = (flow::credit_key(&a.vehicle, t), flow::end_key(&a.vehicle, t));
+            let end = session
+                .declare_subscriber(ek.clone())
+                .with(zenoh::handlers::FifoChannel::new(16))
+                .wait()
+                .map_err(|e| runtime(anyhow::anyhow!("zenoh subscriber {ek}: {e}")))?;
+            let credit = session
+                .declare_publisher(ck.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {ck}: {e}")))?;
+            let stats = Arc::new(Mutex::new(TopicStats::new(t, "in", k)));
+            let job = InThread {
+                id: id.clone(),
+                topic: t.clone(),
+                domain: bus.domain().clone(),
+                data: sub,
+                end,
+                credit,
+                receiver,
+                wait_subscribers: a.wait_subscribers,
+                stats: stats.clone(),
+            };
+            let thread = std::thread::Builder::new()
+                .name(format!("in {t}"))
+                .spawn(move || lossless_in(job))
+                .map_err(runtime)?;
+            lossless_ins.push(LosslessIn {
+                stats,
+                thread: Some(thread),
+            });
+        } else {
+            let port = topics::in_port(&bus, t, false)
+                .unwrap_or_else(|| unreachable!("checked"))
+                .map_err(bus_err)?;
+            ins.push((port, sub, TopicStats::new(t, "in", k)));
+        }
     }
     eprintln!(
-        "{id}: up, vehicle {:?}, zenoh {:?} listen {:?} connect {:?}, out {:?}, in {:?}, max age {} ms",
+        "{id}: up, vehicle {:?}, zenoh {:?} listen {:?} connect {:?}, out {:?}, in {:?}, max age {} ms, {}",
         a.vehicle,
         a.zenoh.mode,
         a.zenoh.listen,
         a.zenoh.connect,
         a.out_topics,
         a.in_topics,
-        a.max_age_ms
+        a.max_age_ms,
+        if lossless {
+            "lossless (credit-based flow control)"
+        } else {
+            "live"
+        }
     );
     beat.set_state(service_state::READY).map_err(bus_err)?;
 
     let max_age_ns = (a.max_age_ms as i64).saturating_mul(1_000_000);
     // Incoming samples are polled: Zenoh delivers them on its own threads, so the loop wakes
-    // every millisecond while it has incoming topics (the latency it adds is under 1 ms).
-    let idle_wait = if ins.is_empty() {
+    // every millisecond while it has incoming topics or waits for credit (the latency it
+    // adds is under 1 ms).
+    let idle_wait = if ins.is_empty() && !ctls.iter().any(Option::is_some) {
         Duration::from_millis(100)
     } else {
         Duration::from_millis(1)
@@ -429,9 +647,31 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
     let mut next_log = Instant::now() + Duration::from_secs(10);
     let mut degraded_topics: Vec<String> = Vec::new();
     while !bus.stop_requested() {
-        for (port, publisher, st) in outs.iter_mut() {
+        for ((port, publisher, st), ctl) in outs.iter_mut().zip(ctls.iter_mut()) {
+            let mut budget = DRAIN_BATCH;
+            if let Some(c) = ctl.as_mut() {
+                while let Ok(Some(s)) = c.credits.try_recv() {
+                    match Credit::decode(&s.payload().to_bytes()) {
+                        Ok(k) => c.flow.credit(&k),
+                        Err(e) => {
+                            st.refused += 1;
+                            st.last_refusal = Some(format!("credit: {e}"));
+                        }
+                    }
+                }
+                if port.producers() > 0 {
+                    c.flow.producing = true;
+                }
+                // Looked at every turn, samples taken or not: iceoryx2 connects a subscriber to
+                // a new producer only when it looks, and a lossless producer waits only for
+                // connected subscribers (a sample for one not yet connected, its buffer full, is
+                // dropped).
+                let _ = port.has_samples();
+                budget = budget.min(c.flow.budget());
+            }
             let sent_unix_ns = unix_ns();
-            port.drain(DRAIN_BATCH, &mut |s| {
+            let mut flow = ctl.as_mut().map(|c| &mut c.flow);
+            port.drain(budget, &mut |s| {
                 let att = Attachment {
                     type_name: topics::type_name(&st.topic).unwrap_or_default().to_string(),
                     seq: s.seq,
@@ -440,50 +680,79 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
                 }
                 .encode();
                 match publisher.put(s.bytes.to_vec()).attachment(att).wait() {
-                    Ok(()) => st.forwarded += 1,
+                    Ok(()) => {
+                        st.forwarded += 1;
+                        if let Some(f) = flow.as_mut() {
+                            f.sent(s.origin, s.seq);
+                        }
+                    }
                     Err(_) => st.send_errors += 1,
                 }
             })
             .map_err(runtime)?;
+            // Every producer gone, every sample taken and acknowledged: the stream ended.
+            if let Some(c) = ctl.as_mut()
+                && c.flow.producing
+                && c.flow.receivers() > 0
+                && c.flow.in_flight() == 0
+                && port.producers() == 0
+                && !port.has_samples()
+            {
+                c.end
+                    .put(Vec::<u8>::new())
+                    .wait()
+                    .map_err(|e| runtime(anyhow::anyhow!("end of {}: {e}", st.topic)))?;
+                c.flow.producing = false;
+                eprintln!(
+                    "{id}: {}: every producer left and the far side has every sample: end sent",
+                    st.topic
+                );
+            }
         }
         let now = Instant::now();
         for (port, sub, st) in ins.iter_mut() {
             while let Ok(Some(sample)) = sub.try_recv() {
-                st.arrived(now);
-                let payload = sample.payload().to_bytes();
-                let att = sample.attachment().map(|z| z.to_bytes());
-                // Checked before anything is counted or published: a refused sample never
-                // enters the set, nor the loss and latency figures.
-                let p = match port.accept(&payload, att.as_deref()) {
-                    Ok(p) => p,
-                    Err(e) => {
-                        st.refused += 1;
-                        if st.refused.is_power_of_two() {
-                            eprintln!("{id}: {}: refused ({} so far): {e}", st.key, st.refused);
-                        }
-                        st.last_refusal = Some(e.to_string());
-                        continue;
+                if take_in(&id, port.as_mut(), st, &sample, max_age_ns, now).is_some() {
+                    port.publish(&bus).map_err(runtime)?;
+                    st.forwarded += 1;
+                }
+            }
+        }
+        for l in lossless_ins.iter_mut() {
+            if l.thread.as_ref().is_some_and(|t| t.is_finished()) {
+                let r = l.thread.take().map(|t| t.join());
+                let topic = lock(&l.stats).topic.clone();
+                match r {
+                    Some(Ok(Ok(()))) if bus.stop_requested() => {}
+                    Some(Ok(Err(e))) => return Err(e),
+                    _ => {
+                        return Err(runtime(anyhow::anyhow!(
+                            "the thread taking {topic} in ended"
+                        )));
                     }
-                };
-                if !st.sequence(p.source, p.seq) {
-                    continue;
                 }
-                let latency = unix_ns() - p.sent_unix_ns;
-                st.latency(latency);
-                if max_age_ns > 0 && latency > max_age_ns {
-                    st.expired += 1;
-                    continue;
-                }
-                port.publish().map_err(runtime)?;
-                st.forwarded += 1;
             }
         }
 
-        let all = outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2));
-        let (fwd, refused, lost) = all.fold((0, 0, 0), |(f, r, l), s| {
-            (f + s.forwarded, r + s.refused, l + s.lost + s.expired)
-        });
+        let (mut fwd, mut refused, mut lost) = (0, 0, 0);
+        for s in outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2)) {
+            (fwd, refused, lost) = (
+                fwd + s.forwarded,
+                refused + s.refused,
+                lost + s.lost + s.expired,
+            );
+        }
+        for l in &lossless_ins {
+            let s = lock(&l.stats);
+            (fwd, refused, lost) = (
+                fwd + s.forwarded,
+                refused + s.refused,
+                lost + s.lost + s.expired,
+            );
+        }
         beat.set_counters(fwd, refused, lost);
+        // A lossless stream pauses whenever its far consumers work (a hand-over): not a
+        // silent link.
         let silent: Vec<String> = ins
             .iter()
             .filter(|i| i.2.silent(now))
@@ -511,16 +780,26 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             {
                 s.summarise();
             }
+            let threaded: Vec<TopicStats> = lossless_ins
+                .iter()
+                .map(|l| {
+                    let mut s = lock(&l.stats);
+                    s.summarise();
+                    s.clone()
+                })
+                .collect();
+            let all: Vec<&TopicStats> = outs
+                .iter()
+                .map(|o| &o.2)
+                .chain(ins.iter().map(|i| &i.2))
+                .chain(threaded.iter())
+                .collect();
             if let Some(path) = &a.stats {
                 let file = StatsFile {
                     vehicle: &a.vehicle,
                     mode: a.zenoh.mode,
                     max_age_ms: a.max_age_ms,
-                    topics: outs
-                        .iter()
-                        .map(|o| &o.2)
-                        .chain(ins.iter().map(|i| &i.2))
-                        .collect(),
+                    topics: all.clone(),
                 };
                 let text = serde_json::to_string_pretty(&file).unwrap_or_default();
                 let tmp = path.with_extension("json.tmp");
@@ -530,7 +809,7 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             }
             if now >= next_log {
                 next_log = now + Duration::from_secs(10);
-                for s in outs.iter().map(|o| &o.2).chain(ins.iter().map(|i| &i.2)) {
+                for s in all {
                     eprintln!(
                         "{id}: {} {}: forwarded {} refused {} lost {} ({} gaps) expired {} \
                          duplicates {} latency p50 {:.2?} p99 {:.2?} max {:.2?} ms",
@@ -554,6 +833,15 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
         }
     }
     beat.stopping();
+    // A thread waiting on a consumer that stopped first is not waited for long.
+    let t0 = Instant::now();
+    while lossless_ins
+        .iter()
+        .any(|l| l.thread.as_ref().is_some_and(|t| !t.is_finished()))
+        && t0.elapsed() < Duration::from_secs(1)
+    {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let _ = session.close().wait();
     Ok(())
 }

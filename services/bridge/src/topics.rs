@@ -3,7 +3,7 @@
 //! leading `/` and the last part of the Zenoh key `ldvnav/<vehicle>/<topic>`.
 
 use ldvnav_bus::catalogue::{Align, FilterStatusTopic, Gps, HeartbeatTopic, Imu, Ldv, Nav, Topic};
-use ldvnav_bus::{Bus, BusError, Pub, Sub, Waiter};
+use ldvnav_bus::{Bus, BusError, Held, Pub, Sub, Waiter};
 use ldvnav_record::{PublisherId, Recorder, WriteError};
 
 use crate::wire::{self, Attachment, Plain, WireError};
@@ -76,6 +76,10 @@ pub trait OutPort {
     fn add_to(&self, w: &mut Waiter);
     /// Hands up to `max` waiting samples to `f`; returns how many.
     fn drain(&mut self, max: usize, f: &mut dyn FnMut(Outgoing<'_>)) -> Result<usize, BusError>;
+    /// Producers of the topic in the domain now.
+    fn producers(&self) -> usize;
+    /// True while a sample waits.
+    fn has_samples(&self) -> bool;
 }
 
 struct SubPort<T: Topic>(Sub<T>);
@@ -89,12 +93,15 @@ where
     }
 
     fn drain(&mut self, max: usize, f: &mut dyn FnMut(Outgoing<'_>)) -> Result<usize, BusError> {
+        // The wake-ups are taken even when nothing may be taken (a lossless link without
+        // credit): left pending, they would keep the loop's wait from ever sleeping.
+        let _ = self.0.take_events();
         let mut n = 0;
         while n < max {
             // The producers' wake-ups are taken every 32 samples: a batch whose sends wait on a
             // full link (Zenoh's drop policy waits up to 1 ms per sample) takes a while, and the
             // wake-ups that came meanwhile are for samples this batch still takes.
-            if n % 32 == 0 {
+            if n > 0 && n % 32 == 0 {
                 let _ = self.0.take_events();
             }
             let Some(r) = self.0.try_recv()? else { break };
@@ -106,6 +113,14 @@ where
             n += 1;
         }
         Ok(n)
+    }
+
+    fn producers(&self) -> usize {
+        self.0.publishers()
+    }
+
+    fn has_samples(&self) -> bool {
+        self.0.has_samples()
     }
 }
 
@@ -143,11 +158,19 @@ pub trait InPort {
         payload: &[u8],
         attachment: Option<&[u8]>,
     ) -> Result<Attachment, WireError>;
-    /// Publishes the sample [`InPort::accept`] kept last.
-    fn publish(&mut self) -> Result<(), BusError>;
+    /// Publishes the sample [`InPort::accept`] kept last (making the publisher again if it
+    /// was [released](InPort::release)).
+    fn publish(&mut self, bus: &Bus) -> Result<(), BusError>;
+    /// Drops the publisher: the domain's consumers see the producer leave (the end of a
+    /// lossless stream).
+    fn release(&mut self);
+    /// Consumers subscribed to the topic in the domain now.
+    fn subscribers(&self) -> usize;
 }
 
-struct PubPort<T: Topic>(Pub<T>, Option<T::Payload>);
+/// The publisher (made when the first sample comes, when lazy), the accepted sample, and
+/// the topic's service held open to count its consumers.
+struct PubPort<T: Topic>(Option<Pub<T>>, Option<T::Payload>, Held<T>);
 
 impl<T: Topic> InPort for PubPort<T>
 where
@@ -163,17 +186,41 @@ where
         Ok(a)
     }
 
-    fn publish(&mut self) -> Result<(), BusError> {
-        match self.1.take() {
-            Some(v) => self.0.send(&v).map(|_| ()),
+    fn publish(&mut self, bus: &Bus) -> Result<(), BusError> {
+        let Some(v) = self.1.take() else {
+            return Ok(());
+        };
+        if self.0.is_none() {
+            self.0 = Some(Pub::new(bus)?);
+        }
+        match self.0.as_mut() {
+            Some(p) => p.send(&v).map(|_| ()),
             None => Ok(()),
         }
     }
+
+    fn release(&mut self) {
+        self.0 = None;
+    }
+
+    fn subscribers(&self) -> usize {
+        self.2.subscribers()
+    }
 }
 
-/// A publisher of `topic` in the bus's domain.
-pub fn in_port(bus: &Bus, topic: &str) -> Option<Result<Box<dyn InPort>, BusError>> {
-    with_topic!(topic, T => Some(Pub::<T>::new(bus).map(|p| Box::new(PubPort(p, None)) as Box<dyn InPort>)), _ => None)
+/// A publisher of `topic` in the bus's domain; `lazy`: made only when the first sample is
+/// published (a lossless consumer takes a publisher that appears and then sends nothing for
+/// seconds for a stream that has gone silent).
+pub fn in_port(bus: &Bus, topic: &str, lazy: bool) -> Option<Result<Box<dyn InPort>, BusError>> {
+    fn make<T: Topic + 'static>(bus: &Bus, lazy: bool) -> Result<Box<dyn InPort>, BusError>
+    where
+        T::Payload: Plain,
+    {
+        let held = Held::<T>::new(bus)?;
+        let publisher = if lazy { None } else { Some(Pub::<T>::new(bus)?) };
+        Ok(Box::new(PubPort(publisher, None, held)))
+    }
+    with_topic!(topic, T => Some(make::<T>(bus, lazy)), _ => None)
 }
 
 /// Decodes a sample of `topic` and records it (the fleet recorder). `Ok(None)`: not a topic

@@ -291,3 +291,100 @@ fn bad_arguments_exit_2_naming_the_problem() {
         assert!(err.contains(says), "{args:?}: {err}");
     }
 }
+
+/// A lossless link (`--delivery lossless`): a producer as fast as possible on one side, a
+/// consumer that takes its time on the other. Nothing is sent before the far bridge is ready
+/// (the producer waits in its bridge's subscriber buffer, as for a local consumer), nothing is
+/// lost although the producer outruns the consumer (credit-based flow control),
+/// the samples arrive in order byte for byte, and when the producer leaves, the far domain
+/// sees its stream's publisher leave too (the end of a replay's input).
+#[test]
+fn a_lossless_link_loses_nothing_and_ends_with_its_producer() {
+    let (dx, dy) = (Domain::unique("bridge-lx"), Domain::unique("bridge-ly"));
+    let mut g = Bridges {
+        children: Vec::new(),
+        domains: vec![dx.clone(), dy.clone()],
+    };
+    let (px, py) = (free_port(), free_port());
+    let vehicle = format!("lossless{}", std::process::id());
+    let s = |v: &str| v.to_string();
+    let lossless = [s("--delivery"), s("lossless"), s("--vehicle"), vehicle.clone()];
+    let bus_y = Bus::open("test-ly", &dy, Delivery::Lossless).unwrap();
+    let sub_y = Sub::<Imu>::new(&bus_y).unwrap();
+    g.children.push(bridge(
+        &dx,
+        "lbx",
+        &[
+            &lossless[..],
+            &[
+                s("--listen"),
+                format!("tcp/127.0.0.1:{px}"),
+                s("--out"),
+                s("imu/increments"),
+            ],
+        ]
+        .concat(),
+    ));
+    // Far consumers first, so everything it sends has a taker: the bridge waits for one.
+    g.children.push(bridge(
+        &dy,
+        "lby",
+        &[
+            &lossless[..],
+            &[
+                s("--listen"),
+                format!("tcp/127.0.0.1:{py}"),
+                s("--connect"),
+                format!("tcp/127.0.0.1:{px}"),
+                s("--in"),
+                s("imu/increments"),
+                s("--wait-subscribers"),
+                s("1"),
+            ],
+        ]
+        .concat(),
+    ));
+    // The producer in a thread of its own (iceoryx2 ports stay in their thread): 20 000
+    // samples as fast as the link lets it, once its one local consumer (the bridge) listens.
+    const N: u64 = 20_000;
+    let dxt = dx.clone();
+    let producer = std::thread::spawn(move || {
+        let bus = Bus::open("test-lx", &dxt, Delivery::Lossless).unwrap();
+        let mut p = Pub::<Imu>::new(&bus).unwrap();
+        assert!(p.wait_for_subscribers(&bus, 1, Duration::from_secs(60)));
+        for k in 0..N {
+            p.send(&imu(k)).unwrap();
+        }
+        p.notify_pending().unwrap();
+    });
+    let mut got: Vec<ImuIncrement> = Vec::new();
+    let t0 = Instant::now();
+    let mut seen_publisher = false;
+    loop {
+        // A slow consumer: 200 samples, then a pause.
+        for _ in 0..200 {
+            match sub_y.try_recv().unwrap() {
+                Some(r) => got.push(r.value),
+                None => break,
+            }
+        }
+        let _ = sub_y.take_events();
+        seen_publisher |= sub_y.publishers() > 0;
+        if seen_publisher && sub_y.publishers() == 0 && !sub_y.has_samples() {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "{} of {N} samples crossed; publishers {}",
+            got.len(),
+            sub_y.publishers()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    producer.join().unwrap();
+    assert_eq!(got.len() as u64, N, "samples crossing a lossless link");
+    for (k, a) in got.iter().enumerate() {
+        assert_eq!(*a, imu(k as u64), "sample {k}");
+    }
+    let _ = g;
+}

@@ -145,7 +145,7 @@ where
             );
             skipped = 0;
         }
-        if !pacer.wait_until(&bus, p.t_ns()) {
+        if !pacer.wait_until(&bus, p.t_ns(), &mut hb)? {
             break;
         }
         out.send(&p).map_err(Failure::runtime)?;
@@ -264,20 +264,32 @@ impl Pacer {
         }
     }
 
-    /// Sleeps until sample time `t_ns` is due; `false` on SIGTERM/SIGINT.
-    fn wait_until(&mut self, bus: &Bus, t_ns: u64) -> bool {
+    /// Sleeps until sample time `t_ns` is due, beating meanwhile; `false` on SIGTERM/SIGINT.
+    ///
+    /// The sleep is cut into slices of at most one heartbeat interval: a producer started
+    /// ahead of the set's epoch (a set whose halves start on two hosts on one shared epoch
+    /// waits seconds for sensor time 0) or paced slower than its lease is waiting, not hung,
+    /// and a sleep without beats of more than the lease had the supervisor kill it as hung.
+    fn wait_until(
+        &mut self,
+        bus: &Bus,
+        t_ns: u64,
+        hb: &mut HeartbeatPublisher,
+    ) -> Result<bool, Failure> {
         let Some(due) = self.due_ns(t_ns) else {
-            return !bus.stop_requested();
+            return Ok(!bus.stop_requested());
         };
         self.started = true;
         loop {
             let now = monotonic_ns();
             if now >= due {
-                return !bus.stop_requested();
+                return Ok(!bus.stop_requested());
             }
-            if !bus.wait(Duration::from_nanos(due - now)) {
-                return false;
+            let slice = (due - now).min(DEFAULT_INTERVAL.as_nanos() as u64);
+            if !bus.wait(Duration::from_nanos(slice)) {
+                return Ok(false);
             }
+            hb.tick().map_err(Failure::runtime)?;
         }
     }
 }

@@ -107,6 +107,14 @@ impl<T: Topic> Held<T> {
         let (_ps, _ev) = open::<T>(bus)?;
         Ok(Self { _ps, _ev })
     }
+
+    /// Subscribers connected now: a producer that must not appear before its consumers
+    /// listen (a lossless stream whose samples come from another host) counts them without
+    /// a publisher of its own.
+    pub fn subscribers(&self) -> usize {
+        use iceoryx2::prelude::PortFactory as _;
+        self._ps.dynamic_config().number_of_subscribers()
+    }
 }
 
 /// A typed publisher that wakes its subscribers after each sample.

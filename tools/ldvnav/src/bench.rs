@@ -51,6 +51,8 @@ enum Table {
     Hop,
     E2e,
     Throughput,
+    /// Table 4 alone: the set split over two iceoryx2 domains joined by the Zenoh bridges.
+    Bridge,
 }
 
 /// Arguments of the hidden `ldvnav bench-peer`.
@@ -97,6 +99,9 @@ pub fn main(a: BenchArgs) -> Result<()> {
     if matches!(a.table, Table::All | Table::Throughput) {
         md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);
         md.push_str(&crate::bench_devices::table()?);
+    }
+    if matches!(a.table, Table::All | Table::Bridge) {
+        md.push_str(&crate::bench_e2e::bridge_table(a.e2e_duration_s)?);
     }
     print!("{md}");
     if let Some(p) = &a.write {

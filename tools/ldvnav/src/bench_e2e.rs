@@ -86,12 +86,45 @@ fn viewer_python(root: &Path) -> Result<std::path::PathBuf> {
     Ok(p)
 }
 
+/// Two hosts' halves of the set in two iceoryx2 domains of this machine, joined only by two
+/// bridges over Zenoh on TCP loopback (docs/bridge.md): the software of the hop between two
+/// computers (iceoryx2 → Zenoh → TCP → Zenoh → iceoryx2), without a wire's own latency.
+struct Bridged {
+    /// The `ldvnav-bridge` binary.
+    program: std::path::PathBuf,
+}
+
+/// The `ldvnav-bridge` next to this `ldvnav`, if it was built.
+fn bridge_program() -> Option<std::path::PathBuf> {
+    let p = std::env::current_exe()
+        .ok()?
+        .parent()?
+        .join("ldvnav-bridge");
+    p.is_file().then_some(p)
+}
+
+/// A free TCP port on loopback (the kernel's choice; released for the bridge to take).
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
 fn run_e2e(
     imu_rate_hz: f64,
     wake: &str,
     duration_s: f64,
     dir: &Path,
     viewer: Option<Viewer>,
+) -> Result<E2e> {
+    run_e2e_on(imu_rate_hz, wake, duration_s, dir, viewer, None)
+}
+
+fn run_e2e_on(
+    imu_rate_hz: f64,
+    wake: &str,
+    duration_s: f64,
+    dir: &Path,
+    viewer: Option<Viewer>,
+    bridged: Option<Bridged>,
 ) -> Result<E2e> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let scn_text = std::fs::read_to_string(root.join("config/scenarios/smoke.toml"))?;
@@ -114,13 +147,23 @@ fn run_e2e(
     let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
     let beats = Sub::<HeartbeatTopic>::new(&bus)?;
     let nav = Sub::<Nav>::new(&bus)?;
-    let imu = Sub::<Imu>::new(&bus)?;
-    let common = [
-        "--domain".to_string(),
-        domain.name.clone(),
-        "--delivery".into(),
-        "live".into(),
-    ];
+    // Bridged: host A's domain (the producers and bridge-a); `domain` is host B's.
+    let domain_a = bridged.as_ref().map(|_| Domain::unique("e2ea"));
+    let bus_a = match &domain_a {
+        Some(d) => Some(Bus::open("bench-e2e-a", d, Delivery::Live)?),
+        None => None,
+    };
+    let imu = Sub::<Imu>::new(bus_a.as_ref().unwrap_or(&bus))?;
+    let args_in = |d: &Domain| {
+        [
+            "--domain".to_string(),
+            d.name.clone(),
+            "--delivery".into(),
+            "live".into(),
+        ]
+    };
+    let common = args_in(&domain);
+    let common_a = args_in(domain_a.as_ref().unwrap_or(&domain));
     let s = |x: &Path| x.display().to_string();
     let mut procs = Set::default();
     for id in ["navfilter", "align"] {
@@ -138,6 +181,45 @@ fn run_e2e(
         procs.spawn_with(id, &a, None, true)?;
     }
     let mut consumers = 2;
+    if let Some(b) = &bridged {
+        let (port_a, port_b) = (free_port()?, free_port()?);
+        let zenoh = |port: u16| format!("tcp/127.0.0.1:{port}");
+        let mut a = vec!["service".to_string()];
+        a.extend(common_a.iter().cloned());
+        a.extend(
+            [
+                "--id",
+                "bridge-a",
+                "--listen",
+                &zenoh(port_a),
+                "--out",
+                "imu/increments",
+                "--out",
+                "ldv/doppler",
+            ]
+            .map(String::from),
+        );
+        procs.spawn_program("bridge-a", &b.program, &a, None, true)?;
+        let mut a = vec!["service".to_string()];
+        a.extend(common.iter().cloned());
+        a.extend(
+            [
+                "--id",
+                "bridge-b",
+                "--listen",
+                &zenoh(port_b),
+                "--connect",
+                &zenoh(port_a),
+                "--in",
+                "imu/increments",
+                "--in",
+                "ldv/doppler",
+            ]
+            .map(String::from),
+        );
+        procs.spawn_program("bridge-b", &b.program, &a, None, true)?;
+        consumers += 1;
+    }
     if let Some(v) = &viewer {
         let mut a = vec!["viz".to_string()];
         a.extend(common.iter().cloned());
@@ -157,9 +239,26 @@ fn run_e2e(
         std::thread::sleep(Duration::from_millis(5));
     }
     let epoch = monotonic_ns() - (SKIP_TO_S * 1e9) as u64;
+    if let Some(bus_a) = &bus_a {
+        // bridge-a subscribed, and joined by bridge-b, before the first sample.
+        let beats_a = Sub::<HeartbeatTopic>::new(bus_a)?;
+        let t0 = Instant::now();
+        loop {
+            let ready = std::iter::from_fn(|| beats_a.try_recv().ok().flatten())
+                .any(|b| b.value.state == service_state::READY);
+            if ready {
+                break;
+            }
+            if t0.elapsed() > Duration::from_secs(20) {
+                bail!("bridge-a not ready");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        std::thread::sleep(Duration::from_secs(2));
+    }
     for id in ["imu-acq", "ldv-acq"] {
         let mut a = vec![id.to_string()];
-        a.extend(common.iter().cloned());
+        a.extend(common_a.iter().cloned());
         a.extend([
             "--source".into(),
             "sim".into(),
@@ -236,6 +335,10 @@ fn run_e2e(
     drop(beats);
     drop(bus);
     domain.remove_leftovers();
+    drop(bus_a);
+    if let Some(d) = &domain_a {
+        d.remove_leftovers();
+    }
     let imu = read_stamps(&imu_stamps)?;
     let nav = read_stamps(&nav_stamps)?;
     let mut lat: Vec<u64> = nav
@@ -365,6 +468,79 @@ pub fn table(duration_s: f64) -> Result<String> {
          The last row adds the viz service and a Foxglove WebSocket viewer \
          (tests/python/foxglove_client.py) subscribed to all its channels, connected \
          before the measurement.\n\n"
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(s)
+}
+
+/// Table 4: the set split over two hosts (two iceoryx2 domains joined by the Zenoh bridges
+/// over TCP loopback) beside the single-host set of table 2, and the bridges' CPU.
+pub fn bridge_table(duration_s: f64) -> Result<String> {
+    let mut s = String::from(
+        "### 4. Two hosts over the Zenoh bridge: IMU sample published on host A → navigation \
+         solution published on host B\n\n",
+    );
+    let Some(program) = bridge_program() else {
+        s.push_str(
+            "Not measured: `ldvnav-bridge` is not next to `ldvnav` (`cargo build --release -p \
+             ldvnav-bridge`).\n\n",
+        );
+        return Ok(s);
+    };
+    let dir = std::env::temp_dir().join(format!("ldvnav-bench-bridge-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    s.push_str(
+        "| set | IMU / LDV rate | p50 [µs] | p99 [µs] | p99.9 [µs] | samples | CPU [% of a core] | \
+         bridge CPU per 1 k samples/s [% of a core] |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let rate = 200.0;
+    let one = run_e2e(rate, "event", duration_s, &dir, None)?;
+    let two = run_e2e_on(
+        rate,
+        "event",
+        duration_s,
+        &dir,
+        None,
+        Some(Bridged { program }),
+    )?;
+    // Samples per second through each bridge: the IMU and the LDV stream.
+    let through_k = (rate + 100.0) / 1000.0;
+    for (label, r) in [("one host (table 2's set)", &one), ("two hosts, bridged", &two)] {
+        let cpu: Vec<String> = r
+            .cpu_pct
+            .iter()
+            .map(|(id, c)| format!("{id} {c:.2}"))
+            .collect();
+        let per_k: Vec<String> = r
+            .cpu_pct
+            .iter()
+            .filter(|(id, _)| id.starts_with("bridge"))
+            .map(|(id, c)| format!("{id} {:.2}", c / through_k))
+            .collect();
+        eprintln!("bridge table {label}: p50 {:.1} µs, cpu {:?}", r.p50_us, r.cpu_pct);
+        s.push_str(&format!(
+            "| {label} | {rate:.0} / 100 Hz | {:.1} | {:.1} | {:.1} | {} | {} | {} |\n",
+            r.p50_us,
+            r.p99_us,
+            r.p999_us,
+            r.n,
+            cpu.join(", "),
+            if per_k.is_empty() {
+                "–".to_string()
+            } else {
+                per_k.join(", ")
+            }
+        ));
+    }
+    s.push_str(&format!(
+        "\nTable 2's first row (event wake-up, 2-D mode, {duration_s:.0} s after the \
+         alignment) measured again in the same run, then the same set split: imu-acq, ldv-acq \
+         and bridge-a in one iceoryx2 domain, bridge-b, align and navfilter in another, the \
+         two joined only by Zenoh over TCP on loopback (live: congestion control drop, \
+         batched). Two domains on one machine are the honest measure of the hop's software \
+         (both halves on one CLOCK_MONOTONIC, so the stamps compare); a real link adds its \
+         wire time. Bridge CPU per 1 k samples/s: each bridge's CPU share over the \
+         {through_k:.1} k samples/s it carries (IMU and LDV).\n\n"
     ));
     std::fs::remove_dir_all(&dir).ok();
     Ok(s)

@@ -72,8 +72,23 @@ impl Set {
         quiet: bool,
     ) -> Result<()> {
         let exe = std::env::current_exe().context("locating the ldvnav executable")?;
-        let mut c = Command::new(exe);
-        c.arg("service").args(args).stdin(Stdio::null());
+        let mut argv = vec!["service".to_string()];
+        argv.extend(args.iter().cloned());
+        self.spawn_program(id, &exe, &argv, epoch_ns, quiet)
+    }
+
+    /// Starts `program args` as `id` (another binary of the set: the bridge), as
+    /// [`Set::spawn_with`] does.
+    pub(crate) fn spawn_program(
+        &mut self,
+        id: &str,
+        program: &Path,
+        args: &[String],
+        epoch_ns: Option<u64>,
+        quiet: bool,
+    ) -> Result<()> {
+        let mut c = Command::new(program);
+        c.args(args).stdin(Stdio::null());
         if quiet {
             c.stderr(Stdio::null());
         }

@@ -15,6 +15,7 @@ use common::set::Collector;
 use common::supervised::{Scratch, Up, ctl, set_text, spawn_reading_stderr, wait_running};
 use common::{adaptive_speed, bin, max_error_m, smoke_offline_in};
 use ldvnav_bus::{Delivery, Domain};
+use ldvnav_record::RecordSample;
 use ldvnav_samples::{NavSolution, nav_health};
 
 /// `ip` with `args`; its stderr on failure.
@@ -391,14 +392,13 @@ fn a_cut_link_is_a_flagged_gap_and_the_set_recovers() {
         .unwrap_or_default();
     let missed = imu["expired"].as_u64().unwrap_or(0) + imu["lost"].as_u64().unwrap_or(0);
     assert!(missed > 0, "bridge-b counted nothing of the cut: {imu}");
-    // No restart on the far side. Host A's two producers are, at present, declared hung once
-    // during the cut (no heartbeat for their 3 s lease) and restarted by A's supervisor; the
-    // cause is not found (their wake-ups do not block, and the bridge beats throughout), so
-    // A's restarts are printed here, not asserted, until it is.
+    // No restart on either host: the producers on A neither block on the link (their only
+    // consumer there is the bridge, and a live publisher never waits for a consumer) nor fall
+    // silent while they wait for the set's shared epoch before sensor time 0.
     let (ra, rb) = (restarts(&s.da.0), restarts(&s.db.0));
     let clean = |r: &[(String, u64)]| !r.is_empty() && r.iter().all(|(_, n)| *n == 0);
     println!("restarts: host A {ra:?}, host B {rb:?}");
-    if !clean(&rb) {
+    if !clean(&ra) || !clean(&rb) {
         let (ta, tb) = (s.a.stop_text(), s.b.stop_text());
         panic!("restarts: host A {ra:?}, host B {rb:?}\nhost A:\n{ta}\nhost B:\n{tb}");
     }
@@ -559,5 +559,317 @@ fn a_back_end_records_two_vehicles() {
         assert_eq!(last["refused"], 0, "{car}: {last}");
     }
     drop(sets);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Raw message bytes per topic of an MCAP file, in file order.
+fn messages(path: &Path) -> std::collections::BTreeMap<String, Vec<Vec<u8>>> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut m: std::collections::BTreeMap<String, Vec<Vec<u8>>> = Default::default();
+    for msg in mcap::MessageStream::new(&bytes).unwrap() {
+        let msg = msg.unwrap();
+        m.entry(msg.channel.topic.clone())
+            .or_default()
+            .push(msg.data.into_owned());
+    }
+    m
+}
+
+/// The `ldvnav.start` metadata of a recording (`ldvnav sim` writes it): the known start as
+/// the replay set gives it to its consumers (`ldvnav run --services`).
+fn start_of(rec: &Path) -> [String; 3] {
+    let bytes = std::fs::read(rec).unwrap();
+    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
+        if let Ok(mcap::records::Record::Metadata(m)) = r
+            && m.name == "ldvnav.start"
+        {
+            return ["lat_deg", "lon_deg", "height_m"].map(|k| m.metadata[k].clone());
+        }
+    }
+    panic!("{}: no ldvnav.start metadata", rec.display());
+}
+
+/// One `[[service]]` of a replay half: lossless, never restarted (a replay that fails is an
+/// error to report), with the single-host replay set's lease (`ldvnav run --services`: a
+/// lossless producer waits, without beating, while the navigation filter re-navigates).
+fn replay_service(id: &str, binary: &str, args: &[String], deps: &[&str]) -> String {
+    let q = |v: &[String]| {
+        v.iter()
+            .map(|a| format!("{a:?}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let deps: Vec<String> = deps.iter().map(|d| d.to_string()).collect();
+    format!(
+        "[[service]]\nid = \"{id}\"\nbinary = {binary:?}\nargs = [{}]\ndepends_on = [{}]\n\
+         readiness = \"heartbeat\"\nrestart = \"never\"\nheartbeat_timeout_ms = 300000\n\
+         startup_deadline_ms = 30000\nstop_grace_ms = 5000\n\n",
+        q(&args
+            .iter()
+            .cloned()
+            .chain(
+                [
+                    "--domain", "${domain}", "--id", "${id}", "--delivery", "lossless",
+                ]
+                .map(String::from),
+            )
+            .collect::<Vec<_>>()),
+        q(&deps)
+    )
+}
+
+fn strings(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+/// A lossless replay through two hosts: the recording's producers on host A, alignment,
+/// navigation filter and recorder on host B, the halves joined only by their bridges over the
+/// veth link (credit-based flow control, docs/bridge.md). Every navigation solution, filter
+/// status and alignment payload host B's services publish (taken by lossless subscribers on
+/// B, as `ldvnav run --services` takes them) is byte for byte, in the recordings' codec, the
+/// offline run's on the same recording (`ldvnav run`), as on one host.
+#[test]
+fn replay_through_two_hosts_is_byte_identical_to_offline() {
+    let Some(h) = hosts("r") else { return };
+    let dir = std::env::temp_dir().join(format!("ldvnav-bridge-r-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (scn, sensors) = common::smoke_paths();
+    let rec = dir.join("smoke.mcap");
+    let off = dir.join("offline.mcap");
+    common::ok(Command::new(bin())
+        .args(["sim", "--scenario", &scn, "--out"])
+        .arg(&rec));
+    common::ok(Command::new(bin())
+        .args(["run", "--mode", "ldv-beam", "--sensors", &sensors, "--input"])
+        .arg(&rec)
+        .arg("--out")
+        .arg(&off));
+    let [lat, lon, height] = start_of(&rec);
+    let bridge = bridge_bin().display().to_string();
+    let (rec_s, stats_a, stats_b, drive) = (
+        rec.display().to_string(),
+        dir.join("bridge-a.json").display().to_string(),
+        dir.join("bridge-b.json").display().to_string(),
+        dir.join("drive.mcap").display().to_string(),
+    );
+    let (ep_a, ep_b) = (
+        format!("tcp/{}:7447", h.a.addr),
+        format!("tcp/{}:7448", h.b.addr),
+    );
+    let head = |d: &str| {
+        format!(
+            "domain = \"x\"\ndelivery = \"lossless\"\nlog_dir = {:?}\n\n",
+            dir.join(d).display().to_string()
+        )
+    };
+    // Host A: the bridge first (subscribed before a sample exists), then the producers, each
+    // waiting for its one local consumer, the bridge, which waits for host B's credit.
+    let acq = |s: &str| {
+        strings(&[
+            "service",
+            s,
+            "--source",
+            "replay",
+            "--input",
+            &rec_s,
+            "--speed",
+            "max",
+            "--wait-subscribers",
+            "1",
+        ])
+    };
+    let text_a = head("a")
+        + &replay_service(
+            "bridge-a",
+            &bridge,
+            &strings(&[
+                "service",
+                "--vehicle",
+                "vehicle",
+                "--listen",
+                &ep_a,
+                "--out",
+                "imu/increments",
+                "--out",
+                "ldv/doppler",
+                "--stats",
+                &stats_a,
+            ]),
+            &[],
+        )
+        + &replay_service("imu-acq", bin(), &acq("imu-acq"), &["bridge-a"])
+        + &replay_service("ldv-acq", bin(), &acq("ldv-acq"), &["bridge-a"]);
+    // Host B: the consumers as `ldvnav run --services` starts them, the recorder, and last
+    // the bridge, which grants credit once all three listen to each sensor stream.
+    let nav = |s: &str| {
+        strings(&[
+            "service",
+            s,
+            "--mode",
+            "ldv-beam",
+            &format!("--start-lat-deg={lat}"),
+            &format!("--start-lon-deg={lon}"),
+            &format!("--start-height-m={height}"),
+            "--sensors",
+            &sensors,
+        ])
+    };
+    let text_b = head("b")
+        + &replay_service(
+            "recorder",
+            bin(),
+            &strings(&["service", "recorder", "--out", &drive]),
+            &[],
+        )
+        + &replay_service("align", bin(), &nav("align"), &["recorder"])
+        + &replay_service("navfilter", bin(), &nav("navfilter"), &["align"])
+        + &replay_service(
+            "bridge-b",
+            &bridge,
+            &strings(&[
+                "service",
+                "--vehicle",
+                "vehicle",
+                "--listen",
+                &ep_b,
+                "--connect",
+                &ep_a,
+                "--in",
+                "imu/increments",
+                "--in",
+                "ldv/doppler",
+                "--wait-subscribers",
+                "3",
+                "--stats",
+                &stats_b,
+            ]),
+            &["recorder", "align", "navfilter"],
+        );
+    for d in ["a", "b"] {
+        std::fs::create_dir_all(dir.join(d)).unwrap();
+    }
+    let (ca, cb) = (dir.join("replay-a.toml"), dir.join("replay-b.toml"));
+    std::fs::write(&ca, text_a).unwrap();
+    std::fs::write(&cb, text_b).unwrap();
+    let (da, db) = (
+        Scratch(Domain::unique("rpa")),
+        Scratch(Domain::unique("rpb")),
+    );
+    let epoch = ldvnav_bus::monotonic_ns();
+    let mut b = up_in(&h.b.ns, &cb, &db.0, epoch);
+    wait_running(&db.0, 4);
+    // What host B's services publish, taken as `ldvnav run --services` takes it: lossless
+    // subscribers, there before the first sample (host A is not started yet).
+    let bus = ldvnav_bus::Bus::open("test-replay", &db.0, Delivery::Lossless).unwrap();
+    let nav = ldvnav_bus::Sub::<ldvnav_bus::catalogue::Nav>::new(&bus).unwrap();
+    let stat = ldvnav_bus::Sub::<ldvnav_bus::catalogue::FilterStatusTopic>::new(&bus).unwrap();
+    let align = ldvnav_bus::Sub::<ldvnav_bus::catalogue::Align>::new(&bus).unwrap();
+    let mut a = up_in(&h.a.ns, &ca, &da.0, epoch);
+    let (mut navs, mut statuses, mut aligns) = (Vec::new(), Vec::new(), Vec::new());
+    let mut drain = || {
+        let mut got = false;
+        while let Ok(Some(s)) = nav.try_recv() {
+            navs.push(s.value);
+            got = true;
+        }
+        while let Ok(Some(s)) = stat.try_recv() {
+            statuses.push(s.value);
+            got = true;
+        }
+        while let Ok(Some(s)) = align.try_recv() {
+            aligns.push(s.value);
+            got = true;
+        }
+        let _ = (nav.take_events(), stat.take_events(), align.take_events());
+        got
+    };
+    // Until host B's navigation filter has ended on its own (the end of the recording came
+    // through the link: host A's producers left, bridge-b's publishers with them) and every
+    // output it published is taken.
+    let t0 = std::time::Instant::now();
+    let state = |d: &Domain, id: &str| {
+        status(d)["services"]
+            .as_array()
+            .and_then(|v| v.iter().find(|s| s["id"] == id).cloned())
+            .map(|s| s["state"].as_str().unwrap_or("?").to_string())
+            .unwrap_or_default()
+    };
+    let mut last_look = std::time::Instant::now();
+    loop {
+        if drain() {
+            continue;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+        if last_look.elapsed() < Duration::from_millis(500) {
+            continue;
+        }
+        last_look = std::time::Instant::now();
+        let st = state(&db.0, "navfilter");
+        if st == "finished" && !drain() {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(300) || st == "failed" || st == "stopped" {
+            let (ta, tb) = (a.stop_text(), b.stop_text());
+            panic!(
+                "host B's navigation filter did not finish ({st}); bridge-a {}, bridge-b {}\n\
+                 host A:\n{ta}\nhost B:\n{tb}",
+                bridge_stats(&dir, "bridge-a.json"),
+                bridge_stats(&dir, "bridge-b.json")
+            );
+        }
+    }
+    let replay_s = t0.elapsed().as_secs_f64();
+    // The bridges rewrite their counters every second: the last file has every sample.
+    std::thread::sleep(Duration::from_millis(1500));
+    let stats_b = bridge_stats(&dir, "bridge-b.json");
+    let (_ta, tb) = (a.stop_text(), b.stop_text());
+    // The bytes the offline run wrote against the same codec's bytes of what host B published.
+    let encode = |v: &dyn Fn(&mut Vec<u8>), out: &mut Vec<Vec<u8>>| {
+        let mut b = Vec::new();
+        v(&mut b);
+        out.push(b);
+    };
+    let mut y: std::collections::BTreeMap<String, Vec<Vec<u8>>> = Default::default();
+    for n in &navs {
+        encode(&|b| n.encode(b), y.entry("/nav/solution".into()).or_default());
+    }
+    for n in &statuses {
+        encode(&|b| n.encode(b), y.entry("/nav/filter_status".into()).or_default());
+    }
+    for n in &aligns {
+        encode(&|b| n.encode(b), y.entry("/align/solution".into()).or_default());
+    }
+    let x = messages(&off);
+    println!(
+        "replay through two hosts: {replay_s:.1} s; {} solutions offline, {} from host B; \
+         bridge-b {stats_b}",
+        x.get("/nav/solution").map_or(0, Vec::len),
+        navs.len()
+    );
+    let empty = Vec::new();
+    for topic in ["/nav/solution", "/nav/filter_status", "/align/solution"] {
+        let (p, q) = (
+            x.get(topic).unwrap_or(&empty),
+            y.get(topic).unwrap_or(&empty),
+        );
+        assert!(!p.is_empty(), "offline {topic}: nothing");
+        if let Some(i) = (0..p.len().min(q.len())).find(|&i| p[i] != q[i]) {
+            panic!(
+                "{topic}: message {i} of {} differs; bridge-b {stats_b}\nhost B:\n{tb}",
+                p.len()
+            );
+        }
+        assert_eq!(
+            p.len(),
+            q.len(),
+            "{topic}: message count; bridge-b {stats_b}\nhost B:\n{tb}"
+        );
+    }
+    // Lossless: nothing lost, expired or refused on the way.
+    for t in stats_b["topics"].as_array().into_iter().flatten() {
+        for k in ["lost", "expired", "refused", "duplicates"] {
+            assert_eq!(t[k], 0, "bridge-b {}: {k}: {t}", t["topic"]);
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
