@@ -80,7 +80,10 @@ impl Credit {
     /// Parses one; what is wrong is named.
     pub fn decode(b: &[u8]) -> Result<Self, String> {
         if b.len() != CREDIT_LEN {
-            return Err(format!("credit of {} bytes, expected {CREDIT_LEN}", b.len()));
+            return Err(format!(
+                "credit of {} bytes, expected {CREDIT_LEN}",
+                b.len()
+            ));
         }
         if b[..4] != CREDIT_MAGIC || b[4] != CREDIT_VERSION {
             return Err(format!(
@@ -173,7 +176,11 @@ mod tests {
             seq: 99,
         };
         assert_eq!(Credit::decode(&c.encode()), Ok(c));
-        assert!(Credit::decode(&c.encode()[..40]).unwrap_err().contains("40 bytes"));
+        assert!(
+            Credit::decode(&c.encode()[..40])
+                .unwrap_err()
+                .contains("40 bytes")
+        );
         let mut b = c.encode();
         b[4] = 2;
         assert!(Credit::decode(&b).unwrap_err().contains("version"));

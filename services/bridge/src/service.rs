@@ -547,7 +547,10 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             .map_err(|e| runtime(anyhow::anyhow!("zenoh publisher {k}: {e}")))?;
         // Heartbeats are never held: their producers publish them live in any set.
         let ctl = if lossless && t != "health/heartbeat" {
-            let (ck, ek) = (flow::credit_key(&a.vehicle, t), flow::end_key(&a.vehicle, t));
+            let (ck, ek) = (
+                flow::credit_key(&a.vehicle, t),
+                flow::end_key(&a.vehicle, t),
+            );
             let credits = session
                 .declare_subscriber(ck.clone())
                 .with(zenoh::handlers::FifoChannel::new(1024))
@@ -579,7 +582,10 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
             .wait()
             .map_err(|e| runtime(anyhow::anyhow!("zenoh subscriber {k}: {e}")))?;
         if lossless {
-            let (ck, ek) = (flow::credit_key(&a.vehicle, t), flow::end_key(&a.vehicle, t));
+            let (ck, ek) = (
+                flow::credit_key(&a.vehicle, t),
+                flow::end_key(&a.vehicle, t),
+            );
             let end = session
                 .declare_subscriber(ek.clone())
                 .with(zenoh::handlers::FifoChannel::new(16))

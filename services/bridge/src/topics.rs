@@ -217,7 +217,11 @@ pub fn in_port(bus: &Bus, topic: &str, lazy: bool) -> Option<Result<Box<dyn InPo
         T::Payload: Plain,
     {
         let held = Held::<T>::new(bus)?;
-        let publisher = if lazy { None } else { Some(Pub::<T>::new(bus)?) };
+        let publisher = if lazy {
+            None
+        } else {
+            Some(Pub::<T>::new(bus)?)
+        };
         Ok(Box::new(PubPort(publisher, None, held)))
     }
     with_topic!(topic, T => Some(make::<T>(bus, lazy)), _ => None)

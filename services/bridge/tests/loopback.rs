@@ -308,7 +308,12 @@ fn a_lossless_link_loses_nothing_and_ends_with_its_producer() {
     let (px, py) = (free_port(), free_port());
     let vehicle = format!("lossless{}", std::process::id());
     let s = |v: &str| v.to_string();
-    let lossless = [s("--delivery"), s("lossless"), s("--vehicle"), vehicle.clone()];
+    let lossless = [
+        s("--delivery"),
+        s("lossless"),
+        s("--vehicle"),
+        vehicle.clone(),
+    ];
     let bus_y = Bus::open("test-ly", &dy, Delivery::Lossless).unwrap();
     let sub_y = Sub::<Imu>::new(&bus_y).unwrap();
     g.children.push(bridge(

@@ -105,7 +105,9 @@ fn bridge_program() -> Option<std::path::PathBuf> {
 
 /// A free TCP port on loopback (the kernel's choice; released for the bridge to take).
 fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
 }
 
 fn run_e2e(
@@ -505,7 +507,10 @@ pub fn bridge_table(duration_s: f64) -> Result<String> {
     )?;
     // Samples per second through each bridge: the IMU and the LDV stream.
     let through_k = (rate + 100.0) / 1000.0;
-    for (label, r) in [("one host (table 2's set)", &one), ("two hosts, bridged", &two)] {
+    for (label, r) in [
+        ("one host (table 2's set)", &one),
+        ("two hosts, bridged", &two),
+    ] {
         let cpu: Vec<String> = r
             .cpu_pct
             .iter()
@@ -517,7 +522,10 @@ pub fn bridge_table(duration_s: f64) -> Result<String> {
             .filter(|(id, _)| id.starts_with("bridge"))
             .map(|(id, c)| format!("{id} {:.2}", c / through_k))
             .collect();
-        eprintln!("bridge table {label}: p50 {:.1} µs, cpu {:?}", r.p50_us, r.cpu_pct);
+        eprintln!(
+            "bridge table {label}: p50 {:.1} µs, cpu {:?}",
+            r.p50_us, r.cpu_pct
+        );
         s.push_str(&format!(
             "| {label} | {rate:.0} / 100 Hz | {:.1} | {:.1} | {:.1} | {} | {} | {} |\n",
             r.p50_us,

@@ -609,7 +609,12 @@ fn replay_service(id: &str, binary: &str, args: &[String], deps: &[&str]) -> Str
             .cloned()
             .chain(
                 [
-                    "--domain", "${domain}", "--id", "${id}", "--delivery", "lossless",
+                    "--domain",
+                    "${domain}",
+                    "--id",
+                    "${id}",
+                    "--delivery",
+                    "lossless",
                 ]
                 .map(String::from),
             )
@@ -636,14 +641,25 @@ fn replay_through_two_hosts_is_byte_identical_to_offline() {
     let (scn, sensors) = common::smoke_paths();
     let rec = dir.join("smoke.mcap");
     let off = dir.join("offline.mcap");
-    common::ok(Command::new(bin())
-        .args(["sim", "--scenario", &scn, "--out"])
-        .arg(&rec));
-    common::ok(Command::new(bin())
-        .args(["run", "--mode", "ldv-beam", "--sensors", &sensors, "--input"])
-        .arg(&rec)
-        .arg("--out")
-        .arg(&off));
+    common::ok(
+        Command::new(bin())
+            .args(["sim", "--scenario", &scn, "--out"])
+            .arg(&rec),
+    );
+    common::ok(
+        Command::new(bin())
+            .args([
+                "run",
+                "--mode",
+                "ldv-beam",
+                "--sensors",
+                &sensors,
+                "--input",
+            ])
+            .arg(&rec)
+            .arg("--out")
+            .arg(&off),
+    );
     let [lat, lon, height] = start_of(&rec);
     let bridge = bridge_bin().display().to_string();
     let (rec_s, stats_a, stats_b, drive) = (
@@ -831,13 +847,22 @@ fn replay_through_two_hosts_is_byte_identical_to_offline() {
     };
     let mut y: std::collections::BTreeMap<String, Vec<Vec<u8>>> = Default::default();
     for n in &navs {
-        encode(&|b| n.encode(b), y.entry("/nav/solution".into()).or_default());
+        encode(
+            &|b| n.encode(b),
+            y.entry("/nav/solution".into()).or_default(),
+        );
     }
     for n in &statuses {
-        encode(&|b| n.encode(b), y.entry("/nav/filter_status".into()).or_default());
+        encode(
+            &|b| n.encode(b),
+            y.entry("/nav/filter_status".into()).or_default(),
+        );
     }
     for n in &aligns {
-        encode(&|b| n.encode(b), y.entry("/align/solution".into()).or_default());
+        encode(
+            &|b| n.encode(b),
+            y.entry("/align/solution".into()).or_default(),
+        );
     }
     let x = messages(&off);
     println!(
