@@ -551,3 +551,56 @@ fn group_access_in_the_set_file_opens_the_domain_to_the_group_and_no_further() {
     assert!(wait_exit(&mut child).success());
     std::fs::remove_dir_all(&logs).ok();
 }
+
+/// A set started ahead of its shared epoch (the halves of a split set on two hosts share one;
+/// a half that comes up first waits seconds for sensor time 0): the producers wait, beating,
+/// and are neither taken for hung nor restarted (their lease is 3 s; here they wait 6 s), and
+/// then publish from sensor time 0 on.
+#[test]
+fn producers_waiting_for_the_epoch_are_not_taken_for_hung() {
+    let scratch = Scratch(Domain::unique("epochwait"));
+    let d = &scratch.0;
+    let dir = std::env::temp_dir().join(format!("ldvnav-up-{}-epoch", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = write_set("epoch", &vehicle_set(&dir));
+    let mut col = Collector::on(d, Delivery::Live);
+    let epoch_ns = ldvnav_bus::monotonic_ns() + 6_000_000_000;
+    let (child, stderr) = common::supervised::spawn_reading_stderr(
+        Command::new(bin())
+            .args(["up", "--quiet", "--domain", &d.name, "--config"])
+            .arg(&f)
+            .env("LDVNAV_EPOCH_NS", epoch_ns.to_string()),
+    );
+    let mut set = common::supervised::Up::from_parts(child, stderr);
+    wait_running(d, 6);
+    // Past the epoch by a second of sensor time, judged on the heartbeats' samples_out: the
+    // producers have published, so they waited the whole time before it.
+    let published = |c: &Collector| {
+        ["imu-acq", "ldv-acq"]
+            .iter()
+            .all(|id| c.last_beat.get(*id).is_some_and(|b| b.samples_out > 100))
+    };
+    assert!(
+        col.collect_until(Duration::from_secs(60), published),
+        "the producers did not publish after the epoch: {:?}",
+        col.last_beat.keys().collect::<Vec<_>>()
+    );
+    let out = ctl(d, &["status", "--json"]);
+    let status: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let restarts: Vec<(String, u64)> = status["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                s["id"].as_str().unwrap_or("?").to_string(),
+                s["restarts"].as_u64().unwrap_or(u64::MAX),
+            )
+        })
+        .collect();
+    if restarts.iter().any(|(_, n)| *n != 0) {
+        panic!("restarts {restarts:?}\n{}", set.stop_text());
+    }
+    drop(set);
+    let _ = std::fs::remove_dir_all(&dir);
+}
