@@ -53,6 +53,8 @@ enum Table {
     Throughput,
     /// Only the device acquisition section (also part of `throughput`).
     Devices,
+    /// Table 4 alone: the set split over two iceoryx2 domains joined by the Zenoh bridges.
+    Bridge,
 }
 
 /// Arguments of the hidden `ldvnav bench-peer`.
@@ -102,6 +104,9 @@ pub fn main(a: BenchArgs) -> Result<()> {
     }
     if a.table == Table::Devices {
         md.push_str(&crate::bench_devices::table()?);
+    }
+    if matches!(a.table, Table::All | Table::Bridge) {
+        md.push_str(&crate::bench_e2e::bridge_table(a.e2e_duration_s)?);
     }
     print!("{md}");
     if let Some(p) = &a.write {

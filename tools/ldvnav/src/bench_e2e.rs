@@ -86,12 +86,47 @@ fn viewer_python(root: &Path) -> Result<std::path::PathBuf> {
     Ok(p)
 }
 
+/// Two hosts' halves of the set in two iceoryx2 domains of this machine, joined only by two
+/// bridges over Zenoh on TCP loopback (docs/bridge.md): the software of the hop between two
+/// computers (iceoryx2 → Zenoh → TCP → Zenoh → iceoryx2), without a wire's own latency.
+struct Bridged {
+    /// The `ldvnav-bridge` binary.
+    program: std::path::PathBuf,
+}
+
+/// The `ldvnav-bridge` next to this `ldvnav`, if it was built.
+fn bridge_program() -> Option<std::path::PathBuf> {
+    let p = std::env::current_exe()
+        .ok()?
+        .parent()?
+        .join("ldvnav-bridge");
+    p.is_file().then_some(p)
+}
+
+/// A free TCP port on loopback (the kernel's choice; released for the bridge to take).
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
 fn run_e2e(
     imu_rate_hz: f64,
     wake: &str,
     duration_s: f64,
     dir: &Path,
     viewer: Option<Viewer>,
+) -> Result<E2e> {
+    run_e2e_on(imu_rate_hz, wake, duration_s, dir, viewer, None)
+}
+
+fn run_e2e_on(
+    imu_rate_hz: f64,
+    wake: &str,
+    duration_s: f64,
+    dir: &Path,
+    viewer: Option<Viewer>,
+    bridged: Option<Bridged>,
 ) -> Result<E2e> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let scn_text = std::fs::read_to_string(root.join("config/scenarios/smoke.toml"))?;
@@ -113,7 +148,14 @@ fn run_e2e(
     let domain = Domain::unique("e2e");
     let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
     let nav = Sub::<Nav>::new(&bus)?;
-    let imu = Sub::<Imu>::new(&bus)?;
+    // Bridged: host A's domain (the producers and bridge-a), with a supervisor of its own;
+    // `domain` is host B's.
+    let domain_a = bridged.as_ref().map(|_| Domain::unique("e2ea"));
+    let bus_a = match &domain_a {
+        Some(d) => Some(Bus::open("bench-e2e-a", d, Delivery::Live)?),
+        None => None,
+    };
+    let imu = Sub::<Imu>::new(bus_a.as_ref().unwrap_or(&bus))?;
     let s = |x: &Path| x.display().to_string();
     // The live set under the supervisor, as `ldvnav up` runs the vehicle set: the consumers
     // (and the viz), then the producers once they are ready. Never restarted: a service
@@ -149,6 +191,64 @@ fn run_e2e(
         )?);
         consumers.push("viz");
     }
+    let mut services_a = Vec::new();
+    if let Some(b) = &bridged {
+        let (port_a, port_b) = (free_port()?, free_port()?);
+        let zenoh = |port: u16| format!("tcp/127.0.0.1:{port}");
+        // The bridge is its own binary, with the same service arguments as `ldvnav service`.
+        let bridge = |id: &str, args: &[&str]| -> Result<ServiceEntry> {
+            let mut argv: Vec<String> = [
+                "service",
+                "--domain",
+                "${domain}",
+                "--id",
+                "${id}",
+                "--delivery",
+                "live",
+            ]
+            .map(String::from)
+            .to_vec();
+            argv.extend(args.iter().map(|a| a.to_string()));
+            Ok(ServiceEntry {
+                binary: b.program.display().to_string(),
+                args: argv,
+                ..entry(id, Vec::new(), &[])?
+            })
+        };
+        let (listen_a, listen_b) = (zenoh(port_a), zenoh(port_b));
+        services_a.push(bridge(
+            "bridge-a",
+            &[
+                "--listen",
+                &listen_a,
+                "--out",
+                "imu/increments",
+                "--out",
+                "ldv/doppler",
+            ],
+        )?);
+        // bridge-b retries its connection until bridge-a listens.
+        services.push(bridge(
+            "bridge-b",
+            &[
+                "--listen",
+                &listen_b,
+                "--connect",
+                &listen_a,
+                "--in",
+                "imu/increments",
+                "--in",
+                "ldv/doppler",
+            ],
+        )?);
+    }
+    // On one host the producers wait for the consumers; split, for bridge-a (host B's set is
+    // ready before host A's starts).
+    let producers_after: Vec<&str> = if bridged.is_some() {
+        vec!["bridge-a"]
+    } else {
+        consumers.clone()
+    };
     for id in ["imu-acq", "ldv-acq"] {
         let mut a = vec![
             "--source".into(),
@@ -161,25 +261,51 @@ fn run_e2e(
         if id == "imu-acq" {
             a.extend(["--stamps".into(), s(&imu_stamps)]);
         }
-        services.push(entry(id, a, &consumers)?);
+        let e = entry(id, a, &producers_after)?;
+        match bridged {
+            Some(_) => services_a.push(e),
+            None => services.push(e),
+        }
     }
-    let file = SetFile {
-        domain: domain.name.clone(),
+    let set_file = |d: &Domain, logs: &str, service: Vec<ServiceEntry>| SetFile {
+        domain: d.name.clone(),
         delivery: "live".into(),
-        log_dir: Some(s(&dir.join("logs"))),
-        service: services,
+        log_dir: Some(s(&dir.join(logs))),
+        service,
     };
+    let file = set_file(&domain, "logs", services);
     // Sensor time SKIP_TO_S is now: the producers, started once the consumers are ready,
-    // join the drive where it moves.
-    let opts = ldvnav_supervisor::Options {
-        domain: Some(domain.clone()),
-        epoch_ns: Some(monotonic_ns() - (SKIP_TO_S * 1e9) as u64),
+    // join the drive where it moves. Both halves of a split set share the epoch, as both
+    // hosts' supervisors do with one `LDVNAV_EPOCH_NS`.
+    let epoch_ns = monotonic_ns() - (SKIP_TO_S * 1e9) as u64;
+    let opts = |d: &Domain| ldvnav_supervisor::Options {
+        domain: Some(d.clone()),
+        epoch_ns: Some(epoch_ns),
         ..Default::default()
     };
-    let supervisor = ldvnav_supervisor::Background::start(checked(&file, "the e2e set")?, opts);
+    let supervisor =
+        ldvnav_supervisor::Background::start(checked(&file, "the e2e set")?, opts(&domain));
+    let supervisor_a = match &domain_a {
+        Some(d) => {
+            wait_ready(&domain, &supervisor)?;
+            let file_a = set_file(d, "logs-a", services_a);
+            Some(ldvnav_supervisor::Background::start(
+                checked(&file_a, "host A's e2e set")?,
+                opts(d),
+            ))
+        }
+        None => None,
+    };
     // Alignment first (not measured), then the measurement interval.
     let t_align = Instant::now();
     while nav.try_recv()?.is_none() {
+        if supervisor_a.as_ref().is_some_and(|a| a.is_finished()) {
+            let why = match supervisor_a.map(|a| a.stop()) {
+                Some(Err(e)) => format!("{:#}", anyhow::Error::from(e)),
+                _ => "every service ended".into(),
+            };
+            bail!("host A's e2e set stopped before the set navigated: {why}");
+        }
         if supervisor.is_finished() {
             let why = match supervisor.stop() {
                 Err(e) => format!("{:#}", anyhow::Error::from(e)),
@@ -220,7 +346,10 @@ fn run_e2e(
     drop(imu);
     // The processes measured are the ones the supervisor runs, in start order (consumers,
     // then producers), as `ctl status` lists them.
-    let pids = service_pids(&domain)?;
+    let mut pids = service_pids(&domain)?;
+    if let Some(d) = &domain_a {
+        pids.extend(service_pids(d)?);
+    }
     let cpu0: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let w0 = monotonic_ns();
     std::thread::sleep(Duration::from_secs_f64(duration_s));
@@ -242,12 +371,21 @@ fn run_e2e(
         let _ = c.wait();
     }
     // The supervisor stops the producers first, so the consumers see the end of their input.
+    // Split, host A (the producers) stops first.
     let t_stop = monotonic_ns();
-    let report = supervisor.stop().context("the e2e set")?;
+    let mut events = Vec::new();
+    if let Some(a) = supervisor_a {
+        events.extend(a.stop().context("host A's e2e set")?.events);
+    }
+    events.extend(supervisor.stop().context("the e2e set")?.events);
     drop(bus);
     domain.remove_leftovers();
+    drop(bus_a);
+    if let Some(d) = &domain_a {
+        d.remove_leftovers();
+    }
     // A service that failed or was replaced during the run spoils its figures.
-    for e in report.events.iter().filter(|e| e.t_ns < t_stop) {
+    for e in events.iter().filter(|e| e.t_ns < t_stop) {
         match &e.kind {
             ldvnav_supervisor::EventKind::Exited { how, failure, .. } if *failure => {
                 bail!("{} failed during the e2e run ({how})", e.id)
@@ -275,6 +413,30 @@ fn run_e2e(
         n: lat.len(),
         cpu_pct,
     })
+}
+
+/// Waits until every service of the set in `domain` is ready (its status row has an uptime),
+/// or fails if the set stops or takes more than 60 s.
+fn wait_ready(domain: &Domain, supervisor: &ldvnav_supervisor::Background) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        if supervisor.is_finished() {
+            bail!("the e2e set stopped before it was ready");
+        }
+        if let Ok(rows) = ldvnav_supervisor::status_rows(domain, Duration::from_secs(2)) {
+            let services: Vec<_> = rows
+                .iter()
+                .filter(|r| r.service_id() != ldvnav_supervisor::NAV_ROW_ID)
+                .collect();
+            if !services.is_empty() && services.iter().all(|r| r.uptime_ms > 0) {
+                return Ok(());
+            }
+        }
+        if t0.elapsed() > Duration::from_secs(60) {
+            bail!("the e2e set was not ready within 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// (id, pid) of every service of the set in `domain`, in start order, from its supervisor's
@@ -403,6 +565,85 @@ pub fn table(duration_s: f64) -> Result<String> {
          The last row adds the viz service and a Foxglove WebSocket viewer \
          (tests/python/foxglove_client.py) subscribed to all its channels, connected \
          before the measurement.\n\n"
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(s)
+}
+
+/// Table 4: the set split over two hosts (two iceoryx2 domains joined by the Zenoh bridges
+/// over TCP loopback) beside the single-host set of table 2, and the bridges' CPU.
+pub fn bridge_table(duration_s: f64) -> Result<String> {
+    let mut s = String::from(
+        "### 4. Two hosts over the Zenoh bridge: IMU sample published on host A → navigation \
+         solution published on host B\n\n",
+    );
+    let Some(program) = bridge_program() else {
+        s.push_str(
+            "Not measured: `ldvnav-bridge` is not next to `ldvnav` (`cargo build --release -p \
+             ldvnav-bridge`).\n\n",
+        );
+        return Ok(s);
+    };
+    let dir = std::env::temp_dir().join(format!("ldvnav-bench-bridge-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    s.push_str(
+        "| set | IMU / LDV rate | p50 [µs] | p99 [µs] | p99.9 [µs] | samples | CPU [% of a core] | \
+         bridge CPU per 1 k samples/s [% of a core] |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let rate = 200.0;
+    let one = run_e2e(rate, "event", duration_s, &dir, None)?;
+    let two = run_e2e_on(
+        rate,
+        "event",
+        duration_s,
+        &dir,
+        None,
+        Some(Bridged { program }),
+    )?;
+    // Samples per second through each bridge: the IMU and the LDV stream.
+    let through_k = (rate + 100.0) / 1000.0;
+    for (label, r) in [
+        ("one host (table 2's set)", &one),
+        ("two hosts, bridged", &two),
+    ] {
+        let cpu: Vec<String> = r
+            .cpu_pct
+            .iter()
+            .map(|(id, c)| format!("{id} {c:.2}"))
+            .collect();
+        let per_k: Vec<String> = r
+            .cpu_pct
+            .iter()
+            .filter(|(id, _)| id.starts_with("bridge"))
+            .map(|(id, c)| format!("{id} {:.2}", c / through_k))
+            .collect();
+        eprintln!(
+            "bridge table {label}: p50 {:.1} µs, cpu {:?}",
+            r.p50_us, r.cpu_pct
+        );
+        s.push_str(&format!(
+            "| {label} | {rate:.0} / 100 Hz | {:.1} | {:.1} | {:.1} | {} | {} | {} |\n",
+            r.p50_us,
+            r.p99_us,
+            r.p999_us,
+            r.n,
+            cpu.join(", "),
+            if per_k.is_empty() {
+                "–".to_string()
+            } else {
+                per_k.join(", ")
+            }
+        ));
+    }
+    s.push_str(&format!(
+        "\nTable 2's first row (event wake-up, 2-D mode, {duration_s:.0} s after the \
+         alignment) measured again in the same run, then the same set split: imu-acq, ldv-acq \
+         and bridge-a in one iceoryx2 domain, bridge-b, align and navfilter in another, the \
+         two joined only by Zenoh over TCP on loopback (live: congestion control drop, \
+         batched). Two domains on one machine are the honest measure of the hop's software \
+         (both halves on one CLOCK_MONOTONIC, so the stamps compare); a real link adds its \
+         wire time. Bridge CPU per 1 k samples/s: each bridge's CPU share over the \
+         {through_k:.1} k samples/s it carries (IMU and LDV).\n\n"
     ));
     std::fs::remove_dir_all(&dir).ok();
     Ok(s)
