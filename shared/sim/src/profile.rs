@@ -3,6 +3,8 @@
 //! derivative are continuous (jerk-limited). Distance and yaw angle are the closed-form
 //! integrals of speed and yaw rate, so the trajectory has no integration error of its own.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use crate::scenario::{
     CruiseLength, Direction, RoadClass, Scenario, ScenarioError, SegmentKind, TurnShape,
 };
@@ -44,6 +46,51 @@ fn smoothstep_integral(tau: f64) -> f64 {
     }
 }
 
+/// Where the last search of one sorted array ended. The simulator evaluates a channel at
+/// nearly increasing arguments (RK4 stages, nodes, LDV instants), so the next partition point
+/// is almost always the same one or a step on: a check of the neighbours replaces the binary
+/// search, whose dependent loads were a third of the simulator's thread (BENCHMARKS.md, issue
+/// 17). Only the speed of the search depends on the hint, never its result. Atomic (relaxed)
+/// so that a route stays `Sync`; on x86 that is a plain load and store.
+#[derive(Debug, Default)]
+struct Hint(AtomicUsize);
+
+impl Clone for Hint {
+    fn clone(&self) -> Self {
+        Self(AtomicUsize::new(self.0.load(Ordering::Relaxed)))
+    }
+}
+
+/// Forward steps tried from the hint before falling back to a binary search.
+const HINT_STEPS: usize = 4;
+
+/// `v.partition_point(|&e| e <= x)` for `v` sorted non-decreasing, starting from `hint`.
+/// Exact for any `x` (NaN included: `e <= NaN` is false everywhere, so the point is 0), as the
+/// predicate is monotone over a sorted `v`.
+#[inline]
+fn partition_le(v: &[f64], x: f64, hint: &Hint) -> usize {
+    let n = v.len();
+    let mut h = hint.0.load(Ordering::Relaxed).min(n);
+    let p = if h > 0 && (v[h - 1] > x || x.is_nan()) {
+        // The point lies before the hint.
+        v[..h - 1].partition_point(|&e| e <= x)
+    } else {
+        // Every element before `h` is ≤ x: step on over the few that follow.
+        let mut steps = 0;
+        while h < n && v[h] <= x && steps < HINT_STEPS {
+            h += 1;
+            steps += 1;
+        }
+        if h < n && v[h] <= x {
+            h + v[h..].partition_point(|&e| e <= x)
+        } else {
+            h
+        }
+    };
+    hint.0.store(p, Ordering::Relaxed);
+    p
+}
+
 /// A piecewise-smooth signal x ↦ base + Σ Δ_k S((x − x_k)/L_k). Transitions are stored sorted
 /// by start *and* by end, so the finished ones form a prefix (summed in O(1) from prefix
 /// arrays) and the active ones are the few after it.
@@ -58,6 +105,12 @@ pub(crate) struct Channel {
     sum_delta: Vec<f64>,
     /// Σ_{j<k} Δ_j (x_j + L_j/2): the integral of the finished transitions is x·ΣΔ − this.
     sum_moment: Vec<f64>,
+    /// Both arrays sorted (a transition may end up to 1e-9 before the previous one, see
+    /// [`Channel::push`]): the hinted search is used only then, since over an unsorted array
+    /// it could find a different partition point than the binary search.
+    sorted: bool,
+    lo_hint: Hint,
+    hi_hint: Hint,
 }
 
 impl Channel {
@@ -66,6 +119,7 @@ impl Channel {
             base,
             sum_delta: vec![0.0],
             sum_moment: vec![0.0],
+            sorted: true,
             ..Default::default()
         }
     }
@@ -75,6 +129,13 @@ impl Channel {
         let len = len.max(1e-9);
         debug_assert!(self.start.last().is_none_or(|&s| s <= start));
         debug_assert!(self.end.last().is_none_or(|&e| e <= start + len + 1e-9));
+        if start.is_nan()
+            || len.is_nan()
+            || self.start.last().is_some_and(|&s| s > start)
+            || self.end.last().is_some_and(|&e| e > start + len)
+        {
+            self.sorted = false;
+        }
         self.start.push(start);
         self.end.push(start + len);
         self.len.push(len);
@@ -93,8 +154,17 @@ impl Channel {
 
     #[inline]
     fn range(&self, x: f64) -> (usize, usize) {
-        let lo = self.end.partition_point(|&e| e <= x);
-        let hi = self.start.partition_point(|&s| s <= x);
+        let (lo, hi) = if self.sorted {
+            (
+                partition_le(&self.end, x, &self.lo_hint),
+                partition_le(&self.start, x, &self.hi_hint),
+            )
+        } else {
+            (
+                self.end.partition_point(|&e| e <= x),
+                self.start.partition_point(|&s| s <= x),
+            )
+        };
         (lo, hi.max(lo))
     }
 
@@ -448,5 +518,61 @@ mod tests {
             assert!(v0.is_finite());
         }
         assert_eq!(c.final_value(), 3.0);
+    }
+
+    /// The hinted search must find the binary search's partition point whatever the order of
+    /// the queries: forward steps, long jumps both ways, repeated and equal-to-element values,
+    /// the ends and NaN.
+    #[test]
+    fn hinted_partition_point_equals_the_binary_search() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Sorted with runs of equal elements.
+        let mut v = Vec::new();
+        let mut x = 0.0;
+        for _ in 0..500 {
+            x += [0.0, 0.5, 1.0, 7.0][rng.random_range(0..4)];
+            v.push(x);
+        }
+        let hint = Hint::default();
+        let mut q = -1.0;
+        for i in 0..20_000 {
+            q = match i % 5 {
+                0 => rng.random_range(-10.0..x + 10.0),
+                1 => q + rng.random_range(-2.0..3.0),
+                2 => v[rng.random_range(0..v.len())],
+                3 if i % 97 == 3 => f64::NAN,
+                _ => q + 0.01,
+            };
+            let want = v.partition_point(|&e| e <= q);
+            assert_eq!(partition_le(&v, q, &hint), want, "query {i}: {q}");
+            if q.is_nan() {
+                q = 0.0;
+            }
+        }
+        assert_eq!(partition_le(&[], 1.0, &hint), 0);
+    }
+
+    /// A channel whose ends are out of order (within `push`'s 1e-9 allowance) falls back to
+    /// the binary search, and evaluates as it did before the hint.
+    #[test]
+    fn out_of_order_ends_use_the_binary_search() {
+        let mut c = Channel::new(0.0);
+        c.push(0.0, 2.0, 1.0);
+        c.push(1.0, 1.0 - 5e-10, 1.0);
+        assert!(!c.sorted);
+        let mut sorted = Channel::new(0.0);
+        sorted.push(0.0, 2.0, 1.0);
+        sorted.push(1.0, 1.5, 1.0);
+        assert!(sorted.sorted);
+        for &x in &[-1.0, 0.5, 1.9999999999, 2.0, 2.7, 9.0] {
+            assert_eq!(
+                c.range(x),
+                (
+                    c.end.partition_point(|&e| e <= x),
+                    c.start.partition_point(|&s| s <= x)
+                )
+            );
+        }
     }
 }
