@@ -105,7 +105,9 @@ impl RoadProfile {
     pub(crate) fn height(&self, s: f64) -> f64 {
         let x = (s - self.s0_m) / ROAD_GRID_M;
         let last = self.z_m.len() - 3;
-        let i = (x.floor().max(1.0) as usize).min(last);
+        // Truncation instead of `floor().max(1.0)`: the same index for every x (below 1 and
+        // NaN both give 1), without the libm call (1.7 % of `ldvnav sim`, BENCHMARKS.md).
+        let i = (x as usize).max(1).min(last);
         let tau = (x - i as f64).clamp(0.0, 1.0);
         let (p0, p1, p2, p3) = (
             self.z_m[i - 1],
