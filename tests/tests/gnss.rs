@@ -98,10 +98,36 @@ fn errors_every(d: &Data, nav: &[NavSolution], every_ns: u64) -> Vec<(f64, [f64;
 /// interval of χ²(n) (Wilson–Hilferty), so a filter over- or under-confident by ~1.5× fails.
 #[test]
 fn gnss_ins_position_nees_is_chi_square_over_seeds() {
-    let (mut sum, mut n) = (0.0, 0usize);
-    for seed in 1..=5 {
+    let runs = (1..=5).map(|seed| {
         let (sc, d) = white_gnss_smoke(seed);
         let nav = navigate(config(&sc), &d, &d.gps);
+        (d, nav)
+    });
+    assert_position_nees("navigation grade", runs);
+}
+
+/// The same NEES on the MEMS sheet (config/sensors/mems.toml: 10 °/h, 0.2 °/√h, 2 mg, scale
+/// factors 1000 ppm, axes 360″) over five noise and vehicle seeds, each drive with the MEMS
+/// IMU's own biases, scale factors and non-orthogonality: the 21-state filter's bias and
+/// scale states, and the non-orthogonality under gravity in its accelerometer bias σ, must
+/// keep its position σ honest on a poor IMU too.
+#[test]
+fn gnss_ins_position_nees_on_the_mems_imu_is_chi_square_over_seeds() {
+    let sheet = SensorFile::load(&config_path("sensors", "mems.toml")).expect("sheet");
+    let runs = (1..=5).map(|seed| {
+        let (sc, d, _) = mems_smoke(seed);
+        let cfg = sheet.to_config(Mode::GnssIns, sc.start.pos, &CalibrationFile::default());
+        let nav = navigate(cfg, &d, &d.gps);
+        (d, nav)
+    });
+    assert_position_nees("MEMS", runs);
+}
+
+/// Σ (e/σ)² over the horizontal E and N errors of solutions 20 s apart from 60 s after the
+/// alignment, over all `runs`, inside the two-sided 99.9 % interval of χ²(n).
+fn assert_position_nees(what: &str, runs: impl Iterator<Item = (Data, Vec<NavSolution>)>) {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (d, nav) in runs {
         let e = errors(&d, &nav);
         let t0 = e.first().expect("errors").0 + 60.0;
         let mut next = t0;
@@ -121,11 +147,13 @@ fn gnss_ins_position_nees_is_chi_square_over_seeds() {
     let s = (2.0 / (9.0 * nf)).sqrt();
     let bound = |z: f64| nf * (1.0 - 2.0 / (9.0 * nf) + z * s).powi(3);
     let (lo, hi) = (bound(-3.29), bound(3.29));
-    println!("position NEES: {sum:.1} over {n} components (99.9 % interval {lo:.1} .. {hi:.1})");
+    println!(
+        "{what}: position NEES {sum:.1} over {n} components (99.9 % interval {lo:.1} .. {hi:.1})"
+    );
     assert!(n >= 40, "{n} samples");
     assert!(
         sum > lo && sum < hi,
-        "NEES {sum:.1} outside {lo:.1} .. {hi:.1} for {n}"
+        "{what}: NEES {sum:.1} outside {lo:.1} .. {hi:.1} for {n}"
     );
 }
 

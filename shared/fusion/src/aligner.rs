@@ -430,8 +430,7 @@ impl SampleSink for Aligner {
         }
         let inc = self.fe.imu(s)?;
         if let Some(lv) = &mut self.track {
-            lv.dv_sum += inc.dv;
-            lv.dt_sum += inc.dt_s;
+            lv.imu(&inc);
             return Ok(());
         }
         let mut steps = self.pacer.buffer();
@@ -457,13 +456,12 @@ impl SampleSink for Aligner {
         if s.status & gps_status::POSITION_VALID == 0 {
             return Ok(());
         }
-        let level = std::mem::take(lv);
-        lv.prev = Some(*s);
-        let Some(start) = crate::gnss::track_start(&self.cfg, &level, s) else {
+        let window_start_ns = lv.prev.map_or(s.t_ns, |p| p.t_ns);
+        let Some(start) = lv.fix(&self.cfg, s) else {
             return Ok(());
         };
         let base = AlignmentSolution {
-            window_start_ns: level.prev.map_or(s.t_ns, |p| p.t_ns),
+            window_start_ns,
             trigger_t_ns: s.t_ns,
             trigger_stream: stream_rank::GPS,
             att_std_rad: start.att_sigma_rad.into(),

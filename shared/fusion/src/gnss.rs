@@ -11,6 +11,17 @@
 //! vehicle's accelerations and turns make tilt and heading observable through the GNSS
 //! velocity and position.
 //!
+//! A receiver that gives no velocity (position-only fixes, as KF-GINS's GNSS files) has a
+//! track too noisy between two fixes (√2 σ / 1 s, 3.5 m/s at σ = 2.5 m). Then the start
+//! comes from the last rest instead: at rest (the specific force as gravity, without spread,
+//! no rotation, the fixes still) the accelerometers give the level; from the rest on the IMU
+//! navigates in that level frame with zero start velocity and heading 0, and at each fix the
+//! heading is the rotation about the vertical that best fits the IMU's horizontal path since
+//! the rest to the fixes' (least squares; σ = the fixes' σ over the path's spread about its
+//! centroid). The filter starts once that σ is below [`POSITION_ONLY_HEADING_SIGMA_RAD`] (and
+//! the sheet's `align_heading_sigma_deg`), with the IMU's own errors over the stretch in its
+//! σ. Without a rest, the two-fix track above (fast enough vehicles only).
+//!
 //! # Fixes at their own stamps
 //! A fix stamped between two IMU epochs splits the increment that spans it (`stamps::Pacer`,
 //! linear shares of Δθ, Δv), so the update sees the state at the fix's instant; solutions stay
@@ -47,13 +58,248 @@ const NS: f64 = 1e-9;
 const GAP_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 
 /// What the aligner keeps between fixes.
-#[derive(Debug, Default, Clone, Copy)]
+#[derive(Debug, Default, Clone)]
 pub(crate) struct Level {
     /// Σ Δv (raw) since the previous fix [m/s] and Σ dt [s].
     pub dv_sum: Vector3<f64>,
     pub dt_sum: f64,
+    /// Σ Δθ (raw) since the previous fix [rad].
+    dtheta_sum: Vector3<f64>,
+    /// Σ |Δv/dt|² since the previous fix (the spread of the specific force: vibration).
+    f_sq_sum: f64,
+    /// IMU steps since the previous fix.
+    steps: u64,
     /// The previous valid fix.
     pub prev: Option<GpsFix>,
+    /// Position-only fixes: the drive since the last rest, in a level frame of unknown heading.
+    wander: Option<Box<Wander>>,
+}
+
+/// Position-only alignment (module documentation): the IMU navigates from the last rest with
+/// the level from the rest's specific force, zero velocity and heading 0; the GNSS track of the
+/// same stretch then gives the heading as the rotation about the vertical that fits the
+/// IMU's horizontal path to the fixes'.
+#[derive(Debug, Clone)]
+struct Wander {
+    mech: Mechanization,
+    /// The rest position (the first rest fix).
+    origin: Geodetic,
+    /// Σ Δv and Σ dt over the rest [m/s, s].
+    rest_dv: Vector3<f64>,
+    rest_dt: f64,
+    /// The rest's end [ns].
+    moving_from_ns: u64,
+    /// (IMU path, fix) ENU from `origin` at each fix since the rest began [m].
+    pairs: Vec<(Vector3<f64>, Vector3<f64>)>,
+    /// Horizontal σ of the fixes [m].
+    sigma_h_m: f64,
+    /// C_b^n of the rest in the level frame.
+    c_rest: Matrix3<f64>,
+}
+
+/// Longest IMU-only stretch a position-only alignment uses [s]: the level frame's errors
+/// (tilt from the bias, velocity from the tilt) grow with it.
+const WANDER_MAX_S: f64 = 90.0;
+/// At rest: the specific force's magnitude within this of gravity's [m/s²]; its spread over
+/// the interval's samples within 3σ of the accelerometer noise plus a floor [m/s²]; its
+/// direction within 10σ of the noise of the interval's mean plus a floor [rad] of the rest's so
+/// far; the angular rate below this [rad/s] (0.1 °/s).
+const REST_ACCEL_M_PER_S2: f64 = 0.05;
+const REST_SPREAD_FLOOR_M_PER_S2: f64 = 1e-3;
+const REST_TILT_FLOOR_RAD: f64 = 2e-5;
+const REST_RATE_RAD_PER_S: f64 = 1.745e-3;
+/// The position-only start's heading σ from the path fit [rad] (0.5°): a tighter start than
+/// the two-fix track's, which a longer stretch buys at no cost on a good IMU.
+pub const POSITION_ONLY_HEADING_SIGMA_RAD: f64 = 8.727e-3;
+
+impl Level {
+    /// One IMU increment (raw) before the alignment.
+    pub(crate) fn imu(&mut self, inc: &Increment) {
+        self.dv_sum += inc.dv;
+        self.dt_sum += inc.dt_s;
+        self.dtheta_sum += inc.dtheta;
+        if inc.dt_s > 0.0 {
+            self.f_sq_sum += (inc.dv / inc.dt_s).norm_squared();
+        }
+        self.steps += 1;
+        if let Some(w) = self.wander.as_deref_mut()
+            && w.mech.update(inc).is_err()
+        {
+            self.wander = None;
+        }
+    }
+
+    /// One valid fix: the start, once there is one (see [`track_start`]).
+    pub(crate) fn fix(&mut self, cfg: &FusionConfig, s: &GpsFix) -> Option<TrackStart> {
+        let start = if s.status & gps_status::VELOCITY_VALID != 0 {
+            self.wander = None;
+            track_start(cfg, self, s)
+        } else {
+            self.position_only(cfg, s)
+                .or_else(|| track_start(cfg, self, s))
+        };
+        self.dv_sum = Vector3::zeros();
+        self.dt_sum = 0.0;
+        self.dtheta_sum = Vector3::zeros();
+        self.f_sq_sum = 0.0;
+        self.steps = 0;
+        self.prev = Some(*s);
+        start
+    }
+
+    /// The position-only start: level at rest, heading from fitting the IMU's path since the
+    /// rest to the fixes'.
+    fn position_only(&mut self, cfg: &FusionConfig, s: &GpsFix) -> Option<TrackStart> {
+        if self.prev.is_none() || self.dt_sum <= 0.0 || self.steps == 0 {
+            return None;
+        }
+        let pos = geo(s);
+        let sigma_h =
+            Vector3::from(s.pos_std_enu_m).xy().norm().max(1e-3) / std::f64::consts::SQRT_2;
+        let sigma_h = if s.pos_std_enu_m[0] > 0.0 {
+            sigma_h
+        } else {
+            cfg.gnss.position_sigma_m
+        };
+        let f_b = self.dv_sum / self.dt_sum;
+        let g = earth::gravity_enu(pos.lat_rad, pos.height_m);
+        let n = self.steps as f64;
+        let f_spread = (self.f_sq_sum / n - f_b.norm_squared()).max(0.0).sqrt();
+        // The accelerometer noise of one sample and of the interval's mean, 1σ per axis.
+        let vrw = cfg.imu.accel_vrw_m_per_s_per_sqrt_s;
+        let sample_sigma = vrw * (n / self.dt_sum).sqrt();
+        let mean_sigma = vrw / self.dt_sum.sqrt();
+        // The specific force's direction against the rest's so far: a start of motion tilts it
+        // at first order (a/g) where its magnitude changes at second order only.
+        let turned = self
+            .wander
+            .as_deref()
+            .filter(|w| w.rest_dt > 0.0)
+            .map_or(0.0, |w| {
+                let r = w.rest_dv / w.rest_dt;
+                (r.cross(&f_b).norm() / (r.norm() * f_b.norm()).max(1e-9)).asin()
+            });
+        let at_rest = (f_b.norm() - g.norm()).abs() < REST_ACCEL_M_PER_S2
+            && f_spread < 3.0 * 3f64.sqrt() * sample_sigma + REST_SPREAD_FLOOR_M_PER_S2
+            && turned < 10.0 * mean_sigma / g.norm() + REST_TILT_FLOOR_RAD
+            && self.dtheta_sum.norm() / self.dt_sum < REST_RATE_RAD_PER_S;
+        if at_rest {
+            let (origin, rest_dv, rest_dt, mut pairs) = match self.wander.take() {
+                // Still at rest: the same rest, its level averaged over it.
+                Some(w) if w.pairs.iter().all(|(p, _)| p.norm() < 1e-6) => {
+                    (w.origin, w.rest_dv, w.rest_dt, w.pairs)
+                }
+                _ => (pos, Vector3::zeros(), 0.0, Vec::new()),
+            };
+            let rest_dv = rest_dv + self.dv_sum;
+            let rest_dt = rest_dt + self.dt_sum;
+            let c_nb = triad(
+                &(rest_dv / rest_dt),
+                &Vector3::new(0.0, 1.0, 0.0),
+                &(-g),
+                &Vector3::new(0.0, 1.0, 0.0),
+            )?;
+            pairs.push((Vector3::zeros(), earth::geodetic_to_enu(&pos, &origin)));
+            let q_nb =
+                UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_nb));
+            self.wander = Some(Box::new(Wander {
+                mech: Mechanization::new(NavState {
+                    t_ns: s.t_ns,
+                    pos: origin,
+                    vel_enu: Vector3::zeros(),
+                    q_nb,
+                }),
+                origin,
+                rest_dv,
+                rest_dt,
+                moving_from_ns: s.t_ns,
+                pairs,
+                sigma_h_m: sigma_h,
+                c_rest: c_nb,
+            }));
+            return None;
+        }
+        let w = self.wander.as_deref_mut()?;
+        let st = *w.mech.state();
+        if s.t_ns.saturating_sub(w.moving_from_ns) as f64 * NS > WANDER_MAX_S {
+            self.wander = None;
+            return None;
+        }
+        w.pairs.push((
+            earth::geodetic_to_enu(&st.pos, &w.origin),
+            earth::geodetic_to_enu(&pos, &w.origin),
+        ));
+        w.sigma_h_m = w.sigma_h_m.max(sigma_h);
+        let speed = st.vel_enu.xy().norm();
+        let m = w.pairs.len() as f64;
+        let (cw, cn) = w
+            .pairs
+            .iter()
+            .fold((Vector3::zeros(), Vector3::zeros()), |(a, b), (p, q)| {
+                (a + p / m, b + q / m)
+            });
+        let (mut dot, mut cross, mut spread) = (0.0, 0.0, 0.0);
+        for (p, q) in &w.pairs {
+            let (a, b) = ((p - cw).xy(), (q - cn).xy());
+            dot += a.dot(&b);
+            cross += a.x * b.y - a.y * b.x;
+            spread += a.norm_squared();
+        }
+        let gc = &cfg.gnss;
+        // The fit's heading σ: the fixes' horizontal σ over the path's spread about its
+        // centroid (a rotation's least squares).
+        let sigma_fit = w.sigma_h_m / spread.max(1e-9).sqrt();
+        if speed < gc.align_speed_m_per_s
+            || sigma_fit
+                > gc.align_heading_sigma_rad
+                    .min(POSITION_ONLY_HEADING_SIGMA_RAD)
+        {
+            return None;
+        }
+        let alpha = cross.atan2(dot);
+        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), alpha);
+        // The IMU's own errors over the stretch, 1σ: the level from the accelerometer bias at
+        // rest, then the gyro bias over the time since.
+        let t = (s.t_ns - w.moving_from_ns) as f64 * NS + 0.5 * w.rest_dt;
+        // At rest the level absorbed the horizontal accelerometer bias (that part of the tilt
+        // is the bias's, in the covariance through `level_bias_map`); the rest is the gyro bias
+        // over the time since.
+        let tilt = (cfg.imu.gyro_bias_rad_per_s * t).max(1e-6);
+        let heading = sigma_fit.hypot(cfg.imu.gyro_bias_rad_per_s * t);
+        let vel = rot * st.vel_enu;
+        let vel_sigma = (speed * heading)
+            .hypot(g.norm() * tilt * t)
+            .max(gc.velocity_sigma_m_per_s);
+        // Position: the fitted path at this fix (the fixes' mean offset from the rotated path).
+        let fitted = cn + rot * (earth::geodetic_to_enu(&st.pos, &w.origin) - cw);
+        let up = w.pairs.iter().map(|(p, q)| q.z - p.z).sum::<f64>() / m;
+        let here = earth::geodetic_to_enu(&st.pos, &w.origin);
+        let enu = Vector3::new(fitted.x, fitted.y, here.z + up);
+        let q_nb = rot * st.q_nb;
+        let c_nb = q_nb.to_rotation_matrix().into_inner();
+        let imu_pos = earth::enu_to_geodetic(&(enu - c_nb * gc.lever_arm_b), &w.origin);
+        // Level at rest: Ĉ f̃ = (I − [φ×])(C f + C ∇) = −g^n, so φ × (−g^n) = C ∇ horizontally:
+        // φ_E = −(C ∇)_N / g, φ_N = (C ∇)_E / g, with C the rest's C_b^n in the navigation
+        // frame. The bias state is the correction to the estimate (zero at the start), the
+        // truth's bias less the estimate's.
+        let s_map = Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0) / g.norm();
+        let c_rest = rot.to_rotation_matrix().into_inner() * w.c_rest;
+        let level_bias_map = Some(s_map * c_rest);
+        self.wander = None;
+        Some(TrackStart {
+            level_bias_map,
+            state: NavState {
+                t_ns: s.t_ns,
+                pos: imu_pos,
+                vel_enu: vel,
+                q_nb,
+            },
+            // Three times the 1σ: the model leaves out the level frame's Earth-rate and
+            // Coriolis terms (heading 0 instead of the true one) over the stretch.
+            att_sigma_rad: Vector3::new(3.0 * tilt, 3.0 * tilt, 3.0 * heading),
+            vel_sigma_m_per_s: 3.0 * vel_sigma,
+        })
+    }
 }
 
 struct Running {
@@ -217,20 +463,22 @@ impl GnssNavigator {
 
     /// The first fix while moving fast enough starts the filter (module documentation).
     fn try_align(&mut self, s: &GpsFix) {
-        let lv = std::mem::take(&mut self.level);
-        self.level.prev = Some(*s);
-        let Some(start) = track_start(&self.cfg, &lv, s) else {
+        let Some(start) = self.level.fix(&self.cfg, s) else {
             return;
         };
+        self.level = Level::default();
         let g = &self.cfg.gnss;
         let mut fc = filter_config(&self.cfg);
         fc.kf.initial.att_rad = start.att_sigma_rad;
         fc.kf.initial.vel_m_per_s = Vector3::repeat(start.vel_sigma_m_per_s);
         fc.kf.initial.pos_m =
             Vector3::from(s.pos_std_enu_m).map(|x| if x > 0.0 { x } else { g.position_sigma_m });
-        let Ok(filter) = GnssInsFilter::new(fc, &start.state.pos) else {
+        let Ok(mut filter) = GnssInsFilter::new(fc, &start.state.pos) else {
             return;
         };
+        if let Some(m) = &start.level_bias_map {
+            filter.correlate_level_with_accel_bias(m);
+        }
         let mech = Mechanization::new(start.state);
         self.run = Some(Box::new(Running {
             pacer: Pacer::new(0, true),
@@ -250,6 +498,9 @@ pub(crate) struct TrackStart {
     pub state: NavState,
     pub att_sigma_rad: Vector3<f64>,
     pub vel_sigma_m_per_s: f64,
+    /// A level from the accelerometers at rest: the map from the accelerometer bias error
+    /// state to the attitude error it left (`GnssInsFilter::correlate_level_with_accel_bias`).
+    pub level_bias_map: Option<Matrix3<f64>>,
 }
 
 /// The alignment from GNSS at fix `s`, given `lv` (the specific force summed since the
@@ -298,6 +549,7 @@ pub(crate) fn track_start(cfg: &FusionConfig, lv: &Level, s: &GpsFix) -> Option<
             heading_sigma,
         ),
         vel_sigma_m_per_s: sigma_v,
+        level_bias_map: None,
     })
 }
 
@@ -319,8 +571,7 @@ impl SampleSink for GnssNavigator {
         out.status.append(&mut self.held);
         let inc = self.fe.imu(s)?;
         let Some(r) = self.run.as_deref_mut() else {
-            self.level.dv_sum += inc.dv;
-            self.level.dt_sum += inc.dt_s;
+            self.level.imu(&inc);
             return Ok(());
         };
         let mut steps = r.pacer.buffer();
@@ -360,8 +611,14 @@ impl SampleSink for GnssNavigator {
 /// The filter configuration from the sheet: the IMU part as every mode builds it, the scale
 /// factors from the sheet's scale-factor σ (zero freezes them).
 pub(crate) fn filter_config(cfg: &FusionConfig) -> GnssInsConfig {
+    const G0: f64 = 9.806_65;
+    let mut kf = kf_config(cfg);
+    // Under gravity the accelerometer triad's non-orthogonality reads as a constant bias of
+    // g × the angle (the scale factors have states of their own).
+    let bias = kf.initial.accel_bias_m_per_s2;
+    kf.initial.accel_bias_m_per_s2 = bias.map(|b| b.hypot(G0 * cfg.imu.accel_nonorthogonality_rad));
     GnssInsConfig {
-        kf: kf_config(cfg),
+        kf,
         gyro_scale_sigma: cfg.imu.gyro_scale_factor,
         accel_scale_sigma: cfg.imu.accel_scale_factor,
         scale_rw_per_sqrt_s: cfg.gnss.scale_rw_per_sqrt_s,

@@ -430,6 +430,30 @@ impl GnssInsFilter {
         }
     }
 
+    /// Sets the attitude error's covariance with the accelerometer bias states for a level
+    /// taken from the accelerometers at rest: there the level absorbs the bias, φ = M δ∇ + w
+    /// (`m` the map, w independent with the attitude covariance already set), so
+    /// P_φφ = M P_∇∇ Mᵀ + P_ww and P_φ∇ = M P_∇∇. The horizontal acceleration error g φ + C ∇
+    /// then starts near zero, as it is.
+    pub fn correlate_level_with_accel_bias(&mut self, m: &Matrix3<f64>) {
+        let pb: Matrix3<f64> = self
+            .p
+            .fixed_view::<3, 3>(idx::ACCEL_BIAS, idx::ACCEL_BIAS)
+            .into_owned();
+        let pw: Matrix3<f64> = self.p.fixed_view::<3, 3>(idx::ATT, idx::ATT).into_owned();
+        let cross = m * pb;
+        self.p
+            .fixed_view_mut::<3, 3>(idx::ATT, idx::ATT)
+            .copy_from(&(cross * m.transpose() + pw));
+        self.p
+            .fixed_view_mut::<3, 3>(idx::ATT, idx::ACCEL_BIAS)
+            .copy_from(&cross);
+        self.p
+            .fixed_view_mut::<3, 3>(idx::ACCEL_BIAS, idx::ATT)
+            .copy_from(&cross.transpose());
+        self.p0 = self.p;
+    }
+
     /// Error-state covariance.
     pub fn p(&self) -> &Mat {
         &self.p

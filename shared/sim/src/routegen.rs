@@ -263,6 +263,10 @@ impl Scenario {
         );
         sc.start = start;
         sc.segments = generate(seed, params);
+        sc.route = Some(crate::scenario::GeneratedRoute {
+            seed,
+            params: *params,
+        });
         crate::profile::Route::build(&sc)?;
         Ok(sc)
     }

@@ -78,6 +78,9 @@ struct RawScenario {
     /// A drive generated leg after leg (instead of the segment list).
     #[serde(default)]
     endless: Option<RawEndless>,
+    /// A route generated once from a seed (instead of the segment list).
+    #[serde(default)]
+    route: Option<RawRoute>,
     /// Kept as plain TOML values so each segment is decoded on its own and its errors carry
     /// the segment's index.
     #[serde(default)]
@@ -94,6 +97,28 @@ struct RawEndless {
     warmup_s: f64,
     #[serde(default = "default_mean_block_m")]
     mean_block_m: f64,
+}
+
+/// `[route]`: the generator's parameters (`routegen::RouteParams`), units in the key names.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRoute {
+    seed: u64,
+    warmup_s: f64,
+    blocks: usize,
+    mean_block_m: f64,
+    stop_fraction: f64,
+    stop_min_s: f64,
+    stop_max_s: f64,
+    cruise_min_km_h: f64,
+    cruise_max_km_h: f64,
+    grade_fraction: f64,
+    max_grade_pct: f64,
+    heading_bias: f64,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_blocks_per_leg() -> usize {
@@ -187,6 +212,8 @@ struct RawGps {
     vertical_gm_tau_s: f64,
     vertical_white_sigma_m: f64,
     velocity_white_sigma_m_per_s: f64,
+    #[serde(default = "default_true")]
+    reports_velocity: bool,
     #[serde(default)]
     outage_period_s: f64,
     #[serde(default)]
@@ -258,6 +285,18 @@ pub struct Scenario {
     /// A drive without end: generated routes driven one after the other
     /// ([`crate::routegen::leg_segments`], [`crate::Simulator`]).
     pub endless: Option<Endless>,
+    /// The generator and seed its segments were drawn from, for a generated route (`[route]`
+    /// in the file, or [`Scenario::with_generated_route`]).
+    pub route: Option<GeneratedRoute>,
+}
+
+/// A route drawn once by [`crate::routegen::generate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GeneratedRoute {
+    /// Route seed.
+    pub seed: u64,
+    /// Shape of the route.
+    pub params: crate::RouteParams,
 }
 
 /// An endless drive: legs of generated urban route (`routegen`), each ending at a stop, driven
@@ -447,6 +486,9 @@ pub struct GpsSpec {
     pub vertical_white_sigma_m: f64,
     /// Velocity white noise 1σ per axis [m/s].
     pub velocity_white_sigma_m_per_s: f64,
+    /// Whether the fixes carry the velocity (`false`: position only, as a receiver that
+    /// outputs no Doppler velocity, or KF-GINS's GNSS files).
+    pub reports_velocity: bool,
     /// GNSS outages (tunnels, urban canyons): one of `outage_duration_s` every
     /// `outage_period_s`, the first starting at `outage_offset_s` (period 0: none) [s].
     pub outage_period_s: f64,
@@ -723,6 +765,21 @@ impl Scenario {
                 Some(e)
             }
         };
+        let route = match raw.route {
+            None => None,
+            Some(r) => {
+                if !segments.is_empty() || endless.is_some() {
+                    return Err(ScenarioError::Parse(
+                        "[route] generates the route: a scenario has one of [route], [endless] \
+                         or [[segment]]s"
+                            .into(),
+                    ));
+                }
+                let g = convert_route(&r)?;
+                segments = crate::routegen::generate(g.seed, &g.params);
+                Some(g)
+            }
+        };
         if segments.is_empty() {
             return Err(ScenarioError::Parse(
                 "at least one [[segment]] is required".into(),
@@ -751,6 +808,7 @@ impl Scenario {
             segments,
             sensor_sheet: raw.sensor_sheet,
             endless,
+            route,
         };
         // Driving the route once catches impossible segments at load time, with their index.
         let route = crate::profile::Route::build(&scenario)?;
@@ -1097,6 +1155,46 @@ fn convert_ldv_clock(r: &RawLdv) -> Result<LdvClock, ScenarioError> {
     })
 }
 
+fn convert_route(r: &RawRoute) -> Result<GeneratedRoute, ScenarioError> {
+    check("route", "warmup_s", r.warmup_s, 0.0, 3600.0)?;
+    if !(1..=1000).contains(&r.blocks) {
+        return Err(ScenarioError::Invalid {
+            section: "route",
+            key: "blocks",
+            reason: format!("{}: must be 1 to 1000", r.blocks),
+        });
+    }
+    check("route", "mean_block_m", r.mean_block_m, 50.0, 10_000.0)?;
+    check("route", "stop_fraction", r.stop_fraction, 0.0, 1.0)?;
+    check("route", "stop_min_s", r.stop_min_s, 0.0, 3600.0)?;
+    check("route", "stop_max_s", r.stop_max_s, r.stop_min_s, 3600.0)?;
+    check("route", "cruise_min_km_h", r.cruise_min_km_h, 1.0, 300.0)?;
+    check(
+        "route",
+        "cruise_max_km_h",
+        r.cruise_max_km_h,
+        r.cruise_min_km_h,
+        300.0,
+    )?;
+    check("route", "grade_fraction", r.grade_fraction, 0.0, 1.0)?;
+    check("route", "max_grade_pct", r.max_grade_pct, 0.0, 20.0)?;
+    check("route", "heading_bias", r.heading_bias, 0.01, 100.0)?;
+    Ok(GeneratedRoute {
+        seed: r.seed,
+        params: crate::RouteParams {
+            warmup_s: r.warmup_s,
+            blocks: r.blocks,
+            mean_block_m: r.mean_block_m,
+            stop_fraction: r.stop_fraction,
+            stop_range_s: (r.stop_min_s, r.stop_max_s),
+            cruise_range_m_per_s: (r.cruise_min_km_h / 3.6, r.cruise_max_km_h / 3.6),
+            grade_fraction: r.grade_fraction,
+            max_grade: r.max_grade_pct / 100.0,
+            heading_bias: r.heading_bias,
+        },
+    })
+}
+
 fn convert_gps(r: &RawGps, imu_rate_hz: f64) -> Result<GpsSpec, ScenarioError> {
     check_period("gps", r.rate_hz, imu_rate_hz)?;
     check_nonneg("gps", "horizontal_gm_sigma_m", r.horizontal_gm_sigma_m)?;
@@ -1138,6 +1236,7 @@ fn convert_gps(r: &RawGps, imu_rate_hz: f64) -> Result<GpsSpec, ScenarioError> {
         vertical_gm_tau_s: r.vertical_gm_tau_s,
         vertical_white_sigma_m: r.vertical_white_sigma_m,
         velocity_white_sigma_m_per_s: r.velocity_white_sigma_m_per_s,
+        reports_velocity: r.reports_velocity,
         outage_period_s: r.outage_period_s,
         outage_duration_s: r.outage_duration_s,
         outage_offset_s: r.outage_offset_s,

@@ -584,9 +584,17 @@ impl Simulator {
                 lat_rad: r.pos.lat_rad,
                 lon_rad: r.pos.lon_rad,
                 height_m: r.pos.height_m,
-                vel_enu_m_per_s: r.vel_enu.into(),
+                vel_enu_m_per_s: if self.gps_spec.reports_velocity {
+                    r.vel_enu.into()
+                } else {
+                    [0.0; 3]
+                },
                 pos_std_enu_m: r.std_enu,
-                status: gps_status::POSITION_VALID | gps_status::VELOCITY_VALID,
+                status: if self.gps_spec.reports_velocity {
+                    gps_status::POSITION_VALID | gps_status::VELOCITY_VALID
+                } else {
+                    gps_status::POSITION_VALID
+                },
                 num_sats: 0,
             }));
             self.counts.gps += 1;

@@ -18,6 +18,7 @@ mod run;
 mod services;
 mod sim;
 mod study;
+mod study_gnss;
 mod up;
 mod write_thread;
 
@@ -42,6 +43,9 @@ enum StudyCommand {
     /// The in-motion alignment (eq 8–24) at the window end: heading and tilt error
     /// distributions and the reported σ's consistency (NEES).
     Align(study::StudyArgs),
+    /// Modes gnss-ins and ldv-gnss over generated drives of the issue 20 peer's class (with
+    /// and without GNSS outages): horizontal RMS / max and per-outage maxima, median and worst.
+    Gnss(study_gnss::GnssStudyArgs),
 }
 
 #[derive(Subcommand)]
@@ -210,6 +214,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => evaluate::main(a),
         Command::Replica(a) => replica::main(a),
         Command::Study(StudyCommand::Align(a)) => study::main(a),
+        Command::Study(StudyCommand::Gnss(a)) => study_gnss::main(a),
         Command::Bench(a) => bench::main(a),
         Command::BenchPeer(a) => bench::peer_main(a),
         Command::Service(_) | Command::Record(_) | Command::Up(_) | Command::Fault(_) => {
