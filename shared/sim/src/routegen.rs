@@ -316,4 +316,40 @@ mod tests {
         let two = generate(2, &p);
         assert_ne!(one, two, "different seeds give different routes");
     }
+
+    /// A scenario's `[route]` section: its segments are the generator's for its seed and
+    /// parameters, another seed draws another route, a file with both `[route]` and segments
+    /// is refused, and `gps.reports_velocity = false` gives position-only fixes.
+    #[test]
+    fn a_route_section_draws_the_segments_from_its_seed() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/scenarios/peer-gnss.toml"
+        );
+        let sc = Scenario::load(path).expect("peer scenario loads");
+        let g = sc.route.expect("[route]");
+        assert_eq!(sc.segments, generate(g.seed, &g.params));
+        let other = sc
+            .with_generated_route(g.seed + 1, &g.params, sc.start)
+            .unwrap();
+        assert_ne!(other.segments, sc.segments);
+        assert_eq!(other.route.map(|r| r.seed), Some(g.seed + 1));
+        let text = std::fs::read_to_string(path).unwrap()
+            + "\n[[segment]]\nkind = \"stationary\"\nduration_s = 1.0\nroad_class = \"B\"\n";
+        assert!(Scenario::from_toml_str(&text).is_err());
+        assert!(!sc.gps.reports_velocity);
+        let fixes: Vec<_> = crate::Simulator::new(&sc, crate::SimOptions::default())
+            .unwrap()
+            .filter_map(|s| match s {
+                crate::SimSample::Gps(f) => Some(f),
+                _ => None,
+            })
+            .take(3)
+            .collect();
+        assert_eq!(fixes.len(), 3);
+        for f in fixes {
+            assert_eq!(f.status, ldvnav_samples::gps_status::POSITION_VALID);
+            assert_eq!(f.vel_enu_m_per_s, [0.0; 3]);
+        }
+    }
 }
