@@ -43,6 +43,13 @@ pub struct BenchArgs {
     /// row out).
     #[arg(long, default_value_t = 5)]
     replica_seeds: u64,
+    /// With `--table gnss-ins`: the replica drive's recording to navigate (default: simulate
+    /// it, `ldvnav sim --scenario config/scenarios/paper-2018.toml`).
+    #[arg(long)]
+    input: Option<PathBuf>,
+    /// With `--table gnss-ins`: timed runs (the table gives the fastest and the median).
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -51,6 +58,9 @@ enum Table {
     Hop,
     E2e,
     Throughput,
+    /// Table 3's gnss-ins row alone (`Fusion` in memory, IMU and GNSS), repeated: the speed
+    /// work's before/after without the whole throughput table.
+    GnssIns,
 }
 
 /// Arguments of the hidden `ldvnav bench-peer`.
@@ -97,6 +107,9 @@ pub fn main(a: BenchArgs) -> Result<()> {
     if matches!(a.table, Table::All | Table::Throughput) {
         md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);
         md.push_str(&crate::bench_devices::table()?);
+    }
+    if a.table == Table::GnssIns {
+        md.push_str(&crate::bench_e2e::gnss_ins_row(a.input.as_deref(), a.runs)?);
     }
     print!("{md}");
     if let Some(p) = &a.write {

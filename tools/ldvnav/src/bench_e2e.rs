@@ -370,6 +370,54 @@ pub fn table(duration_s: f64) -> Result<String> {
     Ok(s)
 }
 
+/// Table 3's gnss-ins row alone, `runs` times over `input` (or the simulated replica drive).
+pub fn gnss_ins_row(input: Option<&Path>, runs: usize) -> Result<String> {
+    let dir = std::env::temp_dir().join(format!("ldvnav-bench-gi-{}", std::process::id()));
+    let rec = match input {
+        Some(p) => p.to_path_buf(),
+        None => {
+            std::fs::create_dir_all(&dir)?;
+            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+            let rec = dir.join("replica.mcap");
+            let mut sim = Command::new(std::env::current_exe()?);
+            sim.args(["sim", "--scenario"])
+                .arg(root.join("config/scenarios/paper-2018.toml"))
+                .arg("--out")
+                .arg(&rec)
+                .stderr(Stdio::null());
+            timed_child(&mut sim, "simulating the replica drive")?;
+            rec
+        }
+    };
+    let data = ldvnav_record::read_all(&rec)?;
+    let sensor_s = data.imu.last().map_or(0.0, |s| s.t_ns as f64 * 1e-9);
+    let start = crate::common::start_of(&data)?;
+    let sheet = crate::common::load_sensors(None)?;
+    let cfg = sheet.to_config(ldvnav_fusion::Mode::GnssIns, start, &Default::default());
+    let mut secs = Vec::new();
+    for _ in 0..runs.max(1) {
+        let opts = crate::common::NavOptions {
+            gps: &data.gps,
+            smooth: false,
+        };
+        let (_, t) =
+            crate::bench::timed(|| crate::common::navigate_with(cfg, &data.imu, &[], opts))?;
+        secs.push(t);
+    }
+    if input.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    secs.sort_by(f64::total_cmp);
+    let (best, med) = (secs[0], secs[secs.len() / 2]);
+    Ok(format!(
+        "| offline, mode gnss-ins (`Fusion`, IMU and GNSS in memory), {} runs | fastest {best:.2} \
+         / median {med:.2} | {:.0} / {:.0} |\n\nSensor time of the drive: {sensor_s:.0} s.\n",
+        secs.len(),
+        sensor_s / best,
+        sensor_s / med
+    ))
+}
+
 /// Table 3.
 pub fn throughput_table(replica_seeds: u64) -> Result<String> {
     let dir = std::env::temp_dir().join(format!("ldvnav-bench-tp-{}", std::process::id()));
