@@ -20,7 +20,11 @@
 //! the rest to the fixes' (least squares; σ = the fixes' σ over the path's spread about its
 //! centroid). The filter starts once that σ is below [`POSITION_ONLY_HEADING_SIGMA_RAD`] (and
 //! the sheet's `align_heading_sigma_deg`), with the IMU's own errors over the stretch in its
-//! σ. Without a rest, the two-fix track above (fast enough vehicles only).
+//! σ. The level at rest absorbed the accelerometers' horizontal bias, so the start's tilt error
+//! is that bias's, and the filter starts with the two correlated
+//! (`GnssInsFilter::correlate_level_with_accel_bias`): the horizontal acceleration error starts
+//! near zero, as it is, instead of as the sum of two independent σ. Without a rest, the two-fix
+//! track above (fast enough vehicles only).
 //!
 //! # Fixes at their own stamps
 //! A fix stamped between two IMU epochs splits the increment that spans it (`stamps::Pacer`,
