@@ -48,12 +48,52 @@ pub struct Parsed {
     pub seq: u64,
 }
 
+/// The bytes a parser has received and not yet consumed: `buf[pos..]`. Shared by every
+/// frame format's parser (this one and [`crate::xsens::XsensParser`]).
+#[derive(Debug, Clone)]
+pub(crate) struct ByteWindow {
+    pub(crate) buf: Vec<u8>,
+    pub(crate) pos: usize,
+}
+
+impl ByteWindow {
+    pub(crate) fn new() -> Self {
+        Self {
+            buf: Vec::with_capacity(4096),
+            pos: 0,
+        }
+    }
+
+    /// Appends received bytes, compacting first: what is before `pos` is consumed.
+    pub(crate) fn append(&mut self, bytes: &[u8], stats: &mut ParserStats) {
+        stats.bytes += bytes.len() as u64;
+        if self.pos > 0 && self.pos >= self.buf.len() / 2 {
+            self.buf.drain(..self.pos);
+            self.pos = 0;
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Forgets the unconsumed rest (after a silence: the next bytes cannot continue it),
+    /// counted as a short frame if it starts with the format's first sync byte `lead`.
+    pub(crate) fn discard_rest(&mut self, lead: u8, stats: &mut ParserStats) {
+        let rest = self.buf.len() - self.pos;
+        if rest > 0 {
+            if self.buf[self.pos] == lead {
+                stats.short_frames += 1;
+            }
+            stats.skipped_bytes += rest as u64;
+        }
+        self.buf.clear();
+        self.pos = 0;
+    }
+}
+
 /// The stream parser of one device.
 #[derive(Debug, Clone)]
 pub struct StreamParser {
     kind: DeviceKind,
-    buf: Vec<u8>,
-    pos: usize,
+    win: ByteWindow,
     seq: SeqUnwrap,
     stats: ParserStats,
 }
@@ -63,8 +103,7 @@ impl StreamParser {
     pub fn new(kind: DeviceKind) -> Self {
         Self {
             kind,
-            buf: Vec::with_capacity(4096),
-            pos: 0,
+            win: ByteWindow::new(),
             seq: SeqUnwrap::default(),
             stats: ParserStats::default(),
         }
@@ -83,50 +122,36 @@ impl StreamParser {
     /// Forgets a partial frame (after a silence: the next bytes cannot continue it) and counts
     /// it as short.
     pub fn flush_partial(&mut self) {
-        let rest = self.buf.len() - self.pos;
-        if rest > 0 {
-            if self.buf[self.pos] == SYNC0 {
-                self.stats.short_frames += 1;
-            }
-            self.stats.skipped_bytes += rest as u64;
-        }
-        self.buf.clear();
-        self.pos = 0;
+        self.win.discard_rest(SYNC0, &mut self.stats);
     }
 
     /// Feeds bytes; decoded frames are appended to `out` in stream order.
     pub fn push(&mut self, bytes: &[u8], out: &mut Vec<Parsed>) {
-        self.stats.bytes += bytes.len() as u64;
-        // Compact before growing: what is before `pos` is consumed.
-        if self.pos > 0 && self.pos >= self.buf.len() / 2 {
-            self.buf.drain(..self.pos);
-            self.pos = 0;
-        }
-        self.buf.extend_from_slice(bytes);
+        self.win.append(bytes, &mut self.stats);
         self.scan(out);
     }
 
     fn header_at(&self, i: usize) -> bool {
-        self.buf.len() >= i + 4 && self.buf[i..i + 4] == self.kind.header()
+        self.win.buf.len() >= i + 4 && self.win.buf[i..i + 4] == self.kind.header()
     }
 
     fn scan(&mut self, out: &mut Vec<Parsed>) {
         let len = self.kind.frame_len();
         let sync1 = self.kind.sync1();
         loop {
-            let avail = &self.buf[self.pos..];
+            let avail = &self.win.buf[self.win.pos..];
             let Some(off) = avail.iter().position(|&b| b == SYNC0) else {
                 self.stats.skipped_bytes += avail.len() as u64;
-                self.pos = self.buf.len();
+                self.win.pos = self.win.buf.len();
                 return;
             };
             self.stats.skipped_bytes += off as u64;
-            self.pos += off;
-            let i = self.pos;
-            if self.buf.len() < i + 4 {
+            self.win.pos += off;
+            let i = self.win.pos;
+            if self.win.buf.len() < i + 4 {
                 return;
             }
-            if self.buf[i + 1] != sync1 {
+            if self.win.buf[i + 1] != sync1 {
                 self.skip_one();
                 continue;
             }
@@ -135,16 +160,16 @@ impl StreamParser {
                 self.skip_one();
                 continue;
             }
-            if self.buf.len() < i + len {
+            if self.win.buf.len() < i + len {
                 return;
             }
-            let cand = &self.buf[i..i + len];
+            let cand = &self.win.buf[i..i + len];
             if crc_ok(cand) {
                 let frame = match self.kind {
                     DeviceKind::Imu => Frame::Imu(decode_imu(cand)),
                     DeviceKind::Ldv => Frame::Ldv(decode_ldv(cand)),
                 };
-                self.pos = i + len;
+                self.win.pos = i + len;
                 self.accept(frame, out);
                 continue;
             }
@@ -161,7 +186,7 @@ impl StreamParser {
     }
 
     fn skip_one(&mut self) {
-        self.pos += 1;
+        self.win.pos += 1;
         self.stats.skipped_bytes += 1;
     }
 

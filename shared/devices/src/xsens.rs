@@ -10,7 +10,7 @@
 //! through the checksum 0 mod 256.
 
 use crate::frame::{Frame, ImuDelta};
-use crate::parser::{Parsed, ParserStats, SeqUnwrap};
+use crate::parser::{ByteWindow, Parsed, ParserStats, SeqUnwrap};
 
 /// First byte of every XBus message.
 pub const PREAMBLE: u8 = 0xFA;
@@ -317,8 +317,7 @@ pub struct XsensStats {
 /// (docs/devices.md gives the measured false-accept rate).
 #[derive(Debug, Clone)]
 pub struct XsensParser {
-    buf: Vec<u8>,
-    pos: usize,
+    win: ByteWindow,
     seq: SeqUnwrap,
     last_time: Option<(u32, u64)>,
     regular: RegularRate,
@@ -336,8 +335,7 @@ impl XsensParser {
     /// A new parser.
     pub fn new() -> Self {
         Self {
-            buf: Vec::with_capacity(4096),
-            pos: 0,
+            win: ByteWindow::new(),
             seq: SeqUnwrap::default(),
             last_time: None,
             regular: RegularRate::default(),
@@ -362,34 +360,21 @@ impl XsensParser {
     /// without them first and, if it holds, appended to `out`.
     pub fn flush_partial(&mut self, out: &mut Vec<Parsed>) {
         self.scan_until(out, true);
-        let rest = self.buf.len() - self.pos;
-        if rest > 0 {
-            if self.buf[self.pos] == PREAMBLE {
-                self.stats.short_frames += 1;
-            }
-            self.stats.skipped_bytes += rest as u64;
-        }
-        self.buf.clear();
-        self.pos = 0;
+        self.win.discard_rest(PREAMBLE, &mut self.stats);
     }
 
     /// Feeds bytes; decoded frames are appended to `out` in stream order.
     pub fn push(&mut self, bytes: &[u8], out: &mut Vec<Parsed>) {
-        self.stats.bytes += bytes.len() as u64;
-        if self.pos > 0 && self.pos >= self.buf.len() / 2 {
-            self.buf.drain(..self.pos);
-            self.pos = 0;
-        }
-        self.buf.extend_from_slice(bytes);
+        self.win.append(bytes, &mut self.stats);
         self.scan(out);
     }
 
     fn header_at(&self, i: usize) -> bool {
-        self.buf.len() >= i + 3 && self.buf[i..i + 3] == [PREAMBLE, BUS_ID, MID_MTDATA2]
+        self.win.buf.len() >= i + 3 && self.win.buf[i..i + 3] == [PREAMBLE, BUS_ID, MID_MTDATA2]
     }
 
     fn skip_one(&mut self) {
-        self.pos += 1;
+        self.win.pos += 1;
         self.stats.skipped_bytes += 1;
     }
 
@@ -399,13 +384,13 @@ impl XsensParser {
     fn overlaps_next(&self, i: usize, total: usize, final_: bool) -> Option<bool> {
         for j in 1..total {
             let at = i + j;
-            if self.buf[at] != PREAMBLE {
+            if self.win.buf[at] != PREAMBLE {
                 continue;
             }
-            let end = self.buf.len();
+            let end = self.win.buf.len();
             let prefix = [PREAMBLE, BUS_ID, MID_MTDATA2];
             let head = (end - at).min(3);
-            if self.buf[at..at + head] != prefix[..head] {
+            if self.win.buf[at..at + head] != prefix[..head] {
                 continue;
             }
             // Its header, length and bytes: all must be there to judge it.
@@ -425,7 +410,7 @@ impl XsensParser {
                 }
                 return None;
             }
-            let m = &self.buf[at..at + t];
+            let m = &self.win.buf[at..at + t];
             if m[1..].iter().fold(0u8, |a, &x| a.wrapping_add(x)) == 0
                 && decode_data(&m[hdr..hdr + len]).is_ok()
             {
@@ -438,7 +423,7 @@ impl XsensParser {
     /// Header length and data length of the message starting at `at`, if its length bytes
     /// are there.
     fn length_at(&self, at: usize) -> Option<(usize, usize)> {
-        let b = &self.buf;
+        let b = &self.win.buf;
         if b.len() < at + 4 {
             return None;
         }
@@ -457,16 +442,16 @@ impl XsensParser {
 
     fn scan_until(&mut self, out: &mut Vec<Parsed>, final_: bool) {
         loop {
-            let avail = &self.buf[self.pos..];
+            let avail = &self.win.buf[self.win.pos..];
             let Some(off) = avail.iter().position(|&b| b == PREAMBLE) else {
                 self.stats.skipped_bytes += avail.len() as u64;
-                self.pos = self.buf.len();
+                self.win.pos = self.win.buf.len();
                 return;
             };
             self.stats.skipped_bytes += off as u64;
-            self.pos += off;
-            let i = self.pos;
-            if self.buf.len() < i + 4 {
+            self.win.pos += off;
+            let i = self.win.pos;
+            if self.win.buf.len() < i + 4 {
                 return;
             }
             // Another bus id or message (a configuration reply, an error message) is not
@@ -475,8 +460,8 @@ impl XsensParser {
                 self.skip_one();
                 continue;
             }
-            let (hdr, len) = if self.buf[i + 3] == LEN_EXTENDED {
-                if self.buf.len() < i + 6 {
+            let (hdr, len) = if self.win.buf[i + 3] == LEN_EXTENDED {
+                if self.win.buf.len() < i + 6 {
                     if final_ {
                         self.skip_one();
                         continue;
@@ -485,10 +470,10 @@ impl XsensParser {
                 }
                 (
                     6,
-                    u16::from_be_bytes([self.buf[i + 4], self.buf[i + 5]]) as usize,
+                    u16::from_be_bytes([self.win.buf[i + 4], self.win.buf[i + 5]]) as usize,
                 )
             } else {
-                (4, self.buf[i + 3] as usize)
+                (4, self.win.buf[i + 3] as usize)
             };
             if len > MAX_DATA_LEN {
                 self.stats.bad_headers += 1;
@@ -496,7 +481,7 @@ impl XsensParser {
                 continue;
             }
             let total = hdr + len + 1;
-            if self.buf.len() < i + total {
+            if self.win.buf.len() < i + total {
                 // At a silence the rest is not coming: the candidate was cut short, and a
                 // message inside what it announced is still looked for.
                 if final_ {
@@ -506,7 +491,7 @@ impl XsensParser {
                 }
                 return;
             }
-            let cand = &self.buf[i..i + total];
+            let cand = &self.win.buf[i..i + total];
             let sum = cand[1..].iter().fold(0u8, |a, &x| a.wrapping_add(x));
             // A message cut short (bytes lost, a truncated send) makes the candidate run into
             // the next message, whose bytes then stand as its end and checksum (right one
@@ -529,7 +514,7 @@ impl XsensParser {
             } else if sum == 0 {
                 match decode_data(&cand[hdr..hdr + len]) {
                     Ok(f) => {
-                        self.pos = i + total;
+                        self.win.pos = i + total;
                         self.accept(f, out);
                         continue;
                     }

@@ -11,6 +11,8 @@ use ldvnav_devices::{
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+
 /// Sequences per kind and test (×2 kinds ×2 tests = 10⁶).
 const SEQUENCES: usize = 250_000;
 
@@ -78,53 +80,6 @@ fn garbage(rng: &mut ChaCha8Rng, n: usize) -> Vec<u8> {
         }
     }
     g
-}
-
-/// Damages one encoded frame in place.
-fn damage(f: &mut Vec<u8>, rng: &mut ChaCha8Rng) {
-    let len = f.len();
-    match rng.random_range(0..6) {
-        0 => {
-            let bit = rng.random_range(0..len * 8);
-            f[bit / 8] ^= 1 << (bit % 8);
-        }
-        1 => {
-            // 2–5 distinct bits (a bit flipped twice would be no damage).
-            let mut bits: Vec<usize> = Vec::new();
-            while bits.len() < rng.random_range(2..6) {
-                let bit = rng.random_range(0..len * 8);
-                if !bits.contains(&bit) {
-                    bits.push(bit);
-                }
-            }
-            for bit in bits {
-                f[bit / 8] ^= 1 << (bit % 8);
-            }
-        }
-        2 => {
-            f.remove(rng.random_range(0..len));
-        }
-        3 => {
-            // Duplicate a byte inside the frame (a copy of the first byte would only put one
-            // byte of garbage before an intact frame) followed by a different one.
-            let p = rng.random_range(1..len - 1);
-            let b = f[p];
-            f.insert(p, b);
-            if f[p + 2] == b {
-                f[p + 2] ^= 0x80;
-            }
-        }
-        4 => {
-            f.truncate(rng.random_range(0..len - 1));
-        }
-        _ => {
-            // Strictly inside: garbage before or after the frame leaves it intact.
-            let at = rng.random_range(1..len);
-            let n = rng.random_range(1..32);
-            let g = garbage(rng, n);
-            f.splice(at..at, g);
-        }
-    }
 }
 
 #[test]
@@ -196,7 +151,10 @@ fn mutated_streams_resync_at_once_and_count_every_damaged_frame() {
                 // First and last intact: a damaged frame then always shows as a sequence gap.
                 if k > 0 && k + 1 < n && rng.random_bool(0.3) {
                     damaged_origs.push(enc.clone());
-                    damage(&mut enc, &mut rng);
+                    {
+                        let class = rng.random_range(0..common::DAMAGE_CLASSES);
+                        common::damage(&mut enc, class, &mut rng, garbage);
+                    }
                     damaged += 1;
                 } else {
                     intact.push(frame);

@@ -10,6 +10,8 @@ use ldvnav_devices::{AxisMap, Frame, Parsed, XsensFrame, XsensParser};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+
 /// Sequences per test (×2 tests = 10⁶).
 const SEQUENCES: usize = 500_000;
 
@@ -78,7 +80,7 @@ fn garbage(rng: &mut ChaCha8Rng, n: usize) -> Vec<u8> {
 }
 
 /// The kinds of damage, by [`damage`]'s class.
-const CLASSES: [&str; 6] = [
+const CLASSES: [&str; common::DAMAGE_CLASSES] = [
     "one bit flipped",
     "2-5 bits flipped",
     "a byte dropped",
@@ -86,49 +88,6 @@ const CLASSES: [&str; 6] = [
     "cut short",
     "garbage inside",
 ];
-
-/// Damages one message in place, by one of [`CLASSES`].
-fn damage(f: &mut Vec<u8>, class: usize, rng: &mut ChaCha8Rng) {
-    let len = f.len();
-    match class {
-        0 => {
-            let bit = rng.random_range(0..len * 8);
-            f[bit / 8] ^= 1 << (bit % 8);
-        }
-        1 => {
-            let mut bits: Vec<usize> = Vec::new();
-            while bits.len() < rng.random_range(2..6) {
-                let bit = rng.random_range(0..len * 8);
-                if !bits.contains(&bit) {
-                    bits.push(bit);
-                }
-            }
-            for bit in bits {
-                f[bit / 8] ^= 1 << (bit % 8);
-            }
-        }
-        2 => {
-            f.remove(rng.random_range(0..len));
-        }
-        3 => {
-            let p = rng.random_range(1..len - 1);
-            let b = f[p];
-            f.insert(p, b);
-            if f[p + 2] == b {
-                f[p + 2] ^= 0x80;
-            }
-        }
-        4 => {
-            f.truncate(rng.random_range(0..len - 1));
-        }
-        _ => {
-            let at = rng.random_range(1..len);
-            let n = rng.random_range(1..32);
-            let g = garbage(rng, n);
-            f.splice(at..at, g);
-        }
-    }
-}
 
 fn frames(out: &[Parsed]) -> Vec<XsensFrame> {
     out.iter()
@@ -195,7 +154,7 @@ fn mutated_streams_resync_at_once_and_false_accepts_are_rare() {
             let (frame, mut enc) = message(seq0.wrapping_add(k as u16), &mut rng);
             if k > 0 && k + 1 < n && rng.random_bool(0.3) {
                 damaged_origs.push(enc.clone());
-                damage(&mut enc, class, &mut rng);
+                common::damage(&mut enc, class, &mut rng, garbage);
                 damaged += 1;
             } else {
                 intact.push(frame);
