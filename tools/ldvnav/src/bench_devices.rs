@@ -72,17 +72,38 @@ fn parse_rate(kind: DeviceKind) -> Result<(f64, f64)> {
         }
     }
     let mut p = StreamParser::new(kind);
+    timed_parse(
+        &stream,
+        "parser",
+        &mut p,
+        |p, chunk, out| p.push(chunk, out),
+        |_, _| {},
+    )
+}
+
+/// Frames per second and MB/s of `parser` fed `stream` by `push` in 4 KiB reads, then
+/// `finish` (its end-of-stream flush); an error unless every one of [`FRAMES`] frames came out.
+fn timed_parse<T, P>(
+    stream: &[u8],
+    what: &str,
+    parser: &mut T,
+    mut push: impl FnMut(&mut T, &[u8], &mut Vec<P>),
+    finish: impl FnOnce(&mut T, &mut Vec<P>),
+) -> Result<(f64, f64)> {
     let mut out = Vec::with_capacity(256);
     let t0 = Instant::now();
     let mut n = 0u64;
     for chunk in stream.chunks(4096) {
         out.clear();
-        p.push(chunk, &mut out);
+        push(parser, chunk, &mut out);
         n += out.len() as u64;
     }
+    out.clear();
+    finish(parser, &mut out);
+    n += out.len() as u64;
     let dt = t0.elapsed().as_secs_f64();
     if n != FRAMES {
-        bail!("the parser found {n} of {FRAMES} frames in a clean stream");
+        bail!("the {what} found {n} of {FRAMES} frames in a clean stream");
     }
     Ok((n as f64 / dt, stream.len() as f64 / dt / 1e6))
 }
@@ -105,22 +126,14 @@ fn xsens_parse_rate() -> Result<(f64, f64)> {
         stream.extend_from_slice(&encode_mtdata2(&m, Precision::F32));
     }
     let mut p = XsensParser::new();
-    let mut out = Vec::with_capacity(256);
-    let t0 = Instant::now();
-    let mut n = 0u64;
-    for chunk in stream.chunks(4096) {
-        out.clear();
-        p.push(chunk, &mut out);
-        n += out.len() as u64;
-    }
-    out.clear();
-    p.flush_partial(&mut out);
-    n += out.len() as u64;
-    let dt = t0.elapsed().as_secs_f64();
-    if n != FRAMES {
-        bail!("the Xsens parser found {n} of {FRAMES} messages in a clean stream");
-    }
-    Ok((n as f64 / dt, stream.len() as f64 / dt / 1e6))
+    // The flush judges a message still waiting for the bytes after it.
+    timed_parse(
+        &stream,
+        "Xsens parser",
+        &mut p,
+        |p, chunk, out| p.push(chunk, out),
+        |p, out| p.flush_partial(out),
+    )
 }
 
 /// SIGTERM to our own child (one already reaped yields ESRCH: nothing to do).
