@@ -74,6 +74,26 @@ impl ByteWindow {
         self.buf.extend_from_slice(bytes);
     }
 
+    /// Moves to the next `lead` byte (a frame's first sync byte), counting what it passes as
+    /// skipped. Its index, or `None` when there is none (all consumed) or fewer than `header`
+    /// bytes from it have arrived yet.
+    pub(crate) fn seek(
+        &mut self,
+        lead: u8,
+        header: usize,
+        stats: &mut ParserStats,
+    ) -> Option<usize> {
+        let avail = &self.buf[self.pos..];
+        let Some(off) = avail.iter().position(|&b| b == lead) else {
+            stats.skipped_bytes += avail.len() as u64;
+            self.pos = self.buf.len();
+            return None;
+        };
+        stats.skipped_bytes += off as u64;
+        self.pos += off;
+        (self.buf.len() >= self.pos + header).then_some(self.pos)
+    }
+
     /// Forgets the unconsumed rest (after a silence: the next bytes cannot continue it),
     /// counted as a short frame if it starts with the format's first sync byte `lead`.
     pub(crate) fn discard_rest(&mut self, lead: u8, stats: &mut ParserStats) {
@@ -139,18 +159,9 @@ impl StreamParser {
         let len = self.kind.frame_len();
         let sync1 = self.kind.sync1();
         loop {
-            let avail = &self.win.buf[self.win.pos..];
-            let Some(off) = avail.iter().position(|&b| b == SYNC0) else {
-                self.stats.skipped_bytes += avail.len() as u64;
-                self.win.pos = self.win.buf.len();
+            let Some(i) = self.win.seek(SYNC0, 4, &mut self.stats) else {
                 return;
             };
-            self.stats.skipped_bytes += off as u64;
-            self.win.pos += off;
-            let i = self.win.pos;
-            if self.win.buf.len() < i + 4 {
-                return;
-            }
             if self.win.buf[i + 1] != sync1 {
                 self.skip_one();
                 continue;

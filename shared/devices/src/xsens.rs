@@ -442,18 +442,9 @@ impl XsensParser {
 
     fn scan_until(&mut self, out: &mut Vec<Parsed>, final_: bool) {
         loop {
-            let avail = &self.win.buf[self.win.pos..];
-            let Some(off) = avail.iter().position(|&b| b == PREAMBLE) else {
-                self.stats.skipped_bytes += avail.len() as u64;
-                self.win.pos = self.win.buf.len();
+            let Some(i) = self.win.seek(PREAMBLE, 4, &mut self.stats) else {
                 return;
             };
-            self.stats.skipped_bytes += off as u64;
-            self.win.pos += off;
-            let i = self.win.pos;
-            if self.win.buf.len() < i + 4 {
-                return;
-            }
             // Another bus id or message (a configuration reply, an error message) is not
             // ours: passed over like garbage.
             if !self.header_at(i) {
