@@ -53,6 +53,8 @@ fn imu_then_ldv(ldv_id: &str, ldv_extra: &str, ldv_keys: &str) -> String {
 
 struct Running {
     domain: Domain,
+    /// The set's log directory, removed with the set.
+    logs: std::path::PathBuf,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<Result<Report, SupervisorError>>>,
 }
@@ -75,6 +77,7 @@ impl Running {
         }));
         Self {
             domain,
+            logs,
             stop,
             thread,
         }
@@ -165,6 +168,7 @@ impl Drop for Running {
             let _ = t.join();
         }
         self.domain.remove_leftovers();
+        let _ = std::fs::remove_dir_all(&self.logs);
     }
 }
 

@@ -166,8 +166,7 @@ fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
         .port();
     let addr = format!("127.0.0.1:{port}");
     let domain = ldvnav_bus::Domain::unique("bdev");
-    let scenario =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/smoke.toml");
+    let scenario = crate::common::repo_root()?.join("config/scenarios/smoke.toml");
     let mut reader = Killed(
         Command::new(&exe)
             .args([

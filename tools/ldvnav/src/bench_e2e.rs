@@ -128,7 +128,7 @@ fn run_e2e_on(
     viewer: Option<Viewer>,
     bridged: Option<Bridged>,
 ) -> Result<E2e> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = crate::common::repo_root()?;
     let scn_text = std::fs::read_to_string(root.join("config/scenarios/smoke.toml"))?;
     let sen_text = std::fs::read_to_string(root.join("config/sensors/smoke.toml"))?;
     let scn_text = set_key(&scn_text, "imu", "rate_hz", &format!("{imu_rate_hz:.1}"))?;
@@ -656,7 +656,7 @@ pub fn gnss_ins_row(input: Option<&Path>, runs: usize) -> Result<String> {
         Some(p) => p.to_path_buf(),
         None => {
             std::fs::create_dir_all(&dir)?;
-            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+            let root = crate::common::repo_root()?;
             let rec = dir.join("replica.mcap");
             let mut sim = Command::new(std::env::current_exe()?);
             sim.args(["sim", "--scenario"])
@@ -701,7 +701,7 @@ pub fn gnss_ins_row(input: Option<&Path>, runs: usize) -> Result<String> {
 pub fn throughput_table(replica_seeds: u64) -> Result<String> {
     let dir = std::env::temp_dir().join(format!("ldvnav-bench-tp-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = crate::common::repo_root()?;
     let rec = dir.join("replica.mcap");
     let exe = std::env::current_exe()?;
     let mut sim = Command::new(&exe);
@@ -803,6 +803,12 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
 /// Runs a child to its end: wall time [s] and its peak resident set [bytes] (the child's own
 /// rusage, not the maximum over every child this process waited for).
 fn timed_child(c: &mut Command, what: &str) -> Result<(f64, u64)> {
+    // The child's stderr (progress bars while it works) goes to a file that a failure quotes.
+    let err_path =
+        std::env::temp_dir().join(format!("ldvnav-bench-child-{}.stderr", std::process::id()));
+    let err_file = std::fs::File::create(&err_path)
+        .with_context(|| format!("creating {}", err_path.display()))?;
+    c.stderr(err_file);
     let t = Instant::now();
     let child = c.spawn().with_context(|| format!("starting {what}"))?;
     let mut status = 0;
@@ -816,9 +822,12 @@ fn timed_child(c: &mut Command, what: &str) -> Result<(f64, u64)> {
         "waiting for {what}: {}",
         std::io::Error::last_os_error()
     );
-    anyhow::ensure!(
-        libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
-        "{what} failed (wait status {status})"
-    );
+    let stderr = std::fs::read_to_string(&err_path).unwrap_or_default();
+    let _ = std::fs::remove_file(&err_path);
+    if !(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0) {
+        let last: Vec<&str> = stderr.lines().rev().take(5).collect();
+        let last: Vec<&str> = last.into_iter().rev().collect();
+        anyhow::bail!("{what} failed (wait status {status}): {}", last.join(" / "));
+    }
     Ok((secs, ru.ru_maxrss as u64 * 1024))
 }

@@ -50,6 +50,28 @@ pub mod meta {
     pub const RUN: &str = "ldvnav.run";
 }
 
+/// The repository's root, where the benchmarks find config/ (the scenarios and sheets they
+/// run): the current directory or one of its parents holding `config/scenarios/smoke.toml`,
+/// else the source tree this binary was built from; an error names both when neither has it.
+pub fn repo_root() -> Result<std::path::PathBuf> {
+    let marker = Path::new("config/scenarios/smoke.toml");
+    let cwd = std::env::current_dir().context("the current directory")?;
+    if let Some(d) = cwd.ancestors().find(|d| d.join(marker).is_file()) {
+        return Ok(d.to_path_buf());
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    if built.join(marker).is_file() {
+        return Ok(built);
+    }
+    bail!(
+        "no {} in {} or its parents, nor in the source tree this binary was built from ({}): \
+         run it from the ldvnav repository",
+        marker.display(),
+        cwd.display(),
+        built.display()
+    )
+}
+
 /// Runs the simulator to the end, collecting every stream.
 pub fn simulate(
     scn: &Scenario,

@@ -58,6 +58,11 @@ pub struct SimArgs {
     /// sensor sheet's `ldv.latency_s`.
     #[arg(long)]
     ldv_latency_s: Option<f64>,
+    /// Seed of the scenario's generated route (`[route] seed`, or `[endless] route_seed`):
+    /// another route of the same kind, same sensors and vehicle. The recording's scenario text
+    /// carries the seed. Refused for a scenario with a fixed segment list.
+    #[arg(long)]
+    route_seed: Option<u64>,
     /// Output MCAP file (never overwritten without `--force`).
     #[arg(long)]
     out: PathBuf,
@@ -112,6 +117,31 @@ fn with_ldv_keys(text: &str, keys: &[(&str, Option<f64>)]) -> Result<String> {
     Ok(toml::to_string(&doc)?)
 }
 
+/// Sets the seed of a scenario text's generated route (`[route] seed` or `[endless]
+/// route_seed`), keeping the rest.
+fn with_route_seed(text: &str, seed: Option<u64>) -> Result<String> {
+    let Some(seed) = seed else {
+        return Ok(text.to_string());
+    };
+    let seed = i64::try_from(seed).context("--route-seed: at most 2^63 - 1")?;
+    let mut doc: toml::Table = toml::from_str(text).context("scenario TOML")?;
+    let (table, key) = if doc.contains_key("route") {
+        ("route", "seed")
+    } else if doc.contains_key("endless") {
+        ("endless", "route_seed")
+    } else {
+        anyhow::bail!(
+            "--route-seed: the scenario drives a fixed segment list; only a scenario with a \
+             [route] or [endless] section generates its route from a seed"
+        );
+    };
+    doc.get_mut(table)
+        .and_then(|v| v.as_table_mut())
+        .with_context(|| format!("the scenario's [{table}] is not a table"))?
+        .insert(key.to_string(), toml::Value::Integer(seed));
+    Ok(toml::to_string(&doc)?)
+}
+
 /// Writes one simulation, its truth computed as `truth` says, to `out`; returns the number of
 /// messages.
 pub fn simulate_to_file(
@@ -121,6 +151,7 @@ pub fn simulate_to_file(
     out: &std::path::Path,
     duration_s: Option<f64>,
     ldv_keys: &[(&str, Option<f64>)],
+    route_seed: Option<u64>,
 ) -> Result<u64> {
     anyhow::ensure!(
         (1..=64).contains(&truth.panels),
@@ -137,6 +168,7 @@ pub fn simulate_to_file(
     let text = std::fs::read_to_string(scenario)
         .with_context(|| format!("reading {}", scenario.display()))?;
     let text = with_ldv_keys(&text, ldv_keys)?;
+    let text = with_route_seed(&text, route_seed)?;
     let scn = Scenario::from_toml_str(&text)
         .with_context(|| format!("scenario {}", scenario.display()))?;
     let mut sim = Simulator::with_truth(&scn, opts, None, truth)?;
@@ -253,7 +285,15 @@ pub fn main(a: SimArgs) -> Result<()> {
         model: a.truth_model.model(),
         panels: a.truth_panels,
     };
-    let n = simulate_to_file(&a.scenario, opts, truth, &a.out, a.duration_s, &keys)?;
+    let n = simulate_to_file(
+        &a.scenario,
+        opts,
+        truth,
+        &a.out,
+        a.duration_s,
+        &keys,
+        a.route_seed,
+    )?;
     let secs = t.elapsed().as_secs_f64();
     if a.json {
         println!(
@@ -269,4 +309,39 @@ pub fn main(a: SimArgs) -> Result<()> {
         eprintln!("wrote {} ({n} messages) in {secs:.1} s", a.out.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn route_of(text: &str) -> Vec<ldvnav_sim::scenario::Segment> {
+        Scenario::from_toml_str(text).unwrap().segments
+    }
+
+    #[test]
+    fn route_seed_draws_another_route_of_the_same_kind() {
+        let text = include_str!("../../../config/scenarios/peer-gnss.toml");
+        let (a, b) = (
+            with_route_seed(text, Some(2)).unwrap(),
+            with_route_seed(text, Some(3)).unwrap(),
+        );
+        let (ra, rb) = (route_of(&a), route_of(&b));
+        assert_ne!(ra, rb, "seeds 2 and 3 drew one route");
+        // The same seed twice is the same route, and seed 1 is the file's own.
+        assert_eq!(ra, route_of(&a));
+        let own = with_route_seed(text, Some(1)).unwrap();
+        assert_eq!(route_of(&own), route_of(text));
+        assert_eq!(with_route_seed(text, None).unwrap(), text);
+    }
+
+    #[test]
+    fn route_seed_is_refused_for_a_fixed_segment_list() {
+        let text = include_str!("../../../config/scenarios/smoke.toml");
+        let e = with_route_seed(text, Some(2)).unwrap_err().to_string();
+        assert!(
+            e.contains("--route-seed") && e.contains("fixed segment list"),
+            "{e}"
+        );
+    }
 }

@@ -17,12 +17,44 @@ impl Drop for Scratch {
     }
 }
 
-pub fn write_set(name: &str, text: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ldvnav-up-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    let f = d.join("set.toml");
-    std::fs::write(&f, text).unwrap();
-    f
+/// A service-set file in a directory of its own (logs and files the set writes next to it go
+/// there too); the directory is removed when the test lets go of it, passed or failed.
+pub struct SetPath {
+    dir: PathBuf,
+    file: PathBuf,
+}
+
+impl std::ops::Deref for SetPath {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.file
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for SetPath {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.file.as_os_str()
+    }
+}
+
+impl AsRef<Path> for SetPath {
+    fn as_ref(&self) -> &Path {
+        &self.file
+    }
+}
+
+impl Drop for SetPath {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+pub fn write_set(name: &str, text: &str) -> SetPath {
+    let dir = std::env::temp_dir().join(format!("ldvnav-up-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("set.toml");
+    std::fs::write(&file, text).unwrap();
+    SetPath { dir, file }
 }
 
 pub fn ctl(domain: &Domain, args: &[&str]) -> Output {
