@@ -11,7 +11,8 @@
 //! on the way, what arrived older than `--max-age-ms` (dropped: a live filter cannot use it)
 //! and the transport latency (the sending bridge's stamp against the receiving clock); the
 //! sums go into its heartbeat (`ctl status`: `samples_out`, `lost`), the detail into the
-//! `--stats` JSON file and a log line every 10 s.
+//! `--stats` JSON file (every second, and once more as it stops) and a log line every 10 s
+//! (and as it stops).
 
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
@@ -762,60 +763,11 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
 
         if now >= next_stats {
             next_stats = now + Duration::from_secs(1);
-            for s in outs
-                .iter_mut()
-                .map(|o| &mut o.2)
-                .chain(ins.iter_mut().map(|i| &mut i.2))
-            {
-                s.summarise();
-            }
-            let threaded: Vec<TopicStats> = lossless_ins
-                .iter()
-                .map(|l| {
-                    let mut s = lock(&l.stats);
-                    s.summarise();
-                    s.clone()
-                })
-                .collect();
-            let all: Vec<&TopicStats> = outs
-                .iter()
-                .map(|o| &o.2)
-                .chain(ins.iter().map(|i| &i.2))
-                .chain(threaded.iter())
-                .collect();
-            if let Some(path) = &a.stats {
-                let file = StatsFile {
-                    vehicle: &a.vehicle,
-                    mode: a.zenoh.mode,
-                    max_age_ms: a.max_age_ms,
-                    topics: all.clone(),
-                };
-                let text = serde_json::to_string_pretty(&file).unwrap_or_default();
-                let tmp = path.with_extension("json.tmp");
-                if std::fs::write(&tmp, text).is_ok() {
-                    let _ = std::fs::rename(&tmp, path);
-                }
-            }
-            if now >= next_log {
+            let log = now >= next_log;
+            if log {
                 next_log = now + Duration::from_secs(10);
-                for s in all {
-                    eprintln!(
-                        "{id}: {} {}: forwarded {} refused {} lost {} ({} gaps) expired {} \
-                         duplicates {} latency p50 {:.2?} p99 {:.2?} max {:.2?} ms",
-                        s.direction,
-                        s.key,
-                        s.forwarded,
-                        s.refused,
-                        s.lost,
-                        s.gaps,
-                        s.expired,
-                        s.duplicates,
-                        s.latency_p50_ms,
-                        s.latency_p99_ms,
-                        s.latency_max_ms
-                    );
-                }
             }
+            report(&id, &a, &mut outs, &mut ins, &lossless_ins, log);
         }
         if waiter.wait(idle_wait) == WaitOutcome::Interrupted && bus.stop_requested() {
             break;
@@ -831,8 +783,75 @@ pub fn run(a: BridgeArgs) -> Result<(), Failure> {
     {
         std::thread::sleep(Duration::from_millis(10));
     }
+    // The last second's figures, so the stats file and the log end with the whole run.
+    report(&id, &a, &mut outs, &mut ins, &lossless_ins, true);
     let _ = session.close().wait();
     Ok(())
+}
+
+/// Summarises every topic's figures and writes the `--stats` file; with `log`, one log line
+/// per topic as well.
+fn report(
+    id: &str,
+    a: &BridgeArgs,
+    outs: &mut [OutTopic],
+    ins: &mut [InTopic],
+    lossless_ins: &[LosslessIn],
+    log: bool,
+) {
+    for s in outs
+        .iter_mut()
+        .map(|o| &mut o.2)
+        .chain(ins.iter_mut().map(|i| &mut i.2))
+    {
+        s.summarise();
+    }
+    let threaded: Vec<TopicStats> = lossless_ins
+        .iter()
+        .map(|l| {
+            let mut s = lock(&l.stats);
+            s.summarise();
+            s.clone()
+        })
+        .collect();
+    let all: Vec<&TopicStats> = outs
+        .iter()
+        .map(|o| &o.2)
+        .chain(ins.iter().map(|i| &i.2))
+        .chain(threaded.iter())
+        .collect();
+    if let Some(path) = &a.stats {
+        let file = StatsFile {
+            vehicle: &a.vehicle,
+            mode: a.zenoh.mode,
+            max_age_ms: a.max_age_ms,
+            topics: all.clone(),
+        };
+        let text = serde_json::to_string_pretty(&file).unwrap_or_default();
+        let tmp = path.with_extension("json.tmp");
+        if std::fs::write(&tmp, text).is_ok() {
+            let _ = std::fs::rename(&tmp, path);
+        }
+    }
+    if log {
+        for s in all {
+            eprintln!(
+                "{id}: {} {}: forwarded {} refused {} lost {} ({} gaps) expired {} \
+                 duplicates {} latency p50 {:.2?} p99 {:.2?} max {:.2?} ms",
+                s.direction,
+                s.key,
+                s.forwarded,
+                s.refused,
+                s.lost,
+                s.gaps,
+                s.expired,
+                s.duplicates,
+                s.latency_p50_ms,
+                s.latency_p99_ms,
+                s.latency_max_ms
+            );
+        }
+    }
 }
 
 #[cfg(test)]

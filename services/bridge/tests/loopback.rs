@@ -246,6 +246,25 @@ fn samples_cross_and_bad_ones_are_refused() {
     assert!(b.state == service_state::READY || b.state == service_state::DEGRADED);
     assert!(b.rejected_in >= 2 && b.lost == 10, "{b:?}");
 
+    // A last burst, stopped the moment it has crossed: the stats file written as the bridge
+    // stops counts it (the one written every second would miss most of it).
+    let forwarded_before = got.len() as u64 + 1;
+    let burst: Vec<ImuIncrement> = (seq + 210..seq + 220).map(imu).collect();
+    for x in &burst {
+        pub_x.send(x).unwrap();
+    }
+    let (mut crossed, t0) = (0, Instant::now());
+    while crossed < burst.len() {
+        while let Some(r) = sub_y.try_recv().unwrap() {
+            assert_eq!(r.value, burst[crossed], "the burst crosses in order");
+            crossed += 1;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "burst: {crossed} crossed"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
     drop(z);
     for c in &g.children {
         sigterm(c);
@@ -264,6 +283,12 @@ fn samples_cross_and_bad_ones_are_refused() {
         };
         assert_eq!(code, Some(0), "bridge exit code after SIGTERM");
     }
+    let st = stats(&sy);
+    assert_eq!(
+        st["topics"][0]["forwarded"].as_u64().unwrap(),
+        forwarded_before + burst.len() as u64,
+        "the far bridge's stats at exit: {st}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
