@@ -45,7 +45,7 @@ pub fn run_imu_acq(a: AcqArgs) -> Result<(), Failure> {
     if a.source.source == SourceKind::Device {
         return crate::device::run_device::<Imu>("imu-acq", &a, DeviceKind::Imu);
     }
-    run::<Imu>("imu-acq", a, |s| match s {
+    run::<Imu>("imu-acq", a, ldvnav_record::Stream::Imu, |s| match s {
         Acquired::Imu(i) => Some(i),
         _ => None,
     })
@@ -56,7 +56,7 @@ pub fn run_ldv_acq(a: AcqArgs) -> Result<(), Failure> {
     if a.source.source == SourceKind::Device {
         return crate::device::run_device::<Ldv>("ldv-acq", &a, DeviceKind::Ldv);
     }
-    run::<Ldv>("ldv-acq", a, |s| match s {
+    run::<Ldv>("ldv-acq", a, ldvnav_record::Stream::Ldv, |s| match s {
         Acquired::Ldv(l) => Some(l),
         _ => None,
     })
@@ -71,7 +71,7 @@ pub fn run_gps_acq(a: AcqArgs) -> Result<(), Failure> {
              --source sim or --source replay"
         )));
     }
-    run::<Gps>("gps-acq", a, |s| match s {
+    run::<Gps>("gps-acq", a, ldvnav_record::Stream::Gps, |s| match s {
         Acquired::Gps(g) => Some(g),
         _ => None,
     })
@@ -100,14 +100,16 @@ impl Stamped for ldvnav_samples::GpsFix {
 fn run<T: Topic>(
     name: &str,
     a: AcqArgs,
+    stream: ldvnav_record::Stream,
     pick: impl Fn(Acquired) -> Option<T::Payload>,
 ) -> Result<(), Failure>
 where
     T::Payload: Stamped,
 {
-    let source = Source::open(&a.source)?;
+    let source = Source::open_streams(&a.source, &[stream])?;
     let (bus, id) = a.bus.open(name)?;
-    let mut out = Pub::<T>::new(&bus).map_err(Failure::bus)?;
+    // Lossless sets get slices (a paced producer still announces, so sends, every sample).
+    let mut out = Pub::<T>::batching(&bus).map_err(Failure::bus)?;
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
     if a.wait_subscribers > 0 && !out.wait_for_subscribers(&bus, a.wait_subscribers, Duration::MAX)

@@ -84,9 +84,13 @@ pub fn run_align(a: ConsumerArgs) -> Result<(), Failure> {
     let (bus, id) = a.bus.open("align")?;
     let mut input =
         Some(SensorInput::new(&bus, &uses(&cfg.alignment_streams())).map_err(Failure::bus)?);
-    // A hand-over is never dropped, live or not.
-    let mut out_align =
-        Pub::<Align>::with_delivery(&bus, Delivery::Lossless).map_err(Failure::bus)?;
+    // A hand-over is never dropped, live or not; a lossless set takes the track in slices
+    // (each step's outputs go out at its end, `notify_pending` below).
+    let mut out_align = match bus.delivery() {
+        Delivery::Lossless => Pub::<Align>::batching(&bus),
+        Delivery::Live => Pub::<Align>::with_delivery(&bus, Delivery::Lossless),
+    }
+    .map_err(Failure::bus)?;
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
     let mut aligner = Aligner::new(cfg).map_err(Failure::config)?;
     hb.set_state(service_state::READY).map_err(Failure::bus)?;
@@ -157,8 +161,9 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
         );
     }
     let align_in = Sub::<Align>::new(&bus).map_err(Failure::bus)?;
-    let mut nav_out = Pub::<Nav>::new(&bus).map_err(Failure::bus)?;
-    let mut status_out = Pub::<FilterStatusTopic>::new(&bus).map_err(Failure::bus)?;
+    // Lossless: in slices, sent when full, when the input pauses and at the end.
+    let mut nav_out = Pub::<Nav>::batching(&bus).map_err(Failure::bus)?;
+    let mut status_out = Pub::<FilterStatusTopic>::batching(&bus).map_err(Failure::bus)?;
     let mut hb = HeartbeatPublisher::new(&bus, &id, DEFAULT_INTERVAL).map_err(Failure::bus)?;
     let mut stage = NavStage::new(
         NavHalf::new(cfg, false).map_err(Failure::config)?,
@@ -203,10 +208,17 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let mut input_ended_reported = false;
     let (mut seen_silences, mut last_silence) = (0u64, None::<std::time::Instant>);
     loop {
+        let mut aligned = false;
         while let Some(r) = align_in.try_recv().map_err(Failure::runtime)? {
+            aligned = true;
             f.feed_align(&r.value, &mut nav_out, &mut status_out, &mut hb)?;
         }
-        align_in.take_events();
+        if aligned {
+            // Its notifications, drained only when it delivered (they come with its data, and
+            // it is polled, not waited on): a read of the event socket per input sample was
+            // a third of the replay's navigation filter.
+            align_in.take_events();
+        }
         if ended {
             // Input is over; the hand-over may still be on its way from a slower aligner.
             if f.stage.is_navigating() || f.stage.has_hand_over() || !bus.wait(TICK) {
@@ -222,6 +234,7 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
                 f.feed(s, &mut nav_out, &mut status_out, &mut hb)?
             }
             Next::Idle => {
+                align_in.take_events();
                 f.drain(&mut nav_out, &mut status_out)?;
                 if live
                     && !input_ended_reported

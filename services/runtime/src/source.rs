@@ -68,6 +68,13 @@ pub struct Source {
 impl Source {
     /// Opens the source the arguments name.
     pub fn open(a: &SourceArgs) -> Result<Self, Failure> {
+        Self::open_streams(a, &ldvnav_record::Stream::ALL)
+    }
+
+    /// Opens the source for a producer of `wanted` only: a replay leaves every other stream of
+    /// the file undecoded (each acquisition service reads the whole file; the truth of a
+    /// simulated drive alone is 1.6 M records of the 2.2 h drive). The simulator yields all.
+    pub fn open_streams(a: &SourceArgs, wanted: &[ldvnav_record::Stream]) -> Result<Self, Failure> {
         let problems = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
         let inner: Box<dyn Iterator<Item = Acquired> + Send> = match a.source {
             SourceKind::Device => {
@@ -108,9 +115,13 @@ impl Source {
                         path.display()
                     )));
                 }
+                let unwanted: Vec<ldvnav_record::Stream> = ldvnav_record::Stream::ALL
+                    .into_iter()
+                    .filter(|s| !wanted.contains(s))
+                    .collect();
                 let mut readers = Vec::new();
                 for f in &files {
-                    readers.push(Reader::open(f).map_err(Failure::config)?);
+                    readers.push(Reader::open(f).map_err(Failure::config)?.leave_out(&unwanted));
                 }
                 let p = problems.clone();
                 Box::new(readers.into_iter().flatten().filter_map(move |r| match r {

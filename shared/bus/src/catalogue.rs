@@ -23,6 +23,13 @@ pub struct Qos {
     pub max_publishers: usize,
     /// Subscribers at once (consumers, recorders, monitors).
     pub max_subscribers: usize,
+    /// Samples per published slice of a batching publisher in a lossless set
+    /// ([`crate::Pub::batching`]; 1: never batched). Every service carries slices (live sets
+    /// publish slices of one), so a batching and a per-sample publisher share one service. A
+    /// lossless subscriber's buffer is `buffer / lossless_batch` slices: the same number of
+    /// samples in flight as per-sample delivery has (the navigation filter's hold before its
+    /// hand-over is sized for that lag).
+    pub lossless_batch: usize,
 }
 
 /// A service: name, payload type, QoS.
@@ -49,7 +56,13 @@ const SENSOR: Qos = Qos {
     buffer: 2048,
     max_publishers: 4,
     max_subscribers: 8,
+    lossless_batch: REPLAY_BATCH,
 };
+
+/// Samples per slice of a lossless replay (see [`Qos::lossless_batch`]): a loan, a send and a
+/// receive each cost about a microsecond whatever the slice's length, which per sample was
+/// most of a replay's transport; 64 IMU increments are 5 KiB, 0.3 s of sensor time at 200 Hz.
+pub const REPLAY_BATCH: usize = 64;
 
 macro_rules! topic {
     ($(#[$m:meta])* $name:ident, $payload:ty, $svc:expr, $qos:expr) => {
@@ -74,7 +87,8 @@ topic!(
     /// GNSS fixes: the aiding of modes `gnss-ins` and `ldv-gnss`, the reference of evaluation
     /// and calibration drives. 64 fixes are a minute at 1 Hz, the same seconds of history as
     /// the other sensor streams hold and more.
-    Gps, GpsFix, StreamKind::Gps.info().service, Qos { history: 64, buffer: 64, ..SENSOR });
+    Gps, GpsFix, StreamKind::Gps.info().service,
+    Qos { history: 64, buffer: 64, lossless_batch: 8, ..SENSOR });
 topic!(
     /// Simulator truth (only the simulator publishes it).
     Truth, TruthState, "ldvnav/truth/state", SENSOR);
@@ -83,20 +97,24 @@ topic!(
     /// 300 s window) then the hand-over; the buffer holds the whole burst, and the one-sample
     /// history lets a navigation filter that starts late still get the hand-over.
     Align, AlignmentSolution, "ldvnav/align/solution",
-    Qos { history: 1, buffer: 4096, max_publishers: 2, max_subscribers: 8 });
+    Qos { history: 1, buffer: 4096, max_publishers: 2, max_subscribers: 8,
+        lossless_batch: REPLAY_BATCH });
 topic!(
     /// Navigation solution at the IMU rate; history 1 so a restarted filter or a late
     /// monitor sees the last solution at once.
     Nav, NavSolution, "ldvnav/nav/solution",
-    Qos { history: 1, buffer: 4096, max_publishers: 2, max_subscribers: 8 });
+    Qos { history: 1, buffer: 4096, max_publishers: 2, max_subscribers: 8,
+        lossless_batch: REPLAY_BATCH });
 topic!(
     /// Filter diagnostics at the LDV rate.
     FilterStatusTopic, FilterStatus, "ldvnav/nav/filter_status",
-    Qos { history: 0, buffer: 2048, max_publishers: 2, max_subscribers: 8 });
+    Qos { history: 0, buffer: 2048, max_publishers: 2, max_subscribers: 8,
+        lossless_batch: REPLAY_BATCH });
 topic!(
     /// Heartbeats of every service (readiness and liveness).
+    /// Never batched: a beat held back would read as a hung service.
     HeartbeatTopic, Heartbeat, "ldvnav/health/heartbeat",
-    Qos { history: 0, buffer: 256, max_publishers: 24, max_subscribers: 8 });
+    Qos { history: 0, buffer: 256, max_publishers: 24, max_subscribers: 8, lossless_batch: 1 });
 
 topic!(
     /// The transport benchmark's one hop (`ldvnav bench`), never used by the set.
@@ -133,6 +151,9 @@ mod tests {
         fn check<T: Topic>() {
             assert!(T::QOS.history <= T::QOS.buffer, "{}", T::NAME);
             assert!(T::QOS.max_publishers >= 2, "{}: swap needs two", T::NAME);
+            // A lossless subscriber's buffer is a whole number of slices, at least one.
+            let b = T::QOS.lossless_batch;
+            assert!(b >= 1 && T::QOS.buffer % b == 0, "{}", T::NAME);
         }
         check::<Imu>();
         check::<Ldv>();

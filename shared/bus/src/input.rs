@@ -250,16 +250,19 @@ impl SensorInput {
             self.take_events();
             self.events_pending = false;
         }
+        // One clock read per sample: the arrival stamps only feed the silence timeouts, which
+        // are 200 ms and more.
+        let mut now = t_start;
         loop {
             if self.stop || bus.stop_requested() {
                 self.stop = true;
                 return Ok(Next::Stop);
             }
-            self.pull()?;
+            self.pull(now)?;
             if let Some((_, s)) = self.merge.pop() {
                 return Ok(Next::Sample(s));
             }
-            let now = monotonic_ns();
+            now = monotonic_ns();
             self.update_silence(now);
             if let Some((_, s)) = self.merge.pop() {
                 return Ok(Next::Sample(s));
@@ -291,9 +294,12 @@ impl SensorInput {
                 })
             {
                 self.events_pending = true;
+                now = monotonic_ns();
                 continue;
             }
-            if self.waiter.wait(wait) == WaitOutcome::Interrupted {
+            let woke = self.waiter.wait(wait);
+            now = monotonic_ns();
+            if woke == WaitOutcome::Interrupted {
                 // A signal: the next turn checks for SIGTERM/SIGINT.
                 continue;
             }
@@ -307,9 +313,8 @@ impl SensorInput {
         }
     }
 
-    /// Receives into the merge wherever it has room.
-    fn pull(&mut self) -> Result<(), BusError> {
-        let now = monotonic_ns();
+    /// Receives into the merge wherever it has room; `now` stamps the arrivals.
+    fn pull(&mut self, now: u64) -> Result<(), BusError> {
         for i in 0..self.streams.len() {
             if !self.merge.wants(i) {
                 continue;

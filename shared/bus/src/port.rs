@@ -1,5 +1,6 @@
 //! Typed publisher and subscriber over one pub/sub service and its companion event service.
 
+use std::cell::RefCell;
 use std::marker::PhantomData;
 use std::time::Duration;
 
@@ -21,7 +22,9 @@ const EVENT_PRODUCER_JOINED: usize = 1;
 const EVENT_PRODUCER_LEFT: usize = 2;
 const EVENT_PRODUCER_DIED: usize = 3;
 
-type PsFactory<T> = PubSubFactory<ipc::Service, <T as Topic>::Payload, ()>;
+/// Every service carries slices of its payload: a lossless replay's batching publisher and a
+/// live one (slices of one) are the same service ([`crate::catalogue::Qos::lossless_batch`]).
+type PsFactory<T> = PubSubFactory<ipc::Service, [<T as Topic>::Payload], ()>;
 
 fn service_name<T: Topic>() -> Result<ServiceName, BusError> {
     ServiceName::new(T::NAME).map_err(|e| BusError::Name {
@@ -65,7 +68,7 @@ fn open<T: Topic>(
     let ps = bus
         .node()
         .service_builder(&name)
-        .publish_subscribe::<T::Payload>()
+        .publish_subscribe::<[T::Payload]>()
         .history_size(q.history)
         .subscriber_max_buffer_size(q.buffer)
         // Overflow is decided per publisher ([`Delivery`]): never block live, never lose in
@@ -117,9 +120,10 @@ impl<T: Topic> Held<T> {
     }
 }
 
-/// A typed publisher that wakes its subscribers after each sample.
+/// A typed publisher that wakes its subscribers after each sample (live) or each slice
+/// (lossless).
 pub struct Pub<T: Topic> {
-    publisher: Publisher<ipc::Service, T::Payload, ()>,
+    publisher: Publisher<ipc::Service, [T::Payload], ()>,
     notifier: Notifier<ipc::Service>,
     factory: PsFactory<T>,
     delivery: Delivery,
@@ -128,30 +132,94 @@ pub struct Pub<T: Topic> {
     sent: u64,
     /// Samples sent since the last notification.
     unnotified: u32,
+    /// Samples waiting to go out as one slice (a batching publisher, [`Pub::batching`]).
+    batch: Vec<T::Payload>,
+    /// Samples per slice: 1 unless batching.
+    batch_max: usize,
+    /// Subscribers the last published slice reached.
+    reached: usize,
+    /// Lossless: samples between two notifications.
+    notify_every: u32,
 }
 
 /// In lossless delivery, subscribers are woken once per this many samples instead of per
 /// sample: a notification is a system call, and at replay speed it dominated the cost. The
 /// rest of a batch is announced by [`Pub::notify_pending`] (services call it when they go
-/// idle), by the producer leaving, or found by the consumer's wait timeout.
+/// idle), by the producer leaving, or found by the consumer's wait timeout. Never less often
+/// than a lossless subscriber's buffer fills ([`Pub::notify_every`]): a consumer must not
+/// sleep on a full buffer it was not told about while the producer waits for it.
 const LOSSLESS_NOTIFY_EVERY: u32 = 32;
 
+/// First and longest sleep of a lossless publisher waiting for a full subscriber buffer [µs].
+const BACKPRESSURE_SLEEP_MIN_US: u64 = 50;
+const BACKPRESSURE_SLEEP_MAX_US: u64 = 1_000;
+
+/// A lossless publisher whose subscriber's buffer is full sleeps, 50 µs doubling up to 1 ms,
+/// and retries. iceoryx2's own wait yields 10 000 times before it sleeps: a producer ahead of
+/// its consumer (a replay's, always) spun on `sched_yield` and took a fifth of a 2-core
+/// machine from the consumer it waited for. A full buffer is 2048 samples, milliseconds of a
+/// consumer's work, so a 1 ms sleep leaves it never empty.
+fn backpressure_wait(info: &iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction {
+    let us = (BACKPRESSURE_SLEEP_MIN_US << info.retries.min(8)).min(BACKPRESSURE_SLEEP_MAX_US);
+    // EINTR (a signal) ends the sleep early: the send retries at once.
+    let _ = rustix::thread::nanosleep(&crate::timespec(Duration::from_micros(us)));
+    iceoryx2::port::BackpressureAction::Retry
+}
+
+/// Subscriber buffer [slices] of a lossless consumer of `T` ([`crate::catalogue::Qos`]).
+fn lossless_buffer<T: Topic>() -> usize {
+    (T::QOS.buffer / T::QOS.lossless_batch.max(1)).max(1)
+}
+
 impl<T: Topic> Pub<T> {
-    /// A publisher with the bus's delivery policy.
+    /// A publisher with the bus's delivery policy, one sample per publish.
     pub fn new(bus: &Bus) -> Result<Self, BusError> {
         Self::with_delivery(bus, bus.delivery())
     }
 
     /// A publisher with an explicit policy (alignment hand-overs are never dropped).
     pub fn with_delivery(bus: &Bus, delivery: Delivery) -> Result<Self, BusError> {
+        Self::create(bus, delivery, 1)
+    }
+
+    /// A publisher with the bus's policy that, in a lossless set, sends its samples in slices
+    /// of the topic's `lossless_batch` ([`crate::catalogue::Qos::lossless_batch`]): one loan,
+    /// one send and one notification per slice instead of per sample. A sample waits in the
+    /// batch until the slice is full or [`Pub::notify_pending`] (or dropping the publisher)
+    /// sends it, so only a producer that calls that whenever it pauses may batch. Live, it is
+    /// [`Pub::new`]: one sample per publish, the per-sample latency.
+    pub fn batching(bus: &Bus) -> Result<Self, BusError> {
+        let batch = match bus.delivery() {
+            Delivery::Live => 1,
+            Delivery::Lossless => T::QOS.lossless_batch.max(1),
+        };
+        Self::create(bus, bus.delivery(), batch)
+    }
+
+    fn create(bus: &Bus, delivery: Delivery, batch_max: usize) -> Result<Self, BusError> {
         let (factory, ev) = open::<T>(bus)?;
         let strategy = match delivery {
             Delivery::Live => BackpressureStrategy::DiscardData,
             Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
         };
-        let publisher = factory
+        let mut builder = factory
             .publisher_builder()
             .backpressure_strategy(strategy)
+            .initial_max_slice_len(batch_max);
+        if delivery == Delivery::Lossless {
+            builder = builder.set_backpressure_handler(backpressure_wait);
+        }
+        if batch_max > 1 {
+            // iceoryx2 preallocates (and zeroes) a chunk for every slot of every possible
+            // subscriber buffer at the service's full depth, each now `batch_max` samples long:
+            // 0.6 GB for the solutions. A batching publisher's subscribers are lossless ones,
+            // whose buffers hold `buffer / lossless_batch` slices, so the chunks their full
+            // depth would take beyond that are never needed.
+            let q = T::QOS;
+            let unused = q.max_subscribers * (q.buffer - lossless_buffer::<T>());
+            builder = builder.override_sample_preallocation(move |n| n.saturating_sub(unused));
+        }
+        let publisher = builder
             .create()
             .map_err(port_err::<T, _>("publisher"))?;
         let notifier = ev
@@ -167,38 +235,80 @@ impl<T: Topic> Pub<T> {
             dropped: 0,
             sent: 0,
             unnotified: 0,
+            batch: Vec::with_capacity(batch_max),
+            batch_max,
+            reached: 0,
+            notify_every: Self::notify_every(batch_max),
         })
     }
 
-    /// Publishes one sample and wakes the subscribers. Returns how many received it.
-    pub fn send(&mut self, value: &T::Payload) -> Result<usize, BusError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(port_err::<T, _>("loan"))?;
-        let n = sample
-            .write_payload(*value)
-            .send()
-            .map_err(port_err::<T, _>("send"))?;
-        self.sent += 1;
-        self.unnotified += 1;
-        match self.delivery {
-            Delivery::Live => {
-                if n < self.subscribers() {
-                    self.dropped += 1;
-                }
-                self.notify_pending()?;
-            }
-            Delivery::Lossless if self.unnotified >= LOSSLESS_NOTIFY_EVERY => {
-                self.notify_pending()?;
-            }
-            Delivery::Lossless => {}
-        }
-        Ok(n)
+    /// Samples between two lossless notifications: [`LOSSLESS_NOTIFY_EVERY`], or fewer when a
+    /// lossless subscriber's buffer holds fewer (slices of one into a shrunk buffer).
+    fn notify_every(batch_max: usize) -> u32 {
+        let depth = lossless_buffer::<T>() * batch_max;
+        (LOSSLESS_NOTIFY_EVERY as usize).min(depth).max(1) as u32
     }
 
-    /// Wakes the subscribers if samples were sent since the last notification.
+    /// Publishes one sample and wakes the subscribers (live; lossless, every
+    /// [`LOSSLESS_NOTIFY_EVERY`] samples). Returns how many subscribers the last published
+    /// slice reached: for a batching publisher, the slice this sample completed, or the
+    /// previous one while the sample waits in its batch.
+    pub fn send(&mut self, value: &T::Payload) -> Result<usize, BusError> {
+        self.sent += 1;
+        if self.batch_max > 1 {
+            self.batch.push(*value);
+            if self.batch.len() >= self.batch_max {
+                self.send_batch()?;
+            }
+            return Ok(self.reached);
+        }
+        self.publish(std::slice::from_ref(value))?;
+        if self.delivery == Delivery::Live {
+            if self.reached < self.subscribers() {
+                self.dropped += 1;
+            }
+            self.notify_now()?;
+        }
+        Ok(self.reached)
+    }
+
+    /// One slice out; lossless, the subscribers are woken once enough samples went out.
+    fn publish(&mut self, values: &[T::Payload]) -> Result<(), BusError> {
+        let sample = self
+            .publisher
+            .loan_slice_uninit(values.len())
+            .map_err(port_err::<T, _>("loan"))?;
+        self.reached = sample
+            .write_from_slice(values)
+            .send()
+            .map_err(port_err::<T, _>("send"))?;
+        self.unnotified += values.len() as u32;
+        if self.delivery == Delivery::Lossless && self.unnotified >= self.notify_every {
+            self.notify_now()?;
+        }
+        Ok(())
+    }
+
+    /// Sends the waiting batch as one slice.
+    fn send_batch(&mut self) -> Result<(), BusError> {
+        if self.batch.is_empty() {
+            return Ok(());
+        }
+        let batch = std::mem::take(&mut self.batch);
+        let r = self.publish(&batch);
+        self.batch = batch;
+        self.batch.clear();
+        r
+    }
+
+    /// Sends the waiting batch and wakes the subscribers if samples went out since the last
+    /// notification.
     pub fn notify_pending(&mut self) -> Result<(), BusError> {
+        self.send_batch()?;
+        self.notify_now()
+    }
+
+    fn notify_now(&mut self) -> Result<(), BusError> {
         if self.unnotified > 0 {
             self.unnotified = 0;
             self.notifier.notify().map_err(port_err::<T, _>("notify"))?;
@@ -235,8 +345,19 @@ impl<T: Topic> Pub<T> {
     }
 }
 
+impl<T: Topic> Drop for Pub<T> {
+    /// A batch still waiting goes out before the publisher leaves: its subscribers take the
+    /// publisher's departure for the end of its stream once they have drained it.
+    fn drop(&mut self) {
+        if let Err(e) = self.notify_pending() {
+            tracing::warn!("{}: the last batch could not be sent: {e:#}", T::NAME);
+        }
+    }
+}
+
 /// One received sample: the payload (copied out of shared memory: at most a few hundred bytes)
-/// and the id of the publisher that sent it.
+/// and the id of the publisher that sent it. A slice of several samples (a lossless batch) is
+/// received as that many samples, in order.
 #[derive(Debug, Clone, Copy)]
 pub struct Received<P> {
     /// Publisher id: sequence numbers restart per publisher, so gaps are keyed on it.
@@ -260,20 +381,31 @@ pub struct Events {
 
 /// A typed subscriber with a listener for blocking wake-up.
 pub struct Sub<T: Topic> {
-    subscriber: Subscriber<ipc::Service, T::Payload, ()>,
+    subscriber: Subscriber<ipc::Service, [T::Payload], ()>,
     listener: Listener<ipc::Service>,
     factory: PsFactory<T>,
+    /// The slice being handed out, read in place in shared memory, and the index of its next
+    /// sample: held until its last sample is taken, then returned to its publisher.
+    current: RefCell<Option<(Slice<T>, usize)>>,
     _t: PhantomData<T>,
 }
 
+type Slice<T> = iceoryx2::sample::Sample<ipc::Service, [<T as Topic>::Payload], ()>;
+
 impl<T: Topic> Sub<T> {
-    /// A subscriber with the catalogue's buffer (and its whole history, where it has one).
+    /// A subscriber with the catalogue's buffer (and its whole history, where it has one);
+    /// in a lossless set the buffer holds as many samples in slices of the topic's batch
+    /// ([`crate::catalogue::Qos::lossless_batch`]), and the history is what fits in it.
     pub fn new(bus: &Bus) -> Result<Self, BusError> {
         let (factory, ev) = open::<T>(bus)?;
+        let buffer = match bus.delivery() {
+            Delivery::Live => T::QOS.buffer,
+            Delivery::Lossless => lossless_buffer::<T>(),
+        };
         let subscriber = factory
             .subscriber_builder()
-            .buffer_size(T::QOS.buffer)
-            .history_request(T::QOS.history)
+            .buffer_size(buffer)
+            .history_request(T::QOS.history.min(buffer))
             .create()
             .map_err(port_err::<T, _>("subscriber"))?;
         let listener = ev
@@ -284,25 +416,44 @@ impl<T: Topic> Sub<T> {
             subscriber,
             listener,
             factory,
+            current: RefCell::new(None),
             _t: PhantomData,
         })
     }
 
     /// The next sample, if any (never blocks).
     pub fn try_recv(&self) -> Result<Option<Received<T::Payload>>, BusError> {
-        match self.subscriber.receive() {
-            Ok(Some(s)) => Ok(Some(Received {
-                origin: s.header().publisher_id().value(),
-                value: *s.payload(),
-            })),
-            Ok(None) => Ok(None),
-            Err(e) => Err(port_err::<T, _>("receive")(e)),
+        let mut current = self.current.borrow_mut();
+        loop {
+            if let Some((slice, next)) = current.as_mut()
+                && let Some(value) = slice.payload().get(*next)
+            {
+                *next += 1;
+                let r = Received {
+                    origin: slice.header().publisher_id().value(),
+                    value: *value,
+                };
+                if *next == slice.payload().len() {
+                    // The last of it: the chunk goes back to the publisher at once.
+                    *current = None;
+                }
+                return Ok(Some(r));
+            }
+            // An empty slice (never sent by ldvnav, but valid) is skipped.
+            match self.subscriber.receive() {
+                Ok(Some(s)) => *current = Some((s, 0)),
+                Ok(None) => {
+                    *current = None;
+                    return Ok(None);
+                }
+                Err(e) => return Err(port_err::<T, _>("receive")(e)),
+            }
         }
     }
 
     /// True when a sample is waiting (cheap: for polling wake-up schemes).
     pub fn has_samples(&self) -> bool {
-        self.subscriber.has_samples().unwrap_or(false)
+        self.current.borrow().is_some() || self.subscriber.has_samples().unwrap_or(false)
     }
 
     /// Consumes the pending event notifications (so the listener's descriptor stops being

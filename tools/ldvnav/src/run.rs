@@ -92,8 +92,16 @@ pub fn main(a: RunArgs) -> Result<()> {
     common::refuse_overwriting_input(&a.out, &inputs)?;
     let mut sensors = load_sensors(a.sensors.as_deref())?;
     let cal = load_calibration(a.calibration.as_deref())?;
-    // Navigation never reads the truth of a simulated drive: not decoded, not held.
-    let rec = ldvnav_record::read_all_but(&a.input, &[ldvnav_record::Stream::Truth])
+    // Navigation never reads the truth of a simulated drive: not decoded, not held. With
+    // --services the producers read the file themselves: this process needs its metadata and
+    // the IMU stream (the gap report) only.
+    use ldvnav_record::Stream;
+    let unread: &[Stream] = if a.services {
+        &[Stream::Truth, Stream::Ldv, Stream::Gps]
+    } else {
+        &[Stream::Truth]
+    };
+    let rec = ldvnav_record::read_all_but(&a.input, unread)
         .with_context(|| format!("reading {}", a.input.display()))?;
     report_read_problems(&rec);
     // Without --sensors, the sheet the drive's scenario names: a smoke drive's 60 s window, a
@@ -173,7 +181,7 @@ pub fn main(a: RunArgs) -> Result<()> {
         smooth: a.smooth,
     };
     let (out, counts, secs) = if a.services {
-        let out = crate::services::run_replay_set(&crate::services::ReplaySet {
+        let set = crate::services::ReplaySet {
             input: &a.input,
             mode,
             sensors: a
@@ -186,11 +194,17 @@ pub fn main(a: RunArgs) -> Result<()> {
             align_streams: (mode != Mode::GnssIns)
                 .then(|| cfg.alignment_streams().iter().map(|s| s.0).collect()),
             no_alignment: common::no_alignment(&cfg),
+        };
+        // Written while the set runs, as the offline runner writes while navigating: the
+        // same bytes (`common::NavFileSink`).
+        let (out, counts) = common::write_atomically(&a.out, |tmp| {
+            let mut sink = common::NavFileSink::start(tmp, mode, &meta, origin)?;
+            let out = crate::services::run_replay_set(&set, &mut sink);
+            // The set's failure, if any, is the one to report.
+            let counts = sink.finish();
+            Ok((out?, counts?))
         })?;
-        let secs = t.elapsed().as_secs_f64();
-        common::write_nav(&a.out, &out, &meta, origin)?;
-        let counts = common::NavCounts::of(&out);
-        (out, counts, secs)
+        (out, counts, t.elapsed().as_secs_f64())
     } else if a.smooth {
         // The smoothed solutions exist only once the forward pass has ended.
         let mut out = navigate_with(cfg, &rec.imu, &rec.ldv, opts)?;

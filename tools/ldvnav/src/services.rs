@@ -53,7 +53,7 @@ use ldvnav_fusion::Mode;
 use ldvnav_samples::{StreamKind, service_state};
 use ldvnav_supervisor::{ServiceEntry, SetFile};
 
-use crate::common::RunOutput;
+use crate::common::{OutputFilter, RunOutput};
 
 /// `ldvnav service <id> --domain ${domain} --id ${id} <args>` of the running ldvnav binary, as
 /// an entry of an in-memory set (the replay set here, the benchmark's live set).
@@ -114,10 +114,12 @@ pub struct ReplaySet<'a> {
 }
 
 /// Replays a recording through the real service processes as fast as possible (lossless) and
-/// collects what they publish: the navigation solutions, filter status and alignment.
-pub fn run_replay_set(r: &ReplaySet) -> Result<RunOutput> {
+/// collects what they publish: the alignment whole, the navigation solutions and filter status
+/// as `keep` selects (each stream in time order, as it arrives: a [`crate::common::NavFileSink`]
+/// writes the file while the set runs).
+pub fn run_replay_set(r: &ReplaySet, keep: &mut dyn OutputFilter) -> Result<RunOutput> {
     let domain = Domain::unique("run");
-    let out = run_in(&domain, r);
+    let out = run_in(&domain, r, keep);
     domain.remove_leftovers();
     out
 }
@@ -139,7 +141,7 @@ fn replay_service(id: &str, args: Vec<String>, depends_on: &[&str]) -> Result<Se
 /// The replay services' liveness lease [ms]: five times the longest hand-over beat limit.
 const REPLAY_LEASE_MS: u64 = 300_000;
 
-fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
+fn run_in(domain: &Domain, r: &ReplaySet, keep: &mut dyn OutputFilter) -> Result<RunOutput> {
     let bus = Bus::open("run-collector", domain, Delivery::Lossless)?;
     // Subscribe before anything publishes: lossless means nothing is lost once subscribed.
     let nav = Sub::<Nav>::new(&bus)?;
@@ -225,15 +227,16 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
     let collected = loop {
         let mut got = false;
         while let Some(s) = nav.try_recv()? {
-            out.nav.push(s.value);
+            keep.nav(&s.value, &mut out.nav);
             got = true;
         }
         while let Some(s) = align.try_recv()? {
+            keep.align(&s.value);
             out.align.push(s.value);
             got = true;
         }
         while let Some(s) = status.try_recv()? {
-            out.status.push(s.value);
+            keep.status(&s.value, &mut out.status);
             got = true;
         }
         while let Some(b) = beats.try_recv()? {
@@ -266,6 +269,7 @@ fn run_in(domain: &Domain, r: &ReplaySet) -> Result<RunOutput> {
         }
         waiter.wait(Duration::from_millis(20));
     };
+    keep.finish(&mut out.nav, &mut out.status);
     let report = supervisor.stop().context("the replay set")?;
     collected?;
     // A service that failed (a non-zero exit, a signal) fails the run; the aligner stopped
