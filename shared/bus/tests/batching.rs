@@ -1,0 +1,129 @@
+//! The lossless replay's slices ([`Pub::batching`]): every sample arrives, once, in order, as
+//! single samples; a partial batch waits for `notify_pending` or the publisher's end; a live
+//! set's batching publisher still sends each sample at once; and a batching producer far
+//! ahead of a slow subscriber waits for it (lossless) instead of dropping.
+
+use std::time::Duration;
+
+use ldvnav_bus::catalogue::{Imu, REPLAY_BATCH, Topic};
+use ldvnav_bus::{Bus, Delivery, Domain, Pub, Sub};
+use ldvnav_samples::ImuIncrement;
+
+fn imu(seq: u64) -> ImuIncrement {
+    ImuIncrement {
+        t_ns: 5_000_000 * seq,
+        seq,
+        ..ImuIncrement::default()
+    }
+}
+
+/// Everything waiting in `sub` now, as sequence numbers.
+fn drain(sub: &Sub<Imu>) -> Vec<u64> {
+    let mut v = Vec::new();
+    while let Some(r) = sub.try_recv().expect("receive") {
+        v.push(r.value.seq);
+    }
+    v
+}
+
+/// Runs `body` in a fresh domain and removes the domain afterwards, pass or fail.
+fn in_domain(stem: &str, body: impl FnOnce(&Domain)) {
+    let d = Domain::unique(stem);
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(&d)));
+    d.remove_leftovers();
+    if let Err(p) = r {
+        std::panic::resume_unwind(p);
+    }
+}
+
+#[test]
+fn lossless_slices_arrive_as_single_samples_in_order() {
+    assert_eq!(Imu::QOS.lossless_batch, REPLAY_BATCH);
+    in_domain("batch-order", |d| {
+        let bus = Bus::open("t", d, Delivery::Lossless).expect("bus");
+        let sub = Sub::<Imu>::new(&bus).expect("sub");
+        let mut publ = Pub::<Imu>::batching(&bus).expect("pub");
+        let n = 3 * REPLAY_BATCH as u64 + 8;
+        for k in 0..n {
+            publ.send(&imu(k)).expect("send");
+        }
+        // Three full slices went out; the last 8 samples wait in the batch.
+        let first = drain(&sub);
+        assert_eq!(first, (0..3 * REPLAY_BATCH as u64).collect::<Vec<_>>());
+        assert!(!sub.has_samples());
+        publ.notify_pending().expect("flush");
+        assert!(sub.has_samples());
+        assert_eq!(drain(&sub), (3 * REPLAY_BATCH as u64..n).collect::<Vec<_>>());
+        assert_eq!(publ.sent(), n);
+        // Nothing is sent twice: an empty batch sends nothing.
+        publ.notify_pending().expect("flush");
+        assert!(drain(&sub).is_empty());
+    });
+}
+
+#[test]
+fn a_batching_publisher_sends_its_last_batch_when_dropped() {
+    in_domain("batch-drop", |d| {
+        let bus = Bus::open("t", d, Delivery::Lossless).expect("bus");
+        let sub = Sub::<Imu>::new(&bus).expect("sub");
+        let mut publ = Pub::<Imu>::batching(&bus).expect("pub");
+        for k in 0..10 {
+            publ.send(&imu(k)).expect("send");
+        }
+        assert!(!sub.has_samples(), "10 samples are less than a slice");
+        drop(publ);
+        assert_eq!(drain(&sub), (0..10).collect::<Vec<_>>());
+        assert_eq!(sub.publishers(), 0);
+    });
+}
+
+#[test]
+fn live_sets_send_every_sample_at_once() {
+    in_domain("batch-live", |d| {
+        let bus = Bus::open("t", d, Delivery::Live).expect("bus");
+        let sub = Sub::<Imu>::new(&bus).expect("sub");
+        let mut publ = Pub::<Imu>::batching(&bus).expect("pub");
+        for k in 0..5 {
+            assert_eq!(publ.send(&imu(k)).expect("send"), 1, "sample {k} reached the subscriber");
+            assert_eq!(drain(&sub), vec![k]);
+        }
+    });
+}
+
+/// The producer (its own node, on a thread) publishes 20 buffers' worth while the subscriber
+/// reads slowly at first: the producer must wait (a lossless subscriber's buffer holds 2048
+/// samples in 32 slices), and every sample arrives once, in order.
+#[test]
+fn a_producer_ahead_of_a_slow_subscriber_waits_and_loses_nothing() {
+    in_domain("batch-wait", |d| {
+        let bus = Bus::open("sub", d, Delivery::Lossless).expect("bus");
+        let sub = Sub::<Imu>::new(&bus).expect("sub");
+        let n = 20 * Imu::QOS.buffer as u64 + 17;
+        let dp = d.clone();
+        let producer = std::thread::spawn(move || {
+            let bus = Bus::open("pub", &dp, Delivery::Lossless).expect("bus");
+            let mut publ = Pub::<Imu>::batching(&bus).expect("pub");
+            for k in 0..n {
+                publ.send(&imu(k)).expect("send");
+            }
+            publ.notify_pending().expect("flush");
+        });
+        let mut got = Vec::with_capacity(n as usize);
+        while got.len() < n as usize {
+            match sub.try_recv().expect("receive") {
+                Some(r) => got.push(r.value.seq),
+                None => {
+                    assert!(!producer.is_finished() || sub.has_samples() || got.len() == n as usize,
+                        "the producer ended with {} of {n} samples delivered", got.len());
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+            if got.len() == 1000 {
+                // A consumer that stalls: the producer fills the buffer and waits for it.
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+        producer.join().expect("producer");
+        assert!(got.iter().copied().eq(0..n), "every sample once, in order");
+    });
+}
