@@ -121,7 +121,11 @@ impl Source {
                     .collect();
                 let mut readers = Vec::new();
                 for f in &files {
-                    readers.push(Reader::open(f).map_err(Failure::config)?.leave_out(&unwanted));
+                    readers.push(
+                        Reader::open(f)
+                            .map_err(Failure::config)?
+                            .leave_out(&unwanted),
+                    );
                 }
                 let p = problems.clone();
                 Box::new(readers.into_iter().flatten().filter_map(move |r| match r {

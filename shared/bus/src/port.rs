@@ -159,7 +159,9 @@ const BACKPRESSURE_SLEEP_MAX_US: u64 = 1_000;
 /// its consumer (a replay's, always) spun on `sched_yield` and took a fifth of a 2-core
 /// machine from the consumer it waited for. A full buffer is 2048 samples, milliseconds of a
 /// consumer's work, so a 1 ms sleep leaves it never empty.
-fn backpressure_wait(info: &iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction {
+fn backpressure_wait(
+    info: &iceoryx2::port::BackpressureInfo,
+) -> iceoryx2::port::BackpressureAction {
     let us = (BACKPRESSURE_SLEEP_MIN_US << info.retries.min(8)).min(BACKPRESSURE_SLEEP_MAX_US);
     // EINTR (a signal) ends the sleep early: the send retries at once.
     let _ = rustix::thread::nanosleep(&crate::timespec(Duration::from_micros(us)));
@@ -219,9 +221,7 @@ impl<T: Topic> Pub<T> {
             let unused = q.max_subscribers * (q.buffer - lossless_buffer::<T>());
             builder = builder.override_sample_preallocation(move |n| n.saturating_sub(unused));
         }
-        let publisher = builder
-            .create()
-            .map_err(port_err::<T, _>("publisher"))?;
+        let publisher = builder.create().map_err(port_err::<T, _>("publisher"))?;
         let notifier = ev
             .notifier_builder()
             .default_event_id(EventId::new(EVENT_DATA))

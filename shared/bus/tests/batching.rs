@@ -53,7 +53,10 @@ fn lossless_slices_arrive_as_single_samples_in_order() {
         assert!(!sub.has_samples());
         publ.notify_pending().expect("flush");
         assert!(sub.has_samples());
-        assert_eq!(drain(&sub), (3 * REPLAY_BATCH as u64..n).collect::<Vec<_>>());
+        assert_eq!(
+            drain(&sub),
+            (3 * REPLAY_BATCH as u64..n).collect::<Vec<_>>()
+        );
         assert_eq!(publ.sent(), n);
         // Nothing is sent twice: an empty batch sends nothing.
         publ.notify_pending().expect("flush");
@@ -84,7 +87,11 @@ fn live_sets_send_every_sample_at_once() {
         let sub = Sub::<Imu>::new(&bus).expect("sub");
         let mut publ = Pub::<Imu>::batching(&bus).expect("pub");
         for k in 0..5 {
-            assert_eq!(publ.send(&imu(k)).expect("send"), 1, "sample {k} reached the subscriber");
+            assert_eq!(
+                publ.send(&imu(k)).expect("send"),
+                1,
+                "sample {k} reached the subscriber"
+            );
             assert_eq!(drain(&sub), vec![k]);
         }
     });
@@ -113,8 +120,11 @@ fn a_producer_ahead_of_a_slow_subscriber_waits_and_loses_nothing() {
             match sub.try_recv().expect("receive") {
                 Some(r) => got.push(r.value.seq),
                 None => {
-                    assert!(!producer.is_finished() || sub.has_samples() || got.len() == n as usize,
-                        "the producer ended with {} of {n} samples delivered", got.len());
+                    assert!(
+                        !producer.is_finished() || sub.has_samples() || got.len() == n as usize,
+                        "the producer ended with {} of {n} samples delivered",
+                        got.len()
+                    );
                     std::thread::sleep(Duration::from_millis(1));
                 }
             }
