@@ -149,6 +149,8 @@ pub fn run_navfilter(a: ConsumerArgs) -> Result<(), Failure> {
     let (bus, id) = a.bus.open("navfilter")?;
     let streams = uses(&cfg.navigation_streams());
     let mut input = SensorInput::new(&bus, &streams).map_err(Failure::bus)?;
+    // `--wake` (live only; a lossless replay always waits on events).
+    input.set_predictive(a.wake == WakeArg::Predictive);
     if streams.iter().any(|u| u.kind == StreamKind::Gps) {
         tracing::info!(
             "navfilter: mode {} fuses GNSS fixes ({})",

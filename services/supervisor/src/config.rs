@@ -12,7 +12,9 @@
 //! (`never` | `on-failure` | `always`), `max_restarts`, `backoff_ms`, `backoff_max_ms`,
 //! `heartbeat_timeout_ms` (the liveness lease: a ready service silent this long is killed
 //! as hung and restarted; doubled for its next process per hang in a row, up to 4×; 0: not
-//! watched), `startup_deadline_ms`, `stop_grace_ms`. Every
+//! watched), `startup_deadline_ms`, `stop_grace_ms`, and the real-time keys the supervisor
+//! applies to the process at spawn, inherited by its threads and children ([`RtOptions`]):
+//! `cpu_affinity` (CPU indices), `sched_fifo_priority` (1–99), `timer_slack_ns`. Every
 //! service also gets `LDVNAV_EPOCH_NS`, `LDVNAV_EPOCH_UNIX_NS` (the same instant as Unix time, the
 //! recordings' time origin), `LDVNAV_DOMAIN` and `LDVNAV_SERVICE_ID`.
 
@@ -80,6 +82,9 @@ struct RawService {
     heartbeat_timeout_ms: u64,
     startup_deadline_ms: u64,
     stop_grace_ms: u64,
+    cpu_affinity: Option<Vec<usize>>,
+    sched_fifo_priority: Option<u32>,
+    timer_slack_ns: Option<u64>,
 }
 
 /// Reads `key` of `t` as a `T`: one problem per bad value, naming the key, so one typo does
@@ -136,11 +141,14 @@ fn raw_service(t: &toml::Table, where_: &str, problems: &mut Vec<String>) -> Opt
             p,
         ),
         stop_grace_ms: get(t, "stop_grace_ms", default_stop_grace_ms(), where_, p),
+        cpu_affinity: get(t, "cpu_affinity", None, where_, p),
+        sched_fifo_priority: get(t, "sched_fifo_priority", None, where_, p),
+        timer_slack_ns: get(t, "timer_slack_ns", None, where_, p),
     };
     Some(r)
 }
 
-const SERVICE_KEYS: [&str; 13] = [
+const SERVICE_KEYS: [&str; 16] = [
     "id",
     "binary",
     "args",
@@ -154,6 +162,9 @@ const SERVICE_KEYS: [&str; 13] = [
     "heartbeat_timeout_ms",
     "startup_deadline_ms",
     "stop_grace_ms",
+    "cpu_affinity",
+    "sched_fifo_priority",
+    "timer_slack_ns",
 ];
 const TOP_KEYS: [&str; 5] = ["domain", "delivery", "log_dir", "group_access", "service"];
 
@@ -214,7 +225,35 @@ pub struct ServiceSpec {
     pub startup_deadline: Duration,
     /// Time between SIGTERM and SIGKILL on stop.
     pub stop_grace: Duration,
+    /// Scheduling the supervisor applies to the process at spawn.
+    pub rt: RtOptions,
 }
+
+/// Real-time scheduling of one service, applied by the supervisor to the child between fork
+/// and exec, so every thread and child the service starts inherits it. What the kernel refuses
+/// (no CAP_SYS_NICE, a CPU the machine lacks) is reported, and the service runs without it.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtOptions {
+    /// `cpu_affinity`: the CPUs (indices as in /proc/cpuinfo) the service may run on.
+    pub cpu_affinity: Option<Vec<usize>>,
+    /// `sched_fifo_priority`: SCHED_FIFO at this priority (1–99) instead of SCHED_OTHER.
+    pub sched_fifo_priority: Option<u8>,
+    /// `timer_slack_ns`: the timer slack [ns] (the kernel's default is 50 µs).
+    pub timer_slack_ns: Option<u64>,
+}
+
+impl RtOptions {
+    /// No key set.
+    pub fn is_empty(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// Highest CPU index `cpu_affinity` can name (the kernel's cpu_set_t holds this many).
+pub const MAX_CPU_INDEX: usize = rustix::thread::CpuSet::MAX_CPU - 1;
+/// Highest timer slack accepted [ns]: a second; more is a typo for a service that must wake on
+/// time.
+pub const MAX_TIMER_SLACK_NS: u64 = 1_000_000_000;
 
 /// A checked service set.
 #[derive(Debug, Clone)]
@@ -347,6 +386,11 @@ impl ServiceSet {
                 heartbeat_timeout: Duration::from_millis(r.heartbeat_timeout_ms),
                 startup_deadline: Duration::from_millis(r.startup_deadline_ms),
                 stop_grace: Duration::from_millis(r.stop_grace_ms),
+                rt: RtOptions {
+                    cpu_affinity: r.cpu_affinity.clone(),
+                    sched_fifo_priority: r.sched_fifo_priority.map(|p| p.min(99) as u8),
+                    timer_slack_ns: r.timer_slack_ns,
+                },
             });
         }
         let start_order = match start_order(&services) {
@@ -430,6 +474,15 @@ pub struct ServiceEntry {
     /// `stop_grace_ms`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stop_grace_ms: Option<u64>,
+    /// `cpu_affinity` (CPU indices).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu_affinity: Option<Vec<usize>>,
+    /// `sched_fifo_priority` (1–99).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sched_fifo_priority: Option<u32>,
+    /// `timer_slack_ns`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timer_slack_ns: Option<u64>,
 }
 
 impl SetFile {
@@ -506,10 +559,55 @@ fn check_service(
     if r.startup_deadline_ms == 0 {
         problems.push(format!("{w}: startup_deadline_ms must be > 0"));
     }
+    check_rt(r, &w, problems);
     if r.readiness == Readiness::Heartbeat && r.heartbeat_timeout_ms == 0 {
         problems.push(format!(
             "{w}: readiness = \"heartbeat\" needs heartbeat_timeout_ms > 0"
         ));
+    }
+}
+
+/// The real-time keys' ranges. A CPU index within cpu_set_t but beyond this machine is not a
+/// problem of the file (it may be written for the vehicle's computer): the kernel refuses it
+/// at spawn, and the refusal is reported.
+fn check_rt(r: &RawService, w: &str, problems: &mut Vec<String>) {
+    if let Some(cpus) = &r.cpu_affinity {
+        if cpus.is_empty() {
+            problems.push(format!(
+                "{w}: `cpu_affinity` is empty (no CPU to run on); leave the key out for every CPU"
+            ));
+        }
+        if let Some(c) = cpus.iter().find(|&&c| c > MAX_CPU_INDEX) {
+            problems.push(format!(
+                "{w}: `cpu_affinity`: CPU index {c} is beyond {MAX_CPU_INDEX}, the highest the kernel's CPU set holds"
+            ));
+        }
+        let mut sorted = cpus.clone();
+        sorted.sort_unstable();
+        if let Some(d) = sorted.windows(2).find(|p| p[0] == p[1]) {
+            problems.push(format!(
+                "{w}: `cpu_affinity`: CPU index {} given twice",
+                d[0]
+            ));
+        }
+    }
+    if let Some(p) = r.sched_fifo_priority
+        && !(1..=99).contains(&p)
+    {
+        problems.push(format!(
+            "{w}: `sched_fifo_priority` = {p} is outside 1–99 (SCHED_FIFO's priorities)"
+        ));
+    }
+    match r.timer_slack_ns {
+        // PR_SET_TIMERSLACK takes 0 as "back to the default", not as no slack.
+        Some(0) => problems.push(format!(
+            "{w}: `timer_slack_ns` = 0 would mean the kernel's default (50 µs), not none; \
+             1 is the least"
+        )),
+        Some(n) if n > MAX_TIMER_SLACK_NS => problems.push(format!(
+            "{w}: `timer_slack_ns` = {n} is above {MAX_TIMER_SLACK_NS} (1 s)"
+        )),
+        _ => {}
     }
 }
 
@@ -727,6 +825,92 @@ mod tests {
         let all = e.join("\n");
         assert!(all.contains("`a`: duplicate id"), "{all}");
         assert!(all.contains("`with space`: id must be"), "{all}");
+    }
+
+    #[test]
+    fn carries_the_real_time_keys() {
+        let s = parse(
+            r#"
+            [[service]]
+            id = "nav"
+            binary = "/bin/true"
+            cpu_affinity = [1, 0]
+            sched_fifo_priority = 99
+            timer_slack_ns = 1
+            [[service]]
+            id = "plain"
+            binary = "/bin/true"
+            "#,
+        )
+        .unwrap();
+        assert_eq!(
+            s.services[0].rt,
+            RtOptions {
+                cpu_affinity: Some(vec![1, 0]),
+                sched_fifo_priority: Some(99),
+                timer_slack_ns: Some(1),
+            }
+        );
+        assert!(s.services[1].rt.is_empty());
+        // The in-memory set file writes the same keys and gets the same options back.
+        let file = SetFile {
+            domain: "d".into(),
+            delivery: "live".into(),
+            log_dir: None,
+            service: vec![ServiceEntry {
+                id: "nav".into(),
+                binary: "/bin/true".into(),
+                cpu_affinity: Some(vec![1, 0]),
+                sched_fifo_priority: Some(99),
+                timer_slack_ns: Some(1),
+                ..ServiceEntry::default()
+            }],
+        };
+        assert_eq!(file.to_set().unwrap().services[0].rt, s.services[0].rt);
+    }
+
+    #[test]
+    fn refuses_bad_real_time_values_naming_key_and_service() {
+        let e = parse(
+            r#"
+            [[service]]
+            id = "a"
+            binary = "/bin/true"
+            cpu_affinity = []
+            sched_fifo_priority = 0
+            timer_slack_ns = 0
+            [[service]]
+            id = "b"
+            binary = "/bin/true"
+            cpu_affinity = [3, 3, 1024]
+            sched_fifo_priority = 100
+            timer_slack_ns = 1000000001
+            [[service]]
+            id = "c"
+            binary = "/bin/true"
+            cpu_affinity = [-1]
+            sched_fifo_priority = "high"
+            timer_slack_ns = 1.5
+            "#,
+        )
+        .unwrap_err();
+        let all = e.join("\n");
+        for needle in [
+            "service `a`: `cpu_affinity` is empty",
+            "service `a`: `sched_fifo_priority` = 0 is outside 1–99",
+            "service `a`: `timer_slack_ns` = 0 would mean the kernel's default",
+            "service `b`: `cpu_affinity`: CPU index 1024 is beyond 1023",
+            "service `b`: `cpu_affinity`: CPU index 3 given twice",
+            "service `b`: `sched_fifo_priority` = 100 is outside 1–99",
+            "service `b`: `timer_slack_ns` = 1000000001 is above",
+            "service `c`: `cpu_affinity`:",
+            "service `c`: `sched_fifo_priority`:",
+            "service `c`: `timer_slack_ns`:",
+        ] {
+            assert!(all.contains(needle), "missing {needle:?} in:\n{all}");
+        }
+        // Nine keys wrong, ten problems (b's CPU list has two): none hides another.
+        assert_eq!(e.len(), 10, "{all}");
     }
 
     #[test]

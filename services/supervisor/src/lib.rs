@@ -21,7 +21,8 @@ use std::time::Duration;
 use ldvnav_bus::{Bus, Delivery, Domain};
 use ldvnav_samples::{CtlRequest, CtlResponse, ctl_command, supervised_state};
 
-pub use config::{ConfigError, ServiceEntry, ServiceSet, SetFile};
+pub use config::{ConfigError, RtOptions, ServiceEntry, ServiceSet, SetFile};
+pub use process::{RtApplied, RtOutcome, split_rt};
 pub use ctl::{CtlClient, CtlError};
 pub use supervisor::{
     Event, EventKind, NAV_ROW_ID, Options, Report, Summary, SupervisorError, mode_name,
@@ -298,7 +299,8 @@ pub fn status_json(domain: &str, rows: &[CtlResponse]) -> String {
                 "lost": r.lost,
                 "imu_gaps": r.imu_gaps,
                 "imu_gap_s": r.imu_gap_s,
-                "command": r.message(),
+                "rt": split_rt(&r.message()).0,
+                "command": split_rt(&r.message()).1,
             })
         })
         .collect();
@@ -465,7 +467,25 @@ pub fn status_table(rows: &[CtlResponse]) -> String {
     }
     s.push_str("\ncommands:\n");
     for r in &rows {
-        s.push_str(&format!("  {:<12} {}\n", r.service_id(), r.message()));
+        s.push_str(&format!(
+            "  {:<12} {}\n",
+            r.service_id(),
+            split_rt(&r.message()).1
+        ));
+    }
+    let messages: Vec<(String, String)> = rows
+        .iter()
+        .map(|r| (r.service_id(), r.message()))
+        .collect();
+    let rt: Vec<(&str, &str)> = messages
+        .iter()
+        .filter_map(|(id, m)| Some((id.as_str(), split_rt(m).0?)))
+        .collect();
+    if !rt.is_empty() {
+        s.push_str("\nreal-time (set file's keys: applied or refused by the kernel):\n");
+        for (id, r) in rt {
+            s.push_str(&format!("  {id:<12} {r}\n"));
+        }
     }
     if let Some(n) = nav.first() {
         let n = NavStatus::parse(&n.message(), &service_rows);

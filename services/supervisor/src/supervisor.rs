@@ -22,7 +22,7 @@ use thiserror::Error;
 
 use crate::config::{Readiness, RestartPolicy, ServiceSet, resolve_binary, substitute};
 use crate::ctl::{CtlError, CtlServer, Pending, respond};
-use crate::process::{Launch, describe, signal_group, spawn};
+use crate::process::{Launch, RT_PREFIX, RT_SEPARATOR, RtApplied, describe, signal_group, spawn};
 
 /// The services' exit code of a usage or configuration error.
 const EXIT_CONFIG: i32 = crate::EXIT_CONFIG as i32;
@@ -289,6 +289,8 @@ struct Unit {
     /// Hangs in a row (restart-storm damping, [`MAX_LEASE_FACTOR`]).
     hangs: u32,
     reply: Option<Pending>,
+    /// What the kernel did with the real-time keys in the latest process.
+    rt: Option<RtApplied>,
 }
 
 /// Runs `set` until stopped. Returns the journal, or why startup failed.
@@ -436,6 +438,7 @@ impl<'a> Supervisor<'a> {
                 failures: 0,
                 hangs: 0,
                 reply: None,
+                rt: None,
             })
             .collect();
         let by_id = set
@@ -671,9 +674,20 @@ impl<'a> Supervisor<'a> {
             .set
             .log_dir_in(&self.domain)
             .map(|d| d.join(format!("{}.log", spec.id)));
-        match spawn(&launch, log.as_deref()) {
-            Ok(child) => {
+        match spawn(&launch, log.as_deref(), &spec.rt) {
+            Ok((child, rt)) => {
                 let pid = child.id();
+                // One warning per refusal, not one per restart: only a change is news.
+                if self.units[u].rt.as_ref() != Some(&rt) {
+                    for (key, errno) in rt.refused() {
+                        tracing::warn!(
+                            "service {}: `{key}` refused by the kernel: {}; running without it",
+                            spec.id,
+                            crate::process::errno_name(errno)
+                        );
+                    }
+                }
+                self.units[u].rt = Some(rt);
                 self.units[u].proc = Some(Proc {
                     child,
                     pid,
@@ -1056,7 +1070,13 @@ impl<'a> Supervisor<'a> {
                 ..CtlResponse::default()
             };
             r.set_service_id(&self.set.services[unit.spec].id);
-            r.set_message(&self.launch(u).command_line());
+            // The real-time outcome first: the message is cut at 192 bytes, the command line
+            // is the part that may be long.
+            let command = self.launch(u).command_line();
+            match unit.rt.as_ref().map(|a| a.summary()).filter(|s| !s.is_empty()) {
+                Some(rt) => r.set_message(&format!("{RT_PREFIX}{rt}{RT_SEPARATOR}{command}")),
+                None => r.set_message(&command),
+            }
             if let Some(p) = &unit.proc {
                 r.pid = p.pid;
                 r.uptime_ms = p.ready_at.map_or(0, |t| (now - t).as_millis() as u64);

@@ -36,6 +36,9 @@ pub struct BenchArgs {
     /// Seconds of navigation per end-to-end measurement.
     #[arg(long, default_value_t = 20.0)]
     e2e_duration_s: f64,
+    /// With the e2e table: only the rows whose label contains this (e.g. `sched_fifo`).
+    #[arg(long)]
+    e2e_rows: Option<String>,
     /// Replace the generated section of this Markdown file with the tables.
     #[arg(long)]
     write: Option<PathBuf>,
@@ -106,7 +109,7 @@ pub fn main(a: BenchArgs) -> Result<()> {
         md.push_str(&hop_table(a.hop_duration_s)?);
     }
     if matches!(a.table, Table::All | Table::E2e) {
-        md.push_str(&crate::bench_e2e::table(a.e2e_duration_s)?);
+        md.push_str(&crate::bench_e2e::table(a.e2e_duration_s, a.e2e_rows.as_deref())?);
     }
     if matches!(a.table, Table::All | Table::Throughput) {
         md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);

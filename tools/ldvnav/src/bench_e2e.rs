@@ -50,6 +50,76 @@ struct E2e {
     p999_us: f64,
     n: usize,
     cpu_pct: Vec<(String, f64)>,
+    /// The real-time keys the kernel refused, as `ctl status` reports them (`id: summary`).
+    rt_refused: Vec<String>,
+}
+
+/// Where the latency path's services may run (`cpu_affinity` in the set file).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Placement {
+    /// No key: the scheduler's choice.
+    Any,
+    /// The producers on the first CPU, the navfilter on the last.
+    Apart,
+    /// The producers and the navfilter all on the last CPU.
+    Together,
+}
+
+/// The real-time options of one e2e run: the navfilter's `--wake` and the set file's keys
+/// for the services on the latency path (imu-acq, ldv-acq, navfilter).
+#[derive(Clone, Copy, Debug)]
+struct RtRow {
+    wake: &'static str,
+    timer_slack_ns: Option<u64>,
+    placement: Placement,
+    sched_fifo_priority: Option<u32>,
+}
+
+impl RtRow {
+    const EVENT: Self = Self {
+        wake: "event",
+        timer_slack_ns: None,
+        placement: Placement::Any,
+        sched_fifo_priority: None,
+    };
+
+    fn wake(wake: &'static str) -> Self {
+        Self { wake, ..Self::EVENT }
+    }
+
+    /// `predictive, timer_slack_ns 1, cpu_affinity apart, sched_fifo_priority 10`.
+    fn label(&self) -> String {
+        let mut s = self.wake.to_string();
+        if let Some(n) = self.timer_slack_ns {
+            s.push_str(&format!(", timer_slack_ns {n}"));
+        }
+        match self.placement {
+            Placement::Any => {}
+            Placement::Apart => s.push_str(", cpu_affinity: producers / navfilter apart"),
+            Placement::Together => s.push_str(", cpu_affinity: all on one CPU"),
+        }
+        if let Some(p) = self.sched_fifo_priority {
+            s.push_str(&format!(", sched_fifo_priority {p}"));
+        }
+        s
+    }
+
+    /// Sets the keys of service `id`'s entry; a service off the latency path keeps none.
+    fn apply(&self, id: &str, e: &mut ServiceEntry) {
+        let producer = matches!(id, "imu-acq" | "ldv-acq");
+        if !producer && id != "navfilter" {
+            return;
+        }
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let (first, last) = (0, cpus - 1);
+        e.cpu_affinity = match self.placement {
+            Placement::Any => None,
+            Placement::Apart if producer => Some(vec![first]),
+            Placement::Apart | Placement::Together => Some(vec![last]),
+        };
+        e.timer_slack_ns = self.timer_slack_ns;
+        e.sched_fifo_priority = self.sched_fifo_priority;
+    }
 }
 
 /// A Foxglove viewer on the set: the viz service and a WebSocket client subscribed to every
@@ -112,17 +182,17 @@ fn free_port() -> Result<u16> {
 
 fn run_e2e(
     imu_rate_hz: f64,
-    wake: &str,
+    rt: RtRow,
     duration_s: f64,
     dir: &Path,
     viewer: Option<Viewer>,
 ) -> Result<E2e> {
-    run_e2e_on(imu_rate_hz, wake, duration_s, dir, viewer, None)
+    run_e2e_on(imu_rate_hz, rt, duration_s, dir, viewer, None)
 }
 
 fn run_e2e_on(
     imu_rate_hz: f64,
-    wake: &str,
+    rt: RtRow,
     duration_s: f64,
     dir: &Path,
     viewer: Option<Viewer>,
@@ -162,12 +232,14 @@ fn run_e2e_on(
     // that fails spoils the run, which then fails rather than measure a replacement. Each
     // service's output goes to its log in `dir`, not to the table's terminal.
     let entry = |id: &str, args: Vec<String>, after: &[&str]| -> Result<ServiceEntry> {
-        Ok(ServiceEntry {
+        let mut e = ServiceEntry {
             restart: Some("never".into()),
             startup_deadline_ms: Some(20_000),
             stop_grace_ms: Some(10_000),
             ..service_entry(id, "live", args, after)?
-        })
+        };
+        rt.apply(id, &mut e);
+        Ok(e)
     };
     let mut services = Vec::new();
     for id in ["navfilter", "align"] {
@@ -177,7 +249,7 @@ fn run_e2e_on(
                 "--stamps".into(),
                 s(&nav_stamps),
                 "--wake".into(),
-                wake.into(),
+                rt.wake.into(),
             ]);
         }
         services.push(entry(id, a, &[])?);
@@ -346,9 +418,11 @@ fn run_e2e_on(
     drop(imu);
     // The processes measured are the ones the supervisor runs, in start order (consumers,
     // then producers), as `ctl status` lists them.
-    let mut pids = service_pids(&domain)?;
+    let (mut pids, mut rt_refused) = service_pids(&domain)?;
     if let Some(d) = &domain_a {
-        pids.extend(service_pids(d)?);
+        let (p, r) = service_pids(d)?;
+        pids.extend(p);
+        rt_refused.extend(r);
     }
     let cpu0: Vec<Option<u64>> = pids.iter().map(|(_, pid)| proc_cpu_ns(*pid)).collect();
     let w0 = monotonic_ns();
@@ -412,6 +486,7 @@ fn run_e2e_on(
         p999_us: percentile(&lat, 99.9) / 1e3,
         n: lat.len(),
         cpu_pct,
+        rt_refused,
     })
 }
 
@@ -440,17 +515,32 @@ fn wait_ready(domain: &Domain, supervisor: &ldvnav_supervisor::Background) -> Re
 }
 
 /// (id, pid) of every service of the set in `domain`, in start order, from its supervisor's
-/// status (`ldvnav ctl status`); an error if one is not running.
-fn service_pids(domain: &Domain) -> Result<Vec<(String, u32)>> {
+/// status (`ldvnav ctl status`), an error if one is not running; and the real-time outcome
+/// of every service where the kernel refused a key.
+fn service_pids(domain: &Domain) -> Result<(Vec<(String, u32)>, Vec<String>)> {
     let rows = ldvnav_supervisor::status_rows(domain, Duration::from_secs(10))
         .context("the e2e set's status")?;
-    rows.iter()
+    let services: Vec<_> = rows
+        .iter()
         .filter(|r| r.service_id() != ldvnav_supervisor::NAV_ROW_ID)
+        .collect();
+    let pids = services
+        .iter()
         .map(|r| match r.pid {
             0 => bail!("{} is not running", r.service_id()),
             pid => Ok((r.service_id(), pid)),
         })
-        .collect()
+        .collect::<Result<_>>()?;
+    let refused = services
+        .iter()
+        .filter_map(|r| {
+            let m = r.message();
+            let rt = ldvnav_supervisor::split_rt(&m).0?;
+            rt.contains("refused")
+                .then(|| format!("{}: {rt}", r.service_id()))
+        })
+        .collect();
+    Ok((pids, refused))
 }
 
 /// How close to the newest IMU sample a solution must be for the set to count as caught up
@@ -507,25 +597,72 @@ fn set_key(text: &str, section: &str, key: &str, value: &str) -> Result<String> 
     Ok(out)
 }
 
-/// Table 2.
-pub fn table(duration_s: f64) -> Result<String> {
+/// Table 2's runs: the 200 Hz study of the real-time options (issue 17), the 1000 Hz pair,
+/// and the vehicle set's case with a viewer.
+fn table_runs() -> Vec<(f64, RtRow, bool)> {
+    let slack = |wake| RtRow {
+        timer_slack_ns: Some(1),
+        ..RtRow::wake(wake)
+    };
+    let fifo = |r: RtRow| RtRow {
+        sched_fifo_priority: Some(RT_PRIORITY),
+        ..r
+    };
+    let placed = |r: RtRow, placement| RtRow { placement, ..r };
+    vec![
+        (200.0, RtRow::EVENT, false),
+        (200.0, RtRow::wake("predictive"), false),
+        (200.0, slack("predictive"), false),
+        (200.0, placed(slack("predictive"), Placement::Apart), false),
+        (200.0, placed(slack("predictive"), Placement::Together), false),
+        (200.0, fifo(slack("predictive")), false),
+        (200.0, fifo(slack("event")), false),
+        (
+            200.0,
+            fifo(placed(slack("predictive"), Placement::Apart)),
+            false,
+        ),
+        (1000.0, RtRow::EVENT, false),
+        (1000.0, RtRow::wake("predictive"), false),
+        (200.0, VEHICLE, true),
+    ]
+}
+
+/// The SCHED_FIFO priority of the study's rows: above every SCHED_OTHER task, far below the
+/// kernel's own real-time threads (which run at 50 and above).
+const RT_PRIORITY: u32 = 10;
+
+/// The options config/vehicle.toml gives the latency path (keep the two in step).
+const VEHICLE: RtRow = RtRow {
+    wake: "event",
+    timer_slack_ns: Some(1),
+    placement: Placement::Any,
+    sched_fifo_priority: Some(RT_PRIORITY),
+};
+
+/// Table 2; `only`: the rows whose label contains it (all when None).
+pub fn table(duration_s: f64, only: Option<&str>) -> Result<String> {
     let dir = std::env::temp_dir().join(format!("ldvnav-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut s = String::from(
         "### 2. End to end, real time: IMU sample published → navigation solution published\n\n\
-         | IMU / LDV rate | navfilter wake-up | p50 [µs] | p99 [µs] | p99.9 [µs] | samples | CPU [% of a core]: navfilter, align, imu-acq, ldv-acq |\n\
+         | IMU / LDV rate | navfilter wake-up; set-file keys of imu-acq, ldv-acq, navfilter | p50 [µs] | p99 [µs] | p99.9 [µs] | samples | CPU [% of a core]: navfilter, align, imu-acq, ldv-acq |\n\
          |---|---|---|---|---|---|---|\n",
     );
-    // The four runs without a viewer, then the vehicle set's case (200 Hz, event wake-up)
-    // with the viz serving a Foxglove viewer that subscribed to everything.
-    let runs = [
-        (200.0, "event", false),
-        (200.0, "predictive", false),
-        (1000.0, "event", false),
-        (1000.0, "predictive", false),
-        (200.0, "event", true),
-    ];
-    for (rate, wake, with_viewer) in runs {
+    let mut refusals = Vec::new();
+    for (rate, rt, with_viewer) in table_runs() {
+        let label = if with_viewer {
+            format!(
+                "{} (the vehicle set's), Foxglove viewer on the viz (CPU: navfilter, align, viz, imu-acq, ldv-acq)",
+                rt.label()
+            )
+        } else {
+            rt.label()
+        };
+        let row = format!("{rate:.0} Hz {label}");
+        if only.is_some_and(|o| !row.contains(o)) {
+            continue;
+        }
         let viewer = with_viewer
             .then(|| {
                 std::net::TcpListener::bind("127.0.0.1:0")
@@ -533,21 +670,20 @@ pub fn table(duration_s: f64) -> Result<String> {
                     .map(|a| Viewer { port: a.port() })
             })
             .transpose()?;
-        let r = run_e2e(rate, wake, duration_s, &dir, viewer)?;
+        let r = run_e2e(rate, rt, duration_s, &dir, viewer)?;
         let cpu: Vec<String> = r.cpu_pct.iter().map(|(_, c)| format!("{c:.2}")).collect();
         eprintln!(
-            "e2e {rate} Hz {wake} viewer {with_viewer}: p50 {:.1} µs, cpu {:?}",
-            r.p50_us, r.cpu_pct
+            "e2e {row}: p50 {:.1} µs, p99 {:.1} µs, cpu {:?}, refused {:?}",
+            r.p50_us, r.p99_us, r.cpu_pct, r.rt_refused
         );
-        let label = if with_viewer {
-            format!(
-                "{wake}, Foxglove viewer on the viz (CPU: navfilter, align, viz, imu-acq, ldv-acq)"
-            )
+        let mark = if r.rt_refused.is_empty() {
+            String::new()
         } else {
-            wake.to_string()
+            refusals.push(format!("{row}: {}", r.rt_refused.join("; ")));
+            " (refused, see below)".to_string()
         };
         s.push_str(&format!(
-            "| {rate:.0} / 100 Hz | {label} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+            "| {rate:.0} / 100 Hz | {label}{mark} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
             r.p50_us,
             r.p99_us,
             r.p999_us,
@@ -562,10 +698,19 @@ pub fn table(duration_s: f64) -> Result<String> {
          CLOCK_MONOTONIC). The LDV stamps coincide with every other IMU stamp at 200 Hz, so \
          half the solutions also wait for the LDV sample of the same instant (the merge \
          releases the IMU sample before an LDV one only when no LDV sample can come first). \
-         The last row adds the viz service and a Foxglove WebSocket viewer \
-         (tests/python/foxglove_client.py) subscribed to all its channels, connected \
-         before the measurement.\n\n"
+         The set-file keys (`timer_slack_ns`, `cpu_affinity`, `sched_fifo_priority`, applied by \
+         the supervisor at spawn) go to imu-acq, ldv-acq and navfilter; \"apart\": the producers \
+         on CPU 0, the navfilter on the last CPU; \"one CPU\": all three on the last. \
+         The last row is the vehicle set's own options (config/vehicle.toml) with the viz \
+         service and a Foxglove WebSocket viewer (tests/python/foxglove_client.py) subscribed \
+         to all its channels, connected before the measurement.\n\n"
     ));
+    if !refusals.is_empty() {
+        s.push_str(&format!(
+            "Refused by the kernel (the row ran without it): {}.\n\n",
+            refusals.join("; ")
+        ));
+    }
     std::fs::remove_dir_all(&dir).ok();
     Ok(s)
 }
@@ -591,10 +736,10 @@ pub fn bridge_table(duration_s: f64) -> Result<String> {
          bridge CPU per 1 k samples/s [% of a core] |\n|---|---|---|---|---|---|---|---|\n",
     );
     let rate = 200.0;
-    let one = run_e2e(rate, "event", duration_s, &dir, None)?;
+    let one = run_e2e(rate, RtRow::EVENT, duration_s, &dir, None)?;
     let two = run_e2e_on(
         rate,
-        "event",
+        RtRow::EVENT,
         duration_s,
         &dir,
         None,
