@@ -168,3 +168,69 @@ fn applies_affinity_policy_and_slack_and_reports_refusals() {
         "{table}"
     );
 }
+
+/// The refusal path on a machine where SCHED_FIFO is allowed: a supervisor started from a
+/// thread without CAP_SYS_NICE in its effective set (capabilities are per thread, and a new
+/// thread and a forked child inherit its sets) is refused with EPERM wherever RLIMIT_RTPRIO
+/// is 0, as on a vehicle computer where the set runs as an ordinary user.
+#[test]
+fn reports_a_refused_sched_fifo_and_keeps_the_service() {
+    use rustix::thread::{CapabilitySet, capabilities, set_capabilities};
+    use rustix::process::{Resource, getrlimit, setrlimit};
+    // Without CAP_SYS_NICE the soft RLIMIT_RTPRIO is the highest priority allowed: 0 (the
+    // usual default) makes every SCHED_FIFO request EPERM. Lowering a soft limit is always
+    // allowed; the other test's services keep CAP_SYS_NICE, which ignores the limit.
+    let mut rtprio = getrlimit(Resource::Rtprio);
+    rtprio.current = Some(0);
+    setrlimit(Resource::Rtprio, rtprio).unwrap();
+    let text = "[[service]]\nid = \"fifo\"\nbinary = \"/bin/sh\"\n\
+                args = [\"-c\", \"sleep 60 & wait\"]\nreadiness = \"spawned\"\n\
+                heartbeat_timeout_ms = 0\nrestart = \"never\"\nsched_fifo_priority = 10\n\
+                timer_slack_ns = 1000\n";
+    let set = ServiceSet::parse(text, Path::new("/")).unwrap();
+    let domain = Domain::unique("rtno");
+    let d = domain.clone();
+    let sup = std::thread::spawn(move || {
+        let mut caps = capabilities(None).unwrap();
+        caps.effective.remove(CapabilitySet::SYS_NICE);
+        set_capabilities(None, caps).unwrap();
+        Background::start(
+            set,
+            Options {
+                domain: Some(d),
+                ..Options::default()
+            },
+        )
+    })
+    .join()
+    .unwrap();
+    // This thread keeps its own capabilities.
+    assert!(
+        capabilities(None)
+            .unwrap()
+            .effective
+            .contains(CapabilitySet::SYS_NICE)
+    );
+    let t0 = Instant::now();
+    let (pid, message) = loop {
+        let rows = ldvnav_supervisor::status_rows(&domain, Duration::from_secs(2)).ok();
+        if let Some(r) = rows.as_ref().and_then(|r| r.iter().find(|r| r.pid != 0)) {
+            break (r.pid, r.message());
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "the set did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let kid = child_of(pid);
+    let seen = [pid, kid].map(|p| (sched_of(p), timer_slack_ns(p)));
+    let still_running = !sup.is_finished();
+    sup.stop().unwrap();
+    domain.remove_leftovers();
+    assert_eq!(
+        split_rt(&message).0,
+        Some("sched_fifo_priority=10 refused (EPERM (1)), timer_slack_ns=1000 applied"),
+        "{message}"
+    );
+    // SCHED_OTHER, and the slack that a SCHED_OTHER task does get.
+    assert_eq!(seen, [((0, 0), 1000); 2]);
+    assert!(still_running);
+}
