@@ -282,7 +282,15 @@ impl SensorInput {
                 let due = s.track.last_arrival_ns + s.silence_ns;
                 wait = wait.min(Duration::from_nanos(due.saturating_sub(now)).max(MIN_POLL));
             }
+            // Only while the IMU sample is what the merge waits for: a head held for another
+            // stream (the LDV sample of the same instant) comes with its event, long before
+            // the next IMU sample the predictive sleep would wait for.
+            let waits_for_imu = self
+                .merge
+                .blocked_on()
+                .is_none_or(|j| self.streams[j].kind == StreamKind::Imu);
             if let Some(p) = self.predictive
+                && waits_for_imu
                 && let Some(due) = p.next_due_ns()
                 && due + crate::wake::SPIN_NS > now
                 && due < now + wait.as_nanos() as u64
