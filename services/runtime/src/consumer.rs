@@ -38,8 +38,10 @@ pub struct ConsumerArgs {
     #[arg(long, default_value_t = 30.0)]
     pub resume_max_age_s: f64,
     /// Wake-up on the IMU stream in live runs: `predictive` sleeps until just before the next
-    /// expected sample and polls (lower latency), `event` waits for every notification.
-    #[arg(long, value_enum, default_value = "predictive")]
+    /// expected sample and polls, `event` waits for every notification. Event by default: on
+    /// a loaded machine the polling spin costs the process its wake-up preference and the
+    /// latency goes to milliseconds unless it runs SCHED_FIFO (BENCHMARKS.md, table 2).
+    #[arg(long, value_enum, default_value = "event")]
     pub wake: WakeArg,
 }
 

@@ -22,8 +22,8 @@ use ldvnav_bus::{Bus, Delivery, Domain};
 use ldvnav_samples::{CtlRequest, CtlResponse, ctl_command, supervised_state};
 
 pub use config::{ConfigError, RtOptions, ServiceEntry, ServiceSet, SetFile};
-pub use process::{RtApplied, RtOutcome, split_rt};
 pub use ctl::{CtlClient, CtlError};
+pub use process::{RtApplied, RtOutcome, split_rt};
 pub use supervisor::{
     Event, EventKind, NAV_ROW_ID, Options, Report, Summary, SupervisorError, mode_name,
     nav_summary, run,
@@ -473,10 +473,8 @@ pub fn status_table(rows: &[CtlResponse]) -> String {
             split_rt(&r.message()).1
         ));
     }
-    let messages: Vec<(String, String)> = rows
-        .iter()
-        .map(|r| (r.service_id(), r.message()))
-        .collect();
+    let messages: Vec<(String, String)> =
+        rows.iter().map(|r| (r.service_id(), r.message())).collect();
     let rt: Vec<(&str, &str)> = messages
         .iter()
         .filter_map(|(id, m)| Some((id.as_str(), split_rt(m).0?)))

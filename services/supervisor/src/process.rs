@@ -74,7 +74,11 @@ impl RtApplied {
             ));
         }
         if let Some(p) = a.sched_fifo_priority {
-            v.push(("sched_fifo_priority", p.to_string(), self.sched_fifo_priority));
+            v.push((
+                "sched_fifo_priority",
+                p.to_string(),
+                self.sched_fifo_priority,
+            ));
         }
         if let Some(n) = a.timer_slack_ns {
             v.push(("timer_slack_ns", n.to_string(), self.timer_slack_ns));
@@ -232,7 +236,10 @@ impl RtPlan {
             cpus: rt.cpu_affinity.as_ref().map(|list| {
                 let mut set = rustix::thread::CpuSet::new();
                 // The parse checked every index against CpuSet::MAX_CPU.
-                for &c in list.iter().filter(|&&c| c < rustix::thread::CpuSet::MAX_CPU) {
+                for &c in list
+                    .iter()
+                    .filter(|&&c| c < rustix::thread::CpuSet::MAX_CPU)
+                {
                     set.set(c);
                 }
                 set

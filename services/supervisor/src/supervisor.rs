@@ -1073,7 +1073,12 @@ impl<'a> Supervisor<'a> {
             // The real-time outcome first: the message is cut at 192 bytes, the command line
             // is the part that may be long.
             let command = self.launch(u).command_line();
-            match unit.rt.as_ref().map(|a| a.summary()).filter(|s| !s.is_empty()) {
+            match unit
+                .rt
+                .as_ref()
+                .map(|a| a.summary())
+                .filter(|s| !s.is_empty())
+            {
                 Some(rt) => r.set_message(&format!("{RT_PREFIX}{rt}{RT_SEPARATOR}{command}")),
                 None => r.set_message(&command),
             }

@@ -38,12 +38,15 @@ fn timer_slack_ns(pid: u32) -> u64 {
 fn child_of(pid: u32) -> u32 {
     let t0 = Instant::now();
     loop {
-        let c = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
-            .unwrap_or_default();
+        let c =
+            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
         if let Some(c) = c.split_whitespace().next() {
             return c.parse().unwrap();
         }
-        assert!(t0.elapsed() < Duration::from_secs(20), "{pid} started no child");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{pid} started no child"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -62,7 +65,10 @@ fn running(domain: &Domain) -> Vec<(String, u32, String)> {
                 return rows;
             }
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "the set did not start");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the set did not start"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -119,7 +125,10 @@ fn applies_affinity_policy_and_slack_and_reports_refusals() {
     let (rt, command) = split_rt(&pinned.2);
     let rt = rt.unwrap_or_else(|| panic!("no real-time outcome in {:?}", pinned.2));
     assert!(command.starts_with("/bin/sh -c"), "{command}");
-    assert!(rt.contains(&format!("cpu_affinity=[{last}] applied")), "{rt}");
+    assert!(
+        rt.contains(&format!("cpu_affinity=[{last}] applied")),
+        "{rt}"
+    );
     let fifo = rt.contains("sched_fifo_priority=10 applied");
     for (cpus, (prio, policy), slack) in &seen {
         assert_eq!(cpus, &last.to_string());
@@ -131,7 +140,10 @@ fn applies_affinity_policy_and_slack_and_reports_refusals() {
         if fifo {
             assert_eq!((*prio, *policy), (10, 1), "{rt}");
             assert_eq!(*slack, 0);
-            assert!(rt.contains("timer_slack_ns=1000 superseded (0 in effect)"), "{rt}");
+            assert!(
+                rt.contains("timer_slack_ns=1000 superseded (0 in effect)"),
+                "{rt}"
+            );
         } else {
             assert_eq!(*slack, 1000);
             assert!(rt.contains("timer_slack_ns=1000 applied"), "{rt}");
@@ -149,11 +161,11 @@ fn applies_affinity_policy_and_slack_and_reports_refusals() {
     assert_eq!(nowhere_cpus, own);
     assert!(still_running);
     assert!(
-        !report.events.iter().any(|e| e.t_ns < t_stop
-            && matches!(
-                e.kind,
-                ldvnav_supervisor::EventKind::Exited { .. }
-            )),
+        !report
+            .events
+            .iter()
+            .any(|e| e.t_ns < t_stop
+                && matches!(e.kind, ldvnav_supervisor::EventKind::Exited { .. })),
         "{:?}",
         report.events
     );
@@ -163,8 +175,16 @@ fn applies_affinity_policy_and_slack_and_reports_refusals() {
         .unwrap_or_else(|| panic!("no real-time section in:\n{table}"))
         .1;
     assert!(
-        section.lines().any(|l| l.split_whitespace().collect::<Vec<_>>()
-            == ["nowhere", "cpu_affinity=[1023]", "refused", "(EINVAL", "(22))"]),
+        section
+            .lines()
+            .any(|l| l.split_whitespace().collect::<Vec<_>>()
+                == [
+                    "nowhere",
+                    "cpu_affinity=[1023]",
+                    "refused",
+                    "(EINVAL",
+                    "(22))"
+                ]),
         "{table}"
     );
 }
@@ -175,8 +195,8 @@ fn applies_affinity_policy_and_slack_and_reports_refusals() {
 /// is 0, as on a vehicle computer where the set runs as an ordinary user.
 #[test]
 fn reports_a_refused_sched_fifo_and_keeps_the_service() {
-    use rustix::thread::{CapabilitySet, capabilities, set_capabilities};
     use rustix::process::{Resource, getrlimit, setrlimit};
+    use rustix::thread::{CapabilitySet, capabilities, set_capabilities};
     // Without CAP_SYS_NICE the soft RLIMIT_RTPRIO is the highest priority allowed: 0 (the
     // usual default) makes every SCHED_FIFO request EPERM. Lowering a soft limit is always
     // allowed; the other test's services keep CAP_SYS_NICE, which ignores the limit.
@@ -217,7 +237,10 @@ fn reports_a_refused_sched_fifo_and_keeps_the_service() {
         if let Some(r) = rows.as_ref().and_then(|r| r.iter().find(|r| r.pid != 0)) {
             break (r.pid, r.message());
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "the set did not start");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the set did not start"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     let kid = child_of(pid);

@@ -109,7 +109,10 @@ pub fn main(a: BenchArgs) -> Result<()> {
         md.push_str(&hop_table(a.hop_duration_s)?);
     }
     if matches!(a.table, Table::All | Table::E2e) {
-        md.push_str(&crate::bench_e2e::table(a.e2e_duration_s, a.e2e_rows.as_deref())?);
+        md.push_str(&crate::bench_e2e::table(
+            a.e2e_duration_s,
+            a.e2e_rows.as_deref(),
+        )?);
     }
     if matches!(a.table, Table::All | Table::Throughput) {
         md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);

@@ -84,7 +84,10 @@ impl RtRow {
     };
 
     fn wake(wake: &'static str) -> Self {
-        Self { wake, ..Self::EVENT }
+        Self {
+            wake,
+            ..Self::EVENT
+        }
     }
 
     /// `predictive, timer_slack_ns 1, cpu_affinity apart, sched_fifo_priority 10`.
@@ -614,7 +617,11 @@ fn table_runs() -> Vec<(f64, RtRow, bool)> {
         (200.0, RtRow::wake("predictive"), false),
         (200.0, slack("predictive"), false),
         (200.0, placed(slack("predictive"), Placement::Apart), false),
-        (200.0, placed(slack("predictive"), Placement::Together), false),
+        (
+            200.0,
+            placed(slack("predictive"), Placement::Together),
+            false,
+        ),
         (200.0, fifo(slack("predictive")), false),
         (200.0, fifo(slack("event")), false),
         (
