@@ -517,10 +517,13 @@ fn wait_ready(domain: &Domain, supervisor: &ldvnav_supervisor::Background) -> Re
     }
 }
 
+/// A service's id and pid.
+type ServicePid = (String, u32);
+
 /// (id, pid) of every service of the set in `domain`, in start order, from its supervisor's
 /// status (`ldvnav ctl status`), an error if one is not running; and the real-time outcome
 /// of every service where the kernel refused a key.
-fn service_pids(domain: &Domain) -> Result<(Vec<(String, u32)>, Vec<String>)> {
+fn service_pids(domain: &Domain) -> Result<(Vec<ServicePid>, Vec<String>)> {
     let rows = ldvnav_supervisor::status_rows(domain, Duration::from_secs(10))
         .context("the e2e set's status")?;
     let services: Vec<_> = rows

@@ -98,6 +98,7 @@ impl TestSet {
                 startup_deadline_ms: Some(60_000),
                 // As long as a test waits for a service's exit after SIGTERM.
                 stop_grace_ms: Some(10_000),
+                ..ServiceEntry::default()
             });
             return;
         }
