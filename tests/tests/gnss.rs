@@ -402,3 +402,60 @@ fn ldv_gnss_on_a_mems_imu_starts_from_gnss_and_bridges_an_outage() {
 fn errors_all(d: &Data, nav: &[NavSolution]) -> Vec<(f64, [f64; 3], [f64; 3])> {
     errors_every(d, nav, 100_000_000)
 }
+
+/// The position-only start (level at rest, heading from fitting the IMU's path to the fixes)
+/// whatever way the car faces at power-up: the level frame's Earth rate and Coriolis terms
+/// are the true ones only in the fitted heading, so a start facing away from north must
+/// navigate as well as one facing north. The issue 20 peer's drive class (white 2.5 m / 5 m
+/// position-only fixes, navigation-grade IMU), route 1, the first 300 s; the ten routes of
+/// `ldvnav study gnss` reach 0.65–0.78 m RMS without outages from either start (RESULTS.md),
+/// so 1.5 m is twice the worst, where a frame left at heading 0 drifts by tens of metres.
+#[test]
+fn position_only_start_navigates_whatever_the_start_heading() {
+    let template =
+        Scenario::load(config_path("scenarios", "peer-gnss.toml")).expect("peer scenario");
+    let g = template.route.expect("route generator");
+    for heading_deg in [0.0_f64, 135.0, -100.0] {
+        let mut start = template.start;
+        start.heading_rad = heading_deg.to_radians();
+        let sc = template
+            .with_generated_route(1, &g.params, start)
+            .expect("route");
+        let opts = SimOptions {
+            noise_seed: 1001,
+            vehicle_seed: 1,
+            perfect: false,
+        };
+        let mut d = Data {
+            imu: Vec::new(),
+            gps: Vec::new(),
+            truth: Vec::new(),
+        };
+        for s in Simulator::new(&sc, opts).expect("simulator") {
+            match s {
+                SimSample::Truth(t) if t.t_ns > 300_000_000_000 => break,
+                SimSample::Truth(t) => d.truth.push(t),
+                SimSample::Imu(x) => d.imu.push(x),
+                SimSample::Gps(x) => d.gps.push(x),
+                SimSample::Ldv(_) => {}
+            }
+        }
+        assert!(
+            d.gps
+                .iter()
+                .all(|f| f.status & ldvnav_samples::gps_status::VELOCITY_VALID == 0),
+            "the peer's receiver gives position only"
+        );
+        let nav = navigate(config(&sc), &d, &d.gps);
+        let e = errors_all(&d, &nav);
+        let rms = (e.iter().map(|x| x.1[0].hypot(x.1[1]).powi(2)).sum::<f64>()
+            / e.len().max(1) as f64)
+            .sqrt();
+        println!(
+            "start heading {heading_deg}°: horizontal RMS {rms:.3} m over {} solutions",
+            e.len()
+        );
+        assert!(e.len() > 1000, "too few solutions: {}", e.len());
+        assert!(rms < 1.5, "start heading {heading_deg}°: RMS {rms:.3} m");
+    }
+}

@@ -95,10 +95,76 @@ struct Wander {
     moving_from_ns: u64,
     /// (IMU path, fix) ENU from `origin` at each fix since the rest began [m].
     pairs: Vec<(Vector3<f64>, Vector3<f64>)>,
+    /// The increments since the rest's end, and how many of them each pair's path had.
+    incs: Vec<Increment>,
+    pair_incs: Vec<usize>,
     /// Horizontal σ of the fixes [m].
     sigma_h_m: f64,
     /// C_b^n of the rest in the level frame.
     c_rest: Matrix3<f64>,
+}
+
+/// The least-squares rotation about the vertical of the IMU path onto the fixes: the
+/// centroids, Σ a·b and Σ a × b of the offsets from them, and the path's spread Σ |a|².
+struct Fit {
+    cw: Vector3<f64>,
+    cn: Vector3<f64>,
+    dot: f64,
+    cross: f64,
+    spread: f64,
+}
+
+impl Wander {
+    fn fit(&self) -> Fit {
+        let m = self.pairs.len().max(1) as f64;
+        let (cw, cn) = self
+            .pairs
+            .iter()
+            .fold((Vector3::zeros(), Vector3::zeros()), |(a, b), (p, q)| {
+                (a + p / m, b + q / m)
+            });
+        let (mut dot, mut cross, mut spread) = (0.0, 0.0, 0.0);
+        for (p, q) in &self.pairs {
+            let (a, b) = ((p - cw).xy(), (q - cn).xy());
+            dot += a.dot(&b);
+            cross += a.x * b.y - a.y * b.x;
+            spread += a.norm_squared();
+        }
+        Fit {
+            cw,
+            cn,
+            dot,
+            cross,
+            spread,
+        }
+    }
+
+    /// Navigates the stretch since the rest again with the rest's attitude turned by `yaw`
+    /// about the vertical, replacing each pair's IMU path; false if the mechanization refuses.
+    fn renavigate(&mut self, yaw: f64) -> bool {
+        let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
+        self.c_rest = rot * self.c_rest;
+        let q_nb =
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(self.c_rest));
+        let mut mech = Mechanization::new(NavState {
+            t_ns: self.moving_from_ns,
+            pos: self.origin,
+            vel_enu: Vector3::zeros(),
+            q_nb,
+        });
+        let mut k = 0;
+        for n in 0..=self.incs.len() {
+            if n > 0 && mech.update(&self.incs[n - 1]).is_err() {
+                return false;
+            }
+            while k < self.pairs.len() && self.pair_incs[k] == n {
+                self.pairs[k].0 = earth::geodetic_to_enu(&mech.state().pos, &self.origin);
+                k += 1;
+            }
+        }
+        self.mech = mech;
+        true
+    }
 }
 
 /// Longest IMU-only stretch a position-only alignment uses [s]: the level frame's errors
@@ -126,10 +192,12 @@ impl Level {
             self.f_sq_sum += (inc.dv / inc.dt_s).norm_squared();
         }
         self.steps += 1;
-        if let Some(w) = self.wander.as_deref_mut()
-            && w.mech.update(inc).is_err()
-        {
-            self.wander = None;
+        if let Some(w) = self.wander.as_deref_mut() {
+            if w.mech.update(inc).is_err() {
+                self.wander = None;
+            } else {
+                w.incs.push(*inc);
+            }
         }
     }
 
@@ -204,6 +272,7 @@ impl Level {
                 &Vector3::new(0.0, 1.0, 0.0),
             )?;
             pairs.push((Vector3::zeros(), earth::geodetic_to_enu(&pos, &origin)));
+            let pair_incs = vec![0; pairs.len()];
             let q_nb =
                 UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_nb));
             self.wander = Some(Box::new(Wander {
@@ -218,6 +287,8 @@ impl Level {
                 rest_dt,
                 moving_from_ns: s.t_ns,
                 pairs,
+                incs: Vec::new(),
+                pair_incs,
                 sigma_h_m: sigma_h,
                 c_rest: c_nb,
             }));
@@ -233,22 +304,13 @@ impl Level {
             earth::geodetic_to_enu(&st.pos, &w.origin),
             earth::geodetic_to_enu(&pos, &w.origin),
         ));
+        w.pair_incs.push(w.incs.len());
         w.sigma_h_m = w.sigma_h_m.max(sigma_h);
         let speed = st.vel_enu.xy().norm();
         let m = w.pairs.len() as f64;
-        let (cw, cn) = w
-            .pairs
-            .iter()
-            .fold((Vector3::zeros(), Vector3::zeros()), |(a, b), (p, q)| {
-                (a + p / m, b + q / m)
-            });
-        let (mut dot, mut cross, mut spread) = (0.0, 0.0, 0.0);
-        for (p, q) in &w.pairs {
-            let (a, b) = ((p - cw).xy(), (q - cn).xy());
-            dot += a.dot(&b);
-            cross += a.x * b.y - a.y * b.x;
-            spread += a.norm_squared();
-        }
+        let Fit {
+            dot, cross, spread, ..
+        } = w.fit();
         let gc = &cfg.gnss;
         // The fit's heading σ: the fixes' horizontal σ over the path's spread about its
         // centroid (a rotation's least squares).
@@ -260,6 +322,18 @@ impl Level {
         {
             return None;
         }
+        // The level frame ran with heading 0, so its Earth rate and Coriolis terms were the true
+        // ones only for a vehicle facing north (at 28° latitude a wrong heading tilts it by up
+        // to 2 ω_ie cos L sin(α/2) ≈ 0.007°/s). Navigate the stretch again from the rest in the
+        // fitted heading; what is left to fit is that heading's own error.
+        if !w.renavigate(cross.atan2(dot)) {
+            self.wander = None;
+            return None;
+        }
+        let st = *w.mech.state();
+        let Fit {
+            cw, cn, dot, cross, ..
+        } = w.fit();
         let alpha = cross.atan2(dot);
         let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), alpha);
         // The IMU's own errors over the stretch, 1σ: the level from the accelerometer bias at
@@ -271,9 +345,13 @@ impl Level {
         let tilt = (cfg.imu.gyro_bias_rad_per_s * t).max(1e-6);
         let heading = sigma_fit.hypot(cfg.imu.gyro_bias_rad_per_s * t);
         let vel = rot * st.vel_enu;
-        let vel_sigma = (speed * heading)
-            .hypot(g.norm() * tilt * t)
-            .max(gc.velocity_sigma_m_per_s);
+        // The velocity's error is the heading's rotation of it (in the covariance through
+        // `heading_map`) plus what the tilt, the accelerometer bias (the level cancels it only
+        // until the vehicle turns) and the accelerometer noise add over the stretch.
+        let accel_bias = filter_config(cfg).kf.initial.accel_bias_m_per_s2.x;
+        let vel_sigma = (g.norm() * tilt * t)
+            .hypot(accel_bias * t)
+            .hypot(cfg.imu.accel_vrw_m_per_s_per_sqrt_s * t.sqrt());
         // Position: the fitted path at this fix (the fixes' mean offset from the rotated path).
         let fitted = cn + rot * (earth::geodetic_to_enu(&st.pos, &w.origin) - cw);
         let up = w.pairs.iter().map(|(p, q)| q.z - p.z).sum::<f64>() / m;
@@ -289,17 +367,23 @@ impl Level {
         let s_map = Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0) / g.norm();
         let c_rest = rot.to_rotation_matrix().into_inner() * w.c_rest;
         let level_bias_map = Some(s_map * c_rest);
+        // A heading error δα of the fit turns the velocity and the path's offset from the
+        // fixes' centroid: δv = δα ẑ × v, δr = δα ẑ × (r − c), with φ_U = −δα.
+        let turn = |v: &Vector3<f64>| Vector3::new(v.y, -v.x, 0.0);
+        let heading_map = Some((turn(&vel), turn(&(fitted - cn))));
         self.wander = None;
         Some(TrackStart {
             level_bias_map,
+            heading_map,
             state: NavState {
                 t_ns: s.t_ns,
                 pos: imu_pos,
                 vel_enu: vel,
                 q_nb,
             },
-            // Three times the 1σ: the model leaves out the level frame's Earth-rate and
-            // Coriolis terms (heading 0 instead of the true one) over the stretch.
+            // Three times the 1σ: the model leaves out the Earth-rate and Coriolis terms of
+            // the fitted heading's own error and the gyros' cross-coupling in the stretch's
+            // turns.
             att_sigma_rad: Vector3::new(3.0 * tilt, 3.0 * tilt, 3.0 * heading),
             vel_sigma_m_per_s: 3.0 * vel_sigma,
         })
@@ -483,6 +567,9 @@ impl GnssNavigator {
         if let Some(m) = &start.level_bias_map {
             filter.correlate_level_with_accel_bias(m);
         }
+        if let Some((j_v, j_r)) = &start.heading_map {
+            filter.correlate_path_with_heading(&start.state.pos, j_v, j_r);
+        }
         let mech = Mechanization::new(start.state);
         self.run = Some(Box::new(Running {
             pacer: Pacer::new(0, true),
@@ -505,6 +592,10 @@ pub(crate) struct TrackStart {
     /// A level from the accelerometers at rest: the map from the accelerometer bias error
     /// state to the attitude error it left (`GnssInsFilter::correlate_level_with_accel_bias`).
     pub level_bias_map: Option<Matrix3<f64>>,
+    /// A heading from rotating an IMU path onto the fixes: the velocity's and the position's
+    /// derivatives by the heading error state φ_U, (j_v, j_r) ENU
+    /// (`GnssInsFilter::correlate_path_with_heading`).
+    pub heading_map: Option<(Vector3<f64>, Vector3<f64>)>,
 }
 
 /// The alignment from GNSS at fix `s`, given `lv` (the specific force summed since the
@@ -554,6 +645,7 @@ pub(crate) fn track_start(cfg: &FusionConfig, lv: &Level, s: &GpsFix) -> Option<
         ),
         vel_sigma_m_per_s: sigma_v,
         level_bias_map: None,
+        heading_map: None,
     })
 }
 

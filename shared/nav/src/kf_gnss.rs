@@ -454,6 +454,33 @@ impl GnssInsFilter {
         self.p0 = self.p;
     }
 
+    /// Sets the velocity and position errors' covariance with the heading error for a start
+    /// whose heading is a rotation of an otherwise accurate IMU path about the vertical (the
+    /// position-only start: the fit's rotation turns the path's velocity and its offset from the
+    /// fixes' centroid with it): δv = j_v φ_U + w_v and δr = j_r φ_U + w_r (ENU metres, w
+    /// independent with the covariance already set), so P becomes A P Aᵀ, A the identity with
+    /// j_v and j_r (in the position states' radians) in φ_U's column. The velocity error then
+    /// starts as the heading error's, and the filter learns both as one.
+    pub fn correlate_path_with_heading(
+        &mut self,
+        pos: &Geodetic,
+        j_v: &Vector3<f64>,
+        j_r: &Vector3<f64>,
+    ) {
+        let (rm, rn) = earth::radii(pos.lat_rad);
+        let psi = idx::ATT + 2;
+        let mut a = Mat::identity();
+        for k in 0..3 {
+            a[(idx::VEL + k, psi)] = j_v[k];
+        }
+        a[(idx::LAT, psi)] = j_r.y / (rm + pos.height_m);
+        a[(idx::LON, psi)] = j_r.x / ((rn + pos.height_m) * pos.lat_rad.cos());
+        a[(idx::HGT, psi)] = j_r.z;
+        self.p = a * self.p * a.transpose();
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        self.p0 = self.p;
+    }
+
     /// Error-state covariance.
     pub fn p(&self) -> &Mat {
         &self.p

@@ -22,7 +22,8 @@ use ldvnav_nav::attitude::{quat_from_array, quat_to_euler, wrap_pi};
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
 use ldvnav_samples::{GpsFix, ImuIncrement, LdvDoppler, NavSolution, TruthState};
 use ldvnav_sim::scenario::GpsSpec;
-use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator, VehicleParams};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -52,6 +53,10 @@ pub struct GnssStudyArgs {
     /// Print the JSON summary on stdout.
     #[arg(long)]
     json: bool,
+    /// Print the error budget at each outage start (filter against truth, with its σ, and each
+    /// error's predicted share of the outage's drift).
+    #[arg(long)]
+    budget: bool,
 }
 
 struct Drive {
@@ -61,6 +66,7 @@ struct Drive {
     truth: Vec<TruthState>,
     distance_m: f64,
     duration_s: f64,
+    vehicle: VehicleParams,
 }
 
 /// One mode on one drive variant.
@@ -88,6 +94,59 @@ pub struct GnssCase {
     pub max_m: f64,
     /// Each outage's (start s, max horizontal error m).
     pub outage_max_m: Vec<(f64, f64)>,
+    /// Each outage's error budget at its start.
+    pub budget: Vec<OutageBudget>,
+}
+
+/// The filter's errors against the truth at an outage's start (the solution at its first
+/// missing fix) and what each would do over the outage's `span_s` in closed form (short against
+/// the Schuler period, so no feedback): δr, δv T, the horizontal acceleration error of tilt and
+/// accelerometer error (g φ and C e_b, which cancel where the level absorbed the bias) T²/2, and
+/// the heading error turning the velocity change, ψ × ∫(v − v₀) dt. Horizontal magnitudes [m],
+/// velocities [m/s], angles [rad], accelerations [m/s²]; `*_sigma` the filter's own 1σ.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct OutageBudget {
+    /// Outage start [s] and the time to the next fix [s].
+    pub start_s: f64,
+    /// See `start_s`.
+    pub span_s: f64,
+    /// Horizontal position error and the filter's horizontal σ (√(σ_E² + σ_N²)).
+    pub pos_m: f64,
+    /// See `pos_m`.
+    pub pos_sigma_m: f64,
+    /// Horizontal velocity error and σ.
+    pub vel_m_per_s: f64,
+    /// See `vel_m_per_s`.
+    pub vel_sigma_m_per_s: f64,
+    /// Tilt error |φ_E, φ_N| and σ.
+    pub tilt_rad: f64,
+    /// See `tilt_rad`.
+    pub tilt_sigma_rad: f64,
+    /// Heading error φ_U and σ.
+    pub heading_rad: f64,
+    /// See `heading_rad`.
+    pub heading_sigma_rad: f64,
+    /// Horizontal accelerometer error in n, C ((M − I) f + b − b̂) with f the reaction to gravity.
+    pub accel_err_m_per_s2: f64,
+    /// Predicted drift terms [m]: δv T, g |φ_h| T²/2, |C e_b|_h T²/2, the two together
+    /// |C e_b − φ × f^n|_h T²/2, and ψ |∫(v − v₀) dt|.
+    pub drift_vel_m: f64,
+    /// See `drift_vel_m`.
+    pub drift_tilt_m: f64,
+    /// See `drift_vel_m`.
+    pub drift_bias_m: f64,
+    /// See `drift_vel_m`.
+    pub drift_tilt_bias_m: f64,
+    /// See `drift_vel_m`.
+    pub drift_heading_m: f64,
+    /// The vector sum of δr and all terms at the outage's end, and the error there [m].
+    pub predicted_end_m: f64,
+    /// See `predicted_end_m`.
+    pub actual_end_m: f64,
+    /// The filter's horizontal σ at the outage's end and the outage's largest error [m].
+    pub end_sigma_m: f64,
+    /// See `end_sigma_m`.
+    pub actual_max_m: f64,
 }
 
 fn simulate(sc: &Scenario, opts: SimOptions) -> Result<Drive> {
@@ -101,8 +160,11 @@ fn simulate(sc: &Scenario, opts: SimOptions) -> Result<Drive> {
         truth: Vec::new(),
         distance_m: 0.0,
         duration_s: sc.duration_s(),
+        vehicle: VehicleParams::default(),
     };
-    for s in Simulator::new(&sc, opts)? {
+    let sim = Simulator::new(&sc, opts)?;
+    d.vehicle = *sim.vehicle();
+    for s in sim {
         match s {
             SimSample::Truth(t) => d.truth.push(t),
             SimSample::Imu(x) => d.imu.push(x),
@@ -160,6 +222,101 @@ fn outage_spans(spec: &GpsSpec, end_s: f64) -> Vec<(f64, f64)> {
         ));
     }
     v
+}
+
+fn truth_at(d: &Drive, t_ns: u64) -> Option<&TruthState> {
+    let i = d.truth.partition_point(|t| t.t_ns < t_ns);
+    d.truth.get(i).filter(|t| t.t_ns == t_ns)
+}
+
+/// The error budget of the outage (a, b) (see [`OutageBudget`]), from the last solution on a
+/// truth node at or before a.
+fn outage_budget(d: &Drive, nav: &[NavSolution], a: f64, b: f64) -> Option<OutageBudget> {
+    let on_node = |n: &&NavSolution| truth_at(d, n.t_ns).is_some();
+    let n0 = nav
+        .iter()
+        .filter(|n| n.t_ns as f64 * 1e-9 <= a + 1e-6)
+        .rfind(on_node)?;
+    let n1 = nav
+        .iter()
+        .filter(|n| n.t_ns as f64 * 1e-9 < b)
+        .rfind(on_node)?;
+    let (t0, t1) = (truth_at(d, n0.t_ns)?, truth_at(d, n1.t_ns)?);
+    let span_s = b - n0.t_ns as f64 * 1e-9;
+    let tt = |t: &TruthState| geo(t.lat_rad, t.lon_rad, t.height_m);
+    let dr = geodetic_to_enu(&geo(n0.lat_rad, n0.lon_rad, n0.height_m), &tt(t0)).xy();
+    let dv = (Vector3::from(n0.vel_enu_m_per_s) - Vector3::from(t0.vel_enu_m_per_s)).xy();
+    // Ĉ = (I − [φ×]) C: the rotation from the truth to the estimate is −φ.
+    let q_true = quat_from_array(&t0.q_nb);
+    let phi = -(quat_from_array(&n0.q_nb) * q_true.inverse()).scaled_axis();
+    let c = q_true.to_rotation_matrix().into_inner();
+    let g = 9.80665;
+    let f_b = c.transpose() * Vector3::new(0.0, 0.0, g);
+    let veh = &d.vehicle;
+    let e_b = (veh.accel_matrix() - Matrix3::identity()) * f_b
+        + Vector3::from(veh.accel_bias_m_per_s2)
+        - Vector3::from(n0.accel_bias_m_per_s2);
+    let e_n = (c * e_b).xy();
+    let a_err = e_n + Vector2::new(-g * phi.y, g * phi.x);
+    // ∫(v − v₀) dt over the outage from the truth nodes (10 Hz, trapezoid).
+    let (i0, i1) = (
+        d.truth.partition_point(|t| t.t_ns < t0.t_ns),
+        d.truth
+            .partition_point(|t| (t.t_ns as f64) * 1e-9 < b)
+            .max(1),
+    );
+    let v0 = Vector3::from(t0.vel_enu_m_per_s).xy();
+    let mut dd = Vector2::zeros();
+    for w in d.truth[i0..i1].windows(2) {
+        let h = (w[1].t_ns - w[0].t_ns) as f64 * 1e-9;
+        let va = Vector3::from(w[0].vel_enu_m_per_s).xy() - v0;
+        let vb = Vector3::from(w[1].vel_enu_m_per_s).xy() - v0;
+        dd += (va + vb) * (0.5 * h);
+    }
+    let t_end = n1.t_ns.saturating_sub(n0.t_ns) as f64 * 1e-9;
+    // δv̇ = −φ × f^n: the heading part turns the velocity change, −ψ ẑ × Δv.
+    let head = Vector2::new(dd.y, -dd.x) * phi.z;
+    let predicted = dr + dv * t_end + a_err * (0.5 * t_end * t_end) + head;
+    let actual_end = geodetic_to_enu(&geo(n1.lat_rad, n1.lon_rad, n1.height_m), &tt(t1)).xy();
+    let actual_max = nav
+        .iter()
+        .filter(|n| {
+            let t = n.t_ns as f64 * 1e-9;
+            t > a && t < b
+        })
+        .filter_map(|n| {
+            let t = truth_at(d, n.t_ns)?;
+            Some(
+                geodetic_to_enu(&geo(n.lat_rad, n.lon_rad, n.height_m), &tt(t))
+                    .xy()
+                    .norm(),
+            )
+        })
+        .fold(0.0, f64::max);
+    let h2 = |s: &[f64; 3]| s[0].hypot(s[1]);
+    let half_t2 = 0.5 * span_s * span_s;
+    Some(OutageBudget {
+        start_s: a,
+        span_s,
+        pos_m: dr.norm(),
+        pos_sigma_m: h2(&n0.pos_std_enu_m),
+        vel_m_per_s: dv.norm(),
+        vel_sigma_m_per_s: h2(&n0.vel_std_enu_m_per_s),
+        tilt_rad: phi.xy().norm(),
+        tilt_sigma_rad: h2(&n0.att_std_rad),
+        heading_rad: phi.z,
+        heading_sigma_rad: n0.att_std_rad[2],
+        accel_err_m_per_s2: e_n.norm(),
+        drift_vel_m: dv.norm() * span_s,
+        drift_tilt_m: g * phi.xy().norm() * half_t2,
+        drift_bias_m: e_n.norm() * half_t2,
+        drift_tilt_bias_m: a_err.norm() * half_t2,
+        drift_heading_m: (phi.z * dd).norm(),
+        predicted_end_m: predicted.norm(),
+        actual_end_m: actual_end.norm(),
+        end_sigma_m: h2(&n1.pos_std_enu_m),
+        actual_max_m: actual_max,
+    })
 }
 
 fn run_mode(
@@ -245,6 +402,15 @@ fn case(
             } else {
                 Vec::new()
             };
+            let budget = if outages {
+                spans
+                    .iter()
+                    .filter(|(a, _)| *a > aligned_s)
+                    .filter_map(|&(a, b)| outage_budget(&d, &nav, a, b))
+                    .collect()
+            } else {
+                Vec::new()
+            };
             cases.push(GnssCase {
                 route,
                 mode: mode.name().to_string(),
@@ -257,6 +423,7 @@ fn case(
                 rms_m,
                 max_m,
                 outage_max_m,
+                budget,
             });
         }
     }
@@ -346,6 +513,9 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
             ));
         }
     }
+    if a.budget {
+        print_budget(&cases, &say);
+    }
     let dist: Vec<f64> = cases.iter().map(|c| c.distance_m).collect();
     let dur: Vec<f64> = cases.iter().map(|c| c.duration_s).collect();
     say(format!(
@@ -429,4 +599,77 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
         "some routes failed (see above)"
     );
     Ok(())
+}
+
+/// The outages' error budgets, one line each, then per mode the RMS of each term and of each
+/// error over its σ (1 for a consistent filter).
+fn print_budget(cases: &[GnssCase], say: &impl Fn(String)) {
+    say(
+        "budget: route mode start | δr (σ) m | δv (σ) mm/s | tilt (σ) µrad | ψ (σ) mrad | C e_b µg \
+         | drift m: v t, g θ t²/2, b t²/2, (g θ + b) t²/2, ψ Δv | end: predicted, actual (σ), max"
+            .to_string(),
+    );
+    let mut modes: Vec<&str> = Vec::new();
+    for c in cases {
+        if !modes.contains(&c.mode.as_str()) {
+            modes.push(&c.mode);
+        }
+    }
+    for m in modes {
+        let bs: Vec<(u64, &OutageBudget)> = cases
+            .iter()
+            .filter(|c| c.mode == m)
+            .flat_map(|c| c.budget.iter().map(move |b| (c.route, b)))
+            .collect();
+        for (r, b) in &bs {
+            say(format!(
+                "budget: {r:3} {m:9} {:5.0} | {:.2} ({:.2}) | {:5.1} ({:5.1}) | {:5.1} ({:5.1}) | {:+.3} ({:.3}) | {:5.1} | {:.2} {:.2} {:.2} {:.2} {:.2} | {:.2} {:.2} ({:.2}) {:.2}",
+                b.start_s,
+                b.pos_m,
+                b.pos_sigma_m,
+                b.vel_m_per_s * 1e3,
+                b.vel_sigma_m_per_s * 1e3,
+                b.tilt_rad * 1e6,
+                b.tilt_sigma_rad * 1e6,
+                b.heading_rad * 1e3,
+                b.heading_sigma_rad * 1e3,
+                b.accel_err_m_per_s2 / 9.80665e-6,
+                b.drift_vel_m,
+                b.drift_tilt_m,
+                b.drift_bias_m,
+                b.drift_tilt_bias_m,
+                b.drift_heading_m,
+                b.predicted_end_m,
+                b.actual_end_m,
+                b.end_sigma_m,
+                b.actual_max_m,
+            ));
+        }
+        let q = |f: &dyn Fn(&OutageBudget) -> f64| {
+            rms(&bs.iter().map(|(_, b)| f(b)).collect::<Vec<_>>())
+        };
+        // Each error over its σ (horizontal: |e| / √(σ_E² + σ_N²)), RMS 1 when consistent.
+        say(format!(
+            "budget {m}: {} outages, RMS: δr {:.2} m, δv {:.1} mm/s, tilt {:.1} µrad, ψ {:.3} mrad; drift v t {:.2}, g θ t²/2 {:.2}, b t²/2 {:.2}, together {:.2}, ψ Δv {:.2}; end predicted {:.2}, actual {:.2}, σ {:.2}, max {:.2} m; error/σ RMS: δr {:.2}, δv {:.2}, tilt {:.2}, ψ {:.2}, end {:.2}",
+            bs.len(),
+            q(&|b| b.pos_m),
+            q(&|b| b.vel_m_per_s * 1e3),
+            q(&|b| b.tilt_rad * 1e6),
+            q(&|b| b.heading_rad * 1e3),
+            q(&|b| b.drift_vel_m),
+            q(&|b| b.drift_tilt_m),
+            q(&|b| b.drift_bias_m),
+            q(&|b| b.drift_tilt_bias_m),
+            q(&|b| b.drift_heading_m),
+            q(&|b| b.predicted_end_m),
+            q(&|b| b.actual_end_m),
+            q(&|b| b.end_sigma_m),
+            q(&|b| b.actual_max_m),
+            q(&|b| b.pos_m / b.pos_sigma_m),
+            q(&|b| b.vel_m_per_s / b.vel_sigma_m_per_s),
+            q(&|b| b.tilt_rad / b.tilt_sigma_rad),
+            q(&|b| b.heading_rad / b.heading_sigma_rad),
+            q(&|b| b.actual_end_m / b.end_sigma_m),
+        ));
+    }
 }
