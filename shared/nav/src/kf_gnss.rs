@@ -704,6 +704,50 @@ mod tests {
         );
     }
 
+    /// The heading correlation is the covariance of δv = j_v φ_U + w_v, δr = j_r φ_U + w_r:
+    /// the cross terms are j P_ψψ, the velocity variance j_v² P_ψψ plus its own, and a position
+    /// fix that sees the heading's share of the position error moves the heading estimate.
+    #[test]
+    fn heading_correlation_is_the_rotated_paths_covariance() {
+        let st = state();
+        let mut f = GnssInsFilter::new(cfg(0.0), &st.pos).unwrap();
+        let p_before = *f.p();
+        let (j_v, j_r) = (
+            Vector3::new(9.0, -3.0, 0.0),
+            Vector3::new(400.0, -250.0, 0.0),
+        );
+        f.correlate_path_with_heading(&st.pos, &j_v, &j_r);
+        let p = f.p();
+        let psi = idx::ATT + 2;
+        let pp = p_before[(psi, psi)];
+        let (rm, _) = earth::radii(st.pos.lat_rad);
+        for k in 0..3 {
+            let v = idx::VEL + k;
+            assert!((p[(v, psi)] - j_v[k] * pp).abs() <= 1e-12 * (j_v[k] * pp).abs().max(1e-18));
+            let want = j_v[k] * j_v[k] * pp + p_before[(v, v)];
+            assert!((p[(v, v)] - want).abs() <= 1e-12 * want);
+        }
+        let lat = p[(idx::LAT, psi)] * (rm + st.pos.height_m);
+        assert!((lat - j_r.y * pp).abs() <= 1e-9 * (j_r.y * pp).abs());
+        assert_eq!(p[(psi, psi)], pp);
+        // A fix 1 m north of the predicted position: the heading moves by the gain's share of
+        // j_r.y's direction (sign of j_r.y · innovation), which an uncorrelated P would not do.
+        let mut s1 = st;
+        let mut fix_pos = st.pos;
+        fix_pos.lat_rad -= 1.0 / (rm + st.pos.height_m);
+        let fix = GnssFix {
+            pos: fix_pos,
+            vel_enu: None,
+            pos_std_m: Vector3::repeat(0.5),
+            vel_std_m_per_s: 0.1,
+        };
+        let q0 = s1.q_nb;
+        f.update_gnss(&mut s1, &fix, &Vector3::zeros(), &Vector3::zeros())
+            .unwrap();
+        let turned = (s1.q_nb * q0.inverse()).scaled_axis().z;
+        assert!(turned.abs() > 1e-6, "heading unmoved: {turned}");
+    }
+
     /// A frozen state (σ = 0) never moves, whatever the fix says.
     #[test]
     fn zero_sigma_scale_states_stay_frozen() {
