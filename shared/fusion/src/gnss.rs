@@ -20,7 +20,11 @@
 //! the rest to the fixes' (least squares; σ = the fixes' σ over the path's spread about its
 //! centroid). The filter starts once that σ is below [`POSITION_ONLY_HEADING_SIGMA_RAD`] (and
 //! the sheet's `align_heading_sigma_deg`), with the IMU's own errors over the stretch in its
-//! σ. The level at rest absorbed the accelerometers' horizontal bias, so the start's tilt error
+//! σ. Before it starts, the stretch is navigated again from the rest in the fitted heading (the
+//! heading-0 frame's Earth rate and Coriolis terms are the true ones only for a car facing
+//! north) and the rotation left is fitted. The start's velocity and position are the fitted
+//! heading's rotation of the IMU's, so their errors are the heading error's rotation of them,
+//! and the filter starts with that correlation (`GnssInsFilter::correlate_path_with_heading`). The level at rest absorbed the accelerometers' horizontal bias, so the start's tilt error
 //! is that bias's, and the filter starts with the two correlated
 //! (`GnssInsFilter::correlate_level_with_accel_bias`): the horizontal acceleration error starts
 //! near zero, as it is, instead of as the sum of two independent σ. Without a rest, the two-fix
