@@ -454,6 +454,33 @@ impl GnssInsFilter {
         self.p0 = self.p;
     }
 
+    /// Sets the velocity and position errors' covariance with the heading error for a start
+    /// whose heading is a rotation of an otherwise accurate IMU path about the vertical (the
+    /// position-only start: the fit's rotation turns the path's velocity and its offset from the
+    /// fixes' centroid with it): δv = j_v φ_U + w_v and δr = j_r φ_U + w_r (ENU metres, w
+    /// independent with the covariance already set), so P becomes A P Aᵀ, A the identity with
+    /// j_v and j_r (in the position states' radians) in φ_U's column. The velocity error then
+    /// starts as the heading error's, and the filter learns both as one.
+    pub fn correlate_path_with_heading(
+        &mut self,
+        pos: &Geodetic,
+        j_v: &Vector3<f64>,
+        j_r: &Vector3<f64>,
+    ) {
+        let (rm, rn) = earth::radii(pos.lat_rad);
+        let psi = idx::ATT + 2;
+        let mut a = Mat::identity();
+        for k in 0..3 {
+            a[(idx::VEL + k, psi)] = j_v[k];
+        }
+        a[(idx::LAT, psi)] = j_r.y / (rm + pos.height_m);
+        a[(idx::LON, psi)] = j_r.x / ((rn + pos.height_m) * pos.lat_rad.cos());
+        a[(idx::HGT, psi)] = j_r.z;
+        self.p = a * self.p * a.transpose();
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        self.p0 = self.p;
+    }
+
     /// Error-state covariance.
     pub fn p(&self) -> &Mat {
         &self.p
@@ -675,6 +702,50 @@ mod tests {
             (got - expect).norm() < 0.02 * expect.norm(),
             "{got} vs {expect}"
         );
+    }
+
+    /// The heading correlation is the covariance of δv = j_v φ_U + w_v, δr = j_r φ_U + w_r:
+    /// the cross terms are j P_ψψ, the velocity variance j_v² P_ψψ plus its own, and a position
+    /// fix that sees the heading's share of the position error moves the heading estimate.
+    #[test]
+    fn heading_correlation_is_the_rotated_paths_covariance() {
+        let st = state();
+        let mut f = GnssInsFilter::new(cfg(0.0), &st.pos).unwrap();
+        let p_before = *f.p();
+        let (j_v, j_r) = (
+            Vector3::new(9.0, -3.0, 0.0),
+            Vector3::new(400.0, -250.0, 0.0),
+        );
+        f.correlate_path_with_heading(&st.pos, &j_v, &j_r);
+        let p = f.p();
+        let psi = idx::ATT + 2;
+        let pp = p_before[(psi, psi)];
+        let (rm, _) = earth::radii(st.pos.lat_rad);
+        for k in 0..3 {
+            let v = idx::VEL + k;
+            assert!((p[(v, psi)] - j_v[k] * pp).abs() <= 1e-12 * (j_v[k] * pp).abs().max(1e-18));
+            let want = j_v[k] * j_v[k] * pp + p_before[(v, v)];
+            assert!((p[(v, v)] - want).abs() <= 1e-12 * want);
+        }
+        let lat = p[(idx::LAT, psi)] * (rm + st.pos.height_m);
+        assert!((lat - j_r.y * pp).abs() <= 1e-9 * (j_r.y * pp).abs());
+        assert_eq!(p[(psi, psi)], pp);
+        // A fix 1 m north of the predicted position: the heading moves by the gain's share of
+        // j_r.y's direction (sign of j_r.y · innovation), which an uncorrelated P would not do.
+        let mut s1 = st;
+        let mut fix_pos = st.pos;
+        fix_pos.lat_rad -= 1.0 / (rm + st.pos.height_m);
+        let fix = GnssFix {
+            pos: fix_pos,
+            vel_enu: None,
+            pos_std_m: Vector3::repeat(0.5),
+            vel_std_m_per_s: 0.1,
+        };
+        let q0 = s1.q_nb;
+        f.update_gnss(&mut s1, &fix, &Vector3::zeros(), &Vector3::zeros())
+            .unwrap();
+        let turned = (s1.q_nb * q0.inverse()).scaled_axis().z;
+        assert!(turned.abs() > 1e-6, "heading unmoved: {turned}");
     }
 
     /// A frozen state (σ = 0) never moves, whatever the fix says.
