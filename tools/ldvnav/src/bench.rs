@@ -43,11 +43,11 @@ pub struct BenchArgs {
     /// row out).
     #[arg(long, default_value_t = 5)]
     replica_seeds: u64,
-    /// With `--table gnss-ins`: the replica drive's recording to navigate (default: simulate
+    /// With `--table gnss-ins` or `offline`: the replica drive's recording to navigate (default: simulate
     /// it, `ldvnav sim --scenario config/scenarios/paper-2018.toml`).
     #[arg(long)]
     input: Option<PathBuf>,
-    /// With `--table gnss-ins`: timed runs (the table gives the fastest and the median).
+    /// With `--table gnss-ins` or `offline`: timed runs of each mode (the table gives the fastest and the median).
     #[arg(long, default_value_t = 3)]
     runs: usize,
 }
@@ -65,6 +65,9 @@ enum Table {
     /// Table 3's gnss-ins row alone (`Fusion` in memory, IMU and GNSS), repeated: the speed
     /// work's before/after without the whole throughput table.
     GnssIns,
+    /// Table 3's two offline rows alone (ldv2d and gnss-ins, `Fusion` in memory), repeated
+    /// and alternated: fastest and median of each.
+    Offline,
 }
 
 /// Arguments of the hidden `ldvnav bench-peer`.
@@ -120,6 +123,9 @@ pub fn main(a: BenchArgs) -> Result<()> {
     }
     if a.table == Table::GnssIns {
         md.push_str(&crate::bench_e2e::gnss_ins_row(a.input.as_deref(), a.runs)?);
+    }
+    if a.table == Table::Offline {
+        md.push_str(&crate::bench_e2e::offline_table(a.input.as_deref(), a.runs)?);
     }
     print!("{md}");
     if let Some(p) = &a.write {

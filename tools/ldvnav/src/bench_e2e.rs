@@ -651,6 +651,27 @@ pub fn bridge_table(duration_s: f64) -> Result<String> {
 
 /// Table 3's gnss-ins row alone, `runs` times over `input` (or the simulated replica drive).
 pub fn gnss_ins_row(input: Option<&Path>, runs: usize) -> Result<String> {
+    offline_rows(input, runs, &[ldvnav_fusion::Mode::GnssIns])
+}
+
+/// Table 3's two offline rows (ldv2d, the paper's filter, and gnss-ins), `runs` times each
+/// over `input` (or the simulated replica drive), the runs of the two modes alternated so that
+/// a change of load on the machine reaches both.
+pub fn offline_table(input: Option<&Path>, runs: usize) -> Result<String> {
+    offline_rows(
+        input,
+        runs,
+        &[ldvnav_fusion::Mode::Ldv2d, ldvnav_fusion::Mode::GnssIns],
+    )
+}
+
+/// The in-memory navigation of table 3's offline rows for `modes`, `runs` times each: the
+/// fastest and the median wall time.
+fn offline_rows(
+    input: Option<&Path>,
+    runs: usize,
+    modes: &[ldvnav_fusion::Mode],
+) -> Result<String> {
     let dir = std::env::temp_dir().join(format!("ldvnav-bench-gi-{}", std::process::id()));
     let rec = match input {
         Some(p) => p.to_path_buf(),
@@ -672,29 +693,44 @@ pub fn gnss_ins_row(input: Option<&Path>, runs: usize) -> Result<String> {
     let sensor_s = data.imu.last().map_or(0.0, |s| s.t_ns as f64 * 1e-9);
     let start = crate::common::start_of(&data)?;
     let sheet = crate::common::load_sensors(None)?;
-    let cfg = sheet.to_config(ldvnav_fusion::Mode::GnssIns, start, &Default::default());
-    let mut secs = Vec::new();
+    let mut secs = vec![Vec::new(); modes.len()];
     for _ in 0..runs.max(1) {
-        let opts = crate::common::NavOptions {
-            gps: &data.gps,
-            smooth: false,
-        };
-        let (_, t) =
-            crate::bench::timed(|| crate::common::navigate_with(cfg, &data.imu, &[], opts))?;
-        secs.push(t);
+        for (m, mode) in modes.iter().enumerate() {
+            let cfg = sheet.to_config(*mode, start, &Default::default());
+            // What table 3 gives each mode: the LDV to the LDV modes, the fixes to gnss-ins.
+            let gnss = *mode == ldvnav_fusion::Mode::GnssIns;
+            let opts = crate::common::NavOptions {
+                gps: if gnss { &data.gps } else { &[] },
+                smooth: false,
+            };
+            let ldv: &[_] = if gnss { &[] } else { &data.ldv };
+            let (_, t) =
+                crate::bench::timed(|| crate::common::navigate_with(cfg, &data.imu, ldv, opts))?;
+            secs[m].push(t);
+        }
     }
     if input.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }
-    secs.sort_by(f64::total_cmp);
-    let (best, med) = (secs[0], secs[secs.len() / 2]);
-    Ok(format!(
-        "| offline, mode gnss-ins (`Fusion`, IMU and GNSS in memory), {} runs | fastest {best:.2} \
-         / median {med:.2} | {:.0} / {:.0} |\n\nSensor time of the drive: {sensor_s:.0} s.\n",
-        secs.len(),
-        sensor_s / best,
-        sensor_s / med
-    ))
+    let mut s = String::new();
+    for (mode, secs) in modes.iter().zip(&mut secs) {
+        secs.sort_by(f64::total_cmp);
+        let (best, med) = (secs[0], secs[secs.len() / 2]);
+        let label = match mode {
+            ldvnav_fusion::Mode::GnssIns => {
+                "offline, mode gnss-ins (`Fusion`, IMU and GNSS in memory)"
+            }
+            _ => "offline (`Fusion` in one process, recording in memory)",
+        };
+        s.push_str(&format!(
+            "| {label}, {} runs | fastest {best:.2} / median {med:.2} | {:.0} / {:.0} |\n",
+            secs.len(),
+            sensor_s / best,
+            sensor_s / med
+        ));
+    }
+    s.push_str(&format!("\nSensor time of the drive: {sensor_s:.0} s.\n"));
+    Ok(s)
 }
 
 /// Table 3.
