@@ -583,7 +583,7 @@ impl<const S: usize> ErrorStateKf<S> {
         // Q_d = (Φ Qc Φᵀ + Qc) dt/2 = Φ (P + Qc dt/2) Φᵀ + Qc dt/2 after adding to P.
         let qc = self.continuous_noise_blocks(c_nb);
         self.add_qc(&qc, 0.5 * dt);
-        self.p = propagate_cov(&self.p, &phi11, &phi12);
+        propagate_cov(&mut self.p, &phi11, &phi12);
         self.add_qc(&qc, 0.5 * dt);
         if let Some(t) = self.tap.as_deref_mut() {
             t.predict(&phi11, &phi12);
@@ -637,8 +637,8 @@ impl<const S: usize> ErrorStateKf<S> {
         self.flush();
 
         let y = z - h * self.x;
-        let ph_t: SMatrix<f64, S, M> = self.p * h.transpose();
-        let s = sym(&(h * ph_t + r));
+        let ph_t = mul_sparse_t(&self.p, h);
+        let s = sym(&(mul_sparse(h, &ph_t) + r));
         let chol = Cholesky::new(s).ok_or(FilterError::SingularInnovation)?;
         let nis = y.dot(&chol.solve(&y));
         let s_diag = s.diagonal();
@@ -688,8 +688,8 @@ impl<const S: usize> ErrorStateKf<S> {
                     rm[(i, i)] = if rii > 0.0 { rii } else { 1.0 };
                 }
             }
-            let ph_t: SMatrix<f64, S, M> = self.p * hm.transpose();
-            let s = sym(&(hm * ph_t + rm));
+            let ph_t = mul_sparse_t(&self.p, &hm);
+            let s = sym(&(mul_sparse(&hm, &ph_t) + rm));
             let chol = Cholesky::new(s).ok_or(FilterError::SingularInnovation)?;
             self.joseph(&ym, &hm, &rm, &ph_t, &chol);
         }
@@ -717,7 +717,7 @@ impl<const S: usize> ErrorStateKf<S> {
         // difference of two nearly equal matrices (error ε ‖P‖). The Joseph test in
         // tests/filter.rs breaks both the conventional and the expanded form.
         let a = SMatrix::<f64, S, S>::identity() - k * h;
-        self.p = a * self.p * a.transpose() + k * r * k.transpose();
+        self.p = joseph_product(&a, &self.p) + k * r * k.transpose();
         self.x += k * y;
         self.enforce_health();
     }
@@ -845,7 +845,9 @@ impl<const S: usize> ErrorStateKf<S> {
 
     /// Symmetrises P and repairs it. Returns whether anything had to be repaired.
     fn enforce_health(&mut self) -> bool {
-        let finite = self.p.iter().all(|v| v.is_finite()) && self.x.iter().all(|v| v.is_finite());
+        // One pass over every element, without the early exit of `all`, so that it vectorises.
+        let finite = self.p.iter().fold(true, |ok, v| ok & v.is_finite())
+            && self.x.iter().fold(true, |ok, v| ok & v.is_finite());
         if !finite {
             // Nothing in a poisoned P can be trusted, and x was computed from it.
             self.p = self.p0;
@@ -854,7 +856,24 @@ impl<const S: usize> ErrorStateKf<S> {
             self.health.last_step_repaired = true;
             return true;
         }
-        sym_in_place(&mut self.p);
+        let repaired = if (0..S).all(|i| self.p[(i, i)] > 0.0) {
+            // Symmetrisation leaves the diagonal as it is, so with no variance to repair the
+            // correlation bound of each pair can be checked as the pair is symmetrised.
+            sym_and_clip(&mut self.p)
+        } else {
+            sym_in_place(&mut self.p);
+            self.repair_variances_and_clip()
+        };
+        if repaired {
+            self.health.repairs += 1;
+        }
+        self.health.last_step_repaired = repaired;
+        repaired
+    }
+
+    /// The repairs of a symmetric P with a variance at or below zero: such a state is
+    /// decoupled and floored, then every correlation is clipped to |ρ| ≤ 1.
+    fn repair_variances_and_clip(&mut self) -> bool {
         let mut repaired = false;
         for i in 0..S {
             if self.p[(i, i)] <= 0.0 {
@@ -880,10 +899,6 @@ impl<const S: usize> ErrorStateKf<S> {
                 }
             }
         }
-        if repaired {
-            self.health.repairs += 1;
-        }
-        self.health.last_step_repaired = repaired;
         repaired
     }
 }
@@ -958,42 +973,162 @@ fn check_predict_inputs(
 /// [`sym`] in place: each pair computed once (the sum is commutative, so both halves get the
 /// same number `sym` gives them), without the transposed copy.
 fn sym_in_place<const M: usize>(a: &mut SMatrix<f64, M, M>) {
+    let s = a.as_mut_slice();
     for j in 0..M {
         for i in j..M {
-            let m = (a[(i, j)] + a[(j, i)]) * 0.5;
-            a[(i, j)] = m;
-            a[(j, i)] = m;
+            let m = (s[j * M + i] + s[i * M + j]) * 0.5;
+            s[j * M + i] = m;
+            s[i * M + j] = m;
         }
     }
+}
+
+/// [`sym_in_place`] of a matrix with a positive diagonal, each off-diagonal pair then clipped
+/// to |ρ| ≤ 1 against the diagonal (which symmetrisation leaves unchanged); the same numbers
+/// as symmetrising first and clipping after. Returns whether a pair was clipped.
+fn sym_and_clip<const M: usize>(a: &mut SMatrix<f64, M, M>) -> bool {
+    let s = a.as_mut_slice();
+    let mut clipped = false;
+    for j in 0..M {
+        // (a + a) / 2 of a diagonal element, as `sym` computes it.
+        s[j * M + j] = (s[j * M + j] + s[j * M + j]) * 0.5;
+        let pjj = s[j * M + j];
+        for i in (j + 1)..M {
+            let mut m = (s[j * M + i] + s[i * M + j]) * 0.5;
+            let lim2 = s[i * M + i] * pjj;
+            if m * m > lim2 {
+                // |ρ| > 1 is impossible for a covariance; clip to the bound.
+                m = lim2.sqrt().copysign(m);
+                clipped = true;
+            }
+            s[j * M + i] = m;
+            s[i * M + j] = m;
+        }
+    }
+    clipped
+}
+
+/// P Hᵀ skipping the zero elements of H (an LDV or GNSS H is mostly zeros). Each element is
+/// the same sum, in the same order, as the dense product's: a skipped term is an exact zero,
+/// which cannot change a sum (only, at most, the sign of a sum that is zero).
+fn mul_sparse_t<const S: usize, const M: usize>(
+    p: &SMatrix<f64, S, S>,
+    h: &SMatrix<f64, M, S>,
+) -> SMatrix<f64, S, M> {
+    let mut out = SMatrix::<f64, S, M>::zeros();
+    for j in 0..M {
+        let mut first = true;
+        for k in 0..S {
+            let hjk = h[(j, k)];
+            if hjk == 0.0 {
+                continue;
+            }
+            let col = p.column(k);
+            let mut o = out.column_mut(j);
+            if first {
+                o.copy_from(&(col * hjk));
+                first = false;
+            } else {
+                o += col * hjk;
+            }
+        }
+    }
+    out
+}
+
+/// H X skipping the zero elements of H, the dense product's sums in its order ([`mul_sparse_t`]).
+fn mul_sparse<const S: usize, const M: usize, const C: usize>(
+    h: &SMatrix<f64, M, S>,
+    x: &SMatrix<f64, S, C>,
+) -> SMatrix<f64, M, C> {
+    let mut out = SMatrix::<f64, M, C>::zeros();
+    for c in 0..C {
+        for i in 0..M {
+            let mut acc: Option<f64> = None;
+            for k in 0..S {
+                let hik = h[(i, k)];
+                if hik != 0.0 {
+                    let t = hik * x[(k, c)];
+                    acc = Some(acc.map_or(t, |a| a + t));
+                }
+            }
+            out[(i, c)] = acc.unwrap_or(0.0);
+        }
+    }
+    out
+}
+
+/// A P Aᵀ of the Joseph form for A = I − K H: A differs from the identity only in the columns
+/// H uses, so each row of A has a few non-zero elements (seven of fifteen for the LDV update),
+/// and both products sum over those alone, in the dense product's order ([`mul_sparse_t`]).
+fn joseph_product<const S: usize>(
+    a: &SMatrix<f64, S, S>,
+    p: &SMatrix<f64, S, S>,
+) -> SMatrix<f64, S, S> {
+    // Row i of A: its non-zero columns, ascending.
+    let mut cols = [[0usize; S]; S];
+    let mut len = [0usize; S];
+    for i in 0..S {
+        for k in 0..S {
+            if a[(i, k)] != 0.0 {
+                cols[i][len[i]] = k;
+                len[i] += 1;
+            }
+        }
+    }
+    // (A P)_ij = Σ_k A_ik P_kj, the first term starting the sum as in the dense product.
+    let mut ap = SMatrix::<f64, S, S>::zeros();
+    for i in 0..S {
+        let ks = &cols[i][..len[i]];
+        let Some((&k0, rest)) = ks.split_first() else {
+            continue;
+        };
+        for j in 0..S {
+            let mut acc = a[(i, k0)] * p[(k0, j)];
+            for &k in rest {
+                acc += a[(i, k)] * p[(k, j)];
+            }
+            ap[(i, j)] = acc;
+        }
+    }
+    // (A P Aᵀ)_ij = Σ_k (A P)_ik A_jk.
+    let mut out = SMatrix::<f64, S, S>::zeros();
+    for j in 0..S {
+        let ks = &cols[j][..len[j]];
+        let Some((&k0, rest)) = ks.split_first() else {
+            continue;
+        };
+        for i in 0..S {
+            let mut acc = ap[(i, k0)] * a[(j, k0)];
+            for &k in rest {
+                acc += ap[(i, k)] * a[(j, k)];
+            }
+            out[(i, j)] = acc;
+        }
+    }
+    out
 }
 
 fn sym<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     (a + a.transpose()) * 0.5
 }
 
-/// Φ P Φᵀ for Φ = [Φ11 Φ12 0; 0 I 0; 0 0 I] (9 navigation + 6 bias + S − 15 augmented
+/// P ← Φ P Φᵀ for Φ = [Φ11 Φ12 0; 0 I 0; 0 0 I] (9 navigation + 6 bias + S − 15 augmented
 /// states): only the top 9 rows of Φ differ from the identity, so everything below them is
-/// unchanged and the product costs a fraction of a dense one.
-fn propagate_cov<const S: usize>(
-    p: &SMatrix<f64, S, S>,
-    phi11: &Mat9,
-    phi12: &Mat9x6,
-) -> SMatrix<f64, S, S> {
-    let p_top = p.fixed_view::<9, S>(0, 0);
-    let p_bot = p.fixed_view::<6, S>(9, 0);
+/// unchanged and the product costs a fraction of a dense one; in place, without copying P.
+fn propagate_cov<const S: usize>(p: &mut SMatrix<f64, S, S>, phi11: &Mat9, phi12: &Mat9x6) {
     // R P with R = [Φ11 Φ12 0] (9×S).
-    let rp: SMatrix<f64, 9, S> = phi11 * p_top + phi12 * p_bot;
+    let rp: SMatrix<f64, 9, S> =
+        phi11 * p.fixed_view::<9, S>(0, 0) + phi12 * p.fixed_view::<6, S>(9, 0);
     let tl: Mat9 = rp.fixed_view::<9, 9>(0, 0) * phi11.transpose()
         + rp.fixed_view::<9, 6>(0, 9) * phi12.transpose();
-    let mut out = *p;
-    out.fixed_view_mut::<9, S>(0, 0).copy_from(&rp);
-    out.fixed_view_mut::<9, 9>(0, 0).copy_from(&tl);
+    p.fixed_view_mut::<9, S>(0, 0).copy_from(&rp);
+    p.fixed_view_mut::<9, 9>(0, 0).copy_from(&tl);
     for i in 0..9 {
         for j in 9..S {
-            out[(j, i)] = out[(i, j)];
+            p[(j, i)] = p[(i, j)];
         }
     }
-    out
 }
 
 /// Rate of change of normal gravity magnitude with latitude and height, by central differences
@@ -1567,6 +1702,60 @@ mod tests {
         let pos = Geodetic::from_deg(28.2, 112.9, 50.0);
         let w_ib = c.transpose() * earth::omega_ie_enu(pos.lat_rad);
         assert!(omega_nb_body(&w_ib, &c, &pos, &Vector3::zeros()).norm() < 1e-20);
+    }
+
+    /// The structured products of the update give the dense products' numbers bit for bit
+    /// (an LDV H of the attitude-coupled model, a K and P of no structure).
+    #[test]
+    fn sparse_update_products_equal_the_dense_ones() {
+        let p = StateMatrix::from_fn(|i, j| {
+            let (a, b) = (i.min(j), i.max(j));
+            ((a * 31 + b * 17) as f64).sin() * 10f64.powi((a + b) as i32 % 5 - 2)
+        });
+        let c = euler_to_dcm(&Euler {
+            pitch_rad: 0.03,
+            roll_rad: -0.02,
+            yaw_rad: 1.1,
+        });
+        let (_, h) = velocity_measurement(
+            VelocityModel::AttitudeCoupled,
+            &Vector3::new(3.0, 9.0, 0.1),
+            &c,
+            &Vector3::new(0.02, 9.5, -0.03),
+        );
+        assert_eq!(mul_sparse_t(&p, &h), p * h.transpose());
+        let ph_t = p * h.transpose();
+        assert_eq!(mul_sparse(&h, &ph_t), h * ph_t);
+        let k = SMatrix::<f64, N, 3>::from_fn(|i, j| ((i * 7 + j * 3) as f64).cos() * 0.3);
+        let a = StateMatrix::identity() - k * h;
+        assert_eq!(joseph_product(&a, &p), a * p * a.transpose());
+    }
+
+    /// Symmetrising and clipping in one pass gives the numbers of the two passes.
+    #[test]
+    fn one_pass_symmetrisation_and_clip_equal_two_passes() {
+        let mut a = StateMatrix::from_fn(|i, j| ((i * 31 + j * 17) as f64).sin());
+        for i in 0..N {
+            a[(i, i)] = 0.5 + i as f64 * 0.1;
+        }
+        let mut one = a;
+        let clipped = sym_and_clip(&mut one);
+        let mut two = sym(&a);
+        let mut clipped_two = false;
+        for j in 0..N {
+            for i in (j + 1)..N {
+                let lim2 = two[(i, i)] * two[(j, j)];
+                let v = two[(i, j)];
+                if v * v > lim2 {
+                    let c = lim2.sqrt().copysign(v);
+                    two[(i, j)] = c;
+                    two[(j, i)] = c;
+                    clipped_two = true;
+                }
+            }
+        }
+        assert!(clipped && clipped_two);
+        assert_eq!(one, two);
     }
 
     /// The in-place symmetrisation gives `sym`'s numbers exactly.
