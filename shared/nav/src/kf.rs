@@ -1058,53 +1058,33 @@ fn mul_sparse<const S: usize, const M: usize, const C: usize>(
     out
 }
 
-/// A P Aᵀ of the Joseph form for A = I − K H: A differs from the identity only in the columns
-/// H uses, so each row of A has a few non-zero elements (seven of fifteen for the LDV update),
-/// and both products sum over those alone, in the dense product's order ([`mul_sparse_t`]).
+/// A P Aᵀ of the Joseph form for A = I − K H. When H uses only the first six states (the LDV
+/// velocity update, eq 27: attitude and velocity), the columns of A past them are those of
+/// the identity, so A P = A₆ P₆ plus, in the rows past them, P itself, and (A P) Aᵀ likewise:
+/// two 15 × 6 × 15 products instead of two 15 × 15 × 15 ones. Each element is the dense
+/// product's sum in the dense product's order, without its terms that are exact zeros (which
+/// cannot change a sum, at most the sign of a zero one), so the numbers are the same.
 fn joseph_product<const S: usize>(
     a: &SMatrix<f64, S, S>,
     p: &SMatrix<f64, S, S>,
 ) -> SMatrix<f64, S, S> {
-    // Row i of A: its non-zero columns, ascending.
-    let mut cols = [[0usize; S]; S];
-    let mut len = [0usize; S];
-    for i in 0..S {
-        for k in 0..S {
-            if a[(i, k)] != 0.0 {
-                cols[i][len[i]] = k;
-                len[i] += 1;
-            }
-        }
+    const W: usize = 6;
+    let identity_past_w =
+        (W..S).all(|k| (0..S).all(|i| a[(i, k)] == if i == k { 1.0 } else { 0.0 }));
+    if S < W || !identity_past_w {
+        return a * p * a.transpose();
     }
-    // (A P)_ij = Σ_k A_ik P_kj, the first term starting the sum as in the dense product.
-    let mut ap = SMatrix::<f64, S, S>::zeros();
-    for i in 0..S {
-        let ks = &cols[i][..len[i]];
-        let Some((&k0, rest)) = ks.split_first() else {
-            continue;
-        };
-        for j in 0..S {
-            let mut acc = a[(i, k0)] * p[(k0, j)];
-            for &k in rest {
-                acc += a[(i, k)] * p[(k, j)];
-            }
-            ap[(i, j)] = acc;
-        }
-    }
-    // (A P Aᵀ)_ij = Σ_k (A P)_ik A_jk.
-    let mut out = SMatrix::<f64, S, S>::zeros();
+    let a_w = a.fixed_view::<S, W>(0, 0);
+    let mut ap: SMatrix<f64, S, S> = a_w * p.fixed_view::<W, S>(0, 0);
     for j in 0..S {
-        let ks = &cols[j][..len[j]];
-        let Some((&k0, rest)) = ks.split_first() else {
-            continue;
-        };
-        for i in 0..S {
-            let mut acc = ap[(i, k0)] * a[(j, k0)];
-            for &k in rest {
-                acc += ap[(i, k)] * a[(j, k)];
-            }
-            out[(i, j)] = acc;
+        for i in W..S {
+            ap[(i, j)] += p[(i, j)];
         }
+    }
+    let mut out: SMatrix<f64, S, S> = ap.fixed_view::<S, W>(0, 0) * a_w.transpose();
+    for j in W..S {
+        let mut c = out.column_mut(j);
+        c += ap.column(j);
     }
     out
 }

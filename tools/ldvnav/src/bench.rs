@@ -125,7 +125,10 @@ pub fn main(a: BenchArgs) -> Result<()> {
         md.push_str(&crate::bench_e2e::gnss_ins_row(a.input.as_deref(), a.runs)?);
     }
     if a.table == Table::Offline {
-        md.push_str(&crate::bench_e2e::offline_table(a.input.as_deref(), a.runs)?);
+        md.push_str(&crate::bench_e2e::offline_table(
+            a.input.as_deref(),
+            a.runs,
+        )?);
     }
     print!("{md}");
     if let Some(p) = &a.write {
