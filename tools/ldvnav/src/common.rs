@@ -309,26 +309,6 @@ pub fn navigate_with(
     navigate_filtered(cfg, imu, ldv, opts, &mut KeepAll)
 }
 
-/// Asks the kernel to back a large output buffer with transparent huge pages: the 2.2 h
-/// replica's 1.6 M solutions are 430 MB, whose first touch page by page (105 k faults of
-/// 4 KiB) cost as much as a sixth of the navigation. Advice only: where the kernel does not
-/// take it (THP off, no free huge page) the buffer is what it was.
-fn advise_huge_pages<T>(v: &Vec<T>) {
-    const PAGE: usize = 4096;
-    let bytes = v.capacity() * std::mem::size_of::<T>();
-    if bytes < 64 << 20 {
-        return;
-    }
-    let start = v.as_ptr() as usize;
-    let aligned = start.next_multiple_of(PAGE);
-    let len = (start + bytes - aligned) / PAGE * PAGE;
-    // SAFETY: the range lies inside the vector's own allocation; MADV_HUGEPAGE changes only
-    // how its pages are backed, never their contents.
-    unsafe {
-        libc::madvise(aligned as *mut libc::c_void, len, libc::MADV_HUGEPAGE);
-    }
-}
-
 /// [`navigate_with`] keeping what `keep` selects (the smoother is applied to the kept
 /// solutions: its correction of a solution depends on that solution's time alone).
 pub fn navigate_filtered(
@@ -343,7 +323,6 @@ pub fn navigate_filtered(
         nav: Vec::with_capacity(keep.nav_capacity(imu.len())),
         ..Default::default()
     };
-    advise_huge_pages(&out.nav);
     // Whether the run navigated at all: what `keep` keeps of it may be nothing.
     let mut navigated = false;
     out.errors = run_streams_gps_until(&mut fusion, imu, ldv, opts.gps, |o| {
