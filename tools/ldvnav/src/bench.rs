@@ -108,39 +108,49 @@ pub fn main(a: BenchArgs) -> Result<()> {
         std::thread::available_parallelism().map_or(0, |n| n.get()),
         load_average()
     ));
+    // A table that fails says so in its place and the others are still measured and written:
+    // one broken part (a stale binary, a refused port) must not cost a 20-minute run.
+    let mut failed: Vec<&str> = Vec::new();
+    let mut table = |name: &'static str, md: &mut String, r: Result<String>| match r {
+        Ok(t) => md.push_str(&t),
+        Err(e) => {
+            eprintln!("ldvnav bench: the {name} table failed: {e:#}");
+            md.push_str(&format!("**The {name} table failed:** {e:#}\n\n"));
+            failed.push(name);
+        }
+    };
     if matches!(a.table, Table::All | Table::Hop) {
-        md.push_str(&hop_table(a.hop_duration_s)?);
+        table("hop", &mut md, hop_table(a.hop_duration_s));
     }
     if matches!(a.table, Table::All | Table::E2e) {
-        md.push_str(&crate::bench_e2e::table(
-            a.e2e_duration_s,
-            a.e2e_rows.as_deref(),
-        )?);
+        let r = crate::bench_e2e::table(a.e2e_duration_s, a.e2e_rows.as_deref());
+        table("e2e", &mut md, r);
     }
     if matches!(a.table, Table::All | Table::Throughput) {
-        md.push_str(&crate::bench_e2e::throughput_table(a.replica_seeds)?);
-        md.push_str(&crate::bench_devices::table()?);
+        let r = crate::bench_e2e::throughput_table(a.replica_seeds);
+        table("throughput", &mut md, r);
     }
-    if a.table == Table::Devices {
-        md.push_str(&crate::bench_devices::table()?);
+    if matches!(a.table, Table::All | Table::Throughput | Table::Devices) {
+        table("devices", &mut md, crate::bench_devices::table());
     }
     if matches!(a.table, Table::All | Table::Bridge) {
-        md.push_str(&crate::bench_e2e::bridge_table(a.e2e_duration_s)?);
+        let r = crate::bench_e2e::bridge_table(a.e2e_duration_s);
+        table("bridge", &mut md, r);
     }
     if a.table == Table::GnssIns {
-        md.push_str(&crate::bench_e2e::gnss_ins_row(a.input.as_deref(), a.runs)?);
+        let r = crate::bench_e2e::gnss_ins_row(a.input.as_deref(), a.runs);
+        table("gnss-ins", &mut md, r);
     }
     if a.table == Table::Offline {
-        md.push_str(&crate::bench_e2e::offline_table(
-            a.input.as_deref(),
-            a.runs,
-        )?);
+        let r = crate::bench_e2e::offline_table(a.input.as_deref(), a.runs);
+        table("offline", &mut md, r);
     }
     print!("{md}");
     if let Some(p) = &a.write {
         write_section(p, &md)?;
         eprintln!("wrote the tables into {}", p.display());
     }
+    anyhow::ensure!(failed.is_empty(), "tables failed: {}", failed.join(", "));
     Ok(())
 }
 
