@@ -26,20 +26,27 @@ fn white_gnss_smoke(seed: u64) -> (Scenario, Data) {
         noise_seed: seed,
         ..SimOptions::default()
     };
+    let d = simulate(&sc, opts, u64::MAX);
+    (sc, d)
+}
+
+/// IMU, GNSS and truth of a scenario up to sensor time `until_ns` (the LDV left out).
+fn simulate(sc: &Scenario, opts: SimOptions, until_ns: u64) -> Data {
     let mut d = Data {
         imu: Vec::new(),
         gps: Vec::new(),
         truth: Vec::new(),
     };
-    for s in Simulator::new(&sc, opts).expect("simulator") {
+    for s in Simulator::new(sc, opts).expect("simulator") {
         match s {
+            SimSample::Truth(t) if t.t_ns > until_ns => break,
             SimSample::Truth(t) => d.truth.push(t),
             SimSample::Imu(x) => d.imu.push(x),
             SimSample::Gps(x) => d.gps.push(x),
             SimSample::Ldv(_) => {}
         }
     }
-    (sc, d)
+    d
 }
 
 fn config(sc: &Scenario) -> FusionConfig {
@@ -426,20 +433,7 @@ fn position_only_start_navigates_whatever_the_start_heading() {
             vehicle_seed: 1,
             perfect: false,
         };
-        let mut d = Data {
-            imu: Vec::new(),
-            gps: Vec::new(),
-            truth: Vec::new(),
-        };
-        for s in Simulator::new(&sc, opts).expect("simulator") {
-            match s {
-                SimSample::Truth(t) if t.t_ns > 300_000_000_000 => break,
-                SimSample::Truth(t) => d.truth.push(t),
-                SimSample::Imu(x) => d.imu.push(x),
-                SimSample::Gps(x) => d.gps.push(x),
-                SimSample::Ldv(_) => {}
-            }
-        }
+        let d = simulate(&sc, opts, 300_000_000_000);
         assert!(
             d.gps
                 .iter()
