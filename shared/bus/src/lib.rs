@@ -199,6 +199,13 @@ impl Domain {
         false
     }
 
+    /// A guard that calls [`Domain::remove_leftovers`] when dropped, for a one-off run's own
+    /// domain: its files go on every exit, an error's early return included. Declare it before
+    /// the buses and processes of the domain, so it is dropped after them.
+    pub fn leftovers_guard(&self) -> LeftoversGuard {
+        LeftoversGuard(self.clone())
+    }
+
     /// Removes what iceoryx2 leaves behind after every node of the domain exited (a small
     /// management file per prefix in /dev/shm and the root directory). For tests and one-off
     /// runs; never call it while a set runs in the domain ([`Domain::remove_if_unused`] checks).
@@ -212,6 +219,16 @@ impl Domain {
                 }
             }
         }
+    }
+}
+
+/// Removes a one-off domain's leftovers when dropped ([`Domain::leftovers_guard`]).
+#[derive(Debug)]
+pub struct LeftoversGuard(Domain);
+
+impl Drop for LeftoversGuard {
+    fn drop(&mut self) {
+        self.0.remove_leftovers();
     }
 }
 

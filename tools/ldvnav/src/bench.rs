@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::common::Killed;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use ldvnav_bus::catalogue::BenchHop;
@@ -248,6 +249,7 @@ fn peer(args: &[String]) -> Result<Child> {
 
 fn run_hop(scheme: &str, rate_hz: f64, count: u64) -> Result<HopResult> {
     let domain = Domain::unique("hop");
+    let _leftovers = domain.leftovers_guard();
     let common = |role: &str| -> Vec<String> {
         vec![
             "--role".into(),
@@ -262,8 +264,8 @@ fn run_hop(scheme: &str, rate_hz: f64, count: u64) -> Result<HopResult> {
             count.to_string(),
         ]
     };
-    let mut sub = peer(&common("sub"))?;
-    let mut lines = BufReader::new(sub.stdout.take().context("sub stdout")?).lines();
+    let mut sub = Killed(peer(&common("sub"))?);
+    let mut lines = BufReader::new(sub.0.stdout.take().context("sub stdout")?).lines();
     let ready = lines.next().context("subscriber said nothing")??;
     let port = ready
         .strip_prefix("ready ")
@@ -271,11 +273,10 @@ fn run_hop(scheme: &str, rate_hz: f64, count: u64) -> Result<HopResult> {
         .to_string();
     let mut pa = common("pub");
     pa.extend(["--port".into(), port]);
-    let mut publ = peer(&pa)?;
+    let mut publ = Killed(peer(&pa)?);
     let result = lines.next().context("subscriber gave no result")??;
-    let _ = publ.wait();
-    let _ = sub.wait();
-    domain.remove_leftovers();
+    let _ = publ.0.wait();
+    let _ = sub.0.wait();
     let v: Vec<f64> = result
         .split_whitespace()
         .map(|x| x.parse().unwrap_or(f64::NAN))

@@ -2,9 +2,10 @@
 //! (ldvnav's IMU and LDV counter frames, the Xsens MTData2 message) take per second, and the latency it adds between a frame's receipt and its sample's
 //! publication on the bus (an `ldv-acq --source device` process fed by `ldvnav emulate`).
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::common::{Killed, term};
 use anyhow::{Context, Result, bail};
 use ldvnav_devices::xsens::{Precision, encode_mtdata2, sample_from_body};
 use ldvnav_devices::{
@@ -137,23 +138,6 @@ fn xsens_parse_rate() -> Result<(f64, f64)> {
 }
 
 /// SIGTERM to our own child (one already reaped yields ESRCH: nothing to do).
-fn term(c: &Child) {
-    let pid = rustix::process::Pid::from_child(c);
-    let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-}
-
-struct Killed(Child);
-impl Drop for Killed {
-    fn drop(&mut self) {
-        term(&self.0);
-        let t0 = Instant::now();
-        while matches!(self.0.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_secs(5) {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// p50 and p99 of publish − receive [µs] over an emulated LDV counter's samples, and how many.
 fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
@@ -166,6 +150,7 @@ fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
         .port();
     let addr = format!("127.0.0.1:{port}");
     let domain = ldvnav_bus::Domain::unique("bdev");
+    let _leftovers = domain.leftovers_guard();
     let scenario = crate::common::repo_root()?.join("config/scenarios/smoke.toml");
     let mut reader = Killed(
         Command::new(&exe)
@@ -207,7 +192,6 @@ fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
     // It writes the stamps at exit.
     term(&reader.0);
     let _ = reader.0.wait();
-    domain.remove_leftovers();
     let text = std::fs::read_to_string(&csv).context("the reader's stamps")?;
     let mut lat: Vec<f64> = text
         .lines()

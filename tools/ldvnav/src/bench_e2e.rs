@@ -219,11 +219,14 @@ fn run_e2e_on(
     let imu_stamps = dir.join("imu-stamps.csv");
     let nav_stamps = dir.join("nav-stamps.csv");
     let domain = Domain::unique("e2e");
+    // Every exit removes the run's iceoryx2 files, a failed run's too (dropped last).
+    let _leftovers = domain.leftovers_guard();
     let bus = Bus::open("bench-e2e", &domain, Delivery::Live)?;
     let nav = Sub::<Nav>::new(&bus)?;
     // Bridged: host A's domain (the producers and bridge-a), with a supervisor of its own;
     // `domain` is host B's.
     let domain_a = bridged.as_ref().map(|_| Domain::unique("e2ea"));
+    let _leftovers_a = domain_a.as_ref().map(Domain::leftovers_guard);
     let bus_a = match &domain_a {
         Some(d) => Some(Bus::open("bench-e2e-a", d, Delivery::Live)?),
         None => None,
@@ -456,11 +459,7 @@ fn run_e2e_on(
     }
     events.extend(supervisor.stop().context("the e2e set")?.events);
     drop(bus);
-    domain.remove_leftovers();
     drop(bus_a);
-    if let Some(d) = &domain_a {
-        d.remove_leftovers();
-    }
     // A service that failed or was replaced during the run spoils its figures.
     for e in events.iter().filter(|e| e.t_ns < t_stop) {
         match &e.kind {

@@ -119,9 +119,8 @@ pub struct ReplaySet<'a> {
 /// writes the file while the set runs).
 pub fn run_replay_set(r: &ReplaySet, keep: &mut dyn OutputFilter) -> Result<RunOutput> {
     let domain = Domain::unique("run");
-    let out = run_in(&domain, r, keep);
-    domain.remove_leftovers();
-    out
+    let _leftovers = domain.leftovers_guard();
+    run_in(&domain, r, keep)
 }
 
 /// One service of the replay set: never restarted (a replay that fails is an error to report,
