@@ -137,8 +137,6 @@ fn xsens_parse_rate() -> Result<(f64, f64)> {
     )
 }
 
-/// SIGTERM to our own child (one already reaped yields ESRCH: nothing to do).
-
 /// p50 and p99 of publish − receive [µs] over an emulated LDV counter's samples, and how many.
 fn receive_to_publish_us() -> Result<(f64, f64, usize)> {
     let exe = std::env::current_exe()?;

@@ -714,6 +714,34 @@ pub fn report_read_problems(rec: &Recording) {
     }
 }
 
+/// SIGTERM to a child process.
+pub fn term(c: &Child) {
+    let pid = rustix::process::Pid::from_child(c);
+    let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+}
+
+/// A child process of a benchmark that is stopped when dropped (SIGTERM, 5 s grace, then
+/// SIGKILL), so an error's early return leaves no process behind. One already waited for is
+/// left alone: its pid may belong to another process by then.
+pub struct Killed(pub Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(Some(_))) {
+            return;
+        }
+        term(&self.0);
+        let t0 = std::time::Instant::now();
+        while matches!(self.0.try_wait(), Ok(None))
+            && t0.elapsed() < std::time::Duration::from_secs(5)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -765,33 +793,5 @@ mod tests {
             );
         }
         std::fs::remove_dir_all(&dir).ok();
-    }
-}
-
-/// SIGTERM to a child process.
-pub fn term(c: &Child) {
-    let pid = rustix::process::Pid::from_child(c);
-    let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-}
-
-/// A child process of a benchmark that is stopped when dropped (SIGTERM, 5 s grace, then
-/// SIGKILL), so an error's early return leaves no process behind. One already waited for is
-/// left alone: its pid may belong to another process by then.
-pub struct Killed(pub Child);
-
-impl Drop for Killed {
-    fn drop(&mut self) {
-        if matches!(self.0.try_wait(), Ok(Some(_))) {
-            return;
-        }
-        term(&self.0);
-        let t0 = std::time::Instant::now();
-        while matches!(self.0.try_wait(), Ok(None))
-            && t0.elapsed() < std::time::Duration::from_secs(5)
-        {
-            std::thread::sleep(std::time::Duration::from_millis(10));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
     }
 }
