@@ -180,6 +180,23 @@ pub fn summarize(series: &ErrorSeries, distance_m: f64) -> Result<Summary, EvalE
     })
 }
 
+/// The `q` quantile (0–1) of a set of values, linearly interpolated between the sorted values
+/// (the sample quantile that puts the smallest at 0 and the largest at 1); NaN when empty.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(|a, b| a.total_cmp(b));
+    let x = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
+    let (i, f) = (x.floor() as usize, x - x.floor());
+    if i + 1 < v.len() {
+        v[i] + f * (v[i + 1] - v[i])
+    } else {
+        v[i]
+    }
+}
+
 /// Median and worst (largest) of a set of values, as the replica table reports them.
 pub fn median_and_worst(values: &[f64]) -> (f64, f64) {
     if values.is_empty() {
@@ -241,5 +258,17 @@ mod tests {
         assert_eq!(median_and_worst(&[5.0, 1.0, 3.0, 9.0, 7.0]), (5.0, 9.0));
         assert_eq!(median_and_worst(&[2.0, 4.0]), (3.0, 4.0));
         assert!(summarize(&ErrorSeries::default(), 1.0).is_err());
+    }
+
+    #[test]
+    fn quantile_interpolates_between_the_sorted_values() {
+        let v = [5.0, 1.0, 3.0, 9.0, 7.0];
+        assert_eq!(quantile(&v, 0.5), 5.0);
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&v, 1.0), 9.0);
+        // 0.9 of the way over 4 gaps: 3.6, between 7 and 9.
+        assert!((quantile(&v, 0.9) - 8.2).abs() < 1e-12);
+        assert_eq!(quantile(&[4.0], 0.9), 4.0);
+        assert!(quantile(&[], 0.9).is_nan());
     }
 }

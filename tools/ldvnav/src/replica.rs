@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use ldvnav_eval::median_and_worst;
 use ldvnav_eval::plot::{Line, line_chart};
+use ldvnav_eval::{median_and_worst, quantile};
 use ldvnav_fusion::calibration::{self, CalibReport};
 use ldvnav_fusion::config::{CalibrationFile, SensorFile};
 use ldvnav_fusion::{Fusion, Mode, run_streams_until};
@@ -42,9 +42,16 @@ pub struct ReplicaArgs {
     /// Number of noise seeds (drives).
     #[arg(long, default_value_t = 5)]
     seeds: u64,
-    /// Vehicle seed shared by the calibration run and the drives.
-    #[arg(long, default_value_t = 1)]
-    vehicle_seed: u64,
+    /// Vehicle seeds (comma-separated): each vehicle draw (biases, scale factors, mounting
+    /// angles) gets its own calibration runs and `--seeds` drives; the table's median, 90 %
+    /// and worst are over every drive of every vehicle.
+    #[arg(
+        long,
+        alias = "vehicle-seed",
+        value_delimiter = ',',
+        default_value = "1"
+    )]
+    vehicle_seeds: Vec<u64>,
     /// Drive scenario.
     #[arg(long, default_value = "config/scenarios/paper-2018.toml")]
     scenario: PathBuf,
@@ -192,6 +199,7 @@ struct AlignErr {
 
 #[derive(Serialize)]
 struct SeedResult {
+    vehicle_seed: u64,
     seed: u64,
     rows: BTreeMap<&'static str, Report>,
     alignment: Vec<AlignErr>,
@@ -310,10 +318,10 @@ struct SeedCal {
     noise_seed: u64,
 }
 
-fn calibration_run(x: &Study<'_>, seed: u64) -> Result<SeedCal> {
+fn calibration_run(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedCal> {
     let copts = SimOptions {
         noise_seed: CALIBRATION_NOISE_SEED_BASE + seed,
-        vehicle_seed: x.a.vehicle_seed,
+        vehicle_seed,
         perfect: false,
     };
     let (cd, _) = simulate(&x.calib_scn, copts, &format!("calibration {seed}"))?;
@@ -357,18 +365,19 @@ enum JobOut {
     Beam(replica_beam::BeamOut),
 }
 
-/// One seed: its calibration run, the drive and the dropout drive, every row's run.
-fn run_seed(x: &Study<'_>, seed: u64) -> Result<SeedOut> {
+/// One seed of one vehicle: its calibration run, the drive and the dropout drive, every row's
+/// run.
+fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
     let a = x.a;
     let opts = SimOptions {
         noise_seed: seed,
-        vehicle_seed: a.vehicle_seed,
+        vehicle_seed,
         perfect: false,
     };
     // 1. This seed's calibration run (the drive's vehicle, its own noise) and eq (28–29),
     //    alongside the drive and the dropout drive with the same seeds.
     let (sc, (d, dd)) = rayon::join(
-        || calibration_run(x, seed),
+        || calibration_run(x, vehicle_seed, seed),
         || {
             rayon::join(
                 || simulate_drive(&x.drive, opts),
@@ -395,13 +404,19 @@ fn run_seed(x: &Study<'_>, seed: u64) -> Result<SeedOut> {
         gps: gp_d,
         ..
     } = dropouts;
+    // One vehicle: the files keep their short names; several: each carries its vehicle.
+    let tag = if a.vehicle_seeds.len() > 1 {
+        format!("vehicle{vehicle_seed}-")
+    } else {
+        String::new()
+    };
     std::fs::write(
-        a.out.join(format!("calibration-seed{seed}.toml")),
+        a.out.join(format!("calibration-{tag}seed{seed}.toml")),
         cal.to_toml(),
     )?;
     std::fs::write(
         a.out
-            .join(format!("calibration-positions-only-seed{seed}.toml")),
+            .join(format!("calibration-positions-only-{tag}seed{seed}.toml")),
         cal_positions.to_toml(),
     )?;
     let (k_true, theta_true) = true_calibration(&vehicle);
@@ -415,10 +430,11 @@ fn run_seed(x: &Study<'_>, seed: u64) -> Result<SeedOut> {
     // 2. Every row's run on the drives with this seed's calibration.
     // The figures' titles name the drive and its seeds.
     let what = format!(
-        "{} (noise seed {seed}, vehicle seed {})",
-        x.drive.name, a.vehicle_seed
+        "{} (noise seed {seed}, vehicle seed {vehicle_seed})",
+        x.drive.name
     );
-    let first = seed == 1;
+    // The figures are the first vehicle's first drive.
+    let first = seed == 1 && Some(&vehicle_seed) == a.vehicle_seeds.first();
     let inputs = replica_beam::SeedInputs {
         sensors: &x.sensors,
         drive: &x.drive,
@@ -572,6 +588,7 @@ fn run_seed(x: &Study<'_>, seed: u64) -> Result<SeedOut> {
     );
     Ok(SeedOut {
         result: SeedResult {
+            vehicle_seed,
             seed,
             rows,
             alignment,
@@ -613,26 +630,27 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         .num_threads(a.threads)
         .build()
         .context("building the thread pool")?;
+    anyhow::ensure!(
+        !a.vehicle_seeds.is_empty(),
+        "--vehicle-seeds needs at least one seed"
+    );
     let mut results = Vec::new();
-    let mut k_true = f64::NAN;
-    let mut theta_true = f64::NAN;
-    for seed in 1..=a.seeds {
-        let o = pool.install(|| run_seed(&x, seed))?;
-        (k_true, theta_true) = (o.k_true, o.theta_true);
-        results.push(o.result);
+    // (vehicle seed, simulated k, simulated θ [°]) of each vehicle.
+    let mut truths = Vec::new();
+    for &v in &a.vehicle_seeds {
+        for seed in 1..=a.seeds {
+            let o = pool.install(|| run_seed(&x, v, seed))?;
+            if seed == 1 {
+                truths.push((v, o.k_true, o.theta_true));
+            }
+            results.push(o.result);
+        }
     }
 
     // 3. Table.
-    let table = table(
-        &results,
-        k_true,
-        theta_true,
-        a.seeds,
-        a.vehicle_seed,
-        &a.alignment_windows_s,
-    );
+    let table = table(&results, &truths, a.seeds, &a.alignment_windows_s);
     std::fs::write(a.out.join("table.md"), &table)?;
-    let json = json_summary(&results, k_true, theta_true);
+    let json = json_summary(&results, &truths);
     std::fs::write(
         a.out.join("replica.json"),
         serde_json::to_string_pretty(&json)?,
@@ -650,17 +668,27 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
     Ok(())
 }
 
+fn values<F: Fn(&Report) -> f64>(results: &[SeedResult], row: Row, f: F) -> Vec<f64> {
+    results.iter().map(|r| f(&r.rows[row.key()])).collect()
+}
+
 fn stat<F: Fn(&Report) -> f64>(results: &[SeedResult], row: Row, f: F) -> (f64, f64) {
-    let v: Vec<f64> = results.iter().map(|r| f(&r.rows[row.key()])).collect();
-    median_and_worst(&v)
+    median_and_worst(&values(results, row, f))
+}
+
+/// "vehicle seed 1" or "vehicle seeds 1, 2, 3".
+fn vehicles_text(truths: &[(u64, f64, f64)]) -> String {
+    let v: Vec<String> = truths.iter().map(|t| t.0.to_string()).collect();
+    match v.len() {
+        1 => format!("vehicle seed {}", v[0]),
+        _ => format!("vehicle seeds {}", v.join(", ")),
+    }
 }
 
 fn table(
     results: &[SeedResult],
-    k_true: f64,
-    theta_true: f64,
+    truths: &[(u64, f64, f64)],
     seeds: u64,
-    vseed: u64,
     windows_s: &[f64],
 ) -> String {
     let mut s = String::new();
@@ -670,29 +698,33 @@ fn table(
         .unwrap_or(0.0);
     let _ = writeln!(
         s,
-        "Replica: {seeds} noise seeds, vehicle seed {vseed}, evaluated distance {:.2} km\n",
+        "Replica: {seeds} noise seeds, {}, {} drives, evaluated distance {:.2} km\n",
+        vehicles_text(truths),
+        results.len(),
         dist / 1000.0
     );
     let _ = writeln!(
         s,
-        "| row | paper [m] | max error median [m] | max error worst [m] | % DT median | final median [m] | vs GPS max median [m] |"
+        "| row | paper [m] | max error median [m] | max error 90 % [m] | max error worst [m] | % DT median | final median [m] | vs GPS max median [m] |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for row in Row::ALL {
-        let (mm, mw) = stat(results, row, |r| r.truth.max_horizontal_error_m);
+        let max = values(results, row, |r| r.truth.max_horizontal_error_m);
+        let (mm, mw) = median_and_worst(&max);
+        let m90 = quantile(&max, 0.9);
         let (pm, _) = stat(results, row, |r| r.truth.max_error_pct_dt);
         let (fm, _) = stat(results, row, |r| r.truth.final_horizontal_error_m);
         let (gm, _) = stat(results, row, |r| r.vs_gps.max_horizontal_error_m);
         let _ = writeln!(
             s,
-            "| {} | {} | {mm:.2} | {mw:.2} | {pm:.4} | {fm:.2} | {gm:.2} |",
+            "| {} | {} | {mm:.2} | {m90:.2} | {mw:.2} | {pm:.4} | {fm:.2} | {gm:.2} |",
             row.title(),
             row.paper_m()
         );
     }
     let _ = writeln!(
         s,
-        "\nAlignment (2-D LDV, refined inertial-frame alignment), attitude error at the window end, median / worst |error| over seeds [°]:\n"
+        "\nAlignment (2-D LDV, refined inertial-frame alignment), attitude error at the window end, median / 90 % / worst |error| over the drives [°]:\n"
     );
     let _ = writeln!(s, "| window [s] | pitch | roll | heading |");
     let _ = writeln!(s, "|---|---|---|---|");
@@ -703,14 +735,15 @@ fn table(
                 .filter_map(|r| r.alignment.get(i))
                 .map(|a| f(a).abs())
                 .collect();
-            median_and_worst(&v)
+            let (m, w) = median_and_worst(&v);
+            format!("{m:.4} / {:.4} / {w:.4}", quantile(&v, 0.9))
         };
-        let (pm, pw) = col(|a| a.pitch_deg);
-        let (rm, rw) = col(|a| a.roll_deg);
-        let (hm, hw) = col(|a| a.heading_deg);
         let _ = writeln!(
             s,
-            "| {w:.0} | {pm:.4} / {pw:.4} | {rm:.4} / {rw:.4} | {hm:.4} / {hw:.4} |"
+            "| {w:.0} | {} | {} | {} |",
+            col(|a| a.pitch_deg),
+            col(|a| a.roll_deg),
+            col(|a| a.heading_deg)
         );
     }
     let beams: Vec<&replica_beam::BeamSeed> = results.iter().map(|r| &r.beam).collect();
@@ -721,14 +754,14 @@ fn table(
             .collect()
     };
     s.push_str(&replica_beam::table(&beams, &row_max));
-    s.push_str(&calibration_lines(results, k_true, theta_true));
+    s.push_str(&calibration_lines(results, truths));
     s
 }
 
 /// The per-seed calibration errors of both methods: |error| median / worst over seeds, and each
 /// seed's signed error (one calibration run per seed, so these are as many independent draws
 /// as drives), with the 1σ the GPS error model gives.
-fn calibration_lines(results: &[SeedResult], k_true: f64, theta_true: f64) -> String {
+fn calibration_lines(results: &[SeedResult], truths: &[(u64, f64, f64)]) -> String {
     let cals: Vec<&SeedCalibration> = results.iter().map(|r| &r.calibration).collect();
     let line = |what: &str, pick: fn(&SeedCalibration) -> CalErr, sigmas: String| -> String {
         let e: Vec<CalErr> = cals.iter().map(|c| pick(c)).collect();
@@ -759,10 +792,22 @@ fn calibration_lines(results: &[SeedResult], k_true: f64, theta_true: f64) -> St
         fmt(first.and_then(|r| r.scale_factor_sigma_ppm), 0),
         fmt(first.and_then(|r| r.mounting_heading_sigma_deg), 4)
     );
+    let simulated: Vec<String> = truths
+        .iter()
+        .map(|(v, k, t)| {
+            let who = if truths.len() > 1 {
+                format!("vehicle {v}: ")
+            } else {
+                String::new()
+            };
+            format!("{who}k = {k:.6}, θ = {t:.4}°")
+        })
+        .collect();
     let mut s = format!(
-        "\nCalibration (eq 28–29), one calibration run per seed (noise seed {CALIBRATION_NOISE_SEED_BASE} + drive seed), simulated k = {k_true:.6}, θ = {theta_true:.4}°; |error| median / worst over seeds, and per seed:\n\n"
+        "\nCalibration (eq 28–29), one calibration run per drive (noise seed {CALIBRATION_NOISE_SEED_BASE} + drive seed, the drive's vehicle), simulated {}; |error| median / worst over the drives, and per drive:\n\n",
+        simulated.join("; ")
     );
-    s.push_str("| GPS measurement | k [ppm] | k per seed [ppm] | θ [°] | θ per seed [°] | model 1σ (GPS part) |\n");
+    s.push_str("| GPS measurement | k [ppm] | k per drive [ppm] | θ [°] | θ per drive [°] | model 1σ (GPS part) |\n");
     s.push_str("|---|---|---|---|---|---|\n");
     s.push_str(&line(
         "positions only (the paper's)",
@@ -777,10 +822,11 @@ fn calibration_lines(results: &[SeedResult], k_true: f64, theta_true: f64) -> St
     s
 }
 
-fn json_summary(results: &[SeedResult], k_true: f64, theta_true: f64) -> serde_json::Value {
+fn json_summary(results: &[SeedResult], truths: &[(u64, f64, f64)]) -> serde_json::Value {
     let mut modes = serde_json::Map::new();
     for row in Row::ALL {
         let mut median = serde_json::Map::new();
+        let mut p90 = serde_json::Map::new();
         let mut worst = serde_json::Map::new();
         type Getter = fn(&Report) -> f64;
         let fields: [(&str, Getter); 4] = [
@@ -792,8 +838,10 @@ fn json_summary(results: &[SeedResult], k_true: f64, theta_true: f64) -> serde_j
             ("max_error_pct_dt", |r| r.truth.max_error_pct_dt),
         ];
         for (name, f) in fields {
-            let (m, w) = stat(results, row, f);
+            let v = values(results, row, f);
+            let (m, w) = median_and_worst(&v);
             median.insert(name.into(), m.into());
+            p90.insert(name.into(), quantile(&v, 0.9).into());
             worst.insert(name.into(), w.into());
         }
         let (gm, gw) = stat(results, row, |r| r.vs_gps.max_horizontal_error_m);
@@ -801,12 +849,19 @@ fn json_summary(results: &[SeedResult], k_true: f64, theta_true: f64) -> serde_j
         worst.insert("vs_gps_max_horizontal_error_m".into(), gw.into());
         modes.insert(
             row.key().into(),
-            serde_json::json!({"median": median, "worst": worst}),
+            serde_json::json!({"median": median, "p90": p90, "worst": worst}),
         );
     }
     serde_json::json!({
         "modes": modes,
-        "calibration": {"true_scale_factor": k_true, "true_mounting_heading_deg": theta_true},
+        "vehicles": truths
+            .iter()
+            .map(|(v, k, t)| serde_json::json!({
+                "vehicle_seed": v,
+                "true_scale_factor": k,
+                "true_mounting_heading_deg": t,
+            }))
+            .collect::<Vec<_>>(),
         "seeds": results,
     })
 }

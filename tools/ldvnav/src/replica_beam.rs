@@ -426,7 +426,7 @@ pub fn table(seeds: &[&BeamSeed], rows: &dyn Fn(&str) -> Vec<f64>) -> String {
     let (r2_m, r2_w) = ratio("ldv2d-dropouts", "ldv2d");
     let _ = writeln!(
         s,
-        "\nRobustness (forward beam out ~30 % of the time in 1–20 s bursts), max error with dropouts / without, median / worst over seeds: beam-level {rb_m:.2} / {rb_w:.2} forward, {rs_m:.2} / {rs_w:.2} smoothed; paper 2-D {r2_m:.2} / {r2_w:.2}"
+        "\nRobustness (forward beam out ~30 % of the time in 1–20 s bursts), max error with dropouts / without, median / worst over the drives: beam-level {rb_m:.2} / {rb_w:.2} forward, {rs_m:.2} / {rs_w:.2} smoothed; paper 2-D {r2_m:.2} / {r2_w:.2}"
     );
     let delays = |f: fn(&BeamSeed) -> Option<f64>| -> (f64, f64, usize) {
         let v: Vec<f64> = seeds.iter().filter_map(|b| f(b)).collect();

@@ -25,17 +25,22 @@ fn eval_max(sim: &Path, nav: &Path) -> f64 {
 /// `ldvnav replica` runs each seed's drives and rows in parallel: the table and the JSON are
 /// the same bytes with one worker thread and with two (every run is computed alone from its
 /// inputs and the results are assembled in a fixed order). The smoke drive stands in for the
-/// 2.2 h one (and for the dropout drive), with alignment and fault times that fit it.
+/// 2.2 h one (and for the dropout drive), with alignment and fault times that fit it. A study
+/// over several vehicles (`--vehicle-seeds 2,1`) holds each vehicle's drives, and vehicle 1's
+/// seed 1 there is the same result as in the one-vehicle study: a drive does not depend on
+/// which other vehicles the study holds.
 #[test]
 fn replica_results_do_not_depend_on_the_thread_count() {
     let d = tmp("replica-threads");
     let r = root();
-    let run_with = |threads: &str| -> (String, String) {
-        let out = d.join(format!("threads-{threads}"));
+    let run_with = |threads: &str, seeds: &str, vehicles: &str| -> (String, String) {
+        let out = d.join(format!("threads-{threads}-vehicles-{vehicles}"));
         ok(Command::new(bin()).current_dir(&r).args([
             "replica",
             "--seeds",
-            "2",
+            seeds,
+            "--vehicle-seeds",
+            vehicles,
             "--scenario",
             "config/scenarios/smoke.toml",
             "--robustness-scenario",
@@ -56,12 +61,35 @@ fn replica_results_do_not_depend_on_the_thread_count() {
             std::fs::read_to_string(out.join("replica.json")).unwrap(),
         )
     };
-    let (t1, j1) = run_with("1");
-    let (t2, j2) = run_with("2");
+    let (t1, j1) = run_with("1", "2", "1");
+    let (t2, j2) = run_with("2", "2", "1");
     assert!(t1.contains("| 2-D LDV/SINS |"), "{t1}");
     assert!(t1.contains("| 60 |"), "{t1}");
+    assert!(t1.contains("vehicle seed 1, 2 drives"), "{t1}");
     assert_eq!(t1, t2);
     assert_eq!(j1, j2);
+
+    let (tv, jv) = run_with("2", "1", "2,1");
+    assert!(tv.contains("vehicle seeds 2, 1, 2 drives"), "{tv}");
+    let seeds = |j: &str| -> Vec<serde_json::Value> {
+        let v: serde_json::Value = serde_json::from_str(j).unwrap();
+        v["seeds"].as_array().unwrap().clone()
+    };
+    let (one, many) = (seeds(&j1), seeds(&jv));
+    let pick = |v: &[serde_json::Value], vehicle: u64| -> serde_json::Value {
+        v.iter()
+            .find(|s| s["vehicle_seed"] == vehicle && s["seed"] == 1)
+            .unwrap_or_else(|| panic!("no vehicle {vehicle} seed 1"))
+            .clone()
+    };
+    assert_eq!(pick(&one, 1), pick(&many, 1));
+    // Another vehicle draw is another drive (its biases, scale factors and mounting differ).
+    assert_ne!(
+        pick(&many, 2)["rows"]["ldv2d"],
+        pick(&many, 1)["rows"]["ldv2d"]
+    );
+    let vehicles: serde_json::Value = serde_json::from_str(&jv).unwrap();
+    assert_eq!(vehicles["vehicles"].as_array().map(Vec::len), Some(2));
     let _ = std::fs::remove_dir_all(&d);
 }
 
