@@ -52,6 +52,14 @@ pub struct ReplicaArgs {
         default_value = "1"
     )]
     vehicle_seeds: Vec<u64>,
+    /// Route seeds (comma-separated): instead of the scenario's own route, the drive and the
+    /// dropout drive each take the generated route of each seed — of the scenario's `[route]`
+    /// kind where it has one, else the generator's replica class (720 s standing, ≈ 30 km of
+    /// urban blocks with stops, junction turns and grades) —, same sensors, start and
+    /// vehicle; every route gets every vehicle's drives. The calibration runs keep their own
+    /// route, as a vehicle is calibrated once.
+    #[arg(long, value_delimiter = ',')]
+    route_seeds: Vec<u64>,
     /// Drive scenario.
     #[arg(long, default_value = "config/scenarios/paper-2018.toml")]
     scenario: PathBuf,
@@ -199,6 +207,8 @@ struct AlignErr {
 
 #[derive(Serialize)]
 struct SeedResult {
+    /// The generated route's seed (`--route-seeds`), none on the scenario's own route.
+    route_seed: Option<u64>,
     vehicle_seed: u64,
     seed: u64,
     rows: BTreeMap<&'static str, Report>,
@@ -365,9 +375,19 @@ enum JobOut {
     Beam(replica_beam::BeamOut),
 }
 
-/// One seed of one vehicle: its calibration run, the drive and the dropout drive, every row's
+/// The drives of one route and one vehicle.
+struct Case {
+    /// The generated route's seed, none on the scenario's own route.
+    route_seed: Option<u64>,
+    vehicle_seed: u64,
+    drive: Scenario,
+    robust: Scenario,
+}
+
+/// One seed of one case: its calibration run, the drive and the dropout drive, every row's
 /// run.
-fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
+fn run_seed(x: &Study<'_>, case: &Case, seed: u64) -> Result<SeedOut> {
+    let vehicle_seed = case.vehicle_seed;
     let a = x.a;
     let opts = SimOptions {
         noise_seed: seed,
@@ -380,8 +400,8 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
         || calibration_run(x, vehicle_seed, seed),
         || {
             rayon::join(
-                || simulate_drive(&x.drive, opts),
-                || simulate_drive(&x.robust_scn, opts),
+                || simulate_drive(&case.drive, opts),
+                || simulate_drive(&case.robust, opts),
             )
         },
     );
@@ -405,11 +425,13 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
         ..
     } = dropouts;
     // One vehicle: the files keep their short names; several: each carries its vehicle.
-    let tag = if a.vehicle_seeds.len() > 1 {
-        format!("vehicle{vehicle_seed}-")
-    } else {
-        String::new()
-    };
+    let mut tag = String::new();
+    if let Some(r) = case.route_seed {
+        tag.push_str(&format!("route{r}-"));
+    }
+    if a.vehicle_seeds.len() > 1 {
+        tag.push_str(&format!("vehicle{vehicle_seed}-"));
+    }
     std::fs::write(
         a.out.join(format!("calibration-{tag}seed{seed}.toml")),
         cal.to_toml(),
@@ -431,13 +453,15 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
     // The figures' titles name the drive and its seeds.
     let what = format!(
         "{} (noise seed {seed}, vehicle seed {vehicle_seed})",
-        x.drive.name
+        case.drive.name
     );
-    // The figures are the first vehicle's first drive.
-    let first = seed == 1 && Some(&vehicle_seed) == a.vehicle_seeds.first();
+    // The figures are the first case's first drive.
+    let first = seed == 1
+        && Some(&vehicle_seed) == a.vehicle_seeds.first()
+        && case.route_seed == a.route_seeds.first().copied();
     let inputs = replica_beam::SeedInputs {
         sensors: &x.sensors,
-        drive: &x.drive,
+        drive: &case.drive,
         cal: &cal,
         data: &d,
         dropouts: &dd,
@@ -455,7 +479,7 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
         .map(|&job| -> Result<JobOut> {
             Ok(match job {
                 Job::Mode(mode) => {
-                    let cfg = x.sensors.to_config(mode, x.drive.start.pos, &cal);
+                    let cfg = x.sensors.to_config(mode, case.drive.start.pos, &cal);
                     // The first seed's 2-D run is drawn whole (Fig 7).
                     let plot = first && mode == Mode::Ldv2d;
                     let mut keep = RowKeep::new(&tr, &gp, StatusKeep::Nothing);
@@ -495,9 +519,9 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
                 Job::PositionsCal => {
                     // The paper's 2-D filter with the paper's calibration (GPS positions
                     // only), for the effect of the calibration alone.
-                    let cfg = x
-                        .sensors
-                        .to_config(Mode::Ldv2d, x.drive.start.pos, &cal_positions);
+                    let cfg =
+                        x.sensors
+                            .to_config(Mode::Ldv2d, case.drive.start.pos, &cal_positions);
                     let mut keep = RowKeep::new(&tr, &gp, StatusKeep::Nothing);
                     let out =
                         navigate_filtered(cfg, &d.imu, &d.ldv, NavOptions::default(), &mut keep)?;
@@ -510,7 +534,7 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
                 }
                 Job::Align(i) => JobOut::Align(alignment_error(
                     &x.sensors,
-                    &x.drive,
+                    &case.drive,
                     &d,
                     &tr,
                     a.alignment_windows_s[i],
@@ -588,6 +612,7 @@ fn run_seed(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedOut> {
     );
     Ok(SeedOut {
         result: SeedResult {
+            route_seed: case.route_seed,
             vehicle_seed,
             seed,
             rows,
@@ -634,21 +659,52 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         !a.vehicle_seeds.is_empty(),
         "--vehicle-seeds needs at least one seed"
     );
+    let routes: Vec<Option<u64>> = if a.route_seeds.is_empty() {
+        vec![None]
+    } else {
+        a.route_seeds.iter().copied().map(Some).collect()
+    };
     let mut results = Vec::new();
     // (vehicle seed, simulated k, simulated θ [°]) of each vehicle.
     let mut truths = Vec::new();
-    for &v in &a.vehicle_seeds {
-        for seed in 1..=a.seeds {
-            let o = pool.install(|| run_seed(&x, v, seed))?;
-            if seed == 1 {
-                truths.push((v, o.k_true, o.theta_true));
+    for &route_seed in &routes {
+        let on_route = |scn: &Scenario| -> Result<Scenario> {
+            Ok(match route_seed {
+                None => scn.clone(),
+                Some(r) => scn
+                    .with_generated_route(
+                        r,
+                        &scn.route.map(|g| g.params).unwrap_or_default(),
+                        scn.start,
+                    )
+                    .with_context(|| format!("route seed {r} for {}", scn.name))?,
+            })
+        };
+        for &v in &a.vehicle_seeds {
+            let case = Case {
+                route_seed,
+                vehicle_seed: v,
+                drive: on_route(&x.drive)?,
+                robust: on_route(&x.robust_scn)?,
+            };
+            for seed in 1..=a.seeds {
+                let o = pool.install(|| run_seed(&x, &case, seed))?;
+                if seed == 1 && !truths.iter().any(|t: &(u64, f64, f64)| t.0 == v) {
+                    truths.push((v, o.k_true, o.theta_true));
+                }
+                results.push(o.result);
             }
-            results.push(o.result);
         }
     }
 
     // 3. Table.
-    let table = table(&results, &truths, a.seeds, &a.alignment_windows_s);
+    let table = table(
+        &results,
+        &truths,
+        &a.route_seeds,
+        a.seeds,
+        &a.alignment_windows_s,
+    );
     std::fs::write(a.out.join("table.md"), &table)?;
     let json = json_summary(&results, &truths);
     std::fs::write(
@@ -688,17 +744,22 @@ fn vehicles_text(truths: &[(u64, f64, f64)]) -> String {
 fn table(
     results: &[SeedResult],
     truths: &[(u64, f64, f64)],
+    routes: &[u64],
     seeds: u64,
     windows_s: &[f64],
 ) -> String {
     let mut s = String::new();
-    let dist = results
-        .first()
-        .map(|r| r.rows["ldv2d"].truth.distance_m)
-        .unwrap_or(0.0);
+    let (dist, _) = median_and_worst(&values(results, Row::Ldv2d, |r| r.truth.distance_m));
+    let routes = match routes {
+        [] => String::new(),
+        r => {
+            let v: Vec<String> = r.iter().map(u64::to_string).collect();
+            format!(", generated routes {}", v.join(", "))
+        }
+    };
     let _ = writeln!(
         s,
-        "Replica: {seeds} noise seeds, {}, {} drives, evaluated distance {:.2} km\n",
+        "Replica: {seeds} noise seeds, {}{routes}, {} drives, evaluated distance {:.2} km (median)\n",
         vehicles_text(truths),
         results.len(),
         dist / 1000.0

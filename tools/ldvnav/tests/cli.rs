@@ -93,6 +93,57 @@ fn replica_results_do_not_depend_on_the_thread_count() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// `ldvnav replica --route-seeds`: the drives go on generated routes of the scenario's kind,
+/// one per seed (here the 15 min peer drive's class, two routes), each route a drive of its
+/// own length, and the table says which routes it holds.
+#[test]
+fn replica_over_generated_routes_drives_each_route() {
+    let d = tmp("replica-routes");
+    let out = d.join("out");
+    ok(Command::new(bin()).current_dir(root()).args([
+        "replica",
+        "--seeds",
+        "1",
+        "--route-seeds",
+        "3,4",
+        "--scenario",
+        "config/scenarios/peer-gnss.toml",
+        "--robustness-scenario",
+        "config/scenarios/peer-gnss.toml",
+        "--alignment-windows-s",
+        "300",
+        "--fault-from-s",
+        "400,500",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(
+        table.contains("vehicle seed 1, generated routes 3, 4, 2 drives"),
+        "{table}"
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("replica.json")).unwrap()).unwrap();
+    let seeds = j["seeds"].as_array().unwrap();
+    let routes: Vec<u64> = seeds
+        .iter()
+        .filter_map(|s| s["route_seed"].as_u64())
+        .collect();
+    assert_eq!(routes, [3, 4]);
+    let dist: Vec<f64> = seeds
+        .iter()
+        .map(|s| s["rows"]["ldv2d"]["distance_m"].as_f64().unwrap())
+        .collect();
+    // Two routes of the peer class (12 blocks of ≈ 650 m): kilometres each, not the same.
+    assert!(
+        dist.iter().all(|&m| (3000.0..20000.0).contains(&m)),
+        "{dist:?}"
+    );
+    assert!((dist[0] - dist[1]).abs() > 1.0, "{dist:?}");
+    assert!(out.join("calibration-route3-seed1.toml").is_file());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// The smoke replica: every mode's error on a few minutes of jolting drive with the replica's
 /// sensors, and the 2-D LDV's advantage over the 1-D (eq 7).
 #[test]
