@@ -43,7 +43,13 @@ impl Geodetic {
 
 /// Meridian radius of curvature R_M and prime-vertical radius R_N at latitude `lat` [m].
 pub fn radii(lat_rad: f64) -> (f64, f64) {
-    let s = lat_rad.sin();
+    radii_of_sin(lat_rad.sin())
+}
+
+/// [`radii`] from sin L, for a caller that needs sin L for other quantities of the same
+/// latitude too (the mechanization's step, the filter's F): one libm call instead of one per
+/// quantity, the same numbers.
+pub fn radii_of_sin(s: f64) -> (f64, f64) {
     let w2 = 1.0 - E2 * s * s;
     let w = w2.sqrt();
     let rn = A_M / w;
@@ -54,7 +60,12 @@ pub fn radii(lat_rad: f64) -> (f64, f64) {
 /// Normal gravity magnitude at latitude and height [m/s²]: Somigliana on the ellipsoid with
 /// the second-order free-air height correction (WGS-84, NIMA TR8350.2 eq 4-1 and 4-3).
 pub fn normal_gravity(lat_rad: f64, height_m: f64) -> f64 {
-    let s2 = lat_rad.sin().powi(2);
+    normal_gravity_of_sin(lat_rad.sin(), height_m)
+}
+
+/// [`normal_gravity`] from sin L (see [`radii_of_sin`]).
+pub fn normal_gravity_of_sin(sin_lat: f64, height_m: f64) -> f64 {
+    let s2 = sin_lat.powi(2);
     let g0 = GAMMA_E * (1.0 + SOMIGLIANA_K * s2) / (1.0 - E2 * s2).sqrt();
     let h = height_m / A_M;
     g0 * (1.0 - 2.0 * h * (1.0 + F + M_RATIO - 2.0 * F * s2) + 3.0 * h * h)
@@ -68,24 +79,34 @@ pub fn gravity_enu(lat_rad: f64, height_m: f64) -> Vector3<f64> {
 
 /// Earth rate in ENU, ω_ie^n = [0, ω cos L, ω sin L] (paper eq 14).
 pub fn omega_ie_enu(lat_rad: f64) -> Vector3<f64> {
+    omega_ie_of(lat_rad.sin(), lat_rad.cos())
+}
+
+/// [`omega_ie_enu`] from sin L and cos L (see [`radii_of_sin`]).
+pub fn omega_ie_of(sin_lat: f64, cos_lat: f64) -> Vector3<f64> {
     Vector3::new(
         0.0,
-        OMEGA_IE_RAD_PER_S * lat_rad.cos(),
-        OMEGA_IE_RAD_PER_S * lat_rad.sin(),
+        OMEGA_IE_RAD_PER_S * cos_lat,
+        OMEGA_IE_RAD_PER_S * sin_lat,
     )
 }
 
 /// Transport rate in ENU, ω_en^n = [−v_N/(R_M+h), v_E/(R_N+h), v_E tan L/(R_N+h)] (paper eq 15,
 /// written for ENU).
 pub fn omega_en_enu(pos: &Geodetic, vel_enu: &Vector3<f64>) -> Vector3<f64> {
-    let (rm, rn) = radii(pos.lat_rad);
-    let rmh = rm + pos.height_m;
-    let rnh = rn + pos.height_m;
-    Vector3::new(
-        -vel_enu.y / rmh,
-        vel_enu.x / rnh,
-        vel_enu.x * pos.lat_rad.tan() / rnh,
-    )
+    omega_en_of(radii(pos.lat_rad), pos.lat_rad.tan(), pos.height_m, vel_enu)
+}
+
+/// [`omega_en_enu`] from the radii and tan L of the position (see [`radii_of_sin`]).
+pub fn omega_en_of(
+    (rm, rn): (f64, f64),
+    tan_lat: f64,
+    height_m: f64,
+    vel_enu: &Vector3<f64>,
+) -> Vector3<f64> {
+    let rmh = rm + height_m;
+    let rnh = rn + height_m;
+    Vector3::new(-vel_enu.y / rmh, vel_enu.x / rnh, vel_enu.x * tan_lat / rnh)
 }
 
 /// Rate of change of geodetic position from ENU velocity: (L̇, λ̇, ḣ).

@@ -597,14 +597,7 @@ impl<const S: usize> ErrorStateKf<S> {
     /// Non-zero blocks of Qc = G Q Gᵀ: attitude, velocity (rotated to n) and the two bias
     /// diagonals.
     fn continuous_noise_blocks(&self, c_nb: &Matrix3<f64>) -> [Matrix3<f64>; 4] {
-        let sq = |v: &Vector3<f64>| Matrix3::from_diagonal(&v.component_mul(v));
-        let g = &self.cfg;
-        [
-            c_nb * sq(&g.arw_rad_per_sqrt_s) * c_nb.transpose(),
-            c_nb * sq(&g.vrw_m_per_s_per_sqrt_s) * c_nb.transpose(),
-            sq(&g.gyro_bias_rw_rad_per_s_per_sqrt_s),
-            sq(&g.accel_bias_rw_m_per_s2_per_sqrt_s),
-        ]
+        noise_blocks(&self.cfg, c_nb)
     }
 
     fn add_qc(&mut self, qc: &[Matrix3<f64>; 4], scale: f64) {
@@ -970,9 +963,24 @@ fn check_predict_inputs(
     check_finite("specific force f_n (E, N, U)", f_n.as_slice())
 }
 
+/// The non-zero blocks of Qc = G Q Gᵀ ([`noise_input`], [`noise_psd`]): attitude
+/// Ĉ Q_g Ĉᵀ, velocity Ĉ Q_a Ĉᵀ, and the two bias-walk diagonals, at the states'
+/// [`idx::ATT`], [`idx::VEL`], [`idx::GYRO_BIAS`], [`idx::ACCEL_BIAS`]. Each element is the
+/// dense G (Q Gᵀ)'s sum over the same non-zero terms in the same order (the attitude block's
+/// (−Ĉ)(−Ĉ) products are exactly Ĉ Ĉ's), without its exact-zero terms.
+pub(crate) fn noise_blocks(cfg: &KfConfig, c_nb: &Matrix3<f64>) -> [Matrix3<f64>; 4] {
+    let sq = |v: &Vector3<f64>| Matrix3::from_diagonal(&v.component_mul(v));
+    [
+        c_nb * sq(&cfg.arw_rad_per_sqrt_s) * c_nb.transpose(),
+        c_nb * sq(&cfg.vrw_m_per_s_per_sqrt_s) * c_nb.transpose(),
+        sq(&cfg.gyro_bias_rw_rad_per_s_per_sqrt_s),
+        sq(&cfg.accel_bias_rw_m_per_s2_per_sqrt_s),
+    ]
+}
+
 /// [`sym`] in place: each pair computed once (the sum is commutative, so both halves get the
 /// same number `sym` gives them), without the transposed copy.
-fn sym_in_place<const M: usize>(a: &mut SMatrix<f64, M, M>) {
+pub(crate) fn sym_in_place<const M: usize>(a: &mut SMatrix<f64, M, M>) {
     let s = a.as_mut_slice();
     for j in 0..M {
         for i in j..M {
@@ -1113,12 +1121,15 @@ fn propagate_cov<const S: usize>(p: &mut SMatrix<f64, S, S>, phi11: &Mat9, phi12
 
 /// Rate of change of normal gravity magnitude with latitude and height, by central differences
 /// of `earth::normal_gravity` (exact in h, where it is quadratic; O(10⁻¹²) in latitude).
-fn gravity_gradient(pos: &Geodetic) -> (f64, f64) {
+/// `sin_lat` is sin L of `pos` (the caller has it; the height differences need no other).
+fn gravity_gradient(pos: &Geodetic, sin_lat: f64) -> (f64, f64) {
     const DL: f64 = 1e-4;
     const DH: f64 = 1.0;
     let (l, h) = (pos.lat_rad, pos.height_m);
     let d_lat = (earth::normal_gravity(l + DL, h) - earth::normal_gravity(l - DL, h)) / (2.0 * DL);
-    let d_h = (earth::normal_gravity(l, h + DH) - earth::normal_gravity(l, h - DH)) / (2.0 * DH);
+    let d_h = (earth::normal_gravity_of_sin(sin_lat, h + DH)
+        - earth::normal_gravity_of_sin(sin_lat, h - DH))
+        / (2.0 * DH);
     (d_lat, d_h)
 }
 
@@ -1129,17 +1140,18 @@ fn nav_blocks(
     c_nb: &Matrix3<f64>,
     f_n: &Vector3<f64>,
 ) -> (Mat9, Mat9x6) {
-    let (rm, rn) = earth::radii(pos.lat_rad);
+    // sin L and cos L once for the radii, ω_ie, ω_en and the gravity gradient.
+    let (sl, cl) = pos.lat_rad.sin_cos();
+    let (rm, rn) = earth::radii_of_sin(sl);
     let rmh = rm + pos.height_m;
     let rnh = rn + pos.height_m;
-    let (sl, cl) = pos.lat_rad.sin_cos();
     let tl = sl / cl;
     let sec = 1.0 / cl;
     let w = earth::OMEGA_IE_RAD_PER_S;
     let (ve, vn) = (v.x, v.y);
 
-    let w_ie = earth::omega_ie_enu(pos.lat_rad);
-    let w_en = earth::omega_en_enu(pos, v);
+    let w_ie = earth::omega_ie_of(sl, cl);
+    let w_en = earth::omega_en_of((rm, rn), pos.lat_rad.tan(), pos.height_m, v);
     let w_in = w_ie + w_en;
 
     // ∂ω_en/∂v (eq 15 differentiated).
@@ -1176,7 +1188,7 @@ fn nav_blocks(
     );
 
     let vx = skew(v);
-    let (dg_dlat, dg_dh) = gravity_gradient(pos);
+    let (dg_dlat, dg_dh) = gravity_gradient(pos, sl);
 
     // Attitude: φ̇ = −ω_in × φ + δω_in − Ĉ ε.
     let f_aa = -skew(&w_in);

@@ -130,6 +130,11 @@ fn propagate(r: &SMatrix<f64, 9, NG>, m: &Mat) -> Mat {
     phi_m
 }
 
+/// √max(0, P_ii) of each state.
+fn std_devs(p: &Mat) -> Vec21 {
+    p.diagonal().map(|v| v.max(0.0).sqrt())
+}
+
 /// The GNSS/INS filter (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct GnssInsFilter {
@@ -146,6 +151,9 @@ pub struct GnssInsFilter {
     gated_run: u32,
     repairs: u64,
     last_repaired: bool,
+    /// √max(0, P_ii), refreshed wherever P changes (a flush every 0.1 s, a fix, a gap),
+    /// so that the σ of each 200 Hz solution does not take 21 square roots.
+    sd: Vec21,
 }
 
 impl GnssInsFilter {
@@ -184,6 +192,7 @@ impl GnssInsFilter {
             gated_run: 0,
             repairs: 0,
             last_repaired: false,
+            sd: std_devs(&p0),
         })
     }
 
@@ -260,12 +269,16 @@ impl GnssInsFilter {
             .copy_from(&(-c * Matrix3::from_diagonal(&w_b)));
         f.fixed_view_mut::<3, 3>(idx::VEL, ACCEL_SCALE)
             .copy_from(&(c * Matrix3::from_diagonal(&f_b)));
-        // Qc = G Q Gᵀ of eq (26) plus the scale-factor walks.
-        let g = kf::noise_input(&c);
-        let q = kf::noise_psd(&self.cfg.kf);
-        let qc15 = g * SMatrix::<f64, 12, 12>::from_diagonal(&q) * g.transpose();
+        // Qc = G Q Gᵀ of eq (26) (its non-zero blocks) plus the scale-factor walks.
         let mut qc = Mat::zeros();
-        qc.fixed_view_mut::<15, 15>(0, 0).copy_from(&qc15);
+        for (blk, start) in kf::noise_blocks(&self.cfg.kf, &c).iter().zip([
+            idx::ATT,
+            idx::VEL,
+            idx::GYRO_BIAS,
+            idx::ACCEL_BIAS,
+        ]) {
+            qc.fixed_view_mut::<3, 3>(start, start).copy_from(blk);
+        }
         for k in GYRO_SCALE..NG {
             if self.p0[(k, k)] > 0.0 {
                 qc[(k, k)] = self.qc_aug;
@@ -412,14 +425,19 @@ impl GnssInsFilter {
 
     fn enforce_health(&mut self) {
         self.last_repaired = false;
-        if !(self.p.iter().all(|v| v.is_finite()) && self.x.iter().all(|v| v.is_finite())) {
+        // One pass over every element, without the early exit of `all`, so that it vectorises.
+        let finite = self.p.iter().fold(true, |ok, v| ok & v.is_finite())
+            && self.x.iter().fold(true, |ok, v| ok & v.is_finite());
+        if !finite {
             self.p = self.p0;
             self.x = Vec21::zeros();
             self.repairs += 1;
             self.last_repaired = true;
+            self.sd = std_devs(&self.p);
             return;
         }
-        self.p = (self.p + self.p.transpose()) * 0.5;
+        // (P + Pᵀ)/2, each pair once: the same numbers without the transposed copy.
+        kf::sym_in_place(&mut self.p);
         for i in 0..NG {
             if self.p[(i, i)] < 0.0 {
                 self.p.row_mut(i).fill(0.0);
@@ -428,6 +446,7 @@ impl GnssInsFilter {
                 self.last_repaired = true;
             }
         }
+        self.sd = std_devs(&self.p);
     }
 
     /// Sets the attitude error's covariance with the accelerometer bias states for a level
@@ -452,6 +471,7 @@ impl GnssInsFilter {
             .fixed_view_mut::<3, 3>(idx::ACCEL_BIAS, idx::ATT)
             .copy_from(&cross.transpose());
         self.p0 = self.p;
+        self.sd = std_devs(&self.p);
     }
 
     /// Sets the velocity and position errors' covariance with the heading error for a start
@@ -479,6 +499,7 @@ impl GnssInsFilter {
         self.p = a * self.p * a.transpose();
         self.p = (self.p + self.p.transpose()) * 0.5;
         self.p0 = self.p;
+        self.sd = std_devs(&self.p);
     }
 
     /// Error-state covariance.
@@ -499,11 +520,12 @@ impl GnssInsFilter {
         self.p[(idx::LAT, idx::LAT)] += (sp / (rm + pos.height_m)).powi(2);
         self.p[(idx::LON, idx::LON)] += (sp / ((rn + pos.height_m) * pos.lat_rad.cos())).powi(2);
         self.p[(idx::HGT, idx::HGT)] += sp * sp;
+        self.sd = std_devs(&self.p);
     }
 
     /// 1σ in navigation units at `pos`.
     pub fn sigmas(&self, pos: &Geodetic) -> kf::Sigmas {
-        let d = self.p.diagonal().map(|v| v.max(0.0).sqrt());
+        let d = &self.sd;
         let (rm, rn) = earth::radii(pos.lat_rad);
         kf::Sigmas {
             att_rad: d.fixed_rows::<3>(idx::ATT).into_owned(),

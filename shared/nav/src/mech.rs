@@ -27,7 +27,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 use thiserror::Error;
 
 use crate::attitude::rotvec_to_quat;
-use crate::earth::{Geodetic, gravity_enu, omega_en_enu, omega_ie_enu, radii};
+use crate::earth::{
+    Geodetic, normal_gravity_of_sin, omega_en_of, omega_ie_of, radii, radii_of_sin,
+};
 use crate::state::{Increment, InputError, NavState};
 
 /// Which multi-sample algorithm the attitude and velocity updates use.
@@ -294,9 +296,16 @@ impl Mechanization {
             lon_rad: s.pos.lon_rad,
             height_m: h_mid,
         };
-        let w_ie = omega_ie_enu(pos_mid.lat_rad); // eq (14)
-        let w_en = omega_en_enu(&pos_mid, &v_mid); // eq (15), ENU form
-        let g_n = gravity_enu(pos_mid.lat_rad, pos_mid.height_m);
+        // sin L of the mid position serves the radii, ω_ie and gravity: one libm call.
+        let (s_mid, c_mid) = (pos_mid.lat_rad.sin(), pos_mid.lat_rad.cos());
+        let w_ie = omega_ie_of(s_mid, c_mid); // eq (14)
+        let w_en = omega_en_of(
+            radii_of_sin(s_mid),
+            pos_mid.lat_rad.tan(),
+            pos_mid.height_m,
+            &v_mid,
+        ); // eq (15), ENU form
+        let g_n = Vector3::new(0.0, 0.0, -normal_gravity_of_sin(s_mid, pos_mid.height_m));
         // Rotation of the n frame over the interval, ζ = ω_in^n·dt (ω_in = ω_ie + ω_en).
         let zeta = (w_ie + w_en) * dt;
 
@@ -336,9 +345,10 @@ impl Mechanization {
 
         let h_c = 0.5 * (s.pos.height_m + h);
         let lat_c = s.pos.lat_rad + 0.5 * v_avg.y * dt / (rm0 + h_c);
-        let (rm, rn) = radii(lat_c);
+        let (s_c, c_c) = (lat_c.sin(), lat_c.cos());
+        let (rm, rn) = radii_of_sin(s_c);
         let lat = s.pos.lat_rad + v_avg.y * dt / (rm + h_c);
-        let mut lon = s.pos.lon_rad + v_avg.x * dt / ((rn + h_c) * lat_c.cos());
+        let mut lon = s.pos.lon_rad + v_avg.x * dt / ((rn + h_c) * c_c);
         if lon > core::f64::consts::PI {
             lon -= core::f64::consts::TAU;
         } else if lon <= -core::f64::consts::PI {

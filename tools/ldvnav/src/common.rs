@@ -321,6 +321,24 @@ pub struct KeepAll;
 
 impl OutputFilter for KeepAll {}
 
+/// Keeps no navigation solution, only counts them: for a benchmark that times the
+/// navigation itself, which would otherwise also time the first touch of hundreds of MB of
+/// kept solutions (page faults) and their copies. Filter status and alignment are kept.
+#[derive(Debug, Default)]
+pub struct CountOnly {
+    /// Navigation solutions seen.
+    pub nav: u64,
+}
+
+impl OutputFilter for CountOnly {
+    fn nav(&mut self, _n: &NavSolution, _kept: &mut Vec<NavSolution>) {
+        self.nav += 1;
+    }
+    fn nav_capacity(&self, _n_imu: usize) -> usize {
+        0
+    }
+}
+
 /// [`navigate`] with GNSS fixes and the smoother.
 pub fn navigate_with(
     cfg: FusionConfig,
