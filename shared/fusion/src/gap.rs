@@ -24,7 +24,9 @@
 //! Solutions inside a gap (published at the LDV instants) and for [`IMU_GAP_FLAG_NS`] after it
 //! carry `nav_health::IMU_GAP`; inside it they never carry `LDV_AIDING`.
 
-use ldvnav_nav::earth::{Geodetic, gravity_enu, omega_en_enu, omega_ie_enu, radii};
+use ldvnav_nav::earth::{
+    Geodetic, LatTrig, gravity_enu, omega_en_enu, omega_en_of, omega_ie_enu, omega_ie_of, radii,
+};
 use ldvnav_nav::kf::{ErrorStateKf, FilterError, idx};
 use ldvnav_nav::mech::Mechanization;
 use ldvnav_nav::state::{Increment, NavState};
@@ -103,7 +105,19 @@ pub(crate) struct GapBridge {
 /// The turn rate about the local vertical, (C_b^n ω_ib^b − ω_ie − ω_en)_U [rad/s], of a body
 /// at `st` turning at `w_ib_b`.
 pub(crate) fn turn_rate(st: &NavState, w_ib_b: &Vector3<f64>) -> f64 {
-    let w_n = st.q_nb * w_ib_b - omega_ie_enu(st.pos.lat_rad) - omega_en_enu(&st.pos, &st.vel_enu);
+    turn_rate_with(st, w_ib_b, &LatTrig::at(st.pos.lat_rad))
+}
+
+/// [`turn_rate`] with the latitude's trigonometry and radii at hand (`trig` of the state's).
+fn turn_rate_with(st: &NavState, w_ib_b: &Vector3<f64>, trig: &LatTrig) -> f64 {
+    let w_ie = omega_ie_of(trig.sin, trig.cos);
+    let w_en = omega_en_of(
+        (trig.rm, trig.rn),
+        st.pos.lat_rad.tan(),
+        st.pos.height_m,
+        &st.vel_enu,
+    );
+    let w_n = st.q_nb * w_ib_b - w_ie - w_en;
     w_n.z
 }
 
@@ -190,7 +204,11 @@ impl GapBridge {
         if self.open_since_ns.take().is_some() {
             self.flag_until_ns = st.t_ns + IMU_GAP_FLAG_NS;
         }
-        let r = turn_rate(st, &mech.angular_rate_b());
+        let r = turn_rate_with(
+            st,
+            &mech.angular_rate_b(),
+            &mech.lat_trig_at(st.pos.lat_rad),
+        );
         let a = (dt_s / TURN_RATE_MEAN_S).min(1.0);
         self.turn_rate_rad_per_s += a * (r - self.turn_rate_rad_per_s);
     }

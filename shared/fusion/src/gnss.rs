@@ -516,7 +516,9 @@ impl GnssNavigator {
         }
         health |= self.fe.input_health(st.t_ns);
         let est = FilterEstimates {
-            sigmas: r.filter.sigmas(&st.pos),
+            sigmas: r
+                .filter
+                .sigmas_with(&st.pos, &r.mech.lat_trig_at(st.pos.lat_rad)),
             gyro_bias: r.filter.gyro_bias(),
             accel_bias: r.filter.accel_bias(),
         };

@@ -749,7 +749,9 @@ fn health_bits(n: &Navigating, mode: Mode, last_ldv_ns: Option<u64>, input_healt
 
 fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
     let est = FilterEstimates {
-        sigmas: n.kf.sigmas(&st.pos),
+        sigmas: n
+            .kf
+            .sigmas_with(&st.pos, &n.mech.lat_trig_at(st.pos.lat_rad)),
         gyro_bias: n.kf.gyro_bias(),
         accel_bias: n.kf.accel_bias(),
     };

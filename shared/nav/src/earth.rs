@@ -57,6 +57,44 @@ pub fn radii_of_sin(s: f64) -> (f64, f64) {
     (rm, rn)
 }
 
+/// sin L, cos L and the radii of curvature of one latitude: what the solution's σ, the gap
+/// bookkeeping's turn rate and the next mechanization step each need at the state's
+/// latitude, computed once per step ([`crate::mech::Mechanization::lat_trig_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LatTrig {
+    /// The latitude these are of [rad].
+    pub lat_rad: f64,
+    /// sin L.
+    pub sin: f64,
+    /// cos L.
+    pub cos: f64,
+    /// Meridian radius of curvature R_M [m].
+    pub rm: f64,
+    /// Prime-vertical radius of curvature R_N [m].
+    pub rn: f64,
+}
+
+impl LatTrig {
+    /// The quantities at `lat_rad`: the same numbers as `lat_rad.sin()`, `.cos()` and
+    /// [`radii`].
+    pub fn at(lat_rad: f64) -> Self {
+        let (sin, cos) = (lat_rad.sin(), lat_rad.cos());
+        let (rm, rn) = radii_of_sin(sin);
+        Self {
+            lat_rad,
+            sin,
+            cos,
+            rm,
+            rn,
+        }
+    }
+
+    /// Whether these are of exactly `lat_rad` (same bits).
+    pub fn is_of(&self, lat_rad: f64) -> bool {
+        self.lat_rad.to_bits() == lat_rad.to_bits()
+    }
+}
+
 /// Normal gravity magnitude at latitude and height [m/s²]: Somigliana on the ellipsoid with
 /// the second-order free-air height correction (WGS-84, NIMA TR8350.2 eq 4-1 and 4-3).
 pub fn normal_gravity(lat_rad: f64, height_m: f64) -> f64 {

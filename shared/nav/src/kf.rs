@@ -762,14 +762,21 @@ impl<const S: usize> ErrorStateKf<S> {
 
     /// 1σ of the current covariance, position in metres E/N/U at `pos`.
     pub fn sigmas(&self, pos: &Geodetic) -> Sigmas {
+        self.sigmas_with(pos, &earth::LatTrig::at(pos.lat_rad))
+    }
+
+    /// [`Self::sigmas`] with the latitude's trigonometry and radii at hand (`trig` of
+    /// `pos.lat_rad`, e.g. the mechanization's [`crate::mech::Mechanization::lat_trig_at`]).
+    pub fn sigmas_with(&self, pos: &Geodetic, trig: &earth::LatTrig) -> Sigmas {
+        debug_assert!(trig.is_of(pos.lat_rad));
         let sd = |i: usize| self.p[(i, i)].max(0.0).sqrt();
         let v3 = |s: usize| Vector3::new(sd(s), sd(s + 1), sd(s + 2));
-        let (rm, rn) = earth::radii(pos.lat_rad);
+        let (rm, rn) = (trig.rm, trig.rn);
         Sigmas {
             att_rad: v3(idx::ATT),
             vel_m_per_s: v3(idx::VEL),
             pos_m: Vector3::new(
-                sd(idx::LON) * (rn + pos.height_m) * pos.lat_rad.cos().abs(),
+                sd(idx::LON) * (rn + pos.height_m) * trig.cos.abs(),
                 sd(idx::LAT) * (rm + pos.height_m),
                 sd(idx::HGT),
             ),

@@ -525,13 +525,20 @@ impl GnssInsFilter {
 
     /// 1σ in navigation units at `pos`.
     pub fn sigmas(&self, pos: &Geodetic) -> kf::Sigmas {
+        self.sigmas_with(pos, &earth::LatTrig::at(pos.lat_rad))
+    }
+
+    /// [`Self::sigmas`] with the latitude's trigonometry and radii at hand (`trig` of
+    /// `pos.lat_rad`).
+    pub fn sigmas_with(&self, pos: &Geodetic, trig: &earth::LatTrig) -> kf::Sigmas {
+        debug_assert!(trig.is_of(pos.lat_rad));
         let d = &self.sd;
-        let (rm, rn) = earth::radii(pos.lat_rad);
+        let (rm, rn) = (trig.rm, trig.rn);
         kf::Sigmas {
             att_rad: d.fixed_rows::<3>(idx::ATT).into_owned(),
             vel_m_per_s: d.fixed_rows::<3>(idx::VEL).into_owned(),
             pos_m: Vector3::new(
-                d[idx::LON] * (rn + pos.height_m) * pos.lat_rad.cos(),
+                d[idx::LON] * (rn + pos.height_m) * trig.cos,
                 d[idx::LAT] * (rm + pos.height_m),
                 d[idx::HGT],
             ),

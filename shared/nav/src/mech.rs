@@ -28,7 +28,7 @@ use thiserror::Error;
 
 use crate::attitude::rotvec_to_quat;
 use crate::earth::{
-    Geodetic, normal_gravity_of_sin, omega_en_of, omega_ie_of, radii, radii_of_sin,
+    Geodetic, LatTrig, normal_gravity_of_sin, omega_en_of, omega_ie_of, radii_of_sin,
 };
 use crate::state::{Increment, InputError, NavState};
 
@@ -172,6 +172,9 @@ pub struct Mechanization {
     f_n: Vector3<f64>,
     /// ω_ib^b averaged over the last interval [rad/s].
     w_ib_b: Vector3<f64>,
+    /// The trigonometry and radii of the state's latitude as of the last update (stale once
+    /// a feedback moves the latitude: [`Self::lat_trig_at`] checks).
+    end_trig: LatTrig,
 }
 
 impl Mechanization {
@@ -179,6 +182,7 @@ impl Mechanization {
     /// after it). Two-sample algorithms and a free vertical channel.
     pub fn new(state: NavState) -> Self {
         Self {
+            end_trig: LatTrig::at(state.pos.lat_rad),
             state,
             history: None,
             coning: ConingMode::default(),
@@ -243,6 +247,17 @@ impl Mechanization {
         &mut self.state
     }
 
+    /// sin L, cos L and the radii at `pos`'s latitude: those of the last update's end when
+    /// that is the latitude (the solution of that epoch, the next step's start), otherwise
+    /// computed. The same numbers either way.
+    pub fn lat_trig_at(&self, lat_rad: f64) -> LatTrig {
+        if self.end_trig.is_of(lat_rad) {
+            self.end_trig
+        } else {
+            LatTrig::at(lat_rad)
+        }
+    }
+
     /// Forgets the previous increment (after a data gap or a reset), so the next interval uses
     /// the one-sample forms and no mid-interval acceleration extrapolation.
     pub fn reset_history(&mut self) {
@@ -288,7 +303,8 @@ impl Mechanization {
         // for a half-step displacement (relative change of R over 1 m is ~1e-9).
         let v_mid = s.vel_enu + a_prev * half;
         let v_q = s.vel_enu + a_prev * (0.25 * dt);
-        let (rm0, rn0) = radii(s.pos.lat_rad);
+        let start = self.lat_trig_at(s.pos.lat_rad);
+        let (rm0, rn0) = (start.rm, start.rn);
         let h_mid = s.pos.height_m + v_q.z * half;
         let pos_mid = Geodetic {
             lat_rad: s.pos.lat_rad + v_q.y * half / (rm0 + h_mid),
@@ -373,6 +389,7 @@ impl Mechanization {
             dv: inc.dv,
             accel_n: (vel - s.vel_enu) * inv_dt,
         });
+        self.end_trig = LatTrig::at(lat);
         self.state = NavState {
             t_ns: inc.t_ns,
             pos: Geodetic {

@@ -265,6 +265,7 @@ pub struct NavOptions<'a> {
 }
 
 /// Runs the pipeline over recorded sensor streams.
+#[cfg(test)]
 pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> Result<RunOutput> {
     navigate_with(cfg, imu, ldv, NavOptions::default())
 }
@@ -339,7 +340,7 @@ impl OutputFilter for CountOnly {
     }
 }
 
-/// [`navigate`] with GNSS fixes and the smoother.
+/// Runs the pipeline over recorded sensor streams, with GNSS fixes and the smoother.
 pub fn navigate_with(
     cfg: FusionConfig,
     imu: &[ImuIncrement],

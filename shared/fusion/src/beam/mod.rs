@@ -396,7 +396,7 @@ impl Running {
             health |= nav_health::BWD_BEAM_EXCLUDED;
         }
         let est = FilterEstimates {
-            sigmas: kf.sigmas(&st.pos),
+            sigmas: kf.sigmas_with(&st.pos, &self.mech.lat_trig_at(st.pos.lat_rad)),
             gyro_bias: kf.gyro_bias(),
             accel_bias: kf.accel_bias(),
         };
