@@ -645,6 +645,108 @@ mod tests {
         }
     }
 
+    /// Qc from its non-zero blocks gives the dense G diag(Q) Gᵀ's numbers (`==`), for an
+    /// attitude of no special structure.
+    #[test]
+    fn noise_blocks_equal_the_dense_g_q_gt() {
+        let c = state().q_nb.to_rotation_matrix().into_inner();
+        // Per-axis densities of different sizes, so that Ĉ Q Ĉᵀ has no zero element.
+        let kcfg = KfConfig {
+            arw_rad_per_sqrt_s: Vector3::new(1e-4, 3e-4, 2e-4),
+            vrw_m_per_s_per_sqrt_s: Vector3::new(2e-3, 1e-3, 5e-3),
+            ..KfConfig::replica()
+        };
+        let g = kf::noise_input(&c);
+        let dense =
+            g * SMatrix::<f64, 12, 12>::from_diagonal(&kf::noise_psd(&kcfg)) * g.transpose();
+        let mut blocks = SMatrix::<f64, 15, 15>::zeros();
+        for (blk, start) in kf::noise_blocks(&kcfg, &c).iter().zip([
+            idx::ATT,
+            idx::VEL,
+            idx::GYRO_BIAS,
+            idx::ACCEL_BIAS,
+        ]) {
+            blocks.fixed_view_mut::<3, 3>(start, start).copy_from(blk);
+        }
+        assert!(
+            dense[(0, 1)] != 0.0 && dense[(3, 5)] != 0.0,
+            "blocks must be full"
+        );
+        assert_eq!(blocks, dense);
+    }
+
+    /// The σ of a solution are those of P as it is after every kind of change of P (the
+    /// filter keeps their square roots from the last change): a flush, a fix, a gap, the
+    /// start-up correlations.
+    #[test]
+    fn sigmas_follow_every_change_of_p() {
+        let st = state();
+        let direct = |f: &GnssInsFilter| {
+            let d = f.p().diagonal().map(|v| v.max(0.0).sqrt());
+            let (rm, rn) = earth::radii(st.pos.lat_rad);
+            Vector3::new(
+                d[idx::LON] * (rn + st.pos.height_m) * st.pos.lat_rad.cos(),
+                d[idx::LAT] * (rm + st.pos.height_m),
+                d[idx::HGT],
+            )
+        };
+        let check = |f: &GnssInsFilter, what: &str| {
+            let s = f.sigmas(&st.pos);
+            let d = f.p().diagonal().map(|v| v.max(0.0).sqrt());
+            assert_eq!(s.pos_m, direct(f), "{what}: position σ");
+            assert_eq!(
+                s.att_rad,
+                d.fixed_rows::<3>(idx::ATT).into_owned(),
+                "{what}"
+            );
+            assert_eq!(
+                s.accel_bias_m_per_s2,
+                d.fixed_rows::<3>(idx::ACCEL_BIAS).into_owned(),
+                "{what}"
+            );
+        };
+        let mut f = GnssInsFilter::new(cfg(1e-3), &st.pos).unwrap();
+        check(&f, "new");
+        f.correlate_level_with_accel_bias(&(Matrix3::identity() * 0.1));
+        check(&f, "level correlation");
+        f.correlate_path_with_heading(
+            &st.pos,
+            &Vector3::new(-9.0, 3.0, 0.0),
+            &Vector3::new(50.0, -20.0, 0.0),
+        );
+        check(&f, "heading correlation");
+        let before = *f.p();
+        let inc = Increment {
+            t_ns: 5_000_000,
+            dt_s: 0.005,
+            dtheta: Vector3::new(1e-5, -2e-5, 3e-4),
+            dv: Vector3::new(0.001, 0.002, 0.049),
+        };
+        let f_n = Vector3::new(0.2, 0.4, 9.8);
+        for _ in 0..30 {
+            f.accumulate(&st, &f_n, &inc).unwrap();
+        }
+        assert_ne!(*f.p(), before, "no flush happened");
+        check(&f, "flush");
+        f.inflate_gap(&st.pos, 0.5, 2.0);
+        check(&f, "gap");
+        let fix = GnssFix {
+            pos: Geodetic {
+                lat_rad: st.pos.lat_rad + 1e-7,
+                ..st.pos
+            },
+            vel_enu: None,
+            pos_std_m: Vector3::new(2.0, 2.0, 4.0),
+            vel_std_m_per_s: 0.0,
+        };
+        let mut s2 = st;
+        let rep = f
+            .update_gnss(&mut s2, &fix, &Vector3::zeros(), &Vector3::zeros())
+            .unwrap();
+        assert!(rep.applied);
+        check(&f, "fix");
+    }
+
     /// H of the position rows against central differences of the antenna position as a
     /// function of the error state (errors = estimate − truth, φ from Ĉ = (I − [φ×]) C).
     #[test]

@@ -433,6 +433,41 @@ mod tests {
         assert!((out - expect).norm() < 1e-18);
     }
 
+    /// The latitude's trigonometry kept from the last step is used only while the state is
+    /// at that latitude: after a feedback moves it, the next step and the σ of the solution
+    /// are those of a mechanization that starts at the moved state.
+    #[test]
+    fn kept_latitude_quantities_follow_a_moved_state() {
+        let s0 = NavState {
+            t_ns: 0,
+            pos: Geodetic::from_deg(28.2, 112.9, 50.0),
+            vel_enu: Vector3::new(4.0, 12.0, 0.1),
+            q_nb: UnitQuaternion::from_euler_angles(0.01, -0.02, 0.6),
+        };
+        let inc = |k: u64| Increment {
+            t_ns: 5_000_000 * k,
+            dt_s: 0.005,
+            dtheta: Vector3::new(1e-5, -2e-5, 3e-4),
+            dv: Vector3::new(0.001, 0.002, 0.049),
+        };
+        let mut m = Mechanization::new(s0);
+        m.update(&inc(1)).unwrap();
+        let end = m.state().pos.lat_rad;
+        assert_eq!(m.lat_trig_at(end), LatTrig::at(end));
+        // A feedback far enough for stale radii to show in the next step's numbers.
+        m.state_mut().pos.lat_rad += 0.2;
+        m.reset_history();
+        let moved = *m.state();
+        assert_eq!(
+            m.lat_trig_at(moved.pos.lat_rad),
+            LatTrig::at(moved.pos.lat_rad)
+        );
+        let mut fresh = Mechanization::new(moved);
+        m.update(&inc(2)).unwrap();
+        fresh.update(&inc(2)).unwrap();
+        assert_eq!(m.state(), fresh.state());
+    }
+
     #[test]
     fn vertical_channel_config_is_checked() {
         let s = NavState {
