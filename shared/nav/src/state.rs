@@ -102,6 +102,16 @@ impl Increment {
                 what: "IMU velocity increment",
             });
         }
+        // Within a quarter of both limits (squared, no square root or division: a road
+        // vehicle's every sample) the exact checks below cannot refuse, whatever the
+        // rounding; a non-finite square of huge components goes to them too.
+        let (lw, la) = (
+            0.25 * MAX_RATE_RAD_PER_S * self.dt_s,
+            0.25 * MAX_ACCEL_M_PER_S2 * self.dt_s,
+        );
+        if self.dtheta.norm_squared() <= lw * lw && self.dv.norm_squared() <= la * la {
+            return Ok(());
+        }
         let w = self.dtheta.norm() / self.dt_s;
         if w > MAX_RATE_RAD_PER_S {
             return Err(InputError::Implausible {
@@ -119,5 +129,45 @@ impl Increment {
             });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn inc(dtheta: Vector3<f64>, dv: Vector3<f64>) -> Increment {
+        Increment {
+            t_ns: 5_000_000,
+            dt_s: 0.005,
+            dtheta,
+            dv,
+        }
+    }
+
+    /// The plausibility limits decide at the limits themselves, on either side of the quick
+    /// acceptance, and components too large to square are still refused.
+    #[test]
+    fn plausibility_limits_hold_at_the_limits() {
+        let dt = 0.005;
+        let axis = Vector3::new(0.6, -0.8, 0.0);
+        let dv = Vector3::new(0.0, 0.0, 9.8 * dt);
+        let rate = |w: f64| inc(axis * (w * dt), dv).validate();
+        assert!(rate(0.25 * MAX_RATE_RAD_PER_S).is_ok());
+        assert!(rate(0.3 * MAX_RATE_RAD_PER_S).is_ok());
+        assert!(rate(MAX_RATE_RAD_PER_S * (1.0 - 1e-9)).is_ok());
+        assert!(matches!(
+            rate(MAX_RATE_RAD_PER_S * (1.0 + 1e-9)),
+            Err(InputError::Implausible { what, .. }) if what.starts_with("angular")
+        ));
+        let accel = |a: f64| inc(Vector3::zeros(), axis * (a * dt)).validate();
+        assert!(accel(0.3 * MAX_ACCEL_M_PER_S2).is_ok());
+        assert!(accel(MAX_ACCEL_M_PER_S2 * (1.0 - 1e-9)).is_ok());
+        assert!(matches!(
+            accel(MAX_ACCEL_M_PER_S2 * (1.0 + 1e-9)),
+            Err(InputError::Implausible { what, .. }) if what.starts_with("specific")
+        ));
+        let huge = inc(Vector3::new(1e200, 0.0, 0.0), dv).validate();
+        assert!(matches!(huge, Err(InputError::Implausible { .. })));
     }
 }
