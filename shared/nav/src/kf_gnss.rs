@@ -130,6 +130,11 @@ fn propagate(r: &SMatrix<f64, 9, NG>, m: &Mat) -> Mat {
     phi_m
 }
 
+/// √max(0, P_ii) of each state.
+fn std_devs(p: &Mat) -> Vec21 {
+    p.diagonal().map(|v| v.max(0.0).sqrt())
+}
+
 /// The GNSS/INS filter (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct GnssInsFilter {
@@ -146,6 +151,9 @@ pub struct GnssInsFilter {
     gated_run: u32,
     repairs: u64,
     last_repaired: bool,
+    /// √max(0, P_ii), refreshed wherever P changes (a flush every 0.1 s, a fix, a gap),
+    /// so that the σ of each 200 Hz solution does not take 21 square roots.
+    sd: Vec21,
 }
 
 impl GnssInsFilter {
@@ -184,6 +192,7 @@ impl GnssInsFilter {
             gated_run: 0,
             repairs: 0,
             last_repaired: false,
+            sd: std_devs(&p0),
         })
     }
 
@@ -260,12 +269,16 @@ impl GnssInsFilter {
             .copy_from(&(-c * Matrix3::from_diagonal(&w_b)));
         f.fixed_view_mut::<3, 3>(idx::VEL, ACCEL_SCALE)
             .copy_from(&(c * Matrix3::from_diagonal(&f_b)));
-        // Qc = G Q Gᵀ of eq (26) plus the scale-factor walks.
-        let g = kf::noise_input(&c);
-        let q = kf::noise_psd(&self.cfg.kf);
-        let qc15 = g * SMatrix::<f64, 12, 12>::from_diagonal(&q) * g.transpose();
+        // Qc = G Q Gᵀ of eq (26) (its non-zero blocks) plus the scale-factor walks.
         let mut qc = Mat::zeros();
-        qc.fixed_view_mut::<15, 15>(0, 0).copy_from(&qc15);
+        for (blk, start) in kf::noise_blocks(&self.cfg.kf, &c).iter().zip([
+            idx::ATT,
+            idx::VEL,
+            idx::GYRO_BIAS,
+            idx::ACCEL_BIAS,
+        ]) {
+            qc.fixed_view_mut::<3, 3>(start, start).copy_from(blk);
+        }
         for k in GYRO_SCALE..NG {
             if self.p0[(k, k)] > 0.0 {
                 qc[(k, k)] = self.qc_aug;
@@ -412,14 +425,19 @@ impl GnssInsFilter {
 
     fn enforce_health(&mut self) {
         self.last_repaired = false;
-        if !(self.p.iter().all(|v| v.is_finite()) && self.x.iter().all(|v| v.is_finite())) {
+        // One pass over every element, without the early exit of `all`, so that it vectorises.
+        let finite = self.p.iter().fold(true, |ok, v| ok & v.is_finite())
+            && self.x.iter().fold(true, |ok, v| ok & v.is_finite());
+        if !finite {
             self.p = self.p0;
             self.x = Vec21::zeros();
             self.repairs += 1;
             self.last_repaired = true;
+            self.sd = std_devs(&self.p);
             return;
         }
-        self.p = (self.p + self.p.transpose()) * 0.5;
+        // (P + Pᵀ)/2, each pair once: the same numbers without the transposed copy.
+        kf::sym_in_place(&mut self.p);
         for i in 0..NG {
             if self.p[(i, i)] < 0.0 {
                 self.p.row_mut(i).fill(0.0);
@@ -428,6 +446,7 @@ impl GnssInsFilter {
                 self.last_repaired = true;
             }
         }
+        self.sd = std_devs(&self.p);
     }
 
     /// Sets the attitude error's covariance with the accelerometer bias states for a level
@@ -452,6 +471,7 @@ impl GnssInsFilter {
             .fixed_view_mut::<3, 3>(idx::ACCEL_BIAS, idx::ATT)
             .copy_from(&cross.transpose());
         self.p0 = self.p;
+        self.sd = std_devs(&self.p);
     }
 
     /// Sets the velocity and position errors' covariance with the heading error for a start
@@ -479,6 +499,7 @@ impl GnssInsFilter {
         self.p = a * self.p * a.transpose();
         self.p = (self.p + self.p.transpose()) * 0.5;
         self.p0 = self.p;
+        self.sd = std_devs(&self.p);
     }
 
     /// Error-state covariance.
@@ -499,17 +520,25 @@ impl GnssInsFilter {
         self.p[(idx::LAT, idx::LAT)] += (sp / (rm + pos.height_m)).powi(2);
         self.p[(idx::LON, idx::LON)] += (sp / ((rn + pos.height_m) * pos.lat_rad.cos())).powi(2);
         self.p[(idx::HGT, idx::HGT)] += sp * sp;
+        self.sd = std_devs(&self.p);
     }
 
     /// 1σ in navigation units at `pos`.
     pub fn sigmas(&self, pos: &Geodetic) -> kf::Sigmas {
-        let d = self.p.diagonal().map(|v| v.max(0.0).sqrt());
-        let (rm, rn) = earth::radii(pos.lat_rad);
+        self.sigmas_with(pos, &earth::LatTrig::at(pos.lat_rad))
+    }
+
+    /// [`Self::sigmas`] with the latitude's trigonometry and radii at hand (`trig` of
+    /// `pos.lat_rad`).
+    pub fn sigmas_with(&self, pos: &Geodetic, trig: &earth::LatTrig) -> kf::Sigmas {
+        debug_assert!(trig.is_of(pos.lat_rad));
+        let d = &self.sd;
+        let (rm, rn) = (trig.rm, trig.rn);
         kf::Sigmas {
             att_rad: d.fixed_rows::<3>(idx::ATT).into_owned(),
             vel_m_per_s: d.fixed_rows::<3>(idx::VEL).into_owned(),
             pos_m: Vector3::new(
-                d[idx::LON] * (rn + pos.height_m) * pos.lat_rad.cos(),
+                d[idx::LON] * (rn + pos.height_m) * trig.cos,
                 d[idx::LAT] * (rm + pos.height_m),
                 d[idx::HGT],
             ),
@@ -614,6 +643,108 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Qc from its non-zero blocks gives the dense G diag(Q) Gᵀ's numbers (`==`), for an
+    /// attitude of no special structure.
+    #[test]
+    fn noise_blocks_equal_the_dense_g_q_gt() {
+        let c = state().q_nb.to_rotation_matrix().into_inner();
+        // Per-axis densities of different sizes, so that Ĉ Q Ĉᵀ has no zero element.
+        let kcfg = KfConfig {
+            arw_rad_per_sqrt_s: Vector3::new(1e-4, 3e-4, 2e-4),
+            vrw_m_per_s_per_sqrt_s: Vector3::new(2e-3, 1e-3, 5e-3),
+            ..KfConfig::replica()
+        };
+        let g = kf::noise_input(&c);
+        let dense =
+            g * SMatrix::<f64, 12, 12>::from_diagonal(&kf::noise_psd(&kcfg)) * g.transpose();
+        let mut blocks = SMatrix::<f64, 15, 15>::zeros();
+        for (blk, start) in kf::noise_blocks(&kcfg, &c).iter().zip([
+            idx::ATT,
+            idx::VEL,
+            idx::GYRO_BIAS,
+            idx::ACCEL_BIAS,
+        ]) {
+            blocks.fixed_view_mut::<3, 3>(start, start).copy_from(blk);
+        }
+        assert!(
+            dense[(0, 1)] != 0.0 && dense[(3, 5)] != 0.0,
+            "blocks must be full"
+        );
+        assert_eq!(blocks, dense);
+    }
+
+    /// The σ of a solution are those of P as it is after every kind of change of P (the
+    /// filter keeps their square roots from the last change): a flush, a fix, a gap, the
+    /// start-up correlations.
+    #[test]
+    fn sigmas_follow_every_change_of_p() {
+        let st = state();
+        let direct = |f: &GnssInsFilter| {
+            let d = f.p().diagonal().map(|v| v.max(0.0).sqrt());
+            let (rm, rn) = earth::radii(st.pos.lat_rad);
+            Vector3::new(
+                d[idx::LON] * (rn + st.pos.height_m) * st.pos.lat_rad.cos(),
+                d[idx::LAT] * (rm + st.pos.height_m),
+                d[idx::HGT],
+            )
+        };
+        let check = |f: &GnssInsFilter, what: &str| {
+            let s = f.sigmas(&st.pos);
+            let d = f.p().diagonal().map(|v| v.max(0.0).sqrt());
+            assert_eq!(s.pos_m, direct(f), "{what}: position σ");
+            assert_eq!(
+                s.att_rad,
+                d.fixed_rows::<3>(idx::ATT).into_owned(),
+                "{what}"
+            );
+            assert_eq!(
+                s.accel_bias_m_per_s2,
+                d.fixed_rows::<3>(idx::ACCEL_BIAS).into_owned(),
+                "{what}"
+            );
+        };
+        let mut f = GnssInsFilter::new(cfg(1e-3), &st.pos).unwrap();
+        check(&f, "new");
+        f.correlate_level_with_accel_bias(&(Matrix3::identity() * 0.1));
+        check(&f, "level correlation");
+        f.correlate_path_with_heading(
+            &st.pos,
+            &Vector3::new(-9.0, 3.0, 0.0),
+            &Vector3::new(50.0, -20.0, 0.0),
+        );
+        check(&f, "heading correlation");
+        let before = *f.p();
+        let inc = Increment {
+            t_ns: 5_000_000,
+            dt_s: 0.005,
+            dtheta: Vector3::new(1e-5, -2e-5, 3e-4),
+            dv: Vector3::new(0.001, 0.002, 0.049),
+        };
+        let f_n = Vector3::new(0.2, 0.4, 9.8);
+        for _ in 0..30 {
+            f.accumulate(&st, &f_n, &inc).unwrap();
+        }
+        assert_ne!(*f.p(), before, "no flush happened");
+        check(&f, "flush");
+        f.inflate_gap(&st.pos, 0.5, 2.0);
+        check(&f, "gap");
+        let fix = GnssFix {
+            pos: Geodetic {
+                lat_rad: st.pos.lat_rad + 1e-7,
+                ..st.pos
+            },
+            vel_enu: None,
+            pos_std_m: Vector3::new(2.0, 2.0, 4.0),
+            vel_std_m_per_s: 0.0,
+        };
+        let mut s2 = st;
+        let rep = f
+            .update_gnss(&mut s2, &fix, &Vector3::zeros(), &Vector3::zeros())
+            .unwrap();
+        assert!(rep.applied);
+        check(&f, "fix");
     }
 
     /// H of the position rows against central differences of the antenna position as a

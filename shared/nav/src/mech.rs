@@ -27,7 +27,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 use thiserror::Error;
 
 use crate::attitude::rotvec_to_quat;
-use crate::earth::{Geodetic, gravity_enu, omega_en_enu, omega_ie_enu, radii};
+use crate::earth::{
+    Geodetic, LatTrig, normal_gravity_of_sin, omega_en_of, omega_ie_of, radii_of_sin,
+};
 use crate::state::{Increment, InputError, NavState};
 
 /// Which multi-sample algorithm the attitude and velocity updates use.
@@ -170,6 +172,9 @@ pub struct Mechanization {
     f_n: Vector3<f64>,
     /// ω_ib^b averaged over the last interval [rad/s].
     w_ib_b: Vector3<f64>,
+    /// The trigonometry and radii of the state's latitude as of the last update (stale once
+    /// a feedback moves the latitude: [`Self::lat_trig_at`] checks).
+    end_trig: LatTrig,
 }
 
 impl Mechanization {
@@ -177,6 +182,7 @@ impl Mechanization {
     /// after it). Two-sample algorithms and a free vertical channel.
     pub fn new(state: NavState) -> Self {
         Self {
+            end_trig: LatTrig::at(state.pos.lat_rad),
             state,
             history: None,
             coning: ConingMode::default(),
@@ -241,6 +247,17 @@ impl Mechanization {
         &mut self.state
     }
 
+    /// sin L, cos L and the radii at `pos`'s latitude: those of the last update's end when
+    /// that is the latitude (the solution of that epoch, the next step's start), otherwise
+    /// computed. The same numbers either way.
+    pub fn lat_trig_at(&self, lat_rad: f64) -> LatTrig {
+        if self.end_trig.is_of(lat_rad) {
+            self.end_trig
+        } else {
+            LatTrig::at(lat_rad)
+        }
+    }
+
     /// Forgets the previous increment (after a data gap or a reset), so the next interval uses
     /// the one-sample forms and no mid-interval acceleration extrapolation.
     pub fn reset_history(&mut self) {
@@ -286,7 +303,8 @@ impl Mechanization {
         // for a half-step displacement (relative change of R over 1 m is ~1e-9).
         let v_mid = s.vel_enu + a_prev * half;
         let v_q = s.vel_enu + a_prev * (0.25 * dt);
-        let (rm0, rn0) = radii(s.pos.lat_rad);
+        let start = self.lat_trig_at(s.pos.lat_rad);
+        let (rm0, rn0) = (start.rm, start.rn);
         let h_mid = s.pos.height_m + v_q.z * half;
         let pos_mid = Geodetic {
             lat_rad: s.pos.lat_rad + v_q.y * half / (rm0 + h_mid),
@@ -294,9 +312,16 @@ impl Mechanization {
             lon_rad: s.pos.lon_rad,
             height_m: h_mid,
         };
-        let w_ie = omega_ie_enu(pos_mid.lat_rad); // eq (14)
-        let w_en = omega_en_enu(&pos_mid, &v_mid); // eq (15), ENU form
-        let g_n = gravity_enu(pos_mid.lat_rad, pos_mid.height_m);
+        // sin L of the mid position serves the radii, ω_ie and gravity: one libm call.
+        let (s_mid, c_mid) = (pos_mid.lat_rad.sin(), pos_mid.lat_rad.cos());
+        let w_ie = omega_ie_of(s_mid, c_mid); // eq (14)
+        let w_en = omega_en_of(
+            radii_of_sin(s_mid),
+            pos_mid.lat_rad.tan(),
+            pos_mid.height_m,
+            &v_mid,
+        ); // eq (15), ENU form
+        let g_n = Vector3::new(0.0, 0.0, -normal_gravity_of_sin(s_mid, pos_mid.height_m));
         // Rotation of the n frame over the interval, ζ = ω_in^n·dt (ω_in = ω_ie + ω_en).
         let zeta = (w_ie + w_en) * dt;
 
@@ -336,9 +361,10 @@ impl Mechanization {
 
         let h_c = 0.5 * (s.pos.height_m + h);
         let lat_c = s.pos.lat_rad + 0.5 * v_avg.y * dt / (rm0 + h_c);
-        let (rm, rn) = radii(lat_c);
+        let (s_c, c_c) = (lat_c.sin(), lat_c.cos());
+        let (rm, rn) = radii_of_sin(s_c);
         let lat = s.pos.lat_rad + v_avg.y * dt / (rm + h_c);
-        let mut lon = s.pos.lon_rad + v_avg.x * dt / ((rn + h_c) * lat_c.cos());
+        let mut lon = s.pos.lon_rad + v_avg.x * dt / ((rn + h_c) * c_c);
         if lon > core::f64::consts::PI {
             lon -= core::f64::consts::TAU;
         } else if lon <= -core::f64::consts::PI {
@@ -363,6 +389,7 @@ impl Mechanization {
             dv: inc.dv,
             accel_n: (vel - s.vel_enu) * inv_dt,
         });
+        self.end_trig = LatTrig::at(lat);
         self.state = NavState {
             t_ns: inc.t_ns,
             pos: Geodetic {
@@ -404,6 +431,41 @@ mod tests {
         let out = body_velocity_increment(Some((&th, &dv)), &th, &dv, ConingMode::TwoSample);
         let expect = dv + 0.5 * th.cross(&dv);
         assert!((out - expect).norm() < 1e-18);
+    }
+
+    /// The latitude's trigonometry kept from the last step is used only while the state is
+    /// at that latitude: after a feedback moves it, the next step and the σ of the solution
+    /// are those of a mechanization that starts at the moved state.
+    #[test]
+    fn kept_latitude_quantities_follow_a_moved_state() {
+        let s0 = NavState {
+            t_ns: 0,
+            pos: Geodetic::from_deg(28.2, 112.9, 50.0),
+            vel_enu: Vector3::new(4.0, 12.0, 0.1),
+            q_nb: UnitQuaternion::from_euler_angles(0.01, -0.02, 0.6),
+        };
+        let inc = |k: u64| Increment {
+            t_ns: 5_000_000 * k,
+            dt_s: 0.005,
+            dtheta: Vector3::new(1e-5, -2e-5, 3e-4),
+            dv: Vector3::new(0.001, 0.002, 0.049),
+        };
+        let mut m = Mechanization::new(s0);
+        m.update(&inc(1)).unwrap();
+        let end = m.state().pos.lat_rad;
+        assert_eq!(m.lat_trig_at(end), LatTrig::at(end));
+        // A feedback far enough for stale radii to show in the next step's numbers.
+        m.state_mut().pos.lat_rad += 0.2;
+        m.reset_history();
+        let moved = *m.state();
+        assert_eq!(
+            m.lat_trig_at(moved.pos.lat_rad),
+            LatTrig::at(moved.pos.lat_rad)
+        );
+        let mut fresh = Mechanization::new(moved);
+        m.update(&inc(2)).unwrap();
+        fresh.update(&inc(2)).unwrap();
+        assert_eq!(m.state(), fresh.state());
     }
 
     #[test]

@@ -266,6 +266,7 @@ pub struct NavOptions<'a> {
 }
 
 /// Runs the pipeline over recorded sensor streams.
+#[cfg(test)]
 pub fn navigate(cfg: FusionConfig, imu: &[ImuIncrement], ldv: &[LdvDoppler]) -> Result<RunOutput> {
     navigate_with(cfg, imu, ldv, NavOptions::default())
 }
@@ -322,7 +323,25 @@ pub struct KeepAll;
 
 impl OutputFilter for KeepAll {}
 
-/// [`navigate`] with GNSS fixes and the smoother.
+/// Keeps no navigation solution, only counts them: for a benchmark that times the
+/// navigation itself, which would otherwise also time the first touch of hundreds of MB of
+/// kept solutions (page faults) and their copies. Filter status and alignment are kept.
+#[derive(Debug, Default)]
+pub struct CountOnly {
+    /// Navigation solutions seen.
+    pub nav: u64,
+}
+
+impl OutputFilter for CountOnly {
+    fn nav(&mut self, _n: &NavSolution, _kept: &mut Vec<NavSolution>) {
+        self.nav += 1;
+    }
+    fn nav_capacity(&self, _n_imu: usize) -> usize {
+        0
+    }
+}
+
+/// Runs the pipeline over recorded sensor streams, with GNSS fixes and the smoother.
 pub fn navigate_with(
     cfg: FusionConfig,
     imu: &[ImuIncrement],
