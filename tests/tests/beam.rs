@@ -403,6 +403,12 @@ fn filter_is_consistent_on_the_smoke_drive() {
         // LDVNAV_FULL_IMU=1 measures the filter with the IMU's scale factors and
         // non-orthogonality on as well (RESULTS.md; the bounds below then fail).
         let full = std::env::var_os("LDVNAV_FULL_IMU").is_some();
+        let mut drawn = drawn;
+        if let Ok(w) = std::env::var("LDVNAV_DIAG") {
+            if w.contains("noaccel") { drawn.accel_scale_factor = [0.0; 3]; drawn.accel_nonorthogonality_rad = [0.0; 6]; }
+            if w.contains("noxy") { for k in [0, 2, 4, 5] { drawn.gyro_nonorthogonality_rad[k] = 0.0; } drawn.gyro_scale_factor[0] = 0.0; drawn.gyro_scale_factor[1] = 0.0; }
+            if w.contains("nogyro") { drawn.gyro_scale_factor = [0.0; 3]; drawn.gyro_nonorthogonality_rad = [0.0; 6]; }
+        }
         let (d, v) = simulate(&sc, opts, Some(if full { drawn } else { modelled }));
         let truth = effective_truth(&v, &cfg.ldv.geometry);
         // Initial errors drawn from the filter's own P₀ (the sensor sheet's alignment σ, the

@@ -369,7 +369,7 @@ pub(crate) fn prepare_increment<const S: usize>(
         return Ok(None);
     }
     let start = s.t_ns.saturating_sub(s.interval_ns);
-    let w_after = inc.dtheta / inc.dt_s - kf.gyro_bias();
+    let w_after = kf.compensated_rate(&(inc.dtheta / inc.dt_s));
     if missing_before(t0, start, period_ns) > 0 || (gap.is_open() && start > t0) {
         let r1 = turn_rate(mech.state(), &w_after);
         gap.bridge_to(mech, kf, start, period_ns, Some(r1))?;

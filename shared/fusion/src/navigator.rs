@@ -145,6 +145,10 @@ pub struct Snapshot {
     /// [rad] — whose covariance is the last three rows of `p` (18 × 18).
     #[serde(default)]
     pub ldv_calibration: Option<[f64; 3]>,
+    /// Beam-level filter only: its gyro yaw-rate coupling estimate m_xz, m_yz [rad], s_z [-]
+    /// (`ldvnav_nav::kf`), whose covariance is in `p` after the calibration's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gyro_z_coupling: Option<[f64; 3]>,
 }
 
 impl Snapshot {
@@ -154,6 +158,7 @@ impl Snapshot {
             p: nalgebra::SMatrix::<f64, S, S>::from_column_slice(&self.p),
             gyro_bias_rad_per_s: Vector3::from(self.gyro_bias_rad_per_s),
             accel_bias_m_per_s2: Vector3::from(self.accel_bias_m_per_s2),
+            gyro_z_coupling: Vector3::from(self.gyro_z_coupling.unwrap_or_default()),
         }
     }
 
@@ -188,6 +193,7 @@ impl Snapshot {
             nav_seq: seqs[0],
             status_seq: seqs[1],
             ldv_calibration,
+            gyro_z_coupling: ldv_calibration.map(|_| cp.gyro_z_coupling.into()),
         }
     }
 }
@@ -656,7 +662,7 @@ pub(crate) fn sins_step<const S: usize>(
     inc: &Increment,
 ) -> Result<NavState, SampleError> {
     let corrected = Increment {
-        dtheta: inc.dtheta - kf.gyro_bias() * inc.dt_s,
+        dtheta: inc.dtheta - kf.gyro_correction(&inc.dtheta, inc.dt_s),
         dv: inc.dv - kf.accel_bias() * inc.dt_s,
         ..*inc
     };
@@ -667,7 +673,13 @@ pub(crate) fn sins_step<const S: usize>(
     })?;
     let st = *mech.state();
     let c_nb = st.q_nb.to_rotation_matrix().into_inner();
-    kf.accumulate(&st, &c_nb, &mech.specific_force_n(), inc.dt_s)
+    kf.accumulate_turning(
+        &st,
+        &c_nb,
+        &mech.specific_force_n(),
+        corrected.dtheta.z,
+        inc.dt_s,
+    )
         .map_err(|e| SampleError::Filter {
             t_ns: s.t_ns,
             source: e,

@@ -19,6 +19,16 @@
 //! has the power spectral densities of [`KfConfig`]. The discrete step uses
 //! Φ = I + F dt + (F dt)²/2 and the trapezoid Q_d = (Φ G Q Gᵀ Φᵀ + G Q Gᵀ) dt/2.
 //!
+//! # Yaw-rate coupling of the gyro triad (optional, beyond eq 25)
+//! A filter with [`ErrorStateKf::with_gyro_z_coupling`] carries three more states,
+//! μ = [m_xz, m_yz, s_z]: how much of the rate about body z reaches the x, y and z gyro outputs
+//! beyond the identity (two non-orthogonality terms and the z scale factor of the triad's
+//! ω̃ = (I + diag s + N) ω + b). On a car the rate about z is the only large one, so these are the
+//! three triad errors that build up attitude error, in proportion to the angle turned; the
+//! other six multiply pitch and roll rates that average out. Like the biases, μ is "what is
+//! left after the estimate is removed": the compensated rate ω̃ − b̂ − μ̂ ω̃_z carries ε + μ ω_z,
+//! so F gets −ω_z Ĉ_b^n in the attitude rows of μ's columns, and feedback adds μ to μ̂.
+//!
 //! # Measurement, eq (27)
 //! z = v_INS^n − Ĉ_b^n v_LDV^b. See [`VelocityModel`] for the two H matrices.
 //!
@@ -357,6 +367,9 @@ pub struct Checkpoint<const S: usize = N> {
     pub gyro_bias_rad_per_s: Vector3<f64>,
     /// Accumulated accelerometer bias estimate, body [m/s²].
     pub accel_bias_m_per_s2: Vector3<f64>,
+    /// Accumulated yaw-rate coupling estimate μ̂ = [m_xz, m_yz, s_z] (zero without those
+    /// states, see [`ErrorStateKf::with_gyro_z_coupling`]).
+    pub gyro_z_coupling: Vector3<f64>,
 }
 
 /// Accumulated prediction inputs (time-weighted sums) awaiting one discrete step.
@@ -366,6 +379,8 @@ struct Pending {
     c_dt: Matrix3<f64>,
     f_dt: Vector3<f64>,
     v_dt: Vector3<f64>,
+    /// Σ of the compensated z gyro increments [rad] (the yaw-rate coupling's ω_z dt).
+    wz_dt: f64,
     pos: Geodetic,
 }
 
@@ -376,6 +391,7 @@ impl Pending {
             c_dt: Matrix3::zeros(),
             f_dt: Vector3::zeros(),
             v_dt: Vector3::zeros(),
+            wz_dt: 0.0,
             pos: Geodetic {
                 lat_rad: 0.0,
                 lon_rad: 0.0,
@@ -387,6 +403,8 @@ impl Pending {
 
 type Mat9 = SMatrix<f64, 9, 9>;
 type Mat9x6 = SMatrix<f64, 9, 6>;
+/// The yaw-rate coupling's block of Φ's top rows, and its first column in the state.
+pub(crate) type Mat9x3 = SMatrix<f64, 9, 3>;
 
 /// The SINS/LDV error-state Kalman filter with `S` states: the 15 of eq (25) first, then
 /// `S − 15` augmented states (sensor parameters such as the LDV scale factor and mounting
@@ -403,6 +421,9 @@ pub struct ErrorStateKf<const S: usize> {
     aug_psd: SVector<f64, S>,
     gyro_bias: Vector3<f64>,
     accel_bias: Vector3<f64>,
+    /// First of the three yaw-rate coupling states, when the filter has them.
+    gyro_z_coupling: Option<usize>,
+    gyro_z_coupling_est: Vector3<f64>,
     pending: Pending,
     health: CovarianceHealth,
     tap: Option<Box<crate::smoother::Tap<S>>>,
@@ -479,10 +500,44 @@ impl<const S: usize> ErrorStateKf<S> {
             aug_psd,
             gyro_bias: Vector3::zeros(),
             accel_bias: Vector3::zeros(),
+            gyro_z_coupling: None,
+            gyro_z_coupling_est: Vector3::zeros(),
             pending: Pending::empty(),
             health: CovarianceHealth::default(),
             tap: None,
         })
+    }
+
+    /// Makes the three augmented states from `first` on the yaw-rate coupling μ = [m_xz, m_yz,
+    /// s_z] of the module documentation (their σ and walks are the `augmented` ones).
+    pub fn with_gyro_z_coupling(mut self, first: usize) -> Result<Self, FilterError> {
+        if first < N || first + 3 > S {
+            return Err(FilterError::Config(format!(
+                "yaw-rate coupling states {first}..{} are not augmented states of a {S}-state filter",
+                first + 3
+            )));
+        }
+        self.gyro_z_coupling = Some(first);
+        Ok(self)
+    }
+
+    /// The gyro increment's correction for `dtheta` over `dt_s`: b̂ dt, plus μ̂ dθ_z with the
+    /// yaw-rate coupling states. Subtract it from the increment.
+    pub fn gyro_correction(&self, dtheta: &Vector3<f64>, dt_s: f64) -> Vector3<f64> {
+        match self.gyro_z_coupling {
+            None => self.gyro_bias * dt_s,
+            Some(_) => self.gyro_bias * dt_s + self.gyro_z_coupling_est * dtheta.z,
+        }
+    }
+
+    /// A gyro rate with the estimated errors removed (bias, and the yaw-rate coupling).
+    pub fn compensated_rate(&self, omega_ib_b: &Vector3<f64>) -> Vector3<f64> {
+        omega_ib_b - self.gyro_correction(omega_ib_b, 1.0)
+    }
+
+    /// The yaw-rate coupling estimate μ̂ = [m_xz, m_yz, s_z] (zero without those states).
+    pub fn gyro_z_coupling(&self) -> Vector3<f64> {
+        self.gyro_z_coupling_est
     }
 
     /// The configuration in use.
@@ -507,7 +562,7 @@ impl<const S: usize> ErrorStateKf<S> {
     ) -> Result<(), FilterError> {
         check_predict_inputs(state, c_nb, f_n, dt_s)?;
         self.flush();
-        self.step(&state.pos, &state.vel_enu, c_nb, f_n, dt_s);
+        self.step(&state.pos, &state.vel_enu, c_nb, f_n, 0.0, dt_s);
         Ok(())
     }
 
@@ -523,9 +578,24 @@ impl<const S: usize> ErrorStateKf<S> {
         f_n: &Vector3<f64>,
         dt_s: f64,
     ) -> Result<(), FilterError> {
+        self.accumulate_turning(state, c_nb, f_n, 0.0, dt_s)
+    }
+
+    /// [`Kf::accumulate`] with the step's compensated z gyro increment `dtheta_z_rad`, which
+    /// drives the yaw-rate coupling states (ignored by a filter without them).
+    pub fn accumulate_turning(
+        &mut self,
+        state: &NavState,
+        c_nb: &Matrix3<f64>,
+        f_n: &Vector3<f64>,
+        dtheta_z_rad: f64,
+        dt_s: f64,
+    ) -> Result<(), FilterError> {
         check_predict_inputs(state, c_nb, f_n, dt_s)?;
+        check_finite("z gyro increment", &[dtheta_z_rad])?;
         let p = &mut self.pending;
         p.dt_s += dt_s;
+        p.wz_dt += dtheta_z_rad;
         p.c_dt += c_nb * dt_s;
         p.f_dt += f_n * dt_s;
         p.v_dt += state.vel_enu * dt_s;
@@ -555,6 +625,7 @@ impl<const S: usize> ErrorStateKf<S> {
                 &(p.v_dt * inv),
                 &(p.c_dt * inv),
                 &(p.f_dt * inv),
+                p.wz_dt * inv,
                 dt,
             );
         }
@@ -571,6 +642,7 @@ impl<const S: usize> ErrorStateKf<S> {
         vel: &Vector3<f64>,
         c_nb: &Matrix3<f64>,
         f_n: &Vector3<f64>,
+        omega_z: f64,
         dt: f64,
     ) {
         let (f11, f12) = nav_blocks(pos, vel, c_nb, f_n);
@@ -579,17 +651,29 @@ impl<const S: usize> ErrorStateKf<S> {
         let b = f12 * dt;
         let phi11 = Mat9::identity() + a + a * a * 0.5;
         let phi12 = b + a * b * 0.5;
+        // The yaw-rate coupling's columns: F dt = [C; 0] with C = −ω_z dt Ĉ_b^n in the attitude
+        // rows, so Φ's block is [C; 0] + A[:, att] C / 2.
+        let coupling = self.gyro_z_coupling.map(|first| {
+            let c = c_nb * (-omega_z * dt);
+            let mut phi13: Mat9x3 = a.fixed_view::<9, 3>(0, idx::ATT) * c * 0.5;
+            let mut top = phi13.fixed_view_mut::<3, 3>(idx::ATT, 0);
+            top += c;
+            (phi13, first)
+        });
 
         // Q_d = (Φ Qc Φᵀ + Qc) dt/2 = Φ (P + Qc dt/2) Φᵀ + Qc dt/2 after adding to P.
         let qc = self.continuous_noise_blocks(c_nb);
         self.add_qc(&qc, 0.5 * dt);
-        propagate_cov(&mut self.p, &phi11, &phi12);
+        propagate_cov(&mut self.p, &phi11, &phi12, coupling.as_ref());
         self.add_qc(&qc, 0.5 * dt);
         if let Some(t) = self.tap.as_deref_mut() {
-            t.predict(&phi11, &phi12);
+            t.predict(&phi11, &phi12, coupling.as_ref());
         }
 
-        let top = phi11 * self.x.fixed_rows::<9>(0) + phi12 * self.x.fixed_rows::<6>(9);
+        let mut top = phi11 * self.x.fixed_rows::<9>(0) + phi12 * self.x.fixed_rows::<6>(9);
+        if let Some((phi13, first)) = &coupling {
+            top += phi13 * self.x.fixed_rows::<3>(*first);
+        }
         self.x.fixed_rows_mut::<9>(0).copy_from(&top);
         self.enforce_health();
     }
@@ -733,6 +817,9 @@ impl<const S: usize> ErrorStateKf<S> {
         // ε, ∇ are what is left after the current estimate is subtracted, so they add to it.
         self.gyro_bias += x.fixed_rows::<3>(idx::GYRO_BIAS);
         self.accel_bias += x.fixed_rows::<3>(idx::ACCEL_BIAS);
+        if let Some(first) = self.gyro_z_coupling {
+            self.gyro_z_coupling_est += x.fixed_rows::<3>(first);
+        }
         self.x = SVector::zeros();
         x
     }
@@ -816,6 +903,7 @@ impl<const S: usize> ErrorStateKf<S> {
             p: self.p,
             gyro_bias_rad_per_s: self.gyro_bias,
             accel_bias_m_per_s2: self.accel_bias,
+            gyro_z_coupling: self.gyro_z_coupling_est,
         }
     }
 
@@ -828,7 +916,11 @@ impl<const S: usize> ErrorStateKf<S> {
             "checkpoint accelerometer bias",
             cp.accel_bias_m_per_s2.as_slice(),
         )?;
+        check_finite("checkpoint yaw-rate coupling", cp.gyro_z_coupling.as_slice())?;
         self.p = cp.p;
+        if self.gyro_z_coupling.is_some() {
+            self.gyro_z_coupling_est = cp.gyro_z_coupling;
+        }
         self.gyro_bias = cp.gyro_bias_rad_per_s;
         self.accel_bias = cp.accel_bias_m_per_s2;
         self.x = SVector::zeros();
@@ -1096,12 +1188,25 @@ fn sym<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
 /// P ← Φ P Φᵀ for Φ = [Φ11 Φ12 0; 0 I 0; 0 0 I] (9 navigation + 6 bias + S − 15 augmented
 /// states): only the top 9 rows of Φ differ from the identity, so everything below them is
 /// unchanged and the product costs a fraction of a dense one; in place, without copying P.
-fn propagate_cov<const S: usize>(p: &mut SMatrix<f64, S, S>, phi11: &Mat9, phi12: &Mat9x6) {
+/// With the yaw-rate coupling (`coupling` = its block Φ13 and first column c), R has Φ13 in
+/// columns c..c+3 as well, and the same structure holds.
+fn propagate_cov<const S: usize>(
+    p: &mut SMatrix<f64, S, S>,
+    phi11: &Mat9,
+    phi12: &Mat9x6,
+    coupling: Option<&(Mat9x3, usize)>,
+) {
     // R P with R = [Φ11 Φ12 0] (9×S).
-    let rp: SMatrix<f64, 9, S> =
+    let mut rp: SMatrix<f64, 9, S> =
         phi11 * p.fixed_view::<9, S>(0, 0) + phi12 * p.fixed_view::<6, S>(9, 0);
-    let tl: Mat9 = rp.fixed_view::<9, 9>(0, 0) * phi11.transpose()
+    if let Some((phi13, c)) = coupling {
+        rp += phi13 * p.fixed_view::<3, S>(*c, 0);
+    }
+    let mut tl: Mat9 = rp.fixed_view::<9, 9>(0, 0) * phi11.transpose()
         + rp.fixed_view::<9, 6>(0, 9) * phi12.transpose();
+    if let Some((phi13, c)) = coupling {
+        tl += rp.fixed_view::<9, 3>(0, *c) * phi13.transpose();
+    }
     p.fixed_view_mut::<9, S>(0, 0).copy_from(&rp);
     p.fixed_view_mut::<9, 9>(0, 0).copy_from(&tl);
     for i in 0..9 {

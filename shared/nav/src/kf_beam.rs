@@ -3,13 +3,19 @@
 //! optional GNSS aiding. Beyond the paper, which fuses the 2-D velocity of eq (4)–(5) and
 //! calibrates the LDV offline (eq 28–29).
 //!
-//! # State (18)
+//! # State (21)
 //! The 15 states of eq (25) ([`crate::kf::idx`]), then [`aug`]:
 //! - δk: error of the estimated LDV scale factor k (a beam reports f = (1 + k) f_true);
 //! - δθ_m, δψ_m: errors of the estimated pitch and heading mounting angles of the LDV in the
-//!   IMU frame (C_l^b = R_z(ψ_m) R_x(θ_m) R_y(γ_m), `ldv::mounting_dcm`).
+//!   IMU frame (C_l^b = R_z(ψ_m) R_x(θ_m) R_y(γ_m), `ldv::mounting_dcm`);
+//! - μ = [m_xz, m_yz, s_z]: the gyro triad's yaw-rate coupling (`kf`'s module documentation),
+//!   the two non-orthogonality terms that put the rate about body z into the x and y gyros and
+//!   the z scale factor, random constants with the sheet's σ. A car turns about z: unmodelled,
+//!   5″ of m_xz tilt the platform by 5″ per radian turned, several times the filter's tilt σ
+//!   after a junction (the NEES test in tests/tests/beam.rs). The other six triad errors
+//!   multiply pitch and roll rates, which average out on a road, and stay unmodelled.
 //!
-//! All three are constants driven by a small random walk. The roll mounting γ_m is *not*
+//! The LDV calibration states are constants driven by a small random walk. The roll mounting γ_m is *not*
 //! estimated: it turns the beams' plane about the forward axis, along which the car moves, so
 //! it changes neither beam's projection nor the lateral velocity to first order. Nothing
 //! observes it; it stays at its configured (calibrated or zero) value.
@@ -55,7 +61,7 @@ use crate::ldv::{Beam, LdvGeometry, lever_arm_velocity, mounting_dcm};
 use crate::state::NavState;
 
 /// Number of states of the beam-level filter.
-pub const NB: usize = N + 3;
+pub const NB: usize = N + 6;
 
 /// Indices of the augmented states.
 pub mod aug {
@@ -65,6 +71,9 @@ pub mod aug {
     pub const MOUNT_PITCH: usize = 16;
     /// Mounting heading (yaw) error δψ_m [rad].
     pub const MOUNT_HEADING: usize = 17;
+    /// First yaw-rate coupling state, m_xz [rad]; then m_yz [rad] and the z gyro scale
+    /// factor s_z [-] (`kf`'s module documentation).
+    pub const GYRO_Z_COUPLING: usize = 18;
 }
 
 /// Components of one LDV epoch, in the order of [`BeamReport::components`].
@@ -140,6 +149,10 @@ pub struct BeamConfig {
     pub scale_rw_per_sqrt_s: f64,
     /// Random walk of the mounting angles [rad/√s].
     pub mount_rw_rad_per_sqrt_s: f64,
+    /// 1σ of the gyro non-orthogonality terms m_xz, m_yz [rad] (the sheet's).
+    pub gyro_nonorthogonality_sigma_rad: f64,
+    /// 1σ of the z gyro scale factor [-] (the sheet's).
+    pub gyro_scale_sigma: f64,
     /// Fault detection and exclusion.
     pub fde: FdeConfig,
 }
@@ -242,7 +255,7 @@ pub struct GnssFix {
     pub vel_std_m_per_s: f64,
 }
 
-/// The beam-level filter: 18-state error-state filter plus the LDV parameter estimates.
+/// The beam-level filter: 21-state error-state filter plus the LDV parameter estimates.
 #[derive(Debug, Clone)]
 pub struct BeamFilter {
     cfg: BeamConfig,
@@ -352,6 +365,11 @@ impl BeamFilter {
             ("scale walk", cfg.scale_rw_per_sqrt_s),
             ("mounting walk", cfg.mount_rw_rad_per_sqrt_s),
             ("beam noise floor", cfg.beam_noise_floor_m_per_s),
+            (
+                "gyro non-orthogonality sigma",
+                cfg.gyro_nonorthogonality_sigma_rad,
+            ),
+            ("gyro scale sigma", cfg.gyro_scale_sigma),
         ];
         for (what, v) in checks {
             if !(v.is_finite() && v >= 0.0) {
@@ -372,13 +390,20 @@ impl BeamFilter {
                 cfg.scale_sigma0,
                 cfg.mount_sigma0_rad[0],
                 cfg.mount_sigma0_rad[1],
+                cfg.gyro_nonorthogonality_sigma_rad,
+                cfg.gyro_nonorthogonality_sigma_rad,
+                cfg.gyro_scale_sigma,
             ],
             &[
                 cfg.scale_rw_per_sqrt_s,
                 cfg.mount_rw_rad_per_sqrt_s,
                 cfg.mount_rw_rad_per_sqrt_s,
+                0.0,
+                0.0,
+                0.0,
             ],
-        )?;
+        )?
+        .with_gyro_z_coupling(aug::GYRO_Z_COUPLING)?;
         Ok(Self {
             scale: cfg.scale0,
             mounting: cfg.mounting0,
@@ -466,7 +491,7 @@ impl BeamFilter {
         let st = *state;
         let c_nb = st.q_nb.to_rotation_matrix().into_inner();
         let w_nb = crate::kf::omega_nb_body(
-            &(omega_ib_b - self.kf.gyro_bias()),
+            &self.kf.compensated_rate(omega_ib_b),
             &c_nb,
             &st.pos,
             &st.vel_enu,
@@ -713,7 +738,7 @@ impl BeamFilter {
         let mut ok = self.kf.update(&d, &h, &r, g.as_ref())?.applied;
         if let Some(v_fix) = fix.vel_enu {
             let w_nb = crate::kf::omega_nb_body(
-                &(omega_ib_b - self.kf.gyro_bias()),
+                &self.kf.compensated_rate(omega_ib_b),
                 &c_nb,
                 &st.pos,
                 &st.vel_enu,

@@ -84,10 +84,19 @@ impl<const S: usize> Tap<S> {
         }
     }
 
-    /// C ← C Φᵀ for Φ = [Φ11 Φ12 0; 0 I 0; 0 0 I] (the filter's structure, `kf::propagate_cov`).
-    pub(crate) fn predict(&mut self, phi11: &SMatrix<f64, 9, 9>, phi12: &SMatrix<f64, 9, 6>) {
-        let left: SMatrix<f64, S, 9> = self.c.fixed_view::<S, 9>(0, 0) * phi11.transpose()
+    /// C ← C Φᵀ for Φ = [Φ11 Φ12 0; 0 I 0; 0 0 I] (the filter's structure, `kf::propagate_cov`),
+    /// with Φ13 in the top rows of the yaw-rate coupling's columns when `coupling` is given.
+    pub(crate) fn predict(
+        &mut self,
+        phi11: &SMatrix<f64, 9, 9>,
+        phi12: &SMatrix<f64, 9, 6>,
+        coupling: Option<&(crate::kf::Mat9x3, usize)>,
+    ) {
+        let mut left: SMatrix<f64, S, 9> = self.c.fixed_view::<S, 9>(0, 0) * phi11.transpose()
             + self.c.fixed_view::<S, 6>(0, 9) * phi12.transpose();
+        if let Some((phi13, c)) = coupling {
+            left += self.c.fixed_view::<S, 3>(0, *c) * phi13.transpose();
+        }
         self.c.fixed_view_mut::<S, 9>(0, 0).copy_from(&left);
     }
 

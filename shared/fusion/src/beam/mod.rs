@@ -480,7 +480,7 @@ impl Running {
                 .velocity_2d(s.doppler_fwd_hz, s.doppler_bwd_hz)
                 / (1.0 + self.filter.scale());
             let w_nb = ldvnav_nav::kf::omega_nb_body(
-                &(rate - self.filter.kf().gyro_bias()),
+                &self.filter.kf().compensated_rate(&rate),
                 &c_nb,
                 &st.pos,
                 &st.vel_enu,
@@ -573,9 +573,20 @@ impl Running {
 /// from the spec sheet, starting from the configured calibration (scale k̂ = 1/k_cal − 1: the
 /// calibration file's k multiplies velocities) and `mounting`.
 fn beam_config(cfg: &FusionConfig, mounting: &Euler) -> BeamConfig {
+    const G0: f64 = 9.806_65;
     let b = &cfg.beam;
+    let mut kf = kf_config(cfg);
+    // Under gravity the accelerometer triad's x and y non-orthogonality to z and its z scale
+    // factor read as constant body-frame biases of g × the error: the bias states take them.
+    let i = &mut kf.initial.accel_bias_m_per_s2;
+    let g_nonorth = G0 * cfg.imu.accel_nonorthogonality_rad;
+    *i = Vector3::new(
+        i.x.hypot(g_nonorth),
+        i.y.hypot(g_nonorth),
+        i.z.hypot(G0 * cfg.imu.accel_scale_factor),
+    );
     BeamConfig {
-        kf: kf_config(cfg),
+        kf,
         geometry: cfg.ldv.geometry,
         lever_arm_b_m: cfg.ldv.lever_arm_b,
         noise_rel: cfg.ldv.noise_rel,
@@ -588,6 +599,8 @@ fn beam_config(cfg: &FusionConfig, mounting: &Euler) -> BeamConfig {
         mount_sigma0_rad: b.mount_sigma_rad,
         scale_rw_per_sqrt_s: b.scale_rw_per_sqrt_s,
         mount_rw_rad_per_sqrt_s: b.mount_rw_rad_per_sqrt_s,
+        gyro_nonorthogonality_sigma_rad: cfg.imu.gyro_nonorthogonality_rad,
+        gyro_scale_sigma: cfg.imu.gyro_scale_factor,
         fde: b.fde,
     }
 }

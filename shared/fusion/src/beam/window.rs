@@ -168,6 +168,7 @@ impl BeamNavigator {
                     p,
                     gyro_bias_rad_per_s: Vector3::new(e[9], e[10], e[11]),
                     accel_bias_m_per_s2: Vector3::new(e[12], e[13], e[14]),
+                    gyro_z_coupling: e.fixed_rows::<3>(aug::GYRO_Z_COUPLING).into_owned(),
                 });
             }
             self.run = None;
