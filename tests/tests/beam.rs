@@ -258,8 +258,15 @@ fn max_error(d: &Data, nav: &[NavSolution]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The beam-level configuration from the smoke sheet, told the IMU triad's error σ that the
+/// scenario draws from (the sheet gives none, and its aligner figures were measured so).
 fn beam_cfg(sc: &Scenario) -> FusionConfig {
-    sensors().to_config(Mode::LdvBeam, sc.start.pos, &CalibrationFile::default())
+    let mut c = sensors().to_config(Mode::LdvBeam, sc.start.pos, &CalibrationFile::default());
+    c.imu.gyro_scale_factor = sc.imu.gyro_scale_factor;
+    c.imu.gyro_nonorthogonality_rad = sc.imu.gyro_nonorthogonality_rad;
+    c.imu.accel_scale_factor = sc.imu.accel_scale_factor;
+    c.imu.accel_nonorthogonality_rad = sc.imu.accel_nonorthogonality_rad;
+    c
 }
 
 /// Noise-free data (perfect IMU and LDV, no GPS error) on a mis-calibrated LDV: unequal
@@ -374,12 +381,12 @@ fn tilt_nees(nav: &BeamNavigator, d: &Data, t_ns: u64) -> f64 {
 /// averaged over seeds at each second, must lie inside the two-sided 99 % χ² interval of that
 /// average at nearly every second, and its time average near 12.
 ///
-/// Every sensor error the filter models is on: IMU noise and biases, LDV noise, per-beam scale
-/// errors and mounting, the rough road. The IMU's scale-factor and non-orthogonality errors are
-/// off, because the filter has no states for them: with them, the 5″ gyro non-orthogonality
-/// tilts the platform by 5″ × 90° = 3.8e-5 rad in the smoke drive's junction turn, ten times
-/// the filter's tilt σ: with them on (`LDVNAV_FULL_IMU=1`), 4 seeds, the tilt NEES reaches
-/// 58–337 and the 12-state time average 185 (an open item, not a tuning matter).
+/// Every sensor error of the simulator is on: IMU noise, biases, scale factors and
+/// non-orthogonality, LDV noise, per-beam scale errors and mounting, the rough road. The 5″
+/// gyro non-orthogonality tilts the platform by 5″ per radian turned (3.8e-5 rad in the
+/// junction turn, ten times the tilt σ of a filter that does not model it: NEES 185, RESULTS.md);
+/// the filter's yaw-rate coupling states take it. `LDVNAV_MODELLED_IMU=1` measures the run with
+/// the triad errors off instead (RESULTS.md has both).
 #[test]
 fn filter_is_consistent_on_the_smoke_drive() {
     let sc = scenario("smoke.toml");
@@ -393,23 +400,15 @@ fn filter_is_consistent_on_the_smoke_drive() {
             perfect: false,
         };
         let drawn = VehicleParams::draw(seed, &sc.imu, &sc.ldv);
-        let modelled = VehicleParams {
+        let modelled_only = VehicleParams {
             gyro_scale_factor: [0.0; 3],
             accel_scale_factor: [0.0; 3],
             gyro_nonorthogonality_rad: [0.0; 6],
             accel_nonorthogonality_rad: [0.0; 6],
             ..drawn
         };
-        // LDVNAV_FULL_IMU=1 measures the filter with the IMU's scale factors and
-        // non-orthogonality on as well (RESULTS.md; the bounds below then fail).
-        let full = std::env::var_os("LDVNAV_FULL_IMU").is_some();
-        let mut drawn = drawn;
-        if let Ok(w) = std::env::var("LDVNAV_DIAG") {
-            if w.contains("noaccel") { drawn.accel_scale_factor = [0.0; 3]; drawn.accel_nonorthogonality_rad = [0.0; 6]; }
-            if w.contains("noxy") { for k in [0, 2, 4, 5] { drawn.gyro_nonorthogonality_rad[k] = 0.0; } drawn.gyro_scale_factor[0] = 0.0; drawn.gyro_scale_factor[1] = 0.0; }
-            if w.contains("nogyro") { drawn.gyro_scale_factor = [0.0; 3]; drawn.gyro_nonorthogonality_rad = [0.0; 6]; }
-        }
-        let (d, v) = simulate(&sc, opts, Some(if full { drawn } else { modelled }));
+        let full = std::env::var_os("LDVNAV_MODELLED_IMU").is_none();
+        let (d, v) = simulate(&sc, opts, Some(if full { drawn } else { modelled_only }));
         let truth = effective_truth(&v, &cfg.ldv.geometry);
         // Initial errors drawn from the filter's own P₀ (the sensor sheet's alignment σ, the
         // start position σ, 0.05 m/s), so that NEES has its χ² expectation from the start.

@@ -1433,6 +1433,58 @@ mod tests {
         }
     }
 
+    /// A 90° turn about up at 0.2 rad/s, standing still: the yaw-rate coupling states add
+    /// exactly their own share to the attitude covariance, σ_m² |∫ C_b^n e_x dψ|² = 2 σ_m² to
+    /// each level axis (and likewise e_y) and σ_s² (π/2)² to heading, against the same filter
+    /// without those states.
+    #[test]
+    fn yaw_rate_coupling_tilts_by_the_angle_turned() {
+        let (sm, ss) = (2.4e-5, 5e-6);
+        let cfg = KfConfig::replica();
+        let st0 = nav(&Matrix3::identity(), Vector3::zeros());
+        let with = ErrorStateKf::<{ N + 3 }>::augmented(cfg, &st0.pos, &[sm, sm, ss], &[0.0; 3])
+            .expect("config")
+            .with_gyro_z_coupling(N)
+            .expect("states");
+        let without =
+            ErrorStateKf::<{ N + 3 }>::augmented(cfg, &st0.pos, &[sm, sm, ss], &[0.0; 3])
+                .expect("config");
+        let (rate, dt) = (0.2, 0.005);
+        let steps = (std::f64::consts::FRAC_PI_2 / rate / dt).round() as usize;
+        let f_n = Vector3::new(0.0, 0.0, 9.79);
+        let mut kfs = [with, without];
+        for kf in &mut kfs {
+            for k in 0..steps {
+                let c = euler_to_dcm(&Euler {
+                    yaw_rad: rate * dt * (k as f64 + 0.5),
+                    ..Euler::default()
+                });
+                let st = nav(&c, Vector3::zeros());
+                kf.accumulate_turning(&st, &c, &f_n, rate * dt, dt)
+                    .expect("accumulate");
+                kf.flush();
+            }
+        }
+        let d = kfs[0].p().fixed_view::<3, 3>(idx::ATT, idx::ATT)
+            - kfs[1].p().fixed_view::<3, 3>(idx::ATT, idx::ATT);
+        let expect = Matrix3::from_diagonal(&Vector3::new(
+            2.0 * sm * sm,
+            2.0 * sm * sm,
+            (std::f64::consts::FRAC_PI_2 * ss).powi(2),
+        ));
+        for i in 0..3 {
+            for j in 0..3 {
+                let tol = 2e-3 * expect[(i, i)].max(expect[(j, j)]);
+                assert!(
+                    (d[(i, j)] - expect[(i, j)]).abs() < tol,
+                    "ΔP[{i},{j}] = {:e}, expected {:e}",
+                    d[(i, j)],
+                    expect[(i, j)]
+                );
+            }
+        }
+    }
+
     #[test]
     fn replica_spec_converts_to_si() {
         let c = KfConfig::replica();
