@@ -722,6 +722,7 @@ pub(crate) fn filter_config(cfg: &FusionConfig) -> GnssInsConfig {
         gyro_scale_sigma: cfg.imu.gyro_scale_factor,
         accel_scale_sigma: cfg.imu.accel_scale_factor,
         scale_rw_per_sqrt_s: cfg.gnss.scale_rw_per_sqrt_s,
+        gyro_nonorthogonality_sigma_rad: cfg.imu.gyro_nonorthogonality_rad,
     }
 }
 

@@ -1,14 +1,18 @@
-//! Loosely coupled GNSS/INS: a 21-state error-state Kalman filter without any LDV.
+//! Loosely coupled GNSS/INS: a 23-state error-state Kalman filter without any LDV.
 //!
 //! # State
-//! x = [φ (3), δv (3), δL δλ δh, ε (3), ∇ (3), δs_g (3), δs_a (3)]: the 15 states of eq (25)
-//! (`kf`, same order, units and "estimate minus truth" signs) followed by the residual gyro
-//! and accelerometer scale factors per body axis [-]. The IMU is modelled as
-//! ω̃ = (I + diag s_g) ω + b_g and f̃ = (I + diag s_a) f + b_a; the compensated outputs
-//! ω̂ = (ω̃ − b̂_g) ⊘ (1 + ŝ_g) then carry ε + diag(ω) δs_g, so beyond eq (26) the attitude
-//! rows get −Ĉ_b^n diag(ω̂) and the velocity rows Ĉ_b^n diag(f̂) in the scale columns. A
-//! sheet that gives no scale-factor σ leaves those states at zero variance: they never move,
-//! and the filter is the 15-state one.
+//! x = [φ (3), δv (3), δL δλ δh, ε (3), ∇ (3), δs_g (3), δs_a (3), δm_xz, δm_yz]: the 15 states
+//! of eq (25) (`kf`, same order, units and "estimate minus truth" signs) followed by the
+//! residual gyro and accelerometer scale factors per body axis [-] and the two gyro
+//! non-orthogonality terms that put the rate about body z into the x and y gyros [rad]. The
+//! IMU is modelled as ω̃ = (I + diag s_g + M) ω + b_g, M with m_xz and m_yz in its third column
+//! (a car turns about z: the other terms of the triad multiply pitch and roll rates that average
+//! out), and f̃ = (I + diag s_a) f + b_a; the compensated outputs
+//! ω̂ = (ω̃ − b̂_g − M̂ ω̃) ⊘ (1 + ŝ_g) then carry ε + diag(ω) δs_g + δM ω, so beyond eq (26)
+//! the attitude rows get −Ĉ_b^n diag(ω̂) in the scale columns and −ω̂_z Ĉ_b^n's first two columns
+//! in the non-orthogonality columns, and the velocity rows Ĉ_b^n diag(f̂) in the accelerometer
+//! scale columns. A sheet that gives no σ for them leaves those states at zero variance: they
+//! never move, and the filter is the 15-state one.
 //!
 //! # Model
 //! F is eq (26)'s (`kf::system_matrix`) with the scale columns; the scale factors are random
@@ -31,11 +35,13 @@ use crate::ldv::lever_arm_velocity;
 use crate::state::{Increment, NavState};
 
 /// Number of states.
-pub const NG: usize = 21;
+pub const NG: usize = 23;
 /// First gyro scale-factor state.
 pub const GYRO_SCALE: usize = 15;
 /// First accelerometer scale-factor state.
 pub const ACCEL_SCALE: usize = 18;
+/// Gyro non-orthogonality m_xz, then m_yz.
+pub const GYRO_NONORTH: usize = 21;
 /// Longest accumulated prediction before it is propagated [s]: the scale coupling changes
 /// with the rate in turns, so this is shorter than `kf::MAX_PENDING_S`.
 pub const MAX_PENDING_S: f64 = 0.1;
@@ -44,7 +50,7 @@ pub const MAX_PENDING_S: f64 = 0.1;
 pub const MAX_GATED_RUN: u32 = 5;
 
 type Mat = SMatrix<f64, NG, NG>;
-type Vec21 = SVector<f64, NG>;
+type VecNg = SVector<f64, NG>;
 
 /// Configuration, SI.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,6 +63,9 @@ pub struct GnssInsConfig {
     pub accel_scale_sigma: f64,
     /// Scale-factor random walk [1/√s] (both sensors; 0 with a zero σ).
     pub scale_rw_per_sqrt_s: f64,
+    /// Initial 1σ of the gyro non-orthogonality m_xz, m_yz [rad] (0: states frozen); they
+    /// are random constants.
+    pub gyro_nonorthogonality_sigma_rad: f64,
 }
 
 /// What one GNSS update did.
@@ -119,7 +128,7 @@ fn transition_top(fd: &Mat) -> SMatrix<f64, 9, NG> {
 
 /// Φ M Φᵀ for Φ = [R; 0 I] (`r` its top nine rows): Φ M differs from M in the top rows only
 /// (R M), and (Φ M) Φᵀ from Φ M in the left nine columns only ((Φ M) Rᵀ), so the product costs
-/// 2 · 9 · 21² multiply-adds instead of 2 · 21³, each sum over the dense product's terms in its
+/// 2 · 9 · 23² multiply-adds instead of 2 · 23³, each sum over the dense product's terms in its
 /// order (the identity part contributes its one element exactly).
 fn propagate(r: &SMatrix<f64, 9, NG>, m: &Mat) -> Mat {
     let mut phi_m = *m;
@@ -134,7 +143,7 @@ fn propagate(r: &SMatrix<f64, 9, NG>, m: &Mat) -> Mat {
 #[derive(Debug, Clone)]
 pub struct GnssInsFilter {
     cfg: GnssInsConfig,
-    x: Vec21,
+    x: VecNg,
     p: Mat,
     p0: Mat,
     qc_aug: f64,
@@ -142,6 +151,8 @@ pub struct GnssInsFilter {
     accel_bias: Vector3<f64>,
     gyro_scale: Vector3<f64>,
     accel_scale: Vector3<f64>,
+    /// Non-orthogonality estimate [m_xz, m_yz, 0]: the third column of M̂.
+    gyro_nonorth: Vector3<f64>,
     pending: Pending,
     gated_run: u32,
     repairs: u64,
@@ -155,6 +166,10 @@ impl GnssInsFilter {
             ("gyro scale sigma", cfg.gyro_scale_sigma),
             ("accelerometer scale sigma", cfg.accel_scale_sigma),
             ("scale random walk", cfg.scale_rw_per_sqrt_s),
+            (
+                "gyro non-orthogonality sigma",
+                cfg.gyro_nonorthogonality_sigma_rad,
+            ),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(FilterError::Config(format!(
@@ -170,9 +185,12 @@ impl GnssInsFilter {
             p0[(GYRO_SCALE + k, GYRO_SCALE + k)] = cfg.gyro_scale_sigma.powi(2);
             p0[(ACCEL_SCALE + k, ACCEL_SCALE + k)] = cfg.accel_scale_sigma.powi(2);
         }
+        for k in 0..2 {
+            p0[(GYRO_NONORTH + k, GYRO_NONORTH + k)] = cfg.gyro_nonorthogonality_sigma_rad.powi(2);
+        }
         Ok(Self {
             cfg,
-            x: Vec21::zeros(),
+            x: VecNg::zeros(),
             p: p0,
             p0,
             qc_aug: cfg.scale_rw_per_sqrt_s.powi(2),
@@ -180,6 +198,7 @@ impl GnssInsFilter {
             accel_bias: Vector3::zeros(),
             gyro_scale: Vector3::zeros(),
             accel_scale: Vector3::zeros(),
+            gyro_nonorth: Vector3::zeros(),
             pending: Pending::empty(),
             gated_run: 0,
             repairs: 0,
@@ -191,7 +210,7 @@ impl GnssInsFilter {
     pub fn compensate(&self, inc: &Increment) -> Increment {
         let one = Vector3::repeat(1.0);
         Increment {
-            dtheta: (inc.dtheta - self.gyro_bias * inc.dt_s)
+            dtheta: (inc.dtheta - self.gyro_bias * inc.dt_s - self.gyro_nonorth * inc.dtheta.z)
                 .component_div(&(one + self.gyro_scale)),
             dv: (inc.dv - self.accel_bias * inc.dt_s).component_div(&(one + self.accel_scale)),
             ..*inc
@@ -260,13 +279,15 @@ impl GnssInsFilter {
             .copy_from(&(-c * Matrix3::from_diagonal(&w_b)));
         f.fixed_view_mut::<3, 3>(idx::VEL, ACCEL_SCALE)
             .copy_from(&(c * Matrix3::from_diagonal(&f_b)));
+        f.fixed_view_mut::<3, 2>(idx::ATT, GYRO_NONORTH)
+            .copy_from(&(c.fixed_columns::<2>(0) * -w_b.z));
         // Qc = G Q Gᵀ of eq (26) plus the scale-factor walks.
         let g = kf::noise_input(&c);
         let q = kf::noise_psd(&self.cfg.kf);
         let qc15 = g * SMatrix::<f64, 12, 12>::from_diagonal(&q) * g.transpose();
         let mut qc = Mat::zeros();
         qc.fixed_view_mut::<15, 15>(0, 0).copy_from(&qc15);
-        for k in GYRO_SCALE..NG {
+        for k in GYRO_SCALE..GYRO_NONORTH {
             if self.p0[(k, k)] > 0.0 {
                 qc[(k, k)] = self.qc_aug;
             }
@@ -326,7 +347,7 @@ impl GnssInsFilter {
             .filter(|v| v.iter().all(|x| x.is_finite()) && fix.vel_std_m_per_s > 0.0);
         let report = if let Some(v_fix) = vel {
             let w_nb = kf::omega_nb_body(
-                &((omega_ib_b - self.gyro_bias)
+                &((omega_ib_b - self.gyro_bias - self.gyro_nonorth * omega_ib_b.z)
                     .component_div(&(Vector3::repeat(1.0) + self.gyro_scale))),
                 &c,
                 &st.pos,
@@ -407,14 +428,16 @@ impl GnssInsFilter {
         self.accel_bias += x.fixed_rows::<3>(idx::ACCEL_BIAS);
         self.gyro_scale += x.fixed_rows::<3>(GYRO_SCALE);
         self.accel_scale += x.fixed_rows::<3>(ACCEL_SCALE);
-        self.x = Vec21::zeros();
+        self.gyro_nonorth.x += x[GYRO_NONORTH];
+        self.gyro_nonorth.y += x[GYRO_NONORTH + 1];
+        self.x = VecNg::zeros();
     }
 
     fn enforce_health(&mut self) {
         self.last_repaired = false;
         if !(self.p.iter().all(|v| v.is_finite()) && self.x.iter().all(|v| v.is_finite())) {
             self.p = self.p0;
-            self.x = Vec21::zeros();
+            self.x = VecNg::zeros();
             self.repairs += 1;
             self.last_repaired = true;
             return;
@@ -534,6 +557,10 @@ impl GnssInsFilter {
     pub fn accel_scale(&self) -> Vector3<f64> {
         self.accel_scale
     }
+    /// Gyro non-orthogonality estimate m_xz, m_yz [rad].
+    pub fn gyro_nonorthogonality(&self) -> [f64; 2] {
+        [self.gyro_nonorth.x, self.gyro_nonorth.y]
+    }
     /// Covariance repairs and resets so far.
     pub fn repairs(&self) -> u64 {
         self.repairs
@@ -555,6 +582,7 @@ mod tests {
             gyro_scale_sigma: scale_sigma,
             accel_scale_sigma: scale_sigma,
             scale_rw_per_sqrt_s: 0.0,
+            gyro_nonorthogonality_sigma_rad: 0.0,
         }
     }
 
@@ -622,7 +650,7 @@ mod tests {
     fn position_rows_match_numerical_jacobian() {
         let truth = state();
         let lever = Vector3::new(0.3, -0.5, 1.4);
-        let antenna = |x: &Vec21| {
+        let antenna = |x: &VecNg| {
             let mut est = truth;
             est.pos.lat_rad += x[idx::LAT];
             est.pos.lon_rad += x[idx::LON];
@@ -648,10 +676,10 @@ mod tests {
             } else {
                 1e-9
             };
-            let mut e = Vec21::zeros();
+            let mut e = VecNg::zeros();
             e[k] = step;
             let num = (antenna(&e) - antenna(&(-e))) / (2.0 * step);
-            f.x = Vec21::zeros();
+            f.x = VecNg::zeros();
             let mut s0 = truth;
             let r0 = f
                 .update_gnss(&mut s0, &fix, &lever, &Vector3::zeros())
