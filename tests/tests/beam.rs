@@ -786,3 +786,52 @@ fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
         assert!(mp < bound_m(paper_m), "seed {seed}: paper 2-D {mp:.2} m");
     }
 }
+
+/// The yaw-rate coupling states against the truth: the smoke drive on a gyro triad with
+/// 100″ of m_xz and m_yz and 300 ppm of z scale factor (a tactical triad's size; the filter is
+/// told those σ), everything else as the scenario draws it. The turns (a junction and a long
+/// curve) make each term observable through the tilt and heading they build up: at the end
+/// each estimate is within 3σ of the simulated value and its σ below half the prior (a wrong
+/// sign in F or in the compensation would double the error instead). Measured: 4.73e-4 /
+/// −4.43e-4 / 3.45e-4 against 4.85e-4 / −4.85e-4 / 3.0e-4, σ 2.3e-5 / 2.8e-5 / 5.2e-5.
+#[test]
+fn yaw_rate_coupling_is_estimated() {
+    let sc = scenario("smoke.toml");
+    let mut cfg = beam_cfg(&sc);
+    let (m, s) = ((100.0f64 / 3600.0).to_radians(), 300e-6);
+    cfg.imu.gyro_nonorthogonality_rad = m;
+    cfg.imu.gyro_scale_factor = s;
+    let seed = 2;
+    let mut truth = VehicleParams::draw(seed, &sc.imu, &sc.ldv);
+    truth.gyro_nonorthogonality_rad[1] = m;
+    truth.gyro_nonorthogonality_rad[3] = -m;
+    truth.gyro_scale_factor[2] = s;
+    let opts = SimOptions {
+        noise_seed: seed,
+        vehicle_seed: seed,
+        perfect: false,
+    };
+    let (d, _) = simulate(&sc, opts, Some(truth));
+    let mut last: Option<([f64; 3], [f64; 3])> = None;
+    let r = run(&setup(cfg, &d), |nav, _| {
+        let kf = nav.filter().expect("navigating").kf();
+        let e = kf.gyro_z_coupling();
+        let p = kf.p();
+        let g = ldvnav_nav::kf_beam::aug::GYRO_Z_COUPLING;
+        last = Some((
+            [e.x, e.y, e.z],
+            [0, 1, 2].map(|k| p[(g + k, g + k)].sqrt()),
+        ));
+    });
+    let (est, sig) = last.expect("navigated");
+    let want = [m, -m, s];
+    for k in 0..3 {
+        println!(
+            "state {k}: estimate {:.3e}, simulated {:.3e}, 1σ {:.3e}",
+            est[k], want[k], sig[k]
+        );
+        assert!((est[k] - want[k]).abs() < 3.0 * sig[k], "state {k}");
+        assert!(sig[k] < 0.5 * want[k].abs(), "state {k}: σ not below half its prior");
+    }
+    println!("max horizontal error {:.3} m", max_error(&d, &r.nav));
+}
