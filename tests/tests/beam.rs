@@ -818,10 +818,7 @@ fn yaw_rate_coupling_is_estimated() {
         let e = kf.gyro_z_coupling();
         let p = kf.p();
         let g = ldvnav_nav::kf_beam::aug::GYRO_Z_COUPLING;
-        last = Some((
-            [e.x, e.y, e.z],
-            [0, 1, 2].map(|k| p[(g + k, g + k)].sqrt()),
-        ));
+        last = Some(([e.x, e.y, e.z], [0, 1, 2].map(|k| p[(g + k, g + k)].sqrt())));
     });
     let (est, sig) = last.expect("navigated");
     let want = [m, -m, s];
@@ -831,7 +828,10 @@ fn yaw_rate_coupling_is_estimated() {
             est[k], want[k], sig[k]
         );
         assert!((est[k] - want[k]).abs() < 3.0 * sig[k], "state {k}");
-        assert!(sig[k] < 0.5 * want[k].abs(), "state {k}: σ not below half its prior");
+        assert!(
+            sig[k] < 0.5 * want[k].abs(),
+            "state {k}: σ not below half its prior"
+        );
     }
     println!("max horizontal error {:.3} m", max_error(&d, &r.nav));
 }

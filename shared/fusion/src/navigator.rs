@@ -680,10 +680,10 @@ pub(crate) fn sins_step<const S: usize>(
         corrected.dtheta.z,
         inc.dt_s,
     )
-        .map_err(|e| SampleError::Filter {
-            t_ns: s.t_ns,
-            source: e,
-        })?;
+    .map_err(|e| SampleError::Filter {
+        t_ns: s.t_ns,
+        source: e,
+    })?;
     Ok(st)
 }
 

@@ -916,7 +916,10 @@ impl<const S: usize> ErrorStateKf<S> {
             "checkpoint accelerometer bias",
             cp.accel_bias_m_per_s2.as_slice(),
         )?;
-        check_finite("checkpoint yaw-rate coupling", cp.gyro_z_coupling.as_slice())?;
+        check_finite(
+            "checkpoint yaw-rate coupling",
+            cp.gyro_z_coupling.as_slice(),
+        )?;
         self.p = cp.p;
         if self.gyro_z_coupling.is_some() {
             self.gyro_z_coupling_est = cp.gyro_z_coupling;
@@ -1446,9 +1449,8 @@ mod tests {
             .expect("config")
             .with_gyro_z_coupling(N)
             .expect("states");
-        let without =
-            ErrorStateKf::<{ N + 3 }>::augmented(cfg, &st0.pos, &[sm, sm, ss], &[0.0; 3])
-                .expect("config");
+        let without = ErrorStateKf::<{ N + 3 }>::augmented(cfg, &st0.pos, &[sm, sm, ss], &[0.0; 3])
+            .expect("config");
         let (rate, dt) = (0.2, 0.005);
         let steps = (std::f64::consts::FRAC_PI_2 / rate / dt).round() as usize;
         let f_n = Vector3::new(0.0, 0.0, 9.79);
