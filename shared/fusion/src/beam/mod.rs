@@ -480,7 +480,7 @@ impl Running {
                 .velocity_2d(s.doppler_fwd_hz, s.doppler_bwd_hz)
                 / (1.0 + self.filter.scale());
             let w_nb = ldvnav_nav::kf::omega_nb_body(
-                &self.filter.kf().compensated_rate(&rate),
+                &self.filter.kf().compensated_rate(rate),
                 &c_nb,
                 &st.pos,
                 &st.vel_enu,
