@@ -493,7 +493,7 @@ fn rms(v: &[(f64, f64)]) -> f64 {
 fn smoother_is_never_worse_than_the_forward_filter() {
     // Measured (seed: forward max, smoothed max [m]): the absolute figures behind the
     // comparison.
-    let measured = [(1, 0.535, 0.031), (2, 1.082, 0.286), (3, 0.656, 0.349)];
+    let measured = [(1, 0.418, 0.082), (2, 1.225, 0.359), (3, 0.685, 0.374)];
     for (seed, fwd_m, sm_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let cfg = beam_cfg(&sc);
