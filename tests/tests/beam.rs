@@ -258,8 +258,15 @@ fn max_error(d: &Data, nav: &[NavSolution]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The beam-level configuration from the smoke sheet, told the IMU triad's error σ that the
+/// scenario draws from (the sheet gives none, and its aligner figures were measured so).
 fn beam_cfg(sc: &Scenario) -> FusionConfig {
-    sensors().to_config(Mode::LdvBeam, sc.start.pos, &CalibrationFile::default())
+    let mut c = sensors().to_config(Mode::LdvBeam, sc.start.pos, &CalibrationFile::default());
+    c.imu.gyro_scale_factor = sc.imu.gyro_scale_factor;
+    c.imu.gyro_nonorthogonality_rad = sc.imu.gyro_nonorthogonality_rad;
+    c.imu.accel_scale_factor = sc.imu.accel_scale_factor;
+    c.imu.accel_nonorthogonality_rad = sc.imu.accel_nonorthogonality_rad;
+    c
 }
 
 /// Noise-free data (perfect IMU and LDV, no GPS error) on a mis-calibrated LDV: unequal
@@ -374,12 +381,12 @@ fn tilt_nees(nav: &BeamNavigator, d: &Data, t_ns: u64) -> f64 {
 /// averaged over seeds at each second, must lie inside the two-sided 99 % χ² interval of that
 /// average at nearly every second, and its time average near 12.
 ///
-/// Every sensor error the filter models is on: IMU noise and biases, LDV noise, per-beam scale
-/// errors and mounting, the rough road. The IMU's scale-factor and non-orthogonality errors are
-/// off, because the filter has no states for them: with them, the 5″ gyro non-orthogonality
-/// tilts the platform by 5″ × 90° = 3.8e-5 rad in the smoke drive's junction turn, ten times
-/// the filter's tilt σ: with them on (`LDVNAV_FULL_IMU=1`), 4 seeds, the tilt NEES reaches
-/// 58–337 and the 12-state time average 185 (an open item, not a tuning matter).
+/// Every sensor error of the simulator is on: IMU noise, biases, scale factors and
+/// non-orthogonality, LDV noise, per-beam scale errors and mounting, the rough road. The 5″
+/// gyro non-orthogonality tilts the platform by 5″ per radian turned (3.8e-5 rad in the
+/// junction turn, ten times the tilt σ of a filter that does not model it: NEES 185, RESULTS.md);
+/// the filter's yaw-rate coupling states take it. `LDVNAV_MODELLED_IMU=1` measures the run with
+/// the triad errors off instead (RESULTS.md has both).
 #[test]
 fn filter_is_consistent_on_the_smoke_drive() {
     let sc = scenario("smoke.toml");
@@ -393,17 +400,15 @@ fn filter_is_consistent_on_the_smoke_drive() {
             perfect: false,
         };
         let drawn = VehicleParams::draw(seed, &sc.imu, &sc.ldv);
-        let modelled = VehicleParams {
+        let modelled_only = VehicleParams {
             gyro_scale_factor: [0.0; 3],
             accel_scale_factor: [0.0; 3],
             gyro_nonorthogonality_rad: [0.0; 6],
             accel_nonorthogonality_rad: [0.0; 6],
             ..drawn
         };
-        // LDVNAV_FULL_IMU=1 measures the filter with the IMU's scale factors and
-        // non-orthogonality on as well (RESULTS.md; the bounds below then fail).
-        let full = std::env::var_os("LDVNAV_FULL_IMU").is_some();
-        let (d, v) = simulate(&sc, opts, Some(if full { drawn } else { modelled }));
+        let full = std::env::var_os("LDVNAV_MODELLED_IMU").is_none();
+        let (d, v) = simulate(&sc, opts, Some(if full { drawn } else { modelled_only }));
         let truth = effective_truth(&v, &cfg.ldv.geometry);
         // Initial errors drawn from the filter's own P₀ (the sensor sheet's alignment σ, the
         // start position σ, 0.05 m/s), so that NEES has its χ² expectation from the start.
@@ -488,7 +493,7 @@ fn rms(v: &[(f64, f64)]) -> f64 {
 fn smoother_is_never_worse_than_the_forward_filter() {
     // Measured (seed: forward max, smoothed max [m]): the absolute figures behind the
     // comparison.
-    let measured = [(1, 0.535, 0.031), (2, 1.082, 0.286), (3, 0.656, 0.349)];
+    let measured = [(1, 0.418, 0.082), (2, 1.225, 0.359), (3, 0.685, 0.374)];
     for (seed, fwd_m, sm_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let cfg = beam_cfg(&sc);
@@ -780,4 +785,53 @@ fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
         assert!(mb < bound_m(beam_m), "seed {seed}: beam-level {mb:.2} m");
         assert!(mp < bound_m(paper_m), "seed {seed}: paper 2-D {mp:.2} m");
     }
+}
+
+/// The yaw-rate coupling states against the truth: the smoke drive on a gyro triad with
+/// 100″ of m_xz and m_yz and 300 ppm of z scale factor (a tactical triad's size; the filter is
+/// told those σ), everything else as the scenario draws it. The turns (a junction and a long
+/// curve) make each term observable through the tilt and heading they build up: at the end
+/// each estimate is within 3σ of the simulated value and its σ below half the prior (a wrong
+/// sign in F or in the compensation would double the error instead). Measured: 4.73e-4 /
+/// −4.43e-4 / 3.45e-4 against 4.85e-4 / −4.85e-4 / 3.0e-4, σ 2.3e-5 / 2.8e-5 / 5.2e-5.
+#[test]
+fn yaw_rate_coupling_is_estimated() {
+    let sc = scenario("smoke.toml");
+    let mut cfg = beam_cfg(&sc);
+    let (m, s) = ((100.0f64 / 3600.0).to_radians(), 300e-6);
+    cfg.imu.gyro_nonorthogonality_rad = m;
+    cfg.imu.gyro_scale_factor = s;
+    let seed = 2;
+    let mut truth = VehicleParams::draw(seed, &sc.imu, &sc.ldv);
+    truth.gyro_nonorthogonality_rad[1] = m;
+    truth.gyro_nonorthogonality_rad[3] = -m;
+    truth.gyro_scale_factor[2] = s;
+    let opts = SimOptions {
+        noise_seed: seed,
+        vehicle_seed: seed,
+        perfect: false,
+    };
+    let (d, _) = simulate(&sc, opts, Some(truth));
+    let mut last: Option<([f64; 3], [f64; 3])> = None;
+    let r = run(&setup(cfg, &d), |nav, _| {
+        let kf = nav.filter().expect("navigating").kf();
+        let e = kf.gyro_z_coupling();
+        let p = kf.p();
+        let g = ldvnav_nav::kf_beam::aug::GYRO_Z_COUPLING;
+        last = Some(([e.x, e.y, e.z], [0, 1, 2].map(|k| p[(g + k, g + k)].sqrt())));
+    });
+    let (est, sig) = last.expect("navigated");
+    let want = [m, -m, s];
+    for k in 0..3 {
+        println!(
+            "state {k}: estimate {:.3e}, simulated {:.3e}, 1σ {:.3e}",
+            est[k], want[k], sig[k]
+        );
+        assert!((est[k] - want[k]).abs() < 3.0 * sig[k], "state {k}");
+        assert!(
+            sig[k] < 0.5 * want[k].abs(),
+            "state {k}: σ not below half its prior"
+        );
+    }
+    println!("max horizontal error {:.3} m", max_error(&d, &r.nav));
 }
