@@ -177,18 +177,22 @@ fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
     }
     let kept = |t: u64| !cut.iter().any(|&(a, b)| t > a && t <= b);
     // Time order, the IMU first at equal stamps (the streams' rank).
-    let (mut i, mut l, mut t) = (0, 0, 0);
+    let (mut i, mut l, mut g, mut t) = (0, 0, 0, 0);
     let imu: Vec<_> = rec.imu.iter().filter(|s| kept(s.t_ns)).collect();
-    while i < imu.len() || l < rec.ldv.len() || t < rec.truth.len() {
+    while i < imu.len() || l < rec.ldv.len() || g < rec.gps.len() || t < rec.truth.len() {
         let ti = imu.get(i).map_or(u64::MAX, |s| s.t_ns);
         let tl = rec.ldv.get(l).map_or(u64::MAX, |s| s.t_ns);
+        let tg = rec.gps.get(g).map_or(u64::MAX, |s| s.t_ns);
         let tt = rec.truth.get(t).map_or(u64::MAX, |s| s.t_ns);
-        if ti <= tl && ti <= tt {
+        if ti <= tl && ti <= tg && ti <= tt {
             w.write(imu[i]).unwrap();
             i += 1;
-        } else if tl <= tt {
+        } else if tl <= tg && tl <= tt {
             w.write(&rec.ldv[l]).unwrap();
             l += 1;
+        } else if tg <= tt {
+            w.write(&rec.gps[g]).unwrap();
+            g += 1;
         } else {
             w.write(&rec.truth[t]).unwrap();
             t += 1;
@@ -431,4 +435,189 @@ fn kill_9_of_the_imu_producer_20_times_while_driving() {
         "max error {err_kill:.2} m with the kills, {err_base:.2} m without"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The binary the study drives: `GAP_STUDY_BIN` (a build of another commit, for before/after
+/// figures from one test build), else this build's.
+fn study_bin() -> String {
+    std::env::var("GAP_STUDY_BIN").unwrap_or_else(|_| bin().to_string())
+}
+
+/// `study_bin() run --mode MODE` of `input` into `out` (replaced): the navigation solutions.
+fn study_run(mode: &str, input: &Path, out: &Path) -> Vec<NavSolution> {
+    let _ = std::fs::remove_file(out);
+    run(Command::new(study_bin())
+        .current_dir(root())
+        .args(["run", "--mode", mode, "--json", "--input"])
+        .arg(input)
+        .arg("--out")
+        .arg(out));
+    ldvnav_record::read_all(out).unwrap().nav
+}
+
+/// Attitude error of a solution against the truth, E/N/U [rad]: φ of Ĉ = (I − [φ×]) C.
+fn attitude_error(n: &NavSolution, t: &ldvnav_samples::TruthState) -> nalgebra::Vector3<f64> {
+    use nalgebra::{Quaternion, UnitQuaternion};
+    let q = |q: [f64; 4]| UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+    let e = q(t.q_nb) * q(n.q_nb).inverse();
+    -e.scaled_axis()
+}
+
+/// The IMU gaps of a recording's IMU stream, (end of the last increment, start of the next)
+/// [ns].
+fn imu_gap_windows(path: &Path) -> Vec<(u64, u64)> {
+    let imu = ldvnav_record::read_all(path).unwrap().imu;
+    imu.windows(2)
+        .filter(|w| w[1].t_ns - w[1].interval_ns > w[0].t_ns + w[1].interval_ns / 2)
+        .map(|w| (w[0].t_ns, w[1].t_ns - w[1].interval_ns))
+        .collect()
+}
+
+/// Heading and tilt error and their 1σ (deg) and the attitude NEES (diagonal σ) of the last
+/// solution at or before each instant.
+fn attitude_trace(navs: &[NavSolution], path: &Path, at: &[(String, u64)]) {
+    let truth: HashMap<u64, ldvnav_samples::TruthState> = ldvnav_record::read_all(path)
+        .unwrap()
+        .truth
+        .into_iter()
+        .map(|t| (t.t_ns, t))
+        .collect();
+    for (label, t_ns) in at {
+        let Some(n) = navs
+            .iter()
+            .rev()
+            .find(|n| n.t_ns <= *t_ns && truth.contains_key(&n.t_ns))
+        else {
+            continue;
+        };
+        let e = attitude_error(n, &truth[&n.t_ns]);
+        let s = n.att_std_rad;
+        let nees: f64 = (0..3).map(|k| (e[k] / s[k]).powi(2)).sum();
+        let d = 180.0 / std::f64::consts::PI;
+        eprintln!(
+            "  {label:>12} {:8.2} s: heading {:+.3}° (σ {:.3}°), tilt E {:+.4}° N {:+.4}° (σ {:.4}° {:.4}°), NEES {nees:.1}",
+            n.t_ns as f64 * 1e-9,
+            e[2] * d,
+            s[2] * d,
+            e[0] * d,
+            e[1] * d,
+            s[0] * d,
+            s[1] * d
+        );
+    }
+}
+
+/// The IMU-gap study over noise seeds and generated routes (RESULTS.md, IMU gaps): the
+/// flipped-bytes drive (ldv-beam and ldv2d) and the 20 IMU cuts with the LDV on (0.5–2.5 s,
+/// ldv-beam), max horizontal error against the intact file's, and with `GAP_STUDY_TRACE` set
+/// the attitude error, σ and NEES through each gap of the first drive. A study, not a test.
+#[test]
+#[ignore = "a study: prints the figures of RESULTS.md's IMU-gap tables"]
+fn gap_study() {
+    let dir = tmp("gaps-study");
+    let mut drives: Vec<(String, Vec<String>, u64)> = (1..=5)
+        .map(|s| {
+            (
+                format!("smoke seed {s}"),
+                vec![
+                    "--scenario".into(),
+                    "config/scenarios/smoke.toml".into(),
+                    "--seed".into(),
+                    s.to_string(),
+                ],
+                100_000_000_000,
+            )
+        })
+        .collect();
+    for r in 1..=3 {
+        drives.push((
+            format!("peer-gnss route {r}"),
+            vec![
+                "--scenario".into(),
+                "config/scenarios/peer-gnss.toml".into(),
+                "--route-seed".into(),
+                r.to_string(),
+            ],
+            200_000_000_000,
+        ));
+    }
+    let trace = std::env::var("GAP_STUDY_TRACE").is_ok();
+    let only: Option<usize> = std::env::var("GAP_STUDY_ONLY").ok().and_then(|v| v.parse().ok());
+    for (k, (name, args, first_ns)) in drives.iter().enumerate() {
+        if only.is_some_and(|o| o != k) {
+            continue;
+        }
+        let drive = dir.join("drive.mcap");
+        let flipped = dir.join("flipped.mcap");
+        let _ = std::fs::remove_file(&drive);
+        run(Command::new(bin())
+            .current_dir(root())
+            .arg("sim")
+            .args(args)
+            .arg("--out")
+            .arg(&drive));
+        let truth = truth_of(&drive);
+        let mut bytes = std::fs::read(&drive).unwrap();
+        let n = bytes.len();
+        for k in 0..10 {
+            bytes[n * (45 + 6 * k) / 100] ^= 0xFF;
+        }
+        std::fs::write(&flipped, &bytes).unwrap();
+        let mut line = format!("{name}:");
+        for mode in ["ldv-beam", "ldv2d"] {
+            let ok = study_run(mode, &drive, &dir.join("ok.mcap"));
+            let bad = study_run(mode, &flipped, &dir.join("bad.mcap"));
+            line += &format!(
+                " flip {mode} {:.2} → {:.2} m;",
+                max_error_m(&ok, &truth),
+                max_error_m(&bad, &truth)
+            );
+            if trace && k == 2 {
+                let gaps = imu_gap_windows(&flipped);
+                let mut at = Vec::new();
+                for (i, &(a, b)) in gaps.iter().enumerate() {
+                    at.push((format!("gap {i} start"), a));
+                    at.push((format!("gap {i} end"), b + 10_000_000));
+                    at.push((format!("+5 s"), b + 5_000_000_000));
+                }
+                at.push(("end".into(), u64::MAX));
+                eprintln!(" {name} {mode} intact:");
+                attitude_trace(&ok, &drive, &at);
+                eprintln!(" {name} {mode} flipped:");
+                attitude_trace(&bad, &drive, &at);
+            }
+        }
+        let base = study_run("ldv-beam", &drive, &dir.join("ok.mcap"));
+        // From 10 s after the hand-over at the earliest: cuts inside the alignment window
+        // restart it.
+        let handover_ns = ldvnav_record::read_all(dir.join("ok.mcap"))
+            .unwrap()
+            .align
+            .last()
+            .map_or(0, |a| a.t_ns);
+        let first_ns = &(*first_ns).max(handover_ns + 10_000_000_000);
+        line += &format!(
+            " cuts from {:.0} s: intact {:.2} m",
+            *first_ns as f64 * 1e-9,
+            max_error_from_m(&base, &truth, *first_ns)
+        );
+        for cut_ns in [500_000_000u64, 1_000_000_000, 1_500_000_000, 2_500_000_000] {
+            let windows: Vec<(u64, u64)> = (0..KILLS as u64)
+                .map(|k| first_ns + k * (cut_ns + BETWEEN_KILLS_NS))
+                .map(|a| (a, a + cut_ns))
+                .collect();
+            let cut = dir.join(format!("cut-{cut_ns}.mcap"));
+            cut_imu(&drive, &cut, &windows);
+            let navs = study_run("ldv-beam", &cut, &dir.join(format!("cut-nav-{cut_ns}.mcap")));
+            line += &format!(
+                ", {:.1} s {:.2}",
+                cut_ns as f64 * 1e-9,
+                max_error_from_m(&navs, &truth, *first_ns)
+            );
+        }
+        eprintln!("{line}");
+    }
+    if only.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
