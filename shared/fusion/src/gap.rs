@@ -29,7 +29,7 @@ use ldvnav_nav::kf::{ErrorStateKf, FilterError, idx};
 use ldvnav_nav::mech::Mechanization;
 use ldvnav_nav::state::{Increment, NavState};
 use ldvnav_samples::{ImuIncrement, nav_health};
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 const NS: f64 = 1e-9;
 
@@ -89,11 +89,29 @@ pub const ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 /// σ² τ dt, over a longer one (no LDV either) as a constant acceleration, σ² dt².
 pub const ACCEL_CORRELATION_S: f64 = 1.0;
 
+/// 1σ change of the road grade over a gap [1/s]: a crest or sag curve of 3000 m radius at
+/// 15 m/s. The grade the vehicle drove at the gap's start is held across it
+/// ([`GapBridge::hold_grade`]).
+pub const GRADE_RATE_SIGMA_PER_S: f64 = 0.005;
+
+/// 1σ vertical velocity of the body about the road's line [m/s]: the suspension's heave (and
+/// the grade estimate's own error), what the held grade does not model.
+pub const HEAVE_SIGMA_M_PER_S: f64 = 0.05;
+
+/// The held grade is told to the filter at most this often inside a gap [ns]: the heave it
+/// allows for is correlated over its period (≈ 1 s), so an update at every LDV instant would
+/// count the same heave a hundred times.
+pub const GRADE_HOLD_INTERVAL_NS: u64 = 250_000_000;
+
 /// The gap state of one navigator: the open gap, the flag's hold and the turn-rate memory.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct GapBridge {
     /// Start of the gap being bridged (end of the last real increment) [ns].
     open_since_ns: Option<u64>,
+    /// Road grade at the gap's start, v_U / |v_EN| [-], and when it was last told to the
+    /// filter [ns].
+    grade: f64,
+    grade_told_ns: u64,
     /// Solutions before this time carry `IMU_GAP` (after the gap closed) [ns].
     flag_until_ns: u64,
     /// Mean turn rate about the navigation frame's up axis [rad/s].
@@ -214,6 +232,12 @@ impl GapBridge {
         if t_ns <= t0 {
             return Ok(());
         }
+        if self.open_since_ns.is_none() {
+            let v = mech.state().vel_enu;
+            let vh = v.x.hypot(v.y);
+            self.grade = if vh > 1.0 { v.z / vh } else { 0.0 };
+            self.grade_told_ns = t0;
+        }
         let since = *self.open_since_ns.get_or_insert(t0);
         // The two-sample coning and sculling terms and the acceleration extrapolation must
         // not mix real and synthetic increments.
@@ -254,6 +278,41 @@ impl GapBridge {
             (t_ns - since) as f64 * NS,
         );
         kf.set_p(&p);
+        if end_rate.is_some() || t_ns >= self.grade_told_ns + GRADE_HOLD_INTERVAL_NS {
+            self.hold_grade(mech.state(), kf, (t_ns - since) as f64 * NS)?;
+            self.grade_told_ns = t_ns;
+        }
+        Ok(())
+    }
+
+    /// Tells the filter that the vehicle still drives along the road's line, `e_s` into the
+    /// gap: the vertical velocity is the grade at the gap's start times the horizontal speed,
+    /// within the heave and the grade's change over `e_s`. Without it the held tilt is
+    /// unchecked: the body pitches on its suspension about the road (the truth's
+    /// θ = grade + body pitch), the LDV's body-frame velocity (eq 27; beam level, eq 1–7)
+    /// sees that pitch as a vertical velocity component of u δθ, and with the velocity's
+    /// variance grown by the gap's unknown acceleration the filter put it into the velocity
+    /// rather than the pitch: the pitch came out of a gap 0.4–0.7° off. A measurement of the
+    /// nav-frame vertical velocity next to the LDV's body-frame one separates the two. Not
+    /// applied (left to the gate) where the grade does change faster.
+    fn hold_grade<const S: usize>(
+        &self,
+        st: &NavState,
+        kf: &mut ErrorStateKf<S>,
+        e_s: f64,
+    ) -> Result<(), FilterError> {
+        let v = st.vel_enu;
+        let vh = v.x.hypot(v.y);
+        let mut h = SMatrix::<f64, 1, S>::zeros();
+        h[idx::VEL + 2] = 1.0;
+        if vh > 1e-3 {
+            h[idx::VEL] = -self.grade * v.x / vh;
+            h[idx::VEL + 1] = -self.grade * v.y / vh;
+        }
+        let z = SVector::<f64, 1>::new(v.z - self.grade * vh);
+        let var = HEAVE_SIGMA_M_PER_S.powi(2) + (vh * GRADE_RATE_SIGMA_PER_S * e_s).powi(2);
+        let r = SMatrix::<f64, 1, 1>::new(var);
+        kf.update(&z, &h, &r, ldvnav_nav::kf::Gate::p999(1).as_ref())?;
         Ok(())
     }
 }

@@ -588,14 +588,14 @@ fn gap_study() {
             }
         }
         let base = study_run("ldv-beam", &drive, &dir.join("ok.mcap"));
-        // From 10 s after the hand-over at the earliest: cuts inside the alignment window
+        // From 5 s after the hand-over at the earliest: cuts inside the alignment window
         // restart it.
         let handover_ns = ldvnav_record::read_all(dir.join("ok.mcap"))
             .unwrap()
             .align
             .last()
             .map_or(0, |a| a.t_ns);
-        let first_ns = &(*first_ns).max(handover_ns + 10_000_000_000);
+        let first_ns = &(*first_ns).max(handover_ns + 5_000_000_000);
         line += &format!(
             " cuts from {:.0} s: intact {:.2} m",
             *first_ns as f64 * 1e-9,
