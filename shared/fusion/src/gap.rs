@@ -80,6 +80,14 @@ pub const TILT_RATE_SIGMA_RAD_PER_S: f64 = 0.02;
 /// (0.57°).
 pub const TILT_SIGMA_MAX_RAD: f64 = 0.01;
 
+/// Correlation time of the body's pitch and roll rates on the suspension [s] (a fifth of the
+/// ≈ 1.2 Hz pitch mode's period): between LDV updates inside a gap the held tilt's error keeps
+/// growing as a random walk of [`TILT_RATE_SIGMA_RAD_PER_S`]² τ per second, never stopping at
+/// [`TILT_SIGMA_MAX_RAD`] — the body goes on pitching while the updates (the held grade with
+/// the LDV) pull the estimate; a variance frozen at the cap let a 2.5 s gap end with a pitch
+/// σ far below its error.
+pub const TILT_CORRELATION_S: f64 = 0.2;
+
 /// 1σ unknown acceleration of the vehicle over a gap [m/s²]: a car's typical longitudinal and
 /// lateral accelerations (the value the resume bridge assumes).
 pub const ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
@@ -343,9 +351,11 @@ pub(crate) fn add_gap_motion_noise<const S: usize>(
             .powi(2)
     };
     let heading = |e: f64| (0.5 * TURN_ACCEL_SIGMA_RAD_PER_S2 * e * e).powi(2);
+    let q_tilt =
+        (tilt(e1_s) - tilt(e0_s)).max(TILT_RATE_SIGMA_RAD_PER_S.powi(2) * TILT_CORRELATION_S * dt);
     let q_att = Matrix3::from_diagonal(&Vector3::new(
-        tilt(e1_s) - tilt(e0_s),
-        tilt(e1_s) - tilt(e0_s),
+        q_tilt,
+        q_tilt,
         heading(e1_s) - heading(e0_s),
     ));
     let j = vel_enu.cross_matrix();
