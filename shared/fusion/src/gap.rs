@@ -81,11 +81,11 @@ pub const TILT_RATE_SIGMA_RAD_PER_S: f64 = 0.02;
 pub const TILT_SIGMA_MAX_RAD: f64 = 0.01;
 
 /// Correlation time of the body's pitch and roll rates on the suspension [s] (a fifth of the
-/// ≈ 1.2 Hz pitch mode's period): between LDV updates inside a gap the held tilt's error keeps
-/// growing as a random walk of [`TILT_RATE_SIGMA_RAD_PER_S`]² τ per second, never stopping at
-/// [`TILT_SIGMA_MAX_RAD`] — the body goes on pitching while the updates (the held grade with
-/// the LDV) pull the estimate; a variance frozen at the cap let a 2.5 s gap end with a pitch
-/// σ far below its error.
+/// ≈ 1.2 Hz pitch mode's period): the held tilt's variance grows at least as a random walk of
+/// [`TILT_RATE_SIGMA_RAD_PER_S`]² τ per second, so it does not stop at
+/// [`TILT_SIGMA_MAX_RAD`] (from 1.25 s into a gap on): the body goes on pitching while the
+/// updates inside the gap (the held grade with the LDV) pull the estimate, and a variance
+/// frozen at the cap let a 2.5 s gap end with a pitch σ far below its error.
 pub const TILT_CORRELATION_S: f64 = 0.2;
 
 /// 1σ unknown acceleration of the vehicle over a gap [m/s²]: a car's typical longitudinal and
@@ -330,8 +330,8 @@ impl GapBridge {
 /// `vel_enu`):
 ///
 /// - attitude: heading σ ½ [`TURN_ACCEL_SIGMA_RAD_PER_S2`] e² and tilt σ
-///   [`TILT_RATE_SIGMA_RAD_PER_S`] e (at most [`TILT_SIGMA_MAX_RAD`]) at e seconds into the
-///   gap: nothing inside it measures them. The velocity error carries the same rotation:
+///   [`TILT_RATE_SIGMA_RAD_PER_S`] e (at most [`TILT_SIGMA_MAX_RAD`], then the random walk of
+///   [`TILT_CORRELATION_S`]) at e seconds into the gap: nothing inside it measures them. The velocity error carries the same rotation:
 ///   held in the body frame, the velocity turns with an attitude error φ, δv = v × φ (with
 ///   Ĉ = (I − [φ×]) C, `kf::correct_state`). Added independently, the zero lateral velocity
 ///   the LDV reports inside a gap would read as a heading measurement.
@@ -349,10 +349,10 @@ pub(crate) fn add_gap_motion_noise<const S: usize>(
         (TILT_RATE_SIGMA_RAD_PER_S * e)
             .min(TILT_SIGMA_MAX_RAD)
             .powi(2)
+            .max(TILT_RATE_SIGMA_RAD_PER_S.powi(2) * TILT_CORRELATION_S * e)
     };
     let heading = |e: f64| (0.5 * TURN_ACCEL_SIGMA_RAD_PER_S2 * e * e).powi(2);
-    let q_tilt =
-        (tilt(e1_s) - tilt(e0_s)).max(TILT_RATE_SIGMA_RAD_PER_S.powi(2) * TILT_CORRELATION_S * dt);
+    let q_tilt = tilt(e1_s) - tilt(e0_s);
     let q_att = Matrix3::from_diagonal(&Vector3::new(
         q_tilt,
         q_tilt,
@@ -801,7 +801,7 @@ mod tests {
     /// the unknown acceleration's σ² T² (T ≥ its correlation time), the position σ by at
     /// least its ½ σ T²; and one stretch of T gives the same attitude covariance as the same
     /// gap bridged in ten stretches (LDV epochs without a measurement), so the growth depends
-    /// on the gap's length only.
+    /// on the gap's length only (the pitch within the held grade's few more updates).
     #[test]
     fn bridged_covariance_grows_with_the_gap_length() {
         let cfg = config(Mode::Ldv2d);
@@ -848,10 +848,15 @@ mod tests {
             assert!((d - 10.0 * t).abs() < 1e-3, "{d}");
             assert!((st.vel_enu.y - 10.0).abs() < 1e-6 && st.q_nb.angle() < 1e-4 * t);
             let (_, p10, _) = bridged(10);
-            for k in 0..3 {
+            for k in 1..3 {
                 let (a, b) = (p1[(k, k)], p10[(k, k)]);
                 assert!((a / b - 1.0).abs() < 1e-3, "{n_inc}, axis {k}: {a} vs {b}");
             }
+            // The pitch (about east, driving north) is what the held grade informs, told at
+            // most every GRADE_HOLD_INTERVAL_NS: more often in ten stretches, with nothing
+            // else measured it takes off little.
+            let (a, b) = (p1[(0, 0)], p10[(0, 0)]);
+            assert!(b <= a * (1.0 + 1e-3) && b >= 0.9 * a, "{n_inc}, pitch: {a} vs {b}");
         }
     }
 

@@ -203,12 +203,14 @@ fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
 
 /// The live kill-loop below, made deterministic: the smoke drive's IMU stream cut 20 times
 /// from 100 s, each cut 0.5 s after the last one's end (what the loop's kills leave, with the
-/// LDV going on through every gap), for cuts of 1 s and 1.5 s (the live loop's restarts at 4×
-/// leave 0.9–1.7 s). `ldvnav run` reports 20 gaps of the cut length; the solutions inside
+/// LDV going on through every gap), for cuts of 0.5–2.5 s (the live loop's restarts at 4×
+/// leave 0.9–1.7 s, more on a loaded machine). `ldvnav run` reports 20 gaps of the cut length; the solutions inside
 /// each gap (at the LDV instants) carry IMU_GAP and never LDV_AIDING; and the maximum
 /// horizontal error from the first cut on stays within 5 m of the intact file's (issue 13).
 /// The first cuts fall on a curve's exit (yaw rate 0.05 → 0 rad/s): a bridge that kept the
-/// held turn rate's heading there left 21 m (1 s) and 23 m (1.5 s).
+/// held turn rate's heading there left 21 m (1 s) and 23 m (1.5 s); one without the held road
+/// grade and the tilt's random walk inside a gap 9.2 m (2.5 s: the pitch left a gap 0.6–1.6°
+/// off, then the heading moved by up to 2°).
 #[test]
 fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
     let dir = tmp("gaps-cut");
@@ -223,7 +225,7 @@ fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
     navigate(&drive, &base_nav);
     let base = ldvnav_record::read_all(&base_nav).unwrap().nav;
     let e_base = max_error_from_m(&base, &truth, first_ns);
-    for cut_ns in [1_000_000_000u64, 1_500_000_000] {
+    for cut_ns in [500_000_000u64, 1_000_000_000, 1_500_000_000, 2_500_000_000] {
         let windows: Vec<(u64, u64)> = (0..KILLS as u64)
             .map(|k| first_ns + k * (cut_ns + BETWEEN_KILLS_NS))
             .map(|a| (a, a + cut_ns))
