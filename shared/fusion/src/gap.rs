@@ -353,11 +353,8 @@ pub(crate) fn add_gap_motion_noise<const S: usize>(
     };
     let heading = |e: f64| (0.5 * TURN_ACCEL_SIGMA_RAD_PER_S2 * e * e).powi(2);
     let q_tilt = tilt(e1_s) - tilt(e0_s);
-    let q_att = Matrix3::from_diagonal(&Vector3::new(
-        q_tilt,
-        q_tilt,
-        heading(e1_s) - heading(e0_s),
-    ));
+    let q_att =
+        Matrix3::from_diagonal(&Vector3::new(q_tilt, q_tilt, heading(e1_s) - heading(e0_s)));
     let j = vel_enu.cross_matrix();
     let blocks = [
         (idx::ATT, idx::ATT, q_att),
@@ -856,7 +853,10 @@ mod tests {
             // most every GRADE_HOLD_INTERVAL_NS: more often in ten stretches, with nothing
             // else measured it takes off little.
             let (a, b) = (p1[(0, 0)], p10[(0, 0)]);
-            assert!(b <= a * (1.0 + 1e-3) && b >= 0.9 * a, "{n_inc}, pitch: {a} vs {b}");
+            assert!(
+                b <= a * (1.0 + 1e-3) && b >= 0.9 * a,
+                "{n_inc}, pitch: {a} vs {b}"
+            );
         }
     }
 

@@ -544,7 +544,9 @@ fn gap_study() {
         ));
     }
     let trace = std::env::var("GAP_STUDY_TRACE").is_ok();
-    let only: Option<usize> = std::env::var("GAP_STUDY_ONLY").ok().and_then(|v| v.parse().ok());
+    let only: Option<usize> = std::env::var("GAP_STUDY_ONLY")
+        .ok()
+        .and_then(|v| v.parse().ok());
     for (k, (name, args, first_ns)) in drives.iter().enumerate() {
         if only.is_some_and(|o| o != k) {
             continue;
@@ -610,7 +612,11 @@ fn gap_study() {
                 .collect();
             let cut = dir.join(format!("cut-{cut_ns}.mcap"));
             cut_imu(&drive, &cut, &windows);
-            let navs = study_run("ldv-beam", &cut, &dir.join(format!("cut-nav-{cut_ns}.mcap")));
+            let navs = study_run(
+                "ldv-beam",
+                &cut,
+                &dir.join(format!("cut-nav-{cut_ns}.mcap")),
+            );
             line += &format!(
                 ", {:.1} s {:.2}",
                 cut_ns as f64 * 1e-9,
