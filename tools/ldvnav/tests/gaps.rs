@@ -26,10 +26,11 @@ const MAX_EXTRA_ERROR_M: f64 = 5.0;
 /// The same for mode ldv2d (the paper's 15-state filter, eq 25–27, no calibration file) on the
 /// flipped recording [m]: not the 5 m. That filter sees a constant heading error only
 /// through the Earth-rate terms (the attitude-coupled velocity of eq 27 turns with it), so its
-/// heading, 3° off after the 60 s alignment, converges at ≈ 0.05°/s in the intact run and
-/// stops converging once a lost chunk's tilt (≈ 0.1° held against the real one) has to be
-/// re-estimated: 31.8 → 52.0 m measured, and each of the chunks alone 31.8–70.8 m
-/// (RESULTS.md, IMU gaps). The bound keeps what the bridge does hold: a gap integrated as one
+/// heading, 3° off after the 60 s alignment with a σ of 0.05° (attitude NEES ≈ 4000 before any
+/// gap), moves at ≈ 0.05°/s in the intact run only through the tilt error that overconfident
+/// heading drags along; each lost chunk resets the tilt (0.1–0.5° off after it, σ 0.57°,
+/// back to the truth within 5 s) and with it that motion: 32.2 → 52.9 m measured, the five
+/// noise seeds 19–21 m over the intact run (RESULTS.md, IMU gaps). The bound keeps what the bridge does hold: a gap integrated as one
 /// increment, or held at the last attitude, costs hundreds of metres.
 const LDV2D_MAX_EXTRA_ERROR_M: f64 = 25.0;
 
