@@ -583,7 +583,7 @@ fn gap_study() {
                 for (i, &(a, b)) in gaps.iter().enumerate() {
                     at.push((format!("gap {i} start"), a));
                     at.push((format!("gap {i} end"), b + 10_000_000));
-                    at.push((format!("+5 s"), b + 5_000_000_000));
+                    at.push(("+5 s".into(), b + 5_000_000_000));
                 }
                 at.push(("end".into(), u64::MAX));
                 eprintln!(" {name} {mode} intact:");
