@@ -129,6 +129,7 @@ mod tests {
             nav_seq: 7,
             status_seq: 3,
             ldv_calibration: Some([1e-3, 2e-3, 3e-3]),
+            gyro_z_coupling: Some([1e-6, 2e-6, 3e-6]),
         }
     }
 
