@@ -110,6 +110,17 @@ fn free_bytes(path: &std::path::Path) -> Option<u64> {
     Some(st.f_bavail * st.f_frsize)
 }
 
+/// How the file ended when the disk filled: said the same way whichever check caught it, so a
+/// user (and the disk-full test) reads one message.
+fn finish_how<T>(r: Result<T, ldvnav_record::WriteError>) -> String {
+    match r {
+        Ok(_) => "finished cleanly".to_string(),
+        Err(e) => {
+            format!("left unfinished ({e}), readable up to its last flush with any MCAP reader")
+        }
+    }
+}
+
 /// True when `e` (or what caused it) is the file system being full (ENOSPC, or a quota).
 fn is_disk_full(e: &(dyn std::error::Error + 'static)) -> bool {
     let mut cur = Some(e);
@@ -310,10 +321,18 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
     };
     let reserve = a.min_free_mib * 1024 * 1024;
     let mut next_space_check = 0u64;
+    // A fast set (a replay at many times real time) can write the whole reserve between two
+    // timed checks: check also after every quarter of the reserve written.
+    let mut bytes_at_check = 0u64;
     while !bus.stop_requested() {
         let now = wall_ns();
-        if reserve > 0 && now >= next_space_check {
+        let written = rec.bytes_written();
+        if written < bytes_at_check {
+            bytes_at_check = 0; // a rotated file
+        }
+        if reserve > 0 && (now >= next_space_check || written - bytes_at_check >= reserve / 4) {
             next_space_check = now + 500_000_000;
+            bytes_at_check = written;
             let (file, _) = rec.synced();
             let file = file.to_path_buf();
             if let Some(free) = free_bytes(&file)
@@ -321,10 +340,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
             {
                 let t = rec.stats();
                 hb.stopping();
-                let how = match rec.finish() {
-                    Ok(_) => "finished cleanly".to_string(),
-                    Err(e) => format!("left unfinished ({e})"),
-                };
+                let how = finish_how(rec.finish());
                 tracing::warn!(
                     "recorder: disk full: {:.1} MiB free for {}, below --min-free-mib {}; \
                      recording stopped after {} samples, the file {how}; the set goes on \
@@ -346,13 +362,7 @@ pub fn run_recorder(a: RecorderArgs) -> Result<(), Failure> {
                 // so this is a clean exit, and the supervisor leaves it stopped).
                 let t = rec.stats();
                 hb.stopping();
-                let how = match rec.finish() {
-                    Ok(_) => "finished".to_string(),
-                    Err(f) => format!(
-                        "left unfinished ({f}), readable up to its last flush with any MCAP \
-                         reader"
-                    ),
-                };
+                let how = finish_how(rec.finish());
                 tracing::warn!(
                     "recorder: disk full: {e}; recording stopped after {} samples, the file {how}; \
                      the set goes on without a recording",

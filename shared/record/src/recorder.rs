@@ -339,6 +339,12 @@ impl Recorder {
         )
     }
 
+    /// Bytes handed to the current file so far (restarts at 0 with each rotated file; the open
+    /// chunk is not counted until it closes).
+    pub fn bytes_written(&self) -> u64 {
+        self.writer.bytes_written()
+    }
+
     /// Flushes now (e.g. before a planned pause).
     pub fn flush(&mut self) -> Result<(), WriteError> {
         self.writer.flush()
