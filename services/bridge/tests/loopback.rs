@@ -324,10 +324,6 @@ fn bad_arguments_exit_2_naming_the_problem() {
 /// the samples arrive in order byte for byte, and when the producer leaves, the far domain
 /// sees its stream's publisher leave too (the end of a replay's input).
 #[test]
-#[ignore = "a real loss, not a race: in 8 of 13 runs on a quiet machine (24 Dec 2026) 224-709 of the 20 000 samples, \
-            published into the far domain and credited, were never received: they vanish from the far \
-            subscriber when the receiving bridge releases its publisher at the stream's end (waiting 1 s \
-            more brings none); RESULTS.md, the split set"]
 fn a_lossless_link_loses_nothing_and_ends_with_its_producer() {
     let (dx, dy) = (Domain::unique("bridge-lx"), Domain::unique("bridge-ly"));
     let mut g = Bridges {
@@ -416,7 +412,22 @@ fn a_lossless_link_loses_nothing_and_ends_with_its_producer() {
         std::thread::sleep(Duration::from_millis(2));
     }
     producer.join().unwrap();
-    assert_eq!(got.len() as u64, N, "samples crossing a lossless link");
+    // Which ones are missing says where they went (a block after the first buffer-full: a
+    // subscriber that had not attached yet; the tail: the end of the stream).
+    let have: std::collections::BTreeSet<u64> = got.iter().map(|a| a.seq).collect();
+    let missing: Vec<u64> = (0..N).filter(|k| !have.contains(k)).collect();
+    assert!(
+        missing.is_empty(),
+        "{} of {N} samples lost crossing a lossless link, seq {:?} to {:?}",
+        missing.len(),
+        missing.first(),
+        missing.last()
+    );
+    assert_eq!(
+        got.len() as u64,
+        N,
+        "samples crossing a lossless link (repeats?)"
+    );
     for (k, a) in got.iter().enumerate() {
         assert_eq!(*a, imu(k as u64), "sample {k}");
     }

@@ -49,6 +49,10 @@ pub struct InputStats {
     pub silences: [u64; STREAMS.len()],
     /// Samples released out of order (they came after their stream was declared silent).
     pub out_of_order: u64,
+    /// Repeats dropped: a sample of the same producer whose sequence number and stamp are both
+    /// not past the last one taken (a lossless publisher re-sends a slice that missed a
+    /// subscriber still attaching; the others see it twice).
+    pub duplicates: [u64; STREAMS.len()],
 }
 
 impl InputStats {
@@ -67,6 +71,7 @@ impl InputStats {
 struct Track {
     origin: Option<u128>,
     last_seq: u64,
+    last_t_ns: u64,
     last_arrival_ns: u64,
     seen_publisher: bool,
 }
@@ -330,7 +335,9 @@ impl SensorInput {
             let Some((origin, sample)) = self.streams[i].sub.try_recv()? else {
                 continue;
             };
-            self.account(i, origin, sample.seq(), now);
+            if !self.account(i, origin, sample.seq(), sample.t_ns(), now) {
+                continue;
+            }
             if self.streams[i].kind == StreamKind::Imu
                 && let Some(p) = self.predictive.as_mut()
             {
@@ -344,11 +351,19 @@ impl SensorInput {
     }
 
     /// Sequence accounting keyed on the producer: numbers restart with every publisher.
-    fn account(&mut self, i: usize, origin: u128, seq: u64, now: u64) {
+    /// False for a repeat of what this producer already delivered (dropped, counted): both
+    /// its sequence number and its stamp not past the last taken. A producer behind a bridge
+    /// that restarts under the bridge's one publisher starts its numbers again but stamps the
+    /// present, so it is not taken for a repeat.
+    fn account(&mut self, i: usize, origin: u128, seq: u64, t_ns: u64, now: u64) -> bool {
         let k = self.streams[i].kind as usize;
         let t = &mut self.streams[i].track;
         t.last_arrival_ns = now;
         t.seen_publisher = true;
+        if t.origin == Some(origin) && seq <= t.last_seq && t_ns <= t.last_t_ns {
+            self.stats.duplicates[k] += 1;
+            return false;
+        }
         self.stats.received[k] += 1;
         if t.origin != Some(origin) {
             if t.origin.is_some() {
@@ -359,6 +374,8 @@ impl SensorInput {
             self.stats.lost[k] += seq - t.last_seq - 1;
         }
         t.last_seq = seq;
+        t.last_t_ns = t_ns;
+        true
     }
 
     fn update_silence(&mut self, now: u64) {

@@ -154,6 +154,11 @@ const LOSSLESS_NOTIFY_EVERY: u32 = 32;
 const BACKPRESSURE_SLEEP_MIN_US: u64 = 50;
 const BACKPRESSURE_SLEEP_MAX_US: u64 = 1_000;
 
+/// How long a lossless publisher keeps re-sending a slice that missed a subscriber which has
+/// not attached to it yet ([`Pub::publish`]); a subscriber that stays away longer (its process
+/// hung) loses that slice, counted in [`Pub::dropped`], rather than stopping the producer.
+const LOSSLESS_ATTACH_TIMEOUT: Duration = Duration::from_secs(10);
+
 /// A lossless publisher whose subscriber's buffer is full sleeps, 50 µs doubling up to 1 ms,
 /// and retries. iceoryx2's own wait yields 10 000 times before it sleeps: a producer ahead of
 /// its consumer (a replay's, always) spun on `sched_yield` and took a fifth of a 2-core
@@ -273,16 +278,46 @@ impl<T: Topic> Pub<T> {
     }
 
     /// One slice out; lossless, the subscribers are woken once enough samples went out.
+    ///
+    /// Lossless, a slice that reached fewer subscribers than are connected is sent again:
+    /// iceoryx2 attaches a subscriber to a new publisher only when the subscriber next looks,
+    /// and until then a full buffer to it drops the sample without blocking the sender, even
+    /// with `RetryUntilDelivered`. A subscriber that already has the slice sees it twice; the
+    /// consumer's input drops such a repeat ([`crate::input`], `duplicates`).
     fn publish(&mut self, values: &[T::Payload]) -> Result<(), BusError> {
-        let sample = self
-            .publisher
-            .loan_slice_uninit(values.len())
-            .map_err(port_err::<T, _>("loan"))?;
-        self.reached = sample
-            .write_from_slice(values)
-            .send()
-            .map_err(port_err::<T, _>("send"))?;
-        self.unnotified += values.len() as u32;
+        let mut retries = 0u32;
+        let mut waited = Duration::ZERO;
+        loop {
+            let sample = self
+                .publisher
+                .loan_slice_uninit(values.len())
+                .map_err(port_err::<T, _>("loan"))?;
+            self.reached = sample
+                .write_from_slice(values)
+                .send()
+                .map_err(port_err::<T, _>("send"))?;
+            self.unnotified += values.len() as u32;
+            if self.delivery != Delivery::Lossless || self.reached >= self.subscribers() {
+                break;
+            }
+            // Wake the subscriber that has not looked yet, then give it time to.
+            self.notify_now()?;
+            if waited >= LOSSLESS_ATTACH_TIMEOUT {
+                self.dropped += 1;
+                tracing::warn!(
+                    "{}: a subscriber did not attach within {:?}: a slice of {} sample(s) did \
+                     not reach it",
+                    T::NAME,
+                    LOSSLESS_ATTACH_TIMEOUT,
+                    values.len()
+                );
+                break;
+            }
+            let us = (BACKPRESSURE_SLEEP_MIN_US << retries.min(8)).min(BACKPRESSURE_SLEEP_MAX_US);
+            let _ = rustix::thread::nanosleep(&crate::timespec(Duration::from_micros(us)));
+            waited += Duration::from_micros(us);
+            retries += 1;
+        }
         if self.delivery == Delivery::Lossless && self.unnotified >= self.notify_every {
             self.notify_now()?;
         }
@@ -339,7 +374,8 @@ impl<T: Topic> Pub<T> {
         self.sent
     }
 
-    /// Live samples that missed at least one subscriber (full buffer).
+    /// Live samples that missed at least one subscriber (full buffer); lossless, slices that
+    /// missed a subscriber which never attached ([`LOSSLESS_ATTACH_TIMEOUT`]).
     pub fn dropped(&self) -> u64 {
         self.dropped
     }

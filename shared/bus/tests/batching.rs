@@ -137,3 +137,59 @@ fn a_producer_ahead_of_a_slow_subscriber_waits_and_loses_nothing() {
         assert!(got.iter().copied().eq(0..n), "every sample once, in order");
     });
 }
+
+/// iceoryx2 attaches a subscriber to a new publisher only when the subscriber next looks, and
+/// until then a full buffer to it drops samples even for a lossless publisher: a producer
+/// that appears and sends fast (a replay, or a bridge handing on a lossless link) lost a
+/// contiguous block after the first buffer-full. The lossless publisher re-sends a slice that
+/// missed a subscriber, so one that looks only after the producer is far ahead still gets
+/// every sample, once, in order.
+#[test]
+fn a_lossless_subscriber_that_looks_late_loses_nothing() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    in_domain("late-look", |d| {
+        let bus = Bus::open("t-sub", d, Delivery::Lossless).expect("bus");
+        let sub = Sub::<Imu>::new(&bus).expect("sub");
+        // One sample per slice: the subscriber's lossless buffer holds this many of them.
+        const N: u64 = 400;
+        let sent = Arc::new(AtomicU64::new(0));
+        let (dp, sent_p) = (d.clone(), sent.clone());
+        let producer = std::thread::spawn(move || {
+            let bus = Bus::open("t-pub", &dp, Delivery::Lossless).expect("bus");
+            let mut publ = Pub::<Imu>::new(&bus).expect("pub");
+            assert!(publ.wait_for_subscribers(&bus, 1, Duration::from_secs(30)));
+            for k in 0..N {
+                publ.send(&imu(k)).expect("send");
+                sent_p.store(k + 1, Ordering::Relaxed);
+            }
+            publ.notify_pending().expect("flush");
+        });
+        // Do not look until the producer is past the buffer or has stopped making progress
+        // (it waits for this subscriber now): either way it got ahead of a subscriber that
+        // never looked.
+        let buffer = (Imu::QOS.buffer / Imu::QOS.lossless_batch) as u64;
+        let mut last = (0, std::time::Instant::now());
+        loop {
+            let n = sent.load(Ordering::Relaxed);
+            if n >= N || n > buffer + 8 {
+                break;
+            }
+            if n != last.0 {
+                last = (n, std::time::Instant::now());
+            } else if n > 0 && last.1.elapsed() > Duration::from_millis(300) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let mut got = Vec::new();
+        let t0 = std::time::Instant::now();
+        while got.len() < N as usize && t0.elapsed() < Duration::from_secs(60) {
+            got.extend(drain(&sub));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        producer.join().expect("producer");
+        got.extend(drain(&sub));
+        assert_eq!(got, (0..N).collect::<Vec<_>>(), "{} of {N}", got.len());
+    });
+}
