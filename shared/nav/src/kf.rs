@@ -1168,33 +1168,78 @@ fn mul_sparse<const S: usize, const M: usize, const C: usize>(
     out
 }
 
-/// A P Aᵀ of the Joseph form for A = I − K H. When H uses only the first six states (the LDV
-/// velocity update, eq 27: attitude and velocity), the columns of A past them are those of
-/// the identity, so A P = A₆ P₆ plus, in the rows past them, P itself, and (A P) Aᵀ likewise:
-/// two 15 × 6 × 15 products instead of two 15 × 15 × 15 ones. Each element is the dense
-/// product's sum in the dense product's order, without its terms that are exact zeros (which
-/// cannot change a sum, at most the sign of a zero one), so the numbers are the same.
+/// A P Aᵀ of the Joseph form for A = I − K H. A column of A differs from the identity's only
+/// where H has a non-zero column, so with C the set of those columns
+/// (A P)ᵢⱼ = Σ_{k∈C} Aᵢₖ Pₖⱼ + [i ∉ C] Pᵢⱼ, and (A P) Aᵀ likewise: two S × |C| × S products
+/// instead of two S × S × S ones.
+///
+/// When C lies within the first six states (the paper's LDV velocity update, eq 27: attitude
+/// and velocity), the identity's term comes after every term of C in the dense product's
+/// order, so each element is the dense product's sum in the dense order without its exact-zero
+/// terms: the same numbers (the 15-state filter's outputs are pinned bit for bit). Elsewhere
+/// (the beam-level filter's LDV scale and mounting columns, the GNSS lever arm) the sums are
+/// reordered, equal to the dense product to rounding.
 fn joseph_product<const S: usize>(
     a: &SMatrix<f64, S, S>,
     p: &SMatrix<f64, S, S>,
 ) -> SMatrix<f64, S, S> {
     const W: usize = 6;
-    let identity_past_w =
-        (W..S).all(|k| (0..S).all(|i| a[(i, k)] == if i == k { 1.0 } else { 0.0 }));
-    if S < W || !identity_past_w {
+    let mut cols = [0usize; S];
+    let mut w = 0;
+    for k in 0..S {
+        if (0..S).any(|i| a[(i, k)] != if i == k { 1.0 } else { 0.0 }) {
+            cols[w] = k;
+            w += 1;
+        }
+    }
+    let cols = &cols[..w];
+    if S >= W && cols.iter().all(|&k| k < W) {
+        let a_w = a.fixed_view::<S, W>(0, 0);
+        let mut ap: SMatrix<f64, S, S> = a_w * p.fixed_view::<W, S>(0, 0);
+        for j in 0..S {
+            for i in W..S {
+                ap[(i, j)] += p[(i, j)];
+            }
+        }
+        let mut out: SMatrix<f64, S, S> = ap.fixed_view::<S, W>(0, 0) * a_w.transpose();
+        for j in W..S {
+            let mut c = out.column_mut(j);
+            c += ap.column(j);
+        }
+        return out;
+    }
+    if 2 * w > S {
         return a * p * a.transpose();
     }
-    let a_w = a.fixed_view::<S, W>(0, 0);
-    let mut ap: SMatrix<f64, S, S> = a_w * p.fixed_view::<W, S>(0, 0);
+    // Column-major: the inner loops run down contiguous columns.
+    let in_c = |i: usize| cols.contains(&i);
+    let mut ap = SMatrix::<f64, S, S>::zeros();
     for j in 0..S {
-        for i in W..S {
+        for &k in cols {
+            let pkj = p[(k, j)];
+            for i in 0..S {
+                ap[(i, j)] += a[(i, k)] * pkj;
+            }
+        }
+    }
+    for i in (0..S).filter(|&i| !in_c(i)) {
+        for j in 0..S {
             ap[(i, j)] += p[(i, j)];
         }
     }
-    let mut out: SMatrix<f64, S, S> = ap.fixed_view::<S, W>(0, 0) * a_w.transpose();
-    for j in W..S {
-        let mut c = out.column_mut(j);
-        c += ap.column(j);
+    let mut out = SMatrix::<f64, S, S>::zeros();
+    for j in 0..S {
+        for &k in cols {
+            let ajk = a[(j, k)];
+            for i in 0..S {
+                out[(i, j)] += ap[(i, k)] * ajk;
+            }
+        }
+        if !in_c(j) {
+            for i in 0..S {
+                out[(i, j)] += ap[(i, j)];
+            }
+        }
     }
     out
 }
@@ -1887,6 +1932,56 @@ mod tests {
         let k = SMatrix::<f64, N, 3>::from_fn(|i, j| ((i * 7 + j * 3) as f64).cos() * 0.3);
         let a = StateMatrix::identity() - k * h;
         assert_eq!(joseph_product(&a, &p), a * p * a.transpose());
+    }
+
+    /// A scalar H with columns beyond the first six (the beam-level filter's beam: attitude,
+    /// velocity, LDV scale and mounting of 21 states) takes the column-set product: the dense
+    /// product's numbers to rounding, and its rows and columns outside C exactly those of P
+    /// where they must be (a state no row of H touches keeps its own variance).
+    #[test]
+    fn column_set_joseph_product_equals_the_dense_one() {
+        const S: usize = 21;
+        let p = SMatrix::<f64, S, S>::from_fn(|i, j| {
+            let (a, b) = (i.min(j), i.max(j));
+            let off = ((a * 31 + b * 17) as f64).sin() * 10f64.powi((a + b) as i32 % 5 - 2);
+            if i == j { 50.0 + off.abs() } else { off }
+        });
+        let mut h = SMatrix::<f64, 1, S>::zeros();
+        for (k, v) in [
+            (0, 0.3),
+            (1, -2.0),
+            (3, 0.9),
+            (4, 0.4),
+            (5, -0.1),
+            (15, 8.0),
+            (16, -3.0),
+            (17, 0.5),
+        ] {
+            h[k] = v;
+        }
+        let k = SMatrix::<f64, S, 1>::from_fn(|i, _| ((i * 7) as f64).cos() * 0.03);
+        let a = SMatrix::<f64, S, S>::identity() - k * h;
+        let dense = a * p * a.transpose();
+        let sparse = joseph_product(&a, &p);
+        let scale = p.amax();
+        for i in 0..S {
+            for j in 0..S {
+                assert!(
+                    (sparse[(i, j)] - dense[(i, j)]).abs() <= 1e-13 * scale,
+                    "({i}, {j}): {} vs {}",
+                    sparse[(i, j)],
+                    dense[(i, j)]
+                );
+            }
+        }
+        // Columns of A that are the identity's but K non-zero in their row: A P's row i is
+        // P's row i minus K_i (H P); nothing is special there. With K zero in a row outside C,
+        // that row of A P A' is P's (up to the columns C).
+        let mut k0 = k;
+        k0[9] = 0.0;
+        let a0 = SMatrix::<f64, S, S>::identity() - k0 * h;
+        let s0 = joseph_product(&a0, &p);
+        assert_eq!(s0[(9, 9)], p[(9, 9)]);
     }
 
     /// Symmetrising and clipping in one pass gives the numbers of the two passes.

@@ -27,8 +27,9 @@ pub enum ModeArg {
     Ldv2d,
     /// Beam-level filter with online LDV calibration (beyond the paper).
     LdvBeam,
-    /// Loosely coupled GNSS/INS without the LDV: aligned from GNSS, 21-state filter (IMU
-    /// biases and, when the sheet gives them, scale factors), fixes at their own stamps.
+    /// Loosely coupled GNSS/INS without the LDV: aligned from GNSS, 23-state filter (IMU
+    /// biases and, when the sheet gives them, scale factors and the gyros' non-orthogonality),
+    /// fixes at their own stamps.
     GnssIns,
     /// The beam-level LDV filter with GNSS aiding: GNSS calibrates the LDV online and bounds
     /// the heading; in GNSS outages the LDV carries the solution.
