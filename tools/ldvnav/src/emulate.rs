@@ -160,6 +160,10 @@ pub struct EmulatorStats {
     pub overflow_bytes: u64,
     /// Samples already past at start.
     pub skipped_stale: u64,
+    /// Times this emulator sent a frame 150 ms or more after it was due (counted once per
+    /// stretch of late frames): a loaded host starved it, and a reader may take the pause
+    /// for a silence of the device (a real device does not pause with its host's load).
+    pub stalls: u64,
     /// Sequence number of the first frame sent.
     pub first_seq: u64,
 }
@@ -522,6 +526,7 @@ pub fn main(a: EmulateArgs) -> Result<()> {
     let mut epoch: Option<(u64, u64)> = shared_epoch.map(|e| (e, 0));
     let mut st = EmulatorStats::default();
     let mut last_due = 0u64;
+    let mut stalled = false;
     let mut last_t: Option<u64> = None;
     let mut spike_until_ns = 0u64;
     let mut last_stats = 0u64;
@@ -590,6 +595,11 @@ pub fn main(a: EmulateArgs) -> Result<()> {
         if !sleep_until(due) {
             break;
         }
+        let late = monotonic_ns().saturating_sub(due) >= STALL_NS;
+        if late && !stalled {
+            st.stalls += 1;
+        }
+        stalled = late;
         if !bytes.is_empty() {
             link.send(&bytes, &mut st)?;
         }
@@ -607,6 +617,10 @@ pub fn main(a: EmulateArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// A frame sent this much after it was due is a stall of the emulator ([`EmulatorStats::stalls`]):
+/// most of the readers' 200 ms silence threshold.
+const STALL_NS: u64 = 150_000_000;
 
 /// Sleeps until CLOCK_MONOTONIC `due` (absolute sleeps, so a loaded machine's late wake-ups
 /// do not add up); false on SIGTERM/SIGINT.

@@ -315,7 +315,12 @@ fn navigate_on_emulated_devices(imu_format: &str) {
     // 3. The pulled cable is a flagged gap: a silence (the other one is the end of the drive,
     // before the set is stopped), no LDV sample inside it, and every solution inside it
     // flagged.
-    assert!((1..=2).contains(&u(&ldv_acq, "silences")), "{ldv_acq}");
+    // A loaded host can starve the emulator past the reader's 200 ms silence threshold: each
+    // such stall (the emulator counts them) may add one silence that no real device causes.
+    assert!(
+        (1..=2 + u(&ldv_emu, "stalls")).contains(&u(&ldv_acq, "silences")),
+        "{ldv_acq}\n{ldv_emu}"
+    );
     let (gap_from, gap_to) = (
         (PULL_AT_S * 1e9) as u64,
         ((PULL_AT_S + PULL_S) * 1e9) as u64,
