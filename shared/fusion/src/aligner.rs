@@ -491,3 +491,112 @@ impl SampleSink for Aligner {
         false
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Mode;
+    use crate::config::{CalibrationFile, SensorFile};
+    use ldvnav_nav::earth::horizontal_distance_m;
+    use ldvnav_samples::{Sample, TruthState};
+    use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator};
+
+    /// The first 170 s of the smoke drive (30 s parked, then a 60 s window), in processing
+    /// order, and its truth at every IMU epoch.
+    fn smoke() -> (FusionConfig, Vec<Sample>, Vec<TruthState>) {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let sc = Scenario::load(root.join("config/scenarios/smoke.toml")).unwrap();
+        let sheet = SensorFile::load(&root.join("config/sensors/smoke.toml")).unwrap();
+        let cfg = sheet.to_config(Mode::Ldv2d, sc.start.pos, &CalibrationFile::default());
+        let (mut samples, mut truth) = (Vec::new(), Vec::new());
+        for s in Simulator::new(&sc, SimOptions::default()).unwrap() {
+            if s.t_ns() >= 170_000_000_000 {
+                break;
+            }
+            match s {
+                SimSample::Imu(i) => samples.push(Sample::Imu(i)),
+                SimSample::Ldv(l) => samples.push(Sample::Ldv(l)),
+                SimSample::Truth(t) => truth.push(t),
+                SimSample::Gps(_) => {}
+            }
+        }
+        samples.sort_by_key(|s| s.key());
+        (cfg, samples, truth)
+    }
+
+    /// The aligner's messages over `samples` without the IMU increments ending in `cut`.
+    fn align(cfg: FusionConfig, samples: &[Sample], cut: (u64, u64)) -> Vec<AlignmentSolution> {
+        let mut a = Aligner::new(cfg).unwrap();
+        let mut out = Outputs::default();
+        let mut msgs = Vec::new();
+        for s in samples {
+            out.clear();
+            let _ = match s {
+                Sample::Imu(i) if i.t_ns > cut.0 && i.t_ns <= cut.1 => continue,
+                Sample::Imu(i) => a.push_imu(i, &mut out),
+                Sample::Ldv(l) => a.push_ldv(l, &mut out),
+                Sample::Gps(_) => Ok(()),
+            };
+            msgs.extend_from_slice(&out.align);
+        }
+        msgs
+    }
+
+    fn truth_at(truth: &[TruthState], t_ns: u64) -> &TruthState {
+        let k = truth.partition_point(|t| t.t_ns < t_ns);
+        assert_eq!(truth[k].t_ns, t_ns, "truth at every IMU epoch");
+        &truth[k]
+    }
+
+    fn horizontal_error_m(a: &AlignmentSolution, t: &TruthState) -> f64 {
+        horizontal_distance_m(
+            &Geodetic {
+                lat_rad: a.lat_rad,
+                lon_rad: a.lon_rad,
+                height_m: a.height_m,
+            },
+            &Geodetic {
+                lat_rad: t.lat_rad,
+                lon_rad: t.lon_rad,
+                height_m: t.height_m,
+            },
+        )
+    }
+
+    /// An IMU gap inside the window restarts it; the track driven in the failed window carries
+    /// into the new window's start, so the hand-over is off by the dead-reckoning error of that
+    /// distance (LDV scale 0.2 % and the mounting heading the new window's fit leaves, 0.1°
+    /// ≈ 0.2 % of the distance, plus the rotation the 1 s gap's interpolated rates miss), not
+    /// by the distance itself. Gaps early, midway and late in the window.
+    #[test]
+    fn a_restarted_window_carries_the_failed_windows_track() {
+        let (cfg, samples, truth) = smoke();
+        let clean = align(cfg, &samples, (0, 0));
+        let done = clean.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+        let base_err = horizontal_error_m(done, truth_at(&truth, done.t_ns));
+        let t0 = done.window_start_ns;
+        for after_s in [10u64, 30, 50] {
+            let gap = (t0 + after_s * 1_000_000_000, t0 + (after_s + 1) * 1_000_000_000);
+            let msgs = align(cfg, &samples, gap);
+            assert!(msgs.iter().any(|a| a.phase == align_phase::FAILED));
+            let done = msgs.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+            assert!(done.window_start_ns > gap.1, "{after_s} s: the window restarted");
+            let t = truth_at(&truth, done.t_ns);
+            let err = horizontal_error_m(done, t);
+            let driven_m =
+                truth_at(&truth, done.window_start_ns).distance_m - truth_at(&truth, t0).distance_m;
+            assert!(driven_m > 50.0, "{after_s} s: {driven_m} m driven before the restart");
+            assert!(
+                err < base_err + 0.01 * driven_m + 1.0,
+                "{after_s} s into the window: hand-over {err:.2} m off (gap-free {base_err:.2} m), \
+                 {driven_m:.0} m driven in the failed window"
+            );
+            assert_ne!(
+                done.status & ldvnav_samples::align_status::POSITION_CARRIED,
+                0,
+                "the hand-over says its position was carried across a restart"
+            );
+        }
+        assert_eq!(done.status, 0, "a gap-free window's position is not carried");
+    }
+}

@@ -140,6 +140,16 @@ pub mod align_phase {
     pub const TRACK: u32 = 4;
 }
 
+/// Bits of [`AlignmentSolution::status`] (0 in a window that started where the drive did).
+pub mod align_status {
+    /// The window's start position was carried across a restarted window (an IMU gap or a
+    /// failed solve): dead-reckoned through the failed window's epochs in this window's solved
+    /// attitude, so the position is degraded by that dead reckoning (LDV scale, heading and the
+    /// rotation bridged across the gap, times the distance driven before this window) rather
+    /// than known. Set on the window's TRACK epochs and on its COMPLETE hand-over.
+    pub const POSITION_CARRIED: u32 = 1 << 0;
+}
+
 /// Which input stream a sample came from, in the pipeline's processing order at equal time
 /// stamps ([`AlignmentSolution::trigger_stream`]).
 pub mod stream_rank {
@@ -316,7 +326,7 @@ pub struct AlignmentSolution {
     pub att_std_rad: [f64; 3],
     /// [`align_phase`] value.
     pub phase: u32,
-    /// Reserved status bits (0).
+    /// [`align_status`] bits.
     pub status: u32,
     /// Time stamp of the input sample whose processing completed (or failed) the window [ns].
     /// With [`Self::trigger_stream`] it fixes the exact hand-over point in the time-ordered
