@@ -11,11 +11,13 @@ use ldvnav_nav::attitude::{quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
 use ldvnav_samples::{
-    AlignmentSolution, GpsFix, ImuIncrement, LdvDoppler, align_phase, gps_status, stream_rank,
+    AlignmentSolution, GpsFix, ImuIncrement, LdvDoppler, align_phase, align_status, gps_status,
+    stream_rank,
 };
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::SampleSink;
+use crate::carry::Carry;
 use crate::frontend::{Frontend, LdvReading};
 use crate::stamps::{Pacer, Step};
 use crate::{Counters, FusionConfig, FusionError, Outputs, SampleError, align_config, ldv_error};
@@ -66,6 +68,9 @@ pub struct Aligner {
     last_step: Option<(u64, Vector3<f64>, Vector3<f64>)>,
     /// `align.solver = "gnss-track"`: the specific force since the last fix (no eq 8–24).
     track: Option<crate::gnss::Level>,
+    /// The track of the windows given up so far, which the next window's start carries
+    /// (`carry`); `None` until a window is given up.
+    carry: Option<Carry>,
 }
 
 impl Aligner {
@@ -81,6 +86,7 @@ impl Aligner {
             failures: 0,
             last_step: None,
             track: cfg.aligns_on_gnss().then(crate::gnss::Level::default),
+            carry: None,
         })
     }
 
@@ -132,7 +138,16 @@ impl Aligner {
             crate::gap::missing_before(end, start, self.fe.imu_period_ns)
         });
         if gap_ns > FILL_MAX_NS && matches!(self.phase, Phase::Aligning { .. }) {
-            return Err(self.restart_window(s, gap_ns, out));
+            return Err(self.restart_window(s, inc, before, gap_ns, out));
+        }
+        if let (Phase::Parked, Some(carry)) = (&self.phase, &mut self.carry) {
+            // Between windows the carry integrates the rotation itself, bridging a gap as
+            // the window does.
+            if let Some((_, w0, _)) = before.filter(|_| gap_ns > 0) {
+                carry.bridge(start, &w0, &rates.0);
+            }
+            carry.imu(inc);
+            return Ok(());
         }
         if let Phase::Aligning {
             align,
@@ -222,6 +237,9 @@ impl Aligner {
             // (360 m of phantom travel on the replica's dropout drive). Neither starts a
             // window.
             LdvReading::Standstill | LdvReading::Nothing => {
+                if let (Phase::Parked, Some(carry)) = (&self.phase, &mut self.carry) {
+                    carry.ldv(t_ns, (reading == LdvReading::Standstill).then(Vector3::zeros));
+                }
                 if let Phase::Aligning { align, .. } = &mut self.phase {
                     let fed = if reading == LdvReading::Standstill {
                         align.feed_stop(t_ns)
@@ -235,11 +253,20 @@ impl Aligner {
         };
         if matches!(self.phase, Phase::Parked) {
             if v_l.norm() <= self.cfg.align.motion_threshold_m_per_s {
+                if let Some(carry) = &mut self.carry {
+                    let v_b = self
+                        .fe
+                        .imu_velocity_b(&self.cfg, &v_l, &self.fe.rate_at(t_ns));
+                    carry.ldv(t_ns, Some(v_b));
+                }
                 return Ok(());
             }
             // The window starts at the IMU epoch at or before this sample's instant, so the
             // first increment fed starts exactly at t₀.
             let t0 = self.pacer.released_ns().unwrap_or(t_ns).min(t_ns);
+            if let Some(carry) = &mut self.carry {
+                carry.window_starts(t0);
+            }
             let align = InertialFrameAlignment::new(align_config(&self.cfg), self.cfg.start, t0)
                 .map_err(err)?;
             self.phase = Phase::Aligning {
@@ -269,7 +296,7 @@ impl Aligner {
         trigger_stream: u32,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
-        let Phase::Aligning { align, t0_ns, .. } = &self.phase else {
+        let Phase::Aligning { align, t0_ns, .. } = &mut self.phase else {
             return Ok(());
         };
         let t0_ns = *t0_ns;
@@ -284,8 +311,20 @@ impl Aligner {
             ],
             ..Default::default()
         };
-        match align.solve() {
-            Ok(res) => {
+        let solved = match &self.carry {
+            None => align.solve().map(|res| (res, self.cfg.start)),
+            Some(carry) => carried_solve(align, carry, self.cfg.start),
+        };
+        match solved {
+            Ok((res, start)) => {
+                let base = AlignmentSolution {
+                    status: if self.carry.take().is_some() {
+                        align_status::POSITION_CARRIED
+                    } else {
+                        0
+                    },
+                    ..base
+                };
                 // The multi-epoch fit's own covariance where it has one (E, N, U at the
                 // window end); eq (24) has no error model and keeps the sheet's σ.
                 let base = match res.att_cov_enu {
@@ -297,12 +336,13 @@ impl Aligner {
                     },
                     None => base,
                 };
-                self.publish(&res, base, out);
+                self.publish(&res, start, base, out);
                 self.phase = Phase::Done;
                 Ok(())
             }
             Err(e) => {
                 self.failures += 1;
+                self.carry = Some(Carry::absorb(self.carry.take(), align));
                 let t_ns = self.fe.last_imu_ns.unwrap_or(trigger_t_ns);
                 out.align.push(AlignmentSolution {
                     t_ns,
@@ -325,13 +365,31 @@ impl Aligner {
     /// epoch's ∫C f dt, and eq (24) turns a tilt error δ into a specific-force error g δ over
     /// the rest of the window, which the aligner's σ does not report. A new window costs
     /// driving time; a wrong hand-over costs the whole drive.
-    fn restart_window(&mut self, s: &ImuIncrement, gap_ns: u64, out: &mut Outputs) -> SampleError {
-        let window_start_ns = match &self.phase {
-            Phase::Aligning { t0_ns, .. } => *t0_ns,
+    ///
+    /// What the window drove is not lost: its epochs go into the carry (`carry`), which
+    /// rotates on across the gap with the rates interpolated between `before` (the increment
+    /// before the gap) and `inc`, so the next window starts where the vehicle is.
+    fn restart_window(
+        &mut self,
+        s: &ImuIncrement,
+        inc: &Increment,
+        before: Option<(u64, Vector3<f64>, Vector3<f64>)>,
+        gap_ns: u64,
+        out: &mut Outputs,
+    ) -> SampleError {
+        let window_start_ns = match std::mem::replace(&mut self.phase, Phase::Parked) {
+            Phase::Aligning { align, t0_ns, .. } => {
+                let mut carry = Carry::absorb(self.carry.take(), &align);
+                let w1 = inc.dtheta / inc.dt_s;
+                let w0 = before.map_or(w1, |b| b.1);
+                carry.bridge(s.t_ns.saturating_sub(s.interval_ns), &w0, &w1);
+                carry.imu(inc);
+                self.carry = Some(carry);
+                t0_ns
+            }
             _ => 0,
         };
         self.failures += 1;
-        self.phase = Phase::Parked;
         out.align.push(AlignmentSolution {
             t_ns: s.t_ns,
             seq: self.next_seq(),
@@ -355,8 +413,16 @@ impl Aligner {
 
     /// Dead-reckons the window with the aligned attitude history (REPLICA: the solution covers
     /// the whole drive) and publishes it, then the hand-over at the window's end.
-    fn publish(&mut self, res: &AlignmentResult, base: AlignmentSolution, out: &mut Outputs) {
-        let mut dr = DeadReckoner::new(self.cfg.start, base.window_start_ns);
+    /// `start` is the position at the window's start: the configured start, or where the
+    /// windows given up before it carried it (`carry`).
+    fn publish(
+        &mut self,
+        res: &AlignmentResult,
+        start: Geodetic,
+        base: AlignmentSolution,
+        out: &mut Outputs,
+    ) {
+        let mut dr = DeadReckoner::new(start, base.window_start_ns);
         let mut next_track_ns = base.window_start_ns;
         for e in &res.epochs {
             if dr.update(e.t_ns, &e.c_nb, &e.v_b).is_err() || e.t_ns < next_track_ns {
@@ -413,6 +479,25 @@ impl Aligner {
             ..base
         }
     }
+}
+
+/// The solve of a window that started where earlier windows were given up: solved once from
+/// the configured start, which gives the attitude the carried track is dead-reckoned in, then
+/// again from where that track ends (an origin kilometres off tilts eq 8's local level by the
+/// distance over the Earth's radius), and the carried start dead-reckoned again with that
+/// solve. A third pass would move the start by the second's tilt change (≈ 1e-7 rad) times the
+/// distance: micrometres.
+fn carried_solve(
+    align: &mut InertialFrameAlignment,
+    carry: &Carry,
+    start: Geodetic,
+) -> Result<(AlignmentResult, Geodetic), ldvnav_nav::align::AlignError> {
+    let first = align.solve()?;
+    let origin = carry.position(&first, start);
+    align.set_origin(origin)?;
+    let res = align.solve()?;
+    let carried = carry.position(&res, start);
+    Ok((res, carried))
 }
 
 impl SampleSink for Aligner {
@@ -571,7 +656,8 @@ mod tests {
     /// Allowed hand-over error per metre driven before the restart, over the gap-free
     /// window's own: the carried track is dead-reckoned in the new window's attitude, so it
     /// carries that window's heading error (what the gap-free hand-over's error is, per metre
-    /// of its own track) plus the LDV scale's 0.2 %.
+    /// of its own track: 13.3 m over ≈ 600 m, 2.2 %) plus the LDV scale's 0.2 %; the carried
+    /// start alone has the same bound (1 m for the LDV noise and the track's last interval).
     const TOL_REL: f64 = 0.03;
 
     #[test]
@@ -593,13 +679,25 @@ mod tests {
                 "IMU gap 1 s at {after_s} s into the window: hand-over {err:.2} m off \
                  (gap-free {base_err:.2} m), {driven_m:.0} m driven in the failed window"
             );
+            // The carried start alone: the new window's first track epoch.
+            let first = msgs
+                .iter()
+                .find(|a| a.phase == align_phase::TRACK && a.window_start_ns == done.window_start_ns)
+                .unwrap();
+            let start_err = horizontal_error_m(first, truth_at(&truth, first.t_ns));
+            eprintln!("  its start {start_err:.2} m off");
             let failed = msgs.iter().filter(|a| a.phase == align_phase::FAILED).count();
-            cases.push((after_s, gap, done, err, driven_m, failed));
+            cases.push((after_s, gap, done, err, start_err, driven_m, failed));
         }
-        for (after_s, gap, done, err, driven_m, failed) in cases {
+        for (after_s, gap, done, err, start_err, driven_m, failed) in cases {
             assert_eq!(failed, 1, "{after_s} s");
             assert!(done.window_start_ns > gap.1, "{after_s} s: the window restarted");
             assert!(driven_m > 50.0, "{after_s} s: {driven_m} m driven before the restart");
+            assert!(
+                start_err < TOL_REL * driven_m + 1.0,
+                "{after_s} s into the window: the new window starts {start_err:.2} m off, \
+                 {driven_m:.0} m driven in the failed window"
+            );
             assert!(
                 err < base_err + TOL_REL * driven_m + 1.0,
                 "{after_s} s into the window: hand-over {err:.2} m off (gap-free {base_err:.2} m), \

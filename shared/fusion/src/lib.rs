@@ -14,6 +14,7 @@
 //! gives the same output bytes in one process or in two.
 
 mod aligner;
+mod carry;
 pub mod beam;
 pub mod calibration;
 pub mod config;

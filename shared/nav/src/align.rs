@@ -329,6 +329,22 @@ pub struct AlignedEpoch {
     pub pos: Geodetic,
 }
 
+/// One LDV epoch of a window as the sensors recorded it, before (or without) a solve: what a
+/// window that cannot be solved still knows. The gyros give the relative attitude to gyro
+/// accuracy; only the window's initial attitude, C_ib0^i, is missing, and a later window's solve
+/// supplies it ([`AlignmentResult::c_nb_before`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativeEpoch {
+    /// Sensor time [ns].
+    pub t_ns: u64,
+    /// C_b^ib0 at the epoch (eq 12 integrated from the window's start; at an epoch after the
+    /// last increment, `None`: the caller rotates it on with the rates it bridges a gap with).
+    pub q_ib0_b: Option<UnitQuaternion<f64>>,
+    /// LDV ground velocity in b [m/s]: zero at a stop, the last measured one held across a
+    /// dropout; `None` in a dropout after the last increment (the caller holds its last one).
+    pub v_b: Option<Vector3<f64>>,
+}
+
 /// Outcome of the inertial-frame alignment.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AlignmentResult {
@@ -395,6 +411,34 @@ impl AlignmentResult {
             }
         };
         Some(eq8(pos, self.t0_ns, t_ns, &self.c_i_ib0, &q))
+    }
+
+    /// C_b^n at an instant `t_ns` before the window (eq 8 run backwards) at `pos`, from the body
+    /// attitude then relative to this window's start, `q_ib0_b` = C_b(t)^ib0 (the gyros'
+    /// rotation from t to t₀, inverted): how a failed window's epochs get the attitude their own
+    /// solve could not give. The fitted gyro bias is not taken out before t₀: over a window it
+    /// turns the attitude by M ε̂, under 1e-5 rad for a navigation-grade gyro's 0.005°/h.
+    pub fn c_nb_before(
+        &self,
+        t_ns: u64,
+        q_ib0_b: &UnitQuaternion<f64>,
+        pos: &Geodetic,
+    ) -> Matrix3<f64> {
+        eq8(pos, self.t0_ns, t_ns, &self.c_i_ib0, q_ib0_b)
+    }
+
+    /// An LDV body velocity with the fit's LDV errors (scale, beam-plane pitch, mounting
+    /// heading) taken out, as the window's own track has them (`bridge_gaps`); unchanged for
+    /// eq (24), which fits none.
+    pub fn ldv_corrected(&self, v_b: &Vector3<f64>) -> Vector3<f64> {
+        match &self.fit {
+            Some(f) => {
+                let mut p = Nuisance::zeros();
+                (p[0], p[1], p[2]) = (f.ldv_scale, f.ldv_pitch_rad, f.ldv_heading_rad);
+                v_b - ldv_error(&p, v_b)
+            }
+            None => *v_b,
+        }
     }
 }
 
@@ -495,6 +539,53 @@ impl InertialFrameAlignment {
             (Some(_), Some(l)) => secs(l.t_ns, self.t0_ns),
             _ => 0.0,
         }
+    }
+
+    /// Sets the position the solve takes as the window's start (eq 11's origin, and the start
+    /// of the refined model's dead reckoning): a window that starts where an earlier one
+    /// failed knows where it is only once it has solved (`Aligner`), and an origin kilometres
+    /// off tilts the local level by the distance over the Earth's radius (2 km ≈ 0.02°).
+    pub fn set_origin(&mut self, origin: Geodetic) -> Result<(), AlignError> {
+        if !(origin.lat_rad.is_finite()
+            && origin.lon_rad.is_finite()
+            && origin.height_m.is_finite())
+        {
+            return Err(AlignError::Config("origin is not finite".into()));
+        }
+        self.origin = origin;
+        Ok(())
+    }
+
+    /// The window's start [ns].
+    pub fn t0_ns(&self) -> u64 {
+        self.t0_ns
+    }
+
+    /// The last IMU epoch integrated [ns] and C_b^ib0 there.
+    pub fn relative_attitude(&self) -> (u64, UnitQuaternion<f64>) {
+        (self.t_imu_ns, self.q)
+    }
+
+    /// Every LDV epoch of the window so far, stored or still waiting for the increment that
+    /// covers it, in time order, without a solve (see [`RelativeEpoch`]).
+    pub fn relative_epochs(&self) -> Vec<RelativeEpoch> {
+        let mut out: Vec<RelativeEpoch> = self
+            .epochs
+            .iter()
+            .map(|e| RelativeEpoch {
+                t_ns: e.t_ns,
+                q_ib0_b: Some(e.q_ib0_b),
+                v_b: Some(e.v_b),
+            })
+            .collect();
+        // Waiting epochs have no attitude yet; a dropout's has no velocity either (the caller
+        // holds the last one, as `record` does).
+        out.extend(self.pending.iter().map(|&(t_ns, v_b, kind)| RelativeEpoch {
+            t_ns,
+            q_ib0_b: None,
+            v_b: (kind != EpochKind::Gap).then_some(v_b),
+        }));
+        out
     }
 
     /// One IMU increment. C_b^ib0 advances by a coning-corrected rotation vector (eq 12 in

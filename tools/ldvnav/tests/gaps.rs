@@ -202,6 +202,62 @@ fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
     w.finish().unwrap();
 }
 
+/// An IMU cut of 1 s inside the smoke drive's 60 s alignment window (10, 30 and 50 s into
+/// it) restarts the window; the track driven before the restart carries into the new window's
+/// start (`ldvnav_fusion`'s carry), so the hand-over says so (`align_status::POSITION_CARRIED`)
+/// and the navigation's maximum horizontal error over the whole drive stays within
+/// [`MAX_EXTRA_ERROR_M`] of the intact file's (ldv-beam) and [`LDV2D_MAX_EXTRA_ERROR_M`]
+/// (ldv2d, whose error is its 60 s window's heading error times the drive): the dead
+/// reckoning of the 100–550 m driven before the restart, not the distance itself, which a
+/// hand-over from the configured start was off by.
+#[test]
+fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
+    use ldvnav_samples::{align_phase, align_status};
+    let dir = tmp("gaps-window");
+    let drive = dir.join("drive.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
+        .arg(&drive));
+    let truth = truth_of(&drive);
+    for (mode, extra_m) in [
+        ("ldv-beam", MAX_EXTRA_ERROR_M),
+        ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
+    ] {
+        let base_nav = dir.join("base.mcap");
+        navigate_in(mode, &drive, &base_nav);
+        let rec = ldvnav_record::read_all(&base_nav).unwrap();
+        let done = rec.align.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+        assert_eq!(done.status & align_status::POSITION_CARRIED, 0);
+        let (t0, e_base) = (done.window_start_ns, max_error_m(&rec.nav, &truth));
+        for after_s in [10u64, 30, 50] {
+            let a = t0 + after_s * 1_000_000_000;
+            let (cut, nav) = (dir.join("cut.mcap"), dir.join("cut-nav.mcap"));
+            cut_imu(&drive, &cut, &[(a, a + 1_000_000_000)]);
+            let (j, stderr) = navigate_in(mode, &cut, &nav);
+            let rec = ldvnav_record::read_all(&nav).unwrap();
+            let done = rec.align.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+            let (lat, lon) = truth[&done.t_ns];
+            let r = 6_378_137.0;
+            let e_hand = ((done.lat_rad - lat) * r).hypot((done.lon_rad - lon) * r * lat.cos());
+            let e_cut = max_error_m(&rec.nav, &truth);
+            eprintln!(
+                "{mode}: IMU cut 1 s at {after_s} s into the window: hand-over {e_hand:.2} m off, \
+                 max horizontal error {e_cut:.2} m, intact {e_base:.2} m"
+            );
+            assert!(done.window_start_ns > a, "{stderr}");
+            let failed = rec.align.iter().filter(|a| a.phase == align_phase::FAILED);
+            assert_eq!(failed.count(), 1, "{j} {stderr}");
+            assert_ne!(done.status & align_status::POSITION_CARRIED, 0, "{done:?}");
+            assert!(
+                e_cut <= e_base + extra_m,
+                "{mode}, cut at {after_s} s: max error {e_cut:.2} m, intact {e_base:.2} m"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The live kill-loop below, made deterministic: the smoke drive's IMU stream cut 20 times
 /// from 100 s, each cut 0.5 s after the last one's end (what the loop's kills leave, with the
 /// LDV going on through every gap), for cuts of 0.5–2.5 s (the live loop's restarts at 4×
