@@ -238,7 +238,10 @@ impl Aligner {
             // window.
             LdvReading::Standstill | LdvReading::Nothing => {
                 if let (Phase::Parked, Some(carry)) = (&self.phase, &mut self.carry) {
-                    carry.ldv(t_ns, (reading == LdvReading::Standstill).then(Vector3::zeros));
+                    carry.ldv(
+                        t_ns,
+                        (reading == LdvReading::Standstill).then(Vector3::zeros),
+                    );
                 }
                 if let Phase::Aligning { align, .. } = &mut self.phase {
                     let fed = if reading == LdvReading::Standstill {
@@ -653,25 +656,31 @@ mod tests {
     /// distance (LDV scale 0.2 % and the mounting heading the new window's fit leaves, 0.1°
     /// ≈ 0.2 % of the distance, plus the rotation the 1 s gap's interpolated rates miss), not
     /// by the distance itself. Gaps early, midway and late in the window.
-    /// Allowed hand-over error per metre driven before the restart, over the gap-free
-    /// window's own: the carried track is dead-reckoned in the new window's attitude, so it
-    /// carries that window's heading error (what the gap-free hand-over's error is, per metre
-    /// of its own track: 13.3 m over ≈ 600 m, 2.2 %) plus the LDV scale's 0.2 %; the carried
-    /// start alone has the same bound (1 m for the LDV noise and the track's last interval).
-    const TOL_REL: f64 = 0.03;
+    /// The LDV scale error the carried track may have, per metre [-]: 0.2 % per beam (1σ),
+    /// 3σ.
+    const LDV_SCALE_3SIGMA: f64 = 0.006;
 
     #[test]
     fn a_restarted_window_carries_the_failed_windows_track() {
         let (cfg, samples, truth) = smoke();
         let clean = align(cfg, &samples, (0, 0));
-        let done = clean.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+        let done = clean
+            .iter()
+            .find(|a| a.phase == align_phase::COMPLETE)
+            .unwrap();
         let base_err = horizontal_error_m(done, truth_at(&truth, done.t_ns));
         let t0 = done.window_start_ns;
         let mut cases = Vec::new();
         for after_s in [10u64, 30, 50] {
-            let gap = (t0 + after_s * 1_000_000_000, t0 + (after_s + 1) * 1_000_000_000);
+            let gap = (
+                t0 + after_s * 1_000_000_000,
+                t0 + (after_s + 1) * 1_000_000_000,
+            );
             let msgs = align(cfg, &samples, gap);
-            let done = *msgs.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+            let done = *msgs
+                .iter()
+                .find(|a| a.phase == align_phase::COMPLETE)
+                .unwrap();
             let err = horizontal_error_m(&done, truth_at(&truth, done.t_ns));
             let driven_m =
                 truth_at(&truth, done.window_start_ns).distance_m - truth_at(&truth, t0).distance_m;
@@ -682,24 +691,60 @@ mod tests {
             // The carried start alone: the new window's first track epoch.
             let first = msgs
                 .iter()
-                .find(|a| a.phase == align_phase::TRACK && a.window_start_ns == done.window_start_ns)
+                .find(|a| {
+                    a.phase == align_phase::TRACK && a.window_start_ns == done.window_start_ns
+                })
                 .unwrap();
             let start_err = horizontal_error_m(first, truth_at(&truth, first.t_ns));
-            eprintln!("  its start {start_err:.2} m off");
-            let failed = msgs.iter().filter(|a| a.phase == align_phase::FAILED).count();
-            cases.push((after_s, gap, done, err, start_err, driven_m, failed));
+            // The carried track is dead-reckoned in the new window's attitude: rotated by its
+            // heading error (the truth's at the hand-over) and scaled by the LDV's; 1 m for
+            // the LDV noise and the interpolated rates across the gap.
+            let t = truth_at(&truth, done.t_ns);
+            let psi = ldvnav_nav::attitude::quat_to_euler(&ldvnav_nav::attitude::quat_from_array(
+                &t.q_nb,
+            ))
+            .heading_rad();
+            let d_psi = (done.heading_rad - psi + std::f64::consts::PI)
+                .rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            let start_bound_m = (d_psi.abs() + LDV_SCALE_3SIGMA) * driven_m + 1.0;
+            eprintln!(
+                "  its start {start_err:.2} m off; new window's heading {:.2}° off: bound \
+                 {start_bound_m:.2} m",
+                d_psi.to_degrees()
+            );
+            let failed = msgs
+                .iter()
+                .filter(|a| a.phase == align_phase::FAILED)
+                .count();
+            cases.push((
+                after_s,
+                gap,
+                done,
+                err,
+                (start_err, start_bound_m),
+                driven_m,
+                failed,
+            ));
         }
-        for (after_s, gap, done, err, start_err, driven_m, failed) in cases {
+        for (after_s, gap, done, err, (start_err, start_bound_m), driven_m, failed) in cases {
             assert_eq!(failed, 1, "{after_s} s");
-            assert!(done.window_start_ns > gap.1, "{after_s} s: the window restarted");
-            assert!(driven_m > 50.0, "{after_s} s: {driven_m} m driven before the restart");
             assert!(
-                start_err < TOL_REL * driven_m + 1.0,
+                done.window_start_ns > gap.1,
+                "{after_s} s: the window restarted"
+            );
+            assert!(
+                driven_m > 50.0,
+                "{after_s} s: {driven_m} m driven before the restart"
+            );
+            assert!(
+                start_err < start_bound_m,
                 "{after_s} s into the window: the new window starts {start_err:.2} m off, \
                  {driven_m:.0} m driven in the failed window"
             );
+            // The hand-over adds the new window's own dead reckoning, as the gap-free one has.
             assert!(
-                err < base_err + TOL_REL * driven_m + 1.0,
+                err < base_err + start_bound_m,
                 "{after_s} s into the window: hand-over {err:.2} m off (gap-free {base_err:.2} m), \
                  {driven_m:.0} m driven in the failed window"
             );
@@ -709,6 +754,9 @@ mod tests {
                 "the hand-over says its position was carried across a restart"
             );
         }
-        assert_eq!(done.status, 0, "a gap-free window's position is not carried");
+        assert_eq!(
+            done.status, 0,
+            "a gap-free window's position is not carried"
+        );
     }
 }

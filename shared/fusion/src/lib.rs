@@ -14,9 +14,9 @@
 //! gives the same output bytes in one process or in two.
 
 mod aligner;
-mod carry;
 pub mod beam;
 pub mod calibration;
+mod carry;
 pub mod config;
 mod frontend;
 pub mod gap;

@@ -212,7 +212,9 @@ fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
 /// hand-over from the configured start was off by.
 #[test]
 fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
+    use ldvnav_nav::attitude::{quat_from_array, quat_to_euler};
     use ldvnav_samples::{align_phase, align_status};
+    use std::f64::consts::PI;
     let dir = tmp("gaps-window");
     let drive = dir.join("drive.mcap");
     run(Command::new(bin())
@@ -220,6 +222,8 @@ fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
         .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
         .arg(&drive));
     let truth = truth_of(&drive);
+    let states = ldvnav_record::read_all(&drive).unwrap().truth;
+    let mut cases = Vec::new();
     for (mode, extra_m) in [
         ("ldv-beam", MAX_EXTRA_ERROR_M),
         ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
@@ -227,7 +231,11 @@ fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
         let base_nav = dir.join("base.mcap");
         navigate_in(mode, &drive, &base_nav);
         let rec = ldvnav_record::read_all(&base_nav).unwrap();
-        let done = rec.align.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+        let done = rec
+            .align
+            .iter()
+            .find(|a| a.phase == align_phase::COMPLETE)
+            .unwrap();
         assert_eq!(done.status & align_status::POSITION_CARRIED, 0);
         let (t0, e_base) = (done.window_start_ns, max_error_m(&rec.nav, &truth));
         for after_s in [10u64, 30, 50] {
@@ -236,24 +244,83 @@ fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
             cut_imu(&drive, &cut, &[(a, a + 1_000_000_000)]);
             let (j, stderr) = navigate_in(mode, &cut, &nav);
             let rec = ldvnav_record::read_all(&nav).unwrap();
-            let done = rec.align.iter().find(|a| a.phase == align_phase::COMPLETE).unwrap();
+            let done = rec
+                .align
+                .iter()
+                .find(|a| a.phase == align_phase::COMPLETE)
+                .unwrap();
             let (lat, lon) = truth[&done.t_ns];
             let r = 6_378_137.0;
             let e_hand = ((done.lat_rad - lat) * r).hypot((done.lon_rad - lon) * r * lat.cos());
             let e_cut = max_error_m(&rec.nav, &truth);
+            let first = rec
+                .align
+                .iter()
+                .find(|t| {
+                    t.phase == align_phase::TRACK && t.window_start_ns == done.window_start_ns
+                })
+                .unwrap();
+            let (lat, lon) = truth[&first.t_ns];
+            let e_start = ((first.lat_rad - lat) * r).hypot((first.lon_rad - lon) * r * lat.cos());
+            let worst = rec
+                .nav
+                .iter()
+                .filter_map(|n| {
+                    let (lat, lon) = truth.get(&n.t_ns)?;
+                    Some((
+                        ((n.lat_rad - lat) * r).hypot((n.lon_rad - lon) * r * lat.cos()),
+                        n.t_ns,
+                    ))
+                })
+                .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a });
             eprintln!(
-                "{mode}: IMU cut 1 s at {after_s} s into the window: hand-over {e_hand:.2} m off, \
-                 max horizontal error {e_cut:.2} m, intact {e_base:.2} m"
+                "{mode}: IMU cut 1 s at {after_s} s into the window: new window from {:.1} s, \
+                 {e_start:.2} m off there; hand-over {e_hand:.2} m off, max horizontal error \
+                 {e_cut:.2} m (at {:.1} s), intact {e_base:.2} m",
+                done.window_start_ns as f64 * 1e-9,
+                worst.1 as f64 * 1e-9
             );
-            assert!(done.window_start_ns > a, "{stderr}");
-            let failed = rec.align.iter().filter(|a| a.phase == align_phase::FAILED);
-            assert_eq!(failed.count(), 1, "{j} {stderr}");
-            assert_ne!(done.status & align_status::POSITION_CARRIED, 0, "{done:?}");
-            assert!(
-                e_cut <= e_base + extra_m,
-                "{mode}, cut at {after_s} s: max error {e_cut:.2} m, intact {e_base:.2} m"
+            // The carried track is dead-reckoned in the new window's attitude: it is rotated
+            // by that window's heading error and scaled by the LDV's (0.2 % per beam, 3σ).
+            let t = states.iter().find(|t| t.t_ns == done.t_ns).unwrap();
+            let psi = quat_to_euler(&quat_from_array(&t.q_nb)).heading_rad();
+            let d_psi = (done.heading_rad - psi + PI).rem_euclid(2.0 * PI) - PI;
+            let driven_m = states
+                .iter()
+                .find(|t| t.t_ns == first.t_ns)
+                .unwrap()
+                .distance_m
+                - states.iter().find(|t| t.t_ns >= t0).unwrap().distance_m;
+            let start_bound_m = (d_psi.abs() + 0.006) * driven_m + 1.0;
+            eprintln!(
+                "  {driven_m:.0} m driven before the restart, new window's heading {:.2}° off: \
+                 start bound {start_bound_m:.2} m",
+                d_psi.to_degrees()
             );
+            let failed = rec
+                .align
+                .iter()
+                .filter(|a| a.phase == align_phase::FAILED)
+                .count();
+            let e = (e_base, e_cut, e_start, start_bound_m);
+            cases.push((mode, after_s, extra_m, e, *done, failed, a, j, stderr));
         }
+    }
+    for (mode, after_s, extra_m, e, done, failed, a, j, stderr) in cases {
+        let (e_base, e_cut, e_start, start_bound_m) = e;
+        assert!(done.window_start_ns > a, "{stderr}");
+        assert_eq!(failed, 1, "{j} {stderr}");
+        assert_ne!(done.status & align_status::POSITION_CARRIED, 0, "{done:?}");
+        assert!(
+            e_start <= start_bound_m,
+            "{mode}, cut at {after_s} s: the new window starts {e_start:.2} m off"
+        );
+        // Without GNSS the start offset stays; the rest is the restarted window's navigation.
+        assert!(
+            e_cut <= e_base + e_start + extra_m,
+            "{mode}, cut at {after_s} s: max error {e_cut:.2} m, intact {e_base:.2} m, \
+             start {e_start:.2} m off"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
