@@ -288,7 +288,11 @@ impl Navigator {
         }
         let mut kfc = kf_config(&self.cfg);
         kfc.initial.att_rad = Vector3::from(a.att_std_rad);
-        kfc.initial.pos_m = Vector3::repeat(self.cfg.align.position_sigma_m);
+        kfc.initial.pos_m = Vector3::repeat(carried_position_sigma_m(
+            a,
+            self.cfg.align.position_sigma_m,
+            self.cfg.align.position_sigma_m,
+        ));
         let kf = Kf::new(kfc, &pos).map_err(|source| StartError::Filter { seq: a.seq, source })?;
         let gate = (self.cfg.gate_chi2 > 0.0).then_some(Gate {
             vector_max_nis: Some(self.cfg.gate_chi2),
@@ -880,4 +884,17 @@ fn ldv_covariance(cfg: &FusionConfig, c_bl: &Matrix3<f64>, s: &LdvDoppler) -> Ma
         }
     }
     c_bl * r_l * c_bl.transpose()
+}
+
+/// The start position σ [m] of a navigator handed `a`: `known_m` where the window started at
+/// the configured start; where it started from a track carried across a given-up window
+/// (`align_status::POSITION_CARRIED`), that track's dead reckoning adds one window's worth,
+/// `window_m` (`align.position_sigma_m`), in quadrature. The hand-over carries no position σ
+/// of its own (`AlignmentSolution`'s layout), so the configured one stands in for it.
+pub(crate) fn carried_position_sigma_m(a: &AlignmentSolution, known_m: f64, window_m: f64) -> f64 {
+    if a.status & ldvnav_samples::align_status::POSITION_CARRIED != 0 {
+        known_m.hypot(window_m)
+    } else {
+        known_m
+    }
 }

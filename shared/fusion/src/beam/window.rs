@@ -84,8 +84,13 @@ impl BeamNavigator {
         let mut bc = beam_config(&self.cfg, &self.cfg.ldv.mounting);
         bc.kf.initial.att_rad = Vector3::from(a.att_std_rad);
         // At the window's first epoch the position is the known start, not a dead-reckoned
-        // one: the window's position σ does not apply.
-        bc.kf.initial.pos_m = Vector3::repeat(self.cfg.beam.start_position_sigma_m);
+        // one: the window's position σ does not apply, unless that start was carried across a
+        // given-up window (dead-reckoned through it).
+        bc.kf.initial.pos_m = Vector3::repeat(crate::navigator::carried_position_sigma_m(
+            a,
+            self.cfg.beam.start_position_sigma_m,
+            self.cfg.align.position_sigma_m,
+        ));
         let buffered: Vec<Sample> = self.buffer.drain(..).collect();
         let invalid = |source: FilterError| StartError::Filter { seq: a.seq, source };
         let mut state = state;
