@@ -325,6 +325,74 @@ fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The same on the peer-gnss route (seed 1, the paper sheet's 300 s window, ≈ 2.5 km driven
+/// in it): one IMU cut of 1 s at 100 and at 250 s into the window, mode ldv-beam; prints the
+/// figures of RESULTS.md ("A restarted alignment window starts where the vehicle is").
+#[test]
+#[ignore = "a study: prints the figures of RESULTS.md's restarted-window entry"]
+fn window_cut_study() {
+    use ldvnav_samples::align_phase;
+    let dir = tmp("gaps-window-study");
+    let drive = dir.join("drive.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args([
+            "sim",
+            "--scenario",
+            "config/scenarios/peer-gnss.toml",
+            "--out",
+        ])
+        .arg(&drive));
+    let truth = truth_of(&drive);
+    let r = 6_378_137.0;
+    let off = |a: &ldvnav_samples::AlignmentSolution| {
+        let (lat, lon) = truth[&a.t_ns];
+        ((a.lat_rad - lat) * r).hypot((a.lon_rad - lon) * r * lat.cos())
+    };
+    let base_nav = dir.join("base.mcap");
+    navigate(&drive, &base_nav);
+    let rec = ldvnav_record::read_all(&base_nav).unwrap();
+    let done = rec
+        .align
+        .iter()
+        .find(|a| a.phase == align_phase::COMPLETE)
+        .unwrap();
+    let t0 = done.window_start_ns;
+    eprintln!(
+        "intact: window from {:.1} s, hand-over {:.2} m off, max horizontal error {:.2} m",
+        t0 as f64 * 1e-9,
+        off(done),
+        max_error_m(&rec.nav, &truth)
+    );
+    for after_s in [100u64, 250] {
+        let a = t0 + after_s * 1_000_000_000;
+        let (cut, nav) = (dir.join("cut.mcap"), dir.join("cut-nav.mcap"));
+        cut_imu(&drive, &cut, &[(a, a + 1_000_000_000)]);
+        navigate(&cut, &nav);
+        let rec = ldvnav_record::read_all(&nav).unwrap();
+        let done = rec
+            .align
+            .iter()
+            .find(|a| a.phase == align_phase::COMPLETE)
+            .unwrap();
+        let first = rec
+            .align
+            .iter()
+            .find(|t| t.phase == align_phase::TRACK && t.window_start_ns == done.window_start_ns)
+            .unwrap();
+        eprintln!(
+            "cut 1 s at {after_s} s into the window: new window from {:.1} s, {:.2} m off there; \
+             hand-over {:.2} m off, max horizontal error {:.2} m, status {}",
+            done.window_start_ns as f64 * 1e-9,
+            off(first),
+            off(done),
+            max_error_m(&rec.nav, &truth),
+            done.status
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The live kill-loop below, made deterministic: the smoke drive's IMU stream cut 20 times
 /// from 100 s, each cut 0.5 s after the last one's end (what the loop's kills leave, with the
 /// LDV going on through every gap), for cuts of 0.5–2.5 s (the live loop's restarts at 4×
