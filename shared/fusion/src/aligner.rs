@@ -613,14 +613,14 @@ mod tests {
     }
 
     /// The aligner's messages over `samples` without the IMU increments ending in `cut`.
-    fn align(cfg: FusionConfig, samples: &[Sample], cut: (u64, u64)) -> Vec<AlignmentSolution> {
+    fn align(cfg: FusionConfig, samples: &[Sample], cut: &[(u64, u64)]) -> Vec<AlignmentSolution> {
         let mut a = Aligner::new(cfg).unwrap();
         let mut out = Outputs::default();
         let mut msgs = Vec::new();
         for s in samples {
             out.clear();
             let _ = match s {
-                Sample::Imu(i) if i.t_ns > cut.0 && i.t_ns <= cut.1 => continue,
+                Sample::Imu(i) if cut.iter().any(|c| i.t_ns > c.0 && i.t_ns <= c.1) => continue,
                 Sample::Imu(i) => a.push_imu(i, &mut out),
                 Sample::Ldv(l) => a.push_ldv(l, &mut out),
                 Sample::Gps(_) => Ok(()),
@@ -651,19 +651,21 @@ mod tests {
         )
     }
 
-    /// An IMU gap inside the window restarts it; the track driven in the failed window carries
-    /// into the new window's start, so the hand-over is off by the dead-reckoning error of that
-    /// distance (LDV scale 0.2 % and the mounting heading the new window's fit leaves, 0.1°
-    /// ≈ 0.2 % of the distance, plus the rotation the 1 s gap's interpolated rates miss), not
-    /// by the distance itself. Gaps early, midway and late in the window.
     /// The LDV scale error the carried track may have, per metre [-]: 0.2 % per beam (1σ),
     /// 3σ.
     const LDV_SCALE_3SIGMA: f64 = 0.006;
 
+    /// An IMU gap inside the window restarts it; the track driven in the failed window carries
+    /// into the new window's start, so the new window starts off by the dead-reckoning error
+    /// of that distance in the new window's attitude (its heading error and the LDV scale
+    /// times the distance, plus the rotation the 1 s gap's interpolated rates miss), not by
+    /// the distance itself. Gaps early, midway and late in the window, and two restarts in a
+    /// row (the carry chained across both).
+
     #[test]
     fn a_restarted_window_carries_the_failed_windows_track() {
         let (cfg, samples, truth) = smoke();
-        let clean = align(cfg, &samples, (0, 0));
+        let clean = align(cfg, &samples, &[]);
         let done = clean
             .iter()
             .find(|a| a.phase == align_phase::COMPLETE)
@@ -671,12 +673,13 @@ mod tests {
         let base_err = horizontal_error_m(done, truth_at(&truth, done.t_ns));
         let t0 = done.window_start_ns;
         let mut cases = Vec::new();
-        for after_s in [10u64, 30, 50] {
-            let gap = (
-                t0 + after_s * 1_000_000_000,
-                t0 + (after_s + 1) * 1_000_000_000,
-            );
-            let msgs = align(cfg, &samples, gap);
+        for after_s in [&[10u64][..], &[30], &[50], &[10, 40]] {
+            let gaps: Vec<(u64, u64)> = after_s
+                .iter()
+                .map(|s| (t0 + s * 1_000_000_000, t0 + (s + 1) * 1_000_000_000))
+                .collect();
+            let gap = *gaps.last().unwrap();
+            let msgs = align(cfg, &samples, &gaps);
             let done = *msgs
                 .iter()
                 .find(|a| a.phase == align_phase::COMPLETE)
@@ -685,7 +688,7 @@ mod tests {
             let driven_m =
                 truth_at(&truth, done.window_start_ns).distance_m - truth_at(&truth, t0).distance_m;
             eprintln!(
-                "IMU gap 1 s at {after_s} s into the window: hand-over {err:.2} m off \
+                "IMU gaps of 1 s at {after_s:?} s into the window: hand-over {err:.2} m off \
                  (gap-free {base_err:.2} m), {driven_m:.0} m driven in the failed window"
             );
             // The carried start alone: the new window's first track epoch.
@@ -728,24 +731,24 @@ mod tests {
             ));
         }
         for (after_s, gap, done, err, (start_err, start_bound_m), driven_m, failed) in cases {
-            assert_eq!(failed, 1, "{after_s} s");
+            assert_eq!(failed, after_s.len(), "{after_s:?} s");
             assert!(
                 done.window_start_ns > gap.1,
-                "{after_s} s: the window restarted"
+                "{after_s:?} s: the window restarted"
             );
             assert!(
                 driven_m > 50.0,
-                "{after_s} s: {driven_m} m driven before the restart"
+                "{after_s:?} s: {driven_m} m driven before the restart"
             );
             assert!(
                 start_err < start_bound_m,
-                "{after_s} s into the window: the new window starts {start_err:.2} m off, \
+                "{after_s:?} s into the window: the new window starts {start_err:.2} m off, \
                  {driven_m:.0} m driven in the failed window"
             );
             // The hand-over adds the new window's own dead reckoning, as the gap-free one has.
             assert!(
                 err < base_err + start_bound_m,
-                "{after_s} s into the window: hand-over {err:.2} m off (gap-free {base_err:.2} m), \
+                "{after_s:?} s into the window: hand-over {err:.2} m off (gap-free {base_err:.2} m), \
                  {driven_m:.0} m driven in the failed window"
             );
             assert_ne!(
