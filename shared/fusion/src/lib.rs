@@ -16,6 +16,7 @@
 mod aligner;
 pub mod beam;
 pub mod calibration;
+mod carry;
 pub mod config;
 mod frontend;
 pub mod gap;

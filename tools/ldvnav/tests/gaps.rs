@@ -202,6 +202,197 @@ fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
     w.finish().unwrap();
 }
 
+/// An IMU cut of 1 s inside the smoke drive's 60 s alignment window (10, 30 and 50 s into
+/// it) restarts the window; the track driven before the restart carries into the new window's
+/// start (`ldvnav_fusion`'s carry), so the hand-over says so (`align_status::POSITION_CARRIED`)
+/// and the navigation's maximum horizontal error over the whole drive stays within
+/// [`MAX_EXTRA_ERROR_M`] of the intact file's (ldv-beam) and [`LDV2D_MAX_EXTRA_ERROR_M`]
+/// (ldv2d, whose error is its 60 s window's heading error times the drive): the dead
+/// reckoning of the 100–550 m driven before the restart, not the distance itself, which a
+/// hand-over from the configured start was off by.
+#[test]
+fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
+    use ldvnav_nav::attitude::{quat_from_array, quat_to_euler};
+    use ldvnav_samples::{align_phase, align_status};
+    use std::f64::consts::PI;
+    let dir = tmp("gaps-window");
+    let drive = dir.join("drive.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
+        .arg(&drive));
+    let truth = truth_of(&drive);
+    let states = ldvnav_record::read_all(&drive).unwrap().truth;
+    let mut cases = Vec::new();
+    for (mode, extra_m) in [
+        ("ldv-beam", MAX_EXTRA_ERROR_M),
+        ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
+    ] {
+        let base_nav = dir.join("base.mcap");
+        navigate_in(mode, &drive, &base_nav);
+        let rec = ldvnav_record::read_all(&base_nav).unwrap();
+        let done = rec
+            .align
+            .iter()
+            .find(|a| a.phase == align_phase::COMPLETE)
+            .unwrap();
+        assert_eq!(done.status & align_status::POSITION_CARRIED, 0);
+        let (t0, e_base) = (done.window_start_ns, max_error_m(&rec.nav, &truth));
+        for after_s in [10u64, 30, 50] {
+            let a = t0 + after_s * 1_000_000_000;
+            let (cut, nav) = (dir.join("cut.mcap"), dir.join("cut-nav.mcap"));
+            cut_imu(&drive, &cut, &[(a, a + 1_000_000_000)]);
+            let (j, stderr) = navigate_in(mode, &cut, &nav);
+            let rec = ldvnav_record::read_all(&nav).unwrap();
+            let done = rec
+                .align
+                .iter()
+                .find(|a| a.phase == align_phase::COMPLETE)
+                .unwrap();
+            let (lat, lon) = truth[&done.t_ns];
+            let r = 6_378_137.0;
+            let e_hand = ((done.lat_rad - lat) * r).hypot((done.lon_rad - lon) * r * lat.cos());
+            let e_cut = max_error_m(&rec.nav, &truth);
+            let first = rec
+                .align
+                .iter()
+                .find(|t| {
+                    t.phase == align_phase::TRACK && t.window_start_ns == done.window_start_ns
+                })
+                .unwrap();
+            let (lat, lon) = truth[&first.t_ns];
+            let e_start = ((first.lat_rad - lat) * r).hypot((first.lon_rad - lon) * r * lat.cos());
+            let worst = rec
+                .nav
+                .iter()
+                .filter_map(|n| {
+                    let (lat, lon) = truth.get(&n.t_ns)?;
+                    Some((
+                        ((n.lat_rad - lat) * r).hypot((n.lon_rad - lon) * r * lat.cos()),
+                        n.t_ns,
+                    ))
+                })
+                .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a });
+            eprintln!(
+                "{mode}: IMU cut 1 s at {after_s} s into the window: new window from {:.1} s, \
+                 {e_start:.2} m off there; hand-over {e_hand:.2} m off, max horizontal error \
+                 {e_cut:.2} m (at {:.1} s), intact {e_base:.2} m",
+                done.window_start_ns as f64 * 1e-9,
+                worst.1 as f64 * 1e-9
+            );
+            // The carried track is dead-reckoned in the new window's attitude: it is rotated
+            // by that window's heading error and scaled by the LDV's (0.2 % per beam, 3σ).
+            let t = states.iter().find(|t| t.t_ns == done.t_ns).unwrap();
+            let psi = quat_to_euler(&quat_from_array(&t.q_nb)).heading_rad();
+            let d_psi = (done.heading_rad - psi + PI).rem_euclid(2.0 * PI) - PI;
+            let driven_m = states
+                .iter()
+                .find(|t| t.t_ns == first.t_ns)
+                .unwrap()
+                .distance_m
+                - states.iter().find(|t| t.t_ns >= t0).unwrap().distance_m;
+            let start_bound_m = (d_psi.abs() + 0.006) * driven_m + 1.0;
+            eprintln!(
+                "  {driven_m:.0} m driven before the restart, new window's heading {:.2}° off: \
+                 start bound {start_bound_m:.2} m",
+                d_psi.to_degrees()
+            );
+            let failed = rec
+                .align
+                .iter()
+                .filter(|a| a.phase == align_phase::FAILED)
+                .count();
+            let e = (e_base, e_cut, e_start, start_bound_m);
+            cases.push((mode, after_s, extra_m, e, *done, failed, a, j, stderr));
+        }
+    }
+    for (mode, after_s, extra_m, e, done, failed, a, j, stderr) in cases {
+        let (e_base, e_cut, e_start, start_bound_m) = e;
+        assert!(done.window_start_ns > a, "{stderr}");
+        assert_eq!(failed, 1, "{j} {stderr}");
+        assert_ne!(done.status & align_status::POSITION_CARRIED, 0, "{done:?}");
+        assert!(
+            e_start <= start_bound_m,
+            "{mode}, cut at {after_s} s: the new window starts {e_start:.2} m off"
+        );
+        // Without GNSS the start offset stays; the rest is the restarted window's navigation.
+        assert!(
+            e_cut <= e_base + e_start + extra_m,
+            "{mode}, cut at {after_s} s: max error {e_cut:.2} m, intact {e_base:.2} m, \
+             start {e_start:.2} m off"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The same on the peer-gnss route (seed 1, the paper sheet's 300 s window, ≈ 2.5 km driven
+/// in it): one IMU cut of 1 s at 100 and at 250 s into the window, mode ldv-beam; prints the
+/// figures of RESULTS.md ("A restarted alignment window starts where the vehicle is").
+#[test]
+#[ignore = "a study: prints the figures of RESULTS.md's restarted-window entry"]
+fn window_cut_study() {
+    use ldvnav_samples::align_phase;
+    let dir = tmp("gaps-window-study");
+    let drive = dir.join("drive.mcap");
+    run(Command::new(bin())
+        .current_dir(root())
+        .args([
+            "sim",
+            "--scenario",
+            "config/scenarios/peer-gnss.toml",
+            "--out",
+        ])
+        .arg(&drive));
+    let truth = truth_of(&drive);
+    let r = 6_378_137.0;
+    let off = |a: &ldvnav_samples::AlignmentSolution| {
+        let (lat, lon) = truth[&a.t_ns];
+        ((a.lat_rad - lat) * r).hypot((a.lon_rad - lon) * r * lat.cos())
+    };
+    let base_nav = dir.join("base.mcap");
+    navigate(&drive, &base_nav);
+    let rec = ldvnav_record::read_all(&base_nav).unwrap();
+    let done = rec
+        .align
+        .iter()
+        .find(|a| a.phase == align_phase::COMPLETE)
+        .unwrap();
+    let t0 = done.window_start_ns;
+    eprintln!(
+        "intact: window from {:.1} s, hand-over {:.2} m off, max horizontal error {:.2} m",
+        t0 as f64 * 1e-9,
+        off(done),
+        max_error_m(&rec.nav, &truth)
+    );
+    for after_s in [100u64, 250] {
+        let a = t0 + after_s * 1_000_000_000;
+        let (cut, nav) = (dir.join("cut.mcap"), dir.join("cut-nav.mcap"));
+        cut_imu(&drive, &cut, &[(a, a + 1_000_000_000)]);
+        navigate(&cut, &nav);
+        let rec = ldvnav_record::read_all(&nav).unwrap();
+        let done = rec
+            .align
+            .iter()
+            .find(|a| a.phase == align_phase::COMPLETE)
+            .unwrap();
+        let first = rec
+            .align
+            .iter()
+            .find(|t| t.phase == align_phase::TRACK && t.window_start_ns == done.window_start_ns)
+            .unwrap();
+        eprintln!(
+            "cut 1 s at {after_s} s into the window: new window from {:.1} s, {:.2} m off there; \
+             hand-over {:.2} m off, max horizontal error {:.2} m, status {}",
+            done.window_start_ns as f64 * 1e-9,
+            off(first),
+            off(done),
+            max_error_m(&rec.nav, &truth),
+            done.status
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The live kill-loop below, made deterministic: the smoke drive's IMU stream cut 20 times
 /// from 100 s, each cut 0.5 s after the last one's end (what the loop's kills leave, with the
 /// LDV going on through every gap), for cuts of 0.5–2.5 s (the live loop's restarts at 4×
