@@ -311,6 +311,9 @@ struct Study<'a> {
     calib_scn: Scenario,
     robust_scn: Scenario,
     t_start: std::time::Instant,
+    /// Calibration runs by (vehicle seed, noise seed): the calibration drive keeps its own
+    /// straight route, so every generated route of `--route-seeds` shares them.
+    calibrations: std::sync::Mutex<std::collections::HashMap<(u64, u64), SeedCal>>,
 }
 
 /// One seed's outcome and the simulated calibration it was measured against.
@@ -321,6 +324,7 @@ struct SeedOut {
 }
 
 /// One seed's calibration run, calibrated both ways (eq 28–29).
+#[derive(Clone)]
 struct SeedCal {
     cal: CalibrationFile,
     cal_positions: CalibrationFile,
@@ -329,6 +333,25 @@ struct SeedCal {
 }
 
 fn calibration_run(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedCal> {
+    let cached = |x: &Study<'_>| {
+        x.calibrations
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&(vehicle_seed, seed))
+            .cloned()
+    };
+    if let Some(c) = cached(x) {
+        return Ok(c);
+    }
+    let c = calibration_run_uncached(x, vehicle_seed, seed)?;
+    x.calibrations
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .insert((vehicle_seed, seed), c.clone());
+    Ok(c)
+}
+
+fn calibration_run_uncached(x: &Study<'_>, vehicle_seed: u64, seed: u64) -> Result<SeedCal> {
     let copts = SimOptions {
         noise_seed: CALIBRATION_NOISE_SEED_BASE + seed,
         vehicle_seed,
@@ -647,6 +670,7 @@ pub fn main(a: ReplicaArgs) -> Result<()> {
         robust_scn: Scenario::load(&a.robustness_scenario)
             .with_context(|| format!("scenario {}", a.robustness_scenario.display()))?,
         t_start,
+        calibrations: Default::default(),
     };
     // Seeds one after the other, each seed's runs in parallel: one seed's drives are in
     // memory at a time, and every run is computed alone from its inputs, so the results do

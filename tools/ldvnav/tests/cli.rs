@@ -140,7 +140,11 @@ fn replica_over_generated_routes_drives_each_route() {
         "{dist:?}"
     );
     assert!((dist[0] - dist[1]).abs() > 1.0, "{dist:?}");
-    assert!(out.join("calibration-route3-seed1.toml").is_file());
+    // The calibration drive keeps its own route: both routes' drives take the same
+    // calibration (run once, shared).
+    let cal =
+        |r: u64| std::fs::read_to_string(out.join(format!("calibration-route{r}-seed1.toml")));
+    assert_eq!(cal(3).unwrap(), cal(4).unwrap());
     let _ = std::fs::remove_dir_all(&d);
 }
 
