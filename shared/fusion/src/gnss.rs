@@ -560,16 +560,46 @@ impl GnssNavigator {
         let Some(start) = self.level.fix(&self.cfg, s) else {
             return;
         };
-        self.level = Level::default();
         let g = &self.cfg.gnss;
+        let pos_sigma =
+            Vector3::from(s.pos_std_enu_m).map(|x| if x > 0.0 { x } else { g.position_sigma_m });
+        let _ = self.start_from(start, pos_sigma, s.t_ns);
+    }
+
+    /// Starts the filter at a given state instead of aligning from GNSS, as KF-GINS starts from
+    /// its configured initial state: `att_sigma_rad` (tilt E, tilt N, heading), the velocity's
+    /// 1σ per axis and the position's (ENU) 1σ; the sensor errors start from the sheet's σ.
+    /// `state.t_ns` must be an IMU epoch not yet pushed.
+    pub fn start_at(
+        &mut self,
+        state: NavState,
+        att_sigma_rad: Vector3<f64>,
+        vel_sigma_m_per_s: f64,
+        pos_sigma_m: Vector3<f64>,
+    ) -> Result<(), FusionError> {
+        let start = TrackStart {
+            state,
+            att_sigma_rad,
+            vel_sigma_m_per_s,
+            level_bias_map: None,
+            heading_map: None,
+        };
+        self.start_from(start, pos_sigma_m, state.t_ns)
+    }
+
+    fn start_from(
+        &mut self,
+        start: TrackStart,
+        pos_sigma_m: Vector3<f64>,
+        t_ns: u64,
+    ) -> Result<(), FusionError> {
+        self.level = Level::default();
         let mut fc = filter_config(&self.cfg);
         fc.kf.initial.att_rad = start.att_sigma_rad;
         fc.kf.initial.vel_m_per_s = Vector3::repeat(start.vel_sigma_m_per_s);
-        fc.kf.initial.pos_m =
-            Vector3::from(s.pos_std_enu_m).map(|x| if x > 0.0 { x } else { g.position_sigma_m });
-        let Ok(mut filter) = GnssInsFilter::new(fc, &start.state.pos) else {
-            return;
-        };
+        fc.kf.initial.pos_m = pos_sigma_m;
+        let mut filter =
+            GnssInsFilter::new(fc, &start.state.pos).map_err(FusionError::Filter)?;
         if let Some(m) = &start.level_bias_map {
             filter.correlate_level_with_accel_bias(m);
         }
@@ -581,11 +611,12 @@ impl GnssNavigator {
             pacer: Pacer::new(0, true),
             mech,
             filter,
-            last_fix_ns: s.t_ns,
+            last_fix_ns: t_ns,
             last_rate_b: Vector3::zeros(),
             updates: 0,
             rejections: 0,
         }));
+        Ok(())
     }
 }
 

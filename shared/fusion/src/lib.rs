@@ -585,7 +585,7 @@ pub fn run_streams_until(
 /// [`run_streams_until`] with GNSS fixes merged in (rank after IMU and LDV at equal stamps);
 /// they matter only to the beam-level navigator with `beam.gnss_aiding` on.
 pub fn run_streams_gps_until(
-    fusion: &mut Fusion,
+    fusion: &mut impl SampleSink,
     imu: &[ImuIncrement],
     ldv: &[LdvDoppler],
     gps: &[GpsFix],

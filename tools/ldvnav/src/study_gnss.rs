@@ -17,7 +17,9 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use ldvnav_fusion::config::{AlignSolverName, CalibrationFile, SensorFile};
-use ldvnav_fusion::{Fusion, Mode, run_streams_gps_until};
+use ldvnav_fusion::gnss::GnssNavigator;
+use ldvnav_fusion::{Fusion, Mode, Outputs, SampleSink, run_streams_gps_until};
+use ldvnav_nav::state::NavState;
 use ldvnav_nav::attitude::{quat_from_array, quat_to_euler, wrap_pi};
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
 use ldvnav_samples::{GpsFix, ImuIncrement, LdvDoppler, NavSolution, TruthState};
@@ -57,7 +59,18 @@ pub struct GnssStudyArgs {
     /// error's predicted share of the outage's drift).
     #[arg(long)]
     budget: bool,
+    /// Also run gnss-ins started from the true state at the self-aligned run's first solution
+    /// (as the peer, KF-GINS, starts from its configured initial state), as mode
+    /// "gnss-ins-true-start".
+    #[arg(long)]
+    true_start: bool,
 }
+
+/// The true start's 1σ, KF-GINS's example configuration's initial σ: attitude 0.003° level,
+/// 0.023° heading; velocity 5 mm/s; position 1 cm.
+const TRUE_START_ATT_SIGMA_DEG: [f64; 3] = [0.003, 0.003, 0.023];
+const TRUE_START_VEL_SIGMA_M_PER_S: f64 = 0.005;
+const TRUE_START_POS_SIGMA_M: f64 = 0.01;
 
 struct Drive {
     imu: Vec<ImuIncrement>,
@@ -347,11 +360,57 @@ fn run_mode(
     Ok(nav)
 }
 
+/// Mode gnss-ins started from the truth node at `t_start_ns` (the first IMU epoch on a truth
+/// node at or after it) with the [`TRUE_START_ATT_SIGMA_DEG`] σ.
+fn run_true_start(
+    sheet: &SensorFile,
+    sc: &Scenario,
+    d: &Drive,
+    gps: &[GpsFix],
+    t_start_ns: u64,
+) -> Result<Vec<NavSolution>> {
+    let cfg = sheet.to_config(Mode::GnssIns, sc.start.pos, &CalibrationFile::default());
+    let mut nav_half = GnssNavigator::new(cfg)?;
+    let t = d
+        .truth
+        .iter()
+        .find(|t| t.t_ns >= t_start_ns && d.imu.binary_search_by_key(&t.t_ns, |s| s.t_ns).is_ok())
+        .context("no truth node on an IMU epoch to start from")?;
+    let state = NavState {
+        t_ns: t.t_ns,
+        pos: geo(t.lat_rad, t.lon_rad, t.height_m),
+        vel_enu: Vector3::from(t.vel_enu_m_per_s),
+        q_nb: quat_from_array(&t.q_nb),
+    };
+    let k = d.imu.partition_point(|s| s.t_ns <= t.t_ns);
+    let g = gps.partition_point(|f| f.t_ns <= t.t_ns);
+    // The IMU samples up to the start still go through the front end (its bookkeeping), not
+    // into the filter.
+    let mut out = Outputs::default();
+    for s in &d.imu[..k] {
+        nav_half.push_imu(s, &mut out)?;
+    }
+    nav_half.start_at(
+        state,
+        Vector3::from(TRUE_START_ATT_SIGMA_DEG).map(f64::to_radians),
+        TRUE_START_VEL_SIGMA_M_PER_S,
+        Vector3::repeat(TRUE_START_POS_SIGMA_M),
+    )?;
+    let mut nav = Vec::new();
+    let errors = run_streams_gps_until(&mut nav_half, &d.imu[k..], &[], &gps[g..], |o| {
+        nav.extend_from_slice(&o.nav);
+        true
+    });
+    anyhow::ensure!(errors.is_empty(), "true start: {} sample errors", errors.len());
+    Ok(nav)
+}
+
 fn case(
     template: &Scenario,
     sheet: &SensorFile,
     route: u64,
     modes: &[Mode],
+    true_start: bool,
 ) -> Result<Vec<GnssCase>> {
     let g = template
         .route
@@ -373,13 +432,39 @@ fn case(
         .copied()
         .collect();
     let mut cases = Vec::new();
+    let mut runs: Vec<(Option<Mode>, bool)> = Vec::new();
     for &mode in modes {
         for outages in [false, true] {
-            if outages && spans.is_empty() {
-                continue;
+            if !(outages && spans.is_empty()) {
+                runs.push((Some(mode), outages));
             }
-            let gps = if outages { &gps_out } else { &d.gps };
-            let nav = run_mode(sheet, &sc, mode, &d, gps)?;
+        }
+    }
+    if true_start {
+        runs.push((None, false));
+        if !spans.is_empty() {
+            runs.push((None, true));
+        }
+    }
+    // The self-aligned gnss-ins run's first solution per variant: the true start's instant.
+    let mut aligned_ns = [None::<u64>; 2];
+    for (mode, outages) in runs {
+        let gps = if outages { &gps_out } else { &d.gps };
+        {
+            let nav = match mode {
+                Some(mode) => run_mode(sheet, &sc, mode, &d, gps)?,
+                None => {
+                    let t0 = match aligned_ns[outages as usize] {
+                        Some(t) => t,
+                        None => run_mode(sheet, &sc, Mode::GnssIns, &d, gps)?[0].t_ns,
+                    };
+                    run_true_start(sheet, &sc, &d, gps, t0)?
+                }
+            };
+            if mode == Some(Mode::GnssIns) {
+                aligned_ns[outages as usize] = nav.first().map(|n| n.t_ns);
+            }
+            let mode_name = mode.map_or("gnss-ins-true-start", |m| m.name());
             let e = horizontal_errors(&d, &nav);
             let aligned_s = e.first().map_or(f64::NAN, |x| x.0);
             let heading_at_align_deg = e.first().map_or(f64::NAN, |x| x.2);
@@ -413,7 +498,7 @@ fn case(
             };
             cases.push(GnssCase {
                 route,
-                mode: mode.name().to_string(),
+                mode: mode_name.to_string(),
                 outages,
                 distance_m: d.distance_m,
                 duration_s: d.duration_s,
@@ -467,7 +552,7 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
     let routes: Vec<u64> = (a.first_route..a.first_route + a.routes).collect();
     let results: Vec<Result<Vec<GnssCase>>> = routes
         .par_iter()
-        .map(|&r| case(&template, &sheet, r, &modes))
+        .map(|&r| case(&template, &sheet, r, &modes, a.true_start))
         .collect();
     let mut cases = Vec::new();
     for (r, res) in routes.iter().zip(results) {
@@ -529,11 +614,15 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
         median(&dist) / median(&dur)
     ));
     let mut summary = Vec::new();
-    for m in &modes {
+    let mut names: Vec<&str> = modes.iter().map(|m| m.name()).collect();
+    if a.true_start {
+        names.push("gnss-ins-true-start");
+    }
+    for m in names {
         for outages in [false, true] {
             let sel: Vec<&GnssCase> = cases
                 .iter()
-                .filter(|c| c.mode == m.name() && c.outages == outages)
+                .filter(|c| c.mode == m && c.outages == outages)
                 .collect();
             if sel.is_empty() {
                 continue;
@@ -555,7 +644,7 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
                 .collect();
             say(format!(
                 "{:9} {:11}: RMS median {:.3} m worst {:.3} m; max median {:.3} m worst {:.3} m; aligned at {:.0} s median ({:.0} worst){}",
-                m.name(),
+                m,
                 if outages { "outages" } else { "no outages" },
                 median(&r),
                 worst(&r),
@@ -578,7 +667,7 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
                 }
             ));
             summary.push(serde_json::json!({
-                "mode": m.name(),
+                "mode": m,
                 "outages": outages,
                 "rms_m": [median(&r), worst(&r)],
                 "max_m": [median(&x), worst(&x)],
