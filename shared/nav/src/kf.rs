@@ -1249,7 +1249,7 @@ fn gravity_gradient(pos: &Geodetic, sin_lat: f64) -> (f64, f64) {
 }
 
 /// The blocks [F_N | F_S] (top nine rows of F, eq 26) at the given navigation state.
-fn nav_blocks(
+pub(crate) fn nav_blocks(
     pos: &Geodetic,
     v: &Vector3<f64>,
     c_nb: &Matrix3<f64>,

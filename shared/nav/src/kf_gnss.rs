@@ -114,29 +114,33 @@ impl Pending {
     }
 }
 
-/// The top nine rows of Φ = I + F dt + (F dt)²/2 (`fd` = F dt): F's rows below the navigation
-/// states are zero (biases and scale factors are random walks), so Φ is the identity there and
-/// (F dt)² needs only the navigation rows, [A A, A B] for F dt = [A B; 0 0]. The sums run over
-/// the same terms in the same order as the dense product's, whose extra terms are exact zeros.
-fn transition_top(fd: &Mat) -> SMatrix<f64, 9, NG> {
-    let top: SMatrix<f64, 9, NG> = fd.fixed_rows::<9>(0).into_owned();
+/// The top nine rows of Φ = I + F dt + (F dt)²/2 (`fd` = the top nine rows of F dt): F's rows
+/// below the navigation states are zero (biases and scale factors are random walks), so Φ is
+/// the identity there and (F dt)² needs only the navigation rows, [A A, A B] for
+/// F dt = [A B; 0 0]. The sums run over the same terms in the same order as the dense
+/// product's, whose extra terms are exact zeros.
+fn transition_top(fd: &SMatrix<f64, 9, NG>) -> SMatrix<f64, 9, NG> {
     let a: SMatrix<f64, 9, 9> = fd.fixed_view::<9, 9>(0, 0).into_owned();
     let mut eye = SMatrix::<f64, 9, NG>::zeros();
     eye.fill_diagonal(1.0);
-    (eye + top) + (a * top) * 0.5
+    (eye + fd) + (a * fd) * 0.5
 }
 
-/// Φ M Φᵀ for Φ = [R; 0 I] (`r` its top nine rows): Φ M differs from M in the top rows only
-/// (R M), and (Φ M) Φᵀ from Φ M in the left nine columns only ((Φ M) Rᵀ), so the product costs
-/// 2 · 9 · 23² multiply-adds instead of 2 · 23³, each sum over the dense product's terms in its
-/// order (the identity part contributes its one element exactly).
-fn propagate(r: &SMatrix<f64, 9, NG>, m: &Mat) -> Mat {
-    let mut phi_m = *m;
-    let top: SMatrix<f64, 9, NG> = r * m;
-    phi_m.fixed_rows_mut::<9>(0).copy_from(&top);
-    let left: SMatrix<f64, NG, 9> = phi_m * r.transpose();
-    phi_m.fixed_columns_mut::<9>(0).copy_from(&left);
-    phi_m
+/// M ← Φ M Φᵀ for Φ = [R; 0 I] (`r` its top nine rows), in place: Φ M differs from M in the
+/// top rows only (R M), and (Φ M) Φᵀ from Φ M in the left nine columns only ((Φ M) Rᵀ), so the
+/// product costs 2 · 9 · 23² multiply-adds instead of 2 · 23³, each sum over the dense
+/// product's terms in its order (the identity part contributes its one element exactly). The
+/// bottom-right block is M's own.
+fn propagate(r: &SMatrix<f64, 9, NG>, m: &mut Mat) {
+    const NB: usize = NG - 9;
+    let top: SMatrix<f64, 9, NG> = r * &*m;
+    let rt = r.transpose();
+    let left_top: SMatrix<f64, 9, 9> = top * rt;
+    let left_bottom: SMatrix<f64, NB, 9> = m.fixed_rows::<NB>(9) * rt;
+    m.fixed_view_mut::<9, NB>(0, 9)
+        .copy_from(&top.fixed_columns::<NB>(9));
+    m.fixed_view_mut::<9, 9>(0, 0).copy_from(&left_top);
+    m.fixed_view_mut::<NB, 9>(9, 0).copy_from(&left_bottom);
 }
 
 /// √max(0, P_ii) of each state.
@@ -281,9 +285,11 @@ impl GnssInsFilter {
             vel_enu: p.v_dt * inv,
             q_nb: Default::default(),
         };
-        let mut f = Mat::zeros();
-        f.fixed_view_mut::<15, 15>(0, 0)
-            .copy_from(&kf::system_matrix(&st, &c, &f_n));
+        // F's top nine rows: the rows below (sensor errors, random walks) are zero.
+        let (f11, f12) = kf::nav_blocks(&st.pos, &st.vel_enu, &c, &f_n);
+        let mut f = SMatrix::<f64, 9, NG>::zeros();
+        f.fixed_view_mut::<9, 9>(0, 0).copy_from(&f11);
+        f.fixed_view_mut::<9, 6>(0, 9).copy_from(&f12);
         f.fixed_view_mut::<3, 3>(idx::ATT, GYRO_SCALE)
             .copy_from(&(-c * Matrix3::from_diagonal(&w_b)));
         f.fixed_view_mut::<3, 3>(idx::VEL, ACCEL_SCALE)
@@ -291,31 +297,42 @@ impl GnssInsFilter {
         f.fixed_view_mut::<3, 2>(idx::ATT, GYRO_NONORTH)
             .copy_from(&(c.fixed_columns::<2>(0) * -w_b.z));
         // Qc = G Q Gᵀ of eq (26) (its non-zero blocks) plus the scale-factor walks; the
-        // non-orthogonality states are constants.
-        let mut qc = Mat::zeros();
-        for (blk, start) in kf::noise_blocks(&self.cfg.kf, &c).iter().zip([
+        // non-orthogonality states are constants. Added to P block by block: the other
+        // elements of Qc are zeros.
+        let blocks = kf::noise_blocks(&self.cfg.kf, &c);
+        let pieces = (p.dt_s / kf::MAX_PREDICT_S).ceil().max(1.0);
+        let dt = p.dt_s / pieces;
+        let phi_top = transition_top(&(f * dt));
+        let h = 0.5 * dt;
+        for _ in 0..pieces as usize {
+            self.add_noise(&blocks, h);
+            propagate(&phi_top, &mut self.p);
+            self.add_noise(&blocks, h);
+            let x_top = phi_top * self.x;
+            self.x.fixed_rows_mut::<9>(0).copy_from(&x_top);
+        }
+        self.enforce_health();
+    }
+
+    /// P += Qc h (trapezoid half of Q_d), Qc's non-zero blocks only.
+    fn add_noise(&mut self, blocks: &[Matrix3<f64>; 4], h: f64) {
+        for (blk, start) in blocks.iter().zip([
             idx::ATT,
             idx::VEL,
             idx::GYRO_BIAS,
             idx::ACCEL_BIAS,
         ]) {
-            qc.fixed_view_mut::<3, 3>(start, start).copy_from(blk);
+            for j in 0..3 {
+                for i in 0..3 {
+                    self.p[(start + i, start + j)] += blk[(i, j)] * h;
+                }
+            }
         }
         for k in GYRO_SCALE..GYRO_NONORTH {
             if self.p0[(k, k)] > 0.0 {
-                qc[(k, k)] = self.qc_aug;
+                self.p[(k, k)] += self.qc_aug * h;
             }
         }
-        let pieces = (p.dt_s / kf::MAX_PREDICT_S).ceil().max(1.0);
-        let dt = p.dt_s / pieces;
-        let phi_top = transition_top(&(f * dt));
-        for _ in 0..pieces as usize {
-            let half = qc * (0.5 * dt);
-            self.p = propagate(&phi_top, &(self.p + half)) + half;
-            let x_top = phi_top * self.x;
-            self.x.fixed_rows_mut::<9>(0).copy_from(&x_top);
-        }
-        self.enforce_health();
     }
 
     /// One GNSS fix at the state's instant: joint position (+ velocity) update, gated, then
@@ -651,7 +668,7 @@ mod tests {
         let g = Mat::from_fn(|i, j| next() * 10f64.powi(-((i + j) as i32 % 7)));
         let m = g * g.transpose();
         let phi = Mat::identity() + fd + fd * fd * 0.5;
-        let r = transition_top(&fd);
+        let r = transition_top(&fd.fixed_rows::<9>(0).into_owned());
         assert!(
             r == phi.fixed_rows::<9>(0).into_owned(),
             "top rows of Φ differ"
@@ -661,7 +678,8 @@ mod tests {
                 == Mat::identity().fixed_rows::<12>(9).into_owned()
         );
         let dense = phi * m * phi.transpose();
-        let structured = propagate(&r, &m);
+        let mut structured = m;
+        propagate(&r, &mut structured);
         for i in 0..NG {
             for j in 0..NG {
                 assert!(
