@@ -466,9 +466,20 @@ impl GnssInsFilter {
 
     fn enforce_health(&mut self) {
         self.last_repaired = false;
-        // One pass over every element, without the early exit of `all`, so that it vectorises.
-        let finite = self.p.iter().fold(true, |ok, v| ok & v.is_finite())
-            && self.x.iter().fold(true, |ok, v| ok & v.is_finite());
+        // (P + Pᵀ)/2, each pair once (the same numbers as with the transposed copy), in the
+        // same pass as the check that every element was finite before it (a P or x that was
+        // not is replaced below; the pass has no early exit, so that it vectorises).
+        let mut finite = self.x.iter().fold(true, |ok, v| ok & v.is_finite());
+        let s = self.p.as_mut_slice();
+        for j in 0..NG {
+            for i in j..NG {
+                let (a, b) = (s[j * NG + i], s[i * NG + j]);
+                finite &= a.is_finite() & b.is_finite();
+                let m = (a + b) * 0.5;
+                s[j * NG + i] = m;
+                s[i * NG + j] = m;
+            }
+        }
         if !finite {
             self.p = self.p0;
             self.x = VecNg::zeros();
@@ -477,8 +488,6 @@ impl GnssInsFilter {
             self.sd = std_devs(&self.p);
             return;
         }
-        // (P + Pᵀ)/2, each pair once: the same numbers without the transposed copy.
-        kf::sym_in_place(&mut self.p);
         for i in 0..NG {
             if self.p[(i, i)] < 0.0 {
                 self.p.row_mut(i).fill(0.0);
