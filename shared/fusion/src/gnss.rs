@@ -598,8 +598,7 @@ impl GnssNavigator {
         fc.kf.initial.att_rad = start.att_sigma_rad;
         fc.kf.initial.vel_m_per_s = Vector3::repeat(start.vel_sigma_m_per_s);
         fc.kf.initial.pos_m = pos_sigma_m;
-        let mut filter =
-            GnssInsFilter::new(fc, &start.state.pos).map_err(FusionError::Filter)?;
+        let mut filter = GnssInsFilter::new(fc, &start.state.pos).map_err(FusionError::Filter)?;
         if let Some(m) = &start.level_bias_map {
             filter.correlate_level_with_accel_bias(m);
         }

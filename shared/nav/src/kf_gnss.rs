@@ -133,7 +133,8 @@ fn transition_top(fd: &SMatrix<f64, 9, NG>) -> SMatrix<f64, 9, NG> {
 /// bottom-right block is M's own.
 fn propagate(r: &SMatrix<f64, 9, NG>, m: &mut Mat) {
     const NB: usize = NG - 9;
-    let top: SMatrix<f64, 9, NG> = r * &*m;
+    let m_ref: &Mat = m;
+    let top: SMatrix<f64, 9, NG> = r * m_ref;
     let rt = r.transpose();
     let left_top: SMatrix<f64, 9, 9> = top * rt;
     let left_bottom: SMatrix<f64, NB, 9> = m.fixed_rows::<NB>(9) * rt;
@@ -316,12 +317,10 @@ impl GnssInsFilter {
 
     /// P += Qc h (trapezoid half of Q_d), Qc's non-zero blocks only.
     fn add_noise(&mut self, blocks: &[Matrix3<f64>; 4], h: f64) {
-        for (blk, start) in blocks.iter().zip([
-            idx::ATT,
-            idx::VEL,
-            idx::GYRO_BIAS,
-            idx::ACCEL_BIAS,
-        ]) {
+        for (blk, start) in blocks
+            .iter()
+            .zip([idx::ATT, idx::VEL, idx::GYRO_BIAS, idx::ACCEL_BIAS])
+        {
             for j in 0..3 {
                 for i in 0..3 {
                     self.p[(start + i, start + j)] += blk[(i, j)] * h;

@@ -19,9 +19,9 @@ use clap::Args;
 use ldvnav_fusion::config::{AlignSolverName, CalibrationFile, SensorFile};
 use ldvnav_fusion::gnss::GnssNavigator;
 use ldvnav_fusion::{Fusion, Mode, Outputs, SampleSink, run_streams_gps_until};
-use ldvnav_nav::state::NavState;
 use ldvnav_nav::attitude::{quat_from_array, quat_to_euler, wrap_pi};
 use ldvnav_nav::earth::{Geodetic, geodetic_to_enu};
+use ldvnav_nav::state::NavState;
 use ldvnav_samples::{GpsFix, ImuIncrement, LdvDoppler, NavSolution, TruthState};
 use ldvnav_sim::scenario::GpsSpec;
 use ldvnav_sim::{Scenario, SimOptions, SimSample, Simulator, VehicleParams};
@@ -401,7 +401,11 @@ fn run_true_start(
         nav.extend_from_slice(&o.nav);
         true
     });
-    anyhow::ensure!(errors.is_empty(), "true start: {} sample errors", errors.len());
+    anyhow::ensure!(
+        errors.is_empty(),
+        "true start: {} sample errors",
+        errors.len()
+    );
     Ok(nav)
 }
 
