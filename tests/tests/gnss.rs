@@ -453,3 +453,91 @@ fn position_only_start_navigates_whatever_the_start_heading() {
         assert!(rms < 1.5, "start heading {heading_deg}°: RMS {rms:.3} m");
     }
 }
+
+/// `GnssNavigator::start_at` (the peer's start from a configured initial state): the filter
+/// starts at the given state with the given σ (the first solution, one IMU interval later, is
+/// within a millimetre of the truth it was given and reports that σ), and then navigates with
+/// errors its σ describes (from 60 s on, ≥ 95 % of the horizontal components within 3σ; a
+/// start that ignored the given state or σ fails one or the other).
+#[test]
+fn gnss_ins_started_from_a_given_state_starts_there_and_stays_consistent() {
+    use ldvnav_fusion::gnss::GnssNavigator;
+    use ldvnav_fusion::{Outputs, SampleSink};
+    use ldvnav_nav::attitude::quat_from_array;
+    use ldvnav_nav::state::NavState;
+    use nalgebra::Vector3;
+
+    let (sc, d) = white_gnss_smoke(7);
+    let mut nav_half = GnssNavigator::new(config(&sc)).expect("navigator");
+    let t0 = d
+        .truth
+        .iter()
+        .find(|t| t.t_ns >= 60_000_000_000 && d.imu.iter().any(|s| s.t_ns == t.t_ns))
+        .expect("a truth node on an IMU epoch");
+    let k = d.imu.partition_point(|s| s.t_ns <= t0.t_ns);
+    let g = d.gps.partition_point(|f| f.t_ns <= t0.t_ns);
+    let mut out = Outputs::default();
+    for s in &d.imu[..k] {
+        nav_half.push_imu(s, &mut out).expect("imu");
+    }
+    assert!(out.nav.is_empty() && !nav_half.is_navigating());
+    let pos_sigma = 0.05;
+    nav_half
+        .start_at(
+            NavState {
+                t_ns: t0.t_ns,
+                pos: geo(t0),
+                vel_enu: Vector3::from(t0.vel_enu_m_per_s),
+                q_nb: quat_from_array(&t0.q_nb),
+            },
+            Vector3::new(1e-4, 1e-4, 4e-4),
+            0.01,
+            Vector3::repeat(pos_sigma),
+        )
+        .expect("start");
+    let mut nav = Vec::new();
+    let refused = run_streams_gps_until(&mut nav_half, &d.imu[k..], &[], &d.gps[g..], |o| {
+        nav.extend_from_slice(&o.nav);
+        true
+    });
+    assert!(refused.is_empty(), "{refused:?}");
+    let first = nav.first().expect("solutions");
+    assert_eq!(
+        first.t_ns, d.imu[k].t_ns,
+        "first solution at the next IMU epoch"
+    );
+    let i = d.truth.partition_point(|t| t.t_ns < t0.t_ns + 100_000_000);
+    let at = nav
+        .iter()
+        .find(|n| n.t_ns == d.truth[i].t_ns)
+        .expect("a solution on the truth node 0.1 s after the start");
+    let p = Geodetic {
+        lat_rad: at.lat_rad,
+        lon_rad: at.lon_rad,
+        height_m: at.height_m,
+    };
+    let e0 = geodetic_to_enu(&p, &geo(&d.truth[i]));
+    assert!(
+        e0.norm() < 1e-3,
+        "0.1 s after the start: {e0:?} m from the truth"
+    );
+    for s in &first.pos_std_enu_m {
+        assert!(
+            (*s - pos_sigma).abs() < 1e-3,
+            "first σ {:?} against the {pos_sigma} m given",
+            first.pos_std_enu_m
+        );
+    }
+    let later: Vec<_> = errors(&d, &nav)
+        .into_iter()
+        .filter(|(t, ..)| *t >= t0.t_ns as f64 * 1e-9 + 60.0)
+        .collect();
+    assert!(later.len() > 100, "{} samples", later.len());
+    let within = later
+        .iter()
+        .flat_map(|(_, e, s)| (0..2).map(move |k| e[k].abs() <= 3.0 * s[k]))
+        .filter(|ok| *ok)
+        .count();
+    let frac = within as f64 / (2 * later.len()) as f64;
+    assert!(frac >= 0.95, "{:.3} of the components within 3σ", frac);
+}
