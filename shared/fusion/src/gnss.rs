@@ -30,6 +30,10 @@
 //! near zero, as it is, instead of as the sum of two independent σ. Without a rest, the two-fix
 //! track above (fast enough vehicles only).
 //!
+//! A caller that knows the state (KF-GINS starts from its configured initial state and σ)
+//! starts the filter there instead (`GnssNavigator::start_at`); `ldvnav study gnss
+//! --true-start` compares the two starts.
+//!
 //! # Fixes at their own stamps
 //! A fix stamped between two IMU epochs splits the increment that spans it (`stamps::Pacer`,
 //! linear shares of Δθ, Δv), so the update sees the state at the fix's instant; solutions stay
