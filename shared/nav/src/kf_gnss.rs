@@ -127,17 +127,24 @@ fn transition_top(fd: &SMatrix<f64, 9, NG>) -> SMatrix<f64, 9, NG> {
 }
 
 /// M ← Φ M Φᵀ for Φ = [R; 0 I] (`r` its top nine rows), in place: Φ M differs from M in the
-/// top rows only (R M), and (Φ M) Φᵀ from Φ M in the left nine columns only ((Φ M) Rᵀ), so the
-/// product costs 2 · 9 · 23² multiply-adds instead of 2 · 23³, each sum over the dense
-/// product's terms in its order (the identity part contributes its one element exactly). The
-/// bottom-right block is M's own.
+/// top rows only (R M), and (Φ M) Φᵀ from Φ M in the left nine columns only ((Φ M) Rᵀ). Of
+/// those, the bottom rows M_b Rᵀ are (R M_:,b)ᵀ, the top rows' right columns transposed, term
+/// for term, when M's bottom rows are its right columns transposed bit for bit, as the
+/// filter's P is (`enforce_health` symmetrises it, and Qc's blocks off the navigation states
+/// are diagonal). So the product costs 9 · 23² + 9² · 23 multiply-adds instead of 2 · 23³, each
+/// sum over the dense product's terms in its order (the identity part contributes its one
+/// element exactly), and the bottom-right block is M's own.
 fn propagate(r: &SMatrix<f64, 9, NG>, m: &mut Mat) {
     const NB: usize = NG - 9;
+    debug_assert!(
+        (9..NG).all(|i| (0..NG).all(|k| m[(i, k)].to_bits() == m[(k, i)].to_bits())),
+        "propagate: M's bottom rows are not its right columns transposed"
+    );
     let m_ref: &Mat = m;
     let top: SMatrix<f64, 9, NG> = r * m_ref;
     let rt = r.transpose();
     let left_top: SMatrix<f64, 9, 9> = top * rt;
-    let left_bottom: SMatrix<f64, NB, 9> = m.fixed_rows::<NB>(9) * rt;
+    let left_bottom: SMatrix<f64, NB, 9> = top.fixed_columns::<NB>(9).transpose();
     m.fixed_view_mut::<9, NB>(0, 9)
         .copy_from(&top.fixed_columns::<NB>(9));
     m.fixed_view_mut::<9, 9>(0, 0).copy_from(&left_top);
