@@ -259,7 +259,8 @@ fn max_error(d: &Data, nav: &[NavSolution]) -> f64 {
 }
 
 /// The beam-level configuration from the smoke sheet, told the IMU triad's error σ that the
-/// scenario draws from (the sheet gives none, and its aligner figures were measured so).
+/// scenario draws from (the sheet gives the same figures; this keeps the tests on the
+/// scenario's own if either changes).
 fn beam_cfg(sc: &Scenario) -> FusionConfig {
     let mut c = sensors().to_config(Mode::LdvBeam, sc.start.pos, &CalibrationFile::default());
     c.imu.gyro_scale_factor = sc.imu.gyro_scale_factor;
@@ -749,8 +750,16 @@ fn gnss_aiding_with_lever_arm_bounds_the_position() {
 fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
     use ldvnav_fusion::{Fusion, run_streams};
     // Measured (seed: beam-level max, paper 2-D max [m]): the ratio below holds with a wide
-    // margin (the beam filter is 5–8× better), so each is bounded on its own as well.
-    let measured = [(1, 4.25, 33.32), (2, 3.63, 17.74), (3, 1.97, 15.34)];
+    // margin (the beam filter is 3–11× better), so each is bounded on its own as well. With
+    // the smoke sheet's IMU triad errors (what the scenario simulates; before it named none:
+    // 4.25 / 3.63 / 1.97 and 33.32 / 17.74 / 15.34 m) the aligner fits the gyros' yaw coupling
+    // and the gravity terms and hands over an honest heading σ (≈ 1.4°; `ldvnav study align`
+    // on the smoke route, NEES 3.75 over 15 cases against 4.94 before), and the beam filter
+    // runs its yaw-coupling states. Seed 3 had been the lucky draw of the three: its 3.59 m
+    // is the other seeds' 3.7–4.8 m, and the paper filter, whose heading the 60 s window sets
+    // (unobservable after it: a heading error turns the SINS and the LDV velocity alike),
+    // follows that hand-over heading: 43.9 / 11.2 / 40.0 m.
+    let measured = [(1, 4.77, 43.89), (2, 3.74, 11.15), (3, 3.59, 39.95)];
     for (seed, beam_m, paper_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let run_mode = |mode: Mode| {

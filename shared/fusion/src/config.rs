@@ -570,10 +570,6 @@ pub struct LdvSpec {
     pub mounting: Euler,
     /// Stamp minus measurement instant [ns] (`ldv.latency_s`).
     pub latency_ns: u64,
-    /// Whether a calibration file gave `scale_factor` and the mounting heading. Without one
-    /// they are the nominal 1 and 0, known only to the installation priors of `[beam]`, and
-    /// the paper's filters, which estimate neither, count those priors as measurement noise.
-    pub calibrated: bool,
 }
 
 /// Alignment settings in SI.
@@ -933,7 +929,6 @@ impl SensorFile {
                     yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
                 },
                 latency_ns: (self.ldv.latency_s * 1e9).round() as u64,
-                calibrated: *cal != CalibrationFile::default(),
             },
             align: AlignSpec {
                 window_s: self.align.window_s,

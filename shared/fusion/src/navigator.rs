@@ -879,23 +879,5 @@ fn ldv_covariance(cfg: &FusionConfig, c_bl: &Matrix3<f64>, s: &LdvDoppler) -> Ma
             r_l[(2, 1)] += c;
         }
     }
-    if !cfg.ldv.calibrated {
-        // No calibration file: the scale factor and the mounting are the nominal ones, each
-        // off by up to its installation prior (`[beam]`: 0.2 %, 0.4° pitch, 0.6° heading). The
-        // 15-state filter has no state for them, so each is a velocity error along its own
-        // LDV axis proportional to the speed: v k forward, v θ vertical and v ψ lateral (the
-        // lateral velocity a 2-D LDV never measures; ψ is what the attitude-coupled eq 27
-        // otherwise takes for a heading error within seconds, 0.087 m/s at 36 km/h and 0.5°).
-        // Counted as noise of each sample, the filter no longer turns them into a heading σ
-        // of hundredths of a degree.
-        let v_f = match cfg.mode {
-            Mode::Ldv1d => lam / (2.0 * ca) * s.doppler_fwd_hz.abs(),
-            _ => (lam / (4.0 * ca) * (s.doppler_fwd_hz + s.doppler_bwd_hz)).abs(),
-        };
-        let b = &cfg.beam;
-        r_l[(0, 0)] += (v_f * b.mount_sigma_rad[1]).powi(2);
-        r_l[(1, 1)] += (v_f * b.scale_sigma).powi(2);
-        r_l[(2, 2)] += (v_f * b.mount_sigma_rad[0]).powi(2);
-    }
     c_bl * r_l * c_bl.transpose()
 }

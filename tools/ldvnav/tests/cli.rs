@@ -175,15 +175,19 @@ fn smoke_replica_orders_the_modes() {
         err[0], err[1], err[2]
     );
     // Each mode against its own figure (noise seed 3, the smoke sheet's 60 s window): pure
-    // SINS 29.9 m (limited over a few minutes by the window's heading, like the aided modes),
-    // 1-D 110.9 m (the forward beam's jolt error, eq 7), 2-D 31.8 m. The run is deterministic,
+    // SINS 48.2 m (limited over a few minutes by the window's heading, like the aided modes),
+    // 1-D 117.5 m (the forward beam's jolt error, eq 7), 2-D 42.1 m. (Before the sheet named
+    // the IMU triad's scale factors and non-orthogonality: 29.9, 110.9, 31.8 m. With them the
+    // aligner fits the gyros' yaw coupling and the gravity terms, and its heading at the
+    // hand-over moves, vehicle 1 on this route from ≈ −0.9° to ≈ −1.4° (`ldvnav study align`),
+    // within its σ of ≈ 1.4°: pure SINS and 2-D, both heading-limited, move together.) The run is deterministic,
     // so the band is for another machine's floating point and small retuning: within 1.5× of
     // the figure either way. Above it is a regression; far below it the evaluation is not
     // measuring what it should (a solution compared with itself, a truth read as the nav).
     for (name, e, measured) in [
-        ("pure SINS", err[0], 29.9),
-        ("1-D", err[1], 110.9),
-        ("2-D", err[2], 31.8),
+        ("pure SINS", err[0], 48.2),
+        ("1-D", err[1], 117.5),
+        ("2-D", err[2], 42.1),
     ] {
         assert!(
             (measured / 1.5..=measured * 1.5).contains(&e),
@@ -234,10 +238,10 @@ fn beam_mode_runs_forward_and_smoothed() {
         err[1],
         err[0]
     );
-    // The figures themselves (measured: forward 2.41 m, smoothed 0.20 m on the same
+    // The figures themselves (measured: forward 2.86 m, smoothed 0.22 m on the same
     // deterministic drive as above), 1.5× plus 5 cm: what the ordering alone would let through
     // is both getting worse together, e.g. back to the paper 2-D filter's 31.8 m.
-    for (name, e, measured) in [("forward", err[0], 2.41), ("smoothed", err[1], 0.20)] {
+    for (name, e, measured) in [("forward", err[0], 2.86), ("smoothed", err[1], 0.22)] {
         assert!(
             e < 1.5 * measured + 0.05,
             "beam-level {name}: {e} m, measured {measured} m"
