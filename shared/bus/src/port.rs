@@ -167,10 +167,18 @@ const LOSSLESS_ATTACH_TIMEOUT: Duration = Duration::from_secs(10);
 fn backpressure_wait(
     info: &iceoryx2::port::BackpressureInfo,
 ) -> iceoryx2::port::BackpressureAction {
-    let us = (BACKPRESSURE_SLEEP_MIN_US << info.retries.min(8)).min(BACKPRESSURE_SLEEP_MAX_US);
-    // EINTR (a signal) ends the sleep early: the send retries at once.
-    let _ = rustix::thread::nanosleep(&crate::timespec(Duration::from_micros(us)));
+    backoff_sleep(info.retries);
     iceoryx2::port::BackpressureAction::Retry
+}
+
+/// The lossless publisher's wait before its `retries`-th retry (50 µs doubling up to 1 ms);
+/// what it slept. EINTR (a signal) ends the sleep early: the send retries at once.
+fn backoff_sleep(retries: u64) -> Duration {
+    let d = Duration::from_micros(
+        (BACKPRESSURE_SLEEP_MIN_US << retries.min(8)).min(BACKPRESSURE_SLEEP_MAX_US),
+    );
+    let _ = rustix::thread::nanosleep(&crate::timespec(d));
+    d
 }
 
 /// Subscriber buffer [slices] of a lossless consumer of `T` ([`crate::catalogue::Qos`]).
@@ -285,7 +293,7 @@ impl<T: Topic> Pub<T> {
     /// with `RetryUntilDelivered`. A subscriber that already has the slice sees it twice; the
     /// consumer's input drops such a repeat ([`crate::input`], `duplicates`).
     fn publish(&mut self, values: &[T::Payload]) -> Result<(), BusError> {
-        let mut retries = 0u32;
+        let mut retries = 0u64;
         let mut waited = Duration::ZERO;
         loop {
             let sample = self
@@ -313,9 +321,7 @@ impl<T: Topic> Pub<T> {
                 );
                 break;
             }
-            let us = (BACKPRESSURE_SLEEP_MIN_US << retries.min(8)).min(BACKPRESSURE_SLEEP_MAX_US);
-            let _ = rustix::thread::nanosleep(&crate::timespec(Duration::from_micros(us)));
-            waited += Duration::from_micros(us);
+            waited += backoff_sleep(retries);
             retries += 1;
         }
         if self.delivery == Delivery::Lossless && self.unnotified >= self.notify_every {
