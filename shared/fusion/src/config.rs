@@ -570,6 +570,11 @@ pub struct LdvSpec {
     pub mounting: Euler,
     /// Stamp minus measurement instant [ns] (`ldv.latency_s`).
     pub latency_ns: u64,
+    /// Mode `ldv2d` estimates the LDV's scale, mounting pitch and mounting heading errors as
+    /// filter states (18 instead of eq 25's 15): set where no calibration file (eq 28–29) was
+    /// given, so the installation is only the sheet's nominal one. With a calibration the
+    /// filter is the paper's.
+    pub installation_states: bool,
 }
 
 /// Alignment settings in SI.
@@ -929,6 +934,7 @@ impl SensorFile {
                     yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
                 },
                 latency_ns: (self.ldv.latency_s * 1e9).round() as u64,
+                installation_states: mode == Mode::Ldv2d && *cal == CalibrationFile::default(),
             },
             align: AlignSpec {
                 window_s: self.align.window_s,

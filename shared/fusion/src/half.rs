@@ -14,6 +14,8 @@ use crate::{Counters, FusionConfig, FusionError, Navigator, Outputs, SampleError
 pub enum NavHalf {
     /// Paper modes.
     Velocity(Box<Navigator>),
+    /// Mode `ldv2d` with the LDV's installation errors as states (no calibration file).
+    VelocityOnline(Box<Navigator<{ ldvnav_nav::kf_beam::NL }>>),
     /// Mode `ldv-beam`.
     Beam(Box<BeamNavigator>),
     /// Mode `gnss-ins` (no LDV, aligned from GNSS).
@@ -28,6 +30,9 @@ impl NavHalf {
                 NavHalf::Beam(Box::new(BeamNavigator::new(cfg, smoothing)?))
             }
             crate::Mode::GnssIns => NavHalf::Gnss(Box::new(crate::gnss::GnssNavigator::new(cfg)?)),
+            _ if cfg.ldv.installation_states => {
+                NavHalf::VelocityOnline(Box::new(Navigator::new(cfg)?))
+            }
             _ => NavHalf::Velocity(Box::new(Navigator::new(cfg)?)),
         })
     }
@@ -44,6 +49,7 @@ impl NavHalf {
         let a = complete_of(align)?;
         match self {
             NavHalf::Velocity(n) => n.start(a),
+            NavHalf::VelocityOnline(n) => n.start(a),
             NavHalf::Beam(n) => n.start(align, out, rejected),
             // Aligns itself from GNSS: an LDV alignment is not its start.
             NavHalf::Gnss(_) => Ok(()),
@@ -54,6 +60,7 @@ impl NavHalf {
     pub fn snapshot(&self) -> Option<crate::Snapshot> {
         match self {
             NavHalf::Velocity(n) => n.snapshot(),
+            NavHalf::VelocityOnline(n) => n.snapshot(),
             NavHalf::Beam(n) => n.snapshot(),
             NavHalf::Gnss(_) => None,
         }
@@ -63,6 +70,7 @@ impl NavHalf {
     pub fn resume(&mut self, s: &crate::Snapshot) -> Result<(), StartError> {
         match self {
             NavHalf::Velocity(n) => n.resume(s),
+            NavHalf::VelocityOnline(n) => n.resume(s),
             NavHalf::Beam(n) => n.resume(s),
             NavHalf::Gnss(_) => Err(StartError::NotComplete {
                 seq: s.nav_seq,
@@ -80,7 +88,7 @@ impl NavHalf {
     #[allow(missing_docs)]
     pub fn beam(&mut self) -> Option<&mut BeamNavigator> {
         match self {
-            NavHalf::Velocity(_) | NavHalf::Gnss(_) => None,
+            NavHalf::Velocity(_) | NavHalf::VelocityOnline(_) | NavHalf::Gnss(_) => None,
             NavHalf::Beam(n) => Some(n),
         }
     }
@@ -91,6 +99,7 @@ impl NavHalf {
     fn sink(&self) -> &dyn SampleSink {
         match self {
             NavHalf::Velocity(n) => n.as_ref(),
+            NavHalf::VelocityOnline(n) => n.as_ref(),
             NavHalf::Beam(n) => n.as_ref(),
             NavHalf::Gnss(n) => n.as_ref(),
         }
@@ -99,6 +108,7 @@ impl NavHalf {
     fn sink_mut(&mut self) -> &mut dyn SampleSink {
         match self {
             NavHalf::Velocity(n) => n.as_mut(),
+            NavHalf::VelocityOnline(n) => n.as_mut(),
             NavHalf::Beam(n) => n.as_mut(),
             NavHalf::Gnss(n) => n.as_mut(),
         }

@@ -10,14 +10,17 @@
 use ldvnav_nav::attitude::{quat_from_array, quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_nav::kf::{self, ErrorStateKf, FilterError, Gate, Kf};
+use ldvnav_nav::attitude::Euler;
+use ldvnav_nav::kf::{self, ErrorStateKf, FilterError, Gate};
+use ldvnav_nav::kf_beam::{self, aug};
+use ldvnav_nav::ldv;
 use ldvnav_nav::mech::{Mechanization, VerticalChannel, VerticalChannelError};
 use ldvnav_nav::state::{Increment, NavState};
 use ldvnav_samples::{
     AlignmentSolution, FilterStatus, ImuIncrement, LdvDoppler, NavSolution, align_phase,
     filter_decision, nav_health, nav_mode,
 };
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, SMatrix, Vector3};
 use thiserror::Error;
 
 use crate::SampleSink;
@@ -98,9 +101,12 @@ pub(crate) fn complete_of(align: &[AlignmentSolution]) -> Result<&AlignmentSolut
         })
 }
 
-struct Navigating {
+struct Navigating<const S: usize> {
     mech: Mechanization,
-    kf: Kf,
+    kf: ErrorStateKf<S>,
+    /// The LDV installation the measurements are read with: the configured one, and with the
+    /// installation states (`S` = [`kf_beam::NL`]) the filter's running estimate of it.
+    ldv: Installation,
     dr: DeadReckoner,
     gate: Option<Gate>,
     last_ldv_ns: u64,
@@ -110,6 +116,14 @@ struct Navigating {
     resumed_until_ns: u64,
     /// IMU gaps (`crate::gap`).
     gap: GapBridge,
+}
+
+/// The LDV scale error k̂ (a reading is (1 + k̂) times what the configured scale gives) and
+/// mounting C_l^b the measurements are read with.
+#[derive(Debug, Clone, Copy)]
+struct Installation {
+    scale: f64,
+    mounting: Euler,
 }
 
 /// How long solutions after a resume carry `RESUMED` [ns]: long enough for a 1 Hz status
@@ -203,14 +217,17 @@ impl Snapshot {
 /// little is known after the outage.
 const OUTAGE_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 
-/// See the module documentation.
-pub struct Navigator {
+/// See the module documentation. `S` is the filter's state count: the 15 of eq (25) (the
+/// paper's filter, the default), or [`kf_beam::NL`] = 18 with the LDV's scale, mounting pitch
+/// and mounting heading errors as states (mode `ldv2d` without an offline calibration,
+/// [`crate::LdvSpec::installation_states`]).
+pub struct Navigator<const S: usize = { kf::N }> {
     cfg: FusionConfig,
     fe: Frontend,
     /// Puts the input in measurement-instant order (`stamps`); LDV steps carry the screened
     /// sample and its reading.
     pacer: Pacer<(LdvDoppler, LdvReading)>,
-    nav: Option<Box<Navigating>>,
+    nav: Option<Box<Navigating<S>>>,
     nav_seq: u64,
     status_seq: u64,
     /// Consecutive LDV updates the χ² gate refused.
@@ -219,10 +236,10 @@ pub struct Navigator {
     covariance_repairs: u64,
 }
 
-impl Navigator {
+impl<const S: usize> Navigator<S> {
     /// A navigator waiting for its hand-over.
     pub fn new(cfg: FusionConfig) -> Result<Self, FusionError> {
-        Kf::new(kf_config(&cfg), &cfg.start).map_err(FusionError::Filter)?;
+        new_kf::<S>(&cfg, kf_config(&cfg), &cfg.start).map_err(FusionError::Filter)?;
         Ok(Self {
             fe: Frontend::new(&cfg),
             pacer: paced(&cfg),
@@ -293,7 +310,8 @@ impl Navigator {
             self.cfg.align.position_sigma_m,
             self.cfg.align.position_sigma_m,
         ));
-        let kf = Kf::new(kfc, &pos).map_err(|source| StartError::Filter { seq: a.seq, source })?;
+        let kf = new_kf::<S>(&self.cfg, kfc, &pos)
+            .map_err(|source| StartError::Filter { seq: a.seq, source })?;
         let gate = (self.cfg.gate_chi2 > 0.0).then_some(Gate {
             vector_max_nis: Some(self.cfg.gate_chi2),
             component_max_nis: None,
@@ -301,6 +319,7 @@ impl Navigator {
         self.nav = Some(Box::new(Navigating {
             mech,
             kf,
+            ldv: self.configured_installation(),
             dr: DeadReckoner::new(pos, a.t_ns),
             gate,
             last_ldv_ns: a.t_ns,
@@ -321,8 +340,25 @@ impl Navigator {
             &n.kf.checkpoint(),
             &n.dr.position(),
             [self.nav_seq, self.status_seq],
-            None,
+            (S == kf_beam::NL).then_some([
+                n.ldv.scale,
+                n.ldv.mounting.pitch_rad,
+                n.ldv.mounting.yaw_rad,
+            ]),
         ))
+        .map(|mut snap| {
+            // The capture's yaw-rate coupling belongs to the beam-level filter: none here.
+            snap.gyro_z_coupling = None;
+            snap
+        })
+    }
+
+    /// The installation of the configuration: no scale error beyond the configured scale.
+    fn configured_installation(&self) -> Installation {
+        Installation {
+            scale: 0.0,
+            mounting: self.cfg.ldv.mounting,
+        }
     }
 
     /// Resumes navigation from a snapshot instead of waiting for an alignment (a restarted
@@ -337,8 +373,12 @@ impl Navigator {
             seq: s.nav_seq,
             why: why.to_string(),
         };
-        if s.p.len() != kf::N * kf::N || s.ldv_calibration.is_some() {
-            return Err(invalid("not a 15-state snapshot (a beam-level filter's?)"));
+        if s.p.len() != S * S || s.ldv_calibration.is_some() != (S == kf_beam::NL) {
+            return Err(invalid(if S == kf::N {
+                "not a 15-state snapshot (a beam-level filter's, or one with LDV installation states?)"
+            } else {
+                "not a snapshot of the 2-D filter with LDV installation states"
+            }));
         }
         let pos = Geodetic {
             lat_rad: s.pos[0],
@@ -355,7 +395,7 @@ impl Navigator {
             seq: s.nav_seq,
             source,
         };
-        let mut kf = Kf::new(kf_config(&self.cfg), &pos).map_err(filter_refused)?;
+        let mut kf = new_kf::<S>(&self.cfg, kf_config(&self.cfg), &pos).map_err(filter_refused)?;
         kf.restore(&s.checkpoint()).map_err(filter_refused)?;
         let dr_pos = s.dr_position();
         let mut mech = Mechanization::new(state);
@@ -369,9 +409,21 @@ impl Navigator {
                 source,
             })?;
         }
+        let ldv = match s.ldv_calibration {
+            Some([scale, pitch_rad, yaw_rad]) => Installation {
+                scale,
+                mounting: Euler {
+                    pitch_rad,
+                    yaw_rad,
+                    ..self.cfg.ldv.mounting
+                },
+            },
+            None => self.configured_installation(),
+        };
         self.nav = Some(Box::new(Navigating {
             mech,
             kf,
+            ldv,
             dr: DeadReckoner::new(dr_pos, s.t_ns),
             gate: (self.cfg.gate_chi2 > 0.0).then_some(Gate {
                 vector_max_nis: Some(self.cfg.gate_chi2),
@@ -503,13 +555,23 @@ impl Navigator {
         }
         let st = *n.mech.state();
         let c_nb = st.q_nb.to_rotation_matrix().into_inner();
+        let online = S == kf_beam::NL;
+        let w_nb = kf::omega_nb_body(&(rate_b - n.kf.gyro_bias()), &c_nb, &st.pos, &st.vel_enu);
         let v_b = if standstill {
             Vector3::zeros()
+        } else if online {
+            // Read with the estimated installation (dead reckoning uses it too).
+            ldv::imu_body_velocity(
+                &(v_l / (1.0 + n.ldv.scale)),
+                &ldv::mounting_dcm(&n.ldv.mounting),
+                &w_nb,
+                &self.cfg.ldv.lever_arm_b,
+                ldv::MEASURED_AXES_2D,
+            )
         } else {
-            let w_nb = kf::omega_nb_body(&(rate_b - n.kf.gyro_bias()), &c_nb, &st.pos, &st.vel_enu);
             self.fe.imu_velocity_b(&self.cfg, &v_l, &w_nb)
         };
-        let r_b = ldv_covariance(&self.cfg, &self.fe.c_bl, s);
+        let r_l = ldv_covariance_l(&self.cfg, s);
         let aided = self.cfg.mode != Mode::PureSins;
         let gate_off = self.gated_in_a_row >= MAX_GATED_IN_A_ROW;
         let Some(n) = self.nav.as_deref_mut() else {
@@ -536,12 +598,32 @@ impl Navigator {
             return Ok(());
         }
         let gate = if gate_off { None } else { n.gate };
-        let r =
+        let update = if online && !standstill {
+            // Eq (27) in the LDV frame with the installation states (`kf_beam::velocity_2d_rows`).
+            let (pred, h_nb) = kf_beam::velocity_2d_rows(
+                &c_nb,
+                &st.vel_enu,
+                &w_nb,
+                &self.cfg.ldv.lever_arm_b,
+                n.ldv.scale,
+                &n.ldv.mounting,
+            );
+            let z = pred - Vector3::new(0.0, v_l.y, v_l.z);
+            let h = SMatrix::<f64, 3, S>::from_fn(|r, c| h_nb[(r, c)]);
+            n.kf.update(&z, &h, &r_l, gate.as_ref())
+        } else {
+            let c_bl = if online {
+                ldv::mounting_dcm(&n.ldv.mounting)
+            } else {
+                self.fe.c_bl
+            };
+            let r_b = c_bl * r_l * c_bl.transpose();
             n.kf.update_velocity(&st, &c_nb, &v_b, &r_b, gate.as_ref())
-                .map_err(|e| {
-                    self.fe.counters.ldv_rejected += 1;
-                    ldv_error(s, e)
-                })?;
+        };
+        let r = update.map_err(|e| {
+            self.fe.counters.ldv_rejected += 1;
+            ldv_error(s, e)
+        })?;
         let in_gap = n.gap.health(t_ns) != 0;
         let mut status = FilterStatus {
             t_ns,
@@ -564,7 +646,12 @@ impl Navigator {
         if r.applied {
             self.gated_in_a_row = 0;
             let mut corrected = st;
-            n.kf.feedback(&mut corrected);
+            let x = n.kf.feedback(&mut corrected);
+            if online {
+                n.ldv.scale -= x[aug::SCALE];
+                n.ldv.mounting.pitch_rad -= x[aug::MOUNT_PITCH];
+                n.ldv.mounting.yaw_rad -= x[aug::MOUNT_HEADING];
+            }
             *n.mech.state_mut() = corrected;
         } else {
             self.ldv_gated += 1;
@@ -615,7 +702,7 @@ impl Navigator {
     }
 }
 
-impl SampleSink for Navigator {
+impl<const S: usize> SampleSink for Navigator<S> {
     /// True once started.
     fn is_navigating(&self) -> bool {
         self.nav.is_some()
@@ -742,7 +829,9 @@ fn mode_code(mode: Mode) -> u32 {
 }
 
 /// Health bits of a navigating pipeline.
-fn health_bits(n: &Navigating, mode: Mode, last_ldv_ns: Option<u64>, input_health: u32) -> u32 {
+fn health_bits<const S: usize>(
+    n: &Navigating<S>,
+    mode: Mode, last_ldv_ns: Option<u64>, input_health: u32) -> u32 {
     let mut h = input_health | n.gap.health(n.mech.state().t_ns);
     if n.mech.state().t_ns < n.resumed_until_ns {
         h |= nav_health::RESUMED;
@@ -763,7 +852,9 @@ fn health_bits(n: &Navigating, mode: Mode, last_ldv_ns: Option<u64>, input_healt
     h
 }
 
-fn nav_solution(n: &Navigating, st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
+fn nav_solution<const S: usize>(
+    n: &Navigating<S>,
+    st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
     let est = FilterEstimates {
         sigmas: n
             .kf
@@ -855,11 +946,11 @@ pub fn whole_drive(align: &[AlignmentSolution], nav: &[NavSolution]) -> Vec<NavS
     v
 }
 
-/// Body-frame covariance of the LDV velocity of one sample, from the spec sheet's per-beam
-/// relative noise propagated through eq (4)–(5) (or eq 6), plus the configured floor for
-/// unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
+/// LDV-frame covariance of the LDV velocity of one sample (the body frame's is
+/// C_l^b R_l C_b^l), from the spec sheet's per-beam relative noise propagated through
+/// eq (4)–(5) (or eq 6), plus the configured floor for unmodelled effects on every axis (in 1-D mode that floor is all the filter is told about the
 /// vertical jolt the forward beam mistakes for speed — as in the paper).
-fn ldv_covariance(cfg: &FusionConfig, c_bl: &Matrix3<f64>, s: &LdvDoppler) -> Matrix3<f64> {
+fn ldv_covariance_l(cfg: &FusionConfig, s: &LdvDoppler) -> Matrix3<f64> {
     let g = &cfg.ldv.geometry;
     let (sa, ca) = g.inclination_rad.sin_cos();
     let lam = g.wavelength_m;
@@ -883,7 +974,33 @@ fn ldv_covariance(cfg: &FusionConfig, c_bl: &Matrix3<f64>, s: &LdvDoppler) -> Ma
             r_l[(2, 1)] += c;
         }
     }
-    c_bl * r_l * c_bl.transpose()
+    r_l
+}
+
+/// The filter of a navigator with `S` states: the 15 of eq (25), or with the LDV's
+/// installation errors after them (σ and walks of the sheet's `[beam]` installation priors,
+/// as the beam-level filter starts from).
+fn new_kf<const S: usize>(
+    cfg: &FusionConfig,
+    kfc: kf::KfConfig,
+    pos: &Geodetic,
+) -> Result<ErrorStateKf<S>, FilterError> {
+    let b = &cfg.beam;
+    let sigma0 = [b.scale_sigma, b.mount_sigma_rad[0], b.mount_sigma_rad[1]];
+    let walk = [
+        b.scale_rw_per_sqrt_s,
+        b.mount_rw_rad_per_sqrt_s,
+        b.mount_rw_rad_per_sqrt_s,
+    ];
+    match S {
+        kf::N => ErrorStateKf::<S>::augmented(kfc, pos, &[], &[]),
+        kf_beam::NL => ErrorStateKf::<S>::augmented(kfc, pos, &sigma0, &walk),
+        _ => Err(FilterError::Config(format!(
+            "a velocity navigator has {} or {} states, not {S}",
+            kf::N,
+            kf_beam::NL
+        ))),
+    }
 }
 
 /// The start position σ [m] of a navigator handed `a`: `known_m` where the window started at

@@ -998,11 +998,12 @@ impl<const S: usize> ErrorStateKf<S> {
     }
 }
 
-impl Kf {
+impl<const S: usize> ErrorStateKf<S> {
     /// LDV velocity update, eq (27): z = v_INS^n − Ĉ_b^n v_LDV^b with H from the configured
-    /// [`VelocityModel`]. `v_ldv_b` is the LDV velocity already transformed to the IMU body
-    /// frame and lever-arm compensated ([`ldv_body_velocity`]); `r_b` its covariance in the
-    /// body frame [(m/s)²], rotated here to R^n = Ĉ R_b Ĉᵀ.
+    /// [`VelocityModel`] (zero over any augmented states). `v_ldv_b` is the LDV velocity
+    /// already transformed to the IMU body frame and lever-arm compensated
+    /// ([`ldv_body_velocity`]); `r_b` its covariance in the body frame [(m/s)²], rotated here to
+    /// R^n = Ĉ R_b Ĉᵀ.
     pub fn update_velocity(
         &mut self,
         state: &NavState,
@@ -1018,7 +1019,10 @@ impl Kf {
             v_ldv_b.as_slice(),
         )?;
         check_finite("LDV velocity covariance R_b", r_b.as_slice())?;
-        let (z, h) = velocity_measurement(self.cfg.velocity_model, &state.vel_enu, c_nb, v_ldv_b);
+        let (z, h15) =
+            velocity_measurement(self.cfg.velocity_model, &state.vel_enu, c_nb, v_ldv_b);
+        let mut h = SMatrix::<f64, 3, S>::zeros();
+        h.fixed_columns_mut::<N>(0).copy_from(&h15);
         let r_n = sym(&(c_nb * r_b * c_nb.transpose()));
         self.update(&z, &h, &r_n, gate)
     }

@@ -355,6 +355,61 @@ pub fn beam_row(
     ((1.0 + scale) * along, h)
 }
 
+/// Number of states of the 2-D velocity filter with the LDV's installation errors (mode
+/// `ldv2d` without an offline calibration): the 15 of eq (25), then δk, δθ_m, δψ_m at the
+/// [`aug`] indices of the beam-level filter.
+pub const NL: usize = N + 3;
+
+/// Predicted LDV-frame velocity of mode `ldv2d` (x lateral, y forward, z up) and its H
+/// (3 × [`NB`]; the yaw-rate coupling columns are zero), for the nominal state, body rate
+/// ω_nb^b (bias-corrected), scale and mounting estimates.
+///
+/// Forward and vertical are what eq (4)–(5) turn the two beams into: the beams' point,
+/// (1 + k̂) Ĉ_b^l (Ĉ_n^b v̂^n + ω̂_nb^b × l^b), as for a beam. The lateral component is no
+/// measurement but the mode's no-side-slip assumption about the IMU point
+/// (`ldv::imu_body_velocity`): (Ĉ_b^l Ĉ_n^b v̂^n)_x, unscaled, as the beam-level filter's
+/// lateral constraint. With the installation errors as states this is eq (27) in the LDV
+/// frame: the residual a mounting heading leaves in the lateral velocity (v δψ_m) and the
+/// one a scale error leaves in the forward velocity (v δk) are no longer attitude errors.
+pub fn velocity_2d_rows(
+    c_nb: &Matrix3<f64>,
+    v_n: &Vector3<f64>,
+    omega_nb_b: &Vector3<f64>,
+    lever_b: &Vector3<f64>,
+    scale: f64,
+    mounting: &Euler,
+) -> (Vector3<f64>, SMatrix<f64, 3, NB>) {
+    let c_lb = mounting_dcm(mounting).transpose();
+    let v_b0 = c_nb.transpose() * v_n;
+    let v_pt = v_b0 + lever_arm_velocity(omega_nb_b, lever_b);
+    let u = c_lb * v_pt;
+    let lateral = (c_lb * v_b0).x;
+    let mut h = SMatrix::<f64, 3, NB>::zeros();
+    h.set_row(
+        0,
+        &l_frame_row(&Vector3::x(), 1.0, c_nb, v_n, &v_b0, mounting, None, 0.0),
+    );
+    for (row, e) in [(1, Vector3::y()), (2, Vector3::z())] {
+        h.set_row(
+            row,
+            &l_frame_row(
+                &e,
+                1.0 + scale,
+                c_nb,
+                v_n,
+                &v_pt,
+                mounting,
+                Some(lever_b),
+                e.dot(&u),
+            ),
+        );
+    }
+    (
+        Vector3::new(lateral, (1.0 + scale) * u.y, (1.0 + scale) * u.z),
+        h,
+    )
+}
+
 impl BeamFilter {
     /// A filter at `pos` with P₀ from `cfg` (the 15-state part as `Kf::new`).
     pub fn new(cfg: BeamConfig, pos: &Geodetic) -> Result<Self, FilterError> {
@@ -824,6 +879,67 @@ mod tests {
                     h[j]
                 );
             }
+        }
+    }
+
+    /// The 2-D rows of mode `ldv2d` with installation states against central differences.
+    #[test]
+    fn velocity_2d_rows_match_numerical_jacobian() {
+        let c_true = euler_to_dcm(&Euler {
+            pitch_rad: -0.02,
+            roll_rad: 0.03,
+            yaw_rad: -1.1,
+        });
+        let v_n = Vector3::new(7.0, -11.0, -0.4);
+        let w = Vector3::new(-0.04, 0.02, -0.3);
+        let lever = Vector3::new(0.05, -1.2, -0.4);
+        let k = -0.0021;
+        let mount = Euler {
+            pitch_rad: -0.003,
+            roll_rad: 0.001,
+            yaw_rad: 0.006,
+        };
+        let predict = |x: &SVector<f64, NB>| -> Vector3<f64> {
+            let phi = Vector3::new(x[0], x[1], x[2]);
+            let c = rotvec_to_quat(&-phi).to_rotation_matrix().into_inner() * c_true;
+            let v = v_n + Vector3::new(x[3], x[4], x[5]);
+            let wn = w + Vector3::new(x[9], x[10], x[11]);
+            let m = Euler {
+                pitch_rad: mount.pitch_rad + x[aug::MOUNT_PITCH],
+                yaw_rad: mount.yaw_rad + x[aug::MOUNT_HEADING],
+                ..mount
+            };
+            velocity_2d_rows(&c, &v, &wn, &lever, k + x[aug::SCALE], &m).0
+        };
+        let (u0, h) = velocity_2d_rows(&c_true, &v_n, &w, &lever, k, &mount);
+        // The prediction itself: forward and up at the beams' point, lateral at the IMU.
+        let c_lb = mounting_dcm(&mount).transpose();
+        let at_pt = c_lb * (c_true.transpose() * v_n + w.cross(&lever)) * (1.0 + k);
+        assert!((u0.y - at_pt.y).abs() < 1e-12 && (u0.z - at_pt.z).abs() < 1e-12);
+        assert!((u0.x - (c_lb * c_true.transpose() * v_n).x).abs() < 1e-12);
+        for j in (0..6).chain(9..12).chain(15..18) {
+            let step = match j {
+                0..=2 => 1e-5,
+                3..=5 => 1e-3,
+                9..=11 => 1e-4,
+                _ => 1e-5,
+            };
+            let mut x = SVector::<f64, NB>::zeros();
+            x[j] = step;
+            let num = (predict(&x) - predict(&-x)) / (2.0 * step);
+            for r in 0..3 {
+                let tol = 1e-6 * num[r].abs().max(1.0);
+                assert!(
+                    (num[r] - h[(r, j)]).abs() < tol,
+                    "row {r} state {j}: numeric {} vs H {}",
+                    num[r],
+                    h[(r, j)]
+                );
+            }
+        }
+        // Nothing else moves it: position, accelerometer bias and the coupling columns are 0.
+        for j in (6..9).chain(12..15).chain(18..NB) {
+            assert_eq!(h.column(j).norm(), 0.0, "state {j}");
         }
     }
 

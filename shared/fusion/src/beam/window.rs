@@ -57,7 +57,7 @@ impl BeamNavigator {
         }
         let a = complete_of(align)?;
         // Validates the hand-over exactly as the velocity navigator does.
-        Navigator::new(self.cfg)
+        Navigator::<{ ldvnav_nav::kf::N }>::new(self.cfg)
             .map_err(|source| StartError::Config { seq: a.seq, source })?
             .start(a)?;
         // The first track epoch the buffer still covers (all of them unless the window was
