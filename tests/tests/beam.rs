@@ -758,8 +758,12 @@ fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
     // runs its yaw-coupling states. Seed 3 had been the lucky draw of the three: its 3.59 m
     // is the other seeds' 3.7–4.8 m, and the paper filter, whose heading the 60 s window sets
     // (unobservable after it: a heading error turns the SINS and the LDV velocity alike),
-    // follows that hand-over heading: 43.9 / 11.2 / 40.0 m.
-    let measured = [(1, 4.77, 43.89), (2, 3.74, 11.15), (3, 3.59, 39.95)];
+    // followed that hand-over heading: 43.9 / 11.2 / 40.0 m. Since 24 Dec 2026 it estimates
+    // the uncalibrated LDV's scale and mounting as states (no calibration file: 18 states),
+    // which it had read as attitude error: 18.1 / 14.8 / 17.3 m, the rest the window's dead
+    // reckoning and hand-over heading (seed 2 had been the lucky draw: its heading error and
+    // the mounting's cancelled).
+    let measured = [(1, 4.77, 18.12), (2, 3.74, 14.84), (3, 3.59, 17.25)];
     for (seed, beam_m, paper_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let run_mode = |mode: Mode| {

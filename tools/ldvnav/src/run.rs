@@ -23,7 +23,9 @@ pub enum ModeArg {
     PureSins,
     /// Forward beam only (eq 6).
     Ldv1d,
-    /// Both beams (eq 4–5).
+    /// Both beams (eq 4–5), the paper's 15-state filter (eq 25–27) with a `--calibration`
+    /// (eq 28–29); without one the LDV's scale, mounting pitch and mounting heading errors
+    /// are estimated as three more states (the nominal installation is all that is known).
     Ldv2d,
     /// Beam-level filter with online LDV calibration (beyond the paper).
     LdvBeam,
@@ -125,6 +127,12 @@ pub fn main(a: RunArgs) -> Result<()> {
     let mode: Mode = a.mode.into();
     let start = start_of(&rec)?;
     let cfg = sensors.to_config(mode, start, &cal);
+    if cfg.ldv.installation_states {
+        eprintln!(
+            "ldv2d without --calibration: the LDV's scale and mounting errors are estimated \
+             as filter states (18); with an eq 28-29 calibration the paper's 15-state filter runs"
+        );
+    }
     let t = std::time::Instant::now();
     if a.smooth && !matches!(mode, Mode::LdvBeam | Mode::LdvGnss) {
         anyhow::bail!("--smooth needs --mode ldv-beam");
@@ -152,6 +160,10 @@ pub fn main(a: RunArgs) -> Result<()> {
                 .unwrap_or_else(|| "none".into()),
         ),
         ("scale_factor", cal.ldv.scale_factor_for(mode).to_string()),
+        (
+            "ldv_installation_states",
+            cfg.ldv.installation_states.to_string(),
+        ),
         (
             "mounting_heading_deg",
             cal.ldv.mounting_heading_deg.to_string(),

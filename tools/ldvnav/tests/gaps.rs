@@ -23,19 +23,23 @@ const BETWEEN_KILLS_NS: u64 = 500_000_000;
 /// Allowed growth of the maximum horizontal error over the intact file's [m] (issue 13).
 const MAX_EXTRA_ERROR_M: f64 = 5.0;
 
-/// The same for mode ldv2d (the paper's 15-state filter, eq 25–27, no calibration file) on the
-/// flipped recording [m]: not the issue's 5 m. Its attitude-coupled eq (27) reads the LDV's
-/// unestimated mounting heading (lateral body velocity v ψ) as a heading error, so within
-/// seconds of the hand-over its heading is ≈ 3° off with a σ of 0.05–0.07° (attitude NEES
-/// 2600–12 000 before any gap, with the smoke sheet's honest IMU triad too; counted as noise
-/// instead, the extra falls to ≤ 2.4 m but other vehicles' drives get far worse: RESULTS.md), and in the intact
-/// run the tilt error that heading drags along (the Earth-rate coupling of eq 26) moves it
-/// back by ≈ 0.05°/s; each lost chunk resets the tilt to the truth (0.1–0.5° off after it,
-/// σ 0.57°) and with it that motion. Measured over the smoke noise seeds 1–5 (RESULTS.md, IMU
-/// gaps): 16.2 / 13.3 / 18.7 / 11.0 / 19.6 m over the intact run (this test's drive is seed
-/// 3); the bound is the worst with 2.4 m of margin. It keeps what the bridge does hold: a gap
-/// integrated as one increment, or held at the last attitude, costs hundreds of metres.
-const LDV2D_MAX_EXTRA_ERROR_M: f64 = 22.0;
+/// The same for mode ldv2d (no calibration file: the paper's filter with the LDV's scale and
+/// mounting errors as three more states) on the flipped recording [m]: not the issue's 5 m on
+/// every drive. Its heading comes from the 60 s window (≈ 1.4° 1σ, ≈ 1.5° off on this vehicle)
+/// and is learnt after the hand-over from the accelerations; a gap in that stretch costs some of
+/// what was learnt (the tilt's σ grows by up to 0.57° over a bridged second), so the drive
+/// goes on longer with the hand-over's heading error. Measured over the smoke noise seeds 1–5
+/// (RESULTS.md, "ldv2d without a calibration file"): 10.66 / 6.57 / 5.07 / 5.47 / 1.15 m over
+/// the intact run (this test's drive is seed 3); the bound is the worst with 2.3 m of margin.
+/// Before the installation states (the LDV's mounting heading read as heading error):
+/// 16.2 / 13.3 / 18.7 / 11.0 / 19.6 m. It keeps what the bridge does hold: a gap integrated as
+/// one increment, or held at the last attitude, costs hundreds of metres.
+const LDV2D_MAX_EXTRA_ERROR_M: f64 = 13.0;
+
+/// The same for ldv2d and an IMU cut inside the alignment window [m]: the restarted window's
+/// heading (2.4° off after a cut 10 s into the window, 74 m driven) over the drive. Measured
+/// 15.4 / −12.3 / −4.2 m over the intact run for cuts at 10 / 30 / 50 s.
+const LDV2D_WINDOW_CUT_MAX_EXTRA_ERROR_M: f64 = 18.0;
 
 /// The same for the 2.5 s IMU cuts with the LDV on [m]: 20 of them leave the heading to the
 /// turn-rate model for 50 s of a 130 s stretch (σ ½ σ_α T² ≈ 0.5° a gap, as a random walk
@@ -216,8 +220,9 @@ fn cut_imu(input: &Path, out: &Path, cut: &[(u64, u64)]) {
 /// it) restarts the window; the track driven before the restart carries into the new window's
 /// start (`ldvnav_fusion`'s carry), so the hand-over says so (`align_status::POSITION_CARRIED`)
 /// and the navigation's maximum horizontal error over the whole drive stays within
-/// [`MAX_EXTRA_ERROR_M`] of the intact file's (ldv-beam) and [`LDV2D_MAX_EXTRA_ERROR_M`]
-/// (ldv2d, whose error is its 60 s window's heading error times the drive): the dead
+/// [`MAX_EXTRA_ERROR_M`] of the intact file's (ldv-beam) and
+/// [`LDV2D_WINDOW_CUT_MAX_EXTRA_ERROR_M`] (ldv2d, whose error is its window's heading error
+/// times the drive): the dead
 /// reckoning of the 100–550 m driven before the restart, not the distance itself, which a
 /// hand-over from the configured start was off by.
 #[test]
@@ -236,7 +241,7 @@ fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
     let mut cases = Vec::new();
     for (mode, extra_m) in [
         ("ldv-beam", MAX_EXTRA_ERROR_M),
-        ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
+        ("ldv2d", LDV2D_WINDOW_CUT_MAX_EXTRA_ERROR_M),
     ] {
         let base_nav = dir.join("base.mcap");
         navigate_in(mode, &drive, &base_nav);

@@ -306,10 +306,12 @@ fn live_run_stays_within_the_offline_error() {
     );
     assert!(col.navs.len() as f64 > 0.99 * offline.len() as f64);
     // The reference itself: the offline 2-D run of this drive and seed is deterministic,
-    // 44.33 m (printed above; the 60 s window's heading error over the 1.5 km drive, ≈ 1.4°
-    // 1σ since the smoke sheet names the IMU triad's errors, 33.74 m before: RESULTS.md, IMU
-    // gaps); 50 m leaves room for retuning, and the ratio below then bounds the live run too.
-    assert!(e_off < 50.0, "offline max error {e_off} m");
+    // 18.20 m (printed above; the 60 s window's dead reckoning and heading error over the
+    // 1.5 km drive, ≈ 1.4° 1σ; 44.33 m before the uncalibrated 2-D filter estimated the LDV's
+    // scale and mounting, 33.74 m before the smoke sheet named the IMU triad's errors:
+    // RESULTS.md); 25 m leaves room for retuning, and the ratio below then bounds the live
+    // run too.
+    assert!(e_off < 25.0, "offline max error {e_off} m");
     assert!(
         e_live <= 1.02 * e_off + 0.05,
         "live {e_live} m vs offline {e_off} m"
