@@ -7,10 +7,10 @@
 //! same samples up to and including the alignment's trigger sample starts in exactly the state
 //! the in-process one does. Its counters count from the hand-over.
 
+use ldvnav_nav::attitude::Euler;
 use ldvnav_nav::attitude::{quat_from_array, quat_to_array, quat_to_euler};
 use ldvnav_nav::dr::DeadReckoner;
 use ldvnav_nav::earth::Geodetic;
-use ldvnav_nav::attitude::Euler;
 use ldvnav_nav::kf::{self, ErrorStateKf, FilterError, Gate};
 use ldvnav_nav::kf_beam::{self, aug};
 use ldvnav_nav::ldv;
@@ -831,7 +831,10 @@ fn mode_code(mode: Mode) -> u32 {
 /// Health bits of a navigating pipeline.
 fn health_bits<const S: usize>(
     n: &Navigating<S>,
-    mode: Mode, last_ldv_ns: Option<u64>, input_health: u32) -> u32 {
+    mode: Mode,
+    last_ldv_ns: Option<u64>,
+    input_health: u32,
+) -> u32 {
     let mut h = input_health | n.gap.health(n.mech.state().t_ns);
     if n.mech.state().t_ns < n.resumed_until_ns {
         h |= nav_health::RESUMED;
@@ -854,7 +857,11 @@ fn health_bits<const S: usize>(
 
 fn nav_solution<const S: usize>(
     n: &Navigating<S>,
-    st: &NavState, mode: u32, health: u32, seq: u64) -> NavSolution {
+    st: &NavState,
+    mode: u32,
+    health: u32,
+    seq: u64,
+) -> NavSolution {
     let est = FilterEstimates {
         sigmas: n
             .kf

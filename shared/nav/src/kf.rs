@@ -1019,8 +1019,7 @@ impl<const S: usize> ErrorStateKf<S> {
             v_ldv_b.as_slice(),
         )?;
         check_finite("LDV velocity covariance R_b", r_b.as_slice())?;
-        let (z, h15) =
-            velocity_measurement(self.cfg.velocity_model, &state.vel_enu, c_nb, v_ldv_b);
+        let (z, h15) = velocity_measurement(self.cfg.velocity_model, &state.vel_enu, c_nb, v_ldv_b);
         let mut h = SMatrix::<f64, 3, S>::zeros();
         h.fixed_columns_mut::<N>(0).copy_from(&h15);
         let r_n = sym(&(c_nb * r_b * c_nb.transpose()));
