@@ -98,6 +98,20 @@ pub enum VelocityModelName {
     AttitudeCoupled,
 }
 
+/// When mode `ldv2d` estimates the LDV's scale, mounting pitch and mounting heading errors as
+/// three more filter states (`filter.ldv_installation_states`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InstallationStatesName {
+    /// Only without a calibration file (default): with one, the paper's 15-state filter.
+    #[default]
+    Uncalibrated,
+    /// Always, starting from the calibration file's scale and mounting heading when given.
+    Always,
+    /// Never: the paper's 15-state filter, calibrated or not.
+    Never,
+}
+
 /// `[imu]` of the sensor file: the spec sheet, not the simulated truth.
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -224,6 +238,9 @@ pub struct FilterToml {
     /// Extra velocity measurement noise for unmodelled effects (road texture, vibration), 1σ
     /// per axis [m/s].
     pub extra_velocity_noise_m_per_s: f64,
+    /// Mode ldv2d's LDV installation states (absent: `uncalibrated`).
+    #[serde(default)]
+    pub ldv_installation_states: InstallationStatesName,
 }
 
 /// `[beam]` of the sensor file: the beam-level filter (mode `ldv-beam`). Every key has the
@@ -571,9 +588,9 @@ pub struct LdvSpec {
     /// Stamp minus measurement instant [ns] (`ldv.latency_s`).
     pub latency_ns: u64,
     /// Mode `ldv2d` estimates the LDV's scale, mounting pitch and mounting heading errors as
-    /// filter states (18 instead of eq 25's 15): set where no calibration file (eq 28–29) was
-    /// given, so the installation is only the sheet's nominal one. With a calibration the
-    /// filter is the paper's.
+    /// filter states (18 instead of eq 25's 15): by default where no calibration file
+    /// (eq 28–29) was given, so the installation is only the sheet's nominal one; with a
+    /// calibration the filter is the paper's (`filter.ldv_installation_states`).
     pub installation_states: bool,
 }
 
@@ -934,7 +951,12 @@ impl SensorFile {
                     yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
                 },
                 latency_ns: (self.ldv.latency_s * 1e9).round() as u64,
-                installation_states: mode == Mode::Ldv2d && *cal == CalibrationFile::default(),
+                installation_states: mode == Mode::Ldv2d
+                    && match self.filter.ldv_installation_states {
+                        InstallationStatesName::Uncalibrated => *cal == CalibrationFile::default(),
+                        InstallationStatesName::Always => true,
+                        InstallationStatesName::Never => false,
+                    },
             },
             align: AlignSpec {
                 window_s: self.align.window_s,
@@ -1051,6 +1073,49 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gyro_bias_rad"), "{e}");
+    }
+
+    /// `filter.ldv_installation_states`: by default only mode ldv2d without a calibration
+    /// file estimates the installation; `always` and `never` override the calibration's say,
+    /// no other mode takes it, and an absent key is the default.
+    #[test]
+    fn ldv_installation_states_follow_the_key_and_the_calibration() {
+        let start = Geodetic::from_deg(28.2, 112.9, 50.0);
+        let none = CalibrationFile::default();
+        let mut cal = CalibrationFile::default();
+        cal.ldv.scale_factor = 1.0011;
+        let sheet = |v: &str| {
+            let line = "ldv_installation_states = \"uncalibrated\"";
+            assert!(PAPER_2018_SENSORS.contains(line));
+            SensorFile::parse_str("x.toml", &PAPER_2018_SENSORS.replace(line, v)).unwrap()
+        };
+        let on = |s: &SensorFile, mode, c| s.to_config(mode, start, c).ldv.installation_states;
+        for (key, uncal, calibrated) in [
+            ("", true, false),
+            ("ldv_installation_states = \"uncalibrated\"", true, false),
+            ("ldv_installation_states = \"always\"", true, true),
+            ("ldv_installation_states = \"never\"", false, false),
+        ] {
+            let s = sheet(key);
+            assert_eq!(on(&s, Mode::Ldv2d, &none), uncal, "{key}");
+            assert_eq!(on(&s, Mode::Ldv2d, &cal), calibrated, "{key}");
+            for m in [
+                Mode::PureSins,
+                Mode::Ldv1d,
+                Mode::LdvBeam,
+                Mode::GnssIns,
+                Mode::LdvGnss,
+            ] {
+                assert!(!on(&s, m, &none), "{key} {m:?}");
+            }
+        }
+        let e = SensorFile::parse_str(
+            "x.toml",
+            &PAPER_2018_SENSORS.replace("\"uncalibrated\"", "\"sometimes\""),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("sometimes"), "{e}");
     }
 
     /// `ldv.latency_s`: 0 when absent (and not written back then), converted to ns, and a

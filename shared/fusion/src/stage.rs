@@ -305,4 +305,53 @@ mod tests {
         let late = late.expect("a late start is reported");
         assert!(late.first_t_ns > late.trigger_t_ns, "{late:?}");
     }
+
+    /// Mode ldv2d without a calibration file snapshots its 18 states and the installation
+    /// estimate; a fresh navigator of the same kind resumes exactly that (its own snapshot
+    /// right after is the same), and the paper's 15-state filter refuses it and vice versa.
+    #[test]
+    fn an_installation_state_snapshot_resumes_only_its_own_kind() {
+        let (cfg, samples, align) = smoke(Mode::Ldv2d);
+        assert!(cfg.ldv.installation_states);
+        let mut stage = NavStage::new(NavHalf::new(cfg, false).unwrap(), 0);
+        let (mut out, mut rejected) = (Outputs::default(), Vec::new());
+        let mut next_align = 0;
+        for (k, s) in samples.iter().enumerate() {
+            out.clear();
+            stage.push(s, &mut out, &mut rejected);
+            while next_align < align.len() && align[next_align].0 <= k {
+                stage.push_align(&align[next_align].1, &mut out, &mut rejected);
+                next_align += 1;
+            }
+        }
+        let snap = stage.snapshot().expect("navigating at 110 s");
+        assert_eq!(snap.p.len(), 18 * 18);
+        assert_eq!(snap.gyro_z_coupling, None);
+        let cal = snap.ldv_calibration.expect("the installation estimate");
+        // 20 s of driving moved the estimate off the nominal installation (scale 0, mounting 0).
+        assert!(cal.iter().any(|x| x.abs() > 1e-5), "{cal:?}");
+        let mut again = NavHalf::new(cfg, false).unwrap();
+        again.resume(&snap).unwrap();
+        assert_eq!(again.snapshot().as_ref(), Some(&snap));
+        let mut paper_cfg = cfg;
+        paper_cfg.ldv.installation_states = false;
+        let mut paper = NavHalf::new(paper_cfg, false).unwrap();
+        assert!(matches!(
+            paper.resume(&snap),
+            Err(StartError::Invalid { .. })
+        ));
+        let mut paper_run = NavHalf::new(paper_cfg, false).unwrap();
+        let mut fifteen = snap.clone();
+        fifteen.p = vec![0.0; 15 * 15];
+        for i in 0..15 {
+            fifteen.p[i * 15 + i] = 1e-6;
+        }
+        fifteen.ldv_calibration = None;
+        paper_run.resume(&fifteen).unwrap();
+        let mut online = NavHalf::new(cfg, false).unwrap();
+        assert!(matches!(
+            online.resume(&fifteen),
+            Err(StartError::Invalid { .. })
+        ));
+    }
 }

@@ -129,8 +129,13 @@ pub fn main(a: RunArgs) -> Result<()> {
     let cfg = sensors.to_config(mode, start, &cal);
     if cfg.ldv.installation_states {
         eprintln!(
-            "ldv2d without --calibration: the LDV's scale and mounting errors are estimated \
-             as filter states (18); with an eq 28-29 calibration the paper's 15-state filter runs"
+            "ldv2d: the LDV's scale and mounting errors are estimated as filter states (18; \
+             the sheet's filter.ldv_installation_states), {}",
+            if a.calibration.is_some() {
+                "starting from the calibration file's"
+            } else {
+                "starting from the nominal installation (no --calibration)"
+            }
         );
     }
     let t = std::time::Instant::now();
