@@ -818,6 +818,30 @@ mod tests {
     use super::*;
     use crate::attitude::{euler_to_dcm, rotvec_to_quat};
 
+    /// The attitude, velocity, body rate and mounting of the truth with the error state `x`
+    /// applied (errors are estimate − truth; Ĉ_n^b = C_n^b (I + [φ×])).
+    fn perturbed(
+        x: &SVector<f64, NB>,
+        c_true: &Matrix3<f64>,
+        v_n: &Vector3<f64>,
+        w: &Vector3<f64>,
+        mount: &Euler,
+    ) -> (Matrix3<f64>, Vector3<f64>, Vector3<f64>, Euler) {
+        let phi = Vector3::new(x[0], x[1], x[2]);
+        let c = rotvec_to_quat(&-phi).to_rotation_matrix().into_inner() * c_true;
+        let m = Euler {
+            pitch_rad: mount.pitch_rad + x[aug::MOUNT_PITCH],
+            yaw_rad: mount.yaw_rad + x[aug::MOUNT_HEADING],
+            ..*mount
+        };
+        (
+            c,
+            v_n + Vector3::new(x[3], x[4], x[5]),
+            w + Vector3::new(x[9], x[10], x[11]),
+            m,
+        )
+    }
+
     /// H of a beam and of the lateral constraint against central differences of the full
     /// nonlinear prediction, state by state (errors = estimate − truth).
     #[test]
@@ -839,15 +863,7 @@ mod tests {
         };
         // Prediction as a function of an error vector x applied to the truth.
         let predict = |x: &SVector<f64, NB>, beam: Option<Beam>| -> f64 {
-            let phi = Vector3::new(x[0], x[1], x[2]);
-            let c = rotvec_to_quat(&-phi).to_rotation_matrix().into_inner() * c_true;
-            let v = v_n + Vector3::new(x[3], x[4], x[5]);
-            let wn = w + Vector3::new(x[9], x[10], x[11]);
-            let m = Euler {
-                pitch_rad: mount.pitch_rad + x[aug::MOUNT_PITCH],
-                yaw_rad: mount.yaw_rad + x[aug::MOUNT_HEADING],
-                ..mount
-            };
+            let (c, v, wn, m) = perturbed(x, &c_true, &v_n, &w, &mount);
             match beam {
                 Some(b) => beam_row(&g, b, &c, &v, &wn, &lever, k + x[aug::SCALE], &m).0,
                 None => (mounting_dcm(&m).transpose() * c.transpose() * v).x,
@@ -900,15 +916,7 @@ mod tests {
             yaw_rad: 0.006,
         };
         let predict = |x: &SVector<f64, NB>| -> Vector3<f64> {
-            let phi = Vector3::new(x[0], x[1], x[2]);
-            let c = rotvec_to_quat(&-phi).to_rotation_matrix().into_inner() * c_true;
-            let v = v_n + Vector3::new(x[3], x[4], x[5]);
-            let wn = w + Vector3::new(x[9], x[10], x[11]);
-            let m = Euler {
-                pitch_rad: mount.pitch_rad + x[aug::MOUNT_PITCH],
-                yaw_rad: mount.yaw_rad + x[aug::MOUNT_HEADING],
-                ..mount
-            };
+            let (c, v, wn, m) = perturbed(x, &c_true, &v_n, &w, &mount);
             velocity_2d_rows(&c, &v, &wn, &lever, k + x[aug::SCALE], &m).0
         };
         let (u0, h) = velocity_2d_rows(&c_true, &v_n, &w, &lever, k, &mount);

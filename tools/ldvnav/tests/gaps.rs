@@ -29,7 +29,7 @@ const MAX_EXTRA_ERROR_M: f64 = 5.0;
 /// and is learnt after the hand-over from the accelerations; a gap in that stretch costs some of
 /// what was learnt (the tilt's σ grows by up to 0.57° over a bridged second), so the drive
 /// goes on longer with the hand-over's heading error. Measured over the smoke noise seeds 1–5
-/// (RESULTS.md, "ldv2d without a calibration file"): 10.66 / 6.57 / 5.07 / 5.47 / 1.15 m over
+/// (RESULTS.md, "ldv2d without a calibration file"): 10.68 / 6.60 / 5.08 / 5.39 / 1.12 m over
 /// the intact run (this test's drive is seed 3); the bound is the worst with 2.3 m of margin.
 /// Before the installation states (the LDV's mounting heading read as heading error):
 /// 16.2 / 13.3 / 18.7 / 11.0 / 19.6 m. It keeps what the bridge does hold: a gap integrated as
