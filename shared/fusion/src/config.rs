@@ -98,7 +98,7 @@ pub enum VelocityModelName {
     AttitudeCoupled,
 }
 
-/// When mode `ldv2d` estimates the LDV's scale, mounting pitch and mounting heading errors as
+/// When modes `ldv2d` and `ldv1d` estimate the LDV's scale, mounting pitch and mounting heading errors as
 /// three more filter states (`filter.ldv_installation_states`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -238,7 +238,7 @@ pub struct FilterToml {
     /// Extra velocity measurement noise for unmodelled effects (road texture, vibration), 1σ
     /// per axis [m/s].
     pub extra_velocity_noise_m_per_s: f64,
-    /// Mode ldv2d's LDV installation states (absent: `uncalibrated`).
+    /// Modes ldv2d's and ldv1d's LDV installation states (absent: `uncalibrated`).
     #[serde(default)]
     pub ldv_installation_states: InstallationStatesName,
 }
@@ -587,7 +587,7 @@ pub struct LdvSpec {
     pub mounting: Euler,
     /// Stamp minus measurement instant [ns] (`ldv.latency_s`).
     pub latency_ns: u64,
-    /// Mode `ldv2d` estimates the LDV's scale, mounting pitch and mounting heading errors as
+    /// Modes `ldv2d` and `ldv1d` estimate the LDV's scale, mounting pitch and mounting heading errors as
     /// filter states (18 instead of eq 25's 15): by default where no calibration file
     /// (eq 28–29) was given, so the installation is only the sheet's nominal one; with a
     /// calibration the filter is the paper's (`filter.ldv_installation_states`).
@@ -951,7 +951,7 @@ impl SensorFile {
                     yaw_rad: cal.ldv.mounting_heading_deg.to_radians(),
                 },
                 latency_ns: (self.ldv.latency_s * 1e9).round() as u64,
-                installation_states: mode == Mode::Ldv2d
+                installation_states: matches!(mode, Mode::Ldv1d | Mode::Ldv2d)
                     && match self.filter.ldv_installation_states {
                         InstallationStatesName::Uncalibrated => *cal == CalibrationFile::default(),
                         InstallationStatesName::Always => true,
@@ -1075,7 +1075,7 @@ mod tests {
         assert!(e.contains("gyro_bias_rad"), "{e}");
     }
 
-    /// `filter.ldv_installation_states`: by default only mode ldv2d without a calibration
+    /// `filter.ldv_installation_states`: by default only modes ldv2d and ldv1d without a calibration
     /// file estimates the installation; `always` and `never` override the calibration's say,
     /// no other mode takes it, and an absent key is the default.
     #[test]
@@ -1097,15 +1097,11 @@ mod tests {
             ("ldv_installation_states = \"never\"", false, false),
         ] {
             let s = sheet(key);
-            assert_eq!(on(&s, Mode::Ldv2d, &none), uncal, "{key}");
-            assert_eq!(on(&s, Mode::Ldv2d, &cal), calibrated, "{key}");
-            for m in [
-                Mode::PureSins,
-                Mode::Ldv1d,
-                Mode::LdvBeam,
-                Mode::GnssIns,
-                Mode::LdvGnss,
-            ] {
+            for m in [Mode::Ldv2d, Mode::Ldv1d] {
+                assert_eq!(on(&s, m, &none), uncal, "{key} {m:?}");
+                assert_eq!(on(&s, m, &cal), calibrated, "{key} {m:?}");
+            }
+            for m in [Mode::PureSins, Mode::LdvBeam, Mode::GnssIns, Mode::LdvGnss] {
                 assert!(!on(&s, m, &none), "{key} {m:?}");
             }
         }

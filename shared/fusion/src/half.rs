@@ -14,7 +14,8 @@ use crate::{Counters, FusionConfig, FusionError, Navigator, Outputs, SampleError
 pub enum NavHalf {
     /// Paper modes.
     Velocity(Box<Navigator>),
-    /// Mode `ldv2d` with the LDV's installation errors as states (no calibration file).
+    /// Modes `ldv2d` and `ldv1d` with the LDV's installation errors as states (no
+    /// calibration file).
     VelocityOnline(Box<Navigator<{ ldvnav_nav::kf_beam::NL }>>),
     /// Mode `ldv-beam`.
     Beam(Box<BeamNavigator>),

@@ -219,7 +219,7 @@ const OUTAGE_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 
 /// See the module documentation. `S` is the filter's state count: the 15 of eq (25) (the
 /// paper's filter, the default), or [`kf_beam::NL`] = 18 with the LDV's scale, mounting pitch
-/// and mounting heading errors as states (mode `ldv2d` without an offline calibration,
+/// and mounting heading errors as states (modes `ldv2d` and `ldv1d` without an offline calibration,
 /// [`crate::LdvSpec::installation_states`]).
 pub struct Navigator<const S: usize = { kf::N }> {
     cfg: FusionConfig,
@@ -556,6 +556,11 @@ impl<const S: usize> Navigator<S> {
         let st = *n.mech.state();
         let c_nb = st.q_nb.to_rotation_matrix().into_inner();
         let online = S == kf_beam::NL;
+        let measured = if self.cfg.mode == Mode::Ldv1d {
+            ldv::MEASURED_AXES_1D
+        } else {
+            ldv::MEASURED_AXES_2D
+        };
         let w_nb = kf::omega_nb_body(&(rate_b - n.kf.gyro_bias()), &c_nb, &st.pos, &st.vel_enu);
         let v_b = if standstill {
             Vector3::zeros()
@@ -566,7 +571,7 @@ impl<const S: usize> Navigator<S> {
                 &ldv::mounting_dcm(&n.ldv.mounting),
                 &w_nb,
                 &self.cfg.ldv.lever_arm_b,
-                ldv::MEASURED_AXES_2D,
+                measured,
             )
         } else {
             self.fe.imu_velocity_b(&self.cfg, &v_l, &w_nb)
@@ -599,16 +604,18 @@ impl<const S: usize> Navigator<S> {
         }
         let gate = if gate_off { None } else { n.gate };
         let update = if online && !standstill {
-            // Eq (27) in the LDV frame with the installation states (`kf_beam::velocity_2d_rows`).
-            let (pred, h_nb) = kf_beam::velocity_2d_rows(
+            // Eq (27) in the LDV frame with the installation states (`kf_beam::ldv_frame_rows`).
+            let (pred, h_nb) = kf_beam::ldv_frame_rows(
                 &c_nb,
                 &st.vel_enu,
                 &w_nb,
                 &self.cfg.ldv.lever_arm_b,
                 n.ldv.scale,
                 &n.ldv.mounting,
+                measured,
             );
-            let z = pred - Vector3::new(0.0, v_l.y, v_l.z);
+            let meas = Vector3::from_fn(|k, _| if measured[k] { v_l[k] } else { 0.0 });
+            let z = pred - meas;
             let h = SMatrix::<f64, 3, S>::from_fn(|r, c| h_nb[(r, c)]);
             n.kf.update(&z, &h, &r_l, gate.as_ref())
         } else {

@@ -355,44 +355,44 @@ pub fn beam_row(
     ((1.0 + scale) * along, h)
 }
 
-/// Number of states of the 2-D velocity filter with the LDV's installation errors (mode
-/// `ldv2d` without an offline calibration): the 15 of eq (25), then δk, δθ_m, δψ_m at the
+/// Number of states of the velocity filter with the LDV's installation errors (modes
+/// `ldv2d` and `ldv1d` without an offline calibration): the 15 of eq (25), then δk, δθ_m, δψ_m at the
 /// [`aug`] indices of the beam-level filter.
 pub const NL: usize = N + 3;
 
-/// Predicted LDV-frame velocity of mode `ldv2d` (x lateral, y forward, z up) and its H
-/// (3 × [`NB`]; the yaw-rate coupling columns are zero), for the nominal state, body rate
-/// ω_nb^b (bias-corrected), scale and mounting estimates.
+/// Predicted LDV-frame velocity of modes `ldv2d` and `ldv1d` (x lateral, y forward, z up)
+/// and its H (3 × [`NB`]; the yaw-rate coupling columns are zero), for the nominal state,
+/// body rate ω_nb^b (bias-corrected), scale and mounting estimates; `measured` names the
+/// LDV-frame axes the beams give (`ldv::MEASURED_AXES_2D`, `ldv::MEASURED_AXES_1D`).
 ///
-/// Forward and vertical are what eq (4)–(5) turn the two beams into: the beams' point,
-/// (1 + k̂) Ĉ_b^l (Ĉ_n^b v̂^n + ω̂_nb^b × l^b), as for a beam. The lateral component is no
-/// measurement but the mode's no-side-slip assumption about the IMU point
-/// (`ldv::imu_body_velocity`): (Ĉ_b^l Ĉ_n^b v̂^n)_x, unscaled, as the beam-level filter's
-/// lateral constraint. With the installation errors as states this is eq (27) in the LDV
-/// frame: the residual a mounting heading leaves in the lateral velocity (v δψ_m) and the
-/// one a scale error leaves in the forward velocity (v δk) are no longer attitude errors.
-pub fn velocity_2d_rows(
+/// A measured axis is what eq (4)–(5) (or eq 6) make of the beams: the velocity of the beams'
+/// point, (1 + k̂) Ĉ_b^l (Ĉ_n^b v̂^n + ω̂_nb^b × l^b), as for a beam. An unmeasured one is no
+/// measurement but the mode's assumption about the IMU point (`ldv::imu_body_velocity`: no
+/// side slip, and in 1-D no vertical motion), (Ĉ_b^l Ĉ_n^b v̂^n)_axis, unscaled, as the
+/// beam-level filter's lateral constraint. With the installation errors as states this is
+/// eq (27) in the LDV frame: the residual a mounting heading leaves in the lateral velocity
+/// (v δψ_m), a mounting pitch in the vertical one (v δθ_m) and a scale error in the forward
+/// one (v δk) are no longer attitude errors.
+pub fn ldv_frame_rows(
     c_nb: &Matrix3<f64>,
     v_n: &Vector3<f64>,
     omega_nb_b: &Vector3<f64>,
     lever_b: &Vector3<f64>,
     scale: f64,
     mounting: &Euler,
+    measured: [bool; 3],
 ) -> (Vector3<f64>, SMatrix<f64, 3, NB>) {
     let c_lb = mounting_dcm(mounting).transpose();
     let v_b0 = c_nb.transpose() * v_n;
     let v_pt = v_b0 + lever_arm_velocity(omega_nb_b, lever_b);
-    let u = c_lb * v_pt;
-    let lateral = (c_lb * v_b0).x;
+    let (u_pt, u_imu) = (c_lb * v_pt, c_lb * v_b0);
+    let mut pred = Vector3::zeros();
     let mut h = SMatrix::<f64, 3, NB>::zeros();
-    h.set_row(
-        0,
-        &l_frame_row(&Vector3::x(), 1.0, c_nb, v_n, &v_b0, mounting, None, 0.0),
-    );
-    for (row, e) in [(1, Vector3::y()), (2, Vector3::z())] {
-        h.set_row(
-            row,
-            &l_frame_row(
+    for (axis, &m) in measured.iter().enumerate() {
+        let e = Vector3::ith(axis, 1.0);
+        let row = if m {
+            pred[axis] = (1.0 + scale) * u_pt[axis];
+            l_frame_row(
                 &e,
                 1.0 + scale,
                 c_nb,
@@ -400,14 +400,15 @@ pub fn velocity_2d_rows(
                 &v_pt,
                 mounting,
                 Some(lever_b),
-                e.dot(&u),
-            ),
-        );
+                u_pt[axis],
+            )
+        } else {
+            pred[axis] = u_imu[axis];
+            l_frame_row(&e, 1.0, c_nb, v_n, &v_b0, mounting, None, 0.0)
+        };
+        h.set_row(axis, &row);
     }
-    (
-        Vector3::new(lateral, (1.0 + scale) * u.y, (1.0 + scale) * u.z),
-        h,
-    )
+    (pred, h)
 }
 
 impl BeamFilter {
@@ -898,9 +899,16 @@ mod tests {
         }
     }
 
-    /// The 2-D rows of mode `ldv2d` with installation states against central differences.
+    /// The rows of modes `ldv2d` and `ldv1d` with installation states against central
+    /// differences.
     #[test]
-    fn velocity_2d_rows_match_numerical_jacobian() {
+    fn ldv_frame_rows_match_numerical_jacobian() {
+        for measured in [crate::ldv::MEASURED_AXES_2D, crate::ldv::MEASURED_AXES_1D] {
+            ldv_frame_rows_against_differences(measured);
+        }
+    }
+
+    fn ldv_frame_rows_against_differences(measured: [bool; 3]) {
         let c_true = euler_to_dcm(&Euler {
             pitch_rad: -0.02,
             roll_rad: 0.03,
@@ -917,14 +925,22 @@ mod tests {
         };
         let predict = |x: &SVector<f64, NB>| -> Vector3<f64> {
             let (c, v, wn, m) = perturbed(x, &c_true, &v_n, &w, &mount);
-            velocity_2d_rows(&c, &v, &wn, &lever, k + x[aug::SCALE], &m).0
+            ldv_frame_rows(&c, &v, &wn, &lever, k + x[aug::SCALE], &m, measured).0
         };
-        let (u0, h) = velocity_2d_rows(&c_true, &v_n, &w, &lever, k, &mount);
-        // The prediction itself: forward and up at the beams' point, lateral at the IMU.
+        let (u0, h) = ldv_frame_rows(&c_true, &v_n, &w, &lever, k, &mount, measured);
+        // The prediction itself: measured axes at the beams' point and scaled, the others at
+        // the IMU.
         let c_lb = mounting_dcm(&mount).transpose();
         let at_pt = c_lb * (c_true.transpose() * v_n + w.cross(&lever)) * (1.0 + k);
-        assert!((u0.y - at_pt.y).abs() < 1e-12 && (u0.z - at_pt.z).abs() < 1e-12);
-        assert!((u0.x - (c_lb * c_true.transpose() * v_n).x).abs() < 1e-12);
+        let at_imu = c_lb * c_true.transpose() * v_n;
+        for axis in 0..3 {
+            let want = if measured[axis] {
+                at_pt[axis]
+            } else {
+                at_imu[axis]
+            };
+            assert!((u0[axis] - want).abs() < 1e-12, "axis {axis}");
+        }
         for j in (0..6).chain(9..12).chain(15..18) {
             let step = match j {
                 0..=2 => 1e-5,
@@ -939,7 +955,7 @@ mod tests {
                 let tol = 1e-6 * num[r].abs().max(1.0);
                 assert!(
                     (num[r] - h[(r, j)]).abs() < tol,
-                    "row {r} state {j}: numeric {} vs H {}",
+                    "{measured:?} row {r} state {j}: numeric {} vs H {}",
                     num[r],
                     h[(r, j)]
                 );

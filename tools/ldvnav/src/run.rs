@@ -21,11 +21,12 @@ pub enum ModeArg {
     /// without a barometer does: free, it diverges with τ ≈ 570 s), so this mode's height is
     /// not inertial and on a hilly drive its height error is the terrain's relief.
     PureSins,
-    /// Forward beam only (eq 6).
+    /// Forward beam only (eq 6); filter and calibration as for ldv2d.
     Ldv1d,
     /// Both beams (eq 4–5), the paper's 15-state filter (eq 25–27) with a `--calibration`
     /// (eq 28–29); without one the LDV's scale, mounting pitch and mounting heading errors
-    /// are estimated as three more states (the nominal installation is all that is known).
+    /// are estimated as three more states (the nominal installation is all that is known;
+    /// the sheet's `filter.ldv_installation_states` chooses otherwise).
     Ldv2d,
     /// Beam-level filter with online LDV calibration (beyond the paper).
     LdvBeam,
@@ -129,8 +130,9 @@ pub fn main(a: RunArgs) -> Result<()> {
     let cfg = sensors.to_config(mode, start, &cal);
     if cfg.ldv.installation_states {
         eprintln!(
-            "ldv2d: the LDV's scale and mounting errors are estimated as filter states (18; \
+            "{}: the LDV's scale and mounting errors are estimated as filter states (18; \
              the sheet's filter.ldv_installation_states), {}",
+            mode.name(),
             if a.calibration.is_some() {
                 "starting from the calibration file's"
             } else {
