@@ -316,6 +316,70 @@ fn noise_free_calibration_converges_to_the_simulated_values() {
     assert!(max_error(&d, &r.nav) < 0.05);
 }
 
+/// The same mis-calibrated LDV on noise-free data through the whole pipeline in mode ldv2d
+/// without a calibration file: its installation states (the paper's filter plus δk, δθ_m,
+/// δψ_m) find the same effective values, reported in `FilterStatus::ldv_calibration` with
+/// a σ that covers the error. Reached (printed): scale +2.04 ppm (σ 18.5), pitch −0.0001°,
+/// heading −0.00001° (σ 0.001°); asserted: 10 ppm, 0.001°, 0.001° and within 3σ.
+#[test]
+fn ldv2d_installation_states_converge_to_the_simulated_values() {
+    use ldvnav_fusion::{Fusion, run_streams};
+    let sc = scenario("smoke.toml");
+    let vehicle = VehicleParams {
+        ldv_scale_error: [0.0021, 0.0013],
+        ldv_mount_yaw_rad: 0.45f64.to_radians(),
+        ldv_mount_pitch_rad: -0.25f64.to_radians(),
+        ..VehicleParams::default()
+    };
+    let opts = SimOptions {
+        perfect: true,
+        ..SimOptions::default()
+    };
+    let (d, v) = simulate(&sc, opts, Some(vehicle));
+    let cfg = sensors().to_config(Mode::Ldv2d, sc.start.pos, &CalibrationFile::default());
+    assert!(cfg.ldv.installation_states);
+    let mut fusion = Fusion::new(cfg).expect("pipeline");
+    let mut last = None;
+    let errors = run_streams(&mut fusion, &d.imu, &d.ldv, |o| {
+        if let Some(s) = o.status.last() {
+            last = Some(*s);
+        }
+    });
+    assert!(errors.is_empty(), "{errors:?}");
+    let st = last.expect("filter status");
+    let truth = effective_truth(&v, &cfg.ldv.geometry);
+    let err = [
+        (st.ldv_calibration[0] - truth[0]) * 1e6,
+        (st.ldv_calibration[1] - truth[1]).to_degrees(),
+        (st.ldv_calibration[2] - truth[2]).to_degrees(),
+    ];
+    let sig = [
+        st.ldv_calibration_std[0] * 1e6,
+        st.ldv_calibration_std[1].to_degrees(),
+        st.ldv_calibration_std[2].to_degrees(),
+    ];
+    println!(
+        "ldv2d installation states: k {:+.2} ppm (σ {:.1}), pitch {:+.5}° (σ {:.5}), heading {:+.5}° (σ {:.5})",
+        err[0], sig[0], err[1], sig[1], err[2], sig[2]
+    );
+    for (i, (bound, what)) in [
+        (10.0, "scale ppm"),
+        (0.001, "pitch °"),
+        (0.001, "heading °"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        assert!(err[i].abs() < bound, "{what}: error {}", err[i]);
+        assert!(
+            err[i].abs() < 3.0 * sig[i],
+            "{what}: error {} σ {}",
+            err[i],
+            sig[i]
+        );
+    }
+}
+
 /// Normalised estimation error squared of the 9 navigation states and the 3 calibration
 /// states against the truth, with the filter's covariance of those 12 states.
 fn nees(nav: &BeamNavigator, d: &Data, truth_cal: &[f64; 3], t_ns: u64) -> f64 {
@@ -741,16 +805,16 @@ fn gnss_aiding_with_lever_arm_bounds_the_position() {
 /// The whole pipeline (aligner, then the beam navigator's two passes over the window) on the
 /// smoke drive with every sensor error on, IMU scale and non-orthogonality included, for
 /// several seeds: the fault-free drive excludes no beam, and the beam filter's maximum error
-/// stays within 1.5× the paper 2-D filter's on the same data. The smoke drive aligns over
-/// 60 s, which leaves ≈ 1° of heading error that neither filter can observe (a heading error
-/// rotates the SINS velocity and the LDV velocity alike), so the two should be close; before
+/// stays within 1.5× that of mode ldv2d (no calibration file: the paper's filter with the
+/// LDV installation states) on the same data. The smoke drive aligns over 60 s, which leaves
+/// ≈ 1.4° of heading σ that only the drive's accelerations let a filter learn back; before
 /// the first pass took a tilt σ floor, seed 1 excluded both beams 4 s into the window and
 /// ended at 105 m against 13 m.
 #[test]
 fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
     use ldvnav_fusion::{Fusion, run_streams};
     // Measured (seed: beam-level max, paper 2-D max [m]): the ratio below holds with a wide
-    // margin (the beam filter is 3–11× better), so each is bounded on its own as well. With
+    // margin (the beam filter is 3.8–4.8× better), so each is bounded on its own as well. With
     // the smoke sheet's IMU triad errors (what the scenario simulates; before it named none:
     // 4.25 / 3.63 / 1.97 and 33.32 / 17.74 / 15.34 m) the aligner fits the gyros' yaw coupling
     // and the gravity terms and hands over an honest heading σ (≈ 1.4°; `ldvnav study align`

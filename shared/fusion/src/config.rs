@@ -103,7 +103,9 @@ pub enum VelocityModelName {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum InstallationStatesName {
-    /// Only without a calibration file (default): with one, the paper's 15-state filter.
+    /// Only without a calibration file (default): with one, the paper's 15-state filter. A
+    /// calibration equal to the nominal installation (scale 1, mounting heading 0 exactly)
+    /// counts as none: it says nothing about the vehicle.
     #[default]
     Uncalibrated,
     /// Always, starting from the calibration file's scale and mounting heading when given.

@@ -1,6 +1,7 @@
 //! The second half of the pipeline: SINS mechanization, the 15-state filter with the LDV
 //! velocity update (eq 25–27) and a parallel dead reckoner, started from a hand-over
-//! [`AlignmentSolution`].
+//! [`AlignmentSolution`]. Without an LDV calibration (eq 28–29) the filter carries the LDV's
+//! scale and mounting errors as three more states ([`Navigator`]'s `S` = 18).
 //!
 //! Before the hand-over it only keeps the input bookkeeping (last time stamps, the IMU rate
 //! history for the lever arm, standstill), so a navigator in another process that is handed the
@@ -143,7 +144,9 @@ pub struct Snapshot {
     pub vel_enu_m_per_s: [f64; 3],
     /// C_b^n quaternion (w, x, y, z).
     pub q_nb: [f64; 4],
-    /// Error-state covariance, 15 × 15 column-major (eq 25 order).
+    /// Error-state covariance, S × S column-major (eq 25 order, then the filter's augmented
+    /// states: 15, 18 for the velocity navigator with LDV installation states, 21 for the
+    /// beam-level filter).
     pub p: Vec<f64>,
     /// Gyro bias estimate [rad/s].
     pub gyro_bias_rad_per_s: [f64; 3],
@@ -155,8 +158,9 @@ pub struct Snapshot {
     pub nav_seq: u64,
     /// See `nav_seq`.
     pub status_seq: u64,
-    /// Beam-level filter only: its LDV calibration — scale k, mounting pitch and heading
-    /// [rad] — whose covariance is the last three rows of `p` (18 × 18).
+    /// The beam-level filter's and the velocity navigator's LDV installation estimate, where
+    /// they carry one: scale k (a beam reports (1 + k) × the true frequency), mounting pitch
+    /// and heading [rad], whose covariance is `p`'s rows 15–17.
     #[serde(default)]
     pub ldv_calibration: Option<[f64; 3]>,
     /// Beam-level filter only: its gyro yaw-rate coupling estimate m_xz, m_yz [rad], s_z [-]
@@ -220,7 +224,7 @@ const OUTAGE_ACCEL_SIGMA_M_PER_S2: f64 = 1.0;
 /// See the module documentation. `S` is the filter's state count: the 15 of eq (25) (the
 /// paper's filter, the default), or [`kf_beam::NL`] = 18 with the LDV's scale, mounting pitch
 /// and mounting heading errors as states (modes `ldv2d` and `ldv1d` without an offline calibration,
-/// [`crate::LdvSpec::installation_states`]).
+/// [`crate::config::LdvSpec::installation_states`]).
 pub struct Navigator<const S: usize = { kf::N }> {
     cfg: FusionConfig,
     fe: Frontend,
@@ -340,17 +344,20 @@ impl<const S: usize> Navigator<S> {
             &n.kf.checkpoint(),
             &n.dr.position(),
             [self.nav_seq, self.status_seq],
-            (S == kf_beam::NL).then_some([
-                n.ldv.scale,
-                n.ldv.mounting.pitch_rad,
-                n.ldv.mounting.yaw_rad,
-            ]),
+            (S == kf_beam::NL).then(|| self.installation_estimate(&n.ldv)),
         ))
         .map(|mut snap| {
             // The capture's yaw-rate coupling belongs to the beam-level filter: none here.
             snap.gyro_z_coupling = None;
             snap
         })
+    }
+
+    /// An installation as the beam-level filter reports it: the scale k a beam reads
+    /// (1 + k) × the truth with, where the navigator's k̂ is relative to the configured scale
+    /// factor sf (the reading is sf × the beams' velocity): 1 + k = (1 + k̂) / sf.
+    fn installation_estimate(&self, i: &Installation) -> [f64; 3] {
+        installation_estimate_of(&self.cfg, i)
     }
 
     /// The installation of the configuration: no scale error beyond the configured scale.
@@ -377,7 +384,7 @@ impl<const S: usize> Navigator<S> {
             return Err(invalid(if S == kf::N {
                 "not a 15-state snapshot (a beam-level filter's, or one with LDV installation states?)"
             } else {
-                "not a snapshot of the 2-D filter with LDV installation states"
+                "not a snapshot of the velocity filter with LDV installation states"
             }));
         }
         let pos = Geodetic {
@@ -410,8 +417,18 @@ impl<const S: usize> Navigator<S> {
             })?;
         }
         let ldv = match s.ldv_calibration {
-            Some([scale, pitch_rad, yaw_rad]) => Installation {
-                scale,
+            Some([k, pitch_rad, yaw_rad]) => Installation {
+                scale: {
+                    let sane = [k, pitch_rad, yaw_rad].iter().all(|x| x.is_finite())
+                        && k > -0.5
+                        && k < 0.5
+                        && pitch_rad.abs() < 0.5
+                        && yaw_rad.abs() < 0.5;
+                    if !sane {
+                        return Err(invalid("LDV installation estimate out of range"));
+                    }
+                    (1.0 + k) * self.cfg.ldv.scale_factor - 1.0
+                },
                 mounting: Euler {
                     pitch_rad,
                     yaw_rad,
@@ -669,6 +686,14 @@ impl<const S: usize> Navigator<S> {
         }
         if in_gap {
             status.decisions |= filter_decision::IMU_GAP;
+        }
+        // After the feedback: the estimate this update left.
+        if online {
+            status.ldv_calibration = installation_estimate_of(&self.cfg, &n.ldv);
+            let p = n.kf.p();
+            status.ldv_calibration_std = [aug::SCALE, aug::MOUNT_PITCH, aug::MOUNT_HEADING]
+                .map(|i| p[(i, i)].max(0.0).sqrt());
+            status.ldv_calibration_std[0] /= self.cfg.ldv.scale_factor;
         }
         status.updates_total = self.fe.counters.ldv_ok;
         status.rejections_total = self.ldv_gated;
@@ -989,6 +1014,15 @@ fn ldv_covariance_l(cfg: &FusionConfig, s: &LdvDoppler) -> Matrix3<f64> {
         }
     }
     r_l
+}
+
+/// See `Navigator::installation_estimate`.
+fn installation_estimate_of(cfg: &FusionConfig, i: &Installation) -> [f64; 3] {
+    [
+        (1.0 + i.scale) / cfg.ldv.scale_factor - 1.0,
+        i.mounting.pitch_rad,
+        i.mounting.yaw_rad,
+    ]
 }
 
 /// The filter of a navigator with `S` states: the 15 of eq (25), or with the LDV's

@@ -353,5 +353,29 @@ mod tests {
             online.resume(&fifteen),
             Err(StartError::Invalid { .. })
         ));
+        // The right size without the installation estimate, or with one out of range.
+        let mut bare = snap.clone();
+        bare.ldv_calibration = None;
+        let mut online = NavHalf::new(cfg, false).unwrap();
+        assert!(matches!(
+            online.resume(&bare),
+            Err(StartError::Invalid { .. })
+        ));
+        let mut wild = snap.clone();
+        wild.ldv_calibration = Some([f64::NAN, 0.0, 0.0]);
+        assert!(matches!(
+            online.resume(&wild),
+            Err(StartError::Invalid { .. })
+        ));
+        // The estimate is the beam filter's kind (k of the beams), carried exactly.
+        let mut moved = snap.clone();
+        moved.ldv_calibration = Some([cal[0] + 1e-4, cal[1] - 1e-4, cal[2] + 2e-4]);
+        online.resume(&moved).unwrap();
+        let back = online.snapshot().unwrap().ldv_calibration.unwrap();
+        let want = moved.ldv_calibration.unwrap();
+        assert!(
+            (0..3).all(|i| (back[i] - want[i]).abs() < 1e-15),
+            "{back:?} {want:?}"
+        );
     }
 }

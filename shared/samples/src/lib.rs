@@ -490,8 +490,10 @@ pub struct FilterStatus {
     pub updates_total: u64,
     /// Components rejected since start.
     pub rejections_total: u64,
-    /// Online LDV calibration of the beam-level filter: scale k (a beam reports (1 + k) × the
-    /// true frequency), mounting pitch and heading [rad]; zeros in the other modes.
+    /// Online LDV calibration of the beam-level filter, and of modes ldv2d and ldv1d where
+    /// they estimate the installation (`filter.ldv_installation_states`): scale k (a beam
+    /// reports (1 + k) × the true frequency), mounting pitch and heading [rad]; zeros
+    /// otherwise.
     pub ldv_calibration: [f64; 3],
     /// 1σ of `ldv_calibration`.
     pub ldv_calibration_std: [f64; 3],

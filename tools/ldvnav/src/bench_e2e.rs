@@ -850,7 +850,10 @@ fn offline_rows(
     let mut secs = vec![Vec::new(); modes.len()];
     for _ in 0..runs.max(1) {
         for (m, mode) in modes.iter().enumerate() {
-            let cfg = sheet.to_config(*mode, start, &Default::default());
+            let mut cfg = sheet.to_config(*mode, start, &Default::default());
+            // The rows time the paper's 15-state filter, as since the first bench (without a
+            // calibration file ldv2d would add the LDV installation states: ≈ 15 % more).
+            cfg.ldv.installation_states = false;
             // What table 3 gives each mode: the LDV to the LDV modes, the fixes to gnss-ins.
             let gnss = *mode == ldvnav_fusion::Mode::GnssIns;
             let opts = crate::common::NavOptions {
@@ -916,7 +919,9 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
     // In-process navigation alone (what `ldvnav run` spends between reading and writing).
     let start = crate::common::start_of(&rec_data)?;
     let sheet = crate::common::load_sensors(None)?;
-    let cfg = sheet.to_config(ldvnav_fusion::Mode::Ldv2d, start, &Default::default());
+    let mut cfg = sheet.to_config(ldvnav_fusion::Mode::Ldv2d, start, &Default::default());
+    // The paper's 15-state filter, as in every earlier bench (see `offline_rows`).
+    cfg.ldv.installation_states = false;
     // The in-memory rows time the navigation: the solutions are counted, not kept (keeping
     // 1.58 M of them is page faults and copies, not navigation; `ldvnav run` keeps them).
     let (_, t_off) = crate::bench::timed(|| {
@@ -961,6 +966,13 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
         "| offline, mode gnss-ins (`Fusion`, IMU and GNSS in memory) | {t_gnss:.2} | {:.0} |\n",
         sensor_s / t_gnss
     ));
+    // The child runs take the same sheet with the paper's filter named (`never`), as above.
+    let mut paper_sheet = sheet.clone();
+    paper_sheet.filter.ldv_installation_states =
+        ldvnav_fusion::config::InstallationStatesName::Never;
+    let sheet_path = dir.join("sensors-paper-filter.toml");
+    std::fs::write(&sheet_path, toml::to_string(&paper_sheet)?)
+        .with_context(|| format!("writing {}", sheet_path.display()))?;
     for (label, mode, services) in [
         ("`ldvnav run` (read, navigate, write MCAP)", "ldv2d", false),
         (
@@ -977,6 +989,8 @@ pub fn throughput_table(replica_seeds: u64) -> Result<String> {
         let mut c = Command::new(&exe);
         c.args(["run", "--mode", mode, "--input"])
             .arg(&rec)
+            .arg("--sensors")
+            .arg(&sheet_path)
             .arg("--out")
             .arg(dir.join("nav.mcap"))
             .stderr(Stdio::null());

@@ -61,7 +61,8 @@ pub struct RunArgs {
     /// Aiding mode.
     #[arg(long, value_enum)]
     mode: ModeArg,
-    /// Calibration file from `ldvnav calibrate` (default: scale 1, mounting 0).
+    /// Calibration file from `ldvnav calibrate` (default: scale 1, mounting 0; modes ldv1d and
+    /// ldv2d then estimate the installation, starting from there).
     #[arg(long)]
     calibration: Option<PathBuf>,
     /// Sensor spec file (default: the sheet the recording's scenario names with
@@ -133,10 +134,10 @@ pub fn main(a: RunArgs) -> Result<()> {
             "{}: the LDV's scale and mounting errors are estimated as filter states (18; \
              the sheet's filter.ldv_installation_states), {}",
             mode.name(),
-            if a.calibration.is_some() {
+            if cal != ldvnav_fusion::config::CalibrationFile::default() {
                 "starting from the calibration file's"
             } else {
-                "starting from the nominal installation (no --calibration)"
+                "starting from the nominal installation (no calibration, or one equal to it)"
             }
         );
     }

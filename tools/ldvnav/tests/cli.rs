@@ -180,7 +180,7 @@ fn smoke_replica_orders_the_modes() {
     );
     // Each mode against its own figure (noise seed 3, the smoke sheet's 60 s window): pure
     // SINS 48.2 m (limited over a few minutes by the window's heading, like the aided modes),
-    // 1-D 117.5 m (the forward beam's jolt error, eq 7), 2-D 42.1 m. (Before the sheet named
+    // 1-D 82.3 m (the forward beam's jolt error, eq 7), 2-D 18.0 m. (Before the sheet named
     // the IMU triad's scale factors and non-orthogonality: 29.9, 110.9, 31.8 m. With them the
     // aligner fits the gyros' yaw coupling and the gravity terms, and its heading at the
     // hand-over moves, vehicle 1 on this route from ≈ −0.9° to ≈ −1.4° (`ldvnav study align`),
