@@ -83,10 +83,24 @@ fn services_replay_is_byte_identical_to_offline() {
         .arg(root().join("config/scenarios/paper-2018.toml"))
         .arg("--out")
         .arg(&rec));
-    // Both filters: the paper's 2-D velocity filter and the beam-level one (which
-    // re-navigates the alignment window at the hand-over).
-    for mode in ["ldv2d", "ldv-beam"] {
-        let (off, svc) = run_offline_and_services(&d, &rec, mode, None);
+    // Every filter: the 2-D velocity filter with the LDV installation states (no calibration
+    // file), the paper's 15-state one (the sheet saying `never`), and the beam-level one
+    // (which re-navigates the alignment window at the hand-over).
+    let paper = d.join("paper-filter.toml");
+    let sheet = std::fs::read_to_string(root().join("config/sensors/paper-2018.toml")).unwrap();
+    let line = "ldv_installation_states = \"uncalibrated\"";
+    assert!(sheet.contains(line));
+    std::fs::write(
+        &paper,
+        sheet.replace(line, "ldv_installation_states = \"never\""),
+    )
+    .unwrap();
+    for (mode, sensors) in [
+        ("ldv2d", None),
+        ("ldv2d", Some(paper.as_path())),
+        ("ldv-beam", None),
+    ] {
+        let (off, svc) = run_offline_and_services(&d, &rec, mode, sensors);
         let (a, b) = (messages(&off), messages(&svc));
         let nav = &a["/nav/solution"];
         // 21 minutes at 200 Hz after the hand-over.
