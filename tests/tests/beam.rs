@@ -270,13 +270,9 @@ fn beam_cfg(sc: &Scenario) -> FusionConfig {
     c
 }
 
-/// Noise-free data (perfect IMU and LDV, no GPS error) on a mis-calibrated LDV: unequal
-/// per-beam scale errors, mounting pitch and heading. The filter starts with k̂ = 0 and zero
-/// mounting and must find the effective values (`effective_truth`) over the 4-minute smoke
-/// drive. Reached (printed): scale +0.02 ppm, pitch −0.0001°, heading −0.00004°, 13 mm of
-/// horizontal error; asserted: 5 ppm and 0.001° (the final 1σ: 14 ppm, 0.001°).
-#[test]
-fn noise_free_calibration_converges_to_the_simulated_values() {
+/// The smoke drive on noise-free sensors (perfect IMU and LDV) with a mis-installed LDV:
+/// unequal per-beam scale errors, mounting pitch and heading.
+fn mis_installed_noise_free_smoke() -> (Scenario, Data, VehicleParams) {
     let sc = scenario("smoke.toml");
     let vehicle = VehicleParams {
         ldv_scale_error: [0.0021, 0.0013],
@@ -289,6 +285,17 @@ fn noise_free_calibration_converges_to_the_simulated_values() {
         ..SimOptions::default()
     };
     let (d, v) = simulate(&sc, opts, Some(vehicle));
+    (sc, d, v)
+}
+
+/// Noise-free data (perfect IMU and LDV, no GPS error) on a mis-calibrated LDV: unequal
+/// per-beam scale errors, mounting pitch and heading. The filter starts with k̂ = 0 and zero
+/// mounting and must find the effective values (`effective_truth`) over the 4-minute smoke
+/// drive. Reached (printed): scale +0.02 ppm, pitch −0.0001°, heading −0.00004°, 13 mm of
+/// horizontal error; asserted: 5 ppm and 0.001° (the final 1σ: 14 ppm, 0.001°).
+#[test]
+fn noise_free_calibration_converges_to_the_simulated_values() {
+    let (sc, d, v) = mis_installed_noise_free_smoke();
     let cfg = beam_cfg(&sc);
     let r = run(&setup(cfg, &d), |_, _| {});
     let truth = effective_truth(&v, &cfg.ldv.geometry);
@@ -324,18 +331,7 @@ fn noise_free_calibration_converges_to_the_simulated_values() {
 #[test]
 fn ldv2d_installation_states_converge_to_the_simulated_values() {
     use ldvnav_fusion::{Fusion, run_streams};
-    let sc = scenario("smoke.toml");
-    let vehicle = VehicleParams {
-        ldv_scale_error: [0.0021, 0.0013],
-        ldv_mount_yaw_rad: 0.45f64.to_radians(),
-        ldv_mount_pitch_rad: -0.25f64.to_radians(),
-        ..VehicleParams::default()
-    };
-    let opts = SimOptions {
-        perfect: true,
-        ..SimOptions::default()
-    };
-    let (d, v) = simulate(&sc, opts, Some(vehicle));
+    let (sc, d, v) = mis_installed_noise_free_smoke();
     let cfg = sensors().to_config(Mode::Ldv2d, sc.start.pos, &CalibrationFile::default());
     assert!(cfg.ldv.installation_states);
     let mut fusion = Fusion::new(cfg).expect("pipeline");

@@ -190,14 +190,16 @@ impl Snapshot {
     }
 
     /// A snapshot of a navigating filter of any size: its state, checkpoint (covariance and
-    /// biases), dead-reckoned position, next output sequence numbers (solution, status) and,
-    /// for the beam-level filter, its LDV calibration.
+    /// biases), dead-reckoned position, next output sequence numbers (solution, status), its
+    /// LDV installation estimate where it carries one and, with `gyro_z_coupling`, the
+    /// checkpoint's yaw-rate coupling (the beam-level filter's).
     pub(crate) fn capture<const S: usize>(
         st: &NavState,
         cp: &kf::Checkpoint<S>,
         dr: &Geodetic,
         seqs: [u64; 2],
         ldv_calibration: Option<[f64; 3]>,
+        gyro_z_coupling: bool,
     ) -> Self {
         Self {
             t_ns: st.t_ns,
@@ -211,7 +213,7 @@ impl Snapshot {
             nav_seq: seqs[0],
             status_seq: seqs[1],
             ldv_calibration,
-            gyro_z_coupling: ldv_calibration.map(|_| cp.gyro_z_coupling.into()),
+            gyro_z_coupling: gyro_z_coupling.then(|| cp.gyro_z_coupling.into()),
         }
     }
 }
@@ -344,20 +346,9 @@ impl<const S: usize> Navigator<S> {
             &n.kf.checkpoint(),
             &n.dr.position(),
             [self.nav_seq, self.status_seq],
-            (S == kf_beam::NL).then(|| self.installation_estimate(&n.ldv)),
+            (S == kf_beam::NL).then(|| installation_estimate_of(&self.cfg, &n.ldv)),
+            false,
         ))
-        .map(|mut snap| {
-            // The capture's yaw-rate coupling belongs to the beam-level filter: none here.
-            snap.gyro_z_coupling = None;
-            snap
-        })
-    }
-
-    /// An installation as the beam-level filter reports it: the scale k a beam reads
-    /// (1 + k) × the truth with, where the navigator's k̂ is relative to the configured scale
-    /// factor sf (the reading is sf × the beams' velocity): 1 + k = (1 + k̂) / sf.
-    fn installation_estimate(&self, i: &Installation) -> [f64; 3] {
-        installation_estimate_of(&self.cfg, i)
     }
 
     /// The installation of the configuration: no scale error beyond the configured scale.
@@ -1016,7 +1007,9 @@ fn ldv_covariance_l(cfg: &FusionConfig, s: &LdvDoppler) -> Matrix3<f64> {
     r_l
 }
 
-/// See `Navigator::installation_estimate`.
+/// An installation as the beam-level filter reports it: the scale k a beam reads
+/// (1 + k) × the truth with, where the navigator's k̂ is relative to the configured scale
+/// factor sf (the reading is sf × the beams' velocity): 1 + k = (1 + k̂) / sf.
 fn installation_estimate_of(cfg: &FusionConfig, i: &Installation) -> [f64; 3] {
     [
         (1.0 + i.scale) / cfg.ldv.scale_factor - 1.0,

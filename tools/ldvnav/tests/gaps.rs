@@ -48,6 +48,14 @@ const LDV2D_WINDOW_CUT_MAX_EXTRA_ERROR_M: f64 = 18.0;
 /// (this test's drive), 18–29 m on seeds 2–5; the bound is the seed-1 figure with margin.
 const CUT_2_5_S_MAX_EXTRA_ERROR_M: f64 = 8.0;
 
+/// The smoke drive with the simulator's default seeds (noise seed 1) into `out`.
+fn simulate_default_smoke(out: &Path) {
+    run(Command::new(bin())
+        .current_dir(root())
+        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
+        .arg(out));
+}
+
 /// Truth position by sensor time.
 type Truth = HashMap<u64, (f64, f64)>;
 
@@ -232,10 +240,7 @@ fn an_imu_cut_inside_the_alignment_window_carries_the_position() {
     use std::f64::consts::PI;
     let dir = tmp("gaps-window");
     let drive = dir.join("drive.mcap");
-    run(Command::new(bin())
-        .current_dir(root())
-        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
-        .arg(&drive));
+    simulate_default_smoke(&drive);
     let truth = truth_of(&drive);
     let states = ldvnav_record::read_all(&drive).unwrap().truth;
     let mut cases = Vec::new();
@@ -423,10 +428,7 @@ fn window_cut_study() {
 fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
     let dir = tmp("gaps-cut");
     let drive = dir.join("drive.mcap");
-    run(Command::new(bin())
-        .current_dir(root())
-        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
-        .arg(&drive));
+    simulate_default_smoke(&drive);
     let truth = truth_of(&drive);
     let first_ns = 100_000_000_000;
     let base_nav = dir.join("base.mcap");
@@ -501,10 +503,7 @@ fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
 fn kill_9_of_the_imu_producer_20_times_while_driving() {
     let dir = tmp("gaps-kill");
     let (drive, base_nav) = (dir.join("drive.mcap"), dir.join("base.mcap"));
-    run(Command::new(bin())
-        .current_dir(root())
-        .args(["sim", "--scenario", "config/scenarios/smoke.toml", "--out"])
-        .arg(&drive));
+    simulate_default_smoke(&drive);
     navigate(&drive, &base_nav);
     let truth = truth_of(&drive);
     let base = ldvnav_record::read_all(&base_nav).unwrap().nav;

@@ -27,6 +27,7 @@ impl BeamNavigator {
             &r.dr.position(),
             [self.nav_seq, self.status_seq],
             Some([r.filter.scale(), m.pitch_rad, m.yaw_rad]),
+            true,
         ))
     }
 
