@@ -42,18 +42,24 @@ pub trait Topic {
     const QOS: Qos;
 }
 
-/// Sensor streams: 2048 samples = 10 s of IMU at 200 Hz or 2 s at 1 kHz. A live consumer that
-/// falls behind (a scheduling hiccup, a recorder's disk flush) catches up instead of losing
-/// samples — a lost IMU increment is lost Δv and Δθ, a real navigation error — and the
-/// producer is still never blocked. Half that as history: a consumer that (re)starts while its
-/// producer runs gets the last 1024 samples (5 s at 200 Hz), so a restarted navigation filter
-/// resumes from its snapshot with no hole in its input and a restarted recorder fills its
-/// downtime — and the other half of its buffer takes the live samples that arrive while it
-/// is still opening its other inputs (a history as deep as the buffer left no room: they
+/// Sensor streams: 8192 samples = 41 s of IMU at 200 Hz or 8 s at 1 kHz. A live consumer that
+/// falls behind (a scheduling hiccup, a recorder's disk flush, a loaded machine) catches up
+/// instead of losing samples — a lost IMU increment is lost Δv and Δθ, a real navigation
+/// error — and the producer is still never blocked. 2048 (10 s at 200 Hz) was too shallow for
+/// a set replayed faster than real time: at 20× it is half a second of wall time, and a CI
+/// run at load 6 stalled the navigation filter longer than that (959 IMU increments lost,
+/// 25 m instead of 2.7 m). The cost is shared memory only: 8192 × 8 subscribers × 80 B =
+/// 5 MiB per IMU publisher. Half of it is history: a consumer that (re)starts while its
+/// producer runs gets the last 4096 samples (20 s at 200 Hz), so a restarted navigation filter
+/// resumes from its snapshot with no hole in its input even when its process takes seconds of
+/// sensor time to start (at a test's 20× on a loaded machine, 5 s of history is a quarter of a
+/// second of wall time: a slower start left a hole the filter had to bridge), and a restarted
+/// recorder fills its downtime — and the other half takes the live samples that arrive while
+/// it is still opening its other inputs (a history as deep as the buffer left no room: they
 /// were dropped).
 const SENSOR: Qos = Qos {
-    history: 1024,
-    buffer: 2048,
+    history: 4096,
+    buffer: 8192,
     max_publishers: 4,
     max_subscribers: 8,
     lossless_batch: REPLAY_BATCH,

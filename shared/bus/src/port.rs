@@ -162,8 +162,8 @@ const LOSSLESS_ATTACH_TIMEOUT: Duration = Duration::from_secs(10);
 /// A lossless publisher whose subscriber's buffer is full sleeps, 50 µs doubling up to 1 ms,
 /// and retries. iceoryx2's own wait yields 10 000 times before it sleeps: a producer ahead of
 /// its consumer (a replay's, always) spun on `sched_yield` and took a fifth of a 2-core
-/// machine from the consumer it waited for. A full buffer is 2048 samples, milliseconds of a
-/// consumer's work, so a 1 ms sleep leaves it never empty.
+/// machine from the consumer it waited for. A full sensor buffer is 8192 samples, milliseconds
+/// of a consumer's work, so a 1 ms sleep leaves it never empty.
 fn backpressure_wait(
     info: &iceoryx2::port::BackpressureInfo,
 ) -> iceoryx2::port::BackpressureAction {

@@ -98,8 +98,8 @@ fn live_sets_send_every_sample_at_once() {
 }
 
 /// The producer (its own node, on a thread) publishes 20 buffers' worth while the subscriber
-/// reads slowly at first: the producer must wait (a lossless subscriber's buffer holds 2048
-/// samples in 32 slices), and every sample arrives once, in order.
+/// reads slowly at first: the producer must wait (a lossless subscriber's buffer holds 8192
+/// samples in 128 slices), and every sample arrives once, in order.
 #[test]
 fn a_producer_ahead_of_a_slow_subscriber_waits_and_loses_nothing() {
     in_domain("batch-wait", |d| {
