@@ -230,7 +230,14 @@ impl Writer<BufWriter<File>> {
             path: name.clone(),
             source,
         })?;
-        let sync = file.try_clone().ok().map(|f| (f, false));
+        // Only a regular file is synced: fsync on a FIFO or a character device (a viewer's
+        // pipe, /dev/null) fails with EINVAL, and there is no disk behind it to wait for.
+        let sync = file
+            .metadata()
+            .is_ok_and(|m| m.is_file())
+            .then(|| file.try_clone().ok())
+            .flatten()
+            .map(|f| (f, false));
         let mut w = Self::from_writer(BufWriter::with_capacity(64 * 1024, file), name, opts)?;
         w.sync_file = sync;
         Ok(w)

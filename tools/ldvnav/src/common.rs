@@ -457,7 +457,14 @@ pub fn refuse_overwriting_input(out: &Path, inputs: &[&Path]) -> Result<()> {
 /// Writes a file through `write` under a temporary name next to `out`, then renames it to
 /// `out`: an interrupted or failed run leaves neither half a file under the output's name nor
 /// a destroyed previous output (the rename is atomic within the directory).
+///
+/// An `out` that exists and is not a regular file (`/dev/null`, a FIFO a viewer reads, a
+/// terminal) is written into, never renamed over: a rename would replace the device node or
+/// the pipe with a plain file — `--out /dev/null` once did that to a machine's `/dev/null`.
 pub fn write_atomically<T>(out: &Path, write: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    if std::fs::metadata(out).is_ok_and(|m| !m.is_file() && !m.is_dir()) {
+        return write(out);
+    }
     let name = out
         .file_name()
         .with_context(|| format!("--out {}: not a file name", out.display()))?;

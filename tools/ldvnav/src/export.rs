@@ -74,12 +74,16 @@ pub fn main(a: ExportArgs) -> Result<()> {
     };
     let (week, epoch) = (a.gps_week.unwrap_or(week0), a.epoch_sow_s.unwrap_or(sow0));
     let text = kf_gins_nav(&rec.nav, week, epoch);
-    let tmp = a.out.with_extension("tmp-export");
-    let mut f =
-        std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, &a.out)?;
+    common::write_atomically(&a.out, |tmp| {
+        let mut f = std::fs::File::create(tmp)
+            .with_context(|| format!("cannot create {}", tmp.display()))?;
+        f.write_all(text.as_bytes())
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        if f.metadata().is_ok_and(|m| m.is_file()) {
+            f.sync_all()?;
+        }
+        Ok(())
+    })?;
     eprintln!(
         "{}: {} solutions (week {}, t = 0 at {} s of week)",
         a.out.display(),

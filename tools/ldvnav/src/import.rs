@@ -22,7 +22,7 @@ use ldvnav_samples::{
     GpsFix, ImuIncrement, LdvDoppler, TruthState, gps_status, imu_status, ldv_status,
 };
 
-use crate::common::{meta, start_entries};
+use crate::common::{self, meta, start_entries};
 
 /// Input format.
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
@@ -900,6 +900,9 @@ fn stream_warnings(p: &Parsed) -> Vec<String> {
 
 /// `ldvnav import`.
 pub fn main(a: ImportArgs) -> Result<()> {
+    let mut inputs = vec![a.input.as_path()];
+    inputs.extend(a.gnss.as_deref());
+    common::refuse_overwriting_input(&a.out, &inputs)?;
     let input = a.input.display().to_string();
     let mut parsed = Parsed::default();
     match a.format {
@@ -1018,7 +1021,9 @@ pub fn main(a: ImportArgs) -> Result<()> {
         metadata.push((meta::START, start_entries(p)));
     }
     let origin = time_origin_unix_ns(streams.epoch_s, a.gps_week, a.time_origin_unix_s)?;
-    let messages = write_streams(&streams, &a.out, &metadata, origin)?;
+    let messages = common::write_atomically(&a.out, |tmp| {
+        write_streams(&streams, tmp, &metadata, origin)
+    })?;
     if a.json {
         let mut j = serde_json::json!({
             "out": a.out.display().to_string(),
