@@ -401,6 +401,26 @@ pub struct GnssInsToml {
     pub vertical_sigma_m: f64,
     /// Random walk of the IMU scale-factor states [ppm/√h].
     pub scale_walk_ppm_per_sqrt_h: f64,
+    /// The vehicle (non-holonomic) constraint: a car's wheels neither slide sideways nor
+    /// leave the road, so the vehicle point has no lateral and no vertical velocity
+    /// (`kf_gnss`'s module documentation). Off for a platform that is no wheeled vehicle.
+    pub vehicle_constraint: bool,
+    /// 1σ of the lateral velocity the constraint allows (tyre slip, body roll) [m/s].
+    pub vehicle_lateral_sigma_m_per_s: f64,
+    /// 1σ of the vertical velocity the constraint allows (suspension, road surface) [m/s].
+    pub vehicle_vertical_sigma_m_per_s: f64,
+    /// How often the constraint is applied [Hz] (it is a model, not a sensor: its errors are
+    /// correlated in time, so more often is not more information).
+    pub vehicle_constraint_rate_hz: f64,
+    /// Below this speed the constraint is not applied [m/s] (at a crawl the lever-arm terms
+    /// and the body's pitching dominate what is left).
+    pub vehicle_constraint_min_speed_m_per_s: f64,
+    /// Prior 1σ of the IMU's mounting pitch and yaw in the vehicle [°] (0: the IMU's axes are
+    /// the vehicle's).
+    pub vehicle_mount_sigma_deg: f64,
+    /// IMU → the vehicle point where the constraint holds (the rear axle's centre), body
+    /// x right, y forward, z up [m].
+    pub vehicle_point_lever_m: [f64; 3],
 }
 
 impl Default for GnssInsToml {
@@ -414,6 +434,13 @@ impl Default for GnssInsToml {
             position_sigma_m: 2.5,
             vertical_sigma_m: 5.0,
             scale_walk_ppm_per_sqrt_h: 1.0,
+            vehicle_constraint: true,
+            vehicle_lateral_sigma_m_per_s: 0.1,
+            vehicle_vertical_sigma_m_per_s: 0.1,
+            vehicle_constraint_rate_hz: 5.0,
+            vehicle_constraint_min_speed_m_per_s: 2.0,
+            vehicle_mount_sigma_deg: 1.0,
+            vehicle_point_lever_m: [0.0; 3],
         }
     }
 }
@@ -441,6 +468,23 @@ pub struct GnssInsSpec {
     pub lever_arm_b: Vector3<f64>,
     /// The receiver's nominal fix rate (`gps.rate_hz`) [Hz].
     pub gps_rate_hz: f64,
+    /// The vehicle constraint, `None` when off.
+    pub vehicle: Option<VehicleConstraintSpec>,
+}
+
+/// The vehicle constraint of [`GnssInsToml`] in SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleConstraintSpec {
+    /// Lateral, vertical 1σ [m/s].
+    pub sigma_m_per_s: [f64; 2],
+    /// Interval between updates [ns].
+    pub interval_ns: u64,
+    /// [m/s].
+    pub min_speed_m_per_s: f64,
+    /// [rad].
+    pub mount_sigma_rad: f64,
+    /// Body [m].
+    pub point_lever_b: Vector3<f64>,
 }
 
 /// `[ldv]` of a calibration file (eq 28–29 results).
@@ -886,6 +930,48 @@ impl SensorFile {
                 }
             }
         }
+        let v = &self.gnss_ins;
+        if v.vehicle_constraint {
+            for (k, x) in [
+                (
+                    "gnss_ins.vehicle_lateral_sigma_m_per_s",
+                    v.vehicle_lateral_sigma_m_per_s,
+                ),
+                (
+                    "gnss_ins.vehicle_vertical_sigma_m_per_s",
+                    v.vehicle_vertical_sigma_m_per_s,
+                ),
+                (
+                    "gnss_ins.vehicle_constraint_rate_hz",
+                    v.vehicle_constraint_rate_hz,
+                ),
+            ] {
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(bad(k, x, "must be a positive number"));
+                }
+            }
+            for (k, x) in [
+                (
+                    "gnss_ins.vehicle_constraint_min_speed_m_per_s",
+                    v.vehicle_constraint_min_speed_m_per_s,
+                ),
+                (
+                    "gnss_ins.vehicle_mount_sigma_deg",
+                    v.vehicle_mount_sigma_deg,
+                ),
+            ] {
+                if !(x.is_finite() && x >= 0.0) {
+                    return Err(bad(k, x, "must be a number >= 0"));
+                }
+            }
+            if let Some(x) = v.vehicle_point_lever_m.iter().find(|x| !x.is_finite()) {
+                return Err(bad(
+                    "gnss_ins.vehicle_point_lever_m",
+                    *x,
+                    "must be three finite numbers [m]",
+                ));
+            }
+        }
         if !(self.align.epoch1_fraction > 0.05 && self.align.epoch1_fraction < 0.95) {
             return Err(bad(
                 "align.epoch1_fraction",
@@ -996,6 +1082,16 @@ impl SensorFile {
             scale_rw_per_sqrt_s: g.scale_walk_ppm_per_sqrt_h * 1e-6 / 60.0,
             lever_arm_b: Vector3::from(self.beam.gnss_lever_arm_m),
             gps_rate_hz: self.gps.map_or(default_gps_rate_hz(), |g| g.rate_hz),
+            vehicle: g.vehicle_constraint.then(|| VehicleConstraintSpec {
+                sigma_m_per_s: [
+                    g.vehicle_lateral_sigma_m_per_s,
+                    g.vehicle_vertical_sigma_m_per_s,
+                ],
+                interval_ns: (1e9 / g.vehicle_constraint_rate_hz).round() as u64,
+                min_speed_m_per_s: g.vehicle_constraint_min_speed_m_per_s,
+                mount_sigma_rad: g.vehicle_mount_sigma_deg.to_radians(),
+                point_lever_b: Vector3::from(g.vehicle_point_lever_m),
+            }),
         }
     }
 

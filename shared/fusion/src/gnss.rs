@@ -406,6 +406,8 @@ struct Running {
     last_rate_b: Vector3<f64>,
     updates: u64,
     rejections: u64,
+    /// Sensor time of the next vehicle-constraint update [ns].
+    next_constraint_ns: u64,
 }
 
 /// The GNSS/INS navigation half (see the module documentation).
@@ -459,6 +461,7 @@ impl GnssNavigator {
         end: bool,
         out: &mut Outputs,
     ) -> Result<(), SampleError> {
+        let vehicle = self.cfg.gnss.vehicle;
         let Some(r) = self.run.as_deref_mut() else {
             return Ok(());
         };
@@ -493,13 +496,30 @@ impl GnssNavigator {
             source,
         })?;
         r.last_rate_b = inc.dtheta / inc.dt_s;
-        let st = *r.mech.state();
+        let mut st = *r.mech.state();
         r.filter
             .accumulate(&st, &r.mech.specific_force_n(), &comp)
             .map_err(|e| SampleError::Filter {
                 t_ns: s.t_ns,
                 source: e,
             })?;
+        if let Some(v) = vehicle.filter(|_| st.t_ns >= r.next_constraint_ns) {
+            r.next_constraint_ns = st.t_ns + v.interval_ns;
+            if st.vel_enu.xy().norm() >= v.min_speed_m_per_s {
+                r.filter
+                    .update_vehicle_constraint(
+                        &mut st,
+                        &r.last_rate_b,
+                        &v.point_lever_b,
+                        v.sigma_m_per_s,
+                    )
+                    .map_err(|e| SampleError::Filter {
+                        t_ns: s.t_ns,
+                        source: e,
+                    })?;
+                *r.mech.state_mut() = st;
+            }
+        }
         if end {
             let sol = self.solution(&st);
             self.nav_seq += 1;
@@ -618,6 +638,7 @@ impl GnssNavigator {
             last_rate_b: Vector3::zeros(),
             updates: 0,
             rejections: 0,
+            next_constraint_ns: t_ns,
         }));
         Ok(())
     }
@@ -759,6 +780,7 @@ pub(crate) fn filter_config(cfg: &FusionConfig) -> GnssInsConfig {
         accel_scale_sigma: cfg.imu.accel_scale_factor,
         scale_rw_per_sqrt_s: cfg.gnss.scale_rw_per_sqrt_s,
         gyro_nonorthogonality_sigma_rad: cfg.imu.gyro_nonorthogonality_rad,
+        vehicle_mount_sigma_rad: cfg.gnss.vehicle.map_or(0.0, |v| v.mount_sigma_rad),
     }
 }
 

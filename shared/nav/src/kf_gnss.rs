@@ -1,10 +1,11 @@
-//! Loosely coupled GNSS/INS: a 23-state error-state Kalman filter without any LDV.
+//! Loosely coupled GNSS/INS: a 25-state error-state Kalman filter without any LDV.
 //!
 //! # State
-//! x = [φ (3), δv (3), δL δλ δh, ε (3), ∇ (3), δs_g (3), δs_a (3), δm_xz, δm_yz]: the 15 states
-//! of eq (25) (`kf`, same order, units and "estimate minus truth" signs) followed by the
-//! residual gyro and accelerometer scale factors per body axis [-] and the two gyro
-//! non-orthogonality terms that put the rate about body z into the x and y gyros [rad]. The
+//! x = [φ (3), δv (3), δL δλ δh, ε (3), ∇ (3), δs_g (3), δs_a (3), δm_xz, δm_yz, δθ_v, δψ_v]: the
+//! 15 states of eq (25) (`kf`, same order, units and "estimate minus truth" signs) followed by
+//! the residual gyro and accelerometer scale factors per body axis [-], the two gyro
+//! non-orthogonality terms that put the rate about body z into the x and y gyros [rad], and the
+//! IMU's mounting in the vehicle, pitch and yaw [rad], which only the vehicle constraint sees. The
 //! IMU is modelled as ω̃ = (I + diag s_g + M) ω + b_g, M with m_xz and m_yz in its third column
 //! (a car turns about z: the other terms of the triad multiply pitch and roll rates that average
 //! out), and f̃ = (I + diag s_a) f + b_a; the compensated outputs
@@ -24,27 +25,42 @@
 //! l^b: z_r = r̂_IMU + Ĉ l − r_GNSS (ENU metres) with H = [[(Ĉ l)×] 0 D_r 0 …] and
 //! z_v = v̂ + Ĉ (ω_nb × l) − v_GNSS with H = [[(Ĉ(ω_nb × l))×] I 0 …], one joint update,
 //! Joseph form, χ² gated (`kf::chi2_999`).
+//!
+//! # Vehicle constraint
+//! A car's wheels neither slide sideways nor leave the road: at the vehicle point (the rear
+//! axle's centre, `point_lever_b` from the IMU) the velocity in the vehicle frame has no lateral
+//! and no vertical component. That is a measurement of zero, as the LDV's unmeasured axes are
+//! (`kf_beam::l_frame_row`, the vehicle frame in the LDV frame's place: z = Ĉ_b^vᵀ … (Ĉ_n^b v̂^n
+//! + ω̂_nb^b × l^b) along x and z, with Ĉ_b^v the estimated mounting). Between fixes and through
+//! GNSS outages it holds the heading and the velocity direction to the road, which position
+//! fixes alone do only once the vehicle turns. The mounting states take what the IMU's yaw and
+//! pitch in the car leave in those components (v δψ_v, v δθ_v), so a misaligned IMU is not read
+//! as a heading or pitch error. Applied where the vehicle moves (slow, the components are
+//! noise-sized anyway), χ² gated, never forced: a skid simply breaks it for a while.
 
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
 
-use crate::attitude::skew;
+use crate::attitude::{Euler, skew};
 use crate::earth::{self, Geodetic};
 use crate::kf::{self, FilterError, KfConfig, chi2_999, idx};
-use crate::kf_beam::GnssFix;
-use crate::ldv::lever_arm_velocity;
+use crate::kf_beam::{GnssFix, aug, l_frame_row};
+use crate::ldv::{lever_arm_velocity, mounting_dcm};
 use crate::state::{Increment, NavState};
 
 /// Number of states.
-pub const NG: usize = 23;
+pub const NG: usize = 25;
 /// First gyro scale-factor state.
 pub const GYRO_SCALE: usize = 15;
 /// First accelerometer scale-factor state.
 pub const ACCEL_SCALE: usize = 18;
 /// Gyro non-orthogonality m_xz, then m_yz.
 pub const GYRO_NONORTH: usize = 21;
-/// Longest accumulated prediction before it is propagated [s]: the scale coupling changes
-/// with the rate in turns, so this is shorter than `kf::MAX_PENDING_S`.
-pub const MAX_PENDING_S: f64 = 0.1;
+/// The IMU's mounting in the vehicle: pitch δθ_v, then yaw δψ_v (the vehicle constraint's).
+pub const VEHICLE_MOUNT: usize = 23;
+/// Longest accumulated prediction before it is propagated [s]: `kf::MAX_PENDING_S`. The scale
+/// coupling changes with the rate in turns, but the vehicle constraint (5 Hz) flushes the
+/// prediction at its own pace there, so the averaged F stays representative.
+pub const MAX_PENDING_S: f64 = 0.2;
 /// Consecutive gated-out fixes after which the next one is taken anyway: a filter that has
 /// drifted beyond its own covariance (a long outage on a poor IMU) must not lock itself out.
 pub const MAX_GATED_RUN: u32 = 5;
@@ -66,6 +82,20 @@ pub struct GnssInsConfig {
     /// Initial 1σ of the gyro non-orthogonality m_xz, m_yz [rad] (0: states frozen); they
     /// are random constants.
     pub gyro_nonorthogonality_sigma_rad: f64,
+    /// Initial 1σ of the IMU's mounting pitch and yaw in the vehicle [rad] (0: states frozen,
+    /// the IMU taken as aligned with the vehicle); random constants.
+    pub vehicle_mount_sigma_rad: f64,
+}
+
+/// What one vehicle-constraint update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConstraintReport {
+    /// Predicted lateral and vertical velocity of the vehicle point (the innovation) [m/s].
+    pub innovation: [f64; 2],
+    /// Normalised innovation squared.
+    pub nis: f64,
+    /// Whether it entered the filter (χ² gate).
+    pub applied: bool,
 }
 
 /// What one GNSS update did.
@@ -170,6 +200,8 @@ pub struct GnssInsFilter {
     accel_scale: Vector3<f64>,
     /// Non-orthogonality estimate [m_xz, m_yz, 0]: the third column of M̂.
     gyro_nonorth: Vector3<f64>,
+    /// The IMU's mounting in the vehicle (pitch, yaw; roll is not observed): C_v^b.
+    vehicle_mount: Euler,
     pending: Pending,
     gated_run: u32,
     repairs: u64,
@@ -190,6 +222,7 @@ impl GnssInsFilter {
                 "gyro non-orthogonality sigma",
                 cfg.gyro_nonorthogonality_sigma_rad,
             ),
+            ("vehicle mounting sigma", cfg.vehicle_mount_sigma_rad),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(FilterError::Config(format!(
@@ -207,6 +240,7 @@ impl GnssInsFilter {
         }
         for k in 0..2 {
             p0[(GYRO_NONORTH + k, GYRO_NONORTH + k)] = cfg.gyro_nonorthogonality_sigma_rad.powi(2);
+            p0[(VEHICLE_MOUNT + k, VEHICLE_MOUNT + k)] = cfg.vehicle_mount_sigma_rad.powi(2);
         }
         Ok(Self {
             cfg,
@@ -219,6 +253,7 @@ impl GnssInsFilter {
             gyro_scale: Vector3::zeros(),
             accel_scale: Vector3::zeros(),
             gyro_nonorth: Vector3::zeros(),
+            vehicle_mount: Euler::default(),
             pending: Pending::empty(),
             gated_run: 0,
             repairs: 0,
@@ -400,12 +435,12 @@ impl GnssInsFilter {
             for k in 3..6 {
                 r[(k, k)] = fix.vel_std_m_per_s.powi(2);
             }
-            self.update(&z, &h, &r)?
+            self.update(&z, &h, &r, true)?
         } else {
             let z3: SVector<f64, 3> = z.fixed_rows::<3>(0).into_owned();
             let h3: SMatrix<f64, 3, NG> = h.fixed_rows::<3>(0).into_owned();
             let r3: Matrix3<f64> = r.fixed_view::<3, 3>(0, 0).into_owned();
-            self.update(&z3, &h3, &r3)?
+            self.update(&z3, &h3, &r3, true)?
         };
         if report.applied {
             self.feedback(state);
@@ -413,11 +448,77 @@ impl GnssInsFilter {
         Ok(report)
     }
 
+    /// The vehicle constraint at the state's instant (module documentation): zero lateral
+    /// and vertical velocity of the vehicle point `point_lever_b` (body, from the IMU [m]),
+    /// with 1σ `sigma_m_per_s` (lateral, vertical), gated, then closed-loop feedback into
+    /// `state`. `omega_ib_b` is the raw gyro rate, for the lever-arm velocity.
+    pub fn update_vehicle_constraint(
+        &mut self,
+        state: &mut NavState,
+        omega_ib_b: &Vector3<f64>,
+        point_lever_b: &Vector3<f64>,
+        sigma_m_per_s: [f64; 2],
+    ) -> Result<ConstraintReport, FilterError> {
+        if sigma_m_per_s.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(FilterError::Config(format!(
+                "vehicle constraint σ must be finite and > 0, got {sigma_m_per_s:?}"
+            )));
+        }
+        self.flush();
+        let st = *state;
+        let c = st.q_nb.to_rotation_matrix().into_inner();
+        let w_nb = kf::omega_nb_body(
+            &((omega_ib_b - self.gyro_bias - self.gyro_nonorth * omega_ib_b.z)
+                .component_div(&(Vector3::repeat(1.0) + self.gyro_scale))),
+            &c,
+            &st.pos,
+            &st.vel_enu,
+        );
+        let v_b = c.transpose() * st.vel_enu + lever_arm_velocity(&w_nb, point_lever_b);
+        let v_v = mounting_dcm(&self.vehicle_mount).transpose() * v_b;
+        let mut z = SVector::<f64, 2>::zeros();
+        let mut h = SMatrix::<f64, 2, NG>::zeros();
+        for (row, axis) in [0usize, 2].into_iter().enumerate() {
+            let e = Vector3::ith(axis, 1.0);
+            let full = l_frame_row(
+                &e,
+                1.0,
+                &c,
+                &st.vel_enu,
+                &v_b,
+                &self.vehicle_mount,
+                Some(point_lever_b),
+                0.0,
+            );
+            h.fixed_view_mut::<1, 15>(row, 0)
+                .copy_from(&full.fixed_columns::<15>(0));
+            h[(row, VEHICLE_MOUNT)] = full[aug::MOUNT_PITCH];
+            h[(row, VEHICLE_MOUNT + 1)] = full[aug::MOUNT_HEADING];
+            z[row] = v_v[axis];
+        }
+        let r = SMatrix::<f64, 2, 2>::from_diagonal(&SVector::<f64, 2>::new(
+            sigma_m_per_s[0].powi(2),
+            sigma_m_per_s[1].powi(2),
+        ));
+        let rep = self.update(&z, &h, &r, false)?;
+        if rep.applied {
+            self.feedback(state);
+        }
+        Ok(ConstraintReport {
+            innovation: [rep.innovation[0], rep.innovation[1]],
+            nis: rep.nis,
+            applied: rep.applied,
+        })
+    }
+
+    /// One joint update, χ² gated. `forced_after_run`: a run of [`MAX_GATED_RUN`] gated-out
+    /// updates lets the next one in (the GNSS fixes); otherwise a gated-out one is only skipped.
     fn update<const M: usize>(
         &mut self,
         z: &SVector<f64, M>,
         h: &SMatrix<f64, M, NG>,
         r: &SMatrix<f64, M, M>,
+        forced_after_run: bool,
     ) -> Result<GnssReport, FilterError> {
         let y = z - h * self.x;
         let ph: SMatrix<f64, NG, M> = self.p * h.transpose();
@@ -441,11 +542,16 @@ impl GnssInsFilter {
             rep.innovation[k] = y[k];
             rep.innovation_std[k] = s[(k, k)].sqrt();
         }
-        if nis > gate && self.gated_run < MAX_GATED_RUN {
+        if !forced_after_run {
+            if nis > gate {
+                return Ok(rep);
+            }
+        } else if nis > gate && self.gated_run < MAX_GATED_RUN {
             self.gated_run += 1;
             return Ok(rep);
+        } else {
+            self.gated_run = 0;
         }
-        self.gated_run = 0;
         let k: SMatrix<f64, NG, M> = chol.solve(&ph.transpose()).transpose();
         let a = Mat::identity() - k * h;
         self.p = a * self.p * a.transpose() + k * r * k.transpose();
@@ -467,6 +573,9 @@ impl GnssInsFilter {
         self.accel_scale += x.fixed_rows::<3>(ACCEL_SCALE);
         self.gyro_nonorth.x += x[GYRO_NONORTH];
         self.gyro_nonorth.y += x[GYRO_NONORTH + 1];
+        // Estimate minus truth, as the beam filter's LDV mounting (`kf_beam`).
+        self.vehicle_mount.pitch_rad -= x[VEHICLE_MOUNT];
+        self.vehicle_mount.yaw_rad -= x[VEHICLE_MOUNT + 1];
         self.x = VecNg::zeros();
     }
 
@@ -623,6 +732,10 @@ impl GnssInsFilter {
     pub fn gyro_nonorthogonality(&self) -> [f64; 2] {
         [self.gyro_nonorth.x, self.gyro_nonorth.y]
     }
+    /// The IMU's estimated mounting in the vehicle: pitch, yaw [rad] (C_v^b's angles).
+    pub fn vehicle_mount(&self) -> [f64; 2] {
+        [self.vehicle_mount.pitch_rad, self.vehicle_mount.yaw_rad]
+    }
     /// Covariance repairs and resets so far.
     pub fn repairs(&self) -> u64 {
         self.repairs
@@ -645,6 +758,7 @@ mod tests {
             accel_scale_sigma: scale_sigma,
             scale_rw_per_sqrt_s: 0.0,
             gyro_nonorthogonality_sigma_rad: 0.0,
+            vehicle_mount_sigma_rad: 0.0,
         }
     }
 
@@ -785,7 +899,7 @@ mod tests {
             dv: Vector3::new(0.001, 0.002, 0.049),
         };
         let f_n = Vector3::new(0.2, 0.4, 9.8);
-        for _ in 0..30 {
+        for _ in 0..50 {
             f.accumulate(&st, &f_n, &inc).unwrap();
         }
         assert_ne!(*f.p(), before, "no flush happened");
@@ -866,6 +980,111 @@ mod tests {
             }
             f = GnssInsFilter::new(cfg(0.0), &truth.pos).unwrap();
         }
+    }
+
+    /// The vehicle constraint's rows (attitude, velocity, the two mounting states) against the
+    /// numerical derivative of the vehicle point's lateral and vertical velocity, reached
+    /// through the innovation as the position rows are.
+    #[test]
+    fn vehicle_constraint_rows_match_numerical_jacobian() {
+        let truth = state();
+        let lever = Vector3::new(0.2, -1.3, -0.4);
+        let rate = Vector3::new(0.01, -0.02, 0.3);
+        let mut vc_cfg = cfg(0.0);
+        vc_cfg.vehicle_mount_sigma_rad = 0.01;
+        let vehicle_velocity = |x: &VecNg| {
+            let mut est = truth;
+            est.vel_enu += Vector3::new(x[idx::VEL], x[idx::VEL + 1], x[idx::VEL + 2]);
+            let phi = Vector3::new(x[0], x[1], x[2]);
+            est.q_nb = crate::attitude::rotvec_to_quat(&-phi) * truth.q_nb;
+            let c = est.q_nb.to_rotation_matrix().into_inner();
+            // The lever term's rate at the nominal attitude: H neglects how the attitude turns
+            // the Earth and transport rates removed from it (|ω_ie × l| ≈ 1e-4 m/s per rad), as
+            // the LDV rows do.
+            let c0 = truth.q_nb.to_rotation_matrix().into_inner();
+            let w_nb = kf::omega_nb_body(&rate, &c0, &est.pos, &est.vel_enu);
+            let v_b = c.transpose() * est.vel_enu + lever_arm_velocity(&w_nb, &lever);
+            let mount = Euler {
+                pitch_rad: x[VEHICLE_MOUNT],
+                roll_rad: 0.0,
+                yaw_rad: x[VEHICLE_MOUNT + 1],
+            };
+            let v_v = mounting_dcm(&mount).transpose() * v_b;
+            Vector3::new(v_v.x, v_v.z, 0.0)
+        };
+        let sigma = [0.1, 0.1];
+        for k in [0, 1, 2, 3, 4, 5, VEHICLE_MOUNT, VEHICLE_MOUNT + 1] {
+            let step = 1e-6;
+            let mut e = VecNg::zeros();
+            e[k] = step;
+            let num = (vehicle_velocity(&e) - vehicle_velocity(&(-e))) / (2.0 * step);
+            let mut f0 = GnssInsFilter::new(vc_cfg, &truth.pos).unwrap();
+            let r0 = f0
+                .update_vehicle_constraint(&mut truth.clone(), &rate, &lever, sigma)
+                .unwrap();
+            let mut f1 = GnssInsFilter::new(vc_cfg, &truth.pos).unwrap();
+            f1.x = e;
+            let r1 = f1
+                .update_vehicle_constraint(&mut truth.clone(), &rate, &lever, sigma)
+                .unwrap();
+            for i in 0..2 {
+                let he = (r0.innovation[i] - r1.innovation[i]) / step;
+                assert!(
+                    (he - num[i]).abs() <= 1e-5 * num.norm().max(1.0),
+                    "state {k} row {i}: H {he} vs numerical {}",
+                    num[i]
+                );
+            }
+        }
+        // What the rows predict is the truth's own side and vertical velocity.
+        let r = GnssInsFilter::new(vc_cfg, &truth.pos)
+            .unwrap()
+            .update_vehicle_constraint(&mut truth.clone(), &rate, &lever, sigma)
+            .unwrap();
+        let v = vehicle_velocity(&VecNg::zeros());
+        assert!((r.innovation[0] - v.x).abs() < 1e-12 && (r.innovation[1] - v.y).abs() < 1e-12);
+    }
+
+    /// A mounting yaw of the IMU in the car reads, to the constraint, as side slip
+    /// v sin δψ; with the mounting states the filter takes it there, not into the heading,
+    /// and converges to the true mounting within its σ.
+    #[test]
+    fn vehicle_constraint_learns_the_imu_mounting_not_a_heading_error() {
+        let mut truth = state();
+        let mount_yaw = 0.5f64.to_radians();
+        // The car moves along its own forward axis: the IMU, yawed by `mount_yaw` in it, sees
+        // the velocity turned the other way.
+        let c = truth.q_nb.to_rotation_matrix().into_inner();
+        let speed = 15.0;
+        let v_vehicle_b = mounting_dcm(&Euler {
+            pitch_rad: 0.0,
+            roll_rad: 0.0,
+            yaw_rad: mount_yaw,
+        }) * Vector3::new(0.0, speed, 0.0);
+        truth.vel_enu = c * v_vehicle_b;
+        let mut vc_cfg = cfg(0.0);
+        vc_cfg.vehicle_mount_sigma_rad = 1f64.to_radians();
+        let mut f = GnssInsFilter::new(vc_cfg, &truth.pos).unwrap();
+        let mut st = truth;
+        for _ in 0..50 {
+            f.update_vehicle_constraint(&mut st, &Vector3::zeros(), &Vector3::zeros(), [0.1, 0.1])
+                .unwrap();
+        }
+        let [_, yaw] = f.vehicle_mount();
+        let sd = f.p()[(VEHICLE_MOUNT + 1, VEHICLE_MOUNT + 1)].sqrt();
+        assert!(
+            (yaw - mount_yaw).abs() < 3.0 * sd && (yaw - mount_yaw).abs() < 0.3 * mount_yaw,
+            "mounting yaw {:.4}° (truth {:.4}°, σ {:.4}°)",
+            yaw.to_degrees(),
+            mount_yaw.to_degrees(),
+            sd.to_degrees()
+        );
+        // The velocity (and with it the attitude) was left where it was: it is right.
+        assert!(
+            (st.vel_enu - truth.vel_enu).norm() < 0.05,
+            "{:?}",
+            st.vel_enu - truth.vel_enu
+        );
     }
 
     /// A residual gyro scale factor is observable through the attitude it builds up in a
