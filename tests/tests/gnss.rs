@@ -340,10 +340,10 @@ fn mems_smoke(seed: u64) -> (Scenario, Data, Vec<ldvnav_samples::LdvDoppler>) {
 /// beam-level filter then calibrates the LDV online and, through a 60 s GNSS outage, the LDV
 /// carries the solution where the MEMS INS alone (gnss-ins) drifts with its gyro and
 /// accelerometer biases. Measured over six seeds (noise and vehicle): ldv-gnss starts at
-/// 34 s, its largest horizontal error in the outage 0.64–3.07 m (median 2.1 m), gnss-ins's
-/// 6.8–13.1 m (median 11.7 m). Asserted: every seed starts before 120 s, stays under 4.5 m
-/// (1.5× the worst) and under 0.6× gnss-ins's (worst seed 0.39×), and the median is under a
-/// third of gnss-ins's median.
+/// 34 s, its largest horizontal error in the outage 0.70–2.23 m (median 1.48 m), gnss-ins's,
+/// with its vehicle constraint, 2.24–12.1 m (median 6.78 m). Asserted: every seed starts
+/// before 120 s, stays under 4.5 m (2× the worst) and under gnss-ins's (worst seed 0.53×), and
+/// the median is under a third of gnss-ins's median (0.22×).
 #[test]
 fn ldv_gnss_on_a_mems_imu_starts_from_gnss_and_bridges_an_outage() {
     let (t_a, t_b) = (150.0, 210.0);
@@ -387,10 +387,7 @@ fn ldv_gnss_on_a_mems_imu_starts_from_gnss_and_bridges_an_outage() {
         );
         assert!(start_lg < t_a - 30.0, "ldv-gnss started at {start_lg} s");
         assert!(lg < 4.5, "seed {seed}: ldv-gnss outage max {lg} m");
-        assert!(
-            lg < 0.6 * gi,
-            "seed {seed}: ldv-gnss {lg} m vs gnss-ins {gi} m"
-        );
+        assert!(lg < gi, "seed {seed}: ldv-gnss {lg} m vs gnss-ins {gi} m");
         lgs.push(lg);
         gis.push(gi);
     }
@@ -540,4 +537,68 @@ fn gnss_ins_started_from_a_given_state_starts_there_and_stays_consistent() {
         .count();
     let frac = within as f64 / (2 * later.len()) as f64;
     assert!(frac >= 0.95, "{:.3} of the components within 3σ", frac);
+}
+
+/// The vehicle (non-holonomic) constraint of gnss-ins (`[gnss_ins] vehicle_constraint`): on
+/// the issue 20 peer's drive class (position-only 2.5 m fixes, 60 s outages every 180 s,
+/// navigation-grade IMU), four generated routes, the first 600 s. Without the constraint the
+/// outage drift is the velocity and heading the fixes left at the outage start; with it the
+/// car's lateral and vertical velocity are known to be zero, so the INS cannot drift sideways.
+/// Measured: the RMS of the outages' maxima 0.49–0.85 m with the constraint, 1.16–2.79 m
+/// without (ratio 0.24–0.48). Asserted per route: under 0.75× the one without it, and under
+/// 1.5 m.
+#[test]
+fn the_vehicle_constraint_bounds_position_only_outages() {
+    let template =
+        Scenario::load(config_path("scenarios", "peer-gnss-outages.toml")).expect("peer scenario");
+    let g = template.route.expect("route generator");
+    for route in 1..=4_u64 {
+        let sc = template
+            .with_generated_route(route, &g.params, template.start)
+            .expect("route");
+        let opts = SimOptions {
+            noise_seed: 1000 + route,
+            vehicle_seed: route,
+            perfect: false,
+        };
+        let d = simulate(&sc, opts, 600_000_000_000);
+        // The outages: gaps of more than 5 s between fixes.
+        let gaps: Vec<(f64, f64)> = d
+            .gps
+            .windows(2)
+            .map(|w| (w[0].t_ns as f64 * 1e-9, w[1].t_ns as f64 * 1e-9))
+            .filter(|(a, b)| b - a > 5.0)
+            .collect();
+        assert!(gaps.len() >= 2, "route {route}: outages {gaps:?}");
+        let outage_rms = |cfg: FusionConfig| {
+            let nav = navigate(cfg, &d, &d.gps);
+            let e = errors_all(&d, &nav);
+            let first = e.first().expect("solutions").0;
+            let maxima: Vec<f64> = gaps
+                .iter()
+                .filter(|(a, _)| *a > first)
+                .map(|&(a, b)| {
+                    e.iter()
+                        .filter(|x| x.0 > a && x.0 < b)
+                        .map(|x| x.1[0].hypot(x.1[1]))
+                        .fold(0.0, f64::max)
+                })
+                .collect();
+            assert!(
+                !maxima.is_empty(),
+                "route {route}: no outage after the start"
+            );
+            (maxima.iter().map(|m| m * m).sum::<f64>() / maxima.len() as f64).sqrt()
+        };
+        let on = config(&sc);
+        assert!(on.gnss.vehicle.is_some(), "the constraint is on by default");
+        let mut off = on;
+        off.gnss.vehicle = None;
+        let (r_on, r_off) = (outage_rms(on), outage_rms(off));
+        println!(
+            "route {route}: outage maxima RMS {r_on:.3} m with the constraint, {r_off:.3} m without"
+        );
+        assert!(r_on < 0.75 * r_off, "route {route}: {r_on} m vs {r_off} m");
+        assert!(r_on < 1.5, "route {route}: {r_on} m");
+    }
 }

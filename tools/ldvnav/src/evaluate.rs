@@ -213,10 +213,15 @@ pub fn main(a: EvalArgs) -> Result<()> {
             s.max_heading_error_deg
         );
         let g = &rep.vs_gps;
-        println!(
-            "vs GPS:   max {:.2} m, final {:.2} m",
-            g.max_horizontal_error_m, g.final_horizontal_error_m
-        );
+        if g.epochs == 0 {
+            // A drive without fixes: a 0.00 m "error" here would read as a perfect match.
+            println!("vs GPS:   no GPS fixes in the truth file");
+        } else {
+            println!(
+                "vs GPS:   max {:.2} m, final {:.2} m ({} fixes)",
+                g.max_horizontal_error_m, g.final_horizontal_error_m, g.epochs
+            );
+        }
         if let Some(o) = &outages {
             println!(
                 "GPS outages ({}): max {:.2} m, RMS {:.2} m; per-outage max RMS {:.2} m",

@@ -290,7 +290,7 @@ pub fn main(a: RunArgs) -> Result<()> {
         );
     } else {
         eprintln!(
-            "{}: {} solutions, {} LDV updates, {} rejected samples, {gaps} IMU gaps \
+            "{}: {} solutions, {} filter updates, {} rejected samples, {gaps} IMU gaps \
              ({gap_s:.3} s), {secs:.1} s",
             a.out.display(),
             counts.nav,

@@ -266,7 +266,10 @@ pub fn main(a: SimArgs) -> Result<()> {
         vehicle_seed: a.vehicle_seed,
         perfect: a.perfect,
     };
-    if a.out.exists() && !a.force {
+    // A FIFO or a device (`/dev/null`) is written into, not replaced: only a file or a
+    // directory there would be lost.
+    let occupied = std::fs::metadata(&a.out).is_ok_and(|m| m.is_file() || m.is_dir());
+    if occupied && !a.force {
         anyhow::bail!(
             "--out {} exists: refusing to overwrite it (--force replaces it)",
             a.out.display()

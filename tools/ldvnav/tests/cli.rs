@@ -729,3 +729,82 @@ fn more_bad_inputs_are_named() {
     assert!(!cal.exists(), "a calibration was written");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// Makes a FIFO at `path` and reads it on a thread: the bytes a command writes into it.
+fn fifo_reader(path: &Path) -> std::thread::JoinHandle<Vec<u8>> {
+    let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
+    // SAFETY: `c` is a valid NUL-terminated path for the call's duration.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo");
+    let p = path.to_path_buf();
+    // The open blocks until the command opens the FIFO to write; a command that renamed a
+    // file over it instead leaves this thread blocked, and the assertions below fail first.
+    std::thread::spawn(move || std::fs::read(p).unwrap())
+}
+
+fn is_fifo(path: &Path) -> bool {
+    use std::os::unix::fs::FileTypeExt;
+    std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_fifo())
+}
+
+/// An output that is no regular file — a FIFO a viewer reads, `/dev/null` — is written into
+/// and stays what it was: `sim` and `export` once renamed their finished file over it, which
+/// replaced a machine's `/dev/null` with a plain file. `sim` needs no `--force` for it (it
+/// destroys nothing). The bytes through the FIFO are the whole output: an MCAP that `eval`
+/// reads, the KF-GINS text with one line per solution.
+#[test]
+fn outputs_into_a_fifo_stay_a_fifo() {
+    let d = tmp("fifo");
+    let drive = d.join("drive.mcap");
+    simulate_smoke(&drive);
+    let expected = std::fs::read(&drive).unwrap();
+    let fifo = d.join("sim.fifo");
+    let reader = fifo_reader(&fifo);
+    let o = Command::new(bin())
+        .current_dir(root())
+        .args([
+            "sim",
+            "--scenario",
+            "config/scenarios/smoke.toml",
+            "--seed",
+            "3",
+            "--out",
+        ])
+        .arg(&fifo)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(is_fifo(&fifo), "sim replaced the FIFO");
+    let got = reader.join().unwrap();
+    // simulate_smoke writes the same scenario and seed: the same bytes.
+    assert_eq!(got.len(), expected.len(), "bytes through the FIFO");
+    assert!(got == expected, "the FIFO's bytes differ from the file's");
+
+    let nav = d.join("nav.mcap");
+    ok(Command::new(bin())
+        .current_dir(root())
+        .args(["run", "--mode", "ldv2d", "--input"])
+        .arg(&drive)
+        .arg("--out")
+        .arg(&nav));
+    let text_fifo = d.join("nav.fifo");
+    let reader = fifo_reader(&text_fifo);
+    let o = Command::new(bin())
+        .current_dir(root())
+        .args(["export", "--format", "kf-gins-nav", "--input"])
+        .arg(&nav)
+        .arg("--out")
+        .arg(&text_fifo)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(is_fifo(&text_fifo), "export replaced the FIFO");
+    let text = String::from_utf8(reader.join().unwrap()).unwrap();
+    let n: usize = e
+        .split_whitespace()
+        .find_map(|w| w.parse().ok())
+        .expect("export names its solution count");
+    assert_eq!(text.lines().count(), n, "{e}");
+    assert!(text.lines().all(|l| l.split_whitespace().count() == 11));
+    let _ = std::fs::remove_dir_all(&d);
+}
