@@ -30,8 +30,8 @@
 //! A car's wheels neither slide sideways nor leave the road: at the vehicle point (the rear
 //! axle's centre, `point_lever_b` from the IMU) the velocity in the vehicle frame has no lateral
 //! and no vertical component. That is a measurement of zero, as the LDV's unmeasured axes are
-//! (`kf_beam::l_frame_row`, the vehicle frame in the LDV frame's place: z = Ĉ_b^vᵀ … (Ĉ_n^b v̂^n
-//! + ω̂_nb^b × l^b) along x and z, with Ĉ_b^v the estimated mounting). Between fixes and through
+//! (`kf_beam::l_frame_row`, the vehicle frame in the LDV frame's place: z = Ĉ_b^vᵀ … (Ĉ_n^b
+//! v̂^n + ω̂_nb^b × l^b) along x and z, with Ĉ_b^v the estimated mounting). Between fixes and through
 //! GNSS outages it holds the heading and the velocity direction to the road, which position
 //! fixes alone do only once the vehicle turns. The mounting states take what the IMU's yaw and
 //! pitch in the car leave in those components (v δψ_v, v δθ_v), so a misaligned IMU is not read
