@@ -185,6 +185,8 @@ fn lines<'a>(
         .filter_map(move |(i, raw)| {
             let number = i + 1;
             let l = match std::str::from_utf8(raw) {
+                // A spreadsheet's UTF-8 export starts with a byte-order mark: not a field.
+                Ok(l) if i == 0 => l.trim_start_matches('\u{feff}').trim(),
                 Ok(l) => l.trim(),
                 Err(e) => {
                     let at = e.valid_up_to();
@@ -203,7 +205,8 @@ fn lines<'a>(
                 return None;
             }
             let fields = if comma {
-                l.split(',').map(str::trim).collect()
+                // A spreadsheet quotes fields ("imu","0.005",…): the quotes are not the value.
+                l.split(',').map(|f| unquote(f.trim())).collect()
             } else {
                 l.split(|c: char| c.is_whitespace() || c == ',')
                     .filter(|f| !f.is_empty())
@@ -216,6 +219,14 @@ fn lines<'a>(
                 fields,
             }))
         })
+}
+
+/// A field without the double quotes around it (none of the format's fields contains a comma
+/// or a quote, so no escapes are needed).
+fn unquote(f: &str) -> &str {
+    f.strip_prefix('"')
+        .and_then(|g| g.strip_suffix('"'))
+        .map_or(f, str::trim)
 }
 
 /// Largest |time| accepted [s]: Unix and GNSS times are ~2e9 s, where a double still resolves
@@ -390,7 +401,11 @@ fn parse_lines(
     for line in lines(file, index, text, comma) {
         match line {
             Ok(line) => {
-                if line.fields.first() != Some(&"stream") {
+                if !line
+                    .fields
+                    .first()
+                    .is_some_and(|f| f.eq_ignore_ascii_case("stream"))
+                {
                     p.rows += 1;
                 }
                 if let Err(e) = row(p, &line) {
@@ -511,8 +526,14 @@ pub const CSV_TRUTH: &[&str] = &[
 
 fn csv_row(p: &mut Parsed, line: &Line) -> Result<(), String> {
     let n = |i: usize, cols: &[&str]| line.num(i, cols[i]);
-    let tag = line.fields.first().copied().unwrap_or("");
-    match tag {
+    // Tags in any case (`IMU`, `Gps`): a hand-edited file's capitals are no error.
+    let tag = line
+        .fields
+        .first()
+        .copied()
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    match tag.as_str() {
         "imu" => {
             let c = CSV_IMU;
             line.expect_len(c.len(), "an imu row")?;

@@ -105,6 +105,11 @@ pub struct GnssCase {
     pub rms_m: f64,
     /// See `rms_m`.
     pub max_m: f64,
+    /// When the largest horizontal error and the largest heading error were reached [s]: the
+    /// self-aligned start's convergence shows as maxima shortly after `aligned_s`.
+    pub max_at_s: f64,
+    /// See `max_at_s`.
+    pub heading_max_at_s: f64,
     /// Each outage's (start s, max horizontal error m).
     pub outage_max_m: Vec<(f64, f64)>,
     /// Each outage's error budget at its start.
@@ -472,9 +477,14 @@ fn case(
             let e = horizontal_errors(&d, &nav);
             let aligned_s = e.first().map_or(f64::NAN, |x| x.0);
             let heading_at_align_deg = e.first().map_or(f64::NAN, |x| x.2);
-            let heading_max_deg = e.iter().map(|x| x.2.abs()).fold(0.0, f64::max);
+            let argmax = |key: &dyn Fn(&(f64, f64, f64)) -> f64| {
+                e.iter()
+                    .map(|x| (x.0, key(x)))
+                    .fold((f64::NAN, 0.0), |m, x| if x.1 > m.1 { x } else { m })
+            };
+            let (heading_max_at_s, heading_max_deg) = argmax(&|x| x.2.abs());
             let rms_m = (e.iter().map(|x| x.1 * x.1).sum::<f64>() / e.len().max(1) as f64).sqrt();
-            let max_m = e.iter().map(|x| x.1).fold(0.0, f64::max);
+            let (max_at_s, max_m) = argmax(&|x| x.1);
             let outage_max_m = if outages {
                 spans
                     .iter()
@@ -511,6 +521,8 @@ fn case(
                 heading_max_deg,
                 rms_m,
                 max_m,
+                max_at_s,
+                heading_max_at_s,
                 outage_max_m,
                 budget,
             });
@@ -576,7 +588,7 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
         for c in &cases {
             let om: Vec<f64> = c.outage_max_m.iter().map(|x| x.1).collect();
             say(format!(
-                "route {:3} {:9} {:8}: {:6.0} m {:4.0} s, aligned {:5.1} s (heading {:+.3}°, max {:.3}°), RMS {:.3} m, max {:.3} m{}",
+                "route {:3} {:9} {:8}: {:6.0} m {:4.0} s, aligned {:5.1} s (heading {:+.3}°, max {:.3}° at {:.0} s), RMS {:.3} m, max {:.3} m at {:.0} s{}",
                 c.route,
                 c.mode,
                 if c.outages { "outages" } else { "all" },
@@ -585,8 +597,10 @@ pub fn main(a: GnssStudyArgs) -> Result<()> {
                 c.aligned_s,
                 c.heading_at_align_deg,
                 c.heading_max_deg,
+                c.heading_max_at_s,
                 c.rms_m,
                 c.max_m,
+                c.max_at_s,
                 if om.is_empty() {
                     String::new()
                 } else {

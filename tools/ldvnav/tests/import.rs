@@ -573,3 +573,44 @@ fn outside_drive_navigates_with_every_problem_reported() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A spreadsheet's export of the same rows — a UTF-8 byte-order mark, CRLF line ends, quoted
+/// fields, capitalised tags and header — imports to the same samples as the plain CSV, with
+/// no row refused.
+#[test]
+fn a_spreadsheet_export_imports_like_the_plain_csv() {
+    let d = tmp("sheetcsv");
+    let plain = format!("stream,t_s,...\n{}", regular_rows(100.0));
+    let quoted: String = plain
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let fields: Vec<String> = l
+                .split(',')
+                .enumerate()
+                .map(|(k, f)| {
+                    let f = if k == 0 {
+                        f.to_ascii_uppercase()
+                    } else {
+                        f.to_string()
+                    };
+                    if i % 2 == 0 { format!("\"{f}\"") } else { f }
+                })
+                .collect();
+            fields.join(",") + "\r\n"
+        })
+        .collect();
+    let (a, b) = (d.join("plain.csv"), d.join("sheet.csv"));
+    std::fs::write(&a, &plain).unwrap();
+    std::fs::write(&b, format!("\u{feff}{quoted}")).unwrap();
+    let (oa, ob) = (d.join("a.mcap"), d.join("b.mcap"));
+    let (sa, _) = import("csv", &a, &oa, &[]);
+    let (sb, eb) = import("csv", &b, &ob, &[]);
+    assert_eq!(sb["rejected_rows"], 0, "{eb}");
+    assert_eq!(sa["rejected_rows"], 0);
+    let (ra, rb) = (read_all(&oa).unwrap(), read_all(&ob).unwrap());
+    assert_eq!(ra.imu.len(), 20);
+    assert_eq!(ra.imu, rb.imu);
+    assert_eq!(ra.ldv, rb.ldv);
+    let _ = std::fs::remove_dir_all(&d);
+}
