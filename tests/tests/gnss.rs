@@ -544,8 +544,8 @@ fn gnss_ins_started_from_a_given_state_starts_there_and_stays_consistent() {
 /// navigation-grade IMU), four generated routes, the first 600 s. Without the constraint the
 /// outage drift is the velocity and heading the fixes left at the outage start; with it the
 /// car's lateral and vertical velocity are known to be zero, so the INS cannot drift sideways.
-/// Measured: the RMS of the outages' maxima 0.49–0.85 m with the constraint, 1.16–2.79 m
-/// without (ratio 0.24–0.48). Asserted per route: under 0.75× the one without it, and under
+/// Measured: the RMS of the outages' maxima 0.54–0.75 m with the constraint, 1.24–2.86 m
+/// without (ratio 0.19–0.44). Asserted per route: under 0.75× the one without it, and under
 /// 1.5 m.
 #[test]
 fn the_vehicle_constraint_bounds_position_only_outages() {

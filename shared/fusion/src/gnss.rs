@@ -24,7 +24,13 @@
 //! heading-0 frame's Earth rate and Coriolis terms are the true ones only for a car facing
 //! north) and the rotation left is fitted. The start's velocity and position are the fitted
 //! heading's rotation of the IMU's, so their errors are the heading error's rotation of them,
-//! and the filter starts with that correlation (`GnssInsFilter::correlate_path_with_heading`). The level at rest absorbed the accelerometers' horizontal bias, so the start's tilt error
+//! and the filter starts with that correlation (`GnssInsFilter::correlate_path_with_heading`)
+//! for the fitted rotation's share of the heading σ; the rest of that σ (the stretch's gyro
+//! errors, inflated for what the model leaves out) is the attitude's own. The start position
+//! is the fit's, so its σ is the fit's (the fixes' σ/√m and the path's drift), not one fix's:
+//! a fix's 2.5 m there, with the heading correlated, let the first fixes after the start turn
+//! the heading by up to 1.7° (the drives' largest errors were those seconds). The level at
+//! rest absorbed the accelerometers' horizontal bias, so the start's tilt error
 //! is that bias's, and the filter starts with the two correlated
 //! (`GnssInsFilter::correlate_level_with_accel_bias`): the horizontal acceleration error starts
 //! near zero, as it is, instead of as the sum of two independent σ. Without a rest, the two-fix
@@ -378,7 +384,24 @@ impl Level {
         // A heading error δα of the fit turns the velocity and the path's offset from the
         // fixes' centroid: δv = δα ẑ × v, δr = δα ẑ × (r − c), with φ_U = −δα.
         let turn = |v: &Vector3<f64>| Vector3::new(v.y, -v.x, 0.0);
-        let heading_map = Some((turn(&vel), turn(&(fitted - cn))));
+        let heading_map = Some(HeadingMap {
+            j_v: turn(&vel),
+            j_r: turn(&(fitted - cn)),
+            fit_sigma_rad: sigma_fit,
+        });
+        // The position is the m fixes' mean offset from the path (its error σ/√m), plus the
+        // path's own drift from the stretch's middle to its end; the heading's share of it is in
+        // `heading_map`. One fix's σ here (2.5 m where the fit knows the position to 0.5 m)
+        // let the first fixes after the start, each as noisy as that, pull the position and,
+        // through its correlation with the heading, the heading.
+        let sigma_u = if s.pos_std_enu_m[2] > 0.0 {
+            s.pos_std_enu_m[2]
+        } else {
+            gc.vertical_sigma_m
+        };
+        let drift = vel_sigma * 0.5 * t;
+        let pos_h = (w.sigma_h_m / m.sqrt()).hypot(drift);
+        let pos_u = (sigma_u / m.sqrt()).hypot(drift);
         self.wander = None;
         Some(TrackStart {
             level_bias_map,
@@ -394,6 +417,7 @@ impl Level {
             // turns.
             att_sigma_rad: Vector3::new(3.0 * tilt, 3.0 * tilt, 3.0 * heading),
             vel_sigma_m_per_s: 3.0 * vel_sigma,
+            pos_sigma_m: Some(Vector3::new(pos_h, pos_h, pos_u)),
         })
     }
 }
@@ -587,6 +611,7 @@ impl GnssNavigator {
         let g = &self.cfg.gnss;
         let pos_sigma =
             Vector3::from(s.pos_std_enu_m).map(|x| if x > 0.0 { x } else { g.position_sigma_m });
+        let pos_sigma = start.pos_sigma_m.unwrap_or(pos_sigma);
         let _ = self.start_from(start, pos_sigma, s.t_ns);
     }
 
@@ -607,6 +632,7 @@ impl GnssNavigator {
             vel_sigma_m_per_s,
             level_bias_map: None,
             heading_map: None,
+            pos_sigma_m: None,
         };
         self.start_from(start, pos_sigma_m, state.t_ns)
     }
@@ -626,8 +652,13 @@ impl GnssNavigator {
         if let Some(m) = &start.level_bias_map {
             filter.correlate_level_with_accel_bias(m);
         }
-        if let Some((j_v, j_r)) = &start.heading_map {
-            filter.correlate_path_with_heading(&start.state.pos, j_v, j_r);
+        if let Some(h) = &start.heading_map {
+            filter.correlate_path_with_heading(
+                &start.state.pos,
+                &h.j_v,
+                &h.j_r,
+                h.fit_sigma_rad.min(start.att_sigma_rad.z),
+            );
         }
         let mech = Mechanization::new(start.state);
         self.run = Some(Box::new(Running {
@@ -653,10 +684,25 @@ pub(crate) struct TrackStart {
     /// A level from the accelerometers at rest: the map from the accelerometer bias error
     /// state to the attitude error it left (`GnssInsFilter::correlate_level_with_accel_bias`).
     pub level_bias_map: Option<Matrix3<f64>>,
+    /// The start position's own 1σ (ENU) where it is not one fix's (a path fitted to many):
+    /// `None` takes the fix's.
+    pub pos_sigma_m: Option<Vector3<f64>>,
     /// A heading from rotating an IMU path onto the fixes: the velocity's and the position's
     /// derivatives by the heading error state φ_U, (j_v, j_r) ENU
     /// (`GnssInsFilter::correlate_path_with_heading`).
-    pub heading_map: Option<(Vector3<f64>, Vector3<f64>)>,
+    pub heading_map: Option<HeadingMap>,
+}
+
+/// How a fitted heading's error moves the start's velocity and position (see
+/// `GnssInsFilter::correlate_path_with_heading`).
+pub(crate) struct HeadingMap {
+    /// ∂v/∂φ_U and ∂r/∂φ_U, ENU [m/s/rad], [m/rad].
+    pub j_v: Vector3<f64>,
+    pub j_r: Vector3<f64>,
+    /// 1σ of the part of the heading error that the velocity and the position share: the
+    /// rotation fitted to the fixes [rad]. The rest of the start's heading σ (the stretch's
+    /// gyro errors after the fit's rotation) is the attitude's alone.
+    pub fit_sigma_rad: f64,
 }
 
 /// The alignment from GNSS at fix `s`, given `lv` (the specific force summed since the
@@ -707,6 +753,7 @@ pub(crate) fn track_start(cfg: &FusionConfig, lv: &Level, s: &GpsFix) -> Option<
         vel_sigma_m_per_s: sigma_v,
         level_bias_map: None,
         heading_map: None,
+        pos_sigma_m: None,
     })
 }
 

@@ -646,14 +646,31 @@ impl GnssInsFilter {
     /// independent with the covariance already set), so P becomes A P Aᵀ, A the identity with
     /// j_v and j_r (in the position states' radians) in φ_U's column. The velocity error then
     /// starts as the heading error's, and the filter learns both as one.
+    ///
+    /// Only `shared_sigma_rad` of the heading's σ is the path's rotation (at most all of it):
+    /// φ_U = δα + ε with δα that rotation, shared by v and r, and ε the attitude's own (the gyro
+    /// errors over the stretch after the fit), independent. A shared part as large as a
+    /// generously inflated heading σ let the first fixes after the start, through the
+    /// position's correlation with it, turn the heading by a degree and more. Call it on the
+    /// start's covariance, where φ_U is still uncorrelated.
     pub fn correlate_path_with_heading(
         &mut self,
         pos: &Geodetic,
         j_v: &Vector3<f64>,
         j_r: &Vector3<f64>,
+        shared_sigma_rad: f64,
     ) {
         let (rm, rn) = earth::radii(pos.lat_rad);
         let psi = idx::ATT + 2;
+        // Only the shared part of the heading error moves the velocity and the position: the
+        // covariance is built from it, and the attitude's own part added afterwards.
+        let shared_var = shared_sigma_rad.powi(2).min(self.p[(psi, psi)]);
+        let own_var = self.p[(psi, psi)] - shared_var;
+        for k in 0..NG {
+            self.p[(psi, k)] = 0.0;
+            self.p[(k, psi)] = 0.0;
+        }
+        self.p[(psi, psi)] = shared_var;
         let mut a = Mat::identity();
         for k in 0..3 {
             a[(idx::VEL + k, psi)] = j_v[k];
@@ -662,6 +679,7 @@ impl GnssInsFilter {
         a[(idx::LON, psi)] = j_r.x / ((rn + pos.height_m) * pos.lat_rad.cos());
         a[(idx::HGT, psi)] = j_r.z;
         self.p = a * self.p * a.transpose();
+        self.p[(psi, psi)] += own_var;
         self.p = (self.p + self.p.transpose()) * 0.5;
         self.p0 = self.p;
         self.sd = std_devs(&self.p);
@@ -889,6 +907,7 @@ mod tests {
             &st.pos,
             &Vector3::new(-9.0, 3.0, 0.0),
             &Vector3::new(50.0, -20.0, 0.0),
+            f64::INFINITY,
         );
         check(&f, "heading correlation");
         let before = *f.p();
@@ -1128,7 +1147,7 @@ mod tests {
             Vector3::new(9.0, -3.0, 0.0),
             Vector3::new(400.0, -250.0, 0.0),
         );
-        f.correlate_path_with_heading(&st.pos, &j_v, &j_r);
+        f.correlate_path_with_heading(&st.pos, &j_v, &j_r, f64::INFINITY);
         let p = f.p();
         let psi = idx::ATT + 2;
         let pp = p_before[(psi, psi)];
@@ -1158,6 +1177,19 @@ mod tests {
             .unwrap();
         let turned = (s1.q_nb * q0.inverse()).scaled_axis().z;
         assert!(turned.abs() > 1e-6, "heading unmoved: {turned}");
+        // Half the heading σ shared: the cross terms and the velocity's share are a quarter of
+        // the full ones, the heading's own variance unchanged.
+        let mut g = GnssInsFilter::new(cfg(0.0), &st.pos).unwrap();
+        g.correlate_path_with_heading(&st.pos, &j_v, &j_r, 0.5 * pp.sqrt());
+        let q = g.p();
+        assert!((q[(psi, psi)] - pp).abs() <= 1e-12 * pp);
+        for k in 0..3 {
+            let v = idx::VEL + k;
+            let want = 0.25 * j_v[k] * pp;
+            assert!((q[(v, psi)] - want).abs() <= 1e-12 * want.abs().max(1e-18));
+            let want = 0.25 * j_v[k] * j_v[k] * pp + p_before[(v, v)];
+            assert!((q[(v, v)] - want).abs() <= 1e-12 * want);
+        }
     }
 
     /// A frozen state (σ = 0) never moves, whatever the fix says.
