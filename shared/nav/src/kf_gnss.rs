@@ -553,8 +553,11 @@ impl GnssInsFilter {
             self.gated_run = 0;
         }
         let k: SMatrix<f64, NG, M> = chol.solve(&ph.transpose()).transpose();
-        let a = Mat::identity() - k * h;
-        self.p = a * self.p * a.transpose() + k * r * k.transpose();
+        // The Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ, multiplied out: P − K (P Hᵀ)ᵀ −
+        // (P Hᵀ) Kᵀ + K S Kᵀ, the same for any K, in 2 n² m multiply-adds instead of the dense
+        // products' 2 n³ (n = 25, m = 2 for the vehicle constraint at 5 Hz: a tenth of the work).
+        let kp = k * ph.transpose();
+        self.p += (k * s) * k.transpose() - kp - kp.transpose();
         self.x += k * y;
         self.enforce_health();
         rep.applied = true;
@@ -1133,6 +1136,51 @@ mod tests {
             (got - expect).norm() < 0.02 * expect.norm(),
             "{got} vs {expect}"
         );
+    }
+
+    /// The update's covariance, multiplied out, against the dense Joseph form it replaces, on a
+    /// covariance with correlations everywhere (the start's heading and level couplings and a
+    /// second of propagation) and a two-row H over navigation and augmented states.
+    #[test]
+    fn multiplied_out_joseph_update_equals_the_dense_product() {
+        let st = state();
+        let mut f = GnssInsFilter::new(cfg(1e-3), &st.pos).unwrap();
+        f.correlate_level_with_accel_bias(&(Matrix3::identity() * 0.1));
+        f.correlate_path_with_heading(
+            &st.pos,
+            &Vector3::new(-9.0, 3.0, 0.0),
+            &Vector3::new(50.0, -20.0, 0.0),
+            f64::INFINITY,
+        );
+        let comp = Increment {
+            t_ns: 5_000_000,
+            dt_s: 0.005,
+            dtheta: Vector3::new(0.001, -0.002, 0.3 * 0.005),
+            dv: Vector3::new(0.1, 0.2, 9.8 * 0.005),
+        };
+        for _ in 0..200 {
+            f.accumulate(&st, &Vector3::new(0.3, 0.1, 9.8), &comp)
+                .unwrap();
+        }
+        f.flush();
+        let mut h = SMatrix::<f64, 2, NG>::zeros();
+        for j in 0..NG {
+            h[(0, j)] = ((j * 7 % 11) as f64 - 5.0) * 0.1;
+            h[(1, j)] = ((j * 3 % 5) as f64 - 2.0) * 0.2;
+        }
+        let r = SMatrix::<f64, 2, 2>::new(0.04, 0.01, 0.01, 0.09);
+        let p0 = *f.p();
+        let ph = p0 * h.transpose();
+        let s = h * ph + r;
+        let k = ph * s.try_inverse().unwrap();
+        let a = Mat::identity() - k * h;
+        let dense = a * p0 * a.transpose() + k * r * k.transpose();
+        let z = SVector::<f64, 2>::new(0.01, -0.02);
+        let rep = f.update(&z, &h, &r, false).unwrap();
+        assert!(rep.applied);
+        let scale = dense.abs().max();
+        let diff = (f.p() - dense).abs().max();
+        assert!(diff <= 1e-12 * scale, "max |ΔP| {diff:e} of {scale:e}");
     }
 
     /// The heading correlation is the covariance of δv = j_v φ_U + w_v, δr = j_r φ_U + w_r:
