@@ -556,8 +556,17 @@ impl GnssInsFilter {
         // The Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ, multiplied out: P − K (P Hᵀ)ᵀ −
         // (P Hᵀ) Kᵀ + K S Kᵀ, the same for any K, in 2 n² m multiply-adds instead of the dense
         // products' 2 n³ (n = 25, m = 2 for the vehicle constraint at 5 Hz: a tenth of the work).
-        let kp = k * ph.transpose();
-        self.p += (k * s) * k.transpose() - kp - kp.transpose();
+        // The sum of terms of size ‖P‖ loses ε ‖P‖ where the result is small, so a near-exact
+        // measurement (R below 10⁻⁶ of its H P Hᵀ: a receiver claiming millimetres against a
+        // metre of σ) takes the dense product, as `kf::Kf` always does (its module notes).
+        let exact = (0..M).any(|i| r[(i, i)] < 1e-6 * (s[(i, i)] - r[(i, i)]));
+        if exact {
+            let a = Mat::identity() - k * h;
+            self.p = a * self.p * a.transpose() + k * r * k.transpose();
+        } else {
+            let kp = k * ph.transpose();
+            self.p += (k * s) * k.transpose() - kp - kp.transpose();
+        }
         self.x += k * y;
         self.enforce_health();
         rep.applied = true;
@@ -1181,6 +1190,18 @@ mod tests {
         let scale = dense.abs().max();
         let diff = (f.p() - dense).abs().max();
         assert!(diff <= 1e-12 * scale, "max |ΔP| {diff:e} of {scale:e}");
+        // A near-exact measurement: the dense product, its σ left positive.
+        let r_exact = SMatrix::<f64, 2, 2>::from_diagonal(&SVector::<f64, 2>::new(1e-14, 1e-14));
+        let p1 = *f.p();
+        let rep = f.update(&(h * f.x), &h, &r_exact, false).unwrap();
+        assert!(rep.applied);
+        let hph = h * f.p() * h.transpose();
+        assert!(
+            hph[(0, 0)] > 0.0
+                && hph[(1, 1)] > 0.0
+                && hph[(0, 0)] < 1e-6 * (h * p1 * h.transpose())[(0, 0)],
+            "{hph}"
+        );
     }
 
     /// The heading correlation is the covariance of δv = j_v φ_U + w_v, δr = j_r φ_U + w_r:
