@@ -207,6 +207,14 @@ fn main() -> ExitCode {
         Command::Up(a) => return up::main(a),
         _ => {}
     }
+    // The one-shot commands print results a user pipes on (`ldvnav run --json | head -1`):
+    // a reader that closes the pipe ends the command, as it ends any Unix filter, instead of
+    // `println!` panicking on EPIPE (Rust ignores SIGPIPE by default). The services above keep
+    // their own handling: a closed log pipe must not kill a navigation filter.
+    // SAFETY: setting a signal's disposition to the default before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let r = match cli.command {
         Command::Sim(a) => sim::main(a),
         Command::Calibrate(a) => calibrate::main(a),

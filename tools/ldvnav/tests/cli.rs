@@ -808,3 +808,39 @@ fn outputs_into_a_fifo_stay_a_fifo() {
     assert!(text.lines().all(|l| l.split_whitespace().count() == 11));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A one-shot command whose reader closed the pipe (`ldvnav run --json | head -0`) ends as a
+/// Unix filter does, by SIGPIPE, with its output file complete and no panic on stderr.
+#[test]
+fn a_closed_stdout_pipe_ends_a_command_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    let d = tmp("sigpipe");
+    let drive = d.join("drive.mcap");
+    simulate_smoke(&drive);
+    let nav = d.join("nav.mcap");
+    let mut child = Command::new(bin())
+        .current_dir(root())
+        .args(["run", "--mode", "ldv2d", "--json", "--input"])
+        .arg(&drive)
+        .arg("--out")
+        .arg(&nav)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes away before the command prints.
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!e.contains("panicked"), "{e}");
+    assert_eq!(
+        o.status.signal(),
+        Some(libc::SIGPIPE),
+        "{:?}: {e}",
+        o.status
+    );
+    // The JSON summary is printed after the file is written.
+    assert!(ldvnav_record::read_all(&nav).is_ok_and(|r| !r.nav.is_empty()));
+    let _ = std::fs::remove_dir_all(&d);
+}
