@@ -13,7 +13,7 @@ use ldvnav_samples::{NavSolution, nav_health};
 mod common;
 use common::set::Collector;
 use common::supervised::{Scratch, ctl, up, vehicle_set, wait_exit, write_set};
-use common::{adaptive_speed, bin, root, run, tmp};
+use common::{bin, root, run, tmp};
 
 /// Kills of imu-acq while driving.
 const KILLS: usize = 20;
@@ -485,21 +485,22 @@ fn imu_cut_20_times_with_the_ldv_on_is_bridged_within_5_m() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The vehicle set at up to 5× real time (less on a loaded machine), navigating (beam-level filter), with imu-acq killed
+/// The vehicle set at real time, navigating (beam-level filter), with imu-acq killed
 /// (SIGKILL) 20 times: each time the supervisor restarts it, and 0.5 s of sensor time after
 /// the replacement is ready it is killed again. The restarted producer publishes "now", so
-/// every kill loses a stretch of IMU increments (the restart's wall time × the speed). The maximum
-/// horizontal error over the drive stays within 5 m of the fault-free run's (the same drive
-/// offline); solutions inside the gaps carry IMU_GAP and not LDV_AIDING; the navfilter's
+/// every kill loses a stretch of IMU increments: the restart's wall time × the speed. The
+/// maximum horizontal error over the drive stays within 5 m of the fault-free run's (the same
+/// drive offline); solutions inside the gaps carry IMU_GAP and not LDV_AIDING; the navfilter's
 /// heartbeats and `ctl status` count the gaps. Kill timing is on sensor time, read from the
-/// solutions, so a loaded machine only changes the gaps' lengths. Measured in five runs at
-/// load 5.6–6.4 (4×, gaps of 0.65–0.72 s): 3.62–4.28 m against 1.83 m fault-free; the
-/// deterministic cuts of the same drive stay within 5 m of it up to 1.5 s a gap (the test
-/// above), which covers a restart's wall time up to ≈ 0.35 s at 4×. Not reliable yet: in a
-/// CI run the same day the 20 gaps summed to 17.9 s (0.9 s each) and the error reached 34.3 m
-/// (a gap long enough to hide a turn's entry; see the 2.5 s cuts).
+/// solutions, so a loaded machine only changes the gaps' lengths.
+///
+/// At real time (about two minutes of wall time) a gap is the restart's own length, as with a
+/// real IMU driver killed on a vehicle: 0.14 s each at load 4–6 (3.23 m against 1.83 m
+/// fault-free), and the deterministic cuts above keep within 5 m up to 1.5 s a gap. It ran at
+/// 4–5× before, where a CI run's restarts of 0.9 s of wall time made 3.6 s gaps, long enough to
+/// hide a turn's entry (34.3 m), and it was left out of the suite for that. `GAPKILL_SPEED=4`
+/// runs it faster, as a study.
 #[test]
-#[ignore = "a live set of its own; not reliably within the 5 m bound: 3.6-4.3 m over 1.8 m in five runs at load 6, 34.3 m in one CI run whose gaps were 0.9 s each (RESULTS.md, IMU gaps)"]
 fn kill_9_of_the_imu_producer_20_times_while_driving() {
     let dir = tmp("gaps-kill");
     let (drive, base_nav) = (dir.join("drive.mcap"), dir.join("base.mcap"));
@@ -510,7 +511,10 @@ fn kill_9_of_the_imu_producer_20_times_while_driving() {
 
     // At 5× real time a restart's ≈ 0.3 s of wall time is a gap of ≈ 1.5 s of sensor time
     // (the kill-loop left 0.2–5.9 s), so the 20 kills fit the smoke drive's 226 s.
-    let speed = adaptive_speed(5, 4);
+    let speed: u32 = std::env::var("GAPKILL_SPEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
     let scratch = Scratch(Domain::unique("gapkill"));
     let d = &scratch.0;
     // 20 kills need more than the configured 10 restarts, and a short backoff keeps each gap
