@@ -5,7 +5,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{bin, ok, root, run, simulate_smoke, tmp};
+use common::{bin, ok, root, run, simulate_smoke, smoke_sim, tmp};
 
 fn max_error(json: &str) -> f64 {
     let v: serde_json::Value = serde_json::from_str(json).unwrap();
@@ -759,23 +759,11 @@ fn outputs_into_a_fifo_stay_a_fifo() {
     let expected = std::fs::read(&drive).unwrap();
     let fifo = d.join("sim.fifo");
     let reader = fifo_reader(&fifo);
-    let o = Command::new(bin())
-        .current_dir(root())
-        .args([
-            "sim",
-            "--scenario",
-            "config/scenarios/smoke.toml",
-            "--seed",
-            "3",
-            "--out",
-        ])
-        .arg(&fifo)
-        .output()
-        .unwrap();
+    let o = smoke_sim(&fifo).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(is_fifo(&fifo), "sim replaced the FIFO");
     let got = reader.join().unwrap();
-    // simulate_smoke writes the same scenario and seed: the same bytes.
+    // simulate_smoke runs the same command: the same bytes.
     assert_eq!(got.len(), expected.len(), "bytes through the FIFO");
     assert!(got == expected, "the FIFO's bytes differ from the file's");
 

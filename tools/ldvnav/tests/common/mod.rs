@@ -40,8 +40,13 @@ pub fn ok(cmd: &mut Command) -> String {
 
 /// `ldvnav sim` of the smoke scenario, noise seed 3, into `out`.
 pub fn simulate_smoke(out: &Path) {
-    run(Command::new(bin())
-        .current_dir(root())
+    run(&mut smoke_sim(out));
+}
+
+/// The `ldvnav sim` command of [`simulate_smoke`], not yet run.
+pub fn smoke_sim(out: &Path) -> Command {
+    let mut c = Command::new(bin());
+    c.current_dir(root())
         .args([
             "sim",
             "--scenario",
@@ -50,7 +55,8 @@ pub fn simulate_smoke(out: &Path) {
             "3",
             "--out",
         ])
-        .arg(out));
+        .arg(out);
+    c
 }
 
 /// The share of one core a thread of this process gets now, in (0, 1]: it spins for 300 ms of
