@@ -10,7 +10,7 @@ use ldvnav_samples::{STREAMS, StreamKind};
 use crate::catalogue::{Gps, Imu, Ldv};
 use crate::merge::{StreamSpec, TimeMerge};
 use crate::port::{Sub, WaitOutcome, Waiter};
-use crate::wake::Predictor;
+use crate::wake::{Predictor, Wake};
 use crate::{Bus, BusError, Delivery, monotonic_ns};
 
 /// One stream a consumer takes, at the nominal rate its sensor sheet gives.
@@ -297,18 +297,30 @@ impl SensorInput {
                 .merge
                 .blocked_on()
                 .is_none_or(|j| self.streams[j].kind == StreamKind::Imu);
-            if let Some(p) = self.predictive
+            if let Some(p) = self.predictive.as_mut()
                 && waits_for_imu
                 && let Some(due) = p.next_due_ns()
                 && due + crate::wake::SPIN_NS > now
                 && due < now + wait.as_nanos() as u64
-                && crate::wake::predictive_wait(due, || {
-                    self.streams.iter().any(|s| s.sub.has_samples())
-                })
             {
-                self.events_pending = true;
-                now = monotonic_ns();
-                continue;
+                let streams = &self.streams;
+                let wake = crate::wake::predictive_wait(due, || {
+                    streams.iter().any(|s| s.sub.has_samples())
+                });
+                if wake != Wake::Late {
+                    // Found waiting: the IMU sample's stamp will be late (`Predictor`); an
+                    // LDV sample that came during the sleep says nothing about the IMU's.
+                    if wake == Wake::Waiting
+                        && streams
+                            .iter()
+                            .any(|s| s.kind == StreamKind::Imu && s.sub.has_samples())
+                    {
+                        p.overslept();
+                    }
+                    self.events_pending = true;
+                    now = monotonic_ns();
+                    continue;
+                }
             }
             let woke = self.waiter.wait(wait);
             now = monotonic_ns();

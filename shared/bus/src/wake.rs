@@ -18,12 +18,24 @@ pub const MARGIN_NS: u64 = 60_000;
 pub const SPIN_NS: u64 = 100_000;
 
 /// Learns a stream's arrival period and says when to expect the next sample.
+///
+/// An arrival is stamped when the consumer takes the sample, which is late whenever the
+/// consumer was not waiting for it: asleep past it, or busy. A stamp late by L puts the next
+/// wake-up L late, where the sample is again found waiting and stamped late: the lag holds,
+/// up to a period (4–11 ms end to end at 200 Hz, against 79 µs with event wake-ups). So a
+/// wake-up that finds the sample already there ([`Self::overslept`]) moves the next stamp
+/// earlier by a step that doubles while it keeps happening (from [`MARGIN_NS`], at most half
+/// a period), until a wake-up comes before the sample and the polling catches it on time.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Predictor {
     last_ns: Option<u64>,
     period_ns: Option<f64>,
     /// Consecutive intervals that did not fit the estimate.
     misfits: u32,
+    /// The last wake-up found the sample waiting: the next stamp is late.
+    overslept: bool,
+    /// How far the last stamp was moved back [ns].
+    early_ns: u64,
 }
 
 /// After this many consecutive misfitting intervals the rate itself has changed (a new
@@ -33,6 +45,12 @@ const MISFITS_TO_RELEARN: u32 = 8;
 impl Predictor {
     /// Notes an arrival (CLOCK_MONOTONIC [ns]).
     pub fn arrived(&mut self, now_ns: u64) {
+        self.early_ns = match (self.overslept, self.period_ns) {
+            (true, Some(p)) => (2 * self.early_ns).max(MARGIN_NS).min((p / 2.0) as u64),
+            _ => 0,
+        };
+        self.overslept = false;
+        let now_ns = now_ns.saturating_sub(self.early_ns);
         if let Some(l) = self.last_ns {
             let d = now_ns.saturating_sub(l) as f64;
             // Bursts (several samples per wake-up) and gaps (dropouts) are not the period:
@@ -56,7 +74,12 @@ impl Predictor {
         self.last_ns = Some(now_ns);
     }
 
-    /// When the next sample is expected, once the period is known.
+    /// Notes that the last wake-up found the sample already waiting (see the type's docs).
+    pub fn overslept(&mut self) {
+        self.overslept = true;
+    }
+
+    /// When the next sample is expected, once the period is known (CLOCK_MONOTONIC [ns]).
     pub fn next_due_ns(&self) -> Option<u64> {
         Some(self.last_ns? + self.period_ns? as u64)
     }
@@ -84,17 +107,32 @@ pub fn set_timer_slack_1ns() {
     let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
 }
 
+/// What a predictive wait found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// `ready` held at the first look after the sleep: it had come before the wake-up, at an
+    /// unknown time ([`Predictor::overslept`]).
+    Waiting,
+    /// `ready` came to hold while polling: on time.
+    Caught,
+    /// It did not hold by `SPIN_NS` after `due`.
+    Late,
+}
+
 /// Sleeps until `MARGIN_NS` before `due`, then polls `ready` until it holds or `SPIN_NS`
-/// after `due`. Returns whether it held.
-pub fn predictive_wait(due_ns: u64, mut ready: impl FnMut() -> bool) -> bool {
+/// after `due`.
+pub fn predictive_wait(due_ns: u64, mut ready: impl FnMut() -> bool) -> Wake {
     sleep_until(due_ns.saturating_sub(MARGIN_NS));
+    if ready() {
+        return Wake::Waiting;
+    }
     let give_up = due_ns + SPIN_NS;
     loop {
         if ready() {
-            return true;
+            return Wake::Caught;
         }
         if monotonic_ns() >= give_up {
-            return false;
+            return Wake::Late;
         }
         std::hint::spin_loop();
     }
@@ -117,5 +155,71 @@ mod tests {
         p.arrived(1_000_000 + 20 * 5_000_000 + 1_000_000_000);
         let due = p.next_due_ns().unwrap() - (1_000_000 + 20 * 5_000_000 + 1_000_000_000);
         assert!((2_400_000..=5_100_000).contains(&due), "{due}");
+    }
+
+    /// A consumer of a 200 Hz stream following `predictive_wait`'s rules, with samples
+    /// arriving every 5 ms + 0–20 µs, sleeps that overshoot by 70 µs (a virtual machine's
+    /// timer) and an event wake-up 80 µs late: how late each sample is taken, after one was
+    /// taken 4.5 ms late (a busy consumer). `correct`: whether a wake-up that finds the
+    /// sample waiting is reported.
+    fn lateness_after_a_late_take(correct: bool) -> Vec<u64> {
+        const P: u64 = 5_000_000;
+        const EVENT_NS: u64 = 80_000;
+        const OVERSHOOT_NS: u64 = 70_000;
+        let arrival = |k: u64| 1_000_000_000 + k * P + [0, 20_000, 5_000, 15_000][k as usize % 4];
+        let mut p = Predictor::default();
+        for k in 0..20 {
+            p.arrived(arrival(k));
+        }
+        p.arrived(arrival(20) + 4_500_000);
+        (21..200)
+            .map(|k| {
+                let a = arrival(k);
+                let due = p.next_due_ns().expect("period learnt");
+                let wake = due.saturating_sub(MARGIN_NS) + OVERSHOOT_NS;
+                let taken = if wake >= a {
+                    if correct {
+                        p.overslept();
+                    }
+                    wake
+                } else if a <= due + SPIN_NS {
+                    a
+                } else {
+                    a + EVENT_NS
+                };
+                p.arrived(taken);
+                taken - a
+            })
+            .collect()
+    }
+
+    const EVENT_LATE_NS: u64 = 80_000;
+
+    /// The lag a late stamp leaves is worked off within a few samples instead of holding
+    /// (without the correction every later sample is taken later and later: the overshoot adds
+    /// to the lag at each wake-up).
+    #[test]
+    fn a_late_stamp_does_not_become_a_standing_lag() {
+        let held = lateness_after_a_late_take(false);
+        assert!(
+            held[100..].iter().all(|&l| l > 4_000_000),
+            "{:?}",
+            &held[100..110]
+        );
+        let fixed = lateness_after_a_late_take(true);
+        // Worked off within 50 samples (a quarter of a second), never later than an event
+        // wake-up on the way there; then taken within the overshoot past the margin (10 µs)
+        // plus the arrival jitter.
+        assert!(fixed.iter().all(|&l| l < 4_500_000), "{fixed:?}");
+        assert!(
+            fixed[..50]
+                .iter()
+                .filter(|&&l| l > 2 * EVENT_LATE_NS)
+                .count()
+                < 10,
+            "{fixed:?}"
+        );
+        let settled = &fixed[50..];
+        assert!(settled.iter().all(|&l| l <= 30_000), "{settled:?}");
     }
 }

@@ -342,7 +342,8 @@ pub fn peer_main(a: PeerArgs) -> Result<()> {
             let deadline = t0 + (a.count + 50) * period_ns + 5_000_000_000;
             while (lat.len() as u64) < a.count && monotonic_ns() < deadline {
                 if predictive && let Some(due) = next_due {
-                    wake::predictive_wait(due, || sub.has_samples());
+                    // Its stamps are the sender's: no oversleep to correct.
+                    let _ = wake::predictive_wait(due, || sub.has_samples());
                 }
                 if !sub.has_samples() {
                     waiter.wait(Duration::from_millis(200));
