@@ -342,10 +342,11 @@ fn inject(k: usize, case: &Case, base: &HashMap<u64, (f64, f64)>, speed: u32) ->
 // producer's first samples then come out of order, measured up to ~0.65 s before the state.
 // Applied there, they had the beam filter exclude both good beams before the fault began;
 // the navigators now drop them as stale (`ldvnav_fusion` `stamps`), and no case excludes the
-// backward beam any more. Still ignored: on the 2-core machine at load 14 the flag delay of
-// the noise burst (1.01 and 1.88 s) and once of the +1 % scale step (1.50 s) exceeded 1 s,
-// and once the both-beam dropout deviated by 274 m (0.25 m in the other runs); see issue 13.
-#[ignore = "intermittent under load: noise-burst flag delay > 1 s, one 274 m both-beam dropout"]
+// backward beam any more. In the suite again (25 Dec 2026): 19x on a quiet machine, 7x at
+// load 5 (CPU share 0.37), every case flagged within 0.22 s and within 0.89 m of the
+// fault-free run (70 s and 182 s). At load 14 (CPU share below the 4x floor) the noise
+// burst was once flagged after 1.01-1.88 s and the both-beam dropout once deviated by 274 m:
+// a set slower than its replay, which the suite's load 6 does not reach.
 #[test]
 fn swapped_in_ldv_faults_are_flagged_within_a_second_and_the_error_stays_bounded() {
     let base = baseline();

@@ -800,6 +800,14 @@ fn gap_study() {
             if trace && k == 2 {
                 let gaps = imu_gap_windows(&flipped);
                 let mut at = Vec::new();
+                let handover_ns = ldvnav_record::read_all(dir.join("ok.mcap"))
+                    .unwrap()
+                    .align
+                    .last()
+                    .map_or(0, |a| a.t_ns);
+                for s in [0.0, 0.011, 0.05, 0.2, 1.0, 3.0, 10.0, 30.0] {
+                    at.push((format!("hand-over +{s} s"), handover_ns + (s * 1e9) as u64));
+                }
                 for (i, &(a, b)) in gaps.iter().enumerate() {
                     at.push((format!("gap {i} start"), a));
                     at.push((format!("gap {i} end"), b + 10_000_000));
