@@ -164,7 +164,6 @@ mod tests {
     /// sample waiting is reported.
     fn lateness_after_a_late_take(correct: bool) -> Vec<u64> {
         const P: u64 = 5_000_000;
-        const EVENT_NS: u64 = 80_000;
         const OVERSHOOT_NS: u64 = 70_000;
         let arrival = |k: u64| 1_000_000_000 + k * P + [0, 20_000, 5_000, 15_000][k as usize % 4];
         let mut p = Predictor::default();
@@ -185,7 +184,7 @@ mod tests {
                 } else if a <= due + SPIN_NS {
                     a
                 } else {
-                    a + EVENT_NS
+                    a + EVENT_LATE_NS
                 };
                 p.arrived(taken);
                 taken - a
@@ -193,6 +192,7 @@ mod tests {
             .collect()
     }
 
+    /// How late an event wake-up takes a sample in the modelled consumer [ns].
     const EVENT_LATE_NS: u64 = 80_000;
 
     /// The lag a late stamp leaves is worked off within a few samples instead of holding

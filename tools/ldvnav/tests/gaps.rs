@@ -730,6 +730,15 @@ fn attitude_trace(navs: &[NavSolution], path: &Path, at: &[(String, u64)]) {
     }
 }
 
+/// The hand-over instant of a navigation output: its last alignment solution's [ns].
+fn handover_ns(nav: &Path) -> u64 {
+    ldvnav_record::read_all(nav)
+        .unwrap()
+        .align
+        .last()
+        .map_or(0, |a| a.t_ns)
+}
+
 /// The IMU-gap study over noise seeds and generated routes (RESULTS.md, IMU gaps): the
 /// flipped-bytes drive (ldv-beam and ldv2d) and the 20 IMU cuts with the LDV on (0.5–2.5 s,
 /// ldv-beam), max horizontal error against the intact file's, and with `GAP_STUDY_TRACE` set
@@ -800,11 +809,7 @@ fn gap_study() {
             if trace && k == 2 {
                 let gaps = imu_gap_windows(&flipped);
                 let mut at = Vec::new();
-                let handover_ns = ldvnav_record::read_all(dir.join("ok.mcap"))
-                    .unwrap()
-                    .align
-                    .last()
-                    .map_or(0, |a| a.t_ns);
+                let handover_ns = handover_ns(&dir.join("ok.mcap"));
                 for s in [0.0, 0.011, 0.05, 0.2, 1.0, 3.0, 10.0, 30.0] {
                     at.push((format!("hand-over +{s} s"), handover_ns + (s * 1e9) as u64));
                 }
@@ -823,11 +828,7 @@ fn gap_study() {
         let base = study_run("ldv-beam", &drive, &dir.join("ok.mcap"));
         // From 5 s after the hand-over at the earliest: cuts inside the alignment window
         // restart it.
-        let handover_ns = ldvnav_record::read_all(dir.join("ok.mcap"))
-            .unwrap()
-            .align
-            .last()
-            .map_or(0, |a| a.t_ns);
+        let handover_ns = handover_ns(&dir.join("ok.mcap"));
         let first_ns = &(*first_ns).max(handover_ns + 5_000_000_000);
         line += &format!(
             " cuts from {:.0} s: intact {:.2} m",
