@@ -195,6 +195,11 @@ pub struct AlignToml {
     /// skips the LDV alignment and starts from the GNSS track (see [`AlignSolverName`]).
     #[serde(default)]
     pub solver: AlignSolverName,
+    /// How the multi-epoch fit weighs its epochs: "independent" (the default) or
+    /// "correlated" (through a model of the IMU's random walks and the velocity floor that
+    /// correlate them; see `ldvnav_nav::align::AlignPriors::correlated_residuals`).
+    #[serde(default)]
+    pub residual_noise: ResidualNoiseName,
     /// Prior 1σ level (tilt) error after alignment, for the filter's P₀ [°].
     pub tilt_sigma_deg: f64,
     /// Prior 1σ heading error after alignment [°].
@@ -211,6 +216,17 @@ pub enum AlignModelName {
     Paper,
     /// With the moving local frame and the Earth-rate term.
     Refined,
+}
+
+/// How the multi-epoch alignment fit weighs its epochs, in TOML.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResidualNoiseName {
+    /// Each epoch's noise on its own (epochs closer than 1 s weighed as one).
+    #[default]
+    Independent,
+    /// Whitened through the state-space model of the IMU's random walks and the floor.
+    Correlated,
 }
 
 /// Alignment solver name in TOML (see `ldvnav_nav::align::AlignSolver`).
@@ -653,6 +669,8 @@ pub struct AlignSpec {
     pub model: AlignModelName,
     /// Solver.
     pub solver: AlignSolverName,
+    /// How the fit weighs its epochs.
+    pub residual_noise: ResidualNoiseName,
     /// Prior tilt σ [rad].
     pub tilt_sigma_rad: f64,
     /// Prior heading σ [rad].
@@ -1052,6 +1070,7 @@ impl SensorFile {
                 motion_threshold_m_per_s: self.align.motion_threshold_m_per_s,
                 model: self.align.model,
                 solver: self.align.solver,
+                residual_noise: self.align.residual_noise,
                 tilt_sigma_rad: self.align.tilt_sigma_deg.to_radians(),
                 heading_sigma_rad: self.align.heading_sigma_deg.to_radians(),
                 position_sigma_m: self.align.position_sigma_m,

@@ -502,6 +502,9 @@ fn align_priors(cfg: &FusionConfig) -> AlignPriors {
         velocity_noise_rel: beam * std::f64::consts::FRAC_1_SQRT_2 * (1.0 / tan_a).max(1.0),
         velocity_noise_floor_m_per_s: cfg.extra_velocity_noise_m_per_s,
         velocity_error_corr_s: 1.0,
+        gyro_arw_rad_per_sqrt_s: cfg.imu.gyro_arw_rad_per_sqrt_s,
+        accel_vrw_m_per_s_per_sqrt_s: cfg.imu.accel_vrw_m_per_s_per_sqrt_s,
+        correlated_residuals: cfg.align.residual_noise == config::ResidualNoiseName::Correlated,
     }
 }
 

@@ -113,9 +113,18 @@ pub struct AlignPriors {
     /// Velocity noise floor per epoch (unmodelled: road texture, body roll's lateral
     /// velocity) [m/s].
     pub velocity_noise_floor_m_per_s: f64,
-    /// Correlation time of the unmodelled velocity errors [s]: epochs closer than this are
-    /// not independent, so the fit's information is scaled down accordingly.
+    /// Correlation time of the unmodelled velocity errors [s] (first-order Gauss–Markov).
     pub velocity_error_corr_s: f64,
+    /// Gyro angle random walk [rad/√s]: integrated, it turns every later specific-force
+    /// increment of eq (20), so the epochs' residuals are correlated over the whole window.
+    pub gyro_arw_rad_per_sqrt_s: f64,
+    /// Accelerometer velocity random walk [m/s/√s]: a random walk of ∫C f dt.
+    pub accel_vrw_m_per_s_per_sqrt_s: f64,
+    /// Weigh the epochs through the state-space model of what correlates their residuals
+    /// (the random walks above, the floor as Gauss–Markov; [`ResidualNoise`]) instead of as
+    /// independent. Off by default: see RESULTS.md, "Alignment over routes", for what it
+    /// gains (an honest σ, 5–18 % in heading over 300 s) and what held it back.
+    pub correlated_residuals: bool,
 }
 
 /// What the multi-epoch fit estimated besides the attitude (same sign conventions as the
@@ -979,8 +988,10 @@ impl InertialFrameAlignment {
     }
 
     /// The multi-epoch fit with the nuisance errors of [`AlignPriors`]: Gauss–Newton from
-    /// (`c`, `p`) on Σ_k |U_k − C (V_k − A_k p)|² / σ_k² + Σ_j p_j² / σ_j², where A_k holds how
-    /// each nuisance error moves V at epoch k (linear in the error). Each step linearises the
+    /// (`c`, `p`) on rᵀ Σ⁻¹ r + Σ_j p_j² / σ_j², r the stacked U_k − C (V_k − A_k p), where A_k
+    /// holds how each nuisance error moves V at epoch k (linear in the error) and Σ is the
+    /// epochs' correlated noise of [`ResidualNoise`] (applied by whitening, never formed).
+    /// Each step linearises the
     /// rotation as C ← exp([α×]) C; four steps converge (the problem is nearly linear once
     /// Wahba's solution starts it). Returns the estimate and the inverse normal matrix, the
     /// covariance of (α, p) under the noise model.
@@ -996,22 +1007,36 @@ impl InertialFrameAlignment {
         let pr = &self.cfg.priors;
         let big_v = |e: &Epoch| e.q_ib0_b * e.v_b - e0.q_ib0_b * e0.v_b - (e.s_f - e0.s_f);
         let a0 = sensitivity(e0);
-        let rows: Vec<(Vector3<f64>, SMatrix<f64, 3, NP>, f64)> = fit
-            .iter()
-            .map(|&k| {
-                let e = &ep[k];
-                let sig2 = (pr.velocity_noise_rel * e.v_b.norm()).powi(2)
-                    + pr.velocity_noise_floor_m_per_s.powi(2);
-                (big_v(e), sensitivity(e) - a0, sig2)
-            })
-            .collect();
-        // Epochs closer than the errors' correlation time are not independent.
+        let white2 = |e: &Epoch| (pr.velocity_noise_rel * e.v_b.norm()).powi(2);
+        // The LDV's own noise is white only at the epochs' spacing if that is no shorter than
+        // the correlation time of the velocity errors: closer epochs weigh as one.
         let span_s = match (fit.first(), fit.last()) {
             (Some(&a), Some(&b)) if fit.len() > 1 => secs(ep[b].t_ns, ep[a].t_ns),
             _ => 0.0,
         };
         let spacing_s = span_s / (fit.len().max(2) - 1) as f64;
         let inflation = (pr.velocity_error_corr_s / spacing_s.max(1e-9)).max(1.0);
+        let rows: Vec<FitRow> = fit
+            .iter()
+            .map(|&k| {
+                let e = &ep[k];
+                FitRow {
+                    v: big_v(e),
+                    a: sensitivity(e) - a0,
+                    white2: white2(e),
+                    t_s: secs(e.t_ns, e0.t_ns),
+                    s_f: e.s_f - e0.s_f,
+                }
+            })
+            .collect();
+        let noise = ResidualNoise {
+            q_gyro: pr.gyro_arw_rad_per_sqrt_s.powi(2),
+            q_accel: pr.accel_vrw_m_per_s_per_sqrt_s.powi(2),
+            floor2: pr.velocity_noise_floor_m_per_s.powi(2),
+            corr_s: pr.velocity_error_corr_s,
+            first_white2: white2(e0),
+            lead_s: secs(e0.t_ns, self.t0_ns),
+        };
         let prior_sigma = [
             pr.ldv_scale_sigma,
             pr.ldv_pitch_sigma_rad,
@@ -1033,20 +1058,29 @@ impl InertialFrameAlignment {
         let mut cov = SMatrix::<f64, NX, NX>::zeros();
         let mut rms = 0.0;
         for _ in 0..4 {
-            let mut nm = SMatrix::<f64, NX, NX>::zeros();
-            let mut rhs = SVector::<f64, NX>::zeros();
-            let mut chi2 = 0.0;
-            for (u, (v, a, sig2)) in us.iter().zip(&rows) {
-                let y = c * (v - a * p);
-                let r = u - y;
-                let mut h = SMatrix::<f64, 3, NX>::zeros();
-                h.fixed_view_mut::<3, 3>(0, 0).copy_from(&skew(&y));
-                h.fixed_view_mut::<3, NP>(0, 3).copy_from(&(c * a));
-                let w = 1.0 / (sig2 * inflation);
-                nm += h.transpose() * h * w;
-                rhs -= h.transpose() * r * w;
-                chi2 += r.norm_squared() / sig2;
-            }
+            // Residual and Jacobian of every epoch: r = U − C (V − A p) ≈ −H dx + C e.
+            let signals: Vec<SMatrix<f64, 3, NS>> = us
+                .iter()
+                .zip(&rows)
+                .map(|(u, row)| {
+                    let y = c * (row.v - row.a * p);
+                    let mut h = SMatrix::<f64, 3, NX>::zeros();
+                    h.fixed_view_mut::<3, 3>(0, 0).copy_from(&skew(&y));
+                    h.fixed_view_mut::<3, NP>(0, 3).copy_from(&(c * row.a));
+                    let mut sig = SMatrix::<f64, 3, NS>::zeros();
+                    sig.set_column(0, &(u - y));
+                    sig.fixed_view_mut::<3, NX>(0, 1).copy_from(&h);
+                    sig
+                })
+                .collect();
+            let (mut nm, mut rhs, chi2) = if pr.correlated_residuals {
+                // The noise model lives in ib0: Cᵀ r = −Cᵀ H dx + e.
+                let ct = c.transpose();
+                let ib0: Vec<SMatrix<f64, 3, NS>> = signals.iter().map(|g| ct * g).collect();
+                noise.whitened_normal_equations(&rows, &ib0, inflation)
+            } else {
+                independent_normal_equations(&rows, &signals, pr, inflation)
+            };
             for j in 0..NP {
                 nm[(3 + j, 3 + j)] += lam[j];
                 rhs[3 + j] -= lam[j] * p[j];
@@ -1158,6 +1192,182 @@ struct BatchFit {
     p: Nuisance,
     cov: SMatrix<f64, NX, NX>,
     rms: f64,
+}
+
+/// The residual's signals per epoch: column 0 the residual, columns 1.. the Jacobian.
+const NS: usize = 1 + NX;
+/// The noise states of [`ResidualNoise`]: b (3), θ (3), E (3), c (3).
+const NZ: usize = 12;
+
+/// One epoch of the multi-epoch fit.
+struct FitRow {
+    /// V(t) of eq (20) [m/s].
+    v: Vector3<f64>,
+    /// How the nuisance errors move V here (relative to the first epoch).
+    a: SMatrix<f64, 3, NP>,
+    /// Variance of the LDV's white noise in C v at this epoch [m²/s²].
+    white2: f64,
+    /// Time since the first LDV epoch t_s [s].
+    t_s: f64,
+    /// ∫_{t_s}^{t} C_b^ib0 f^b dt [m/s].
+    s_f: Vector3<f64>,
+}
+
+/// What makes eq (22)'s residual at one epoch correlated with the next: the IMU's noise
+/// integrates (the accelerometer's into a random walk b of ∫C f dt; the gyro's into an attitude
+/// random walk θ of C_b^ib0, which turns every later specific-force increment: E = ∫θ × C f dt,
+/// the dominant one, since C f is g), the unmodelled velocity errors are first-order
+/// Gauss–Markov (c, correlation time `corr_s`), and only the LDV's own noise is white. The
+/// first epoch's velocity error is subtracted from every V (eq 20), so it starts b. Weighing
+/// the epochs as independent (with a blanket inflation) let these errors through to the
+/// heading at a few hundredths of a degree; the fit instead whitens the residuals and the
+/// Jacobian with a Kalman filter over this model (generalised least squares, exact for it).
+struct ResidualNoise {
+    /// Gyro angle random walk PSD [rad²/s].
+    q_gyro: f64,
+    /// Accelerometer velocity random walk PSD [m²/s³].
+    q_accel: f64,
+    /// Variance of the unmodelled velocity errors [m²/s²].
+    floor2: f64,
+    /// Their correlation time [s].
+    corr_s: f64,
+    /// White-noise variance of the first epoch [m²/s²].
+    first_white2: f64,
+    /// From t₀ (C_b^ib0 = I) to the first LDV epoch [s]: θ's start.
+    lead_s: f64,
+}
+
+impl ResidualNoise {
+    /// Covariance of the noise states at the first LDV epoch (state order b, θ, E, c).
+    fn initial_covariance(&self) -> SMatrix<f64, NZ, NZ> {
+        let i3 = Matrix3::identity();
+        let mut pz = SMatrix::<f64, NZ, NZ>::zeros();
+        pz.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(i3 * (self.first_white2 + self.floor2)));
+        pz.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(i3 * (self.q_gyro * self.lead_s)));
+        pz.fixed_view_mut::<3, 3>(9, 9)
+            .copy_from(&(i3 * self.floor2));
+        // b starts as minus the first epoch's error, part of which is c's value there.
+        pz.fixed_view_mut::<3, 3>(0, 9)
+            .copy_from(&(i3 * -self.floor2));
+        pz.fixed_view_mut::<3, 3>(9, 0)
+            .copy_from(&(i3 * -self.floor2));
+        pz
+    }
+
+    /// The residual's correlated part, b + E + c.
+    fn measurement() -> SMatrix<f64, 3, NZ> {
+        let i3 = Matrix3::identity();
+        let mut hm = SMatrix::<f64, 3, NZ>::zeros();
+        hm.fixed_view_mut::<3, 3>(0, 0).copy_from(&i3);
+        hm.fixed_view_mut::<3, 3>(0, 6).copy_from(&i3);
+        hm.fixed_view_mut::<3, 3>(0, 9).copy_from(&i3);
+        hm
+    }
+
+    /// Transition and process noise over `dt` [s] in which ∫C f dt grew by `ds` [m/s]: E gains
+    /// θ × ΔS, and θ's own growth inside the interval adds the Q terms of an integrated random
+    /// walk (C f taken constant over the interval).
+    fn transition(
+        &self,
+        dt: f64,
+        ds: &Vector3<f64>,
+    ) -> (SMatrix<f64, NZ, NZ>, SMatrix<f64, NZ, NZ>) {
+        let i3 = Matrix3::identity();
+        let phi = if self.corr_s > 0.0 {
+            (-dt / self.corr_s).exp()
+        } else {
+            0.0
+        };
+        let sk = -skew(ds); // ∂E/∂θ over the interval, −[ΔS×]
+        let mut f = SMatrix::<f64, NZ, NZ>::identity();
+        f.fixed_view_mut::<3, 3>(6, 3).copy_from(&sk);
+        f.fixed_view_mut::<3, 3>(9, 9).copy_from(&(i3 * phi));
+        let mut q = SMatrix::<f64, NZ, NZ>::zeros();
+        q.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(i3 * (self.q_accel * dt)));
+        q.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(i3 * (self.q_gyro * dt)));
+        let e_theta = sk * (self.q_gyro * dt / 2.0);
+        q.fixed_view_mut::<3, 3>(6, 3).copy_from(&e_theta);
+        q.fixed_view_mut::<3, 3>(3, 6)
+            .copy_from(&e_theta.transpose());
+        q.fixed_view_mut::<3, 3>(6, 6)
+            .copy_from(&(sk * sk.transpose() * (self.q_gyro * dt / 3.0)));
+        q.fixed_view_mut::<3, 3>(9, 9)
+            .copy_from(&(i3 * (self.floor2 * (1.0 - phi * phi))));
+        (f, q)
+    }
+
+    /// Runs the noise model's Kalman filter over the epochs, applying it to every signal
+    /// (residual and Jacobian columns) alike; returns the normal matrix Σ ν_Hᵀ S⁻¹ ν_H, the
+    /// right-hand side −Σ ν_Hᵀ S⁻¹ ν_r and the residual's χ² Σ ν_rᵀ S⁻¹ ν_r.
+    fn whitened_normal_equations(
+        &self,
+        rows: &[FitRow],
+        signals: &[SMatrix<f64, 3, NS>],
+        inflation: f64,
+    ) -> (SMatrix<f64, NX, NX>, SVector<f64, NX>, f64) {
+        let i3 = Matrix3::identity();
+        let mut pz = self.initial_covariance();
+        let mut xs = SMatrix::<f64, NZ, NS>::zeros();
+        let hm = Self::measurement();
+        let mut nm = SMatrix::<f64, NX, NX>::zeros();
+        let mut rhs = SVector::<f64, NX>::zeros();
+        let mut chi2 = 0.0;
+        let (mut t_prev, mut s_prev) = (0.0, Vector3::zeros());
+        for (row, sig) in rows.iter().zip(signals) {
+            let dt = (row.t_s - t_prev).max(0.0);
+            let ds: Vector3<f64> = row.s_f - s_prev;
+            (t_prev, s_prev) = (row.t_s, row.s_f);
+            let (f, q) = self.transition(dt, &ds);
+            xs = f * xs;
+            pz = f * pz * f.transpose() + q;
+            // A stopped LDV has no white noise; keep S invertible regardless.
+            let r = i3 * (row.white2 * inflation).max(1e-12);
+            let nu = sig - hm * xs;
+            let s = hm * pz * hm.transpose() + r;
+            let Some(s_inv) = s.try_inverse() else {
+                continue;
+            };
+            let k = pz * hm.transpose() * s_inv;
+            xs += k * nu;
+            let ikh = SMatrix::<f64, NZ, NZ>::identity() - k * hm;
+            pz = ikh * pz * ikh.transpose() + k * r * k.transpose();
+            let nu_r = nu.column(0);
+            let nu_h = nu.fixed_view::<3, NX>(0, 1);
+            nm += nu_h.transpose() * s_inv * nu_h;
+            rhs -= nu_h.transpose() * s_inv * nu_r;
+            chi2 += (nu_r.transpose() * s_inv * nu_r)[(0, 0)];
+        }
+        (nm, rhs, chi2)
+    }
+}
+
+/// The fit's normal equations with the epochs weighed as independent (`AlignPriors::
+/// correlated_residuals` off, the default): each epoch's noise is the LDV's plus the floor,
+/// and epochs closer than the errors' correlation time weigh as one (`inflation`). Arguments
+/// and results as [`ResidualNoise::whitened_normal_equations`] (the signals in the i frame).
+fn independent_normal_equations(
+    rows: &[FitRow],
+    signals: &[SMatrix<f64, 3, NS>],
+    pr: &AlignPriors,
+    inflation: f64,
+) -> (SMatrix<f64, NX, NX>, SVector<f64, NX>, f64) {
+    let mut nm = SMatrix::<f64, NX, NX>::zeros();
+    let mut rhs = SVector::<f64, NX>::zeros();
+    let mut chi2 = 0.0;
+    for (row, sig) in rows.iter().zip(signals) {
+        let sig2 = row.white2 + pr.velocity_noise_floor_m_per_s.powi(2);
+        let r = sig.column(0);
+        let h = sig.fixed_view::<3, NX>(0, 1);
+        let w = 1.0 / (sig2 * inflation);
+        nm += h.transpose() * h * w;
+        rhs -= h.transpose() * r * w;
+        chi2 += r.norm_squared() / sig2;
+    }
+    (nm, rhs, chi2)
 }
 
 /// How each nuisance error moves C_b^ib0 v^b − ∫C f dt at an epoch (V is this minus its value
@@ -1448,6 +1658,111 @@ fn frac(t: u64, a: u64, b: u64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The Kalman-filter whitening of the fit's residuals is generalised least squares: the
+    /// same normal equations as weighing the stacked epochs with the inverse of their full
+    /// covariance, built here directly from the state-space model (unconditional state
+    /// covariance propagated epoch to epoch, cross-covariance Φ P between epochs).
+    #[test]
+    fn whitened_fit_equals_dense_generalised_least_squares() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Uniform};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let unit = Uniform::new(0.0, 1.0).expect("unit interval");
+        // Noise magnitudes scaled up from the replica's so every term matters at this size.
+        let noise = ResidualNoise {
+            q_gyro: 1e-8,
+            q_accel: 1e-6,
+            floor2: 4e-6,
+            corr_s: 1.5,
+            first_white2: 2e-5,
+            lead_s: 3.0,
+        };
+        let n = 25;
+        let mut rows = Vec::new();
+        let mut signals = Vec::new();
+        let (mut t, mut s_f) = (0.0_f64, Vector3::zeros());
+        for k in 0..n {
+            t += 0.2 + 0.8 * unit.sample(&mut rng);
+            s_f += Vector3::new(0.3 * unit.sample(&mut rng), -0.2, 9.8) * t.min(1.0);
+            rows.push(FitRow {
+                v: Vector3::zeros(),
+                a: SMatrix::zeros(),
+                white2: 1e-5 * (1.0 + k as f64 % 3.0),
+                t_s: t,
+                s_f,
+            });
+            signals.push(SMatrix::<f64, 3, NS>::from_fn(|_, _| {
+                unit.sample(&mut rng) - 0.5
+            }));
+        }
+        let (nm, rhs, chi2) = noise.whitened_normal_equations(&rows, &signals, 1.0);
+
+        // Dense: Σ_ij = Hm Φ(j←i) P_i Hmᵀ (+ R_i on the diagonal), P_i unconditional.
+        let hm = ResidualNoise::measurement();
+        let mut p_un = Vec::new();
+        let mut phis = Vec::new();
+        let (mut prev, mut tp, mut sp) = (noise.initial_covariance(), 0.0, Vector3::zeros());
+        for row in &rows {
+            let (f, q) = noise.transition(row.t_s - tp, &(row.s_f - sp));
+            (tp, sp) = (row.t_s, row.s_f);
+            prev = f * prev * f.transpose() + q;
+            p_un.push(prev);
+            phis.push(f);
+        }
+        let m = 3 * n;
+        let mut sigma = nalgebra::DMatrix::<f64>::zeros(m, m);
+        for i in 0..n {
+            let mut phi = SMatrix::<f64, NZ, NZ>::identity();
+            for j in i..n {
+                if j > i {
+                    phi = phis[j] * phi;
+                }
+                let block = hm * phi * p_un[i] * hm.transpose();
+                for a in 0..3 {
+                    for b in 0..3 {
+                        sigma[(3 * j + a, 3 * i + b)] = block[(a, b)];
+                        sigma[(3 * i + b, 3 * j + a)] = block[(a, b)];
+                    }
+                }
+            }
+            for a in 0..3 {
+                sigma[(3 * i + a, 3 * i + a)] += rows[i].white2;
+            }
+        }
+        let mut y = nalgebra::DVector::<f64>::zeros(m);
+        let mut h = nalgebra::DMatrix::<f64>::zeros(m, NX);
+        for (i, sig) in signals.iter().enumerate() {
+            for a in 0..3 {
+                y[3 * i + a] = sig[(a, 0)];
+                for c in 0..NX {
+                    h[(3 * i + a, c)] = sig[(a, 1 + c)];
+                }
+            }
+        }
+        let chol = sigma.cholesky().expect("Σ positive definite");
+        let wh = chol.solve(&h);
+        let wy = chol.solve(&y);
+        let nm_dense = h.transpose() * &wh;
+        let rhs_dense = -(h.transpose() * &wy);
+        let chi2_dense = (y.transpose() * &wy)[(0, 0)];
+        let scale = nm_dense.abs().max();
+        for r in 0..NX {
+            for c in 0..NX {
+                assert!(
+                    (nm[(r, c)] - nm_dense[(r, c)]).abs() <= 1e-9 * scale,
+                    "normal matrix ({r}, {c}): {} against {}",
+                    nm[(r, c)],
+                    nm_dense[(r, c)]
+                );
+            }
+            assert!((rhs[r] - rhs_dense[r]).abs() <= 1e-9 * scale, "rhs {r}");
+        }
+        assert!(
+            (chi2 - chi2_dense).abs() <= 1e-9 * chi2_dense,
+            "χ² {chi2} against {chi2_dense}"
+        );
+    }
     use crate::attitude::{Euler, attitude_error, euler_to_dcm};
 
     const T0_NS: u64 = 1_000_000_000;

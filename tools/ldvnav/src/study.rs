@@ -7,7 +7,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use ldvnav_fusion::config::{AlignSolverName, SensorFile};
+use ldvnav_fusion::config::{AlignSolverName, ResidualNoiseName, SensorFile};
 use ldvnav_fusion::{Fusion, Mode, Outputs, SampleSink};
 use ldvnav_nav::attitude::{attitude_error, quat_from_array, quat_to_euler, wrap_pi};
 use ldvnav_nav::earth::Geodetic;
@@ -52,6 +52,9 @@ pub struct StudyArgs {
     /// Stationary warm-up before the drive [s].
     #[arg(long, default_value_t = 30.0)]
     warmup_s: f64,
+    /// How the alignment fit weighs its epochs (default: the sheet's).
+    #[arg(long, value_parser = ["independent", "correlated"])]
+    residual_noise: Option<String>,
     /// Alignment solver (default: the sheet's).
     #[arg(long, value_parser = ["multi-epoch", "two-epoch"])]
     solver: Option<String>,
@@ -223,6 +226,13 @@ pub fn main(a: StudyArgs) -> Result<()> {
     let mut sheet = load_sensors(a.sensors.as_deref())?;
     if let Some(w) = a.window_s {
         sheet.align.window_s = w;
+    }
+    if let Some(r) = &a.residual_noise {
+        sheet.align.residual_noise = if r == "correlated" {
+            ResidualNoiseName::Correlated
+        } else {
+            ResidualNoiseName::Independent
+        };
     }
     if let Some(s) = &a.solver {
         sheet.align.solver = if s == "two-epoch" {
