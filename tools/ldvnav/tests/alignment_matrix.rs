@@ -39,6 +39,41 @@ fn triple(v: &serde_json::Value, key: &str) -> [f64; 3] {
     [0, 1, 2].map(|i| a[i].as_f64().unwrap())
 }
 
+/// The replica-sensor matrix (20 routes, headings and latitudes cycled, vehicles 1–3) with
+/// `extra` arguments: (cases, heading and tilt median / 90 % / worst, mean NEES, cases above
+/// the χ²(3) 95 % point).
+fn replica_matrix(
+    what: &str,
+    extra: &[&str],
+) -> (Vec<serde_json::Value>, [f64; 3], [f64; 3], f64, u64) {
+    let mut args = vec![
+        "--routes",
+        "20",
+        "--cycled",
+        "--headings-deg",
+        "0,90,180,270",
+        "--lats-deg",
+        "0,30,45,60",
+        "--vehicles",
+        "1,2,3",
+        "--warmup-s",
+        "5",
+    ];
+    args.extend_from_slice(extra);
+    let v = study(&args);
+    let cases = v["cases"].as_array().unwrap().clone();
+    assert_eq!(cases.len(), 60, "every case ran");
+    let h = triple(&v, "heading_deg");
+    let t = triple(&v, "tilt_deg");
+    let mean_nees = v["mean_nees"].as_f64().unwrap();
+    let over = v["nees_over_p95"].as_u64().unwrap();
+    println!(
+        "{what}, {} cases: heading {h:?}°, tilt {t:?}°, mean NEES {mean_nees:.2}, {over} above the 95 % point",
+        cases.len()
+    );
+    (cases, h, t, mean_nees, over)
+}
+
 #[test]
 fn perfect_sensors_align_to_a_thousandth_of_a_degree_on_any_route() {
     let v = study(&[
@@ -63,32 +98,10 @@ fn perfect_sensors_align_to_a_thousandth_of_a_degree_on_any_route() {
 
 #[test]
 fn replica_sensors_align_within_the_imu_noise_and_report_an_honest_sigma() {
-    let v = study(&[
-        "--routes",
-        "20",
-        "--cycled",
-        "--headings-deg",
-        "0,90,180,270",
-        "--lats-deg",
-        "0,30,45,60",
-        "--vehicles",
-        "1,2,3",
-        "--warmup-s",
-        "5",
-    ]);
-    let cases = v["cases"].as_array().unwrap();
-    assert_eq!(cases.len(), 60, "every case ran");
-    let h = triple(&v, "heading_deg");
-    let t = triple(&v, "tilt_deg");
-    let mean_nees = v["mean_nees"].as_f64().unwrap();
-    let over = v["nees_over_p95"].as_u64().unwrap();
-    println!(
-        "replica sensors, {} cases: heading {h:?}°, tilt {t:?}°, mean NEES {mean_nees:.2}, {over} above the 95 % point",
-        cases.len()
-    );
+    let (cases, h, t, mean_nees, over) = replica_matrix("replica sensors", &[]);
     assert!(h[0] <= 0.03, "heading median {}°", h[0]);
     assert!(h[2] <= 0.1, "heading worst {}°", h[2]);
-    for c in cases {
+    for c in &cases {
         let (e, s) = (
             c["heading_deg"].as_f64().unwrap(),
             c["sigma_deg"][2].as_f64().unwrap(),
@@ -114,31 +127,8 @@ fn replica_sensors_align_within_the_imu_noise_and_report_an_honest_sigma() {
 /// (0.09996° measured, 1.6 of that case's σ: 1.7 of the largest σ), tilt ≤ 0.01°.
 #[test]
 fn correlated_residuals_report_the_imu_random_walks_in_their_sigma() {
-    let v = study(&[
-        "--routes",
-        "20",
-        "--cycled",
-        "--headings-deg",
-        "0,90,180,270",
-        "--lats-deg",
-        "0,30,45,60",
-        "--vehicles",
-        "1,2,3",
-        "--warmup-s",
-        "5",
-        "--residual-noise",
-        "correlated",
-    ]);
-    let cases = v["cases"].as_array().unwrap();
-    assert_eq!(cases.len(), 60, "every case ran");
-    let h = triple(&v, "heading_deg");
-    let t = triple(&v, "tilt_deg");
-    let mean_nees = v["mean_nees"].as_f64().unwrap();
-    let over = v["nees_over_p95"].as_u64().unwrap();
-    println!(
-        "correlated residuals, {} cases: heading {h:?}°, tilt {t:?}°, mean NEES {mean_nees:.2}, {over} above the 95 % point",
-        cases.len()
-    );
+    let (cases, h, t, mean_nees, over) =
+        replica_matrix("correlated residuals", &["--residual-noise", "correlated"]);
     assert!(h[0] <= 0.03, "heading median {}°", h[0]);
     assert!(h[2] <= 0.12, "heading worst {}°", h[2]);
     assert!(t[2] <= 0.01, "tilt worst {}°", t[2]);
