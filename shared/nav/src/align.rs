@@ -113,7 +113,8 @@ pub struct AlignPriors {
     /// Velocity noise floor per epoch (unmodelled: road texture, body roll's lateral
     /// velocity) [m/s].
     pub velocity_noise_floor_m_per_s: f64,
-    /// Correlation time of the unmodelled velocity errors [s] (first-order Gauss–Markov).
+    /// Correlation time of the unmodelled velocity errors [s]: epochs closer than this weigh
+    /// as one; with `correlated_residuals` also the floor's Gauss–Markov time.
     pub velocity_error_corr_s: f64,
     /// Gyro angle random walk [rad/√s]: integrated, it turns every later specific-force
     /// increment of eq (20), so the epochs' residuals are correlated over the whole window.
@@ -121,7 +122,7 @@ pub struct AlignPriors {
     /// Accelerometer velocity random walk [m/s/√s]: a random walk of ∫C f dt.
     pub accel_vrw_m_per_s_per_sqrt_s: f64,
     /// Weigh the epochs through the state-space model of what correlates their residuals
-    /// (the random walks above, the floor as Gauss–Markov; [`ResidualNoise`]) instead of as
+    /// (the random walks above, the floor as Gauss–Markov; `ResidualNoise`) instead of as
     /// independent. Off by default: see RESULTS.md, "Alignment over routes", for what it
     /// gains (an honest σ, 5–18 % in heading over 300 s) and what held it back.
     pub correlated_residuals: bool,
@@ -989,8 +990,9 @@ impl InertialFrameAlignment {
 
     /// The multi-epoch fit with the nuisance errors of [`AlignPriors`]: Gauss–Newton from
     /// (`c`, `p`) on rᵀ Σ⁻¹ r + Σ_j p_j² / σ_j², r the stacked U_k − C (V_k − A_k p), where A_k
-    /// holds how each nuisance error moves V at epoch k (linear in the error) and Σ is the
-    /// epochs' correlated noise of [`ResidualNoise`] (applied by whitening, never formed).
+    /// holds how each nuisance error moves V at epoch k (linear in the error) and Σ the
+    /// epochs' noise: diagonal by default, with `correlated_residuals` the correlated noise of
+    /// [`ResidualNoise`] (applied by whitening, never formed).
     /// Each step linearises the
     /// rotation as C ← exp([α×]) C; four steps converge (the problem is nearly linear once
     /// Wahba's solution starts it). Returns the estimate and the inverse normal matrix, the
