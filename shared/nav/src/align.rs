@@ -1220,10 +1220,11 @@ struct FitRow {
 /// random walk θ of C_b^ib0, which turns every later specific-force increment: E = ∫θ × C f dt,
 /// the dominant one, since C f is g), the unmodelled velocity errors are first-order
 /// Gauss–Markov (c, correlation time `corr_s`), and only the LDV's own noise is white. The
-/// first epoch's velocity error is subtracted from every V (eq 20), so it starts b. Weighing
-/// the epochs as independent (with a blanket inflation) let these errors through to the
-/// heading at a few hundredths of a degree; the fit instead whitens the residuals and the
-/// Jacobian with a Kalman filter over this model (generalised least squares, exact for it).
+/// first epoch's velocity error is subtracted from every V (eq 20), so it starts b. Weighed
+/// as independent (the default, with a blanket inflation), these errors reach the heading at
+/// a few hundredths of a degree unreported; with `AlignPriors::correlated_residuals` the fit
+/// whitens the residuals and the Jacobian with a Kalman filter over this model (generalised
+/// least squares, exact for it).
 struct ResidualNoise {
     /// Gyro angle random walk PSD [rad²/s].
     q_gyro: f64,
@@ -1330,6 +1331,7 @@ impl ResidualNoise {
             let r = i3 * (row.white2 * inflation).max(1e-12);
             let nu = sig - hm * xs;
             let s = hm * pz * hm.transpose() + r;
+            // S ≥ R > 0: only non-finite input fails here, and the fit's step check catches it.
             let Some(s_inv) = s.try_inverse() else {
                 continue;
             };
