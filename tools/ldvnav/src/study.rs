@@ -219,6 +219,43 @@ pub fn spread(mut x: Vec<f64>) -> (f64, f64, f64) {
     (q(0.5), q(0.9), x[x.len() - 1])
 }
 
+/// What the reported heading σ allow at best: the median and 90 % point of |error| over the
+/// cases, and the median of the worst case, for errors drawn N(0, σᵢ²) case by case — what an
+/// efficient, unbiased aligner whose σ are its errors' would achieve on this matrix. With the
+/// correlated residual weighing the σ are the generalised least-squares ones of a model that
+/// holds every error source the simulator draws, so these are its information limit; a goal
+/// below them needs a longer window or a better IMU, not another estimator. Quantiles by
+/// bisection on the mixture's CDF, mean erf(x/(σᵢ√2)), and the worst's, Π erf(x/(σᵢ√2)).
+pub fn efficient_spread(sigma: &[f64]) -> (f64, f64, f64) {
+    let sigma: Vec<f64> = sigma.iter().copied().filter(|s| *s > 0.0).collect();
+    if sigma.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let half_normal_cdf = |x: f64, s: f64| libm::erf(x / (s * std::f64::consts::SQRT_2));
+    let n = sigma.len() as f64;
+    let mixture = |x: f64| sigma.iter().map(|&s| half_normal_cdf(x, s)).sum::<f64>() / n;
+    let worst = |x: f64| {
+        sigma
+            .iter()
+            .map(|&s| half_normal_cdf(x, s))
+            .product::<f64>()
+    };
+    let hi = 10.0 * sigma.iter().copied().fold(0.0, f64::max);
+    let quantile = |cdf: &dyn Fn(f64) -> f64, p: f64| {
+        let (mut lo, mut hi) = (0.0, hi);
+        for _ in 0..80 {
+            let mid = 0.5 * (lo + hi);
+            if cdf(mid) < p { lo = mid } else { hi = mid }
+        }
+        0.5 * (lo + hi)
+    };
+    (
+        quantile(&mixture, 0.5),
+        quantile(&mixture, 0.9),
+        quantile(&worst, 0.5),
+    )
+}
+
 /// `ldvnav study align`.
 pub fn main(a: StudyArgs) -> Result<()> {
     let template = Scenario::load(&a.scenario)
@@ -342,6 +379,29 @@ pub fn main(a: StudyArgs) -> Result<()> {
         "  tilt    |error| median {:.5}°, 90 % {:.5}°, worst {:.5}°",
         t.0, t.1, t.2
     ));
+    let heading_sigma: Vec<f64> = cases.iter().map(|c| c.sigma_deg[2]).collect();
+    let sigma_spread = spread(heading_sigma.clone());
+    let bound = efficient_spread(&heading_sigma);
+    // The heading's own NEES: the factor by which the errors bear the σ out on average
+    // (below 1: the σ are conservative), and the limit again with σ scaled to match it.
+    let heading_nees = cases
+        .iter()
+        .map(|c| (c.phi_deg[2] / c.sigma_deg[2]).powi(2))
+        .sum::<f64>()
+        / n.max(1) as f64;
+    let scaled: Vec<f64> = heading_sigma
+        .iter()
+        .map(|s| s * heading_nees.sqrt())
+        .collect();
+    let borne = efficient_spread(&scaled);
+    say(format!(
+        "  heading σ reported median {:.5}°, 90 % {:.5}°, largest {:.5}°; errors N(0, σ²) would give |error| median {:.5}°, 90 % {:.5}°, worst {:.5}° (median of the worst)",
+        sigma_spread.0, sigma_spread.1, sigma_spread.2, bound.0, bound.1, bound.2
+    ));
+    say(format!(
+        "  heading NEES mean {heading_nees:.2} (χ²(1): 1); with σ scaled by its root: |error| median {:.5}°, 90 % {:.5}°, worst {:.5}°",
+        borne.0, borne.1, borne.2
+    ));
     let over = nees.iter().filter(|&&x| x > CHI2_3_P95).count();
     say(format!(
         "  attitude NEES mean {mean_nees:.2} (χ²(3): 3), {over} of {n} cases above the 95 % point {CHI2_3_P95}"
@@ -355,6 +415,10 @@ pub fn main(a: StudyArgs) -> Result<()> {
                 "tilt_deg": [t.0, t.1, t.2],
                 "mean_nees": mean_nees,
                 "nees_over_p95": over,
+                "heading_sigma_deg": [sigma_spread.0, sigma_spread.1, sigma_spread.2],
+                "heading_bound_deg": [bound.0, bound.1, bound.2],
+                "heading_nees": heading_nees,
+                "heading_bound_scaled_deg": [borne.0, borne.1, borne.2],
             })
         );
     }
@@ -365,4 +429,26 @@ pub fn main(a: StudyArgs) -> Result<()> {
         jobs.len()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::efficient_spread;
+
+    #[test]
+    fn efficient_spread_of_equal_sigmas_is_the_half_normal_quantiles() {
+        // |N(0, σ²)|: median 0.6745σ, 90 % 1.6449σ; the worst of n has CDF erf(x/(σ√2))ⁿ = ½.
+        let s = 0.03;
+        let (m, p90, w1) = efficient_spread(&[s]);
+        assert!((m / s - 0.674_49).abs() < 1e-4, "{m}");
+        assert!((p90 / s - 1.644_85).abs() < 1e-4, "{p90}");
+        assert!((w1 - m).abs() < 1e-12, "one case: worst = median");
+        let (m60, _, w60) = efficient_spread(&[s; 60]);
+        assert!((m60 - m).abs() < 1e-12);
+        // erf(x/(σ√2)) = 0.5^(1/60) ⇒ x = 2.5276σ.
+        assert!((w60 / s - 2.527_56).abs() < 1e-4, "{}", w60 / s);
+        // A mixture's median lies between its components'.
+        let (mm, _, _) = efficient_spread(&[0.01, 0.05]);
+        assert!(mm > 0.674_49 * 0.01 && mm < 0.674_49 * 0.05, "{mm}");
+    }
 }
