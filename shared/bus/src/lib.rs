@@ -199,6 +199,61 @@ impl Domain {
         false
     }
 
+    /// The process id a [`Domain::unique`] name carries, if this is one (`stem-pid-n`).
+    fn unique_owner(&self) -> Option<i32> {
+        let mut parts = self.name.rsplitn(3, '-');
+        let n = parts.next()?;
+        let pid = parts.next()?;
+        parts.next()?;
+        n.parse::<u32>().ok()?;
+        pid.parse::<i32>().ok().filter(|p| *p > 0)
+    }
+
+    /// Removes the leftovers of [`Domain::unique`] domains whose process is gone and in which
+    /// no node is alive: what a one-off run killed before its guard could run (SIGTERM or
+    /// SIGKILL of `ldvnav bench`, a test harness killed mid-test) left in /dev/shm and
+    /// /tmp/iceoryx2. A domain whose process id is alive again (reused) is kept. Returns how
+    /// many domains it removed.
+    pub fn sweep_dead_unique() -> usize {
+        // A domain's root directory under /tmp/iceoryx2 and its files in /dev/shm (either may
+        // be left without the other).
+        let names_in = |dir: &str, prefix: &str, end: Option<char>| -> Vec<String> {
+            std::fs::read_dir(dir)
+                .map(|rd| {
+                    rd.flatten()
+                        .filter_map(|e| {
+                            let f = e.file_name().to_string_lossy().into_owned();
+                            let rest = f.strip_prefix(prefix)?;
+                            let name = match end {
+                                Some(c) => rest.split(c).next()?,
+                                None => rest,
+                            };
+                            Some(name.to_string())
+                        })
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        let mut names = names_in("/tmp/iceoryx2", "ldvnav-", None);
+        names.extend(names_in("/dev/shm", "ldvnav_", Some('_')));
+        names.sort();
+        names.dedup();
+        let mut removed = 0;
+        for name in names {
+            let d = Domain { name };
+            let Some(pid) = d.unique_owner() else {
+                continue;
+            };
+            if process_alive(pid) {
+                continue;
+            }
+            if d.remove_if_unused() {
+                removed += 1;
+            }
+        }
+        removed
+    }
+
     /// A guard that calls [`Domain::remove_leftovers`] when dropped, for a one-off run's own
     /// domain: its files go on every exit, an error's early return included. Declare it before
     /// the buses and processes of the domain, so it is dropped after them.
@@ -219,6 +274,18 @@ impl Domain {
                 }
             }
         }
+    }
+}
+
+/// True unless `pid` names no process (kill(pid, 0) fails with ESRCH); a process of another
+/// user (EPERM) counts as alive.
+pub fn process_alive(pid: i32) -> bool {
+    match rustix::process::Pid::from_raw(pid) {
+        Some(p) => !matches!(
+            rustix::process::test_kill_process(p),
+            Err(rustix::io::Errno::SRCH)
+        ),
+        None => false,
     }
 }
 

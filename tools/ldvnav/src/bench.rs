@@ -99,8 +99,46 @@ pub struct PeerArgs {
 
 const SCHEMES: [&str; 3] = ["iox-event", "iox-predictive", "udp"];
 
+/// Removes what earlier bench runs killed before their guards ran (SIGTERM, SIGKILL) left: the
+/// iceoryx2 files of their one-off domains and their scratch directories in the temp dir
+/// (`ldvnav-bench-…-PID`), wherever that process is gone.
+fn sweep_dead_runs() {
+    let domains = ldvnav_bus::Domain::sweep_dead_unique();
+    let mut dirs = 0;
+    if let Ok(rd) = std::fs::read_dir(std::env::temp_dir()) {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(rest) = name.strip_prefix("ldvnav-bench-") else {
+                continue;
+            };
+            let rest = rest.strip_suffix(".stderr").unwrap_or(rest);
+            let Some(pid) = rest.rsplit('-').next().and_then(|p| p.parse::<i32>().ok()) else {
+                continue;
+            };
+            if pid == std::process::id() as i32 || ldvnav_bus::process_alive(pid) {
+                continue;
+            }
+            let path = e.path();
+            let gone = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            if gone.is_ok() {
+                dirs += 1;
+            }
+        }
+    }
+    if domains + dirs > 0 {
+        eprintln!(
+            "ldvnav bench: removed what killed earlier runs left: {domains} iceoryx2 domains, {dirs} scratch files"
+        );
+    }
+}
+
 /// `ldvnav bench`.
 pub fn main(a: BenchArgs) -> Result<()> {
+    sweep_dead_runs();
     let mut md = String::new();
     md.push_str(&format!(
         "Measured by `ldvnav bench` on {} ({} logical CPUs); medians of one run, other load on \
