@@ -810,7 +810,7 @@ fn gnss_aiding_with_lever_arm_bounds_the_position() {
 fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
     use ldvnav_fusion::{Fusion, run_streams};
     // Measured (seed: beam-level max, paper 2-D max [m]): the ratio below holds with a wide
-    // margin (the beam filter is 3.8–4.8× better), so each is bounded on its own as well. With
+    // margin (the beam filter is 2.5–3.4× better), so each is bounded on its own as well. With
     // the smoke sheet's IMU triad errors (what the scenario simulates; before it named none:
     // 4.25 / 3.63 / 1.97 and 33.32 / 17.74 / 15.34 m) the aligner fits the gyros' yaw coupling
     // and the gravity terms and hands over an honest heading σ (≈ 1.4°; `ldvnav study align`
@@ -822,8 +822,10 @@ fn pipeline_on_the_smoke_drive_excludes_nothing_and_matches_the_paper_filter() {
     // the uncalibrated LDV's scale and mounting as states (no calibration file: 18 states),
     // which it had read as attitude error: 18.1 / 14.8 / 17.3 m, the rest the window's dead
     // reckoning and hand-over heading (seed 2 had been the lucky draw: its heading error and
-    // the mounting's cancelled).
-    let measured = [(1, 4.77, 18.12), (2, 3.74, 14.84), (3, 3.59, 17.25)];
+    // the mounting's cancelled). Since 25 Dec 2026 its covariance stays in the coordinates the
+    // LDV measures, so it no longer reads heading out of the linearisation (RESULTS.md, "The
+    // heading leak"): 12.18 / 10.02 / 12.22 m.
+    let measured = [(1, 4.77, 12.18), (2, 3.74, 10.02), (3, 3.59, 12.22)];
     for (seed, beam_m, paper_m) in measured {
         let (sc, d, _) = noisy_smoke(seed);
         let run_mode = |mode: Mode| {

@@ -316,8 +316,16 @@ impl<const S: usize> Navigator<S> {
             self.cfg.align.position_sigma_m,
             self.cfg.align.position_sigma_m,
         ));
-        let kf = new_kf::<S>(&self.cfg, kfc, &pos)
+        let mut kf = new_kf::<S>(&self.cfg, kfc, &pos)
             .map_err(|source| StartError::Filter { seq: a.seq, source })?;
+        if self.attitude_coupled() {
+            // The aligner read the hand-over's velocity from the LDV in its solved attitude:
+            // its error is the LDV's, η = δv − [v̂×]φ, independent of φ. In the filter's
+            // (φ, δv) that is δv = η + [v̂×]φ (`shear_velocity_by_attitude`). With δv and φ
+            // independent instead, the first update read the LDV's velocity noise as heading
+            // (σ 1.41° → 0.58° within 0.05 s on the smoke drive, RESULTS.md).
+            kf.shear_velocity_by_attitude(&state.vel_enu);
+        }
         let gate = (self.cfg.gate_chi2 > 0.0).then_some(Gate {
             vector_max_nis: Some(self.cfg.gate_chi2),
             component_max_nis: None,
@@ -336,6 +344,14 @@ impl<const S: usize> Navigator<S> {
         // Counters count from the hand-over: a process that started late has no earlier ones.
         self.fe.counters = Counters::default();
         Ok(())
+    }
+
+    /// True when the LDV update couples attitude and velocity (eq 27 with H_φ = −[v̂×]): the
+    /// installation states' LDV-frame rows always, the 15 states with the attitude-coupled
+    /// model. Then P is kept in the coordinates of what that update measures.
+    fn attitude_coupled(&self) -> bool {
+        S == kf_beam::NL
+            || self.cfg.velocity_model == crate::config::VelocityModelName::AttitudeCoupled
     }
 
     /// The state to resume from, while navigating.
@@ -587,6 +603,7 @@ impl<const S: usize> Navigator<S> {
         let r_l = ldv_covariance_l(&self.cfg, s);
         let aided = self.cfg.mode != Mode::PureSins;
         let gate_off = self.gated_in_a_row >= MAX_GATED_IN_A_ROW;
+        let attitude_coupled = self.attitude_coupled();
         let Some(n) = self.nav.as_deref_mut() else {
             return Ok(());
         };
@@ -662,6 +679,10 @@ impl<const S: usize> Navigator<S> {
             self.gated_in_a_row = 0;
             let mut corrected = st;
             let x = n.kf.feedback(&mut corrected);
+            if attitude_coupled {
+                // P follows the velocity estimate the feedback moved (`shear_velocity_by_attitude`).
+                n.kf.shear_velocity_by_attitude(&(corrected.vel_enu - st.vel_enu));
+            }
             if online {
                 n.ldv.scale -= x[aug::SCALE];
                 n.ldv.mounting.pitch_rad -= x[aug::MOUNT_PITCH];

@@ -817,6 +817,43 @@ impl<const S: usize> ErrorStateKf<S> {
         x
     }
 
+    /// Re-expresses P for a velocity estimate moved by `a` [m/s, ENU] with the attitude held:
+    /// the error coordinates (φ, δv) become (φ, δv + [a×]φ), P ← T P Tᵀ with T the identity
+    /// plus [a×] in the velocity rows' attitude columns.
+    ///
+    /// Why: the attitude-coupled eq (27) measures η = δv − [v̂×]φ, and a rotation of the whole
+    /// solution about the vertical changes φ_U and δv = [v̂×]φ together and η not at all —
+    /// heading is unobservable from the LDV but through the Earth rate. P holds that direction
+    /// only as long as it is written about the v̂ in H. Propagation keeps it (F's f × φ follows
+    /// v̂'s rate), but a feedback moves v̂ by −x_v at once and leaves P about the old v̂: the
+    /// lateral row's two heading terms then miss each other by |Δv| / |v| (0.13 % after the
+    /// hand-over's first update on the smoke drive), which against a 2 mm/s lateral floor
+    /// reads as heading information — σ 1.41° → 0.54° in 0.07 s with nothing observed, and a
+    /// filter frozen on a wrong heading (RESULTS.md, ldv2d's heading after the hand-over).
+    /// Calling this after each feedback with a = Δv keeps P in η's coordinates (the velocity
+    /// error of an invariant EKF); calling it once with a = v̂ turns a P₀ whose velocity error
+    /// is η's (the LDV's, independent of the attitude) into the (φ, δv) one.
+    pub fn shear_velocity_by_attitude(&mut self, a: &Vector3<f64>) {
+        let k = skew(a);
+        // Rows first (T P), then columns ((T P) Tᵀ): each reads the attitude block it needs
+        // before the velocity block it shears is overwritten.
+        let rows = k * self.p.fixed_rows::<3>(idx::ATT);
+        let mut v = self.p.fixed_rows_mut::<3>(idx::VEL);
+        v += rows;
+        let cols = self.p.fixed_columns::<3>(idx::ATT) * k.transpose();
+        let mut c = self.p.fixed_columns_mut::<3>(idx::VEL);
+        c += cols;
+        // To a smoother the shear is one more transition, T, without noise.
+        if let Some(t) = self.tap.as_deref_mut() {
+            let mut phi11 = Mat9::identity();
+            phi11
+                .fixed_view_mut::<3, 3>(idx::VEL, idx::ATT)
+                .copy_from(&k);
+            t.predict(&phi11, &Mat9x6::zeros(), None);
+        }
+        self.enforce_health();
+    }
+
     /// Error-state estimate (zero right after [`Kf::feedback`]).
     pub fn x(&self) -> &SVector<f64, S> {
         &self.x
@@ -1452,9 +1489,13 @@ pub fn velocity_measurement(
     h.fixed_view_mut::<3, 3>(0, idx::VEL)
         .copy_from(&Matrix3::identity());
     if model == VelocityModel::AttitudeCoupled {
-        // z ≈ δv + φ × v^n = δv − [v^n×] φ (VelocityModel::AttitudeCoupled).
+        // z ≈ δv + φ × v^n = δv − [v^n×] φ (VelocityModel::AttitudeCoupled), linearised
+        // about the SINS's v̂ (the prediction, as the LDV-frame rows of `kf_beam` are): with
+        // Ĉ v_LDV^b instead, which differs from v̂ by the innovation, the heading terms of the
+        // velocity and attitude columns miss each other and the update reads heading out of
+        // nothing ([`ErrorStateKf::shear_velocity_by_attitude`]).
         h.fixed_view_mut::<3, 3>(0, idx::ATT)
-            .copy_from(&(-skew(&v_ldv_n)));
+            .copy_from(&(-skew(v_ins_n)));
     }
     (z, h)
 }
@@ -1501,6 +1542,65 @@ mod tests {
             vel_enu: v,
             q_nb: nalgebra::UnitQuaternion::from_matrix(c),
         }
+    }
+
+    /// A straight drive at 14 m/s with the LDV velocity update and closed-loop feedback every
+    /// 10 ms, started 3.6 cm/s off: heading is unobservable there (but for the Earth rate), so
+    /// its σ must stay. With P sheared after each feedback it does; without, the velocity
+    /// corrections make P read heading out of nothing. Also checks the shear against the
+    /// dense T P Tᵀ.
+    #[test]
+    fn velocity_feedback_keeps_heading_unobservable_with_the_shear() {
+        let sigma_h = 1.4 * DEG;
+        let run = |shear: bool| -> f64 {
+            let pos = Geodetic::from_deg(45.0, 10.0, 50.0);
+            let mut cfg = KfConfig::replica();
+            cfg.initial.att_rad = Vector3::new(1e-4, 1e-4, sigma_h);
+            let mut kf = Kf::new(cfg, &pos).unwrap();
+            let c0 = euler_to_dcm(&Euler {
+                pitch_rad: 0.0,
+                roll_rad: 0.0,
+                yaw_rad: 0.4,
+            });
+            let v_b = Vector3::new(0.0, 14.0, 0.0);
+            let mut st = nav(&c0, c0 * v_b + Vector3::new(0.03, -0.02, 0.0));
+            st.pos = pos;
+            if shear {
+                kf.shear_velocity_by_attitude(&st.vel_enu);
+            }
+            let f = Vector3::new(0.0, 0.0, 9.8);
+            let r_b = Matrix3::from_diagonal(&Vector3::new(
+                2e-3f64.powi(2),
+                5e-3f64.powi(2),
+                5e-3f64.powi(2),
+            ));
+            for _ in 0..200 {
+                let c = st.q_nb.to_rotation_matrix().into_inner();
+                kf.accumulate(&st, &c, &f, 0.01).unwrap();
+                let before = st.vel_enu;
+                kf.update_velocity(&st, &c, &v_b, &r_b, None).unwrap();
+                kf.feedback(&mut st);
+                if shear {
+                    kf.shear_velocity_by_attitude(&(st.vel_enu - before));
+                }
+            }
+            kf.p()[(2, 2)].sqrt() / sigma_h
+        };
+        let (kept, lost) = (run(true), run(false));
+        assert!(kept > 0.99, "heading σ with the shear: {kept} of its start");
+        assert!(lost < 0.5, "heading σ without: {lost} of its start");
+
+        let mut kf = Kf::new(KfConfig::replica(), &Geodetic::from_deg(30.0, 0.0, 0.0)).unwrap();
+        let mut p = SMatrix::<f64, N, N>::from_fn(|i, j| 0.01 * ((i * 7 + j * 3) % 11) as f64);
+        p = p * p.transpose() + SMatrix::<f64, N, N>::identity();
+        kf.set_p(&p);
+        let a = Vector3::new(3.0, -2.0, 0.5);
+        kf.shear_velocity_by_attitude(&a);
+        let mut t = SMatrix::<f64, N, N>::identity();
+        t.fixed_view_mut::<3, 3>(idx::VEL, idx::ATT)
+            .copy_from(&skew(&a));
+        let dense = t * p * t.transpose();
+        assert!((kf.p() - dense).abs().max() < 1e-12 * dense.abs().max());
     }
 
     /// A 90° turn about up at 0.2 rad/s, standing still: the yaw-rate coupling states add

@@ -180,22 +180,24 @@ fn smoke_replica_orders_the_modes() {
     );
     // Each mode against its own figure (noise seed 3, the smoke sheet's 60 s window): pure
     // SINS 48.2 m (limited over a few minutes by the window's heading, like the aided modes),
-    // 1-D 82.3 m (the forward beam's jolt error, eq 7), 2-D 18.0 m. (Before the sheet named
+    // 1-D 64.2 m (the forward beam's jolt error, eq 7), 2-D 12.0 m. (Before the sheet named
     // the IMU triad's scale factors and non-orthogonality: 29.9, 110.9, 31.8 m. With them the
     // aligner fits the gyros' yaw coupling and the gravity terms, and its heading at the
     // hand-over moves, vehicle 1 on this route from ≈ −0.9° to ≈ −1.4° (`ldvnav study align`),
     // within its σ of ≈ 1.4°: pure SINS and 2-D, both heading-limited, move together. Without
     // a calibration file the 1-D and 2-D filters estimate the LDV's scale and mounting as
     // states since 24 Dec 2026 (18 states): 2-D 42.1 → 18.0 m, the rest of it the window's
-    // dead reckoning and hand-over heading; 1-D 117.5 → 82.3 m, still the jolts of eq 7.) The
-    // run is deterministic,
+    // dead reckoning and hand-over heading; 1-D 117.5 → 82.3 m, still the jolts of eq 7. Since
+    // the velocity navigator keeps P in the coordinates the LDV measures (25 Dec 2026, its
+    // heading no longer read out of the linearisation: RESULTS.md, "The heading leak"): 2-D
+    // 18.0 → 12.0 m, 1-D 82.3 → 64.2 m.) The run is deterministic,
     // so the band is for another machine's floating point and small retuning: within 1.5× of
     // the figure either way. Above it is a regression; far below it the evaluation is not
     // measuring what it should (a solution compared with itself, a truth read as the nav).
     for (name, e, measured) in [
         ("pure SINS", err[0], 48.2),
-        ("1-D", err[1], 82.3),
-        ("2-D", err[2], 18.0),
+        ("1-D", err[1], 64.2),
+        ("2-D", err[2], 12.0),
     ] {
         assert!(
             (measured / 1.5..=measured * 1.5).contains(&e),

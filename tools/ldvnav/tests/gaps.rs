@@ -23,19 +23,6 @@ const BETWEEN_KILLS_NS: u64 = 500_000_000;
 /// Allowed growth of the maximum horizontal error over the intact file's [m] (issue 13).
 const MAX_EXTRA_ERROR_M: f64 = 5.0;
 
-/// The same for mode ldv2d (no calibration file: the paper's filter with the LDV's scale and
-/// mounting errors as three more states) on the flipped recording [m]: not the issue's 5 m on
-/// every drive. Its heading comes from the 60 s window (≈ 1.4° 1σ, ≈ 1.5° off on this vehicle)
-/// and is learnt after the hand-over from the accelerations; a gap in that stretch costs some of
-/// what was learnt (the tilt's σ grows by up to 0.57° over a bridged second), so the drive
-/// goes on longer with the hand-over's heading error. Measured over the smoke noise seeds 1–5
-/// (RESULTS.md, "ldv2d without a calibration file"): 10.68 / 6.60 / 5.08 / 5.39 / 1.12 m over
-/// the intact run (this test's drive is seed 3); the bound is the worst with 2.3 m of margin.
-/// Before the installation states (the LDV's mounting heading read as heading error):
-/// 16.2 / 13.3 / 18.7 / 11.0 / 19.6 m. It keeps what the bridge does hold: a gap integrated as
-/// one increment, or held at the last attitude, costs hundreds of metres.
-const LDV2D_MAX_EXTRA_ERROR_M: f64 = 13.0;
-
 /// The same for ldv2d and an IMU cut inside the alignment window [m]: the restarted window's
 /// heading (2.4° off after a cut 10 s into the window, 74 m driven) over the drive. Measured
 /// 15.4 / −12.3 / −4.2 m over the intact run for cuts at 10 / 30 / 50 s.
@@ -43,10 +30,13 @@ const LDV2D_WINDOW_CUT_MAX_EXTRA_ERROR_M: f64 = 18.0;
 
 /// The same for the 2.5 s IMU cuts with the LDV on [m]: 20 of them leave the heading to the
 /// turn-rate model for 50 s of a 130 s stretch (σ ½ σ_α T² ≈ 0.5° a gap, as a random walk
-/// ≈ 2.4° over the twenty), so the issue's 5 m does not hold physically. Measured over
-/// the smoke noise seeds 1–5 (RESULTS.md, IMU gaps): 5.46 m over the intact run on seed 1
-/// (this test's drive), 18–29 m on seeds 2–5; the bound is the seed-1 figure with margin.
-const CUT_2_5_S_MAX_EXTRA_ERROR_M: f64 = 8.0;
+/// ≈ 2.4° over the twenty), so the issue's 5 m does not hold physically. Measured over the
+/// smoke noise seeds 1–5 (RESULTS.md, "The heading leak"): 12.94 / 17.70 / 16.26 / 22.05 /
+/// 21.75 m over the intact run (this test's drive is seed 1); before the beam-level filter
+/// kept its P in the coordinates the LDV measures 5.46 / 18.09 / 21.64 / 25.43 / 29.12 m —
+/// seed 1 had been the lucky draw the earlier 8 m bound came from. The bound is the seed-1
+/// figure with margin: a regression guard, not the issue's target.
+const CUT_2_5_S_MAX_EXTRA_ERROR_M: f64 = 16.0;
 
 /// The smoke drive with the simulator's default seeds (noise seed 1) into `out`.
 fn simulate_default_smoke(out: &Path) {
@@ -120,8 +110,12 @@ fn navigate_in(mode: &str, input: &Path, out: &Path) -> (serde_json::Value, Stri
 /// each damaged chunk and says so; `ldvnav run` reports the IMU gaps (one per skipped chunk:
 /// each holds about a second of every stream) and their length; the solutions after each
 /// bridged gap carry IMU_GAP, none of the intact file's do; and the maximum horizontal error
-/// stays within 5 m of the intact file's — in mode ldv-beam; in mode ldv2d the same contract
-/// and the wider [`LDV2D_MAX_EXTRA_ERROR_M`].
+/// stays within 5 m of the intact file's, in mode ldv-beam and in mode ldv2d (no calibration
+/// file: the paper's filter with the LDV's scale and mounting as three more states). ldv2d
+/// held the issue's 5 m only since its covariance stays in the coordinates the LDV measures
+/// (25 Dec 2026; before, each bridged gap moved a heading the filter had read out of its own
+/// linearisation: 10.68 / 6.60 / 5.08 / 5.39 / 1.12 m over the intact run on smoke seeds 1–5,
+/// a 13 m bound). Now 0.94 / 0 / 0 / 0 / 0 m (RESULTS.md, "The heading leak").
 #[test]
 fn flipped_bytes_are_gaps_bridged_within_5_m() {
     let dir = tmp("gaps-flip");
@@ -138,7 +132,7 @@ fn flipped_bytes_are_gaps_bridged_within_5_m() {
     let truth = truth_of(&drive);
     for (mode, extra_m) in [
         ("ldv-beam", MAX_EXTRA_ERROR_M),
-        ("ldv2d", LDV2D_MAX_EXTRA_ERROR_M),
+        ("ldv2d", MAX_EXTRA_ERROR_M),
     ] {
         let (nav_ok, nav_bad) = (dir.join("ok.mcap"), dir.join("bad.mcap"));
         let (j_ok, _) = navigate_in(mode, &drive, &nav_ok);
