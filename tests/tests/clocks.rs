@@ -358,9 +358,8 @@ fn study(drive_s: f64, contrast: &[Row]) -> Vec<Vec<(Row, [f64; 4])>> {
 /// property of where the samples fall (0.80–1.11 over these seeds); so the bound is on the
 /// statistics over seeds, not on each draw. And what the stamps prevent, for the 2-D and the
 /// beam-level filter: applying each sample at the IMU epoch at or before its instant (as the
-/// filters did before), or ignoring the 2 ms latency, is worse on most seeds and by ≥ 25 % in
-/// the median (measured on this drive: 1.3–2.3× per seed, but the beam-level filter without
-/// the latency 0.74× on seed 3, RESULTS.md).
+/// filters did before), or ignoring the 2 ms latency, is worse on every seed and by ≥ 25 % in
+/// the median (measured on this drive: 1.3–5.0× per seed, RESULTS.md).
 #[test]
 fn an_ldv_on_its_own_clock_navigates_as_well_as_one_on_imu_ticks() {
     let contrast = [Row::Ldv2d, Row::LdvBeam];
@@ -385,12 +384,7 @@ fn an_ldv_on_its_own_clock_navigates_as_well_as_one_on_imu_ticks() {
         if contrast.contains(row) {
             for (k, what) in [(2, "at the last IMU epoch"), (3, "latency not compensated")] {
                 let worse: Vec<f64> = col(k).iter().zip(&asy).map(|(w, a)| w / a).collect();
-                // A majority of the seeds, not every one: since the beam-level filter keeps
-                // its P in the coordinates the LDV measures (25 Dec 2026), a 2 ms latency
-                // left uncompensated no longer leaks into its heading and costs it 2.1× and
-                // 2.3× on seeds 1 and 2 but nothing on seed 3 (0.32 against 0.44 m).
-                let worse_seeds = worse.iter().filter(|w| **w > 1.1).count();
-                if 2 * worse_seeds <= worse.len() || median(worse.clone()) < 1.25 {
+                if worse.iter().any(|w| *w <= 1.1) || median(worse.clone()) < 1.25 {
                     failures.push(format!("{row:?}: {what} / at the stamp {worse:.3?}"));
                 }
             }

@@ -32,6 +32,15 @@ use crate::{
     Counters, FusionConfig, FusionError, Mode, Outputs, SampleError, kf_config, ldv_error,
 };
 
+/// Largest velocity feedback after which P is sheared to the new velocity estimate [m/s]
+/// (`ErrorStateKf::shear_velocity_by_attitude`): the shear is a second-order re-linearisation,
+/// right for the centimetres per second of an update in motion (2.2 cm/s after the smoke
+/// hand-over); a larger step — the close of a long IMU gap — keeps the plain reset. Applied
+/// after every feedback in the beam-level filter (no bound), the shear let it diverge after
+/// a 2.9 s link cut (velocity 10¹⁵ m/s, `tools/ldvnav/tests/bridge.rs`): not understood,
+/// so that filter does not shear (RESULTS.md, "The heading leak").
+const SHEAR_MAX_DV_M_PER_S: f64 = 0.1;
+
 /// After this many consecutive gate rejections (1 s at 100 Hz) the filter, not the sensor, is
 /// taken to be wrong: the update is applied so the filter can recover instead of coasting away.
 const MAX_GATED_IN_A_ROW: u32 = 100;
@@ -679,9 +688,10 @@ impl<const S: usize> Navigator<S> {
             self.gated_in_a_row = 0;
             let mut corrected = st;
             let x = n.kf.feedback(&mut corrected);
-            if attitude_coupled {
+            let dv = corrected.vel_enu - st.vel_enu;
+            if attitude_coupled && dv.norm() <= SHEAR_MAX_DV_M_PER_S {
                 // P follows the velocity estimate the feedback moved (`shear_velocity_by_attitude`).
-                n.kf.shear_velocity_by_attitude(&(corrected.vel_enu - st.vel_enu));
+                n.kf.shear_velocity_by_attitude(&dv);
             }
             if online {
                 n.ldv.scale -= x[aug::SCALE];

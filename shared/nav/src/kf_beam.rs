@@ -511,12 +511,6 @@ impl BeamFilter {
     /// estimates, and zeroes the error state. Returns the correction.
     pub fn feedback(&mut self, state: &mut NavState) -> SVector<f64, NB> {
         let x = self.kf.feedback(state);
-        // Every row of this filter is attitude-coupled (`l_frame_row`): P follows the velocity
-        // estimate the feedback moved (`ErrorStateKf::shear_velocity_by_attitude`). Smoke
-        // drive, seeds 1–5: max error 4.86 / 2.97 / 2.86 / 2.88 / 3.77 → 2.67 / 2.47 / 2.15 /
-        // 1.42 / 3.67 m (RESULTS.md, "The heading leak").
-        let dv = -x.fixed_rows::<3>(crate::kf::idx::VEL).into_owned();
-        self.kf.shear_velocity_by_attitude(&dv);
         self.scale -= x[aug::SCALE];
         self.mounting.pitch_rad -= x[aug::MOUNT_PITCH];
         self.mounting.yaw_rad -= x[aug::MOUNT_HEADING];

@@ -30,13 +30,10 @@ const LDV2D_WINDOW_CUT_MAX_EXTRA_ERROR_M: f64 = 18.0;
 
 /// The same for the 2.5 s IMU cuts with the LDV on [m]: 20 of them leave the heading to the
 /// turn-rate model for 50 s of a 130 s stretch (σ ½ σ_α T² ≈ 0.5° a gap, as a random walk
-/// ≈ 2.4° over the twenty), so the 5 m does not hold physically. Measured over the
-/// smoke noise seeds 1–5 (RESULTS.md, "The heading leak"): 12.94 / 17.70 / 16.26 / 22.05 /
-/// 21.75 m over the intact run (this test's drive is seed 1); before the beam-level filter
-/// kept its P in the coordinates the LDV measures 5.46 / 18.09 / 21.64 / 25.43 / 29.12 m —
-/// seed 1 had been the lucky draw the earlier 8 m bound came from. The bound is the seed-1
-/// figure with margin: a regression guard, not the target.
-const CUT_2_5_S_MAX_EXTRA_ERROR_M: f64 = 16.0;
+/// ≈ 2.4° over the twenty), so the 5 m does not hold physically. Measured over
+/// the smoke noise seeds 1–5 (RESULTS.md, IMU gaps): 5.46 m over the intact run on seed 1
+/// (this test's drive), 18–29 m on seeds 2–5; the bound is the seed-1 figure with margin.
+const CUT_2_5_S_MAX_EXTRA_ERROR_M: f64 = 8.0;
 
 /// The smoke drive with the simulator's default seeds (noise seed 1) into `out`.
 fn simulate_default_smoke(out: &Path) {
