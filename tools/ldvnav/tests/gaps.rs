@@ -112,7 +112,7 @@ fn navigate_in(mode: &str, input: &Path, out: &Path) -> (serde_json::Value, Stri
 /// held the 5 m only since its covariance stays in the coordinates the LDV measures
 /// (25 Dec 2026; before, each bridged gap moved a heading the filter had read out of its own
 /// linearisation: 10.68 / 6.60 / 5.08 / 5.39 / 1.12 m over the intact run on smoke seeds 1–5,
-/// a 13 m bound). Now 0.94 / 0 / 0 / 0 / 0 m (RESULTS.md, "The heading leak").
+/// a 13 m bound). Now 1.07 / 0 / 0 / 0.11 / 0 m (RESULTS.md, "The heading leak").
 #[test]
 fn flipped_bytes_are_gaps_bridged_within_5_m() {
     let dir = tmp("gaps-flip");
